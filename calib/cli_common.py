@@ -1,0 +1,87 @@
+"""Shared CLI pieces: the study option, batch options and a rich progress bar with an ETA."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import signal
+import sys
+
+import click
+
+STUDY = click.option("--study", "study_path", required=True, type=click.Path(),
+                     help="study.toml (or its folder); runs and results go beside it")
+
+
+def batch_options(f):
+    """--jobs, --executor, --scheduler, --retry-failed."""
+    f = click.option("--retry-failed", is_flag=True, help="re-run crashed and timed-out runs instead of reusing them")(f)
+    f = click.option("--scheduler", default=None, help="Dask scheduler address, with --executor dask")(f)
+    f = click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True)(f)
+    f = click.option("--jobs", type=click.IntRange(1, 512), default=None,
+                     help="runs at once (default: the cores / MPI processes per run)")(f)
+    return f
+
+
+@contextlib.contextmanager
+def progress_bar(label: str, enabled: bool = True):
+    """Yields a callback(done, total, result) that drives a progress bar with an ETA on stderr."""
+    if not enabled:
+        yield None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    console = Console(stderr=True)
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.fields[last]}"), TimeElapsedColumn(), TextColumn("ETA"),
+                  TimeRemainingColumn(), console=console, transient=False) as prog:
+        task = None
+
+        def update(done, total, result):
+            nonlocal task
+            if task is None:
+                task = prog.add_task(label, total=total, last="")
+            tag = "cached" if getattr(result, "cached", False) else result.status
+            prog.update(task, completed=done, last=f"{result.key[:8]} {tag}")
+
+        yield update
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt():
+    """SIGTERM behaves like Ctrl-C, so an interrupted batch stops its LIGGGHTS runs and can resume."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    except KeyboardInterrupt:
+        click.echo("interrupted: finished runs are kept; run the same command again to resume", err=True)
+        sys.exit(130)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def json_line(obj) -> str:
+    """One JSON object per line; NaN becomes null."""
+    def clean(v):
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        return v
+
+    return json.dumps(clean(obj))
+
+
+def fmt(v, digits: int = 2) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)

@@ -1,0 +1,113 @@
+"""Figures for the statistics stages (matplotlib, Agg). Each function takes results and a path, returns the path."""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _save(fig, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def pareto_effects(pb, path, title: str = "Plackett–Burman effects") -> Path:
+    """Pareto chart of |effect| (PBResult), with the t critical line when an error estimate exists."""
+    from scipy import stats
+
+    tab = pb.table.sort_values("ss", ascending=True)
+    fig, ax = plt.subplots(figsize=(6, 0.4 * len(tab) + 1.5))
+    colours = ["tab:red" if e > 0 else "tab:blue" for e in tab["effect"]]
+    ax.barh(tab.index.astype(str), tab["effect"].abs(), color=colours)
+    if pb.error_df > 0 and np.isfinite(pb.ms_error):
+        crit = stats.t.ppf(1 - pb.alpha / 2, pb.error_df) * 2 * np.sqrt(pb.ms_error / pb.n_runs)
+        ax.axvline(crit, ls="--", c="k", label=f"t crit (α={pb.alpha}, {pb.error_source})")
+        ax.legend(loc="lower right", fontsize=8)
+    ax.set_xlabel("|effect| (red positive, blue negative)")
+    ax.set_title(title)
+    return _save(fig, path)
+
+
+def qq_plot(qq, path, title: str = "Q–Q plot of residuals") -> Path:
+    """Q–Q plot (paper rule QQResult): outliers red, others blue, reference line dotted."""
+    fig, ax = plt.subplots(figsize=(5, 4.5))
+    bad = qq.flags[qq.order]
+    ax.plot(qq.z, qq.reference, ":", c="k", label="reference μ + σZ")
+    ax.scatter(qq.z[~bad], qq.sorted_resid[~bad], c="tab:blue", s=18, label="normal")
+    ax.scatter(qq.z[bad], qq.sorted_resid[bad], c="red", s=28, label="outlier")
+    for z, u, i in zip(qq.z[bad], qq.sorted_resid[bad], qq.order[bad]):
+        ax.annotate(str(i), (z, u), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    ax.set_xlabel("theoretical quantile Z(i)")
+    ax.set_ylabel("residual")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def contour_plots(model, path, ranges=None, levels: int = 15, target: float | None = None) -> Path:
+    """Response contours for every factor pair, other factors at the centre (coded axes unless ranges given)."""
+    k = len(model.factors)
+    pairs = list(itertools.combinations(range(k), 2))
+    ncol = min(3, len(pairs))
+    nrow = int(np.ceil(len(pairs) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.6 * nrow), squeeze=False)
+    g = np.linspace(-1, 1, 41)
+    for ax, (i, j) in zip(axes.flat, pairs):
+        A, B = np.meshgrid(g, g)
+        X = np.zeros((A.size, k))
+        X[:, i], X[:, j] = A.ravel(), B.ravel()
+        Z = model.predict(X).reshape(A.shape)
+        fi, fj = model.factors[i], model.factors[j]
+        xa, xb = A, B
+        if ranges:
+            xa = (ranges[fi][0] + ranges[fi][1]) / 2 + A * (ranges[fi][1] - ranges[fi][0]) / 2
+            xb = (ranges[fj][0] + ranges[fj][1]) / 2 + B * (ranges[fj][1] - ranges[fj][0]) / 2
+        cs = ax.contourf(xa, xb, Z, levels=levels, cmap="viridis")
+        fig.colorbar(cs, ax=ax)
+        if target is not None and Z.min() <= target <= Z.max():
+            ax.contour(xa, xb, Z, levels=[target], colors="red", linewidths=1.5)
+        ax.set_xlabel(fi)
+        ax.set_ylabel(fj)
+    for ax in list(axes.flat)[len(pairs):]:
+        ax.axis("off")
+    return _save(fig, path)
+
+
+def ascent_plot(path_df, responses, target: float, path) -> Path:
+    """Steepest-ascent step vs response with the target line."""
+    fig, ax = plt.subplots(figsize=(5, 3.8))
+    ax.plot(path_df["step"], responses, "o-", label="response")
+    ax.axhline(target, ls="--", c="red", label=f"target {target:g}")
+    ax.set_xlabel("step")
+    ax.set_ylabel("response")
+    ax.legend()
+    return _save(fig, path)
+
+
+def level_set_plot(ls, path) -> Path:
+    """Pairwise scatter of the level set ŷ = target (dark) over the prediction-interval band (light)."""
+    f = list(ls.points.columns)
+    pairs = list(itertools.combinations(range(len(f)), 2))
+    ncol = min(3, len(pairs))
+    nrow = int(np.ceil(len(pairs) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.8 * ncol, 3.5 * nrow), squeeze=False)
+    band = ls.band.sample(min(len(ls.band), 4000), random_state=0) if len(ls.band) else ls.band
+    for ax, (i, j) in zip(axes.flat, pairs):
+        ax.scatter(band[f[i]], band[f[j]], s=2, c="0.8", label=f"target in {100 * (1 - ls.alpha):.0f} % PI")
+        ax.scatter(ls.points[f[i]], ls.points[f[j]], s=3, c="tab:red", label=f"ŷ = {ls.target:g}")
+        ax.set_xlabel(f"{f[i]} (coded)")
+        ax.set_ylabel(f"{f[j]} (coded)")
+    axes.flat[0].legend(fontsize=7, markerscale=3)
+    for ax in list(axes.flat)[len(pairs):]:
+        ax.axis("off")
+    return _save(fig, path)
