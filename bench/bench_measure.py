@@ -42,7 +42,7 @@ def main() -> None:
     mask = make_silhouette(38.0, 42.0)[0] > 0
     mask_ms = time_ms(lambda m: measure_mask(m, mm_per_px=None), mask)
 
-    rows, err, trad_bias, line_bias, fallbacks = [], [], [], [], 0
+    rows, err, trad_bias, line_bias, relaxed, longest = [], [], [], [], 0, 0
     for s in SEEDS:
         img, t = make_pile(s)
         r = measure_image(img)
@@ -51,7 +51,8 @@ def main() -> None:
         true_mean = (t.left_deg + t.right_deg) / 2
         trad_bias.append(r.traditional_deg - true_mean)
         line_bias += [r.line_left_deg - t.left_deg, r.line_right_deg - t.right_deg]
-        fallbacks += sum("30%" in w for w in r.warnings)
+        relaxed += sum("; used eps=" in w for w in r.warnings)
+        longest += sum("used the longest interval" in w for w in r.warnings)
         rows.append(f"| {s} | {'bright' if t.bright else 'dark'} | {'yes' if t.platform_bar else 'no'} "
                     f"| {t.tilt_deg:+.2f} | {t.left_deg:.2f} | {r.left_deg:.2f} | {eL:+.2f} "
                     f"| {t.right_deg:.2f} | {r.right_deg:.2f} | {eR:+.2f} | {r.line_left_deg:.2f} "
@@ -82,8 +83,9 @@ def main() -> None:
         f"- traditional atan(height / base half-width) vs true mean: bias {np.mean(trad_bias):+.2f} deg "
         f"(range {trad_bias.min():+.2f} to {trad_bias.max():+.2f}), low in "
         f"{np.mean(trad_bias < 0):.0%} of piles",
-        f"- flanks where no interval passed the 30 % rule (longest interval used, with a warning): "
-        f"{fallbacks} of {len(err)}",
+        f"- flanks where no interval passed the 30 % rule at eps = 0.001 and a relaxed eps (x2..x32) was "
+        f"used, with a warning: {relaxed} of {len(err)}; flanks that fell back to the longest interval: "
+        f"{longest}",
         "",
         "| seed | polarity | bar | tilt deg | true L | meas L | err L | true R | meas R | err R "
         "| line L | line R | true mean | traditional | order L/R |",

@@ -18,6 +18,14 @@ PRESETS = {
         "n_grains": '"auto"', "timeout_s": 900.0, "fill_time_s": 0.3, "min_time_s": 0.6, "max_time_s": 3.0,
         "x0": {"value": 1.0e5, "low": 6.0e4, "high": 1.4e5},
     },
+    "tiny": {
+        "factor": 6.0,
+        # for tests and CI only: 13 grains across, ~500 grains, seconds per pile; angles are toys
+        "app": {"platform_diameter_mm": 7.0, "platform_thickness_mm": 1.0, "funnel_top_diameter_mm": 8.0,
+                "funnel_outlet_diameter_mm": 4.5, "funnel_height_mm": 5.0, "outlet_height_mm": 4.0},
+        "n_grains": '"auto"', "timeout_s": 600.0, "fill_time_s": 0.2, "min_time_s": 0.4, "max_time_s": 2.0,
+        "x0": {"value": 1.0e5, "low": 6.0e4, "high": 1.4e5},
+    },
     "paper": {
         "factor": 6.0,
         # the paper's D = 50 mm, H = 100 mm; funnel dimensions are not given in the paper: chosen here

@@ -25,6 +25,7 @@ class RunSpec:
     apparatus: dict
     sim: dict
     effects: dict = field(default_factory=dict)
+    conditions: dict = field(default_factory=dict)
     timeout_s: float = 1800.0
 
     def key_payload(self) -> dict:
@@ -50,7 +51,8 @@ class RunSpec:
 
 def make_spec(study: Study, overrides: dict | None = None, seed: int | None = None,
               replicate: int = 0, effects: dict | None = None,
-              apparatus_overrides: dict | None = None, np_override: int | None = None) -> RunSpec:
+              apparatus_overrides: dict | None = None, np_override: int | None = None,
+              conditions: dict | None = None) -> RunSpec:
     """Resolve a study plus parameter overrides into a RunSpec (seed: base prime; replicate: offset)."""
     values = study.values(overrides)
     base = study.simulation["seed"] if seed is None else seed
@@ -93,7 +95,7 @@ def make_spec(study: Study, overrides: dict | None = None, seed: int | None = No
         seed=replicate_seed(base, replicate),
         np=np_override or sim["mpi_processes"],
         material=material, apparatus=app, sim=simd,
-        effects=dict(effects or {}), timeout_s=sim["timeout_s"],
+        effects=dict(effects or {}), conditions=dict(conditions or {}), timeout_s=sim["timeout_s"],
     )
 
 
@@ -125,7 +127,8 @@ def deck_context(spec: RunSpec, run_key: str) -> dict:
     fill_hi = fill_lo + fill_h
     half = max(r_plat, r_top) + 3 * d
     mass = m["density"] * grain_vol
-    return {
+    seeds = seed_triplet(spec.seed)
+    ctx = {
         "study_name": "".join(c if c.isalnum() or c in "_-." else "_" for c in spec.study_name) or "study",
         "run_key": run_key,
         "box": {"xlo": -half, "xhi": half, "ylo": -half, "yhi": half,
@@ -144,8 +147,11 @@ def deck_context(spec: RunSpec, run_key: str) -> dict:
         "dt_fraction_max": sim["dt_fraction_max"],
         "platform_stl": "platform.stl", "funnel_stl": "funnel.stl",
         "outlet_z": outlet_z,
-        "seeds": list(seed_triplet(spec.seed)),
-        "rho": m["density"], "radius": R,
+        "particle_templates": [{"kind": "sphere", "id": "pts1", "seed": seeds[0], "density": m["density"],
+                                "radius": R, "fraction": 1.0}],
+        "distribution_seed": seeds[1], "insertion_seed": seeds[2],
+        "multisphere": False, "model_keywords": [],
+        "radius": R,
         "fill": {"radius": fill_r, "zlo": fill_lo, "zhi": fill_hi},
         "n_grains": sim["n_grains"],
         "platform_radius": r_plat,
@@ -155,3 +161,8 @@ def deck_context(spec: RunSpec, run_key: str) -> dict:
         "ke_per_grain_tol": 0.5 * mass * sim["stop_mean_speed"] ** 2,
         "vmax_tol": sim["stop_max_speed"],
     }
+    for name, params in spec.effects.items():
+        from .effects import get_effect
+
+        get_effect(name).apply(ctx, params, spec)
+    return ctx

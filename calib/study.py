@@ -83,6 +83,14 @@ def next_prime(n: int) -> int:
     return n
 
 
+def primes_from(seed: int, n: int) -> list[int]:
+    """n distinct primes starting at `seed` (or the next prime after it)."""
+    out = [seed if is_prime(seed) else next_prime(seed)]
+    while len(out) < n:
+        out.append(next_prime(out[-1]))
+    return out
+
+
 def seed_triplet(seed: int) -> tuple[int, int, int]:
     """Three distinct primes > 10000 for LIGGGHTS' template, distribution and insertion seeds."""
     a = seed if is_prime(seed) else next_prime(seed)
