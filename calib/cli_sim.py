@@ -82,4 +82,17 @@ def export(study_path, fmt_, out):
         click.echo(text, nl=False)
 
 
-COMMANDS = [init, check, simulate, export]
+@click.command("geometry")
+@STUDY
+@click.option("--out", type=click.Path(file_okay=False), required=True, help="folder for platform.stl, funnel.stl")
+def geometry_cmd(study_path, out):
+    """Write the study's simulated platform and funnel as STL files (metres), e.g. to open in ParaView."""
+    from .runner import write_geometry
+    from .spec import make_spec
+
+    Path(out).mkdir(parents=True, exist_ok=True)
+    for p in write_geometry(make_spec(load(study_path)), out):
+        click.echo(f"wrote {p}")
+
+
+COMMANDS = [init, check, simulate, export, geometry_cmd]

@@ -131,12 +131,18 @@ def run_key(spec: RunSpec) -> str:
 
 # ---- one run ------------------------------------------------------------------------------------
 
+def write_geometry(spec: RunSpec, folder) -> tuple[Path, Path]:
+    """The solid platform and the funnel of the simulated apparatus as STL (metres)."""
+    a = spec.apparatus
+    folder = Path(folder)
+    return (geometry.platform_stl(folder / "platform.stl", a["platform_diameter"], a["platform_thickness"]),
+            geometry.funnel_stl(folder / "funnel.stl", a["funnel_top_diameter"], a["funnel_outlet_diameter"],
+                                a["funnel_height"], a["outlet_height"]))
+
+
 def write_inputs(spec: RunSpec, folder: Path, key: str) -> Path:
     """Geometry STLs, the rendered deck and the spec into `folder`; returns the deck path."""
-    a = spec.apparatus
-    geometry.platform_stl(folder / "platform.stl", a["platform_diameter"], a["platform_thickness"])
-    geometry.funnel_stl(folder / "funnel.stl", a["funnel_top_diameter"], a["funnel_outlet_diameter"],
-                        a["funnel_height"], a["outlet_height"])
+    write_geometry(spec, folder)
     deck = folder / "in.deck"
     deck.write_text(render(TEMPLATE, deck_context(spec, key)))
     _atomic_json(folder / "spec.json", spec.to_dict())

@@ -85,12 +85,15 @@ def derived_report(study: Study) -> dict:
         "platform / grain diameter": f"{study.sim_length('platform_diameter') / d:.1f}",
         "outlet / grain diameter": f"{study.sim_length('funnel_outlet_diameter') / d:.1f}",
     }
-    sc = physics.scale_system(study.snow["grain_diameter"], study.scaling["factor"], study.particle_density, 9.81,
-                              study.values()["X0"], study.snow_youngs_modulus,
-                              study.apparatus["outlet_height"], convention="paper", cohesion="k",
-                              nu=study.snow["poisson"])
-    rep["Froude number real / scaled"] = f"{sc.froude_real:.3g} / {sc.froude_scaled_actual:.3g}"
     gam = equivalent_surface_energy(study, study.values()["X0"])
+    # paper's convention: the surface energy is the same at both scales
+    sc = physics.scale_system(study.snow["grain_diameter"], study.scaling["factor"], study.particle_density, 9.81,
+                              gam["gamma_snow_snow_J_m2"], study.snow_youngs_modulus,
+                              study.apparatus["outlet_height"], convention="paper", cohesion="gamma",
+                              nu=study.snow["poisson"])
+    rep["Froude real / paper-scaled / actual"] = (f"{sc.froude_real:.3g} / {sc.froude_scaled:.3g} / "
+                                                  f"{sc.froude_scaled_actual:.3g}  (docs/physics.md)")
+    rep["cohesive Bond number real / scaled"] = f"{sc.bond_real:.3g} / {sc.bond_scaled:.3g}"
     rep["equivalent gamma snow-snow (J/m2)"] = f"{gam['gamma_snow_snow_J_m2']:.4g}"
     return rep
 

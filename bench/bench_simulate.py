@@ -1,0 +1,249 @@
+"""Benchmark of the simulation core (real LIGGGHTS); writes bench/simulate.md.
+
+What it measures (issue 2):
+- seconds per pile and particle-steps per second at 500, 1,000, 2,000 and 4,000 grains (studies derived
+  from the `small` preset: n_grains and platform/funnel size varied together, N ~ D^3);
+- snowcal's wall time over LIGGGHTS' own (RunResult.wall_s / liggghts_s, and the whole batch from outside);
+- 4 tiny piles at --jobs 2 against --jobs 1 (parallel efficiency; CPU model and /proc/loadavg noted);
+- `mpirun -np 2` against -np 1 for one 4,000-grain pile;
+- peak memory per pile (ru_maxrss of the mpirun/LIGGGHTS children, each pile in its own Python process);
+- the whitelisted contact model (hertz + sjkr, rolling friction off) against the one used (+ epsd2).
+
+Every pile runs in a fresh cache folder, so nothing is reused. Run: python bench/bench_simulate.py
+(about 10-20 minutes on 2 cores).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import re
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+SIZES = (500, 1000, 2000, 4000)
+TINY_PLATFORM_MM, TINY_GRAINS = 7.0, 480  # the tiny preset: n_grains "auto" gives 480 at 7 mm
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def loadavg() -> str:
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "n/a"
+
+
+def sized_study_text(n_grains: int, name: str, max_time_s: float = 3.0) -> str:
+    """The small preset with the platform scaled so that N grains make a pile (N ~ D^3)."""
+    from calib.presets import study_text
+
+    text = study_text("small", name=name)
+    d_plat = TINY_PLATFORM_MM * (n_grains / TINY_GRAINS) ** (1 / 3)
+    repl = {
+        "platform_diameter_mm": d_plat, "funnel_top_diameter_mm": d_plat + 1.0,
+        "funnel_outlet_diameter_mm": 5.0, "funnel_height_mm": max(5.0, 0.7 * d_plat),
+        "outlet_height_mm": max(4.0, 0.6 * d_plat), "max_time_s": max_time_s,
+    }
+    for key, val in repl.items():
+        text, n = re.subn(rf"^{key}\s*=\s*[^#\n]*", f"{key} = {val:.4f}   ", text, flags=re.M)
+        assert n == 1, key
+    text, n = re.subn(r'^n_grains\s*=\s*[^#\n]*', f"n_grains = {n_grains}   ", text, flags=re.M)
+    assert n == 1
+    return text
+
+
+def make_study(folder: Path, n_grains: int, **kw):
+    from calib.study import load
+
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "study.toml").write_text(sized_study_text(n_grains, folder.name, **kw))
+    return load(folder)
+
+
+def particle_steps(run_dir: Path, spec) -> float:
+    """Sum over the thermo rows of atoms x steps between rows (from series.txt)."""
+    from calib.observables import read_series
+
+    s = read_series(Path(run_dir) / "series.txt")
+    if s.size == 0:
+        return math.nan
+    steps = s[:, 0] / spec.sim["dt"]
+    dsteps = np_diff0(steps)
+    return float((s[:, 1] * dsteps).sum())
+
+
+def np_diff0(a):
+    import numpy as np
+
+    return np.diff(np.concatenate([[0.0], a]))
+
+
+# ---- one pile in its own process (so ru_maxrss of its children is this pile's) ----------------------
+
+def one(spec_json: str, runs_dir: str, deck_sed: str | None) -> None:
+    from calib import runner
+    from calib.spec import RunSpec
+
+    spec = RunSpec.from_dict(json.loads(Path(spec_json).read_text()))
+    if deck_sed:  # swap the contact model in the rendered deck (bench only)
+        old, new = deck_sed.split("=>")
+        orig = runner.render
+
+        def patched(template, ctx, template_dir=None):
+            return orig(template, ctx, template_dir).replace(old, new)
+
+        runner.render = patched
+    t0 = time.perf_counter()
+    res = runner.run_pile(spec, runs_dir)
+    outer = time.perf_counter() - t0
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    out = res.to_dict()
+    out.update(outer_s=outer, maxrss_mb=ru.ru_maxrss / 1024.0, cpu_s=ru.ru_utime + ru.ru_stime,
+               particle_steps=particle_steps(Path(res.run_dir), spec))
+    print("BENCHJSON " + json.dumps(out, default=float))
+
+
+def run_one(spec, runs_dir: Path, deck_sed: str | None = None) -> dict:
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    sj = runs_dir / f"spec-{time.time_ns()}.json"
+    sj.write_text(json.dumps(spec.to_dict()))
+    cmd = [sys.executable, __file__, "--one", str(sj), str(runs_dir)] + ([deck_sed] if deck_sed else [])
+    load0 = loadavg()
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    line = [ln for ln in p.stdout.splitlines() if ln.startswith("BENCHJSON ")]
+    if not line:
+        raise RuntimeError(f"bench pile failed: {p.stderr[-2000:]}")
+    out = json.loads(line[-1][len("BENCHJSON "):])
+    out["load_before"] = load0
+    return out
+
+
+def fmt(v, d=2):
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{d}f}"
+
+
+def main() -> None:
+    from calib.batch import run_batch
+    from calib.runner import liggghts_build
+    from calib.spec import make_spec
+
+    t_start = time.perf_counter()
+    tmp = Path(tempfile.mkdtemp(prefix="snowcal-bench-"))
+    lines = ["# Simulation benchmark (real LIGGGHTS)", "",
+             f"CPU: {cpu_model()}, {os.cpu_count()} cores; LIGGGHTS build {liggghts_build()}; "
+             f"load average at start {loadavg()} (other engineers share this machine: the second core is "
+             "not guaranteed idle).", "",
+             "Studies: the `small` preset with n_grains fixed and platform diameter scaled as N^(1/3) "
+             "(7 mm real at 480 grains, x6 in the simulation), funnel outlet 5 mm real (9 grains). "
+             "Every pile in a fresh cache; -np 1 unless stated; contact model hertz + sjkr + epsd2.", ""]
+
+    # 1. size scaling + memory + wall/liggghts
+    lines += ["## Seconds per pile, throughput, memory", "",
+              "| grains (asked / inserted) | status | simulated s | steps | LIGGGHTS s | snowcal wall_s | "
+              "wall_s / liggghts_s | outside / liggghts_s | particle-steps/s (M) | peak RSS MB | load before |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    size_results = {}
+    for n in SIZES:
+        st = make_study(tmp / f"n{n}", n)
+        spec = make_spec(st)
+        r = run_one(spec, tmp / f"n{n}" / "runs")
+        size_results[n] = (st, spec, r)
+        obs = r.get("observables", {})
+        pss = r["particle_steps"] / r["liggghts_s"] / 1e6
+        lines.append(f"| {n} / {obs.get('n_inserted', '-')} | {r['status']} | {r['steps'] * spec.sim['dt']:.2f} | "
+                     f"{r['steps']} | {r['liggghts_s']:.1f} | {r['wall_s']:.1f} | "
+                     f"{r['wall_s'] / r['liggghts_s']:.3f} | {r['outer_s'] / r['liggghts_s']:.3f} | {pss:.2f} | "
+                     f"{r['maxrss_mb']:.0f} | {r['load_before']} |")
+        print(lines[-1], flush=True)
+    lines += ["", "wall_s is RunResult.wall_s (LIGGGHTS plus measuring the pile); `outside` is the whole "
+              "run_pile call in a fresh process (deck + STL writing, cache bookkeeping, measuring). "
+              "Goal: <= 1.05.", ""]
+
+    # 2. batch of 4 tiny piles, jobs 1 vs 2
+    from calib.presets import init_study
+    from calib.study import load
+
+    lines += ["## 4 tiny piles: --jobs 1 against --jobs 2", ""]
+    rows = []
+    for jobs in (1, 2):
+        folder = tmp / f"batch{jobs}"
+        init_study(folder, "tiny")
+        st = load(folder)
+        specs = [make_spec(st, replicate=r) for r in range(4)]
+        l0 = loadavg()
+        t0 = time.perf_counter()
+        res = run_batch(specs, folder / "runs", jobs=jobs)
+        wall = time.perf_counter() - t0
+        lig = sum(r.liggghts_s for r in res)
+        rows.append((jobs, wall, lig, sum(r.wall_s for r in res), [r.status for r in res], l0, loadavg()))
+    w1 = rows[0][1]
+    lines += ["| jobs | batch wall s | sum LIGGGHTS s | sum wall_s | batch wall / (sum LIGGGHTS s / jobs) | "
+              "speed-up | efficiency | statuses | load before / after |", "|---|---|---|---|---|---|---|---|---|"]
+    for jobs, wall, lig, wsum, stats, l0, l1 in rows:
+        lines.append(f"| {jobs} | {wall:.1f} | {lig:.1f} | {wsum:.1f} | {wall / (lig / jobs):.3f} | "
+                     f"{w1 / wall:.2f} | {w1 / wall / jobs:.2f} | {', '.join(stats)} | {l0} / {l1} |")
+    lines += ["", "At --jobs 2 each LIGGGHTS run is slower than alone (shared memory bandwidth, and the "
+              "second core is shared with other users), so `sum LIGGGHTS s` grows; efficiency = "
+              "speed-up / jobs.", ""]
+
+    # 3. mpirun -np 2 on the 4000-grain pile
+    st, spec1, r1 = size_results[4000]
+    spec2 = make_spec(st, np_override=2)
+    r2 = run_one(spec2, tmp / "np2" / "runs")
+    lines += ["## mpirun -np 2, one 4,000-grain pile", "",
+              "| np | status | steps | LIGGGHTS s | particle-steps/s (M) | speed-up (per particle-step) | "
+              "mean_deg | peak RSS MB (largest child) | load before |", "|---|---|---|---|---|---|---|---|---|"]
+    p1 = r1["particle_steps"] / r1["liggghts_s"]
+    for np_, r in ((1, r1), (2, r2)):
+        p = r["particle_steps"] / r["liggghts_s"]
+        lines.append(f"| {np_} | {r['status']} | {r['steps']} | {r['liggghts_s']:.1f} | {p / 1e6:.2f} | "
+                     f"{p / p1:.2f} | {fmt(r.get('observables', {}).get('mean_deg'))} | {r['maxrss_mb']:.0f} | "
+                     f"{r['load_before']} |")
+    lines += ["", "The two runs differ in outcome (the process count changes the result, see "
+              "shared/notes/liggghts.md), so the speed-up is per particle-step, not per pile.", ""]
+
+    # 4. whitelisted contact model: rolling friction off, same steps
+    lines += ["## Contact model: hertz+sjkr+epsd2 (used) against hertz+sjkr (whitelisted)", ""]
+    st = make_study(tmp / "model", 1000, max_time_s=0.8)
+    st = st.with_values(simulation={**st.simulation, "min_time_s": 0.79, "max_time_s": 0.8})
+    spec = make_spec(st)
+    used = run_one(spec, tmp / "model" / "used")
+    white = run_one(spec, tmp / "model" / "white", "rolling_friction epsd2=>rolling_friction off")
+    lines += ["Both runs 1,000 grains for the same 0.8 s simulated (min_time = max_time - 0.01 s), "
+              "so they do the same number of steps.", "",
+              "| model | status | steps | LIGGGHTS s | particle-steps/s (M) | relative | load before |",
+              "|---|---|---|---|---|---|---|"]
+    pu = used["particle_steps"] / used["liggghts_s"]
+    for name, r in (("hertz+sjkr+epsd2 (not whitelisted)", used), ("hertz+sjkr, rolling off (whitelisted)", white)):
+        p = r["particle_steps"] / r["liggghts_s"]
+        lines.append(f"| {name} | {r['status']} | {r['steps']} | {r['liggghts_s']:.1f} | {p / 1e6:.2f} | "
+                     f"{p / pu:.2f} | {r['load_before']} |")
+    whitelisted_warn = "whitelist" in (Path(used["run_dir"]) / "screen.txt").read_text(errors="replace")
+    lines += ["", f"Whitelist warning on the screen of the used model: {'yes' if whitelisted_warn else 'no'}.",
+              "", f"Total benchmark time {(time.perf_counter() - t_start) / 60:.1f} min; load average at end "
+              f"{loadavg()}. Scratch folder {tmp}.", ""]
+    (HERE / "simulate.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    if len(sys.argv) >= 4 and sys.argv[1] == "--one":
+        one(sys.argv[2], sys.argv[3], sys.argv[4] if len(sys.argv) > 4 else None)
+    else:
+        main()
