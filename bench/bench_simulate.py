@@ -9,7 +9,7 @@ What it measures (issue 2):
 - peak memory per pile (ru_maxrss of the mpirun/LIGGGHTS children, each pile in its own Python process);
 - the whitelisted contact model (hertz + sjkr, rolling friction off) against the one used (+ epsd2).
 
-Every pile runs in a fresh cache folder, so nothing is reused. Run: python bench/bench_simulate.py
+Every pile runs in a fresh cache folder, so nothing is reused. Run: python bench/bench_simulate.py [--sections sizes,batch,np2,model]
 (about 10-20 minutes on 2 cores).
 """
 
@@ -58,7 +58,7 @@ def sized_study_text(n_grains: int, name: str, max_time_s: float = 3.0) -> str:
     repl = {
         "platform_diameter_mm": d_plat, "funnel_top_diameter_mm": d_plat + 1.0,
         "funnel_outlet_diameter_mm": 5.0, "funnel_height_mm": max(5.0, 0.7 * d_plat),
-        "outlet_height_mm": max(4.0, 0.6 * d_plat), "max_time_s": max_time_s,
+        "outlet_height_mm": max(4.0, 0.6 * d_plat), "max_time_s": max_time_s, "timeout_s": 3600.0,
     }
     for key, val in repl.items():
         text, n = re.subn(rf"^{key}\s*=\s*[^#\n]*", f"{key} = {val:.4f}   ", text, flags=re.M)
@@ -138,112 +138,160 @@ def fmt(v, d=2):
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{d}f}"
 
 
-def main() -> None:
-    from calib.batch import run_batch
-    from calib.runner import liggghts_build
-    from calib.spec import make_spec
+STORE = HERE / "simulate.json"  # raw section results, so one section can be re-run: --sections np2,model
+SECTIONS = ("sizes", "batch", "np2", "model")
 
-    t_start = time.perf_counter()
-    tmp = Path(tempfile.mkdtemp(prefix="snowcal-bench-"))
-    lines = ["# Simulation benchmark (real LIGGGHTS)", "",
-             f"CPU: {cpu_model()}, {os.cpu_count()} cores; LIGGGHTS build {liggghts_build()}; "
-             f"load average at start {loadavg()} (other engineers share this machine: the second core is "
-             "not guaranteed idle).", "",
-             "Studies: the `small` preset with n_grains fixed and platform diameter scaled as N^(1/3) "
-             "(7 mm real at 480 grains, x6 in the simulation), funnel outlet 5 mm real (9 grains). "
-             "Every pile in a fresh cache; -np 1 unless stated; contact model hertz + sjkr + epsd2.", ""]
 
-    # 1. size scaling + memory + wall/liggghts
-    lines += ["## Seconds per pile, throughput, memory", "",
-              "| grains (asked / inserted) | status | simulated s | steps | LIGGGHTS s | snowcal wall_s | "
-              "wall_s / liggghts_s | outside / liggghts_s | particle-steps/s (M) | peak RSS MB | load before |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
-    size_results = {}
+def section_sizes(tmp: Path) -> dict:
+    out = {}
     for n in SIZES:
         st = make_study(tmp / f"n{n}", n)
-        spec = make_spec(st)
-        r = run_one(spec, tmp / f"n{n}" / "runs")
-        size_results[n] = (st, spec, r)
-        obs = r.get("observables", {})
-        pss = r["particle_steps"] / r["liggghts_s"] / 1e6
-        lines.append(f"| {n} / {obs.get('n_inserted', '-')} | {r['status']} | {r['steps'] * spec.sim['dt']:.2f} | "
-                     f"{r['steps']} | {r['liggghts_s']:.1f} | {r['wall_s']:.1f} | "
-                     f"{r['wall_s'] / r['liggghts_s']:.3f} | {r['outer_s'] / r['liggghts_s']:.3f} | {pss:.2f} | "
-                     f"{r['maxrss_mb']:.0f} | {r['load_before']} |")
-        print(lines[-1], flush=True)
-    lines += ["", "wall_s is RunResult.wall_s (LIGGGHTS plus measuring the pile); `outside` is the whole "
-              "run_pile call in a fresh process (deck + STL writing, cache bookkeeping, measuring). "
-              "Goal: <= 1.05.", ""]
+        spec = make_spec_(st)
+        out[str(n)] = {"dt": spec.sim["dt"], **run_one(spec, tmp / f"n{n}" / "runs")}
+        print(n, out[str(n)]["status"], out[str(n)]["liggghts_s"], flush=True)
+    return out
 
-    # 2. batch of 4 tiny piles, jobs 1 vs 2
+
+def section_batch(tmp: Path) -> dict:
+    from calib.batch import run_batch
     from calib.presets import init_study
     from calib.study import load
 
-    lines += ["## 4 tiny piles: --jobs 1 against --jobs 2", ""]
-    rows = []
+    out = {}
     for jobs in (1, 2):
         folder = tmp / f"batch{jobs}"
         init_study(folder, "tiny")
         st = load(folder)
-        specs = [make_spec(st, replicate=r) for r in range(4)]
+        specs = [make_spec_(st, replicate=r) for r in range(4)]
         l0 = loadavg()
         t0 = time.perf_counter()
         res = run_batch(specs, folder / "runs", jobs=jobs)
-        wall = time.perf_counter() - t0
-        lig = sum(r.liggghts_s for r in res)
-        rows.append((jobs, wall, lig, sum(r.wall_s for r in res), [r.status for r in res], l0, loadavg()))
-    w1 = rows[0][1]
-    lines += ["| jobs | batch wall s | sum LIGGGHTS s | sum wall_s | batch wall / (sum LIGGGHTS s / jobs) | "
-              "speed-up | efficiency | statuses | load before / after |", "|---|---|---|---|---|---|---|---|---|"]
-    for jobs, wall, lig, wsum, stats, l0, l1 in rows:
-        lines.append(f"| {jobs} | {wall:.1f} | {lig:.1f} | {wsum:.1f} | {wall / (lig / jobs):.3f} | "
-                     f"{w1 / wall:.2f} | {w1 / wall / jobs:.2f} | {', '.join(stats)} | {l0} / {l1} |")
-    lines += ["", "At --jobs 2 each LIGGGHTS run is slower than alone (shared memory bandwidth, and the "
-              "second core is shared with other users), so `sum LIGGGHTS s` grows; efficiency = "
-              "speed-up / jobs.", ""]
+        out[str(jobs)] = {"wall": time.perf_counter() - t0, "lig": sum(r.liggghts_s for r in res),
+                          "wsum": sum(r.wall_s for r in res), "statuses": [r.status for r in res],
+                          "load_before": l0, "load_after": loadavg()}
+    return out
 
-    # 3. mpirun -np 2 on the 4000-grain pile
-    st, spec1, r1 = size_results[4000]
-    spec2 = make_spec(st, np_override=2)
-    r2 = run_one(spec2, tmp / "np2" / "runs")
-    lines += ["## mpirun -np 2, one 4,000-grain pile", "",
-              "| np | status | steps | LIGGGHTS s | particle-steps/s (M) | speed-up (per particle-step) | "
-              "mean_deg | peak RSS MB (largest child) | load before |", "|---|---|---|---|---|---|---|---|---|"]
-    p1 = r1["particle_steps"] / r1["liggghts_s"]
-    for np_, r in ((1, r1), (2, r2)):
-        p = r["particle_steps"] / r["liggghts_s"]
-        lines.append(f"| {np_} | {r['status']} | {r['steps']} | {r['liggghts_s']:.1f} | {p / 1e6:.2f} | "
-                     f"{p / p1:.2f} | {fmt(r.get('observables', {}).get('mean_deg'))} | {r['maxrss_mb']:.0f} | "
-                     f"{r['load_before']} |")
-    lines += ["", "The two runs differ in outcome (the process count changes the result, see "
-              "shared/notes/liggghts.md), so the speed-up is per particle-step, not per pile.", ""]
 
-    # 4. whitelisted contact model: rolling friction off, same steps
-    lines += ["## Contact model: hertz+sjkr+epsd2 (used) against hertz+sjkr (whitelisted)", ""]
+def section_np2(tmp: Path) -> dict:
+    st = make_study(tmp / "np", 4000)
+    out = {}
+    for np_ in (1, 2):
+        spec = make_spec_(st, np_override=np_)
+        out[str(np_)] = run_one(spec, tmp / f"np{np_}" / "runs")
+        print("np", np_, out[str(np_)]["status"], out[str(np_)]["liggghts_s"], flush=True)
+    return out
+
+
+def section_model(tmp: Path) -> dict:
     st = make_study(tmp / "model", 1000, max_time_s=0.8)
     st = st.with_values(simulation={**st.simulation, "min_time_s": 0.79, "max_time_s": 0.8})
-    spec = make_spec(st)
+    spec = make_spec_(st)
     used = run_one(spec, tmp / "model" / "used")
     white = run_one(spec, tmp / "model" / "white", "rolling_friction epsd2=>rolling_friction off")
-    lines += ["Both runs 1,000 grains for the same 0.8 s simulated (min_time = max_time - 0.01 s), "
-              "so they do the same number of steps.", "",
-              "| model | status | steps | LIGGGHTS s | particle-steps/s (M) | relative | load before |",
-              "|---|---|---|---|---|---|---|"]
-    pu = used["particle_steps"] / used["liggghts_s"]
-    for name, r in (("hertz+sjkr+epsd2 (not whitelisted)", used), ("hertz+sjkr, rolling off (whitelisted)", white)):
-        p = r["particle_steps"] / r["liggghts_s"]
-        lines.append(f"| {name} | {r['status']} | {r['steps']} | {r['liggghts_s']:.1f} | {p / 1e6:.2f} | "
-                     f"{p / pu:.2f} | {r['load_before']} |")
-    whitelisted_warn = "whitelist" in (Path(used["run_dir"]) / "screen.txt").read_text(errors="replace")
-    lines += ["", f"Whitelist warning on the screen of the used model: {'yes' if whitelisted_warn else 'no'}.",
-              "", f"Total benchmark time {(time.perf_counter() - t_start) / 60:.1f} min; load average at end "
-              f"{loadavg()}. Scratch folder {tmp}.", ""]
-    (HERE / "simulate.md").write_text("\n".join(lines))
-    print("\n".join(lines))
+    warn = "whitelist" in (Path(used["run_dir"]) / "screen.txt").read_text(errors="replace")
+    warn_white = "whitelist" in (Path(white["run_dir"]) / "screen.txt").read_text(errors="replace")
+    return {"used": used, "white": white, "warn_used": warn, "warn_white": warn_white}
+
+
+def make_spec_(st, **kw):
+    from calib.spec import make_spec
+
+    return make_spec(st, **kw)
+
+
+def render_md(data: dict) -> str:
+    from calib.runner import liggghts_build
+
+    lines = ["# Simulation benchmark (real LIGGGHTS)", "",
+             f"CPU: {cpu_model()}, {os.cpu_count()} cores; LIGGGHTS build {liggghts_build()}. The machine is shared "
+             "with other engineers running LIGGGHTS: the load average (1, 5, 15 min) before each run is in the "
+             "tables; with load above 2 on 2 cores the times are upper bounds.", "",
+             "Studies: the `small` preset with n_grains fixed and platform diameter scaled as N^(1/3) "
+             "(7 mm real at 480 grains, x6 in the simulation), funnel outlet 5 mm real (9 grains). "
+             "Every pile in a fresh cache; -np 1 unless stated; contact model hertz + sjkr + epsd2. "
+             "particle-steps = sum over thermo rows of atoms x steps (grains fallen off are deleted).", ""]
+    if "sizes" in data:
+        lines += ["## Seconds per pile, throughput, memory", "",
+                  "| grains (asked / inserted) | status | simulated s | steps | LIGGGHTS s | snowcal wall_s | "
+                  "wall_s / liggghts_s | outside / liggghts_s | particle-steps/s (M) | peak RSS MB | load before |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for n, r in data["sizes"].items():
+            obs = r.get("observables", {})
+            lines.append(f"| {n} / {obs.get('n_inserted', '-')} | {r['status']} | {r['steps'] * r['dt']:.2f} | "
+                         f"{r['steps']} | {r['liggghts_s']:.1f} | {r['wall_s']:.1f} | "
+                         f"{r['wall_s'] / r['liggghts_s']:.3f} | {r['outer_s'] / r['liggghts_s']:.3f} | "
+                         f"{r['particle_steps'] / r['liggghts_s'] / 1e6:.2f} | {r['maxrss_mb']:.0f} | "
+                         f"{r['load_before']} |")
+        lines += ["", "wall_s is RunResult.wall_s (LIGGGHTS plus measuring the pile; it starts after the deck "
+                  "and STLs are written); `outside` is the whole run_pile call timed by the caller. Goal: <= 1.05. "
+                  "Peak RSS: ru_maxrss of the children (mpirun, LIGGGHTS) of a fresh Python process per pile.", ""]
+    if "batch" in data:
+        b = data["batch"]
+        w1 = b["1"]["wall"]
+        lines += ["## 4 tiny piles (480 grains): --jobs 1 against --jobs 2", "",
+                  "| jobs | batch wall s | sum LIGGGHTS s | sum wall_s | batch wall / (sum LIGGGHTS s / jobs) | "
+                  "speed-up | efficiency | statuses | load before / after |", "|---|---|---|---|---|---|---|---|---|"]
+        for jobs, r in b.items():
+            j = int(jobs)
+            lines.append(f"| {j} | {r['wall']:.1f} | {r['lig']:.1f} | {r['wsum']:.1f} | {r['wall'] / (r['lig'] / j):.3f} "
+                         f"| {w1 / r['wall']:.2f} | {w1 / r['wall'] / j:.2f} | {', '.join(r['statuses'])} | "
+                         f"{r['load_before']} / {r['load_after']} |")
+        lines += ["", "efficiency = speed-up / jobs; at --jobs 2 each run is slower than alone when the second "
+                  "core is also used by others (see the load).", ""]
+    if "np2" in data:
+        r1, r2 = data["np2"]["1"], data["np2"]["2"]
+        p1 = r1["particle_steps"] / r1["liggghts_s"]
+        lines += ["## mpirun -np 2 against -np 1, one 4,000-grain pile", "",
+                  "| np | status | steps | LIGGGHTS s | particle-steps/s (M) | speed-up per particle-step | "
+                  "speed-up per pile | mean_deg | peak RSS MB (largest child) | load before |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for np_, r in (("1", r1), ("2", r2)):
+            p = r["particle_steps"] / r["liggghts_s"]
+            lines.append(f"| {np_} | {r['status']} | {r['steps']} | {r['liggghts_s']:.1f} | {p / 1e6:.2f} | "
+                         f"{p / p1:.2f} | {r1['liggghts_s'] / r['liggghts_s']:.2f} | "
+                         f"{fmt(r.get('observables', {}).get('mean_deg'))} | {r['maxrss_mb']:.0f} | {r['load_before']} |")
+        lines += ["", "The process count changes the pile (shared/notes/liggghts.md), so the two runs do not "
+                  "take the same number of steps: the fair figure is the speed-up per particle-step.", ""]
+    if "model" in data:
+        m = data["model"]
+        pu = m["used"]["particle_steps"] / m["used"]["liggghts_s"]
+        lines += ["## Contact model: hertz+sjkr+epsd2 (used) against hertz+sjkr without rolling friction "
+                  "(whitelisted)", "",
+                  "1,000 grains, both runs stopped at the same step (min_time 0.79 s, step cap 0.8 s: status "
+                  "`timeout` is the cap, as intended).", "",
+                  "| model | status | steps | LIGGGHTS s | particle-steps/s (M) | throughput relative to used | "
+                  "whitelist warning | load before |", "|---|---|---|---|---|---|---|---|"]
+        for name, r, w in (("hertz+sjkr+epsd2 (used)", m["used"], m["warn_used"]),
+                           ("hertz+sjkr, rolling off (whitelisted)", m["white"], m["warn_white"])):
+            p = r["particle_steps"] / r["liggghts_s"]
+            lines.append(f"| {name} | {r['status']} | {r['steps']} | {r['liggghts_s']:.1f} | {p / 1e6:.2f} | "
+                         f"{p / pu:.2f} | {'yes' if w else 'no'} | {r['load_before']} |")
+        lines.append("")
+    for sec, t in data.get("_when", {}).items():
+        lines.append(f"- section `{sec}`: run {t}")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def main(sections=SECTIONS) -> None:
+    data = json.loads(STORE.read_text()) if STORE.is_file() else {}
+    tmp = Path(tempfile.mkdtemp(prefix="snowcal-bench-"))
+    fns = {"sizes": section_sizes, "batch": section_batch, "np2": section_np2, "model": section_model}
+    for sec in sections:
+        t0 = time.perf_counter()
+        l0 = loadavg()
+        data[sec] = fns[sec](tmp)
+        data.setdefault("_when", {})[sec] = (f"{time.strftime('%Y-%m-%d %H:%M')} in {(time.perf_counter() - t0) / 60:.1f} "
+                                            f"min, load {l0} -> {loadavg()}")
+        STORE.write_text(json.dumps(data, indent=1, default=float))
+        (HERE / "simulate.md").write_text(render_md(data))
+    print(render_md(data))
 
 
 if __name__ == "__main__":
     if len(sys.argv) >= 4 and sys.argv[1] == "--one":
         one(sys.argv[2], sys.argv[3], sys.argv[4] if len(sys.argv) > 4 else None)
+    elif len(sys.argv) >= 3 and sys.argv[1] == "--sections":
+        main(tuple(sys.argv[2].split(",")))
     else:
         main()

@@ -58,6 +58,12 @@ def measure(images, as_json, debug_dir, eps, mm_per_px, platform_width_mm):
         for r in results:
             for w in r.warnings:
                 click.echo(f"warning: {r.file}: {w}", err=True)
+    failed = [r for r in results if not r.ok]
+    if failed:
+        names = ", ".join(Path(r.file).name for r in failed)
+        reason = failed[0].warnings[0] if failed[0].warnings else "no pile found"
+        click.echo(f"error: {len(failed)} of {len(results)} images could not be measured ({names}): {reason}", err=True)
+        raise SystemExit(2)
 
 
 COMMANDS = [measure]

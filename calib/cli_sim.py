@@ -95,4 +95,27 @@ def geometry_cmd(study_path, out):
         click.echo(f"wrote {p}")
 
 
-COMMANDS = [init, check, simulate, export, geometry_cmd]
+@click.command("runs")
+@STUDY
+@click.option("--csv", "csv_out", type=click.Path(dir_okay=False), default=None, help="also write the table as CSV")
+def runs_cmd(study_path, csv_out):
+    """List every run in the study's cache with its status, reason and angle."""
+    import pandas as pd
+
+    st = load(study_path)
+    rows = [r.flat() for r in sim.cached_runs(st)]
+    if not rows:
+        click.echo(f"no runs yet in {sim.runs_dir(st)}")
+        return
+    df = pd.DataFrame(rows)
+    if csv_out:
+        df.to_csv(csv_out, index=False)
+    counts = df["status"].value_counts().to_dict()
+    click.echo(f"{len(df)} runs: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
+    for _, r in df.iterrows():
+        params = " ".join(f"{k}={r[k]:.4g}" for k in ("X0", "X1", "X2", "X3", "X4", "X5", "X6"))
+        click.echo(f"{r['key'][:10]}  {r['status']:8s} {fmt(r['mean_deg']):>6s} deg  seed {r['seed']}  {params}"
+                   + (f"  ({r['reason']})" if r["reason"] else ""))
+
+
+COMMANDS = [init, check, simulate, export, geometry_cmd, runs_cmd]

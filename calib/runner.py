@@ -252,9 +252,10 @@ def measure(spec: RunSpec, folder: Path, n_inserted: int) -> tuple[observables.P
     r_plat = a["platform_diameter"] / 2
     grains = observables.read_vtk(folder / "final.vtk")
     observables.save_npz(grains, folder / "final.npz")
-    kept = observables.on_platform(grains, r_plat)
+    kept = observables.on_platform(grains.select(grains.xyz[:, 2] <= a["outlet_height"]), r_plat)
     in_funnel = int(np.sum(grains.xyz[:, 2] > a["outlet_height"])) if len(grains) else 0
-    mass = len(kept) * spec.material["density"] * math.pi * (2 * spec.material["radius"]) ** 3 / 6
+    # from each sphere's own radius (polydisperse grains); overlapping clump spheres are counted whole
+    mass = float(np.sum(spec.material["density"] * 4.0 / 3.0 * math.pi * kept.radius**3))
     volume = observables.pile_volume(kept, r_plat)
     series = observables.read_series(folder / "series.txt")
     release = spec.sim["fill_steps"] * spec.sim["dt"]

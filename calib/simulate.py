@@ -136,3 +136,12 @@ _CONVENTIONS = {
     "cohesion": "SJKR cohesionEnergyDensity k in J/m3, F = k*A",
     "types": {"1": "snow", "2": "membrane"},
 }
+
+
+def cached_runs(study: Study) -> list[RunResult]:
+    """Every finished run in the study's cache (newest last), failed ones included."""
+    folder = runs_dir(study)
+    out = []
+    for rec in sorted(folder.glob("*/result.json"), key=lambda p: p.stat().st_mtime):
+        out.append(RunResult.from_dict(json.loads(rec.read_text()), cached=True))
+    return out

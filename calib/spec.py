@@ -95,7 +95,7 @@ def make_spec(study: Study, overrides: dict | None = None, seed: int | None = No
         seed=replicate_seed(base, replicate),
         np=np_override or sim["mpi_processes"],
         material=material, apparatus=app, sim=simd,
-        effects=dict(effects or {}), conditions=dict(conditions or {}), timeout_s=sim["timeout_s"],
+        effects={**study.effects, **(effects or {})}, conditions=dict(conditions or {}), timeout_s=sim["timeout_s"],
     )
 
 

@@ -139,6 +139,7 @@ class Study:
     target: dict
     parameters: dict[str, Parameter]
     calibrated: dict[str, float] = field(default_factory=dict)
+    effects: dict[str, dict] = field(default_factory=dict)
     source: str = ""
 
     # ---- derived quantities -------------------------------------------------------------
@@ -294,6 +295,7 @@ def _check_physical(key: str, v: float, where: str):
 
 def _validate(st: Study, path: str):
     s, m, f, a, sim = st.snow, st.membrane, st.funnel_wall, st.apparatus, st.simulation
+    _check(st.name.isprintable(), f"{path}: [study] name", "must be one line of printable text (no line breaks, tabs or control characters)")
     for name, val in (("bulk_density_kg_m3", s["bulk_density"]), ("ice_density_kg_m3", s["ice_density"]),
                       ("grain_diameter_mm", s["grain_diameter"]), ("shear_modulus_MPa", s["shear_modulus"])):
         _check(val > 0, f"{path}: [snow] {name}", "must be positive")
@@ -341,13 +343,28 @@ def _validate(st: Study, path: str):
     _check(st.target["sd_deg"] > 0, f"{path}: [target] sd_deg", "must be positive")
 
 
+def _effects(raw: dict, path: str) -> dict[str, dict]:
+    """[effects.NAME] tables: extra physics switched on, each with its parameters (see `snowcal effects`)."""
+    from .effects import validate_params
+
+    out = {}
+    _check(isinstance(raw, dict), f"{path}: [effects]", "must hold one table per effect, [effects.NAME]")
+    for name, params in raw.items():
+        _check(isinstance(params, dict), f"{path}: [effects.{name}]", "must be a table of parameter = value")
+        try:
+            out[name] = validate_params(name, params)
+        except UserError as err:
+            raise UserError(f"{path}: [effects.{name}]: {err}") from None
+    return out
+
+
 def parse(text: str, path: str = "study.toml", root: Path | None = None) -> Study:
     """Parse and validate study TOML text."""
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise UserError(f"{path}: not valid TOML ({err}); fix the syntax at that line") from None
-    known = set(_SECTIONS) | {"parameters", "calibrated"}
+    known = set(_SECTIONS) | {"parameters", "calibrated", "effects"}
     for key in doc:
         _check(key in known, f"{path}: [{key}]", f"unknown section (known: {', '.join(sorted(known))})")
     sections = {name: _section(doc, name, path) for name in _SECTIONS}
@@ -357,6 +374,7 @@ def parse(text: str, path: str = "study.toml", root: Path | None = None) -> Stud
         _check(base in PARAMETERS, f"{path}: [calibrated] {key}", f"unknown parameter (known: {', '.join(PARAM_KEYS)})")
         calibrated[base] = _typed(f"{path}: [calibrated] {key}", value, float)
         _check_physical(base, calibrated[base], f"{path}: [calibrated] {key}")
+    effects = _effects(doc.get("effects") or {}, path)
     st = Study(
         root=Path(root) if root is not None else Path(path).resolve().parent,
         name=sections["study"]["name"],
@@ -364,7 +382,7 @@ def parse(text: str, path: str = "study.toml", root: Path | None = None) -> Stud
         funnel_wall=_si(sections["funnel_wall"]), scaling=sections["scaling"],
         apparatus=_si(sections["apparatus"]), simulation=_si(sections["simulation"]),
         target=sections["target"], parameters=_parameters(doc, path), calibrated=calibrated,
-        source=text,
+        effects=effects, source=text,
     )
     _validate(st, path)
     return st

@@ -3,6 +3,7 @@
 import json
 
 import cv2
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -59,3 +60,12 @@ def test_debug_png_written(images, tmp_path):
     res = CliRunner().invoke(main, ["measure", "--debug", str(tmp_path / "dbg"), str(paths[1])])
     assert res.exit_code == 0
     assert cv2.imread(str(tmp_path / "dbg" / "pile2_repose.png")) is not None
+
+
+def test_blank_image_reports_and_exits_2(tmp_path):
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.zeros((200, 300), np.uint8))
+    res = CliRunner().invoke(main, ["measure", "--json", str(blank)])
+    assert res.exit_code == 2
+    assert "blank.png" in res.stderr and "could not be measured" in res.stderr
+    assert '"ok": false' in res.stdout

@@ -70,9 +70,9 @@ BAD = [
     ("time step fraction above 0.3", lambda t: set_key(t, "timestep_fraction", "0.35"),
      ["[simulation] timestep_fraction", "unstable", "0.3"]),
     ("seed not prime", lambda t: set_key(t, "seed", "15485864"),
-     ["[simulation] seed", "prime above 10000", "15485867"]),
+     ["[simulation] seed", "prime above 10000", "e.g. "]),
     ("seed too small", lambda t: set_key(t, "seed", "9973"),
-     ["[simulation] seed", "prime above 10000", "10007"]),
+     ["[simulation] seed", "prime above 10000", "e.g. "]),
     ("restitution of the funnel wall", lambda t: set_key(t, "restitution", "1.5", "funnel_wall"),
      ["[funnel_wall] restitution", "(0, 1]"]),
     ("porosity", lambda t: set_key(t, "porosity", "1.0"), ["[snow] porosity", "(0, 1)"]),
@@ -80,6 +80,8 @@ BAD = [
     ("n_grains too few", lambda t: set_key(t, "n_grains", "3"), ["[simulation] n_grains", "at least 10"]),
     ("min time above max", lambda t: set_key(t, "min_time_s", "5.0"), ["[simulation] min_time_s", "max_time_s"]),
     ("scaling convention", lambda t: set_key(t, "convention", '"froude2"'), ["[scaling] convention", "paper"]),
+    ("study name with a line break", lambda t: set_key(t, "name", '"x\\nshell rm -rf /"'),
+     ["[study] name", "one line"]),
     ("not TOML", lambda t: t.replace("[snow]", "[snow"), ["not valid TOML", "syntax"]),
     ("section missing", lambda t: t.replace("[target]", "[target_old]"), ["unknown section"]),
 ]
@@ -92,6 +94,15 @@ def test_bad_input_gives_one_line_error(tiny_text, desc, edit, words):
     msg = _error(bad)
     for w in words:
         assert w in msg, f"{desc}: {w!r} not in {msg!r}"
+
+
+@pytest.mark.parametrize("seed", ["15485864", "9973", "10000", "2"])
+def test_seed_fix_is_accepted(tiny_text, seed):
+    """The seed the error suggests is itself one LIGGGHTS accepts."""
+    msg = _error(set_key(tiny_text, "seed", seed))
+    suggested = int(msg.rsplit("e.g. ", 1)[1])
+    assert suggested > 10000 and is_prime(suggested)
+    assert parse(set_key(tiny_text, "seed", str(suggested))).simulation["seed"] == suggested
 
 
 def test_missing_section_names_it(tiny_text):

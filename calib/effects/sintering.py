@@ -10,7 +10,7 @@ PARAMS = {
     "T_ref_C": (-10.0, -40.0, 0.0, "degC"),
 }
 STRENGTH = "slope_per_C"
-PROBE = 0.06
+PROBE = 0.04
 NESTED = True
 CONDITIONS = ("temperature_c",)
 EXPLANATION = ("snow-snow cohesion k grows towards 0 degC as sintering necks form: "

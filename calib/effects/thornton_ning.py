@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 from .. import physics
 from ..errors import UserError
 
@@ -48,9 +50,10 @@ def apply(ctx: dict, params: dict, spec) -> None:
     ctx["cohesion"] = [0.0] * 9
     # types 1 snow, 2 membrane, 3 funnel; the funnel is not adhesive
     ctx["extra_properties"] = list(ctx["extra_properties"]) + [
-        {"id": "tn1", "name": "surfaceEnergy", "kind": "peratomtypepair",
-         # the leading 3 is the number of atom types (rendered by the template's number filter)
-         "values": [3, W, W_m, 0.0, W_m, 0.0, 0.0, 0.0, 0.0, 0.0]},
-        {"id": "tn2", "name": "coefficientYieldRatio", "kind": "peratomtype",
-         "values": [params["yield_ratio"]] * 3},
+        # objects, not dicts: in Jinja `fx.values` on a dict is the dict's .values method
+        # the leading 3 is the number of atom types (the template's number filter prints it as 3.0)
+        SimpleNamespace(id="tn1", name="surfaceEnergy", kind="peratomtypepair",
+                        values=[3, W, W_m, 0.0, W_m, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        SimpleNamespace(id="tn2", name="coefficientYieldRatio", kind="peratomtype",
+                        values=[params["yield_ratio"]] * 3),
     ]

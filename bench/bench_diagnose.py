@@ -1,0 +1,116 @@
+"""Benchmark: DEM runs and wall time of `diagnose` + `extend` against the naive way.
+
+Naive way: recalibrate the full model (free base parameters + the candidate's strength) for every
+candidate, then pick the best by chi2. Its DEM runs are counted exactly (the same Predictor builds
+the specs it would run); its wall time is measured with --naive run, else estimated from the mean
+wall time per new run of this benchmark. Also reports the stand-in false-positive rate and power.
+
+usage: python bench/bench_diagnose.py --world DIR [--naive count|run] [--out bench/diagnose.md]
+  DIR holds st/ (tiny study, calibrated X0), m_hidden.csv and m_null.csv, as made by
+  tests/test_hidden_effect_e2e.py with SNOWCAL_E2E_DIR=DIR.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def standin_rates(n_null=2000, n_power=500):
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_diagnose_stats import rates
+
+    out = {"null": rates(0.0, n=n_null, seed=101)}
+    for s in (0.005, 0.01, 0.02, 0.03):
+        out[f"power_{s}"] = rates(s, n=n_power, seed=202)
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--world", required=True)
+    ap.add_argument("--naive", choices=["count", "run"], default="count")
+    ap.add_argument("--out", default=str(Path(__file__).with_name("diagnose.md")))
+    ap.add_argument("--jobs", type=int, default=None)
+    a = ap.parse_args()
+    from calib import measurements as M
+    from calib import signatures as S
+    from calib.diagnose import candidate_effects, run_diagnosis
+    from calib.extend import calibrate_to_measurements, extend
+    from calib.study import load
+    from calib.surrogate import design, n_terms
+
+    world = Path(a.world)
+    st = load(world / "st")
+    meas = M.load(world / "m_hidden.csv", study=st)
+    t0 = time.perf_counter()
+    diag = run_diagnosis(st, meas, jobs=a.jobs)
+    t_diag = time.perf_counter() - t0
+    top = diag["effects"][0]
+    t0 = time.perf_counter()
+    ext = extend(st, meas, top["name"], jobs=a.jobs)
+    t_ext = time.perf_counter() - t0
+    null = run_diagnosis(st, M.load(world / "m_null.csv", study=st), jobs=a.jobs)
+    # naive: a 2-D (X0 + strength) surrogate recalibration per candidate, K=1 per design point
+    naive_specs = 0
+    pred = S.Predictor(st, meas)
+    for c in candidate_effects(st):
+        names_n = 2
+        pts = design(np.zeros(names_n), np.ones(names_n), n_terms(names_n) + 1)
+        from calib.effects import get_effect, params_with
+
+        mod = get_effect(c)
+        lo, hi = mod.PARAMS[mod.STRENGTH][1:3]
+        p = st.parameters["X0"]
+        for u in pts:
+            vals = dict(st.values(), X0=p.low + u[0] * (p.high - p.low))
+            pred.request(vals, {c: params_with(c, lo + u[1] * (hi - lo))}, (0,))
+    naive_specs = pred.n_runs
+    per_run = (t_diag + t_ext) / max(1, diag["n_new_runs"] + ext["n_runs"])
+    if a.naive == "run":
+        t0 = time.perf_counter()
+        pred.run()
+        t_naive, how = time.perf_counter() - t0, "measured"
+    else:
+        t_naive, how = naive_specs * per_run, "estimated from this run's mean wall time per run"
+    rates = standin_rates()
+    lines = [
+        "# diagnose / extend benchmark", "",
+        f"World: `{world}` (tiny preset, hidden effect recorded in m_hidden.csv; {len(meas.rows)} rows, "
+        f"observables {', '.join(meas.observables)}). Machine: 2 shared cores.", "",
+        "| step | DEM runs (specs) | new runs | wall s |", "|---|---|---|---|",
+        f"| diagnose (signatures, all candidates) | {diag['n_runs']} | {diag['n_new_runs']} | {t_diag:.0f} |",
+        f"| extend --add {top['name']} (1-D surrogate + before/after compare) | {ext['n_runs']} | - | {t_ext:.0f} |",
+        f"| naive: full 2-D recalibration per candidate | {naive_specs} | - | {t_naive:.0f} ({how}) |", "",
+        "## diagnosis of the hidden-effect set", "",
+        "| effect | p (Holm) | dBIC | RMSE after (linearised) | cos to base span |", "|---|---|---|---|---|",
+    ]
+    for e in diag["effects"]:
+        lines.append(f"| {e['name']} | {e['p_holm']:.3g} | {e['delta_bic']:.1f} | {e['rmse_after']:.2f} | {e['cos_base_span']:.2f} |")
+    lines += ["", "Negative control (no hidden effect): " + ", ".join(
+        f"{e['name']} p={e['p_holm']:.3g}" for e in null["effects"]), "",
+        f"extend: {ext['observable']} RMSE {ext['rmse_before']:.2f} -> {ext['rmse_after']:.2f}; "
+        f"leave-one-condition-out {ext['loo_rmse_before']:.2f} -> {ext['loo_rmse_after']:.2f}; "
+        f"target 1.5 sqrt(sd^2 + dem^2/K) = {ext['target_rmse']:.2f}", "",
+        "Per observable after extend: " + ", ".join(
+            f"{k} {ext['summary_before'][k]['rmse']:.3g} -> {v['rmse']:.3g} (target {v['target_rmse']:.3g})"
+            for k, v in ext["summary_after"].items()), "",
+        "## stand-in response model (analytic, not DEM): error rates of the test procedure", "",
+        "8 rows (4 temperatures x 2), sigma 1 deg, probe noise 0.5, candidates sintering-like and "
+        "offset-like (collinear with the base parameter), alpha 0.01, Holm over 2.", "",
+        f"- false-positive rate (any candidate significant, no effect): {rates['null']['any']:.4f} (2000 datasets)",
+    ]
+    for s in (0.005, 0.01, 0.02, 0.03):
+        lines.append(f"- power at strength {s}: {rates[f'power_{s}']['first']:.3f} (500 datasets)")
+    Path(a.out).write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

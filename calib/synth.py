@@ -1,0 +1,158 @@
+"""Synthetic measurement sets from a truth model with an effect the model under test lacks.
+
+For each condition row: `replicates` real LIGGGHTS piles of the truth model (own seeds, offset from the
+model's), the run's silhouette.png degraded into a photo-like image (blur, lighting gradient, noise,
+dark background), measured with calib.repose.measure_image, then Gaussian reading noise added.
+Provenance (deck, seed, np, run key, raw result) goes to <out>.provenance.json.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from . import measurements as M
+from .batch import run_batch
+from .conditions import CONDITION_COLUMNS, spec_for
+from .errors import UserError
+from .signatures import runs_dir
+
+SEED_OFFSET = 1000  # truth replicates start here, far from the model's replicates 0..K+P
+
+
+def load_conditions(path, study) -> list[dict]:
+    """Conditions CSV (columns: experiment, any of the condition columns, covariates)."""
+    import csv
+
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"{p}: conditions file not found")
+    with open(p, newline="") as fh:
+        rows = [{(k or "").strip(): (v or "").strip() for k, v in r.items()} for r in csv.DictReader(fh)]
+    if not rows:
+        raise UserError(f"{p}: no rows")
+    out = []
+    for i, rec in enumerate(rows, start=2):
+        d = {"experiment": rec.get("experiment") or f"c{i - 1}"}
+        for k, v in rec.items():
+            if k in ("experiment",) or v == "":
+                continue
+            if k in CONDITION_COLUMNS and k != "substrate":
+                try:
+                    d[k] = float(v)
+                except ValueError:
+                    raise UserError(f"{p.name} line {i} {k}: {v!r} is not a number") from None
+            else:
+                try:
+                    d[k] = float(v) if k != "substrate" else v
+                except ValueError:
+                    d[k] = v
+        cond = {k: d[k] for k in CONDITION_COLUMNS if k in d}
+        spec_for(study, cond, where=f"{p.name} line {i}")  # validates
+        out.append(d)
+    return out
+
+
+def photo_like(silhouette: np.ndarray, rng: np.random.Generator, blur: float = 1.2, noise: float = 6.0) -> np.ndarray:
+    """A binary DEM silhouette (pile 255 on 0) as a grey photograph: soft edge, lighting, sensor noise."""
+    import cv2
+
+    img = silhouette.astype(np.float32)
+    h, w = img.shape
+    fg, bg = rng.uniform(170, 215), rng.uniform(25, 60)
+    img = bg + (fg - bg) * img / 255.0
+    img = cv2.GaussianBlur(img, (0, 0), blur)
+    yy, xx = np.mgrid[0:h, 0:w]
+    img = img * (1.0 + 0.08 * (xx / w - 0.5) + 0.05 * (yy / h - 0.5))
+    img = img + rng.normal(0, noise, img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def synth(study, effects: dict, conditions: list[dict], out, noise_deg: float = 0.5, replicates: int = 2,
+          values: dict | None = None, seed: int = 0, jobs=None, progress=None, **batch) -> dict:
+    """Write the measurements CSV `out` (+ images/, provenance); returns a summary."""
+    import cv2
+
+    from . import repose
+
+    out = Path(out)
+    img_dir = out.parent / (out.stem + "_images")
+    img_dir.mkdir(parents=True, exist_ok=True)
+    vals = study.values(values)
+    specs, meta = [], []
+    for ci, c in enumerate(conditions):
+        cond = {k: c[k] for k in CONDITION_COLUMNS if k in c}
+        for r in range(replicates):
+            specs.append(spec_for(study, cond, vals, effects, replicate=SEED_OFFSET + ci * replicates + r))
+            meta.append((ci, r))
+    results = run_batch(specs, runs_dir(study), jobs=jobs, progress=progress, **batch)
+    rng = np.random.default_rng(seed)
+    f = study.scaling["factor"]
+    rows, prov = [], []
+    for spec, res, (ci, r) in zip(specs, results, meta):
+        c = conditions[ci]
+        row = {"experiment": f"{c['experiment']}-r{r + 1}",
+               **{k: c.get(k, "") for k in CONDITION_COLUMNS}}
+        row.update({k: v for k, v in c.items() if k not in row and k != "experiment"})
+        rec = {"experiment": row["experiment"], "run_key": res.key, "status": res.status, "seed": res.seed,
+               "np": res.np, "deck": str(Path(res.run_dir) / "in.deck"), "effects": spec.effects,
+               "values": spec.values, "observables": res.observables}
+        if res.status == "ok" and (Path(res.run_dir) / "silhouette.png").is_file():
+            sil = cv2.imread(str(Path(res.run_dir) / "silhouette.png"), cv2.IMREAD_GRAYSCALE)
+            photo = photo_like(sil, rng)
+            name = f"{row['experiment']}.png"
+            cv2.imwrite(str(img_dir / name), photo)
+            m = repose.measure_image(photo)
+            if not (m.ok and math.isfinite(m.mean_deg)):
+                rec["note"] = "photo unmeasurable: " + "; ".join(m.warnings)
+                row["clogged"] = ""
+            else:
+                row["image"] = f"{img_dir.name}/{name}"
+                row["angle_deg"] = float(m.mean_deg + rng.normal(0, noise_deg)) if noise_deg > 0 else float(m.mean_deg)
+                rec["image_angle_deg"] = float(m.mean_deg)
+                h = res.observables.get("height_mm")
+                if h is not None and math.isfinite(h):
+                    row["height_mm"] = M.to_real("height_mm", h, f) * (1 + rng.normal(0, 0.01))
+            row["clogged"] = "no"
+        elif res.status == "clogged":
+            row["clogged"] = "yes"
+        else:
+            rec["note"] = f"truth run {res.status}: {res.reason}"
+            prov.append(rec)
+            continue
+        rows.append(row)
+        prov.append(rec)
+    # SD of one measured value: pile-to-pile scatter of the truth (pooled over conditions) + reading noise
+    sds = _pooled_sd(rows, "angle_deg")
+    hsd = _pooled_sd(rows, "height_mm")
+    for row in rows:
+        if "angle_deg" in row:
+            row["sd_deg"] = math.sqrt(noise_deg**2 + (sds if math.isfinite(sds) else study.target["sd_deg"]) ** 2)
+        if "height_mm" in row and math.isfinite(hsd):
+            row["sd_height_mm"] = math.sqrt(hsd**2 + (0.01 * row["height_mm"]) ** 2)
+    cols = ["experiment", *CONDITION_COLUMNS, "angle_deg", "sd_deg", "height_mm", "sd_height_mm", "image", "clogged"]
+    M.write_csv(out, rows, cols)
+    (out.parent / (out.stem + ".provenance.json")).write_text(json.dumps(
+        {"effects": effects, "values": vals, "noise_deg": noise_deg, "replicates": replicates, "runs": prov},
+        indent=1, default=float))
+    return {"out": str(out), "rows": len(rows), "runs": len(specs),
+            "new_runs": sum(not r.cached for r in results), "pile_sd_deg": sds,
+            "failed": [p for p in prov if "note" in p]}
+
+
+def _pooled_sd(rows, col) -> float:
+    groups = {}
+    for r in rows:
+        if col in r:
+            key = tuple(str(r.get(k, "")) for k in CONDITION_COLUMNS)
+            groups.setdefault(key, []).append(r[col])
+    ss, dof = 0.0, 0
+    for g in groups.values():
+        if len(g) > 1:
+            a = np.asarray(g)
+            ss += float(np.sum((a - a.mean()) ** 2))
+            dof += len(g) - 1
+    return math.sqrt(ss / dof) if dof else math.nan

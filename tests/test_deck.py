@@ -1,0 +1,178 @@
+"""The LIGGGHTS deck: only numbers and known keywords are rendered; study text cannot inject commands."""
+
+from __future__ import annotations
+
+import copy
+import re
+
+import jinja2
+import pytest
+
+from calib.deck import DeckValueError, _int, _num, _word, render
+from calib.resources import data_dir
+from calib.spec import deck_context, make_spec
+from calib.study import parse
+
+from conftest import set_key
+
+EVIL = ["x\nshell rm -rf /", "x; shell rm -rf /", "${HOME}", "$(touch /tmp/pwned)", 'a"b', "a'b",
+        "a b", "shell", "x\r\nshell", "x\tshell", "#", "a&&b", "`id`"]
+_NUMBER = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+_TEMPLATE = (data_dir("templates") / "funnel.in.j2").read_text()
+
+
+def _literal_tokens() -> set[str]:
+    """Every token written literally in the template (outside {{ }} and {% %})."""
+    text = re.sub(r"\{\{.*?\}\}|\{%.*?%\}|\{#.*?#\}", " ", _TEMPLATE, flags=re.S)
+    return {t.strip('"') for t in text.split()}
+
+
+# values that come from the context as words: models, file names, template ids
+_CONTEXT_WORDS = {"hertz", "sjkr", "epsd2", "platform.stl", "funnel.stl", "pts1"}
+
+
+@pytest.fixture
+def ctx(tiny_text):
+    st = parse(tiny_text)
+    return deck_context(make_spec(st), "0123456789abcdef0123")
+
+
+def test_every_rendered_token_is_a_number_or_known_word(ctx):
+    deck = render("funnel.in.j2", ctx)
+    known = _literal_tokens() | _CONTEXT_WORDS
+    checked = 0
+    for line in deck.splitlines():
+        code = line.split("#", 1)[0] if not line.lstrip().startswith("print") else line
+        for tok in code.split():
+            tok = tok.strip('"')
+            if not tok:
+                continue
+            checked += 1
+            assert _NUMBER.match(tok) or tok in known, f"unexpected token {tok!r} in line {line!r}"
+    assert checked > 300
+
+
+def test_rendered_numbers_round_trip(ctx):
+    deck = render("funnel.in.j2", ctx)
+    m = re.search(r"^timestep\s+(\S+)$", deck, flags=re.M)
+    assert float(m.group(1)) == ctx["dt"]  # repr: exact
+    m = re.search(r"youngsModulus peratomtype (.*)$", deck, flags=re.M)
+    assert [float(v) for v in m.group(1).split()] == ctx["E"]
+    m = re.search(r"cohesionEnergyDensity peratomtypepair 3 (.*)$", deck, flags=re.M)
+    vals = [float(v) for v in m.group(1).split()]
+    assert len(vals) == 9 and vals[0] == 1e5 and vals[1] == 1e5 and vals[2] == 0.0
+    assert f"particles_in_region {ctx['n_grains']} " in deck
+
+
+def test_study_name_cannot_inject_a_command(tiny_text):
+    """Through the study file a name with a line break is refused; any other text reaches the deck only as a
+    sanitised word inside one comment line. The deck sanitiser is also checked on its own (defence in depth)."""
+    from calib.errors import UserError
+
+    base = parse(tiny_text)
+    plain = render("funnel.in.j2", deck_context(make_spec(base.with_values(name="plain")), "k"))
+    for evil in EVIL:
+        toml_name = evil.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") \
+            .replace("\r", "\\r").replace("\t", "\\t")
+        try:
+            st = parse(set_key(tiny_text, "name", f'"{toml_name}"'))
+            assert st.name == evil
+        except UserError as err:
+            assert "[study] name" in str(err) and any(c in evil for c in "\n\r\t"), err
+            st = base
+        for study in (st, base.with_values(name=evil)):  # the second bypasses validation
+            deck = render("funnel.in.j2", deck_context(make_spec(study), "k"))
+            lines = deck.split("\n")
+            assert not any(ln.lstrip().startswith("shell") for ln in lines), evil
+            study_lines = [ln for ln in lines if "Study:" in ln]
+            assert len(study_lines) == 1 and study_lines[0].startswith("# Study: ")
+            name_shown = study_lines[0].split()[2]
+            assert re.fullmatch(r"[A-Za-z0-9_.\-]+", name_shown), name_shown
+            assert "$" not in study_lines[0] and '"' not in study_lines[0] and "'" not in study_lines[0]
+            # the deck equals the one with a harmless name, apart from that one comment line
+            diff = [(a, b) for a, b in zip(plain.split("\n"), lines) if a != b]
+            assert len(diff) <= 1 and len(plain.split("\n")) == len(lines)
+
+
+WORD_FIELDS = ["study_name", "run_key", "normal_model", "cohesion_model", "rolling_model", "platform_stl",
+               "funnel_stl"]
+
+
+@pytest.mark.parametrize("field", WORD_FIELDS)
+@pytest.mark.parametrize("evil", [e for e in EVIL if re.search(r"[^A-Za-z0-9_.\-/]", e)])
+def test_word_fields_refuse_injection(ctx, field, evil):
+    bad = dict(ctx)
+    bad[field] = evil
+    with pytest.raises(DeckValueError):
+        render("funnel.in.j2", bad)
+
+
+@pytest.mark.parametrize("where", ["template_id", "model_keyword", "extra_property"])
+def test_nested_word_fields_refuse_injection(ctx, where):
+    bad = copy.deepcopy(ctx)
+    if where == "template_id":
+        bad["particle_templates"][0]["id"] = "pts1\nshell rm -rf /"
+    elif where == "model_keyword":
+        bad["model_keywords"] = ["surfaceClose\nshell rm -rf /"]
+    else:
+        bad["extra_properties"] = [{"id": "x1", "name": "k", "kind": "scalar\nshell ls", "values": [1.0]}]
+    with pytest.raises(DeckValueError):
+        render("funnel.in.j2", bad)
+
+
+@pytest.mark.parametrize("field,value", [
+    ("dt", "1e-6\nshell rm -rf /"), ("dt", float("nan")), ("dt", float("inf")), ("dt", True), ("dt", None),
+    ("skin", "0.001"), ("n_grains", 480.5), ("n_grains", "480"), ("fill_steps", True), ("E", ["1e6", 2, 3]),
+    ("outlet_z", [0.02]),
+])
+def test_numeric_fields_refuse_non_numbers(ctx, field, value):
+    bad = dict(ctx)
+    bad[field] = value
+    with pytest.raises(DeckValueError):
+        render("funnel.in.j2", bad)
+
+
+def test_filters():
+    assert _num(1) == "1.0" and float(_num(0.1 + 0.2)) == 0.1 + 0.2
+    assert _int(7) == "7"
+    assert _word("hertz") == "hertz"
+    for bad in ("1 2", "a\nb", "$x", ""):
+        with pytest.raises(DeckValueError):
+            _word(bad)
+
+
+# A missing value never renders: either StrictUndefined raises, or (for a value piped through a typed filter)
+# the filter refuses the Undefined object. The latter message does not name the variable (reported).
+_MISSING = (jinja2.UndefinedError, DeckValueError)
+
+
+@pytest.mark.parametrize("missing", ["dt", "box", "fill", "n_grains", "particle_templates", "vmax_tol",
+                                     "limit_force", "multisphere"])
+def test_strict_undefined(ctx, missing):
+    bad = dict(ctx)
+    del bad[missing]
+    with pytest.raises(_MISSING):
+        render("funnel.in.j2", bad)
+
+
+def test_strict_undefined_attribute(ctx):
+    bad = copy.deepcopy(ctx)
+    del bad["box"]["zhi"]
+    with pytest.raises(_MISSING):
+        render("funnel.in.j2", bad)
+
+
+def test_strict_undefined_unfiltered(tmp_path):
+    """The environment itself is strict: an unfiltered undefined name raises UndefinedError."""
+    (tmp_path / "t.in.j2").write_text("run {{ steps }}\n{% if flag %}x{% endif %}\n")
+    with pytest.raises(jinja2.UndefinedError, match="steps"):
+        render("t.in.j2", {"flag": True}, template_dir=tmp_path)
+    with pytest.raises(jinja2.UndefinedError, match="flag"):
+        render("t.in.j2", {"steps": 3}, template_dir=tmp_path)
+
+
+def test_deck_has_no_shell_or_python_commands(ctx):
+    deck = render("funnel.in.j2", ctx)
+    for ln in deck.splitlines():
+        first = ln.split()[0] if ln.split() else ""
+        assert first not in ("shell", "python", "include", "read_restart"), ln

@@ -1,0 +1,117 @@
+"""Statistics of calib.diagnose and calib.surrogate on a fast stand-in response model.
+
+The stand-in (calib.diagnose.standin_response) is a cheap analytic function of one base parameter,
+the conditions and a hidden effect, plus Gaussian noise -- NOT a pile. It lets the tests measure the
+false-positive rate and the power of the whole test procedure over many synthetic datasets.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from calib import diagnose as D
+from calib import surrogate as SU
+
+TEMPS = np.repeat([-18.0, -12.0, -6.0, -2.0], 2)
+PLAT = np.full_like(TEMPS, 7.0)
+
+
+def dataset(rng, strength, sigma=1.0, theta_true=1.0, theta_model=0.9, probe_noise=0.5, kind="sintering"):
+    """One synthetic diagnosis: measured y, model f, base signature J, two candidates' signatures."""
+    y = D.standin_response(theta_true, TEMPS, PLAT, strength, kind) + rng.normal(0, sigma, TEMPS.size)
+    f = D.standin_response(theta_model, TEMPS, PLAT) + rng.normal(0, 0.3, TEMPS.size)
+    h = 0.2
+    J = ((D.standin_response(theta_model + h, TEMPS, PLAT) - D.standin_response(theta_model, TEMPS, PLAT)
+          + rng.normal(0, probe_noise, TEMPS.size)) / h)[:, None]
+    step = 0.04
+    s_sint = (D.standin_response(theta_model, TEMPS, PLAT, step, "sintering") - D.standin_response(theta_model, TEMPS, PLAT)
+              + rng.normal(0, probe_noise, TEMPS.size)) / step
+    s_off = (D.standin_response(theta_model, TEMPS, PLAT, 0.5, "offset") - D.standin_response(theta_model, TEMPS, PLAT)
+             + rng.normal(0, probe_noise, TEMPS.size)) / 0.5
+    sig = np.full(TEMPS.size, np.hypot(sigma, 0.3))
+    cands = {"sintering": {"s": s_sint, "nested": True, "bounded": True, "shift": None},
+             "offset": {"s": s_off, "nested": True, "bounded": True, "shift": None}}
+    groups = np.repeat(np.arange(4), 2)
+    return y, f, sig, J, cands, groups
+
+
+def rates(strength, n=600, alpha=0.01, seed=0, **kw):
+    rng = np.random.default_rng(seed)
+    hits = {"sintering": 0, "offset": 0, "any": 0, "first": 0}
+    for _ in range(n):
+        res = D.diagnose_arrays(*dataset(rng, strength, **kw), alpha=alpha)
+        sig = {e["name"]: e["significant"] for e in res["effects"]}
+        hits["sintering"] += sig["sintering"]
+        hits["offset"] += sig["offset"]
+        hits["any"] += any(sig.values())
+        hits["first"] += res["effects"][0]["name"] == "sintering" and sig["sintering"]
+    return {k: v / n for k, v in hits.items()}
+
+
+def test_mixture_p_values_uniform_under_null():
+    """Bounded LR: P(p < a) = a under the null (50:50 chi2_0 / chi2_1 mixture), without overdispersion."""
+    rng = np.random.default_rng(3)
+    n, ps = 30, []
+    for _ in range(4000):
+        r = rng.normal(size=n)
+        J = rng.normal(size=(n, 2))
+        s = rng.normal(size=n)
+        ps.append(D.lr_test(r, J, s, bounded=True, overdispersion=False)["p_value"])
+    ps = np.array(ps)
+    assert abs(np.mean(ps == 1.0) - 0.5) < 0.04          # half the fits hit the bound
+    for a in (0.05, 0.1, 0.2):
+        assert abs(np.mean(ps < a) - a) < 0.015, (a, np.mean(ps < a))
+    # the naive chi2_1 p value would be twice as large: the mixture halves it
+    two = [D.lr_test(rng.normal(size=n), None, rng.normal(size=n), bounded=False)["p_value"] for _ in range(2000)]
+    assert abs(np.mean(np.array(two) < 0.1) - 0.1) < 0.025
+
+
+def test_holm():
+    adj = D.holm([0.01, 0.04, 0.03, 0.5])
+    np.testing.assert_allclose(adj, [0.04, 0.09, 0.09, 0.5])
+    assert list(D.holm([0.2])) == [0.2]
+
+
+def test_bic_and_cosines():
+    assert D.bic(10.0, 2, 100) == pytest.approx(10 + 2 * np.log(100))
+    J = np.array([[1.0, 0], [0, 1], [0, 0]])
+    assert D.cosine_to_span(np.array([1.0, 1, 0]), J) == pytest.approx(1.0)
+    assert D.cosine_to_span(np.array([0.0, 0, 1]), J) == pytest.approx(0.0)
+    assert D.cosine(np.array([1.0, 0]), np.array([1.0, 1])) == pytest.approx(2 ** -0.5)
+
+
+def test_false_positive_rate_and_power_on_standin():
+    null = rates(0.0, n=600, seed=11)
+    power = rates(0.03, n=300, seed=12)
+    print(f"stand-in: false positives (alpha 0.01, Holm over 2) {null['any']:.3f}; "
+          f"power at strength 0.03: {power['first']:.3f} (sintering ranked first and significant)")
+    assert null["any"] <= 0.02
+    assert null["offset"] == 0.0  # collinear with the base parameter: never claimed
+    assert power["first"] >= 0.8
+
+
+def test_nonlinear_misfit_without_the_effect_is_not_claimed_by_offset():
+    rng = np.random.default_rng(5)
+    res = D.diagnose_arrays(*dataset(rng, 0.05))
+    assert res["effects"][0]["name"] == "sintering"
+    off = [e for e in res["effects"] if e["name"] == "offset"][0]
+    assert off["cos_base_span"] > 0.95 and not off["significant"]
+
+
+def test_surrogate_recovers_quadratic_optimum():
+    rng = np.random.default_rng(0)
+    lo, hi = np.array([0.0, -1.0]), np.array([2.0, 1.0])
+    x = np.linspace(0, 1, 12)
+    truth = np.array([1.3, -0.4])
+
+    def model(t):
+        return 3 * t[0] * x + t[1] * (x - 0.5) ** 2 * 4 + 0.5 * t[0] ** 2
+
+    y = model(truth) + rng.normal(0, 0.02, x.size)
+    pts = SU.design(lo, hi, 9)
+    Y = np.array([model(p) for p in pts])
+    sur = SU.fit(pts, Y, lo, hi)
+    res = SU.calibrate(sur, y, np.full(x.size, 0.02))
+    np.testing.assert_allclose(res["theta"], truth, atol=0.05)
+    assert np.all(res["sd"] > 0) and np.all(res["sd"] < 0.1)

@@ -1,0 +1,138 @@
+"""End to end with real LIGGGHTS on the tiny preset: a hidden effect is found, added and fixed.
+
+Truth: the study plus `sintering` (slope 0.05 /degC, T_ref -10 degC) at four temperatures, two piles
+each. Model under test: the study without it (calibrated X0 = 1.3e5 J/m3). Negative control: truth
+without any effect (other seeds). About 70 piles of ~10 s on 2 cores; runs are shared via the cache.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+from pathlib import Path
+
+import click
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+pytestmark = pytest.mark.liggghts
+
+HIDDEN = "sintering=0.05"
+TEMPS = (-18, -12, -6, -2)
+
+
+def _cli():
+    from calib.cli import _Group
+    from calib.cli_diag import COMMANDS
+
+    @click.group(cls=_Group)
+    def g():
+        pass
+
+    for c in COMMANDS:
+        g.add_command(c)
+    return g
+
+
+def _run(args):
+    res = CliRunner().invoke(_cli(), args, catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    return res.output
+
+
+def _json(args):
+    out = _run(args + ["--json"]).strip().splitlines()[-1]
+    return json.loads(out)
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    if shutil.which("liggghts") is None:
+        pytest.skip("LIGGGHTS not installed")
+    from calib.presets import init_study
+
+    root = Path(os.environ.get("SNOWCAL_E2E_DIR") or tmp_path_factory.mktemp("e2e"))
+    st = root / "st"
+    if not (st / "study.toml").exists():
+        init_study(st, "tiny")
+        with open(st / "study.toml", "a") as fh:
+            fh.write("\n[calibrated]\nX0_J_m3 = 130000.0\n")
+    cond = root / "cond.csv"
+    cond.write_text("experiment,temperature_c\n" + "".join(f"T{t},{t}\n" for t in TEMPS))
+    _run(["synth", "--study", str(st), "--effect", HIDDEN, "--conditions", str(cond),
+          "--out", str(root / "m_hidden.csv"), "--noise-deg", "0.5", "--replicates", "2", "--seed", "1"])
+    _run(["synth", "--study", str(st), "--conditions", str(cond),
+          "--out", str(root / "m_null.csv"), "--noise-deg", "0.5", "--replicates", "2", "--seed", "2"])
+    return {"root": root, "study": st, "hidden": root / "m_hidden.csv", "null": root / "m_null.csv"}
+
+
+def test_compare_shows_structured_misfit(world):
+    res = _json(["compare", "--study", str(world["study"]), "--measurements", str(world["hidden"])])
+    rows = res["rows"]
+    z = np.array([r["height_z"] for r in rows])
+    t = np.array([r["temperature_c"] for r in rows])
+    r = np.corrcoef(t, z)[0, 1]
+    print(f"compare: height z vs temperature r = {r:.2f}; summary {res['summary']}")
+    assert r > 0.7, "residuals of the model without sintering should rise with temperature"
+
+
+def test_diagnose_ranks_hidden_effect_first(world):
+    res = _json(["diagnose", "--study", str(world["study"]), "--measurements", str(world["hidden"])])
+    top = res["effects"][0]
+    print("diagnose:", [(e["name"], e["p_holm"], e["delta_bic"], e["rmse_after"]) for e in res["effects"]])
+    (world["root"] / "diagnose_hidden.json").write_text(json.dumps(res["effects"], default=str))
+    assert top["name"] == "sintering"
+    assert top["p_holm"] < 0.01
+    assert top["significant"]
+
+
+def test_diagnose_negative_control(world):
+    res = _json(["diagnose", "--study", str(world["study"]), "--measurements", str(world["null"])])
+    print("negative control:", [(e["name"], e["p_holm"], e["delta_bic"]) for e in res["effects"]])
+    assert not any(e["significant"] for e in res["effects"])
+
+
+def test_extend_brings_rmse_to_noise_floor(world):
+    res = _json(["extend", "--study", str(world["study"]), "--add", "sintering",
+                 "--measurements", str(world["hidden"])])
+    s = res["summary_after"]
+    print("extend:", {k: res[k] for k in ("rmse_before", "rmse_after", "loo_rmse_before", "loo_rmse_after",
+                                          "target_rmse")}, res["fit"])
+    ok = {}
+    for obs, d in s.items():
+        ok[obs] = d["rmse"] <= d["target_rmse"]
+        print(f"  {obs}: RMSE {res['summary_before'][obs]['rmse']:.3f} -> {d['rmse']:.3f}, "
+              f"target 1.5*sqrt(sd^2 + dem^2/K) = {d['target_rmse']:.3f}")
+    assert res["rmse_after"] < res["rmse_before"]
+    assert all(ok.values()), ok
+    assert (Path(res["study"]).parent / "effects.json").is_file()
+
+
+# ---- the second hidden effect, recorded: re-simulate and get the same numbers ------------------------
+
+HIDDEN_DIR = Path(__file__).parent / "data" / "hidden"
+
+
+@pytest.mark.parametrize("name", ["polydisperse", "sintering"])
+def test_recorded_hidden_runs_reproduce(tmp_path, name):
+    if shutil.which("liggghts") is None:
+        pytest.skip("LIGGGHTS not installed")
+    from calib.deck import render
+    from calib.runner import TEMPLATE, liggghts_build, run_pile
+    from calib.spec import RunSpec, deck_context
+
+    folder = HIDDEN_DIR / name
+    spec = RunSpec.from_dict(json.loads((folder / "spec.json").read_text()))
+    rec = json.loads((folder / "result.json").read_text())
+    strip = lambda t: [ln for ln in t.splitlines() if not ln.startswith("# Study:")]
+    assert strip(render(TEMPLATE, deck_context(spec, "x"))) == strip((folder / "in.deck").read_text()), \
+        "the deck no longer renders as recorded (template or effect changed): re-record tests/data/hidden"
+    if liggghts_build() != rec["build"]:
+        pytest.skip(f"recorded with {rec['build']}, this is {liggghts_build()}")
+    r = run_pile(spec, tmp_path / "runs")
+    assert r.status == rec["status"] and r.seed == rec["seed"] and r.np == rec["np"]
+    for k, v in rec["observables"].items():
+        assert r.observables[k] == pytest.approx(v, rel=1e-9, abs=1e-9), k

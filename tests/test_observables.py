@@ -1,0 +1,281 @@
+"""Observables on recorded real piles (tests/data, tiny preset) and on synthetic grain cones of known angle.
+
+Recorded piles (LIGGGHTS 3.8, tiny preset, -np 1, seed 15485863 unless noted):
+  pile_x0_1.3e5   X0 = 1.3e5 J/m3, status ok, 317 of 480 grains kept (also has screen.txt)
+  pile_x0_1e5     X0 = 1.0e5 J/m3, status ok, 269 kept
+  pile_x0_2e5     X0 = 2.0e5 J/m3, seed 15485927 (replicate 1), status ok, 425 kept
+  clogged_x0_2e5  X0 = 2.0e5 J/m3, status clogged: all 480 grains stayed in the funnel
+
+Image versus coordinates on these piles (measured, see the report in bench/simulate.md / the PR):
+the silhouette method and a line fitted to the exact projected outline of the same grains differ by up
+to ~12 deg on a flank of these 13-grain-wide toy piles; the 1 deg goal of issue 3 holds only on
+cones 40 grains across (test_synthetic_cone_*). The sector estimator is biased low on real piles.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from calib import observables as ob
+from calib import runner
+from calib.spec import RunSpec
+
+from conftest import DATA
+
+OK_PILES = ["pile_x0_1.3e5", "pile_x0_1e5", "pile_x0_2e5"]
+
+
+def _load(name):
+    folder = DATA / name
+    spec = RunSpec.from_dict(json.loads((folder / "spec.json").read_text()))
+    result = json.loads((folder / "result.json").read_text())
+    return folder, spec, result
+
+
+def _kept(name):
+    folder, spec, _ = _load(name)
+    r_plat = spec.apparatus["platform_diameter"] / 2
+    return ob.on_platform(ob.read_vtk(folder / "final.vtk"), r_plat), spec
+
+
+# ---- an independent estimate from the coordinates: the exact projected outline ------------------
+
+def projected_outline(grains: ob.Grains, half_width: float, n: int = 4000):
+    """Upper outline of the side view along y, computed exactly from the spheres (no image)."""
+    xs = np.linspace(-half_width, half_width, n)
+    x, z, R = grains.xyz[:, 0], grains.xyz[:, 2], grains.radius
+    d = xs[:, None] - x[None, :]
+    top = np.where(np.abs(d) < R, z + np.sqrt(np.clip(R**2 - d**2, 0, None)), 0.0)
+    return xs, np.clip(top.max(axis=1), 0, None)
+
+
+def projected_angles(grains: ob.Grains, half_width: float, band=(0.15, 0.92)) -> tuple[float, float]:
+    """Left/right flank angles: straight lines through the projected outline within `band` of its height."""
+    xs, h = projected_outline(grains, half_width)
+    hm = h.max()
+    apex = float(np.median(xs[h >= 0.99 * hm]))
+    out = []
+    for side in (xs <= apex, xs >= apex):
+        sel = side & (h >= band[0] * hm) & (h <= band[1] * hm)
+        out.append(math.degrees(math.atan(abs(np.polyfit(xs[sel], h[sel], 1)[0]))))
+    return out[0], out[1]
+
+
+def image_angles(grains: ob.Grains, r_plat: float, thickness: float = 1e-3) -> dict:
+    img, mm_per_px, row0 = ob.silhouette(grains, r_plat, thickness)
+    return runner.measure_silhouette(img, mm_per_px, row0)
+
+
+# ---- synthetic grain cones of known angle ---------------------------------------------------------
+
+def grain_cone(angle_deg: float, grains_across: int, R: float = 1.65e-3, seed: int = 0):
+    """Spheres on a lattice over a cone surface: centres one radius inside the surface along its normal."""
+    rng = np.random.default_rng(seed)
+    d, th = 2 * R, math.radians(angle_deg)
+    Rb = grains_across * R
+    slant = Rb / math.cos(th)
+    pts = []
+    for s in np.arange(d / 2, slant, 0.9 * d):
+        rs, zs = Rb - s * math.cos(th), s * math.sin(th)
+        if rs < 0:
+            break
+        n = max(1, int(2 * math.pi * rs / (0.9 * d)))
+        ph = rng.uniform(0, 2 * math.pi) + 2 * math.pi * np.arange(n) / n
+        cr, cz = rs - R * math.sin(th), max(R, zs - R * math.cos(th))
+        pts += [(cr * math.cos(p), cr * math.sin(p), cz) for p in ph]
+    xyz = np.array(pts)
+    return ob.Grains(xyz, np.full(len(xyz), R), np.ones(len(xyz), int)), Rb
+
+
+@pytest.mark.parametrize("angle", [25.0, 35.0, 45.0, 55.0])
+def test_synthetic_cone_image_angle(angle):
+    g, Rb = grain_cone(angle, 40)
+    a = image_angles(g, Rb)
+    assert a["left_deg"] == pytest.approx(angle, abs=0.5)
+    assert a["right_deg"] == pytest.approx(angle, abs=0.5)
+    assert a["mean_deg"] == pytest.approx(angle, abs=0.3)
+
+
+@pytest.mark.parametrize("angle", [25.0, 35.0, 45.0, 55.0])
+def test_synthetic_cone_sector_angle(angle):
+    g, Rb = grain_cone(angle, 40)
+    s = ob.sector_angles(g, Rb)
+    assert len(s.angles_deg) == ob.N_SECTORS
+    assert all(math.isfinite(a) for a in s.angles_deg)
+    assert s.mean_deg == pytest.approx(angle, abs=1.0)
+    assert s.sd_deg < 0.5
+
+
+@pytest.mark.parametrize("angle", [25.0, 45.0])
+def test_synthetic_cone_projected_estimator(angle):
+    """The coordinate estimator used below is itself exact on a cone."""
+    g, Rb = grain_cone(angle, 40)
+    left, right = projected_angles(g, Rb + 0.01)
+    assert left == pytest.approx(angle, abs=0.5) and right == pytest.approx(angle, abs=0.5)
+
+
+def test_small_cones_are_underestimated():
+    """Known limitation: a 25 deg cone 13 grains across is only 3 grains tall; both estimators read low.
+
+    Measured: image ~18 deg, sectors ~16 deg. Real tiny-preset piles are of this size: their angles are toys.
+    """
+    g, Rb = grain_cone(25.0, 13)
+    a, s = image_angles(g, Rb), ob.sector_angles(g, Rb)
+    assert a["mean_deg"] < 22 and s.mean_deg < 22
+
+
+# ---- recorded real piles -------------------------------------------------------------------------
+
+def test_recorded_pile_counts_mass_height():
+    g, spec = _kept("pile_x0_1.3e5")
+    R = spec.material["radius"]
+    assert len(g) == 317
+    assert np.allclose(g.radius, R)
+    mass_g = len(g) * spec.material["density"] * math.pi * (2 * R) ** 3 / 6 * 1000
+    assert mass_g == pytest.approx(3.4074, abs=1e-3)
+    height_mm = float(np.max(g.xyz[:, 2] + g.radius)) * 1000
+    assert height_mm == pytest.approx(16.80, abs=0.01)
+    assert height_mm / (2 * R * 1000) == pytest.approx(5.09, abs=0.01)  # five grains tall
+
+
+def test_measure_on_recorded_pile(tmp_path):
+    """runner.measure on the recorded dump reproduces what the run recorded."""
+    for name in OK_PILES:
+        src, spec, rec = _load(name)
+        folder = tmp_path / name
+        shutil.copytree(src, folder)
+        obs, _ = runner.measure(spec, folder, rec["observables"]["n_inserted"])
+        d = obs.to_dict()
+        for k in ("n_kept", "height_mm", "mass_kept_g", "bulk_density_kg_m3", "left_deg", "right_deg",
+                  "sector_mean_deg", "discharge_s"):
+            assert d[k] == pytest.approx(rec["observables"][k], rel=1e-9), (name, k)
+        assert (folder / "silhouette.png").is_file() and (folder / "final.npz").is_file()
+        back = ob.load_npz(folder / "final.npz")
+        assert len(back) == rec["observables"]["n_inserted"] or len(back) >= d["n_kept"]
+
+
+def test_bulk_density_against_convex_hull():
+    """Bulk density = kept mass / envelope volume; check the volume against the convex hull of the grains."""
+    from scipy.spatial import ConvexHull
+
+    for name in OK_PILES:
+        g, spec = _kept(name)
+        r_plat = spec.apparatus["platform_diameter"] / 2
+        vol = ob.pile_volume(g, r_plat)
+        # hull of the grain surfaces (centres +- R on six axes) down to the platform
+        R = g.radius[:, None]
+        shell = np.concatenate([g.xyz + R * e for e in np.vstack([np.eye(3), -np.eye(3)])])
+        shell[:, 2] = np.maximum(shell[:, 2], 0.0)
+        base = shell.copy()
+        base[:, 2] = 0.0
+        hull = ConvexHull(np.concatenate([shell, base])).volume
+        # the sector envelope follows the rough surface, the hull bridges it: same order, envelope smaller
+        assert 0.35 * hull < vol < 1.05 * hull, (name, vol, hull)
+        solid = len(g) * math.pi * (2 * spec.material["radius"]) ** 3 / 6
+        assert 0.25 < solid / vol < 0.74, (name, solid / vol)  # a packing fraction spheres can have
+
+
+def test_sector_angles_properties():
+    g, spec = _kept("pile_x0_1.3e5")
+    r_plat = spec.apparatus["platform_diameter"] / 2
+    s = ob.sector_angles(g, r_plat)
+    arr = np.array(s.angles_deg)
+    good = arr[np.isfinite(arr)]
+    assert len(arr) == 8 and len(good) >= 5
+    assert s.mean_deg == pytest.approx(good.mean())
+    assert s.sd_deg == pytest.approx(good.std(ddof=1))
+    # recorded values (regression): the estimator is noisy on a 13-grain-wide pile
+    assert s.mean_deg == pytest.approx(24.009, abs=0.01)
+    assert s.sd_deg == pytest.approx(12.854, abs=0.01)
+    # rotating the pile by one sector (45 deg, plus a little so no grain sits on a boundary) shifts the list
+    c, sn = math.cos(math.pi / 4 + 1e-9), math.sin(math.pi / 4 + 1e-9)
+    rot = np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1]])
+    g2 = ob.Grains(g.xyz @ rot.T, g.radius, g.type)
+    s2 = ob.sector_angles(g2, r_plat)
+    assert np.allclose(np.roll(arr, 1), np.array(s2.angles_deg), equal_nan=True, atol=1e-6)
+
+
+def test_empty_and_on_platform():
+    empty = ob.Grains(np.zeros((0, 3)), np.zeros(0), np.zeros(0, int))
+    s = ob.sector_angles(empty, 0.02)
+    assert all(math.isnan(a) for a in s.angles_deg) and math.isnan(s.mean_deg)
+    assert ob.pile_volume(empty, 0.02) == 0.0
+    xyz = np.array([[0, 0, 0.001], [0.0205, 0, 0.001], [0.03, 0, 0.001], [0, 0, -0.002], [0, 0, 0.001]])
+    g = ob.Grains(xyz, np.full(5, 0.001), np.array([1, 1, 1, 1, 2]))
+    kept = ob.on_platform(g, 0.02)
+    assert len(kept) == 2  # centre; on the rim within a radius. Not: beyond it, below the top, wrong type
+
+
+def test_clogged_funnel_grains_are_not_on_the_platform(tmp_path):
+    """Grains stuck in the funnel are not part of the pile (mass, height, angles, bulk density)."""
+    src, spec, rec = _load("clogged_x0_2e5")
+    folder = tmp_path / "clogged"
+    shutil.copytree(src, folder)
+    obs, _ = runner.measure(spec, folder, 480)
+    assert obs.n_in_funnel == 480
+    assert obs.n_kept + obs.n_in_funnel <= obs.n_inserted, (obs.n_kept, obs.n_in_funnel)
+    assert obs.height_mm < spec.apparatus["outlet_height"] * 1000
+
+
+def test_read_series_and_discharge():
+    folder, spec, rec = _load("pile_x0_1.3e5")
+    s = ob.read_series(folder / "series.txt")
+    assert s.shape[1] == 7 and len(s) > 50
+    assert np.all(np.diff(s[:, 0]) > 0)
+    assert s[0, 1] == 480  # all grains inserted at once
+    release = spec.sim["fill_steps"] * spec.sim["dt"]
+    t = ob.discharge_time(s, release, 480)
+    assert 0 < t < s[-1, 0] - release
+    assert t == pytest.approx(rec["observables"]["discharge_s"])
+    assert math.isnan(ob.discharge_time(np.zeros((0, 7)), release, 480))
+
+
+# ---- image against coordinates on real piles ------------------------------------------------------
+
+# Measured on the three recorded piles (deg, image headline minus projected 15-92 % line fit), left/right:
+#   X0 1.3e5: +2.0/+1.2   X0 1e5: +0.8/+8.1   X0 2e5: +1.1/+12.2   (mean |diff| 4.2)
+# The image method fits a polynomial and takes the slope of its straightest stretch; on a flank three to
+# five grains tall that stretch is a few grains long, so the two disagree by up to 12 deg.
+IMAGE_VS_COORDS_MAX_DEG = 12.5
+IMAGE_VS_COORDS_MEAN_DEG = 4.5
+
+
+def _image_vs_coords():
+    out = []
+    for name in OK_PILES:
+        g, spec = _kept(name)
+        r_plat = spec.apparatus["platform_diameter"] / 2
+        a = image_angles(g, r_plat, spec.apparatus["platform_thickness"])
+        pl, pr = projected_angles(g, r_plat + 4 * spec.material["radius"])
+        out.append((name, a["left_deg"] - pl, a["right_deg"] - pr))
+    return out
+
+
+def test_image_agrees_with_projected_coordinates_on_real_piles():
+    diffs = _image_vs_coords()
+    flat = np.abs([d for _, l, r in diffs for d in (l, r)])
+    assert np.all(np.isfinite(flat))
+    assert flat.max() <= IMAGE_VS_COORDS_MAX_DEG, diffs
+    assert flat.mean() <= IMAGE_VS_COORDS_MEAN_DEG, diffs
+
+
+@pytest.mark.xfail(strict=True, reason="issue 3's 1 deg goal is not met on 13-grain-wide tiny piles "
+                                       "(measured up to 12 deg); tighten the bound above if this passes")
+def test_image_within_one_degree_on_real_piles():
+    flat = np.abs([d for _, l, r in _image_vs_coords() for d in (l, r)])
+    assert flat.max() <= 1.0
+
+
+@pytest.mark.xfail(strict=True, reason="the sector estimator reads 10-25 deg below the image on real tiny "
+                                       "piles (skirt of single grains inside its 20-80 % band, few grains "
+                                       "per sector near the apex)")
+def test_sector_agrees_with_image_on_real_piles():
+    for name in OK_PILES:
+        _, _, rec = _load(name)
+        o = rec["observables"]
+        assert abs(o["sector_mean_deg"] - o["mean_deg"]) <= 3.0, name
