@@ -5,9 +5,11 @@ candidate, then pick the best by chi2. Its DEM runs are counted exactly (the sam
 the specs it would run); its wall time is measured with --naive run, else estimated from the mean
 wall time per new run of this benchmark. Also reports the stand-in false-positive rate and power.
 
-usage: python bench/bench_diagnose.py --world DIR [--naive count|run] [--out bench/diagnose.md]
-  DIR holds st/ (tiny study, calibrated X0), m_hidden.csv and m_null.csv, as made by
-  tests/test_hidden_effect_e2e.py with SNOWCAL_E2E_DIR=DIR.
+usage: python bench/bench_diagnose.py --world DIR --work FRESH [--naive count|run] [--out bench/diagnose.md]
+  DIR holds st/ (tiny study, calibrated X0), m_hidden.csv and m_null.csv (+ their images), as made by
+  tests/test_hidden_effect_e2e.py with SNOWCAL_E2E_DIR=DIR. The study and measurements are copied to
+  FRESH without the run cache, so diagnose and extend are timed from scratch (compare's base runs
+  included in diagnose's count).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ def standin_rates(n_null=2000, n_power=500):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--world", required=True)
+    ap.add_argument("--work", required=True)
     ap.add_argument("--naive", choices=["count", "run"], default="count")
     ap.add_argument("--out", default=str(Path(__file__).with_name("diagnose.md")))
     ap.add_argument("--jobs", type=int, default=None)
@@ -46,7 +49,16 @@ def main():
     from calib.study import load
     from calib.surrogate import design, n_terms
 
-    world = Path(a.world)
+    import shutil
+
+    src, world = Path(a.world), Path(a.work)
+    if world.exists():
+        shutil.rmtree(world)
+    (world / "st").mkdir(parents=True)
+    shutil.copy(src / "st" / "study.toml", world / "st" / "study.toml")
+    for p in src.iterdir():
+        if p.suffix == ".csv" or p.name.endswith("_images"):
+            (shutil.copytree if p.is_dir() else shutil.copy)(p, world / p.name)
     st = load(world / "st")
     meas = M.load(world / "m_hidden.csv", study=st)
     t0 = time.perf_counter()

@@ -138,7 +138,20 @@ def fmt(v, d=2):
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{d}f}"
 
 
-STORE = HERE / "simulate.json"  # raw section results, so one section can be re-run: --sections np2,model
+MD = HERE / "simulate.md"
+# the raw section results ride along at the end of simulate.md, so one section can be re-run (--sections np2,model)
+_DATA_TAG = "<!-- bench-data"
+
+
+def load_data() -> dict:
+    if not MD.is_file() or _DATA_TAG not in MD.read_text():
+        return {}
+    raw = MD.read_text().split(_DATA_TAG, 1)[1].rsplit("-->", 1)[0]
+    return json.loads(raw)
+
+
+def write_md(data: dict) -> None:
+    MD.write_text(render_md(data) + f"\n{_DATA_TAG}\n{json.dumps(data, default=float)}\n-->\n")
 SECTIONS = ("sizes", "batch", "np2", "model")
 
 
@@ -251,7 +264,9 @@ def render_md(data: dict) -> str:
                          f"{p / p1:.2f} | {r1['liggghts_s'] / r['liggghts_s']:.2f} | "
                          f"{fmt(r.get('observables', {}).get('mean_deg'))} | {r['maxrss_mb']:.0f} | {r['load_before']} |")
         lines += ["", "The process count changes the pile (shared/notes/liggghts.md), so the two runs do not "
-                  "take the same number of steps: the fair figure is the speed-up per particle-step.", ""]
+                  "take the same number of steps: the fair figure is the speed-up per particle-step. A 2-rank run "
+                  "waits at every step for its slower rank: with other users' LIGGGHTS on the same two cores "
+                  "(load in the table) -np 2 is slower than -np 1; it pays only on cores the run has to itself.", ""]
     if "model" in data:
         m = data["model"]
         pu = m["used"]["particle_steps"] / m["used"]["liggghts_s"]
@@ -274,7 +289,7 @@ def render_md(data: dict) -> str:
 
 
 def main(sections=SECTIONS) -> None:
-    data = json.loads(STORE.read_text()) if STORE.is_file() else {}
+    data = load_data()
     tmp = Path(tempfile.mkdtemp(prefix="snowcal-bench-"))
     fns = {"sizes": section_sizes, "batch": section_batch, "np2": section_np2, "model": section_model}
     for sec in sections:
@@ -283,8 +298,7 @@ def main(sections=SECTIONS) -> None:
         data[sec] = fns[sec](tmp)
         data.setdefault("_when", {})[sec] = (f"{time.strftime('%Y-%m-%d %H:%M')} in {(time.perf_counter() - t0) / 60:.1f} "
                                             f"min, load {l0} -> {loadavg()}")
-        STORE.write_text(json.dumps(data, indent=1, default=float))
-        (HERE / "simulate.md").write_text(render_md(data))
+        write_md(data)
     print(render_md(data))
 
 

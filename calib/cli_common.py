@@ -34,6 +34,9 @@ def progress_bar(label: str, enabled: bool = True):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     console = Console(stderr=True)
+    if not console.is_terminal:
+        yield _plain_progress(label)
+        return
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                   TextColumn("{task.fields[last]}"), TimeElapsedColumn(), TextColumn("ETA"),
                   TimeRemainingColumn(), console=console, transient=False) as prog:
@@ -47,6 +50,30 @@ def progress_bar(label: str, enabled: bool = True):
             prog.update(task, completed=done, last=f"{result.key[:8]} {tag}")
 
         yield update
+
+
+def _plain_progress(label: str):
+    """Progress as one line per finished run, with elapsed time and ETA (for logs and pipes)."""
+    import time
+
+    t0 = time.monotonic()
+
+    def update(done, total, result):
+        elapsed = time.monotonic() - t0
+        eta = elapsed / done * (total - done) if done else math.nan
+        tag = "cached" if getattr(result, "cached", False) else result.status
+        click.echo(f"{label} {done}/{total} {result.key[:8]} {tag}  elapsed {_hms(elapsed)}  ETA {_hms(eta)}",
+                   err=True)
+
+    return update
+
+
+def _hms(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "-:--"
+    m, s = divmod(int(round(seconds)), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
 @contextlib.contextmanager

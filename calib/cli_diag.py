@@ -87,7 +87,7 @@ def compare_cmd(study_path, meas_path, replicates, as_json, plots, **b):
     st, meas = _load(study_path, meas_path)
     with terminate_as_interrupt(), progress_bar("model piles", not as_json) as cb:
         res = compare(st, meas, replicates=replicates, progress=cb, **_batch(**b))
-    folder = st.root / "results" / "compare"
+    folder = st.root / "results" / "compare" / Path(meas_path).stem
     pics = []
     if plots:
         from .plots_diag import compare_plots
@@ -129,7 +129,7 @@ def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, as_json, 
     with terminate_as_interrupt(), progress_bar("probe piles", not as_json) as cb:
         res = run_diagnosis(st, meas, free=_free(free), replicates=replicates, candidates=cands, alpha=alpha,
                             progress=cb, **_batch(**b))
-    folder = st.root / "results" / "diagnose"
+    folder = st.root / "results" / "diagnose" / Path(meas_path).stem
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "diagnosis.json").write_text(json_line(res))
     from .plots_diag import diagnosis_plot
@@ -139,12 +139,13 @@ def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, as_json, 
         click.echo(json_line({**res, "plot": str(pic)}))
         return
     bs = res["base"]
-    click.echo(f"base model: n={bs['n']} chi2 {bs['chi2']:.1f} RMSE {fmt(bs['rmse_now'])} (refit {fmt(bs['rmse_refit'])}), "
-               f"LOO RMSE {fmt(bs['loo_rmse'])}; {res['n_runs']} runs ({res['n_new_runs']} new)")
-    click.echo(f"{'rank':<5}{'effect':<19}{'p_holm':>9}{'LR':>8}{'dBIC':>8}{'RMSE_after':>11}{'cos_base':>9}  explanation")
+    by = ", ".join(f"{k} {fmt(v)}" for k, v in bs["rmse_now_by_observable"].items())
+    click.echo(f"base model: n={bs['n']} chi2 {bs['chi2']:.1f}; RMSE {by}; {res['n_runs']} runs ({res['n_new_runs']} new)")
+    head = res["observables"][0]
+    click.echo(f"{'rank':<5}{'effect':<19}{'p_holm':>9}{'LR':>8}{'dBIC':>8}{'RMSE_' + head:>18}{'cos_base':>9}  explanation")
     for i, e in enumerate(res["effects"], 1):
         click.echo(f"{i:<5}{e['name']:<19}{fmt(e['p_holm'], 4):>9}{fmt(e['lr'], 1):>8}{fmt(e['delta_bic'], 1):>8}"
-                   f"{fmt(e['rmse_after']):>11}{fmt(e['cos_base_span']):>9}  {'*' if e['significant'] else ' '} {e['explanation']}")
+                   f"{fmt(e['rmse_after']):>18}{fmt(e['cos_base_span']):>9}  {'*' if e['significant'] else ' '} {e['explanation']}")
     for s in res["skipped"]:
         click.echo(f"not evaluated: {s['name']}: {s['reason']}")
     for u in res["unexplained"]:

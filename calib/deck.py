@@ -18,8 +18,16 @@ class DeckValueError(ValueError):
     """A value that would not render as a plain number or keyword."""
 
 
+def _defined(value):
+    """Let Jinja name a missing context variable instead of a filter calling it 'not a number'."""
+    if isinstance(value, jinja2.Undefined):
+        value._fail_with_undefined_error()
+    return value
+
+
 def _num(value) -> str:
     """A finite real number, printed so LIGGGHTS reads it back exactly."""
+    _defined(value)
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise DeckValueError(f"deck value {value!r} is not a number")
     value = float(value)
@@ -29,10 +37,12 @@ def _num(value) -> str:
 
 
 def _nums(values) -> str:
+    _defined(values)
     return " ".join(_num(v) for v in values)
 
 
 def _int(value) -> str:
+    _defined(value)
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise DeckValueError(f"deck value {value!r} is not an integer")
     return str(int(value))
@@ -40,6 +50,7 @@ def _int(value) -> str:
 
 def _word(value) -> str:
     """A keyword or identifier: letters, digits and _.-/ only (no spaces, newlines, $ or quotes)."""
+    _defined(value)
     text = str(value)
     if not _WORD.match(text):
         raise DeckValueError(f"deck word {text!r} has characters LIGGGHTS could misread")

@@ -139,8 +139,12 @@ def residual_correlations(resid: np.ndarray, columns: dict) -> list[dict]:
     return out
 
 
+def _rmse_by(e, labels) -> dict:
+    return {str(k): rmse(e[labels == k]) for k in np.unique(labels)}
+
+
 def diagnose_arrays(y, f, sigma, J_base, candidates: dict, groups, alpha: float = 0.01,
-                    max_cos: float = MAX_COS, overdispersion: bool = True) -> dict:
+                    max_cos: float = MAX_COS, overdispersion: bool = True, labels=None) -> dict:
     """The whole diagnosis on flat arrays (unweighted signatures; weights applied here).
 
     candidates: name -> {"s": signature, "nested": bool, "bounded": bool, "shift": array or None}
@@ -151,6 +155,8 @@ def diagnose_arrays(y, f, sigma, J_base, candidates: dict, groups, alpha: float 
         ok0 &= np.all(np.isfinite(J_base), axis=1)
     J_all = J_base if J_base is not None and J_base.size else np.zeros((len(y), 0))
     y_all, f_all, s_all, g_all = y, f, sigma, np.asarray(groups)
+    lab_all = np.asarray(labels) if labels is not None else np.zeros(len(y), int)
+    lab = lab_all[ok0]
 
     def subset(ok):
         yy, ff, ss = y_all[ok], f_all[ok], s_all[ok]
@@ -163,7 +169,9 @@ def diagnose_arrays(y, f, sigma, J_base, candidates: dict, groups, alpha: float 
     k0 = J.shape[1]
     b0, chi0 = lstsq(r, Jw)
     base = {"n": n, "chi2": chi0, "bic": bic(chi0, k0, n), "rmse_now": rmse(y - f),
-            "rmse_refit": rmse(y - f - J @ b0) if k0 else rmse(y - f), "loo_rmse": loo_rmse(y, f, J, sigma, g)}
+            "rmse_refit": rmse(y - f - J @ b0) if k0 else rmse(y - f), "loo_rmse": loo_rmse(y, f, J, sigma, g),
+            "rmse_now_by_observable": _rmse_by(y - f, lab),
+            "rmse_refit_by_observable": _rmse_by(y - f - (J @ b0 if k0 else 0), lab)}
     rows = []
     names = list(candidates)
     for name in names:
@@ -173,6 +181,7 @@ def diagnose_arrays(y, f, sigma, J_base, candidates: dict, groups, alpha: float 
         if c.get("shift") is not None:
             ok &= np.isfinite(np.asarray(c["shift"], float))
         y, f, sigma, g, J, w, r, Jw = subset(ok)
+        lab = lab_all[ok]
         n = len(y)
         b0, chi0 = lstsq(r, Jw)
         bic0 = bic(chi0, k0, n)
@@ -198,6 +207,7 @@ def diagnose_arrays(y, f, sigma, J_base, candidates: dict, groups, alpha: float 
             entry.update(lr=t["lr"], p_value=t["p_value"], strength_change=t["strength"])
             pred = f + X @ bb
             entry["rmse_after"] = rmse(y - pred)
+            entry["rmse_after_by_observable"] = _rmse_by(y - pred, lab)
             entry["bic"] = bic(chi1, k0 + 1, n)
             entry["loo_rmse_after"] = loo_rmse(y, f, X, sigma, g, nonneg_last=c.get("bounded", True))
         else:
@@ -208,6 +218,7 @@ def diagnose_arrays(y, f, sigma, J_base, candidates: dict, groups, alpha: float 
             pred = fa + X @ bb
             entry.update(lr=float("nan"), p_value=float("nan"), strength_change=float(bb[-1]))
             entry["rmse_after"] = rmse(y - pred)
+            entry["rmse_after_by_observable"] = _rmse_by(y - pred, lab)
             entry["bic"] = bic(chi1, k0 + 1, n)
             entry["loo_rmse_after"] = loo_rmse(y, fa, X, sigma, g)
         entry["delta_bic"] = entry["bic"] - bic0
@@ -291,7 +302,10 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
             skipped_rows = int(bad.sum())
         cand_in[c.name] = {"s": flat(c.values), "nested": c.kind == "effect", "bounded": c.bounded,
                            "shift": flat(c.shift) if c.shift is not None else None}
-    res = diagnose_arrays(flat(ev["y"]), flat(ev["f"]), flat(ev["sigma"]), J, cand_in, groups, alpha)
+    labels = np.tile(np.array(pred.observables), n_rows)
+    res = diagnose_arrays(flat(ev["y"]), flat(ev["f"]), flat(ev["sigma"]), J, cand_in, groups, alpha,
+                          labels=labels)
+    head = pred.observables[0]
     by_name = {c.name: c for c in csig}
     effects = []
     for e in res["effects"]:
@@ -306,6 +320,10 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
         d["probe_step"] = c.step
         d["signature"] = {obs: c.values[:, j].tolist() for j, obs in enumerate(pred.observables)}
         d["failures"] = c.failures
+        # the headline rmse_after is in the first observable's unit (angle_deg when measured)
+        d["rmse_after_all_units_mixed"] = d["rmse_after"]
+        d["rmse_after"] = d["rmse_after_by_observable"].get(head, float("nan"))
+        d["rmse_after_observable"] = head
         effects.append(d)
     # residual patterns
     resid = (ev["y"] - ev["f"]) / ev["sigma"]
@@ -360,7 +378,8 @@ def plan(study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=No
                        jobs=jobs, progress=progress, **batch)
     vals = study.values()
     cands = list(candidates) if candidates is not None else candidate_effects(study)
-    reqs = S.compute(study, pred, vals, S.study_effects(study), list(free), cands, K=0)
+    # the same replicates as run_diagnosis, so a plan after a diagnosis (or before it) shares its runs
+    reqs = S.compute(study, pred, vals, S.study_effects(study), list(free), cands, K=2, probe_replicates=(0, 1))
     psig, csig = S.signatures(study, pred, reqs)
     n_rows, n_obs = len(meas.rows), len(pred.observables)
     J = np.column_stack([p.values.reshape(-1) for p in psig]) if psig else np.zeros((n_rows * n_obs, 0))

@@ -97,12 +97,13 @@ def extend(study: Study, meas, effect: str, free=(), replicates: int = 2, hint: 
     mod = get_effect(effect)
     free = list(free)
     before = C.compare(study, meas, replicates=replicates, jobs=jobs, progress=progress, **batch)
-    if hint is None:  # the strength diagnose estimated, when a diagnosis of this study exists
-        p = study.root / "results" / "diagnose" / "diagnosis.json"
-        if p.is_file():
-            for e in json.loads(p.read_text()).get("effects", []):
-                if e.get("name") == mod.NAME and e.get("strength_estimate") is not None:
-                    hint = float(e["strength_estimate"])
+    if hint is None:  # the linearised estimate of diagnose (its probe runs are cached when it ran)
+        from .diagnose import run_diagnosis
+
+        d = run_diagnosis(study, meas, free=free or ("X0",), replicates=replicates, candidates=[mod.NAME],
+                          jobs=jobs, progress=progress, **batch)
+        est = [e["strength_estimate"] for e in d["effects"] if e["name"] == mod.NAME]
+        hint = float(est[0]) if est and np.isfinite(est[0]) else None
     hint_d = {f"{effect}.{mod.STRENGTH}": hint} if hint is not None else None
     cal = calibrate_to_measurements(study, meas, free=free, effect=effect, effect_params=effect_params,
                                     hint=hint_d, jobs=jobs, progress=progress, **batch)
@@ -129,12 +130,11 @@ def extend(study: Study, meas, effect: str, free=(), replicates: int = 2, hint: 
         loo_b.extend((eb[te] - (np.nanmean(eb[~te]) if free else 0.0)).tolist())
     new_root = study.root / f"extended-{mod.NAME}"
     new_root.mkdir(parents=True, exist_ok=True)
-    text = _with_calibrated(study.source, {**study.calibrated, **cal["values"]})
+    text = _with_calibrated(study.source, {**study.calibrated, **cal["values"]}, cal["effects"])
     (new_root / "study.toml").write_text(text)
-    (new_root / "effects.json").write_text(json.dumps({
-        "effects": cal["effects"],
-        "note": "sidecar until study.toml accepts [effects.NAME] tables; read by calib.signatures.study_effects",
-        "uncertainty": dict(zip(cal["names"], cal["sd"]))}, indent=1))
+    (new_root / "extend-fit.json").write_text(json.dumps({
+        "effects": cal["effects"], "measurements": str(meas.path),
+        "fit": dict(zip(cal["names"], cal["theta"])), "sd": dict(zip(cal["names"], cal["sd"]))}, indent=1))
     load(new_root / "study.toml")
     key = obs[0]
     rb = before["summary"][key]["rmse"]
@@ -151,17 +151,23 @@ def extend(study: Study, meas, effect: str, free=(), replicates: int = 2, hint: 
             "wall_s": time.perf_counter() - t0}
 
 
-def _with_calibrated(source: str, calibrated: dict) -> str:
-    """The study text with its [calibrated] table replaced by these values."""
+def _with_calibrated(source: str, calibrated: dict, effects: dict | None = None) -> str:
+    """The study text with its [calibrated] and [effects.*] tables replaced by these values."""
     out, skip = [], False
     for line in source.splitlines():
         s = line.strip()
         if s.startswith("["):
-            skip = s.split("#")[0].strip() == "[calibrated]"
+            head = s.split("#")[0].strip()
+            skip = head == "[calibrated]" or head == "[effects]" or head.startswith("[effects.")
         if not skip:
             out.append(line)
     out.append("")
     out.append("[calibrated]")
     for k, v in calibrated.items():
         out.append(f"{k}{'_J_m3' if k == 'X0' else ''} = {float(v)!r}")
+    for name, params in (effects or {}).items():
+        out.append("")
+        out.append(f"[effects.{name}]   # added by snowcal extend")
+        for k, v in params.items():
+            out.append(f"{k} = {float(v)!r}")
     return "\n".join(out) + "\n"

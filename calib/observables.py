@@ -66,13 +66,16 @@ def _profile(r: np.ndarray, top: np.ndarray, dr: float, r_max: float) -> tuple[n
     return centres, h
 
 
-def flank_angle(r: np.ndarray, h: np.ndarray, lo: float = 0.2, hi: float = 0.8) -> float:
-    """Angle (deg) of a line fitted to the envelope where it lies between lo and hi of its height."""
+def flank_angle(r: np.ndarray, h: np.ndarray, lo: float = 0.15, hi: float = 0.9, floor: float = 0.0) -> float:
+    """Angle (deg) of a line fitted to the envelope where it lies between lo and hi of its height.
+
+    `floor` (m) also excludes the envelope below it: a single layer of grains at the toe is no flank.
+    """
     ok = np.isfinite(h)
     if ok.sum() < 3:
         return math.nan
     hmax = np.nanmax(h)
-    sel = ok & (h >= lo * hmax) & (h <= hi * hmax)
+    sel = ok & (h >= max(lo * hmax, floor)) & (h <= hi * hmax)
     if sel.sum() < 3:
         return math.nan
     slope = np.polyfit(r[sel], h[sel], 1)[0]
@@ -81,7 +84,7 @@ def flank_angle(r: np.ndarray, h: np.ndarray, lo: float = 0.2, hi: float = 0.8) 
 
 @dataclass
 class SectorAngles:
-    """Flank angle in each azimuthal sector, from the grain coordinates (the pile's own scatter)."""
+    """Flank angle seen from each of several azimuths, from the grain coordinates (the pile's own scatter)."""
 
     angles_deg: list[float]
     mean_deg: float
@@ -92,20 +95,26 @@ class SectorAngles:
 
 
 def sector_angles(grains: Grains, platform_radius: float, n_sectors: int = N_SECTORS) -> SectorAngles:
-    """Envelope of grain tops against radius in each sector, line-fitted between 20 % and 80 % height."""
+    """Half-silhouettes of the pile seen from n azimuths, each line-fitted from the coordinates.
+
+    For azimuth k the grains with u = x cos(th_k) + y sin(th_k) > 0 are projected on the vertical plane
+    through the axis (the flank a camera at 90 degrees to th_k sees on that side); the envelope of grain
+    tops against u, in bins of one grain radius, is fitted between 15 % and 90 % of its height and above
+    1.5 grain diameters (the lone grains of the run-out are no flank).
+    A straight-line fit, not the image method's linear intervals: an independent estimate.
+    """
     if len(grains) == 0:
         return SectorAngles([math.nan] * n_sectors, math.nan, math.nan)
     x, y, z = grains.xyz.T
-    r = np.hypot(x, y)
     top = z + grains.radius
-    dr = 2.0 * float(np.median(grains.radius))
-    phi = np.mod(np.arctan2(y, x), 2 * np.pi)
-    sector = np.minimum((phi / (2 * np.pi) * n_sectors).astype(int), n_sectors - 1)
+    R = float(np.median(grains.radius))
     angles = []
-    for s in range(n_sectors):
-        m = sector == s
-        rc, h = _profile(r[m], top[m], dr, platform_radius + dr)
-        angles.append(flank_angle(rc, h))
+    for k in range(n_sectors):
+        th = 2 * np.pi * k / n_sectors
+        u = x * np.cos(th) + y * np.sin(th)
+        m = u > 0
+        uc, h = _profile(u[m], top[m], R, platform_radius + 2 * R)
+        angles.append(flank_angle(uc, h, floor=3.0 * R))
     arr = np.array(angles)
     good = arr[np.isfinite(arr)]
     mean = float(good.mean()) if len(good) else math.nan

@@ -81,6 +81,9 @@ def diagnosis_plot(result: dict, path) -> Path:
     axes[1].set_xlabel("-dBIC (larger = better than the base model)")
     axes[0].invert_yaxis()
     axes[1].invert_yaxis()
+    skipped = ", ".join(x["name"] for x in result.get("skipped", []))
+    fig.suptitle(f"{Path(result.get('measurements', '')).name}: {result.get('n_rows', '?')} rows"
+                 + (f"; not evaluated (probe runs failed): {skipped}" if skipped else ""), fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -16,7 +16,7 @@ PRESETS = {
         "app": {"platform_diameter_mm": 11.0, "platform_thickness_mm": 1.0, "funnel_top_diameter_mm": 12.0,
                 "funnel_outlet_diameter_mm": 5.0, "funnel_height_mm": 8.0, "outlet_height_mm": 7.0},
         "n_grains": '"auto"', "timeout_s": 900.0, "fill_time_s": 0.3, "min_time_s": 0.6, "max_time_s": 3.0,
-        "x0": {"value": 1.0e5, "low": 6.0e4, "high": 1.4e5},
+        "x0": {"value": 1.2e5, "low": 9.0e4, "high": 1.5e5},
     },
     "tiny": {
         "factor": 6.0,
@@ -32,7 +32,7 @@ PRESETS = {
         "app": {"platform_diameter_mm": 50.0, "platform_thickness_mm": 3.0, "funnel_top_diameter_mm": 60.0,
                 "funnel_outlet_diameter_mm": 10.0, "funnel_height_mm": 40.0, "outlet_height_mm": 100.0},
         "n_grains": '"auto"', "timeout_s": 86400.0, "fill_time_s": 0.8, "min_time_s": 2.0, "max_time_s": 12.0,
-        "x0": {"value": 1.0e5, "low": 6.0e4, "high": 1.4e5},
+        "x0": {"value": 1.2e5, "low": 9.0e4, "high": 1.5e5},
     },
 }
 

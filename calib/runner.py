@@ -30,11 +30,17 @@ STATUSES = ("ok", "clogged", "run-off", "crashed", "timeout")
 
 # LIGGGHTS process groups still running in this process, so an interrupted batch can stop them.
 _LIVE: set[int] = set()
+_KILLED: set[int] = set()
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """A run stopped by kill_live_runs: not an outcome, nothing is recorded."""
 
 
 def kill_live_runs() -> None:
     """Kill every LIGGGHTS process group this process started and that is still running."""
     for pgid in list(_LIVE):
+        _KILLED.add(pgid)
         try:
             os.killpg(pgid, signal.SIGKILL)
         except ProcessLookupError:
@@ -216,6 +222,9 @@ def execute(spec: RunSpec, folder: Path, binary: str) -> tuple[int | None, float
             raise
         finally:
             _LIVE.discard(proc.pid)
+    if proc.pid in _KILLED:
+        _KILLED.discard(proc.pid)
+        raise RunInterrupted(f"run in {folder} was interrupted")
     return rc, time.perf_counter() - t0, timed_out
 
 

@@ -15,6 +15,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+
+def _nanmean(a, axis):
+    """nanmean without the warning for all-NaN slices (failed runs): those give NaN."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(a, axis=axis)
+
 from . import measurements as M
 from .batch import run_batch
 from .conditions import spec_for
@@ -27,13 +36,15 @@ def runs_dir(study: Study):
 
 
 def study_effects(study: Study) -> dict:
-    """Effects the study already has (sidecar `effects.json` written by `snowcal extend`)."""
+    """Effects the study already has: its [effects.NAME] tables (and an older sidecar effects.json)."""
     import json
 
+    out = {}
     p = study.root / "effects.json"
     if p.is_file():
-        return {k: dict(v) for k, v in json.loads(p.read_text()).get("effects", {}).items()}
-    return {}
+        out = {k: dict(v) for k, v in json.loads(p.read_text()).get("effects", {}).items()}
+    out.update({k: dict(v) for k, v in (getattr(study, "effects", None) or {}).items()})  # [effects.NAME]
+    return out
 
 
 @dataclass
@@ -179,7 +190,7 @@ def dem_scatter(pred: np.ndarray, groups: list) -> np.ndarray:
         return np.full(pred.shape[1], np.nan)
     d = np.stack(dev)  # (groups, obs, K)
     n = np.sum(np.isfinite(d), axis=2)
-    mean = np.nanmean(np.where(np.isfinite(d), d, np.nan), axis=2, keepdims=True)
+    mean = _nanmean(d, 2)[..., None]
     ss = np.nansum((d - mean) ** 2, axis=(0, 2))
     dof = np.sum(np.maximum(n - 1, 0), axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -242,10 +253,10 @@ def compute(study: Study, pred: Predictor, base_values: dict, base_effects: dict
 
 def signatures(study: Study, pred: Predictor, reqs: dict) -> tuple[list[Signature], list[Signature]]:
     """Base-parameter and candidate signatures from finished probe runs (mean over probe replicates)."""
-    ref = np.nanmean(pred.values(reqs["ref"]), axis=2)
+    ref = _nanmean(pred.values(reqs["ref"]), axis=2)
     params = []
     for key, h, req in reqs["params"]:
-        v = (np.nanmean(pred.values(req), axis=2) - ref) / h
+        v = (_nanmean(pred.values(req), axis=2) - ref) / h
         params.append(Signature(key, "parameter", h, 0.0, v, unit=study.parameters[key].unit,
                                 explanation=PARAMETERS[key][2],
                                 failures=_fails(pred, req)))
@@ -254,12 +265,12 @@ def signatures(study: Study, pred: Predictor, reqs: dict) -> tuple[list[Signatur
         mod = get_effect(name)
         unit = mod.PARAMS[mod.STRENGTH][3]
         bounded = bool(getattr(mod, "BOUNDED", True))
-        v1 = np.nanmean(pred.values(req1), axis=2)
+        v1 = _nanmean(pred.values(req1), axis=2)
         if req0 is None:
             cands.append(Signature(name, "effect", step, null, (v1 - ref) / step, explanation=mod.EXPLANATION,
                                    unit=unit, bounded=bounded, failures=_fails(pred, req1)))
         else:
-            v0 = np.nanmean(pred.values(req0), axis=2)
+            v0 = _nanmean(pred.values(req0), axis=2)
             cands.append(Signature(name, "alternative", step, null, (v1 - v0) / step, shift=v0 - ref,
                                    explanation=mod.EXPLANATION, unit=unit, bounded=False,
                                    failures=_fails(pred, req0) + _fails(pred, req1)))

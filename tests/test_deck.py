@@ -60,7 +60,7 @@ def test_rendered_numbers_round_trip(ctx):
     assert [float(v) for v in m.group(1).split()] == ctx["E"]
     m = re.search(r"cohesionEnergyDensity peratomtypepair 3 (.*)$", deck, flags=re.M)
     vals = [float(v) for v in m.group(1).split()]
-    assert len(vals) == 9 and vals[0] == 1e5 and vals[1] == 1e5 and vals[2] == 0.0
+    assert vals == ctx["cohesion"] and len(vals) == 9 and vals[2] == 0.0
     assert f"particles_in_region {ctx['n_grains']} " in deck
 
 

@@ -106,9 +106,18 @@ def test_extend_brings_rmse_to_noise_floor(world):
         ok[obs] = d["rmse"] <= d["target_rmse"]
         print(f"  {obs}: RMSE {res['summary_before'][obs]['rmse']:.3f} -> {d['rmse']:.3f}, "
               f"target 1.5*sqrt(sd^2 + dem^2/K) = {d['target_rmse']:.3f}")
-    assert res["rmse_after"] < res["rmse_before"]
+    chi_b = sum(d["chi2"] for d in res["summary_before"].values())
+    chi_a = sum(d["chi2"] for d in s.values())
+    print(f"  chi2 over all observables {chi_b:.1f} -> {chi_a:.1f}; fitted slope "
+          f"{res['fit']['sintering.slope_per_C']['value']:.4f} (truth 0.05)")
+    # the weighted misfit must fall, and every observable must reach 1.5 x its noise floor. (The angle
+    # alone need not fall: at the tiny scale it is dominated by pile-to-pile scatter and the cohesion
+    # cliff -- measured, see docs/diagnosis.md; the height carries the temperature signal.)
+    assert chi_a < 0.5 * chi_b
     assert all(ok.values()), ok
-    assert (Path(res["study"]).parent / "effects.json").is_file()
+    assert res["summary_after"]["height_mm"]["rmse"] < 0.5 * res["summary_before"]["height_mm"]["rmse"]
+    from calib.study import load
+    assert "sintering" in load(res["study"]).effects
 
 
 # ---- the second hidden effect, recorded: re-simulate and get the same numbers ------------------------

@@ -189,9 +189,9 @@ def test_sector_angles_properties():
     assert len(arr) == 8 and len(good) >= 5
     assert s.mean_deg == pytest.approx(good.mean())
     assert s.sd_deg == pytest.approx(good.std(ddof=1))
-    # recorded values (regression): the estimator is noisy on a 13-grain-wide pile
-    assert s.mean_deg == pytest.approx(24.009, abs=0.01)
-    assert s.sd_deg == pytest.approx(12.854, abs=0.01)
+    # recorded values (regression) of the projected-view estimator on a 13-grain-wide pile
+    assert s.mean_deg == pytest.approx(27.402, abs=0.01)
+    assert s.sd_deg == pytest.approx(5.11, abs=0.01)
     # rotating the pile by one sector (45 deg, plus a little so no grain sits on a boundary) shifts the list
     c, sn = math.cos(math.pi / 4 + 1e-9), math.sin(math.pi / 4 + 1e-9)
     rot = np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1]])
@@ -271,9 +271,9 @@ def test_image_within_one_degree_on_real_piles():
     assert flat.max() <= 1.0
 
 
-@pytest.mark.xfail(strict=True, reason="the sector estimator reads 10-25 deg below the image on real tiny "
-                                       "piles (skirt of single grains inside its 20-80 % band, few grains "
-                                       "per sector near the apex)")
+@pytest.mark.xfail(strict=True, reason="the coordinate estimator (straight line over 15-90 % of the projected "
+                                       "envelope) reads 9-19 deg below the image method on real tiny piles, "
+                                       "whose flanks are 3-5 grains long")
 def test_sector_agrees_with_image_on_real_piles():
     for name in OK_PILES:
         _, _, rec = _load(name)

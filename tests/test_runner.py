@@ -226,10 +226,8 @@ def test_killed_batch_resumes_with_finished_runs(killed):
     assert ok_before <= cached, "finished piles were run again"
 
 
-@pytest.mark.xfail(strict=True, reason="BUG (calib/runner.py execute/run_pile): the pile stopped by "
-                                       "kill_live_runs is recorded as `crashed` (code -9) and cached, so the "
-                                       "rerun reports it instead of running it")
 def test_interrupted_pile_is_not_recorded(killed):
+    """A pile stopped by the interrupt is not an outcome: nothing is cached for it, the rerun runs it."""
     assert all(r["status"] == "ok" for r in killed["records"].values()), \
         [(r["status"], r["reason"]) for r in killed["records"].values()]
     rows = [json.loads(ln) for ln in killed["rerun"].stdout.splitlines()]

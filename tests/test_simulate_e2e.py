@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 pytestmark = pytest.mark.liggghts
+RECORDED = Path(__file__).parent / "data" / "pile_x0_1.3e5"
 
 
 def _snowcal(*args, timeout=300):
@@ -20,25 +21,35 @@ def _snowcal(*args, timeout=300):
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
 
 
+def _determining(spec: dict) -> dict:
+    return {k: v for k, v in spec.items() if k not in ("study_name", "timeout_s")}
+
+
 def test_init_simulate_rerun(tmp_path):
+    from calib.runner import liggghts_build
+
+    rec = json.loads((RECORDED / "result.json").read_text())
+    rec_spec = json.loads((RECORDED / "spec.json").read_text())
     folder = tmp_path / "e2e"
     r = _snowcal("init", str(folder), "--preset", "tiny")
     assert r.returncode == 0, r.stderr
     r = _snowcal("check", "--study", str(folder))
     assert r.returncode == 0 and "571.25" in r.stdout
-    r = _snowcal("simulate", "--study", str(folder), "--set", "X0=1.3e5", "--json")
+    sets = [a for k, v in rec_spec["values"].items() for a in ("--set", f"{k}={v!r}")]
+    r = _snowcal("simulate", "--study", str(folder), *sets, "--json")
     assert r.returncode == 0, r.stderr
     row = json.loads(r.stdout.strip().splitlines()[-1])
     assert row["status"] == "ok" and not row["cached"]
-    assert row["values"]["X0"] == 1.3e5
+    assert row["values"] == rec_spec["values"]
     assert all(math.isfinite(row[k]) for k in ("left_deg", "right_deg", "mean_deg", "height_mm"))
-    # the recorded pile in tests/data was made by exactly this command: the engine reproduces it
-    rec = json.loads((Path(__file__).parent / "data" / "pile_x0_1.3e5" / "result.json").read_text())
-    from calib.runner import liggghts_build
-
-    if rec["build"] == liggghts_build():
+    # the recorded pile in tests/data was made with these values: while the build and every number of the
+    # spec are the same, the engine reproduces it digit for digit (same seed, same -np)
+    new_spec = json.loads((Path(row["run_dir"]) / "spec.json").read_text())
+    if rec["build"] == liggghts_build() and _determining(new_spec) == _determining(rec_spec):
+        assert Path(row["run_dir"]).name == rec["key"]
         assert row["n_kept"] == rec["observables"]["n_kept"]
+        assert row["height_mm"] == rec["observables"]["height_mm"]
         assert row["mean_deg"] == pytest.approx(rec["observables"]["mean_deg"], abs=1e-9)
-    r2 = _snowcal("simulate", "--study", str(folder), "--set", "X0=1.3e5", "--json")
+    r2 = _snowcal("simulate", "--study", str(folder), *sets, "--json")
     row2 = json.loads(r2.stdout.strip().splitlines()[-1])
     assert row2["cached"] and row2["mean_deg"] == row["mean_deg"] and row2["run_dir"] == row["run_dir"]

@@ -55,7 +55,7 @@ BAD = [
      ["[parameters.X6]", "low", "negative"]),
     ("negative cohesion", lambda t: set_key(t, "low_J_m3", "-1.0", "parameters.X0"),
      ["[parameters.X0]", "low_J_m3", "negative"]),
-    ("low equals high", lambda t: set_key(t, "low", "0.6", "parameters.X2"),
+    ("low equals high", lambda t: set_key(t, "low", repr(parse(t).parameters["X2"].high), "parameters.X2"),
      ["[parameters.X2]", "low", "below high"]),
     ("low above high", lambda t: set_key(t, "low_J_m3", "2e5", "parameters.X0"),
      ["[parameters.X0]", "low_J_m3", "below high_J_m3"]),
