@@ -31,7 +31,7 @@ def _bounds(study: Study, free: list[str], effect: str | None):
 
 def calibrate_to_measurements(study: Study, meas, free=("X0",), effect: str | None = None,
                               effect_params: dict | None = None, hint: dict | None = None,
-                              n_design: int | None = None, design_replicates: int = 1, jobs=None,
+                              n_design: int | None = None, design_replicates: int = 2, jobs=None,
                               progress=None, **batch) -> dict:
     """Fit the free base parameters (and an effect's strength) to every measured row.
 

@@ -180,6 +180,9 @@ def _cheb_design(t: np.ndarray, order: int) -> np.ndarray:
 def _choose_order(t, y, max_order, block=8, folds=5):
     """Polynomial order by blocked k-fold cross-validation with the one-standard-error rule."""
     n = t.size
+    folds = min(folds, -(-n // block))  # every fold gets at least one block
+    if folds < 2:
+        return 1
     fold = (np.arange(n) // block) % folds
     V = _cheb_design(t, max_order)
     orders = range(1, max_order + 1)

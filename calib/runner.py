@@ -26,6 +26,8 @@ from .resources import data_dir
 from .spec import RunSpec, deck_context
 
 TEMPLATE = "funnel.in.j2"
+# Bump when the measurement of a settled pile changes: cached runs are then re-measured from their dump.
+OBSERVABLES_VERSION = 2
 STATUSES = ("ok", "clogged", "run-off", "crashed", "timeout")
 
 # LIGGGHTS process groups still running in this process, so an interrupted batch can stop them.
@@ -65,6 +67,7 @@ class RunResult:
     steps: int = 0
     observables: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
+    observables_version: int = 0
     cached: bool = False
 
     def to_dict(self) -> dict:
@@ -120,19 +123,16 @@ def liggghts_build(binary: str | None = None) -> str:
     return f"liggghts-{version}-{digest}"
 
 
-@functools.lru_cache(maxsize=4)
-def template_hash(template_dir: str | None = None) -> str:
-    """Digest of all deck templates: a changed template is a different run."""
-    folder = Path(template_dir) if template_dir else data_dir("templates")
-    h = hashlib.sha256()
-    for p in sorted(folder.rglob("*.in.j2")):
-        h.update(p.name.encode())
-        h.update(p.read_bytes())
-    return h.hexdigest()[:12]
+def deck_digest(spec: RunSpec) -> str:
+    """Digest of the deck this spec renders to, comments left out: a template edit that changes no
+    command keeps every cached run, one that does change a command is a different run."""
+    text = render(TEMPLATE, deck_context(spec, "KEY"))
+    body = "\n".join(ln.strip() for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#"))
+    return hashlib.sha256(body.encode()).hexdigest()[:12]
 
 
 def run_key(spec: RunSpec) -> str:
-    return spec.key(liggghts_build(), template_hash())
+    return spec.key(liggghts_build(), deck_digest(spec))
 
 
 # ---- one run ------------------------------------------------------------------------------------
@@ -176,8 +176,9 @@ def _command(spec: RunSpec, binary: str) -> list[str]:
     if hasattr(os, "geteuid") and os.geteuid() == 0:
         cmd.append("--allow-run-as-root")
     # --bind-to none: separate mpirun calls otherwise all bind to core 0
-    cmd += ["--bind-to", "none", "-np", str(spec.np), binary,
-            "-in", "in.deck", "-log", "log.liggghts", "-screen", "screen.txt"]
+    # The screen goes to stdout, captured in screen.txt: with `-screen FILE` an abort loses the
+    # buffered ERROR line, and `-screen none` crashes on STL reads.
+    cmd += ["--bind-to", "none", "-np", str(spec.np), binary, "-in", "in.deck", "-log", "log.liggghts"]
     return cmd
 
 
@@ -185,7 +186,7 @@ _ERROR = re.compile(r"^(ERROR.*|.*ERROR on proc.*)$", re.M)
 
 
 def _first_error(folder: Path) -> str:
-    for name in ("screen.txt", "log.liggghts", "mpirun.txt"):
+    for name in ("screen.txt", "log.liggghts"):
         p = folder / name
         if p.is_file():
             m = _ERROR.search(p.read_text(errors="replace"))
@@ -205,7 +206,7 @@ def _snowcal_lines(folder: Path) -> list[str]:
 def execute(spec: RunSpec, folder: Path, binary: str) -> tuple[int | None, float, bool]:
     """Run LIGGGHTS in `folder`; returns (return code, wall seconds, timed out)."""
     t0 = time.perf_counter()
-    with open(folder / "mpirun.txt", "wb") as out:
+    with open(folder / "screen.txt", "wb") as out:
         proc = subprocess.Popen(_command(spec, binary), cwd=folder, stdout=out, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, start_new_session=True)
         _LIVE.add(proc.pid)
@@ -281,7 +282,11 @@ def measure(spec: RunSpec, folder: Path, n_inserted: int) -> tuple[observables.P
         import cv2
 
         cv2.imwrite(str(folder / "silhouette.png"), img)
-        angles = measure_silhouette(img, mm_per_px, row0, folder)
+        try:
+            angles = measure_silhouette(img, mm_per_px, row0, folder)
+        except Exception as err:  # a pile that cannot be measured has no angle, never a made-up one
+            angles = {"left_deg": math.nan, "right_deg": math.nan, "mean_deg": math.nan,
+                      "warnings": [f"image measurement of the silhouette failed: {type(err).__name__}: {err}"]}
         obs.left_deg, obs.right_deg, obs.mean_deg = angles["left_deg"], angles["right_deg"], angles["mean_deg"]
         obs.image_r2 = angles.get("r2", math.nan)
         obs.traditional_deg = angles.get("traditional_deg", math.nan)
@@ -302,21 +307,46 @@ def measure_silhouette(img: np.ndarray, mm_per_px: float, platform_row: int, fol
     return res.to_dict()
 
 
+def _assess(spec: RunSpec, work: Path, res: RunResult, facts: dict) -> None:
+    """Measure a finished pile into `res`; a pile that jammed or ran off gets that status instead."""
+    obs, _ = measure(spec, work, facts.get("n_inserted", 0))
+    n_ins = max(obs.n_inserted, 1)
+    if obs.n_in_funnel >= spec.sim["clogged_fraction"] * n_ins:
+        res.status = "clogged"
+        res.reason = f"funnel jammed: {obs.n_in_funnel} of {obs.n_inserted} grains stayed in the funnel"
+    elif obs.n_kept < spec.sim["runoff_fraction"] * n_ins:
+        res.status = "run-off"
+        res.reason = (f"only {obs.n_kept} of {obs.n_inserted} grains stayed on the platform "
+                      f"(runoff_fraction {spec.sim['runoff_fraction']:g})")
+    if obs.n_inserted < spec.sim["n_grains"]:
+        obs.warnings.append(f"only {obs.n_inserted} of {spec.sim['n_grains']} grains could be inserted")
+    last = facts.get("last_check", {})
+    try:
+        ke, rke = float(last.get("ke", "nan")), float(last.get("rke", "nan"))
+        if rke > 100 * max(ke, 1e-30) and rke > 1e-6:
+            obs.warnings.append(f"rotational energy {rke:.3g} J far above translational {ke:.3g} J "
+                                "at the end (a grain spinning in place?)")
+    except ValueError:
+        pass
+    res.observables = obs.to_dict()
+    res.warnings = list(obs.warnings)
+
+
 def run_pile(spec: RunSpec, runs_dir, binary: str | None = None, retry_failed: bool = False) -> RunResult:
     """Run (or reuse) one pile under `runs_dir/<key>`; safe with other processes sharing the folder."""
     binary = binary or liggghts_binary()
     runs = Path(runs_dir)
     runs.mkdir(parents=True, exist_ok=True)
     build = liggghts_build(binary)
-    key = spec.key(build, template_hash())
+    key = spec.key(build, deck_digest(spec))
     final = runs / key
     cached = _load(final, retry_failed)
-    if cached is not None:
+    if cached is not None and not _stale(cached):
         return cached
     with FileLock(str(runs / f".{key}.lock")):
         cached = _load(final, retry_failed)
         if cached is not None:
-            return cached
+            return _remeasure(spec, final, cached) if _stale(cached) else cached
         if final.exists():  # a failed run being retried: keep its record beside the new attempt
             final.rename(runs / f".{key}.failed-{uuid.uuid4().hex[:6]}")
         for stale in runs.glob(f".{key}.tmp-*"):
@@ -332,6 +362,26 @@ def run_pile(spec: RunSpec, runs_dir, binary: str | None = None, retry_failed: b
             shutil.rmtree(work, ignore_errors=True)
             raise
     return result
+
+
+_MEASURED = ("ok", "clogged", "run-off")
+
+
+def _stale(res: RunResult) -> bool:
+    """A measured run whose observables predate the current measurement code."""
+    return res.status in _MEASURED and res.observables_version != OBSERVABLES_VERSION \
+        and (Path(res.run_dir) / "final.vtk").is_file()
+
+
+def _remeasure(spec: RunSpec, folder: Path, res: RunResult) -> RunResult:
+    """Measure a cached run again from its dump with the current code (no new LIGGGHTS run)."""
+    status, reason, facts = classify(spec, folder, 0, False)
+    res.status, res.reason, res.observables, res.warnings = status, reason, {}, []
+    if status == "ok":
+        _assess(spec, folder, res, facts)
+    res.observables_version = OBSERVABLES_VERSION
+    _atomic_json(folder / "result.json", res.to_dict())
+    return res
 
 
 def _load(final: Path, retry_failed: bool) -> RunResult | None:
@@ -353,26 +403,7 @@ def _run_in(spec: RunSpec, work: Path, key: str, binary: str, build: str) -> Run
     res = RunResult(key=key, status=status, reason=reason, run_dir=str(work), seed=spec.seed, np=spec.np,
                     build=build, values=dict(spec.values), liggghts_s=lig_s, steps=facts.get("steps", 0))
     if status == "ok":
-        obs, _ = measure(spec, work, facts.get("n_inserted", 0))
-        n_ins = max(obs.n_inserted, 1)
-        if obs.n_in_funnel >= spec.sim["clogged_fraction"] * n_ins:
-            res.status = "clogged"
-            res.reason = f"funnel jammed: {obs.n_in_funnel} of {obs.n_inserted} grains stayed in the funnel"
-        elif obs.n_kept < spec.sim["runoff_fraction"] * n_ins:
-            res.status = "run-off"
-            res.reason = (f"only {obs.n_kept} of {obs.n_inserted} grains stayed on the platform "
-                          f"(runoff_fraction {spec.sim['runoff_fraction']:g})")
-        if obs.n_inserted < spec.sim["n_grains"]:
-            obs.warnings.append(f"only {obs.n_inserted} of {spec.sim['n_grains']} grains could be inserted")
-        last = facts.get("last_check", {})
-        try:
-            ke, rke = float(last.get("ke", "nan")), float(last.get("rke", "nan"))
-            if rke > 100 * max(ke, 1e-30) and rke > 1e-6:
-                obs.warnings.append(f"rotational energy {rke:.3g} J far above translational {ke:.3g} J "
-                                    "at the end (a grain spinning in place?)")
-        except ValueError:
-            pass
-        res.observables = obs.to_dict()
-        res.warnings = list(obs.warnings)
+        _assess(spec, work, res, facts)
+    res.observables_version = OBSERVABLES_VERSION
     res.wall_s = time.perf_counter() - t0
     return res

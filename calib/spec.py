@@ -143,6 +143,8 @@ def deck_context(spec: RunSpec, run_key: str) -> dict:
         "extra_properties": [],
         "normal_model": "hertz", "cohesion_model": "sjkr", "rolling_model": "epsd2",
         "limit_force": True,
+        # grain-wall contacts; an effect may change the grain-grain law alone
+        "wall": {"normal_model": "hertz", "cohesion_model": "sjkr", "limit_force": True},
         "dt": sim["dt"], "check_every": max(1, sim["chunk_steps"] // 2),
         "dt_fraction_max": sim["dt_fraction_max"],
         "platform_stl": "platform.stl", "funnel_stl": "funnel.stl",

@@ -89,8 +89,9 @@ def test_membrane_adhesion_sets_only_snow_membrane(study):
 def test_thornton_ning_context_and_yield_check(study):
     spec, c = ctx(study, "thornton_ning", 0.23)
     assert c["normal_model"] == "thornton_ning" and c["cohesion_model"] == "off"
-    se = [p for p in c["extra_properties"] if p.name == "surfaceEnergy"][0]
-    assert se.values[1] == pytest.approx(0.46)  # W = 2 gamma (after the type count)
+    se = [p for p in c["extra_properties"] if p["name"] == "surfaceEnergy"][0]
+    assert len(se["values"]) == 9 and se["values"][0] == pytest.approx(0.46)  # W = 2 gamma, 3x3 pairs
+    assert c["wall"]["normal_model"] == "hertz"  # walls keep Hertz + SJKR
     bad = E.params_with("thornton_ning", 0.23, yield_ratio=0.02)
     with pytest.raises(UserError, match="yield"):
         E.get_effect("thornton_ning").check(bad, spec)
@@ -106,25 +107,24 @@ def test_every_effect_renders(study, name):
 
 # ---- real runs --------------------------------------------------------------------------------
 
-NEEDS_TEMPLATE = {
-    "clumps": "template needs `fix integr all multisphere allow_group_and_set yes` (variables use groups)",
-    "thornton_ning": "template prints the peratomtypepair type count as 3.0 (LIGGGHTS wants an integer); "
-                     "with that patched by hand LIGGGHTS still aborts in TriMesh::resolveTriSphereContactBary",
-}
+# thornton_ning as the pair style aborts this build at the first grain-STL contact, whatever the wall
+# model (checked with Hertz walls, with and without rolling friction); a working build fails this test
+ENGINE_LIMIT = {"thornton_ning": "Internal error (./src/tri_mesh_I.h:109)"}
 
 
 @pytest.mark.liggghts
 @pytest.mark.parametrize("name", E.CATALOGUE)
-def test_effect_runs_in_liggghts(study, name, request):
+def test_effect_runs_in_liggghts(study, name):
     if shutil.which("liggghts") is None:
         pytest.skip("LIGGGHTS not installed")
-    if name in NEEDS_TEMPLATE:
-        request.node.add_marker(pytest.mark.xfail(reason=NEEDS_TEMPLATE[name], strict=False))
     from calib.batch import run_batch
 
     m = E.get_effect(name)
     spec = make_spec(study, {"X0": 1.3e5}, effects={name: E.params_with(name, m.PROBE)},
                      conditions={"temperature_c": -5.0} if "temperature_c" in m.CONDITIONS else {})
     r = run_batch([spec], study.root / "runs", jobs=1)[0]
+    if name in ENGINE_LIMIT:
+        assert r.status == "crashed" and ENGINE_LIMIT[name] in r.reason, (r.status, r.reason)
+        return
     assert r.status == "ok", r.reason
     assert 0 < r.observables["mean_deg"] < 90

@@ -143,5 +143,6 @@ def test_recorded_hidden_runs_reproduce(tmp_path, name):
         pytest.skip(f"recorded with {rec['build']}, this is {liggghts_build()}")
     r = run_pile(spec, tmp_path / "runs")
     assert r.status == rec["status"] and r.seed == rec["seed"] and r.np == rec["np"]
+    assert r.steps == rec["steps"]
     for k, v in rec["observables"].items():
         assert r.observables[k] == pytest.approx(v, rel=1e-9, abs=1e-9), k

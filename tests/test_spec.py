@@ -86,16 +86,23 @@ def test_key_is_stable_and_exact(spec):
     assert len(spec.key(BUILD, TEMPLATE)) == 20
 
 
-def test_template_hash_follows_the_template(tmp_path):
-    src = data_dir("templates")
+def test_deck_digest_follows_commands_not_comments(tmp_path, monkeypatch, spec):
+    """The cache key follows the rendered deck: a comment edit keeps every run, a command edit does not."""
+    from calib import deck as deckmod
+
     a = tmp_path / "a"
-    shutil.copytree(src, a)
-    h0 = runner.template_hash(str(a))
-    assert h0 == runner.template_hash(str(src))
-    deck = a / "funnel.in.j2"
-    deck.write_text(deck.read_text() + "\n# changed\n")
-    runner.template_hash.cache_clear()
-    assert runner.template_hash(str(a)) != h0
+    shutil.copytree(data_dir("templates"), a)
+    d0 = runner.deck_digest(spec)
+    monkeypatch.setattr(runner, "render", lambda name, ctx: deckmod.render(name, ctx, template_dir=a))
+    assert runner.deck_digest(spec) == d0
+    t = a / "funnel.in.j2"
+    t.write_text(t.read_text() + "\n# only a comment\n")
+    assert runner.deck_digest(spec) == d0
+    t.write_text(t.read_text() + "\nrun 1\n")
+    assert runner.deck_digest(spec) != d0
+    v = dict(spec.values, X2=spec.values["X2"] + 0.01)
+    monkeypatch.undo()
+    assert runner.deck_digest(dataclasses.replace(spec, values=v)) != d0
 
 
 def test_liggghts_build_string():

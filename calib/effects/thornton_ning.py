@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 from .. import physics
 from ..errors import UserError
 
@@ -45,15 +43,18 @@ def check(params: dict, spec) -> None:
 def apply(ctx: dict, params: dict, spec) -> None:
     check(params, spec)
     R, W, W_m, _ = _pairs(spec, params)
+    # grain-grain contacts only; walls keep Hertz + SJKR. NB: the Debian LIGGGHTS 3.8 build aborts
+    # ("Internal error (./src/tri_mesh_I.h:109)") at the first grain-STL contact whenever the pair
+    # style is thornton_ning, whatever the wall model: the run is recorded as crashed with that reason.
     ctx["normal_model"] = "thornton_ning"
     ctx["cohesion_model"] = "off"
-    ctx["cohesion"] = [0.0] * 9
+    ctx["limit_force"] = False
+    k = ctx["cohesion"]
+    ctx["cohesion"] = [0.0, k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8]]
     # types 1 snow, 2 membrane, 3 funnel; the funnel is not adhesive
     ctx["extra_properties"] = list(ctx["extra_properties"]) + [
-        # objects, not dicts: in Jinja `fx.values` on a dict is the dict's .values method
-        # the leading 3 is the number of atom types (the template's number filter prints it as 3.0)
-        SimpleNamespace(id="tn1", name="surfaceEnergy", kind="peratomtypepair",
-                        values=[3, W, W_m, 0.0, W_m, 0.0, 0.0, 0.0, 0.0, 0.0]),
-        SimpleNamespace(id="tn2", name="coefficientYieldRatio", kind="peratomtype",
-                        values=[params["yield_ratio"]] * 3),
+        {"id": "tn1", "name": "surfaceEnergy", "kind": "peratomtypepair",
+         "values": [W, W_m, 0.0, W_m, 0.0, 0.0, 0.0, 0.0, 0.0]},
+        {"id": "tn2", "name": "coefficientYieldRatio", "kind": "peratomtype",
+         "values": [params["yield_ratio"]] * 3},
     ]
