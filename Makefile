@@ -31,6 +31,7 @@ bench: install
 	$(PYTHON) bench/bench_measure.py
 	$(PYTHON) bench/outlier_rates.py
 	$(PYTHON) bench/bench_simulate.py
+	$(PYTHON) bench/bench_calibrate.py
 
 clean:
 	rm -rf $(STAMP) .pytest_cache build *.egg-info

@@ -6,6 +6,8 @@ import platform
 import time
 from pathlib import Path
 
+from machine import cpu_model  # bench/machine.py
+
 import numpy as np
 
 from calib.repose import measure_image, measure_mask
@@ -14,15 +16,6 @@ from calib.synthpile import make_pile, make_silhouette
 SEEDS = range(1000, 1048)  # independent of the test-suite seeds (0-47)
 REPEAT = 20
 
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def time_ms(fn, arg) -> float:

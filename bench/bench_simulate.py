@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import platform
 import re
 import resource
 import subprocess
@@ -27,26 +26,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from machine import cpu_model, loadavg  # bench/machine.py
+
 HERE = Path(__file__).resolve().parent
 SIZES = (500, 1000, 2000, 4000)
 TINY_PLATFORM_MM, TINY_GRAINS = 7.0, 480  # the tiny preset: n_grains "auto" gives 480 at 7 mm
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def loadavg() -> str:
-    try:
-        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
-    except OSError:
-        return "n/a"
 
 
 def sized_study_text(n_grains: int, name: str, max_time_s: float = 3.0) -> str:

@@ -30,7 +30,7 @@ def _register():
     """Attach the sub-commands that live in calib/cli_*.py modules."""
     import importlib
 
-    for name in ("cli_sim", "cli_measure", "cli_stats", "cli_route"):
+    for name in ("cli_sim", "cli_measure", "cli_stats", "cli_route", "cli_diag"):
         try:
             mod = importlib.import_module(f"calib.{name}")
         except ModuleNotFoundError as err:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
 from . import route
@@ -232,11 +234,24 @@ def optimize(study_path, verify, method, no_write, jobs, executor, scheduler, re
 @click.option("--steps", type=click.IntRange(2, 50), default=6, show_default=True)
 @ccd_options
 @click.option("--verify", type=click.IntRange(0, 100), default=None, help="verification piles (default 3)")
+@click.option("--measurements", "meas_path", type=click.Path(dir_okay=False), default=None,
+              help="calibrate against this measurement set (CSV) with the surrogate calibrator instead of the "
+                   "classic route")
+@click.option("--free", default="X0", show_default=True, help="with --measurements: parameters to fit")
+@click.option("--replicates", type=click.IntRange(1, 20), default=2, show_default=True,
+              help="with --measurements: piles per design point and condition")
 @batch_options
 @click.pass_context
 def calibrate(ctx, study_path, quick, scan, design, steps, centre, alpha, bounds, outlier_rule, max_rounds,
-              drop_failed, verify, jobs, executor, scheduler, retry_failed):
-    """The whole route: [scan] → PB → ascent → CCD + outliers → optimize + verify."""
+              drop_failed, verify, meas_path, free, replicates, jobs, executor, scheduler, retry_failed):
+    """The whole route: [scan] → PB → ascent → CCD + outliers → optimize + verify.
+
+    With --measurements, fit the --free parameters to a whole measurement set at once (a quadratic
+    surrogate over DEM runs at every measured condition) and write them back as [calibrated].
+    """
+    if meas_path:
+        return _calibrate_measurements(study_path, meas_path, free, replicates, jobs, executor, scheduler,
+                                       retry_failed)
     src = ctx.get_parameter_source
     if quick:
         centre = centre if src("centre").name == "COMMANDLINE" else 4
@@ -253,6 +268,26 @@ def calibrate(ctx, study_path, quick, scan, design, steps, centre, alpha, bounds
     t = out["summary"]
     click.echo(f"route finished: {t['piles']} piles ({t['dem_runs']} new DEM runs) in {t['wall_s']:.0f} s; "
                f"`snowcal report --study {study_path}` writes the HTML report")
+
+
+def _calibrate_measurements(study_path, meas_path, free, replicates, jobs, executor, scheduler, retry_failed):
+    from . import measurements as M
+    from .extend import calibrate_to_measurements
+    from .study import parse_overrides
+
+    st = load(study_path)
+    names = [f.strip() for f in free.split(",") if f.strip()]
+    parse_overrides([f"{n}=1" for n in names])  # names must be X0..X6
+    meas = M.load(meas_path, study=st)
+    with terminate_as_interrupt(), progress_bar("calibrate (measurements)") as prog:
+        res = calibrate_to_measurements(st, meas, free=names, design_replicates=replicates, jobs=jobs,
+                                        progress=prog, executor=executor, scheduler=scheduler,
+                                        retry_failed=retry_failed)
+    path = route.write_calibrated(study_path, {**st.calibrated, **res["values"]},
+                                  by=f"snowcal calibrate --measurements {Path(meas_path).name}")
+    for n, t, sd, edge in zip(res["names"], res["theta"], res["sd"], res["at_bound"]):
+        click.echo(f"  {n} = {t:.5g} ± {sd:.2g}" + ("  (at a bound of the search box)" if edge else ""))
+    click.echo(f"chi2 {res['chi2']:.2f}; {res['n_runs']} piles ({res['n_new_runs']} new); wrote [calibrated] to {path}")
 
 
 @click.command("report")

@@ -141,6 +141,17 @@ def _run_rows(results: Sequence[RunResult], extra: Sequence[dict]) -> pd.DataFra
     return pd.DataFrame(rows)
 
 
+def _row_specs(study: Study, table: pd.DataFrame, label: str, labels, replicates: int):
+    """One spec per design row and replicate (parameters not in the row at their study values)."""
+    specs, extra = [], []
+    for i in range(len(table)):
+        vals = {f: float(table.iloc[i][f]) for f in PARAM_KEYS if f in table.columns}
+        for r in range(replicates):
+            specs.append(make_spec(study, all_values(study, vals), replicate=r))
+            extra.append({label: int(labels.iloc[i]), "replicate": r})
+    return specs, extra
+
+
 def _accounting(results: Sequence[RunResult], t0: float) -> dict:
     new = [r for r in results if not r.cached]
     lig = [r.liggghts_s for r in new if r.liggghts_s is not None and math.isfinite(r.liggghts_s)]
@@ -354,12 +365,7 @@ def run_pb(study: Study, run: RunFn, design: str = "pb", replicates: int = 1, al
     factors = list(PARAM_KEYS)
     coded = _screen_design(design)
     actual = D.to_actual(coded, rng)
-    specs, extra = [], []
-    for i in range(len(coded)):
-        vals = {f: float(actual.iloc[i][f]) for f in factors}
-        for r in range(replicates):
-            specs.append(make_spec(study, all_values(study, vals), replicate=r))
-            extra.append({"run": int(coded.iloc[i]["std_order"]), "replicate": r})
+    specs, extra = _row_specs(study, actual, "run", coded["std_order"], replicates)
     results = run(specs, f"run-pb ({design}, {len(specs)} piles)")
     table = _run_rows(results, extra)
     table.to_csv(out / "runs.csv", index=False)
@@ -459,12 +465,7 @@ def run_ascent(study: Study, run: RunFn, steps: int = 6, start: str = "edge", re
     current = pb["mean_angle_deg"]
     out = _fresh(study, "ascent")
     path = D.ascent_path(effects, current, target, ranges, steps=steps, start=start)
-    specs, extra = [], []
-    for i in range(len(path)):
-        vals = {f: float(path.iloc[i][f]) for f in PARAM_KEYS}
-        for r in range(replicates):
-            specs.append(make_spec(study, all_values(study, vals), replicate=r))
-            extra.append({"step": int(path.iloc[i]["step"]), "replicate": r})
+    specs, extra = _row_specs(study, path, "step", path["step"], replicates)
     results = run(specs, f"ascent ({len(specs)} piles)")
     table = _run_rows(results, extra)
     table.to_csv(out / "runs.csv", index=False)
@@ -858,13 +859,13 @@ def calibrated_toml(text: str, values: dict[str, float], note: str = "") -> str:
     return text[:m.start()] + body + ("\n" + tail if tail else "")
 
 
-def write_calibrated(path, values: dict[str, float]) -> Path:
+def write_calibrated(path, values: dict[str, float], by: str = "snowcal optimize") -> Path:
     """Write `[calibrated]` into the study file (validated before it replaces the file)."""
     from .study import parse
 
     p = study_file(path)
     text = p.read_text()
-    new = calibrated_toml(text, values, note=f"written by snowcal optimize {time.strftime('%Y-%m-%d %H:%M')}")
+    new = calibrated_toml(text, values, note=f"written by {by} {time.strftime('%Y-%m-%d %H:%M')}")
     parse(new, str(p), p.resolve().parent)
     tmp = p.with_name(f".{p.name}.tmp")
     tmp.write_text(new)

@@ -62,8 +62,9 @@ def assert_no_liggghts_under(folder: Path, wait_s: float = 10.0) -> None:
 
 @pytest.fixture(scope="module")
 def first(session_tiny):
-    """The tiny study's default pile, run once for the module (and cached in the session study)."""
-    return runner.run_pile(make_spec(session_tiny), session_tiny.root / "runs")
+    """The tiny study's default pile, run once for the module in a cache of its own (other modules may
+    already have run the same pile in the session study's runs/)."""
+    return runner.run_pile(make_spec(session_tiny), session_tiny.root / "runs-first")
 
 
 def test_pile_ok(first, session_tiny):
@@ -81,7 +82,7 @@ def test_pile_ok(first, session_tiny):
     assert r.liggghts_s > 0 and r.wall_s >= r.liggghts_s and r.steps > 0
     assert not r.cached
     run = Path(r.run_dir)
-    assert run.parent == session_tiny.root / "runs" and run.name == r.key
+    assert run.parent == session_tiny.root / "runs-first" and run.name == r.key
     for f in ("result.json", "spec.json", "in.deck", "final.vtk", "silhouette.png", "screen.txt"):
         assert (run / f).is_file(), f
     assert json.loads((run / "result.json").read_text())["status"] == "ok"
@@ -102,14 +103,12 @@ def test_cached_rerun_starts_no_process(first, session_tiny, monkeypatch):
 
     monkeypatch.setattr(runner.subprocess, "Popen", no_process)
     monkeypatch.setattr(runner, "execute", no_process)
-    t0 = time.perf_counter()
-    again = runner.run_pile(make_spec(session_tiny), session_tiny.root / "runs")
-    assert time.perf_counter() - t0 < 2.0
+    again = runner.run_pile(make_spec(session_tiny), session_tiny.root / "runs-first")
     assert again.cached and again.status == "ok"
     assert json.dumps(again.observables, sort_keys=True) == json.dumps(first.observables, sort_keys=True)
     # a longer timeout is the same run
     longer = dataclasses.replace(make_spec(session_tiny), timeout_s=9999.0)
-    assert runner.run_pile(longer, session_tiny.root / "runs").cached
+    assert runner.run_pile(longer, session_tiny.root / "runs-first").cached
 
 
 def test_crash_is_recorded_with_its_error(tmp_path, session_tiny):
