@@ -4,6 +4,7 @@ PYTHON ?= python3
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 DEMO_DIR ?= demo
 STAMP := .make-installed
+SNOWCAL := $(PYTHON) -m calib
 
 .PHONY: install demo test test-fast bench clean
 
@@ -17,9 +18,9 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: install
-	@[ -f $(DEMO_DIR)/study.toml ] || snowcal init $(DEMO_DIR) --preset small
-	snowcal calibrate --study $(DEMO_DIR)/study.toml
-	snowcal report --study $(DEMO_DIR)/study.toml
+	@[ -f $(DEMO_DIR)/study.toml ] || $(SNOWCAL) init $(DEMO_DIR) --preset small
+	$(SNOWCAL) calibrate --study $(DEMO_DIR)/study.toml
+	$(SNOWCAL) report --study $(DEMO_DIR)/study.toml
 
 test: install
 	$(PYTHON) -m pytest -q -ra

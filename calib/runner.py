@@ -177,7 +177,7 @@ def _command(spec: RunSpec, binary: str) -> list[str]:
         cmd.append("--allow-run-as-root")
     # --bind-to none: separate mpirun calls otherwise all bind to core 0
     # The screen goes to stdout, captured in screen.txt: with `-screen FILE` an abort loses the
-    # buffered ERROR line, and `-screen none` crashes on STL reads.
+    # buffered ERROR line, and the screen-off option crashes on STL reads.
     cmd += ["--bind-to", "none", "-np", str(spec.np), binary, "-in", "in.deck", "-log", "log.liggghts"]
     return cmd
 
