@@ -36,8 +36,9 @@ class RunSpec:
         d["spec_version"] = SPEC_VERSION
         return d
 
-    def key(self, build: str, template_hash: str) -> str:
-        payload = json.dumps({"spec": self.key_payload(), "build": build, "template": template_hash},
+    def key(self, build: str, deck_digest: str) -> str:
+        """Cache key: this spec, the LIGGGHTS build and the digest of the deck it renders to."""
+        payload = json.dumps({"spec": self.key_payload(), "build": build, "template": deck_digest},
                              sort_keys=True, default=float)
         return hashlib.sha256(payload.encode()).hexdigest()[:20]
 

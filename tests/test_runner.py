@@ -9,6 +9,7 @@ import dataclasses
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -19,7 +20,7 @@ import pytest
 
 from calib import runner
 from calib.presets import init_study
-from calib.spec import make_spec
+from calib.spec import RunSpec, make_spec
 from calib.study import load
 
 from conftest import set_key
@@ -256,3 +257,30 @@ def test_two_processes_share_one_cache(tmp_path):
         rec = json.loads((d / "result.json").read_text())
         assert rec["key"] == d.name and rec["status"] == "ok"
         assert runner.RunResult.from_dict(rec).observables["n_inserted"] == 250
+
+
+def test_stale_observables_are_remeasured_without_a_run(tmp_path, monkeypatch):
+    """A cached run measured by older code is measured again from its dump; LIGGGHTS is not started."""
+    binary = shutil.which("liggghts")
+    if binary is None:
+        pytest.skip("LIGGGHTS not installed (its build string keys the cache)")
+    src = Path(__file__).parent / "data" / "pile_x0_1.3e5"
+    spec = RunSpec.from_dict(json.loads((src / "spec.json").read_text()))
+    key = runner.run_key(spec)
+    folder = tmp_path / "runs" / key
+    shutil.copytree(src, folder)
+    rec = json.loads((folder / "result.json").read_text())
+    good = rec["observables"]["mean_deg"]
+    rec.update(key=key, status="ok", observables_version=0,
+               observables={**rec["observables"], "mean_deg": -1.0})
+    (folder / "result.json").write_text(json.dumps(rec))
+
+    def no_process(*a, **k):
+        raise AssertionError("re-measuring started LIGGGHTS")
+
+    monkeypatch.setattr(runner, "execute", no_process)
+    r = runner.run_pile(spec, tmp_path / "runs", binary)
+    assert r.cached and r.status == "ok"
+    assert r.observables["mean_deg"] == pytest.approx(good, rel=1e-9)
+    assert r.observables_version == runner.OBSERVABLES_VERSION
+    assert json.loads((folder / "result.json").read_text())["observables_version"] == runner.OBSERVABLES_VERSION
