@@ -10,6 +10,8 @@ import sys
 
 import click
 
+from .jsonsafe import plain
+
 STUDY = click.option("--study", "study_path", required=True, type=click.Path(),
                      help="study.toml (or its folder); runs and results go beside it")
 
@@ -94,16 +96,7 @@ def terminate_as_interrupt():
 
 def json_line(obj) -> str:
     """One JSON object per line; NaN becomes null."""
-    def clean(v):
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [clean(x) for x in v]
-        return v
-
-    return json.dumps(clean(obj))
+    return json.dumps(plain(obj))
 
 
 def fmt(v, digits: int = 2) -> str:

@@ -26,6 +26,7 @@ import pandas as pd
 
 from . import design as D
 from .errors import UserError
+from .jsonsafe import plain
 from .runner import RunResult
 from .spec import RunSpec, make_spec
 from .study import PARAM_KEYS, PARAMETERS, Study
@@ -70,26 +71,9 @@ def _fresh(study: Study, stage: str) -> Path:
     return out
 
 
-def _clean(v):
-    if isinstance(v, dict):
-        return {str(k): _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    if isinstance(v, (np.floating, float)):
-        v = float(v)
-        return v if math.isfinite(v) else None
-    if isinstance(v, (np.integer,)):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    if isinstance(v, Path):
-        return str(v)
-    return v
-
-
 def write_json(path: Path, obj) -> Path:
     path = Path(path)
-    path.write_text(json.dumps(_clean(obj), indent=1) + "\n")
+    path.write_text(json.dumps(plain(obj), indent=1) + "\n")
     return path
 
 

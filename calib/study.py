@@ -249,9 +249,7 @@ def _si(section: dict) -> dict:
             out[key[:-4]] = value * 1e6
         elif key.endswith("_kg_m3"):
             out[key[:-6]] = value
-        elif key.endswith("_deg") or key.endswith("_s"):
-            out[key] = value
-        else:
+        else:  # _deg, _s and unitless keys are SI already
             out[key] = value
     return out
 
