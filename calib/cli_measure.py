@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from .repose import DEFAULT_EPS, measure_image, save_debug_overlay
+from .repose import DEFAULT_EPS, ORDER_RULES, measure_image, save_debug_overlay
 
 
 def _fmt(v, nd=2):
@@ -43,11 +43,15 @@ def _table(results):
               help="Bound on |y''| for a linear interval, x and y scaled so the pile base is 1000 units wide.")
 @click.option("--mm-per-px", type=float, help="Image scale, for heights in mm.")
 @click.option("--platform-width-mm", type=float, help="Known platform width; sets the scale if --mm-per-px is absent.")
-def measure(images, as_json, debug_dir, eps, mm_per_px, platform_width_mm):
+@click.option("--order-rule", type=click.Choice(ORDER_RULES), default="cv", show_default=True,
+              help="cv: the paper's single polynomial, order by cross-validation; average: every order's "
+                   "angle weighted by its CV error (docs/measurement.md).")
+def measure(images, as_json, debug_dir, eps, mm_per_px, platform_width_mm, order_rule):
     """Measure the repose angle of pile side images (polynomial fit + linear intervals, paper §3.1)."""
     results = []
     for path in images:
-        r = measure_image(path, eps=eps, mm_per_px=mm_per_px, platform_width_mm=platform_width_mm)
+        r = measure_image(path, eps=eps, mm_per_px=mm_per_px, platform_width_mm=platform_width_mm,
+                          order_rule=order_rule)
         if debug_dir is not None:
             save_debug_overlay(r, path, Path(debug_dir) / f"{path.stem}_repose.png")
         results.append(r)

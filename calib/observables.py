@@ -82,6 +82,32 @@ def flank_angle(r: np.ndarray, h: np.ndarray, lo: float = 0.15, hi: float = 0.9,
     return math.degrees(math.atan(-slope))
 
 
+def projected_outline(grains: Grains, theta: float, step: float, half_width: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact upper outline of the spheres seen side-on, looking perpendicular to azimuth theta.
+
+    Positions u = x cos(theta) + y sin(theta) sampled every `step` over [-half_width, half_width] (and a step);
+    h(u) = highest sphere surface over u (0 where no grain is): the envelope through the pile's depth that
+    a camera's silhouette shows, computed from the coordinates, with no image.
+    """
+    n = int(math.ceil(half_width / step))
+    us = step * np.arange(-n, n + 1)  # symmetric about the axis: the view from behind samples the same u
+    h = np.zeros(us.size)
+    if len(grains) == 0:
+        return us, h
+    u = grains.xyz[:, 0] * math.cos(theta) + grains.xyz[:, 1] * math.sin(theta)
+    z, R = grains.xyz[:, 2], grains.radius
+    centre = np.rint(u / step).astype(int) + n
+    reach = int(math.ceil(float(R.max()) / step)) + 1
+    for j in range(-reach, reach + 1):
+        col = centre + j
+        ok = (col >= 0) & (col < us.size)
+        d = us[col[ok]] - u[ok]
+        inside = np.abs(d) < R[ok]
+        top = z[ok][inside] + np.sqrt(R[ok][inside] ** 2 - d[inside] ** 2)
+        np.maximum.at(h, col[ok][inside], top)
+    return us, h
+
+
 @dataclass
 class SectorAngles:
     """Flank angle seen from each of several azimuths, from the grain coordinates (the pile's own scatter)."""
@@ -94,28 +120,31 @@ class SectorAngles:
         return asdict(self)
 
 
-def sector_angles(grains: Grains, platform_radius: float, n_sectors: int = N_SECTORS) -> SectorAngles:
-    """Half-silhouettes of the pile seen from n azimuths, each line-fitted from the coordinates.
+def sector_angles(grains: Grains, platform_radius: float, n_sectors: int = N_SECTORS,
+                  px_per_grain: float = 12.0) -> SectorAngles:
+    """The paper's flank angle on the exact outlines of the pile seen from n/2 directions (n flanks).
 
-    For azimuth k the grains with u = x cos(th_k) + y sin(th_k) > 0 are projected on the vertical plane
-    through the axis (the flank a camera at 90 degrees to th_k sees on that side); the envelope of grain
-    tops against u, in bins of one grain radius, is fitted between 15 % and 90 % of its height and above
-    1.5 grain diameters (the lone grains of the run-out are no flank).
-    A straight-line fit, not the image method's linear intervals: an independent estimate.
+    Sector k is the flank at azimuth 2 pi k / n: the right flank of the outline seen perpendicular to
+    that azimuth (sector k + n/2 is its left flank). Sectors 0 and n/2 are the flanks of the camera view
+    (along y) that `silhouette` renders: they must agree with the image method on that silhouette; the
+    other sectors give the pile's scatter around the axis. The outline comes from the sphere coordinates
+    alone (calib.repose.measure_outline applies the same angle definition to it, sampled as finely as
+    the silhouette's pixels).
     """
-    if len(grains) == 0:
+    from . import repose
+
+    if len(grains) == 0 or n_sectors % 2:
         return SectorAngles([math.nan] * n_sectors, math.nan, math.nan)
-    x, y, z = grains.xyz.T
-    top = z + grains.radius
-    R = float(np.median(grains.radius))
-    angles = []
-    for k in range(n_sectors):
-        th = 2 * np.pi * k / n_sectors
-        u = x * np.cos(th) + y * np.sin(th)
-        m = u > 0
-        uc, h = _profile(u[m], top[m], R, platform_radius + 2 * R)
-        angles.append(flank_angle(uc, h, floor=3.0 * R))
-    arr = np.array(angles)
+    d = 2.0 * float(np.median(grains.radius))
+    step = d / px_per_grain
+    r_max = float(np.max(np.hypot(grains.xyz[:, 0], grains.xyz[:, 1]) + grains.radius))
+    half = max(platform_radius, r_max) + 2 * step
+    angles = [math.nan] * n_sectors
+    for k in range(n_sectors // 2):
+        us, h = projected_outline(grains, 2 * math.pi * k / n_sectors, step, half)
+        res = repose.measure_outline(us, h, resolution=step)
+        angles[k], angles[k + n_sectors // 2] = res.right_deg, res.left_deg
+    arr = np.array(angles, float)
     good = arr[np.isfinite(arr)]
     mean = float(good.mean()) if len(good) else math.nan
     sd = float(good.std(ddof=1)) if len(good) > 1 else math.nan

@@ -177,26 +177,48 @@ def _cheb_design(t: np.ndarray, order: int) -> np.ndarray:
     return np.polynomial.chebyshev.chebvander(t, order)
 
 
-def _choose_order(t, y, max_order, block=8, folds=5):
-    """Polynomial order by blocked k-fold cross-validation with the one-standard-error rule."""
+def _cv_errors(t, y, max_order, block=8, folds=5):
+    """Blocked k-fold cross-validated MSE (mean, SE over folds) of each order 1..max_order, or None."""
     n = t.size
     folds = min(folds, -(-n // block))  # every fold gets at least one block
-    if folds < 2:
-        return 1
+    if folds < 2 or max_order < 2:
+        return None
     fold = (np.arange(n) // block) % folds
     V = _cheb_design(t, max_order)
-    orders = range(1, max_order + 1)
-    cv = np.empty((len(orders), folds))
-    for i, k in enumerate(orders):
+    cv = np.empty((max_order, folds))
+    for i, k in enumerate(range(1, max_order + 1)):
         A = V[:, :k + 1]
         for f in range(folds):
             tr = fold != f
             c, *_ = np.linalg.lstsq(A[tr], y[tr], rcond=None)
             cv[i, f] = np.mean((A[~tr] @ c - y[~tr]) ** 2)
-    mean, se = cv.mean(axis=1), cv.std(axis=1, ddof=1) / math.sqrt(folds)
+    return cv.mean(axis=1), cv.std(axis=1, ddof=1) / math.sqrt(folds)
+
+
+def _choose_order(t, y, max_order, block=8, folds=5):
+    """Polynomial order by blocked k-fold cross-validation with the one-standard-error rule."""
+    cv = _cv_errors(t, y, max_order, block, folds)
+    if cv is None:
+        return 1
+    mean, se = cv
     best = int(np.argmin(mean))
-    ok = np.flatnonzero(mean <= mean[best] + se[best])
-    return int(orders[ok[0]])
+    return int(np.flatnonzero(mean <= mean[best] + se[best])[0]) + 1
+
+
+def order_weights(t, y, max_order, block=8, folds=5) -> np.ndarray:
+    """Weights of orders 1..max_order: (CV MSE / best CV MSE)^(-n_eff/2), n_eff = points / block.
+
+    A pseudo-likelihood with the CV error as the residual variance and one independent point per
+    block of neighbouring outline points (roughness correlates them); continuous in the data.
+    """
+    cv = _cv_errors(t, y, max_order, block, folds)
+    if cv is None:
+        w = np.zeros(max(max_order, 1))
+        w[0] = 1.0
+        return w
+    mean = np.maximum(cv[0], 1e-12)
+    w = (mean / mean.min()) ** (-0.5 * t.size / block)
+    return w / w.sum()
 
 
 def _runs(flag: np.ndarray) -> list[tuple[int, int]]:
@@ -205,26 +227,20 @@ def _runs(flag: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1))
 
 
-def _fit_flank(x, y, line_x, line_y, *, base_w, eps, min_frac, max_order, side, warnings):
-    """Fit one flank (x, y: distance from apex and height, px) and average y' over its linear intervals.
-
-    line_x, line_y: the whole half-outline, for the straight-line comparison fit.
-    """
-    s = REF_WIDTH / base_w
-    u, v = x * s, y * s
-    lo, hi = u.min(), u.max()
-    t = (2 * u - lo - hi) / (hi - lo)
-    order = _choose_order(t, v, min(max_order, max(1, u.size // 10)))
+def _poly(t, v, order, dt):
     c, *_ = np.linalg.lstsq(_cheb_design(t, order), v, rcond=None)
-    fit = np.polynomial.chebyshev.chebval(t, c)
-    dt = 2 / (hi - lo)
-    d1 = np.polynomial.chebyshev.chebval(t, np.polynomial.chebyshev.chebder(c, 1)) * dt
-    d2 = np.polynomial.chebyshev.chebval(t, np.polynomial.chebyshev.chebder(c, 2)) * dt**2
-    r2 = 1 - np.sum((v - fit) ** 2) / np.sum((v - v.mean()) ** 2)
-    line = np.polyfit(line_x * s, line_y * s, 1)[0]
+    C = np.polynomial.chebyshev
+    return (C.chebval(t, c), C.chebval(t, C.chebder(c, 1)) * dt, C.chebval(t, C.chebder(c, 2)) * dt**2)
 
-    kept, used_eps = [], eps
-    for k in range(6):  # relax eps (x1, 2, 4 ... 32) until an interval passes the width rule
+
+def _linear_intervals(u, d1, d2, eps, min_frac, side, line):
+    """The paper's rule: runs with |y''| < eps wider than min_frac of the base; mean y' over them.
+
+    Returns (slope, used mask, kept runs, warnings). eps is relaxed x2 ... x32 until a run qualifies.
+    """
+    warnings = []
+    kept, used_eps, runs, ext = [], eps, [], []
+    for k in range(6):
         used_eps = eps * 2**k
         runs = _runs(np.abs(d2) < used_eps)
         ext = [u[j] - u[i] for i, j in runs]
@@ -242,22 +258,116 @@ def _fit_flank(x, y, line_x, line_y, *, base_w, eps, min_frac, max_order, side, 
     for i, j in kept:
         used[i:j + 1] = True
     if used.any():
-        slope = float(np.mean(d1[used]))
-    else:
-        slope = float(line)
-        warnings.append(f"{side} flank: no stretch with |y''| < eps={eps:g}; used the straight-line fit")
-    return FlankFit(x=x, y=y, fit=fit / s, used=used, order=order, r2=float(r2),
-                    angle_deg=math.degrees(math.atan(abs(slope))),
+        return float(np.mean(d1[used])), used, kept, warnings
+    warnings.append(f"{side} flank: no stretch with |y''| < eps={eps:g}; used the straight-line fit")
+    return float(line), used, kept, warnings
+
+
+ORDER_RULES = ("cv", "average")
+
+
+def _fit_flank(x, y, line_x, line_y, *, base_w, eps, min_frac, max_order, side, warnings, order_rule="cv"):
+    """Fit one flank (x, y: distance from apex and height, px) and average y' over its linear intervals.
+
+    line_x, line_y: the whole half-outline, for the straight-line comparison fit. order_rule "cv" is the
+    paper's single polynomial (order by cross-validation); "average" weights the angle of every order by
+    `order_weights`, so one pixel more or less on a rough outline cannot flip the order and the angle.
+    """
+    s = REF_WIDTH / base_w
+    u, v = x * s, y * s
+    lo, hi = u.min(), u.max()
+    t = (2 * u - lo - hi) / (hi - lo)
+    dt = 2 / (hi - lo)
+    top = min(max_order, max(1, u.size // 10))
+    order = _choose_order(t, v, top)
+    fit, d1, d2 = _poly(t, v, order, dt)
+    r2 = 1 - np.sum((v - fit) ** 2) / np.sum((v - v.mean()) ** 2)
+    line = np.polyfit(line_x * s, line_y * s, 1)[0]
+    slope, used, kept, notes = _linear_intervals(u, d1, d2, eps, min_frac, side, line)
+    warnings.extend(notes)
+    angle = math.degrees(math.atan(abs(slope)))
+    if order_rule == "average":
+        w = order_weights(t, v, top)
+        angles = []
+        for k in range(1, top + 1):
+            if k == order:
+                angles.append(angle)
+                continue
+            _, e1, e2 = _poly(t, v, k, dt)
+            angles.append(math.degrees(math.atan(abs(_linear_intervals(u, e1, e2, eps, min_frac, side, line)[0]))))
+        angle = float(np.dot(w, angles))
+    elif order_rule != "cv":
+        raise UserError(f"order rule {order_rule!r}: use one of {', '.join(ORDER_RULES)}")
+    return FlankFit(x=x, y=y, fit=fit / s, used=used, order=order, r2=float(r2), angle_deg=angle,
                     line_deg=math.degrees(math.atan(abs(line))),
                     intervals=[(float(x[i]), float(x[j])) for i, j in kept])
 
 
 # ---------------------------------------------------------------- public API
 
+def measure_outline(x: np.ndarray, h: np.ndarray, *, base_width: float | None = None, resolution: float = 1.0,
+                    eps: float = DEFAULT_EPS, min_interval_frac: float = 0.3, max_order: int = DEFAULT_MAX_ORDER,
+                    slope_band: tuple[float, float] = SLOPE_BAND, order_rule: str = "cv",
+                    warnings: list | None = None) -> PileAngles:
+    """The paper's angles from an upper outline: heights h above the platform at increasing positions x.
+
+    Any length unit (image px, or metres of an outline computed from grain coordinates); `resolution`
+    is the sampling step in that unit (heights below it are the platform line), `base_width` the pile's
+    base (default: the extent of x). ε holds where the base is 1000 wide, whatever the unit.
+    """
+    warnings = warnings if warnings is not None else []
+    res = PileAngles(file=None, ok=False, eps=eps, warnings=warnings)
+    x, h = np.asarray(x, float), np.asarray(h, float)
+    if base_width is None:  # the extent of the pile: everything above zero height
+        pos = x[h > 0]
+        base_width = float(pos[-1] - pos[0] + resolution) if pos.size else math.nan
+    keep = h > resolution  # crop away the platform line itself
+    cols, h = x[keep], h[keep]
+    if cols.size < _MIN_POINTS:
+        warnings.append(f"too few outline points ({cols.size} < {_MIN_POINTS})")
+        return res
+    near_top = cols[h >= h.max() - max(2.0 * resolution, 0.01 * h.max())]
+    apex = float(np.median(near_top))
+    fits = {}
+    hm = h.max()
+    band = (h >= slope_band[0] * hm) & (h <= slope_band[1] * hm)
+    for side, sel in (("left", (cols <= apex) & band), ("right", (cols >= apex) & band)):
+        if sel.sum() < _MIN_POINTS:
+            warnings.append(f"too few outline points on the {side} flank ({int(sel.sum())} < {_MIN_POINTS})")
+            continue
+        half = (cols <= apex) if side == "left" else (cols >= apex)
+        xs = cols[sel]
+        u = (apex - xs) if side == "left" else (xs - apex)
+        order = np.argsort(u)
+        f = _fit_flank(u[order], h[sel][order], np.abs(cols[half] - apex), h[half], base_w=base_width, eps=eps,
+                       min_frac=min_interval_frac, max_order=max_order, side=side, warnings=warnings,
+                       order_rule=order_rule)
+        f.x = xs[order]
+        if side == "left":
+            f.intervals = [(apex - b, apex - a) for a, b in f.intervals]
+        else:
+            f.intervals = [(apex + a, apex + b) for a, b in f.intervals]
+        fits[side] = f
+    res.left_fit, res.right_fit = fits.get("left"), fits.get("right")
+    for side, f in fits.items():
+        setattr(res, f"{side}_deg", f.angle_deg)
+        setattr(res, f"line_{side}_deg", f.line_deg)
+        setattr(res, f"r2_{side}", f.r2)
+    res.poly_order = [fits[s].order if s in fits else None for s in ("left", "right")]
+    if fits:
+        res.mean_deg = float(np.mean([f.angle_deg for f in fits.values()]))
+        res.r2 = float(min(f.r2 for f in fits.values()))
+        res.ok = True
+        if len(fits) == 1:
+            warnings.append("only one flank measured; mean_deg is that flank alone")
+    return res
+
+
+
 def measure_mask(mask: np.ndarray, *, mm_per_px: float | None = None, platform_row: int | None = None,
                  eps: float = DEFAULT_EPS, min_interval_frac: float = 0.3,
                  platform_width_mm: float | None = None, max_order: int = DEFAULT_MAX_ORDER,
-                 slope_band: tuple[float, float] = SLOPE_BAND,
+                 slope_band: tuple[float, float] = SLOPE_BAND, order_rule: str = "cv",
                  file: str | None = None, _warnings: list | None = None) -> PileAngles:
     """Repose angles of a level binary silhouette (True/nonzero = pile, rows >= platform_row ignored)."""
     warnings = list(_warnings or [])
@@ -301,50 +411,23 @@ def measure_mask(mask: np.ndarray, *, mm_per_px: float | None = None, platform_r
         res.height_mm, res.base_width_mm = res.height_px * mm_per_px, base_w * mm_per_px
     res.traditional_deg = math.degrees(math.atan(res.height_px / (base_w / 2)))
 
-    slope_region = h > 1.0  # crop away the platform line itself
-    cols, h = cols[slope_region], h[slope_region]
-    near_top = cols[h >= h.max() - max(2.0, 0.01 * h.max())]
-    apex = float(np.median(near_top))
-    fits = {}
-    hm = h.max()
-    band = (h >= slope_band[0] * hm) & (h <= slope_band[1] * hm)
-    for side, sel in (("left", (cols <= apex) & band), ("right", (cols >= apex) & band)):
-        if sel.sum() < _MIN_POINTS:
-            warnings.append(f"too few outline points on the {side} flank ({int(sel.sum())} < {_MIN_POINTS})")
-            continue
-        half = (cols <= apex) if side == "left" else (cols >= apex)
-        x = cols[sel].astype(float)
-        u = (apex - x) if side == "left" else (x - apex)
-        order = np.argsort(u)
-        f = _fit_flank(u[order], h[sel][order], np.abs(cols[half] - apex), h[half], base_w=base_w, eps=eps, min_frac=min_interval_frac,
-                       max_order=max_order, side=side, warnings=warnings)
-        f.x = x[order]
-        f.y = platform_row - f.y
-        f.fit = platform_row - f.fit
-        if side == "left":
-            f.intervals = [(apex - b, apex - a) for a, b in f.intervals]
-        else:
-            f.intervals = [(apex + a, apex + b) for a, b in f.intervals]
-        fits[side] = f
-    res.left_fit, res.right_fit = fits.get("left"), fits.get("right")
-    for side, f in fits.items():
-        setattr(res, f"{side}_deg", f.angle_deg)
-        setattr(res, f"line_{side}_deg", f.line_deg)
-        setattr(res, f"r2_{side}", f.r2)
-    res.poly_order = [fits[s].order if s in fits else None for s in ("left", "right")]
-    if fits:
-        res.mean_deg = float(np.mean([f.angle_deg for f in fits.values()]))
-        res.r2 = float(min(f.r2 for f in fits.values()))
-        res.ok = True
-        if len(fits) == 1:
-            warnings.append("only one flank measured; mean_deg is that flank alone")
+    flanks = measure_outline(cols.astype(float), h, base_width=base_w, resolution=1.0, eps=eps,
+                             min_interval_frac=min_interval_frac, max_order=max_order,
+                             slope_band=slope_band, order_rule=order_rule, warnings=warnings)
+    for f in (flanks.left_fit, flanks.right_fit):
+        if f is not None:  # heights above the platform -> rows of the level image
+            f.y = platform_row - f.y
+            f.fit = platform_row - f.fit
+    for k in ("left_deg", "right_deg", "mean_deg", "r2", "line_left_deg", "line_right_deg", "r2_left",
+              "r2_right", "poly_order", "left_fit", "right_fit", "ok"):
+        setattr(res, k, getattr(flanks, k))
     return res
 
 
 def measure_image(img_or_path, *, eps: float = DEFAULT_EPS, min_interval_frac: float = 0.3,
                   mm_per_px: float | None = None, platform_width_mm: float | None = None,
                   platform_row: int | None = None, max_order: int = DEFAULT_MAX_ORDER,
-                  slope_band: tuple[float, float] = SLOPE_BAND) -> PileAngles:
+                  slope_band: tuple[float, float] = SLOPE_BAND, order_rule: str = "cv") -> PileAngles:
     """Repose angles from a photo or rendering: binarise (Otsu), level by the platform, fit the outline.
 
     With `platform_row` given the image is taken as already level and that row as the platform surface.
@@ -374,7 +457,8 @@ def measure_image(img_or_path, *, eps: float = DEFAULT_EPS, min_interval_frac: f
             mask = lev > t if bright else lev <= t
     res = measure_mask(mask, mm_per_px=mm_per_px, platform_row=platform_row, eps=eps,
                        min_interval_frac=min_interval_frac, platform_width_mm=platform_width_mm,
-                       max_order=max_order, slope_band=slope_band, file=name, _warnings=warnings)
+                       max_order=max_order, slope_band=slope_band, order_rule=order_rule, file=name,
+                       _warnings=warnings)
     res.tilt_deg, res.level_matrix = float(tilt), M
     return res
 

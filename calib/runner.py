@@ -27,7 +27,7 @@ from .spec import RunSpec, deck_context
 
 TEMPLATE = "funnel.in.j2"
 # Bump when the measurement of a settled pile changes: cached runs are then re-measured from their dump.
-OBSERVABLES_VERSION = 2
+OBSERVABLES_VERSION = 3
 STATUSES = ("ok", "clogged", "run-off", "crashed", "timeout")
 
 # LIGGGHTS process groups still running in this process, so an interrupted batch can stop them.

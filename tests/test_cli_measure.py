@@ -1,6 +1,7 @@
 """`snowcal measure` through click's CliRunner."""
 
 import json
+import math
 
 import cv2
 import numpy as np
@@ -69,3 +70,11 @@ def test_blank_image_reports_and_exits_2(tmp_path):
     assert res.exit_code == 2
     assert "blank.png" in res.stderr and "could not be measured" in res.stderr
     assert '"ok": false' in res.stdout
+
+
+def test_order_rule_option(images):
+    paths, _ = images
+    res = CliRunner().invoke(main, ["measure", "--json", "--order-rule", "average", str(paths[0])])
+    assert res.exit_code == 0 and math.isfinite(json.loads(res.stdout)["mean_deg"])
+    bad = CliRunner().invoke(main, ["measure", "--order-rule", "aic", str(paths[0])])
+    assert bad.exit_code == 2 and "order-rule" in bad.output

@@ -43,20 +43,11 @@ def _kept(name):
     return ob.on_platform(ob.read_vtk(folder / "final.vtk"), r_plat), spec
 
 
-# ---- an independent estimate from the coordinates: the exact projected outline ------------------
-
-def projected_outline(grains: ob.Grains, half_width: float, n: int = 4000):
-    """Upper outline of the side view along y, computed exactly from the spheres (no image)."""
-    xs = np.linspace(-half_width, half_width, n)
-    x, z, R = grains.xyz[:, 0], grains.xyz[:, 2], grains.radius
-    d = xs[:, None] - x[None, :]
-    top = np.where(np.abs(d) < R, z + np.sqrt(np.clip(R**2 - d**2, 0, None)), 0.0)
-    return xs, np.clip(top.max(axis=1), 0, None)
-
+# ---- a straight-line estimate from the coordinates: line fit to the exact projected outline ------------------
 
 def projected_angles(grains: ob.Grains, half_width: float, band=(0.15, 0.92)) -> tuple[float, float]:
     """Left/right flank angles: straight lines through the projected outline within `band` of its height."""
-    xs, h = projected_outline(grains, half_width)
+    xs, h = ob.projected_outline(grains, 0.0, half_width / 2000, half_width)
     hm = h.max()
     apex = float(np.median(xs[h >= 0.99 * hm]))
     out = []
@@ -180,6 +171,9 @@ def test_bulk_density_against_convex_hull():
         assert 0.25 < solid / vol < 0.74, (name, solid / vol)  # a packing fraction spheres can have
 
 
+SECTOR_MEAN, SECTOR_SD = 37.295, 5.698  # pile_x0_1.3e5, measured with this code
+
+
 def test_sector_angles_properties():
     g, spec = _kept("pile_x0_1.3e5")
     r_plat = spec.apparatus["platform_diameter"] / 2
@@ -189,9 +183,9 @@ def test_sector_angles_properties():
     assert len(arr) == 8 and len(good) >= 5
     assert s.mean_deg == pytest.approx(good.mean())
     assert s.sd_deg == pytest.approx(good.std(ddof=1))
-    # recorded values (regression) of the projected-view estimator on a 13-grain-wide pile
-    assert s.mean_deg == pytest.approx(27.402, abs=0.01)
-    assert s.sd_deg == pytest.approx(5.11, abs=0.01)
+    # recorded values (regression) of the paper's method on 4 exact views of a 13-grain-wide pile
+    assert s.mean_deg == pytest.approx(SECTOR_MEAN, abs=0.01)
+    assert s.sd_deg == pytest.approx(SECTOR_SD, abs=0.01)
     # rotating the pile by one sector (45 deg, plus a little so no grain sits on a boundary) shifts the list
     c, sn = math.cos(math.pi / 4 + 1e-9), math.sin(math.pi / 4 + 1e-9)
     rot = np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1]])
@@ -237,45 +231,81 @@ def test_read_series_and_discharge():
 
 # ---- image against coordinates on real piles ------------------------------------------------------
 
-# Measured on the three recorded piles (deg, image headline minus projected 15-92 % line fit), left/right:
-#   X0 1.3e5: +2.0/+1.2   X0 1e5: +0.8/+8.1   X0 2e5: +1.1/+12.2   (mean |diff| 4.2)
-# The image method fits a polynomial and takes the slope of its straightest stretch; on a flank three to
-# five grains tall that stretch is a few grains long, so the two disagree by up to 12 deg.
-IMAGE_VS_COORDS_MAX_DEG = 12.5
-IMAGE_VS_COORDS_MEAN_DEG = 4.5
+# Measured on the three recorded piles, each seen from 4 directions (24 flanks; bench/dem_outline.md):
+#   paper's method, image vs the exact outline of the same spheres: median 0.90, max 13.4 deg
+#   straight-line fits of the half-outlines, image vs exact:           median 0.24, max 0.83 deg
+#   the same silhouette drawn half a pixel to the right:              median 0.50, max 13.6 deg
+# The camera route reproduces the outline (line fits agree); the paper's angle on a flank 3-5 grains tall
+# is as sensitive to half a pixel as to the change of route: order and interval choices flip.
+VIEWS = 4
 
 
-def _image_vs_coords():
+def _rotated(g: ob.Grains, theta: float) -> ob.Grains:
+    c, s = math.cos(theta), math.sin(theta)
+    x, y, z = g.xyz.T
+    return ob.Grains(np.stack([x * c + y * s, -x * s + y * c, z], axis=1), g.radius, g.type)
+
+
+def _image_vs_exact():
+    from calib import repose
+
     out = []
     for name in OK_PILES:
-        g, spec = _kept(name)
+        g0, spec = _kept(name)
         r_plat = spec.apparatus["platform_diameter"] / 2
-        a = image_angles(g, r_plat, spec.apparatus["platform_thickness"])
-        pl, pr = projected_angles(g, r_plat + 4 * spec.material["radius"])
-        out.append((name, a["left_deg"] - pl, a["right_deg"] - pr))
+        for k in range(VIEWS):
+            g = _rotated(g0, 2 * math.pi * k / (2 * VIEWS))
+            img, mm_per_px, row0 = ob.silhouette(g, r_plat, spec.apparatus["platform_thickness"])
+            a = repose.measure_mask(img > 127, mm_per_px=mm_per_px, platform_row=row0)
+            step = mm_per_px / 1000.0
+            us, h = ob.projected_outline(g, 0.0, step, r_plat + 6 * spec.material["radius"])
+            b = repose.measure_outline(us, h, resolution=step)
+            for side in ("left", "right"):
+                out.append((name, k, side, getattr(a, f"{side}_deg") - getattr(b, f"{side}_deg"),
+                            getattr(a, f"line_{side}_deg") - getattr(b, f"line_{side}_deg")))
     return out
 
 
-def test_image_agrees_with_projected_coordinates_on_real_piles():
-    diffs = _image_vs_coords()
-    flat = np.abs([d for _, l, r in diffs for d in (l, r)])
-    assert np.all(np.isfinite(flat))
-    assert flat.max() <= IMAGE_VS_COORDS_MAX_DEG, diffs
-    assert flat.mean() <= IMAGE_VS_COORDS_MEAN_DEG, diffs
+def test_projected_outline_is_the_sphere_envelope():
+    g = ob.Grains(np.array([[0.0, 0.0, 0.001], [0.002, 0.5, 0.003]]), np.array([0.001, 0.001]), np.array([1, 1]))
+    us, h = ob.projected_outline(g, 0.0, 1e-4, 0.004)
+    at = lambda u: h[np.argmin(np.abs(us - u))]  # noqa: E731
+    assert at(0.0) == pytest.approx(0.002) and at(0.002) == pytest.approx(0.004)  # depth (y) is ignored
+    assert at(0.0005) == pytest.approx(0.001 + math.sqrt(0.001**2 - 0.0005**2))
+    assert at(-0.0015) == 0.0 and at(0.0035) == 0.0
+    us2, h2 = ob.projected_outline(g, math.pi / 2, 1e-4, 0.6)  # seen along x: the grains are 0.5 m apart
+    assert h2.max() == pytest.approx(0.004) and h2[np.argmin(np.abs(us2 - 0.25))] == 0.0
 
 
-@pytest.mark.xfail(strict=True, reason="issue 3's 1 deg goal is not met on 13-grain-wide tiny piles "
-                                       "(measured up to 12 deg); tighten the bound above if this passes")
-def test_image_within_one_degree_on_real_piles():
-    flat = np.abs([d for _, l, r in _image_vs_coords() for d in (l, r)])
-    assert flat.max() <= 1.0
+def test_sectors_are_the_paper_method_on_exact_views():
+    """Sector k / k + 4 are the right / left flank of the exact outline seen across azimuth 2 pi k / 8."""
+    from calib import repose
+
+    g, spec = _kept("pile_x0_1.3e5")
+    r_plat = spec.apparatus["platform_diameter"] / 2
+    s = ob.sector_angles(g, r_plat)
+    step = 2 * float(np.median(g.radius)) / 12
+    for k in range(4):
+        half = max(r_plat, float(np.max(np.hypot(g.xyz[:, 0], g.xyz[:, 1]) + g.radius))) + 2 * step
+        b = repose.measure_outline(*ob.projected_outline(g, 2 * math.pi * k / 8, step, half), resolution=step)
+        assert s.angles_deg[k] == pytest.approx(b.right_deg) and s.angles_deg[k + 4] == pytest.approx(b.left_deg)
 
 
-@pytest.mark.xfail(strict=True, reason="the coordinate estimator (straight line over 15-90 % of the projected "
-                                       "envelope) reads 9-19 deg below the image method on real tiny piles, "
-                                       "whose flanks are 3-5 grains long")
-def test_sector_agrees_with_image_on_real_piles():
-    for name in OK_PILES:
-        _, _, rec = _load(name)
-        o = rec["observables"]
-        assert abs(o["sector_mean_deg"] - o["mean_deg"]) <= 3.0, name
+def test_image_reproduces_the_exact_outline_on_real_piles():
+    """The camera route against the coordinates: line fits within about 1 deg everywhere; the paper's
+    angle within 1 deg at the median (its worst flanks move as much under a half-pixel shift)."""
+    d = _image_vs_exact()
+    paper = np.abs([r[3] for r in d])
+    line = np.abs([r[4] for r in d])
+    assert len(d) == 2 * VIEWS * len(OK_PILES) and np.all(np.isfinite(paper)) and np.all(np.isfinite(line))
+    assert line.max() <= 1.2 and np.median(line) <= 0.3, d  # measured 1.09 / 0.21
+    assert np.median(paper) <= 1.0, d  # measured 0.64
+    assert paper.max() <= 14.0, d  # measured 13.0
+
+
+@pytest.mark.xfail(strict=True, reason="issue 3's 1 deg goal per flank is not met on 13-grain-wide tiny piles "
+                                       "by the paper's method: up to 13.4 deg image vs exact outline, and "
+                                       "13.6 deg between the same silhouette and a copy shifted by half a pixel "
+                                       "(bench/dem_outline.md); tighten test_image_reproduces_* if this passes")
+def test_paper_method_within_one_degree_on_every_flank():
+    assert max(abs(r[3]) for r in _image_vs_exact()) <= 1.0

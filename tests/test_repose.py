@@ -161,3 +161,48 @@ def test_debug_overlay_is_written(tmp_path):
     assert over.shape[:2] == img.shape
     red = (over[..., 2] > 200) & (over[..., 0] < 60) & (over[..., 1] < 60)
     assert red.sum() > 500  # the linear intervals are highlighted
+
+
+# ---- the outline API and the order rules ---------------------------------------------------------
+
+def test_order_average_rule_is_as_accurate_on_synthetic_piles():
+    err = []
+    for seed in range(16):
+        img, truth = make_pile(seed)
+        r = measure_image(img, order_rule="average")
+        err += [r.left_deg - truth.left_deg, r.right_deg - truth.right_deg]
+    err = np.abs(err)
+    assert np.all(np.isfinite(err)) and err.mean() <= 0.3 and err.max() <= 1.0
+
+
+def test_order_weights_are_a_continuous_distribution():
+    from calib.repose import order_weights
+
+    rng = np.random.default_rng(3)
+    t = np.linspace(-1, 1, 160)
+    y = 300 - 200 * np.abs(t - 0.1) + rng.normal(0, 2, t.size)
+    w = order_weights(t, y, 6)
+    assert w.shape == (6,) and np.all(w >= 0) and w.sum() == pytest.approx(1.0)
+    w2 = order_weights(t, y + rng.normal(0, 0.01, t.size), 6)  # a hundredth of a pixel
+    assert np.abs(w - w2).max() < 0.02
+    assert order_weights(t[:8], y[:8], 6)[0] == 1.0  # too few points for cross-validation: a line
+
+
+def test_measure_outline_is_unit_free():
+    """The same outline in pixels and in metres gives the same angles (eps holds at base width 1000)."""
+    from calib.repose import measure_outline
+
+    x = np.arange(0, 600.0)
+    h = np.clip(np.minimum((x - 50) * math.tan(math.radians(35)), (550 - x) * math.tan(math.radians(42))), 0, None)
+    h = np.minimum(h, 160.0)
+    a = measure_outline(x, h)
+    b = measure_outline(x * 1e-4, h * 1e-4, resolution=1e-4)
+    assert a.left_deg == pytest.approx(35.0, abs=0.3) and a.right_deg == pytest.approx(42.0, abs=0.3)
+    assert b.left_deg == pytest.approx(a.left_deg, abs=1e-6) and b.right_deg == pytest.approx(a.right_deg, abs=1e-6)
+    assert not measure_outline(x[:10], h[:10]).ok
+
+
+def test_unknown_order_rule_is_a_user_error():
+    img, _ = make_pile(0)
+    with pytest.raises(UserError, match="order rule"):
+        measure_image(img, order_rule="aic")
