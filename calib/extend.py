@@ -75,6 +75,7 @@ def calibrate_to_measurements(study: Study, meas, free=("X0",), effect: str | No
     theta = fit["theta"]
     vals, eff = _point(base_vals, base_eff, free, effect, effect_params, theta)
     return {"names": names, "theta": theta.tolist(), "sd": fit["sd"].tolist(), "chi2": fit["chi2"],
+            "overdispersion": fit["overdispersion"],
             "at_bound": fit["at_bound"], "values": {k: vals[k] for k in free}, "effects": eff,
             "design": pts.tolist(), "n_runs": pred.n_runs, "n_new_runs": pred.n_new_runs,
             "surrogate": sur}
@@ -144,7 +145,7 @@ def extend(study: Study, meas, effect: str, free=(), replicates: int = 2, hint: 
             "loo_rmse_before": C._rmse(loo_b), "loo_rmse_after": C._rmse(loo_a),
             "fit": {n: {"value": v, "sd": s, "at_bound": b}
                     for n, v, s, b in zip(cal["names"], cal["theta"], cal["sd"], cal["at_bound"])},
-            "target_rmse": after["summary"][key]["target_rmse"],
+            "target_rmse": after["summary"][key]["target_rmse"], "overdispersion": cal["overdispersion"],
             "summary_before": before["summary"], "summary_after": after["summary"],
             "rows_before": before["rows"], "rows_after": after["rows"],
             "n_runs": (before["n_runs"] or 0) + cal["n_runs"] + (after["n_runs"] or 0),

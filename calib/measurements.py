@@ -21,8 +21,10 @@ from .errors import UserError
 
 # observation column -> (RunResult observable, how the simulated value maps to real scale)
 # scale: "angle" unchanged, "length" / factor, "mass" / factor^3, "time" / sqrt(factor), "none"
+# A measured angle_deg is one photograph; its prediction is the same method on 8 exact views of each
+# simulated pile (sector_mean_deg): the same expected value with less scatter (bench/dem_outline.md).
 OBSERVABLES: dict[str, tuple[str, str]] = {
-    "angle_deg": ("mean_deg", "angle"),
+    "angle_deg": ("sector_mean_deg", "angle"),
     "angle_left_deg": ("left_deg", "angle"),
     "angle_right_deg": ("right_deg", "angle"),
     "height_mm": ("height_mm", "length"),

@@ -3,7 +3,8 @@
 Each design point (a parameter vector) is simulated at every measured condition. Per row and
 observable the prediction is fitted as a full quadratic in the (scaled) parameters, by least squares
 over the design points. The calibrated point minimises chi2(theta) = sum ((y - q(theta)) / sigma)^2
-inside the bounds; its uncertainty is the Laplace (inverse-Hessian) covariance of chi2/2.
+inside the bounds; its uncertainty is the Laplace (inverse-Hessian) covariance of chi2/2 (sigma^2 plus
+the surrogate's residual variance), widened by the overdispersion chi2_min / (n - d) when that exceeds 1.
 """
 
 from __future__ import annotations
@@ -112,10 +113,14 @@ def calibrate(sur: QuadSurrogate, y: np.ndarray, sigma: np.ndarray, x0=None) -> 
         for j in range(d):
             ei, ej = np.eye(d)[i] * h[i], np.eye(d)[j] * h[j]
             H[i, j] = (chi2(t + ei + ej) - chi2(t + ei - ej) - chi2(t - ei + ej) + chi2(t - ei - ej)) / (4 * h[i] * h[j])
+    # overdispersion (Birge ratio): a misfit beyond the stated sigmas widens the uncertainty, never narrows it
+    n = int(ok.sum())
+    phi = max(1.0, float(best.fun) / (n - d)) if n > d else 1.0
     try:
-        cov = np.linalg.inv(0.5 * H)
+        cov = phi * np.linalg.inv(0.5 * H)
         sd = np.sqrt(np.clip(np.diag(cov), 0, None))
     except np.linalg.LinAlgError:
         cov, sd = np.full((d, d), np.nan), np.full(d, np.nan)
     at_bound = [bool(np.isclose(t[i], sur.lows[i]) or np.isclose(t[i], sur.highs[i])) for i in range(d)]
-    return {"theta": t, "sd": sd, "cov": cov, "chi2": float(best.fun), "n": int(ok.sum()), "at_bound": at_bound}
+    return {"theta": t, "sd": sd, "cov": cov, "chi2": float(best.fun), "n": n, "overdispersion": phi,
+            "at_bound": at_bound}

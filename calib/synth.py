@@ -125,8 +125,12 @@ def synth(study, effects: dict, conditions: list[dict], out, noise_deg: float = 
             continue
         rows.append(row)
         prov.append(rec)
-    # SD of one measured value: pile-to-pile scatter of the truth (pooled over conditions) + reading noise
-    sds = _pooled_sd(rows, "angle_deg")
+    # SD of one measured value about its condition's mean. Angle: one photograph = one view of one pile,
+    # so pile-to-pile + view-to-view (from the truth's 8 exact views) + camera route + reading noise.
+    # Height: pile-to-pile of the replicates (pooled over conditions) + 1 % reading.
+    sds = _photo_sd(prov, meta)
+    if not math.isfinite(sds):
+        sds = _pooled_sd(rows, "angle_deg")
     hsd = _pooled_sd(rows, "height_mm")
     for row in rows:
         if "angle_deg" in row:
@@ -141,6 +145,42 @@ def synth(study, effects: dict, conditions: list[dict], out, noise_deg: float = 
     return {"out": str(out), "rows": len(rows), "runs": len(specs),
             "new_runs": sum(not r.cached for r in results), "pile_sd_deg": sds,
             "failed": [p for p in prov if "note" in p]}
+
+
+def _photo_sd(prov: list[dict], meta: list[tuple[int, int]]) -> float:
+    """SD of one photographed angle about its condition's mean, from the truth piles' exact views.
+
+    view-to-view: pooled variance of the n/2 view means (flank k and k + n/2) within each pile;
+    pile-to-pile: pooled variance of the piles' all-view means within a condition, less its view part;
+    camera route: mean square of photo minus the exact camera view (sectors 0 and n/2).
+    """
+    views, photo_err = {}, []
+    for rec, (ci, _) in zip(prov, meta):
+        sec = rec.get("observables", {}).get("sector_deg")
+        if rec.get("status") != "ok" or not sec or "image_angle_deg" not in rec:
+            continue
+        a = np.asarray(sec, float)
+        half = len(a) // 2
+        v = 0.5 * (a[:half] + a[half:])
+        if np.isfinite(v).all():
+            views.setdefault(ci, []).append(v)
+            photo_err.append(rec["image_angle_deg"] - v[0])
+    ss_w = dof_w = ss_b = dof_b = 0.0
+    m = 0
+    for piles in views.values():
+        for v in piles:
+            ss_w += float(np.sum((v - v.mean()) ** 2))
+            dof_w += len(v) - 1
+            m = len(v)
+        if len(piles) > 1:
+            means = np.array([v.mean() for v in piles])
+            ss_b += float(np.sum((means - means.mean()) ** 2))
+            dof_b += len(piles) - 1
+    if not dof_w or not dof_b or not photo_err:
+        return math.nan
+    var_w = ss_w / dof_w
+    var_b = max(ss_b / dof_b - var_w / m, 0.0)
+    return math.sqrt(var_w + var_b + float(np.mean(np.square(photo_err))))
 
 
 def _pooled_sd(rows, col) -> float:

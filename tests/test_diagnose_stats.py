@@ -7,6 +7,7 @@ false-positive rate and the power of the whole test procedure over many syntheti
 
 from __future__ import annotations
 
+import math
 import numpy as np
 import pytest
 
@@ -115,3 +116,31 @@ def test_surrogate_recovers_quadratic_optimum():
     res = SU.calibrate(sur, y, np.full(x.size, 0.02))
     np.testing.assert_allclose(res["theta"], truth, atol=0.05)
     assert np.all(res["sd"] > 0) and np.all(res["sd"] < 0.1)
+    assert res["overdispersion"] < 3
+    # the same data with sigmas stated 5x too small: the misfit widens the SDs back (Birge ratio)
+    small = SU.calibrate(sur, y, np.full(x.size, 0.004))
+    assert small["overdispersion"] > 5
+    np.testing.assert_allclose(small["sd"], res["sd"] * np.sqrt(small["overdispersion"] / max(res["overdispersion"], 1)) / 5,
+                               rtol=0.05)
+
+
+def test_photo_sd_combines_views_piles_and_camera():
+    """synth's stated SD of one photographed angle: view-to-view + pile-to-pile + camera route."""
+    from calib.synth import _photo_sd
+
+    rng = np.random.default_rng(0)
+    sw, sb, sc = 3.0, 2.0, 1.0
+    prov, meta = [], []
+    for ci in range(40):
+        mu = 30 + ci * 0.5
+        for r in range(3):
+            pile = mu + rng.normal(0, sb)
+            views = pile + rng.normal(0, sw, 4)
+            flanks = np.concatenate([views, views])  # left = right here: the view mean is the view
+            prov.append({"status": "ok", "observables": {"sector_deg": flanks.tolist()},
+                         "image_angle_deg": float(views[0] + rng.normal(0, sc))})
+            meta.append((ci, r))
+    prov.append({"status": "clogged", "observables": {}})
+    meta.append((0, 3))
+    assert _photo_sd(prov, meta) == pytest.approx(math.sqrt(sw**2 + sb**2 + sc**2), rel=0.08)
+    assert math.isnan(_photo_sd(prov[:1], meta[:1]))  # one pile: no pile-to-pile estimate
