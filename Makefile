@@ -32,6 +32,7 @@ bench: install
 	$(PYTHON) bench/bench_measure.py
 	$(PYTHON) bench/outlier_rates.py
 	$(PYTHON) bench/bench_simulate.py
+	$(PYTHON) bench/bench_dem_outline.py
 	$(PYTHON) bench/bench_calibrate.py
 
 clean:

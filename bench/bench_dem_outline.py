@@ -34,11 +34,17 @@ def piles(folder: Path):
     for rec_path in sorted(folder.glob("*/result.json")):
         rec = json.loads(rec_path.read_text())
         run = rec_path.parent
-        if rec.get("status") != "ok" or not (run / "final.vtk").is_file():
+        if rec.get("status") != "ok":
+            continue
+        if (run / "final.vtk").is_file():
+            grains = ob.read_vtk(run / "final.vtk")
+        elif (run / "final.npz").is_file():
+            grains = ob.load_npz(run / "final.npz")
+        else:
             continue
         spec = RunSpec.from_dict(json.loads((run / "spec.json").read_text()))
         r_plat = spec.apparatus["platform_diameter"] / 2
-        yield run.name, ob.on_platform(ob.read_vtk(run / "final.vtk"), r_plat), r_plat, spec
+        yield run.name, ob.on_platform(grains, r_plat), r_plat, spec
 
 
 def rotated(g: ob.Grains, theta: float) -> ob.Grains:
@@ -75,7 +81,7 @@ def stats(v) -> str:
 
 def main(argv):
     sets = []
-    for arg in argv or [str(HERE.parent / "tests" / "data") + "=recorded tiny piles (tests/data)"]:
+    for arg in argv or [str(HERE.parent / "tests" / "data") + "=recorded piles (tests/data)"]:
         path, _, label = arg.partition("=")
         sets.append((Path(path), label or path))
     lines = ["# DEM silhouettes: the image method against the exact outline from the coordinates", "",
@@ -90,22 +96,25 @@ def main(argv):
     lines += ["| piles | grains (median) | order rule | image vs exact | half-pixel shift | line fit |",
               "|---|---|---|---|---|---|"]
     for folder, label in sets:
-        loaded = list(piles(folder))
-        if not loaded:
-            continue
-        n_med = int(np.median([len(g) for _, g, _, _ in loaded]))
-        for rule in repose.ORDER_RULES:
-            d_img, d_shift, d_line = [], [], []
-            for _, g, r_plat, spec in loaded:
-                for k in range(VIEWS):
-                    res = compare(rotated(g, 2 * math.pi * k / (2 * VIEWS)), r_plat,
-                                  spec.apparatus["platform_thickness"], rule)
-                    for side in ("left", "right"):
-                        d_img.append(res[side][0])
-                        d_shift.append(res[side][1])
-                        d_line.append(res[side][2])
-            lines.append(f"| {label}: {len(loaded)} | {n_med} | {rule} | {stats(d_img)} | {stats(d_shift)} | "
-                         f"{stats(d_line)} |")
+        groups = {}
+        for item in piles(folder):
+            _, g, r_plat, spec = item
+            across = int(round(2 * r_plat / (2 * spec.material["radius"])))
+            groups.setdefault(across, []).append(item)
+        for across, loaded in sorted(groups.items()):
+            n_med = int(np.median([len(g) for _, g, _, _ in loaded]))
+            for rule in repose.ORDER_RULES:
+                d_img, d_shift, d_line = [], [], []
+                for _, g, r_plat, spec in loaded:
+                    for k in range(VIEWS):
+                        res = compare(rotated(g, 2 * math.pi * k / (2 * VIEWS)), r_plat,
+                                      spec.apparatus["platform_thickness"], rule)
+                        for side in ("left", "right"):
+                            d_img.append(res[side][0])
+                            d_shift.append(res[side][1])
+                            d_line.append(res[side][2])
+                lines.append(f"| {label}, {across} grains across: {len(loaded)} | {n_med} | {rule} | {stats(d_img)} | "
+                             f"{stats(d_shift)} | {stats(d_line)} |")
     lines += ["", "Reading: where the half-pixel shift moves the angle as much as the image-vs-exact "
               "difference does, the disagreement is the method's own conditioning on a rough outline "
               "(order and interval choice flip), not an error of the camera route.", ""]

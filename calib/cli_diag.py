@@ -42,9 +42,11 @@ def effects_cmd(as_json):
 @click.option("--noise-deg", type=float, default=0.5, show_default=True, help="reading noise added to each angle")
 @click.option("--replicates", type=click.IntRange(1, 50), default=2, show_default=True, help="truth piles per condition")
 @click.option("--seed", type=int, default=0, help="seed of the image degradation and noise")
+@click.option("--observables", default="angle_deg,height_mm", show_default=True,
+              help="measured columns: angle_deg plus any of height_mm, mass_g, bulk_density_kg_m3, discharge_s")
 @click.option("--json", "as_json", is_flag=True)
 @batch_options
-def synth_cmd(study_path, effect_opts, cond_path, out, noise_deg, replicates, seed, as_json, **b):
+def synth_cmd(study_path, effect_opts, cond_path, out, noise_deg, replicates, seed, observables, as_json, **b):
     """Measurements from a truth model with an effect the model under test lacks."""
     from . import study as S
     from .effects import parse_effect_option
@@ -55,7 +57,7 @@ def synth_cmd(study_path, effect_opts, cond_path, out, noise_deg, replicates, se
     conds = load_conditions(cond_path, st)
     with terminate_as_interrupt(), progress_bar("truth piles", not as_json) as cb:
         res = synth(st, effects, conds, out, noise_deg=noise_deg, replicates=replicates, seed=seed,
-                    progress=cb, **_batch(**b))
+                    observables=[o.strip() for o in observables.split(",") if o.strip()], progress=cb, **_batch(**b))
     if as_json:
         click.echo(json_line(res))
     else:
@@ -176,8 +178,10 @@ def plan_cmd(study_path, cond_path, free, as_json, **b):
         if "note" in c:
             click.echo(f"{c['name']:<18} {c['note']}")
             continue
-        click.echo(f"{c['name']:<18} cos to base span {fmt(c['cos_base_span'])}; most telling: line {c['best_row']} "
-                   f"({c['best_experiment']}) {c['best_observable']} change {c['best_change']:+.2f} beyond a refit")
+        by = ", ".join(f"{o} {fmt(v)}" for o, v in c["cos_base_span_by_observable"].items())
+        click.echo(f"{c['name']:<18} cos to base span {fmt(c['cos_base_span'])} (alone: {by}); most telling: "
+                   f"line {c['best_row']} ({c['best_experiment']}) {c['best_observable']} "
+                   f"{c['best_change_sd']:+.2f} SD beyond a refit")
     for p in res["pairs"]:
         click.echo(f"  {p['a']} vs {p['b']}: cosine {fmt(p['cosine'])}")
 

@@ -370,11 +370,20 @@ def _unexplained(patterns, effects, meas, observables, alpha) -> list[str]:
     return out
 
 
+PLAN_OBSERVABLES = ("angle_deg", "height_mm", "mass_g", "bulk_density_kg_m3", "discharge_s")
+
+
 def plan(study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=None, **batch) -> dict:
-    """Which conditions / observables separate the candidates: per row, signature contrast (no data needed)."""
+    """Which conditions / observables separate the candidates: per row, signature contrast (no data needed).
+
+    Without observation columns every observable the model gives is considered. Signatures are divided
+    by each observable's default SD (the study's sd_deg for angles, 5 % of the value otherwise) so that
+    degrees, millimetres and grams weigh alike; `cos_base_span_by_observable` says what each alone can tell.
+    """
+    from . import measurements as M
     from . import signatures as S
 
-    pred = S.Predictor(study, meas, observables=meas.observables or ["angle_deg", "height_mm"],
+    pred = S.Predictor(study, meas, observables=meas.observables or list(PLAN_OBSERVABLES),
                        jobs=jobs, progress=progress, **batch)
     vals = study.values()
     cands = list(candidates) if candidates is not None else candidate_effects(study)
@@ -382,10 +391,16 @@ def plan(study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=No
     reqs = S.compute(study, pred, vals, S.study_effects(study), list(free), cands, K=2, probe_replicates=(0, 1))
     psig, csig = S.signatures(study, pred, reqs)
     n_rows, n_obs = len(meas.rows), len(pred.observables)
-    J = np.column_stack([p.values.reshape(-1) for p in psig]) if psig else np.zeros((n_rows * n_obs, 0))
+    base = pred.values(reqs["base"])
+    base = np.nanmean(base, axis=2) if base.ndim == 3 else base
+    scale = np.array([M.default_sd(o, float(np.nanmean(np.abs(base[:, j]))) if np.isfinite(base[:, j]).any()
+                                   else 1.0, study) for j, o in enumerate(pred.observables)])
+    w = np.tile(1.0 / scale, n_rows)
+    J = np.column_stack([p.values.reshape(-1) * w for p in psig]) if psig else np.zeros((n_rows * n_obs, 0))
+    obs_of = np.tile(np.arange(n_obs), n_rows)
     out = []
     for c in csig:
-        s = c.values.reshape(-1) * c.step  # change at the probe strength
+        s = c.values.reshape(-1) * c.step * w  # change at the probe strength, in SDs
         m = np.isfinite(s) & np.all(np.isfinite(J), axis=1)
         if not m.any():
             out.append({"name": c.name, "note": "probe runs failed"})
@@ -396,14 +411,19 @@ def plan(study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=No
         R = resid.reshape(n_rows, n_obs)
         k = np.nanargmax(np.abs(R).reshape(-1))
         i, j = divmod(int(k), n_obs)
+        by_obs = {}
+        for jj, o in enumerate(pred.observables):
+            mj = m & (obs_of == jj)
+            by_obs[o] = cosine_to_span(s[mj], J[mj]) if mj.sum() > J.shape[1] else None
         out.append({"name": c.name, "cos_base_span": cosine_to_span(s[m], J[m]),
-                    "unexplained_change": {o: R[:, jj].tolist() for jj, o in enumerate(pred.observables)},
+                    "cos_base_span_by_observable": by_obs,
+                    "unexplained_change_sd": {o: R[:, jj].tolist() for jj, o in enumerate(pred.observables)},
                     "best_row": meas.rows[i].line, "best_experiment": meas.rows[i].experiment,
-                    "best_observable": pred.observables[j], "best_change": float(R[i, j])})
+                    "best_observable": pred.observables[j], "best_change_sd": float(R[i, j])})
     pairs = []
     for a in range(len(csig)):
         for b2 in range(a + 1, len(csig)):
-            sa, sb = csig[a].values.reshape(-1), csig[b2].values.reshape(-1)
+            sa, sb = csig[a].values.reshape(-1) * w, csig[b2].values.reshape(-1) * w
             m = np.isfinite(sa) & np.isfinite(sb)
             pairs.append({"a": csig[a].name, "b": csig[b2].name, "cosine": cosine(sa[m], sb[m]) if m.any() else None})
-    return {"candidates": out, "pairs": pairs, "n_runs": pred.n_runs}
+    return {"candidates": out, "pairs": pairs, "observables": list(pred.observables), "n_runs": pred.n_runs}

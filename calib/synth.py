@@ -71,12 +71,27 @@ def photo_like(silhouette: np.ndarray, rng: np.random.Generator, blur: float = 1
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
+# observables synth can add beside the photographed angle, with their relative reading noise
+EXTRA_OBSERVABLES = {"height_mm": 0.01, "mass_g": 0.005, "bulk_density_kg_m3": 0.02, "discharge_s": 0.02}
+DEFAULT_OBSERVABLES = ("angle_deg", "height_mm")
+
+
 def synth(study, effects: dict, conditions: list[dict], out, noise_deg: float = 0.5, replicates: int = 2,
-          values: dict | None = None, seed: int = 0, jobs=None, progress=None, **batch) -> dict:
-    """Write the measurements CSV `out` (+ images/, provenance); returns a summary."""
+          values: dict | None = None, seed: int = 0, observables=DEFAULT_OBSERVABLES, jobs=None,
+          progress=None, **batch) -> dict:
+    """Write the measurements CSV `out` (+ images/, provenance); returns a summary.
+
+    `observables`: angle_deg (always, from the photograph) plus any of EXTRA_OBSERVABLES, each a
+    truth pile's value with its relative reading noise.
+    """
     import cv2
 
     from . import repose
+
+    extra = [o for o in observables if o != "angle_deg"]
+    for o in extra:
+        if o not in EXTRA_OBSERVABLES:
+            raise UserError(f"--observables {o}: unknown (known: angle_deg, {', '.join(EXTRA_OBSERVABLES)})")
 
     out = Path(out)
     img_dir = out.parent / (out.stem + "_images")
@@ -113,9 +128,10 @@ def synth(study, effects: dict, conditions: list[dict], out, noise_deg: float = 
                 row["image"] = f"{img_dir.name}/{name}"
                 row["angle_deg"] = float(m.mean_deg + rng.normal(0, noise_deg)) if noise_deg > 0 else float(m.mean_deg)
                 rec["image_angle_deg"] = float(m.mean_deg)
-                h = res.observables.get("height_mm")
-                if h is not None and math.isfinite(h):
-                    row["height_mm"] = M.to_real("height_mm", h, f) * (1 + rng.normal(0, 0.01))
+                for o in extra:
+                    v = res.observables.get(M.OBSERVABLES[o][0])
+                    if v is not None and math.isfinite(v):
+                        row[o] = M.to_real(o, v, f) * (1 + rng.normal(0, EXTRA_OBSERVABLES[o]))
             row["clogged"] = "no"
         elif res.status == "clogged":
             row["clogged"] = "yes"
@@ -127,17 +143,19 @@ def synth(study, effects: dict, conditions: list[dict], out, noise_deg: float = 
         prov.append(rec)
     # SD of one measured value about its condition's mean. Angle: one photograph = one view of one pile,
     # so pile-to-pile + view-to-view (from the truth's 8 exact views) + camera route + reading noise.
-    # Height: pile-to-pile of the replicates (pooled over conditions) + 1 % reading.
+    # Others: pile-to-pile of the replicates (pooled over conditions) + their relative reading noise.
     sds = _photo_sd(prov, meta)
     if not math.isfinite(sds):
         sds = _pooled_sd(rows, "angle_deg")
-    hsd = _pooled_sd(rows, "height_mm")
+    pooled = {o: _pooled_sd(rows, o) for o in extra}
     for row in rows:
         if "angle_deg" in row:
             row["sd_deg"] = math.sqrt(noise_deg**2 + (sds if math.isfinite(sds) else study.target["sd_deg"]) ** 2)
-        if "height_mm" in row and math.isfinite(hsd):
-            row["sd_height_mm"] = math.sqrt(hsd**2 + (0.01 * row["height_mm"]) ** 2)
-    cols = ["experiment", *CONDITION_COLUMNS, "angle_deg", "sd_deg", "height_mm", "sd_height_mm", "image", "clogged"]
+        for o in extra:
+            if o in row and math.isfinite(pooled[o]):
+                row[f"sd_{o}"] = math.sqrt(pooled[o] ** 2 + (EXTRA_OBSERVABLES[o] * row[o]) ** 2)
+    cols = ["experiment", *CONDITION_COLUMNS, "angle_deg", "sd_deg",
+            *[c for o in extra for c in (o, f"sd_{o}")], "image", "clogged"]
     M.write_csv(out, rows, cols)
     (out.parent / (out.stem + ".provenance.json")).write_text(json.dumps(
         {"effects": effects, "values": vals, "noise_deg": noise_deg, "replicates": replicates, "runs": prov},

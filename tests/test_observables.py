@@ -6,10 +6,13 @@ Recorded piles (LIGGGHTS 3.8, tiny preset, -np 1, seed 15485863 unless noted):
   pile_x0_2e5     X0 = 2.0e5 J/m3, seed 15485927 (replicate 1), status ok, 425 kept
   clogged_x0_2e5  X0 = 2.0e5 J/m3, status clogged: all 480 grains stayed in the funnel
 
-Image versus coordinates on these piles (measured, see the report in bench/simulate.md / the PR):
-the silhouette method and a line fitted to the exact projected outline of the same grains differ by up
-to ~12 deg on a flank of these 13-grain-wide toy piles; the 1 deg goal of issue 3 holds only on
-cones 40 grains across (test_synthetic_cone_*). The sector estimator is biased low on real piles.
+  pile_40grain    a `small`-preset pile on a 22 mm platform (40 grains across), 8,663 grains kept
+
+Image versus coordinates (bench/dem_outline.md): the paper's angle on the silhouette against the same
+method on the exact outline of the same spheres. Median difference per flank 0.64 deg on the tiny piles
+(worst 13 deg), 0.14 deg on the 40-grain pile (7 of 8 flanks within 1 deg, worst 2.1 deg). On the toy
+piles the method itself is the limit: half a pixel moves its angle as much. Straight-line fits agree
+within 1.1 deg everywhere.
 """
 
 from __future__ import annotations
@@ -309,3 +312,30 @@ def test_image_reproduces_the_exact_outline_on_real_piles():
                                        "(bench/dem_outline.md); tighten test_image_reproduces_* if this passes")
 def test_paper_method_within_one_degree_on_every_flank():
     assert max(abs(r[3]) for r in _image_vs_exact()) <= 1.0
+
+
+def test_image_agrees_with_exact_outline_on_a_40_grain_pile():
+    """A real pile 40 grains across (8,663 grains): the paper's angle, camera route vs exact outline."""
+    from calib import repose
+
+    folder = DATA / "pile_40grain"
+    spec = RunSpec.from_dict(json.loads((folder / "spec.json").read_text()))
+    r_plat = spec.apparatus["platform_diameter"] / 2
+    g0 = ob.on_platform(ob.load_npz(folder / "final.npz"), r_plat)
+    assert len(g0) == json.loads((folder / "result.json").read_text())["observables"]["n_kept"]
+    paper, line = [], []
+    for k in range(VIEWS):
+        g = _rotated(g0, 2 * math.pi * k / (2 * VIEWS))
+        img, mm_per_px, row0 = ob.silhouette(g, r_plat, spec.apparatus["platform_thickness"])
+        a = repose.measure_mask(img > 127, mm_per_px=mm_per_px, platform_row=row0)
+        step = mm_per_px / 1000.0
+        b = repose.measure_outline(*ob.projected_outline(g, 0.0, step, r_plat + 6 * spec.material["radius"]),
+                                   resolution=step)
+        for side in ("left", "right"):
+            paper.append(abs(getattr(a, f"{side}_deg") - getattr(b, f"{side}_deg")))
+            line.append(abs(getattr(a, f"line_{side}_deg") - getattr(b, f"line_{side}_deg")))
+    paper, line = np.array(paper), np.array(line)
+    assert np.median(paper) <= 0.3 and np.sum(paper <= 1.0) >= 7 and paper.max() <= 2.5, paper  # 0.14 / 7 of 8 / 2.1
+    assert line.max() <= 0.3, line  # measured 0.25
+    s = ob.sector_angles(g0, r_plat)
+    assert s.sd_deg < 2.0 and abs(s.mean_deg - 36.0) < 0.1  # 8 views: 36.04 +- 1.30 deg
