@@ -7,6 +7,7 @@ by calib.repose.measure_outline with the same definition. Also: the same silhoue
 pixel (the repeatability of the method itself), and the straight-line fit of each half-outline.
 
     python bench/bench_dem_outline.py [RUNS_DIR[=LABEL] ...]   -> bench/dem_outline.md
+    (default: tests/data, and demo/runs when `make demo` has run)
 """
 
 from __future__ import annotations
@@ -81,7 +82,10 @@ def stats(v) -> str:
 
 def main(argv):
     sets = []
-    for arg in argv or [str(HERE.parent / "tests" / "data") + "=recorded piles (tests/data)"]:
+    default = [str(HERE.parent / "tests" / "data") + "=recorded piles (tests/data)"]
+    if (HERE.parent / "demo" / "runs").is_dir():
+        default.append(str(HERE.parent / "demo" / "runs") + "=make demo runs")
+    for arg in argv or default:
         path, _, label = arg.partition("=")
         sets.append((Path(path), label or path))
     lines = ["# DEM silhouettes: the image method against the exact outline from the coordinates", "",
