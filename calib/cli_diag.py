@@ -148,6 +148,10 @@ def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, as_json, 
     for i, e in enumerate(res["effects"], 1):
         click.echo(f"{i:<5}{e['name']:<19}{fmt(e['p_holm'], 4):>9}{fmt(e['lr'], 1):>8}{fmt(e['delta_bic'], 1):>8}"
                    f"{fmt(e['rmse_after']):>18}{fmt(e['cos_base_span']):>9}  {'*' if e['significant'] else ' '} {e['explanation']}")
+    for e in res["effects"]:
+        if "p_given_best" in e:
+            verdict = "still needed" if e["significant_given_best"] else "not needed"
+            click.echo(f"given {e['given_best']}: {e['name']} p_holm {fmt(e['p_given_best'], 4)} ({verdict})")
     for s in res["skipped"]:
         click.echo(f"not evaluated: {s['name']}: {s['reason']}")
     for u in res["unexplained"]:

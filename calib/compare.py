@@ -6,15 +6,6 @@ import math
 
 import numpy as np
 
-
-def _nanmean(a, axis):
-    """nanmean without the warning for all-NaN slices (failed runs): those give NaN."""
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanmean(a, axis=axis)
-
 from . import measurements as M
 from . import signatures as S
 from .study import Study
@@ -39,7 +30,7 @@ def evaluate(study: Study, meas: M.Measurements, pred: S.Predictor, req: S.Reque
     vals = pred.values(req)
     K = vals.shape[2]
     y, sd = S.observed(meas, pred.observables)
-    f = _nanmean(vals, 2)
+    f = S.nanmean(vals, 2)
     dem = S.dem_scatter(vals, spec_groups(pred, req)) if K > 1 else np.full(len(pred.observables), np.nan)
     for j, col in enumerate(pred.observables):
         if not np.isfinite(dem[j]):

@@ -183,6 +183,8 @@ def diagnose_arrays(y, f, sigma, J_base, candidates: dict, groups, alpha: float 
         y, f, sigma, g, J, w, r, Jw = subset(ok)
         lab = lab_all[ok]
         n = len(y)
+        if n <= k0 + 1:  # nothing left to test it on (its probes failed where there are data)
+            continue
         b0, chi0 = lstsq(r, Jw)
         bic0 = bic(chi0, k0, n)
         loo0 = loo_rmse(y, f, J, sigma, g)
@@ -235,7 +237,33 @@ def diagnose_arrays(y, f, sigma, J_base, candidates: dict, groups, alpha: float 
             e["significant"] = bool(e["delta_bic"] < -6 and e["loo_rmse_after"] < e["loo_rmse_base_same_rows"]
                                     and e["distinguishable"])
     rows.sort(key=lambda e: (not e["significant"], e["p_holm"] if e["nested"] else 2.0, e["delta_bic"]))
+    _given_best(rows, candidates, ok0, y_all, f_all, s_all, J_all, alpha)
     return {"base": base, "effects": rows, "mask": ok0}
+
+
+def _given_best(rows, candidates, ok0, y, f, sigma, J, alpha):
+    """Forward step: once the best effect is in, is any other still needed? (LR given the best, Holm.)
+
+    Two candidates that each explain the same misfit are both significant alone; only one that adds
+    to the best is evidence of a second missing effect.
+    """
+    if not rows or not rows[0]["significant"] or not rows[0]["nested"]:
+        return
+    best = rows[0]["name"]
+    sb = np.asarray(candidates[best]["s"], float)
+    others = [e for e in rows[1:] if e["nested"]]
+    ps = []
+    for e in others:
+        se = np.asarray(candidates[e["name"]]["s"], float)
+        ok = ok0 & np.isfinite(sb) & np.isfinite(se)
+        w = 1.0 / sigma[ok]
+        X = np.column_stack([J[ok], sb[ok]]) * w[:, None]
+        t = lr_test((y[ok] - f[ok]) * w, X, se[ok] * w, bounded=candidates[e["name"]].get("bounded", True))
+        ps.append(t["p_value"])
+    for e, a in zip(others, holm(ps) if ps else []):
+        e["given_best"] = best
+        e["p_given_best"] = float(a)
+        e["significant_given_best"] = bool(a < alpha and e["distinguishable"])
 
 
 # ---- the fast stand-in response model (for tests and docs; NOT physics) ---------------------------
@@ -294,12 +322,11 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
     J = np.column_stack([flat(p.values) for p in psig]) if psig else np.zeros((n_rows * n_obs, 0))
     cand_in, skipped = {}, []
     for c in csig:
-        bad = np.isfinite(ev["y"]) & ~np.isfinite(c.values)
-        if c.failures and bad.all():
-            skipped.append({"name": c.name, "reason": "probe runs failed: " + c.failures[0]})
+        usable = np.isfinite(ev["y"]) & np.isfinite(c.values) & np.isfinite(ev["f"])
+        if usable.sum() <= J.shape[1] + 1:
+            why = ("probe runs failed: " + c.failures[0]) if c.failures else "no measured row left to test it on"
+            skipped.append({"name": c.name, "reason": why})
             continue
-        if c.failures and bad.any():
-            skipped_rows = int(bad.sum())
         cand_in[c.name] = {"s": flat(c.values), "nested": c.kind == "effect", "bounded": c.bounded,
                            "shift": flat(c.shift) if c.shift is not None else None}
     labels = np.tile(np.array(pred.observables), n_rows)
@@ -392,7 +419,7 @@ def plan(study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=No
     psig, csig = S.signatures(study, pred, reqs)
     n_rows, n_obs = len(meas.rows), len(pred.observables)
     base = pred.values(reqs["base"])
-    base = np.nanmean(base, axis=2) if base.ndim == 3 else base
+    base = S.nanmean(base, axis=2) if base.ndim == 3 else base
     scale = np.array([M.default_sd(o, float(np.nanmean(np.abs(base[:, j]))) if np.isfinite(base[:, j]).any()
                                    else 1.0, study) for j, o in enumerate(pred.observables)])
     w = np.tile(1.0 / scale, n_rows)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
-def _nanmean(a, axis):
+def nanmean(a, axis):
     """nanmean without the warning for all-NaN slices (failed runs): those give NaN."""
     import warnings
 
@@ -190,7 +190,7 @@ def dem_scatter(pred: np.ndarray, groups: list) -> np.ndarray:
         return np.full(pred.shape[1], np.nan)
     d = np.stack(dev)  # (groups, obs, K)
     n = np.sum(np.isfinite(d), axis=2)
-    mean = _nanmean(d, 2)[..., None]
+    mean = nanmean(d, 2)[..., None]
     ss = np.nansum((d - mean) ** 2, axis=(0, 2))
     dof = np.sum(np.maximum(n - 1, 0), axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -253,10 +253,10 @@ def compute(study: Study, pred: Predictor, base_values: dict, base_effects: dict
 
 def signatures(study: Study, pred: Predictor, reqs: dict) -> tuple[list[Signature], list[Signature]]:
     """Base-parameter and candidate signatures from finished probe runs (mean over probe replicates)."""
-    ref = _nanmean(pred.values(reqs["ref"]), axis=2)
+    ref = nanmean(pred.values(reqs["ref"]), axis=2)
     params = []
     for key, h, req in reqs["params"]:
-        v = (_nanmean(pred.values(req), axis=2) - ref) / h
+        v = (nanmean(pred.values(req), axis=2) - ref) / h
         params.append(Signature(key, "parameter", h, 0.0, v, unit=study.parameters[key].unit,
                                 explanation=PARAMETERS[key][2],
                                 failures=_fails(pred, req)))
@@ -265,12 +265,12 @@ def signatures(study: Study, pred: Predictor, reqs: dict) -> tuple[list[Signatur
         mod = get_effect(name)
         unit = mod.PARAMS[mod.STRENGTH][3]
         bounded = bool(getattr(mod, "BOUNDED", True))
-        v1 = _nanmean(pred.values(req1), axis=2)
+        v1 = nanmean(pred.values(req1), axis=2)
         if req0 is None:
             cands.append(Signature(name, "effect", step, null, (v1 - ref) / step, explanation=mod.EXPLANATION,
                                    unit=unit, bounded=bounded, failures=_fails(pred, req1)))
         else:
-            v0 = _nanmean(pred.values(req0), axis=2)
+            v0 = nanmean(pred.values(req0), axis=2)
             cands.append(Signature(name, "alternative", step, null, (v1 - v0) / step, shift=v0 - ref,
                                    explanation=mod.EXPLANATION, unit=unit, bounded=False,
                                    failures=_fails(pred, req0) + _fails(pred, req1)))

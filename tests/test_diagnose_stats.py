@@ -144,3 +144,39 @@ def test_photo_sd_combines_views_piles_and_camera():
     meta.append((0, 3))
     assert _photo_sd(prov, meta) == pytest.approx(math.sqrt(sw**2 + sb**2 + sc**2), rel=0.08)
     assert math.isnan(_photo_sd(prov[:1], meta[:1]))  # one pile: no pile-to-pile estimate
+
+
+def test_candidate_without_usable_rows_is_left_out():
+    from calib.diagnose import diagnose_arrays
+
+    rng = np.random.default_rng(1)
+    n = 12
+    y = rng.normal(0, 1, n)
+    J = rng.normal(0, 1, (n, 1))
+    cands = {"ok": {"s": rng.normal(0, 1, n), "nested": True, "bounded": True, "shift": None},
+             "failed": {"s": np.full(n, np.nan), "nested": True, "bounded": True, "shift": None}}
+    res = diagnose_arrays(y, np.zeros(n), np.ones(n), J, cands, np.arange(n))
+    assert [e["name"] for e in res["effects"]] == ["ok"]
+
+
+def test_second_candidate_explaining_the_same_misfit_is_not_needed_given_the_best():
+    """Two candidates with similar signatures are both significant alone; given the best, the other is not."""
+    from calib.diagnose import diagnose_arrays
+
+    rng = np.random.default_rng(4)
+    n = 40
+    J = rng.normal(0, 1, (n, 1))
+    s_true = rng.normal(0, 1, n) ** 2
+    s_alike = s_true + rng.normal(0, 0.3, n)
+    s_other = rng.normal(0, 1, n) ** 2
+    y = 0.5 * J[:, 0] + 3.0 * s_true + rng.normal(0, 1, n)
+    cands = {"truth": {"s": s_true, "nested": True, "bounded": True, "shift": None},
+             "alike": {"s": s_alike, "nested": True, "bounded": True, "shift": None},
+             "other": {"s": s_other, "nested": True, "bounded": True, "shift": None}}
+    res = diagnose_arrays(y, np.zeros(n), np.ones(n), J, cands, np.arange(n), overdispersion=False)
+    e = {x["name"]: x for x in res["effects"]}
+    assert res["effects"][0]["name"] == "truth"
+    assert e["alike"]["significant"]  # alone it explains most of the misfit
+    assert e["alike"]["given_best"] == "truth" and not e["alike"]["significant_given_best"]
+    assert e["alike"]["p_given_best"] > 0.01
+    assert "p_given_best" not in e["truth"]

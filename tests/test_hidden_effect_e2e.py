@@ -128,7 +128,7 @@ def test_extend_brings_rmse_to_noise_floor(world):
 HIDDEN_DIR = Path(__file__).parent / "data" / "hidden"
 
 
-@pytest.mark.parametrize("name", ["polydisperse", "sintering"])
+@pytest.mark.parametrize("name", ["polydisperse", "sintering", "polydisperse_p5.5"])
 def test_recorded_hidden_runs_reproduce(tmp_path, name):
     if shutil.which("liggghts") is None:
         pytest.skip("LIGGGHTS not installed")
@@ -167,3 +167,78 @@ def test_calibrate_against_measurements_writes_back(world, tmp_path):
     assert set(after.calibrated) == {"X0"}
     # the null set was made at X0 = 1.3e5; the fit searches 1.3e5 +- 20 % of the X0 range
     assert abs(after.calibrated["X0"] - 1.3e5) <= 0.2 * (after.parameters["X0"].high - after.parameters["X0"].low) + 1
+
+
+# ---- the second hidden effect, recorded: polydisperse grains at three platform sizes ---------------
+# Truth: the study + `polydisperse` spread 0.25, platforms 5.5 / 7 / 9 mm, two piles each; observed:
+# photographed angle, height, mass kept, discharge time. Every DEM run the commands need is recorded
+# in tests/data/hidden_polydisperse (result.json + spec.json; python tests/data/record_world.py), so
+# these tests run the statistics on real piles without LIGGGHTS; a missing run fails loudly.
+
+POLY = Path(__file__).parent / "data" / "hidden_polydisperse"
+
+
+@pytest.fixture(scope="module")
+def poly_world(tmp_path_factory):
+    from calib.runner import liggghts_build
+
+    if shutil.which("liggghts") is None:
+        pytest.skip("LIGGGHTS not installed")
+    build = json.loads(next((POLY / "st" / "runs").glob("*/result.json")).read_text())["build"]
+    if liggghts_build() != build:
+        pytest.skip(f"recorded with {build}, this is {liggghts_build()}")
+    root = tmp_path_factory.mktemp("poly") / "w"
+    shutil.copytree(POLY, root)
+    return root
+
+
+@pytest.fixture
+def recorded_only(monkeypatch):
+    from calib import runner
+
+    def missing(spec, folder, binary):
+        raise AssertionError("a run is not in tests/data/hidden_polydisperse (template, effect, statistics or "
+                             "build changed): re-record it with tests/data/record_world.py")
+
+    monkeypatch.setattr(runner, "execute", missing)
+
+
+def _poly(world, *args):
+    return _json([args[0], "--study", str(world / "st"), *args[1:]])
+
+
+def test_recorded_polydisperse_compare_shows_misfit(poly_world, recorded_only):
+    res = _poly(poly_world, "compare", "--measurements", str(poly_world / "m_poly.csv"))
+    s = res["summary"]
+    print("compare:", {k: (round(v["rmse"], 5), round(v["mean_abs_z"], 2)) for k, v in s.items()})
+    assert s["discharge_s"]["mean_abs_z"] > 4  # measured 8.6: polydisperse grains leave the funnel faster
+    assert s["discharge_s"]["rmse"] > s["discharge_s"]["target_rmse"]
+
+
+def test_recorded_polydisperse_diagnose_ranks_it_first(poly_world, recorded_only):
+    res = _poly(poly_world, "diagnose", "--measurements", str(poly_world / "m_poly.csv"))
+    top = res["effects"][0]
+    print("diagnose:", [(e["name"], e["p_holm"], e["delta_bic"], e.get("p_given_best")) for e in res["effects"]])
+    assert top["name"] == "polydisperse" and top["significant"] and top["p_holm"] < 0.01
+    assert res["n_new_runs"] == 0
+
+
+def test_recorded_polydisperse_extend_reaches_the_noise_floor(poly_world, recorded_only):
+    res = _poly(poly_world, "extend", "--add", "polydisperse", "--measurements", str(poly_world / "m_poly.csv"))
+    fit = res["fit"]["polydisperse.spread"]
+    for obs, d in res["summary_after"].items():
+        print(f"  {obs}: RMSE {res['summary_before'][obs]['rmse']:.4g} -> {d['rmse']:.4g}, target {d['target_rmse']:.4g}")
+    print("extend: spread", fit)
+    assert abs(fit["value"] - 0.25) <= max(3 * fit["sd"], 0.02)
+    assert all(d["rmse"] <= d["target_rmse"] for d in res["summary_after"].values())
+    chi_b = sum(d["chi2"] for d in res["summary_before"].values())
+    chi_a = sum(d["chi2"] for d in res["summary_after"].values())
+    assert chi_a < 0.2 * chi_b  # measured 365 -> 21
+
+
+def test_recorded_polydisperse_plan_names_the_telling_observable(poly_world, recorded_only):
+    res = _poly(poly_world, "plan", "--conditions", str(poly_world / "cond.csv"))
+    c = {x["name"]: x for x in res["candidates"]}["polydisperse"]
+    print("plan:", c["cos_base_span_by_observable"], c["best_observable"], c["best_change_sd"])
+    assert c["best_observable"] == "discharge_s" and abs(c["best_change_sd"]) > 3
+    assert c["cos_base_span_by_observable"]["discharge_s"] < c["cos_base_span_by_observable"]["height_mm"]
