@@ -22,7 +22,7 @@ from scipy import stats
 def lstsq(r: np.ndarray, J: np.ndarray | None, nonneg_last: bool = False) -> tuple[np.ndarray, float]:
     """Least squares r ~ J @ b; with nonneg_last the last coefficient is constrained >= 0."""
     if J is None or J.size == 0:
-        return np.zeros(0), float(r @ r)
+        return np.zeros(J.shape[1] if J is not None and J.ndim == 2 else 0), float(r @ r)
     b, *_ = np.linalg.lstsq(J, r, rcond=None)
     if nonneg_last and b[-1] < 0:
         if J.shape[1] > 1:
@@ -100,6 +100,8 @@ def loo_rmse(y: np.ndarray, f: np.ndarray, X: np.ndarray | None, sigma: np.ndarr
     for g in np.unique(groups):
         te = groups == g
         tr = ~te
+        if X is not None and X.size and tr.sum() < X.shape[1]:
+            continue  # nothing left to fit on without this group: it has no out-of-group prediction
         if X is None or X.size == 0:
             pred = f[te]
         else:

@@ -180,3 +180,12 @@ def test_second_candidate_explaining_the_same_misfit_is_not_needed_given_the_bes
     assert e["alike"]["given_best"] == "truth" and not e["alike"]["significant_given_best"]
     assert e["alike"]["p_given_best"] > 0.01
     assert "p_given_best" not in e["truth"]
+
+
+def test_loo_with_a_single_group_has_no_prediction():
+    from calib.diagnose import loo_rmse
+
+    y, f = np.array([1.0, 2.0, 3.0]), np.zeros(3)
+    X = np.ones((3, 1))
+    assert math.isnan(loo_rmse(y, f, X, np.ones(3), [0, 0, 0]))
+    assert loo_rmse(y, f, X, np.ones(3), [0, 1, 2]) == pytest.approx(math.sqrt(np.mean([1.5**2, 0.0, 1.5**2])))
