@@ -26,7 +26,8 @@ from .resources import data_dir
 from .spec import RunSpec, deck_context
 
 TEMPLATE = "funnel.in.j2"
-# Bump when the measurement of a settled pile changes: cached runs are then re-measured from their dump.
+# The measurement of a settled pile: when it changes, cached runs are re-measured from their dump.
+# Bump by hand for a change outside these sources; every edit of them is caught by observables_version().
 OBSERVABLES_VERSION = 3
 STATUSES = ("ok", "clogged", "run-off", "crashed", "timeout")
 
@@ -67,7 +68,7 @@ class RunResult:
     steps: int = 0
     observables: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
-    observables_version: int = 0
+    observables_version: int | str = 0
     cached: bool = False
 
     def to_dict(self) -> dict:
@@ -256,7 +257,7 @@ def classify(spec: RunSpec, folder: Path, rc: int | None, timed_out: bool) -> tu
     return "ok", "", facts
 
 
-def measure(spec: RunSpec, folder: Path, n_inserted: int) -> tuple[observables.PileObservables, list[str]]:
+def measure(spec: RunSpec, folder: Path, n_inserted: int) -> observables.PileObservables:
     """Observables of the final snapshot: sectors from coordinates, image angles from the silhouette."""
     a = spec.apparatus
     r_plat = a["platform_diameter"] / 2
@@ -291,7 +292,7 @@ def measure(spec: RunSpec, folder: Path, n_inserted: int) -> tuple[observables.P
         obs.image_r2 = angles.get("r2", math.nan)
         obs.traditional_deg = angles.get("traditional_deg", math.nan)
         obs.warnings.extend(angles.get("warnings", []))
-    return obs, obs.warnings
+    return obs
 
 
 def measure_silhouette(img: np.ndarray, mm_per_px: float, platform_row: int, folder: Path | None = None) -> dict:
@@ -309,7 +310,7 @@ def measure_silhouette(img: np.ndarray, mm_per_px: float, platform_row: int, fol
 
 def _assess(spec: RunSpec, work: Path, res: RunResult, facts: dict) -> None:
     """Measure a finished pile into `res`; a pile that jammed or ran off gets that status instead."""
-    obs, _ = measure(spec, work, facts.get("n_inserted", 0))
+    obs = measure(spec, work, facts.get("n_inserted", 0))
     n_ins = max(obs.n_inserted, 1)
     if obs.n_in_funnel >= spec.sim["clogged_fraction"] * n_ins:
         res.status = "clogged"
@@ -367,9 +368,25 @@ def run_pile(spec: RunSpec, runs_dir, binary: str | None = None, retry_failed: b
 _MEASURED = ("ok", "clogged", "run-off")
 
 
+@functools.lru_cache(maxsize=1)
+def observables_version() -> str:
+    """OBSERVABLES_VERSION plus a digest of the code that measures a pile (observables, repose, this
+    module's measure/classify/_assess): no one has to remember to bump it."""
+    import inspect
+
+    from . import repose
+
+    try:
+        src = "".join(inspect.getsource(o) for o in (observables, repose, measure, measure_silhouette,
+                                                      classify, _assess))
+    except (OSError, TypeError):  # no sources shipped: the hand-kept number alone
+        return str(OBSERVABLES_VERSION)
+    return f"{OBSERVABLES_VERSION}-{hashlib.sha256(src.encode()).hexdigest()[:10]}"
+
+
 def _stale(res: RunResult) -> bool:
     """A measured run whose observables predate the current measurement code."""
-    return res.status in _MEASURED and res.observables_version != OBSERVABLES_VERSION \
+    return res.status in _MEASURED and str(res.observables_version) != observables_version() \
         and (Path(res.run_dir) / "final.vtk").is_file()
 
 
@@ -379,7 +396,7 @@ def _remeasure(spec: RunSpec, folder: Path, res: RunResult) -> RunResult:
     res.status, res.reason, res.observables, res.warnings = status, reason, {}, []
     if status == "ok":
         _assess(spec, folder, res, facts)
-    res.observables_version = OBSERVABLES_VERSION
+    res.observables_version = observables_version()
     _atomic_json(folder / "result.json", res.to_dict())
     return res
 
@@ -404,6 +421,6 @@ def _run_in(spec: RunSpec, work: Path, key: str, binary: str, build: str) -> Run
                     build=build, values=dict(spec.values), liggghts_s=lig_s, steps=facts.get("steps", 0))
     if status == "ok":
         _assess(spec, work, res, facts)
-    res.observables_version = OBSERVABLES_VERSION
+    res.observables_version = observables_version()
     res.wall_s = time.perf_counter() - t0
     return res

@@ -143,7 +143,7 @@ def test_measure_on_recorded_pile(tmp_path):
         src, spec, rec = _load(name)
         folder = tmp_path / name
         shutil.copytree(src, folder)
-        obs, _ = runner.measure(spec, folder, rec["observables"]["n_inserted"])
+        obs = runner.measure(spec, folder, rec["observables"]["n_inserted"])
         d = obs.to_dict()
         for k in ("n_kept", "height_mm", "mass_kept_g", "bulk_density_kg_m3", "left_deg", "right_deg",
                   "sector_mean_deg", "discharge_s"):
@@ -213,7 +213,7 @@ def test_clogged_funnel_grains_are_not_on_the_platform(tmp_path):
     src, spec, rec = _load("clogged_x0_2e5")
     folder = tmp_path / "clogged"
     shutil.copytree(src, folder)
-    obs, _ = runner.measure(spec, folder, 480)
+    obs = runner.measure(spec, folder, 480)
     assert obs.n_in_funnel == 480
     assert obs.n_kept + obs.n_in_funnel <= obs.n_inserted, (obs.n_kept, obs.n_in_funnel)
     assert obs.height_mm < spec.apparatus["outlet_height"] * 1000

@@ -282,5 +282,5 @@ def test_stale_observables_are_remeasured_without_a_run(tmp_path, monkeypatch):
     r = runner.run_pile(spec, tmp_path / "runs", binary)
     assert r.cached and r.status == "ok"
     assert r.observables["mean_deg"] == pytest.approx(good, rel=1e-9)
-    assert r.observables_version == runner.OBSERVABLES_VERSION
-    assert json.loads((folder / "result.json").read_text())["observables_version"] == runner.OBSERVABLES_VERSION
+    assert r.observables_version == runner.observables_version()
+    assert json.loads((folder / "result.json").read_text())["observables_version"] == runner.observables_version()
