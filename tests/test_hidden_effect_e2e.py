@@ -73,6 +73,8 @@ def world(tmp_path_factory):
 def test_compare_shows_structured_misfit(world):
     res = _json(["compare", "--study", str(world["study"]), "--measurements", str(world["hidden"])])
     rows = res["rows"]
+    rows = [r for r in rows if r["height_z"] is not None]  # a truth pile that clogged has no height
+    assert len(rows) >= 12
     z = np.array([r["height_z"] for r in rows])
     t = np.array([r["temperature_c"] for r in rows])
     r = np.corrcoef(t, z)[0, 1]
