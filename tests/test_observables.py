@@ -235,8 +235,8 @@ def test_read_series_and_discharge():
 # ---- image against coordinates on real piles ------------------------------------------------------
 
 # Measured on the three recorded piles, each seen from 4 directions (24 flanks; bench/dem_outline.md):
-#   paper's method, image vs the exact outline of the same spheres: median 0.90, max 13.4 deg
-#   straight-line fits of the half-outlines, image vs exact:           median 0.24, max 0.83 deg
+#   paper's method, image vs the exact outline of the same spheres: median 0.64, max 13.0 deg
+#   straight-line fits of the half-outlines, image vs exact:           median 0.21, max 1.09 deg
 #   the same silhouette drawn half a pixel to the right:              median 0.50, max 13.6 deg
 # The camera route reproduces the outline (line fits agree); the paper's angle on a flank 3-5 grains tall
 # is as sensitive to half a pixel as to the change of route: order and interval choices flip.
@@ -307,7 +307,7 @@ def test_image_reproduces_the_exact_outline_on_real_piles():
 
 
 @pytest.mark.xfail(strict=True, reason="issue 3's 1 deg goal per flank is not met on 13-grain-wide tiny piles "
-                                       "by the paper's method: up to 13.4 deg image vs exact outline, and "
+                                       "by the paper's method: up to 13.0 deg image vs exact outline, and "
                                        "13.6 deg between the same silhouette and a copy shifted by half a pixel "
                                        "(bench/dem_outline.md); tighten test_image_reproduces_* if this passes")
 def test_paper_method_within_one_degree_on_every_flank():
