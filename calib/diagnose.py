@@ -174,19 +174,24 @@ def diagnose_arrays(y, f, sigma, J_base, candidates: dict, groups, alpha: float 
             "rmse_refit": rmse(y - f - J @ b0) if k0 else rmse(y - f), "loo_rmse": loo_rmse(y, f, J, sigma, g),
             "rmse_now_by_observable": _rmse_by(y - f, lab),
             "rmse_refit_by_observable": _rmse_by(y - f - (J @ b0 if k0 else 0), lab)}
-    rows = []
-    names = list(candidates)
-    for name in names:
-        c = candidates[name]
-        # each candidate on the rows where its probe runs succeeded (base refitted on the same rows)
+
+    def usable(c):
+        """The rows where the candidate's probe runs succeeded (the base is refitted on the same rows)."""
         ok = ok0 & np.isfinite(np.asarray(c["s"], float))
         if c.get("shift") is not None:
             ok &= np.isfinite(np.asarray(c["shift"], float))
+        return ok
+
+    # nothing left to test a candidate on where its probes failed wherever there are data
+    left_out = [name for name, c in candidates.items() if usable(c).sum() <= k0 + 1]
+    rows = []
+    names = [name for name in candidates if name not in left_out]
+    for name in names:
+        c = candidates[name]
+        ok = usable(c)
         y, f, sigma, g, J, w, r, Jw = subset(ok)
         lab = lab_all[ok]
         n = len(y)
-        if n <= k0 + 1:  # nothing left to test it on (its probes failed where there are data)
-            continue
         b0, chi0 = lstsq(r, Jw)
         bic0 = bic(chi0, k0, n)
         loo0 = loo_rmse(y, f, J, sigma, g)
@@ -240,7 +245,7 @@ def diagnose_arrays(y, f, sigma, J_base, candidates: dict, groups, alpha: float 
                                     and e["distinguishable"])
     rows.sort(key=lambda e: (not e["significant"], e["p_holm"] if e["nested"] else 2.0, e["delta_bic"]))
     _given_best(rows, candidates, ok0, y_all, f_all, s_all, J_all, alpha)
-    return {"base": base, "effects": rows, "mask": ok0}
+    return {"base": base, "effects": rows, "left_out": left_out, "mask": ok0}
 
 
 def _given_best(rows, candidates, ok0, y, f, sigma, J, alpha):
@@ -324,11 +329,6 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
     J = np.column_stack([flat(p.values) for p in psig]) if psig else np.zeros((n_rows * n_obs, 0))
     cand_in, skipped = {}, []
     for c in csig:
-        usable = np.isfinite(ev["y"]) & np.isfinite(c.values) & np.isfinite(ev["f"])
-        if usable.sum() <= J.shape[1] + 1:
-            why = ("probe runs failed: " + c.failures[0]) if c.failures else "no measured row left to test it on"
-            skipped.append({"name": c.name, "reason": why})
-            continue
         cand_in[c.name] = {"s": flat(c.values), "nested": c.kind == "effect", "bounded": c.bounded,
                            "shift": flat(c.shift) if c.shift is not None else None}
     labels = np.tile(np.array(pred.observables), n_rows)
@@ -336,6 +336,10 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
                           labels=labels)
     head = pred.observables[0]
     by_name = {c.name: c for c in csig}
+    for name in res["left_out"]:
+        c = by_name[name]
+        why = ("probe runs failed: " + c.failures[0]) if c.failures else "no measured row left to test it on"
+        skipped.append({"name": name, "reason": why})
     effects = []
     for e in res["effects"]:
         c = by_name[e["name"]]
@@ -420,8 +424,7 @@ def plan(study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=No
     reqs = S.compute(study, pred, vals, S.study_effects(study), list(free), cands, K=2, probe_replicates=(0, 1))
     psig, csig = S.signatures(study, pred, reqs)
     n_rows, n_obs = len(meas.rows), len(pred.observables)
-    base = pred.values(reqs["base"])
-    base = S.nanmean(base, axis=2) if base.ndim == 3 else base
+    base = S.nanmean(pred.values(reqs["base"]), axis=2)
     scale = np.array([M.default_sd(o, float(np.nanmean(np.abs(base[:, j]))) if np.isfinite(base[:, j]).any()
                                    else 1.0, study) for j, o in enumerate(pred.observables)])
     w = np.tile(1.0 / scale, n_rows)

@@ -66,22 +66,6 @@ def _profile(r: np.ndarray, top: np.ndarray, dr: float, r_max: float) -> tuple[n
     return centres, h
 
 
-def flank_angle(r: np.ndarray, h: np.ndarray, lo: float = 0.15, hi: float = 0.9, floor: float = 0.0) -> float:
-    """Angle (deg) of a line fitted to the envelope where it lies between lo and hi of its height.
-
-    `floor` (m) also excludes the envelope below it: a single layer of grains at the toe is no flank.
-    """
-    ok = np.isfinite(h)
-    if ok.sum() < 3:
-        return math.nan
-    hmax = np.nanmax(h)
-    sel = ok & (h >= max(lo * hmax, floor)) & (h <= hi * hmax)
-    if sel.sum() < 3:
-        return math.nan
-    slope = np.polyfit(r[sel], h[sel], 1)[0]
-    return math.degrees(math.atan(-slope))
-
-
 def projected_outline(grains: Grains, theta: float, step: float, half_width: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact upper outline of the spheres seen side-on, looking perpendicular to azimuth theta.
 

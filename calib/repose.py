@@ -195,14 +195,23 @@ def _cv_errors(t, y, max_order, block=8, folds=5):
     return cv.mean(axis=1), cv.std(axis=1, ddof=1) / math.sqrt(folds)
 
 
-def _choose_order(t, y, max_order, block=8, folds=5):
-    """Polynomial order by blocked k-fold cross-validation with the one-standard-error rule."""
-    cv = _cv_errors(t, y, max_order, block, folds)
+def _order_from_cv(cv) -> int:
+    """The one-standard-error rule: the lowest order whose CV error is within one SE of the best."""
     if cv is None:
         return 1
     mean, se = cv
     best = int(np.argmin(mean))
     return int(np.flatnonzero(mean <= mean[best] + se[best])[0]) + 1
+
+
+def _weights_from_cv(cv, n_points: int, max_order: int, block: int = 8) -> np.ndarray:
+    if cv is None:
+        w = np.zeros(max(max_order, 1))
+        w[0] = 1.0
+        return w
+    mean = np.maximum(cv[0], 1e-12)
+    w = (mean / mean.min()) ** (-0.5 * n_points / block)
+    return w / w.sum()
 
 
 def order_weights(t, y, max_order, block=8, folds=5) -> np.ndarray:
@@ -211,14 +220,7 @@ def order_weights(t, y, max_order, block=8, folds=5) -> np.ndarray:
     A pseudo-likelihood with the CV error as the residual variance and one independent point per
     block of neighbouring outline points (roughness correlates them); continuous in the data.
     """
-    cv = _cv_errors(t, y, max_order, block, folds)
-    if cv is None:
-        w = np.zeros(max(max_order, 1))
-        w[0] = 1.0
-        return w
-    mean = np.maximum(cv[0], 1e-12)
-    w = (mean / mean.min()) ** (-0.5 * t.size / block)
-    return w / w.sum()
+    return _weights_from_cv(_cv_errors(t, y, max_order, block, folds), t.size, max_order, block)
 
 
 def _runs(flag: np.ndarray) -> list[tuple[int, int]]:
@@ -279,7 +281,8 @@ def _fit_flank(x, y, line_x, line_y, *, base_w, eps, min_frac, max_order, side, 
     t = (2 * u - lo - hi) / (hi - lo)
     dt = 2 / (hi - lo)
     top = min(max_order, max(1, u.size // 10))
-    order = _choose_order(t, v, top)
+    cv = _cv_errors(t, v, top)
+    order = _order_from_cv(cv)
     fit, d1, d2 = _poly(t, v, order, dt)
     r2 = 1 - np.sum((v - fit) ** 2) / np.sum((v - v.mean()) ** 2)
     line = np.polyfit(line_x * s, line_y * s, 1)[0]
@@ -287,7 +290,7 @@ def _fit_flank(x, y, line_x, line_y, *, base_w, eps, min_frac, max_order, side, 
     warnings.extend(notes)
     angle = math.degrees(math.atan(abs(slope)))
     if order_rule == "average":
-        w = order_weights(t, v, top)
+        w = _weights_from_cv(cv, t.size, top)
         angles = []
         for k in range(1, top + 1):
             if k == order:
@@ -296,8 +299,6 @@ def _fit_flank(x, y, line_x, line_y, *, base_w, eps, min_frac, max_order, side, 
             _, e1, e2 = _poly(t, v, k, dt)
             angles.append(math.degrees(math.atan(abs(_linear_intervals(u, e1, e2, eps, min_frac, side, line)[0]))))
         angle = float(np.dot(w, angles))
-    elif order_rule != "cv":
-        raise UserError(f"order rule {order_rule!r}: use one of {', '.join(ORDER_RULES)}")
     return FlankFit(x=x, y=y, fit=fit / s, used=used, order=order, r2=float(r2), angle_deg=angle,
                     line_deg=math.degrees(math.atan(abs(line))),
                     intervals=[(float(x[i]), float(x[j])) for i, j in kept])
@@ -315,6 +316,8 @@ def measure_outline(x: np.ndarray, h: np.ndarray, *, base_width: float | None = 
     is the sampling step in that unit (heights below it are the platform line), `base_width` the pile's
     base (default: the extent of x). ε holds where the base is 1000 wide, whatever the unit.
     """
+    if order_rule not in ORDER_RULES:
+        raise UserError(f"order rule {order_rule!r}: use one of {', '.join(ORDER_RULES)}")
     warnings = warnings if warnings is not None else []
     res = PileAngles(file=None, ok=False, eps=eps, warnings=warnings)
     x, h = np.asarray(x, float), np.asarray(h, float)
@@ -361,7 +364,6 @@ def measure_outline(x: np.ndarray, h: np.ndarray, *, base_width: float | None = 
         if len(fits) == 1:
             warnings.append("only one flank measured; mean_deg is that flank alone")
     return res
-
 
 
 def measure_mask(mask: np.ndarray, *, mm_per_px: float | None = None, platform_row: int | None = None,

@@ -157,6 +157,7 @@ def test_candidate_without_usable_rows_is_left_out():
              "failed": {"s": np.full(n, np.nan), "nested": True, "bounded": True, "shift": None}}
     res = diagnose_arrays(y, np.zeros(n), np.ones(n), J, cands, np.arange(n))
     assert [e["name"] for e in res["effects"]] == ["ok"]
+    assert res["left_out"] == ["failed"]
 
 
 def test_second_candidate_explaining_the_same_misfit_is_not_needed_given_the_best():
