@@ -1,13 +1,14 @@
 """Image method on DEM silhouettes against the same method on the exact outline from the coordinates.
 
-For every settled pile in the given run folders (default: the recorded piles in tests/data) and four
-view directions, the pile is rotated so the camera looks along y, rendered to a silhouette and measured
-by calib.repose (the camera route); the exact upper outline of the same spheres (no image) is measured
-by calib.repose.measure_outline with the same definition. Also: the same silhouette shifted by half a
-pixel (the repeatability of the method itself), and the straight-line fit of each half-outline.
+For every settled pile in the given run folders (default: the recorded piles in tests/data and
+tests/data/large_piles) and four view directions, the pile is rotated so the camera looks along y,
+rendered to a silhouette and measured by calib.repose (the camera route); the exact upper outline of the
+same spheres (no image) is measured by calib.repose.measure_outline with the same definition. Also: both
+routes with the pile moved by half a pixel (the repeatability of each), the straight-line fit of each
+half-outline, and the mean of each pile's 8 flanks.
 
     python bench/bench_dem_outline.py [RUNS_DIR[=LABEL] ...]   -> bench/dem_outline.md
-    (default: tests/data, and demo/runs when `make demo` has run)
+    (default: tests/data, tests/data/large_piles, and demo/runs when `make demo` has run)
 """
 
 from __future__ import annotations
@@ -56,19 +57,21 @@ def rotated(g: ob.Grains, theta: float) -> ob.Grains:
 
 
 def compare(g: ob.Grains, r_plat: float, thick: float, rule: str) -> dict:
+    """Per side: (image - exact, image shifted 0.5 px - image, exact shifted 0.5 step - exact, line fits
+    image - exact), all in degrees."""
     img, mm_per_px, row0 = ob.silhouette(g, r_plat, thick)
     a = repose.measure_mask(img > 127, mm_per_px=mm_per_px, platform_row=row0, order_rule=rule)
-    shifted = ob.Grains(g.xyz + [0.5 * mm_per_px / 1000.0, 0, 0], g.radius, g.type)
+    step = mm_per_px / 1000.0
+    shifted = ob.Grains(g.xyz + [0.5 * step, 0, 0], g.radius, g.type)
     img2, _, _ = ob.silhouette(shifted, r_plat, thick)
     a2 = repose.measure_mask(img2 > 127, mm_per_px=mm_per_px, platform_row=row0, order_rule=rule)
-    step = mm_per_px / 1000.0
     half = r_plat + 6 * float(np.median(g.radius))
-    us, h = ob.projected_outline(g, 0.0, step, half)
-    b = repose.measure_outline(us, h, resolution=step, order_rule=rule)
+    b = repose.measure_outline(*ob.projected_outline(g, 0.0, step, half), resolution=step, order_rule=rule)
+    b2 = repose.measure_outline(*ob.projected_outline(shifted, 0.0, step, half), resolution=step, order_rule=rule)
     out = {}
     for side in ("left", "right"):
-        out[side] = (getattr(a, f"{side}_deg") - getattr(b, f"{side}_deg"),
-                     getattr(a2, f"{side}_deg") - getattr(a, f"{side}_deg"),
+        deg = lambda r: getattr(r, f"{side}_deg")  # noqa: E731
+        out[side] = (deg(a) - deg(b), deg(a2) - deg(a), deg(b2) - deg(b),
                      getattr(a, f"line_{side}_deg") - getattr(b, f"line_{side}_deg"))
     return out
 
@@ -82,7 +85,8 @@ def stats(v) -> str:
 
 def main(argv):
     sets = []
-    default = [str(HERE.parent / "tests" / "data") + "=recorded piles (tests/data)"]
+    data = HERE.parent / "tests" / "data"
+    default = [f"{data}=recorded piles (tests/data)", f"{data / 'large_piles'}=recorded piles (tests/data/large_piles)"]
     if (HERE.parent / "demo" / "runs").is_dir():
         default.append(str(HERE.parent / "demo" / "runs") + "=make demo runs")
     for arg in argv or default:
@@ -94,11 +98,15 @@ def main(argv):
              f"Each pile is seen from {VIEWS} directions (8 flanks).",
              "- image vs exact: the camera route (silhouette, threshold, Canny, fit) against "
              "`measure_outline` on the exact sphere envelope, same definition",
-             "- half-pixel shift: the same silhouette drawn 0.5 px to the right (repeatability of the "
-             "method itself)",
-             "- line fit: the straight-line fit of each half-outline, image vs exact", ""]
-    lines += ["| piles | grains (median) | order rule | image vs exact | half-pixel shift | line fit |",
-              "|---|---|---|---|---|---|"]
+             "- image, half-pixel shift: the same pile drawn 0.5 px to the right, image route (repeatability "
+             "of the camera route)",
+             "- exact, half-step shift: the exact outline sampled half a step to the right (repeatability of "
+             "the angle's definition itself: no two estimates can agree better than this)",
+             "- line fit: the straight-line fit of each half-outline, image vs exact",
+             "- pile mean: the mean of the 8 flanks, image vs exact (one number per pile)", ""]
+    lines += ["| piles | grains (median) | order rule | image vs exact | image, half-pixel shift | "
+              "exact, half-step shift | line fit | pile mean |",
+              "|---|---|---|---|---|---|---|---|"]
     for folder, label in sets:
         groups = {}
         for item in piles(folder):
@@ -108,20 +116,24 @@ def main(argv):
         for across, loaded in sorted(groups.items()):
             n_med = int(np.median([len(g) for _, g, _, _ in loaded]))
             for rule in repose.ORDER_RULES:
-                d_img, d_shift, d_line = [], [], []
+                cols = [[], [], [], []]
+                pile_mean = []
                 for _, g, r_plat, spec in loaded:
+                    diffs = []
                     for k in range(VIEWS):
                         res = compare(rotated(g, 2 * math.pi * k / (2 * VIEWS)), r_plat,
                                       spec.apparatus["platform_thickness"], rule)
                         for side in ("left", "right"):
-                            d_img.append(res[side][0])
-                            d_shift.append(res[side][1])
-                            d_line.append(res[side][2])
-                lines.append(f"| {label}, {across} grains across: {len(loaded)} | {n_med} | {rule} | {stats(d_img)} | "
-                             f"{stats(d_shift)} | {stats(d_line)} |")
-    lines += ["", "Reading: where the half-pixel shift moves the angle as much as the image-vs-exact "
-              "difference does, the disagreement is the method's own conditioning on a rough outline "
-              "(order and interval choice flip), not an error of the camera route.", ""]
+                            for c, v in zip(cols, res[side]):
+                                c.append(v)
+                            diffs.append(res[side][0])
+                    pile_mean.append(float(np.mean(diffs)))
+                lines.append(f"| {label}, {across} grains across: {len(loaded)} | {n_med} | {rule} | "
+                             + " | ".join(stats(c) for c in cols) + f" | {stats(pile_mean)} |")
+    lines += ["", "Reading: where the exact outline's own half-step shift moves the angle by more than 1 deg, "
+              "the paper's angle of that flank is not defined to 1 deg (its polynomial order and linear "
+              "interval flip on a grain-rough outline), so no image can agree with it to 1 deg either. "
+              "The straight-line fits show that the camera route itself reproduces the outline.", ""]
     (HERE / "dem_outline.md").write_text("\n".join(lines))
     print("\n".join(lines))
 

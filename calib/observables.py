@@ -9,6 +9,10 @@ from pathlib import Path
 import numpy as np
 
 N_SECTORS = 8
+# OpenCV's anti-aliased filled circle covers about half a pixel more radius than asked (a 6 px disc
+# thresholded at half coverage has the area of a 6.5 px one); drawn that much smaller, a grain's
+# silhouette has its true size and the image outline lies on the exact one.
+AA_DILATION_PX = 0.5
 
 
 @dataclass
@@ -177,7 +181,8 @@ def silhouette(grains: Grains, platform_radius: float, platform_thickness: float
     shift = 4  # sub-pixel drawing
     for (xv, _, zv), rv in zip(grains.xyz, grains.radius):
         c = (int(round(col(xv) * 2**shift)), int(round((row0 - zv / m_per_px) * 2**shift)))
-        cv2.circle(img, c, int(round(rv / m_per_px * 2**shift)), 255, -1, lineType=cv2.LINE_AA, shift=shift)
+        r_px = max(rv / m_per_px - AA_DILATION_PX, 0.5)
+        cv2.circle(img, c, int(round(r_px * 2**shift)), 255, -1, lineType=cv2.LINE_AA, shift=shift)
     return img, m_per_px * 1000.0, row0
 
 

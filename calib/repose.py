@@ -21,6 +21,7 @@ DEFAULT_EPS = 0.001
 DEFAULT_MAX_ORDER = 6
 _MIN_POINTS = 20
 SLOPE_BAND = (0.08, 0.92)  # kept part of the outline, as fractions of the pile height
+APEX_TAU = 0.02  # height scale of the apex weights, as a fraction of the pile height
 
 
 @dataclass
@@ -177,13 +178,22 @@ def _cheb_design(t: np.ndarray, order: int) -> np.ndarray:
     return np.polynomial.chebyshev.chebvander(t, order)
 
 
-def _cv_errors(t, y, max_order, block=8, folds=5):
-    """Blocked k-fold cross-validated MSE (mean, SE over folds) of each order 1..max_order, or None."""
+def _cv_errors(t, y, max_order, block=8, folds=5, pos=None):
+    """Blocked k-fold cross-validated MSE (mean, SE over folds) of each order 1..max_order, or None.
+
+    t: fit coordinate; pos: position of each point (default t), sorted. A block is `block` point spacings
+    of pos, not `block` points by index: an outline moved by half a pixel, or one column longer, keeps
+    its folds, so the chosen order does not flip with the sampling.
+    """
     n = t.size
     folds = min(folds, -(-n // block))  # every fold gets at least one block
     if folds < 2 or max_order < 2:
         return None
-    fold = (np.arange(n) // block) % folds
+    pos = t if pos is None else np.asarray(pos, float)
+    spacing = float(np.median(np.diff(pos)))
+    fold = np.floor(pos / (block * spacing)).astype(int) % folds if spacing > 0 else None
+    if fold is None or np.bincount(fold, minlength=folds).min() == 0:  # an outline with gaps
+        fold = (np.arange(n) // block) % folds
     V = _cheb_design(t, max_order)
     cv = np.empty((max_order, folds))
     for i, k in enumerate(range(1, max_order + 1)):
@@ -281,7 +291,7 @@ def _fit_flank(x, y, line_x, line_y, *, base_w, eps, min_frac, max_order, side, 
     t = (2 * u - lo - hi) / (hi - lo)
     dt = 2 / (hi - lo)
     top = min(max_order, max(1, u.size // 10))
-    cv = _cv_errors(t, v, top)
+    cv = _cv_errors(t, v, top, pos=u)
     order = _order_from_cv(cv)
     fit, d1, d2 = _poly(t, v, order, dt)
     r2 = 1 - np.sum((v - fit) ** 2) / np.sum((v - v.mean()) ** 2)
@@ -329,8 +339,11 @@ def measure_outline(x: np.ndarray, h: np.ndarray, *, base_width: float | None = 
     if cols.size < _MIN_POINTS:
         warnings.append(f"too few outline points ({cols.size} < {_MIN_POINTS})")
         return res
-    near_top = cols[h >= h.max() - max(2.0 * resolution, 0.01 * h.max())]
-    apex = float(np.median(near_top))
+    # The apex is the outline's top, softly weighted: on a flat or twin-peaked top it moves smoothly with
+    # the outline instead of jumping from one bump to another when one of them grows by half a pixel.
+    tau = max(2.0 * resolution, APEX_TAU * h.max())
+    w = np.exp((h - h.max()) / tau)
+    apex = float(np.sum(w * cols) / np.sum(w))
     fits = {}
     hm = h.max()
     band = (h >= slope_band[0] * hm) & (h <= slope_band[1] * hm)
