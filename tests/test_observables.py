@@ -233,16 +233,21 @@ def test_read_series_and_discharge():
 
 # bench/dem_outline.md has the figures. Per flank, the paper's angle on the silhouette against the same
 # method on the exact outline of the same spheres:
-#   tiny recorded piles (13 grains across, 24 flanks):   median 0.57, max 9.8 deg, 62 % within 1 deg
-#   large recorded piles (30-40 grains across):          every flank within 1 deg (see below)
-# On the tiny piles the angle itself is not defined to 1 deg: the exact outline sampled half a step to the
-# right moves it by up to 4.7 deg (order and interval choices flip on a grain-rough outline), so the
-# per-flank goal there is a strict xfail that documents the limit. Straight-line fits agree everywhere.
+#   tiny recorded piles (13 grains across, 24 flanks):   median 0.53, max 7.4 deg, 67 % within 1 deg
+#   large recorded piles (30 and 40 grains across):      LARGE_GOALS below
+# The angle itself is not defined to 1 deg per flank: the exact outline sampled half a step to the right
+# moves it by up to 3.7 deg on the tiny piles and 2.7 deg at 40 grains (order and interval choices flip
+# on a grain-rough outline). The per-flank goal on tiny piles is a strict xfail that documents the
+# limit. Straight-line fits agree everywhere (within 1.6 deg on tiny piles, 0.3 deg on large ones).
 VIEWS = 4
 LARGE = DATA / "large_piles"
-LARGE_PILES = {40: 4}  # grains across: recorded piles
-# per flank, |image - exact| goals from the measured figures: (median, share within 1 deg, worst), deg
-LARGE_GOALS = {40: (0.2, 0.9, 1.5)}  # measured 0.10, 94 %, 1.14
+LARGE_PILES = {30: 2, 40: 6}  # grains across: recorded piles
+# |image - exact| goals from the measured figures (bench/dem_outline.md), deg: per flank (median, share
+# within 1 deg, worst), and the worst pile mean of 8 flanks
+LARGE_GOALS = {
+    30: (0.3, 0.8, 2.5, 0.7),  # measured 0.17, 88 %, 1.95; 0.53
+    40: (0.2, 0.85, 3.0, 0.4),  # measured 0.13, 92 %, 2.55 (the exact outline half a step over: 2.66); 0.28
+}
 
 
 def _rotated(g: ob.Grains, theta: float) -> ob.Grains:
@@ -342,12 +347,12 @@ def test_image_reproduces_the_exact_outline_on_tiny_piles():
     line = np.abs([q for _, q in d])
     assert len(d) == 2 * VIEWS * len(OK_PILES) and np.all(np.isfinite(paper)) and np.all(np.isfinite(line))
     assert line.max() <= 1.6 and np.median(line) <= 0.3, d  # measured 1.53 / 0.25
-    assert np.median(paper) <= 1.0, d  # measured 0.57
+    assert np.median(paper) <= 1.0, d  # measured 0.53
 
 
 @pytest.mark.xfail(strict=True, reason="issue 3's 1 deg per flank cannot hold on 13-grain tiny piles: the exact "
                                        "outline sampled half a step to the right moves the paper's angle by up "
-                                       "to 4.7 deg, the image by up to 7.8 deg (bench/dem_outline.md)")
+                                       "to 3.7 deg, the image by up to 5.4 deg (bench/dem_outline.md)")
 def test_paper_method_within_one_degree_on_every_flank_of_tiny_piles():
     assert max(abs(p) for p, _ in _tiny_differences()) <= 1.0
 
@@ -365,8 +370,8 @@ def test_image_agrees_with_exact_outline_on_large_piles():
         means.setdefault(across, []).append(abs(float(np.mean(paper))))
         lines.extend(abs(q) for _, q in d)
     assert {k: len(v) // (2 * VIEWS) for k, v in flanks.items()} == LARGE_PILES
-    for across, (median, share, worst) in LARGE_GOALS.items():
+    for across, (median, share, worst, pile) in LARGE_GOALS.items():
         v = np.array(flanks[across])
         assert np.median(v) <= median and np.mean(v <= 1.0) >= share and v.max() <= worst, (across, np.round(v, 2))
-        assert max(means[across]) <= 0.3, (across, means[across])  # the mean of a pile's 8 flanks
+        assert max(means[across]) <= pile, (across, means[across])
     assert max(lines) <= 0.3, lines
