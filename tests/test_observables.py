@@ -241,12 +241,13 @@ def test_read_series_and_discharge():
 # limit. Straight-line fits agree everywhere (within 1.6 deg on tiny piles, 0.3 deg on large ones).
 VIEWS = 4
 LARGE = DATA / "large_piles"
-LARGE_PILES = {30: 2, 40: 6}  # grains across: recorded piles
+LARGE_PILES = {30: 2, 40: 6, 60: 1}  # grains across: recorded piles
 # |image - exact| goals from the measured figures (bench/dem_outline.md), deg: per flank (median, share
 # within 1 deg, worst), and the worst pile mean of 8 flanks
 LARGE_GOALS = {
     30: (0.3, 0.8, 2.5, 0.7),  # measured 0.17, 88 %, 1.95; 0.53
     40: (0.2, 0.85, 3.0, 0.4),  # measured 0.13, 92 %, 2.55 (the exact outline half a step over: 2.66); 0.28
+    60: (0.2, 0.85, 3.5, 0.4),  # measured 0.08, 7 of 8, 2.77 (exact half a step over: 1.31); 0.27
 }
 
 
@@ -256,7 +257,7 @@ def _rotated(g: ob.Grains, theta: float) -> ob.Grains:
     return ob.Grains(np.stack([x * c + y * s, -x * s + y * c, z], axis=1), g.radius, g.type)
 
 
-def _flank_differences(g0: ob.Grains, spec: RunSpec) -> list[tuple[float, float]]:
+def _flank_differences(g0: ob.Grains, spec: RunSpec, rule: str = "cv") -> list[tuple[float, float]]:
     """Per flank of VIEWS view directions: (paper's angle, line fit), camera route minus exact outline."""
     from calib import repose
 
@@ -265,10 +266,10 @@ def _flank_differences(g0: ob.Grains, spec: RunSpec) -> list[tuple[float, float]
     for k in range(VIEWS):
         g = _rotated(g0, 2 * math.pi * k / (2 * VIEWS))
         img, mm_per_px, row0 = ob.silhouette(g, r_plat, spec.apparatus["platform_thickness"])
-        a = repose.measure_mask(img > 127, mm_per_px=mm_per_px, platform_row=row0)
+        a = repose.measure_mask(img > 127, mm_per_px=mm_per_px, platform_row=row0, order_rule=rule)
         step = mm_per_px / 1000.0
         b = repose.measure_outline(*ob.projected_outline(g, 0.0, step, r_plat + 6 * float(np.median(g.radius))),
-                                   resolution=step)
+                                   resolution=step, order_rule=rule)
         for side in ("left", "right"):
             out.append((getattr(a, f"{side}_deg") - getattr(b, f"{side}_deg"),
                         getattr(a, f"line_{side}_deg") - getattr(b, f"line_{side}_deg")))
@@ -375,3 +376,11 @@ def test_image_agrees_with_exact_outline_on_large_piles():
         assert np.median(v) <= median and np.mean(v <= 1.0) >= share and v.max() <= worst, (across, np.round(v, 2))
         assert max(means[across]) <= pile, (across, means[across])
     assert max(lines) <= 0.3, lines
+
+
+def test_every_flank_within_one_degree_at_60_grains_with_order_averaging():
+    """The literal per-flank goal of issue 3, met on the 60-grain pile by `--order-rule average`: no
+    single order's flip decides the angle there (the cv rule leaves one flank at 2.8 deg)."""
+    (name, g, spec, _), = [p for p in _large_piles() if p[0].startswith("d60_")]
+    paper = np.abs([p for p, _ in _flank_differences(g, spec, rule="average")])
+    assert paper.max() <= 1.0, (name, np.round(paper, 2))  # measured 0.20
