@@ -182,13 +182,14 @@ def diagnose_arrays(y, f, sigma, J_base, candidates: dict, groups, alpha: float 
             ok &= np.isfinite(np.asarray(c["shift"], float))
         return ok
 
+    rows_of = {name: usable(c) for name, c in candidates.items()}
     # nothing left to test a candidate on where its probes failed wherever there are data
-    left_out = [name for name, c in candidates.items() if usable(c).sum() <= k0 + 1]
+    left_out = [name for name, ok in rows_of.items() if ok.sum() <= k0 + 1]
     rows = []
     names = [name for name in candidates if name not in left_out]
     for name in names:
         c = candidates[name]
-        ok = usable(c)
+        ok = rows_of[name]
         y, f, sigma, g, J, w, r, Jw = subset(ok)
         lab = lab_all[ok]
         n = len(y)

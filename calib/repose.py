@@ -341,11 +341,11 @@ def measure_outline(x: np.ndarray, h: np.ndarray, *, base_width: float | None = 
         return res
     # The apex is the outline's top, softly weighted: on a flat or twin-peaked top it moves smoothly with
     # the outline instead of jumping from one bump to another when one of them grows by half a pixel.
-    tau = max(2.0 * resolution, APEX_TAU * h.max())
-    w = np.exp((h - h.max()) / tau)
+    hm = h.max()
+    tau = max(2.0 * resolution, APEX_TAU * hm)
+    w = np.exp((h - hm) / tau)
     apex = float(np.sum(w * cols) / np.sum(w))
     fits = {}
-    hm = h.max()
     band = (h >= slope_band[0] * hm) & (h <= slope_band[1] * hm)
     for side, sel in (("left", (cols <= apex) & band), ("right", (cols >= apex) & band)):
         if sel.sum() < _MIN_POINTS:

@@ -281,7 +281,7 @@ def _tiny_differences():
 
 
 def _large_piles():
-    """The recorded piles 30-40 grains across: (name, grains on the platform, spec, recorded result)."""
+    """The recorded piles 30-60 grains across: (name, grains on the platform, spec, recorded result)."""
     for spec_path in sorted(LARGE.glob("*/spec.json")):
         folder = spec_path.parent
         spec = RunSpec.from_dict(json.loads(spec_path.read_text()))
