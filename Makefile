@@ -1,20 +1,29 @@
 # snowcal: `make demo` sets up and runs the main job on the small built-in study; `make test` sets up
-# and runs the test suite. Both install what they need (Debian's liggghts, the Python package).
+# and runs the test suite. Both install what they need: Debian's liggghts (apt) and the Python package
+# in a virtual environment in this checkout (.venv), since Debian's Python refuses system pip (PEP 668).
 PYTHON ?= python3
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 DEMO_DIR ?= demo
-STAMP := .make-installed
-SNOWCAL := $(PYTHON) -m calib
+VENV ?= .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.snowcal-installed
+SNOWCAL := $(VPY) -m calib
 
-.PHONY: install demo test test-fast bench clean
+.PHONY: install system-deps demo test test-fast lint verify bench fresh-check clean
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml
+system-deps:
 	@command -v liggghts >/dev/null 2>&1 && command -v mpirun >/dev/null 2>&1 || { \
 	  $(SUDO) apt-get update -qq && \
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq liggghts liggghts-doc openmpi-bin; }
-	$(PYTHON) -m pip install -q -e '.[test,dask]'
+
+$(STAMP): pyproject.toml
+	@$(MAKE) --no-print-directory system-deps
+	@[ -x $(VPY) ] || $(PYTHON) -m venv $(VENV) || { \
+	  echo "make: could not create $(VENV): install python3-venv (apt-get install python3-venv)"; exit 2; }
+	$(VPY) -m pip install -q --upgrade pip
+	$(VPY) -m pip install -q -e '.[test,dask]'
 	@touch $(STAMP)
 
 demo: install
@@ -23,17 +32,21 @@ demo: install
 	$(SNOWCAL) report --study $(DEMO_DIR)/study.toml
 
 test: install
-	$(PYTHON) -m pytest -q -ra
+	$(VPY) -m pytest -q -ra
 
 test-fast: install
-	$(PYTHON) -m pytest -q -m "not liggghts"
+	$(VPY) -m pytest -q -m "not liggghts"
 
 bench: install
-	$(PYTHON) bench/bench_measure.py
-	$(PYTHON) bench/outlier_rates.py
-	$(PYTHON) bench/bench_simulate.py
-	$(PYTHON) bench/bench_dem_outline.py
-	$(PYTHON) bench/bench_calibrate.py
+	$(VPY) bench/bench_measure.py
+	$(VPY) bench/outlier_rates.py
+	$(VPY) bench/bench_simulate.py
+	$(VPY) bench/bench_dem_outline.py
+	$(VPY) bench/bench_calibrate.py
+
+# Repeat README's two commands on a fresh debootstrapped Debian 12 root (needs root; takes minutes).
+fresh-check:
+	$(SUDO) bash tools/fresh_debian_check.sh
 
 clean:
-	rm -rf $(STAMP) .pytest_cache build *.egg-info
+	rm -rf $(VENV) .pytest_cache build *.egg-info

@@ -23,9 +23,9 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 from calib import route  # noqa: E402
-from calib.cli_common import progress_bar  # noqa: E402
-from calib.presets import init_study  # noqa: E402
-from calib.study import load  # noqa: E402
+from calib.cli.common import progress_bar  # noqa: E402
+from calib.model.presets import init_study  # noqa: E402
+from calib.model.study import load  # noqa: E402
 
 TINY = {"target": 24.0, "x0": (1.2e5, 1.0e5, 1.4e5), "centre": 3, "max_rounds": 2, "verify": 2, "bounds": "clip"}
 SMALL = {"target": None, "x0": None, "centre": 14, "max_rounds": 3, "verify": 3, "bounds": "refuse"}

@@ -42,12 +42,12 @@ def main():
     ap.add_argument("--out", default=str(Path(__file__).with_name("diagnose.md")))
     ap.add_argument("--jobs", type=int, default=None)
     a = ap.parse_args()
-    from calib import measurements as M
-    from calib import signatures as S
-    from calib.diagnose import candidate_effects, run_diagnosis
-    from calib.extend import calibrate_to_measurements, extend
-    from calib.study import load
-    from calib.surrogate import design, n_terms
+    from calib.measure import measurements as M
+    from calib.validate import signatures as S
+    from calib.validate.diagnose import candidate_effects, run_diagnosis
+    from calib.validate.extend import calibrate_to_measurements, extend
+    from calib.model.study import load
+    from calib.stats.surrogate import design, n_terms
 
     import shutil
 
@@ -75,7 +75,7 @@ def main():
     for c in candidate_effects(st):
         names_n = 2
         pts = design(np.zeros(names_n), np.ones(names_n), n_terms(names_n) + 1)
-        from calib.effects import get_effect, params_with
+        from calib.model.effects import get_effect, params_with
 
         mod = get_effect(c)
         lo, hi = mod.PARAMS[mod.STRENGTH][1:3]

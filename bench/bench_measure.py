@@ -10,8 +10,8 @@ from machine import cpu_model  # bench/machine.py
 
 import numpy as np
 
-from calib.repose import measure_image, measure_mask
-from calib.synthpile import make_pile, make_silhouette
+from calib.measure.repose import measure_image, measure_mask
+from calib.measure.synthpile import make_pile, make_silhouette
 
 SEEDS = range(1000, 1048)  # independent of the test-suite seeds (0-47)
 REPEAT = 20

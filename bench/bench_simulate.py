@@ -37,7 +37,7 @@ TINY_PLATFORM_MM, TINY_GRAINS = 7.0, 480  # the tiny preset: n_grains "auto" giv
 
 def sized_study_text(n_grains: int, name: str, max_time_s: float = 3.0) -> str:
     """The small preset with the platform scaled so that N grains make a pile (N ~ D^3)."""
-    from calib.presets import study_text
+    from calib.model.presets import study_text
 
     text = study_text("small", name=name)
     d_plat = TINY_PLATFORM_MM * (n_grains / TINY_GRAINS) ** (1 / 3)
@@ -55,7 +55,7 @@ def sized_study_text(n_grains: int, name: str, max_time_s: float = 3.0) -> str:
 
 
 def make_study(folder: Path, n_grains: int, **kw):
-    from calib.study import load
+    from calib.model.study import load
 
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "study.toml").write_text(sized_study_text(n_grains, folder.name, **kw))
@@ -64,7 +64,7 @@ def make_study(folder: Path, n_grains: int, **kw):
 
 def particle_steps(run_dir: Path, spec) -> float:
     """Sum over the thermo rows of atoms x steps between rows (from series.txt)."""
-    from calib.observables import read_series
+    from calib.measure.observables import read_series
 
     s = read_series(Path(run_dir) / "series.txt")
     if s.size == 0:
@@ -83,8 +83,8 @@ def np_diff0(a):
 # ---- one pile in its own process (so ru_maxrss of its children is this pile's) ----------------------
 
 def one(spec_json: str, runs_dir: str, deck_sed: str | None) -> None:
-    from calib import runner
-    from calib.spec import RunSpec
+    from calib.sim import runner
+    from calib.sim.spec import RunSpec
 
     spec = RunSpec.from_dict(json.loads(Path(spec_json).read_text()))
     if deck_sed:  # swap the contact model in the rendered deck (bench only)
@@ -152,9 +152,9 @@ def section_sizes(tmp: Path) -> dict:
 
 
 def section_batch(tmp: Path) -> dict:
-    from calib.batch import run_batch
-    from calib.presets import init_study
-    from calib.study import load
+    from calib.sim.batch import run_batch
+    from calib.model.presets import init_study
+    from calib.model.study import load
 
     out = {}
     for jobs in (1, 2):
@@ -193,13 +193,13 @@ def section_model(tmp: Path) -> dict:
 
 
 def make_spec_(st, **kw):
-    from calib.spec import make_spec
+    from calib.sim.spec import make_spec
 
     return make_spec(st, **kw)
 
 
 def render_md(data: dict) -> str:
-    from calib.runner import liggghts_build
+    from calib.sim.runner import liggghts_build
 
     lines = ["# Simulation benchmark (real LIGGGHTS)", "",
              f"CPU: {cpu_model()}, {os.cpu_count()} cores; LIGGGHTS build {liggghts_build()}. The machine is shared "

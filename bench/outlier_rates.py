@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from calib.design import central_composite
-from calib.outliers import iterate_outliers, paper_rule, studentized_outliers
-from calib.rsm import QuadraticRSM
+from calib.stats.design import central_composite
+from calib.stats.outliers import iterate_outliers, paper_rule, studentized_outliers
+from calib.stats.rsm import QuadraticRSM
 
 FACTORS = ["A", "B", "C", "D"]
 TRUTH = {"Intercept": 40.0, "A": 2.0, "B": -1.0, "C": 0.6, "D": 0.3, "A:C": 0.5, "D^2": 0.8, "A^2": -0.4}

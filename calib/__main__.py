@@ -1,5 +1,5 @@
 """`python -m calib` is the `snowcal` command."""
 
-from .cli import main
+from calib.cli import main
 
 main(prog_name="snowcal")

@@ -40,7 +40,7 @@ def pytest_collection_modifyitems(config, items):
 @pytest.fixture(scope="session")
 def tiny_text() -> str:
     """The tiny preset's study.toml text."""
-    from calib.presets import study_text
+    from calib.model.presets import study_text
 
     return study_text("tiny", name="tiny")
 
@@ -61,8 +61,8 @@ def set_key(text: str, key: str, value: str, section: str | None = None) -> str:
 @pytest.fixture
 def tiny_study(tmp_path):
     """A freshly written tiny study folder (tmp_path/tiny) and its loaded Study."""
-    from calib.presets import init_study
-    from calib.study import load
+    from calib.model.presets import init_study
+    from calib.model.study import load
 
     folder = tmp_path / "tiny"
     init_study(folder, "tiny")
@@ -72,8 +72,8 @@ def tiny_study(tmp_path):
 @pytest.fixture(scope="session")
 def session_tiny(tmp_path_factory):
     """One tiny study shared by the LIGGGHTS tests of a session (its runs/ cache is shared too)."""
-    from calib.presets import init_study
-    from calib.study import load
+    from calib.model.presets import init_study
+    from calib.model.study import load
 
     folder = tmp_path_factory.mktemp("session") / "tiny"
     init_study(folder, "tiny")

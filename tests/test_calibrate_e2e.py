@@ -27,7 +27,7 @@ TARGET = 24.0   # near the mean of the tiny PB piles (15–38°), so the CCD box
 
 
 def tiny_study(tmp_path):
-    from calib.presets import init_study
+    from calib.model.presets import init_study
 
     p = init_study(tmp_path / "tiny", "tiny")
     t = p.read_text()
@@ -41,9 +41,9 @@ def tiny_study(tmp_path):
 
 @needs_liggghts
 def test_calibrate_tiny_with_liggghts(tmp_path):
-    from calib import route
+    from calib.route import stages as route
     from calib.cli import main
-    from calib.study import load
+    from calib.model.study import load
 
     path = tiny_study(tmp_path)
     r = CliRunner().invoke(main, ["calibrate", "--study", str(path), "--centre", "3", "--max-rounds", "2",

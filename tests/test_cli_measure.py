@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from calib.cli import main
-from calib.synthpile import make_pile
+from calib.measure.synthpile import make_pile
 
 
 @pytest.fixture(scope="module")

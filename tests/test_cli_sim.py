@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from calib.cli import main
-from calib.study import load
+from calib.model.study import load
 
 JSON_KEYS = {"left_deg", "right_deg", "mean_deg", "sector_sd_deg", "height_mm", "bulk_density_kg_m3",
              "status", "run_dir"}
@@ -103,7 +103,7 @@ def test_study_name_cannot_inject_into_export(tmp_path, evil):
 
     Either the study refuses the name (exit 2) or the exported text keeps it inside the comment.
     """
-    from calib.presets import init_study
+    from calib.model.presets import init_study
 
     folder = tmp_path / "s"
     init_study(folder, "tiny")

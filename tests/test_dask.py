@@ -6,9 +6,9 @@ import numpy as np
 
 import pytest
 
-from calib.batch import run_batch
+from calib.sim.batch import run_batch
 from calib.errors import UserError
-from calib.spec import make_spec
+from calib.sim.spec import make_spec
 
 pytestmark = pytest.mark.liggghts
 

@@ -8,10 +8,10 @@ import re
 import jinja2
 import pytest
 
-from calib.deck import DeckValueError, _int, _num, _word, render
+from calib.sim.deck import DeckValueError, _int, _num, _word, render
 from calib.resources import data_dir
-from calib.spec import deck_context, make_spec
-from calib.study import parse
+from calib.sim.spec import deck_context, make_spec
+from calib.model.study import parse
 
 from conftest import set_key
 

@@ -3,7 +3,7 @@ import itertools
 import numpy as np
 import pytest
 
-from calib import design as D
+from calib.stats import design as D
 from calib.errors import UserError
 
 # Plackett & Burman (1946) N = 12, as tabulated (e.g. NIST/SEMATECH handbook 5.3.3.5)

@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from calib import diagnose as D
-from calib import surrogate as SU
+from calib.validate import diagnose as D
+from calib.stats import surrogate as SU
 
 TEMPS = np.repeat([-18.0, -12.0, -6.0, -2.0], 2)
 PLAT = np.full_like(TEMPS, 7.0)
@@ -126,7 +126,7 @@ def test_surrogate_recovers_quadratic_optimum():
 
 def test_photo_sd_combines_views_piles_and_camera():
     """synth's stated SD of one photographed angle: view-to-view + pile-to-pile + camera route."""
-    from calib.synth import _photo_sd
+    from calib.validate.synth import _photo_sd
 
     rng = np.random.default_rng(0)
     sw, sb, sc = 3.0, 2.0, 1.0
@@ -147,7 +147,7 @@ def test_photo_sd_combines_views_piles_and_camera():
 
 
 def test_candidate_without_usable_rows_is_left_out():
-    from calib.diagnose import diagnose_arrays
+    from calib.validate.diagnose import diagnose_arrays
 
     rng = np.random.default_rng(1)
     n = 12
@@ -162,7 +162,7 @@ def test_candidate_without_usable_rows_is_left_out():
 
 def test_second_candidate_explaining_the_same_misfit_is_not_needed_given_the_best():
     """Two candidates with similar signatures are both significant alone; given the best, the other is not."""
-    from calib.diagnose import diagnose_arrays
+    from calib.validate.diagnose import diagnose_arrays
 
     rng = np.random.default_rng(4)
     n = 40
@@ -184,7 +184,7 @@ def test_second_candidate_explaining_the_same_misfit_is_not_needed_given_the_bes
 
 
 def test_loo_with_a_single_group_has_no_prediction():
-    from calib.diagnose import loo_rmse
+    from calib.validate.diagnose import loo_rmse
 
     y, f = np.array([1.0, 2.0, 3.0]), np.zeros(3)
     X = np.ones((3, 1))

@@ -7,12 +7,12 @@ import shutil
 
 import pytest
 
-from calib import effects as E
-from calib.deck import render
+from calib.model import effects as E
+from calib.sim.deck import render
 from calib.errors import UserError
-from calib.presets import init_study
-from calib.spec import deck_context, make_spec
-from calib.study import load
+from calib.model.presets import init_study
+from calib.sim.spec import deck_context, make_spec
+from calib.model.study import load
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +56,7 @@ def test_sintering_scales_cohesion_with_temperature(study):
 
 
 def test_polydisperse_keeps_mean_volume(study):
-    from calib.effects.polydisperse import radii
+    from calib.model.effects.polydisperse import radii
 
     R = 1.0
     rs = radii(R, 0.3)
@@ -70,7 +70,7 @@ def test_polydisperse_keeps_mean_volume(study):
 
 
 def test_clumps_same_volume_and_aspect(study):
-    from calib.effects.clumps import _union_volume, geometry
+    from calib.model.effects.clumps import _union_volume, geometry
 
     r, s = geometry(1.0, 1.5)
     assert _union_volume(r, s) == pytest.approx(4 / 3 * math.pi, rel=1e-6)
@@ -117,7 +117,7 @@ ENGINE_LIMIT = {"thornton_ning": "Internal error (./src/tri_mesh_I.h:109)"}
 def test_effect_runs_in_liggghts(study, name):
     if shutil.which("liggghts") is None:
         pytest.skip("LIGGGHTS not installed")
-    from calib.batch import run_batch
+    from calib.sim.batch import run_batch
 
     m = E.get_effect(name)
     spec = make_spec(study, {"X0": 1.3e5}, effects={name: E.params_with(name, m.PROBE)},

@@ -8,7 +8,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from calib import geometry as geo
+from calib.sim import geometry as geo
 
 
 def test_platform_is_closed_outward_solid(tmp_path):

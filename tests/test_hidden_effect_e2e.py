@@ -27,7 +27,7 @@ TRUTH_REPLICATES = "4"  # piles per temperature: with 2, the stated pile-to-pile
 
 def _cli():
     from calib.cli import _Group
-    from calib.cli_diag import COMMANDS
+    from calib.cli.diag import COMMANDS
 
     @click.group(cls=_Group)
     def g():
@@ -53,7 +53,7 @@ def _json(args):
 def world(tmp_path_factory):
     if shutil.which("liggghts") is None:
         pytest.skip("LIGGGHTS not installed")
-    from calib.presets import init_study
+    from calib.model.presets import init_study
 
     root = Path(os.environ.get("SNOWCAL_E2E_DIR") or tmp_path_factory.mktemp("e2e"))
     st = root / "st"
@@ -118,7 +118,7 @@ def test_extend_brings_rmse_to_noise_floor(world):
     assert chi_a < 0.5 * chi_b
     assert all(ok.values()), ok
     assert res["summary_after"]["height_mm"]["rmse"] < 0.5 * res["summary_before"]["height_mm"]["rmse"]
-    from calib.study import load
+    from calib.model.study import load
     assert "sintering" in load(res["study"]).effects
 
 
@@ -131,9 +131,9 @@ HIDDEN_DIR = Path(__file__).parent / "data" / "hidden"
 def test_recorded_hidden_runs_reproduce(tmp_path, name):
     if shutil.which("liggghts") is None:
         pytest.skip("LIGGGHTS not installed")
-    from calib.deck import render
-    from calib.runner import TEMPLATE, liggghts_build, run_pile
-    from calib.spec import RunSpec, deck_context
+    from calib.sim.deck import render
+    from calib.sim.runner import TEMPLATE, liggghts_build, run_pile
+    from calib.sim.spec import RunSpec, deck_context
 
     folder = HIDDEN_DIR / name
     spec = RunSpec.from_dict(json.loads((folder / "spec.json").read_text()))
@@ -153,7 +153,7 @@ def test_recorded_hidden_runs_reproduce(tmp_path, name):
 def test_calibrate_against_measurements_writes_back(world, tmp_path):
     """`snowcal calibrate --measurements` fits X0 to the whole null set and writes [calibrated]."""
     from calib.cli import main
-    from calib.study import load
+    from calib.model.study import load
 
     st = tmp_path / "st"
     shutil.copytree(world["study"], st, ignore=shutil.ignore_patterns("runs", "results", "extended-*"))
@@ -179,7 +179,7 @@ POLY = Path(__file__).parent / "data" / "hidden_polydisperse"
 
 @pytest.fixture(scope="module")
 def poly_world(tmp_path_factory):
-    from calib.runner import liggghts_build
+    from calib.sim.runner import liggghts_build
 
     if shutil.which("liggghts") is None:
         pytest.skip("LIGGGHTS not installed")
@@ -193,7 +193,7 @@ def poly_world(tmp_path_factory):
 
 @pytest.fixture
 def recorded_only(monkeypatch):
-    from calib import runner
+    from calib.sim import runner
 
     def missing(spec, folder, binary):
         raise AssertionError("a run is not in tests/data/hidden_polydisperse (template, effect, statistics or "

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from calib import conditions as C
-from calib import measurements as M
+from calib.sim import conditions as C
+from calib.measure import measurements as M
 from calib.errors import UserError
-from calib.presets import init_study
-from calib.study import load
+from calib.model.presets import init_study
+from calib.model.study import load
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +62,7 @@ def test_bad_input_names_row_and_column(tmp_path, study, text, match):
 def test_image_is_measured_and_blank_image_refused(tmp_path, study):
     import cv2
 
-    from calib.synthpile import make_pile
+    from calib.measure.synthpile import make_pile
 
     img, truth = make_pile(3, left_deg=38.0, right_deg=36.0)
     cv2.imwrite(str(tmp_path / "pile.png"), img)
@@ -100,7 +100,7 @@ def test_cli_bad_input_exits_2(tmp_path, study):
     from click.testing import CliRunner
 
     from calib.cli import _Group
-    from calib.cli_diag import COMMANDS
+    from calib.cli.diag import COMMANDS
 
     @click.group(cls=_Group)
     def g():

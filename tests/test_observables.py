@@ -21,9 +21,9 @@ import shutil
 import numpy as np
 import pytest
 
-from calib import observables as ob
-from calib import runner
-from calib.spec import RunSpec
+from calib.measure import observables as ob
+from calib.sim import runner
+from calib.sim.spec import RunSpec
 
 from conftest import DATA
 
@@ -259,7 +259,7 @@ def _rotated(g: ob.Grains, theta: float) -> ob.Grains:
 
 def _flank_differences(g0: ob.Grains, spec: RunSpec, rule: str = "cv") -> list[tuple[float, float]]:
     """Per flank of VIEWS view directions: (paper's angle, line fit), camera route minus exact outline."""
-    from calib import repose
+    from calib.measure import repose
 
     r_plat = spec.apparatus["platform_diameter"] / 2
     out = []
@@ -303,7 +303,7 @@ def test_silhouette_draws_grains_at_their_true_size():
 
 def test_a_grain_on_a_flat_top_does_not_take_the_apex():
     """The apex is weighted over the top, not the highest column: one grain on a plateau barely moves it."""
-    from calib import repose
+    from calib.measure import repose
 
     x = np.arange(-300.0, 301.0)
     t = math.tan(math.radians(35))
@@ -328,7 +328,7 @@ def test_projected_outline_is_the_sphere_envelope():
 
 def test_sectors_are_the_paper_method_on_exact_views():
     """Sector k / k + 4 are the right / left flank of the exact outline seen across azimuth 2 pi k / 8."""
-    from calib import repose
+    from calib.measure import repose
 
     g, spec = _kept("pile_x0_1.3e5")
     r_plat = spec.apparatus["platform_diameter"] / 2

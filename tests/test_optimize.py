@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from calib.design import central_composite
+from calib.stats.design import central_composite
 from calib.errors import UserError
-from calib.optimize import (check_target, closest_to_centre, desirability_optimum, desirability_target,
+from calib.stats.optimize import (check_target, closest_to_centre, desirability_optimum, desirability_target,
                             level_set)
-from calib.rsm import QuadraticRSM
+from calib.stats.rsm import QuadraticRSM
 
 F = ["A", "B"]
 
@@ -67,8 +67,8 @@ def test_target_outside_responses():
 
 
 def test_plots(tmp_path):
-    from calib.design import ascent_path
-    from calib.plots_stats import ascent_plot, contour_plots, level_set_plot
+    from calib.stats.design import ascent_path
+    from calib.viz.plots_stats import ascent_plot, contour_plots, level_set_plot
 
     m = _model(noise=0.3)
     assert level_set_plot(level_set(m, 41.0, n=200), tmp_path / "ls.png").exists()

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from calib.design import central_composite
-from calib.outliers import iterate_outliers, kde_quantile, paper_rule, plotting_positions, studentized_outliers
-from calib.rsm import QuadraticRSM
+from calib.stats.design import central_composite
+from calib.stats.outliers import iterate_outliers, kde_quantile, paper_rule, plotting_positions, studentized_outliers
+from calib.stats.rsm import QuadraticRSM
 
 F = list("ABCD")
 D = central_composite(F, n_centre=14)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
 
-from calib import physics as ph
+from calib.model import physics as ph
 
 R = 1.65e-3                     # 3.3 mm grain
 E = ph.youngs_modulus(10e6, 0.3)

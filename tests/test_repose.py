@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from calib.errors import UserError
-from calib.repose import measure_image, measure_mask, save_debug_overlay
-from calib.synthpile import make_pile, make_silhouette
+from calib.measure.repose import measure_image, measure_mask, save_debug_overlay
+from calib.measure.synthpile import make_pile, make_silhouette
 
 N_IMAGES = 48
 
@@ -176,7 +176,7 @@ def test_order_average_rule_is_as_accurate_on_synthetic_piles():
 
 
 def test_order_weights_are_a_continuous_distribution():
-    from calib.repose import order_weights
+    from calib.measure.repose import order_weights
 
     rng = np.random.default_rng(3)
     t = np.linspace(-1, 1, 160)
@@ -190,7 +190,7 @@ def test_order_weights_are_a_continuous_distribution():
 
 def test_measure_outline_is_unit_free():
     """The same outline in pixels and in metres gives the same angles (eps holds at base width 1000)."""
-    from calib.repose import measure_outline
+    from calib.measure.repose import measure_outline
 
     x = np.arange(0, 600.0)
     h = np.clip(np.minimum((x - 50) * math.tan(math.radians(35)), (550 - x) * math.tan(math.radians(42))), 0, None)

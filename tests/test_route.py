@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from calib import route
+from calib.route import stages as route
 from calib.errors import UserError
-from calib.presets import init_study
-from calib.runner import RunResult
-from calib.study import load
+from calib.model.presets import init_study
+from calib.sim.runner import RunResult
+from calib.model.study import load
 
 TARGET = 27.0
 NOISE = 0.3
@@ -238,7 +238,7 @@ def test_report_contains_the_tables(study_path):
     st = load(study_path)
     run = FakeRunner()
     route.calibrate(st, run, study_path, centre=4, max_rounds=1, verify=2)
-    from calib.report import write_report
+    from calib.viz.report import write_report
 
     html = write_report(load(study_path)).read_text()
     for needle in ["Effects", "ANOVA", "Lack of Fit", "Outlier groups", "Level set", "Verification piles",

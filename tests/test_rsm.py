@@ -4,9 +4,9 @@ import pytest
 import statsmodels.api as sm
 import statsmodels.formula.api as smf
 
-from calib.design import central_composite
+from calib.stats.design import central_composite
 from calib.errors import UserError
-from calib.rsm import QuadraticRSM
+from calib.stats.rsm import QuadraticRSM
 
 F = list("ABCD")
 

@@ -18,10 +18,10 @@ from pathlib import Path
 
 import pytest
 
-from calib import runner
-from calib.presets import init_study
-from calib.spec import RunSpec, make_spec
-from calib.study import load
+from calib.sim import runner
+from calib.model.presets import init_study
+from calib.sim.spec import RunSpec, make_spec
+from calib.model.study import load
 
 from conftest import set_key
 

@@ -3,8 +3,8 @@ import pandas as pd
 import pytest
 import statsmodels.formula.api as smf
 
-from calib.design import plackett_burman
-from calib.screening import analyze_pb
+from calib.stats.design import plackett_burman
+from calib.stats.screening import analyze_pb
 
 F = [f"X{i}" for i in range(7)]
 
@@ -50,7 +50,7 @@ def test_replicates_error():
 
 
 def test_pareto_plot(tmp_path):
-    from calib.plots_stats import pareto_effects
+    from calib.viz.plots_stats import pareto_effects
 
     r = analyze_pb(_data(), "y", F, dummies=["d1", "d2", "d3", "d4"])
     assert pareto_effects(r, tmp_path / "pareto.png").stat().st_size > 1000

@@ -26,7 +26,7 @@ def _determining(spec: dict) -> dict:
 
 
 def test_init_simulate_rerun(tmp_path):
-    from calib.runner import liggghts_build
+    from calib.sim.runner import liggghts_build
 
     rec = json.loads((RECORDED / "result.json").read_text())
     rec_spec = json.loads((RECORDED / "spec.json").read_text())

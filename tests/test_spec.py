@@ -8,10 +8,10 @@ import shutil
 
 import pytest
 
-from calib import runner
+from calib.sim import runner
 from calib.resources import data_dir
-from calib.spec import RunSpec, deck_context, make_spec
-from calib.study import PARAM_KEYS, parse, replicate_seed
+from calib.sim.spec import RunSpec, deck_context, make_spec
+from calib.model.study import PARAM_KEYS, parse, replicate_seed
 
 BUILD, TEMPLATE = "liggghts-3.8.0+repack1-3-abcdef012345", "0123456789ab"
 
@@ -88,7 +88,7 @@ def test_key_is_stable_and_exact(spec):
 
 def test_deck_digest_follows_commands_not_comments(tmp_path, monkeypatch, spec):
     """The cache key follows the rendered deck: a comment edit keeps every run, a command edit does not."""
-    from calib import deck as deckmod
+    from calib.sim import deck as deckmod
 
     a = tmp_path / "a"
     shutil.copytree(data_dir("templates"), a)

@@ -7,11 +7,11 @@ import math
 import pytest
 from click.testing import CliRunner
 
-from calib import physics
+from calib.model import physics
 from calib.cli import main
 from calib.errors import UserError
-from calib.presets import PRESETS, init_study, study_text
-from calib.study import is_prime, load, next_prime, parse, parse_overrides, replicate_seed, seed_triplet
+from calib.model.presets import PRESETS, init_study, study_text
+from calib.model.study import is_prime, load, next_prime, parse, parse_overrides, replicate_seed, seed_triplet
 
 from conftest import set_key
 

@@ -1,0 +1,249 @@
+"""`snowcal effects | synth | compare | diagnose | plan | extend`: parse, call, print."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from calib.cli.common import STUDY, batch_options, fmt, json_line, progress_bar, terminate_as_interrupt
+
+
+def _batch(jobs, executor, scheduler, retry_failed):
+    return {"jobs": jobs, "executor": executor, "scheduler": scheduler, "retry_failed": retry_failed}
+
+
+def _free(text: str) -> list[str]:
+    return [t.strip().removesuffix("_J_m3") for t in text.split(",") if t.strip()] if text else []
+
+
+@click.command("effects")
+@click.option("--json", "as_json", is_flag=True)
+def effects_cmd(as_json):
+    """List the catalogued effects, their parameters and the physics each adds."""
+    from calib.model.effects import describe
+
+    rows = describe()
+    if as_json:
+        click.echo(json_line(rows))
+        return
+    for r in rows:
+        ps = ", ".join(f"{k}={v['default']:g} [{v['low']:g}, {v['high']:g}] {v['unit']}" for k, v in r["params"].items())
+        click.echo(f"{r['name']:<18} {'nested' if r['nested'] else 'replaces contact law'}; strength {r['strength']}")
+        click.echo(f"    {r['explanation']}")
+        click.echo(f"    parameters: {ps}" + (f"; reads {', '.join(r['conditions'])}" if r["conditions"] else ""))
+
+
+@click.command("synth")
+@STUDY
+@click.option("--effect", "effect_opts", multiple=True, help="NAME=strength or NAME:param=v,... (truth only)")
+@click.option("--conditions", "cond_path", required=True, type=click.Path())
+@click.option("--out", "out", required=True, type=click.Path())
+@click.option("--noise-deg", type=float, default=0.5, show_default=True, help="reading noise added to each angle")
+@click.option("--replicates", type=click.IntRange(1, 50), default=2, show_default=True, help="truth piles per condition")
+@click.option("--seed", type=int, default=0, help="seed of the image degradation and noise")
+@click.option("--observables", default="angle_deg,height_mm", show_default=True,
+              help="measured columns: angle_deg plus any of height_mm, mass_g, bulk_density_kg_m3, discharge_s")
+@click.option("--json", "as_json", is_flag=True)
+@batch_options
+def synth_cmd(study_path, effect_opts, cond_path, out, noise_deg, replicates, seed, observables, as_json, **b):
+    """Measurements from a truth model with an effect the model under test lacks."""
+    from calib.model import study as S
+    from calib.model.effects import parse_effect_option
+    from calib.validate.synth import load_conditions, synth
+
+    st = S.load(study_path)
+    effects = dict(parse_effect_option(e) for e in effect_opts)
+    conds = load_conditions(cond_path, st)
+    with terminate_as_interrupt(), progress_bar("truth piles", not as_json) as cb:
+        res = synth(st, effects, conds, out, noise_deg=noise_deg, replicates=replicates, seed=seed,
+                    observables=[o.strip() for o in observables.split(",") if o.strip()], progress=cb, **_batch(**b))
+    if as_json:
+        click.echo(json_line(res))
+    else:
+        click.echo(f"wrote {res['out']}: {res['rows']} rows from {res['runs']} piles ({res['new_runs']} new); "
+                   f"pile-to-pile SD {fmt(res['pile_sd_deg'])} deg")
+        for f in res["failed"]:
+            click.echo(f"  {f['experiment']}: {f['note']}")
+
+
+def _load(study_path, meas_path):
+    from calib.measure import measurements as M
+    from calib.model import study as S
+
+    st = S.load(study_path)
+    return st, M.load(meas_path, study=st)
+
+
+@click.command("compare")
+@STUDY
+@click.option("--measurements", "meas_path", required=True, type=click.Path())
+@click.option("--replicates", type=click.IntRange(1, 50), default=2, show_default=True)
+@click.option("--json", "as_json", is_flag=True)
+@click.option("--plots/--no-plots", default=True)
+@batch_options
+def compare_cmd(study_path, meas_path, replicates, as_json, plots, **b):
+    """Measured vs predicted at every measured condition: RMSE, bias, z, failures."""
+    from calib.validate.compare import compare
+
+    st, meas = _load(study_path, meas_path)
+    with terminate_as_interrupt(), progress_bar("model piles", not as_json) as cb:
+        res = compare(st, meas, replicates=replicates, progress=cb, **_batch(**b))
+    folder = st.root / "results" / "compare" / Path(meas_path).stem
+    pics = []
+    if plots:
+        from calib.viz.plots_diag import compare_plots
+
+        pics = compare_plots(res, meas, folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    out = {k: res[k] for k in ("rows", "summary", "experiments", "values", "effects", "n_runs", "n_new_runs")}
+    (folder / "compare.json").write_text(json_line(out))
+    if as_json:
+        click.echo(json_line({**out, "plots": [str(p) for p in pics]}))
+        return
+    for o, s in res["summary"].items():
+        click.echo(f"{o}: n={s['n']} RMSE {fmt(s['rmse'])} bias {fmt(s['bias'], 2)} mean|z| {fmt(s['mean_abs_z'])} "
+                   f"(DEM SD {fmt(s['dem_sd'])}, K={s['replicates']})")
+    keys = [k for k in res["rows"][0] if k.endswith("_z") or "_measured" in k or "_predicted_" not in k and "_predicted" in k]
+    click.echo("line experiment " + " ".join(keys) + " flags")
+    for r in res["rows"]:
+        click.echo(f"{r['line']} {r['experiment']} " + " ".join(fmt(r[k]) for k in keys) + f" {r['flags']}")
+    for p in pics:
+        click.echo(f"plot: {p}")
+
+
+@click.command("diagnose")
+@STUDY
+@click.option("--measurements", "meas_path", required=True, type=click.Path())
+@click.option("--free", default="X0", show_default=True, help="base parameters refitted alongside each candidate")
+@click.option("--replicates", type=click.IntRange(2, 50), default=2, show_default=True)
+@click.option("--effects", "only", default="", help="comma-separated candidates (default: all the study lacks)")
+@click.option("--alpha", type=float, default=0.01, show_default=True)
+@click.option("--json", "as_json", is_flag=True)
+@batch_options
+def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, as_json, **b):
+    """Which catalogued effect explains the misfit: signatures, LR tests (Holm), BIC, residual patterns."""
+    from calib.validate.diagnose import run_diagnosis
+    from calib.model.effects import get_effect
+
+    st, meas = _load(study_path, meas_path)
+    cands = [get_effect(c).NAME for c in only.split(",") if c.strip()] or None
+    with terminate_as_interrupt(), progress_bar("probe piles", not as_json) as cb:
+        res = run_diagnosis(st, meas, free=_free(free), replicates=replicates, candidates=cands, alpha=alpha,
+                            progress=cb, **_batch(**b))
+    folder = st.root / "results" / "diagnose" / Path(meas_path).stem
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "diagnosis.json").write_text(json_line(res))
+    from calib.viz.plots_diag import diagnosis_plot
+
+    pic = diagnosis_plot(res, folder / "diagnosis.png")
+    if as_json:
+        click.echo(json_line({**res, "plot": str(pic)}))
+        return
+    bs = res["base"]
+    by = ", ".join(f"{k} {fmt(v)}" for k, v in bs["rmse_now_by_observable"].items())
+    click.echo(f"base model: n={bs['n']} chi2 {bs['chi2']:.1f}; RMSE {by}; {res['n_runs']} runs ({res['n_new_runs']} new)")
+    head = res["observables"][0]
+    click.echo(f"{'rank':<5}{'effect':<19}{'p_holm':>9}{'LR':>8}{'dBIC':>8}{'RMSE_' + head:>18}{'cos_base':>9}  explanation")
+    for i, e in enumerate(res["effects"], 1):
+        click.echo(f"{i:<5}{e['name']:<19}{fmt(e['p_holm'], 4):>9}{fmt(e['lr'], 1):>8}{fmt(e['delta_bic'], 1):>8}"
+                   f"{fmt(e['rmse_after']):>18}{fmt(e['cos_base_span']):>9}  {'*' if e['significant'] else ' '} {e['explanation']}")
+    for e in res["effects"]:
+        if "p_given_best" in e:
+            verdict = "still needed" if e["significant_given_best"] else "not needed"
+            click.echo(f"given {e['given_best']}: {e['name']} p_holm {fmt(e['p_given_best'], 4)} ({verdict})")
+    for s in res["skipped"]:
+        click.echo(f"not evaluated: {s['name']}: {s['reason']}")
+    for u in res["unexplained"]:
+        click.echo(f"unexplained: {u}")
+    click.echo(f"wrote {folder / 'diagnosis.json'}, plot {pic}")
+
+
+@click.command("plan")
+@STUDY
+@click.option("--conditions", "cond_path", required=True, type=click.Path())
+@click.option("--free", default="X0", show_default=True)
+@click.option("--json", "as_json", is_flag=True)
+@batch_options
+def plan_cmd(study_path, cond_path, free, as_json, **b):
+    """Which conditions and observables would separate the candidate effects (from probe signatures)."""
+    from calib.measure import measurements as M
+    from calib.model import study as S
+    from calib.validate.diagnose import plan
+
+    st = S.load(study_path)
+    meas = M.load(cond_path, study=st, measure_images=False) if _has_obs(cond_path) else _cond_only(cond_path, st)
+    with terminate_as_interrupt(), progress_bar("probe piles", not as_json) as cb:
+        res = plan(st, meas, free=_free(free), progress=cb, **_batch(**b))
+    if as_json:
+        click.echo(json_line(res))
+        return
+    for c in res["candidates"]:
+        if "note" in c:
+            click.echo(f"{c['name']:<18} {c['note']}")
+            continue
+        by = ", ".join(f"{o} {fmt(v)}" for o, v in c["cos_base_span_by_observable"].items())
+        click.echo(f"{c['name']:<18} cos to base span {fmt(c['cos_base_span'])} (alone: {by}); most telling: "
+                   f"line {c['best_row']} ({c['best_experiment']}) {c['best_observable']} "
+                   f"{c['best_change_sd']:+.2f} SD beyond a refit")
+    for p in res["pairs"]:
+        click.echo(f"  {p['a']} vs {p['b']}: cosine {fmt(p['cosine'])}")
+
+
+def _has_obs(path) -> bool:
+    from calib.measure.measurements import OBSERVABLES
+
+    head = Path(path).read_text().splitlines()[0].split(",") if Path(path).is_file() else []
+    return any(h.strip() in OBSERVABLES or h.strip() == "image" for h in head)
+
+
+def _cond_only(path, st):
+    """A conditions CSV read as measurements without observations (for plan)."""
+    from calib.measure import measurements as M
+    from calib.validate.synth import load_conditions
+
+    conds = load_conditions(path, st)
+    rows = []
+    for i, c in enumerate(conds, start=2):
+        rows.append(M.Row(line=i, experiment=c["experiment"],
+                          conditions={k: c.get(k, float("nan") if k != "substrate" else "") for k in M.CONDITION_COLUMNS},
+                          covariates={}, obs={}, sd={}))
+    return M.Measurements(path=Path(path), rows=rows, columns=["experiment", *M.CONDITION_COLUMNS])
+
+
+@click.command("extend")
+@STUDY
+@click.option("--add", "effect", required=True, help="catalogued effect to add")
+@click.option("--measurements", "meas_path", required=True, type=click.Path())
+@click.option("--free", default="", help="base parameters recalibrated with the effect, e.g. X0,X2")
+@click.option("--replicates", type=click.IntRange(1, 50), default=2, show_default=True)
+@click.option("--hint", type=float, default=None, help="expected strength (e.g. diagnose's estimate)")
+@click.option("--json", "as_json", is_flag=True)
+@batch_options
+def extend_cmd(study_path, effect, meas_path, free, replicates, hint, as_json, **b):
+    """A new study with the effect, recalibrated against all measurements; RMSE before/after."""
+    from calib.model.effects import get_effect
+    from calib.validate.extend import extend
+
+    st, meas = _load(study_path, meas_path)
+    name = get_effect(effect).NAME
+    with terminate_as_interrupt(), progress_bar("calibration piles", not as_json) as cb:
+        res = extend(st, meas, name, free=_free(free), replicates=replicates, hint=hint, progress=cb, **_batch(**b))
+    from calib.viz.plots_diag import extend_plot
+
+    folder = Path(res["study"]).parent
+    pic = extend_plot(res, folder / "rmse_fall.png")
+    (folder / "extend.json").write_text(json_line(res))
+    if as_json:
+        click.echo(json_line({**res, "plot": str(pic)}))
+        return
+    o = res["observable"]
+    click.echo(f"wrote {res['study']} (+ effects.json)")
+    for n, f in res["fit"].items():
+        click.echo(f"  {n} = {f['value']:.4g} +- {f['sd']:.2g}{' (at its bound)' if f['at_bound'] else ''}")
+    click.echo(f"{o} RMSE {res['rmse_before']:.2f} -> {res['rmse_after']:.2f}; leave-one-condition-out "
+               f"{res['loo_rmse_before']:.2f} -> {res['loo_rmse_after']:.2f}; target <= {fmt(res['target_rmse'])}")
+    click.echo(f"plot {pic}")
+
+
+COMMANDS = [effects_cmd, synth_cmd, compare_cmd, diagnose_cmd, plan_cmd, extend_cmd]

@@ -1,0 +1,73 @@
+"""`snowcal measure`: repose angle of pile images (thin wrapper over calib.repose)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import click
+
+from calib.measure.repose import DEFAULT_EPS, ORDER_RULES, measure_image, save_debug_overlay
+
+
+def _fmt(v, nd=2):
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
+
+
+def _table(results):
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title="repose angle (deg)")
+    for col in ("file", "left", "right", "mean", "traditional", "line L", "line R", "R²", "order", "height"):
+        t.add_column(col, justify="left" if col == "file" else "right")
+    for r in results:
+        height = f"{_fmt(r.height_mm, 1)} mm" if r.height_mm is not None else f"{_fmt(r.height_px, 0)} px"
+        order = "/".join("-" if o is None else str(o) for o in r.poly_order)
+        t.add_row(Path(r.file).name, _fmt(r.left_deg), _fmt(r.right_deg), _fmt(r.mean_deg),
+                  _fmt(r.traditional_deg), _fmt(r.line_left_deg), _fmt(r.line_right_deg),
+                  _fmt(r.r2, 4), order, height)
+    console = Console()
+    if not console.is_terminal:
+        console.width = 160
+    console.print(t)
+
+
+@click.command()
+@click.argument("images", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="One JSON object per image per line.")
+@click.option("--debug", "debug_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Write an overlay PNG per image into this folder.")
+@click.option("--eps", type=float, default=DEFAULT_EPS, show_default=True,
+              help="Bound on |y''| for a linear interval, x and y scaled so the pile base is 1000 units wide.")
+@click.option("--mm-per-px", type=float, help="Image scale, for heights in mm.")
+@click.option("--platform-width-mm", type=float, help="Known platform width; sets the scale if --mm-per-px is absent.")
+@click.option("--order-rule", type=click.Choice(ORDER_RULES), default="cv", show_default=True,
+              help="cv: the paper's single polynomial, order by cross-validation; average: every order's "
+                   "angle weighted by its CV error (docs/measurement.md).")
+def measure(images, as_json, debug_dir, eps, mm_per_px, platform_width_mm, order_rule):
+    """Measure the repose angle of pile side images (polynomial fit + linear intervals, paper §3.1)."""
+    results = []
+    for path in images:
+        r = measure_image(path, eps=eps, mm_per_px=mm_per_px, platform_width_mm=platform_width_mm,
+                          order_rule=order_rule)
+        if debug_dir is not None:
+            save_debug_overlay(r, path, Path(debug_dir) / f"{path.stem}_repose.png")
+        results.append(r)
+        if as_json:
+            click.echo(json.dumps(r.to_dict()))
+    if not as_json:
+        _table(results)
+        for r in results:
+            for w in r.warnings:
+                click.echo(f"warning: {r.file}: {w}", err=True)
+    failed = [r for r in results if not r.ok]
+    if failed:
+        names = ", ".join(Path(r.file).name for r in failed)
+        reason = failed[0].warnings[0] if failed[0].warnings else "no pile found"
+        click.echo(f"error: {len(failed)} of {len(results)} images could not be measured ({names}): {reason}", err=True)
+        raise SystemExit(2)
+
+
+COMMANDS = [measure]

@@ -1,0 +1,238 @@
+"""The measurements CSV: one row per measured pile, its conditions, covariates and observations.
+
+Schema (docs/diagnosis.md): `experiment` (required, a label); conditions `platform_diameter_mm`,
+`drop_height_mm`, `particle_diameter_mm`, `temperature_c`, `substrate` (each optional; blank = the
+study's value); observations `angle_deg` and/or `image` (path relative to the CSV's folder, measured
+with calib.repose.measure_image), optional `angle_left_deg`, `angle_right_deg`, `height_mm`, `mass_g`,
+`bulk_density_kg_m3`, `discharge_s`, `clogged`; uncertainties `sd_deg` (SD of one measured angle about
+its condition's true mean: pile-to-pile plus reading) and `sd_<observable>` for the others. Any other
+column is kept as a covariate (numeric if it parses).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from calib.sim.conditions import CONDITION_COLUMNS
+from calib.errors import UserError
+
+# observation column -> (RunResult observable, how the simulated value maps to real scale)
+# scale: "angle" unchanged, "length" / factor, "mass" / factor^3, "time" / sqrt(factor), "none"
+# A measured angle_deg is one photograph; its prediction is the same method on 8 exact views of each
+# simulated pile (sector_mean_deg): the same expected value with less scatter (bench/dem_outline.md).
+OBSERVABLES: dict[str, tuple[str, str]] = {
+    "angle_deg": ("sector_mean_deg", "angle"),
+    "angle_left_deg": ("left_deg", "angle"),
+    "angle_right_deg": ("right_deg", "angle"),
+    "height_mm": ("height_mm", "length"),
+    "mass_g": ("mass_kept_g", "mass"),
+    "bulk_density_kg_m3": ("bulk_density_kg_m3", "none"),
+    "discharge_s": ("discharge_s", "time"),
+}
+RESERVED = {"experiment", "image", "clogged", "sd_deg"} | set(CONDITION_COLUMNS) | set(OBSERVABLES) | {
+    f"sd_{k}" for k in OBSERVABLES}
+DEFAULT_REL_SD = 0.05  # relative SD assumed for non-angle observables without an sd_ column
+
+
+@dataclass
+class Row:
+    line: int                  # line number in the CSV (header = 1)
+    experiment: str
+    conditions: dict           # real-scale condition values (NaN / "" when blank)
+    covariates: dict
+    obs: dict                  # observation column -> value
+    sd: dict                   # observation column -> SD (as given; NaN = use the default)
+    clogged: bool | None = None
+    image: str = ""
+    image_warnings: list = field(default_factory=list)
+
+
+@dataclass
+class Measurements:
+    path: Path
+    rows: list[Row]
+    columns: list[str]
+
+    @property
+    def observables(self) -> list[str]:
+        """Observation columns with at least one value, in schema order."""
+        return [k for k in OBSERVABLES if any(k in r.obs for r in self.rows)]
+
+    @property
+    def covariate_names(self) -> list[str]:
+        return [c for c in self.columns if c not in RESERVED]
+
+    def varied_columns(self) -> list[str]:
+        """Conditions and covariates that take more than one value over the rows."""
+        out = []
+        for c in list(CONDITION_COLUMNS) + self.covariate_names:
+            vals = {repr(r.conditions.get(c, r.covariates.get(c))) for r in self.rows}
+            if len(vals) > 1:
+                out.append(c)
+        return out
+
+    def column_values(self, col: str) -> list:
+        return [r.conditions[col] if col in r.conditions else r.covariates.get(col) for r in self.rows]
+
+
+def _num(text: str, where: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise UserError(f"{where}: {text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise UserError(f"{where}: must be finite")
+    return v
+
+
+def _bool(text: str, where: str) -> bool:
+    t = text.strip().lower()
+    if t in ("1", "true", "yes", "y"):
+        return True
+    if t in ("0", "false", "no", "n"):
+        return False
+    raise UserError(f"{where}: {text!r} is not yes/no (use 1/0, true/false or yes/no)")
+
+
+def load(path, study=None, measure_images: bool = True) -> Measurements:
+    """Read and validate a measurements CSV; images are measured with calib.repose.measure_image.
+
+    With `study` given, each row's conditions are checked against what the apparatus can represent.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"{p}: measurements file not found")
+    with open(p, newline="") as fh:
+        reader = csv.DictReader(fh)
+        if reader.fieldnames is None:
+            raise UserError(f"{p}: empty file; the first line must be a header with `experiment`")
+        cols = [c.strip() for c in reader.fieldnames]
+        raw_rows = [{(k or "").strip(): (v or "").strip() for k, v in rec.items()} for rec in reader]
+    if "experiment" not in cols:
+        raise UserError(f"{p}: column `experiment` is missing (one label per measured pile)")
+    if not any(c in cols for c in list(OBSERVABLES) + ["image"]):
+        raise UserError(f"{p}: no usable observation column; give `angle_deg` or `image` "
+                        f"(or one of {', '.join(OBSERVABLES)})")
+    for c in cols:
+        if c.startswith("sd_") and c != "sd_deg" and c[3:] not in OBSERVABLES:
+            raise UserError(f"{p}: column {c}: no observable {c[3:]!r} to attach an SD to")
+    if not raw_rows:
+        raise UserError(f"{p}: no data rows")
+    rows = []
+    for i, rec in enumerate(raw_rows, start=2):
+        where = f"{p.name} line {i}"
+        exp = rec.get("experiment", "")
+        if not exp:
+            raise UserError(f"{where} experiment: blank; every row needs a label")
+        cond = {}
+        for c in CONDITION_COLUMNS:
+            t = rec.get(c, "")
+            if c == "substrate":
+                cond[c] = t
+            else:
+                cond[c] = _num(t, f"{where} {c}") if t else math.nan
+        obs, sd = {}, {}
+        for c in OBSERVABLES:
+            t = rec.get(c, "")
+            if t:
+                obs[c] = _num(t, f"{where} {c}")
+        for c in OBSERVABLES:
+            key = "sd_deg" if c.startswith("angle") else f"sd_{c}"
+            t = rec.get(key, "")
+            if t:
+                v = _num(t, f"{where} {key}")
+                if v <= 0:
+                    raise UserError(f"{where} {key}: must be positive")
+                sd[c] = v
+        for c in ("angle_deg", "angle_left_deg", "angle_right_deg"):
+            if c in obs and not 0 < obs[c] < 90:
+                raise UserError(f"{where} {c}: {obs[c]:g} is not an angle in (0, 90) degrees")
+        row = Row(line=i, experiment=exp, conditions=cond, covariates={}, obs=obs, sd=sd,
+                  image=rec.get("image", ""))
+        if rec.get("clogged", ""):
+            row.clogged = _bool(rec["clogged"], f"{where} clogged")
+        for c in cols:
+            if c not in RESERVED:
+                t = rec.get(c, "")
+                try:
+                    row.covariates[c] = float(t)
+                except ValueError:
+                    row.covariates[c] = t
+        if row.image and measure_images:
+            _measure_row_image(row, p.parent, where)
+        if not row.obs and not row.clogged:
+            raise UserError(f"{where}: no observation (angle_deg, image or another observable column is blank)")
+        if study is not None:
+            from calib.sim.conditions import check_conditions
+
+            check_conditions(study, {k: v for k, v in cond.items() if v == v and v != ""}, where)
+        rows.append(row)
+    return Measurements(path=p, rows=rows, columns=cols)
+
+
+def _measure_row_image(row: Row, folder: Path, where: str) -> None:
+    from calib.measure import repose
+
+    img = (folder / row.image)
+    if not img.is_file():
+        raise UserError(f"{where} image: {row.image} not found (paths are relative to the CSV's folder)")
+    width = row.conditions.get("platform_diameter_mm", math.nan)
+    kw = {"platform_width_mm": width} if math.isfinite(width) else {}
+    try:
+        res = repose.measure_image(str(img), **kw)
+    except UserError:
+        raise
+    except Exception as err:
+        raise UserError(f"{where} image: {row.image} could not be read ({err})") from None
+    ok = getattr(res, "ok", False) and res.mean_deg is not None and math.isfinite(res.mean_deg)
+    if not ok:
+        why = "; ".join(res.warnings) or "no pile outline found"
+        raise UserError(f"{where} image: {row.image} is unmeasurable ({why})")
+    row.image_warnings = list(res.warnings)
+    if "angle_deg" in row.obs:  # a given angle wins; the image is then only checked to be measurable
+        return
+    row.obs["angle_deg"] = float(res.mean_deg)
+    if res.left_deg is not None and math.isfinite(res.left_deg):
+        row.obs.setdefault("angle_left_deg", float(res.left_deg))
+    if res.right_deg is not None and math.isfinite(res.right_deg):
+        row.obs.setdefault("angle_right_deg", float(res.right_deg))
+
+
+def default_sd(column: str, value: float, study=None) -> float:
+    """The SD used for an observation without an sd column."""
+    if column.startswith("angle"):
+        return float(study.target["sd_deg"]) if study is not None else 2.5
+    return max(abs(value) * DEFAULT_REL_SD, 1e-9)
+
+
+def to_real(column: str, sim_value: float, factor: float) -> float:
+    """A simulated observable mapped to the real (unscaled) apparatus."""
+    kind = OBSERVABLES[column][1]
+    if kind == "length":
+        return sim_value / factor
+    if kind == "mass":
+        return sim_value / factor**3
+    if kind == "time":
+        return sim_value / math.sqrt(factor)
+    return sim_value
+
+
+def write_csv(path, rows: list[dict], columns: list[str] | None = None) -> Path:
+    """Write dict rows as a measurements CSV (columns in the given order, then the rest)."""
+    path = Path(path)
+    cols = list(columns or [])
+    for r in rows:
+        for k in r:
+            if k not in cols:
+                cols.append(k)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
+                        for k, v in r.items()})
+    return path

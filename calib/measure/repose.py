@@ -1,0 +1,524 @@
+"""Repose angle of a pile from a side image: polynomial outline fit and its linear intervals (paper §3.1).
+
+Coordinates for the fit and for ε: x and y are scaled so that the pile's base width is 1000 units
+(as pixels of an image whose pile base spans 1000 px). In these units the paper's ε = 0.001 bounds
+|y''|, i.e. a stretch counts as straight while its radius of curvature exceeds about the base width.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from calib.errors import UserError
+
+REF_WIDTH = 1000.0  # base width in the normalised units in which ε holds
+DEFAULT_EPS = 0.001
+DEFAULT_MAX_ORDER = 6
+_MIN_POINTS = 20
+SLOPE_BAND = (0.08, 0.92)  # kept part of the outline, as fractions of the pile height
+APEX_TAU = 0.02  # height scale of the apex weights, as a fraction of the pile height
+
+
+@dataclass
+class FlankFit:
+    """Polynomial fit of one flank: outline points (level image px), fit, and the intervals used."""
+
+    x: np.ndarray
+    y: np.ndarray
+    fit: np.ndarray
+    used: np.ndarray
+    order: int
+    r2: float
+    angle_deg: float
+    line_deg: float
+    intervals: list = field(default_factory=list)
+
+
+@dataclass
+class PileAngles:
+    """Repose angles of one pile image; `to_dict()` gives the JSON-serialisable fields."""
+
+    file: str | None
+    ok: bool
+    left_deg: float = math.nan
+    right_deg: float = math.nan
+    mean_deg: float = math.nan
+    r2: float = math.nan
+    traditional_deg: float = math.nan
+    line_left_deg: float = math.nan
+    line_right_deg: float = math.nan
+    height_px: float = math.nan
+    height_mm: float | None = None
+    base_width_px: float = math.nan
+    base_width_mm: float | None = None
+    mm_per_px: float | None = None
+    poly_order: list = field(default_factory=lambda: [None, None])
+    r2_left: float = math.nan
+    r2_right: float = math.nan
+    eps: float = DEFAULT_EPS
+    tilt_deg: float = 0.0
+    platform_row: float = math.nan
+    warnings: list = field(default_factory=list)
+    left_fit: FlankFit | None = field(default=None, repr=False)
+    right_fit: FlankFit | None = field(default=None, repr=False)
+    level_matrix: np.ndarray | None = field(default=None, repr=False)
+    outline: np.ndarray | None = field(default=None, repr=False)  # (x, y) rows of the level image
+
+    def to_dict(self) -> dict:
+        """Serialisable fields only; NaN becomes None so the result is valid JSON."""
+        skip = {"left_fit", "right_fit", "level_matrix", "outline"}
+        out = {}
+        for k, v in self.__dict__.items():
+            if k in skip:
+                continue
+            if isinstance(v, float) and math.isnan(v):
+                v = None
+            elif isinstance(v, (np.floating, np.integer)):
+                v = v.item()
+            out[k] = v
+        return out
+
+
+# ---------------------------------------------------------------- image -> level binary mask
+
+def _load_gray(img_or_path) -> tuple[np.ndarray, str | None]:
+    """Grayscale uint8 image from a path or an array; unreadable input raises UserError."""
+    if isinstance(img_or_path, (str, Path)):
+        path = Path(img_or_path)
+        if not path.is_file():
+            raise UserError(f"{path}: no such image file; check the path")
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None or img.size == 0:
+            raise UserError(f"{path}: cannot decode image (empty or not PNG/JPEG/TIFF/BMP); re-export it")
+        name = str(path)
+    else:
+        img, name = np.asarray(img_or_path), None
+        if img.ndim not in (2, 3) or img.size == 0:
+            raise UserError(f"image array of shape {img.shape} is not a 2-D grayscale or colour image")
+    if img.ndim == 3:
+        img = cv2.cvtColor(img[..., :3].astype(img.dtype), cv2.COLOR_BGR2GRAY)
+    if img.dtype != np.uint8:
+        img = img.astype(np.float64)
+        lo, hi = float(img.min()), float(img.max())
+        img = np.zeros(img.shape, np.uint8) if hi <= lo else ((img - lo) * (255.0 / (hi - lo))).astype(np.uint8)
+    return img, name
+
+
+def _binarise(gray: np.ndarray) -> tuple[np.ndarray, float, bool]:
+    """Otsu threshold; polarity from the top and side borders being background. Returns (mask, t, bright)."""
+    t, _ = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    h = gray.shape[0]
+    border = np.concatenate([gray[0], gray[: h // 2, 0], gray[: h // 2, -1]])
+    bright = np.mean(border > t) < 0.5
+    mask = gray > t if bright else gray <= t
+    return mask, float(t), bool(bright)
+
+
+def _largest_blob(mask: np.ndarray) -> np.ndarray:
+    """Largest 8-connected component of a bool mask (empty mask if none)."""
+    m = mask.astype(np.uint8)
+    m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n <= 1:
+        return np.zeros(mask.shape, bool)
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return lab == k
+
+
+def _column_extremes(mask: np.ndarray):
+    """Per column: has-foreground flag, first (top) and last (bottom) foreground row."""
+    any_ = mask.any(axis=0)
+    top = np.argmax(mask, axis=0)
+    bottom = mask.shape[0] - 1 - np.argmax(mask[::-1], axis=0)
+    return any_, top, bottom
+
+
+def _tilt_deg(blob: np.ndarray) -> tuple[float, bool]:
+    """Camera tilt from a robust line through the blob's bottom edge; (deg, bottom_visible)."""
+    any_, _, bottom = _column_extremes(blob)
+    cols = np.flatnonzero(any_)
+    if cols.size < 10:
+        return 0.0, False
+    lo, hi = cols[0], cols[-1]
+    keep = (cols > lo + 0.1 * (hi - lo)) & (cols < hi - 0.1 * (hi - lo))
+    x, y = cols[keep].astype(float), bottom[cols[keep]].astype(float)
+    if np.mean(y >= blob.shape[0] - 1) > 0.5:
+        return 0.0, False
+    sel = np.ones(x.size, bool)
+    for _ in range(3):  # trimmed least squares: the flat bottom, not the toes
+        a, b = np.polyfit(x[sel], y[sel], 1)
+        r = np.abs(y - (a * x + b))
+        sel = r <= max(2.0, 2.5 * np.median(r))
+    return math.degrees(math.atan(a)), True
+
+
+def _platform_row(blob: np.ndarray) -> tuple[int, bool]:
+    """Row of the platform surface in a level blob: top of a flat-sided bar, else the row under the pile."""
+    rows = np.flatnonzero(blob.any(axis=1))
+    r_bot = rows[-1]
+    left = np.argmax(blob, axis=1)
+    right = blob.shape[1] - 1 - np.argmax(blob[:, ::-1], axis=1)
+    ref_l, ref_r = np.median(left[r_bot - 2:r_bot + 1]), np.median(right[r_bot - 2:r_bot + 1])
+    r = r_bot
+    while r > rows[0] and abs(left[r - 1] - ref_l) <= 2 and abs(right[r - 1] - ref_r) <= 2:
+        r -= 1
+    if r_bot - r + 1 >= 4:
+        return int(r), True
+    return int(r_bot + 1), False
+
+
+# ---------------------------------------------------------------- outline -> polynomial fit
+
+def _cheb_design(t: np.ndarray, order: int) -> np.ndarray:
+    return np.polynomial.chebyshev.chebvander(t, order)
+
+
+def _cv_errors(t, y, max_order, block=8, folds=5, pos=None):
+    """Blocked k-fold cross-validated MSE (mean, SE over folds) of each order 1..max_order, or None.
+
+    t: fit coordinate; pos: position of each point (default t), sorted. A block is `block` point spacings
+    of pos, not `block` points by index: an outline moved by half a pixel, or one column longer, keeps
+    its folds, so the chosen order does not flip with the sampling.
+    """
+    n = t.size
+    folds = min(folds, -(-n // block))  # every fold gets at least one block
+    if folds < 2 or max_order < 2:
+        return None
+    pos = t if pos is None else np.asarray(pos, float)
+    spacing = float(np.median(np.diff(pos)))
+    fold = np.floor(pos / (block * spacing)).astype(int) % folds if spacing > 0 else None
+    if fold is None or np.bincount(fold, minlength=folds).min() == 0:  # an outline with gaps
+        fold = (np.arange(n) // block) % folds
+    V = _cheb_design(t, max_order)
+    cv = np.empty((max_order, folds))
+    for i, k in enumerate(range(1, max_order + 1)):
+        A = V[:, :k + 1]
+        for f in range(folds):
+            tr = fold != f
+            c, *_ = np.linalg.lstsq(A[tr], y[tr], rcond=None)
+            cv[i, f] = np.mean((A[~tr] @ c - y[~tr]) ** 2)
+    return cv.mean(axis=1), cv.std(axis=1, ddof=1) / math.sqrt(folds)
+
+
+def _order_from_cv(cv) -> int:
+    """The one-standard-error rule: the lowest order whose CV error is within one SE of the best."""
+    if cv is None:
+        return 1
+    mean, se = cv
+    best = int(np.argmin(mean))
+    return int(np.flatnonzero(mean <= mean[best] + se[best])[0]) + 1
+
+
+def _weights_from_cv(cv, n_points: int, max_order: int, block: int = 8) -> np.ndarray:
+    if cv is None:
+        w = np.zeros(max(max_order, 1))
+        w[0] = 1.0
+        return w
+    mean = np.maximum(cv[0], 1e-12)
+    w = (mean / mean.min()) ** (-0.5 * n_points / block)
+    return w / w.sum()
+
+
+def order_weights(t, y, max_order, block=8, folds=5) -> np.ndarray:
+    """Weights of orders 1..max_order: (CV MSE / best CV MSE)^(-n_eff/2), n_eff = points / block.
+
+    A pseudo-likelihood with the CV error as the residual variance and one independent point per
+    block of neighbouring outline points (roughness correlates them); continuous in the data.
+    """
+    return _weights_from_cv(_cv_errors(t, y, max_order, block, folds), t.size, max_order, block)
+
+
+def _runs(flag: np.ndarray) -> list[tuple[int, int]]:
+    """Index ranges [i, j] of consecutive True values."""
+    d = np.diff(np.concatenate([[0], flag.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1))
+
+
+def _poly(t, v, order, dt):
+    c, *_ = np.linalg.lstsq(_cheb_design(t, order), v, rcond=None)
+    C = np.polynomial.chebyshev
+    return (C.chebval(t, c), C.chebval(t, C.chebder(c, 1)) * dt, C.chebval(t, C.chebder(c, 2)) * dt**2)
+
+
+def _linear_intervals(u, d1, d2, eps, min_frac, side, line):
+    """The paper's rule: runs with |y''| < eps wider than min_frac of the base; mean y' over them.
+
+    Returns (slope, used mask, kept runs, warnings). eps is relaxed x2 ... x32 until a run qualifies.
+    """
+    warnings = []
+    kept, used_eps, runs, ext = [], eps, [], []
+    for k in range(6):
+        used_eps = eps * 2**k
+        runs = _runs(np.abs(d2) < used_eps)
+        ext = [u[j] - u[i] for i, j in runs]
+        kept = [r for r, e in zip(runs, ext) if e > min_frac * REF_WIDTH]
+        if kept or eps == 0:
+            break
+    if kept and used_eps > eps:
+        warnings.append(f"{side} flank: no linear interval spans {min_frac:.0%} of the base width at "
+                        f"eps={eps:g}; used eps={used_eps:g}")
+    elif not kept and runs:
+        kept = [runs[int(np.argmax(ext))]]
+        warnings.append(f"{side} flank: no linear interval spans {min_frac:.0%} of the base width even at "
+                        f"eps={used_eps:g} (longest {max(ext) / REF_WIDTH:.0%}); used the longest interval")
+    used = np.zeros(u.size, bool)
+    for i, j in kept:
+        used[i:j + 1] = True
+    if used.any():
+        return float(np.mean(d1[used])), used, kept, warnings
+    warnings.append(f"{side} flank: no stretch with |y''| < eps={eps:g}; used the straight-line fit")
+    return float(line), used, kept, warnings
+
+
+ORDER_RULES = ("cv", "average")
+
+
+def _fit_flank(x, y, line_x, line_y, *, base_w, eps, min_frac, max_order, side, warnings, order_rule="cv"):
+    """Fit one flank (x, y: distance from apex and height, px) and average y' over its linear intervals.
+
+    line_x, line_y: the whole half-outline, for the straight-line comparison fit. order_rule "cv" is the
+    paper's single polynomial (order by cross-validation); "average" weights the angle of every order by
+    `order_weights`, so one pixel more or less on a rough outline cannot flip the order and the angle.
+    """
+    s = REF_WIDTH / base_w
+    u, v = x * s, y * s
+    lo, hi = u.min(), u.max()
+    t = (2 * u - lo - hi) / (hi - lo)
+    dt = 2 / (hi - lo)
+    top = min(max_order, max(1, u.size // 10))
+    cv = _cv_errors(t, v, top, pos=u)
+    order = _order_from_cv(cv)
+    fit, d1, d2 = _poly(t, v, order, dt)
+    r2 = 1 - np.sum((v - fit) ** 2) / np.sum((v - v.mean()) ** 2)
+    line = np.polyfit(line_x * s, line_y * s, 1)[0]
+    slope, used, kept, notes = _linear_intervals(u, d1, d2, eps, min_frac, side, line)
+    warnings.extend(notes)
+    angle = math.degrees(math.atan(abs(slope)))
+    if order_rule == "average":
+        w = _weights_from_cv(cv, t.size, top)
+        angles = []
+        for k in range(1, top + 1):
+            if k == order:
+                angles.append(angle)
+                continue
+            _, e1, e2 = _poly(t, v, k, dt)
+            angles.append(math.degrees(math.atan(abs(_linear_intervals(u, e1, e2, eps, min_frac, side, line)[0]))))
+        angle = float(np.dot(w, angles))
+    return FlankFit(x=x, y=y, fit=fit / s, used=used, order=order, r2=float(r2), angle_deg=angle,
+                    line_deg=math.degrees(math.atan(abs(line))),
+                    intervals=[(float(x[i]), float(x[j])) for i, j in kept])
+
+
+# ---------------------------------------------------------------- public API
+
+def measure_outline(x: np.ndarray, h: np.ndarray, *, base_width: float | None = None, resolution: float = 1.0,
+                    eps: float = DEFAULT_EPS, min_interval_frac: float = 0.3, max_order: int = DEFAULT_MAX_ORDER,
+                    slope_band: tuple[float, float] = SLOPE_BAND, order_rule: str = "cv",
+                    warnings: list | None = None) -> PileAngles:
+    """The paper's angles from an upper outline: heights h above the platform at increasing positions x.
+
+    Any length unit (image px, or metres of an outline computed from grain coordinates); `resolution`
+    is the sampling step in that unit (heights below it are the platform line), `base_width` the pile's
+    base (default: the extent of x). ε holds where the base is 1000 wide, whatever the unit.
+    """
+    if order_rule not in ORDER_RULES:
+        raise UserError(f"order rule {order_rule!r}: use one of {', '.join(ORDER_RULES)}")
+    warnings = warnings if warnings is not None else []
+    res = PileAngles(file=None, ok=False, eps=eps, warnings=warnings)
+    x, h = np.asarray(x, float), np.asarray(h, float)
+    if base_width is None:  # the extent of the pile: everything above zero height
+        pos = x[h > 0]
+        base_width = float(pos[-1] - pos[0] + resolution) if pos.size else math.nan
+    keep = h > resolution  # crop away the platform line itself
+    cols, h = x[keep], h[keep]
+    if cols.size < _MIN_POINTS:
+        warnings.append(f"too few outline points ({cols.size} < {_MIN_POINTS})")
+        return res
+    # The apex is the outline's top, softly weighted: on a flat or twin-peaked top it moves smoothly with
+    # the outline instead of jumping from one bump to another when one of them grows by half a pixel.
+    hm = h.max()
+    tau = max(2.0 * resolution, APEX_TAU * hm)
+    w = np.exp((h - hm) / tau)
+    apex = float(np.sum(w * cols) / np.sum(w))
+    fits = {}
+    band = (h >= slope_band[0] * hm) & (h <= slope_band[1] * hm)
+    for side, sel in (("left", (cols <= apex) & band), ("right", (cols >= apex) & band)):
+        if sel.sum() < _MIN_POINTS:
+            warnings.append(f"too few outline points on the {side} flank ({int(sel.sum())} < {_MIN_POINTS})")
+            continue
+        half = (cols <= apex) if side == "left" else (cols >= apex)
+        xs = cols[sel]
+        u = (apex - xs) if side == "left" else (xs - apex)
+        order = np.argsort(u)
+        f = _fit_flank(u[order], h[sel][order], np.abs(cols[half] - apex), h[half], base_w=base_width, eps=eps,
+                       min_frac=min_interval_frac, max_order=max_order, side=side, warnings=warnings,
+                       order_rule=order_rule)
+        f.x = xs[order]
+        if side == "left":
+            f.intervals = [(apex - b, apex - a) for a, b in f.intervals]
+        else:
+            f.intervals = [(apex + a, apex + b) for a, b in f.intervals]
+        fits[side] = f
+    res.left_fit, res.right_fit = fits.get("left"), fits.get("right")
+    for side, f in fits.items():
+        setattr(res, f"{side}_deg", f.angle_deg)
+        setattr(res, f"line_{side}_deg", f.line_deg)
+        setattr(res, f"r2_{side}", f.r2)
+    res.poly_order = [fits[s].order if s in fits else None for s in ("left", "right")]
+    if fits:
+        res.mean_deg = float(np.mean([f.angle_deg for f in fits.values()]))
+        res.r2 = float(min(f.r2 for f in fits.values()))
+        res.ok = True
+        if len(fits) == 1:
+            warnings.append("only one flank measured; mean_deg is that flank alone")
+    return res
+
+
+def measure_mask(mask: np.ndarray, *, mm_per_px: float | None = None, platform_row: int | None = None,
+                 eps: float = DEFAULT_EPS, min_interval_frac: float = 0.3,
+                 platform_width_mm: float | None = None, max_order: int = DEFAULT_MAX_ORDER,
+                 slope_band: tuple[float, float] = SLOPE_BAND, order_rule: str = "cv",
+                 file: str | None = None, _warnings: list | None = None) -> PileAngles:
+    """Repose angles of a level binary silhouette (True/nonzero = pile, rows >= platform_row ignored)."""
+    warnings = list(_warnings or [])
+    res = PileAngles(file=file, ok=False, eps=eps, mm_per_px=mm_per_px, warnings=warnings)
+    blob = _largest_blob(np.asarray(mask) > 0)
+    if blob.sum() < 50:
+        warnings.append("no pile found: the image has no foreground blob (blank or wrong threshold)")
+        return res
+    bar = False
+    if platform_row is None:
+        platform_row, bar = _platform_row(blob)
+    platform_row = int(platform_row)
+    res.platform_row = float(platform_row)
+    pile = blob.copy()
+    pile[platform_row:] = False
+    if pile.sum() < 50:
+        warnings.append("no pile found above the platform row")
+        return res
+
+    any_, _, _ = _column_extremes(pile)
+    cols = np.flatnonzero(any_)
+    base_w = float(cols[-1] - cols[0] + 1)
+    edges = cv2.Canny(pile.astype(np.uint8) * 255, 50, 150) > 0  # the paper's Canny contour
+    has_edge, top, _ = _column_extremes(edges)
+    cols = cols[has_edge[cols]]
+    h = (platform_row - top[cols]).astype(float)
+    res.outline = np.stack([cols.astype(float), top[cols].astype(float)], axis=1)
+    if cols[0] == 0 or cols[-1] == pile.shape[1] - 1:
+        warnings.append("pile cut by the left/right image border: base width and a flank are incomplete")
+    if pile[0].any():
+        warnings.append("pile cut by the top image border: height and cap are missing")
+    res.base_width_px, res.height_px = base_w, float(h.max())
+    if bar:
+        plat_w = float(np.count_nonzero(blob[min(platform_row + 1, blob.shape[0] - 1)]))
+    else:
+        plat_w = base_w
+    if mm_per_px is None and platform_width_mm is not None:
+        mm_per_px = platform_width_mm / plat_w
+    if mm_per_px is not None:
+        res.mm_per_px = float(mm_per_px)
+        res.height_mm, res.base_width_mm = res.height_px * mm_per_px, base_w * mm_per_px
+    res.traditional_deg = math.degrees(math.atan(res.height_px / (base_w / 2)))
+
+    flanks = measure_outline(cols.astype(float), h, base_width=base_w, resolution=1.0, eps=eps,
+                             min_interval_frac=min_interval_frac, max_order=max_order,
+                             slope_band=slope_band, order_rule=order_rule, warnings=warnings)
+    for f in (flanks.left_fit, flanks.right_fit):
+        if f is not None:  # heights above the platform -> rows of the level image
+            f.y = platform_row - f.y
+            f.fit = platform_row - f.fit
+    for k in ("left_deg", "right_deg", "mean_deg", "r2", "line_left_deg", "line_right_deg", "r2_left",
+              "r2_right", "poly_order", "left_fit", "right_fit", "ok"):
+        setattr(res, k, getattr(flanks, k))
+    return res
+
+
+def measure_image(img_or_path, *, eps: float = DEFAULT_EPS, min_interval_frac: float = 0.3,
+                  mm_per_px: float | None = None, platform_width_mm: float | None = None,
+                  platform_row: int | None = None, max_order: int = DEFAULT_MAX_ORDER,
+                  slope_band: tuple[float, float] = SLOPE_BAND, order_rule: str = "cv") -> PileAngles:
+    """Repose angles from a photo or rendering: binarise (Otsu), level by the platform, fit the outline.
+
+    With `platform_row` given the image is taken as already level and that row as the platform surface.
+    """
+    gray, name = _load_gray(img_or_path)
+    warnings: list[str] = []
+    if int(gray.max()) - int(gray.min()) < 10:
+        return PileAngles(file=name, ok=False, eps=eps, mm_per_px=mm_per_px,
+                          warnings=["no pile found: the image is blank (no contrast)"])
+    smooth = cv2.GaussianBlur(gray, (5, 5), 0)
+    mask, t, bright = _binarise(smooth)
+    M = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    tilt = 0.0
+    if platform_row is None:
+        blob = _largest_blob(mask)
+        tilt, visible = _tilt_deg(blob) if blob.any() else (0.0, True)
+        if not visible:
+            warnings.append("platform/bottom edge not visible (pile touches the bottom border); image not levelled")
+        if abs(tilt) > 10:
+            warnings.append(f"camera tilt {tilt:.1f} deg is large; levelled, but check the platform edge")
+        if abs(tilt) > 0.02:
+            hgt, wid = gray.shape
+            M = cv2.getRotationMatrix2D((wid / 2, hgt / 2), tilt, 1.0)
+            fill = 0 if bright else 255
+            lev = cv2.warpAffine(smooth, M, (wid, hgt), flags=cv2.INTER_LINEAR,
+                                 borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
+            mask = lev > t if bright else lev <= t
+    res = measure_mask(mask, mm_per_px=mm_per_px, platform_row=platform_row, eps=eps,
+                       min_interval_frac=min_interval_frac, platform_width_mm=platform_width_mm,
+                       max_order=max_order, slope_band=slope_band, order_rule=order_rule, file=name,
+                       _warnings=warnings)
+    res.tilt_deg, res.level_matrix = float(tilt), M
+    return res
+
+
+def save_debug_overlay(result: PileAngles, image, path) -> Path:
+    """Write a PNG: outline, fitted curves, linear intervals used (thick), platform line and the angles."""
+    gray, _ = _load_gray(image)
+    img = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
+    M = result.level_matrix if result.level_matrix is not None else np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    inv = cv2.invertAffineTransform(M)
+
+    def to_img(x, y):
+        p = np.stack([x, y, np.ones_like(x)], axis=1) @ inv.T
+        return np.round(p).astype(np.int32).reshape(-1, 1, 2)
+
+    lw = max(1, img.shape[1] // 700)
+    if result.outline is not None:
+        cv2.polylines(img, [to_img(result.outline[:, 0], result.outline[:, 1])], False, (0, 200, 0), lw)
+    for f in (result.left_fit, result.right_fit):
+        if f is None:
+            continue
+        cv2.polylines(img, [to_img(f.x, f.fit)], False, (255, 80, 0), lw)
+        for i, j in _runs(f.used):
+            cv2.polylines(img, [to_img(f.x[i:j + 1], f.fit[i:j + 1])], False, (0, 0, 255), 4 * lw)
+    if not math.isnan(result.platform_row):
+        w = img.shape[1]
+        cv2.polylines(img, [to_img(np.array([0.0, w - 1.0]), np.full(2, result.platform_row))],
+                      False, (0, 220, 220), lw)
+
+    def fmt(v):
+        return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.2f}"
+
+    lines = [f"left {fmt(result.left_deg)}  right {fmt(result.right_deg)}  mean {fmt(result.mean_deg)} deg",
+             f"line fit L {fmt(result.line_left_deg)} R {fmt(result.line_right_deg)}  "
+             f"traditional {fmt(result.traditional_deg)} deg",
+             f"R2 {fmt(result.r2)}  order {result.poly_order}  eps {result.eps:g}  tilt {fmt(result.tilt_deg)} deg"]
+    lines += result.warnings
+    scale = max(img.shape[1] / 1400, 0.4)
+    step = int(28 * scale)
+    cv2.rectangle(img, (0, 0), (img.shape[1] - 1, step * len(lines) + step // 2), (30, 30, 30), -1)
+    for k, text in enumerate(lines):
+        cv2.putText(img, text, (10, step * (k + 1)), cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale,
+                    (255, 255, 255), 1, cv2.LINE_AA)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out), img):
+        raise UserError(f"{out}: cannot write debug overlay; check the folder is writable")
+    return out

@@ -1,0 +1,414 @@
+"""The study file (TOML): schema, validation with one-line errors, and the derived SI quantities."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from calib.model import physics
+from calib.errors import UserError
+
+# The paper's seven contact parameters. Key -> (name, unit suffix of value/low/high, description).
+PARAMETERS: dict[str, tuple[str, str, str]] = {
+    "X0": ("cohesion_snow_snow", "_J_m3", "SJKR cohesion energy density k of snow-snow contacts"),
+    "X1": ("restitution_snow_snow", "", "coefficient of restitution, snow-snow"),
+    "X2": ("friction_snow_snow", "", "static (sliding) friction coefficient, snow-snow"),
+    "X3": ("rolling_snow_snow", "", "rolling friction coefficient (LIGGGHTS epsd2, R* lever), snow-snow"),
+    "X4": ("restitution_snow_membrane", "", "coefficient of restitution, snow-membrane"),
+    "X5": ("friction_snow_membrane", "", "static (sliding) friction coefficient, snow-membrane"),
+    "X6": ("rolling_snow_membrane", "", "rolling friction coefficient (LIGGGHTS epsd2, R* lever), snow-membrane"),
+}
+PARAM_KEYS = tuple(PARAMETERS)
+
+_SECTIONS: dict[str, dict[str, type]] = {
+    "study": {"name": str},
+    "snow": {
+        "bulk_density_kg_m3": float, "ice_density_kg_m3": float, "porosity": float,
+        "grain_diameter_mm": float, "poisson": float, "shear_modulus_MPa": float,
+    },
+    "membrane": {"poisson": float, "youngs_modulus_MPa": float, "density_kg_m3": float,
+                 "cohesion_ratio": float},
+    "funnel_wall": {"poisson": float, "youngs_modulus_MPa": float, "restitution": float,
+                    "friction": float, "rolling_friction": float},
+    "scaling": {"factor": float, "convention": str},
+    "apparatus": {
+        "platform_diameter_mm": float, "platform_thickness_mm": float,
+        "funnel_top_diameter_mm": float, "funnel_outlet_diameter_mm": float,
+        "funnel_height_mm": float, "outlet_height_mm": float,
+    },
+    "simulation": {
+        "timestep_fraction": float, "n_grains": object, "steepest_angle_deg": float,
+        "seed": int, "mpi_processes": int, "timeout_s": float, "fill_time_s": float,
+        "min_time_s": float, "max_time_s": float, "check_interval_s": float,
+        "stop_mean_speed_mm_s": float, "stop_max_speed_mm_s": float,
+        "clogged_fraction": float, "runoff_fraction": float,
+    },
+    "target": {"angle_deg": float, "sd_deg": float},
+}
+_CONVENTIONS = ("paper", "bond")
+DT_FRACTION_LIMIT = 0.30
+
+
+def is_prime(n: int) -> bool:
+    """Deterministic primality for the seed sizes LIGGGHTS uses."""
+    if n < 2:
+        return False
+    for p in (2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37):
+        if n % p == 0:
+            return n == p
+    d, s = n - 1, 0
+    while d % 2 == 0:
+        d, s = d // 2, s + 1
+    for a in (2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37):
+        x = pow(a, d, n)
+        if x in (1, n - 1):
+            continue
+        for _ in range(s - 1):
+            x = pow(x, 2, n)
+            if x == n - 1:
+                break
+        else:
+            return False
+    return True
+
+
+def next_prime(n: int) -> int:
+    """Smallest prime strictly greater than n."""
+    n += 1
+    while not is_prime(n):
+        n += 1
+    return n
+
+
+def primes_from(seed: int, n: int) -> list[int]:
+    """n distinct primes starting at `seed` (or the next prime after it)."""
+    out = [seed if is_prime(seed) else next_prime(seed)]
+    while len(out) < n:
+        out.append(next_prime(out[-1]))
+    return out
+
+
+def seed_triplet(seed: int) -> tuple[int, int, int]:
+    """Three distinct primes > 10000 for LIGGGHTS' template, distribution and insertion seeds."""
+    a = seed if is_prime(seed) else next_prime(seed)
+    b = next_prime(a)
+    return a, b, next_prime(b)
+
+
+def replicate_seed(seed: int, replicate: int) -> int:
+    """Base seed of replicate r: every replicate uses its own three primes."""
+    s = seed
+    for _ in range(3 * replicate):
+        s = next_prime(s)
+    return s
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One calibrated contact parameter with its value and screening range (SI)."""
+
+    key: str
+    value: float
+    low: float
+    high: float
+
+    @property
+    def name(self) -> str:
+        return PARAMETERS[self.key][0]
+
+    @property
+    def unit(self) -> str:
+        return "J/m3" if self.key == "X0" else "-"
+
+
+@dataclass(frozen=True)
+class Study:
+    """A validated study; all quantities SI (m, kg, s, Pa, J/m3). `root` holds runs and results."""
+
+    root: Path
+    name: str
+    snow: dict
+    membrane: dict
+    funnel_wall: dict
+    scaling: dict
+    apparatus: dict
+    simulation: dict
+    target: dict
+    parameters: dict[str, Parameter]
+    calibrated: dict[str, float] = field(default_factory=dict)
+    effects: dict[str, dict] = field(default_factory=dict)
+    source: str = ""
+
+    # ---- derived quantities -------------------------------------------------------------
+    @property
+    def particle_density(self) -> float:
+        s = self.snow
+        return physics.equivalent_density(s["bulk_density"], s["ice_density"], s["porosity"])
+
+    @property
+    def grain_diameter(self) -> float:
+        """Simulated (scaled) grain diameter, m."""
+        return self.snow["grain_diameter"] * self.scaling["factor"]
+
+    def sim_length(self, key: str) -> float:
+        """An apparatus length of the simulated (scaled) device, m."""
+        return self.apparatus[key] * self.scaling["factor"]
+
+    @property
+    def snow_youngs_modulus(self) -> float:
+        return physics.youngs_modulus(self.snow["shear_modulus"], self.snow["poisson"])
+
+    @property
+    def rayleigh_timestep(self) -> float:
+        s = self.snow
+        return physics.rayleigh_timestep(self.grain_diameter / 2, s["shear_modulus"], s["poisson"],
+                                         self.particle_density)
+
+    @property
+    def timestep(self) -> float:
+        return self.simulation["timestep_fraction"] * self.rayleigh_timestep
+
+    @property
+    def n_grains(self) -> int:
+        n = self.simulation["n_grains"]
+        if n == "auto":
+            return physics.grains_needed(self.sim_length("platform_diameter"), self.grain_diameter,
+                                         self.simulation["steepest_angle_deg"])
+        return int(n)
+
+    def values(self, overrides: dict[str, float] | None = None) -> dict[str, float]:
+        """Parameter values: calibrated if present, else the study value; then overrides."""
+        out = {k: self.calibrated.get(k, p.value) for k, p in self.parameters.items()}
+        out.update(overrides or {})
+        return out
+
+    def with_values(self, **changes) -> "Study":
+        return dataclasses.replace(self, **changes)
+
+
+# ---- loading and validation -------------------------------------------------------------------
+
+def _fail(where: str, msg: str):
+    raise UserError(f"{where}: {msg}")
+
+
+def _typed(where: str, value, kind):
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            _fail(where, f"must be a number, got {value!r}")
+        if not math.isfinite(value):
+            _fail(where, "must be finite")
+        return float(value)
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            _fail(where, f"must be a whole number, got {value!r}")
+        return value
+    if kind is str:
+        if not isinstance(value, str):
+            _fail(where, f"must be text, got {value!r}")
+        return value
+    return value
+
+
+def _section(doc: dict, name: str, path: str) -> dict:
+    raw = doc.get(name)
+    if raw is None:
+        _fail(f"{path}: [{name}]", "section is missing; `snowcal init` writes a complete study")
+    if not isinstance(raw, dict):
+        _fail(f"{path}: [{name}]", "must be a table")
+    schema = _SECTIONS[name]
+    out = {}
+    for key, value in raw.items():
+        if key not in schema:
+            _fail(f"{path}: [{name}] {key}",
+                  f"unknown key (known: {', '.join(schema)}); check the spelling and the unit suffix")
+        out[key] = _typed(f"{path}: [{name}] {key}", value, schema[key])
+    missing = [k for k in schema if k not in out]
+    if missing:
+        _fail(f"{path}: [{name}]", f"missing {', '.join(missing)}")
+    return out
+
+
+def _check(cond: bool, where: str, msg: str):
+    if not cond:
+        _fail(where, msg)
+
+
+def _si(section: dict) -> dict:
+    """Strip unit suffixes and convert to SI: _mm -> m, _MPa -> Pa, _mm_s -> m/s."""
+    out = {}
+    for key, value in section.items():
+        if key.endswith("_mm_s"):
+            out[key[:-5]] = value / 1000.0
+        elif key.endswith("_mm"):
+            out[key[:-3]] = value / 1000.0
+        elif key.endswith("_MPa"):
+            out[key[:-4]] = value * 1e6
+        elif key.endswith("_kg_m3"):
+            out[key[:-6]] = value
+        else:  # _deg, _s and unitless keys are SI already
+            out[key] = value
+    return out
+
+
+def _parameters(doc: dict, path: str) -> dict[str, Parameter]:
+    raw = doc.get("parameters")
+    _check(isinstance(raw, dict), f"{path}: [parameters]", "section is missing")
+    out = {}
+    for key in raw:
+        _check(key in PARAMETERS, f"{path}: [parameters.{key}]",
+               f"unknown parameter (known: {', '.join(PARAM_KEYS)})")
+    for key, (name, suffix, _) in PARAMETERS.items():
+        where = f"{path}: [parameters.{key}]"
+        table = raw.get(key)
+        _check(isinstance(table, dict), where, f"missing ({name}); give value{suffix}, low{suffix}, high{suffix}")
+        allowed = {f"value{suffix}", f"low{suffix}", f"high{suffix}"}
+        for k in table:
+            _check(k in allowed, f"{where} {k}", f"unknown key (expected {', '.join(sorted(allowed))})")
+        vals = {}
+        for part in ("value", "low", "high"):
+            k = f"{part}{suffix}"
+            _check(k in table, where, f"missing {k}")
+            vals[part] = _typed(f"{where} {k}", table[k], float)
+        p = Parameter(key, vals["value"], vals["low"], vals["high"])
+        _check(p.low < p.high, where, f"low{suffix} {p.low:g} must be below high{suffix} {p.high:g}")
+        _check(p.low <= p.value <= p.high, where, f"value{suffix} {p.value:g} lies outside [low, high]")
+        for part, v in vals.items():
+            _check_physical(key, v, f"{where} {part}{suffix}")
+        out[key] = p
+    return out
+
+
+def _check_physical(key: str, v: float, where: str):
+    if key in ("X1", "X4"):
+        _check(0.0 < v <= 1.0, where, f"restitution must lie in (0, 1], got {v:g}")
+    elif key == "X0":
+        _check(v >= 0.0, where, f"cohesion energy density cannot be negative, got {v:g} J/m3")
+    else:
+        _check(v >= 0.0, where, f"friction coefficients cannot be negative, got {v:g}")
+
+
+def _validate(st: Study, path: str):
+    s, m, f, a, sim = st.snow, st.membrane, st.funnel_wall, st.apparatus, st.simulation
+    _check(st.name.isprintable(), f"{path}: [study] name", "must be one line of printable text (no line breaks, tabs or control characters)")
+    for name, val in (("bulk_density_kg_m3", s["bulk_density"]), ("ice_density_kg_m3", s["ice_density"]),
+                      ("grain_diameter_mm", s["grain_diameter"]), ("shear_modulus_MPa", s["shear_modulus"])):
+        _check(val > 0, f"{path}: [snow] {name}", "must be positive")
+    _check(0 < s["porosity"] < 1, f"{path}: [snow] porosity", "must lie in (0, 1)")
+    for sec, d in (("snow", s), ("membrane", m), ("funnel_wall", f)):
+        _check(-1 < d["poisson"] < 0.5, f"{path}: [{sec}] poisson", "must lie in (-1, 0.5)")
+    for sec, d in (("membrane", m), ("funnel_wall", f)):
+        _check(d["youngs_modulus"] > 0, f"{path}: [{sec}] youngs_modulus_MPa", "must be positive")
+    _check(m["density"] > 0, f"{path}: [membrane] density_kg_m3", "must be positive")
+    _check(m["cohesion_ratio"] >= 0, f"{path}: [membrane] cohesion_ratio", "cannot be negative")
+    _check(0 < f["restitution"] <= 1, f"{path}: [funnel_wall] restitution", "must lie in (0, 1]")
+    _check(f["friction"] >= 0 and f["rolling_friction"] >= 0, f"{path}: [funnel_wall]",
+           "friction coefficients cannot be negative")
+    _check(st.scaling["factor"] >= 1, f"{path}: [scaling] factor", "must be 1 or more (coarse-graining)")
+    _check(st.scaling["convention"] in _CONVENTIONS, f"{path}: [scaling] convention",
+           f"must be one of {', '.join(_CONVENTIONS)}")
+    for key, val in a.items():
+        _check(val > 0, f"{path}: [apparatus] {key}_mm", "must be positive")
+    d = st.grain_diameter
+    _check(a["funnel_outlet_diameter"] < a["funnel_top_diameter"], f"{path}: [apparatus] funnel_outlet_diameter_mm",
+           "must be smaller than funnel_top_diameter_mm")
+    ratio = a["funnel_outlet_diameter"] * st.scaling["factor"] / d
+    _check(ratio >= 4.0, f"{path}: [apparatus] funnel_outlet_diameter_mm",
+           f"outlet is only {ratio:.1f} simulated grain diameters wide; make it at least 4 (better 8) "
+           "or lower [scaling] factor")
+    _check(a["platform_diameter"] * st.scaling["factor"] / d >= 5, f"{path}: [apparatus] platform_diameter_mm",
+           "platform is narrower than 5 simulated grains; widen it or lower [scaling] factor")
+    frac = sim["timestep_fraction"]
+    _check(0 < frac <= DT_FRACTION_LIMIT, f"{path}: [simulation] timestep_fraction",
+           f"{frac:g} of the Rayleigh step is unstable; use 0.1-0.2 (at most {DT_FRACTION_LIMIT})")
+    n = sim["n_grains"]
+    _check(n == "auto" or (isinstance(n, int) and not isinstance(n, bool) and n >= 10),
+           f"{path}: [simulation] n_grains", "must be \"auto\" or a whole number of at least 10")
+    _check(0 < sim["steepest_angle_deg"] < 90, f"{path}: [simulation] steepest_angle_deg", "must lie in (0, 90)")
+    _check(sim["seed"] > 10000 and is_prime(sim["seed"]), f"{path}: [simulation] seed",
+           f"{sim['seed']} is refused by LIGGGHTS: use a prime above 10000, e.g. {next_prime(max(sim['seed'], 10007))}")
+    _check(1 <= sim["mpi_processes"] <= 64, f"{path}: [simulation] mpi_processes", "must lie in 1..64")
+    for key in ("timeout_s", "fill_time_s", "min_time_s", "max_time_s", "check_interval_s",
+                "stop_mean_speed", "stop_max_speed"):
+        _check(sim[key] > 0, f"{path}: [simulation] {key}", "must be positive")
+    _check(sim["min_time_s"] < sim["max_time_s"], f"{path}: [simulation] min_time_s", "must be below max_time_s")
+    for key in ("clogged_fraction", "runoff_fraction"):
+        _check(0 < sim[key] < 1, f"{path}: [simulation] {key}", "must lie in (0, 1)")
+    _check(0 < st.target["angle_deg"] < 90, f"{path}: [target] angle_deg", "must lie in (0, 90)")
+    _check(st.target["sd_deg"] > 0, f"{path}: [target] sd_deg", "must be positive")
+
+
+def _effects(raw: dict, path: str) -> dict[str, dict]:
+    """[effects.NAME] tables: extra physics switched on, each with its parameters (see `snowcal effects`)."""
+    from calib.model.effects import validate_params
+
+    out = {}
+    _check(isinstance(raw, dict), f"{path}: [effects]", "must hold one table per effect, [effects.NAME]")
+    for name, params in raw.items():
+        _check(isinstance(params, dict), f"{path}: [effects.{name}]", "must be a table of parameter = value")
+        try:
+            out[name] = validate_params(name, params)
+        except UserError as err:
+            raise UserError(f"{path}: [effects.{name}]: {err}") from None
+    return out
+
+
+def parse(text: str, path: str = "study.toml", root: Path | None = None) -> Study:
+    """Parse and validate study TOML text."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise UserError(f"{path}: not valid TOML ({err}); fix the syntax at that line") from None
+    known = set(_SECTIONS) | {"parameters", "calibrated", "effects"}
+    for key in doc:
+        _check(key in known, f"{path}: [{key}]", f"unknown section (known: {', '.join(sorted(known))})")
+    sections = {name: _section(doc, name, path) for name in _SECTIONS}
+    calibrated = {}
+    for key, value in (doc.get("calibrated") or {}).items():
+        base = key.removesuffix("_J_m3")
+        _check(base in PARAMETERS, f"{path}: [calibrated] {key}", f"unknown parameter (known: {', '.join(PARAM_KEYS)})")
+        calibrated[base] = _typed(f"{path}: [calibrated] {key}", value, float)
+        _check_physical(base, calibrated[base], f"{path}: [calibrated] {key}")
+    effects = _effects(doc.get("effects") or {}, path)
+    st = Study(
+        root=Path(root) if root is not None else Path(path).resolve().parent,
+        name=sections["study"]["name"],
+        snow=_si(sections["snow"]), membrane=_si(sections["membrane"]),
+        funnel_wall=_si(sections["funnel_wall"]), scaling=sections["scaling"],
+        apparatus=_si(sections["apparatus"]), simulation=_si(sections["simulation"]),
+        target=sections["target"], parameters=_parameters(doc, path), calibrated=calibrated,
+        effects=effects, source=text,
+    )
+    _validate(st, path)
+    return st
+
+
+def load(path) -> Study:
+    """Read and validate a study file; its folder is the study's root."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "study.toml"
+    if not p.is_file():
+        raise UserError(f"{p}: study file not found; create one with `snowcal init DIR`")
+    return parse(p.read_text(), str(p), p.resolve().parent)
+
+
+def parse_overrides(items: tuple[str, ...] | list[str]) -> dict[str, float]:
+    """`--set X2=0.3` options to {key: value}; cohesion may be given as X0=1.2e5 (J/m3)."""
+    out = {}
+    for item in items:
+        key, sep, val = item.partition("=")
+        key = key.strip().removesuffix("_J_m3")
+        if not sep or key not in PARAMETERS:
+            raise UserError(f"--set {item}: expected KEY=VALUE with KEY one of {', '.join(PARAM_KEYS)}")
+        try:
+            out[key] = float(val)
+        except ValueError:
+            raise UserError(f"--set {item}: {val!r} is not a number") from None
+        if not math.isfinite(out[key]):
+            raise UserError(f"--set {item}: value must be finite")
+        _check_physical(key, out[key], f"--set {key}")
+    return out

@@ -1,0 +1,462 @@
+"""Statistics of the diagnosis: which missing effect explains a calibrated model's misfit.
+
+Everything here works on arrays, so it is tested on a cheap stand-in response model:
+  r      weighted residuals (measured - predicted) / sigma, flattened over rows x observables
+  J      base-parameter signatures / sigma (columns), linearised around the current calibration
+  s      a candidate's signature / sigma
+Nested candidate (strength >= null): likelihood ratio LR = chi2(base fit) - chi2(base + candidate fit)
+with the candidate's coefficient constrained >= 0; under the null LR ~ 0.5 chi2_0 + 0.5 chi2_1 (Self &
+Liang 1987), so p = 0.5 P(chi2_1 > LR) for LR > 0 and 1 for LR = 0. Two-sided strengths use chi2_1.
+Holm's step-down correction over the candidates. Non-nested (alternative contact laws): BIC and a
+leave-one-condition-out prediction error.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import stats
+
+
+def lstsq(r: np.ndarray, J: np.ndarray | None, nonneg_last: bool = False) -> tuple[np.ndarray, float]:
+    """Least squares r ~ J @ b; with nonneg_last the last coefficient is constrained >= 0."""
+    if J is None or J.size == 0:
+        return np.zeros(J.shape[1] if J is not None and J.ndim == 2 else 0), float(r @ r)
+    b, *_ = np.linalg.lstsq(J, r, rcond=None)
+    if nonneg_last and b[-1] < 0:
+        if J.shape[1] > 1:
+            b0, *_ = np.linalg.lstsq(J[:, :-1], r, rcond=None)
+            b = np.append(b0, 0.0)
+        else:
+            b = np.zeros(1)
+    res = r - J @ b
+    return b, float(res @ res)
+
+
+MAX_COS = 0.95  # a signature this close to the base parameters' span cannot be told from a refit
+
+
+def lr_test(r: np.ndarray, J: np.ndarray | None, s: np.ndarray, bounded: bool = True,
+            overdispersion: bool = True) -> dict:
+    """Likelihood-ratio test of one extra regressor s (strength >= 0 if bounded).
+
+    With overdispersion, LR is divided by phi = max(1, chi2_with / (n - k)): the sigmas are estimates
+    (few DEM replicates), and an under-stated sigma must not turn noise into a detection.
+    """
+    Jb = J if J is not None else np.zeros((len(r), 0))
+    _, chi0 = lstsq(r, Jb)
+    b, chi1 = lstsq(r, np.column_stack([Jb, s]), nonneg_last=bounded)
+    dof = len(r) - Jb.shape[1] - 1
+    phi = max(1.0, chi1 / dof) if overdispersion and dof > 0 else 1.0
+    lr = max(0.0, chi0 - chi1) / phi
+    if bounded:
+        p = 1.0 if lr <= 1e-12 else 0.5 * float(stats.chi2.sf(lr, 1))
+    else:
+        p = float(stats.chi2.sf(lr, 1))
+    return {"lr": lr, "p_value": p, "strength": float(b[-1]), "base_shift": b[:-1], "chi2_base": chi0,
+            "chi2_with": chi1, "dispersion": phi}
+
+
+def holm(p_values) -> np.ndarray:
+    """Holm step-down adjusted p values (same order as given)."""
+    p = np.asarray(p_values, float)
+    m = len(p)
+    order = np.argsort(p)
+    adj = np.empty(m)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        adj[i] = running
+    return adj
+
+
+def bic(chi2: float, k: int, n: int) -> float:
+    """BIC with known sigmas: chi2 + k ln n (constants common to every model dropped)."""
+    return float(chi2 + k * math.log(max(n, 1)))
+
+
+def cosine(a: np.ndarray, b: np.ndarray) -> float:
+    na, nb = np.linalg.norm(a), np.linalg.norm(b)
+    if na == 0 or nb == 0:
+        return float("nan")
+    return float(abs(a @ b) / (na * nb))
+
+
+def cosine_to_span(s: np.ndarray, J: np.ndarray | None) -> float:
+    """|cos| of the angle between s and its projection on span(J): 1 = indistinguishable from J."""
+    if J is None or J.size == 0 or np.linalg.norm(s) == 0:
+        return 0.0 if np.linalg.norm(s) > 0 else float("nan")
+    b, *_ = np.linalg.lstsq(J, s, rcond=None)
+    proj = J @ b
+    return float(np.linalg.norm(proj) / np.linalg.norm(s))
+
+
+def loo_rmse(y: np.ndarray, f: np.ndarray, X: np.ndarray | None, sigma: np.ndarray, groups,
+             nonneg_last: bool = False) -> float:
+    """Leave-one-group-out RMSE (unweighted units) of the linearised model y ~ f + X b, fitted weighted."""
+    groups = np.asarray(groups)
+    err = []
+    for g in np.unique(groups):
+        te = groups == g
+        tr = ~te
+        if X is not None and X.size and tr.sum() < X.shape[1]:
+            continue  # nothing left to fit on without this group: it has no out-of-group prediction
+        if X is None or X.size == 0:
+            pred = f[te]
+        else:
+            b, _ = lstsq((y[tr] - f[tr]) / sigma[tr], X[tr] / sigma[tr, None], nonneg_last)
+            pred = f[te] + X[te] @ b
+        err.extend((y[te] - pred).tolist())
+    e = np.asarray(err)
+    return float(np.sqrt(np.mean(e**2))) if len(e) else float("nan")
+
+
+def rmse(e) -> float:
+    e = np.asarray(e, float)
+    e = e[np.isfinite(e)]
+    return float(np.sqrt(np.mean(e**2))) if len(e) else float("nan")
+
+
+def residual_correlations(resid: np.ndarray, columns: dict) -> list[dict]:
+    """Association of residuals with every column: Pearson r (numeric) or one-way ANOVA (text)."""
+    out = []
+    ok = np.isfinite(resid)
+    for name, vals in columns.items():
+        v = list(vals)
+        num = np.array([x if isinstance(x, (int, float)) else np.nan for x in v], float)
+        if np.sum(np.isfinite(num) & ok) >= 3 and np.nanstd(num[ok]) > 0:
+            m = np.isfinite(num) & ok
+            r, p = stats.pearsonr(num[m], resid[m])
+            out.append({"column": name, "kind": "numeric", "r": float(r), "p_value": float(p)})
+        else:
+            labels = [str(x) for x in v]
+            levels = sorted(set(lab for lab, k in zip(labels, ok) if k))
+            if 1 < len(levels) < int(ok.sum()):
+                groups = [resid[ok & (np.array(labels) == lev)] for lev in levels]
+                if all(len(g) >= 1 for g in groups) and sum(len(g) for g in groups) > len(groups):
+                    f, p = stats.f_oneway(*groups) if all(len(g) >= 2 for g in groups) else (np.nan, np.nan)
+                    out.append({"column": name, "kind": "categorical", "r": float("nan"),
+                                "p_value": float(p) if np.isfinite(p) else float("nan")})
+    return out
+
+
+def _rmse_by(e, labels) -> dict:
+    return {str(k): rmse(e[labels == k]) for k in np.unique(labels)}
+
+
+def diagnose_arrays(y, f, sigma, J_base, candidates: dict, groups, alpha: float = 0.01,
+                    max_cos: float = MAX_COS, overdispersion: bool = True, labels=None) -> dict:
+    """The whole diagnosis on flat arrays (unweighted signatures; weights applied here).
+
+    candidates: name -> {"s": signature, "nested": bool, "bounded": bool, "shift": array or None}
+    """
+    y, f, sigma = (np.asarray(a, float) for a in (y, f, sigma))
+    ok0 = np.isfinite(y) & np.isfinite(f) & np.isfinite(sigma) & (sigma > 0)
+    if J_base is not None and J_base.size:
+        ok0 &= np.all(np.isfinite(J_base), axis=1)
+    J_all = J_base if J_base is not None and J_base.size else np.zeros((len(y), 0))
+    y_all, f_all, s_all, g_all = y, f, sigma, np.asarray(groups)
+    lab_all = np.asarray(labels) if labels is not None else np.zeros(len(y), int)
+    lab = lab_all[ok0]
+
+    def subset(ok):
+        yy, ff, ss = y_all[ok], f_all[ok], s_all[ok]
+        JJ = J_all[ok]
+        w = 1.0 / ss
+        return yy, ff, ss, g_all[ok], JJ, w, (yy - ff) * w, JJ * w[:, None]
+
+    y, f, sigma, g, J, w, r, Jw = subset(ok0)
+    n = len(y)
+    k0 = J.shape[1]
+    b0, chi0 = lstsq(r, Jw)
+    base = {"n": n, "chi2": chi0, "bic": bic(chi0, k0, n), "rmse_now": rmse(y - f),
+            "rmse_refit": rmse(y - f - J @ b0) if k0 else rmse(y - f), "loo_rmse": loo_rmse(y, f, J, sigma, g),
+            "rmse_now_by_observable": _rmse_by(y - f, lab),
+            "rmse_refit_by_observable": _rmse_by(y - f - (J @ b0 if k0 else 0), lab)}
+
+    def usable(c):
+        """The rows where the candidate's probe runs succeeded (the base is refitted on the same rows)."""
+        ok = ok0 & np.isfinite(np.asarray(c["s"], float))
+        if c.get("shift") is not None:
+            ok &= np.isfinite(np.asarray(c["shift"], float))
+        return ok
+
+    rows_of = {name: usable(c) for name, c in candidates.items()}
+    # nothing left to test a candidate on where its probes failed wherever there are data
+    left_out = [name for name, ok in rows_of.items() if ok.sum() <= k0 + 1]
+    rows = []
+    names = [name for name in candidates if name not in left_out]
+    for name in names:
+        c = candidates[name]
+        ok = rows_of[name]
+        y, f, sigma, g, J, w, r, Jw = subset(ok)
+        lab = lab_all[ok]
+        n = len(y)
+        b0, chi0 = lstsq(r, Jw)
+        bic0 = bic(chi0, k0, n)
+        loo0 = loo_rmse(y, f, J, sigma, g)
+        s = np.asarray(c["s"], float)[ok]
+        entry = {"name": name, "nested": bool(c["nested"]),
+                 "cos_base_span": cosine_to_span(s * w, Jw),
+                 "cos_other": {}}
+        entry["n"] = n
+        entry["rmse_base_same_rows"] = rmse(y - f - J @ b0) if k0 else rmse(y - f)
+        entry["loo_rmse_base_same_rows"] = loo0
+        for other in names:
+            if other != name:
+                so = np.asarray(candidates[other]["s"], float)[ok]
+                m = np.isfinite(so)
+                entry["cos_other"][other] = cosine(s[m] * w[m], so[m] * w[m]) if m.any() else float("nan")
+        entry["distinguishable"] = bool(entry["cos_base_span"] < max_cos)
+        if c["nested"]:
+            t = lr_test(r, Jw, s * w, bounded=c.get("bounded", True), overdispersion=overdispersion)
+            entry["dispersion"] = t["dispersion"]
+            X = np.column_stack([J, s])
+            bb, chi1 = lstsq(r, X * w[:, None], nonneg_last=c.get("bounded", True))
+            entry.update(lr=t["lr"], p_value=t["p_value"], strength_change=t["strength"])
+            pred = f + X @ bb
+            entry["rmse_after"] = rmse(y - pred)
+            entry["rmse_after_by_observable"] = _rmse_by(y - pred, lab)
+            entry["bic"] = bic(chi1, k0 + 1, n)
+            entry["loo_rmse_after"] = loo_rmse(y, f, X, sigma, g, nonneg_last=c.get("bounded", True))
+        else:
+            sh = np.asarray(c["shift"], float)[ok]
+            fa = f + sh
+            X = np.column_stack([J, s])
+            bb, chi1 = lstsq((y - fa) * w, X * w[:, None])
+            pred = fa + X @ bb
+            entry.update(lr=float("nan"), p_value=float("nan"), strength_change=float(bb[-1]))
+            entry["rmse_after"] = rmse(y - pred)
+            entry["rmse_after_by_observable"] = _rmse_by(y - pred, lab)
+            entry["bic"] = bic(chi1, k0 + 1, n)
+            entry["loo_rmse_after"] = loo_rmse(y, fa, X, sigma, g)
+        entry["delta_bic"] = entry["bic"] - bic0
+        rows.append(entry)
+    nested = [e for e in rows if e["nested"]]
+    if nested:
+        adj = holm([e["p_value"] for e in nested])
+        for e, a in zip(nested, adj):
+            e["p_holm"] = float(a)
+            e["significant"] = bool(a < alpha and e["distinguishable"])
+    for e in rows:
+        if not e["nested"]:
+            e["p_holm"] = float("nan")
+            e["significant"] = bool(e["delta_bic"] < -6 and e["loo_rmse_after"] < e["loo_rmse_base_same_rows"]
+                                    and e["distinguishable"])
+    rows.sort(key=lambda e: (not e["significant"], e["p_holm"] if e["nested"] else 2.0, e["delta_bic"]))
+    _given_best(rows, candidates, ok0, y_all, f_all, s_all, J_all, alpha)
+    return {"base": base, "effects": rows, "left_out": left_out, "mask": ok0}
+
+
+def _given_best(rows, candidates, ok0, y, f, sigma, J, alpha):
+    """Forward step: once the best effect is in, is any other still needed? (LR given the best, Holm.)
+
+    Two candidates that each explain the same misfit are both significant alone; only one that adds
+    to the best is evidence of a second missing effect.
+    """
+    if not rows or not rows[0]["significant"] or not rows[0]["nested"]:
+        return
+    best = rows[0]["name"]
+    sb = np.asarray(candidates[best]["s"], float)
+    others = [e for e in rows[1:] if e["nested"]]
+    ps = []
+    for e in others:
+        se = np.asarray(candidates[e["name"]]["s"], float)
+        ok = ok0 & np.isfinite(sb) & np.isfinite(se)
+        w = 1.0 / sigma[ok]
+        X = np.column_stack([J[ok], sb[ok]]) * w[:, None]
+        t = lr_test((y[ok] - f[ok]) * w, X, se[ok] * w, bounded=candidates[e["name"]].get("bounded", True))
+        ps.append(t["p_value"])
+    for e, a in zip(others, holm(ps) if ps else []):
+        e["given_best"] = best
+        e["p_given_best"] = float(a)
+        e["significant_given_best"] = bool(a < alpha and e["distinguishable"])
+
+
+# ---- the fast stand-in response model (for tests and docs; NOT physics) ---------------------------
+
+def standin_response(theta: float, temperature_c, platform_mm, strength: float = 0.0, kind: str = "sintering"):
+    """A cheap analytic 'repose angle' of a base parameter theta and conditions, with a hidden effect.
+
+    base: 30 + 12 theta + 0.4 (platform - 7); sintering: + 25 strength (T + 10) theta-independent;
+    offset (confounded with theta): + 8 strength everywhere. Stated as a stand-in, not a pile.
+    """
+    T = np.asarray(temperature_c, float)
+    P = np.asarray(platform_mm, float)
+    base = 30.0 + 12.0 * theta + 0.4 * (P - 7.0)
+    if kind == "sintering":
+        return base + 25.0 * strength * (T + 10.0)
+    if kind == "offset":
+        return base + 8.0 * strength
+    raise ValueError(kind)
+
+
+# ---- the diagnosis on a study and its measurements (real DEM runs) ---------------------------------
+
+DEFAULT_FREE = ("X0",)
+
+
+def candidate_effects(study, exclude=()) -> list[str]:
+    from calib.model.effects import CATALOGUE
+    from calib.validate.signatures import study_effects
+
+    have = set(study_effects(study)) | set(exclude)
+    return [e for e in CATALOGUE if e not in have]
+
+
+def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidates=None, alpha: float = 0.01,
+                  probe_replicates: int = 2, jobs=None, progress=None, **batch) -> dict:
+    """Probe runs at the measured conditions, signatures, the tests; a JSON-ready report."""
+    import time
+
+    from calib.validate import compare as C
+    from calib.validate import signatures as S
+    from calib.model.effects import get_effect
+
+    t0 = time.perf_counter()
+    pred = S.Predictor(study, meas, jobs=jobs, progress=progress, **batch)
+    vals = study.values()
+    base_eff = S.study_effects(study)
+    cands = list(candidates) if candidates is not None else candidate_effects(study)
+    free = [k for k in free]
+    reqs = S.compute(study, pred, vals, base_eff, free, cands, K=replicates,
+                     probe_replicates=tuple(range(probe_replicates)))
+    ev = C.evaluate(study, meas, pred, reqs["base"])
+    psig, csig = S.signatures(study, pred, reqs)
+    n_rows, n_obs = ev["y"].shape
+    flat = lambda a: np.asarray(a, float).reshape(-1)
+    groups = np.repeat(C.condition_groups(meas), n_obs)
+    J = np.column_stack([flat(p.values) for p in psig]) if psig else np.zeros((n_rows * n_obs, 0))
+    cand_in, skipped = {}, []
+    for c in csig:
+        cand_in[c.name] = {"s": flat(c.values), "nested": c.kind == "effect", "bounded": c.bounded,
+                           "shift": flat(c.shift) if c.shift is not None else None}
+    labels = np.tile(np.array(pred.observables), n_rows)
+    res = diagnose_arrays(flat(ev["y"]), flat(ev["f"]), flat(ev["sigma"]), J, cand_in, groups, alpha,
+                          labels=labels)
+    head = pred.observables[0]
+    by_name = {c.name: c for c in csig}
+    for name in res["left_out"]:
+        c = by_name[name]
+        why = ("probe runs failed: " + c.failures[0]) if c.failures else "no measured row left to test it on"
+        skipped.append({"name": name, "reason": why})
+    effects = []
+    for e in res["effects"]:
+        c = by_name[e["name"]]
+        mod = get_effect(e["name"])
+        d = {k: v for k, v in e.items()}
+        d["explanation"] = mod.EXPLANATION
+        d["strength_param"] = mod.STRENGTH
+        d["strength_unit"] = c.unit
+        d["strength_null"] = c.base_value
+        d["strength_estimate"] = c.base_value + e["strength_change"]
+        d["probe_step"] = c.step
+        d["signature"] = {obs: c.values[:, j].tolist() for j, obs in enumerate(pred.observables)}
+        d["failures"] = c.failures
+        # the headline rmse_after is in the first observable's unit (angle_deg when measured)
+        d["rmse_after_all_units_mixed"] = d["rmse_after"]
+        d["rmse_after"] = d["rmse_after_by_observable"].get(head, float("nan"))
+        d["rmse_after_observable"] = head
+        effects.append(d)
+    # residual patterns
+    resid = (ev["y"] - ev["f"]) / ev["sigma"]
+    cols = {c: meas.column_values(c) for c in meas.varied_columns()}
+    patterns = []
+    for j, obs in enumerate(pred.observables):
+        for rc in residual_correlations(resid[:, j], cols):
+            rc["observable"] = obs
+            patterns.append(rc)
+    explained = _unexplained(patterns, effects, meas, pred.observables, alpha)
+    return {
+        "study": study.name, "measurements": str(meas.path), "n_rows": n_rows,
+        "observables": pred.observables, "free_parameters": free, "replicates": replicates,
+        "base": {k: v for k, v in res["base"].items()},
+        "dem_sd": {o: float(ev["dem_sd"][j]) for j, o in enumerate(pred.observables)},
+        "parameter_signatures": {p.name: {o: p.values[:, j].tolist() for j, o in enumerate(pred.observables)}
+                                 for p in psig},
+        "effects": effects, "skipped": skipped, "residual_patterns": patterns, "unexplained": explained,
+        "n_runs": pred.n_runs, "n_new_runs": pred.n_new_runs, "wall_s": time.perf_counter() - t0,
+        "rows": [{"line": r.line, "experiment": r.experiment, **r.conditions} for r in meas.rows],
+        "residual_z": resid.tolist(),
+    }
+
+
+def _unexplained(patterns, effects, meas, observables, alpha) -> list[str]:
+    """Residual correlations that stay significant and that no significant candidate accounts for."""
+    out = []
+    sig = [p for p in patterns if np.isfinite(p.get("p_value", np.nan)) and p["p_value"] < alpha]
+    best = [e for e in effects if e.get("significant")]
+    for p in sig:
+        vals = meas.column_values(p["column"])
+        num = np.array([v if isinstance(v, (int, float)) else np.nan for v in vals], float)
+        covered = False
+        for e in best:
+            s = np.asarray(e["signature"].get(p["observable"], []), float)
+            if len(s) == len(num) and np.isfinite(num).sum() >= 3 and np.nanstd(s) > 0:
+                m = np.isfinite(num) & np.isfinite(s)
+                if m.sum() >= 3 and abs(np.corrcoef(num[m], s[m])[0, 1]) > 0.7:
+                    covered = True
+        if not covered:
+            out.append(f"{p['observable']} residuals vary with {p['column']} "
+                       f"({'r = %.2f' % p['r'] if p['kind'] == 'numeric' else 'by level'}, p = {p['p_value']:.2g}); "
+                       "no significant catalogued effect has that pattern")
+    return out
+
+
+PLAN_OBSERVABLES = ("angle_deg", "height_mm", "mass_g", "bulk_density_kg_m3", "discharge_s")
+
+
+def plan(study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=None, **batch) -> dict:
+    """Which conditions / observables separate the candidates: per row, signature contrast (no data needed).
+
+    Without observation columns every observable the model gives is considered. Signatures are divided
+    by each observable's default SD (the study's sd_deg for angles, 5 % of the value otherwise) so that
+    degrees, millimetres and grams weigh alike; `cos_base_span_by_observable` says what each alone can tell.
+    """
+    from calib.measure import measurements as M
+    from calib.validate import signatures as S
+
+    pred = S.Predictor(study, meas, observables=meas.observables or list(PLAN_OBSERVABLES),
+                       jobs=jobs, progress=progress, **batch)
+    vals = study.values()
+    cands = list(candidates) if candidates is not None else candidate_effects(study)
+    # the same replicates as run_diagnosis, so a plan after a diagnosis (or before it) shares its runs
+    reqs = S.compute(study, pred, vals, S.study_effects(study), list(free), cands, K=2, probe_replicates=(0, 1))
+    psig, csig = S.signatures(study, pred, reqs)
+    n_rows, n_obs = len(meas.rows), len(pred.observables)
+    base = S.nanmean(pred.values(reqs["base"]), axis=2)
+    scale = np.array([M.default_sd(o, float(np.nanmean(np.abs(base[:, j]))) if np.isfinite(base[:, j]).any()
+                                   else 1.0, study) for j, o in enumerate(pred.observables)])
+    w = np.tile(1.0 / scale, n_rows)
+    J = np.column_stack([p.values.reshape(-1) * w for p in psig]) if psig else np.zeros((n_rows * n_obs, 0))
+    obs_of = np.tile(np.arange(n_obs), n_rows)
+    out = []
+    for c in csig:
+        s = c.values.reshape(-1) * c.step * w  # change at the probe strength, in SDs
+        m = np.isfinite(s) & np.all(np.isfinite(J), axis=1)
+        if not m.any():
+            out.append({"name": c.name, "note": "probe runs failed"})
+            continue
+        b, *_ = np.linalg.lstsq(J[m], s[m], rcond=None) if J.shape[1] else (np.zeros(0),)
+        resid = np.full_like(s, np.nan)
+        resid[m] = s[m] - (J[m] @ b if J.shape[1] else 0)
+        R = resid.reshape(n_rows, n_obs)
+        k = np.nanargmax(np.abs(R).reshape(-1))
+        i, j = divmod(int(k), n_obs)
+        by_obs = {}
+        for jj, o in enumerate(pred.observables):
+            mj = m & (obs_of == jj)
+            by_obs[o] = cosine_to_span(s[mj], J[mj]) if mj.sum() > J.shape[1] else None
+        out.append({"name": c.name, "cos_base_span": cosine_to_span(s[m], J[m]),
+                    "cos_base_span_by_observable": by_obs,
+                    "unexplained_change_sd": {o: R[:, jj].tolist() for jj, o in enumerate(pred.observables)},
+                    "best_row": meas.rows[i].line, "best_experiment": meas.rows[i].experiment,
+                    "best_observable": pred.observables[j], "best_change_sd": float(R[i, j])})
+    pairs = []
+    for a in range(len(csig)):
+        for b2 in range(a + 1, len(csig)):
+            sa, sb = csig[a].values.reshape(-1) * w, csig[b2].values.reshape(-1) * w
+            m = np.isfinite(sa) & np.isfinite(sb)
+            pairs.append({"a": csig[a].name, "b": csig[b2].name, "cosine": cosine(sa[m], sb[m]) if m.any() else None})
+    return {"candidates": out, "pairs": pairs, "observables": list(pred.observables), "n_runs": pred.n_runs}
