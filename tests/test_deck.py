@@ -18,7 +18,7 @@ from conftest import set_key
 EVIL = ["x\nshell rm -rf /", "x; shell rm -rf /", "${HOME}", "$(touch /tmp/pwned)", 'a"b', "a'b",
         "a b", "shell", "x\r\nshell", "x\tshell", "#", "a&&b", "`id`"]
 _NUMBER = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
-_TEMPLATE = (data_dir("templates") / "funnel.in.j2").read_text()
+_TEMPLATE = "\n".join((data_dir("templates") / name).read_text() for name in ("funnel.in.j2", "contact.j2"))
 
 
 def _literal_tokens() -> set[str]:
