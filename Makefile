@@ -37,6 +37,9 @@ test: install
 test-fast: install
 	$(VPY) -m pytest -q -m "not liggghts"
 
+verify: install
+	$(SNOWCAL) verify
+
 bench: install
 	$(VPY) bench/bench_measure.py
 	$(VPY) bench/outlier_rates.py

@@ -30,7 +30,7 @@ def _register():
     """Attach the sub-commands that live in the modules of calib/cli/."""
     import importlib
 
-    for name in ("sim", "measure", "stats", "route", "diag"):
+    for name in ("sim", "measure", "stats", "route", "diag", "verify"):
         try:
             mod = importlib.import_module(f"calib.cli.{name}")
         except ModuleNotFoundError as err:

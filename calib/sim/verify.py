@@ -384,7 +384,7 @@ def pulloff(mat: Material, folder: Path, pair: str) -> list[CaseResult]:
     r = _judge(label, "pull-off force", "N", f_meas, f_rule, 0.02, "rel",
                f"{pair}, k = {k:.3g} J/m3 -> gamma = {gamma:.4g} J/m2 (rule 'pulloff'); exact lens-area "
                f"peak {sjkr_exact_peak(k, R, E_s, wall):.4g} N", run_s=wall_s)
-    r.series = {"overlap": -g, "force": -f, "k": k, "wall": wall, "E_star": E_s}
+    r.series = {"overlap": -g, "force": -f, "k": k, "wall": wall, "E_star": E_s, "radius": R}
     return [r]
 
 
@@ -464,3 +464,42 @@ def case_names() -> list[str]:
 def passed(results: list[CaseResult]) -> bool:
     """True when no case failed its tolerance or its run."""
     return all(r.status in ("ok", "info") for r in results)
+
+
+def _g(v: float | None) -> str:
+    return "-" if v is None else f"{v:.5g}"
+
+
+def _tol_text(r: CaseResult) -> str:
+    if r.tolerance is None:
+        return "-"
+    return f"{100 * r.tolerance:g} %" if r.tol_kind == "rel" else f"{r.tolerance:g} {_unit(r)}".rstrip()
+
+
+def _dev_text(r: CaseResult) -> str:
+    d = r.deviation
+    if d is None:
+        return "-"
+    return f"{100 * d:+.2f} %" if r.tol_kind == "rel" else f"{d:+.3g} {_unit(r)}".rstrip()
+
+
+def _unit(r: CaseResult) -> str:
+    return "" if r.unit == "-" else r.unit
+
+
+TABLE_COLUMNS = ("case", "quantity", "unit", "measured", "reference", "deviation", "tolerance", "status")
+
+
+def table_rows(results: list[CaseResult]) -> list[list[str]]:
+    """Rows of text for the result table (TABLE_COLUMNS), notes left out."""
+    return [[r.case, r.quantity, r.unit, _g(r.measured), _g(r.reference), _dev_text(r), _tol_text(r), r.status]
+            for r in results]
+
+
+def markdown_table(results: list[CaseResult]) -> str:
+    """The result table in markdown, one row per compared quantity, with each case's note."""
+    lines = ["| " + " | ".join(TABLE_COLUMNS + ("conditions / reference",)) + " |",
+             "|" + "---|" * (len(TABLE_COLUMNS) + 1)]
+    for r, row in zip(results, table_rows(results)):
+        lines.append("| " + " | ".join(row + [r.note.replace("|", "/")]) + " |")
+    return "\n".join(lines) + "\n"
