@@ -16,13 +16,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).parent))
 
-from machine import cpu_model, loadavg  # noqa: E402  bench/machine.py
+from machine import cpu_model, loadavg  # bench/machine.py
 
-from calib.model import presets  # noqa: E402
-from calib.model.study import parse  # noqa: E402
-from calib.sim import verify as V  # noqa: E402
-from calib.sim.runner import liggghts_build  # noqa: E402
-from calib.viz.plots_verify import verify_plot  # noqa: E402
+from calib.model import presets
+from calib.model.study import parse
+from calib.sim import verify as V
+from calib.sim.runner import liggghts_build
+from calib.viz.plots_verify import verify_plot
 
 DOC = ROOT / "docs" / "verification.md"
 START, END = "<!-- verify-table:start -->", "<!-- verify-table:end -->"

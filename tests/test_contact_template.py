@@ -26,17 +26,22 @@ def _contact_lines(deck: str) -> list[str]:
     return [line for line in deck.splitlines() if _CONTACT.match(line)]
 
 
-def _deck(preset: str) -> str:
+def _deck(preset: str, effect: str | None = None) -> str:
+    from calib.model.effects import params_with
+
     st = parse(presets.study_text(preset, name=preset))
-    return render("funnel.in.j2", deck_context(make_spec(st), "0123456789abcdef0123"))
+    effects = {effect: params_with(effect)} if effect else None
+    return render("funnel.in.j2", deck_context(make_spec(st, effects=effects), "0123456789abcdef0123"))
 
 
-@pytest.mark.parametrize("preset", ["tiny", "small"])
-def test_contact_lines_identical_to_f3d2263(preset):
-    before = (DATA / "funnel_f3d2263" / f"{preset}.in").read_text()
-    lines = _contact_lines(before)
-    assert len(lines) == 10  # m1..m6, pair_style, pair_coeff, the mesh walls and the outlet plug
-    assert _contact_lines(_deck(preset)) == lines
+@pytest.mark.parametrize("preset,effect,n", [("tiny", None, 10), ("small", None, 10),
+                                             ("tiny", "thornton_ning", 12)])
+def test_contact_lines_identical_to_f3d2263(preset, effect, n):
+    """n: m1..m6 (+ thornton_ning's two extra properties), pair_style, pair_coeff, mesh walls, plug."""
+    name = f"{preset}_{effect}" if effect else preset
+    lines = _contact_lines((DATA / "funnel_f3d2263" / f"{name}.in").read_text())
+    assert len(lines) == n
+    assert _contact_lines(_deck(preset, effect)) == lines
 
 
 def test_contact_macros_render_same_law_for_other_type_counts():

@@ -66,7 +66,7 @@ def test_verify_decks_use_the_funnel_contact_law(mat, tmp_path):
                      friction=[0.0] * 4, rolling=[0.0] * 4, cohesion=[0.0] * 4, dt=mat.dt, wall=True,
                      box=[-1.0, 1.0] * 3, steps=1)
     deck = render("verify_impact.in.j2", {"template": "verify_impact.in.j2", **ctx})
-    pick = lambda text, key: [ln for ln in text.splitlines() if ln.startswith(key)]  # noqa: E731
+    pick = lambda text, key: [ln for ln in text.splitlines() if ln.startswith(key)]
     assert pick(deck, "pair_style") == pick(funnel, "pair_style")
     wall_args = pick(funnel, "fix             walls")[0].split("wall/gran ")[1].split(" mesh ")[0]
     assert f"wall/gran {wall_args} primitive type 2 zplane 0.0 limitForce on" in deck
@@ -87,6 +87,16 @@ def test_cli_exit_code_and_json_follow_the_verdict(monkeypatch):
     assert [r["status"] for r in rows] == ["fail", "ok"]
     res = CliRunner().invoke(main, ["verify", "--case", "nonsense"])
     assert res.exit_code == 2 and "--case nonsense" in res.output
+
+
+def test_refuses_a_study_whose_effect_changes_the_law():
+    from calib.errors import UserError
+    from calib.model.effects import params_with
+
+    st = parse(presets.study_text("tiny", name="tiny"))
+    st.effects["thornton_ning"] = params_with("thornton_ning")
+    with pytest.raises(UserError, match="thornton_ning"):
+        V.material_from_study(st)
 
 
 # --- the suite in real LIGGGHTS ------------------------------------------------------------------

@@ -66,6 +66,12 @@ def material_from_study(study) -> Material:
     law = {k: ctx[k] for k in ("normal_model", "cohesion_model", "rolling_model", "limit_force",
                                "model_keywords", "extra_properties")}
     law["wall"] = dict(ctx["wall"])
+    got = (law["normal_model"], law["cohesion_model"], law["rolling_model"], law["wall"]["normal_model"])
+    if got != ("hertz", "sjkr", "epsd2", "hertz") or law["extra_properties"]:
+        from calib.errors import UserError
+
+        raise UserError(f"study {study.name!r}: its effects change the contact law to {'/'.join(got)}; "
+                        "`snowcal verify` checks hertz/sjkr/epsd2: run it on the study without those effects")
     return Material(radius=m["radius"], density=m["density"], E=m["E_snow"], nu=m["nu_snow"],
                     E_wall=m["E_membrane"], nu_wall=m["nu_membrane"], dt=ctx["dt"],
                     timestep_fraction=study.simulation["timestep_fraction"], values=dict(spec.values),
@@ -308,7 +314,7 @@ def slide(mat: Material, folder: Path) -> list[CaseResult]:
         a = 2.0 * np.polyfit(t[late], x[late], 2)[0]
         mu_est = (math.sin(th) - a / G) / math.cos(th)
         estimates.append(math.degrees(math.atan(mu_est)))
-    results.append(_judge("slide", f"creep at atan(mu) - 0.25 deg", "um", creep * 1e6, 0.0, 0.1, "abs",
+    results.append(_judge("slide", "creep at atan(mu) - 0.25 deg", "um", creep * 1e6, 0.0, 0.1, "abs",
                           f"mu = {mu:g} membrane; must stick (elastic creep only) over {T / 2:g} s", run_s=run_s))
     mean = float(np.mean(estimates))
     results.append(_judge("slide", "onset angle", "deg", mean, onset, 0.5, "abs",
@@ -321,7 +327,7 @@ def roll(mat: Material, folder: Path, pair: str) -> list[CaseResult]:
     """A spinning grain pressed with its weight against a fixed grain or the wall, sliding friction 0: the
     epsd2 torque slows it at I alpha = mu_r L F_n. Measures the lever L (LIGGGHTS docs: R*; EDEM: R)."""
     R, wall = mat.radius, pair == "snow-wall"
-    m_s, R_s, E_s = mat.pair(pair)
+    _, R_s, E_s = mat.pair(pair)
     mu_r = mat.values["X6" if wall else "X3"]
     F = mat.mass * G
     d0 = (3.0 * F / (4.0 * E_s * math.sqrt(R_s))) ** (2.0 / 3.0)
@@ -379,7 +385,7 @@ def pulloff(mat: Material, folder: Path, pair: str) -> list[CaseResult]:
                    wall=wall, box=box, axis=axis, moving=moving, every=10,
                    steps=int(math.ceil(1.3 * d_eq / PULL_SPEED / mat.dt)))
     data, wall_s = run_deck("verify_pulloff.in.j2", ctx, folder / label)
-    t, g, f = data[:, 0], data[:, 1], data[:, 2]
+    g, f = data[:, 1], data[:, 2]
     f_meas = float((-f).max())
     r = _judge(label, "pull-off force", "N", f_meas, f_rule, 0.02, "rel",
                f"{pair}, k = {k:.3g} J/m3 -> gamma = {gamma:.4g} J/m2 (rule 'pulloff'); exact lens-area "
