@@ -41,7 +41,7 @@ def tiny_study(tmp_path):
 
 @needs_liggghts
 def test_calibrate_tiny_with_liggghts(tmp_path):
-    from calib.route import stages as route
+    from calib import route
     from calib.cli import main
     from calib.model.study import load
 

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from calib.route import stages as route
+from calib import route
 from calib.errors import UserError
 from calib.model.presets import init_study
 from calib.sim.runner import RunResult

@@ -16,6 +16,14 @@ STUDY = click.option("--study", "study_path", required=True, type=click.Path(),
                      help="study.toml (or its folder); runs and results go beside it")
 
 
+def parse_alpha(text: str) -> float | str:
+    """A CCD axial distance option: a number, or a name (rotatable, orthogonal, face) passed on as text."""
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
 def batch_options(f):
     """--jobs, --executor, --scheduler, --retry-failed."""
     f = click.option("--retry-failed", is_flag=True, help="re-run crashed and timed-out runs instead of reusing them")(f)

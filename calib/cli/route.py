@@ -6,9 +6,13 @@ from pathlib import Path
 
 import click
 
-from calib.route import stages as route
-from calib.cli.common import STUDY, batch_options, fmt, progress_bar, terminate_as_interrupt
-from calib.model.study import load
+from calib import route
+from calib.cli.common import STUDY, batch_options, parse_alpha, progress_bar, terminate_as_interrupt
+from calib.measure import measurements as M
+from calib.model.study import load, parse_overrides
+from calib.model.studyfile import study_file, write_calibrated
+from calib.validate.extend import calibrate_to_measurements
+from calib.viz import report as rep
 
 
 def _runner(st, jobs, executor, scheduler, retry_failed):
@@ -16,113 +20,10 @@ def _runner(st, jobs, executor, scheduler, retry_failed):
                              retry_failed=retry_failed)
 
 
-def _alpha(text: str):
-    try:
-        return float(text)
-    except ValueError:
-        return text
-
-
-def _where(st, stage):
-    click.echo(f"  results: {route.results_dir(st, stage)}")
-
-
-def _accounting(s):
-    return (f"{s.get('piles', 0)} piles ({s.get('dem_runs', 0)} new DEM runs, {s.get('cached_runs', 0)} cached), "
-            f"{s.get('wall_s', 0):.0f} s")
-
-
-def _warn(s):
-    for w in s.get("warnings", []) or []:
-        click.echo(f"  warning: {w}")
-
-
-def echo_scan(st, s):
-    click.echo(f"cohesion scan X0 {s['low_J_m3']:.4g}–{s['high_J_m3']:.4g} J/m3, {s['points']} points: {_accounting(s)}")
-    c = s["cliffs"]
-    click.echo(f"  below the range: {c['low_side'] or 'no failures'}; above: {c['high_side'] or 'no failures'}")
-    if s.get("steepest_change"):
-        sc = s["steepest_change"]
-        click.echo(f"  steepest change {sc['jump_deg']:.1f} deg between {sc['between_J_m3'][0]:.4g} and "
-                   f"{sc['between_J_m3'][1]:.4g} J/m3")
-    if s["suggested_low_J_m3"] is not None:
-        click.echo(f"  suggested X0 range: low_J_m3 = {s['suggested_low_J_m3']:.4g}, high_J_m3 = "
-                   f"{s['suggested_high_J_m3']:.4g} (study: {s['study_range_J_m3'][0]:.4g}–{s['study_range_J_m3'][1]:.4g})")
-    _warn(s)
-    _where(st, "scan")
-
-
-def echo_pb(st, s):
-    import pandas as pd
-
-    click.echo(f"screening ({s['design']}, {s['n_design_runs']} runs x {s['replicates']}): {_accounting(s)}")
-    tab = pd.read_csv(route.results_dir(st, "pb") / "effects.csv", index_col=0)
-    click.echo(f"  {'factor':6s} {'effect':>9s} {'SS':>9s} {'contrib%':>8s} {'rank':>4s} {'t':>7s} {'p':>7s}")
-    for f, r in tab.sort_values("rank").iterrows():
-        click.echo(f"  {f:6s} {r['effect']:9.3f} {r['ss']:9.3g} {r['contribution_pct']:8.1f} {int(r['rank']):4d} "
-                   f"{fmt(r['t'], 2):>7s} {fmt(r['p'], 4):>7s}{'  *' if r['significant'] else ''}")
-    click.echo(f"  error: {s['error_source']} ({s['error_df']} df); significant at α={s['alpha']}: "
-               f"{', '.join(s['significant']) or 'none'}")
-    if s.get("resolution_note"):
-        click.echo(f"  note: {s['resolution_note']}")
-    _where(st, "pb")
-
-
-def echo_ascent(st, s):
-    import pandas as pd
-
-    click.echo(f"steepest ascent over {', '.join(s['factors'])} from {s['current_angle_deg']:.2f} deg toward "
-               f"{s['target_deg']:g} deg: {_accounting(s)}")
-    p = pd.read_csv(route.results_dir(st, "ascent") / "path.csv")
-    for _, r in p.iterrows():
-        vals = "  ".join(f"{f}={r[f]:.4g}" for f in s["factors"])
-        click.echo(f"  step {int(r['step'])}: {vals}  angle {fmt(r['angle_deg'])} deg  [{r['statuses']}]"
-                   f"{'  <- best' if int(r['step']) == s['best_step'] else ''}")
-    rng = ", ".join(f"{f} {lo:.4g}–{hi:.4g}" for f, (lo, hi) in s["ccd"]["ranges"].items())
-    click.echo(f"  CCD ranges: {rng}")
-    _warn(s)
-    _where(st, "ascent")
-
-
-def echo_ccd(st, s):
-    m = s["model"]
-    click.echo(f"CCD over {', '.join(s['factors'])} ({s['n_design_runs']} runs, α = {s['alpha_value']:.4g}, "
-               f"{s['centre']} centre): {_accounting(s)}")
-    for w in s["bounds_warnings"]:
-        click.echo(f"  warning: {w}")
-    for d in s["dropped_failed_runs"]:
-        click.echo(f"  dropped (--drop-failed) row {d['row']} {d['point_type']}: {d['status']}: {d['reason']}")
-    for g in s["groups"]:
-        click.echo(f"  group {g['group']}: R² {g['stats']['r2']:.3f}  {s['outlier_rule']} rule flags rows "
-                   f"{g['flagged_rows'] or 'none'}; studentised (Bonferroni |t| > {g['studentized_bound']:.2f}) "
-                   f"rows {g['studentized_rows'] or 'none'}")
-    click.echo(f"  {s['outlier_stop']}")
-    click.echo(f"  final: R² {m['r2']:.4f}  adj {m['adj_r2']:.4f}  pred {m['pred_r2']:.4f}  adeq precision "
-               f"{m['adeq_precision']:.3g}  CV {m['cv_pct']:.3g} %  model p {m['model_p']:.3g}  lack-of-fit p "
-               f"{fmt(m['lack_of_fit_p'], 3)}")
-    click.echo(f"  coded:  {m['coded_equation']}")
-    click.echo(f"  actual: {m['actual_equation']}")
-    _where(st, "ccd")
-
-
-def echo_optimize(st, s):
-    sol = s["solution"]
-    click.echo(f"optimum for {s['target_deg']:g} deg ({s['method']}): predicted {s['predicted_deg']:.2f} deg, 95 % PI "
-               f"{s['prediction_interval_deg'][0]:.2f}–{s['prediction_interval_deg'][1]:.2f}")
-    click.echo("  level set ŷ = target (actual units): " + "; ".join(
-        f"{f} {e['level_min_actual']:.4g}–{e['level_max_actual']:.4g} (PI band {e['band_min_actual']:.4g}–"
-        f"{e['band_max_actual']:.4g})" for f, e in s["level_set_extents"].items()))
-    v = s["verification"]
-    if v.get("piles"):
-        click.echo(f"  verification: {v['n_ok']}/{v['piles']} piles, mean {fmt(v['mean_deg'])} deg (left "
-                   f"{fmt(v['left_mean_deg'])}, right {fmt(v['right_mean_deg'])}, L−R {fmt(v['left_minus_right_deg'])}), "
-                   f"SEM {fmt(v['sem_deg'])}, error {fmt(v['error_deg'])} deg"
-                   + (f" (95 % CI {v['error_ci95_deg'][0]:.2f} … {v['error_ci95_deg'][1]:.2f})" if v.get("error_ci95_deg") else ""))
-    click.echo("  calibrated: " + ", ".join(f"{k}={val:.5g}" for k, val in s["calibrated"].items()))
-    if s.get("study_file_written"):
-        click.echo(f"  wrote [calibrated] to {s['study_file_written']}")
-    _warn(s)
-    _where(st, "optimize")
+def echo_result(st, result):
+    """A stage's summary, then where its files are."""
+    click.echo(result.summary().as_text())
+    click.echo(f"  results: {route.results_dir(st, result.STAGE)}")
 
 
 @click.command("scan-cohesion")
@@ -137,7 +38,7 @@ def scan_cohesion(study_path, points, low, high, replicates, jobs, executor, sch
     st = load(study_path)
     with terminate_as_interrupt():
         s = route.scan_cohesion(st, _runner(st, jobs, executor, scheduler, retry_failed), points, low, high, replicates)
-    echo_scan(st, s)
+    echo_result(st, s)
 
 
 @click.command("run-pb")
@@ -155,7 +56,7 @@ def run_pb(study_path, design, replicates, alpha, x0_from_scan, jobs, executor, 
     with terminate_as_interrupt():
         s = route.run_pb(st, _runner(st, jobs, executor, scheduler, retry_failed), design, replicates, alpha,
                          x0_from_scan=x0_from_scan)
-    echo_pb(st, s)
+    echo_result(st, s)
 
 
 @click.command("ascent")
@@ -174,7 +75,7 @@ def ascent(study_path, steps, start, replicates, factors, max_factors, jobs, exe
     with terminate_as_interrupt():
         s = route.run_ascent(st, _runner(st, jobs, executor, scheduler, retry_failed), steps, start, replicates,
                              names, max_factors)
-    echo_ascent(st, s)
+    echo_result(st, s)
 
 
 def ccd_options(f):
@@ -202,9 +103,9 @@ def run_ccd(study_path, centre, alpha, bounds, outlier_rule, max_rounds, drop_fa
     """CCD over the ascent factors: quadratic, ANOVA, surfaces, and the outlier iteration with re-runs."""
     st = load(study_path)
     with terminate_as_interrupt():
-        s = route.run_ccd(st, _runner(st, jobs, executor, scheduler, retry_failed), centre, _alpha(alpha), bounds,
+        s = route.run_ccd(st, _runner(st, jobs, executor, scheduler, retry_failed), centre, parse_alpha(alpha), bounds,
                           outlier_rule, max_rounds, drop_failed)
-    echo_ccd(st, s)
+    echo_result(st, s)
 
 
 @click.command("optimize")
@@ -220,9 +121,9 @@ def optimize(study_path, verify, method, no_write, jobs, executor, scheduler, re
     st = load(study_path)
     with terminate_as_interrupt():
         s = route.optimize(st, _runner(st, jobs, executor, scheduler, retry_failed),
-                           study_file=route.study_file(study_path), verify=verify, method=method,
+                           study_file=study_file(study_path), verify=verify, method=method,
                            write_back=not no_write)
-    echo_optimize(st, s)
+    echo_result(st, s)
 
 
 @click.command("calibrate")
@@ -259,22 +160,17 @@ def calibrate(ctx, study_path, quick, scan, design, steps, centre, alpha, bounds
         verify = 2 if verify is None else verify
     verify = 3 if verify is None else verify
     st = load(study_path)
-    echo = {"scan": echo_scan, "pb": echo_pb, "ascent": echo_ascent, "ccd": echo_ccd, "optimize": echo_optimize}
     with terminate_as_interrupt():
         out = route.calibrate(st, _runner(st, jobs, executor, scheduler, retry_failed), study_path, scan=scan,
-                              design=design, steps=steps, centre=centre, alpha=_alpha(alpha), bounds=bounds,
+                              design=design, steps=steps, centre=centre, alpha=parse_alpha(alpha), bounds=bounds,
                               outlier_rule=outlier_rule, max_rounds=max_rounds, verify=verify,
-                              drop_failed=drop_failed, on_stage=lambda name, s: echo[name](st, s))
+                              drop_failed=drop_failed, on_stage=lambda name, s: echo_result(st, s))
     t = out["summary"]
     click.echo(f"route finished: {t['piles']} piles ({t['dem_runs']} new DEM runs) in {t['wall_s']:.0f} s; "
                f"`snowcal report --study {study_path}` writes the HTML report")
 
 
 def _calibrate_measurements(study_path, meas_path, free, replicates, jobs, executor, scheduler, retry_failed):
-    from calib.measure import measurements as M
-    from calib.validate.extend import calibrate_to_measurements
-    from calib.model.study import parse_overrides
-
     st = load(study_path)
     names = [f.strip() for f in free.split(",") if f.strip()]
     parse_overrides([f"{n}=1" for n in names])  # names must be X0..X6
@@ -283,7 +179,7 @@ def _calibrate_measurements(study_path, meas_path, free, replicates, jobs, execu
         res = calibrate_to_measurements(st, meas, free=names, design_replicates=replicates, jobs=jobs,
                                         progress=prog, executor=executor, scheduler=scheduler,
                                         retry_failed=retry_failed)
-    path = route.write_calibrated(study_path, {**st.calibrated, **res["values"]},
+    path = write_calibrated(study_path, {**st.calibrated, **res["values"]},
                                   by=f"snowcal calibrate --measurements {Path(meas_path).name}")
     for n, t, sd, edge in zip(res["names"], res["theta"], res["sd"], res["at_bound"]):
         click.echo(f"  {n} = {t:.5g} ± {sd:.2g}" + ("  (at a bound of the search box)" if edge else ""))
@@ -296,8 +192,6 @@ def _calibrate_measurements(study_path, meas_path, free, replicates, jobs, execu
               help="HTML file (default: <study>/results/report.html)")
 def report(study_path, out):
     """One self-contained HTML page with every table and plot of the stages that exist."""
-    from calib.viz import report as rep
-
     st = load(study_path)
     path = rep.write_report(st, out)
     click.echo(f"wrote {path}")

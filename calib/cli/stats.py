@@ -9,10 +9,16 @@ from pathlib import Path
 import click
 import pandas as pd
 
-from calib.stats import design as D
+from rich.console import Console
+from rich.table import Table
+
+from calib.cli.common import parse_alpha
 from calib.errors import UserError
+from calib.jsonsafe import plain
+from calib.stats import design as D
 from calib.stats.outliers import paper_rule, studentized_outliers
 from calib.stats.rsm import QuadraticRSM, n_params
+from calib.viz.plots_stats import contour_plots, qq_plot
 
 
 def parse_factors(text: str) -> list[str]:
@@ -51,13 +57,6 @@ def parse_ranges(text: str | None, factors: list[str]) -> dict[str, tuple[float,
     return out
 
 
-def _alpha(text: str):
-    try:
-        return float(text)
-    except ValueError:
-        return text
-
-
 @click.command()
 @click.argument("kind", type=click.Choice(["pb", "foldover", "dsd", "ccd"]))
 @click.option("--factors", required=True, help="Comma-separated factor names, in order.")
@@ -70,14 +69,10 @@ def design(kind, factors, centre, alpha, ranges, seed, out):
     """Write a PB12, foldover PB24, definitive screening or central composite design as CSV."""
     names = parse_factors(factors)
     rng = parse_ranges(ranges, names)
-    if kind == "pb":
-        df = D.plackett_burman(names, seed)
-    elif kind == "foldover":
-        df = D.foldover(D.plackett_burman(names), seed)
-    elif kind == "dsd":
-        df = D.definitive_screening(names, seed)
+    if kind in D.SCREENING_DESIGNS:
+        df = D.screening_design(kind, names, seed)
     else:
-        df = D.central_composite(names, n_centre=centre, alpha=_alpha(alpha), seed=seed)
+        df = D.central_composite(names, n_centre=centre, alpha=parse_alpha(alpha), seed=seed)
     if rng:
         df = D.to_actual(df, rng)
     df.to_csv(out, index=False)
@@ -118,14 +113,11 @@ def fit_report(data: pd.DataFrame, factors: list[str], response: str, ranges=Non
     s["outlier_rule"] = {"paper": "Q–Q/KDE, Z=Φ⁻¹((i−0.5)/n), Scott bandwidth, Δq at KDE-CDF 0.95",
                          "studentized": f"externally studentised, Bonferroni |t| > {st.bound:.4g} (α=0.05)"}
     s["response"] = response
-    s = json.loads(json.dumps(s, default=float).replace("NaN", "null"))
+    s = plain(s)
     return model, s, qq
 
 
 def _print_tables(model: QuadraticRSM, s: dict, response: str) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
     con = Console()
     letters = ", ".join(f"{k}={v}" for k, v in s["factor_letters"].items())
     con.print(f"[bold]Quadratic model for {response}[/bold]  ({letters}; coded units; ANOVA type III)")
@@ -163,8 +155,6 @@ def fit(data_file, factors, response, ranges, weights, as_json, plots):
     data = _read(data_file)
     model, s, qq = fit_report(data, names, response, rng, weights, source=data_file)
     if plots:
-        from calib.viz.plots_stats import contour_plots, qq_plot
-
         s["plots"] = [str(qq_plot(qq, Path(plots) / "qq.png")), str(contour_plots(model, Path(plots) / "contours.png", rng))]
     if as_json:
         click.echo(json.dumps(s, indent=2))

@@ -83,6 +83,20 @@ def definitive_screening(factors: list[str], seed: int | None = None) -> pd.Data
     return _finish(pd.DataFrame(rows, columns=list(factors)), seed)
 
 
+SCREENING_DESIGNS = ("pb", "foldover", "dsd")
+
+
+def screening_design(kind: str, factors: list[str], seed: int | None = None) -> pd.DataFrame:
+    """The screening design named `kind`: pb (Plackett–Burman 12), foldover (PB 24) or dsd (definitive screening)."""
+    if kind == "pb":
+        return plackett_burman(factors, seed)
+    if kind == "foldover":
+        return foldover(plackett_burman(factors), seed)
+    if kind == "dsd":
+        return definitive_screening(factors, seed)
+    raise UserError(f"--design {kind}: use {', '.join(SCREENING_DESIGNS[:-1])} or {SCREENING_DESIGNS[-1]}")
+
+
 def ccd_alpha(k: int, alpha: str | float = "rotatable", n_centre: int = 14) -> float:
     """Axial distance: 'rotatable' (2^k)^(1/4), 'orthogonal' (QF/4)^(1/4) with Q=(√(F+T)−√F)², T=2k+n0, 'face' 1, or a number."""
     F = 2**k

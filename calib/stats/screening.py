@@ -6,6 +6,7 @@ effects of the other factors, so a "significant" main effect may partly be an in
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -102,3 +103,31 @@ def analyze_pb(data: pd.DataFrame, response: str, factors: list[str], dummies: l
     sig = out[out["significant"]].sort_values("rank").index.tolist()
     return PBResult(table=out, error_source=src, error_df=int(df_e), ms_error=float(ms_e), alpha=alpha,
                     significant=sig, total_ss=total_ss, n_runs=N, dummy_table=tab.loc[dummies].copy())
+
+
+def analyze_dsd(data: pd.DataFrame, response: str, factors: list[str], alpha: float = 0.05) -> PBResult:
+    """Main-effects OLS for a definitive screening design (main effects are orthogonal to 2FI and quadratics);
+    error = residual of that fit (its df also carry the 2FI/quadratic terms, so p values are conservative)."""
+    X = np.column_stack([np.ones(len(data)), data[factors].to_numpy(float)])
+    y = data[response].to_numpy(float)
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    resid = y - X @ coef
+    df_e = len(y) - X.shape[1]
+    ms_e = float(resid @ resid / df_e) if df_e > 0 else math.nan
+    inv = np.linalg.inv(X.T @ X)
+    total = float(((y - y.mean()) ** 2).sum())
+    rows = []
+    for j, f in enumerate(factors, 1):
+        ss = float(coef[j] ** 2 / inv[j, j])
+        t = coef[j] / math.sqrt(ms_e * inv[j, j]) if df_e > 0 and ms_e > 0 else math.nan
+        p = float(2 * stats.t.sf(abs(t), df_e)) if math.isfinite(t) else math.nan
+        rows.append((f, 2 * coef[j], coef[j], ss, 100 * ss / total if total > 0 else math.nan, t, p))
+    tab = pd.DataFrame(rows, columns=["factor", "effect", "coefficient", "ss", "contribution_pct", "t", "p"]
+                       ).set_index("factor")
+    tab.insert(4, "rank", tab["ss"].rank(ascending=False, method="min").astype(int))
+    tab["significant"] = tab["p"] < alpha
+    sig = tab[tab["significant"]].sort_values("rank").index.tolist()
+    # PBResult's t-critical line uses 2·sqrt(MS/N) as the effect SE; for a DSD the SE of a main effect is
+    # 2·sqrt(MS/(N−1)) (the centre run has x = 0), so n_runs is stored as N − 1 for the plot.
+    return PBResult(table=tab, error_source="residual of the main-effects fit", error_df=int(df_e), ms_error=ms_e,
+                    alpha=alpha, significant=sig, total_ss=total, n_runs=len(y) - 1)

@@ -5,14 +5,23 @@ from __future__ import annotations
 import itertools
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from scipy import stats
 
 
-def _save(fig, path) -> Path:
+def pyplot():
+    """matplotlib.pyplot on the Agg backend, imported on first use (it is the slowest import of the package)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save(fig, path) -> Path:
+    """Write `fig` as a PNG (tight layout, 120 dpi), close it, return the path."""
+    plt = pyplot()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
@@ -23,9 +32,8 @@ def _save(fig, path) -> Path:
 
 def pareto_effects(pb, path, title: str = "Plackett–Burman effects") -> Path:
     """Pareto chart of |effect| (PBResult), with the t critical line when an error estimate exists."""
-    from scipy import stats
-
     tab = pb.table.sort_values("ss", ascending=True)
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 0.4 * len(tab) + 1.5))
     colours = ["tab:red" if e > 0 else "tab:blue" for e in tab["effect"]]
     ax.barh(tab.index.astype(str), tab["effect"].abs(), color=colours)
@@ -35,11 +43,12 @@ def pareto_effects(pb, path, title: str = "Plackett–Burman effects") -> Path:
         ax.legend(loc="lower right", fontsize=8)
     ax.set_xlabel("|effect| (red positive, blue negative)")
     ax.set_title(title)
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def qq_plot(qq, path, title: str = "Q–Q plot of residuals") -> Path:
     """Q–Q plot (paper rule QQResult): outliers red, others blue, reference line dotted."""
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5, 4.5))
     bad = qq.flags[qq.order]
     ax.plot(qq.z, qq.reference, ":", c="k", label="reference μ + σZ")
@@ -51,7 +60,7 @@ def qq_plot(qq, path, title: str = "Q–Q plot of residuals") -> Path:
     ax.set_ylabel("residual")
     ax.set_title(title)
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def contour_plots(model, path, ranges=None, levels: int = 15, target: float | None = None) -> Path:
@@ -60,6 +69,7 @@ def contour_plots(model, path, ranges=None, levels: int = 15, target: float | No
     pairs = list(itertools.combinations(range(k), 2))
     ncol = min(3, len(pairs))
     nrow = int(np.ceil(len(pairs) / ncol))
+    plt = pyplot()
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.6 * nrow), squeeze=False)
     g = np.linspace(-1, 1, 41)
     for ax, (i, j) in zip(axes.flat, pairs):
@@ -80,18 +90,19 @@ def contour_plots(model, path, ranges=None, levels: int = 15, target: float | No
         ax.set_ylabel(fj)
     for ax in list(axes.flat)[len(pairs):]:
         ax.axis("off")
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def ascent_plot(path_df, responses, target: float, path) -> Path:
     """Steepest-ascent step vs response with the target line."""
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5, 3.8))
     ax.plot(path_df["step"], responses, "o-", label="response")
     ax.axhline(target, ls="--", c="red", label=f"target {target:g}")
     ax.set_xlabel("step")
     ax.set_ylabel("response")
     ax.legend()
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def level_set_plot(ls, path) -> Path:
@@ -100,6 +111,7 @@ def level_set_plot(ls, path) -> Path:
     pairs = list(itertools.combinations(range(len(f)), 2))
     ncol = min(3, len(pairs))
     nrow = int(np.ceil(len(pairs) / ncol))
+    plt = pyplot()
     fig, axes = plt.subplots(nrow, ncol, figsize=(3.8 * ncol, 3.5 * nrow), squeeze=False)
     band = ls.band.sample(min(len(ls.band), 4000), random_state=0) if len(ls.band) else ls.band
     for ax, (i, j) in zip(axes.flat, pairs):
@@ -110,4 +122,4 @@ def level_set_plot(ls, path) -> Path:
     axes.flat[0].legend(fontsize=7, markerscale=3)
     for ax in list(axes.flat)[len(pairs):]:
         ax.axis("off")
-    return _save(fig, path)
+    return save(fig, path)

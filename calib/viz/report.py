@@ -16,7 +16,7 @@ import jinja2
 import pandas as pd
 
 from calib.resources import data_dir
-from calib.route.stages import results_dir
+from calib.route import results_dir
 from calib.model.study import PARAM_KEYS, PARAMETERS, Study
 
 TITLES = {"scan": "1. Cohesion scan (X0)", "pb": "2. Screening (Plackett–Burman)", "ascent": "3. Steepest ascent",

@@ -1,0 +1,404 @@
+"""Result objects of the route's stages (ScanResult … OptimumResult): what a stage found, nothing it did.
+
+Each result is a dataclass whose `to_json()` is the stage's `stage.json` and whose `from_json()` reads any
+stage.json this route ever wrote (keys it does not know are kept in `extra`, so nothing is lost on a round
+trip). `summary()` renders the result as text and HTML the way statsmodels' results do, so the CLI and the
+report never parse dict keys. `result["key"]` still works (the field, else `extra`) for older callers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import html
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+from calib.errors import UserError
+from calib.jsonsafe import plain
+
+ACCOUNTING = ("piles", "dem_runs", "cached_runs", "liggghts_s", "wall_s")
+
+
+def fmt(v, nd: int = 2) -> str:
+    """A number for a summary line: '-' when missing or NaN."""
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return str(v)
+    return f"{v:.{nd}f}"
+
+
+# ---------------------------------------------------------------------------------------------- Summary
+
+class Summary:
+    """A result rendered for people: a title, lines and tables; `as_text()` / `as_html()` (and str())."""
+
+    def __init__(self, title: str):
+        self.title = title
+        self.parts: list[tuple[str, Any]] = []
+
+    def line(self, text: str) -> Summary:
+        self.parts.append(("line", text))
+        return self
+
+    def table(self, header: list[str], rows: list[list[str]]) -> Summary:
+        """Columns are right-aligned except the first; cells are already formatted strings."""
+        self.parts.append(("table", (header, rows)))
+        return self
+
+    def as_text(self) -> str:
+        out = [self.title]
+        for kind, p in self.parts:
+            if kind == "line":
+                out.append(f"  {p}")
+                continue
+            header, rows = p
+            w = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
+            for r in [header, *rows]:
+                cells = [str(c).ljust(w[0]) if i == 0 else str(c).rjust(w[i]) for i, c in enumerate(r)]
+                out.append("  " + " ".join(cells).rstrip())
+        return "\n".join(out)
+
+    def as_html(self) -> str:
+        e = html.escape
+        out = [f"<div class='summary'><p><b>{e(self.title)}</b></p>"]
+        for kind, p in self.parts:
+            if kind == "line":
+                out.append(f"<p>{e(p)}</p>")
+                continue
+            header, rows = p
+            head = "".join(f"<th>{e(str(h))}</th>" for h in header)
+            body = "".join("<tr>" + "".join(f"<td>{e(str(c))}</td>" for c in r) + "</tr>" for r in rows)
+            out.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+        return "".join(out) + "</div>"
+
+    def __str__(self) -> str:
+        return self.as_text()
+
+    def _repr_html_(self) -> str:
+        return self.as_html()
+
+
+# ---------------------------------------------------------------------------------------------- base
+
+@dataclass(kw_only=True)
+class StageResult:
+    """Fields every stage has. piles: piles used; dem_runs: new LIGGGHTS runs; cached_runs: reused ones;
+    liggghts_s: LIGGGHTS seconds of the new runs; wall_s: stage wall time (s); plots: PNG names in the
+    stage folder; extra: stage.json keys this version does not know (kept verbatim)."""
+
+    STAGE: ClassVar[str] = ""
+    piles: int = 0
+    dem_runs: int = 0
+    cached_runs: int = 0
+    liggghts_s: float = 0.0
+    wall_s: float = 0.0
+    plots: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    extra: dict = field(default_factory=dict)
+
+    # --- serialisation: stage.json
+    def to_json(self) -> dict:
+        """The stage.json dict: 'stage', the stage's own fields, then the accounting (NaN → null)."""
+        own = [f.name for f in dataclasses.fields(self) if f.name not in (*ACCOUNTING, "extra")]
+        d = {"stage": self.STAGE, **{k: getattr(self, k) for k in own},
+             **{k: getattr(self, k) for k in ACCOUNTING}, **self.extra}
+        return plain(d)
+
+    @classmethod
+    def from_json(cls, d: dict) -> StageResult:
+        """A result from a stage.json dict (this version's or an older one's)."""
+        if d.get("stage", cls.STAGE) != cls.STAGE:
+            raise UserError(f"stage.json is a {d.get('stage')!r} result, not {cls.STAGE!r}")
+        names = {f.name for f in dataclasses.fields(cls)} - {"extra"}
+        known = {k: v for k, v in d.items() if k in names}
+        extra = {k: v for k, v in d.items() if k not in names and k != "stage"}
+        missing = [f.name for f in dataclasses.fields(cls) if f.name in names and f.name not in known
+                   and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+        if missing:
+            raise UserError(f"stage.json of {cls.STAGE}: missing {', '.join(missing)}; re-run the stage")
+        return cls(**known, extra=extra)
+
+    def save(self, path) -> Path:
+        path = Path(path)
+        path.write_text(json.dumps(self.to_json(), indent=1) + "\n")
+        return path
+
+    @classmethod
+    def load(cls, path) -> StageResult:
+        return cls.from_json(json.loads(Path(path).read_text()))
+
+    # --- dict-style access for older callers
+    def __getitem__(self, key: str):
+        if key == "stage":
+            return self.STAGE
+        if key in {f.name for f in dataclasses.fields(self)} and key != "extra":
+            return getattr(self, key)
+        return self.extra[key]
+
+    def __contains__(self, key: str) -> bool:
+        try:
+            self[key]
+        except KeyError:
+            return False
+        return True
+
+    def get(self, key: str, default=None):
+        try:
+            return self[key]
+        except KeyError:
+            return default
+
+    # --- rendering
+    def accounting_text(self) -> str:
+        return (f"{self.piles} piles ({self.dem_runs} new DEM runs, {self.cached_runs} cached), "
+                f"{self.wall_s:.0f} s")
+
+    def summary(self) -> Summary:
+        raise NotImplementedError
+
+    def _warnings(self, s: Summary) -> Summary:
+        for w in self.warnings or []:
+            s.line(f"warning: {w}")
+        return s
+
+
+# ---------------------------------------------------------------------------------------------- stages
+
+@dataclass(kw_only=True)
+class ScanResult(StageResult):
+    """1-D cohesion scan. low_J_m3/high_J_m3: scanned X0 range; points, replicates; suggested_low_J_m3 /
+    suggested_high_J_m3: the longest all-ok block pulled off the cliffs (None if no point gave a pile);
+    cliffs: {'low_side', 'high_side'} failure status beside the range; steepest_change: {'between_J_m3',
+    'jump_deg'} or None; study_range_J_m3: the study's X0 [low, high]; target_deg."""
+
+    STAGE: ClassVar[str] = "scan"
+    parameter: str = "X0"
+    unit: str = "J/m3"
+    low_J_m3: float
+    high_J_m3: float
+    points: int
+    replicates: int = 1
+    suggested_low_J_m3: float | None = None
+    suggested_high_J_m3: float | None = None
+    cliffs: dict = field(default_factory=lambda: {"low_side": None, "high_side": None})
+    steepest_change: dict | None = None
+    study_range_J_m3: list = field(default_factory=list)
+    target_deg: float = math.nan
+
+    def summary(self) -> Summary:
+        s = Summary(f"cohesion scan X0 {self.low_J_m3:.4g}–{self.high_J_m3:.4g} J/m3, {self.points} points: "
+                    f"{self.accounting_text()}")
+        c = self.cliffs
+        s.line(f"below the range: {c.get('low_side') or 'no failures'}; above: {c.get('high_side') or 'no failures'}")
+        if self.steepest_change:
+            sc = self.steepest_change
+            s.line(f"steepest change {sc['jump_deg']:.1f} deg between {sc['between_J_m3'][0]:.4g} and "
+                   f"{sc['between_J_m3'][1]:.4g} J/m3")
+        if self.suggested_low_J_m3 is not None:
+            lo, hi = self.study_range_J_m3 or [math.nan, math.nan]
+            s.line(f"suggested X0 range: low_J_m3 = {self.suggested_low_J_m3:.4g}, high_J_m3 = "
+                   f"{self.suggested_high_J_m3:.4g} (study: {lo:.4g}–{hi:.4g})")
+        return self._warnings(s)
+
+
+@dataclass(kw_only=True)
+class ScreeningResult(StageResult):
+    """Screening of X0–X6. design: pb | foldover | dsd; n_design_runs, replicates; factors; ranges:
+    {factor: [low, high]} (coded −1/+1); error_source, error_df, ms_error; alpha; significant: factors by
+    rank; effects / contribution_pct / rank / p / ss / t: {factor: value}; mean/min/max_angle_deg;
+    target_deg; notes; resolution_note."""
+
+    STAGE: ClassVar[str] = "pb"
+    design: str
+    n_design_runs: int
+    replicates: int = 1
+    factors: list[str]
+    ranges: dict
+    response: str = "angle_deg"
+    error_source: str
+    error_df: int
+    ms_error: float | None = None
+    alpha: float = 0.05
+    significant: list[str] = field(default_factory=list)
+    effects: dict = field(default_factory=dict)
+    contribution_pct: dict = field(default_factory=dict)
+    rank: dict = field(default_factory=dict)
+    p: dict = field(default_factory=dict)
+    ss: dict = field(default_factory=dict)
+    t: dict = field(default_factory=dict)
+    mean_angle_deg: float = math.nan
+    min_angle_deg: float = math.nan
+    max_angle_deg: float = math.nan
+    target_deg: float = math.nan
+    notes: list[str] = field(default_factory=list)
+    resolution_note: str = ""
+
+    def summary(self) -> Summary:
+        s = Summary(f"screening ({self.design}, {self.n_design_runs} runs x {self.replicates}): "
+                    f"{self.accounting_text()}")
+        rows = []
+        for f in sorted(self.effects, key=lambda f: self.rank.get(f, 99)):
+            ss = self.ss.get(f)
+            rows.append([f, fmt(self.effects[f], 3), "-" if ss is None else f"{ss:.3g}",
+                         fmt(self.contribution_pct.get(f), 1), str(self.rank.get(f, "-")), fmt(self.t.get(f), 2),
+                         fmt(self.p.get(f), 4), "*" if f in self.significant else ""])
+        s.table(["factor", "effect", "SS", "contrib%", "rank", "t", "p", ""], rows)
+        s.line(f"error: {self.error_source} ({self.error_df} df); significant at α={self.alpha}: "
+               f"{', '.join(self.significant) or 'none'}")
+        for n in self.notes:
+            s.line(f"note: {n}")
+        if self.resolution_note:
+            s.line(f"note: {self.resolution_note}")
+        return self._warnings(s)
+
+
+@dataclass(kw_only=True)
+class AscentResult(StageResult):
+    """Steepest ascent. factors; effects: {factor: PB effect}; current_angle_deg: the PB mean; direction:
+    {factor: ±1}; steps, start, replicates; target_deg; best_step, best_angle_deg; ccd: the CCD setup
+    {'factors', 'ranges', 'fixed', 'best_step', 'centre', 'best_angle_deg', 'target_deg'}; path: one dict
+    per step (step, factor values, angle_deg, statuses; empty in stage.json files written before it)."""
+
+    STAGE: ClassVar[str] = "ascent"
+    factors: list[str]
+    effects: dict
+    current_angle_deg: float
+    direction: dict
+    steps: int
+    start: str = "edge"
+    replicates: int = 1
+    target_deg: float = math.nan
+    best_step: int
+    best_angle_deg: float
+    ccd: dict
+    path: list[dict] = field(default_factory=list)
+
+    def summary(self) -> Summary:
+        s = Summary(f"steepest ascent over {', '.join(self.factors)} from {self.current_angle_deg:.2f} deg toward "
+                    f"{self.target_deg:g} deg: {self.accounting_text()}")
+        for r in self.path:
+            vals = "  ".join(f"{f}={r[f]:.4g}" for f in self.factors)
+            s.line(f"step {int(r['step'])}: {vals}  angle {fmt(r.get('angle_deg'))} deg  [{r.get('statuses', '')}]"
+                   f"{'  <- best' if int(r['step']) == self.best_step else ''}")
+        rng = ", ".join(f"{f} {lo:.4g}–{hi:.4g}" for f, (lo, hi) in self.ccd["ranges"].items())
+        s.line(f"CCD ranges: {rng}")
+        return self._warnings(s)
+
+
+@dataclass(kw_only=True)
+class CCDResult(StageResult):
+    """CCD + outlier iteration. factors, letters, ranges, fixed; alpha (as asked), alpha_value, centre,
+    n_design_runs; bounds_mode, bounds_warnings; dropped_failed_runs: [{'row', 'point_type', 'status',
+    'reason'}]; outlier_rule, max_rounds, outlier_stop; groups: one dict per outlier group (group, equation,
+    stats, flagged_rows, studentized_rows, studentized_bound, qq_plot, …); model: the final fit's
+    QuadraticRSM.summary_dict (r2, adj_r2, pred_r2, adeq_precision, cv_pct, model_p, lack_of_fit_p,
+    coded_equation, actual_equation, anova, …); weights; target_deg; observed_min_deg/observed_max_deg."""
+
+    STAGE: ClassVar[str] = "ccd"
+    factors: list[str]
+    letters: dict
+    ranges: dict
+    fixed: dict
+    alpha: Any = "rotatable"
+    alpha_value: float
+    centre: int
+    n_design_runs: int
+    bounds_mode: str = "refuse"
+    bounds_warnings: list[str] = field(default_factory=list)
+    dropped_failed_runs: list[dict] = field(default_factory=list)
+    outlier_rule: str = "paper"
+    max_rounds: int = 3
+    outlier_stop: str = ""
+    groups: list[dict] = field(default_factory=list)
+    model: dict
+    weights: str = ""
+    target_deg: float = math.nan
+    observed_min_deg: float = math.nan
+    observed_max_deg: float = math.nan
+    outlier_note: str = ""
+
+    def summary(self) -> Summary:
+        m = self.model
+        s = Summary(f"CCD over {', '.join(self.factors)} ({self.n_design_runs} runs, α = {self.alpha_value:.4g}, "
+                    f"{self.centre} centre): {self.accounting_text()}")
+        for w in self.bounds_warnings:
+            s.line(f"warning: {w}")
+        for d in self.dropped_failed_runs:
+            s.line(f"dropped (--drop-failed) row {d['row']} {d['point_type']}: {d['status']}: {d['reason']}")
+        for g in self.groups:
+            s.line(f"group {g['group']}: R² {g['stats']['r2']:.3f}  {self.outlier_rule} rule flags rows "
+                   f"{g['flagged_rows'] or 'none'}; studentised (Bonferroni |t| > {g['studentized_bound']:.2f}) "
+                   f"rows {g['studentized_rows'] or 'none'}")
+        s.line(self.outlier_stop)
+        s.line(f"final: R² {m['r2']:.4f}  adj {m['adj_r2']:.4f}  pred {fmt(m['pred_r2'], 4)}  adeq precision "
+               f"{m['adeq_precision']:.3g}  CV {m['cv_pct']:.3g} %  model p {m['model_p']:.3g}  lack-of-fit p "
+               f"{fmt(m.get('lack_of_fit_p'), 3)}")
+        s.line(f"coded:  {m['coded_equation']}")
+        s.line(f"actual: {m.get('actual_equation', '')}")
+        return self._warnings(s)
+
+
+@dataclass(kw_only=True)
+class OptimumResult(StageResult):
+    """Optimum + verification. target_deg, method, factors; solution / closest_to_centre / desirability:
+    {'method', 'coded', 'actual', 'predicted', 'distance', …}; predicted_deg, prediction_interval_deg
+    [lower, upper], pi_alpha; level_set_extents: {factor: {'level_min', 'level_max', 'level_min_actual', …}};
+    level_set_points, band_points; calibrated: {'X0_J_m3': …, 'X1': …} all seven; fixed_at_middle;
+    verification: {'piles', 'n_ok', 'mean_deg', 'sd_deg', 'sem_deg', 'left_mean_deg', 'right_mean_deg',
+    'left_minus_right_deg', 'error_deg', 'error_ci95_deg', 'relative_error_pct',
+    'within_prediction_interval'} ({'piles': 0} without verification); study_file_written (path or None)."""
+
+    STAGE: ClassVar[str] = "optimize"
+    target_deg: float
+    method: str = "closest"
+    factors: list[str]
+    solution: dict
+    closest_to_centre: dict = field(default_factory=dict)
+    desirability: dict = field(default_factory=dict)
+    predicted_deg: float
+    prediction_interval_deg: list
+    pi_alpha: float = 0.05
+    level_set_extents: dict = field(default_factory=dict)
+    level_set_points: int = 0
+    band_points: int = 0
+    calibrated: dict
+    fixed_at_middle: dict = field(default_factory=dict)
+    verification: dict = field(default_factory=lambda: {"piles": 0})
+    study_file_written: str | None = None
+    non_uniqueness_note: str = ""
+
+    def summary(self) -> Summary:
+        lo, hi = self.prediction_interval_deg
+        s = Summary(f"optimum for {self.target_deg:g} deg ({self.method}): predicted {self.predicted_deg:.2f} deg, "
+                    f"95 % PI {lo:.2f}–{hi:.2f}")
+        s.line("level set ŷ = target (actual units): " + "; ".join(
+            f"{f} {e['level_min_actual']:.4g}–{e['level_max_actual']:.4g} (PI band {e['band_min_actual']:.4g}–"
+            f"{e['band_max_actual']:.4g})" for f, e in self.level_set_extents.items()))
+        v = self.verification
+        if v.get("piles"):
+            ci = v.get("error_ci95_deg")
+            s.line(f"verification: {v['n_ok']}/{v['piles']} piles, mean {fmt(v['mean_deg'])} deg (left "
+                   f"{fmt(v['left_mean_deg'])}, right {fmt(v['right_mean_deg'])}, L−R {fmt(v['left_minus_right_deg'])}), "
+                   f"SEM {fmt(v['sem_deg'])}, error {fmt(v['error_deg'])} deg"
+                   + (f" (95 % CI {ci[0]:.2f} … {ci[1]:.2f})" if ci else ""))
+        s.line("calibrated: " + ", ".join(f"{k}={val:.5g}" for k, val in self.calibrated.items()))
+        if self.study_file_written:
+            s.line(f"wrote [calibrated] to {self.study_file_written}")
+        return self._warnings(s)
+
+
+RESULTS: dict[str, type[StageResult]] = {c.STAGE: c for c in
+                                         (ScanResult, ScreeningResult, AscentResult, CCDResult, OptimumResult)}
+
+
+def result_from_json(d: dict) -> StageResult:
+    """Any stage's result from its stage.json dict (dispatch on 'stage')."""
+    try:
+        cls = RESULTS[d["stage"]]
+    except KeyError:
+        raise UserError(f"stage.json names no known stage ({d.get('stage')!r}); known: {', '.join(RESULTS)}") from None
+    return cls.from_json(d)
