@@ -34,6 +34,10 @@ demo: install
 test: install
 	$(VPY) -m pytest -q -ra
 
+# ruff over the tree ([tool.ruff] in pyproject.toml); to be added to `test` once the tree is formatted
+lint: install
+	$(VPY) -m ruff check calib tests bench
+
 test-fast: install
 	$(VPY) -m pytest -q -m "not liggghts"
 

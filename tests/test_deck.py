@@ -8,7 +8,8 @@ import re
 import jinja2
 import pytest
 
-from calib.sim.deck import DeckValueError, _int, _num, _word, render
+from calib.templating import DeckValueError, render
+from calib.templating import integer as _int, num as _num, word as _word
 from calib.resources import data_dir
 from calib.sim.spec import deck_context, make_spec
 from calib.model.study import parse

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import sys
 
 import click
@@ -28,8 +29,6 @@ def main():
 
 def _register():
     """Attach the sub-commands that live in the modules of calib/cli/."""
-    import importlib
-
     for name in ("sim", "measure", "stats", "route", "diag"):
         try:
             mod = importlib.import_module(f"calib.cli.{name}")

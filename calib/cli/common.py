@@ -7,8 +7,18 @@ import json
 import math
 import signal
 import sys
+import time
 
 import click
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
 from calib.jsonsafe import plain
 
@@ -40,8 +50,6 @@ def progress_bar(label: str, enabled: bool = True):
     if not enabled:
         yield None
         return
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     console = Console(stderr=True)
     if not console.is_terminal:
@@ -64,8 +72,6 @@ def progress_bar(label: str, enabled: bool = True):
 
 def _plain_progress(label: str):
     """Progress as one line per finished run, with elapsed time and ETA (for logs and pipes)."""
-    import time
-
     t0 = time.monotonic()
 
     def update(done, total, result):

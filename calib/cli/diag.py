@@ -7,6 +7,15 @@ from pathlib import Path
 import click
 
 from calib.cli.common import STUDY, batch_options, fmt, json_line, progress_bar, terminate_as_interrupt
+from calib.measure import measurements as M
+from calib.measure.measurements import OBSERVABLES
+from calib.model import study as S
+from calib.model.effects import describe, get_effect, parse_effect_option
+from calib.validate.compare import compare
+from calib.validate.diagnose import plan, run_diagnosis
+from calib.validate.extend import extend
+from calib.validate.synth import load_conditions, synth
+from calib.viz.plots_diag import compare_plots, diagnosis_plot, extend_plot
 
 
 def _batch(jobs, executor, scheduler, retry_failed):
@@ -21,8 +30,6 @@ def _free(text: str) -> list[str]:
 @click.option("--json", "as_json", is_flag=True)
 def effects_cmd(as_json):
     """List the catalogued effects, their parameters and the physics each adds."""
-    from calib.model.effects import describe
-
     rows = describe()
     if as_json:
         click.echo(json_line(rows))
@@ -48,10 +55,6 @@ def effects_cmd(as_json):
 @batch_options
 def synth_cmd(study_path, effect_opts, cond_path, out, noise_deg, replicates, seed, observables, as_json, **b):
     """Measurements from a truth model with an effect the model under test lacks."""
-    from calib.model import study as S
-    from calib.model.effects import parse_effect_option
-    from calib.validate.synth import load_conditions, synth
-
     st = S.load(study_path)
     effects = dict(parse_effect_option(e) for e in effect_opts)
     conds = load_conditions(cond_path, st)
@@ -68,9 +71,6 @@ def synth_cmd(study_path, effect_opts, cond_path, out, noise_deg, replicates, se
 
 
 def _load(study_path, meas_path):
-    from calib.measure import measurements as M
-    from calib.model import study as S
-
     st = S.load(study_path)
     return st, M.load(meas_path, study=st)
 
@@ -84,16 +84,12 @@ def _load(study_path, meas_path):
 @batch_options
 def compare_cmd(study_path, meas_path, replicates, as_json, plots, **b):
     """Measured vs predicted at every measured condition: RMSE, bias, z, failures."""
-    from calib.validate.compare import compare
-
     st, meas = _load(study_path, meas_path)
     with terminate_as_interrupt(), progress_bar("model piles", not as_json) as cb:
         res = compare(st, meas, replicates=replicates, progress=cb, **_batch(**b))
     folder = st.root / "results" / "compare" / Path(meas_path).stem
     pics = []
     if plots:
-        from calib.viz.plots_diag import compare_plots
-
         pics = compare_plots(res, meas, folder)
     folder.mkdir(parents=True, exist_ok=True)
     out = {k: res[k] for k in ("rows", "summary", "experiments", "values", "effects", "n_runs", "n_new_runs")}
@@ -123,9 +119,6 @@ def compare_cmd(study_path, meas_path, replicates, as_json, plots, **b):
 @batch_options
 def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, as_json, **b):
     """Which catalogued effect explains the misfit: signatures, LR tests (Holm), BIC, residual patterns."""
-    from calib.validate.diagnose import run_diagnosis
-    from calib.model.effects import get_effect
-
     st, meas = _load(study_path, meas_path)
     cands = [get_effect(c).NAME for c in only.split(",") if c.strip()] or None
     with terminate_as_interrupt(), progress_bar("probe piles", not as_json) as cb:
@@ -134,7 +127,6 @@ def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, as_json, 
     folder = st.root / "results" / "diagnose" / Path(meas_path).stem
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "diagnosis.json").write_text(json_line(res))
-    from calib.viz.plots_diag import diagnosis_plot
 
     pic = diagnosis_plot(res, folder / "diagnosis.png")
     if as_json:
@@ -167,10 +159,6 @@ def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, as_json, 
 @batch_options
 def plan_cmd(study_path, cond_path, free, as_json, **b):
     """Which conditions and observables would separate the candidate effects (from probe signatures)."""
-    from calib.measure import measurements as M
-    from calib.model import study as S
-    from calib.validate.diagnose import plan
-
     st = S.load(study_path)
     meas = M.load(cond_path, study=st, measure_images=False) if _has_obs(cond_path) else _cond_only(cond_path, st)
     with terminate_as_interrupt(), progress_bar("probe piles", not as_json) as cb:
@@ -191,17 +179,12 @@ def plan_cmd(study_path, cond_path, free, as_json, **b):
 
 
 def _has_obs(path) -> bool:
-    from calib.measure.measurements import OBSERVABLES
-
     head = Path(path).read_text().splitlines()[0].split(",") if Path(path).is_file() else []
     return any(h.strip() in OBSERVABLES or h.strip() == "image" for h in head)
 
 
 def _cond_only(path, st):
     """A conditions CSV read as measurements without observations (for plan)."""
-    from calib.measure import measurements as M
-    from calib.validate.synth import load_conditions
-
     conds = load_conditions(path, st)
     rows = []
     for i, c in enumerate(conds, start=2):
@@ -222,14 +205,10 @@ def _cond_only(path, st):
 @batch_options
 def extend_cmd(study_path, effect, meas_path, free, replicates, hint, as_json, **b):
     """A new study with the effect, recalibrated against all measurements; RMSE before/after."""
-    from calib.model.effects import get_effect
-    from calib.validate.extend import extend
-
     st, meas = _load(study_path, meas_path)
     name = get_effect(effect).NAME
     with terminate_as_interrupt(), progress_bar("calibration piles", not as_json) as cb:
         res = extend(st, meas, name, free=_free(free), replicates=replicates, hint=hint, progress=cb, **_batch(**b))
-    from calib.viz.plots_diag import extend_plot
 
     folder = Path(res["study"]).parent
     pic = extend_plot(res, folder / "rmse_fall.png")

@@ -7,6 +7,8 @@ import math
 from pathlib import Path
 
 import click
+from rich.console import Console
+from rich.table import Table
 
 from calib.measure.repose import DEFAULT_EPS, ORDER_RULES, measure_image, save_debug_overlay
 
@@ -16,9 +18,6 @@ def _fmt(v, nd=2):
 
 
 def _table(results):
-    from rich.console import Console
-    from rich.table import Table
-
     t = Table(title="repose angle (deg)")
     for col in ("file", "left", "right", "mean", "traditional", "line L", "line R", "R²", "order", "height"):
         t.add_column(col, justify="left" if col == "file" else "right")

@@ -5,12 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
+import pandas as pd
 
-from calib.model import presets
-
-from calib.sim import simulate as sim
 from calib.cli.common import STUDY, batch_options, fmt, json_line, progress_bar, terminate_as_interrupt
+from calib.model import presets
 from calib.model.study import load, parse_overrides
+from calib.sim import simulate as sim
+from calib.sim.runner import write_geometry
+from calib.sim.spec import make_spec
 
 
 @click.command()
@@ -89,9 +91,6 @@ def export(study_path, fmt_, out):
 @click.option("--out", type=click.Path(file_okay=False), required=True, help="folder for platform.stl, funnel.stl")
 def geometry_cmd(study_path, out):
     """Write the study's simulated platform and funnel as STL files (metres), e.g. to open in ParaView."""
-    from calib.sim.runner import write_geometry
-    from calib.sim.spec import make_spec
-
     Path(out).mkdir(parents=True, exist_ok=True)
     for p in write_geometry(make_spec(load(study_path)), out):
         click.echo(f"wrote {p}")
@@ -102,8 +101,6 @@ def geometry_cmd(study_path, out):
 @click.option("--csv", "csv_out", type=click.Path(dir_okay=False), default=None, help="also write the table as CSV")
 def runs_cmd(study_path, csv_out):
     """List every run in the study's cache with its status, reason and angle."""
-    import pandas as pd
-
     st = load(study_path)
     rows = [r.flat() for r in sim.cached_runs(st)]
     if not rows:

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import click
 import pandas as pd
-
 from rich.console import Console
 from rich.table import Table
 

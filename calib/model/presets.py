@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from calib.model import physics
-from calib.sim.deck import environment
+from calib.templating import environment
 from calib.errors import UserError
 from calib.model.study import load
 

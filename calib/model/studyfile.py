@@ -38,11 +38,14 @@ def calibrated_toml(text: str, values: dict[str, float], note: str = "") -> str:
     nxt = _TABLE.search(text, m.end())
     end = nxt.start() if nxt else len(text)
     # the user's comments inside the old table are kept (after the new keys); our own note is replaced
-    kept = [ln for ln in text[m.end():end].splitlines()
-            if ln.strip().startswith("#") and not ln.strip().startswith(OUR_NOTE)]
+    kept = [
+        ln
+        for ln in text[m.end() : end].splitlines()
+        if ln.strip().startswith("#") and not ln.strip().startswith(OUR_NOTE)
+    ]
     body = block + ("\n".join(kept) + "\n" if kept else "")
     tail = text[end:]
-    return text[:m.start()] + body + ("\n" + tail if tail else "")
+    return text[: m.start()] + body + ("\n" + tail if tail else "")
 
 
 def _is_effects_header(line: str) -> bool:
@@ -66,15 +69,22 @@ def effects_toml(text: str, effects: dict[str, dict[str, float]], note: str = ""
     return "\n".join(out) + "\n"
 
 
-def with_calibration(text: str, values: dict[str, float], effects: dict | None = None, by: str = "snowcal") -> str:
+def with_calibration(
+    text: str, values: dict[str, float], effects: dict | None = None, by: str = "snowcal"
+) -> str:
     """The study text with `[calibrated]` = `values` and, when `effects` is given, the `[effects.*]` tables."""
     if effects is not None:
         text = effects_toml(text, effects, note=f"added by {by}")
     return calibrated_toml(text, values, note=f"written by {by} {time.strftime('%Y-%m-%d %H:%M')}")
 
 
-def write_calibrated(path, values: dict[str, float], by: str = "snowcal optimize", effects: dict | None = None,
-                     source: str | None = None) -> Path:
+def write_calibrated(
+    path,
+    values: dict[str, float],
+    by: str = "snowcal optimize",
+    effects: dict | None = None,
+    source: str | None = None,
+) -> Path:
     """Write `[calibrated]` (and `[effects.*]` when given) into the study file `path`, validated before it replaces
     the file. `source`: the study text to start from (default: the file's own text, e.g. another study's when
     `extend` writes a new study)."""

@@ -16,18 +16,59 @@ from calib.route.ascent import run_ascent
 from calib.route.ccd import PHYSICAL_BOUNDS, load_ccd_model, run_ccd
 from calib.route.chain import calibrate
 from calib.route.optimum import optimize
-from calib.route.results import (AscentResult, CCDResult, OptimumResult, ScanResult, ScreeningResult, StageResult,
-                                 Summary, result_from_json)
+from calib.route.results import (
+    AscentResult,
+    CCDResult,
+    OptimumResult,
+    ScanResult,
+    ScreeningResult,
+    StageResult,
+    Summary,
+    result_from_json,
+)
 from calib.route.scan import scan_cohesion
 from calib.route.screening import run_pb
-from calib.route.stage import (RESPONSE, STAGES, RunFn, all_values, make_runner, mid, read_stage, results_dir,
-                               study_ranges, write_json)
+from calib.route.stage import (
+    RESPONSE,
+    STAGES,
+    RunFn,
+    all_values,
+    make_runner,
+    mid,
+    read_stage,
+    results_dir,
+    study_ranges,
+    write_json,
+)
 
 __all__ = [
-    "scan_cohesion", "run_pb", "run_ascent", "run_ccd", "optimize", "calibrate", "load_ccd_model",
-    "make_runner", "read_stage", "results_dir", "all_values", "study_ranges", "mid", "write_json",
-    "RESPONSE", "STAGES", "RunFn", "PHYSICAL_BOUNDS",
-    "StageResult", "ScanResult", "ScreeningResult", "AscentResult", "CCDResult", "OptimumResult", "Summary",
+    "scan_cohesion",
+    "run_pb",
+    "run_ascent",
+    "run_ccd",
+    "optimize",
+    "calibrate",
+    "load_ccd_model",
+    "make_runner",
+    "read_stage",
+    "results_dir",
+    "all_values",
+    "study_ranges",
+    "mid",
+    "write_json",
+    "RESPONSE",
+    "STAGES",
+    "RunFn",
+    "PHYSICAL_BOUNDS",
+    "StageResult",
+    "ScanResult",
+    "ScreeningResult",
+    "AscentResult",
+    "CCDResult",
+    "OptimumResult",
+    "Summary",
     "result_from_json",
-    "study_file", "calibrated_toml", "write_calibrated",
+    "study_file",
+    "calibrated_toml",
+    "write_calibrated",
 ]

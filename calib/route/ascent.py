@@ -10,14 +10,31 @@ import pandas as pd
 from calib.errors import UserError
 from calib.model.study import PARAM_KEYS, Study
 from calib.route.results import AscentResult, ScreeningResult
-from calib.route.stage import (RunFn, accounting, failure_text, finish, fresh, mid, read_stage, row_specs, run_rows,
-                               write_json)
+from calib.route.stage import (
+    RunFn,
+    accounting,
+    failure_text,
+    finish,
+    fresh,
+    mid,
+    read_stage,
+    row_specs,
+    run_rows,
+    write_json,
+)
 from calib.stats import design as D
 from calib.viz.plots_route import ascent_path_plot
 
 
-def run_ascent(study: Study, run: RunFn, steps: int = 6, start: str = "edge", replicates: int = 1,
-               factors: list[str] | None = None, max_factors: int = 4) -> AscentResult:
+def run_ascent(
+    study: Study,
+    run: RunFn,
+    steps: int = 6,
+    start: str = "edge",
+    replicates: int = 1,
+    factors: list[str] | None = None,
+    max_factors: int = 4,
+) -> AscentResult:
     """Steepest ascent over the PB-significant factors toward the target; the best step's neighbours become the
     CCD low/high (written to results/ascent/ccd_ranges.json)."""
     t0 = time.perf_counter()
@@ -39,35 +56,58 @@ def run_ascent(study: Study, run: RunFn, steps: int = 6, start: str = "edge", re
     steps_df.to_csv(out / "path.csv", index=False)
     y = steps_df["angle_deg"].to_numpy(float)
     if not np.isfinite(y).any():
-        raise UserError(f"ascent: no step gave a pile with an angle — {failure_text(table, 'step')}; "
-                        f"narrow the ranges or run `snowcal scan-cohesion` (runs in {out / 'runs.csv'})")
+        raise UserError(
+            f"ascent: no step gave a pile with an angle — {failure_text(table, 'step')}; "
+            f"narrow the ranges or run `snowcal scan-cohesion` (runs in {out / 'runs.csv'})"
+        )
     failed_steps = [int(s) for s, v in zip(steps_df["step"], y) if not np.isfinite(v)]
     if failed_steps:
-        warnings.append(f"steps {failed_steps} gave no angle "
-                        f"({failure_text(table[table['step'].isin(failed_steps)], 'step')}); "
-                        "they are shown but not chosen")
+        warnings.append(
+            f"steps {failed_steps} gave no angle "
+            f"({failure_text(table[table['step'].isin(failed_steps)], 'step')}); "
+            "they are shown but not chosen"
+        )
     pick = D.pick_ccd_ranges(path, y, target)
     warnings += pick["warnings"]
     b = pick["best_step"] - 1
     ccd_ranges, w = ccd_ranges_around(path, y, b, chosen)
     warnings += w
     fixed = {f: float(v) for f, v in mid(ranges).items() if f not in chosen}
-    ccd = {"factors": chosen, "ranges": {f: list(v) for f, v in ccd_ranges.items()}, "fixed": fixed,
-           "best_step": pick["best_step"], "centre": {f: pick["centre"][f] for f in chosen},
-           "best_angle_deg": float(y[b]), "target_deg": target}
+    ccd = {
+        "factors": chosen,
+        "ranges": {f: list(v) for f, v in ccd_ranges.items()},
+        "fixed": fixed,
+        "best_step": pick["best_step"],
+        "centre": {f: pick["centre"][f] for f in chosen},
+        "best_angle_deg": float(y[b]),
+        "target_deg": target,
+    }
     write_json(out / "ccd_ranges.json", ccd)
     ascent_path_plot(steps_df, table, target, out / "ascent.png", pick["best_step"])
     cols = ["step", *chosen, "angle_deg", "statuses"]
     result = AscentResult(
-        factors=chosen, effects=effects, current_angle_deg=current,
+        factors=chosen,
+        effects=effects,
+        current_angle_deg=current,
         direction={f: int(np.sign(e) * (np.sign(target - current) or 1)) for f, e in effects.items()},
-        steps=steps, start=start, replicates=replicates, target_deg=target, best_step=pick["best_step"],
-        best_angle_deg=float(y[b]), ccd=ccd, warnings=warnings, plots=["ascent.png"],
-        path=steps_df[cols].to_dict("records"), **accounting(results, t0))
+        steps=steps,
+        start=start,
+        replicates=replicates,
+        target_deg=target,
+        best_step=pick["best_step"],
+        best_angle_deg=float(y[b]),
+        ccd=ccd,
+        warnings=warnings,
+        plots=["ascent.png"],
+        path=steps_df[cols].to_dict("records"),
+        **accounting(results, t0),
+    )
     return finish(result, out)
 
 
-def choose_factors(pb: ScreeningResult, factors: list[str] | None, max_factors: int) -> tuple[list[str], list[str]]:
+def choose_factors(
+    pb: ScreeningResult, factors: list[str] | None, max_factors: int
+) -> tuple[list[str], list[str]]:
     """The ascent factors (given, else the significant ones, topped up to 2 and capped at `max_factors` by
     contribution) and warnings saying why."""
     warnings = []
@@ -81,16 +121,20 @@ def choose_factors(pb: ScreeningResult, factors: list[str] | None, max_factors: 
         chosen = list(pb.significant)
         by_rank = sorted(PARAM_KEYS, key=lambda f: pb.rank[f])
         if len(chosen) < 2:
-            extra = [f for f in by_rank if f not in chosen][:2 - len(chosen)]
-            warnings.append(f"only {len(chosen)} factor(s) significant at α = {pb.alpha} "
-                            f"({pb.error_source} error); added {', '.join(extra)} by contribution so the CCD "
-                            "has at least 2 factors — consider more PB replicates or a foldover")
+            extra = [f for f in by_rank if f not in chosen][: 2 - len(chosen)]
+            warnings.append(
+                f"only {len(chosen)} factor(s) significant at α = {pb.alpha} "
+                f"({pb.error_source} error); added {', '.join(extra)} by contribution so the CCD "
+                "has at least 2 factors — consider more PB replicates or a foldover"
+            )
             chosen += extra
         if len(chosen) > max_factors:
             dropped = chosen[max_factors:]
             chosen = chosen[:max_factors]
-            warnings.append(f"{len(pb.significant)} significant factors; kept the {max_factors} with the largest "
-                            f"contribution, {', '.join(dropped)} held at the middle level (--max-factors)")
+            warnings.append(
+                f"{len(pb.significant)} significant factors; kept the {max_factors} with the largest "
+                f"contribution, {', '.join(dropped)} held at the middle level (--max-factors)"
+            )
     if len(chosen) < 2:
         raise UserError("ascent: the CCD needs at least 2 factors; give --factors X0,X2,...")
     return chosen, warnings
@@ -98,10 +142,14 @@ def choose_factors(pb: ScreeningResult, factors: list[str] | None, max_factors: 
 
 def per_step(table: pd.DataFrame) -> pd.DataFrame:
     """Mean and SD angle, measured piles, piles, statuses and failure reasons of each step."""
-    return table.groupby("step").agg(angle_deg=("angle_deg", "mean"), angle_sd_deg=("angle_deg", "std"),
-                                     n_ok=("angle_deg", lambda a: int(a.notna().sum())), n=("status", "size"),
-                                     statuses=("status", lambda s: ",".join(sorted(set(s)))),
-                                     reasons=("reason", lambda s: " | ".join(x for x in s if x)))
+    return table.groupby("step").agg(
+        angle_deg=("angle_deg", "mean"),
+        angle_sd_deg=("angle_deg", "std"),
+        n_ok=("angle_deg", lambda a: int(a.notna().sum())),
+        n=("status", "size"),
+        statuses=("status", lambda s: ",".join(sorted(set(s)))),
+        reasons=("reason", lambda s: " | ".join(x for x in s if x)),
+    )
 
 
 def ccd_ranges_around(path: pd.DataFrame, y: np.ndarray, b: int, chosen: list[str]):
@@ -120,8 +168,10 @@ def ccd_ranges_around(path: pd.DataFrame, y: np.ndarray, b: int, chosen: list[st
                 else:
                     c = half
                 if f == chosen[0]:
-                    warnings.append(f"step {idx + 1} next to the best step failed; its side of the CCD range was "
-                                    "pulled halfway to the best step")
+                    warnings.append(
+                        f"step {idx + 1} next to the best step failed; its side of the CCD range was "
+                        "pulled halfway to the best step"
+                    )
         if a == c:  # best step at an end with both neighbours equal: span the neighbouring step
             a, c = float(path.iloc[max(b - 1, 0)][f]), float(path.iloc[min(b + 1, len(path) - 1)][f])
         ranges[f] = (min(a, c), max(a, c))

@@ -13,8 +13,20 @@ import pandas as pd
 from calib.errors import UserError
 from calib.model.study import Study
 from calib.route.results import CCDResult
-from calib.route.stage import (RunFn, accounting, all_values, design_table, failure_text, finish, fresh, read_stage,
-                               refuse_failed, results_dir, run_rows, angle)
+from calib.route.stage import (
+    RunFn,
+    accounting,
+    all_values,
+    angle,
+    design_table,
+    failure_text,
+    finish,
+    fresh,
+    read_stage,
+    refuse_failed,
+    results_dir,
+    run_rows,
+)
 from calib.sim.runner import RunResult
 from calib.sim.spec import RunSpec, make_spec
 from calib.stats import design as D
@@ -23,10 +35,19 @@ from calib.stats.rsm import QuadraticRSM, n_params
 from calib.viz.plots_stats import contour_plots, qq_plot
 
 # Physical bounds of each parameter, used to refuse or clip CCD axial points.
-PHYSICAL_BOUNDS = {"X0": (0.0, math.inf), "X1": (1e-3, 1.0), "X2": (0.0, math.inf), "X3": (0.0, math.inf),
-                   "X4": (1e-3, 1.0), "X5": (0.0, math.inf), "X6": (0.0, math.inf)}
-OUTLIER_NOTE = ("the paper's Q–Q/KDE rule flags ≥1 point in ~99 % of clean datasets (bench/outliers.md); the "
-                "studentised/Bonferroni test (5 % nominal) is reported beside it")
+PHYSICAL_BOUNDS = {
+    "X0": (0.0, math.inf),
+    "X1": (1e-3, 1.0),
+    "X2": (0.0, math.inf),
+    "X3": (0.0, math.inf),
+    "X4": (1e-3, 1.0),
+    "X5": (0.0, math.inf),
+    "X6": (0.0, math.inf),
+}
+OUTLIER_NOTE = (
+    "the paper's Q–Q/KDE rule flags ≥1 point in ~99 % of clean datasets (bench/outliers.md); the "
+    "studentised/Bonferroni test (5 % nominal) is reported beside it"
+)
 
 
 class CCDPiles:
@@ -36,10 +57,23 @@ class CCDPiles:
     re-run takes the next unused index of its settings group, so it never reuses another row's seeds (or cache).
     """
 
-    def __init__(self, study: Study, coded: pd.DataFrame, actual: pd.DataFrame, factors: list[str], fixed: dict,
-                 run: RunFn):
-        self.study, self.coded, self.actual, self.factors, self.fixed, self.run = \
-            study, coded, actual, factors, fixed, run
+    def __init__(
+        self,
+        study: Study,
+        coded: pd.DataFrame,
+        actual: pd.DataFrame,
+        factors: list[str],
+        fixed: dict,
+        run: RunFn,
+    ):
+        self.study, self.coded, self.actual, self.factors, self.fixed, self.run = (
+            study,
+            coded,
+            actual,
+            factors,
+            fixed,
+            run,
+        )
         keys = coded[factors].round(9).apply(tuple, axis=1)
         self.first_rep = keys.groupby(keys).cumcount().to_numpy()
         self.group_of = keys.to_numpy()
@@ -54,8 +88,13 @@ class CCDPiles:
 
     def meta(self, i: int, rep: int, round_no: int) -> dict:
         c = self.coded.iloc[i]
-        return {"row": i + 1, "std_order": int(c["std_order"]), "point_type": c["point_type"], "replicate": int(rep),
-                "round": round_no}
+        return {
+            "row": i + 1,
+            "std_order": int(c["std_order"]),
+            "point_type": c["point_type"],
+            "replicate": int(rep),
+            "round": round_no,
+        }
 
     def design_run(self) -> tuple[list[RunResult], list[dict]]:
         n = len(self.coded)
@@ -78,9 +117,17 @@ class CCDPiles:
         return [[angle(x)] if math.isfinite(angle(x)) else [] for x in res]
 
 
-def run_ccd(study: Study, run: RunFn, centre: int = 14, alpha: str | float = "rotatable", bounds: str = "refuse",
-            outlier_rule: str = "paper", max_rounds: int = 3, drop_failed: bool = False,
-            seed_order: int | None = None) -> CCDResult:
+def run_ccd(
+    study: Study,
+    run: RunFn,
+    centre: int = 14,
+    alpha: str | float = "rotatable",
+    bounds: str = "refuse",
+    outlier_rule: str = "paper",
+    max_rounds: int = 3,
+    drop_failed: bool = False,
+    seed_order: int | None = None,
+) -> CCDResult:
     """CCD over the ascent factors, quadratic fit with ANOVA, and the paper's outlier iteration with re-runs.
 
     Centre runs are distinct piles (replicate index 0, 1, … → their own seeds). Each outlier round re-runs the
@@ -109,8 +156,16 @@ def run_ccd(study: Study, run: RunFn, centre: int = 14, alpha: str | float = "ro
     table = run_rows(results, extra)
     design_table(coded, actual, factors).to_csv(out / "design.csv", index=False)
     data, dropped = _fit_data(table, coded, factors, drop_failed, out)
-    rounds = iterate_outliers(data, factors, "angle_deg", rerun=piles if max_rounds > 0 else None,
-                              max_reruns=max_rounds, rule=outlier_rule, weighted=True, replicates="n_rep")
+    rounds = iterate_outliers(
+        data,
+        factors,
+        "angle_deg",
+        rerun=piles if max_rounds > 0 else None,
+        max_reruns=max_rounds,
+        rule=outlier_rule,
+        weighted=True,
+        replicates="n_rep",
+    )
     table = pd.concat([table, run_rows(piles.rerun_results, piles.rerun_rows)], ignore_index=True)
     table.to_csv(out / "runs.csv", index=False)
     groups = _write_groups(rounds, data, factors, outlier_rule, out)
@@ -119,18 +174,37 @@ def run_ccd(study: Study, run: RunFn, centre: int = 14, alpha: str | float = "ro
     final.data.to_csv(out / "final_data.csv", index=False)
     _write_model(model, ranges, out)
     contour_plots(model, out / "contours.png", ranges=ranges, target=target)
-    stopped = ("no outliers flagged" if not final.flagged else
-               f"stopped at the cap of {max_rounds} re-run round(s) with rows "
-               f"{[int(final.data.iloc[i]['row']) for i in final.flagged]} still flagged")
+    stopped = (
+        "no outliers flagged"
+        if not final.flagged
+        else f"stopped at the cap of {max_rounds} re-run round(s) with rows "
+        f"{[int(final.data.iloc[i]['row']) for i in final.flagged]} still flagged"
+    )
     result = CCDResult(
-        factors=factors, letters=model.letters, ranges={f: list(v) for f, v in ranges.items()}, fixed=fixed,
-        alpha=alpha, alpha_value=a_val, centre=centre, n_design_runs=len(coded), bounds_mode=bounds,
-        bounds_warnings=bwarn, dropped_failed_runs=dropped, outlier_rule=outlier_rule, max_rounds=max_rounds,
-        outlier_stop=stopped, groups=groups, model=model.summary_dict(ranges, "angle_deg"),
-        weights="WLS, weight = replicates averaged", target_deg=target,
-        observed_min_deg=float(np.min(final.data["angle_deg"])), observed_max_deg=float(np.max(final.data["angle_deg"])),
-        outlier_note=OUTLIER_NOTE, plots=["contours.png"] + [g["qq_plot"] for g in groups],
-        **accounting(list(results) + piles.rerun_results, t0))
+        factors=factors,
+        letters=model.letters,
+        ranges={f: list(v) for f, v in ranges.items()},
+        fixed=fixed,
+        alpha=alpha,
+        alpha_value=a_val,
+        centre=centre,
+        n_design_runs=len(coded),
+        bounds_mode=bounds,
+        bounds_warnings=bwarn,
+        dropped_failed_runs=dropped,
+        outlier_rule=outlier_rule,
+        max_rounds=max_rounds,
+        outlier_stop=stopped,
+        groups=groups,
+        model=model.summary_dict(ranges, "angle_deg"),
+        weights="WLS, weight = replicates averaged",
+        target_deg=target,
+        observed_min_deg=float(np.min(final.data["angle_deg"])),
+        observed_max_deg=float(np.max(final.data["angle_deg"])),
+        outlier_note=OUTLIER_NOTE,
+        plots=["contours.png"] + [g["qq_plot"] for g in groups],
+        **accounting(list(results) + piles.rerun_results, t0),
+    )
     return finish(result, out)
 
 
@@ -149,9 +223,15 @@ def _fit_data(table: pd.DataFrame, coded: pd.DataFrame, factors: list[str], drop
     if not ok_mask.all():
         if not drop_failed:
             table.to_csv(out / "runs.csv", index=False)
-            refuse_failed("run-ccd", table, out, len(table),
-                          "narrow the ascent ranges (fewer/closer steps), use --alpha face, or pass --drop-failed "
-                          "to fit without them", label="row")
+            refuse_failed(
+                "run-ccd",
+                table,
+                out,
+                len(table),
+                "narrow the ascent ranges (fewer/closer steps), use --alpha face, or pass --drop-failed "
+                "to fit without them",
+                label="row",
+            )
         dropped = table.loc[~ok_mask, ["row", "point_type", "status", "reason"]].to_dict("records")
     keep = np.flatnonzero(ok_mask)
     data = coded.iloc[keep][factors].reset_index(drop=True).copy()
@@ -161,9 +241,11 @@ def _fit_data(table: pd.DataFrame, coded: pd.DataFrame, factors: list[str], drop
     data["point_type"] = coded["point_type"].to_numpy()[keep]
     if len(data) < n_params(len(factors)) + 1:
         table.to_csv(out / "runs.csv", index=False)
-        raise UserError(f"run-ccd: only {len(data)} of {len(table)} piles have an angle, too few to fit the quadratic "
-                        f"in {len(factors)} factors (need {n_params(len(factors)) + 1}); failed: "
-                        f"{failure_text(table, 'row')}")
+        raise UserError(
+            f"run-ccd: only {len(data)} of {len(table)} piles have an angle, too few to fit the quadratic "
+            f"in {len(factors)} factors (need {n_params(len(factors)) + 1}); failed: "
+            f"{failure_text(table, 'row')}"
+        )
     return data, dropped
 
 
@@ -183,17 +265,29 @@ def _write_groups(rounds, data: pd.DataFrame, factors: list[str], outlier_rule: 
         d["flag_paper"] = qq.flags
         d["flag_studentized"] = st.flags
         d.to_csv(out / f"group{g}_data.csv", index=False)
-        qq_plot(active, out / f"group{g}_qq.png",
-                title=f"Group {g}: Q–Q of residuals ({outlier_rule} rule flags in red)")
+        qq_plot(
+            active,
+            out / f"group{g}_qq.png",
+            title=f"Group {g}: Q–Q of residuals ({outlier_rule} rule flags in red)",
+        )
         wide[f"theta{g}_deg"] = rd.data["angle_deg"].to_numpy()
         wide[f"n_rep{g}"] = rd.data["n_rep"].to_numpy()
-        groups.append({"group": g, "equation": rd.equation, "coefficients": rd.coefficients, "stats": rd.stats,
-                       "flagged_rows": [int(rd.data.iloc[i]["row"]) for i in rd.flagged],
-                       "paper_rule_rows": [int(d.iloc[i]["row"]) for i in qq.flagged],
-                       "paper_threshold_deg": qq.threshold,
-                       "studentized_rows": [int(d.iloc[i]["row"]) for i in st.flagged],
-                       "studentized_bound": st.bound, "max_abs_studentized_t": float(np.max(np.abs(st.t))),
-                       "qq_plot": f"group{g}_qq.png", "n_piles": float(rd.data["n_rep"].sum())})
+        groups.append(
+            {
+                "group": g,
+                "equation": rd.equation,
+                "coefficients": rd.coefficients,
+                "stats": rd.stats,
+                "flagged_rows": [int(rd.data.iloc[i]["row"]) for i in rd.flagged],
+                "paper_rule_rows": [int(d.iloc[i]["row"]) for i in qq.flagged],
+                "paper_threshold_deg": qq.threshold,
+                "studentized_rows": [int(d.iloc[i]["row"]) for i in st.flagged],
+                "studentized_bound": st.bound,
+                "max_abs_studentized_t": float(np.max(np.abs(st.t))),
+                "qq_plot": f"group{g}_qq.png",
+                "n_piles": float(rd.data["n_rep"].sum()),
+            }
+        )
     wide.to_csv(out / "groups.csv", index=False)
     return groups
 
@@ -214,5 +308,7 @@ def load_ccd_model(study: Study, needed_by: str = "optimize"):
     """Refit the final CCD group from results/ccd (stage independence: nothing pickled): model, result, data."""
     s = read_stage(study, "ccd", needed_by)
     d = pd.read_csv(results_dir(study, "ccd") / "final_data.csv")
-    model = QuadraticRSM(s.factors).fit(d[s.factors], d["angle_deg"].to_numpy(float), d["n_rep"].to_numpy(float))
+    model = QuadraticRSM(s.factors).fit(
+        d[s.factors], d["angle_deg"].to_numpy(float), d["n_rep"].to_numpy(float)
+    )
     return model, s, d

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from calib.model.study import Study
 from calib.model.studyfile import study_file
@@ -16,11 +16,25 @@ from calib.route.screening import run_pb
 from calib.route.stage import RunFn, results_dir, write_json
 
 
-def calibrate(study: Study, run: RunFn, study_path, scan: bool = False, scan_points: int = 7,
-              design: str = "pb", pb_replicates: int = 1, steps: int = 6, ascent_replicates: int = 1,
-              centre: int = 14, alpha: str | float = "rotatable", bounds: str = "refuse",
-              outlier_rule: str = "paper", max_rounds: int = 3, verify: int = 3, drop_failed: bool = False,
-              on_stage: Callable[[str, StageResult], None] | None = None) -> dict:
+def calibrate(
+    study: Study,
+    run: RunFn,
+    study_path,
+    scan: bool = False,
+    scan_points: int = 7,
+    design: str = "pb",
+    pb_replicates: int = 1,
+    steps: int = 6,
+    ascent_replicates: int = 1,
+    centre: int = 14,
+    alpha: str | float = "rotatable",
+    bounds: str = "refuse",
+    outlier_rule: str = "paper",
+    max_rounds: int = 3,
+    verify: int = 3,
+    drop_failed: bool = False,
+    on_stage: Callable[[str, StageResult], None] | None = None,
+) -> dict:
     """Chain the stages; returns {'summary': totals, stage name: its result}, and calls `on_stage(name, result)`
     as each stage finishes. Each stage writes its folder; a re-run reuses every cached pile, so an interrupted
     route resumes cheaply."""
@@ -31,8 +45,19 @@ def calibrate(study: Study, run: RunFn, study_path, scan: bool = False, scan_poi
     stages += [
         ("pb", lambda: run_pb(study, run, design=design, replicates=pb_replicates, x0_from_scan=scan)),
         ("ascent", lambda: run_ascent(study, run, steps=steps, replicates=ascent_replicates)),
-        ("ccd", lambda: run_ccd(study, run, centre=centre, alpha=alpha, bounds=bounds, outlier_rule=outlier_rule,
-                                max_rounds=max_rounds, drop_failed=drop_failed)),
+        (
+            "ccd",
+            lambda: run_ccd(
+                study,
+                run,
+                centre=centre,
+                alpha=alpha,
+                bounds=bounds,
+                outlier_rule=outlier_rule,
+                max_rounds=max_rounds,
+                drop_failed=drop_failed,
+            ),
+        ),
         ("optimize", lambda: optimize(study, run, study_file=study_file(study_path), verify=verify)),
     ]
     done: dict[str, StageResult] = {}
@@ -40,7 +65,12 @@ def calibrate(study: Study, run: RunFn, study_path, scan: bool = False, scan_poi
         done[name] = stage()
         if on_stage:
             on_stage(name, done[name])
-    total = {"stage": "calibrate", "stages": list(done), "wall_s": time.perf_counter() - t0,
-             "dem_runs": sum(s.dem_runs for s in done.values()), "piles": sum(s.piles for s in done.values())}
+    total = {
+        "stage": "calibrate",
+        "stages": list(done),
+        "wall_s": time.perf_counter() - t0,
+        "dem_runs": sum(s.dem_runs for s in done.values()),
+        "piles": sum(s.piles for s in done.values()),
+    }
     write_json(results_dir(study) / "calibrate.json", total)
     return {"summary": total, **done}

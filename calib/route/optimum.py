@@ -12,23 +12,41 @@ import pandas as pd
 from scipy import stats as sps
 
 from calib.errors import UserError
-from calib.model.studyfile import write_calibrated
 from calib.model.study import PARAMETERS, Study
+from calib.model.studyfile import write_calibrated
 from calib.route.ccd import load_ccd_model
 from calib.route.results import OptimumResult
-from calib.route.stage import (RunFn, accounting, all_values, failure_text, finish, fresh, run_rows, with_units,
-                               write_json)
+from calib.route.stage import (
+    RunFn,
+    accounting,
+    all_values,
+    failure_text,
+    finish,
+    fresh,
+    run_rows,
+    with_units,
+    write_json,
+)
 from calib.sim.spec import make_spec
 from calib.stats.optimize import check_target, closest_to_centre, desirability_optimum, level_set
 from calib.viz.plots_route import verification_plot
 from calib.viz.plots_stats import level_set_plot
 
-NON_UNIQUENESS_NOTE = ("ŷ = target is a (k−1)-dimensional surface: every point of the level set predicts the "
-                       "target; the extents show how far each parameter can move")
+NON_UNIQUENESS_NOTE = (
+    "ŷ = target is a (k−1)-dimensional surface: every point of the level set predicts the "
+    "target; the extents show how far each parameter can move"
+)
 
 
-def optimize(study: Study, run: RunFn | None, study_file: Path | None = None, verify: int = 3,
-             method: str = "closest", alpha: float = 0.05, write_back: bool = True) -> OptimumResult:
+def optimize(
+    study: Study,
+    run: RunFn | None,
+    study_file: Path | None = None,
+    verify: int = 3,
+    method: str = "closest",
+    alpha: float = 0.05,
+    write_back: bool = True,
+) -> OptimumResult:
     """Solve ŷ = target (closest to centre and desirability), sample the level set, verify with K piles,
     and write `[calibrated]` into the study file."""
     t0 = time.perf_counter()
@@ -42,8 +60,10 @@ def optimize(study: Study, run: RunFn | None, study_file: Path | None = None, ve
     try:
         check_target(model, target, observed=d["angle_deg"], response="angle of repose (°)")
     except UserError as err:
-        raise UserError(f"optimize: {err}; then re-run `snowcal run-pb` … `run-ccd` (or choose the X0 range with "
-                        "`snowcal scan-cohesion`)") from None
+        raise UserError(
+            f"optimize: {err}; then re-run `snowcal run-pb` … `run-ccd` (or choose the X0 range with "
+            "`snowcal scan-cohesion`)"
+        ) from None
     closest = closest_to_centre(model, target, ranges=ranges)
     desir = desirability_optimum(model, target, ranges=ranges)
     chosen = closest if method == "closest" else desir
@@ -60,40 +80,68 @@ def optimize(study: Study, run: RunFn | None, study_file: Path | None = None, ve
     if verify > 0:
         if run is None:
             raise UserError("optimize: verification needs a runner")
-        results = run([make_spec(study, values, replicate=r) for r in range(verify)], f"optimize: verify ({verify} piles)")
+        results = run(
+            [make_spec(study, values, replicate=r) for r in range(verify)],
+            f"optimize: verify ({verify} piles)",
+        )
         vt = run_rows(results, [{"pile": i + 1, "replicate": i} for i in range(verify)])
         vt["left_minus_right_deg"] = vt["left_deg"] - vt["right_deg"]
         vt.to_csv(out / "verification.csv", index=False)
         if vt["angle_deg"].isna().any():
-            warnings.append(f"{int(vt['angle_deg'].isna().sum())} verification pile(s) gave no angle: "
-                            f"{failure_text(vt, 'pile')}")
+            warnings.append(
+                f"{int(vt['angle_deg'].isna().sum())} verification pile(s) gave no angle: "
+                f"{failure_text(vt, 'pile')}"
+            )
         verification = verification_stats(vt, target, pi, alpha)
         verification_plot(vt, target, pi, study.target.get("sd_deg"), out / "verification.png")
         if verification["n_ok"] == 0:
             write_json(out / "partial.json", {"verification": verification, "values": values})
-            raise UserError(f"optimize: none of the {verify} verification piles gave an angle — "
-                            f"{failure_text(vt, 'pile')}; the optimum lies on a cliff, narrow the ranges")
+            raise UserError(
+                f"optimize: none of the {verify} verification piles gave an angle — "
+                f"{failure_text(vt, 'pile')}; the optimum lies on a cliff, narrow the ranges"
+            )
     written = None
     if write_back and study_file is not None:
         written = str(write_calibrated(study_file, values))
     result = OptimumResult(
-        target_deg=target, method=method, factors=factors, solution=dataclasses.asdict(chosen),
-        closest_to_centre=dataclasses.asdict(closest), desirability=dataclasses.asdict(desir),
-        predicted_deg=float(pi["mean"]), prediction_interval_deg=[float(pi["lower"]), float(pi["upper"])],
-        pi_alpha=alpha, level_set_extents={f: {c: float(v) for c, v in row.items()} for f, row in ext.iterrows()},
-        level_set_points=len(ls.points), band_points=len(ls.band), calibrated=with_units(values),
-        fixed_at_middle=s.fixed, verification=verification, warnings=warnings, study_file_written=written,
+        target_deg=target,
+        method=method,
+        factors=factors,
+        solution=dataclasses.asdict(chosen),
+        closest_to_centre=dataclasses.asdict(closest),
+        desirability=dataclasses.asdict(desir),
+        predicted_deg=float(pi["mean"]),
+        prediction_interval_deg=[float(pi["lower"]), float(pi["upper"])],
+        pi_alpha=alpha,
+        level_set_extents={f: {c: float(v) for c, v in row.items()} for f, row in ext.iterrows()},
+        level_set_points=len(ls.points),
+        band_points=len(ls.band),
+        calibrated=with_units(values),
+        fixed_at_middle=s.fixed,
+        verification=verification,
+        warnings=warnings,
+        study_file_written=written,
         non_uniqueness_note=NON_UNIQUENESS_NOTE,
-        plots=["level_set.png"] + (["verification.png"] if verify > 0 else []), **accounting(results, t0))
+        plots=["level_set.png"] + (["verification.png"] if verify > 0 else []),
+        **accounting(results, t0),
+    )
     return finish(result, out)
 
 
 def solutions_table(optima, factors: list[str]) -> pd.DataFrame:
     """One row per optimum: method, prediction, coded distance from the centre, coded and actual values."""
-    return pd.DataFrame([
-        {"method": o.method, "predicted_deg": o.predicted, "distance_coded": o.distance,
-         **{f"{f}_coded": o.coded[f] for f in factors}, **{f"{f}{PARAMETERS[f][1]}": o.actual[f] for f in factors}}
-        for o in optima])
+    return pd.DataFrame(
+        [
+            {
+                "method": o.method,
+                "predicted_deg": o.predicted,
+                "distance_coded": o.distance,
+                **{f"{f}_coded": o.coded[f] for f in factors},
+                **{f"{f}{PARAMETERS[f][1]}": o.actual[f] for f in factors},
+            }
+            for o in optima
+        ]
+    )
 
 
 def verification_stats(vt: pd.DataFrame, target: float, pi, alpha: float) -> dict:
@@ -104,13 +152,18 @@ def verification_stats(vt: pd.DataFrame, target: float, pi, alpha: float) -> dic
     sem = float(a.std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan
     tcrit = float(sps.t.ppf(1 - alpha / 2, n - 1)) if n > 1 else math.nan
     return {
-        "piles": len(vt), "n_ok": n, "mean_deg": float(a.mean()) if n else math.nan,
-        "sd_deg": float(a.std(ddof=1)) if n > 1 else math.nan, "sem_deg": sem,
-        "left_mean_deg": float(vt["left_deg"].mean()), "right_mean_deg": float(vt["right_deg"].mean()),
+        "piles": len(vt),
+        "n_ok": n,
+        "mean_deg": float(a.mean()) if n else math.nan,
+        "sd_deg": float(a.std(ddof=1)) if n > 1 else math.nan,
+        "sem_deg": sem,
+        "left_mean_deg": float(vt["left_deg"].mean()),
+        "right_mean_deg": float(vt["right_deg"].mean()),
         "left_minus_right_deg": float(vt["left_minus_right_deg"].mean()),
         "error_deg": float(a.mean() - target) if n else math.nan,
         "error_ci95_deg": [float(a.mean() - target - tcrit * sem), float(a.mean() - target + tcrit * sem)]
-        if n > 1 else None,
+        if n > 1
+        else None,
         "relative_error_pct": float(100 * (a.mean() - target) / target) if n else math.nan,
         "within_prediction_interval": bool(pi["lower"] <= a.mean() <= pi["upper"]) if n else None,
     }

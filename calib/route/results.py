@@ -33,6 +33,7 @@ def fmt(v, nd: int = 2) -> str:
 
 # ---------------------------------------------------------------------------------------------- Summary
 
+
 class Summary:
     """A result rendered for people: a title, lines and tables; `as_text()` / `as_html()` (and str())."""
 
@@ -84,6 +85,7 @@ class Summary:
 
 # ---------------------------------------------------------------------------------------------- base
 
+
 @dataclass(kw_only=True)
 class StageResult:
     """Fields every stage has. piles: piles used; dem_runs: new LIGGGHTS runs; cached_runs: reused ones;
@@ -104,8 +106,12 @@ class StageResult:
     def to_json(self) -> dict:
         """The stage.json dict: 'stage', the stage's own fields, then the accounting (NaN → null)."""
         own = [f.name for f in dataclasses.fields(self) if f.name not in (*ACCOUNTING, "extra")]
-        d = {"stage": self.STAGE, **{k: getattr(self, k) for k in own},
-             **{k: getattr(self, k) for k in ACCOUNTING}, **self.extra}
+        d = {
+            "stage": self.STAGE,
+            **{k: getattr(self, k) for k in own},
+            **{k: getattr(self, k) for k in ACCOUNTING},
+            **self.extra,
+        }
         return plain(d)
 
     @classmethod
@@ -116,8 +122,14 @@ class StageResult:
         names = {f.name for f in dataclasses.fields(cls)} - {"extra"}
         known = {k: v for k, v in d.items() if k in names}
         extra = {k: v for k, v in d.items() if k not in names and k != "stage"}
-        missing = [f.name for f in dataclasses.fields(cls) if f.name in names and f.name not in known
-                   and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+        missing = [
+            f.name
+            for f in dataclasses.fields(cls)
+            if f.name in names
+            and f.name not in known
+            and f.default is dataclasses.MISSING
+            and f.default_factory is dataclasses.MISSING
+        ]
         if missing:
             raise UserError(f"stage.json of {cls.STAGE}: missing {', '.join(missing)}; re-run the stage")
         return cls(**known, extra=extra)
@@ -154,8 +166,10 @@ class StageResult:
 
     # --- rendering
     def accounting_text(self) -> str:
-        return (f"{self.piles} piles ({self.dem_runs} new DEM runs, {self.cached_runs} cached), "
-                f"{self.wall_s:.0f} s")
+        return (
+            f"{self.piles} piles ({self.dem_runs} new DEM runs, {self.cached_runs} cached), "
+            f"{self.wall_s:.0f} s"
+        )
 
     def summary(self) -> Summary:
         raise NotImplementedError
@@ -167,6 +181,7 @@ class StageResult:
 
 
 # ---------------------------------------------------------------------------------------------- stages
+
 
 @dataclass(kw_only=True)
 class ScanResult(StageResult):
@@ -190,18 +205,26 @@ class ScanResult(StageResult):
     target_deg: float = math.nan
 
     def summary(self) -> Summary:
-        s = Summary(f"cohesion scan X0 {self.low_J_m3:.4g}–{self.high_J_m3:.4g} J/m3, {self.points} points: "
-                    f"{self.accounting_text()}")
+        s = Summary(
+            f"cohesion scan X0 {self.low_J_m3:.4g}–{self.high_J_m3:.4g} J/m3, {self.points} points: "
+            f"{self.accounting_text()}"
+        )
         c = self.cliffs
-        s.line(f"below the range: {c.get('low_side') or 'no failures'}; above: {c.get('high_side') or 'no failures'}")
+        s.line(
+            f"below the range: {c.get('low_side') or 'no failures'}; above: {c.get('high_side') or 'no failures'}"
+        )
         if self.steepest_change:
             sc = self.steepest_change
-            s.line(f"steepest change {sc['jump_deg']:.1f} deg between {sc['between_J_m3'][0]:.4g} and "
-                   f"{sc['between_J_m3'][1]:.4g} J/m3")
+            s.line(
+                f"steepest change {sc['jump_deg']:.1f} deg between {sc['between_J_m3'][0]:.4g} and "
+                f"{sc['between_J_m3'][1]:.4g} J/m3"
+            )
         if self.suggested_low_J_m3 is not None:
             lo, hi = self.study_range_J_m3 or [math.nan, math.nan]
-            s.line(f"suggested X0 range: low_J_m3 = {self.suggested_low_J_m3:.4g}, high_J_m3 = "
-                   f"{self.suggested_high_J_m3:.4g} (study: {lo:.4g}–{hi:.4g})")
+            s.line(
+                f"suggested X0 range: low_J_m3 = {self.suggested_low_J_m3:.4g}, high_J_m3 = "
+                f"{self.suggested_high_J_m3:.4g} (study: {lo:.4g}–{hi:.4g})"
+            )
         return self._warnings(s)
 
 
@@ -238,17 +261,30 @@ class ScreeningResult(StageResult):
     resolution_note: str = ""
 
     def summary(self) -> Summary:
-        s = Summary(f"screening ({self.design}, {self.n_design_runs} runs x {self.replicates}): "
-                    f"{self.accounting_text()}")
+        s = Summary(
+            f"screening ({self.design}, {self.n_design_runs} runs x {self.replicates}): "
+            f"{self.accounting_text()}"
+        )
         rows = []
         for f in sorted(self.effects, key=lambda f: self.rank.get(f, 99)):
             ss = self.ss.get(f)
-            rows.append([f, fmt(self.effects[f], 3), "-" if ss is None else f"{ss:.3g}",
-                         fmt(self.contribution_pct.get(f), 1), str(self.rank.get(f, "-")), fmt(self.t.get(f), 2),
-                         fmt(self.p.get(f), 4), "*" if f in self.significant else ""])
+            rows.append(
+                [
+                    f,
+                    fmt(self.effects[f], 3),
+                    "-" if ss is None else f"{ss:.3g}",
+                    fmt(self.contribution_pct.get(f), 1),
+                    str(self.rank.get(f, "-")),
+                    fmt(self.t.get(f), 2),
+                    fmt(self.p.get(f), 4),
+                    "*" if f in self.significant else "",
+                ]
+            )
         s.table(["factor", "effect", "SS", "contrib%", "rank", "t", "p", ""], rows)
-        s.line(f"error: {self.error_source} ({self.error_df} df); significant at α={self.alpha}: "
-               f"{', '.join(self.significant) or 'none'}")
+        s.line(
+            f"error: {self.error_source} ({self.error_df} df); significant at α={self.alpha}: "
+            f"{', '.join(self.significant) or 'none'}"
+        )
         for n in self.notes:
             s.line(f"note: {n}")
         if self.resolution_note:
@@ -278,12 +314,16 @@ class AscentResult(StageResult):
     path: list[dict] = field(default_factory=list)
 
     def summary(self) -> Summary:
-        s = Summary(f"steepest ascent over {', '.join(self.factors)} from {self.current_angle_deg:.2f} deg toward "
-                    f"{self.target_deg:g} deg: {self.accounting_text()}")
+        s = Summary(
+            f"steepest ascent over {', '.join(self.factors)} from {self.current_angle_deg:.2f} deg toward "
+            f"{self.target_deg:g} deg: {self.accounting_text()}"
+        )
         for r in self.path:
             vals = "  ".join(f"{f}={r[f]:.4g}" for f in self.factors)
-            s.line(f"step {int(r['step'])}: {vals}  angle {fmt(r.get('angle_deg'))} deg  [{r.get('statuses', '')}]"
-                   f"{'  <- best' if int(r['step']) == self.best_step else ''}")
+            s.line(
+                f"step {int(r['step'])}: {vals}  angle {fmt(r.get('angle_deg'))} deg  [{r.get('statuses', '')}]"
+                f"{'  <- best' if int(r['step']) == self.best_step else ''}"
+            )
         rng = ", ".join(f"{f} {lo:.4g}–{hi:.4g}" for f, (lo, hi) in self.ccd["ranges"].items())
         s.line(f"CCD ranges: {rng}")
         return self._warnings(s)
@@ -323,20 +363,26 @@ class CCDResult(StageResult):
 
     def summary(self) -> Summary:
         m = self.model
-        s = Summary(f"CCD over {', '.join(self.factors)} ({self.n_design_runs} runs, α = {self.alpha_value:.4g}, "
-                    f"{self.centre} centre): {self.accounting_text()}")
+        s = Summary(
+            f"CCD over {', '.join(self.factors)} ({self.n_design_runs} runs, α = {self.alpha_value:.4g}, "
+            f"{self.centre} centre): {self.accounting_text()}"
+        )
         for w in self.bounds_warnings:
             s.line(f"warning: {w}")
         for d in self.dropped_failed_runs:
             s.line(f"dropped (--drop-failed) row {d['row']} {d['point_type']}: {d['status']}: {d['reason']}")
         for g in self.groups:
-            s.line(f"group {g['group']}: R² {g['stats']['r2']:.3f}  {self.outlier_rule} rule flags rows "
-                   f"{g['flagged_rows'] or 'none'}; studentised (Bonferroni |t| > {g['studentized_bound']:.2f}) "
-                   f"rows {g['studentized_rows'] or 'none'}")
+            s.line(
+                f"group {g['group']}: R² {g['stats']['r2']:.3f}  {self.outlier_rule} rule flags rows "
+                f"{g['flagged_rows'] or 'none'}; studentised (Bonferroni |t| > {g['studentized_bound']:.2f}) "
+                f"rows {g['studentized_rows'] or 'none'}"
+            )
         s.line(self.outlier_stop)
-        s.line(f"final: R² {m['r2']:.4f}  adj {m['adj_r2']:.4f}  pred {fmt(m['pred_r2'], 4)}  adeq precision "
-               f"{m['adeq_precision']:.3g}  CV {m['cv_pct']:.3g} %  model p {m['model_p']:.3g}  lack-of-fit p "
-               f"{fmt(m.get('lack_of_fit_p'), 3)}")
+        s.line(
+            f"final: R² {m['r2']:.4f}  adj {m['adj_r2']:.4f}  pred {fmt(m['pred_r2'], 4)}  adeq precision "
+            f"{m['adeq_precision']:.3g}  CV {m['cv_pct']:.3g} %  model p {m['model_p']:.3g}  lack-of-fit p "
+            f"{fmt(m.get('lack_of_fit_p'), 3)}"
+        )
         s.line(f"coded:  {m['coded_equation']}")
         s.line(f"actual: {m.get('actual_equation', '')}")
         return self._warnings(s)
@@ -373,26 +419,36 @@ class OptimumResult(StageResult):
 
     def summary(self) -> Summary:
         lo, hi = self.prediction_interval_deg
-        s = Summary(f"optimum for {self.target_deg:g} deg ({self.method}): predicted {self.predicted_deg:.2f} deg, "
-                    f"95 % PI {lo:.2f}–{hi:.2f}")
-        s.line("level set ŷ = target (actual units): " + "; ".join(
-            f"{f} {e['level_min_actual']:.4g}–{e['level_max_actual']:.4g} (PI band {e['band_min_actual']:.4g}–"
-            f"{e['band_max_actual']:.4g})" for f, e in self.level_set_extents.items()))
+        s = Summary(
+            f"optimum for {self.target_deg:g} deg ({self.method}): predicted {self.predicted_deg:.2f} deg, "
+            f"95 % PI {lo:.2f}–{hi:.2f}"
+        )
+        s.line(
+            "level set ŷ = target (actual units): "
+            + "; ".join(
+                f"{f} {e['level_min_actual']:.4g}–{e['level_max_actual']:.4g} (PI band {e['band_min_actual']:.4g}–"
+                f"{e['band_max_actual']:.4g})"
+                for f, e in self.level_set_extents.items()
+            )
+        )
         v = self.verification
         if v.get("piles"):
             ci = v.get("error_ci95_deg")
-            s.line(f"verification: {v['n_ok']}/{v['piles']} piles, mean {fmt(v['mean_deg'])} deg (left "
-                   f"{fmt(v['left_mean_deg'])}, right {fmt(v['right_mean_deg'])}, L−R {fmt(v['left_minus_right_deg'])}), "
-                   f"SEM {fmt(v['sem_deg'])}, error {fmt(v['error_deg'])} deg"
-                   + (f" (95 % CI {ci[0]:.2f} … {ci[1]:.2f})" if ci else ""))
+            s.line(
+                f"verification: {v['n_ok']}/{v['piles']} piles, mean {fmt(v['mean_deg'])} deg (left "
+                f"{fmt(v['left_mean_deg'])}, right {fmt(v['right_mean_deg'])}, L−R {fmt(v['left_minus_right_deg'])}), "
+                f"SEM {fmt(v['sem_deg'])}, error {fmt(v['error_deg'])} deg"
+                + (f" (95 % CI {ci[0]:.2f} … {ci[1]:.2f})" if ci else "")
+            )
         s.line("calibrated: " + ", ".join(f"{k}={val:.5g}" for k, val in self.calibrated.items()))
         if self.study_file_written:
             s.line(f"wrote [calibrated] to {self.study_file_written}")
         return self._warnings(s)
 
 
-RESULTS: dict[str, type[StageResult]] = {c.STAGE: c for c in
-                                         (ScanResult, ScreeningResult, AscentResult, CCDResult, OptimumResult)}
+RESULTS: dict[str, type[StageResult]] = {
+    c.STAGE: c for c in (ScanResult, ScreeningResult, AscentResult, CCDResult, OptimumResult)
+}
 
 
 def result_from_json(d: dict) -> StageResult:
@@ -400,5 +456,7 @@ def result_from_json(d: dict) -> StageResult:
     try:
         cls = RESULTS[d["stage"]]
     except KeyError:
-        raise UserError(f"stage.json names no known stage ({d.get('stage')!r}); known: {', '.join(RESULTS)}") from None
+        raise UserError(
+            f"stage.json names no known stage ({d.get('stage')!r}); known: {', '.join(RESULTS)}"
+        ) from None
     return cls.from_json(d)

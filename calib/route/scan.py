@@ -15,8 +15,14 @@ from calib.sim.spec import make_spec
 from calib.viz.plots_route import scan_plot
 
 
-def scan_cohesion(study: Study, run: RunFn, points: int = 9, low: float | None = None, high: float | None = None,
-                  replicates: int = 1) -> ScanResult:
+def scan_cohesion(
+    study: Study,
+    run: RunFn,
+    points: int = 9,
+    low: float | None = None,
+    high: float | None = None,
+    replicates: int = 1,
+) -> ScanResult:
     """1-D scan of X0 (others at their study value): statuses and angle vs k, and a suggested X0 range.
 
     The pile's response to k is a cliff: below it piles run off / slump, above it the funnel jams. The suggested
@@ -26,7 +32,9 @@ def scan_cohesion(study: Study, run: RunFn, points: int = 9, low: float | None =
     """
     t0 = time.perf_counter()
     p = study.parameters["X0"]
-    low, high = _check(points, 0.5 * p.low if low is None else float(low), 1.5 * p.high if high is None else float(high))
+    low, high = _check(
+        points, 0.5 * p.low if low is None else float(low), 1.5 * p.high if high is None else float(high)
+    )
     out = fresh(study, "scan")
     ks = np.linspace(low, high, points)
     specs, extra = _design(study, ks, replicates)
@@ -38,11 +46,24 @@ def scan_cohesion(study: Study, run: RunFn, points: int = 9, low: float | None =
     sugg = suggest_range(per, ks)
     target = study.target["angle_deg"]
     have = sugg["suggested_low_J_m3"] is not None
-    scan_plot(per, table, (sugg["suggested_low_J_m3"], sugg["suggested_high_J_m3"]) if have else None, target,
-              out / "scan.png")
-    res = ScanResult(low_J_m3=low, high_J_m3=high, points=points, replicates=replicates, **sugg,
-                     study_range_J_m3=[p.low, p.high], target_deg=target, plots=["scan.png"],
-                     **accounting(results, t0))
+    scan_plot(
+        per,
+        table,
+        (sugg["suggested_low_J_m3"], sugg["suggested_high_J_m3"]) if have else None,
+        target,
+        out / "scan.png",
+    )
+    res = ScanResult(
+        low_J_m3=low,
+        high_J_m3=high,
+        points=points,
+        replicates=replicates,
+        **sugg,
+        study_range_J_m3=[p.low, p.high],
+        target_deg=target,
+        plots=["scan.png"],
+        **accounting(results, t0),
+    )
     return finish(res, out)
 
 
@@ -66,11 +87,18 @@ def _design(study: Study, ks: np.ndarray, replicates: int):
 
 def per_point(table: pd.DataFrame) -> pd.DataFrame:
     """One row per scan point: X0, piles, measured piles, mean and SD angle, statuses, all_ok."""
-    per = (table.groupby("point")
-           .agg(X0_J_m3=("X0_J_m3_scan", "first"), n=("status", "size"),
-                n_ok=("angle_deg", lambda a: int(a.notna().sum())),
-                angle_deg=("angle_deg", "mean"), angle_sd_deg=("angle_deg", "std"),
-                statuses=("status", lambda s: ",".join(sorted(set(s))))).reset_index())
+    per = (
+        table.groupby("point")
+        .agg(
+            X0_J_m3=("X0_J_m3_scan", "first"),
+            n=("status", "size"),
+            n_ok=("angle_deg", lambda a: int(a.notna().sum())),
+            angle_deg=("angle_deg", "mean"),
+            angle_sd_deg=("angle_deg", "std"),
+            statuses=("status", lambda s: ",".join(sorted(set(s)))),
+        )
+        .reset_index()
+    )
     per["all_ok"] = per["n_ok"] == per["n"]
     return per
 
@@ -95,13 +123,19 @@ def suggest_range(per: pd.DataFrame, ks: np.ndarray) -> dict:
     best = _longest_ok_block(ok)
     warnings = []
     statuses = per["statuses"].tolist()
-    below = [s for s, g in zip(statuses[:best[0]], ok[:best[0]]) if not g]
-    above = [s for s, g in zip(statuses[best[1] + 1:], ok[best[1] + 1:]) if not g]
+    below = [s for s, g in zip(statuses[: best[0]], ok[: best[0]]) if not g]
+    above = [s for s, g in zip(statuses[best[1] + 1 :], ok[best[1] + 1 :]) if not g]
     cliffs = {"low_side": below[-1] if below else None, "high_side": above[0] if above else None}
     if best[1] < best[0]:
-        return {"suggested_low_J_m3": None, "suggested_high_J_m3": None, "cliffs": cliffs,
-                "warnings": ["no scan point gave a measured pile; widen or move the scan range "
-                             "(--low-J-m3/--high-J-m3) or check the other parameters"]}
+        return {
+            "suggested_low_J_m3": None,
+            "suggested_high_J_m3": None,
+            "cliffs": cliffs,
+            "warnings": [
+                "no scan point gave a measured pile; widen or move the scan range "
+                "(--low-J-m3/--high-J-m3) or check the other parameters"
+            ],
+        }
     a, b = best
     if a > 0 and b - a >= 2:
         a += 1
@@ -119,5 +153,10 @@ def suggest_range(per: pd.DataFrame, ks: np.ndarray) -> dict:
     if np.isfinite(jumps).any():
         j = int(np.nanargmax(jumps))
         steep = {"between_J_m3": [float(ks[j]), float(ks[j + 1])], "jump_deg": float(jumps[j])}
-    return {"suggested_low_J_m3": lo, "suggested_high_J_m3": hi, "cliffs": cliffs, "steepest_change": steep,
-            "warnings": warnings}
+    return {
+        "suggested_low_J_m3": lo,
+        "suggested_high_J_m3": hi,
+        "cliffs": cliffs,
+        "steepest_change": steep,
+        "warnings": warnings,
+    }

@@ -11,8 +11,8 @@ import contextlib
 import json
 import math
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 import pandas as pd
 
@@ -25,27 +25,47 @@ from calib.sim.runner import RunResult
 from calib.sim.simulate import runs_dir
 from calib.sim.spec import RunSpec, make_spec
 
-RESPONSE = "mean_deg"            # image-method mean of the left and right flank angles
+RESPONSE = "mean_deg"  # image-method mean of the left and right flank angles
 RunFn = Callable[[Sequence[RunSpec], str], list[RunResult]]
 STAGES = ("scan", "pb", "ascent", "ccd", "optimize")
-COMMAND = {"scan": "scan-cohesion", "pb": "run-pb", "ascent": "ascent", "ccd": "run-ccd", "optimize": "optimize"}
+COMMAND = {
+    "scan": "scan-cohesion",
+    "pb": "run-pb",
+    "ascent": "ascent",
+    "ccd": "run-ccd",
+    "optimize": "optimize",
+}
 
 
-def make_runner(study: Study, progress_factory=None, jobs: int | None = None, executor: str = "local",
-                scheduler: str | None = None, retry_failed: bool = False) -> RunFn:
+def make_runner(
+    study: Study,
+    progress_factory=None,
+    jobs: int | None = None,
+    executor: str = "local",
+    scheduler: str | None = None,
+    retry_failed: bool = False,
+) -> RunFn:
     """The default runner: run_batch on `<study>/runs`; `progress_factory(label)` is a context manager yielding a
     progress callback (e.g. `calib.cli.common.progress_bar`), opened once per batch so each stage shows its own bar."""
 
     def run(specs, label):
         cm = progress_factory(label) if progress_factory else contextlib.nullcontext(None)
         with cm as cb:
-            return run_batch(list(specs), runs_dir(study), jobs=jobs, executor=executor, scheduler=scheduler,
-                             progress=cb, retry_failed=retry_failed)
+            return run_batch(
+                list(specs),
+                runs_dir(study),
+                jobs=jobs,
+                executor=executor,
+                scheduler=scheduler,
+                progress=cb,
+                retry_failed=retry_failed,
+            )
 
     return run
 
 
 # ---------------------------------------------------------------------------------------------- folders and files
+
 
 def results_dir(study: Study, stage: str | None = None) -> Path:
     base = Path(study.root) / "results"
@@ -76,11 +96,14 @@ def read_stage(study: Study, stage: str, needed_by: str) -> StageResult:
     """The result of a finished stage (its stage.json), or a UserError naming the command to run first."""
     p = results_dir(study, stage) / "stage.json"
     if not p.is_file():
-        raise UserError(f"{needed_by}: no finished {stage} stage in {p.parent}; run `snowcal {COMMAND[stage]}` first")
+        raise UserError(
+            f"{needed_by}: no finished {stage} stage in {p.parent}; run `snowcal {COMMAND[stage]}` first"
+        )
     return RESULTS[stage].from_json(json.loads(p.read_text()))
 
 
 # ---------------------------------------------------------------------------------------------- parameters
+
 
 def all_values(study: Study, overrides: dict | None = None) -> dict[str, float]:
     """All seven parameter values (study value or calibrated), then overrides: every spec names all seven."""
@@ -102,6 +125,7 @@ def with_units(values: dict) -> dict:
 
 # ---------------------------------------------------------------------------------------------- runs → table
 
+
 def observable(r: RunResult, key: str) -> float:
     """An observable of an ok run as a float (NaN when missing, None or the run failed)."""
     v = r.observables.get(key) if r.status == "ok" else None
@@ -120,10 +144,20 @@ def run_rows(results: Sequence[RunResult], extra: Sequence[dict]) -> pd.DataFram
     rows = []
     for r, e in zip(results, extra):
         row = dict(e)
-        row.update({"status": r.status, "reason": r.reason, "angle_deg": angle(r),
-                    "left_deg": observable(r, "left_deg"), "right_deg": observable(r, "right_deg"),
-                    "seed": r.seed, "key": r.key, "cached": bool(r.cached),
-                    "wall_s": r.wall_s, "run_dir": r.run_dir})
+        row.update(
+            {
+                "status": r.status,
+                "reason": r.reason,
+                "angle_deg": angle(r),
+                "left_deg": observable(r, "left_deg"),
+                "right_deg": observable(r, "right_deg"),
+                "seed": r.seed,
+                "key": r.key,
+                "cached": bool(r.cached),
+                "wall_s": r.wall_s,
+                "run_dir": r.run_dir,
+            }
+        )
         row.update({f"{k}{PARAMETERS[k][1]}": r.values.get(k, math.nan) for k in PARAM_KEYS})
         rows.append(row)
     return pd.DataFrame(rows)
@@ -152,11 +186,17 @@ def accounting(results: Sequence[RunResult], t0: float) -> dict:
     """piles, dem_runs, cached_runs, liggghts_s, wall_s of a stage that started at perf_counter() `t0`."""
     new = [r for r in results if not r.cached]
     lig = [r.liggghts_s for r in new if r.liggghts_s is not None and math.isfinite(r.liggghts_s)]
-    return {"piles": len(results), "dem_runs": len(new), "cached_runs": len(results) - len(new),
-            "liggghts_s": float(sum(lig)), "wall_s": time.perf_counter() - t0}
+    return {
+        "piles": len(results),
+        "dem_runs": len(new),
+        "cached_runs": len(results) - len(new),
+        "liggghts_s": float(sum(lig)),
+        "wall_s": time.perf_counter() - t0,
+    }
 
 
 # ---------------------------------------------------------------------------------------------- failed piles
+
 
 def no_angle(table: pd.DataFrame) -> pd.Series:
     """Rows without an angle of repose: failed piles and ok piles the image method could not measure."""
@@ -166,7 +206,9 @@ def no_angle(table: pd.DataFrame) -> pd.Series:
 def failure_text(table: pd.DataFrame, label: str = "run") -> str:
     """'run 3 (clogged: funnel jammed …); …' for every row without an angle."""
     parts = []
-    bad = pd.concat([table[table["status"] != "ok"], table[(table["status"] == "ok") & table["angle_deg"].isna()]])
+    bad = pd.concat(
+        [table[table["status"] != "ok"], table[(table["status"] == "ok") & table["angle_deg"].isna()]]
+    )
     for _, r in bad.iterrows():
         why = r["reason"] if r["status"] != "ok" else "no angle measured"
         parts.append(f"{label} {r[label]} ({r['status']}: {str(why)[:90]})")
@@ -178,8 +220,13 @@ def refuse_failed(stage: str, table: pd.DataFrame, out: Path, n_total: int, hint
     n_bad = int(no_angle(table).sum())
     if n_bad == 0:
         return
-    retry = " crashed/timed-out runs can be retried with --retry-failed;" if \
-        table["status"].isin(["crashed", "timeout"]).any() else ""
-    raise UserError(f"{stage}: {n_bad} of {n_total} piles have no angle of repose — {failure_text(table, label)}. "
-                    f"A clogged or run-off pile has no angle, so the stage is not analysed (nothing is imputed);"
-                    f"{retry} {hint} (all runs in {out / 'runs.csv'})")
+    retry = (
+        " crashed/timed-out runs can be retried with --retry-failed;"
+        if table["status"].isin(["crashed", "timeout"]).any()
+        else ""
+    )
+    raise UserError(
+        f"{stage}: {n_bad} of {n_total} piles have no angle of repose — {failure_text(table, label)}. "
+        f"A clogged or run-off pile has no angle, so the stage is not analysed (nothing is imputed);"
+        f"{retry} {hint} (all runs in {out / 'runs.csv'})"
+    )

@@ -24,6 +24,7 @@ from calib.sim import geometry
 from calib.measure import observables
 from calib.sim.deck import render
 from calib.errors import UserError
+from calib.jsonsafe import plain
 from calib.resources import data_dir
 from calib.sim.spec import RunSpec, deck_context
 
@@ -160,18 +161,8 @@ def write_inputs(spec: RunSpec, folder: Path, key: str) -> Path:
 
 def _atomic_json(path: Path, data) -> None:
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    tmp.write_text(json.dumps(data, indent=1, default=_json_default, allow_nan=True))
+    tmp.write_text(json.dumps(plain(data, finite_only=False), indent=1, allow_nan=True))
     os.replace(tmp, path)
-
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(type(o))
 
 
 def _command(spec: RunSpec, binary: str) -> list[str]:
@@ -343,13 +334,13 @@ def run_pile(spec: RunSpec, runs_dir, binary: str | None = None, retry_failed: b
     build = liggghts_build(binary)
     key = spec.key(build, deck_digest(spec))
     final = runs / key
-    cached = _load(final, retry_failed)
-    if cached is not None and not _stale(cached):
+    cached = load_cached(final, retry_failed)
+    if cached is not None and not is_stale(cached):
         return cached
     with FileLock(str(runs / f".{key}.lock")):
-        cached = _load(final, retry_failed)
+        cached = load_cached(final, retry_failed)
         if cached is not None:
-            return _remeasure(spec, final, cached) if _stale(cached) else cached
+            return remeasure(spec, final, cached) if is_stale(cached) else cached
         if final.exists():  # a failed run being retried: keep its record beside the new attempt
             final.rename(runs / f".{key}.failed-{uuid.uuid4().hex[:6]}")
         for stale in runs.glob(f".{key}.tmp-*"):
@@ -386,13 +377,13 @@ def observables_version() -> str:
     return f"{OBSERVABLES_VERSION}-{hashlib.sha256(src.encode()).hexdigest()[:10]}"
 
 
-def _stale(res: RunResult) -> bool:
+def is_stale(res: RunResult) -> bool:
     """A measured run whose observables predate the current measurement code."""
     return res.status in _MEASURED and str(res.observables_version) != observables_version() \
         and (Path(res.run_dir) / "final.vtk").is_file()
 
 
-def _remeasure(spec: RunSpec, folder: Path, res: RunResult) -> RunResult:
+def remeasure(spec: RunSpec, folder: Path, res: RunResult) -> RunResult:
     """Measure a cached run again from its dump with the current code (no new LIGGGHTS run)."""
     status, reason, facts = classify(spec, folder, 0, False)
     res.status, res.reason, res.observables, res.warnings = status, reason, {}, []
@@ -403,7 +394,7 @@ def _remeasure(spec: RunSpec, folder: Path, res: RunResult) -> RunResult:
     return res
 
 
-def _load(final: Path, retry_failed: bool) -> RunResult | None:
+def load_cached(final: Path, retry_failed: bool) -> RunResult | None:
     rec = final / "result.json"
     if not rec.is_file():
         return None

@@ -9,6 +9,7 @@ import numpy as np
 from calib.measure import measurements as M
 from calib.validate import signatures as S
 from calib.model.study import Study
+from calib.stats.metrics import rmse
 
 
 def condition_groups(meas: M.Measurements) -> list:
@@ -87,7 +88,7 @@ def summarise(study, meas, observables, ev, vals, eff, pred=None) -> dict:
         e = y[:, j] - f[:, j]
         m = np.isfinite(e)
         z = e[m] / sigma[m, j]
-        summary[col] = {"n": int(m.sum()), "rmse": _rmse(e), "bias": float(np.mean(e[m])) if m.any() else math.nan,
+        summary[col] = {"n": int(m.sum()), "rmse": rmse(e), "bias": float(np.mean(e[m])) if m.any() else math.nan,
                         "chi2": float(np.sum(z**2)), "mean_abs_z": float(np.mean(np.abs(z))) if m.any() else math.nan,
                         "dem_sd": float(ev["dem_sd"][j]), "replicates": int(ev["K"]),
                         "target_rmse": float(1.5 * np.sqrt(np.nanmean(ev["sd"][m, j] ** 2) + ev["dem_sd"][j] ** 2 / ev["K"]))
@@ -106,9 +107,3 @@ def summarise(study, meas, observables, ev, vals, eff, pred=None) -> dict:
     return {"rows": rows, "summary": summary, "experiments": per_exp, "values": vals, "effects": eff,
             "observables": observables, "arrays": ev,
             "n_runs": pred.n_runs if pred else None, "n_new_runs": pred.n_new_runs if pred else None}
-
-
-def _rmse(e) -> float:
-    e = np.asarray(e, float)
-    e = e[np.isfinite(e)]
-    return float(np.sqrt(np.mean(e**2))) if len(e) else math.nan

@@ -18,6 +18,8 @@ import math
 import numpy as np
 from scipy import stats
 
+from calib.stats.metrics import rmse
+
 
 def lstsq(r: np.ndarray, J: np.ndarray | None, nonneg_last: bool = False) -> tuple[np.ndarray, float]:
     """Least squares r ~ J @ b; with nonneg_last the last coefficient is constrained >= 0."""
@@ -109,12 +111,6 @@ def loo_rmse(y: np.ndarray, f: np.ndarray, X: np.ndarray | None, sigma: np.ndarr
             pred = f[te] + X[te] @ b
         err.extend((y[te] - pred).tolist())
     e = np.asarray(err)
-    return float(np.sqrt(np.mean(e**2))) if len(e) else float("nan")
-
-
-def rmse(e) -> float:
-    e = np.asarray(e, float)
-    e = e[np.isfinite(e)]
     return float(np.sqrt(np.mean(e**2))) if len(e) else float("nan")
 
 

@@ -13,6 +13,8 @@ from calib.stats import surrogate
 from calib.model.effects import get_effect, null_strength, params_with
 from calib.errors import UserError
 from calib.model.study import PARAM_KEYS, Study, load
+from calib.model.studyfile import write_calibrated
+from calib.stats.metrics import rmse
 
 
 def _bounds(study: Study, free: list[str], effect: str | None):
@@ -131,8 +133,8 @@ def extend(study: Study, meas, effect: str, free=(), replicates: int = 2, hint: 
         loo_b.extend((eb[te] - (np.nanmean(eb[~te]) if free else 0.0)).tolist())
     new_root = study.root / f"extended-{mod.NAME}"
     new_root.mkdir(parents=True, exist_ok=True)
-    text = _with_calibrated(study.source, {**study.calibrated, **cal["values"]}, cal["effects"])
-    (new_root / "study.toml").write_text(text)
+    write_calibrated(new_root / "study.toml", {**study.calibrated, **cal["values"]}, by="snowcal extend",
+                     effects=cal["effects"] or {}, source=study.source)
     (new_root / "extend-fit.json").write_text(json.dumps({
         "effects": cal["effects"], "measurements": str(meas.path),
         "fit": dict(zip(cal["names"], cal["theta"])), "sd": dict(zip(cal["names"], cal["sd"]))}, indent=1))
@@ -142,7 +144,7 @@ def extend(study: Study, meas, effect: str, free=(), replicates: int = 2, hint: 
     ra = after["summary"][key]["rmse"]
     return {"study": str(new_root / "study.toml"), "effect": mod.NAME, "observable": key,
             "rmse_before": rb, "rmse_after": ra,
-            "loo_rmse_before": C._rmse(loo_b), "loo_rmse_after": C._rmse(loo_a),
+            "loo_rmse_before": rmse(loo_b), "loo_rmse_after": rmse(loo_a),
             "fit": {n: {"value": v, "sd": s, "at_bound": b}
                     for n, v, s, b in zip(cal["names"], cal["theta"], cal["sd"], cal["at_bound"])},
             "target_rmse": after["summary"][key]["target_rmse"], "overdispersion": cal["overdispersion"],
@@ -151,24 +153,3 @@ def extend(study: Study, meas, effect: str, free=(), replicates: int = 2, hint: 
             "n_runs": (before["n_runs"] or 0) + cal["n_runs"] + (after["n_runs"] or 0),
             "wall_s": time.perf_counter() - t0}
 
-
-def _with_calibrated(source: str, calibrated: dict, effects: dict | None = None) -> str:
-    """The study text with its [calibrated] and [effects.*] tables replaced by these values."""
-    out, skip = [], False
-    for line in source.splitlines():
-        s = line.strip()
-        if s.startswith("["):
-            head = s.split("#")[0].strip()
-            skip = head == "[calibrated]" or head == "[effects]" or head.startswith("[effects.")
-        if not skip:
-            out.append(line)
-    out.append("")
-    out.append("[calibrated]")
-    for k, v in calibrated.items():
-        out.append(f"{k}{'_J_m3' if k == 'X0' else ''} = {float(v)!r}")
-    for name, params in (effects or {}).items():
-        out.append("")
-        out.append(f"[effects.{name}]   # added by snowcal extend")
-        for k, v in params.items():
-            out.append(f"{k} = {float(v)!r}")
-    return "\n".join(out) + "\n"

@@ -6,19 +6,12 @@ from pathlib import Path
 
 import numpy as np
 
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+from calib.viz.plots_stats import pyplot
 
 
 def compare_plots(result: dict, meas, folder) -> list[Path]:
     """Predicted vs measured per observable, and residual vs every varied condition/covariate."""
-    plt = _plt()
+    plt = pyplot()
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     ev = result["arrays"]
@@ -69,7 +62,7 @@ def compare_plots(result: dict, meas, folder) -> list[Path]:
 
 def diagnosis_plot(result: dict, path) -> Path:
     """Bar chart of -log10 p (nested) and -dBIC per candidate, with the 0.01 line."""
-    plt = _plt()
+    plt = pyplot()
     eff = result["effects"]
     names = [e["name"] for e in eff]
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -91,7 +84,7 @@ def diagnosis_plot(result: dict, path) -> Path:
 
 
 def extend_plot(result: dict, path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5, 3.6))
     labels = ["all rows", "leave-one-condition-out"]
     b = [result["rmse_before"], result["loo_rmse_before"]]

@@ -10,8 +10,13 @@ import numpy as np
 
 from calib.viz.plots_stats import pyplot, save
 
-STATUS_COLOURS = {"ok": "tab:blue", "clogged": "tab:red", "run-off": "tab:orange", "crashed": "k",
-                  "timeout": "tab:purple"}
+STATUS_COLOURS = {
+    "ok": "tab:blue",
+    "clogged": "tab:red",
+    "run-off": "tab:orange",
+    "crashed": "k",
+    "timeout": "tab:purple",
+}
 
 
 def scan_plot(per, table, suggested: tuple | None, target: float, path):
@@ -25,8 +30,15 @@ def scan_plot(per, table, suggested: tuple | None, target: float, path):
     ymin = np.nanmin(table["angle_deg"]) if ok.size else 0.0
     ymin = 0.0 if not np.isfinite(ymin) else ymin
     for st, g in bad.groupby("status"):
-        ax.scatter(g["X0_J_m3_scan"], np.full(len(g), ymin - 2), marker="x", s=50, c=STATUS_COLOURS.get(st, "k"),
-                   label=f"{st} (no angle)", zorder=3)
+        ax.scatter(
+            g["X0_J_m3_scan"],
+            np.full(len(g), ymin - 2),
+            marker="x",
+            s=50,
+            c=STATUS_COLOURS.get(st, "k"),
+            label=f"{st} (no angle)",
+            zorder=3,
+        )
     if suggested is not None:
         ax.axvspan(suggested[0], suggested[1], color="tab:green", alpha=0.15, label="suggested X0 range")
     ax.axhline(target, ls="--", c="red", lw=1, label=f"target {target:g}°")
@@ -61,11 +73,22 @@ def ascent_path_plot(steps_df, table, target, path, best):
     ax.plot(steps_df["step"], steps_df["angle_deg"], "o-", c="tab:blue", label="mean angle")
     bad = steps_df[steps_df["angle_deg"].isna()]
     if len(bad):
-        ax.scatter(bad["step"], np.full(len(bad), np.nanmin(steps_df["angle_deg"])), marker="x", c="red", s=60,
-                   label="no angle (failed)")
+        ax.scatter(
+            bad["step"],
+            np.full(len(bad), np.nanmin(steps_df["angle_deg"])),
+            marker="x",
+            c="red",
+            s=60,
+            label="no angle (failed)",
+        )
     ax.axhline(target, ls="--", c="red", lw=1, label=f"target {target:g}°")
-    ax.axvspan(max(best - 1, 1), min(best + 1, steps_df["step"].max()), color="tab:green", alpha=0.12,
-               label="CCD range")
+    ax.axvspan(
+        max(best - 1, 1),
+        min(best + 1, steps_df["step"].max()),
+        color="tab:green",
+        alpha=0.12,
+        label="CCD range",
+    )
     ax.set_xlabel("ascent step")
     ax.set_ylabel("angle of repose (°)")
     ax.set_title("Steepest ascent")

@@ -31,11 +31,11 @@ def name_of(spec: RunSpec) -> str:
 
 def record(run: Path, dest_root: Path) -> Path:
     spec = RunSpec.from_dict(json.loads((run / "spec.json").read_text()))
-    res = runner._load(run, retry_failed=False)
+    res = runner.load_cached(run, retry_failed=False)
     if res is None or res.status != "ok":
         raise SystemExit(f"{run}: not a finished ok run")
-    if runner._stale(res):
-        res = runner._remeasure(spec, run, res)
+    if runner.is_stale(res):
+        res = runner.remeasure(spec, run, res)
     dest = dest_root / name_of(spec)
     dest.mkdir(parents=True, exist_ok=True)
     for f in ("final.npz", "spec.json", "result.json"):
