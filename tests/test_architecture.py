@@ -39,7 +39,7 @@ PENDING = {
     (
         "calib/measure/measurements.py",
         "calib.sim.conditions",
-    ): "measure imports sim: move CONDITION_COLUMNS / check_conditions below measure (e.g. calib/model/conditions.py)",
+    ): "measure imports sim: move CONDITION_COLUMNS / check_conditions below measure (calib/model/)",
     ("calib/model/study.py", "calib.model.effects"): "study → effects → study loop (seeds helper)",
     (
         "calib/sim/conditions.py",
@@ -108,7 +108,7 @@ def imports(tree: ast.AST, module: str, is_pkg: bool):
 
 
 def heavy_modules() -> set[str]:
-    """calib modules that import a heavy optional dependency at their top (importing them lazily is allowed)."""
+    """calib modules that import a heavy optional dependency at their top (they may be imported lazily)."""
     out = set()
     for module, path, is_pkg in modules():
         tree = ast.parse(path.read_text(), str(path))

@@ -1,4 +1,5 @@
-"""The ONE writer of a study file's `[calibrated]` and `[effects.*]` tables; every other line is kept verbatim.
+"""The ONE writer of a study file's `[calibrated]` and `[effects.*]` tables; every other line is kept
+verbatim.
 
 The optimum of the route, the measurement calibrator and `extend` all write through here, so the study file
 has one layout however it was calibrated, and every write is validated before it replaces the file.
@@ -54,7 +55,8 @@ def _is_effects_header(line: str) -> bool:
 
 
 def effects_toml(text: str, effects: dict[str, dict[str, float]], note: str = "") -> str:
-    """The study text with every `[effects]` / `[effects.NAME]` table replaced by `effects` (appended at the end)."""
+    """The study text with every `[effects]` / `[effects.NAME]` table replaced by `effects` (appended at the
+    end)."""
     out, skip = [], False
     for line in text.splitlines():
         if line.strip().startswith("["):
@@ -72,7 +74,8 @@ def effects_toml(text: str, effects: dict[str, dict[str, float]], note: str = ""
 def with_calibration(
     text: str, values: dict[str, float], effects: dict | None = None, by: str = "snowcal"
 ) -> str:
-    """The study text with `[calibrated]` = `values` and, when `effects` is given, the `[effects.*]` tables."""
+    """The study text with `[calibrated]` = `values` and, when `effects` is given, the `[effects.*]`
+    tables."""
     if effects is not None:
         text = effects_toml(text, effects, note=f"added by {by}")
     return calibrated_toml(text, values, note=f"written by {by} {time.strftime('%Y-%m-%d %H:%M')}")
@@ -85,7 +88,8 @@ def write_calibrated(
     effects: dict | None = None,
     source: str | None = None,
 ) -> Path:
-    """Write `[calibrated]` (and `[effects.*]` when given) into the study file `path`, validated before it replaces
+    """Write `[calibrated]` (and `[effects.*]` when given) into the study file `path`, validated before it
+    replaces
     the file. `source`: the study text to start from (default: the file's own text, e.g. another study's when
     `extend` writes a new study)."""
     p = study_file(path)

@@ -1,4 +1,5 @@
-"""Stage 3, steepest ascent: walk from the screening mean toward the target; the best step's neighbours are the CCD."""
+"""Stage 3, steepest ascent: walk from the screening mean toward the target; the best step's neighbours are
+the CCD."""
 
 from __future__ import annotations
 
@@ -35,7 +36,8 @@ def run_ascent(
     factors: list[str] | None = None,
     max_factors: int = 4,
 ) -> AscentResult:
-    """Steepest ascent over the PB-significant factors toward the target; the best step's neighbours become the
+    """Steepest ascent over the PB-significant factors toward the target; the best step's neighbours become
+    the
     CCD low/high (written to results/ascent/ccd_ranges.json)."""
     t0 = time.perf_counter()
     pb = read_stage(study, "pb", "ascent")
@@ -153,7 +155,8 @@ def per_step(table: pd.DataFrame) -> pd.DataFrame:
 
 
 def ccd_ranges_around(path: pd.DataFrame, y: np.ndarray, b: int, chosen: list[str]):
-    """CCD low/high of each factor: the steps either side of the best step `b` (0-based). A neighbour that failed
+    """CCD low/high of each factor: the steps either side of the best step `b` (0-based). A neighbour that
+    failed
     would put CCD corners on the cliff, so that side is pulled halfway to the best step."""
     ranges, warnings = {}, []
     for f in chosen:

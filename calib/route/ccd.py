@@ -1,4 +1,5 @@
-"""Stage 4, the central composite design: quadratic fit with ANOVA and the paper's outlier iteration with re-runs."""
+"""Stage 4, the central composite design: quadratic fit with ANOVA and the paper's outlier iteration with
+re-runs."""
 
 from __future__ import annotations
 
@@ -54,7 +55,8 @@ class CCDPiles:
     """The piles of one CCD: a spec per design row and replicate index, and the re-runs of flagged rows.
 
     Rows with identical settings (the centre runs) get replicate indices 0, 1, 2, … so each is its own pile; a
-    re-run takes the next unused index of its settings group, so it never reuses another row's seeds (or cache).
+    re-run takes the next unused index of its settings group, so it never reuses another row's seeds (or
+    cache).
     """
 
     def __init__(
@@ -216,7 +218,8 @@ def _check(outlier_rule: str, max_rounds: int) -> None:
 
 
 def _fit_data(table: pd.DataFrame, coded: pd.DataFrame, factors: list[str], drop_failed: bool, out):
-    """The rows the quadratic is fitted to (coded factors, angle, n_rep = 1, row, point type) and the dropped rows;
+    """The rows the quadratic is fitted to (coded factors, angle, n_rep = 1, row, point type) and the dropped
+    rows;
     refuses failed piles unless `drop_failed`, and too few piles for the quadratic always."""
     ok_mask = table["angle_deg"].notna().to_numpy()
     dropped = []
@@ -305,7 +308,8 @@ def _write_model(model: QuadraticRSM, ranges: dict, out) -> None:
 
 
 def load_ccd_model(study: Study, needed_by: str = "optimize"):
-    """Refit the final CCD group from results/ccd (stage independence: nothing pickled): model, result, data."""
+    """Refit the final CCD group from results/ccd (stage independence: nothing pickled): model, result,
+    data."""
     s = read_stage(study, "ccd", needed_by)
     d = pd.read_csv(results_dir(study, "ccd") / "final_data.csv")
     model = QuadraticRSM(s.factors).fit(

@@ -145,7 +145,8 @@ def solutions_table(optima, factors: list[str]) -> pd.DataFrame:
 
 
 def verification_stats(vt: pd.DataFrame, target: float, pi, alpha: float) -> dict:
-    """Mean, SD, SEM, left/right means, error against the target with its t interval, and whether the mean lies in
+    """Mean, SD, SEM, left/right means, error against the target with its t interval, and whether the mean
+    lies in
     the model's prediction interval `pi` (lower, upper) — over the piles that gave an angle."""
     a = vt["angle_deg"].dropna().to_numpy(float)
     n = len(a)

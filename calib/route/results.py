@@ -211,7 +211,8 @@ class ScanResult(StageResult):
         )
         c = self.cliffs
         s.line(
-            f"below the range: {c.get('low_side') or 'no failures'}; above: {c.get('high_side') or 'no failures'}"
+            f"below the range: {c.get('low_side') or 'no failures'}; "
+            f"above: {c.get('high_side') or 'no failures'}"
         )
         if self.steepest_change:
             sc = self.steepest_change
@@ -321,7 +322,8 @@ class AscentResult(StageResult):
         for r in self.path:
             vals = "  ".join(f"{f}={r[f]:.4g}" for f in self.factors)
             s.line(
-                f"step {int(r['step'])}: {vals}  angle {fmt(r.get('angle_deg'))} deg  [{r.get('statuses', '')}]"
+                f"step {int(r['step'])}: {vals}  angle {fmt(r.get('angle_deg'))} deg  "
+                f"[{r.get('statuses', '')}]"
                 f"{'  <- best' if int(r['step']) == self.best_step else ''}"
             )
         rng = ", ".join(f"{f} {lo:.4g}–{hi:.4g}" for f, (lo, hi) in self.ccd["ranges"].items())
@@ -426,7 +428,8 @@ class OptimumResult(StageResult):
         s.line(
             "level set ŷ = target (actual units): "
             + "; ".join(
-                f"{f} {e['level_min_actual']:.4g}–{e['level_max_actual']:.4g} (PI band {e['band_min_actual']:.4g}–"
+                f"{f} {e['level_min_actual']:.4g}–{e['level_max_actual']:.4g} "
+                f"(PI band {e['band_min_actual']:.4g}–"
                 f"{e['band_max_actual']:.4g})"
                 for f, e in self.level_set_extents.items()
             )
@@ -436,7 +439,8 @@ class OptimumResult(StageResult):
             ci = v.get("error_ci95_deg")
             s.line(
                 f"verification: {v['n_ok']}/{v['piles']} piles, mean {fmt(v['mean_deg'])} deg (left "
-                f"{fmt(v['left_mean_deg'])}, right {fmt(v['right_mean_deg'])}, L−R {fmt(v['left_minus_right_deg'])}), "
+                f"{fmt(v['left_mean_deg'])}, right {fmt(v['right_mean_deg'])}, "
+                f"L−R {fmt(v['left_minus_right_deg'])}), "
                 f"SEM {fmt(v['sem_deg'])}, error {fmt(v['error_deg'])} deg"
                 + (f" (95 % CI {ci[0]:.2f} … {ci[1]:.2f})" if ci else "")
             )

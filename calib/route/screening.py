@@ -1,4 +1,5 @@
-"""Stage 2, screening of X0–X6: a Plackett–Burman (or foldover, or definitive screening) design and its effects."""
+"""Stage 2, screening of X0–X6: a Plackett–Burman (or foldover, or definitive screening) design and its
+effects."""
 
 from __future__ import annotations
 
@@ -42,10 +43,13 @@ def run_pb(
     ranges: dict | None = None,
     x0_from_scan: bool = False,
 ) -> ScreeningResult:
-    """Screening of X0–X6 (coded −1/+1 = low/high): run, then effects, SS, contribution %, rank, t, p, Pareto chart.
+    """Screening of X0–X6 (coded −1/+1 = low/high): run, then effects, SS, contribution %, rank, t, p, Pareto
+    chart.
 
-    PB12 / foldover: error from the dummy (unused) columns, pooled with pure error of replicates when `replicates`
-    > 1 (calib.stats.screening.analyze_pb; which one is stated in `error_source`). DSD: residual of the main-effects
+    PB12 / foldover: error from the dummy (unused) columns, pooled with pure error of replicates when
+    `replicates`
+    > 1 (calib.stats.screening.analyze_pb; which one is stated in `error_source`). DSD: residual of the
+    main-effects
     fit (calib.stats.screening.analyze_dsd).
     """
     t0 = time.perf_counter()
@@ -112,7 +116,8 @@ def run_pb(
 
 
 def _ranges(study: Study, replicates: int, ranges: dict | None, x0_from_scan: bool):
-    """The screening ranges (the study's, or given, X0 optionally from the scan) and notes on where they came from."""
+    """The screening ranges (the study's, or given, X0 optionally from the scan) and notes on where they came
+    from."""
     if replicates < 1:
         raise UserError(f"run-pb: --replicates must be ≥ 1, got {replicates}")
     rng = dict(ranges or study_ranges(study))
