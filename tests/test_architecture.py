@@ -117,6 +117,31 @@ def heavy_modules() -> set[str]:
     return out
 
 
+def private_attributes(tree: ast.AST, known: set[str]):
+    """(line, module alias, name) for every `mod._x` where `mod` is an imported calib module."""
+    aliases = {}
+    for n in ast.walk(tree):
+        if isinstance(n, ast.Import):
+            aliases.update({a.asname: a.name for a in n.names if a.name.startswith("calib") and a.asname})
+        elif isinstance(n, ast.ImportFrom) and (n.module or "").startswith("calib"):
+            aliases.update(
+                {
+                    a.asname or a.name: f"{n.module}.{a.name}"
+                    for a in n.names
+                    if f"{n.module}.{a.name}" in known
+                }
+            )
+    for n in ast.walk(tree):
+        if (
+            isinstance(n, ast.Attribute)
+            and isinstance(n.value, ast.Name)
+            and n.value.id in aliases
+            and n.attr.startswith("_")
+            and not n.attr.startswith("__")
+        ):
+            yield n.lineno, aliases[n.value.id], n.attr
+
+
 @functools.lru_cache(maxsize=1)
 def violations() -> tuple[tuple[str, str, str], ...]:
     """(file, imported module, what is wrong) for every breach of the rule."""
@@ -143,6 +168,8 @@ def violations() -> tuple[tuple[str, str, str], ...]:
             private = [n for n in names if n.startswith("_") and not n.startswith("__")]
             if private:
                 out.append((rel, target, f"line {line}: imports private name(s) {', '.join(private)}"))
+        for line, alias, attr in private_attributes(tree, known):
+            out.append((rel, alias, f"line {line}: uses private name {alias}.{attr} of another module"))
     return tuple(out)
 
 
@@ -174,6 +201,10 @@ def test_the_checker_sees_a_violation():
     node = ast.parse("from ..errors import UserError").body[0]
     assert resolve(node, "calib.model.study", False) == "calib.errors"
     assert package_of("calib.templating") == "bottom" and package_of("calib") == "top"
+    tree = ast.parse("from calib.validate import compare as C\nC._rmse([1.0])\n")
+    assert list(private_attributes(tree, {"calib.validate.compare"})) == [
+        (2, "calib.validate.compare", "_rmse")
+    ]
 
 
 def test_public_api_resolves():
