@@ -1,5 +1,4 @@
-"""Strict Jinja templates (decks and the study file): every value passes a typed filter, so text never
-becomes a command.
+"""Strict Jinja templates (decks, study file): every value passes a typed filter, never becomes a command.
 
 The bottom layer of the package (beside errors and resources): calib.sim.deck renders LIGGGHTS decks with it,
 calib.model.presets renders the built-in study files.

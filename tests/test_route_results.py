@@ -11,14 +11,35 @@ from calib.route import AscentResult, ScreeningResult, result_from_json
 
 # a pb stage.json as the route wrote it before the result objects (no ss / t / warnings keys)
 OLD_PB = {
-    "stage": "pb", "design": "pb", "n_design_runs": 12, "replicates": 1, "factors": ["X0", "X1", "X2"],
-    "ranges": {"X0": [9e4, 1.5e5], "X1": [0.1, 0.4], "X2": [0.2, 0.6]}, "response": "angle_deg",
-    "error_source": "dummy columns", "error_df": 4, "ms_error": 0.2, "alpha": 0.05, "significant": ["X0"],
-    "effects": {"X0": 6.1, "X1": -0.4, "X2": 2.0}, "contribution_pct": {"X0": 88.0, "X1": 0.4, "X2": 9.5},
-    "rank": {"X0": 1, "X1": 3, "X2": 2}, "p": {"X0": 0.0001, "X1": 0.3, "X2": None},
-    "mean_angle_deg": 24.0, "min_angle_deg": 18.0, "max_angle_deg": 31.0, "target_deg": 27.0, "notes": [],
-    "resolution_note": "PB12 is resolution III", "plots": ["pareto.png"], "piles": 12, "dem_runs": 12,
-    "cached_runs": 0, "liggghts_s": 100.0, "wall_s": 60.0, "some_future_key": {"kept": True},
+    "stage": "pb",
+    "design": "pb",
+    "n_design_runs": 12,
+    "replicates": 1,
+    "factors": ["X0", "X1", "X2"],
+    "ranges": {"X0": [9e4, 1.5e5], "X1": [0.1, 0.4], "X2": [0.2, 0.6]},
+    "response": "angle_deg",
+    "error_source": "dummy columns",
+    "error_df": 4,
+    "ms_error": 0.2,
+    "alpha": 0.05,
+    "significant": ["X0"],
+    "effects": {"X0": 6.1, "X1": -0.4, "X2": 2.0},
+    "contribution_pct": {"X0": 88.0, "X1": 0.4, "X2": 9.5},
+    "rank": {"X0": 1, "X1": 3, "X2": 2},
+    "p": {"X0": 0.0001, "X1": 0.3, "X2": None},
+    "mean_angle_deg": 24.0,
+    "min_angle_deg": 18.0,
+    "max_angle_deg": 31.0,
+    "target_deg": 27.0,
+    "notes": [],
+    "resolution_note": "PB12 is resolution III",
+    "plots": ["pareto.png"],
+    "piles": 12,
+    "dem_runs": 12,
+    "cached_runs": 0,
+    "liggghts_s": 100.0,
+    "wall_s": 60.0,
+    "some_future_key": {"kept": True},
 }
 
 
@@ -28,25 +49,32 @@ def test_old_stage_json_loads_and_round_trips():
     assert r.significant == ["X0"] and r.error_df == 4 and r.ss == {} and r.warnings == []
     assert r.extra == {"some_future_key": {"kept": True}}
     again = r.to_json()
-    assert {k: again[k] for k in OLD_PB} == OLD_PB          # nothing lost, nothing changed
+    assert {k: again[k] for k in OLD_PB} == OLD_PB  # nothing lost, nothing changed
     assert ScreeningResult.from_json(again) == r
-    assert r["effects"]["X0"] == 6.1 and r["stage"] == "pb" and r.get("missing", 7) == 7   # dict-style access
+    assert r["effects"]["X0"] == 6.1 and r["stage"] == "pb" and r.get("missing", 7) == 7  # dict-style access
 
 
 def test_summary_text_and_html():
     r = ScreeningResult.from_json(OLD_PB)
     text = r.summary().as_text()
     assert text.splitlines()[0] == "screening (pb, 12 runs x 1): 12 piles (12 new DEM runs, 0 cached), 60 s"
-    assert "significant at α=0.05: X0" in text and "X0" in text.splitlines()[2]     # ranked first
+    assert "significant at α=0.05: X0" in text and "X0" in text.splitlines()[2]  # ranked first
     assert str(r.summary()) == text
     html = r.summary().as_html()
     assert html.startswith("<div class='summary'>") and "<table>" in html and "<th>contrib%</th>" in html
 
 
 def test_nan_is_written_as_null_and_wrong_or_incomplete_files_are_refused(tmp_path):
-    r = AscentResult(factors=["X0", "X2"], effects={"X0": 1.0, "X2": 0.5}, current_angle_deg=float("nan"),
-                     direction={"X0": 1, "X2": 1}, steps=4, best_step=2, best_angle_deg=26.0,
-                     ccd={"ranges": {"X0": [1.0, 2.0], "X2": [0.3, 0.4]}})
+    r = AscentResult(
+        factors=["X0", "X2"],
+        effects={"X0": 1.0, "X2": 0.5},
+        current_angle_deg=float("nan"),
+        direction={"X0": 1, "X2": 1},
+        steps=4,
+        best_step=2,
+        best_angle_deg=26.0,
+        ccd={"ranges": {"X0": [1.0, 2.0], "X2": [0.3, 0.4]}},
+    )
     p = r.save(tmp_path / "stage.json")
     assert json.loads(p.read_text())["current_angle_deg"] is None
     assert "CCD ranges: X0 1–2, X2 0.3–0.4" in r.summary().as_text()

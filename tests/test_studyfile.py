@@ -24,7 +24,7 @@ def test_calibrated_and_effects_written_once(tmp_path):
     write_calibrated(new, {"X0": 1.3e5}, by="test", effects={"sintering": {"slope_per_C": 0.02}}, source=text)
     assert "[effects.sintering]" in new.read_text() and load(new).calibrated["X0"] == pytest.approx(1.3e5)
     with pytest.raises(UserError):
-        write_calibrated(p, {"X1": 7.0}, by="test")      # invalid restitution: refused, file untouched
+        write_calibrated(p, {"X1": 7.0}, by="test")  # invalid restitution: refused, file untouched
     assert load(p).calibrated["X0"] == pytest.approx(1.2e5)
 
 

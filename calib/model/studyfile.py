@@ -89,9 +89,8 @@ def write_calibrated(
     source: str | None = None,
 ) -> Path:
     """Write `[calibrated]` (and `[effects.*]` when given) into the study file `path`, validated before it
-    replaces
-    the file. `source`: the study text to start from (default: the file's own text, e.g. another study's when
-    `extend` writes a new study)."""
+    replaces the file. `source`: the study text to start from (default: the file's own text, e.g. another
+    study's when `extend` writes a new study)."""
     p = study_file(path)
     text = p.read_text() if source is None else source
     new = with_calibration(text, values, effects, by)

@@ -37,8 +37,7 @@ def run_ascent(
     max_factors: int = 4,
 ) -> AscentResult:
     """Steepest ascent over the PB-significant factors toward the target; the best step's neighbours become
-    the
-    CCD low/high (written to results/ascent/ccd_ranges.json)."""
+    the CCD low/high (written to results/ascent/ccd_ranges.json)."""
     t0 = time.perf_counter()
     pb = read_stage(study, "pb", "ascent")
     target = study.target["angle_deg"]
@@ -156,8 +155,7 @@ def per_step(table: pd.DataFrame) -> pd.DataFrame:
 
 def ccd_ranges_around(path: pd.DataFrame, y: np.ndarray, b: int, chosen: list[str]):
     """CCD low/high of each factor: the steps either side of the best step `b` (0-based). A neighbour that
-    failed
-    would put CCD corners on the cliff, so that side is pulled halfway to the best step."""
+    failed would put CCD corners on the cliff, so that side is pulled halfway to the best step."""
     ranges, warnings = {}, []
     for f in chosen:
         lo_i, hi_i = max(b - 1, 0), min(b + 1, len(path) - 1)

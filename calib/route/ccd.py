@@ -1,5 +1,4 @@
-"""Stage 4, the central composite design: quadratic fit with ANOVA and the paper's outlier iteration with
-re-runs."""
+"""Stage 4, the central composite design: quadratic fit, ANOVA, the paper's outlier iteration with re-runs."""
 
 from __future__ import annotations
 
@@ -219,8 +218,7 @@ def _check(outlier_rule: str, max_rounds: int) -> None:
 
 def _fit_data(table: pd.DataFrame, coded: pd.DataFrame, factors: list[str], drop_failed: bool, out):
     """The rows the quadratic is fitted to (coded factors, angle, n_rep = 1, row, point type) and the dropped
-    rows;
-    refuses failed piles unless `drop_failed`, and too few piles for the quadratic always."""
+    rows; refuses failed piles unless `drop_failed`, and too few piles for the quadratic always."""
     ok_mask = table["angle_deg"].notna().to_numpy()
     dropped = []
     if not ok_mask.all():

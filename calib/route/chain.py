@@ -36,9 +36,8 @@ def calibrate(
     on_stage: Callable[[str, StageResult], None] | None = None,
 ) -> dict:
     """Chain the stages; returns {'summary': totals, stage name: its result}, and calls `on_stage(name,
-    result)`
-    as each stage finishes. Each stage writes its folder; a re-run reuses every cached pile, so an interrupted
-    route resumes cheaply."""
+    result)` as each stage finishes. Each stage writes its folder; a re-run reuses every cached pile, so an
+    interrupted route resumes cheaply."""
     t0 = time.perf_counter()
     stages: list[tuple[str, Callable[[], StageResult]]] = []
     if scan:

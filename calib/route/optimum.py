@@ -146,8 +146,7 @@ def solutions_table(optima, factors: list[str]) -> pd.DataFrame:
 
 def verification_stats(vt: pd.DataFrame, target: float, pi, alpha: float) -> dict:
     """Mean, SD, SEM, left/right means, error against the target with its t interval, and whether the mean
-    lies in
-    the model's prediction interval `pi` (lower, upper) — over the piles that gave an angle."""
+    lies in the model's prediction interval `pi` (lower, upper) — over the piles that gave an angle."""
     a = vt["angle_deg"].dropna().to_numpy(float)
     n = len(a)
     sem = float(a.std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan

@@ -26,12 +26,10 @@ def scan_cohesion(
     """1-D scan of X0 (others at their study value): statuses and angle vs k, and a suggested X0 range.
 
     The pile's response to k is a cliff: below it piles run off / slump, above it the funnel jams. The
-    suggested
-    range is the longest block of consecutive scan points where every replicate gave a measured pile, pulled
-    in by
-    one grid step on each side that borders a failed point (the cliff lies somewhere between two grid points
-    and
-    moves with the other parameters), so that neither end of the range sits on the cliff.
+    suggested range is the longest block of consecutive scan points where every replicate gave a measured
+    pile, pulled in by one grid step on each side that borders a failed point (the cliff lies somewhere
+    between two grid points and moves with the other parameters), so that neither end of the range sits on the
+    cliff.
     """
     t0 = time.perf_counter()
     p = study.parameters["X0"]

@@ -47,10 +47,8 @@ def run_pb(
     chart.
 
     PB12 / foldover: error from the dummy (unused) columns, pooled with pure error of replicates when
-    `replicates`
-    > 1 (calib.stats.screening.analyze_pb; which one is stated in `error_source`). DSD: residual of the
-    main-effects
-    fit (calib.stats.screening.analyze_dsd).
+    `replicates` > 1 (calib.stats.screening.analyze_pb; which one is stated in `error_source`). DSD: residual
+    of the main-effects fit (calib.stats.screening.analyze_dsd).
     """
     t0 = time.perf_counter()
     rng, notes = _ranges(study, replicates, ranges, x0_from_scan)

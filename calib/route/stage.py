@@ -1,5 +1,4 @@
-"""What every stage of the route shares: its folder, the runner, the runs table, refusal of failed piles,
-writing.
+"""What every stage of the route shares: folder, runner, runs table, refusal of failed piles, writing.
 
 A stage is: check its options → build a design → run it → tabulate the piles → analyse → plot → write its
 files → return its result object. The steps each stage has in common live here as small functions.
@@ -47,9 +46,8 @@ def make_runner(
     retry_failed: bool = False,
 ) -> RunFn:
     """The default runner: run_batch on `<study>/runs`; `progress_factory(label)` is a context manager
-    yielding a
-    progress callback (e.g. `calib.cli.common.progress_bar`), opened once per batch so each stage shows its
-    own bar."""
+    yielding a progress callback (e.g. `calib.cli.common.progress_bar`), opened once per batch so each stage
+    shows its own bar."""
 
     def run(specs, label):
         cm = progress_factory(label) if progress_factory else contextlib.nullcontext(None)
