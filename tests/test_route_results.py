@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -82,3 +83,20 @@ def test_nan_is_written_as_null_and_wrong_or_incomplete_files_are_refused(tmp_pa
         AscentResult.from_json(OLD_PB)
     with pytest.raises(UserError, match="missing design"):
         ScreeningResult.from_json({k: v for k, v in OLD_PB.items() if k != "design"})
+
+
+OLD = (
+    Path(__file__).parent / "data" / "stage_json_v0"
+)  # stage.json files the route wrote before result objects
+
+
+@pytest.mark.parametrize("stage", ["scan", "pb", "ascent", "ccd", "optimize"])
+def test_stage_json_written_before_the_result_objects_still_loads(stage):
+    old = json.loads((OLD / f"{stage}.json").read_text())
+    r = result_from_json(old)
+    assert r.STAGE == stage and r.extra == {}  # every old key is a field
+    new = r.to_json()
+    assert {k: new[k] for k in old} == old  # to the digit, nothing lost
+    text = r.summary().as_text()
+    assert text and "nan" not in text.lower().replace("nanmean", "")
+    assert r.summary().as_html().startswith("<div class='summary'>")
