@@ -97,21 +97,28 @@ def resolve(node: ast.ImportFrom, module: str, is_pkg: bool) -> str:
 
 def imports(tree: ast.AST, module: str, is_pkg: bool):
     """(imported module, names, line, inside a function) for every import statement."""
-    funcs = [n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]
-    inner = {id(n) for f in funcs for n in ast.walk(f) if isinstance(n, (ast.Import, ast.ImportFrom))}
-    for n in ast.walk(tree):
-        if isinstance(n, ast.Import):
-            for a in n.names:
-                yield a.name, [], n.lineno, id(n) in inner
-        elif isinstance(n, ast.ImportFrom):
-            yield resolve(n, module, is_pkg), [a.name for a in n.names], n.lineno, id(n) in inner
+    stack = [(tree, False)]
+    while stack:
+        node, inside = stack.pop()
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield a.name, [], node.lineno, inside
+        elif isinstance(node, ast.ImportFrom):
+            yield resolve(node, module, is_pkg), [a.name for a in node.names], node.lineno, inside
+        in_func = inside or isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+        stack.extend((c, in_func) for c in ast.iter_child_nodes(node))
+
+
+@functools.cache
+def parsed(path: Path) -> ast.AST:
+    return ast.parse(path.read_text(), str(path))
 
 
 def heavy_modules() -> set[str]:
     """calib modules that import a heavy optional dependency at their top (they may be imported lazily)."""
     out = set()
     for module, path, is_pkg in modules():
-        tree = ast.parse(path.read_text(), str(path))
+        tree = parsed(path)
         if any(not inside and t.split(".")[0] in HEAVY for t, _, _, inside in imports(tree, module, is_pkg)):
             out.add(module)
     return out
@@ -149,7 +156,7 @@ def violations() -> tuple[tuple[str, str, str], ...]:
     heavy = heavy_modules()
     known = {m for m, _, _ in modules()}
     for module, path, is_pkg in modules():
-        tree = ast.parse(path.read_text(), str(path))
+        tree = parsed(path)
         here = package_of(module)
         rel = str(path.relative_to(ROOT.parent))
         for target, names, line, inside in imports(tree, module, is_pkg):
