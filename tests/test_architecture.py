@@ -1,0 +1,225 @@
+"""The import rule of the house, checked on the source with `ast` (no import is executed).
+
+cli → viz.report → {route, validate} → viz.plots_* → sim → measure → stats → model → bottom
+(errors, jsonsafe, resources, templating): a module imports its own package and packages below it, never
+one above. Within the middle layer the order follows the data (a run is measured, measurements are
+analysed): sim may import measure and stats, measure may import stats. The plotting modules of viz sit
+under the stages, since a stage's figures are part of its output; the report, which assembles finished
+stages, sits above them. Imports inside function bodies only for heavy optional dependencies (or a calib
+module that imports one at its top, e.g. calib.measure.repose for cv2), and no module imports a private
+name (`_x`) from another module.
+"""
+
+from __future__ import annotations
+
+import ast
+import functools
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1] / "calib"
+
+LAYER = {
+    "bottom": 0,
+    "model": 1,
+    "stats": 2.0,
+    "measure": 2.1,
+    "sim": 2.2,
+    "viz.plots": 2.5,
+    "route": 3,
+    "validate": 3,
+    "viz": 4,
+    "cli": 5,
+    "top": 6,
+}
+BOTTOM = {"errors", "jsonsafe", "resources", "templating"}
+HEAVY = {"dask", "distributed", "dask_jobqueue", "cv2", "matplotlib", "pyvista", "meshio"}
+
+# Known violations in files other branches own, each with its fix; the list may only shrink.
+PENDING = {
+    (
+        "calib/measure/measurements.py",
+        "calib.sim.conditions",
+    ): "measure imports sim: move CONDITION_COLUMNS / check_conditions below measure (calib/model/)",
+    ("calib/model/study.py", "calib.model.effects"): "study → effects → study loop (seeds helper)",
+    (
+        "calib/sim/conditions.py",
+        "calib.model.effects",
+    ): "import at the top once the study/effects loop is gone",
+    ("calib/sim/spec.py", "calib.model.effects"): "import at the top once the study/effects loop is gone",
+    ("calib/sim/runner.py", "inspect"): "stdlib import inside a function: move to the top",
+    ("calib/validate/diagnose.py", "calib.model.effects"): "import at the top",
+    ("calib/validate/diagnose.py", "calib.validate.signatures"): "import at the top",
+    ("calib/validate/diagnose.py", "calib.validate"): "import at the top",
+    ("calib/validate/diagnose.py", "calib.measure"): "import at the top",
+    ("calib/validate/diagnose.py", "time"): "stdlib import inside a function: move to the top",
+    ("calib/validate/extend.py", "calib.validate.diagnose"): "import at the top",
+    ("calib/validate/signatures.py", "warnings"): "stdlib import inside a function: move to the top",
+    ("calib/validate/signatures.py", "json"): "stdlib import inside a function: move to the top",
+    (
+        "calib/validate/signatures.py",
+        "concurrent.futures",
+    ): "stdlib import inside a function: move to the top",
+    ("calib/validate/signatures.py", "calib.sim.batch"): "import at the top",
+    ("calib/validate/signatures.py", "calib.sim.runner"): "import at the top",
+    ("calib/validate/synth.py", "csv"): "stdlib import inside a function: move to the top",
+    ("calib/viz/report.py", "calib.errors"): "import at the top",
+    ("calib/stats/surrogate.py", "scipy.stats"): "import at the top",
+}
+
+
+def package_of(module: str) -> str:
+    """'calib.sim.deck' -> 'sim'; 'calib.viz.plots_stats' -> 'viz.plots'; 'calib.errors' -> 'bottom'."""
+    parts = module.split(".")
+    if len(parts) == 1 or parts[1] in ("__init__", "__main__"):
+        return "top"
+    if parts[1] in BOTTOM:
+        return "bottom"
+    if parts[1] == "viz" and len(parts) > 2 and parts[2].startswith("plots"):
+        return "viz.plots"
+    return parts[1]
+
+
+def modules():
+    for p in sorted(ROOT.rglob("*.py")):
+        parts = list(p.relative_to(ROOT.parent).with_suffix("").parts)
+        is_pkg = parts[-1] == "__init__"
+        yield ".".join(parts[:-1] if is_pkg else parts), p, is_pkg
+
+
+def resolve(node: ast.ImportFrom, module: str, is_pkg: bool) -> str:
+    if not node.level:
+        return node.module or ""
+    base = module.split(".")
+    base = base if is_pkg else base[:-1]
+    base = base[: len(base) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def imports(tree: ast.AST, module: str, is_pkg: bool):
+    """(imported module, names, line, inside a function) for every import statement."""
+    stack = [(tree, False)]
+    while stack:
+        node, inside = stack.pop()
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield a.name, [], node.lineno, inside
+        elif isinstance(node, ast.ImportFrom):
+            yield resolve(node, module, is_pkg), [a.name for a in node.names], node.lineno, inside
+        in_func = inside or isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+        stack.extend((c, in_func) for c in ast.iter_child_nodes(node))
+
+
+@functools.cache
+def parsed(path: Path) -> ast.AST:
+    return ast.parse(path.read_text(), str(path))
+
+
+def heavy_modules() -> set[str]:
+    """calib modules that import a heavy optional dependency at their top (they may be imported lazily)."""
+    out = set()
+    for module, path, is_pkg in modules():
+        tree = parsed(path)
+        if any(not inside and t.split(".")[0] in HEAVY for t, _, _, inside in imports(tree, module, is_pkg)):
+            out.add(module)
+    return out
+
+
+def private_attributes(tree: ast.AST, known: set[str]):
+    """(line, module alias, name) for every `mod._x` where `mod` is an imported calib module."""
+    aliases = {}
+    for n in ast.walk(tree):
+        if isinstance(n, ast.Import):
+            aliases.update({a.asname: a.name for a in n.names if a.name.startswith("calib") and a.asname})
+        elif isinstance(n, ast.ImportFrom) and (n.module or "").startswith("calib"):
+            aliases.update(
+                {
+                    a.asname or a.name: f"{n.module}.{a.name}"
+                    for a in n.names
+                    if f"{n.module}.{a.name}" in known
+                }
+            )
+    for n in ast.walk(tree):
+        if (
+            isinstance(n, ast.Attribute)
+            and isinstance(n.value, ast.Name)
+            and n.value.id in aliases
+            and n.attr.startswith("_")
+            and not n.attr.startswith("__")
+        ):
+            yield n.lineno, aliases[n.value.id], n.attr
+
+
+@functools.lru_cache(maxsize=1)
+def violations() -> tuple[tuple[str, str, str], ...]:
+    """(file, imported module, what is wrong) for every breach of the rule."""
+    out = []
+    heavy = heavy_modules()
+    known = {m for m, _, _ in modules()}
+    for module, path, is_pkg in modules():
+        tree = parsed(path)
+        here = package_of(module)
+        rel = str(path.relative_to(ROOT.parent))
+        for target, names, line, inside in imports(tree, module, is_pkg):
+            top = target.split(".")[0]
+            lazy_ok = top in HEAVY or target in heavy or any(f"{target}.{n}" in heavy for n in names)
+            if inside and not lazy_ok:
+                out.append((rel, target, f"line {line}: import of {target} inside a function"))
+            if top != "calib":
+                continue
+            subs = [f"{target}.{n}" for n in names if f"{target}.{n}" in known]
+            there = package_of(subs[0]) if subs and len(subs) == len(names) else package_of(target)
+            if there != here and LAYER[there] >= LAYER[here]:
+                out.append(
+                    (rel, target, f"line {line}: {here} imports {target} ({there} is not below {here})")
+                )
+            private = [n for n in names if n.startswith("_") and not n.startswith("__")]
+            if private:
+                out.append((rel, target, f"line {line}: imports private name(s) {', '.join(private)}"))
+        for line, alias, attr in private_attributes(tree, known):
+            out.append((rel, alias, f"line {line}: uses private name {alias}.{attr} of another module"))
+    return tuple(out)
+
+
+def test_every_module_is_in_a_known_layer():
+    unknown = sorted({package_of(m) for m, _, _ in modules()} - set(LAYER))
+    assert not unknown, f"packages with no layer in the import rule: {unknown}"
+
+
+def test_import_rule_holds():
+    bad = [f"{f}: {what}" for f, target, what in violations() if (f, target) not in PENDING]
+    assert not bad, "\n".join(bad)
+
+
+def test_no_private_names_imported():
+    bad = [f"{f}: {what}" for f, _, what in violations() if "private" in what]
+    assert not bad, "\n".join(bad)
+
+
+def test_the_checker_sees_a_violation():
+    """The checker itself: an upward import, a private import and a function-level import are all caught."""
+    src = "from calib.cli.common import fmt\nfrom calib.sim.runner import _load\ndef f():\n    import numpy\n"
+    found = list(imports(ast.parse(src), "calib.model.study", False))
+    assert ("calib.cli.common", ["fmt"], 1, False) in found
+    assert ("calib.sim.runner", ["_load"], 2, False) in found
+    assert ("numpy", [], 4, True) in found
+    assert LAYER[package_of("calib.cli.common")] > LAYER[package_of("calib.model.study")]
+    assert LAYER[package_of("calib.viz.report")] > LAYER[package_of("calib.route.ccd")]
+    assert LAYER[package_of("calib.viz.plots_stats")] < LAYER[package_of("calib.route.ccd")]
+    node = ast.parse("from ..errors import UserError").body[0]
+    assert resolve(node, "calib.model.study", False) == "calib.errors"
+    assert package_of("calib.templating") == "bottom" and package_of("calib") == "top"
+    tree = ast.parse("from calib.validate import compare as C\nC._rmse([1.0])\n")
+    assert list(private_attributes(tree, {"calib.validate.compare"})) == [
+        (2, "calib.validate.compare", "_rmse")
+    ]
+
+
+def test_public_api_resolves():
+    """Every name in calib.__all__ is importable and is what it says (the route stages are the route's)."""
+    import calib
+    from calib import route
+
+    for name in calib.__all__:
+        assert getattr(calib, name) is not None, name
+    assert calib.run_pb is route.run_pb and calib.calibrate is route.calibrate
+    assert callable(calib.load_study) and callable(calib.diagnose) and callable(calib.extend)
