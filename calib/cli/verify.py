@@ -9,6 +9,12 @@ from pathlib import Path
 import click
 
 from calib.cli.common import json_line
+from calib.errors import UserError
+from calib.model import presets
+from calib.model.study import load, parse
+from calib.sim import verify as V
+from calib.sim.runner import liggghts_binary
+from calib.viz.plots_verify import verify_plot
 
 
 @click.command("verify")
@@ -26,12 +32,6 @@ def verify_cmd(study_path, only, list_cases, out, as_json, plot, markdown):
     """Run tiny real LIGGGHTS cases of the study's contact law and compare each with theory.
 
     Exit 1 if any case is outside its tolerance or its run failed (docs/verification.md)."""
-    from calib.errors import UserError
-    from calib.model import presets
-    from calib.model.study import load, parse
-    from calib.sim import verify as V
-    from calib.sim.runner import liggghts_binary
-
     names = V.case_names()
     if list_cases:
         click.echo("\n".join(names))
@@ -50,8 +50,6 @@ def verify_cmd(study_path, only, list_cases, out, as_json, plot, markdown):
         folder = Path(out) if out else Path(tmp)
         results = V.run_suite(mat, folder, only=list(only) or None, progress=progress)
         if plot:
-            from calib.viz.plots_verify import verify_plot
-
             click.echo(f"wrote {verify_plot(results, plot)}", err=True)
     if markdown:
         Path(markdown).write_text(V.markdown_table(results))

@@ -19,8 +19,11 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, minimize_scalar
 from scipy.special import beta as beta_fn
 
+from calib.errors import UserError
 from calib.model import physics
 from calib.sim.deck import render
+from calib.sim.runner import liggghts_binary
+from calib.sim.spec import deck_context, make_spec
 
 G = 9.81
 FINE = 10          # the impact cases are also run at the study time step / FINE (engine against theory)
@@ -58,8 +61,6 @@ class Material:
 
 def material_from_study(study) -> Material:
     """The grain, membrane, time step and model keywords the study's funnel deck would use."""
-    from calib.sim.spec import deck_context, make_spec
-
     spec = make_spec(study)
     ctx = deck_context(spec, "verify")
     m = spec.material
@@ -68,8 +69,6 @@ def material_from_study(study) -> Material:
     law["wall"] = dict(ctx["wall"])
     got = (law["normal_model"], law["cohesion_model"], law["rolling_model"], law["wall"]["normal_model"])
     if got != ("hertz", "sjkr", "epsd2", "hertz") or law["extra_properties"]:
-        from calib.errors import UserError
-
         raise UserError(f"study {study.name!r}: its effects change the contact law to {'/'.join(got)}; "
                         "`snowcal verify` checks hertz/sjkr/epsd2: run it on the study without those effects")
     return Material(radius=m["radius"], density=m["density"], E=m["E_snow"], nu=m["nu_snow"],
@@ -185,8 +184,6 @@ def sjkr_exact_peak(k: float, R: float, E_star: float, wall: bool) -> float:
 
 def run_deck(template: str, ctx: dict, folder: Path, timeout_s: float = 300.0) -> tuple[np.ndarray, float]:
     """Render `template`, run it with one MPI rank in `folder`, return (series.txt as an array, wall s)."""
-    from calib.sim.runner import liggghts_binary
-
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "in.deck").write_text(render(template, {"template": template, **ctx}))
     cmd = ["mpirun"]

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.sim.verify import sjkr_net_force
+
 
 def _legend(ax) -> None:
     if ax.get_legend_handles_labels()[0]:
@@ -18,8 +20,6 @@ def verify_plot(results, path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from calib.sim.verify import sjkr_net_force
 
     by_case = {r.case: r for r in results if r.series}
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
