@@ -175,6 +175,9 @@ def plan_cmd(study_path, cond_path, free, as_json, **b):
     meas = M.load(cond_path, study=st, measure_images=False) if _has_obs(cond_path) else _cond_only(cond_path, st)
     with terminate_as_interrupt(), progress_bar("probe piles", not as_json) as cb:
         res = plan(st, meas, free=_free(free), progress=cb, **_batch(**b))
+    folder = st.root / "results" / "plan" / Path(cond_path).stem  # for `snowcal report`
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "plan.json").write_text(json_line(res))
     if as_json:
         click.echo(json_line(res))
         return

@@ -1,6 +1,9 @@
-"""One self-contained HTML report of the calibration route: every table and plot of the stages that exist.
+"""One self-contained HTML report of a study folder: the classic route, then the loop per measurement set.
 
-Images are embedded as base64, so the page opens anywhere without snowcal or the results folder.
+Route stages as before; for each measurement set its compare, diagnose, plan and extend results in the
+order they were made, the piles (measured photograph beside the model's pile, before and after each
+extension, and a 3D view) and a summary on top. Images are embedded as data URIs, so the page opens
+anywhere without snowcal or the results folder.
 """
 
 from __future__ import annotations
@@ -17,6 +20,9 @@ import pandas as pd
 
 from calib.resources import data_dir
 from calib.route.stages import results_dir
+from calib.viz import loop as L
+from calib.viz import loopdata as D
+from calib.viz import piles as P
 from calib.model.study import PARAM_KEYS, PARAMETERS, Study
 
 TITLES = {"scan": "1. Cohesion scan (X0)", "pb": "2. Screening (Plackett–Burman)", "ascent": "3. Steepest ascent",
@@ -71,7 +77,7 @@ def _img(folder: Path, name: str) -> dict | None:
     p = folder / name
     if not p.is_file():
         return None
-    return {"name": name, "data": base64.b64encode(p.read_bytes()).decode("ascii")}
+    return {"caption": name, "uri": "data:image/png;base64," + base64.b64encode(p.read_bytes()).decode("ascii")}
 
 
 def _kv(d: dict) -> str:
@@ -81,11 +87,20 @@ def _kv(d: dict) -> str:
 
 
 def _section(study: Study, stage: str) -> dict | None:
+    """A route stage's section; a stage.json this code cannot read is shown as not available, not a crash."""
+    try:
+        return _route_section(study, stage)
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
+        return {"id": stage, "title": TITLES[stage], "facts": "", "accounting": "", "tables": [], "images": [],
+                "equations": [], "notes": [f"stage.json not readable by this report ({type(err).__name__}: {err}): "
+                                           "not available"]}
+
+
+def _route_section(study: Study, stage: str) -> dict | None:
     folder = results_dir(study, stage)
-    p = folder / "stage.json"
-    if not p.is_file():
+    s = D.read_stage(study.root, stage)
+    if s is None:
         return None
-    s = json.loads(p.read_text())
     tables, notes, equations = [], list(s.get("warnings", []) or []), []
     acct = {"piles": s.get("piles"), "new DEM runs": s.get("dem_runs"), "cached runs": s.get("cached_runs"),
             "wall time (s)": s.get("wall_s")}
@@ -170,31 +185,224 @@ def _section(study: Study, stage: str) -> dict | None:
             "tables": [(t, h) for t, h in tables if h], "images": images, "notes": notes, "equations": equations}
 
 
-def build_context(study: Study) -> dict:
+# ---- the loop: measurement sets, their steps and their piles -----------------------------------------
+
+def _load_study(path: Path):
+    from calib.model.study import load
+
+    try:
+        return load(path)
+    except Exception:  # an extended study this code cannot read: its piles are not available
+        return None
+
+
+def _covariates(csv_rows: list[dict]) -> dict[int, dict]:
+    """line number -> covariate columns of the measurement CSV (anything not a known column)."""
+    from calib.measure.measurements import RESERVED
+
+    out = {}
+    for i, r in enumerate(csv_rows, start=2):
+        cv = {}
+        for k, v in r.items():
+            if k in RESERVED or k.startswith("sd_") or v == "":
+                continue
+            try:
+                cv[k] = float(v)
+            except ValueError:
+                cv[k] = v
+        out[i] = cv
+    return out
+
+
+def _cond_key(row: dict) -> tuple:
+    return tuple(sorted((k, repr(v)) for k, v in P.given({k: row.get(k) for k in L.CONDITION_KEYS}).items()))
+
+
+def _pile_cell(index, st, cond, values, effects, label) -> dict:
+    if st is None:
+        return {"label": label, "uri": None, "note": "study not readable: not available"}
+    run = P.find_pile(index, st, cond, values, effects)
+    if run is None:
+        return {"label": label, "uri": None, "note": "no recorded run of this model at this condition"}
+    f = P.run_facts(run)
+    note = f"{f.get('status')}; sector angle {L.fmt(L.num(f.get('angle_deg')))}°, height " \
+           f"{L.fmt(L.num(f.get('height_mm')))} mm (simulated scale), run {run.name[:10]}"
+    return {"label": label, "uri": P.pile_overlay(run), "note": note,
+            "vtk": str(run / "final.vtk") if (run / "final.vtk").is_file() else None}
+
+
+def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, render_3d: bool) -> dict | None:
+    """Per measured condition: photo with overlay | model pile before | after each extension; a 3D view."""
+    base = next((s for s in steps if s.kind == "compare" and s.root == study.root), None)
+    if base is None:
+        return None
+    rows = [r for r in base.data.get("rows") or [] if isinstance(r, dict)]
+    exts = [s for s in steps if s.kind == "extend" and s.root == study.root]
+    index = P.RunIndex([study.root / "runs", *[s.folder / "runs" for s in exts]])
+    csv_rows = D.read_csv_rows(csv_path) if csv_path else []
+    by_line = {i: r for i, r in enumerate(csv_rows, start=2)}
+    ext_models = []
+    for s in exts:
+        est = _load_study(s.folder / "study.toml")
+        from calib.validate.signatures import study_effects
+
+        ext_models.append((s.data.get("effect") or s.folder.name, est,
+                           est.values() if est else None, study_effects(est) if est else None))
+    obs = L.observables_of(base.data)
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault(_cond_key(r), []).append(r)
+    cards = []
+    worst, worst_z = None, -1.0
+    for key, rs in groups.items():
+        cond = {k: rs[0].get(k) for k in L.CONDITION_KEYS}
+        label = ", ".join(f"{k} {v.strip(chr(39))}" for k, v in key) or "the study's conditions"
+        photo = {"label": "measured photograph", "uri": None, "note": "no photograph in the measurements"}
+        for r in rs:
+            img = (by_line.get(r.get("line")) or {}).get("image")
+            if img and csv_path and (csv_path.parent / img).is_file():
+                uri, m = P.photo_overlay(csv_path.parent / img, L.num(cond.get("platform_diameter_mm")))
+                photo = {"label": f"measured: {r.get('experiment')}", "uri": uri,
+                         "note": m.get("error") or f"image method {L.fmt(L.num(m.get('angle_deg')))}° "
+                                                   f"(left {L.fmt(L.num(m.get('left_deg')))}, right "
+                                                   f"{L.fmt(L.num(m.get('right_deg')))})"}
+                break
+        cells = [photo, _pile_cell(index, study, cond, base.data.get("values"), base.data.get("effects"),
+                                   "model as compared")]
+        for name, est, vals, eff in ext_models:
+            cells.append(_pile_cell(index, est, cond, vals, eff, f"model with {name}"))
+        zs = [abs(L.num(r.get(L.obs_keys(o)["z"]))) for r in rs for o in obs]
+        zmax = max([z for z in zs if math.isfinite(z)], default=math.nan)
+        bad = math.isfinite(zmax) and zmax > L.BAND_Z
+        cards.append({"label": label, "cells": cells, "bad": bad,
+                      "note": f"largest |z| {L.fmt(zmax)}" + (" (outside the band)" if bad else "")})
+        if math.isfinite(zmax) and zmax > worst_z:
+            worst, worst_z = cards[-1], zmax
+    views = []
+    if worst is not None and render_3d:
+        for c in worst["cells"][1:]:
+            if c.get("vtk"):
+                uri, how = P.view_3d(Path(c["vtk"]))
+                views.append({"label": f"{c['label']} at {worst['label']}", "uri": uri, "how": how, "vtk": c["vtk"]})
+    return {"cards": cards, "views": views}
+
+
+def _loop_groups(study: Study, render_3d: bool) -> list[dict]:
+    steps = D.discover(study.root)
+    paths = D.measurement_paths(study.root, steps)
+    order = list(dict.fromkeys(s.set for s in steps))
+    groups = []
+    for k, name in enumerate(order):
+        mine = [s for s in steps if s.set == name]
+        csv_path = paths.get(name)
+        cov = _covariates(D.read_csv_rows(csv_path)) if csv_path else {}
+        after = [(s.data.get("effect") or s.folder.name, [r for r in s.data.get("rows_after") or [] if isinstance(r, dict)])
+                 for s in mine if s.kind == "extend" and s.root == study.root]
+        sections = []
+        for i, s in enumerate(mine):
+            try:
+                sec = L.compare_section(s, cov, after if s.root == study.root else []) if s.kind == "compare" \
+                    else L.SECTIONS[s.kind](s)
+            except Exception as err:  # a file of a shape this code does not know: say so, keep the page
+                sec = {"kind": s.kind, "title": f"{s.kind}: {name}", "facts": "", "tables": [], "images": [],
+                       "notes": [f"{s.folder}: not readable by this report ({type(err).__name__}: {err})"]}
+            sec["id"] = f"m{k}-{i}-{s.kind}"
+            sec["when"] = time.strftime("%Y-%m-%d %H:%M", time.localtime(s.when))
+            sec["folder"] = str(s.folder)
+            sections.append(sec)
+        groups.append({"id": f"m{k}", "name": name, "csv": str(csv_path) if csv_path else "not found",
+                       "sections": sections, "piles": _piles(study, name, mine, csv_path, render_3d),
+                       "steps": mine})
+    return groups
+
+
+def _summary(study: Study, route_sections: list, groups: list) -> dict:
+    """What was calibrated against what, RMSE before/after, the effect added, what is still unexplained."""
+    import re
+
+    lines = []
+    opt = D.read_stage(study.root, "optimize")
+    if opt:
+        cal = ", ".join(f"{k} = {L.fmt(L.num(v))}" for k, v in (opt.get("calibrated") or {}).items())
+        v = opt.get("verification") or {}
+        lines.append(f"Classic route: calibrated to the target angle of repose {study.target.get('angle_deg')}° "
+                     f"(SD {study.target.get('sd_deg')}°); {cal}; verification mean {L.fmt(L.num(v.get('mean_deg')))}° "
+                     f"over {v.get('n_ok', '–')} piles.")
+    elif route_sections:
+        lines.append("Classic route: " + ", ".join(s["title"] for s in route_sections) + " (no optimum yet).")
+    m = re.search(r"#\s*written by (snowcal [^\n]*)", study.source or "")
+    if study.calibrated:
+        lines.append(f"Study [calibrated]: {', '.join(f'{k} = {L.fmt(v)}' for k, v in study.calibrated.items())}"
+                     + (f" ({m.group(1)})" if m else ""))
+    sets = []
+    for g in groups:
+        st = g["steps"]
+        comp = next((s for s in st if s.kind == "compare" and s.root == study.root), None)
+        diag = [s for s in st if s.kind == "diagnose"]
+        exts = [s for s in st if s.kind == "extend"]
+        item = {"name": g["name"], "id": g["id"], "facts": []}
+        if comp:
+            summ = comp.data.get("summary") or {}
+            item["facts"].append(f"{len(comp.data.get('rows') or [])} measured rows; RMSE as calibrated: " + (
+                ", ".join(f"{o} {L.fmt(L.num((s or {}).get('rmse')))}" for o, s in summ.items()) or L.NA))
+        if diag:
+            d = diag[0].data
+            eff = [e for e in d.get("effects") or [] if isinstance(e, dict)]
+            if eff:
+                b = eff[0]
+                item["facts"].append(f"diagnosis: best candidate {b.get('name')} (Holm p {L.fmt(L.num(b.get('p_holm')))}, "
+                                     f"ΔBIC {L.fmt(L.num(b.get('delta_bic')))}; "
+                                     f"{'significant' if b.get('significant') else 'not significant'})")
+        for s in exts:
+            d = s.data
+            fits = "; ".join(f"{r['parameter']} = {L.fmt(r['value'])} ± {L.fmt(r['sd'])} "
+                             f"(95 % {L.fmt(r['95 % low'])} … {L.fmt(r['95 % high'])})" for r in L.fit_rows(d))
+            rm = ", ".join(f"{r['observable']} {L.fmt(L.num(r['RMSE before']))} → {L.fmt(L.num(r['RMSE after']))}"
+                           for r in L.rmse_rows(d)) or L.NA
+            item["facts"].append(f"added {d.get('effect', s.folder.name)} on {s.root.name}: {fits or L.NA}; RMSE {rm}")
+        left = []
+        if diag:
+            left += L._unexplained_items(diag[-1].data)
+        if exts:
+            ra = [r for r in exts[-1].data.get("rows_after") or [] if isinstance(r, dict)]
+            bad = L.out_of_band(ra, L.observables_of(exts[-1].data))
+            left.append("after the last extension, outside the band: " + ", ".join(bad) if bad
+                        else "after the last extension every row is within |z| ≤ 2" if ra else "")
+        elif comp:
+            bad = L.out_of_band(comp.data.get("rows") or [], L.observables_of(comp.data))
+            left.append("outside the band: " + ", ".join(bad) if bad else "every row within |z| ≤ 2")
+        item["unexplained"] = [x for x in left if x] or [L.NA]
+        sets.append(item)
+    return {"lines": lines, "sets": sets}
+
+
+def build_context(study: Study, render_3d: bool = True) -> dict:
     sections = [s for s in (_section(study, st) for st in TITLES) if s]
     params = pd.DataFrame([{"key": k, "parameter": p.name, "unit": p.unit, "value": p.value, "low": p.low,
                             "high": p.high, "calibrated": study.calibrated.get(k)} for k, p in study.parameters.items()])
-    cal = results_dir(study) / "calibrate.json"
+    route = D.read_json(results_dir(study) / "calibrate.json")
+    groups = _loop_groups(study, render_3d)
     return {"study": study.name, "root": str(study.root), "target": study.target, "sections": sections,
             "parameters": table_html(params), "generated": time.strftime("%Y-%m-%d %H:%M"),
-            "route": json.loads(cal.read_text()) if cal.is_file() else None}
+            "route": route if route and isinstance(route.get("wall_s"), (int, float)) else None,
+            "groups": groups, "summary": _summary(study, sections, groups), "band_z": L.BAND_Z}
 
 
-def render_report(study: Study) -> str:
+def render_report(study: Study, render_3d: bool = True) -> str:
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(data_dir("templates"))),
                              autoescape=jinja2.select_autoescape(["html", "j2"]), undefined=jinja2.StrictUndefined)
-    return env.get_template("report.html.j2").render(**build_context(study))
+    return env.get_template("report.html.j2").render(**build_context(study, render_3d))
 
 
-def write_report(study: Study, out=None) -> Path:
+def write_report(study: Study, out=None, render_3d: bool = True) -> Path:
     """Write the report (default `<study>/results/report.html`); returns its path."""
     from calib.errors import UserError
 
-    ctx_sections = [st for st in TITLES if (results_dir(study, st) / "stage.json").is_file()]
-    if not ctx_sections:
-        raise UserError(f"report: no finished stage under {results_dir(study)}; run `snowcal calibrate` "
-                        "(or `snowcal run-pb`) first")
+    has_route = any(D.read_stage(study.root, st) is not None for st in TITLES)
+    if not has_route and not D.discover(study.root):
+        raise UserError(f"report: nothing to report under {results_dir(study)}; run `snowcal calibrate` "
+                        "(or `snowcal run-pb`, `snowcal compare`) first")
     path = Path(out) if out else results_dir(study) / "report.html"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(render_report(study))
+    path.write_text(render_report(study, render_3d))
     return path

@@ -1,0 +1,411 @@
+"""The loop's sections of the report: compare, diagnose, plan and extend per measurement set.
+
+Each reads its JSON through `calib.viz.loopdata` and only the keys it knows; a missing key shows as
+"not available", an unknown scalar key of a newer file is listed under "more", nothing raises.
+"Outside the band" means |z| > 2, z = (measured - predicted) / sigma, sigma^2 = sd^2 + sem^2.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import math
+
+import numpy as np
+
+from calib.viz.loopdata import Step, num
+
+BAND_Z = 2.0
+NA = "not available"
+CONDITION_KEYS = ("platform_diameter_mm", "drop_height_mm", "particle_diameter_mm", "temperature_c", "substrate")
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def fig_uri(fig, dpi: int = 80) -> str:
+    """A matplotlib figure as a PNG data URI (closed afterwards)."""
+    plt = _plt()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def fmt(v, digits: int = 3) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        if not math.isfinite(v):
+            return "–"
+        a = abs(v)
+        return f"{v:.{digits}g}" if a >= 1e4 or (a < 1e-2 and a != 0) else f"{v:.{digits}g}" if a >= 100 \
+            else f"{v:.{max(digits - 1, 1)}f}" if a < 10 else f"{v:.{max(digits - 2, 0)}f}"
+    return html.escape(str(v))
+
+
+def table(rows: list[dict], cols: list[str] | None = None, heads: dict | None = None, row_class=None) -> str:
+    """A list of dicts as an HTML table (missing cells –); row_class(row) -> CSS class or ''."""
+    if not rows:
+        return f"<p class='na'>{NA}</p>"
+    cols = cols or list(dict.fromkeys(k for r in rows for k in r))
+    heads = heads or {}
+    th = "".join(f"<th>{html.escape(heads.get(c, c))}</th>" for c in cols)
+    body = []
+    for r in rows:
+        cls = row_class(r) if row_class else ""
+        body.append(f"<tr{f' class={cls!r}' if cls else ''}>" + "".join(
+            f"<td>{fmt(r.get(c)) if not isinstance(r.get(c), (list, dict)) else html.escape(str(r.get(c)))}</td>"
+            for c in cols) + "</tr>")
+    return f"<table><thead><tr>{th}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+
+
+def kv(d: dict) -> str:
+    rows = "".join(f"<tr><th>{html.escape(str(k))}</th><td>{v if isinstance(v, Raw) else fmt(v)}</td></tr>"
+                   for k, v in d.items())
+    return f"<table class='kv'>{rows}</table>"
+
+
+class Raw(str):
+    """Already-escaped HTML for kv()."""
+
+
+def more(data: dict, known: set) -> dict:
+    """Scalar keys a newer file has that this report does not know (shown, never interpreted)."""
+    return {k: v for k, v in data.items() if k not in known and not k.startswith("_")
+            and (isinstance(v, (int, float, str, bool)) or v is None)}
+
+
+# ---- observables in compare rows ------------------------------------------------------------------
+
+def obs_keys(col: str) -> dict:
+    """Keys of one observable in a compare row (the naming of calib.validate.compare.summarise)."""
+    base = col.removesuffix("_deg").removesuffix("_mm").removesuffix("_g").removesuffix("_s")
+    unit = col[len(base):]
+    return {"measured": f"{base}_measured{unit}", "predicted": f"{base}_predicted{unit}",
+            "sem": f"{base}_predicted_sem{unit}", "sigma": f"{base}_sigma{unit}", "z": f"{base}_z"}
+
+
+def observables_of(data: dict) -> list[str]:
+    obs = data.get("observables") or list((data.get("summary") or data.get("summary_before") or {}).keys())
+    return [o for o in obs if isinstance(o, str)]
+
+
+def row_arrays(rows: list[dict], col: str) -> dict:
+    """measured, predicted, sem, sd (measured's own SD), z of one observable over the rows."""
+    k = obs_keys(col)
+    y = np.array([num(r.get(k["measured"])) for r in rows])
+    f = np.array([num(r.get(k["predicted"])) for r in rows])
+    sem = np.array([num(r.get(k["sem"])) for r in rows])
+    sig = np.array([num(r.get(k["sigma"])) for r in rows])
+    z = np.array([num(r.get(k["z"])) for r in rows])
+    with np.errstate(invalid="ignore"):
+        sd = np.sqrt(np.clip(sig**2 - np.nan_to_num(sem) ** 2, 0, None))
+    return {"y": y, "f": f, "sem": sem, "sd": sd, "z": z}
+
+
+def out_of_band(rows: list[dict], observables: list[str]) -> list[str]:
+    """'experiment: observable z' for every row and observable with |z| > BAND_Z."""
+    out = []
+    for col in observables:
+        a = row_arrays(rows, col)
+        for r, z in zip(rows, a["z"]):
+            if np.isfinite(z) and abs(z) > BAND_Z:
+                out.append(f"{r.get('experiment', '?')}: {col} z = {z:+.1f}")
+    return out
+
+
+def varied_columns(rows: list[dict], covariates: dict[int, dict]) -> dict[str, list]:
+    """Every condition and covariate that takes more than one value over the rows: name -> values."""
+    cols = {}
+    for c in CONDITION_KEYS:
+        cols[c] = [r.get(c) for r in rows]
+    names = list(dict.fromkeys(k for cv in covariates.values() for k in cv))
+    for c in names:
+        cols[c] = [covariates.get(r.get("line"), {}).get(c) for r in rows]
+    out = {}
+    for c, v in cols.items():
+        vals = {repr(x) for x in v if x not in (None, "") and not (isinstance(x, float) and math.isnan(x))}
+        if len(vals) > 1:
+            out[c] = v
+    return out
+
+
+# ---- plots --------------------------------------------------------------------------------------------
+
+def plot_per_condition(rows: list[dict], observables: list[str], after: list[tuple[str, list[dict]]]) -> str:
+    """Measured (± its SD) and predicted (± SEM) per row and observable; after each extension too."""
+    plt = _plt()
+    n = len(observables)
+    fig, axes = plt.subplots(n, 1, figsize=(7.5, 2.4 * n + 0.4), squeeze=False)
+    x = np.arange(len(rows))
+    labels = [str(r.get("experiment", r.get("line", i))) for i, r in enumerate(rows)]
+    for j, col in enumerate(observables):
+        ax = axes[j, 0]
+        a = row_arrays(rows, col)
+        bad = np.isfinite(a["z"]) & (np.abs(a["z"]) > BAND_Z)
+        for i in np.where(bad)[0]:
+            ax.axvspan(i - 0.45, i + 0.45, color="#fde2e2", zorder=0)
+        ax.errorbar(x - 0.15, a["y"], yerr=a["sd"], fmt="s", color="k", ms=4, capsize=2, label="measured ± SD")
+        ax.errorbar(x, a["f"], yerr=a["sem"], fmt="o", color="C0", ms=4, capsize=2, label="model ± SEM")
+        for k, (name, rws) in enumerate(after):
+            b = row_arrays(rws, col) if len(rws) == len(rows) else None
+            if b is not None:
+                ax.errorbar(x + 0.15 * (k + 1), b["f"], yerr=b["sem"], fmt="^", color=f"C{k + 1}", ms=4,
+                            capsize=2, label=f"with {name} ± SEM")
+        ax.set_ylabel(col, fontsize=8)
+        ax.set_xticks(x, labels if j == n - 1 else [""] * len(x), rotation=45, ha="right", fontsize=7)
+        ax.tick_params(labelsize=7)
+        if j == 0:
+            ax.legend(fontsize=7, ncol=3, loc="best")
+            ax.set_title(f"red columns: |z| > {BAND_Z:g} for the model as compared", fontsize=8)
+    fig.tight_layout()
+    return fig_uri(fig)
+
+
+def plot_residuals(rows: list[dict], observables: list[str], varied: dict[str, list],
+                   after: list[tuple[str, list[dict]]]) -> str | None:
+    """z of every observable against every varied condition and covariate, band |z| <= 2 shaded."""
+    if not varied:
+        return None
+    plt = _plt()
+    cols = list(varied)
+    fig, axes = plt.subplots(len(observables), len(cols), figsize=(3.0 * len(cols) + 0.6, 2.3 * len(observables) + 0.3),
+                             squeeze=False)
+    for j, o in enumerate(observables):
+        z = row_arrays(rows, o)["z"]
+        zs_after = [(name, row_arrays(rws, o)["z"]) for name, rws in after if len(rws) == len(rows)]
+        for k, c in enumerate(cols):
+            ax = axes[j, k]
+            v = varied[c]
+            xs = np.array([num(x) for x in v])
+            if not np.isfinite(xs).any():
+                labels = sorted({str(x) for x in v})
+                xs = np.array([labels.index(str(x)) for x in v], float)
+                ax.set_xticks(range(len(labels)), labels, fontsize=7)
+            ax.axhspan(-BAND_Z, BAND_Z, color="#e8f0e8", zorder=0)
+            ax.axhline(0, color="k", lw=0.8)
+            bad = np.isfinite(z) & (np.abs(z) > BAND_Z)
+            ax.plot(xs[~bad], z[~bad], "o", color="C0", ms=4, label="model")
+            ax.plot(xs[bad], z[bad], "o", color="C3", ms=5, label=f"|z| > {BAND_Z:g}")
+            for m, (name, za) in enumerate(zs_after):
+                ax.plot(xs, za, "^", mfc="none", color=f"C{m + 1}", ms=5, label=f"with {name}")
+            ax.set_xlabel(c, fontsize=8)
+            ax.set_ylabel(f"z of {o}", fontsize=8)
+            ax.tick_params(labelsize=7)
+            if j == 0 and k == 0:
+                ax.legend(fontsize=6)
+    fig.tight_layout()
+    return fig_uri(fig)
+
+
+def plot_rmse_fall(before: dict, after: dict, effect: str) -> str | None:
+    """RMSE per observable before and after the extension, each in its own unit, with its target."""
+    obs = [o for o in before if o in after]
+    if not obs:
+        return None
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(obs), figsize=(2.3 * len(obs) + 0.6, 2.6), squeeze=False)
+    for k, o in enumerate(obs):
+        ax = axes[0, k]
+        b, a = num((before[o] or {}).get("rmse")), num((after[o] or {}).get("rmse"))
+        ax.bar([0, 1], [b, a], color=["C0", "C1"])
+        t = num((after[o] or {}).get("target_rmse"))
+        if math.isfinite(t):
+            ax.axhline(t, color="k", ls="--", lw=1)
+        ax.set_xticks([0, 1], ["before", f"+{effect}"], fontsize=7)
+        ax.set_title(f"RMSE {o}", fontsize=8)
+        ax.tick_params(labelsize=7)
+    fig.suptitle("dashed: target 1.5 × noise floor", fontsize=7)
+    fig.tight_layout()
+    return fig_uri(fig)
+
+
+def plot_ranking(effects: list[dict]) -> str | None:
+    """-log10 Holm p and -ΔBIC per candidate (red: significant)."""
+    if not effects:
+        return None
+    plt = _plt()
+    names = [str(e.get("name", "?")) for e in effects]
+    p = [num(e.get("p_holm", e.get("p_value"))) for e in effects]
+    lp = [-math.log10(max(v, 1e-300)) if math.isfinite(v) else 0.0 for v in p]
+    db = [-num(e.get("delta_bic")) if math.isfinite(num(e.get("delta_bic"))) else 0.0 for e in effects]
+    fig, axes = plt.subplots(1, 2, figsize=(7.5, 0.35 * len(names) + 1.2))
+    axes[0].barh(names, lp, color=["C3" if e.get("significant") else "C0" for e in effects])
+    axes[0].axvline(2, color="k", ls="--", lw=1)
+    axes[0].set_xlabel("-log10 p (Holm); dashed p = 0.01", fontsize=8)
+    axes[1].barh(names, db, color="C2")
+    axes[1].set_xlabel("-ΔBIC (larger: better than the base model)", fontsize=8)
+    for ax in axes:
+        ax.invert_yaxis()
+        ax.tick_params(labelsize=7)
+    fig.tight_layout()
+    return fig_uri(fig)
+
+
+# ---- sections -----------------------------------------------------------------------------------------
+
+def _img(uri, caption):
+    return {"uri": uri, "caption": caption} if uri else None
+
+
+def _rows_class(observables):
+    def cls(r):
+        for o in observables:
+            z = num(r.get(obs_keys(o)["z"]))
+            if math.isfinite(z) and abs(z) > BAND_Z:
+                return "failed"
+        return ""
+    return cls
+
+
+def compare_section(step: Step, covariates: dict, after: list[tuple[str, list[dict]]]) -> dict:
+    d = step.data
+    rows = [r for r in d.get("rows") or [] if isinstance(r, dict)]
+    obs = observables_of(d)
+    summ = d.get("summary") or {}
+    facts = {"study": step.study_label, "rows": len(rows) or NA, "observables": ", ".join(obs) or NA,
+             "model runs (new)": f"{d.get('n_runs', '–')} ({d.get('n_new_runs', '–')})",
+             "values": ", ".join(f"{k}={fmt(v)}" for k, v in (d.get("values") or {}).items()) or NA,
+             "effects in the model": ", ".join(f"{k} {v}" for k, v in (d.get("effects") or {}).items()) or "none"}
+    facts.update(more(d, {"rows", "summary", "experiments", "values", "effects", "n_runs", "n_new_runs",
+                          "observables", "measurements"}))
+    tables = [("Summary per observable", table([{"observable": o, **(s or {})} for o, s in summ.items()]))]
+    cols = ["line", "experiment"] + [c for c in CONDITION_KEYS if any(r.get(c) not in (None, "") for r in rows)]
+    for o in obs:
+        k = obs_keys(o)
+        cols += [k["measured"], k["predicted"], k["sem"], k["z"]]
+    tables.append((f"Every row (red: |z| > {BAND_Z:g} in some observable)",
+                   table(rows, cols + ["model_status", "flags"], row_class=_rows_class(obs))))
+    images = []
+    if rows and obs:
+        images.append(_img(plot_per_condition(rows, obs, after),
+                           "measured vs predicted per condition and observable (error bars: measured SD, model SEM)"))
+        images.append(_img(plot_residuals(rows, obs, varied_columns(rows, covariates), after),
+                           f"z against every varied condition and covariate; green band |z| ≤ {BAND_Z:g}"))
+    bad = out_of_band(rows, obs)
+    notes = [f"outside the band: {', '.join(bad)}"] if bad else ["every row within |z| ≤ 2"] if rows else [NA]
+    return {"kind": "compare", "title": f"Comparison: {step.set} on {step.study_label}", "facts": kv(facts),
+            "tables": tables, "images": [i for i in images if i], "notes": notes}
+
+
+_EFFECT_COLS = ["name", "p_value", "p_holm", "lr", "delta_bic", "rmse_after", "loo_rmse_after", "cos_base_span",
+                "strength_estimate", "significant", "p_given_best", "significant_given_best", "explanation"]
+
+
+def diagnose_section(step: Step) -> dict:
+    d = step.data
+    eff = [e for e in d.get("effects") or [] if isinstance(e, dict)]
+    base = d.get("base") or {}
+    facts = {"study": step.study_label, "rows": d.get("n_rows", NA), "free parameters": ", ".join(d.get("free_parameters") or []) or NA,
+             "replicates": d.get("replicates", NA), "base χ²": base.get("chi2", NA),
+             "base RMSE": ", ".join(f"{k} {fmt(v)}" for k, v in (base.get("rmse_now_by_observable") or {}).items()) or NA,
+             "probe runs (new)": f"{d.get('n_runs', '–')} ({d.get('n_new_runs', '–')})"}
+    facts.update(more(d, {"study", "measurements", "n_rows", "observables", "free_parameters", "replicates", "base",
+                          "dem_sd", "parameter_signatures", "effects", "skipped", "residual_patterns", "unexplained",
+                          "n_runs", "n_new_runs", "wall_s", "rows", "residual_z"}))
+    tables = [("Ranking (best first; Holm-corrected p for nested candidates, ΔBIC = BIC_with − BIC_base)",
+               table([{"rank": i + 1, **e} for i, e in enumerate(eff)], ["rank"] + _EFFECT_COLS,
+                     row_class=lambda r: "hit" if r.get("significant") else ""))]
+    pats = [p for p in d.get("residual_patterns") or [] if isinstance(p, dict)]
+    if pats:
+        tables.append(("Residual patterns of the base model (Pearson r / one-way ANOVA)", table(pats)))
+    if d.get("skipped"):
+        tables.append(("Not evaluated", table([s for s in d["skipped"] if isinstance(s, dict)])))
+    notes = [f"unexplained: {u}" for u in _unexplained_items(d)] or ["nothing left unexplained by the catalogue"
+                                                                      if "unexplained" in d else f"unexplained: {NA}"]
+    images = [_img(plot_ranking(eff), "diagnosis ranking")]
+    return {"kind": "diagnose", "title": f"Diagnosis: {step.set} on {step.study_label}", "facts": kv(facts),
+            "tables": tables, "images": [i for i in images if i], "notes": notes}
+
+
+def _unexplained_items(d: dict) -> list[str]:
+    """The diagnosis's unexplained findings: the `unexplained` list and any newer `unexplained*` part."""
+    out = []
+    for k, v in d.items():
+        if not k.startswith("unexplained"):
+            continue
+        if isinstance(v, list):
+            out += [x if isinstance(x, str) else ", ".join(f"{a}: {fmt(b)}" for a, b in x.items())
+                    if isinstance(x, dict) else str(x) for x in v]
+        elif isinstance(v, dict):
+            out.append(f"{k}: " + ", ".join(f"{a} {fmt(b) if not isinstance(b, (list, dict)) else '…'}"
+                                            for a, b in v.items()))
+        elif isinstance(v, str) and v:
+            out.append(v)
+    return out
+
+
+def plan_section(step: Step) -> dict:
+    d = step.data
+    cands = [c for c in d.get("candidates") or [] if isinstance(c, dict)]
+    facts = {"study": step.study_label, "observables": ", ".join(d.get("observables") or []) or NA,
+             "probe runs": d.get("n_runs", NA)}
+    tables = [("What a refit of the base parameters cannot absorb, per candidate",
+               table(cands, ["name", "cos_base_span", "best_experiment", "best_observable", "best_change_sd", "note"],
+                     {"best_change_sd": "largest change beyond a refit (SD)"})),
+              ("Cosines between candidates", table([p for p in d.get("pairs") or [] if isinstance(p, dict)]))]
+    return {"kind": "plan", "title": f"Plan: {step.set} on {step.study_label}", "facts": kv(facts),
+            "tables": tables, "images": [], "notes": []}
+
+
+def fit_rows(d: dict) -> list[dict]:
+    """Fitted values with SD and a 95 % interval (value ± 1.96 SD, Laplace approximation)."""
+    fit = d.get("fit")
+    if not isinstance(fit, dict):
+        ff = d.get("_fit_file") or {}
+        fit = {k: {"value": v, "sd": (ff.get("sd") or {}).get(k)} for k, v in (ff.get("fit") or {}).items()}
+    out = []
+    for n, f in fit.items():
+        f = f if isinstance(f, dict) else {"value": f}
+        v, s = num(f.get("value")), num(f.get("sd"))
+        out.append({"parameter": n, "value": v, "sd": s, "95 % low": v - 1.96 * s, "95 % high": v + 1.96 * s,
+                    "at bound": f.get("at_bound")})
+    return out
+
+
+def rmse_rows(d: dict) -> list[dict]:
+    b, a = d.get("summary_before") or {}, d.get("summary_after") or {}
+    return [{"observable": o, "n": (a.get(o) or {}).get("n"), "RMSE before": (b.get(o) or {}).get("rmse"),
+             "RMSE after": (a.get(o) or {}).get("rmse"), "target (1.5 × floor)": (a.get(o) or {}).get("target_rmse"),
+             "mean |z| before": (b.get(o) or {}).get("mean_abs_z"), "mean |z| after": (a.get(o) or {}).get("mean_abs_z")}
+            for o in b if o in a]
+
+
+def extend_section(step: Step) -> dict:
+    d = step.data
+    eff = d.get("effect") or next(iter((d.get("_fit_file") or {}).get("effects") or {}), NA)
+    facts = {"effect added": eff, "new study": str(step.folder / "study.toml"),
+             f"RMSE {d.get('observable', '')} (all rows)": Raw(f"{fmt(num(d.get('rmse_before')))} → {fmt(num(d.get('rmse_after')))}"),
+             "leave-one-condition-out RMSE": Raw(f"{fmt(num(d.get('loo_rmse_before')))} → {fmt(num(d.get('loo_rmse_after')))}"),
+             "overdispersion": d.get("overdispersion", NA), "runs": d.get("n_runs", NA)}
+    facts.update(more(d, {"study", "effect", "observable", "rmse_before", "rmse_after", "loo_rmse_before",
+                          "loo_rmse_after", "fit", "target_rmse", "overdispersion", "summary_before", "summary_after",
+                          "rows_before", "rows_after", "n_runs", "measurements"}))
+    tables = [("Fitted (95 % interval = value ± 1.96 SD)", table(fit_rows(d))),
+              ("RMSE per observable", table(rmse_rows(d)))]
+    rows_after = [r for r in d.get("rows_after") or [] if isinstance(r, dict)]
+    obs = observables_of(d)
+    bad = out_of_band(rows_after, obs)
+    notes = [f"still outside the band with {eff}: {', '.join(bad)}"] if bad else \
+        [f"with {eff} every row is within |z| ≤ {BAND_Z:g}"] if rows_after else []
+    if not d.get("summary_before"):
+        notes.append(f"RMSE per observable: {NA} (older extend.json)")
+    images = [_img(plot_rmse_fall(d.get("summary_before") or {}, d.get("summary_after") or {}, str(eff)),
+                   "RMSE fall per observable")]
+    return {"kind": "extend", "title": f"Extension: +{eff} against {step.set}", "facts": kv(facts),
+            "tables": tables, "images": [i for i in images if i], "notes": notes}
+
+
+SECTIONS = {"compare": compare_section, "diagnose": diagnose_section, "plan": plan_section, "extend": extend_section}
