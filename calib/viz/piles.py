@@ -138,7 +138,7 @@ def _platform_radius(vtk: Path) -> float | None:
         return None
 
 
-def render_pyvista(vtk: Path, png: Path, size=(480, 360)) -> None:
+def render_pyvista(vtk: Path, png: Path, size=(480, 320)) -> None:
     """Grains as spheres of their radius, coloured by height, with the platform disc (off-screen)."""
     import pyvista as pv
 
@@ -158,6 +158,7 @@ def render_pyvista(vtk: Path, png: Path, size=(480, 360)) -> None:
     p.camera.elevation = 25
     p.camera.azimuth = 30
     p.reset_camera()
+    p.camera.zoom(1.5)
     p.screenshot(str(png))
     p.close()
 

@@ -227,7 +227,7 @@ def _pile_cell(index, st, cond, values, effects, label) -> dict:
     f = P.run_facts(run)
     note = f"{f.get('status')}; sector angle {L.fmt(L.num(f.get('angle_deg')))}°, height " \
            f"{L.fmt(L.num(f.get('height_mm')))} mm (simulated scale), run {run.name[:10]}"
-    return {"label": label, "uri": P.pile_overlay(run), "note": note,
+    return {"label": label, "uri": P.pile_overlay(run), "note": note, "run": str(run),
             "vtk": str(run / "final.vtk") if (run / "final.vtk").is_file() else None}
 
 
@@ -262,7 +262,7 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
             img = (by_line.get(r.get("line")) or {}).get("image")
             if img and csv_path and (csv_path.parent / img).is_file():
                 uri, m = P.photo_overlay(csv_path.parent / img, L.num(cond.get("platform_diameter_mm")))
-                photo = {"label": f"measured: {r.get('experiment')}", "uri": uri,
+                photo = {"label": f"measured: {r.get('experiment')}", "uri": uri, "image": str(csv_path.parent / img),
                          "note": m.get("error") or f"image method {L.fmt(L.num(m.get('angle_deg')))}° "
                                                    f"(left {L.fmt(L.num(m.get('left_deg')))}, right "
                                                    f"{L.fmt(L.num(m.get('right_deg')))})"}
@@ -290,10 +290,16 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
 def _loop_groups(study: Study, render_3d: bool) -> list[dict]:
     steps = D.discover(study.root)
     paths = D.measurement_paths(study.root, steps)
-    order = list(dict.fromkeys(s.set for s in steps))
+    # a plan over a conditions file that is no measurement set belongs to the set worked on just before it
+    measured = {s.set for s in steps if s.kind != "plan"}
+    group_of, last = {}, None
+    for s in steps:
+        group_of[id(s)] = s.set if s.set in measured or last is None else last
+        last = group_of[id(s)]
+    order = list(dict.fromkeys(group_of[id(s)] for s in steps))
     groups = []
     for k, name in enumerate(order):
-        mine = [s for s in steps if s.set == name]
+        mine = [s for s in steps if group_of[id(s)] == name]
         csv_path = paths.get(name)
         cov = _covariates(D.read_csv_rows(csv_path)) if csv_path else {}
         after = [(s.data.get("effect") or s.folder.name, [r for r in s.data.get("rows_after") or [] if isinstance(r, dict)])

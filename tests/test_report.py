@@ -1,0 +1,227 @@
+"""The HTML report of a recorded study that ran the classic route and the whole loop (issue 15).
+
+tests/data/report_study is a real tiny-preset study (made by its record.py with LIGGGHTS): route
+stages, a sintering measurement set, compare, diagnose, plan and extend, and the runs the page shows.
+The browser test opens the page in headless Debian `chromium`: no console errors, every image
+decodes, no sideways scrolling at phone or desktop width, and a screenshot that is not blank. It is
+skipped when chromium is missing, except in CI (CI / SNOWCAL_REQUIRE_CHROMIUM set), where it fails.
+
+Size budget of the page: at most 1.5 MB for this study (0.85 MB today: 3 conditions x 3 pile pictures,
+two 3D views, 4 route stages' plots, the loop's plots); each embedded image at most 200 kB.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+FIXTURE = Path(__file__).parent / "data" / "report_study"
+PAGE_BUDGET_BYTES = 1_500_000
+IMAGE_BUDGET_BYTES = 200_000
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def copy_study(tmp_path: Path) -> Path:
+    """The recorded study copied to tmp_path, with the files' recorded mtimes (the order of the steps)."""
+    dest = tmp_path / "world"
+    shutil.copytree(FIXTURE, dest)
+    for rel, t in json.loads((FIXTURE / "mtimes.json").read_text()).items():
+        if (dest / rel).exists():
+            os.utime(dest / rel, (t, t))
+    return dest / "st"
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    from calib.model.study import load
+    from calib.viz.report import write_report
+
+    st = copy_study(tmp_path_factory.mktemp("report"))
+    path = write_report(load(st), st / "results" / "report.html")
+    return {"study": st, "path": path, "html": path.read_text()}
+
+
+def _images(html: str) -> list[str]:
+    return re.findall(r'<img[^>]*src="([^"]*)"', html)
+
+
+def test_page_covers_route_and_loop_in_order(report):
+    h = report["html"]
+    for needle in ["Summary", "2. Screening (Plackett–Burman)", "5. Optimum, level set and verification",
+                   "Comparison: m_sinter", "Diagnosis: m_sinter", "Plan: cond", "Extension: +sintering",
+                   "Ranking (best first", "RMSE per observable", "measured vs predicted per condition",
+                   "z against every varied condition", "still unexplained"]:
+        assert needle in h, needle
+    # the loop's steps in the order they were made: compare, diagnose, plan, extend
+    pos = [h.index(t) for t in ("Comparison: m_sinter", "Diagnosis: m_sinter", "Plan: cond", "Extension: +sintering")]
+    assert pos == sorted(pos)
+    # the summary names the effect with its fitted strength and interval, and the RMSE before → after
+    summary = h[h.index('id="summary"'):h.index("<nav>")]
+    assert re.search(r"added sintering .*sintering\.slope_per_C = [0-9.]+ ± [0-9.]+ \(95 % [-0-9.]+ … [0-9.]+\)", summary)
+    assert re.search(r"angle_deg [0-9.]+ → [0-9.]+", summary)
+
+
+def test_piles_side_by_side(report):
+    h = report["html"]
+    piles = h[h.index("Piles: measured photograph"):h.index("Comparison: m_sinter")]
+    cards = piles.count('class="pilecard')
+    assert cards == 3  # three measured temperatures
+    # each card: the measured photograph, the model as compared, the model with sintering: all found
+    assert piles.count("<b>measured: ") == 3 and piles.count("<b>model as compared</b>") == 3
+    assert piles.count("<b>model with sintering</b>") == 3
+    assert "no recorded run" not in piles and "no photograph" not in piles
+    assert piles.count('<img alt="3D view') == 2 and "final.vtk" in piles
+
+
+def test_self_contained_and_within_budget(report):
+    h = report["html"]
+    size = len(h.encode())
+    print(f"report page: {size / 1e6:.2f} MB, {len(_images(h))} images")
+    assert size <= PAGE_BUDGET_BYTES, f"page {size} bytes > budget {PAGE_BUDGET_BYTES}"
+    srcs = _images(h)
+    assert len(srcs) >= 20 and all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert max(len(s) for s in srcs) * 3 / 4 <= IMAGE_BUDGET_BYTES
+    assert not re.search(r'(src|href)="(https?:|//|file:)', h) and "<link" not in h and "<script" not in h
+    assert "@media print" in h and 'name="viewport"' in h
+
+
+def test_older_and_newer_files_never_crash(tmp_path):
+    """Missing keys say "not available"; unknown keys of a newer file are listed; a broken file is skipped."""
+    from calib.model.study import load
+    from calib.viz.report import render_report
+
+    st = copy_study(tmp_path)
+    d = st / "results" / "diagnose" / "m_sinter" / "diagnosis.json"
+    data = json.loads(d.read_text())
+    for k in ("unexplained", "residual_patterns", "base"):
+        data.pop(k)
+    data["unexplained_misfit"] = {"angle_deg_rms_z": 1.7, "height_mm_rms_z": 0.9}
+    d.write_text(json.dumps(data))
+    e = st / "extended-sintering" / "extend.json"
+    data = json.loads(e.read_text())
+    for k in ("summary_before", "summary_after", "rows_after", "fit"):
+        data.pop(k)
+    data.update(converged=True, trust_region_radius=0.3)
+    e.write_text(json.dumps(data))
+    (st / "results" / "plan" / "cond" / "plan.json").write_text("{ not json")
+    c = st / "results" / "compare" / "m_sinter" / "compare.json"
+    data = json.loads(c.read_text())
+    data["rows"][0] = {"line": 2}
+    c.write_text(json.dumps(data))
+    json_ccd = st / "results" / "ccd" / "stage.json"
+    data = json.loads(json_ccd.read_text())
+    data.pop("model")
+    json_ccd.write_text(json.dumps(data))
+    h = render_report(load(st), render_3d=False)
+    assert "unexplained_misfit: angle_deg_rms_z 1.70" in h
+    assert "converged" in h and "trust_region_radius" in h
+    assert "not available (older extend.json)" in h
+    assert "sintering.slope_per_C" in h  # the fit falls back to extend-fit.json
+    assert "Plan: cond" not in h and "stage.json not readable by this report" in h
+
+
+def test_report_command_on_the_recorded_study(tmp_path):
+    from click.testing import CliRunner
+
+    from calib.cli import main
+
+    st = copy_study(tmp_path)
+    out = tmp_path / "r.html"
+    r = CliRunner().invoke(main, ["report", "--study", str(st), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert out.stat().st_size > 100_000 and "Extension: +sintering" in out.read_text()
+
+
+# ---- the real browser ------------------------------------------------------------------------------
+
+_CHECK = """<script>
+window.__errs = [];
+window.addEventListener('error', function (e) {
+  __errs.push(e.message || ((e.target && e.target.tagName) + ' failed to load'));
+}, true);
+window.addEventListener('load', function () { setTimeout(function () {
+  var imgs = Array.prototype.slice.call(document.images);
+  var res = {errors: __errs, images: imgs.length,
+             undecoded: imgs.filter(function (i) { return !(i.complete && i.naturalWidth > 0); })
+                            .map(function (i) { return i.alt; }),
+             innerWidth: window.innerWidth, scrollWidth: document.documentElement.scrollWidth};
+  var pre = document.createElement('pre'); pre.id = 'snowcal-check';
+  pre.textContent = JSON.stringify(res); document.body.appendChild(pre);
+}, 0); });
+</script>"""
+
+
+def chromium(args: list[str], tmp: Path) -> subprocess.CompletedProcess:
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={tmp / 'chromium-profile'}", "--enable-logging=stderr", "--v=0"]
+    return subprocess.run([CHROMIUM, *flags, *args], capture_output=True, text=True, timeout=120)
+
+
+def _need_chromium():
+    if CHROMIUM:
+        return
+    if os.environ.get("CI") or os.environ.get("SNOWCAL_REQUIRE_CHROMIUM"):
+        pytest.fail("chromium not found but CI/SNOWCAL_REQUIRE_CHROMIUM is set: apt-get install chromium")
+    pytest.skip("chromium not installed (apt-get install chromium)")
+
+
+def browser_check(html: str, tmp: Path, width: int) -> tuple[dict, list[str]]:
+    """Open `html` in headless chromium at this window width: (in-page check result, console lines)."""
+    page = tmp / f"checked-{width}.html"
+    page.write_text(html.replace("<head>", "<head>" + _CHECK, 1))
+    p = chromium([f"--window-size={width},1000", "--virtual-time-budget=10000", "--dump-dom", page.as_uri()], tmp)
+    m = re.search(r'<pre id="snowcal-check">(.*?)</pre>', p.stdout)
+    assert m, f"no check result in the DOM (rc {p.returncode}): {p.stderr[-2000:]}"
+    res = json.loads(m.group(1).replace("&quot;", '"').replace("&amp;", "&"))
+    return res, [ln for ln in p.stderr.splitlines() if ":CONSOLE" in ln]
+
+
+@pytest.mark.parametrize("width", [500, 1400])  # 500 px: the narrowest window headless chromium opens
+def test_opens_in_headless_chromium(report, tmp_path, width):
+    _need_chromium()
+    res, console = browser_check(report["html"], tmp_path, width)
+    print(f"width {width}: {res}")
+    assert res["errors"] == [] and console == [], (res["errors"], console)
+    assert res["images"] == len(_images(report["html"])) and res["undecoded"] == []
+    assert res["scrollWidth"] <= res["innerWidth"] + 1, "the page scrolls sideways"
+
+
+def test_browser_check_sees_broken_pages(tmp_path):
+    """Negative control: a broken image, a script error and a too-wide table are all caught."""
+    _need_chromium()
+    bad = ('<html><head></head><body><img alt="broken" src="data:image/png;base64,AAAA">'
+           '<script>console.error("boom"); undefinedFunction();</script>'
+           '<div style="width:900px">wide</div></body></html>')
+    res, console = browser_check(bad, tmp_path, 500)
+    assert res["undecoded"] == ["broken"] and res["errors"] and console
+    assert res["scrollWidth"] > res["innerWidth"]
+
+
+def test_screenshot_is_not_blank(report, tmp_path):
+    _need_chromium()
+    import cv2
+
+    shot = tmp_path / "shot.png"
+    p = chromium(["--window-size=1200,1600", f"--screenshot={shot}", report["path"].as_uri()],
+                 tmp_path)
+    assert shot.is_file(), p.stderr[-2000:]
+    img = cv2.imread(str(shot), cv2.IMREAD_GRAYSCALE)
+    assert img is not None and img.shape == (1600, 1200)
+    dark = (img < 200).mean()
+    print(f"screenshot: std {img.std():.1f}, {dark:.1%} of pixels darker than 200")
+    assert img.std() > 20 and dark > 0.03
+
+
+def test_empty_study_is_a_user_error(tiny_study):
+    from calib.errors import UserError
+    from calib.viz.report import write_report
+
+    with pytest.raises(UserError, match="nothing to report"):
+        write_report(tiny_study)
