@@ -50,8 +50,9 @@ def fmt(v, digits: int = 3) -> str:
         if not math.isfinite(v):
             return "–"
         a = abs(v)
-        return f"{v:.{digits}g}" if a >= 1e4 or (a < 1e-2 and a != 0) else f"{v:.{digits}g}" if a >= 100 \
-            else f"{v:.{max(digits - 1, 1)}f}" if a < 10 else f"{v:.{max(digits - 2, 0)}f}"
+        if a >= 1e4 or a < 1e-3 or a < 1:
+            return f"{v:.{digits}g}" if a != 0 else "0"
+        return f"{v:.1f}" if a >= 100 else f"{v:.2f}"
     return html.escape(str(v))
 
 
@@ -65,9 +66,12 @@ def table(rows: list[dict], cols: list[str] | None = None, heads: dict | None = 
     body = []
     for r in rows:
         cls = row_class(r) if row_class else ""
-        body.append(f"<tr{f' class={cls!r}' if cls else ''}>" + "".join(
-            f"<td>{fmt(r.get(c)) if not isinstance(r.get(c), (list, dict)) else html.escape(str(r.get(c)))}</td>"
-            for c in cols) + "</tr>")
+        cells = []
+        for c in cols:
+            v = r.get(c)
+            text = fmt(v) if not isinstance(v, (list, dict)) else html.escape(str(v))
+            cells.append(f"<td class='txt'>{text}</td>" if isinstance(v, str) and len(v) > 30 else f"<td>{text}</td>")
+        body.append(f"<tr{f' class={cls!r}' if cls else ''}>" + "".join(cells) + "</tr>")
     return f"<table><thead><tr>{th}</tr></thead><tbody>{''.join(body)}</tbody></table>"
 
 
