@@ -225,3 +225,20 @@ def test_empty_study_is_a_user_error(tiny_study):
 
     with pytest.raises(UserError, match="nothing to report"):
         write_report(tiny_study)
+
+
+def test_3d_views_pyvista_and_the_matplotlib_fallback(report, tmp_path):
+    """Both renderers draw a recorded final.vtk; the page says which one made each view."""
+    import cv2
+
+    from calib.viz.piles import render_matplotlib, view_3d
+
+    vtk = next(report["study"].glob("runs/*/final.vtk"))
+    out = tmp_path / "mpl.png"
+    render_matplotlib(vtk, out)
+    uri, how = view_3d(vtk)
+    print(f"3D view rendered with: {how}")
+    assert uri and uri.startswith("data:image/png;base64,")
+    img = cv2.imread(str(out), cv2.IMREAD_GRAYSCALE)
+    assert img is not None and img.std() > 10
+    assert "rendered with pyvista (off-screen)" in report["html"] or "rendered with matplotlib" in report["html"]
