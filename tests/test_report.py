@@ -242,3 +242,14 @@ def test_3d_views_pyvista_and_the_matplotlib_fallback(report, tmp_path):
     img = cv2.imread(str(out), cv2.IMREAD_GRAYSCALE)
     assert img is not None and img.std() > 10
     assert "rendered with pyvista (off-screen)" in report["html"] or "rendered with matplotlib" in report["html"]
+
+
+def test_prints_to_pdf(report, tmp_path):
+    """The print stylesheet gives a multi-page PDF (tables unscrolled, one page break per section)."""
+    _need_chromium()
+    pdf = tmp_path / "report.pdf"
+    p = chromium(["--no-pdf-header-footer", f"--print-to-pdf={pdf}", report["path"].as_uri()], tmp_path)
+    assert pdf.is_file(), p.stderr[-2000:]
+    pages = len(re.findall(rb"/Type\s*/Page[^s]", pdf.read_bytes()))
+    print(f"PDF: {pages} pages, {pdf.stat().st_size / 1e6:.2f} MB")
+    assert pages >= 6
