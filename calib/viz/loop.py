@@ -327,14 +327,14 @@ def diagnose_section(step: Step) -> dict:
         tables.append(("Residual patterns of the base model (Pearson r / one-way ANOVA)", table(pats)))
     if d.get("skipped"):
         tables.append(("Not evaluated", table([s for s in d["skipped"] if isinstance(s, dict)])))
-    notes = [f"unexplained: {u}" for u in _unexplained_items(d)] or ["nothing left unexplained by the catalogue"
+    notes = [f"unexplained: {u}" for u in unexplained_items(d)] or ["nothing left unexplained by the catalogue"
                                                                       if "unexplained" in d else f"unexplained: {NA}"]
     images = [_img(plot_ranking(eff), "diagnosis ranking")]
     return {"kind": "diagnose", "title": f"Diagnosis: {step.set} on {step.study_label}", "facts": kv(facts),
             "tables": tables, "images": [i for i in images if i], "notes": notes}
 
 
-def _unexplained_items(d: dict) -> list[str]:
+def unexplained_items(d: dict) -> list[str]:
     """The diagnosis's unexplained findings: the `unexplained` list and any newer `unexplained*` part."""
     out = []
     for k, v in d.items():

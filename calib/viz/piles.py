@@ -19,6 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.measure.observables import read_vtk
+from calib.sim.conditions import spec_for
+
 _DROP = ("timeout_s", "study_name")
 
 
@@ -64,8 +67,6 @@ def given(cond: dict) -> dict:
 def find_pile(index: RunIndex, study, cond: dict, values: dict | None, effects: dict | None,
               replicates=range(4)) -> Path | None:
     """The run folder of the model (values, effects) at this condition, first replicate recorded."""
-    from calib.sim.conditions import spec_for
-
     for r in replicates:
         try:
             spec = spec_for(study, given(cond), values, effects, replicate=r)
@@ -169,8 +170,6 @@ def render_matplotlib(vtk: Path, png: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from calib.measure.observables import read_vtk
 
     g = read_vtk(vtk)
     fig = plt.figure(figsize=(4.8, 3.6), dpi=100)

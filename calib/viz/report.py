@@ -12,18 +12,21 @@ import base64
 import html
 import json
 import math
+import re
 import time
 from pathlib import Path
 
 import jinja2
 import pandas as pd
 
+from calib.measure.measurements import RESERVED
+from calib.model.study import PARAM_KEYS, PARAMETERS, Study, load
 from calib.resources import data_dir
 from calib.route import results_dir
+from calib.validate.signatures import study_effects
 from calib.viz import loop as L
 from calib.viz import loopdata as D
 from calib.viz import piles as P
-from calib.model.study import PARAM_KEYS, PARAMETERS, Study
 
 TITLES = {"scan": "1. Cohesion scan (X0)", "pb": "2. Screening (Plackett–Burman)", "ascent": "3. Steepest ascent",
           "ccd": "4. Central composite design, quadratic model and outlier iteration",
@@ -188,8 +191,6 @@ def _route_section(study: Study, stage: str) -> dict | None:
 # ---- the loop: measurement sets, their steps and their piles -----------------------------------------
 
 def _load_study(path: Path):
-    from calib.model.study import load
-
     try:
         return load(path)
     except Exception:  # an extended study this code cannot read: its piles are not available
@@ -198,8 +199,6 @@ def _load_study(path: Path):
 
 def _covariates(csv_rows: list[dict]) -> dict[int, dict]:
     """line number -> covariate columns of the measurement CSV (anything not a known column)."""
-    from calib.measure.measurements import RESERVED
-
     out = {}
     for i, r in enumerate(csv_rows, start=2):
         cv = {}
@@ -244,8 +243,6 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
     ext_models = []
     for s in exts:
         est = _load_study(s.folder / "study.toml")
-        from calib.validate.signatures import study_effects
-
         ext_models.append((s.data.get("effect") or s.folder.name, est,
                            est.values() if est else None, study_effects(est) if est else None))
     obs = L.observables_of(base.data)
@@ -324,8 +321,6 @@ def _loop_groups(study: Study, render_3d: bool) -> list[dict]:
 
 def _summary(study: Study, route_sections: list, groups: list) -> dict:
     """What was calibrated against what, RMSE before/after, the effect added, what is still unexplained."""
-    import re
-
     lines = []
     opt = D.read_stage(study.root, "optimize")
     if opt:
@@ -368,7 +363,7 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
             item["facts"].append(f"added {d.get('effect', s.folder.name)} on {s.root.name}: {fits or L.NA}; RMSE {rm}")
         left = []
         if diag:
-            left += L._unexplained_items(diag[-1].data)
+            left += L.unexplained_items(diag[-1].data)
         if exts:
             ra = [r for r in exts[-1].data.get("rows_after") or [] if isinstance(r, dict)]
             bad = L.out_of_band(ra, L.observables_of(exts[-1].data))
