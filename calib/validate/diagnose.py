@@ -460,3 +460,156 @@ def plan(study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=No
             m = np.isfinite(sa) & np.isfinite(sb)
             pairs.append({"a": csig[a].name, "b": csig[b2].name, "cosine": cosine(sa[m], sb[m]) if m.any() else None})
     return {"candidates": out, "pairs": pairs, "observables": list(pred.observables), "n_runs": pred.n_runs}
+
+
+# ---- the condition-level diagnosis (GLS; calib.validate.gls) ------------------------------------------
+
+def diagnose_conditions(cd, candidates: dict, alpha: float = 0.01, max_cos: float = MAX_COS,
+                        patterns: dict | None = None, level: float = 0.90, bootstrap: int = 1000,
+                        seed: int = 0) -> dict:
+    """The diagnosis on condition means (CondData): base refit, goodness of fit, candidates, patterns.
+
+    candidates: name -> {"s": (C, m) signature, "nested": bool, "bounded": bool, "shift": (C, m) or None}.
+    patterns: (column, observable, kind) -> (C, m, q) regressors (gls.pattern_columns).
+    bootstrap: p values from that many parametric-bootstrap draws of the covariance estimation
+    (gls.bootstrap_p); 0: the analytic F references.
+    Returns base (refit, gof), effects (best first), gof_after (with the best significant candidate),
+    unexplained (where the model still fails and no catalogued effect explains it), cannot_decide.
+    """
+    from calib.validate import gls as G
+
+    b_base, d_new, J_new = G.gauss_newton(cd)
+    w = G.Whitened(cd, d_new, J_new)
+    X = w.X
+    k = X.shape[1]
+    N = w.N
+    cannot = list(cd.notes)
+    raw = {name: np.asarray(c["s"], float)[:, :, None] for name, c in candidates.items()}
+
+    def boot(A_raw, add_raw, observed, bounded=False):
+        return G.bootstrap_p(cd, A_raw, add_raw, observed, bounded, B=bootstrap, seed=seed) if bootstrap else None
+
+    def boot_gof(g, A_raw):
+        if bootstrap and not g["undecidable"]:
+            g["p_analytic"] = g["p_value"]
+            g["p_value"] = boot(A_raw, None, g["F"])
+        return g
+
+    gof0 = boot_gof(G.gof(w, X, alpha), J_new)
+    if gof0["undecidable"]:
+        cannot.append(gof0["undecidable"])
+    base = {"n_conditions": len(cd.labels), "n": N, "k": k, "nu": cd.nu, "chi2": gof0["Q"],
+            "bic": bic(gof0["Q"], k, N), "gof": _gof_public(gof0), "base_shift": b_base.tolist(),
+            "refit": "Gauss-Newton on the per-condition quadratic" if cd.J2 is not None else "linear (one GLS step)",
+            "covariance": cd.cov_source}
+    cols = {name: w.col(np.asarray(c["s"], float)) for name, c in candidates.items()}
+    rows, left_out = [], []
+    for name, c in candidates.items():
+        s = cols[name]
+        if s.size != N or not np.isfinite(s).any():
+            left_out.append(name)
+            continue
+        e = {"name": name, "nested": bool(c["nested"]), "cos_base_span": G.cos_to_span(s, X),
+             "cos_other": {o: G.cosine(s, cols[o]) for o in candidates if o != name and cols[o].size == N}}
+        e["distinguishable"] = bool(np.isfinite(e["cos_base_span"]) and e["cos_base_span"] < max_cos)
+        if c["nested"]:
+            t = G.nested_test(w, X, s, bounded=c.get("bounded", True), level=level)
+            if bootstrap and not t["undecidable"]:
+                bd = c.get("bounded", True)
+                t["p_analytic"] = t["p_value"]
+                t["p_value"] = boot(J_new, raw[name], t["F"] if not bd or t["estimate"][0] > 0 else 0.0, bd)
+            e.update(p_value=t["p_value"], F=t.get("F"), lr=t.get("F"), dof=t["dof"], nu=t["nu"],
+                     strength_change=float(t["estimate"][0]), strength_se=float(t["se"][0]),
+                     strength_ci=[float(x) for x in t["ci"][0]] if t.get("ci") is not None else [np.nan, np.nan],
+                     dispersion=t.get("phi", np.nan), undecidable=t["undecidable"])
+            chi1 = t.get("Q1", np.nan)
+        else:
+            sh = w.col(np.asarray(c["shift"], float)) if c.get("shift") is not None else np.zeros(N)
+            ok = np.isfinite(sh) & np.isfinite(s)
+            A = np.column_stack([X, s])[ok]
+            bb, *_ = np.linalg.lstsq(A, (w.z - sh)[ok], rcond=None)
+            chi1 = float(np.sum(((w.z - sh)[ok] - A @ bb) ** 2))
+            e.update(p_value=float("nan"), F=float("nan"), lr=float("nan"), strength_change=float(bb[-1]),
+                     strength_se=float("nan"), strength_ci=[np.nan, np.nan], undecidable=None)
+        e["chi2_with"] = chi1
+        e["bic"] = bic(chi1, k + 1, N)
+        e["delta_bic"] = e["bic"] - base["bic"]
+        if e["undecidable"]:
+            cannot.append(f"{name}: {e['undecidable']}")
+        elif not e["distinguishable"]:
+            cannot.append(f"{name}: its signature lies within the base parameters' span (cos {e['cos_base_span']:.2f}); "
+                          "the data cannot tell it from a refit of the base")
+        rows.append(e)
+    nested = [e for e in rows if e["nested"]]
+    adj = G.holm([e["p_value"] for e in nested]) if nested else []
+    for e, a in zip(nested, adj):
+        e["p_holm"] = float(a)
+        e["significant"] = bool(np.isfinite(a) and a < alpha and e["distinguishable"])
+    for e in rows:
+        if not e["nested"]:
+            e["p_holm"] = float("nan")
+            e["significant"] = bool(e["delta_bic"] < -6 and e["distinguishable"])
+    rows.sort(key=lambda e: (not e["significant"], e["p_holm"] if np.isfinite(e["p_holm"]) else 2.0, e["delta_bic"]))
+    for e in rows:
+        for o, cv in e["cos_other"].items():
+            if np.isfinite(cv) and cv >= max_cos and e["name"] < o:
+                cannot.append(f"{e['name']} and {o} have nearly the same signature (cos {cv:.2f}): "
+                              "these data cannot tell them apart")
+    best = rows[0] if rows and rows[0]["significant"] and rows[0]["nested"] else None
+    X_after = np.column_stack([X, cols[best["name"]]]) if best else X
+    A_after = np.concatenate([J_new, raw[best["name"]]], axis=2) if best else J_new
+    gof1 = boot_gof(G.gof(w, X_after, alpha), A_after) if best else gof0
+    if best:
+        others = [e for e in rows[1:] if e["nested"]]
+        ps = []
+        for e in others:
+            bd = candidates[e["name"]].get("bounded", True)
+            t = G.nested_test(w, X_after, cols[e["name"]], bounded=bd)
+            if bootstrap and not t["undecidable"]:
+                t["p_value"] = boot(A_after, raw[e["name"]], t["F"] if not bd or t["estimate"][0] > 0 else 0.0, bd)
+            ps.append(t["p_value"])
+        for e, a in zip(others, G.holm(ps) if ps else []):
+            e["given_best"] = best["name"]
+            e["p_given_best"] = float(a)
+            e["significant_given_best"] = bool(np.isfinite(a) and a < alpha and e["distinguishable"])
+        best["gof_after"] = _gof_public(gof1)
+    pats = []
+    for (col, obs, kind), R in (patterns or {}).items():
+        A = G.whiten_cols(w, R)
+        t0 = G.nested_test(w, X, A)
+        t1 = G.nested_test(w, X_after, A) if best else t0
+        if bootstrap and not t0["undecidable"]:
+            t0 = {**t0, "p_value": boot(J_new, R, t0["F"])}
+            t1 = {**t1, "p_value": boot(A_after, R, t1["F"])} if best and not t1["undecidable"] else t0
+        pats.append({"column": col, "observable": obs, "kind": kind, "q": t0["q"], "p_value": t0["p_value"],
+                     "p_after_best": t1["p_value"], "undecidable": t0["undecidable"],
+                     "estimate": float(t0["estimate"][0]) if kind == "numeric" else float("nan")})
+    padj = G.holm([p["p_value"] for p in pats]) if pats else []
+    for p, a in zip(pats, padj):
+        p["p_holm"] = float(a)
+        p["significant"] = bool(np.isfinite(a) and a < alpha)
+        pa = p["p_after_best"]
+        p["covered"] = bool(p["significant"] and best is not None and np.isfinite(pa) and pa * len(pats) >= alpha)
+    fails = bool(np.isfinite(gof1["p_value"]) and gof1["p_value"] < alpha)
+    where = [c["condition"] for c in gof1["conditions"] if c["fails"]]
+    if fails and not where:  # no single condition fails alone: name the largest shares of the misfit
+        share = sorted(gof1["conditions"], key=lambda c: -c["chi2"] / max(c["dof"], 1e-9))
+        where = [c["condition"] for c in share[:2]]
+    for e in rows:
+        e["verdict"] = ("not significant" if not e["significant"] else
+                        "explains the misfit" if e is best and not fails else
+                        "significant, but misfit remains" if e is best else "significant alone")
+    unexplained = []
+    if fails:
+        unexplained.append({"what": "the model still fails here and no catalogued effect explains it",
+                            "after": best["name"] if best else "base refit", "p_value": gof1["p_value"],
+                            "F": gof1["F"], "dof": gof1["dof"], "nu": gof1["nu"], "conditions": where,
+                            "patterns": [f"{p['observable']} vs {p['column']}" for p in pats
+                                         if p["significant"] and not p["covered"]]})
+    return {"base": base, "effects": rows, "left_out": left_out, "gof_after": _gof_public(gof1),
+            "unexplained": unexplained, "patterns": pats, "cannot_decide": list(dict.fromkeys(cannot)),
+            "best": best["name"] if best else None}
+
+
+def _gof_public(g: dict) -> dict:
+    return {k: g[k] for k in ("Q", "dof", "nu", "F", "p_value", "undecidable", "conditions")}

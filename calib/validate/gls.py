@@ -1,0 +1,455 @@
+"""Condition-level generalised least squares for the diagnosis: tests whose p values mean what they say.
+
+Rows measured under one condition share one model prediction (one cache entry, K replicate piles) and
+several observables come from the same pile, so rows are not independent. Everything here works on
+condition means instead:
+  d_c = mean of the n_c measured piles - model mean,   Var(d_c) = V_c = S_w / n_c + S_D / K_c
+with S_w the pooled within-condition covariance of the measured replicate piles (cross-observable,
+nu_w = sum(n_c - 1) dof) and S_D the pooled covariance of the model's replicate piles (nu_D dof). Each
+d_c is whitened with the Cholesky factor of V_c; the base signatures and candidate signatures with it.
+Because V is estimated, every test is an F test whose denominator pools the residual misfit with the
+replicate scatter: F = (dQ / q) / ((Q1 + nu) / (dof + nu)) ~ F(q, dof + nu), exact for one observable
+with equal n_c (nu: Satterthwaite effective dof of V, less m - 1 for the cross-observable estimate).
+Goodness of fit (lack of fit): Q / dof ~ F(dof, nu) -- between-condition misfit against replicate scatter.
+Bounded strengths: p = 0.5 P(F > f) when the unconstrained estimate is positive, else 1.
+Linearisation: with second derivatives of the base response the base is refitted by Gauss-Newton on the
+per-condition quadratic before any test, and tested linearised at that refit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import stats
+
+MIN_DOF = 2          # fewer residual dof than this and a test says "cannot decide"
+MAX_COS = 0.95       # a signature this close to the base span cannot be told from a refit
+
+
+@dataclass
+class CondData:
+    """Condition-level data: d (C, m), V (C, m, m), J (C, m, k), nu; labels for the report."""
+
+    d: np.ndarray
+    V: np.ndarray
+    J: np.ndarray
+    nu: float
+    n: np.ndarray                       # measured piles per condition
+    labels: list = field(default_factory=list)
+    J2: np.ndarray | None = None        # (C, m, k) second derivatives of the base response, or None
+    notes: list = field(default_factory=list)
+    cov_source: str = "replicate piles"
+
+
+def pooled_cov(x: np.ndarray, groups) -> tuple[np.ndarray, int]:
+    """Pooled within-group covariance of rows x (n, m) and its dof; NaN rows skipped per pair."""
+    groups = np.asarray(groups)
+    m = x.shape[1]
+    ss = np.zeros((m, m))
+    dof = np.zeros((m, m))
+    for g in np.unique(groups):
+        xg = x[groups == g]
+        for a in range(m):
+            for b in range(a, m):
+                ok = np.isfinite(xg[:, a]) & np.isfinite(xg[:, b])
+                if ok.sum() < 2:
+                    continue
+                u, v = xg[ok, a] - xg[ok, a].mean(), xg[ok, b] - xg[ok, b].mean()
+                ss[a, b] += u @ v
+                dof[a, b] += ok.sum() - 1
+    ss = ss + np.triu(ss, 1).T
+    dof = dof + np.triu(dof, 1).T
+    with np.errstate(invalid="ignore", divide="ignore"):
+        S = np.where(dof > 0, ss / np.maximum(dof, 1), np.nan)
+    return S, int(np.min(np.diag(dof))) if m else 0
+
+
+def satterthwaite(parts) -> float:
+    """Effective dof of a sum of independent variance estimates [(value, dof), ...]."""
+    tot = sum(v for v, _ in parts)
+    den = sum(v * v / d for v, d in parts if np.isfinite(d) and d > 0 and v > 0)
+    if den == 0:
+        return float("inf")
+    return float(tot * tot / den)
+
+
+def from_rows(y, f, groups, J_rows, dem_reps=None, sd_rows=None, J2_rows=None, min_rep_dof=None,
+              sd_dem=None, relative=None) -> tuple[CondData, np.ndarray]:
+    """Condition means and their covariance from row arrays.
+
+    y, f: (rows, m) measured and predicted (f equal within a condition); J_rows (rows, m, k);
+    dem_reps: (rows, m, K) the model's replicate piles behind f (for S_D); sd_rows: stated SDs (rows, m),
+    used (as exact) when the measured replicates give fewer than 2 dof; sd_dem: DEM SD per observable
+    used when dem_reps is missing (taken as exact); relative: per observable, whether its scatter scales
+    with its value (heights, masses, times: pooled as relative scatter). Full cross-observable covariances
+    need m + 2 dof, else variances only. Returns (CondData, index of each row's condition).
+    """
+    y, f = np.asarray(y, float), np.asarray(f, float)
+    groups = np.asarray(groups)
+    levels = list(dict.fromkeys(groups.tolist()))
+    gi = np.array([levels.index(g) for g in groups])
+    C, m = len(levels), y.shape[1]
+    k = J_rows.shape[2] if J_rows is not None and J_rows.ndim == 3 else 0
+    first = np.array([np.flatnonzero(gi == c)[0] for c in range(C)])
+    n = np.array([[np.sum(np.isfinite(y[gi == c, j])) for j in range(m)] for c in range(C)])
+    with np.errstate(invalid="ignore"):
+        ybar = np.array([[np.nanmean(y[gi == c, j]) if n[c, j] else np.nan for j in range(m)] for c in range(C)])
+    fc = f[first]
+    d = ybar - fc
+    rel = np.zeros(m, bool) if relative is None else np.asarray(relative, bool)
+    scale = np.where(rel[None, :], np.abs(np.where(np.isfinite(fc), fc, ybar)), 1.0)   # (C, m)
+    scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
+    notes = []
+    need = m + 2 if min_rep_dof is None else min_rep_dof
+    Sw, nu_w = pooled_cov(y / scale[gi], gi)
+    source = "replicate piles"
+    full_w = True
+    if 2 <= nu_w < need and np.all(np.isfinite(np.diag(Sw))):
+        Sw = np.diag(np.diag(Sw))   # too few dof for a full covariance: variances only
+        full_w = False
+        source = "replicate piles (variances only)"
+        notes.append(f"measured replicate piles give {nu_w} dof: fewer than {need}, so the cross-observable "
+                     "correlation is not estimated (taken as 0)")
+    elif nu_w < 2 or not np.all(np.isfinite(np.diag(Sw))):
+        if sd_rows is None:
+            raise ValueError("no replicate piles and no stated SDs")
+        sd = np.asarray(sd_rows, float)
+        Sw = np.diag([np.nanmean((sd[:, j] / scale[gi, j]) ** 2) for j in range(m)])
+        nu_w = float("inf")
+        full_w = False
+        source = "stated SDs (too few replicate piles to estimate them)"
+        notes.append(f"measurement covariance from the stated SDs, taken as exact: the replicate piles give "
+                     f"{pooled_cov(y, gi)[1]} dof; the goodness of fit then trusts those SDs")
+    full_D = False
+    if dem_reps is not None:
+        reps = np.asarray(dem_reps, float)[first]           # (C, m, K)
+        Kc = np.sum(np.isfinite(reps), axis=2)               # (C, m)
+        flat = (reps / scale[:, :, None]).transpose(0, 2, 1).reshape(-1, m)
+        SD, nu_D = pooled_cov(flat, np.repeat(np.arange(C), reps.shape[2]))
+        if not np.all(np.isfinite(np.diag(SD))) or nu_D < 1:
+            raise ValueError("model replicate piles give no DEM covariance (K = 1?)")
+        full_D = nu_D >= need
+        if not full_D:
+            SD = np.diag(np.diag(SD))
+            notes.append(f"the model's replicate piles give {nu_D} dof: DEM cross-observable correlation taken as 0")
+    else:
+        SD = np.diag((np.asarray(sd_dem, float) / np.nanmean(scale, 0)) ** 2) if sd_dem is not None else np.zeros((m, m))
+        nu_D = float("inf")
+        Kc = np.ones((C, m))
+    nn_all = np.maximum(n, 1).astype(float)
+    kk_all = np.maximum(Kc, 1).astype(float)
+    parts = {"Sw": Sw, "nu_w": nu_w, "full_w": full_w, "SD": SD, "nu_D": nu_D, "full_D": full_D,
+             "n": nn_all, "K": kk_all, "scale": scale}
+    V = compose_V(parts)
+    nus = []
+    for c in range(C):
+        for j in range(m):
+            if n[c, j]:
+                nus.append(satterthwaite([(Sw[j, j] / nn_all[c, j], nu_w), (SD[j, j] / kk_all[c, j], nu_D)]))
+    nu = float(np.min(nus)) if nus else float("inf")
+    J = np.asarray(J_rows, float)[first] if k else np.zeros((C, m, 0))
+    J2 = np.asarray(J2_rows, float)[first] if J2_rows is not None else None
+    cd = CondData(d, V, J, nu, n[:, 0] if m else n, levels, J2, notes, source)
+    cd.parts = parts
+    return cd, gi
+
+
+def compose_V(parts, Sw=None, SD=None) -> np.ndarray:
+    """V_c = D_c (S_w / n_c + S_D / K_c) D_c for every condition (optionally with other S_w, S_D)."""
+    Sw = parts["Sw"] if Sw is None else Sw
+    SD = parts["SD"] if SD is None else SD
+    n, K, D = parts["n"], parts["K"], parts["scale"]
+    inv_n = 1.0 / np.sqrt(n[:, :, None] * n[:, None, :])
+    inv_k = 1.0 / np.sqrt(K[:, :, None] * K[:, None, :])
+    Dm = D[:, :, None] * D[:, None, :]
+    if Sw.ndim == 2:
+        return Dm * (Sw[None] * inv_n + SD[None] * inv_k)
+    return Dm[None] * (Sw[:, None] * inv_n[None] + SD[:, None] * inv_k[None])   # (B, C, m, m)
+
+
+class Whitened:
+    """The stacked whitened system of a CondData: z (N), X (N, k), a whitening map for other columns."""
+
+    def __init__(self, cd: CondData, d: np.ndarray | None = None, J: np.ndarray | None = None):
+        self.cd = cd
+        d = cd.d if d is None else d
+        J = cd.J if J is None else J
+        self.blocks = []
+        zs, Xs, cond = [], [], []
+        for c in range(d.shape[0]):
+            o = np.isfinite(d[c]) & np.isfinite(np.diag(cd.V[c]))
+            if J.shape[2]:
+                o &= np.all(np.isfinite(J[c]), axis=1)
+            if not o.any():
+                self.blocks.append((o, None))
+                continue
+            L = np.linalg.cholesky(cd.V[c][np.ix_(o, o)])
+            self.blocks.append((o, L))
+            zs.append(np.linalg.solve(L, d[c][o]))
+            Xs.append(np.linalg.solve(L, J[c][o]))
+            cond.extend([c] * int(o.sum()))
+        self.z = np.concatenate(zs) if zs else np.zeros(0)
+        self.X = np.vstack(Xs) if Xs else np.zeros((0, J.shape[2]))
+        self.cond = np.array(cond, int)
+
+    def col(self, s: np.ndarray) -> np.ndarray:
+        """Whiten a (C, m) column; NaN where the column is missing."""
+        out = []
+        for c, (o, L) in enumerate(self.blocks):
+            if L is not None:
+                out.append(np.linalg.solve(L, np.asarray(s[c], float)[o]))
+        return np.concatenate(out) if out else np.zeros(0)
+
+    @property
+    def N(self) -> int:
+        return len(self.z)
+
+
+def _lstsq(z, X):
+    if X.shape[1] == 0:
+        return np.zeros(0), float(z @ z)
+    b, *_ = np.linalg.lstsq(X, z, rcond=None)
+    e = z - X @ b
+    return b, float(e @ e)
+
+
+def f_sf(F: float, q: float, dof2: float) -> float:
+    if not np.isfinite(F):
+        return float("nan")
+    if not np.isfinite(dof2):
+        return float(stats.chi2.sf(F * q, q))
+    return float(stats.f.sf(F, q, dof2))
+
+
+def nested_test(w: Whitened, X0: np.ndarray, add: np.ndarray, bounded: bool = False, level: float = 0.90) -> dict:
+    """F test of the columns `add` (N, q) beyond X0; bounded: the single added coefficient is >= 0."""
+    nu = w.cd.nu
+    add = add.reshape(w.N, -1)
+    ok = np.all(np.isfinite(add), axis=1)
+    z, A, B = w.z[ok], X0[ok], add[ok]
+    q = B.shape[1]
+    X1 = np.column_stack([A, B])
+    dof = len(z) - X1.shape[1]
+    rank = np.linalg.matrix_rank(X1) if X1.size else 0
+    out = {"q": q, "dof": dof, "nu": nu, "n": len(z)}
+    if dof < MIN_DOF or rank < X1.shape[1]:
+        out.update(F=float("nan"), p_value=float("nan"), estimate=np.full(q, np.nan), se=np.full(q, np.nan),
+                   undecidable=("too few conditions: %d whitened residuals for %d coefficients" % (len(z), X1.shape[1])
+                                if dof < MIN_DOF else "the added column is collinear with the base signatures"))
+        return out
+    _, Q0 = _lstsq(z, A)
+    b, Q1 = _lstsq(z, X1)
+    dof2 = dof + nu
+    phi = (Q1 + nu) / dof2 if np.isfinite(nu) else 1.0
+    F = max(Q0 - Q1, 0.0) / q / phi
+    p = f_sf(F, q, dof2)
+    cov = np.linalg.inv(X1.T @ X1) * phi
+    se = np.sqrt(np.diag(cov)[-q:])
+    est = b[-q:]
+    if bounded and q == 1:
+        p = 1.0 if est[0] <= 0 else 0.5 * p
+    t = stats.t.ppf(0.5 + level / 2, dof2) if np.isfinite(dof2) else stats.norm.ppf(0.5 + level / 2)
+    out.update(F=float(F), p_value=float(p), estimate=est, se=se, ci=np.column_stack([est - t * se, est + t * se]),
+               Q0=Q0, Q1=Q1, phi=float(phi), coef=b, undecidable=None)
+    return out
+
+
+def gof(w: Whitened, X: np.ndarray, alpha: float = 0.01) -> dict:
+    """Lack of fit: between-condition misfit after fitting X, against the replicate scatter (F(dof, nu)).
+
+    Also per condition: its share of the misfit, leverage-corrected, against F(m_c - h_c, nu); the
+    conditions whose own p < alpha / C (Bonferroni) are named as where the model fails.
+    """
+    ok = np.all(np.isfinite(X), axis=1) if X.size else np.ones(w.N, bool)
+    z, A, cond = w.z[ok], X[ok], w.cond[ok]
+    dof = len(z) - (np.linalg.matrix_rank(A) if A.size else 0)
+    nu = w.cd.nu
+    if dof < 1:
+        return {"Q": float("nan"), "dof": dof, "nu": nu, "F": float("nan"), "p_value": float("nan"),
+                "undecidable": "too few conditions to test the fit", "conditions": []}
+    b, Q = _lstsq(z, A)
+    e = z - (A @ b if A.shape[1] else 0)
+    H = A @ np.linalg.pinv(A) if A.shape[1] else np.zeros((len(z), len(z)))
+    F = Q / dof
+    p = f_sf(F, dof, nu)
+    per = []
+    C = len(w.cd.labels)
+    for c in np.unique(cond):
+        mc = cond == c
+        df_c = float(mc.sum() - np.trace(H[np.ix_(mc, mc)]))
+        qc = float(e[mc] @ e[mc])
+        pc = f_sf(qc / df_c, df_c, nu) if df_c > 0.05 else float("nan")
+        per.append({"condition": w.cd.labels[c], "index": int(c), "chi2": qc, "dof": df_c, "p_value": pc,
+                    "fails": bool(np.isfinite(pc) and pc < alpha / max(C, 1))})
+    return {"Q": Q, "dof": dof, "nu": nu, "F": float(F), "p_value": p, "undecidable": None,
+            "conditions": per, "coef": b}
+
+
+def gauss_newton(cd: CondData, iters: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Refit the base on the per-condition quadratic d - J b - J2 b^2 / 2 (GLS); returns (b, d_new, J_new).
+
+    Without J2 this is the linear fit (one step). The tests then run linearised at the refit: the
+    residual d_new and the local Jacobian J + J2 b.
+    """
+    k = cd.J.shape[2]
+    b = np.zeros(k)
+    if k == 0:
+        return b, cd.d, cd.J
+    J2 = cd.J2 if cd.J2 is not None else np.zeros_like(cd.J)
+    J2 = np.where(np.isfinite(J2), J2, 0.0)
+    for _ in range(iters if cd.J2 is not None else 1):
+        dn = cd.d - np.einsum("cmk,k->cm", cd.J, b) - 0.5 * np.einsum("cmk,k->cm", J2, b * b)
+        Jn = cd.J + J2 * b
+        w = Whitened(cd, dn, Jn)
+        step, _ = _lstsq(w.z, w.X)
+        # damped: never let a quadratic extrapolate beyond twice the probe step (b is in strength units)
+        b = b + step
+        if np.linalg.norm(step) < 1e-10 * (1 + np.linalg.norm(b)):
+            break
+    dn = cd.d - np.einsum("cmk,k->cm", cd.J, b) - 0.5 * np.einsum("cmk,k->cm", J2, b * b)
+    return b, dn, cd.J + J2 * b
+
+
+def holm(p_values) -> np.ndarray:
+    """Holm step-down adjusted p values (same order as given; NaN stays NaN)."""
+    p = np.asarray(p_values, float)
+    adj = np.full(len(p), np.nan)
+    idx = np.flatnonzero(np.isfinite(p))
+    m = len(idx)
+    running = 0.0
+    for rank, i in enumerate(idx[np.argsort(p[idx])]):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        adj[i] = running
+    return adj
+
+
+def cos_to_span(s: np.ndarray, X: np.ndarray) -> float:
+    ok = np.isfinite(s) & (np.all(np.isfinite(X), axis=1) if X.size else True)
+    s = s[ok]
+    if np.linalg.norm(s) == 0:
+        return float("nan")
+    if X.size == 0 or X.shape[1] == 0:
+        return 0.0
+    b, *_ = np.linalg.lstsq(X[ok], s, rcond=None)
+    return float(np.linalg.norm(X[ok] @ b) / np.linalg.norm(s))
+
+
+def cosine(a, b) -> float:
+    ok = np.isfinite(a) & np.isfinite(b)
+    na, nb = np.linalg.norm(a[ok]), np.linalg.norm(b[ok])
+    return float(abs(a[ok] @ b[ok]) / (na * nb)) if na > 0 and nb > 0 else float("nan")
+
+
+def pattern_columns(values: dict, C: int, m: int, observables) -> dict:
+    """Regressors (C, m, q) for residual-pattern tests: a numeric column's centred value on one observable
+    (q = 1), or a label column's level indicators (q = levels - 1). values: column -> per-condition value."""
+    out = {}
+    for name, vals in values.items():
+        v = list(vals)
+        num = np.array([x if isinstance(x, (int, float)) and not isinstance(x, bool) else np.nan for x in v], float)
+        for j, obs in enumerate(observables):
+            if np.all(np.isfinite(num)) and len(np.unique(num)) >= 3:
+                col = np.zeros((C, m, 1))
+                col[:, j, 0] = num - num.mean()
+                out[(name, obs, "numeric")] = col
+            else:
+                labs = [str(x) for x in v]
+                levels = sorted(set(labs))
+                if 1 < len(levels) < C:
+                    col = np.zeros((C, m, len(levels) - 1))
+                    for q, lev in enumerate(levels[1:]):
+                        col[[i for i, x in enumerate(labs) if x == lev], j, q] = 1.0
+                    out[(name, obs, "categorical")] = col
+    return out
+
+
+def whiten_cols(w: Whitened, cols: np.ndarray) -> np.ndarray:
+    """Whiten (C, m, q) regressors to (N, q)."""
+    return np.column_stack([w.col(cols[:, :, q]) for q in range(cols.shape[2])])
+
+
+# ---- parametric bootstrap of the covariance estimation ---------------------------------------------
+
+def _draw_cov(rng, S, nu, full, B):
+    """B draws of a covariance estimate with nu dof around S (Wishart; variances only: scaled chi2)."""
+    m = S.shape[0]
+    if not np.isfinite(nu):
+        return np.repeat(S[None], B, axis=0)
+    nu_i = max(int(round(nu)), 1)
+    if full:
+        Lc = np.linalg.cholesky(S + 1e-15 * np.eye(m))
+        Xd = rng.standard_normal((B, nu_i, m)) @ Lc.T
+        return np.einsum("bni,bnj->bij", Xd, Xd) / nu_i
+    out = np.zeros((B, m, m))
+    idx = np.arange(m)
+    out[:, idx, idx] = np.diag(S)[None] * rng.chisquare(nu_i, (B, m)) / nu_i
+    return out
+
+
+def _masked(V, M):
+    """Covariances with the unobserved entries made independent unit variances (they then carry nothing)."""
+    V = np.where(M[..., :, None] & M[..., None, :], V, 0.0)
+    eye = np.eye(V.shape[-1], dtype=bool)
+    return np.where(eye & ~M[..., :, None], 1.0, V)
+
+
+def _rss(z, X):
+    """Batched residual sum of squares of z (B, N) on X (B, N, p) and the last coefficient."""
+    if X.shape[-1] == 0:
+        return np.einsum("bn,bn->b", z, z), np.zeros(z.shape[0])
+    coef = np.einsum("bpn,bn->bp", np.linalg.pinv(X), z)
+    e = z - np.einsum("bnp,bp->bn", X, coef)
+    return np.einsum("bn,bn->b", e, e), coef[:, -1]
+
+
+def bootstrap_p(cd: CondData, A_raw: np.ndarray, add_raw: np.ndarray | None, observed: float,
+                bounded: bool = False, B: int = 999, seed: int = 0, d_mask=None) -> float:
+    """p value of a test statistic calibrated by parametric bootstrap (the null with the estimated V).
+
+    The data are redrawn from N(0, V) and the covariances S_w, S_D re-estimated (Wishart at their dof),
+    then whitened and tested exactly as the data were. add_raw None: the goodness-of-fit statistic
+    Q / dof; else the nested F of the added columns (C, m, q) beyond A_raw (C, m, k).
+    """
+    if not np.isfinite(observed):
+        return float("nan")
+    if bounded and observed <= 0:
+        return 1.0
+    parts = getattr(cd, "parts", None)
+    if parts is None:
+        return float("nan")
+    rng = np.random.default_rng(seed)
+    C, m = cd.d.shape
+    M = np.isfinite(cd.d) & np.isfinite(np.einsum("cii->ci", cd.V)) if d_mask is None else d_mask
+    M &= np.all(np.isfinite(A_raw), axis=2) if A_raw.shape[2] else True
+    if add_raw is not None:
+        M &= np.all(np.isfinite(add_raw), axis=2)
+    Vt = _masked(cd.V, M)
+    Lt = np.linalg.cholesky(Vt)
+    e = np.einsum("cij,bcj->bci", Lt, rng.standard_normal((B, C, m))) * M[None]
+    Vs = compose_V(parts, _draw_cov(rng, parts["Sw"], parts["nu_w"], parts["full_w"], B),
+                   _draw_cov(rng, parts["SD"], parts["nu_D"], parts["full_D"], B))
+    Ls = np.linalg.cholesky(_masked(Vs, np.broadcast_to(M, Vs.shape[:-1])))
+    zero = lambda a: np.where(M[:, :, None], a, 0.0)
+    z = np.linalg.solve(Ls, e[..., None])[..., 0].reshape(B, -1)
+    A = np.linalg.solve(Ls[:, :, None], np.broadcast_to(zero(A_raw).transpose(0, 2, 1)[None, ..., None],
+                                                        (B, C, A_raw.shape[2], m, 1)))[..., 0] if A_raw.shape[2] else None
+    A = A.transpose(0, 1, 3, 2).reshape(B, C * m, -1) if A is not None else np.zeros((B, C * m, 0))
+    N = int(M.sum())
+    Q0, _ = _rss(z, A)
+    kA = np.linalg.matrix_rank(A_raw[M]) if A_raw.shape[2] else 0
+    if add_raw is None:
+        stat = Q0 / max(N - kA, 1)
+    else:
+        q = add_raw.shape[2]
+        Bw = np.linalg.solve(Ls[:, :, None], np.broadcast_to(zero(add_raw).transpose(0, 2, 1)[None, ..., None],
+                                                             (B, C, q, m, 1)))[..., 0]
+        Bw = Bw.transpose(0, 1, 3, 2).reshape(B, C * m, q)
+        Q1, last = _rss(z, np.concatenate([A, Bw], axis=2))
+        dof = N - kA - q
+        nu = cd.nu
+        phi = (Q1 + nu) / (dof + nu) if np.isfinite(nu) else 1.0
+        stat = np.maximum(Q0 - Q1, 0.0) / q / phi
+        if bounded:
+            stat = np.where(last > 0, stat, 0.0)
+    return float((1 + np.sum(stat >= observed * (1 - 1e-9))) / (B + 1))
