@@ -398,13 +398,43 @@ def _rss(z, X):
     """Batched residual sum of squares of z (B, N) on X (B, N, p) and the last coefficient."""
     if X.shape[-1] == 0:
         return np.einsum("bn,bn->b", z, z), np.zeros(z.shape[0])
-    coef = np.einsum("bpn,bn->bp", np.linalg.pinv(X), z)
-    e = z - np.einsum("bnp,bp->bn", X, coef)
-    return np.einsum("bn,bn->b", e, e), coef[:, -1]
+    Xt = X.transpose(0, 2, 1)
+    G = Xt @ X
+    r = (Xt @ z[..., None])[..., 0]
+    p = G.shape[-1]
+    coef = np.linalg.solve(G + 1e-12 * np.trace(G, axis1=1, axis2=2)[:, None, None] * np.eye(p), r[..., None])[..., 0]
+    e = z - (X @ coef[..., None])[..., 0]
+    return np.sum(e * e, axis=1), coef[:, -1]
+
+
+def _boot_draws(cd, M, B, seed):
+    """Null data and inverse Cholesky factors of re-estimated covariances (cached: common random numbers)."""
+    cache = cd.__dict__.setdefault("_boot", {})
+    key = (M.tobytes(), B, seed)
+    if key not in cache:
+        parts = cd.parts
+        rng = np.random.default_rng(seed)
+        C, m = cd.d.shape
+        Lt = np.linalg.cholesky(_masked(cd.V, M))
+        e = np.einsum("cij,bcj->bci", Lt, rng.standard_normal((B, C, m))) * M[None]
+        Vs = compose_V(parts, _draw_cov(rng, parts["Sw"], parts["nu_w"], parts["full_w"], B),
+                       _draw_cov(rng, parts["SD"], parts["nu_D"], parts["full_D"], B))
+        Li = np.linalg.inv(np.linalg.cholesky(_masked(Vs, np.broadcast_to(M, Vs.shape[:-1]))))
+        z = (Li @ e[..., None])[..., 0].reshape(B, -1)
+        cache.clear()
+        cache[key] = (Li, z)
+    return cache[key]
+
+
+def _white(Li, M, R):
+    """Whiten raw regressors R (C, m, q) with every draw's factors: (B, C m, q)."""
+    R = np.where(M[:, :, None], R, 0.0)
+    out = Li @ R
+    return out.reshape(Li.shape[0], -1, R.shape[2])
 
 
 def bootstrap_p(cd: CondData, A_raw: np.ndarray, add_raw: np.ndarray | None, observed: float,
-                bounded: bool = False, B: int = 999, seed: int = 0, d_mask=None) -> float:
+                bounded: bool = False, B: int = 1000, seed: int = 0) -> float:
     """p value of a test statistic calibrated by parametric bootstrap (the null with the estimated V).
 
     The data are redrawn from N(0, V) and the covariances S_w, S_D re-estimated (Wishart at their dof),
@@ -415,26 +445,15 @@ def bootstrap_p(cd: CondData, A_raw: np.ndarray, add_raw: np.ndarray | None, obs
         return float("nan")
     if bounded and observed <= 0:
         return 1.0
-    parts = getattr(cd, "parts", None)
-    if parts is None:
+    if getattr(cd, "parts", None) is None:
         return float("nan")
-    rng = np.random.default_rng(seed)
-    C, m = cd.d.shape
-    M = np.isfinite(cd.d) & np.isfinite(np.einsum("cii->ci", cd.V)) if d_mask is None else d_mask
-    M &= np.all(np.isfinite(A_raw), axis=2) if A_raw.shape[2] else True
+    M = np.isfinite(cd.d) & np.isfinite(np.einsum("cii->ci", cd.V))
+    if A_raw.shape[2]:
+        M &= np.all(np.isfinite(A_raw), axis=2)
     if add_raw is not None:
         M &= np.all(np.isfinite(add_raw), axis=2)
-    Vt = _masked(cd.V, M)
-    Lt = np.linalg.cholesky(Vt)
-    e = np.einsum("cij,bcj->bci", Lt, rng.standard_normal((B, C, m))) * M[None]
-    Vs = compose_V(parts, _draw_cov(rng, parts["Sw"], parts["nu_w"], parts["full_w"], B),
-                   _draw_cov(rng, parts["SD"], parts["nu_D"], parts["full_D"], B))
-    Ls = np.linalg.cholesky(_masked(Vs, np.broadcast_to(M, Vs.shape[:-1])))
-    zero = lambda a: np.where(M[:, :, None], a, 0.0)
-    z = np.linalg.solve(Ls, e[..., None])[..., 0].reshape(B, -1)
-    A = np.linalg.solve(Ls[:, :, None], np.broadcast_to(zero(A_raw).transpose(0, 2, 1)[None, ..., None],
-                                                        (B, C, A_raw.shape[2], m, 1)))[..., 0] if A_raw.shape[2] else None
-    A = A.transpose(0, 1, 3, 2).reshape(B, C * m, -1) if A is not None else np.zeros((B, C * m, 0))
+    Li, z = _boot_draws(cd, M, B, seed)
+    A = _white(Li, M, A_raw) if A_raw.shape[2] else np.zeros((B, z.shape[1], 0))
     N = int(M.sum())
     Q0, _ = _rss(z, A)
     kA = np.linalg.matrix_rank(A_raw[M]) if A_raw.shape[2] else 0
@@ -442,10 +461,7 @@ def bootstrap_p(cd: CondData, A_raw: np.ndarray, add_raw: np.ndarray | None, obs
         stat = Q0 / max(N - kA, 1)
     else:
         q = add_raw.shape[2]
-        Bw = np.linalg.solve(Ls[:, :, None], np.broadcast_to(zero(add_raw).transpose(0, 2, 1)[None, ..., None],
-                                                             (B, C, q, m, 1)))[..., 0]
-        Bw = Bw.transpose(0, 1, 3, 2).reshape(B, C * m, q)
-        Q1, last = _rss(z, np.concatenate([A, Bw], axis=2))
+        Q1, last = _rss(z, np.concatenate([A, _white(Li, M, add_raw)], axis=2))
         dof = N - kA - q
         nu = cd.nu
         phi = (Q1 + nu) / (dof + nu) if np.isfinite(nu) else 1.0

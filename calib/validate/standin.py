@@ -124,7 +124,7 @@ def effect_change(w: World, name: str, a: float, T, P, H):
     return z
 
 
-CANDIDATES = {"sintering": (0.04, True), "offset": (0.5, True), "membrane": (0.5, False)}   # probe step, bounded
+CANDIDATES = {"sintering": (0.2, True), "offset": (1.0, True), "membrane": (1.0, False)}   # probe step, bounded
 
 
 class Noise:
