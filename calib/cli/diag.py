@@ -119,9 +119,10 @@ def compare_cmd(study_path, meas_path, replicates, as_json, plots, **b):
 @click.option("--replicates", type=click.IntRange(2, 50), default=2, show_default=True)
 @click.option("--effects", "only", default="", help="comma-separated candidates (default: all the study lacks)")
 @click.option("--alpha", type=float, default=0.01, show_default=True)
+@click.option("--curvature", is_flag=True, help="one more probe per free parameter: Gauss-Newton base refit")
 @click.option("--json", "as_json", is_flag=True)
 @batch_options
-def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, as_json, **b):
+def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, curvature, as_json, **b):
     """Which catalogued effect explains the misfit: signatures, LR tests (Holm), BIC, residual patterns."""
     from calib.validate.diagnose import run_diagnosis
     from calib.model.effects import get_effect
@@ -130,7 +131,7 @@ def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, as_json, 
     cands = [get_effect(c).NAME for c in only.split(",") if c.strip()] or None
     with terminate_as_interrupt(), progress_bar("probe piles", not as_json) as cb:
         res = run_diagnosis(st, meas, free=_free(free), replicates=replicates, candidates=cands, alpha=alpha,
-                            progress=cb, **_batch(**b))
+                            curvature=curvature, progress=cb, **_batch(**b))
     folder = st.root / "results" / "diagnose" / Path(meas_path).stem
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "diagnosis.json").write_text(json_line(res))
@@ -154,8 +155,15 @@ def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, as_json, 
             click.echo(f"given {e['given_best']}: {e['name']} p_holm {fmt(e['p_given_best'], 4)} ({verdict})")
     for s in res["skipped"]:
         click.echo(f"not evaluated: {s['name']}: {s['reason']}")
+    g = res["base"]["gof"]
+    click.echo(f"fit of the base (condition means vs replicate scatter; {res['method']['p_values']}): "
+               f"F {fmt(g['F'])} on {g['dof']} dof, p {fmt(g['p_value'], 4)}"
+               + (f"; with {res['best']}: p {fmt(res['gof_after']['p_value'], 4)}" if res["best"] else ""))
     for u in res["unexplained"]:
-        click.echo(f"unexplained: {u}")
+        click.echo(f"unexplained: {u['what']} (after {u['after']}: p {fmt(u['p_value'], 4)}); conditions: "
+                   f"{'; '.join(u['conditions'])}" + (f"; patterns: {', '.join(u['patterns'])}" if u["patterns"] else ""))
+    for c in res["cannot_decide"]:
+        click.echo(f"cannot decide: {c}")
     click.echo(f"wrote {folder / 'diagnosis.json'}, plot {pic}")
 
 

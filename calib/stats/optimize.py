@@ -122,6 +122,27 @@ def desirability_optimum(model: QuadraticRSM, target: float, low: float | None =
                    float(desirability_target(pred, target, low, high)))
 
 
+def verification_band(model: QuadraticRSM, X, piles: int = 1, alpha: float = 0.05, target_se: float = 0.0,
+                      sd_pile: float | None = None) -> pd.DataFrame:
+    """Band for the mean of `piles` verification piles at coded points X: ŷ ± t·√(σ²/K + se_fit² + se_target²).
+
+    σ² is one pile's variance (the model's MSE unless sd_pile is given), se_fit the fitted mean's SE at X,
+    se_target the target's own SE (a measured angle is an estimate too). K = 1, se_target = 0 is the
+    single-pile prediction interval of QuadraticRSM.predict_interval.
+    """
+    if piles < 1:
+        raise UserError(f"verification piles = {piles}: need at least 1")
+    pi = model.predict_interval(X, alpha)
+    var_pile = float(model.mse_) if sd_pile is None else float(sd_pile) ** 2
+    se = np.sqrt(var_pile / piles + pi["se_fit"].to_numpy() ** 2 + float(target_se) ** 2)
+    from scipy import stats
+
+    t = stats.t.ppf(1 - alpha / 2, model.df_resid_)
+    mean = pi["mean"].to_numpy()
+    return pd.DataFrame({"mean": mean, "se_fit": pi["se_fit"], "se_band": se, "lower": mean - t * se,
+                         "upper": mean + t * se, "piles": piles})
+
+
 @dataclass
 class LevelSet:
     """Samples of ŷ = target in the box, and of the band where the target lies inside the prediction interval."""
@@ -146,15 +167,17 @@ def _project(model: QuadraticRSM, x: np.ndarray, target: float, box: float, iter
 
 
 def level_set(model: QuadraticRSM, target: float, box: float = 1.0, n: int = 2000, alpha: float = 0.05,
-              ranges=None, seed: int = 0) -> LevelSet:
-    """Sample ŷ = target inside the coded box (random starts projected onto it) and the prediction-interval band."""
+              ranges=None, seed: int = 0, piles: int = 1, target_se: float = 0.0) -> LevelSet:
+    """Sample ŷ = target inside the coded box (random starts projected onto it) and the band where the target
+    lies inside the interval of a mean of `piles` piles (verification_band; 1 pile = the prediction interval)."""
     check_target(model, target, box)
     k = len(model.factors)
     rng = np.random.default_rng(seed)
     x, ok = _project(model, rng.uniform(-box, box, (n, k)), target, box)
     pts = pd.DataFrame(x[ok], columns=model.factors)
     cand = np.vstack([rng.uniform(-box, box, (20 * n, k)), x[ok]])
-    pi = model.predict_interval(cand, alpha)
+    pi = (model.predict_interval(cand, alpha) if piles == 1 and target_se == 0
+          else verification_band(model, cand, piles, alpha, target_se))
     inband = ((pi["lower"] <= target) & (target <= pi["upper"])).to_numpy()
     band = pd.DataFrame(cand[inband], columns=model.factors)
     ext = pd.DataFrame({"level_min": pts.min(), "level_max": pts.max(),

@@ -306,11 +306,18 @@ def candidate_effects(study, exclude=()) -> list[str]:
 
 
 def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidates=None, alpha: float = 0.01,
-                  probe_replicates: int = 2, jobs=None, progress=None, **batch) -> dict:
-    """Probe runs at the measured conditions, signatures, the tests; a JSON-ready report."""
+                  probe_replicates: int = 2, jobs=None, progress=None, curvature: bool = False,
+                  bootstrap: int = 1000, **batch) -> dict:
+    """Probe runs at the measured conditions, signatures, the tests; a JSON-ready report.
+
+    The statistics run on condition means (diagnose_conditions, calib.validate.gls). curvature: one more
+    probe per free base parameter (a step down), so the base is refitted by Gauss-Newton on a per-condition
+    quadratic before the tests; without it the refit is linear in the secant signatures.
+    """
     import time
 
     from calib.validate import compare as C
+    from calib.validate import gls as G
     from calib.validate import signatures as S
     from calib.model.effects import get_effect
 
@@ -322,25 +329,57 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
     free = [k for k in free]
     reqs = S.compute(study, pred, vals, base_eff, free, cands, K=replicates,
                      probe_replicates=tuple(range(probe_replicates)))
+    down = []
+    if curvature:
+        reps = tuple(replicates + r for r in range(probe_replicates))
+        for key, h, _req in reqs["params"]:
+            down.append(pred.request({**vals, key: vals[key] - h}, base_eff, reps))
+        pred.run()
     ev = C.evaluate(study, meas, pred, reqs["base"])
     psig, csig = S.signatures(study, pred, reqs)
     n_rows, n_obs = ev["y"].shape
-    flat = lambda a: np.asarray(a, float).reshape(-1)
-    groups = np.repeat(C.condition_groups(meas), n_obs)
-    J = np.column_stack([flat(p.values) for p in psig]) if psig else np.zeros((n_rows * n_obs, 0))
+    groups = C.condition_groups(meas)
+    J_rows = np.stack([p.values for p in psig], axis=2) if psig else np.zeros((n_rows, n_obs, 0))
+    J2_rows = None
+    if curvature and psig:
+        ref = S.nanmean(pred.values(reqs["ref"]), axis=2)
+        Jc, J2 = [], []
+        for p, req in zip(psig, down):
+            up = p.values * p.step
+            dn = S.nanmean(pred.values(req), axis=2) - ref
+            Jc.append((up - dn) / (2 * p.step))
+            J2.append((up + dn) / p.step ** 2)
+        J_rows, J2_rows = np.stack(Jc, axis=2), np.stack(J2, axis=2)
+    relative = [not o.endswith("_deg") for o in pred.observables]
+    cd, gi = G.from_rows(ev["y"], ev["f"], groups, J_rows, dem_reps=pred.values(reqs["base"]), sd_rows=ev["sd"],
+                         J2_rows=J2_rows, relative=relative)
+    first = [int(np.flatnonzero(gi == c)[0]) for c in range(len(cd.labels))]
+    varied = [c for c in meas.varied_columns()]
+    cd.labels = [", ".join(f"{c}={meas.column_values(c)[i]}" for c in varied) or meas.rows[i].experiment
+                 for i in first]
     cand_in, skipped = {}, []
     for c in csig:
-        cand_in[c.name] = {"s": flat(c.values), "nested": c.kind == "effect", "bounded": c.bounded,
-                           "shift": flat(c.shift) if c.shift is not None else None}
-    labels = np.tile(np.array(pred.observables), n_rows)
-    res = diagnose_arrays(flat(ev["y"]), flat(ev["f"]), flat(ev["sigma"]), J, cand_in, groups, alpha,
-                          labels=labels)
+        cand_in[c.name] = {"s": c.values[first], "nested": c.kind == "effect", "bounded": c.bounded,
+                           "shift": c.shift[first] if c.shift is not None else None}
+    pats = G.pattern_columns({c: [meas.column_values(c)[i] for i in first] for c in varied},
+                             len(first), n_obs, pred.observables)
+    res = diagnose_conditions(cd, cand_in, alpha=alpha, patterns=pats, bootstrap=bootstrap)
     head = pred.observables[0]
     by_name = {c.name: c for c in csig}
     for name in res["left_out"]:
         c = by_name[name]
         why = ("probe runs failed: " + c.failures[0]) if c.failures else "no measured row left to test it on"
         skipped.append({"name": name, "reason": why})
+    y_rows, f_rows = ev["y"], ev["f"]
+
+    def rmse_obs(change):
+        e = y_rows - f_rows - np.asarray(change, float)[gi]
+        return {o: rmse(e[:, j]) for j, o in enumerate(pred.observables)}
+
+    base = dict(res["base"])
+    base["rmse_now_by_observable"] = {o: rmse(y_rows[:, j] - f_rows[:, j]) for j, o in enumerate(pred.observables)}
+    base["rmse_refit_by_observable"] = rmse_obs(base["fit_change"])
+    base["n_rows"] = n_rows
     effects = []
     for e in res["effects"]:
         c = by_name[e["name"]]
@@ -351,31 +390,28 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
         d["strength_unit"] = c.unit
         d["strength_null"] = c.base_value
         d["strength_estimate"] = c.base_value + e["strength_change"]
+        d["strength_ci90"] = [c.base_value + x for x in e["strength_ci"]]
         d["probe_step"] = c.step
         d["signature"] = {obs: c.values[:, j].tolist() for j, obs in enumerate(pred.observables)}
         d["failures"] = c.failures
-        # the headline rmse_after is in the first observable's unit (angle_deg when measured)
-        d["rmse_after_all_units_mixed"] = d["rmse_after"]
+        d["rmse_after_by_observable"] = rmse_obs(e["fit_change"]) if "fit_change" in e else {}
         d["rmse_after"] = d["rmse_after_by_observable"].get(head, float("nan"))
         d["rmse_after_observable"] = head
         effects.append(d)
-    # residual patterns
     resid = (ev["y"] - ev["f"]) / ev["sigma"]
-    cols = {c: meas.column_values(c) for c in meas.varied_columns()}
-    patterns = []
-    for j, obs in enumerate(pred.observables):
-        for rc in residual_correlations(resid[:, j], cols):
-            rc["observable"] = obs
-            patterns.append(rc)
-    explained = _unexplained(patterns, effects, meas, pred.observables, alpha)
     return {
         "study": study.name, "measurements": str(meas.path), "n_rows": n_rows,
         "observables": pred.observables, "free_parameters": free, "replicates": replicates,
-        "base": {k: v for k, v in res["base"].items()},
+        "method": {"unit": "condition means (GLS, covariance from replicate piles)", "refit": base["refit"],
+                   "p_values": f"parametric bootstrap, {bootstrap} draws" if bootstrap else "analytic F",
+                   "covariance": cd.cov_source, "nu": cd.nu},
+        "base": base, "conditions": cd.labels,
         "dem_sd": {o: float(ev["dem_sd"][j]) for j, o in enumerate(pred.observables)},
         "parameter_signatures": {p.name: {o: p.values[:, j].tolist() for j, o in enumerate(pred.observables)}
                                  for p in psig},
-        "effects": effects, "skipped": skipped, "residual_patterns": patterns, "unexplained": explained,
+        "effects": effects, "skipped": skipped, "residual_patterns": res["patterns"],
+        "unexplained": res["unexplained"], "gof_after": res["gof_after"], "best": res["best"],
+        "cannot_decide": res["cannot_decide"],
         "n_runs": pred.n_runs, "n_new_runs": pred.n_new_runs, "wall_s": time.perf_counter() - t0,
         "rows": [{"line": r.line, "experiment": r.experiment, **r.conditions} for r in meas.rows],
         "residual_z": resid.tolist(),
@@ -496,12 +532,14 @@ def diagnose_conditions(cd, candidates: dict, alpha: float = 0.01, max_cos: floa
         return g
 
     gof0 = boot_gof(G.gof(w, X, alpha), J_new)
+    base_change = cd.d - d_new + (np.einsum("cmk,k->cm", np.nan_to_num(J_new), gof0["coef"])
+                                  if k and gof0.get("coef") is not None else 0.0)
     if gof0["undecidable"]:
         cannot.append(gof0["undecidable"])
     base = {"n_conditions": len(cd.labels), "n": N, "k": k, "nu": cd.nu, "chi2": gof0["Q"],
             "bic": bic(gof0["Q"], k, N), "gof": _gof_public(gof0), "base_shift": b_base.tolist(),
             "refit": "Gauss-Newton on the per-condition quadratic" if cd.J2 is not None else "linear (one GLS step)",
-            "covariance": cd.cov_source}
+            "covariance": cd.cov_source, "fit_change": np.asarray(base_change).tolist()}
     cols = {name: w.col(np.asarray(c["s"], float)) for name, c in candidates.items()}
     rows, left_out = [], []
     for name, c in candidates.items():
@@ -523,6 +561,11 @@ def diagnose_conditions(cd, candidates: dict, alpha: float = 0.01, max_cos: floa
                      strength_ci=[float(x) for x in t["ci"][0]] if t.get("ci") is not None else [np.nan, np.nan],
                      dispersion=t.get("phi", np.nan), undecidable=t["undecidable"])
             chi1 = t.get("Q1", np.nan)
+            if t.get("coef") is not None:
+                cf = t["coef"]
+                sraw = np.nan_to_num(np.asarray(c["s"], float))
+                e["fit_change"] = (cd.d - d_new + np.einsum("cmk,k->cm", np.nan_to_num(J_new), cf[:k])
+                                   + sraw * cf[k]).tolist()
         else:
             sh = w.col(np.asarray(c["shift"], float)) if c.get("shift") is not None else np.zeros(N)
             ok = np.isfinite(sh) & np.isfinite(s)
@@ -612,4 +655,4 @@ def diagnose_conditions(cd, candidates: dict, alpha: float = 0.01, max_cos: floa
 
 
 def _gof_public(g: dict) -> dict:
-    return {k: g[k] for k in ("Q", "dof", "nu", "F", "p_value", "undecidable", "conditions")}
+    return {k: g[k] for k in ("Q", "dof", "nu", "F", "p_value", "p_analytic", "undecidable", "conditions") if k in g}

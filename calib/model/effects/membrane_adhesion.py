@@ -7,6 +7,7 @@ PARAMS = {"k_membrane_J_m3": (1.0e5, 0.0, 6.0e5, "J/m3")}
 STRENGTH = "k_membrane_J_m3"
 PROBE = 3.0e5
 NESTED = True
+BOUNDED = False               # two-sided: the platform may hold grains more or less than k x ratio
 CONDITIONS = ("substrate",)
 EXPLANATION = ("grains stick to the platform with their own SJKR energy density, not a fixed ratio of "
                "snow-snow cohesion (ice adhesion to PVC differs from ice-ice bonding)")
