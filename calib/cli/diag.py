@@ -164,6 +164,8 @@ def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, curvature
                    f"{'; '.join(u['conditions'])}" + (f"; patterns: {', '.join(u['patterns'])}" if u["patterns"] else ""))
     for c in res["cannot_decide"]:
         click.echo(f"cannot decide: {c}")
+    for c in res["notes"]:
+        click.echo(f"note: {c}")
     click.echo(f"wrote {folder / 'diagnosis.json'}, plot {pic}")
 
 

@@ -411,7 +411,7 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
                                  for p in psig},
         "effects": effects, "skipped": skipped, "residual_patterns": res["patterns"],
         "unexplained": res["unexplained"], "gof_after": res["gof_after"], "best": res["best"],
-        "cannot_decide": res["cannot_decide"],
+        "cannot_decide": res["cannot_decide"], "notes": res["notes"],
         "n_runs": pred.n_runs, "n_new_runs": pred.n_new_runs, "wall_s": time.perf_counter() - t0,
         "rows": [{"line": r.line, "experiment": r.experiment, **r.conditions} for r in meas.rows],
         "residual_z": resid.tolist(),
@@ -519,7 +519,7 @@ def diagnose_conditions(cd, candidates: dict, alpha: float = 0.01, max_cos: floa
     X = w.X
     k = X.shape[1]
     N = w.N
-    cannot = list(cd.notes)
+    cannot = []
     raw = {name: np.asarray(c["s"], float)[:, :, None] for name, c in candidates.items()}
 
     def boot(A_raw, add_raw, observed, bounded=False):
@@ -574,6 +574,8 @@ def diagnose_conditions(cd, candidates: dict, alpha: float = 0.01, max_cos: floa
             chi1 = float(np.sum(((w.z - sh)[ok] - A @ bb) ** 2))
             e.update(p_value=float("nan"), F=float("nan"), lr=float("nan"), strength_change=float(bb[-1]),
                      strength_se=float("nan"), strength_ci=[np.nan, np.nan], undecidable=None)
+        if e["undecidable"] and np.nanmax(np.abs(s)) < 1e-9 * (1 + np.nanmax(np.abs(w.z))):
+            e["undecidable"] = "no signature at these conditions (nothing it reads varies, or it changes nothing)"
         e["chi2_with"] = chi1
         e["bic"] = bic(chi1, k + 1, N)
         e["delta_bic"] = e["bic"] - base["bic"]
@@ -651,6 +653,7 @@ def diagnose_conditions(cd, candidates: dict, alpha: float = 0.01, max_cos: floa
                                          if p["significant"] and not p["covered"]]})
     return {"base": base, "effects": rows, "left_out": left_out, "gof_after": _gof_public(gof1),
             "unexplained": unexplained, "patterns": pats, "cannot_decide": list(dict.fromkeys(cannot)),
+            "notes": list(cd.notes),
             "best": best["name"] if best else None}
 
 
