@@ -21,7 +21,11 @@ from calib.validate import standin as SI
 ALPHA = 0.01
 
 
-def run(kind, effect, strength, n, seed, curvature=True, bootstrap=1000):
+BOOT = 1000
+
+
+def run(kind, effect, strength, n, seed, curvature=True, bootstrap=None):
+    bootstrap = BOOT if bootstrap is None else bootstrap
     rng = np.random.default_rng(seed)
     w = SI.world(kind)
     nz = SI.Noise(w)
@@ -94,7 +98,10 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=str(Path(__file__).with_name("diagnose_calibration.md")))
     ap.add_argument("--scale", type=float, default=1.0, help="multiply every Monte Carlo size")
+    ap.add_argument("--boot", type=int, default=1000, help="bootstrap draws per test (p < 0.01 exact at 500, 1000)")
     a = ap.parse_args()
+    global BOOT
+    BOOT = a.boot
     N = lambda x: max(int(x * a.scale), 20)
     t0 = time.perf_counter()
     L = ["# Calibration of the diagnosis statistics (size, power, coverage)", "",
@@ -103,8 +110,9 @@ def main():
          "piles, Gaussian noise with the recorded DEM figures: angle SD 2.8 deg, height 5 %, correlation 0.18) and "
          "*resampled* (saturating response, 7 conditions x 3 piles, K = 3, noise resampled from the recorded "
          "LIGGGHTS piles' residual vectors, t5 reading noise). The calibration is off (theta 1.04 vs 1.00; "
-         "0.55 vs 0.50), so every set needs a base refit. p values: parametric bootstrap (1000 draws) of the "
-         "covariance estimation, after a Gauss-Newton base refit on the per-condition quadratic. alpha = 0.01.", ""]
+         "0.55 vs 0.50), so every set needs a base refit. p values: parametric bootstrap of the "
+         f"covariance estimation ({BOOT} draws), after a Gauss-Newton base refit on the per-condition quadratic. "
+         f"alpha = 0.01. Monte Carlo sizes x {a.scale:g}.", ""]
     for kind in ("cliff", "resampled"):
         n = N(1200)
         rows = size_table(kind, n, 11 if kind == "cliff" else 12)

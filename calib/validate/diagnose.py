@@ -41,8 +41,9 @@ def lr_test(r: np.ndarray, J: np.ndarray | None, s: np.ndarray, bounded: bool = 
             overdispersion: bool = True) -> dict:
     """Likelihood-ratio test of one extra regressor s (strength >= 0 if bounded).
 
-    With overdispersion, LR is divided by phi = max(1, chi2_with / (n - k)): the sigmas are estimates
-    (few DEM replicates), and an under-stated sigma must not turn noise into a detection.
+    With overdispersion, LR is divided by phi = max(1, chi2_with / (n - k)) and referred to F(1, n - k):
+    the sigmas are estimates (few DEM replicates). Row-level: rows sharing a prediction are treated as
+    independent here; run_diagnosis uses the condition-level diagnose_conditions instead.
     """
     Jb = J if J is not None else np.zeros((len(r), 0))
     _, chi0 = lstsq(r, Jb)
@@ -50,10 +51,12 @@ def lr_test(r: np.ndarray, J: np.ndarray | None, s: np.ndarray, bounded: bool = 
     dof = len(r) - Jb.shape[1] - 1
     phi = max(1.0, chi1 / dof) if overdispersion and dof > 0 else 1.0
     lr = max(0.0, chi0 - chi1) / phi
+    # phi estimated from the residuals: the reference is F(1, dof), not chi2_1 (#13)
+    sf = (lambda x: float(stats.f.sf(x, 1, dof))) if overdispersion and dof > 0 else (lambda x: float(stats.chi2.sf(x, 1)))
     if bounded:
-        p = 1.0 if lr <= 1e-12 else 0.5 * float(stats.chi2.sf(lr, 1))
+        p = 1.0 if lr <= 1e-12 else 0.5 * sf(lr)
     else:
-        p = float(stats.chi2.sf(lr, 1))
+        p = sf(lr)
     return {"lr": lr, "p_value": p, "strength": float(b[-1]), "base_shift": b[:-1], "chi2_base": chi0,
             "chi2_with": chi1, "dispersion": phi}
 
