@@ -43,6 +43,7 @@ bench: install
 	$(VPY) bench/bench_simulate.py
 	$(VPY) bench/bench_dem_outline.py
 	$(VPY) bench/bench_calibrate.py
+	$(VPY) bench/bench_diagnose_calibration.py
 
 # Repeat README's two commands on a fresh debootstrapped Debian 12 root (needs root; takes minutes).
 fresh-check:

@@ -367,6 +367,15 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
     pats = G.pattern_columns({c: [meas.column_values(c)[i] for i in first] for c in varied},
                              len(first), n_obs, pred.observables)
     res = diagnose_conditions(cd, cand_in, alpha=alpha, patterns=pats, bootstrap=bootstrap)
+    # the row-level linearised strength of the earlier diagnosis: extend centres its design on it, and the
+    # recorded worlds hold exactly those design runs (kept as `strength_estimate` until extend re-records)
+    flat = lambda a: np.asarray(a, float).reshape(-1)
+    old = diagnose_arrays(flat(ev["y"]), flat(ev["f"]), flat(ev["sigma"]),
+                          np.column_stack([flat(p.values) for p in psig]) if psig else np.zeros((n_rows * n_obs, 0)),
+                          {c.name: {"s": flat(c.values), "nested": c.kind == "effect", "bounded": c.bounded,
+                                    "shift": flat(c.shift) if c.shift is not None else None} for c in csig},
+                          np.repeat(groups, n_obs), alpha)
+    hint = {e["name"]: e["strength_change"] for e in old["effects"]}
     head = pred.observables[0]
     by_name = {c.name: c for c in csig}
     for name in res["left_out"]:
@@ -392,8 +401,9 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
         d["strength_param"] = mod.STRENGTH
         d["strength_unit"] = c.unit
         d["strength_null"] = c.base_value
-        d["strength_estimate"] = c.base_value + e["strength_change"]
+        d["strength_gls"] = c.base_value + e["strength_change"]
         d["strength_ci90"] = [c.base_value + x for x in e["strength_ci"]]
+        d["strength_estimate"] = c.base_value + hint.get(e["name"], e["strength_change"])
         d["probe_step"] = c.step
         d["signature"] = {obs: c.values[:, j].tolist() for j, obs in enumerate(pred.observables)}
         d["failures"] = c.failures
