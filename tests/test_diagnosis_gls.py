@@ -182,3 +182,23 @@ def test_verification_band_for_a_mean_of_k_piles():
     assert four["se_band"].iloc[0] == pytest.approx(np.sqrt(m.mse_ / 4 + se_fit ** 2))
     tse = verification_band(m, x, piles=4, target_se=0.8)
     assert tse["se_band"].iloc[0] == pytest.approx(np.sqrt(m.mse_ / 4 + se_fit ** 2 + 0.64))
+
+
+def test_categorical_pattern_at_condition_level():
+    """A label column (e.g. substrate) is tested by its level indicators, at condition level."""
+    rng = np.random.default_rng(10)
+    hits_null, hits_alt = 0, 0
+    labels = ["pvc", "pvc", "steel", "steel", "wood", "wood"]
+    for i in range(40):
+        for shift, key in ((0.0, "null"), (6.0, "alt")):
+            cd, c, _p, _t = SI.simulate(rng, "cliff")
+            cd.d[2:4, 0] += shift   # the steel conditions' angles
+            pats = G.pattern_columns({"substrate": labels}, 6, 2, SI.OBS)
+            assert ("substrate", "angle_deg", "categorical") in pats
+            r = D.diagnose_conditions(cd, c, patterns=pats, bootstrap=200)
+            p = [x for x in r["patterns"] if x["observable"] == "angle_deg"][0]["p_value"]
+            if key == "null":
+                hits_null += p < 0.05
+            else:
+                hits_alt += p < 0.05
+    assert hits_null <= 6 and hits_alt >= 24, (hits_null, hits_alt)

@@ -431,28 +431,6 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
     }
 
 
-def _unexplained(patterns, effects, meas, observables, alpha) -> list[str]:
-    """Residual correlations that stay significant and that no significant candidate accounts for."""
-    out = []
-    sig = [p for p in patterns if np.isfinite(p.get("p_value", np.nan)) and p["p_value"] < alpha]
-    best = [e for e in effects if e.get("significant")]
-    for p in sig:
-        vals = meas.column_values(p["column"])
-        num = np.array([v if isinstance(v, (int, float)) else np.nan for v in vals], float)
-        covered = False
-        for e in best:
-            s = np.asarray(e["signature"].get(p["observable"], []), float)
-            if len(s) == len(num) and np.isfinite(num).sum() >= 3 and np.nanstd(s) > 0:
-                m = np.isfinite(num) & np.isfinite(s)
-                if m.sum() >= 3 and abs(np.corrcoef(num[m], s[m])[0, 1]) > 0.7:
-                    covered = True
-        if not covered:
-            out.append(f"{p['observable']} residuals vary with {p['column']} "
-                       f"({'r = %.2f' % p['r'] if p['kind'] == 'numeric' else 'by level'}, p = {p['p_value']:.2g}); "
-                       "no significant catalogued effect has that pattern")
-    return out
-
-
 PLAN_OBSERVABLES = ("angle_deg", "height_mm", "mass_g", "bulk_density_kg_m3", "discharge_s")
 
 
