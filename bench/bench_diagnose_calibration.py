@@ -4,7 +4,8 @@ Two independent stand-in worlds with a known answer (calib.validate.standin): "c
 Gaussian noise with the DEM figures of the recorded worlds) and "resampled" (saturating response, noise
 resampled from the recorded LIGGGHTS piles, t-distributed reading noise). Pure numpy, one core.
 
-usage: nice -n 10 python bench/bench_diagnose_calibration.py [--out bench/diagnose_calibration.md] [--scale 1]
+usage: nice -n 10 python bench/bench_diagnose_calibration.py [--out bench/diagnose_calibration.md] [--scale 1] [--boot 1000]
+The committed table: --scale 0.6 --boot 500 (500 s on a shared core); its "Reading" section is by hand.
 """
 
 from __future__ import annotations

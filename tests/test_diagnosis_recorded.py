@@ -14,6 +14,7 @@ import pytest
 from click.testing import CliRunner
 
 POLY = Path(__file__).parent / "data" / "hidden_polydisperse"
+pytestmark = pytest.mark.liggghts   # needs the recorded build (runs no pile); with the other recorded tests
 
 
 @pytest.fixture(scope="module")
