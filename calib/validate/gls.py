@@ -303,7 +303,6 @@ def gauss_newton(cd: CondData, iters: int = 20) -> tuple[np.ndarray, np.ndarray,
         Jn = cd.J + J2 * b
         w = Whitened(cd, dn, Jn)
         step, _ = _lstsq(w.z, w.X)
-        # damped: never let a quadratic extrapolate beyond twice the probe step (b is in strength units)
         b = b + step
         if np.linalg.norm(step) < 1e-10 * (1 + np.linalg.norm(b)):
             break
