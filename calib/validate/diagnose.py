@@ -43,8 +43,9 @@ def lr_test(r: np.ndarray, J: np.ndarray | None, s: np.ndarray, bounded: bool = 
             overdispersion: bool = True) -> dict:
     """Likelihood-ratio test of one extra regressor s (strength >= 0 if bounded).
 
-    With overdispersion, LR is divided by phi = max(1, chi2_with / (n - k)): the sigmas are estimates
-    (few DEM replicates), and an under-stated sigma must not turn noise into a detection.
+    With overdispersion, LR is divided by phi = max(1, chi2_with / (n - k)) and referred to F(1, n - k):
+    the sigmas are estimates (few DEM replicates). Row-level: rows sharing a prediction are treated as
+    independent here; run_diagnosis uses the condition-level diagnose_conditions instead.
     """
     Jb = J if J is not None else np.zeros((len(r), 0))
     _, chi0 = lstsq(r, Jb)
@@ -52,10 +53,12 @@ def lr_test(r: np.ndarray, J: np.ndarray | None, s: np.ndarray, bounded: bool = 
     dof = len(r) - Jb.shape[1] - 1
     phi = max(1.0, chi1 / dof) if overdispersion and dof > 0 else 1.0
     lr = max(0.0, chi0 - chi1) / phi
+    # phi estimated from the residuals: the reference is F(1, dof), not chi2_1 (#13)
+    sf = (lambda x: float(stats.f.sf(x, 1, dof))) if overdispersion and dof > 0 else (lambda x: float(stats.chi2.sf(x, 1)))
     if bounded:
-        p = 1.0 if lr <= 1e-12 else 0.5 * float(stats.chi2.sf(lr, 1))
+        p = 1.0 if lr <= 1e-12 else 0.5 * sf(lr)
     else:
-        p = float(stats.chi2.sf(lr, 1))
+        p = sf(lr)
     return {"lr": lr, "p_value": p, "strength": float(b[-1]), "base_shift": b[:-1], "chi2_base": chi0,
             "chi2_with": chi1, "dispersion": phi}
 
@@ -302,11 +305,18 @@ def candidate_effects(study, exclude=()) -> list[str]:
 
 
 def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidates=None, alpha: float = 0.01,
-                  probe_replicates: int = 2, jobs=None, progress=None, **batch) -> dict:
-    """Probe runs at the measured conditions, signatures, the tests; a JSON-ready report."""
+                  probe_replicates: int = 2, jobs=None, progress=None, curvature: bool = False,
+                  bootstrap: int = 1000, **batch) -> dict:
+    """Probe runs at the measured conditions, signatures, the tests; a JSON-ready report.
+
+    The statistics run on condition means (diagnose_conditions, calib.validate.gls). curvature: one more
+    probe per free base parameter (a step down), so the base is refitted by Gauss-Newton on a per-condition
+    quadratic before the tests; without it the refit is linear in the secant signatures.
+    """
     import time
 
     from calib.validate import compare as C
+    from calib.validate import gls as G
     from calib.validate import signatures as S
     from calib.model.effects import get_effect
 
@@ -318,25 +328,66 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
     free = [k for k in free]
     reqs = S.compute(study, pred, vals, base_eff, free, cands, K=replicates,
                      probe_replicates=tuple(range(probe_replicates)))
+    down = []
+    if curvature:
+        reps = tuple(replicates + r for r in range(probe_replicates))
+        for key, h, _req in reqs["params"]:
+            down.append(pred.request({**vals, key: vals[key] - h}, base_eff, reps))
+        pred.run()
     ev = C.evaluate(study, meas, pred, reqs["base"])
     psig, csig = S.signatures(study, pred, reqs)
     n_rows, n_obs = ev["y"].shape
-    flat = lambda a: np.asarray(a, float).reshape(-1)
-    groups = np.repeat(C.condition_groups(meas), n_obs)
-    J = np.column_stack([flat(p.values) for p in psig]) if psig else np.zeros((n_rows * n_obs, 0))
+    groups = C.condition_groups(meas)
+    J_rows = np.stack([p.values for p in psig], axis=2) if psig else np.zeros((n_rows, n_obs, 0))
+    J2_rows = None
+    if curvature and psig:
+        ref = S.nanmean(pred.values(reqs["ref"]), axis=2)
+        Jc, J2 = [], []
+        for p, req in zip(psig, down):
+            up = p.values * p.step
+            dn = S.nanmean(pred.values(req), axis=2) - ref
+            Jc.append((up - dn) / (2 * p.step))
+            J2.append((up + dn) / p.step ** 2)
+        J_rows, J2_rows = np.stack(Jc, axis=2), np.stack(J2, axis=2)
+    relative = [not o.endswith("_deg") for o in pred.observables]
+    cd, gi = G.from_rows(ev["y"], ev["f"], groups, J_rows, dem_reps=pred.values(reqs["base"]), sd_rows=ev["sd"],
+                         J2_rows=J2_rows, relative=relative)
+    first = [int(np.flatnonzero(gi == c)[0]) for c in range(len(cd.labels))]
+    varied = [c for c in meas.varied_columns()]
+    cd.labels = [", ".join(f"{c}={meas.column_values(c)[i]}" for c in varied) or meas.rows[i].experiment
+                 for i in first]
     cand_in, skipped = {}, []
     for c in csig:
-        cand_in[c.name] = {"s": flat(c.values), "nested": c.kind == "effect", "bounded": c.bounded,
-                           "shift": flat(c.shift) if c.shift is not None else None}
-    labels = np.tile(np.array(pred.observables), n_rows)
-    res = diagnose_arrays(flat(ev["y"]), flat(ev["f"]), flat(ev["sigma"]), J, cand_in, groups, alpha,
-                          labels=labels)
+        cand_in[c.name] = {"s": c.values[first], "nested": c.kind == "effect", "bounded": c.bounded,
+                           "shift": c.shift[first] if c.shift is not None else None}
+    pats = G.pattern_columns({c: [meas.column_values(c)[i] for i in first] for c in varied},
+                             len(first), n_obs, pred.observables)
+    res = diagnose_conditions(cd, cand_in, alpha=alpha, patterns=pats, bootstrap=bootstrap)
+    # the row-level linearised strength of the earlier diagnosis: extend centres its design on it, and the
+    # recorded worlds hold exactly those design runs (kept as `strength_estimate` until extend re-records)
+    flat = lambda a: np.asarray(a, float).reshape(-1)
+    old = diagnose_arrays(flat(ev["y"]), flat(ev["f"]), flat(ev["sigma"]),
+                          np.column_stack([flat(p.values) for p in psig]) if psig else np.zeros((n_rows * n_obs, 0)),
+                          {c.name: {"s": flat(c.values), "nested": c.kind == "effect", "bounded": c.bounded,
+                                    "shift": flat(c.shift) if c.shift is not None else None} for c in csig},
+                          np.repeat(groups, n_obs), alpha)
+    hint = {e["name"]: e["strength_change"] for e in old["effects"]}
     head = pred.observables[0]
     by_name = {c.name: c for c in csig}
     for name in res["left_out"]:
         c = by_name[name]
         why = ("probe runs failed: " + c.failures[0]) if c.failures else "no measured row left to test it on"
         skipped.append({"name": name, "reason": why})
+    y_rows, f_rows = ev["y"], ev["f"]
+
+    def rmse_obs(change):
+        e = y_rows - f_rows - np.asarray(change, float)[gi]
+        return {o: rmse(e[:, j]) for j, o in enumerate(pred.observables)}
+
+    base = dict(res["base"])
+    base["rmse_now_by_observable"] = {o: rmse(y_rows[:, j] - f_rows[:, j]) for j, o in enumerate(pred.observables)}
+    base["rmse_refit_by_observable"] = rmse_obs(base["fit_change"])
+    base["n_rows"] = n_rows
     effects = []
     for e in res["effects"]:
         c = by_name[e["name"]]
@@ -346,58 +397,34 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
         d["strength_param"] = mod.STRENGTH
         d["strength_unit"] = c.unit
         d["strength_null"] = c.base_value
-        d["strength_estimate"] = c.base_value + e["strength_change"]
+        d["strength_gls"] = c.base_value + e["strength_change"]
+        d["strength_ci90"] = [c.base_value + x for x in e["strength_ci"]]
+        d["strength_estimate"] = c.base_value + hint.get(e["name"], e["strength_change"])
         d["probe_step"] = c.step
         d["signature"] = {obs: c.values[:, j].tolist() for j, obs in enumerate(pred.observables)}
         d["failures"] = c.failures
-        # the headline rmse_after is in the first observable's unit (angle_deg when measured)
-        d["rmse_after_all_units_mixed"] = d["rmse_after"]
+        d["rmse_after_by_observable"] = rmse_obs(e["fit_change"]) if "fit_change" in e else {}
         d["rmse_after"] = d["rmse_after_by_observable"].get(head, float("nan"))
         d["rmse_after_observable"] = head
         effects.append(d)
-    # residual patterns
     resid = (ev["y"] - ev["f"]) / ev["sigma"]
-    cols = {c: meas.column_values(c) for c in meas.varied_columns()}
-    patterns = []
-    for j, obs in enumerate(pred.observables):
-        for rc in residual_correlations(resid[:, j], cols):
-            rc["observable"] = obs
-            patterns.append(rc)
-    explained = _unexplained(patterns, effects, meas, pred.observables, alpha)
     return {
         "study": study.name, "measurements": str(meas.path), "n_rows": n_rows,
         "observables": pred.observables, "free_parameters": free, "replicates": replicates,
-        "base": {k: v for k, v in res["base"].items()},
+        "method": {"unit": "condition means (GLS, covariance from replicate piles)", "refit": base["refit"],
+                   "p_values": f"parametric bootstrap, {bootstrap} draws" if bootstrap else "analytic F",
+                   "covariance": cd.cov_source, "nu": cd.nu},
+        "base": base, "conditions": cd.labels,
         "dem_sd": {o: float(ev["dem_sd"][j]) for j, o in enumerate(pred.observables)},
         "parameter_signatures": {p.name: {o: p.values[:, j].tolist() for j, o in enumerate(pred.observables)}
                                  for p in psig},
-        "effects": effects, "skipped": skipped, "residual_patterns": patterns, "unexplained": explained,
+        "effects": effects, "skipped": skipped, "residual_patterns": res["patterns"],
+        "unexplained": res["unexplained"], "gof_after": res["gof_after"], "best": res["best"],
+        "cannot_decide": res["cannot_decide"], "notes": res["notes"],
         "n_runs": pred.n_runs, "n_new_runs": pred.n_new_runs, "wall_s": time.perf_counter() - t0,
         "rows": [{"line": r.line, "experiment": r.experiment, **r.conditions} for r in meas.rows],
         "residual_z": resid.tolist(),
     }
-
-
-def _unexplained(patterns, effects, meas, observables, alpha) -> list[str]:
-    """Residual correlations that stay significant and that no significant candidate accounts for."""
-    out = []
-    sig = [p for p in patterns if np.isfinite(p.get("p_value", np.nan)) and p["p_value"] < alpha]
-    best = [e for e in effects if e.get("significant")]
-    for p in sig:
-        vals = meas.column_values(p["column"])
-        num = np.array([v if isinstance(v, (int, float)) else np.nan for v in vals], float)
-        covered = False
-        for e in best:
-            s = np.asarray(e["signature"].get(p["observable"], []), float)
-            if len(s) == len(num) and np.isfinite(num).sum() >= 3 and np.nanstd(s) > 0:
-                m = np.isfinite(num) & np.isfinite(s)
-                if m.sum() >= 3 and abs(np.corrcoef(num[m], s[m])[0, 1]) > 0.7:
-                    covered = True
-        if not covered:
-            out.append(f"{p['observable']} residuals vary with {p['column']} "
-                       f"({'r = %.2f' % p['r'] if p['kind'] == 'numeric' else 'by level'}, p = {p['p_value']:.2g}); "
-                       "no significant catalogued effect has that pattern")
-    return out
 
 
 PLAN_OBSERVABLES = ("angle_deg", "height_mm", "mass_g", "bulk_density_kg_m3", "discharge_s")
@@ -456,3 +483,166 @@ def plan(study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=No
             m = np.isfinite(sa) & np.isfinite(sb)
             pairs.append({"a": csig[a].name, "b": csig[b2].name, "cosine": cosine(sa[m], sb[m]) if m.any() else None})
     return {"candidates": out, "pairs": pairs, "observables": list(pred.observables), "n_runs": pred.n_runs}
+
+
+# ---- the condition-level diagnosis (GLS; calib.validate.gls) ------------------------------------------
+
+def diagnose_conditions(cd, candidates: dict, alpha: float = 0.01, max_cos: float = MAX_COS,
+                        patterns: dict | None = None, level: float = 0.90, bootstrap: int = 1000,
+                        seed: int = 0) -> dict:
+    """The diagnosis on condition means (CondData): base refit, goodness of fit, candidates, patterns.
+
+    candidates: name -> {"s": (C, m) signature, "nested": bool, "bounded": bool, "shift": (C, m) or None}.
+    patterns: (column, observable, kind) -> (C, m, q) regressors (gls.pattern_columns).
+    bootstrap: p values from that many parametric-bootstrap draws of the covariance estimation
+    (gls.bootstrap_p); 0: the analytic F references.
+    Returns base (refit, gof), effects (best first), gof_after (with the best significant candidate),
+    unexplained (where the model still fails and no catalogued effect explains it), cannot_decide.
+    """
+    from calib.validate import gls as G
+
+    b_base, d_new, J_new = G.gauss_newton(cd)
+    w = G.Whitened(cd, d_new, J_new)
+    X = w.X
+    k = X.shape[1]
+    N = w.N
+    cannot = []
+    raw = {name: np.asarray(c["s"], float)[:, :, None] for name, c in candidates.items()}
+
+    def boot(A_raw, add_raw, observed, bounded=False):
+        return G.bootstrap_p(cd, A_raw, add_raw, observed, bounded, B=bootstrap, seed=seed) if bootstrap else None
+
+    def boot_gof(g, A_raw):
+        if bootstrap and not g["undecidable"]:
+            g["p_analytic"] = g["p_value"]
+            g["p_value"] = boot(A_raw, None, g["F"])
+        return g
+
+    gof0 = boot_gof(G.gof(w, X, alpha), J_new)
+    base_change = cd.d - d_new + (np.einsum("cmk,k->cm", np.nan_to_num(J_new), gof0["coef"])
+                                  if k and gof0.get("coef") is not None else 0.0)
+    if gof0["undecidable"]:
+        cannot.append(gof0["undecidable"])
+    base = {"n_conditions": len(cd.labels), "n": N, "k": k, "nu": cd.nu, "chi2": gof0["Q"],
+            "bic": bic(gof0["Q"], k, N), "gof": _gof_public(gof0), "base_shift": b_base.tolist(),
+            "refit": "Gauss-Newton on the per-condition quadratic" if cd.J2 is not None else "linear (one GLS step)",
+            "covariance": cd.cov_source, "fit_change": np.asarray(base_change).tolist()}
+    cols = {name: w.col(np.asarray(c["s"], float)) for name, c in candidates.items()}
+    rows, left_out = [], []
+    for name, c in candidates.items():
+        s = cols[name]
+        if s.size != N or not np.isfinite(s).any():
+            left_out.append(name)
+            continue
+        e = {"name": name, "nested": bool(c["nested"]), "cos_base_span": G.cos_to_span(s, X),
+             "cos_other": {o: G.cosine(s, cols[o]) for o in candidates if o != name and cols[o].size == N}}
+        e["distinguishable"] = bool(np.isfinite(e["cos_base_span"]) and e["cos_base_span"] < max_cos)
+        if c["nested"]:
+            t = G.nested_test(w, X, s, bounded=c.get("bounded", True), level=level)
+            if bootstrap and not t["undecidable"]:
+                bd = c.get("bounded", True)
+                t["p_analytic"] = t["p_value"]
+                t["p_value"] = boot(J_new, raw[name], t["F"] if not bd or t["estimate"][0] > 0 else 0.0, bd)
+            e.update(p_value=t["p_value"], F=t.get("F"), lr=t.get("F"), dof=t["dof"], nu=t["nu"],
+                     strength_change=float(t["estimate"][0]), strength_se=float(t["se"][0]),
+                     strength_ci=[float(x) for x in t["ci"][0]] if t.get("ci") is not None else [np.nan, np.nan],
+                     dispersion=t.get("phi", np.nan), undecidable=t["undecidable"])
+            chi1 = t.get("Q1", np.nan)
+            if t.get("coef") is not None:
+                cf = t["coef"]
+                sraw = np.nan_to_num(np.asarray(c["s"], float))
+                e["fit_change"] = (cd.d - d_new + np.einsum("cmk,k->cm", np.nan_to_num(J_new), cf[:k])
+                                   + sraw * cf[k]).tolist()
+        else:
+            sh = w.col(np.asarray(c["shift"], float)) if c.get("shift") is not None else np.zeros(N)
+            ok = np.isfinite(sh) & np.isfinite(s)
+            A = np.column_stack([X, s])[ok]
+            bb, *_ = np.linalg.lstsq(A, (w.z - sh)[ok], rcond=None)
+            chi1 = float(np.sum(((w.z - sh)[ok] - A @ bb) ** 2))
+            e.update(p_value=float("nan"), F=float("nan"), lr=float("nan"), strength_change=float(bb[-1]),
+                     strength_se=float("nan"), strength_ci=[np.nan, np.nan], undecidable=None)
+        if e["undecidable"] and np.nanmax(np.abs(s)) < 1e-9 * (1 + np.nanmax(np.abs(w.z))):
+            e["undecidable"] = "no signature at these conditions (nothing it reads varies, or it changes nothing)"
+        e["chi2_with"] = chi1
+        e["bic"] = bic(chi1, k + 1, N)
+        e["delta_bic"] = e["bic"] - base["bic"]
+        if e["undecidable"]:
+            cannot.append(f"{name}: {e['undecidable']}")
+        elif not e["distinguishable"]:
+            cannot.append(f"{name}: its signature lies within the base parameters' span (cos {e['cos_base_span']:.2f}); "
+                          "the data cannot tell it from a refit of the base")
+        rows.append(e)
+    nested = [e for e in rows if e["nested"]]
+    adj = G.holm([e["p_value"] for e in nested]) if nested else []
+    for e, a in zip(nested, adj):
+        e["p_holm"] = float(a)
+        e["significant"] = bool(np.isfinite(a) and a < alpha and e["distinguishable"])
+    for e in rows:
+        if not e["nested"]:
+            e["p_holm"] = float("nan")
+            e["significant"] = bool(e["delta_bic"] < -6 and e["distinguishable"])
+    rows.sort(key=lambda e: (not e["significant"], e["p_holm"] if np.isfinite(e["p_holm"]) else 2.0, e["delta_bic"]))
+    for e in rows:
+        for o, cv in e["cos_other"].items():
+            if np.isfinite(cv) and cv >= max_cos and e["name"] < o:
+                cannot.append(f"{e['name']} and {o} have nearly the same signature (cos {cv:.2f}): "
+                              "these data cannot tell them apart")
+    best = rows[0] if rows and rows[0]["significant"] and rows[0]["nested"] else None
+    X_after = np.column_stack([X, cols[best["name"]]]) if best else X
+    A_after = np.concatenate([J_new, raw[best["name"]]], axis=2) if best else J_new
+    gof1 = boot_gof(G.gof(w, X_after, alpha), A_after) if best else gof0
+    if best:
+        others = [e for e in rows[1:] if e["nested"]]
+        ps = []
+        for e in others:
+            bd = candidates[e["name"]].get("bounded", True)
+            t = G.nested_test(w, X_after, cols[e["name"]], bounded=bd)
+            if bootstrap and not t["undecidable"]:
+                t["p_value"] = boot(A_after, raw[e["name"]], t["F"] if not bd or t["estimate"][0] > 0 else 0.0, bd)
+            ps.append(t["p_value"])
+        for e, a in zip(others, G.holm(ps) if ps else []):
+            e["given_best"] = best["name"]
+            e["p_given_best"] = float(a)
+            e["significant_given_best"] = bool(np.isfinite(a) and a < alpha and e["distinguishable"])
+        best["gof_after"] = _gof_public(gof1)
+    pats = []
+    for (col, obs, kind), R in (patterns or {}).items():
+        A = G.whiten_cols(w, R)
+        t0 = G.nested_test(w, X, A)
+        t1 = G.nested_test(w, X_after, A) if best else t0
+        if bootstrap and not t0["undecidable"]:
+            t0 = {**t0, "p_value": boot(J_new, R, t0["F"])}
+            t1 = {**t1, "p_value": boot(A_after, R, t1["F"])} if best and not t1["undecidable"] else t0
+        pats.append({"column": col, "observable": obs, "kind": kind, "q": t0["q"], "p_value": t0["p_value"],
+                     "p_after_best": t1["p_value"], "undecidable": t0["undecidable"],
+                     "estimate": float(t0["estimate"][0]) if kind == "numeric" else float("nan")})
+    padj = G.holm([p["p_value"] for p in pats]) if pats else []
+    for p, a in zip(pats, padj):
+        p["p_holm"] = float(a)
+        p["significant"] = bool(np.isfinite(a) and a < alpha)
+        pa = p["p_after_best"]
+        p["covered"] = bool(p["significant"] and best is not None and np.isfinite(pa) and pa * len(pats) >= alpha)
+    fails = bool(np.isfinite(gof1["p_value"]) and gof1["p_value"] < alpha)
+    where = [c["condition"] for c in gof1["conditions"] if c["fails"]]
+    if fails and not where:  # no single condition fails alone: name the largest shares of the misfit
+        share = sorted(gof1["conditions"], key=lambda c: -c["chi2"] / max(c["dof"], 1e-9))
+        where = [c["condition"] for c in share[:2]]
+    for e in rows:
+        e["verdict"] = ("not significant" if not e["significant"] else
+                        "explains the misfit" if e is best and not fails else
+                        "significant, but misfit remains" if e is best else "significant alone")
+    unexplained = []
+    if fails:
+        unexplained.append({"what": "the model still fails here and no catalogued effect explains it",
+                            "after": best["name"] if best else "base refit", "p_value": gof1["p_value"],
+                            "F": gof1["F"], "dof": gof1["dof"], "nu": gof1["nu"], "conditions": where,
+                            "patterns": [f"{p['observable']} vs {p['column']}" for p in pats
+                                         if p["significant"] and not p["covered"]]})
+    return {"base": base, "effects": rows, "left_out": left_out, "gof_after": _gof_public(gof1),
+            "unexplained": unexplained, "patterns": pats, "cannot_decide": list(dict.fromkeys(cannot)),
+            "notes": list(cd.notes),
+            "best": best["name"] if best else None}
+
+
+def _gof_public(g: dict) -> dict:
+    return {k: g[k] for k in ("Q", "dof", "nu", "F", "p_value", "p_analytic", "undecidable", "conditions") if k in g}
