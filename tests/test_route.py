@@ -94,6 +94,10 @@ def test_full_route_hits_the_known_target(study_path):
     assert opt["verification"]["n_ok"] == 4
     assert abs(opt["verification"]["error_deg"]) < 1.5
     assert opt["prediction_interval_deg"][0] < TARGET < opt["prediction_interval_deg"][1]
+    # the mean of 4 piles is judged by a band narrower than one pile's prediction interval
+    band, pi = opt["verification"]["band_deg"], opt["prediction_interval_deg"]
+    assert pi[0] < band[0] < band[1] < pi[1]
+    assert opt["verification"]["within_band"] == (band[0] <= opt["verification"]["mean_deg"] <= band[1])
     # non-significant factors sit at the middle of their range
     for f in {"X3", "X4", "X6"} - set(ccd["factors"]):
         lo, hi = pb["ranges"][f]

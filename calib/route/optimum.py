@@ -28,7 +28,13 @@ from calib.route.stage import (
     write_json,
 )
 from calib.sim.spec import make_spec
-from calib.stats.optimize import check_target, closest_to_centre, desirability_optimum, level_set
+from calib.stats.optimize import (
+    check_target,
+    closest_to_centre,
+    desirability_optimum,
+    level_set,
+    verification_band,
+)
 from calib.viz.plots_route import verification_plot
 from calib.viz.plots_stats import level_set_plot
 
@@ -93,6 +99,12 @@ def optimize(
                 f"{failure_text(vt, 'pile')}"
             )
         verification = verification_stats(vt, target, pi, alpha)
+        if verification["n_ok"] > 0:
+            # a mean of K piles is compared with σ²/K + se_fit², not with a single pile's interval
+            band = verification_band(model, np.array([[chosen.coded[f] for f in factors]]),
+                                     piles=verification["n_ok"], alpha=alpha).iloc[0]
+            verification["band_deg"] = [float(band["lower"]), float(band["upper"])]
+            verification["within_band"] = bool(band["lower"] <= verification["mean_deg"] <= band["upper"])
         verification_plot(vt, target, pi, study.target.get("sd_deg"), out / "verification.png")
         if verification["n_ok"] == 0:
             write_json(out / "partial.json", {"verification": verification, "values": values})

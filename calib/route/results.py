@@ -398,7 +398,8 @@ class OptimumResult(StageResult):
     level_set_points, band_points; calibrated: {'X0_J_m3': …, 'X1': …} all seven; fixed_at_middle;
     verification: {'piles', 'n_ok', 'mean_deg', 'sd_deg', 'sem_deg', 'left_mean_deg', 'right_mean_deg',
     'left_minus_right_deg', 'error_deg', 'error_ci95_deg', 'relative_error_pct',
-    'within_prediction_interval'} ({'piles': 0} without verification); study_file_written (path or None)."""
+    'within_prediction_interval', 'band_deg', 'within_band'} ({'piles': 0} without verification); band_deg is
+    the band for the mean of the n_ok piles (σ²/K + se_fit²); study_file_written (path or None)."""
 
     STAGE: ClassVar[str] = "optimize"
     target_deg: float
@@ -444,6 +445,10 @@ class OptimumResult(StageResult):
                 f"SEM {fmt(v['sem_deg'])}, error {fmt(v['error_deg'])} deg"
                 + (f" (95 % CI {ci[0]:.2f} … {ci[1]:.2f})" if ci else "")
             )
+            band = v.get("band_deg")
+            if band:
+                s.line(f"band for a mean of {v['n_ok']} piles: {band[0]:.2f} … {band[1]:.2f} deg — the mean is "
+                       + ("inside" if v.get("within_band") else "OUTSIDE"))
         s.line("calibrated: " + ", ".join(f"{k}={val:.5g}" for k, val in self.calibrated.items()))
         if self.study_file_written:
             s.line(f"wrote [calibrated] to {self.study_file_written}")

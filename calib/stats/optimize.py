@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from scipy import optimize
+from scipy import optimize, stats
 
 from calib.errors import UserError
 from calib.stats.rsm import QuadraticRSM
@@ -135,8 +135,6 @@ def verification_band(model: QuadraticRSM, X, piles: int = 1, alpha: float = 0.0
     pi = model.predict_interval(X, alpha)
     var_pile = float(model.mse_) if sd_pile is None else float(sd_pile) ** 2
     se = np.sqrt(var_pile / piles + pi["se_fit"].to_numpy() ** 2 + float(target_se) ** 2)
-    from scipy import stats
-
     t = stats.t.ppf(1 - alpha / 2, model.df_resid_)
     mean = pi["mean"].to_numpy()
     return pd.DataFrame({"mean": mean, "se_fit": pi["se_fit"], "se_band": se, "lower": mean - t * se,
