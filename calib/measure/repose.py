@@ -63,6 +63,9 @@ class PileAngles:
     eps: float = DEFAULT_EPS
     tilt_deg: float = 0.0
     platform_row: float = math.nan
+    shape: str = "cone"  # cone | frustum | irregular (measure_outline's classification)
+    px_per_mm: float | None = None
+    scene: dict = field(default_factory=dict)  # what calib.measure.scene found (photos only)
     warnings: list = field(default_factory=list)
     left_fit: FlankFit | None = field(default=None, repr=False)
     right_fit: FlankFit | None = field(default=None, repr=False)
@@ -314,6 +317,65 @@ def _fit_flank(x, y, line_x, line_y, *, base_w, eps, min_frac, max_order, side, 
                     intervals=[(float(x[i]), float(x[j])) for i, j in kept])
 
 
+SHAPES = ("cone", "frustum", "irregular")
+FRUSTUM_DROP = 0.85  # a top lower than this fraction of where the flank lines meet is a flat top
+PEAK_DIP = 0.2  # a dip of this fraction of the height below a flank's running maximum: a second peak
+
+
+def classify_shape(cols, h, apex, base_width, resolution, slope_band=SLOPE_BAND):
+    """cone | frustum | irregular, and each flank's extent: {side: (x_lo, x_hi, top height)}, reason.
+
+    Frustum: the straight lines through 20-70 % of each flank meet well above the top (the top is lower
+    than FRUSTUM_DROP of their meeting height), the top 5 % of the height spans over 15 % of the base and
+    over half the width of the top 30 % (a plateau, not a rounded top: a parabola gives 41 %);
+    each flank then ends at its shoulder (the outermost column above slope_band[1] of the height).
+    Irregular: walking up a flank from its toe, the outline dips PEAK_DIP of the height below its running
+    maximum before the apex (a second peak, a crater), or a flank line does not rise towards the apex;
+    that flank ends at its own peak. A cone keeps the split at the apex.
+    """
+    hm = float(h.max())
+    limits = {"left": (float(cols[0]), apex, hm), "right": (apex, float(cols[-1]), hm)}
+    reasons = []
+    lines = {}
+    for side, half in (("left", cols <= apex), ("right", cols >= apex)):
+        sel = half & (h >= 0.2 * hm) & (h <= 0.7 * hm)
+        if sel.sum() >= 5 and np.ptp(cols[sel]) > 0:
+            lines[side] = np.polyfit(cols[sel], h[sel], 1)
+    shape = "cone"
+    if len(lines) == 2 and lines["left"][0] > 0 > lines["right"][0]:
+        (aL, bL), (aR, bR) = lines["left"], lines["right"]
+        xi = (bR - bL) / (aL - aR)
+        h_int = aL * xi + bL
+        top, mid = cols[h >= 0.95 * hm], cols[h >= 0.7 * hm]
+        if hm < FRUSTUM_DROP * h_int and np.ptp(top) > 0.15 * base_width and np.ptp(top) > 0.5 * np.ptp(mid):
+            shape = "frustum"
+            reasons.append(f"flat top {np.ptp(top) / base_width:.0%} of the base wide, "
+                           f"{hm / h_int:.0%} of the height where the flank lines meet")
+            high = np.flatnonzero(h >= slope_band[1] * hm)
+            limits = {"left": (float(cols[0]), float(cols[high[0]]), hm),
+                      "right": (float(cols[high[-1]]), float(cols[-1]), hm)}
+    else:
+        shape = "irregular"
+        reasons.append("a flank does not rise towards the apex")
+    if shape == "cone":
+        dip = max(PEAK_DIP * hm, 3 * resolution)
+        for side in ("left", "right"):
+            idx = np.flatnonzero(cols <= apex) if side == "left" else np.flatnonzero(cols >= apex)[::-1]
+            if idx.size < 3:
+                continue
+            hh = h[idx]
+            run = np.maximum.accumulate(hh)
+            low = np.flatnonzero(run - hh > dip)
+            if low.size:
+                j = idx[int(np.argmax(hh[:low[0]]))]  # the flank's own peak, before the dip
+                shape = "irregular"
+                reasons.append(f"{side} flank dips {float((run - hh)[low[0]]) / hm:.0%} of the height "
+                               f"below its own peak before the apex")
+                limits[side] = ((float(cols[0]), float(cols[j]), float(h[j])) if side == "left"
+                                else (float(cols[j]), float(cols[-1]), float(h[j])))
+    return shape, limits, "; ".join(reasons)
+
+
 # ---------------------------------------------------------------- public API
 
 def measure_outline(x: np.ndarray, h: np.ndarray, *, base_width: float | None = None, resolution: float = 1.0,
@@ -345,24 +407,33 @@ def measure_outline(x: np.ndarray, h: np.ndarray, *, base_width: float | None = 
     tau = max(2.0 * resolution, APEX_TAU * hm)
     w = np.exp((h - hm) / tau)
     apex = float(np.sum(w * cols) / np.sum(w))
+    shape, limits, why = classify_shape(cols, h, apex, base_width, resolution, slope_band)
+    res.shape = shape
+    if shape != "cone":
+        warnings.append(f"pile shape {shape}: {why}; flank angles measured from the toe to "
+                        + ("the shoulder of the flat top" if shape == "frustum" else "each flank's own peak"))
     fits = {}
-    band = (h >= slope_band[0] * hm) & (h <= slope_band[1] * hm)
-    for side, sel in (("left", (cols <= apex) & band), ("right", (cols >= apex) & band)):
+    for side in ("left", "right"):
+        lo, hi, top_h = limits[side]
+        on = (cols >= lo) & (cols <= hi)
+        sel = on & (h >= slope_band[0] * hm) & (h <= slope_band[1] * top_h)
         if sel.sum() < _MIN_POINTS:
             warnings.append(f"too few outline points on the {side} flank ({int(sel.sum())} < {_MIN_POINTS})")
             continue
-        half = (cols <= apex) if side == "left" else (cols >= apex)
+        end = hi if side == "left" else lo  # the flank's top end: apex, shoulder or its own peak
         xs = cols[sel]
-        u = (apex - xs) if side == "left" else (xs - apex)
+        u = (end - xs) if side == "left" else (xs - end)
         order = np.argsort(u)
-        f = _fit_flank(u[order], h[sel][order], np.abs(cols[half] - apex), h[half], base_w=base_width, eps=eps,
+        # the 30 % rule is relative to the base; on a frustum or a lone flank, to twice the flank's extent
+        ref_w = base_width if shape == "cone" else 2.0 * float(np.ptp(cols[on]) + resolution)
+        f = _fit_flank(u[order], h[sel][order], np.abs(cols[on] - end), h[on], base_w=ref_w, eps=eps,
                        min_frac=min_interval_frac, max_order=max_order, side=side, warnings=warnings,
                        order_rule=order_rule)
         f.x = xs[order]
         if side == "left":
-            f.intervals = [(apex - b, apex - a) for a, b in f.intervals]
+            f.intervals = [(end - b, end - a) for a, b in f.intervals]
         else:
-            f.intervals = [(apex + a, apex + b) for a, b in f.intervals]
+            f.intervals = [(end + a, end + b) for a, b in f.intervals]
         fits[side] = f
     res.left_fit, res.right_fit = fits.get("left"), fits.get("right")
     for side, f in fits.items():
@@ -383,11 +454,15 @@ def measure_mask(mask: np.ndarray, *, mm_per_px: float | None = None, platform_r
                  eps: float = DEFAULT_EPS, min_interval_frac: float = 0.3,
                  platform_width_mm: float | None = None, max_order: int = DEFAULT_MAX_ORDER,
                  slope_band: tuple[float, float] = SLOPE_BAND, order_rule: str = "cv",
-                 file: str | None = None, _warnings: list | None = None) -> PileAngles:
-    """Repose angles of a level binary silhouette (True/nonzero = pile, rows >= platform_row ignored)."""
+                 file: str | None = None, platform_width_px: float | None = None,
+                 _warnings: list | None = None, _one_blob: bool = False) -> PileAngles:
+    """Repose angles of a level binary silhouette (True/nonzero = pile, rows >= platform_row ignored).
+
+    platform_width_px: the platform's width when the caller found it (sets the scale from platform_width_mm).
+    """
     warnings = list(_warnings or [])
     res = PileAngles(file=file, ok=False, eps=eps, mm_per_px=mm_per_px, warnings=warnings)
-    blob = _largest_blob(np.asarray(mask) > 0)
+    blob = np.asarray(mask) > 0 if _one_blob else _largest_blob(np.asarray(mask) > 0)
     if blob.sum() < 50:
         warnings.append("no pile found: the image has no foreground blob (blank or wrong threshold)")
         return res
@@ -410,19 +485,32 @@ def measure_mask(mask: np.ndarray, *, mm_per_px: float | None = None, platform_r
     cols = cols[has_edge[cols]]
     h = (platform_row - top[cols]).astype(float)
     res.outline = np.stack([cols.astype(float), top[cols].astype(float)], axis=1)
-    if cols[0] == 0 or cols[-1] == pile.shape[1] - 1:
-        warnings.append("pile cut by the left/right image border: base width and a flank are incomplete")
-    if pile[0].any():
-        warnings.append("pile cut by the top image border: height and cap are missing")
+    cut = [side for side, c in (("left", cols[0] == 0), ("right", cols[-1] == pile.shape[1] - 1)) if c]
+    for side in cut:
+        warnings.append(f"pile cut by the {side} image border: that flank and the base width are incomplete; "
+                        "no angle given for it")
+    cut_top = bool(pile[0].any())
+    if cut_top:
+        warnings.append("pile cut by the top image border: height and apex are missing; no angle given")
     res.base_width_px, res.height_px = base_w, float(h.max())
-    if bar:
+    if platform_width_px is not None:
+        plat_w = float(platform_width_px)
+    elif bar:
         plat_w = float(np.count_nonzero(blob[min(platform_row + 1, blob.shape[0] - 1)]))
     else:
         plat_w = base_w
-    if mm_per_px is None and platform_width_mm is not None:
-        mm_per_px = platform_width_mm / plat_w
+    if platform_width_mm is not None:
+        if not bar and platform_width_px is None:
+            warnings.append("scale from --platform-width-mm taken on the pile's base: no platform band was seen")
+        scale = platform_width_mm / plat_w
+        if mm_per_px is None:
+            mm_per_px = scale
+        elif abs(scale / mm_per_px - 1) > 0.05:
+            warnings.append(f"wrong scale? --mm-per-px {mm_per_px:g} and --platform-width-mm give "
+                            f"{scale:.4g} mm/px ({scale / mm_per_px - 1:+.0%}); used --mm-per-px")
     if mm_per_px is not None:
         res.mm_per_px = float(mm_per_px)
+        res.px_per_mm = 1.0 / float(mm_per_px)
         res.height_mm, res.base_width_mm = res.height_px * mm_per_px, base_w * mm_per_px
     res.traditional_deg = math.degrees(math.atan(res.height_px / (base_w / 2)))
 
@@ -434,8 +522,18 @@ def measure_mask(mask: np.ndarray, *, mm_per_px: float | None = None, platform_r
             f.y = platform_row - f.y
             f.fit = platform_row - f.fit
     for k in ("left_deg", "right_deg", "mean_deg", "r2", "line_left_deg", "line_right_deg", "r2_left",
-              "r2_right", "poly_order", "left_fit", "right_fit", "ok"):
+              "r2_right", "poly_order", "left_fit", "right_fit", "ok", "shape"):
         setattr(res, k, getattr(flanks, k))
+    if cut_top:
+        cut = ["left", "right"]
+    if cut:  # no made-up angle: a flank that leaves the frame, and the traditional angle, are not given
+        res.traditional_deg = math.nan
+        for side in cut:
+            setattr(res, f"{side}_deg", math.nan)
+            setattr(res, f"line_{side}_deg", math.nan)
+        kept = [v for v in (res.left_deg, res.right_deg) if math.isfinite(v)]
+        res.mean_deg = float(np.mean(kept)) if kept else math.nan
+        res.ok = bool(kept)
     return res
 
 
@@ -443,39 +541,41 @@ def measure_image(img_or_path, *, eps: float = DEFAULT_EPS, min_interval_frac: f
                   mm_per_px: float | None = None, platform_width_mm: float | None = None,
                   platform_row: int | None = None, max_order: int = DEFAULT_MAX_ORDER,
                   slope_band: tuple[float, float] = SLOPE_BAND, order_rule: str = "cv") -> PileAngles:
-    """Repose angles from a photo or rendering: binarise (Otsu), level by the platform, fit the outline.
+    """Repose angles from a photo or rendering: scene (background, level, platform, pile), then the outline fit.
 
     With `platform_row` given the image is taken as already level and that row as the platform surface.
     """
+    from calib.measure import scene as scene_mod
+
+    _check_scale(mm_per_px, platform_width_mm)
     gray, name = _load_gray(img_or_path)
-    warnings: list[str] = []
     if int(gray.max()) - int(gray.min()) < 10:
         return PileAngles(file=name, ok=False, eps=eps, mm_per_px=mm_per_px,
                           warnings=["no pile found: the image is blank (no contrast)"])
     smooth = cv2.GaussianBlur(gray, (5, 5), 0)
-    mask, t, bright = _binarise(smooth)
-    M = np.array([[1.0, 0, 0], [0, 1.0, 0]])
-    tilt = 0.0
-    if platform_row is None:
-        blob = _largest_blob(mask)
-        tilt, visible = _tilt_deg(blob) if blob.any() else (0.0, True)
-        if not visible:
-            warnings.append("platform/bottom edge not visible (pile touches the bottom border); image not levelled")
-        if abs(tilt) > 10:
-            warnings.append(f"camera tilt {tilt:.1f} deg is large; levelled, but check the platform edge")
-        if abs(tilt) > 0.02:
-            hgt, wid = gray.shape
-            M = cv2.getRotationMatrix2D((wid / 2, hgt / 2), tilt, 1.0)
-            fill = 0 if bright else 255
-            lev = cv2.warpAffine(smooth, M, (wid, hgt), flags=cv2.INTER_LINEAR,
-                                 borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
-            mask = lev > t if bright else lev <= t
-    res = measure_mask(mask, mm_per_px=mm_per_px, platform_row=platform_row, eps=eps,
+    sc = scene_mod.analyse(smooth, platform_row=platform_row)
+    if sc.fatal is not None or sc.pile is None:
+        res = PileAngles(file=name, ok=False, eps=eps, mm_per_px=mm_per_px,
+                         warnings=sc.warnings + [sc.fatal or "no pile found"])
+        res.tilt_deg, res.level_matrix, res.scene = float(sc.tilt_deg), sc.level_matrix, sc.to_dict()
+        res.shape = "none"
+        return res
+    plat_w = None
+    if sc.platform_found and sc.platform_ends_px is not None:
+        plat_w = sc.platform_ends_px[1] - sc.platform_ends_px[0] + 1
+    res = measure_mask(sc.pile, mm_per_px=mm_per_px, platform_row=int(sc.platform_row), eps=eps,
                        min_interval_frac=min_interval_frac, platform_width_mm=platform_width_mm,
                        max_order=max_order, slope_band=slope_band, order_rule=order_rule, file=name,
-                       _warnings=warnings)
-    res.tilt_deg, res.level_matrix = float(tilt), M
+                       platform_width_px=plat_w, _warnings=list(sc.warnings), _one_blob=True)
+    res.tilt_deg, res.level_matrix, res.scene = float(sc.tilt_deg), sc.level_matrix, sc.to_dict()
     return res
+
+
+def _check_scale(mm_per_px, platform_width_mm):
+    """A scale must be a positive finite number; say which option is wrong."""
+    for opt, v in (("--mm-per-px", mm_per_px), ("--platform-width-mm", platform_width_mm)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise UserError(f"{opt} {v}: a scale must be a positive number")
 
 
 def save_debug_overlay(result: PileAngles, image, path) -> Path:

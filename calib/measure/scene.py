@@ -1,0 +1,315 @@
+"""Scene understanding of a pile photograph before the angle: background, platform, the pile, other objects.
+
+Why: a real side photo has a platform band of any brightness under the pile (often reaching the bottom
+border), uneven lighting, and things that are not the pile (funnel, ruler, a stray grain, a shadow). The
+angle method needs a level image, the platform row and a mask of the pile alone.
+
+Steps: a smooth background model (quadratic in x, y, fitted robustly on the border, then on every pixel
+classed as background) is subtracted; anything far from it is foreground. The tilt is the strongest
+near-horizontal straight edge of the foreground (the platform's top or bottom edge, or the pile's flat
+base), refined by least squares. In the level frame the platform is the bottom run of foreground rows
+whose left and right ends stay put (a band); its top row is the platform surface. The pile is the largest
+component of the pile-coloured mask (half the pile's contrast) standing on the platform; the other
+components are reported as objects.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+_IDENT = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+MAX_TILT_DEG = 5.0
+
+
+@dataclass
+class SceneObject:
+    """A foreground component that is not the pile (level-frame px)."""
+
+    kind: str  # funnel | ruler | stray grain | second pile | shadow | object
+    box: tuple  # (left, top, width, height)
+    area_px: int
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "box_px": [int(v) for v in self.box], "area_px": int(self.area_px)}
+
+
+@dataclass
+class Scene:
+    """What was found in one image; `pile` is the pile mask of the level frame, rows >= platform_row empty."""
+
+    bright: bool = True  # pile brighter than the background
+    contrast: float = math.nan  # |pile - background| grey levels
+    tilt_deg: float = 0.0
+    level_matrix: np.ndarray = field(default_factory=lambda: _IDENT.copy(), repr=False)
+    platform_found: bool = False  # a band (plate) under the pile was seen
+    platform_row: float = math.nan  # platform surface, level frame
+    platform_ends_px: tuple | None = None  # (left, right) columns of the band's top, level frame
+    base_ends_px: tuple | None = None  # (left, right) columns where the pile meets the platform
+    objects: list = field(default_factory=list)
+    pile: np.ndarray | None = field(default=None, repr=False)
+    warnings: list = field(default_factory=list)
+    fatal: str | None = None  # why no angle can be given (no pile, two piles)
+
+    def to_dict(self) -> dict:
+        f = lambda v: None if v is None or (isinstance(v, float) and math.isnan(v)) else float(v)  # noqa: E731
+        return {"pile_polarity": "bright" if self.bright else "dark", "contrast": f(self.contrast),
+                "tilt_deg": f(self.tilt_deg), "platform_found": self.platform_found,
+                "platform_row": f(self.platform_row),
+                "platform_ends_px": None if self.platform_ends_px is None else [float(v) for v in self.platform_ends_px],
+                "base_ends_px": None if self.base_ends_px is None else [float(v) for v in self.base_ends_px],
+                "objects": [o.to_dict() for o in self.objects]}
+
+
+# ---------------------------------------------------------------- background
+
+def _design(x, y):
+    return np.stack([np.ones_like(x), x, y, x * x, y * y, x * y], axis=1)
+
+
+def _fit_bg(gray, sel_y, sel_x):
+    """Robust quadratic fit of the grey level at sample pixels; returns coefficients in unit coords."""
+    H, W = gray.shape
+    x, y = sel_x / W - 0.5, sel_y / H - 0.5
+    v = gray[sel_y, sel_x].astype(np.float64)
+    A = _design(x, y)
+    keep = np.ones(v.size, bool)
+    for _ in range(4):  # normal equations: 6 unknowns, a few thousand samples
+        Ak = A[keep]
+        c = np.linalg.solve(Ak.T @ Ak + 1e-9 * np.eye(6), Ak.T @ v[keep])
+        r = v - A @ c
+        s = 1.4826 * np.median(np.abs(r[keep])) + 0.5
+        new = np.abs(r) < 3 * s
+        if new.sum() < 12 or np.array_equal(new, keep):
+            break
+        keep = new
+    return c, s
+
+
+def _eval_bg(c, shape, step=8):
+    """The background model on the full grid (evaluated coarsely, then resized: it is smooth)."""
+    H, W = shape
+    ys, xs = np.arange(0, H + step, step), np.arange(0, W + step, step)
+    X, Y = np.meshgrid(xs / W - 0.5, ys / H - 0.5)
+    small = (_design(X.ravel(), Y.ravel()) @ c).reshape(X.shape).astype(np.float32)
+    big = cv2.resize(small, (xs.size * step, ys.size * step), interpolation=cv2.INTER_LINEAR)
+    off = step // 2  # resize maps pixel centres; shift so that grid node k sits at pixel k*step
+    return big[off:off + H, off:off + W] if big.shape[0] >= H + off else cv2.resize(small, (W, H))
+
+
+def background(gray: np.ndarray) -> tuple[np.ndarray, float]:
+    """(background model image float32, noise SD): border first, then every pixel near the model."""
+    H, W = gray.shape
+    st = max(2, min(H, W) // 150)
+    bt, bs = max(2, H // 16), max(2, W // 25)
+    ys, xs = np.mgrid[0:bt:st, 0:W:st]
+    ly, lx = np.mgrid[0:H // 2:st, 0:bs:st]
+    sy = np.concatenate([ys.ravel(), ly.ravel(), ly.ravel()])
+    sx = np.concatenate([xs.ravel(), lx.ravel(), (W - 1 - lx).ravel()])
+    c, s = _fit_bg(gray, sy, sx)
+    bg = _eval_bg(c, gray.shape)
+    # second pass: every pixel (subsampled) that the first model calls background
+    gy, gx = np.mgrid[0:H:3 * st, 0:W:3 * st]
+    gy, gx = gy.ravel(), gx.ravel()
+    near = np.abs(gray[gy, gx] - bg[gy, gx]) < max(4 * s, 6)
+    if near.sum() > 50:
+        c, s = _fit_bg(gray, gy[near], gx[near])
+        bg = _eval_bg(c, gray.shape)
+    return bg, float(s)
+
+
+# ---------------------------------------------------------------- tilt
+
+def _tilt(fg: np.ndarray) -> tuple[float, float, float, float, float]:
+    """The strongest near-horizontal edge of a mask: (tilt_deg, length_px, slope, intercept, x range start).
+
+    Hough over +-MAX_TILT_DEG, then least squares on its pixels. The image rotated counter-clockwise by
+    tilt_deg looks level.
+    """
+    e = cv2.Canny(fg.astype(np.uint8) * 255, 50, 150)
+    H, W = fg.shape
+    lines = cv2.HoughLines(e, 1, math.radians(0.1), max(30, W // 10),
+                           min_theta=math.radians(90 - MAX_TILT_DEG), max_theta=math.radians(90 + MAX_TILT_DEG))
+    if lines is None:
+        return 0.0, 0.0, 0.0, 0.0, 0.0
+    rho, th = lines[0][0]
+    ys, xs = np.nonzero(e)
+    d = xs * math.cos(th) + ys * math.sin(th) - rho
+    on = np.abs(d) < 2.0
+    if on.sum() < 20:
+        return 0.0, 0.0, 0.0, 0.0, 0.0
+    x, y = xs[on].astype(float), ys[on].astype(float)
+    a, b = np.polyfit(x, y, 1)
+    for _ in range(2):
+        r = y - (a * x + b)
+        k = np.abs(r) < 1.5
+        if k.sum() < 20:
+            break
+        a, b = np.polyfit(x[k], y[k], 1)
+    return math.degrees(math.atan(a)), float(np.ptp(x)), float(a), float(b), float(x.min())
+
+
+def _refine_tilt(ad: np.ndarray, a: float, b: float, x0: float, x1: float) -> float | None:
+    """Sub-pixel edge rows along the line y = a x + b (full-size px) -> robust slope, as a tilt in deg."""
+    H, W = ad.shape
+    xs = np.arange(max(int(x0), 0), min(int(x1) + 1, W))
+    if xs.size < 20:
+        return None
+    yc = np.rint(a * xs + b).astype(int)
+    off = np.arange(-5, 6)
+    rows = yc[:, None] + off[None, :]
+    ok = (rows.min(axis=1) >= 0) & (rows.max(axis=1) < H - 1)
+    xs, rows = xs[ok], rows[ok]
+    if xs.size < 20:
+        return None
+    g = np.abs(ad[rows + 1, xs[:, None]] - ad[rows, xs[:, None]])  # |d/dy| between row k and k + 1
+    strong = g.max(axis=1) > 0.25 * float(np.median(g.max(axis=1))) + 1.0
+    w = g[strong]
+    y = (w * (rows[strong] + 0.5)).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-9)
+    x = xs[strong].astype(float)
+    if x.size < 20:
+        return None
+    sel = np.ones(x.size, bool)
+    for _ in range(3):
+        p = np.polyfit(x[sel], y[sel], 1)
+        r = np.abs(y - np.polyval(p, x))
+        sel = r <= max(0.5, 2.5 * np.median(r))
+    return math.degrees(math.atan(p[0]))
+
+
+# ---------------------------------------------------------------- platform
+
+def _band(fg: np.ndarray) -> tuple[int | None, tuple | None]:
+    """Top row and (left, right) ends of a band of constant width at the bottom of the foreground."""
+    any_r = fg.any(axis=1)
+    rows = np.flatnonzero(any_r)
+    if rows.size < 5:
+        return None, None
+    left = np.argmax(fg, axis=1)
+    right = fg.shape[1] - 1 - np.argmax(fg[:, ::-1], axis=1)
+    r_bot = rows[-1]
+    ref_l, ref_r = np.median(left[r_bot - 2:r_bot + 1]), np.median(right[r_bot - 2:r_bot + 1])
+    r = r_bot
+    while r > rows[0] and any_r[r - 1] and abs(left[r - 1] - ref_l) <= 2 and abs(right[r - 1] - ref_r) <= 2:
+        r -= 1
+    if r_bot - r + 1 >= 4 and ref_r - ref_l > 20:
+        return int(r), (float(ref_l), float(ref_r))
+    return None, None
+
+
+# ---------------------------------------------------------------- objects
+
+def _classify(stats_k, pile_box, pile_area, on_platform) -> str:
+    x, y, w, h, a = (int(v) for v in stats_k)
+    px, py, pw, ph = pile_box
+    if on_platform and a >= 0.25 * pile_area and w >= 0.25 * pw:
+        return "second pile"
+    if h >= 3 * w and h >= 0.3 * ph:
+        return "ruler"
+    if y + h <= py + 0.35 * ph and x + w >= px and x <= px + pw and a >= 0.002 * pile_area:
+        return "funnel"
+    if a <= 0.02 * pile_area:
+        return "stray grain"
+    return "object"
+
+
+def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
+    """Find background, tilt, platform, pile and other objects in a smoothed grayscale image."""
+    sc = Scene()
+    H, W = gray.shape
+    g = gray.astype(np.float32)
+    bg, noise = background(g)
+    d = g - bg
+    ad = np.abs(d)
+    hi = float(np.percentile(ad[::4, ::4], 99.5))
+    if hi < 10:
+        sc.fatal = "no pile found: the image is blank (no contrast)"
+        return sc
+    thr_low = max(5.0 * noise, 0.15 * hi, 6.0)
+    M = _IDENT.copy()
+    if platform_row is None:  # the tilt on a half-size mask: a slope does not depend on the scale
+        small = cv2.morphologyEx((ad[::2, ::2] > thr_low).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        tilt, length, a, b, x0 = _tilt(small > 0)
+        length *= 2
+        if length > 0:  # half-size px -> full-size px, then sub-pixel edge rows
+            fine = _refine_tilt(ad, a, 2 * b + 0.5, 2 * x0, 2 * x0 + length)
+            tilt = fine if fine is not None and abs(fine - tilt) < 0.5 else tilt
+        if length < 0.1 * W:
+            tilt = 0.0
+            sc.warnings.append("no straight platform or base edge found; image not levelled")
+        sc.tilt_deg = float(tilt)
+        if abs(tilt) > 0.02:
+            M = cv2.getRotationMatrix2D((W / 2, H / 2), tilt, 1.0)
+            d = cv2.warpAffine(d, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    fg = np.abs(d) > thr_low
+    sc.level_matrix = M
+    # platform
+    ends = None
+    if platform_row is None:
+        top, ends = _band(fg)
+        if top is not None:
+            sc.platform_found, platform_row = True, top
+            sc.platform_ends_px = ends
+    # pile polarity and contrast: the foreground above the platform (or all of it)
+    lim = platform_row if platform_row is not None else H
+    above = fg[:lim]
+    vals = d[:lim:3, ::3][above[::3, ::3]]
+    if vals.size < 6:
+        sc.fatal = "no pile found: nothing stands out from the background above the platform"
+        return sc
+    sc.bright = bool(np.median(vals) > 0)
+    s = d if sc.bright else -d
+    sc.contrast = float(np.percentile((s[:lim:3, ::3])[above[::3, ::3]], 75))
+    pile_m = (s > 0.5 * sc.contrast).astype(np.uint8)
+    if platform_row is None:  # no band: the platform is the row under the largest blob
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(pile_m, connectivity=8)
+        if n <= 1:
+            sc.fatal = "no pile found: no foreground blob"
+            return sc
+        k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        platform_row = int(stats[k, cv2.CC_STAT_TOP] + stats[k, cv2.CC_STAT_HEIGHT])
+        if platform_row >= H:
+            sc.warnings.append("platform not visible (the pile reaches the bottom border)")
+    sc.platform_row = float(platform_row)
+    pile_m[int(platform_row):] = 0
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(pile_m, connectivity=8)
+    if n <= 1:
+        sc.fatal = "no pile found above the platform row"
+        return sc
+    bottoms = stats[1:, cv2.CC_STAT_TOP] + stats[1:, cv2.CC_STAT_HEIGHT]
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    standing = bottoms >= platform_row - 3
+    cand = np.flatnonzero(standing) if standing.any() else np.arange(n - 1)
+    k = 1 + int(cand[np.argmax(areas[cand])])
+    if areas[k - 1] < 50:
+        sc.fatal = "no pile found: the largest blob has fewer than 50 px"
+        return sc
+    sc.pile = lab == k
+    box = tuple(int(v) for v in stats[k, :4])
+    row = sc.pile[int(platform_row) - 1]
+    cols = np.flatnonzero(row)
+    if cols.size:
+        sc.base_ends_px = (float(cols[0]), float(cols[-1]))
+    for j in range(1, n):
+        if j == k or stats[j, cv2.CC_STAT_AREA] < 4:
+            continue
+        kind = _classify(stats[j], box, areas[k - 1], bool(standing[j - 1]))
+        sc.objects.append(SceneObject(kind, tuple(int(v) for v in stats[j, :4]), int(stats[j, cv2.CC_STAT_AREA])))
+    # shadow: foreground of the other polarity, or of low contrast, touching the pile's surroundings
+    other = (s < -0.3 * sc.contrast)[:int(platform_row)]
+    if other.sum() > 0.05 * areas[k - 1]:
+        ys, xs = np.nonzero(other)
+        sc.objects.append(SceneObject("shadow", (int(xs.min()), int(ys.min()), int(np.ptp(xs) + 1),
+                                                 int(np.ptp(ys) + 1)), int(other.sum())))
+    kinds = [o.kind for o in sc.objects]
+    if "second pile" in kinds:
+        sc.fatal = "two piles: a second pile-sized blob stands on the platform; crop the image to one pile"
+    for kind in ("funnel", "ruler", "shadow", "object"):
+        if kind in kinds:
+            sc.warnings.append(f"{kind} found beside the pile and left out")
+    if "stray grain" in kinds:
+        sc.warnings.append(f"{kinds.count('stray grain')} stray grain(s) left out")
+    return sc
