@@ -139,6 +139,89 @@ def sector_angles(grains: Grains, platform_radius: float, n_sectors: int = N_SEC
     return SectorAngles([float(a) for a in arr], mean, sd)
 
 
+@dataclass
+class SurfaceAngles:
+    """Flank angle from the free-surface grains: line fits of the surface height h(r) in azimuth wedges."""
+
+    mean_deg: float
+    se_deg: float
+    sd_deg: float
+    sector_deg: list[float]
+    band_m: list[float] = field(default_factory=list)  # [r_from, r_to] of the flank band fitted
+
+
+def _radial_envelope(r: np.ndarray, z: np.ndarray, R: np.ndarray, step: float, n: int) -> np.ndarray:
+    """Highest sphere surface over radial positions step * (0..n-1) (0 where no grain is): h(r)."""
+    h = np.zeros(n)
+    centre = np.rint(r / step).astype(int)
+    reach = int(math.ceil(float(R.max()) / step)) + 1 if R.size else 0
+    grid = step * np.arange(n)
+    for j in range(-reach, reach + 1):
+        col = centre + j
+        ok = (col >= 0) & (col < n)
+        dd = grid[col[ok]] - r[ok]
+        inside = np.abs(dd) < R[ok]
+        np.maximum.at(h, col[ok][inside], z[ok][inside] + np.sqrt(R[ok][inside] ** 2 - dd[inside] ** 2))
+    return h
+
+
+def surface_angles(grains: Grains, platform_radius: float, n_sectors: int = N_SECTORS,
+                   px_per_grain: float = 12.0) -> SurfaceAngles:
+    """The pile's angle from the grain coordinates of its free surface, with its own standard error.
+
+    The free surface of each azimuth wedge (wedge k centred on azimuth 2 pi k / n, the side of
+    sector_angles' sector k) is the upper envelope h_k(r) of its spheres. The wedges' mean profile,
+    mirrored about the axis, is measured once by the paper's method (calib.measure.repose.measure_outline):
+    its linear interval is the flank band. Each wedge's angle is then a straight-line fit of h_k(r) over
+    that one band: the band cannot flip from wedge to wedge, so the wedges scatter only by their
+    roughness. Estimate: the mean over wedges; standard error: their SD / sqrt(n). On a smooth cone the
+    band is the straight flank and the estimate is the cone's angle, as the camera's outline gives.
+    """
+    from calib.measure import repose
+
+    nan = SurfaceAngles(math.nan, math.nan, math.nan, [math.nan] * n_sectors)
+    if len(grains) < 10:
+        return nan
+    x, y, z = grains.xyz.T
+    r = np.hypot(x, y)
+    d = 2.0 * float(np.median(grains.radius))
+    step = d / px_per_grain
+    n = int(math.ceil((platform_radius + d) / step)) + 1
+    phi = np.mod(np.arctan2(y, x) + math.pi / n_sectors, 2 * math.pi)
+    sector = np.minimum((phi / (2 * math.pi) * n_sectors).astype(int), n_sectors - 1)
+    prof = np.array([_radial_envelope(r[sector == k], z[sector == k], grains.radius[sector == k], step, n)
+                     for k in range(n_sectors)])
+    grid = step * np.arange(n)
+    mean = prof.mean(axis=0)
+    xs = np.concatenate([-grid[:0:-1], grid])
+    hs = np.concatenate([mean[:0:-1], mean])
+    ref = repose.measure_outline(xs, hs, resolution=step)
+    f = ref.right_fit
+    if f is None:
+        return nan
+    if f.intervals:
+        lo, hi = min(a for a, _ in f.intervals), max(b for _, b in f.intervals)
+    else:  # no linear interval: the slope band of the outline
+        lo, hi = float(f.x.min()), float(f.x.max())
+    band = (grid >= lo) & (grid <= hi)
+    angles = []
+    for k in range(n_sectors):
+        ok = band & (prof[k] > 0)
+        if ok.sum() < 3:
+            angles.append(math.nan)
+            continue
+        slope = np.polyfit(grid[ok], prof[k][ok], 1)[0]
+        angles.append(math.degrees(math.atan(-slope)) if slope < 0 else math.nan)
+    arr = np.array(angles, float)
+    good = arr[np.isfinite(arr)]
+    if good.size < 2:
+        return SurfaceAngles(float(good.mean()) if good.size else math.nan, math.nan, math.nan,
+                             [float(a) for a in arr], [float(lo), float(hi)])
+    sd = float(good.std(ddof=1))
+    return SurfaceAngles(float(good.mean()), sd / math.sqrt(good.size), sd, [float(a) for a in arr],
+                         [float(lo), float(hi)])
+
+
 def pile_volume(grains: Grains, platform_radius: float) -> float:
     """Volume under the azimuthally averaged upper envelope (m3), for the bulk density."""
     if len(grains) == 0:
@@ -204,12 +287,19 @@ class PileObservables:
     traditional_deg: float = math.nan
     discharge_s: float = math.nan
     warnings: list[str] = field(default_factory=list)
+    surface: SurfaceAngles | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["sector_deg"] = d.pop("sector")["angles_deg"]
         d["sector_mean_deg"] = self.sector.mean_deg
         d["sector_sd_deg"] = self.sector.sd_deg
+        s = d.pop("surface") or {}
+        d["surface_deg"] = s.get("mean_deg", math.nan)
+        d["surface_se_deg"] = s.get("se_deg", math.nan)
+        d["surface_sd_deg"] = s.get("sd_deg", math.nan)
+        d["surface_sector_deg"] = s.get("sector_deg", [])
+        d["surface_band_mm"] = [1000.0 * v for v in s.get("band_m", [])]
         return d
 
 

@@ -133,7 +133,7 @@ def _tilt(fg: np.ndarray) -> tuple[float, float, float, float, float]:
     H, W = fg.shape
     lines = cv2.HoughLines(e, 1, math.radians(0.1), max(30, W // 10),
                            min_theta=math.radians(90 - MAX_TILT_DEG), max_theta=math.radians(90 + MAX_TILT_DEG))
-    if lines is None:
+    if lines is None or len(lines) == 0:
         return 0.0, 0.0, 0.0, 0.0, 0.0
     rho, th = lines[0][0]
     ys, xs = np.nonzero(e)
@@ -196,6 +196,13 @@ def _band(fg: np.ndarray) -> tuple[int | None, tuple | None]:
     while r > rows[0] and any_r[r - 1] and abs(left[r - 1] - ref_l) <= 2 and abs(right[r - 1] - ref_r) <= 2:
         r -= 1
     if r_bot - r + 1 >= 4 and ref_r - ref_l > 20:
+        # blur rounds the band's top corners, which ends the run of constant extents a row or two early:
+        # go on up while both corners (4 px in) are still foreground, at most 4 rows
+        cl, cr = int(ref_l) + 4, int(ref_r) - 4
+        k = 0
+        while k < 4 and r > 0 and fg[r - 1, cl] and fg[r - 1, cr]:
+            r -= 1
+            k += 1
         return int(r), (float(ref_l), float(ref_r))
     return None, None
 
@@ -293,11 +300,15 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
     cols = np.flatnonzero(row)
     if cols.size:
         sc.base_ends_px = (float(cols[0]), float(cols[-1]))
-    for j in range(1, n):
-        if j == k or stats[j, cv2.CC_STAT_AREA] < 4:
+    for j in sorted(range(1, n), key=lambda j: -stats[j, cv2.CC_STAT_AREA]):  # large first
+        if j == k or stats[j, cv2.CC_STAT_AREA] < 12:
             continue
+        x, y, w, h = (int(v) for v in stats[j, :4])
+        if any(o.kind != "stray grain" and o.box[0] - 3 <= x and x + w <= o.box[0] + o.box[2] + 3
+               and o.box[1] - 3 <= y and y + h <= o.box[1] + o.box[3] + 3 for o in sc.objects):
+            continue  # a piece of an object already found (a ruler's marks)
         kind = _classify(stats[j], box, areas[k - 1], bool(standing[j - 1]))
-        sc.objects.append(SceneObject(kind, tuple(int(v) for v in stats[j, :4]), int(stats[j, cv2.CC_STAT_AREA])))
+        sc.objects.append(SceneObject(kind, (x, y, w, h), int(stats[j, cv2.CC_STAT_AREA])))
     # shadow: foreground of the other polarity, or of low contrast, touching the pile's surroundings
     other = (s < -0.3 * sc.contrast)[:int(platform_row)]
     if other.sum() > 0.05 * areas[k - 1]:

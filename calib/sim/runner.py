@@ -278,6 +278,7 @@ def measure(spec: RunSpec, folder: Path, n_inserted: int) -> observables.PileObs
         height_mm=float(np.max(kept.xyz[:, 2] + kept.radius) * 1000.0) if len(kept) else 0.0,
         bulk_density_kg_m3=mass / volume if volume > 0 else math.nan,
         sector=observables.sector_angles(kept, r_plat),
+        surface=observables.surface_angles(kept, r_plat),
         discharge_s=observables.discharge_time(series, release, n_inserted),
     )
     if len(kept) >= 10:
