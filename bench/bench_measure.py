@@ -1,94 +1,126 @@
-"""Benchmark of calib.repose: ms per 1400x800 image and accuracy on synthetic piles; writes bench/measure.md."""
+"""Photo benchmark of calib.measure.repose.measure_image on three independent image families; writes bench/measure.md.
+
+Families (calib.measure.synthscene): analytic profiles on a platform band of any brightness (cones,
+frustums, twin-peaked piles), perspective renders of sphere piles (grain cones of known angle and the
+recorded DEM piles), and soft-profile piles with clutter (funnel, ruler, stray grains, shadow). All with
+both polarities, tilt up to 3 deg, perspective (analytic: keystone; renders: pinhole), vignetting, JPEG.
+The baseline is a plain straight line through 20-80 % of the pile height of the same outline.
+
+    python bench/bench_measure.py
+"""
 
 from __future__ import annotations
 
+import json
+import math
 import platform
+import sys
 import time
 from pathlib import Path
 
-from machine import cpu_model  # bench/machine.py
-
 import numpy as np
 
-from calib.measure.repose import measure_image, measure_mask
-from calib.measure.synthpile import make_pile, make_silhouette
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-SEEDS = range(1000, 1048)  # independent of the test-suite seeds (0-47)
-REPEAT = 20
+from calib.measure import observables as ob  # noqa: E402
+from calib.measure import synthscene as ss  # noqa: E402
+from calib.measure.repose import measure_image  # noqa: E402
+from calib.measure.synthgrains import grain_cone  # noqa: E402
+from calib.sim.spec import RunSpec  # noqa: E402
+
+from machine import cpu_model  # noqa: E402
+
+DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "large_piles"
 
 
+def line_fit(r):
+    """Plain line fit over 20-80 % of the pile height of the measured outline, per flank."""
+    if r.outline is None or not math.isfinite(r.platform_row):
+        return math.nan, math.nan
+    x, y = r.outline[:, 0], r.platform_row - r.outline[:, 1]
+    hm = y.max()
+    apex = x[np.argmax(y)]
+    out = []
+    for side in (x <= apex, x >= apex):
+        sel = side & (y >= 0.2 * hm) & (y <= 0.8 * hm)
+        out.append(math.degrees(math.atan(abs(np.polyfit(x[sel], y[sel], 1)[0]))) if sel.sum() > 5 else math.nan)
+    return out
 
-def time_ms(fn, arg) -> float:
-    """Median over REPEAT calls (after one warm-up) of the wall time of fn(arg), in ms."""
-    fn(arg)
-    t = []
-    for _ in range(REPEAT):
+
+def images():
+    for s in range(48):
+        yield ss.analytic_photo(5000 + s)
+    for s in range(12):
+        yield ss.analytic_photo(6000 + s, shape="frustum")
+    for s in range(12):
+        yield ss.analytic_photo(7000 + s, shape="irregular")
+    for s in range(24):
+        yield ss.clutter_photo(8000 + s)
+    for s in range(8):
+        yield ss.clutter_photo(9000 + s, shape="frustum")
+    for k, a in enumerate(np.linspace(26, 52, 12)):
+        g, Rb = grain_cone(float(a), 40, jitter=0.3, seed=k)
+        img, t = ss.grain_photo(g, Rb, seed=k)
+        yield img, t
+    for k, sp in enumerate(sorted(DATA.glob("*/spec.json"))):
+        spec = RunSpec.from_dict(json.loads(sp.read_text()))
+        r_plat = spec.apparatus["platform_diameter"] / 2
+        g = ob.on_platform(ob.load_npz(sp.parent / "final.npz"), r_plat)
+        img, t = ss.grain_photo(g, r_plat, seed=100 + k)
+        t["family"] = "DEM pile render"
+        yield img, t
+
+
+def main():
+    recs = []
+    for img, t in images():
         t0 = time.perf_counter()
-        fn(arg)
-        t.append(time.perf_counter() - t0)
-    return 1000 * float(np.median(t))
-
-
-def main() -> None:
-    imgs = [make_pile(s)[0] for s in list(SEEDS)[:5]]
-    photo_ms = [time_ms(measure_image, im) for im in imgs]
-    mask = make_silhouette(38.0, 42.0)[0] > 0
-    mask_ms = time_ms(lambda m: measure_mask(m, mm_per_px=None), mask)
-
-    rows, err, trad_bias, line_bias, relaxed, longest = [], [], [], [], 0, 0
-    for s in SEEDS:
-        img, t = make_pile(s)
         r = measure_image(img)
-        eL, eR = r.left_deg - t.left_deg, r.right_deg - t.right_deg
-        err += [eL, eR]
-        true_mean = (t.left_deg + t.right_deg) / 2
-        trad_bias.append(r.traditional_deg - true_mean)
-        line_bias += [r.line_left_deg - t.left_deg, r.line_right_deg - t.right_deg]
-        relaxed += sum("; used eps=" in w for w in r.warnings)
-        longest += sum("used the longest interval" in w for w in r.warnings)
-        rows.append(f"| {s} | {'bright' if t.bright else 'dark'} | {'yes' if t.platform_bar else 'no'} "
-                    f"| {t.tilt_deg:+.2f} | {t.left_deg:.2f} | {r.left_deg:.2f} | {eL:+.2f} "
-                    f"| {t.right_deg:.2f} | {r.right_deg:.2f} | {eR:+.2f} | {r.line_left_deg:.2f} "
-                    f"| {r.line_right_deg:.2f} | {true_mean:.2f} | {r.traditional_deg:.2f} "
-                    f"| {r.poly_order[0]}/{r.poly_order[1]} |")
-    err, trad_bias, line_bias = map(np.asarray, (err, trad_bias, line_bias))
-
-    md = [
-        "# Repose-angle measurement benchmark",
-        "",
-        f"Generated by `python bench/bench_measure.py`. CPU: {cpu_model()}; Python {platform.python_version()}.",
-        "",
-        "## Speed (1400 x 800 px)",
-        "",
-        f"- `measure_image` (grayscale photo-like image, Otsu + levelling + fit): median over {REPEAT} calls, "
-        f"5 images: {min(photo_ms):.1f}-{max(photo_ms):.1f} ms, mean {np.mean(photo_ms):.1f} ms (goal <= 50 ms)",
-        f"- `measure_mask` (binary DEM silhouette): {mask_ms:.1f} ms",
-        "",
-        f"## Accuracy ({len(err)} flanks on {len(SEEDS)} synthetic piles, seeds {SEEDS.start}-{SEEDS.stop - 1})",
-        "",
-        "Piles: straight flanks 25-55 deg (left != right), rounded cap, curved toe run-out, grain roughness,",
-        "noise, blur, uneven lighting, both polarities, camera tilt up to 2 deg, platform bar in ~70 %.",
-        "",
-        f"- polynomial + linear intervals: MAE {np.mean(np.abs(err)):.3f} deg, max |error| "
-        f"{np.max(np.abs(err)):.3f} deg, bias {np.mean(err):+.3f} deg, RMS {np.sqrt(np.mean(err**2)):.3f} deg",
-        f"- straight-line fit of each half outline: bias {np.mean(line_bias):+.2f} deg "
-        f"(range {line_bias.min():+.2f} to {line_bias.max():+.2f})",
-        f"- traditional atan(height / base half-width) vs true mean: bias {np.mean(trad_bias):+.2f} deg "
-        f"(range {trad_bias.min():+.2f} to {trad_bias.max():+.2f}), low in "
-        f"{np.mean(trad_bias < 0):.0%} of piles",
-        f"- flanks where no interval passed the 30 % rule at eps = 0.001 and a relaxed eps (x2..x32) was "
-        f"used, with a warning: {relaxed} of {len(err)}; flanks that fell back to the longest interval: "
-        f"{longest}",
-        "",
-        "| seed | polarity | bar | tilt deg | true L | meas L | err L | true R | meas R | err R "
-        "| line L | line R | true mean | traditional | order L/R |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-        *rows,
-        "",
-    ]
+        ms = 1000 * (time.perf_counter() - t0)
+        lL, lR = line_fit(r)
+        recs.append(dict(family=t["family"], shape=t["shape"], bright=t["bright"], tilt=t["tilt_deg"],
+                         size=img.shape, ms=ms, found=r.shape, ok=r.ok,
+                         err=[r.left_deg - t["left_deg"], r.right_deg - t["right_deg"]],
+                         lerr=[lL - t["left_deg"], lR - t["right_deg"]], warn=len(r.warnings)))
+    fams = sorted({(r["family"], r["shape"]) for r in recs}, key=lambda k: (k[0], k[1] != "cone", k[1]))
+    rows = []
+    allcone, allcone_line = [], []
+    for fam, shape in fams:
+        rs = [r for r in recs if r["family"] == fam and r["shape"] == shape]
+        e = np.abs([x for r in rs for x in r["err"]])
+        le = np.abs([x for r in rs for x in r["lerr"]])
+        fin = np.isfinite(e)
+        det = np.mean([r["found"] == shape for r in rs])
+        if shape == "cone" and fam != "DEM pile render":
+            allcone += list(e)
+            allcone_line += list(le)
+        rows.append(f"| {fam} | {shape} | {len(rs)} | {sum(r['bright'] for r in rs)} / {sum(not r['bright'] for r in rs)} "
+                    f"| {max(abs(r['tilt']) for r in rs):.1f} | {np.mean(fin):.0%} | {np.nanmean(e):.3f} | {np.nanmax(e):.2f} "
+                    f"| {np.mean(e[fin] <= 1.0):.0%} | {np.nanmean(le):.3f} | {np.nanmax(le):.2f} | {det:.0%} |")
+    allcone, allcone_line = np.array(allcone), np.array(allcone_line)
+    ms = np.array([r["ms"] for r in recs if r["size"] == (800, 1400)])
+    nonc = [r for r in recs if r["shape"] != "cone"]
+    nonc_e = np.abs([x for r in nonc for x in r["err"]])
+    md = ["# Repose-angle photo benchmark", "",
+          f"Generated by `python bench/bench_measure.py`. CPU: {cpu_model()}; Python {platform.python_version()}. "
+          f"{len(recs)} images, 1400 x 800 px, three independent generators (calib/measure/synthscene.py).", "",
+          "Error = measured - true flank angle, deg, per flank (2 per image). Line = a plain straight line through "
+          "20-80 % of the pile height of the same outline. Detected = the reported `shape` is the true one. "
+          "`DEM pile render`: recorded DEM piles 30-60 grains across; their truth is itself a straight line "
+          "through 20-80 % of the exact projected envelope, not the paper's angle, so it is shown, not a goal.", "",
+          "| family | shape | images | bright / dark | max tilt deg | flanks measured | MAE | worst | within 1 deg "
+          "| line MAE | line worst | shape detected |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|", *rows, "",
+          f"- Cones of the three families together ({allcone.size} flanks): MAE {np.nanmean(allcone):.3f} deg, worst "
+          f"{np.nanmax(allcone):.2f} deg; plain line fit MAE {np.nanmean(allcone_line):.3f} deg "
+          f"(paper method - line: {np.nanmean(allcone) - np.nanmean(allcone_line):+.3f} deg).",
+          f"- Frustums and twin-peaked piles: shape detected in {np.mean([r['found'] == r['shape'] for r in nonc]):.0%} "
+          f"of {len(nonc)}; flanks within 1 deg: {np.mean(nonc_e[np.isfinite(nonc_e)] <= 1):.0%}.",
+          f"- Time per 1400 x 800 image (measure_image, one call each, shared machine): median {np.median(ms):.1f} ms, "
+          f"90th percentile {np.percentile(ms, 90):.1f} ms.", ""]
     out = Path(__file__).with_name("measure.md")
     out.write_text("\n".join(md))
-    print("\n".join(md[:20]))
+    print("\n".join(md))
 
 
 if __name__ == "__main__":

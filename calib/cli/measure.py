@@ -8,7 +8,8 @@ from pathlib import Path
 
 import click
 
-from calib.measure.repose import DEFAULT_EPS, ORDER_RULES, measure_image, save_debug_overlay
+from calib.errors import UserError
+from calib.measure.repose import DEFAULT_EPS, ORDER_RULES, PileAngles, measure_image, save_debug_overlay
 
 
 def _fmt(v, nd=2):
@@ -20,12 +21,12 @@ def _table(results):
     from rich.table import Table
 
     t = Table(title="repose angle (deg)")
-    for col in ("file", "left", "right", "mean", "traditional", "line L", "line R", "R²", "order", "height"):
+    for col in ("file", "shape", "left", "right", "mean", "traditional", "line L", "line R", "R²", "order", "height"):
         t.add_column(col, justify="left" if col == "file" else "right")
     for r in results:
         height = f"{_fmt(r.height_mm, 1)} mm" if r.height_mm is not None else f"{_fmt(r.height_px, 0)} px"
         order = "/".join("-" if o is None else str(o) for o in r.poly_order)
-        t.add_row(Path(r.file).name, _fmt(r.left_deg), _fmt(r.right_deg), _fmt(r.mean_deg),
+        t.add_row(Path(r.file).name, r.shape, _fmt(r.left_deg), _fmt(r.right_deg), _fmt(r.mean_deg),
                   _fmt(r.traditional_deg), _fmt(r.line_left_deg), _fmt(r.line_right_deg),
                   _fmt(r.r2, 4), order, height)
     console = Console()
@@ -47,13 +48,24 @@ def _table(results):
               help="cv: the paper's single polynomial, order by cross-validation; average: every order's "
                    "angle weighted by its CV error (docs/measurement.md).")
 def measure(images, as_json, debug_dir, eps, mm_per_px, platform_width_mm, order_rule):
-    """Measure the repose angle of pile side images (polynomial fit + linear intervals, paper §3.1)."""
+    """Measure the repose angle of pile side images (polynomial fit + linear intervals, paper §3.1).
+
+    Each image is measured on its own: one that cannot be read or holds no measurable pile keeps its row
+    (ok false, no angle, the reason in warnings); the exit code is 2 only when no image could be measured.
+    """
+    for opt, v in (("--mm-per-px", mm_per_px), ("--platform-width-mm", platform_width_mm)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise UserError(f"{opt} {v}: a scale must be a positive number (mm per pixel, or the platform's width in mm)")
     results = []
     for path in images:
-        r = measure_image(path, eps=eps, mm_per_px=mm_per_px, platform_width_mm=platform_width_mm,
-                          order_rule=order_rule)
-        if debug_dir is not None:
-            save_debug_overlay(r, path, Path(debug_dir) / f"{path.stem}_repose.png")
+        try:
+            r = measure_image(path, eps=eps, mm_per_px=mm_per_px, platform_width_mm=platform_width_mm,
+                              order_rule=order_rule)
+        except UserError as err:
+            r = PileAngles(file=str(path), ok=False, shape="none", warnings=[str(err)])
+        else:
+            if debug_dir is not None:
+                save_debug_overlay(r, path, Path(debug_dir) / f"{path.stem}_repose.png")
         results.append(r)
         if as_json:
             click.echo(json.dumps(r.to_dict()))
@@ -63,10 +75,11 @@ def measure(images, as_json, debug_dir, eps, mm_per_px, platform_width_mm, order
             for w in r.warnings:
                 click.echo(f"warning: {r.file}: {w}", err=True)
     failed = [r for r in results if not r.ok]
-    if failed:
-        names = ", ".join(Path(r.file).name for r in failed)
-        reason = failed[0].warnings[0] if failed[0].warnings else "no pile found"
-        click.echo(f"error: {len(failed)} of {len(results)} images could not be measured ({names}): {reason}", err=True)
+    for r in failed:
+        reason = r.warnings[-1] if r.warnings else "no pile found"
+        click.echo(f"error: {r.file}: {reason}", err=True)
+    if failed and len(failed) == len(results):
+        click.echo(f"error: {len(failed)} of {len(results)} images could not be measured; nothing to report", err=True)
         raise SystemExit(2)
 
 

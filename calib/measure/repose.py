@@ -602,6 +602,21 @@ def save_debug_overlay(result: PileAngles, image, path) -> Path:
         w = img.shape[1]
         cv2.polylines(img, [to_img(np.array([0.0, w - 1.0]), np.full(2, result.platform_row))],
                       False, (0, 220, 220), lw)
+    sc = result.scene or {}
+    row = result.platform_row
+    for key, colour in (("platform_ends_px", (0, 220, 220)), ("base_ends_px", (255, 0, 255))):
+        ends = sc.get(key)
+        if ends and not math.isnan(row):  # ticks at the platform's ends and at the pile's base ends
+            for e in ends:
+                cv2.polylines(img, [to_img(np.array([e, e], float), np.array([row - 15.0, row + 15.0]))],
+                              False, colour, 2 * lw)
+    for o in sc.get("objects", []):  # things that are not the pile, boxed in the level frame
+        x, y, bw, bh = o["box_px"]
+        box = to_img(np.array([x, x + bw, x + bw, x], float), np.array([y, y, y + bh, y + bh], float))
+        cv2.polylines(img, [box], True, (0, 140, 255), lw)
+        p = box[0, 0]
+        cv2.putText(img, o["kind"], (int(p[0]), max(int(p[1]) - 4, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                    (0, 140, 255), 1, cv2.LINE_AA)
 
     def fmt(v):
         return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.2f}"
@@ -609,7 +624,8 @@ def save_debug_overlay(result: PileAngles, image, path) -> Path:
     lines = [f"left {fmt(result.left_deg)}  right {fmt(result.right_deg)}  mean {fmt(result.mean_deg)} deg",
              f"line fit L {fmt(result.line_left_deg)} R {fmt(result.line_right_deg)}  "
              f"traditional {fmt(result.traditional_deg)} deg",
-             f"R2 {fmt(result.r2)}  order {result.poly_order}  eps {result.eps:g}  tilt {fmt(result.tilt_deg)} deg"]
+             f"R2 {fmt(result.r2)}  order {result.poly_order}  eps {result.eps:g}  tilt {fmt(result.tilt_deg)} deg"
+             f"  shape {result.shape}"]
     lines += result.warnings
     scale = max(img.shape[1] / 1400, 0.4)
     step = int(28 * scale)

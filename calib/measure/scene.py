@@ -152,6 +152,27 @@ def _tilt(fg: np.ndarray) -> tuple[float, float, float, float, float]:
     return math.degrees(math.atan(a)), float(np.ptp(x)), float(a), float(b), float(x.min())
 
 
+def _tilt_vertical(fg: np.ndarray) -> tuple[float, float]:
+    """Tilt from the strongest near-vertical edge (a band's sides, when its top and bottom are hidden)."""
+    e = cv2.Canny(fg.astype(np.uint8) * 255, 50, 150)
+    H, W = fg.shape
+    best = None
+    for lo, hi in ((0.0, MAX_TILT_DEG), (180 - MAX_TILT_DEG, 180.0)):
+        lines = cv2.HoughLines(e, 1, math.radians(0.1), max(30, H // 8),
+                               min_theta=math.radians(lo), max_theta=math.radians(hi))
+        if lines is not None and len(lines) and (best is None):
+            best = lines[0][0]
+    if best is None:
+        return 0.0, 0.0
+    rho, th = best
+    ys, xs = np.nonzero(e)
+    on = np.abs(xs * math.cos(th) + ys * math.sin(th) - rho) < 2.0
+    if on.sum() < 20:
+        return 0.0, 0.0
+    c = np.polyfit(ys[on].astype(float), xs[on].astype(float), 1)[0]
+    return math.degrees(math.atan(-c)), float(np.ptp(ys[on]))
+
+
 def _refine_tilt(ad: np.ndarray, a: float, b: float, x0: float, x1: float) -> float | None:
     """Sub-pixel edge rows along the line y = a x + b (full-size px) -> robust slope, as a tilt in deg."""
     H, W = ad.shape
@@ -181,6 +202,36 @@ def _refine_tilt(ad: np.ndarray, a: float, b: float, x0: float, x1: float) -> fl
 
 
 # ---------------------------------------------------------------- platform
+
+def _band_edge(fg: np.ndarray) -> tuple[int | None, tuple | None]:
+    """The band's top as a row with many background-to-foreground edges going down (its exposed top).
+
+    A row qualifies when it holds such edges over 8 % of the width, the foreground just below it is a
+    wide run, and just above it stands something narrower (the pile): a plateau's top has nothing above
+    it. The lowest qualifying row wins. Returns (top row, (left, right)).
+    """
+    H, W = fg.shape
+    lo = int(0.3 * H)
+    edges = fg[lo + 1:] & ~fg[lo:-1]
+    count = edges.sum(axis=1)
+    for j in np.flatnonzero(count >= 0.08 * W)[::-1]:
+        r = lo + 1 + int(j)  # first foreground row of the band
+        if r + 3 >= H or r - 4 < 0:
+            continue
+        below = np.flatnonzero(fg[r + 2])
+        above = np.flatnonzero(fg[r - 4])
+        if below.size < 0.1 * W or above.size < 5 or above.size < 0.9 * (np.ptp(above) + 1):
+            continue  # the pile's cross-section just above a band is solid; a plateau's grains are not
+        band = [np.flatnonzero(fg[k]) for k in range(r + 1, min(r + 7, H))]
+        if len(band) < 4 or any(b.size == 0 for b in band):
+            continue
+        lefts, rights = [b[0] for b in band], [b[-1] for b in band]
+        if np.ptp(lefts) > 2 or np.ptp(rights) > 2:
+            continue  # a band has straight sides; a frustum's plateau widens downwards
+        if above[0] >= below[0] - 2 and above[-1] <= below[-1] + 2 and np.ptp(above) < np.ptp(below) - 8:
+            return r, (float(below[0]), float(below[-1]))
+    return None, None
+
 
 def _band(fg: np.ndarray) -> tuple[int | None, tuple | None]:
     """Top row and (left, right) ends of a band of constant width at the bottom of the foreground."""
@@ -244,6 +295,11 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
         if length > 0:  # half-size px -> full-size px, then sub-pixel edge rows
             fine = _refine_tilt(ad, a, 2 * b + 0.5, 2 * x0, 2 * x0 + length)
             tilt = fine if fine is not None and abs(fine - tilt) < 0.5 else tilt
+        if length < 0.1 * W:  # no horizontal edge (a pile-coloured band as wide as the pile, to the border)
+            vt, vlen = _tilt_vertical(small > 0)
+            if 2 * vlen >= 0.08 * H:
+                tilt, length = vt, 0.1 * W
+                sc.warnings.append("platform levelled by its vertical sides (no horizontal edge seen)")
         if length < 0.1 * W:
             tilt = 0.0
             sc.warnings.append("no straight platform or base edge found; image not levelled")
@@ -256,7 +312,9 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
     # platform
     ends = None
     if platform_row is None:
-        top, ends = _band(fg)
+        top, ends = _band_edge(fg)
+        if top is None:
+            top, ends = _band(fg)
         if top is not None:
             sc.platform_found, platform_row = True, top
             sc.platform_ends_px = ends
