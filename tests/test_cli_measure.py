@@ -2,6 +2,7 @@
 
 import json
 import math
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -78,3 +79,63 @@ def test_order_rule_option(images):
     assert res.exit_code == 0 and math.isfinite(json.loads(res.stdout)["mean_deg"])
     bad = CliRunner().invoke(main, ["measure", "--order-rule", "aic", str(paths[0])])
     assert bad.exit_code == 2 and "order-rule" in bad.output
+
+
+def test_batch_keeps_going_past_a_corrupt_file(images, tmp_path):
+    """One unreadable file: its row says why, the others are measured, exit 0 (something was measured)."""
+    paths, _ = images
+    bad = tmp_path / "corrupt.png"
+    bad.write_bytes(b"\x89PNG not really")
+    res = CliRunner().invoke(main, ["measure", "--json", str(paths[0]), str(bad)])
+    assert res.exit_code == 0, res.output
+    rows = [json.loads(line) for line in res.stdout.splitlines()]
+    assert rows[0]["ok"] and not rows[1]["ok"] and rows[1]["left_deg"] is None
+    assert "cannot decode" in rows[1]["warnings"][0]
+    err = [line for line in res.stderr.splitlines() if "corrupt.png" in line]
+    assert len(err) == 1 and err[0].startswith("error: ")
+    only_bad = CliRunner().invoke(main, ["measure", str(bad)])
+    assert only_bad.exit_code == 2 and "corrupt.png" in only_bad.stderr
+
+
+def test_json_reports_the_scene(images):
+    paths, _ = images
+    res = CliRunner().invoke(main, ["measure", "--json", "--mm-per-px", "0.5", str(paths[0])])
+    row = json.loads(res.stdout)
+    assert row["shape"] == "cone" and row["px_per_mm"] == pytest.approx(2.0)
+    sc = row["scene"]
+    assert sc["platform_row"] == row["platform_row"] and len(sc["base_ends_px"]) == 2
+    assert sc["tilt_deg"] == pytest.approx(row["tilt_deg"]) and isinstance(sc["objects"], list)
+
+
+@pytest.mark.parametrize("opt", ["--mm-per-px", "--platform-width-mm"])
+def test_wrong_scale_is_a_user_error(images, opt):
+    paths, _ = images
+    res = CliRunner().invoke(main, ["measure", opt, "-1", str(paths[0])])
+    assert res.exit_code == 2 and opt in res.output and "positive" in res.output
+
+
+def test_disagreeing_scales_warn(images):
+    paths, _ = images
+    res = CliRunner().invoke(main, ["measure", "--json", "--mm-per-px", "0.2", "--platform-width-mm", "1000",
+                                    str(paths[0])])
+    row = json.loads(res.stdout)
+    assert row["mm_per_px"] == 0.2 and any(w.startswith("wrong scale?") for w in row["warnings"])
+
+
+def test_no_pile_and_two_piles_rows(tmp_path):
+    from calib.measure.synthscene import clutter_photo
+
+    img, _ = clutter_photo(1, objects=())
+    H, W = img.shape
+    two = np.concatenate([cv2.resize(img, (W // 2, H)), cv2.resize(img, (W // 2, H))], axis=1)
+    noise = np.random.default_rng(0).normal(128, 3, (400, 600)).clip(0, 255).astype(np.uint8)
+    for name, im in (("two.png", two), ("noise.png", noise), ("one.png", img)):
+        cv2.imwrite(str(tmp_path / name), im)
+    res = CliRunner().invoke(main, ["measure", "--json", *(str(tmp_path / n) for n in ("two.png", "noise.png", "one.png"))])
+    assert res.exit_code == 0, res.output
+    rows = {Path(r["file"]).name: r for r in map(json.loads, res.stdout.splitlines())}
+    assert not rows["two.png"]["ok"] and rows["two.png"]["mean_deg"] is None
+    assert any("two piles" in w for w in rows["two.png"]["warnings"])
+    assert not rows["noise.png"]["ok"] and rows["noise.png"]["mean_deg"] is None
+    assert rows["one.png"]["ok"]
+    assert sum(line.startswith("error: ") for line in res.stderr.splitlines()) == 2

@@ -78,7 +78,7 @@ def test_pile_cut_by_a_border_keeps_the_other_flank():
     assert math.isnan(r.left_deg) and math.isnan(r.traditional_deg)
     assert abs(r.right_deg - r0.right_deg) < 0.3 and r.ok
     assert any("cut by the left image border" in w for w in r.warnings)
-    top = measure_image(img[int(0.6 * img.shape[0]) - 300 + 150:, :])  # the apex leaves the frame
+    top = measure_image(img[int(r0.platform_row - 0.7 * r0.height_px):, :])  # the apex leaves the frame
     assert not top.ok and math.isnan(top.mean_deg) and any("top image border" in w for w in top.warnings)
 
 

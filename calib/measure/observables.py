@@ -150,6 +150,7 @@ class SurfaceAngles:
     band_m: list[float] = field(default_factory=list)  # [r_from, r_to] of the flank band fitted
 
 
+
 def _radial_envelope(r: np.ndarray, z: np.ndarray, R: np.ndarray, step: float, n: int) -> np.ndarray:
     """Highest sphere surface over radial positions step * (0..n-1) (0 where no grain is): h(r)."""
     h = np.zeros(n)
@@ -171,10 +172,11 @@ def surface_angles(grains: Grains, platform_radius: float, n_sectors: int = N_SE
 
     The free surface of each azimuth wedge (wedge k centred on azimuth 2 pi k / n, the side of
     sector_angles' sector k) is the upper envelope h_k(r) of its spheres. The wedges' mean profile,
-    mirrored about the axis, is measured once by the paper's method (calib.measure.repose.measure_outline):
-    its linear interval is the flank band. Each wedge's angle is then a straight-line fit of h_k(r) over
-    that one band: the band cannot flip from wedge to wedge, so the wedges scatter only by their
-    roughness. Estimate: the mean over wedges; standard error: their SD / sqrt(n). On a smooth cone the
+    mirrored about the axis, is measured once by the paper's method on its flank, from the toe to the
+    shoulder (repose.measure_outline, classify="flank": the rounded top is never part of it): its linear
+    interval is the flank band. Each wedge's angle is a straight-line fit of h_k(r)
+    over that one band: no polynomial order or linear interval can flip from wedge to wedge, so the
+    wedges scatter only by their surface. Estimate: the mean over wedges; standard error: their SD / sqrt(n). On a smooth cone the
     band is the straight flank and the estimate is the cone's angle, as the camera's outline gives.
     """
     from calib.measure import repose
@@ -195,13 +197,13 @@ def surface_angles(grains: Grains, platform_radius: float, n_sectors: int = N_SE
     mean = prof.mean(axis=0)
     xs = np.concatenate([-grid[:0:-1], grid])
     hs = np.concatenate([mean[:0:-1], mean])
-    ref = repose.measure_outline(xs, hs, resolution=step)
+    ref = repose.measure_outline(xs, hs, resolution=step, classify="flank")
     f = ref.right_fit
     if f is None:
         return nan
-    if f.intervals:
+    if f.intervals:  # the paper's linear interval on the pile's mean profile is the flank band
         lo, hi = min(a for a, _ in f.intervals), max(b for _, b in f.intervals)
-    else:  # no linear interval: the slope band of the outline
+    else:
         lo, hi = float(f.x.min()), float(f.x.max())
     band = (grid >= lo) & (grid <= hi)
     angles = []

@@ -330,7 +330,8 @@ def classify_shape(cols, h, apex, base_width, resolution, slope_band=SLOPE_BAND)
     over half the width of the top 30 % (a plateau, not a rounded top: a parabola gives 41 %);
     each flank then ends at its shoulder (the outermost column above slope_band[1] of the height).
     Irregular: walking up a flank from its toe, the outline dips PEAK_DIP of the height below its running
-    maximum before the apex (a second peak, a crater), or a flank line does not rise towards the apex;
+    maximum over at least 5 % of the base before the apex (a second peak, a crater; a pit between two
+    grains is narrower), or a flank line does not rise towards the apex;
     that flank ends at its own peak. A cone keeps the split at the apex.
     """
     hm = float(h.max())
@@ -366,6 +367,11 @@ def classify_shape(cols, h, apex, base_width, resolution, slope_band=SLOPE_BAND)
             hh = h[idx]
             run = np.maximum.accumulate(hh)
             low = np.flatnonzero(run - hh > dip)
+            if low.size:  # a valley, not a pit between two grains: it must span 5 % of the base
+                gap = np.flatnonzero(np.diff(low) > 1)
+                end = low[gap[0]] if gap.size else low[-1]
+                if abs(float(cols[idx[end]] - cols[idx[low[0]]])) < 0.05 * base_width:
+                    low = low[:0]
             if low.size:
                 j = idx[int(np.argmax(hh[:low[0]]))]  # the flank's own peak, before the dip
                 shape = "irregular"
@@ -381,12 +387,15 @@ def classify_shape(cols, h, apex, base_width, resolution, slope_band=SLOPE_BAND)
 def measure_outline(x: np.ndarray, h: np.ndarray, *, base_width: float | None = None, resolution: float = 1.0,
                     eps: float = DEFAULT_EPS, min_interval_frac: float = 0.3, max_order: int = DEFAULT_MAX_ORDER,
                     slope_band: tuple[float, float] = SLOPE_BAND, order_rule: str = "cv",
-                    warnings: list | None = None) -> PileAngles:
+                    warnings: list | None = None, classify: bool | str = True) -> PileAngles:
     """The paper's angles from an upper outline: heights h above the platform at increasing positions x.
 
     Any length unit (image px, or metres of an outline computed from grain coordinates); `resolution`
     is the sampling step in that unit (heights below it are the platform line), `base_width` the pile's
     base (default: the extent of x). ε holds where the base is 1000 wide, whatever the unit.
+    classify=False skips the cone / frustum / irregular test and splits the outline at its apex;
+    classify="flank" takes each flank from its toe to its shoulder (the outermost point above
+    slope_band[1] of the height), as for a frustum, whatever the top looks like.
     """
     if order_rule not in ORDER_RULES:
         raise UserError(f"order rule {order_rule!r}: use one of {', '.join(ORDER_RULES)}")
@@ -407,9 +416,16 @@ def measure_outline(x: np.ndarray, h: np.ndarray, *, base_width: float | None = 
     tau = max(2.0 * resolution, APEX_TAU * hm)
     w = np.exp((h - hm) / tau)
     apex = float(np.sum(w * cols) / np.sum(w))
-    shape, limits, why = classify_shape(cols, h, apex, base_width, resolution, slope_band)
+    if classify == "flank":
+        high = np.flatnonzero(h >= slope_band[1] * hm)
+        shape, why = "frustum", ""
+        limits = {"left": (float(cols[0]), float(cols[high[0]]), hm), "right": (float(cols[high[-1]]), float(cols[-1]), hm)}
+    elif classify:
+        shape, limits, why = classify_shape(cols, h, apex, base_width, resolution, slope_band)
+    else:  # the caller knows the outline is one pile's symmetric profile: split at the apex
+        shape, limits, why = "cone", {"left": (float(cols[0]), apex, hm), "right": (apex, float(cols[-1]), hm)}, ""
     res.shape = shape
-    if shape != "cone":
+    if shape != "cone" and classify is True:
         warnings.append(f"pile shape {shape}: {why}; flank angles measured from the toe to "
                         + ("the shoulder of the flat top" if shape == "frustum" else "each flank's own peak"))
     fits = {}

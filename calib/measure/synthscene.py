@@ -231,7 +231,7 @@ def grain_photo(grains, r_plat, *, seed=0, size=(1400, 800), distance=12.0, brig
     zc = 0.4 * top
     depth = D + xyz[:, 1]
     half_w = 1.25 * r_plat
-    f = 0.46 * W * D / half_w  # px per m, times the distance
+    f = min(0.46 * W * D / half_w, 0.6 * H * D / top)  # px per m, times the distance: the pile fits the frame
     u = W / 2 + f * xyz[:, 0] / depth
     v0 = 0.74 * H  # row of z = 0 on the axis
     v = v0 - f * (xyz[:, 2] - zc) / depth - f * zc / D
