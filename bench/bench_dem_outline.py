@@ -23,7 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from calib.measure import observables as ob  # noqa: E402
-from calib import repose  # noqa: E402
+from calib.measure import repose  # noqa: E402
 from calib.sim.spec import RunSpec  # noqa: E402
 
 from machine import cpu_model  # noqa: E402

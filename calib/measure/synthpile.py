@@ -64,7 +64,7 @@ def pile_profile(x, *, left_deg, right_deg, x_left, x_right, cap_r, toe_r, toe_i
     return h
 
 
-def _roughness(rng, n, ss, grain_px, amp_px):
+def roughness(rng, n, ss, grain_px, amp_px):
     """Grain-scale roughness in px on n sub-columns (ss per pixel): smoothed noise plus protruding grains."""
     k = max(int(grain_px * ss), 1)
     r = rng.normal(size=n + 2 * k)
@@ -108,7 +108,7 @@ def make_pile(seed=0, *, left_deg=None, right_deg=None, size=(1400, 800), bright
     x = (np.arange(W * ss) + 0.5) / ss - 0.5
     h = pile_profile(x, left_deg=aL, right_deg=aR, x_left=xl, x_right=xr,
                      cap_r=cap_frac * wp, toe_r=toe_frac * wp)
-    rough_v = _roughness(rng, W * ss, ss, rng.uniform(3, 8), rough)
+    rough_v = roughness(rng, W * ss, ss, rng.uniform(3, 8), rough)
     h = np.where(h > 0, np.maximum(h + rough_v * np.minimum(h / 3, 1), 0), 0)
     rows = np.arange(H)[:, None] + 0.5
     cover = np.clip(h[None, :] - (base_row - rows) + 0.5, 0, 1) * (rows < base_row)

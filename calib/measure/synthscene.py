@@ -19,7 +19,7 @@ import math
 import cv2
 import numpy as np
 
-from calib.measure.synthpile import _roughness, pile_profile
+from calib.measure.synthpile import roughness, pile_profile
 
 
 def _keystone(W, H, rng, strength):
@@ -95,7 +95,7 @@ def analytic_photo(seed=0, *, shape="cone", size=(1400, 800), bright=None, max_t
             h2 = pile_profile(x, left_deg=aL, right_deg=aR, x_left=xr - split, x_right=xr, cap_r=cap, toe_r=toe)
             h1 = pile_profile(x, left_deg=aL, right_deg=aR, x_left=xl, x_right=xr - 0.3 * wp, cap_r=cap, toe_r=toe)
         h = np.maximum(h1, h2)
-    rough = _roughness(rng, W * ss, ss, rng.uniform(3, 7), rng.uniform(0.4, 1.5))
+    rough = roughness(rng, W * ss, ss, rng.uniform(3, 7), rng.uniform(0.4, 1.5))
     h = np.where(h > 0, np.maximum(h + rough * np.minimum(h / 3, 1), 0), 0)
     rows = np.arange(H)[:, None] + 0.5
     cover = (np.clip(h[None, :] - (base - rows) + 0.5, 0, 1) * (rows < base)).reshape(H, W, ss).mean(axis=2)
