@@ -5,22 +5,38 @@ PYTHON ?= python3
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 DEMO_DIR ?= demo
 VENV ?= .venv
-VPY := $(VENV)/bin/python
+VBIN := $(abspath $(VENV))/bin
+VPY := $(VBIN)/python
 STAMP := $(VENV)/.snowcal-installed
-SNOWCAL := $(VPY) -m calib
+SNOWCAL := $(VBIN)/snowcal
+# Every recipe runs with the venv first on PATH, so `snowcal` and `python` there are this checkout's.
+export PATH := $(VBIN):$(PATH)
+export VIRTUAL_ENV := $(abspath $(VENV))
+# Debian packages the tests and the demo need: the engine and its MPI launcher, headless chromium (the
+# HTML report test), and python3-venv for the venv itself. The already-installed check covers each one.
+APT_PKGS ?= liggghts liggghts-doc openmpi-bin chromium python3-venv
+NEED_BINS ?= liggghts mpirun chromium
 
 .PHONY: install system-deps demo test test-fast lint verify bench fresh-check clean
 
 install: $(STAMP)
 
 system-deps:
-	@command -v liggghts >/dev/null 2>&1 && command -v mpirun >/dev/null 2>&1 || { \
-	  $(SUDO) apt-get update -qq && \
-	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq liggghts liggghts-doc openmpi-bin; }
+	@if command -v dpkg-query >/dev/null 2>&1; then \
+	  missing=$$(for p in $(APT_PKGS); do \
+	    dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q 'ok installed' || echo $$p; done); \
+	else missing=$$(for b in $(NEED_BINS); do command -v $$b >/dev/null 2>&1 || echo $$b; done); fi; \
+	if [ -n "$$missing" ]; then \
+	  echo "make: installing Debian packages:" $$missing; \
+	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get update -qq && \
+	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(APT_PKGS) \
+	    || { echo "make: apt-get install failed; install these yourself: $(APT_PKGS)"; exit 2; }; fi
+	@for b in $(NEED_BINS); do command -v $$b >/dev/null 2>&1 || { \
+	  echo "make: '$$b' is still missing after installing $(APT_PKGS)"; exit 2; }; done
 
 $(STAMP): pyproject.toml
 	@$(MAKE) --no-print-directory system-deps
-	@[ -x $(VPY) ] || $(PYTHON) -m venv $(VENV) || { \
+	@$(VPY) -m pip --version >/dev/null 2>&1 || { rm -rf $(VENV) && $(PYTHON) -m venv $(VENV); } || { \
 	  echo "make: could not create $(VENV): install python3-venv (apt-get install python3-venv)"; exit 2; }
 	$(VPY) -m pip install -q --upgrade pip
 	$(VPY) -m pip install -q -e '.[test,dask]'
@@ -31,8 +47,9 @@ demo: install
 	$(SNOWCAL) calibrate --study $(DEMO_DIR)/study.toml
 	$(SNOWCAL) report --study $(DEMO_DIR)/study.toml
 
+# make test installed LIGGGHTS, so a LIGGGHTS test must run, never skip (conftest turns a skip into an error).
 test: install
-	$(VPY) -m pytest -q -ra
+	SNOWCAL_REQUIRE_LIGGGHTS=1 $(VPY) -m pytest -q -ra
 
 test-fast: install
 	$(VPY) -m pytest -q -m "not liggghts"
@@ -45,8 +62,11 @@ bench: install
 	$(VPY) bench/bench_calibrate.py
 
 # Repeat README's two commands on a fresh debootstrapped Debian 12 root (needs root; takes minutes).
+# FRESH_ARGS=--demo also runs make demo there (most of an hour); see tools/fresh_debian_check.sh --help.
 fresh-check:
-	$(SUDO) bash tools/fresh_debian_check.sh
+	$(SUDO) bash tools/fresh_debian_check.sh $(FRESH_ARGS)
 
+# Removes what make and the build made (the venv, caches, build output); leaves $(DEMO_DIR)/ (your results).
 clean:
-	rm -rf $(VENV) .pytest_cache build *.egg-info
+	rm -rf $(VENV) .pytest_cache build dist *.egg-info
+	find . -name __pycache__ -type d -prune -exec rm -rf {} +

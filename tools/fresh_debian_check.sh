@@ -1,0 +1,166 @@
+#!/usr/bin/env bash
+# Repeat README's install check on a fresh minimal Debian 12 (bookworm): debootstrap a root, clone this
+# repository into it, run `make test` (and with --demo `make demo`) there as root, print a summary.
+# Needs root and network access to a Debian mirror and PyPI; takes minutes (make demo: most of an hour).
+#
+# usage: sudo tools/fresh_debian_check.sh [--demo] [--skip-test] [--ref REF] [--mirror URL]
+#                                         [--root DIR] [--keep]
+#   --demo        also run `make demo` (in a second clean clone in the same root)
+#   --skip-test   do not run `make test` (e.g. with --demo, to time the demo alone)
+#   --ref REF     commit or branch to check (default: HEAD of the checkout this script is in)
+#   --mirror URL  Debian mirror (default: $SNOWCAL_DEBIAN_MIRROR, else the host's apt sources)
+#   --root DIR    where to build the root (default: a new directory under /var/tmp); must not exist
+#   --keep        keep the root afterwards (default: delete it)
+# exit code: 0 if every step passed, 1 if a step failed, 2 for bad usage or a missing prerequisite.
+set -uo pipefail
+
+SRC=$(cd "$(dirname "$0")/.." && pwd)
+REF=HEAD
+MIRROR=${SNOWCAL_DEBIAN_MIRROR:-}
+ROOT=
+KEEP=0
+DEMO=0
+TEST=1
+SUITE=bookworm
+INCLUDE=python3,python3-pip,python3-venv,git,make,ca-certificates
+
+die() { echo "fresh_debian_check: $*" >&2; exit 2; }
+
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --demo) DEMO=1 ;;
+    --skip-test) TEST=0 ;;
+    --keep) KEEP=1 ;;
+    --ref) REF=${2:?--ref needs a commit or branch}; shift ;;
+    --mirror) MIRROR=${2:?--mirror needs a URL}; shift ;;
+    --root) ROOT=${2:?--root needs a directory}; shift ;;
+    -h|--help) sed -n '2,15p' "$0"; exit 0 ;;
+    *) die "unknown argument '$1' (see --help)" ;;
+  esac
+  shift
+done
+
+[ "$(id -u)" = 0 ] || die "needs root (debootstrap, chroot, mount): run it with sudo"
+
+# The mirror the host's own apt uses for the main bookworm suite (one-line or deb822 format).
+host_mirror() {
+  local f
+  if [ -f /etc/apt/sources.list ]; then
+    awk -v s="$SUITE" '$1 == "deb" { i = 2; if ($2 ~ /^\[/) while ($i !~ /\]$/) i++; if ($2 ~ /^\[/) i++;
+      if ($(i + 1) == s) { print $i; exit } }' /etc/apt/sources.list
+  fi
+  for f in /etc/apt/sources.list.d/*.sources; do
+    [ -f "$f" ] || continue
+    awk -v s="$SUITE" 'BEGIN { RS = ""; FS = "\n" }
+      { uris = ""; ok = 0; deb = 0; off = 0
+        for (j = 1; j <= NF; j++) {
+          if ($j ~ /^URIs:/) { uris = $j; sub(/^URIs:[ \t]*/, "", uris) }
+          if ($j ~ /^Types:/ && $j ~ /[ \t]deb([ \t]|$)/) deb = 1
+          if ($j ~ /^Enabled:[ \t]*no/) off = 1
+          if ($j ~ /^Suites:/) { n = split($j, a, /[ \t]+/); for (k = 2; k <= n; k++) if (a[k] == s) ok = 1 } }
+        if (deb && ok && !off && uris != "") { split(uris, u, /[ \t]+/); print u[1]; exit } }' "$f"
+  done
+}
+if [ -z "$MIRROR" ]; then
+  MIRROR=$(host_mirror | head -n 1)
+  [ -n "$MIRROR" ] || die "no '$SUITE' mirror in /etc/apt/sources.list{,.d/*.sources}: pass --mirror URL or set SNOWCAL_DEBIAN_MIRROR"
+fi
+
+git() { command git -c safe.directory='*' "$@"; }
+SHA=$(git -C "$SRC" rev-parse --verify "$REF^{commit}" 2>/dev/null) || die "--ref '$REF' is not a commit in $SRC"
+
+if ! command -v debootstrap >/dev/null 2>&1; then
+  echo "== installing debootstrap (apt-get)"
+  DEBIAN_FRONTEND=noninteractive apt-get update -qq &&
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq debootstrap || die "could not install debootstrap"
+fi
+
+if [ -z "$ROOT" ]; then
+  ROOT=$(mktemp -d /var/tmp/snowcal-fresh.XXXXXX) || die "could not make a directory under /var/tmp"
+  rmdir "$ROOT"
+fi
+[ -e "$ROOT" ] && die "--root $ROOT already exists: give a new directory"
+LOGDIR="$ROOT.logs"
+mkdir -p "$LOGDIR" || die "could not make $LOGDIR"
+
+MOUNTED=()
+cleanup() {
+  local i
+  for ((i = ${#MOUNTED[@]} - 1; i >= 0; i--)); do
+    umount -R "${MOUNTED[i]}" 2>/dev/null || umount -R -l "${MOUNTED[i]}" 2>/dev/null
+  done
+  MOUNTED=()
+  if [ "$KEEP" = 0 ] && [ -d "$ROOT" ]; then
+    if awk -v r="$ROOT/" 'index($2, r) == 1 { f = 1 } END { exit !f }' /proc/self/mounts; then
+      echo "fresh_debian_check: something is still mounted under $ROOT; not deleting it" >&2
+    else
+      rm -rf --one-file-system "$ROOT"
+    fi
+  fi
+}
+trap cleanup EXIT
+trap 'exit 130' INT TERM
+
+NAMES=(); RESULTS=(); TIMES=()
+# step NAME COMMAND...: run it, log to $LOGDIR/NAME.log (tail on failure), record pass/fail and time.
+step() {
+  local name=$1; shift
+  local log="$LOGDIR/${name// /-}.log" t0 t1 rc
+  echo "== $name  (log: $log)"
+  t0=$(date +%s)
+  "$@" >"$log" 2>&1
+  rc=$?
+  t1=$(date +%s)
+  NAMES+=("$name"); TIMES+=($((t1 - t0)))
+  if [ $rc = 0 ]; then RESULTS+=(pass); else RESULTS+=("FAIL($rc)"); tail -n 40 "$log"; fi
+  return $rc
+}
+
+summary() {
+  local i total=0
+  echo
+  echo "fresh Debian $SUITE check of $SHA (mirror $MIRROR)"
+  printf '%-28s %-10s %10s\n' step result elapsed
+  for i in "${!NAMES[@]}"; do
+    printf '%-28s %-10s %7dm%02ds\n' "${NAMES[i]}" "${RESULTS[i]}" $((TIMES[i] / 60)) $((TIMES[i] % 60))
+    total=$((total + TIMES[i]))
+  done
+  printf '%-28s %-10s %7dm%02ds\n' total "$1" $((total / 60)) $((total % 60))
+  echo "logs: $LOGDIR"
+}
+
+finish() { summary "$1"; [ "$1" = pass ]; exit $?; }
+
+mount_all() {
+  mount -t proc proc "$ROOT/proc" && MOUNTED+=("$ROOT/proc") || return 1
+  mount --rbind /sys "$ROOT/sys" && mount --make-rslave "$ROOT/sys" && MOUNTED+=("$ROOT/sys") || return 1
+  mount --rbind /dev "$ROOT/dev" && mount --make-rslave "$ROOT/dev" && MOUNTED+=("$ROOT/dev") || return 1
+  cp -L /etc/resolv.conf "$ROOT/etc/resolv.conf"
+}
+
+clone() {  # clone into the root from the repository's objects, then check out the commit to test
+  local dest=$ROOT/root/$1
+  git clone -q --no-local --no-checkout "$SRC" "$dest" || return 1
+  git -C "$dest" cat-file -e "$SHA^{commit}" 2>/dev/null || git -C "$dest" fetch -q "$SRC" "$SHA" || return 1
+  git -C "$dest" checkout -q --detach "$SHA" && git -C "$dest" log -1 --oneline
+}
+
+# Inside the chroot: a clean environment as root's login would have it, no variables from this shell.
+in_root() {
+  chroot "$ROOT" /usr/bin/env -i HOME=/root USER=root LOGNAME=root TERM=dumb \
+    PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin \
+    /bin/bash -c "$1"
+}
+
+step debootstrap debootstrap --variant=minbase --include="$INCLUDE" "$SUITE" "$ROOT" "$MIRROR" || finish FAIL
+mount_all || { NAMES+=(mount); RESULTS+=(FAIL); TIMES+=(0); finish FAIL; }
+overall=pass
+if [ "$TEST" = 1 ]; then
+  step clone-test clone snowcal || finish FAIL
+  step "make test" in_root 'cd /root/snowcal && make test' || overall=FAIL
+fi
+if [ "$DEMO" = 1 ]; then
+  step clone-demo clone snowcal-demo || finish FAIL
+  step "make demo" in_root 'cd /root/snowcal-demo && make demo' || overall=FAIL
+fi
+finish "$overall"
