@@ -12,9 +12,10 @@ SNOWCAL := $(VBIN)/snowcal
 # Every recipe runs with the venv first on PATH, so `snowcal` and `python` there are this checkout's.
 export PATH := $(VBIN):$(PATH)
 export VIRTUAL_ENV := $(abspath $(VENV))
-# Debian packages the tests and the demo need: the engine and its MPI launcher, headless chromium (the
-# HTML report test), and python3-venv for the venv itself. The already-installed check covers each one.
-APT_PKGS ?= liggghts liggghts-doc openmpi-bin chromium python3-venv
+# Debian packages the tests and the demo need: the engine and its MPI launcher, headless chromium and a
+# font (the HTML report test), python3-venv for the venv. The already-installed check covers each one.
+# Without recommends: liggghts recommends paraview, which nothing here uses.
+APT_PKGS ?= liggghts liggghts-doc openmpi-bin chromium fonts-liberation python3-venv
 NEED_BINS ?= liggghts mpirun chromium
 
 .PHONY: install system-deps demo test test-fast lint verify bench fresh-check clean
@@ -29,7 +30,7 @@ system-deps:
 	if [ -n "$$missing" ]; then \
 	  echo "make: installing Debian packages:" $$missing; \
 	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get update -qq && \
-	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(APT_PKGS) \
+	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(APT_PKGS) \
 	    || { echo "make: apt-get install failed; install these yourself: $(APT_PKGS)"; exit 2; }; fi
 	@for b in $(NEED_BINS); do command -v $$b >/dev/null 2>&1 || { \
 	  echo "make: '$$b' is still missing after installing $(APT_PKGS)"; exit 2; }; done

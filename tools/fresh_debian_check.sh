@@ -136,6 +136,12 @@ mount_all() {
   mount --rbind /sys "$ROOT/sys" && mount --make-rslave "$ROOT/sys" && MOUNTED+=("$ROOT/sys") || return 1
   mount --rbind /dev "$ROOT/dev" && mount --make-rslave "$ROOT/dev" && MOUNTED+=("$ROOT/dev") || return 1
   cp -L /etc/resolv.conf "$ROOT/etc/resolv.conf"
+  # The host's locally added CAs (e.g. a proxy's), so the root reaches PyPI and the mirror as the host does.
+  if compgen -G "/usr/local/share/ca-certificates/*.crt" >/dev/null; then
+    mkdir -p "$ROOT/usr/local/share/ca-certificates" &&
+      cp /usr/local/share/ca-certificates/*.crt "$ROOT/usr/local/share/ca-certificates/" &&
+      chroot "$ROOT" /usr/sbin/update-ca-certificates >/dev/null || return 1
+  fi
 }
 
 clone() {  # clone into the root from the repository's objects, then check out the commit to test
@@ -145,10 +151,15 @@ clone() {  # clone into the root from the repository's objects, then check out t
   git -C "$dest" checkout -q --detach "$SHA" && git -C "$dest" log -1 --oneline
 }
 
-# Inside the chroot: a clean environment as root's login would have it, no variables from this shell.
+# Inside the chroot: a clean environment as root's login would have it (no locale, no Python or pip
+# settings of this shell); only the host's network settings (proxy, CA bundle) are passed on.
+NETVARS=()
+for v in http_proxy https_proxy no_proxy HTTP_PROXY HTTPS_PROXY NO_PROXY PIP_CERT REQUESTS_CA_BUNDLE SSL_CERT_FILE; do
+  [ -n "${!v:-}" ] && NETVARS+=("$v=${!v}")
+done
 in_root() {
   chroot "$ROOT" /usr/bin/env -i HOME=/root USER=root LOGNAME=root TERM=dumb \
-    PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin \
+    PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin "${NETVARS[@]}" \
     /bin/bash -c "$1"
 }
 
