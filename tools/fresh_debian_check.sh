@@ -4,7 +4,8 @@
 # Needs root and network access to a Debian mirror and PyPI; takes minutes (make demo: most of an hour).
 #
 # usage: sudo tools/fresh_debian_check.sh [--demo] [--skip-test] [--ref REF] [--mirror URL]
-#                                         [--root DIR] [--keep]
+#                                         [--root DIR] [--keep] [--user]
+#   --user        run make as a new user `dev` with passwordless sudo instead of as root
 #   --demo        also run `make demo` (in a second clean clone in the same root)
 #   --skip-test   do not run `make test` (e.g. with --demo, to time the demo alone)
 #   --ref REF     commit or branch to check (default: HEAD of the checkout this script is in)
@@ -21,6 +22,7 @@ ROOT=
 KEEP=0
 DEMO=0
 TEST=1
+AS_USER=0
 SUITE=bookworm
 INCLUDE=python3,python3-pip,python3-venv,git,make,ca-certificates
 
@@ -31,10 +33,11 @@ while [ $# -gt 0 ]; do
     --demo) DEMO=1 ;;
     --skip-test) TEST=0 ;;
     --keep) KEEP=1 ;;
+    --user) AS_USER=1 ;;
     --ref) REF=${2:?--ref needs a commit or branch}; shift ;;
     --mirror) MIRROR=${2:?--mirror needs a URL}; shift ;;
     --root) ROOT=${2:?--root needs a directory}; shift ;;
-    -h|--help) sed -n '2,15p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
     *) die "unknown argument '$1' (see --help)" ;;
   esac
   shift
@@ -144,11 +147,19 @@ mount_all() {
   fi
 }
 
+HOMEDIR=/root
+add_user() {  # a user `dev` with passwordless sudo, as a developer's own machine would have
+  in_root 'apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq sudo' &&
+    in_root 'useradd -m -s /bin/bash dev && echo "dev ALL=(ALL) NOPASSWD: ALL" >/etc/sudoers.d/dev &&
+             chmod 440 /etc/sudoers.d/dev'
+}
+
 clone() {  # clone into the root from the repository's objects, then check out the commit to test
-  local dest=$ROOT/root/$1
+  local dest=$ROOT$HOMEDIR/$1
   git clone -q --no-local --no-checkout "$SRC" "$dest" || return 1
   git -C "$dest" cat-file -e "$SHA^{commit}" 2>/dev/null || git -C "$dest" fetch -q "$SRC" "$SHA" || return 1
-  git -C "$dest" checkout -q --detach "$SHA" && git -C "$dest" log -1 --oneline
+  git -C "$dest" checkout -q --detach "$SHA" && git -C "$dest" log -1 --oneline || return 1
+  [ "$AS_USER" = 0 ] || chroot "$ROOT" chown -R dev:dev "$HOMEDIR/$1"
 }
 
 # Inside the chroot: a clean environment as root's login would have it (no locale, no Python or pip
@@ -162,16 +173,26 @@ in_root() {
     PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin "${NETVARS[@]}" \
     /bin/bash -c "$1"
 }
+in_home() {  # run $1 in the checkout's home as the user that runs make (root, or dev with --user)
+  [ "$AS_USER" = 0 ] && { in_root "$1"; return; }
+  chroot --userspec=dev:dev "$ROOT" /usr/bin/env -i HOME=/home/dev USER=dev LOGNAME=dev TERM=dumb \
+    PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin "${NETVARS[@]}" \
+    /bin/bash -c "$1"
+}
 
 step debootstrap debootstrap --variant=minbase --include="$INCLUDE" "$SUITE" "$ROOT" "$MIRROR" || finish FAIL
 mount_all || { NAMES+=(mount); RESULTS+=(FAIL); TIMES+=(0); finish FAIL; }
+if [ "$AS_USER" = 1 ]; then
+  HOMEDIR=/home/dev
+  step add-user add_user || finish FAIL
+fi
 overall=pass
 if [ "$TEST" = 1 ]; then
   step clone-test clone snowcal || finish FAIL
-  step "make test" in_root 'cd /root/snowcal && make test' || overall=FAIL
+  step "make test" in_home "cd $HOMEDIR/snowcal && make test" || overall=FAIL
 fi
 if [ "$DEMO" = 1 ]; then
   step clone-demo clone snowcal-demo || finish FAIL
-  step "make demo" in_root 'cd /root/snowcal-demo && make demo' || overall=FAIL
+  step "make demo" in_home "cd $HOMEDIR/snowcal-demo && make demo" || overall=FAIL
 fi
 finish "$overall"

@@ -2,7 +2,9 @@
 
 Triangle normals follow the vertex order (right-hand rule). Closed solids have outward normals;
 the thin funnel surface has normals pointing inward, toward the axis where the grains are.
-LIGGGHTS reads ASCII STL, so ASCII is the default.
+LIGGGHTS reads ASCII STL, so ASCII is the default. The STL I/O is hand-written rather than meshio's:
+meshio's binary reader drops the stored normals that `outward_normals_ok` checks, and its format
+sniffing overflows on ASCII files; the preset STLs LIGGGHTS was tested with stay byte for byte.
 """
 
 from __future__ import annotations
