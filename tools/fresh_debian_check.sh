@@ -14,6 +14,7 @@
 #   --keep        keep the root afterwards (default: delete it)
 # exit code: 0 if every step passed, 1 if a step failed, 2 for bad usage or a missing prerequisite.
 set -uo pipefail
+{ # the whole script is one block, read before it runs: editing this file cannot break a running check
 
 SRC=$(cd "$(dirname "$0")/.." && pwd)
 REF=HEAD
@@ -139,6 +140,7 @@ mount_all() {
   mount --rbind /sys "$ROOT/sys" && mount --make-rslave "$ROOT/sys" && MOUNTED+=("$ROOT/sys") || return 1
   mount --rbind /dev "$ROOT/dev" && mount --make-rslave "$ROOT/dev" && MOUNTED+=("$ROOT/dev") || return 1
   cp -L /etc/resolv.conf "$ROOT/etc/resolv.conf"
+  echo "127.0.1.1 $(hostname)" >>"$ROOT/etc/hosts"  # the chroot shares the host's name (sudo looks it up)
   # The host's locally added CAs (e.g. a proxy's), so the root reaches PyPI and the mirror as the host does.
   if compgen -G "/usr/local/share/ca-certificates/*.crt" >/dev/null; then
     mkdir -p "$ROOT/usr/local/share/ca-certificates" &&
@@ -196,3 +198,4 @@ if [ "$DEMO" = 1 ]; then
   step "make demo" in_home "cd $HOMEDIR/snowcal-demo && make demo" || overall=FAIL
 fi
 finish "$overall"
+}
