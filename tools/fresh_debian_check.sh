@@ -192,6 +192,7 @@ overall=pass
 if [ "$TEST" = 1 ]; then
   step clone-test clone snowcal || finish FAIL
   step "make test" in_home "cd $HOMEDIR/snowcal && make test" || overall=FAIL
+  step "make install again: no-op" in_home "cd $HOMEDIR/snowcal && make -q install" || overall=FAIL
 fi
 if [ "$DEMO" = 1 ]; then
   step clone-demo clone snowcal-demo || finish FAIL
