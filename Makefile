@@ -13,9 +13,11 @@ SNOWCAL := $(VBIN)/snowcal
 export PATH := $(VBIN):$(PATH)
 export VIRTUAL_ENV := $(abspath $(VENV))
 # Debian packages the tests and the demo need: the engine and its MPI launcher, headless chromium and a
-# font (the HTML report test), python3-venv for the venv. The already-installed check covers each one.
+# font (the HTML report test), EGL/Mesa for pyvista's off-screen pile renders, python3-venv for the venv.
+# The already-installed check covers each one.
 # Without recommends: liggghts recommends paraview, which nothing here uses.
-APT_PKGS ?= liggghts liggghts-doc openmpi-bin chromium fonts-liberation python3-venv
+APT_PKGS ?= liggghts liggghts-doc openmpi-bin chromium fonts-liberation libegl1 libegl-mesa0 libgl1-mesa-dri \
+  python3-venv
 NEED_BINS ?= liggghts mpirun chromium
 
 .PHONY: install system-deps demo test test-fast lint verify bench fresh-check clean
@@ -50,7 +52,7 @@ demo: install
 
 # make test installed LIGGGHTS, so a LIGGGHTS test must run, never skip (conftest turns a skip into an error).
 test: install
-	SNOWCAL_REQUIRE_LIGGGHTS=1 $(VPY) -m pytest -q -ra
+	SNOWCAL_REQUIRE_LIGGGHTS=1 SNOWCAL_REQUIRE_CHROMIUM=1 $(VPY) -m pytest -q -ra
 
 # ruff over the tree ([tool.ruff] in pyproject.toml); to be added to `test` once the tree is formatted
 lint: install
