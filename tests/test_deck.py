@@ -176,3 +176,70 @@ def test_deck_has_no_shell_or_python_commands(ctx):
     for ln in deck.splitlines():
         first = ln.split()[0] if ln.split() else ""
         assert first not in ("shell", "python", "include", "read_restart"), ln
+
+
+# ---- contact history across the checks (#11 item 1), with real LIGGGHTS ---------------------------
+
+OLD_DECK = "funnel_f3d2263.in.j2"  # tests/data: the deck before the fix (delete_atoms compress yes)
+
+
+def _instrument(deck: str) -> str:
+    """Count, at every check, the grains whose atom ID is not the one they had when the outlet opened:
+    `fix store/state 0 id` keeps each grain's ID from then on (per-atom, it travels with the grain)."""
+    probe = ("unfix           plug\n"
+             "fix             idcheck all store/state 0 id\n"
+             "variable        idmoved atom abs(f_idcheck-id)>0.5\n"
+             "compute         nidmoved all reduce sum v_idmoved\n"
+             "variable        nidm equal c_nidmoved\n"
+             "thermo_style    custom step time atoms v_nplat v_nfun c_tke c_rke v_vmax c_nidmoved\n")
+    assert deck.count("unfix           plug\n") == 1 and deck.count('print           "SNOWCAL check ') == 1
+    deck = deck.replace("unfix           plug\n", probe)
+    return deck.replace('print           "SNOWCAL check ', 'print           "SNOWCAL idcheck changed=${nidm}"\n'
+                        'print           "SNOWCAL check ')
+
+
+def _ids_changed(study, template_dir, template, folder) -> list[int]:
+    """Run the tiny pile's deck (instrumented) to just past the first checks; grains renumbered per check."""
+    from calib.sim import runner
+
+    spec = make_spec(study, seed_rule="replicate")
+    folder.mkdir()
+    runner.write_geometry(spec, folder)
+    (folder / "in.deck").write_text(_instrument(render(template, deck_context(spec, "idcheck"),
+                                                       template_dir=template_dir)))
+    rc, _, timed_out = runner.execute(spec, folder, runner.liggghts_binary())
+    screen = (folder / "screen.txt").read_text(errors="replace")
+    changed = [int(float(m)) for m in re.findall(r"^SNOWCAL idcheck changed=(\S+)", screen, flags=re.M)]
+    assert changed, screen[-2000:]
+    return changed
+
+
+@pytest.fixture(scope="module")
+def short_tiny(tmp_path_factory):
+    """The tiny study cut at 0.4 s simulated (fill 0.2 s, then 5 checks of 0.04 s): a few seconds."""
+    from calib.model.presets import init_study
+    from calib.model.study import load
+
+    folder = tmp_path_factory.mktemp("hist") / "tiny"
+    init_study(folder, "tiny")
+    toml = folder / "study.toml"
+    text = set_key(toml.read_text(), "max_time_s", "0.4")
+    toml.write_text(set_key(text, "min_time_s", "0.36"))
+    return load(folder)
+
+
+@pytest.mark.liggghts
+def test_atom_ids_survive_every_check(short_tiny, tmp_path):
+    """The deck keeps every grain's ID (hence its contact history, keyed by partner ID) across checks."""
+    changed = _ids_changed(short_tiny, None, "funnel.in.j2", tmp_path / "new")
+    assert len(changed) >= 4 and all(c == 0 for c in changed), changed
+
+
+@pytest.mark.liggghts
+def test_the_old_deck_renumbers_ids_at_checks(short_tiny, tmp_path):
+    """The same probe on the deck of f3d2263 (`delete_atoms` with compress yes) sees grains renumbered:
+    the test above can fail, and did on that deck."""
+    from conftest import DATA
+
+    changed = _ids_changed(short_tiny, DATA, OLD_DECK, tmp_path / "old")
+    assert max(changed) > 10, changed

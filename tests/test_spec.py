@@ -11,7 +11,10 @@ import pytest
 from calib.sim import runner
 from calib.resources import data_dir
 from calib.sim.spec import RunSpec, deck_context, make_spec
+from calib.model.seeds import design_seed, is_prime, seed_triplet
 from calib.model.study import PARAM_KEYS, parse, replicate_seed
+
+from conftest import set_key  # noqa: E402
 
 BUILD, TEMPLATE = "liggghts-3.8.0+repack1-3-abcdef012345", "0123456789ab"
 
@@ -24,7 +27,7 @@ def spec(tiny_text):
 def test_make_spec_values(tiny_text, spec):
     st = parse(tiny_text)
     assert spec.values == {k: st.parameters[k].value for k in PARAM_KEYS}
-    assert spec.seed == 15485863 and spec.np == 1
+    assert spec.seed == design_seed(15485863, spec.values, 0) and spec.np == 1
     assert spec.sim["n_grains"] == 480
     assert spec.sim["dt"] == pytest.approx(st.timestep)
     assert spec.material["density"] == pytest.approx(571.25)
@@ -32,7 +35,8 @@ def test_make_spec_values(tiny_text, spec):
     assert spec.apparatus["platform_diameter"] == pytest.approx(0.042)
     assert spec.timeout_s == 600.0
     assert make_spec(st, {"X2": 0.5}).values["X2"] == 0.5
-    assert make_spec(st, replicate=2).seed == replicate_seed(15485863, 2)
+    assert make_spec(st, replicate=2, seed_rule="replicate").seed == replicate_seed(15485863, 2)
+    assert make_spec(st, seed_rule="replicate").seed == 15485863
     assert make_spec(st, np_override=2).np == 2
 
 
@@ -125,3 +129,108 @@ def test_deck_context_pairs_and_seeds(spec):
     assert ctx["fill"]["radius"] < spec.apparatus["funnel_top_diameter"] / 2
     assert ctx["fill"]["zlo"] > spec.apparatus["outlet_height"] + spec.apparatus["funnel_height"]
     assert ctx["box"]["zhi"] > ctx["fill"]["zhi"]
+
+
+# ---- seeds of the classic route (#11 item 3) ------------------------------------------------------
+
+def test_every_ccd_run_gets_its_own_seed(tiny_text):
+    """A CCD's runs (non-centre rows all replicate 0, centre rows 0, 1, 2) each get their own primes,
+    reproducibly; runs of the replicate rule share seeds across parameter sets as before."""
+    from calib.stats import design as D
+
+    st = parse(tiny_text)
+    factors = ["X0", "X2", "X3"]
+    coded = D.central_composite(factors, n_centre=3)
+    ranges = {f: (st.parameters[f].low, st.parameters[f].high) for f in factors}
+    actual = D.to_actual(coded, ranges)
+    keys = coded[factors].round(9).apply(tuple, axis=1)
+    rep = keys.groupby(keys).cumcount().to_numpy()
+    specs = [make_spec(st, {f: float(actual.iloc[i][f]) for f in factors}, replicate=int(rep[i]))
+             for i in range(len(coded))]
+    triplets = [seed_triplet(s.seed) for s in specs]
+    flat = [p for t in triplets for p in t]
+    assert len(set(flat)) == len(flat) == 3 * len(specs)
+    assert all(is_prime(p) and 10000 < p < 2**31 - 1 for p in flat)
+    again = [make_spec(st, {f: float(actual.iloc[i][f]) for f in factors}, replicate=int(rep[i])).seed
+             for i in range(len(coded))]
+    assert again == [s.seed for s in specs]
+    shared = {make_spec(st, {"X2": x}, seed_rule="replicate").seed for x in (0.3, 0.5, 0.7)}
+    assert shared == {15485863}
+
+
+def test_design_seed_stays_in_range_for_a_large_base():
+    s = design_seed(2_000_000_011, {"X0": 1.0}, 3)
+    assert design_seed(15485867, {"X0": 1.0}) != design_seed(15485863, {"X0": 1.0})
+    assert is_prime(s) and 10000 < s and seed_triplet(s)[2] < 2**31 - 1
+
+
+# ---- one owner of the derived run settings (#11 item 2) -------------------------------------------
+
+def _seconds(spec):
+    sim = spec.sim
+    return {k: sim[f"{k}_steps"] * sim["dt"] for k in ("fill", "chunk", "min", "max")}
+
+
+@pytest.mark.parametrize("effect", [None, "polydisperse", "clumps", "sintering", "membrane_adhesion",
+                                    "thornton_ning"])
+def test_fill_time_and_cap_in_seconds_are_the_same_for_every_effect(tiny_text, effect):
+    """Every effect keeps the study's fill time, check interval, minimum time and step cap in seconds
+    (to one step); the time step follows the smallest sphere the effect leaves."""
+    from calib.model import effects as E
+
+    st = parse(tiny_text)
+    eff = {effect: E.params_with(effect, E.get_effect(effect).PROBE)} if effect else {}
+    spec = make_spec(st, effects=eff, conditions={"temperature_c": -5.0})
+    sim = st.simulation
+    want = {"fill": sim["fill_time_s"], "chunk": sim["check_interval_s"], "min": sim["min_time_s"],
+            "max": sim["max_time_s"]}
+    for k, t in _seconds(spec).items():
+        assert t == pytest.approx(want[k], abs=spec.sim["dt"] * 1.0001), (effect, k)
+        assert t >= want[k]
+    ratio = spec.sim["min_radius"] / spec.material["radius"]
+    assert spec.sim["dt"] == pytest.approx(st.timestep * ratio)
+    ctx = deck_context(spec, "k")
+    assert ctx["dt"] == spec.sim["dt"] and ctx["fill_steps"] == spec.sim["fill_steps"]
+    assert ctx["max_steps"] == spec.sim["max_steps"]
+    if effect == "polydisperse":
+        assert ratio < 0.8 and len(ctx["particle_templates"]) == 3
+        seeds = [t["seed"] for t in ctx["particle_templates"]] + [ctx["distribution_seed"], ctx["insertion_seed"]]
+        assert len(set(seeds)) == 5
+
+
+def test_condition_radius_goes_through_the_one_owner(tiny_text):
+    """A smaller grain (condition) and an effect together: the step is set once, from the smallest sphere."""
+    from calib.model import effects as E
+    from calib.sim.conditions import spec_for
+
+    st = parse(tiny_text)
+    small = spec_for(st, {"particle_diameter_mm": 0.45}, effects={"polydisperse": E.params_with("polydisperse", 0.25)})
+    R = 0.45e-3 * st.scaling["factor"] / 2
+    assert small.material["radius"] == pytest.approx(R)
+    assert small.sim["dt"] == pytest.approx(st.timestep * small.sim["min_radius"] / (st.grain_diameter / 2))
+    assert _seconds(small)["max"] == pytest.approx(st.simulation["max_time_s"], abs=small.sim["dt"] * 1.0001)
+
+
+def test_settings_that_cannot_hold_are_refused(tiny_text):
+    """A fill shorter than the fall onto the outlet, two effects that both replace the grains: one line."""
+    from calib.errors import UserError
+    from calib.model import effects as E
+
+    st = parse(set_key(tiny_text, "fill_time_s", "0.05"))
+    with pytest.raises(UserError, match=r"^\[simulation\] fill_time_s: 0.05 s is shorter .* raise fill_time_s"):
+        make_spec(st)
+    st = parse(tiny_text)
+    both = {"polydisperse": E.params_with("polydisperse", 0.25), "clumps": E.params_with("clumps", 1.5)}
+    with pytest.raises(UserError, match="both replace the grains"):
+        make_spec(st, effects=both)
+
+
+def test_time_step_above_the_limit_is_refused(tiny_text):
+    from calib.errors import UserError
+    from calib.sim.spec import check_settings
+
+    st = parse(tiny_text)
+    spec = make_spec(st)
+    bad = dataclasses.replace(spec, sim={**spec.sim, "dt": spec.sim["dt"] * 3})
+    with pytest.raises(UserError, match=r"^\[simulation\] timestep_fraction: .* lower timestep_fraction"):
+        check_settings(st, bad)

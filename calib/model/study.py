@@ -10,6 +10,8 @@ from pathlib import Path
 
 from calib.model import physics
 from calib.errors import UserError
+from calib.model.seeds import (  # noqa: F401  (re-exported: study's public seed helpers)
+    is_prime, next_prime, primes_from, replicate_seed, seed_triplet)
 
 # The paper's seven contact parameters. Key -> (name, unit suffix of value/low/high, description).
 PARAMETERS: dict[str, tuple[str, str, str]] = {
@@ -50,60 +52,6 @@ _SECTIONS: dict[str, dict[str, type]] = {
 }
 _CONVENTIONS = ("paper", "bond")
 DT_FRACTION_LIMIT = 0.30
-
-
-def is_prime(n: int) -> bool:
-    """Deterministic primality for the seed sizes LIGGGHTS uses."""
-    if n < 2:
-        return False
-    for p in (2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37):
-        if n % p == 0:
-            return n == p
-    d, s = n - 1, 0
-    while d % 2 == 0:
-        d, s = d // 2, s + 1
-    for a in (2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37):
-        x = pow(a, d, n)
-        if x in (1, n - 1):
-            continue
-        for _ in range(s - 1):
-            x = pow(x, 2, n)
-            if x == n - 1:
-                break
-        else:
-            return False
-    return True
-
-
-def next_prime(n: int) -> int:
-    """Smallest prime strictly greater than n."""
-    n += 1
-    while not is_prime(n):
-        n += 1
-    return n
-
-
-def primes_from(seed: int, n: int) -> list[int]:
-    """n distinct primes starting at `seed` (or the next prime after it)."""
-    out = [seed if is_prime(seed) else next_prime(seed)]
-    while len(out) < n:
-        out.append(next_prime(out[-1]))
-    return out
-
-
-def seed_triplet(seed: int) -> tuple[int, int, int]:
-    """Three distinct primes > 10000 for LIGGGHTS' template, distribution and insertion seeds."""
-    a = seed if is_prime(seed) else next_prime(seed)
-    b = next_prime(a)
-    return a, b, next_prime(b)
-
-
-def replicate_seed(seed: int, replicate: int) -> int:
-    """Base seed of replicate r: every replicate uses its own three primes."""
-    s = seed
-    for _ in range(3 * replicate):
-        s = next_prime(s)
-    return s
 
 
 @dataclass(frozen=True)

@@ -1,18 +1,17 @@
 """Map measured conditions (real-scale, one CSV row) onto RunSpecs of the simulated apparatus.
 
 platform_diameter_mm, drop_height_mm -> apparatus overrides (simulated = real x study scaling factor);
-particle_diameter_mm -> grain radius (and the time step, which scales with the radius);
+particle_diameter_mm -> grain radius (calib.sim.spec.make_spec derives time step and counts from it);
 temperature_c, substrate -> spec.conditions, read by effects only (a spec carries only the conditions
 its effects use, so base-model runs at conditions that differ only in temperature share one cache entry).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
-from calib.model import physics
 from calib.errors import UserError
+from calib.model.effects import get_effect
 from calib.sim.spec import RunSpec, make_spec
 from calib.model.study import Study
 
@@ -75,36 +74,20 @@ def _given(v) -> bool:
 
 def spec_for(study: Study, cond: dict, overrides: dict | None = None, effects: dict | None = None,
              replicate: int = 0, seed: int | None = None, where: str = "conditions") -> RunSpec:
-    """The RunSpec of one measured condition with parameter overrides and effects."""
-    from calib.model.effects import get_effect
-
+    """The RunSpec of one measured condition with parameter overrides and effects. Seeds follow the
+    replicate rule: replicate r shares its seeds across parameter sets and effects (common random
+    numbers for the probe pairs of calib.validate.signatures)."""
     check_conditions(study, cond, where)
     effects = dict(effects or {})
     used: dict = {}
     for name in effects:
-        for key in getattr(get_effect(name), "CONDITIONS", ()):
+        for key in get_effect(name).CONDITIONS:
             v = cond.get(key)
             if v is not None and not (isinstance(v, float) and math.isnan(v)) and v != "":
                 used[key] = v
-    spec = make_spec(study, overrides, seed=seed, replicate=replicate, effects=effects,
-                     apparatus_overrides=apparatus_overrides(study, cond), conditions=used)
-    changes = {}
+    radius = None
     if _given(cond.get("particle_diameter_mm")):
-        R = cond["particle_diameter_mm"] / 1000.0 * study.scaling["factor"] / 2.0
-        if not math.isclose(R, spec.material["radius"], rel_tol=1e-12):
-            material = dict(spec.material, radius=R)
-            sim = dict(spec.sim)
-            ratio = R / spec.material["radius"]
-            if ratio < 1:  # Rayleigh step scales with R; keep the step count rule in time, not steps
-                sim["dt"] = sim["dt"] * ratio
-                for k in ("fill_steps", "chunk_steps", "min_steps", "max_steps"):
-                    sim[k] = int(math.ceil(sim[k] / ratio))
-            changes.update(material=material, sim=sim)
-    plat_changed = "platform_diameter" in spec.apparatus and _given(cond.get("platform_diameter_mm"))
-    if study.simulation["n_grains"] == "auto" and (plat_changed or "material" in changes):
-        d = 2 * (changes.get("material") or spec.material)["radius"]
-        n = physics.grains_needed(spec.apparatus["platform_diameter"], d, study.simulation["steepest_angle_deg"])
-        if n != spec.sim["n_grains"]:
-            sim = dict(changes.get("sim") or spec.sim, n_grains=n)
-            changes["sim"] = sim
-    return dataclasses.replace(spec, **changes) if changes else spec
+        radius = cond["particle_diameter_mm"] / 1000.0 * study.scaling["factor"] / 2.0
+    return make_spec(study, overrides, seed=seed, replicate=replicate, effects=effects,
+                     apparatus_overrides=apparatus_overrides(study, cond), conditions=used, radius=radius,
+                     seed_rule="replicate")

@@ -239,6 +239,10 @@ def classify(spec: RunSpec, folder: Path, rc: int | None, timed_out: bool) -> tu
     for ln in lines:
         if ln.startswith("inserted "):
             facts["n_inserted"] = int(float(ln.split()[1]))
+        elif ln.startswith("fill_done"):
+            kv = dict(p.split("=", 1) for p in ln.split()[1:] if "=" in p)
+            if "release_s" in kv:
+                facts["release_s"] = float(kv["release_s"])
         elif ln.startswith("stop="):
             facts["stop"] = ln[5:]
         elif ln.startswith("check "):
@@ -259,8 +263,10 @@ def classify(spec: RunSpec, folder: Path, rc: int | None, timed_out: bool) -> tu
     return "ok", "", facts
 
 
-def measure(spec: RunSpec, folder: Path, n_inserted: int) -> observables.PileObservables:
-    """Observables of the final snapshot: sectors from coordinates, image angles from the silhouette."""
+def measure(spec: RunSpec, folder: Path, n_inserted: int, release_s: float | None = None) -> observables.PileObservables:
+    """Observables of the final snapshot: sectors from coordinates, image angles from the silhouette.
+    release_s: the simulated time the outlet opened, as the run printed it (default: read from the
+    run's screen.txt); a run that did not print it has no discharge time."""
     a = spec.apparatus
     r_plat = a["platform_diameter"] / 2
     grains = observables.read_vtk(folder / "final.vtk")
@@ -271,15 +277,17 @@ def measure(spec: RunSpec, folder: Path, n_inserted: int) -> observables.PileObs
     mass = float(np.sum(spec.material["density"] * 4.0 / 3.0 * math.pi * kept.radius**3))
     volume = observables.pile_volume(kept, r_plat)
     series = observables.read_series(folder / "series.txt")
-    release = spec.sim["fill_steps"] * spec.sim["dt"]
+    release = release_time(folder) if release_s is None else release_s
     obs = observables.PileObservables(
         n_inserted=n_inserted, n_kept=len(kept), n_in_funnel=in_funnel,
         mass_kept_g=mass * 1000.0,
         height_mm=float(np.max(kept.xyz[:, 2] + kept.radius) * 1000.0) if len(kept) else 0.0,
         bulk_density_kg_m3=mass / volume if volume > 0 else math.nan,
         sector=observables.sector_angles(kept, r_plat),
-        discharge_s=observables.discharge_time(series, release, n_inserted),
+        discharge_s=observables.discharge_time(series, release, n_inserted) if math.isfinite(release) else math.nan,
     )
+    if not math.isfinite(release):
+        obs.warnings.append("the run did not print its release time (a deck from before #11): no discharge time")
     if len(kept) >= 10:
         img, mm_per_px, row0 = observables.silhouette(kept, r_plat, a["platform_thickness"])
         import cv2
@@ -297,6 +305,16 @@ def measure(spec: RunSpec, folder: Path, n_inserted: int) -> observables.PileObs
     return obs
 
 
+def release_time(folder: Path) -> float:
+    """The simulated time the outlet opened, read from the run's `SNOWCAL fill_done release_s=` line."""
+    for ln in _snowcal_lines(Path(folder)):
+        if ln.startswith("fill_done"):
+            kv = dict(p.split("=", 1) for p in ln.split()[1:] if "=" in p)
+            if "release_s" in kv:
+                return float(kv["release_s"])
+    return math.nan
+
+
 def measure_silhouette(img: np.ndarray, mm_per_px: float, platform_row: int, folder: Path | None = None) -> dict:
     """The image method of calib.repose on a DEM silhouette (debug overlay kept beside it)."""
     from calib.measure import repose
@@ -312,7 +330,7 @@ def measure_silhouette(img: np.ndarray, mm_per_px: float, platform_row: int, fol
 
 def _assess(spec: RunSpec, work: Path, res: RunResult, facts: dict) -> None:
     """Measure a finished pile into `res`; a pile that jammed or ran off gets that status instead."""
-    obs = measure(spec, work, facts.get("n_inserted", 0))
+    obs = measure(spec, work, facts.get("n_inserted", 0), facts.get("release_s", math.nan))
     n_ins = max(obs.n_inserted, 1)
     if obs.n_in_funnel >= spec.sim["clogged_fraction"] * n_ins:
         res.status = "clogged"
@@ -380,7 +398,7 @@ def observables_version() -> str:
 
     try:
         src = "".join(inspect.getsource(o) for o in (observables, repose, measure, measure_silhouette,
-                                                      classify, _assess))
+                                                      release_time, classify, _assess))
     except (OSError, TypeError):  # no sources shipped: the hand-kept number alone
         return str(OBSERVABLES_VERSION)
     return f"{OBSERVABLES_VERSION}-{hashlib.sha256(src.encode()).hexdigest()[:10]}"

@@ -1,16 +1,29 @@
-"""A RunSpec: every number that determines one LIGGGHTS pile, resolved from a study. Its hash keys the cache."""
+"""A RunSpec: every number that determines one LIGGGHTS pile, resolved from a study. Its hash keys the cache.
+
+make_spec is the one owner of the derived run settings: it applies the condition (grain radius,
+apparatus) and every effect's named changes first, then sets the time step from the smallest sphere
+those leave, the step counts from the study's times in seconds, and the grain count; and refuses
+settings a run could not honour (UserError naming the field and the fix) before anything runs.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
 from dataclasses import asdict, dataclass, field
 
+from calib.errors import UserError
 from calib.model import physics
-from calib.model.study import PARAM_KEYS, Study, replicate_seed, seed_triplet
+from calib.model.effects import Changes, Clump, Sphere, get_effect
+from calib.model.effects.changes import PAIRS, TYPES, apply_table, base_table
+from calib.model.seeds import design_seed, next_prime, replicate_seed, seed_triplet
+from calib.model.study import DT_FRACTION_LIMIT, PARAM_KEYS, Study
 
-SPEC_VERSION = 1
+SPEC_VERSION = 2  # 2: settings derived after every effect; design-rule seeds (#11)
+SEED_RULES = ("design", "replicate")
+GRAVITY = 9.81
 
 
 @dataclass(frozen=True)
@@ -49,23 +62,37 @@ class RunSpec:
     def from_dict(cls, d: dict) -> "RunSpec":
         return cls(**d)
 
+    def fill_fall_time_s(self) -> float:
+        """Free-fall time from the top of the fill region onto the closed outlet (a lower bound of the fill)."""
+        h = fill_region(self)["zhi"] - self.apparatus["outlet_height"]
+        return math.sqrt(2 * max(h, 0.0) / GRAVITY)
+
 
 def make_spec(study: Study, overrides: dict | None = None, seed: int | None = None,
               replicate: int = 0, effects: dict | None = None,
               apparatus_overrides: dict | None = None, np_override: int | None = None,
-              conditions: dict | None = None) -> RunSpec:
-    """Resolve a study plus parameter overrides into a RunSpec (seed: base prime; replicate: offset)."""
+              conditions: dict | None = None, radius: float | None = None,
+              seed_rule: str = "design") -> RunSpec:
+    """Resolve a study, parameter overrides, a condition (apparatus, grain `radius` in m) and effects
+    into a RunSpec with its derived run settings. seed: base prime (default the study's); seed_rule
+    "design" gives every parameter set and replicate its own seed, "replicate" shares seeds across
+    parameter sets (calib.model.seeds)."""
     values = study.values(overrides)
     base = study.simulation["seed"] if seed is None else seed
+    vals = {k: float(values[k]) for k in PARAM_KEYS}
+    if seed_rule == "design":
+        run_seed = design_seed(base, vals, replicate)
+    elif seed_rule == "replicate":
+        run_seed = replicate_seed(base, replicate)
+    else:
+        raise ValueError(f"seed_rule {seed_rule!r}: expected one of {SEED_RULES}")
     s = study.snow
-    d = study.grain_diameter
     app = {k: study.sim_length(k) for k in study.apparatus}
     app.update(apparatus_overrides or {})
     sim = study.simulation
-    dt = study.timestep
     material = {
         "density": study.particle_density,
-        "radius": d / 2.0,
+        "radius": study.grain_diameter / 2.0 if radius is None else float(radius),
         "E_snow": physics.youngs_modulus(s["shear_modulus"], s["poisson"]),
         "nu_snow": s["poisson"],
         "E_membrane": study.membrane["youngs_modulus"],
@@ -77,10 +104,48 @@ def make_spec(study: Study, overrides: dict | None = None, seed: int | None = No
         "friction_funnel": study.funnel_wall["friction"],
         "rolling_funnel": study.funnel_wall["rolling_friction"],
     }
-    simd = {
+    pre = RunSpec(study_name=study.name, values=vals, seed=run_seed, np=np_override or sim["mpi_processes"],
+                  material=material, apparatus=app, sim={},
+                  effects={**study.effects, **(effects or {})}, conditions=dict(conditions or {}),
+                  timeout_s=sim["timeout_s"])
+    spec = dataclasses.replace(pre, sim=derived_settings(study, pre))
+    check_settings(study, spec)
+    return spec
+
+
+def effect_changes(spec: RunSpec) -> list[tuple[str, Changes]]:
+    """Every switched-on effect's named changes, in the study's order."""
+    return [(name, get_effect(name).changes(params, spec)) for name, params in spec.effects.items()]
+
+
+def grains(spec: RunSpec) -> tuple:
+    """The grain templates after the effects (one base sphere if none replaces it)."""
+    replaced = [(n, c.grains) for n, c in effect_changes(spec) if c.grains is not None]
+    if len(replaced) > 1:
+        raise UserError(f"effects {' and '.join(n for n, _ in replaced)}: both replace the grains; "
+                        "switch on one of them ([effects] of the study or --effect)")
+    return replaced[0][1] if replaced else (Sphere(radius=spec.material["radius"]),)
+
+
+def derived_settings(study: Study, spec: RunSpec) -> dict:
+    """Time step, step counts and grain count of a spec whose material, apparatus and effects are set.
+
+    The time step is the study's Rayleigh fraction of the smallest sphere any effect leaves (never above
+    the study's own step); every count is the study's time in seconds over that step, so fill time, check
+    interval and cap are the same seconds whatever the effect."""
+    sim = study.simulation
+    r_min = min(g.radius for g in grains(spec))
+    dt = study.timestep * min(1.0, r_min / (study.grain_diameter / 2.0))
+    d = 2 * spec.material["radius"]
+    if sim["n_grains"] == "auto":
+        n = physics.grains_needed(spec.apparatus["platform_diameter"], d, sim["steepest_angle_deg"])
+    else:
+        n = study.n_grains
+    return {
         "dt": dt,
+        "min_radius": r_min,
         "dt_fraction_max": max(0.3, sim["timestep_fraction"] * 1.01),
-        "n_grains": study.n_grains,
+        "n_grains": n,
         "fill_steps": _steps(sim["fill_time_s"], dt),
         "chunk_steps": _steps(sim["check_interval_s"], dt),
         "min_steps": _steps(sim["min_time_s"], dt),
@@ -90,72 +155,130 @@ def make_spec(study: Study, overrides: dict | None = None, seed: int | None = No
         "clogged_fraction": sim["clogged_fraction"],
         "runoff_fraction": sim["runoff_fraction"],
     }
-    return RunSpec(
-        study_name=study.name,
-        values={k: float(values[k]) for k in PARAM_KEYS},
-        seed=replicate_seed(base, replicate),
-        np=np_override or sim["mpi_processes"],
-        material=material, apparatus=app, sim=simd,
-        effects={**study.effects, **(effects or {})}, conditions=dict(conditions or {}), timeout_s=sim["timeout_s"],
-    )
+
+
+def rayleigh_step(spec: RunSpec, radius: float) -> float:
+    """Rayleigh time step of a snow sphere of `radius` with this spec's material."""
+    m = spec.material
+    G = m["E_snow"] / (2 * (1 + m["nu_snow"]))
+    return physics.rayleigh_timestep(radius, G, m["nu_snow"], m["density"])
+
+
+def fill_region(spec: RunSpec) -> dict:
+    """The cylinder above the funnel the grains are packed into (m): radius, zlo, zhi."""
+    a = spec.apparatus
+    d = 2 * spec.material["radius"]
+    r_top = a["funnel_top_diameter"] / 2
+    fill_r = r_top - 1.5 * d
+    grain_vol = math.pi * d**3 / 6
+    fill_h = max(3 * d, spec.sim["n_grains"] * grain_vol / (0.25 * math.pi * fill_r**2))
+    fill_lo = a["outlet_height"] + a["funnel_height"] + d
+    return {"radius": fill_r, "zlo": fill_lo, "zhi": fill_lo + fill_h}
+
+
+def check_settings(study: Study, spec: RunSpec) -> None:
+    """Refuse derived settings a run could not honour, naming the study field and the fix."""
+    sim = spec.sim
+    limit = DT_FRACTION_LIMIT * rayleigh_step(spec, sim["min_radius"])
+    if sim["dt"] > limit * (1 + 1e-9):
+        raise UserError(f"[simulation] timestep_fraction: the time step {sim['dt']:.3g} s is above "
+                        f"{DT_FRACTION_LIMIT:g} of the Rayleigh step of the smallest sphere "
+                        f"({sim['min_radius'] * 1000:.3g} mm) after the effects; lower timestep_fraction")
+    fall = spec.fill_fall_time_s()
+    if study.simulation["fill_time_s"] < fall:
+        raise UserError(f"[simulation] fill_time_s: {study.simulation['fill_time_s']:g} s is shorter than the "
+                        f"{fall:.3g} s the top grains of the fill need to fall onto the closed outlet; "
+                        f"raise fill_time_s to at least {math.ceil(fall * 1.5 * 100) / 100:g}")
+    if sim["min_radius"] <= 0:
+        raise UserError("[snow] grain_diameter_mm: an effect leaves spheres of no size; check its parameters")
 
 
 def _steps(t: float, dt: float) -> int:
     return max(1, int(math.ceil(t / dt)))
 
 
+def _pair_list(table: dict, prop: str, wall_wall: float) -> list[float]:
+    """LIGGGHTS' 3x3 per-type-pair list (types 1 snow, 2 membrane, 3 funnel) of one named property;
+    wall-wall pairs never touch but must be set."""
+    ss, sm, sf = (table[f"{prop}.{p}"] for p in PAIRS)
+    return [ss, sm, sf, sm, wall_wall, wall_wall, sf, wall_wall, wall_wall]
+
+
+def _extra(prop) -> dict:
+    if prop.pairs:
+        v = {p: prop.pairs.get(p, 0.0) for p in PAIRS}
+        return {"id": prop.id, "name": prop.name, "kind": "peratomtypepair",
+                "values": [v["snow_snow"], v["snow_membrane"], v["snow_funnel"], v["snow_membrane"], 0.0, 0.0,
+                           v["snow_funnel"], 0.0, 0.0]}
+    return {"id": prop.id, "name": prop.name, "kind": "peratomtype", "values": [prop.types[t] for t in TYPES]}
+
+
+def _templates(spec: RunSpec, seeds: tuple[int, int, int]) -> list[dict]:
+    """Particle templates of the grains, each with its own prime seed (distinct from the other two)."""
+    used = {seeds[1], seeds[2]}
+    seed, out = seeds[0], []
+    for i, g in enumerate(grains(spec)):
+        if i:
+            seed = next_prime(seed)
+            while seed in used:
+                seed = next_prime(seed)
+        used.add(seed)
+        t = {"id": f"pts{i + 1}", "seed": seed, "density": spec.material["density"], "fraction": g.fraction}
+        if isinstance(g, Clump):
+            t.update(kind="multisphere", spheres=[list(sp) for sp in g.spheres])
+        else:
+            t.update(kind="sphere", radius=g.radius)
+        out.append(t)
+    return out
+
+
 def deck_context(spec: RunSpec, run_key: str) -> dict:
-    """The numbers the Jinja deck needs, in LIGGGHTS' per-type-pair layout (3 types)."""
-    v, m, a, sim = spec.values, spec.material, spec.apparatus, spec.sim
+    """The numbers the Jinja deck needs, in LIGGGHTS' per-type-pair layout (3 types). Effects enter
+    through their named changes; time step and step counts are the spec's own (make_spec)."""
+    m, a, sim = spec.material, spec.apparatus, spec.sim
     R = m["radius"]
     d = 2 * R
-
-    def pairs(snow_snow, snow_mem, snow_fun, wall_wall):
-        # types: 1 snow, 2 membrane, 3 funnel; wall-wall pairs never touch but must be set
-        return [snow_snow, snow_mem, snow_fun,
-                snow_mem, wall_wall, wall_wall,
-                snow_fun, wall_wall, wall_wall]
-
-    k = v["X0"]
+    table = base_table(spec.values, m)
+    contact = {"normal_model": "hertz", "cohesion_model": "sjkr", "limit_force": True}
+    extra = []
+    for _, ch in effect_changes(spec):
+        table = apply_table(table, ch)
+        contact.update(ch.contact)
+        extra += [_extra(p) for p in ch.extra_properties]
     r_plat = a["platform_diameter"] / 2
     r_top = a["funnel_top_diameter"] / 2
     outlet_z = a["outlet_height"]
-    funnel_top_z = outlet_z + a["funnel_height"]
-    fill_r = r_top - 1.5 * d
-    grain_vol = math.pi * d**3 / 6
-    fill_h = max(3 * d, spec.sim["n_grains"] * grain_vol / (0.25 * math.pi * fill_r**2))
-    fill_lo = funnel_top_z + d
-    fill_hi = fill_lo + fill_h
+    fill = fill_region(spec)
     half = max(r_plat, r_top) + 3 * d
-    mass = m["density"] * grain_vol
+    mass = m["density"] * math.pi * d**3 / 6
     seeds = seed_triplet(spec.seed)
-    ctx = {
+    templates = _templates(spec, seeds)
+    return {
         "study_name": "".join(c if c.isalnum() or c in "_-." else "_" for c in spec.study_name) or "study",
         "run_key": run_key,
         "box": {"xlo": -half, "xhi": half, "ylo": -half, "yhi": half,
-                "zlo": -(a["platform_thickness"] + 2 * d), "zhi": fill_hi + 2 * d},
+                "zlo": -(a["platform_thickness"] + 2 * d), "zhi": fill["zhi"] + 2 * d},
         "skin": 0.5 * d,
         "E": [m["E_snow"], m["E_membrane"], m["E_funnel"]],
         "nu": [m["nu_snow"], m["nu_membrane"], m["nu_funnel"]],
-        "restitution": pairs(v["X1"], v["X4"], m["restitution_funnel"], 0.5),
-        "friction": pairs(v["X2"], v["X5"], m["friction_funnel"], 0.5),
-        "rolling": pairs(v["X3"], v["X6"], m["rolling_funnel"], 0.0),
-        "cohesion": pairs(k, k * m["membrane_cohesion_ratio"], 0.0, 0.0),
-        "extra_properties": [],
-        "normal_model": "hertz", "cohesion_model": "sjkr", "rolling_model": "epsd2",
-        "limit_force": True,
+        "restitution": _pair_list(table, "restitution", 0.5),
+        "friction": _pair_list(table, "friction", 0.5),
+        "rolling": _pair_list(table, "rolling", 0.0),
+        "cohesion": _pair_list(table, "cohesion", 0.0),
+        "extra_properties": extra,
+        "normal_model": contact["normal_model"], "cohesion_model": contact["cohesion_model"],
+        "rolling_model": "epsd2", "limit_force": contact["limit_force"],
         # grain-wall contacts; an effect may change the grain-grain law alone
         "wall": {"normal_model": "hertz", "cohesion_model": "sjkr", "limit_force": True},
         "dt": sim["dt"], "check_every": max(1, sim["chunk_steps"] // 2),
         "dt_fraction_max": sim["dt_fraction_max"],
         "platform_stl": "platform.stl", "funnel_stl": "funnel.stl",
         "outlet_z": outlet_z,
-        "particle_templates": [{"kind": "sphere", "id": "pts1", "seed": seeds[0], "density": m["density"],
-                                "radius": R, "fraction": 1.0}],
+        "particle_templates": templates,
         "distribution_seed": seeds[1], "insertion_seed": seeds[2],
-        "multisphere": False, "model_keywords": [],
+        "multisphere": any(t["kind"] == "multisphere" for t in templates), "model_keywords": [],
         "radius": R,
-        "fill": {"radius": fill_r, "zlo": fill_lo, "zhi": fill_hi},
+        "fill": fill,
         "n_grains": sim["n_grains"],
         "platform_radius": r_plat,
         "thermo_every": max(1, sim["chunk_steps"] // 5),
@@ -164,8 +287,3 @@ def deck_context(spec: RunSpec, run_key: str) -> dict:
         "ke_per_grain_tol": 0.5 * mass * sim["stop_mean_speed"] ** 2,
         "vmax_tol": sim["stop_max_speed"],
     }
-    for name, params in spec.effects.items():
-        from calib.model.effects import get_effect
-
-        get_effect(name).apply(ctx, params, spec)
-    return ctx

@@ -1,15 +1,10 @@
 """Catalogue of physical effects a study can switch on: each a plugin module in this package.
 
-An effect module defines
-  NAME         the catalogue name
-  PARAMS       {param: (default, low, high, unit)}
-  STRENGTH     the parameter that measures how strong the effect is (diagnose fits it)
-  PROBE        a strength value large enough to see in a pile but inside [low, high]
-  EXPLANATION  one line of physics
-  NESTED       True if some strength reproduces the model without the effect (the null)
-  CONDITIONS   measured conditions the effect reads from spec.conditions (e.g. temperature_c)
-  apply(ctx, params, spec)   edit the Jinja deck context in place
-and optionally null_strength(spec) (default 0.0) and check(params, spec) (raise UserError).
+An effect module defines EFFECT = Effect(...) (calib.model.effects.base): its name, parameters
+{param: (default, low, high, unit)}, strength, probe, explanation, nested flag, the measured conditions
+it reads, and changes(params, spec) -> Changes (calib.model.effects.changes: named per-pair values,
+grains, contact law). calib.sim.spec applies every effect's changes and then derives the run settings.
+To add an effect: write the module, add it to _MODULES below.
 """
 
 from __future__ import annotations
@@ -18,24 +13,29 @@ import importlib
 import math
 
 from calib.errors import UserError
+from calib.model.effects.base import Effect
+from calib.model.effects.changes import NONE, Changes, Clump, ExtraProperty, Sphere
 
-CATALOGUE: tuple[str, ...] = ("sintering", "polydisperse", "clumps", "membrane_adhesion", "thornton_ning")
+_MODULES = ("sintering", "polydisperse", "clumps", "membrane_adhesion", "thornton_ning")
+REGISTRY: dict[str, Effect] = {m: importlib.import_module(f"calib.model.effects.{m}").EFFECT for m in _MODULES}
+CATALOGUE: tuple[str, ...] = tuple(REGISTRY)
+
+__all__ = ["CATALOGUE", "REGISTRY", "Changes", "Clump", "Effect", "ExtraProperty", "NONE", "Sphere",
+           "describe", "get_effect", "null_strength", "parse_effect_option", "params_with", "validate_params"]
 
 
-def get_effect(name: str):
-    """The effect module `calib.effects.<name>` (dashes become underscores)."""
+def get_effect(name: str) -> Effect:
+    """The registered Effect `name` (dashes become underscores)."""
     key = name.replace("-", "_")
-    if key not in CATALOGUE:
+    if key not in REGISTRY:
         raise UserError(f"effect {name!r}: unknown (known: {', '.join(CATALOGUE) or 'none yet'}); "
                         "see `snowcal effects`")
-    return importlib.import_module(f"calib.model.effects.{key}")
+    return REGISTRY[key]
 
 
 def null_strength(name: str, spec=None) -> float:
     """The strength at which the effect reproduces the base model (nested effects only)."""
-    mod = get_effect(name)
-    fn = getattr(mod, "null_strength", None)
-    return float(fn(spec)) if fn is not None else 0.0
+    return get_effect(name).null_strength(spec)
 
 
 def params_with(name: str, strength: float | None = None, **others) -> dict:
@@ -69,9 +69,8 @@ def validate_params(name: str, params: dict, spec=None) -> dict:
             raise UserError(f"effect {name}: parameter {k}={v:g} {unit} lies outside [{lo:g}, {hi:g}]")
         out[k] = v
     full = params_with(name, **out)
-    check = getattr(mod, "check", None)
-    if check is not None and spec is not None:
-        check(full, spec)
+    if spec is not None:
+        mod.check(full, spec)
     return full
 
 
@@ -101,5 +100,5 @@ def describe() -> list[dict]:
         rows.append({"name": m.NAME, "nested": bool(m.NESTED), "strength": m.STRENGTH,
                      "params": {k: {"default": v[0], "low": v[1], "high": v[2], "unit": v[3]}
                                 for k, v in m.PARAMS.items()},
-                     "conditions": list(getattr(m, "CONDITIONS", ())), "explanation": m.EXPLANATION})
+                     "conditions": list(m.CONDITIONS), "explanation": m.EXPLANATION})
     return rows

@@ -4,18 +4,8 @@ from __future__ import annotations
 
 import math
 
-NAME = "clumps"
-PARAMS = {"aspect": (1.0, 1.0, 1.8, "length/width")}
-STRENGTH = "aspect"
-PROBE = 1.5
-NESTED = True  # approximately: aspect 1 is one sphere, but integrated as a rigid clump
-CONDITIONS = ()
-EXPLANATION = ("elongated grains interlock and resist rolling, steepening piles beyond what rolling "
-               "friction on spheres gives (two overlapping spheres, aspect = length/width)")
-
-
-def null_strength(spec) -> float:
-    return 1.0
+from calib.model.effects.base import Effect
+from calib.model.effects.changes import NONE, Changes, Clump
 
 
 def _union_volume(r: float, s: float) -> float:
@@ -37,14 +27,18 @@ def geometry(R: float, aspect: float) -> tuple[float, float]:
     return r, 2 * r * (aspect - 1)
 
 
-def apply(ctx: dict, params: dict, spec) -> None:
+def changes(params: dict, spec) -> Changes:
+    """One two-sphere clump of the base grain's volume; its smaller spheres set the time step."""
     a = params["aspect"]
     if a <= 1.0 + 1e-9:
-        return
-    base = ctx["particle_templates"][0]
-    r, s = geometry(base["radius"], a)
-    ctx["particle_templates"] = [{
-        "kind": "multisphere", "id": "pts1", "seed": base["seed"], "density": base["density"],
-        "spheres": [[-s / 2, 0.0, 0.0, r], [s / 2, 0.0, 0.0, r]], "fraction": 1.0}]
-    ctx["multisphere"] = True
-    ctx["dt"] = ctx["dt"] * r / base["radius"]
+        return NONE
+    r, s = geometry(spec.material["radius"], a)
+    return Changes(grains=(Clump(spheres=((-s / 2, 0.0, 0.0, r), (s / 2, 0.0, 0.0, r))),))
+
+
+EFFECT = Effect(
+    name="clumps", params={"aspect": (1.0, 1.0, 1.8, "length/width")}, strength="aspect", probe=1.5,
+    nested=True,  # approximately: aspect 1 is one sphere, but integrated as a rigid clump
+    explanation=("elongated grains interlock and resist rolling, steepening piles beyond what rolling "
+                 "friction on spheres gives (two overlapping spheres, aspect = length/width)"),
+    changes=changes, null=lambda spec: 1.0)

@@ -2,14 +2,8 @@
 
 from __future__ import annotations
 
-NAME = "membrane_adhesion"
-PARAMS = {"k_membrane_J_m3": (1.0e5, 0.0, 6.0e5, "J/m3")}
-STRENGTH = "k_membrane_J_m3"
-PROBE = 3.0e5
-NESTED = True
-CONDITIONS = ("substrate",)
-EXPLANATION = ("grains stick to the platform with their own SJKR energy density, not a fixed ratio of "
-               "snow-snow cohesion (ice adhesion to PVC differs from ice-ice bonding)")
+from calib.model.effects.base import Effect
+from calib.model.effects.changes import Changes
 
 
 def null_strength(spec) -> float:
@@ -19,7 +13,13 @@ def null_strength(spec) -> float:
     return spec.values["X0"] * spec.material["membrane_cohesion_ratio"]
 
 
-def apply(ctx: dict, params: dict, spec) -> None:
-    k = params["k_membrane_J_m3"]
-    ctx["cohesion"][1] = k  # (1, 2)
-    ctx["cohesion"][3] = k  # (2, 1)
+def changes(params: dict, spec) -> Changes:
+    return Changes(set={"cohesion.snow_membrane": params["k_membrane_J_m3"]})
+
+
+EFFECT = Effect(
+    name="membrane_adhesion", params={"k_membrane_J_m3": (1.0e5, 0.0, 6.0e5, "J/m3")},
+    strength="k_membrane_J_m3", probe=3.0e5, nested=True, conditions=("substrate",),
+    explanation=("grains stick to the platform with their own SJKR energy density, not a fixed ratio of "
+                 "snow-snow cohesion (ice adhesion to PVC differs from ice-ice bonding)"),
+    changes=changes, null=null_strength)

@@ -4,16 +4,8 @@ from __future__ import annotations
 
 import math
 
-from calib.model.study import next_prime
-
-NAME = "polydisperse"
-PARAMS = {"spread": (0.0, 0.0, 0.35, "relative SD of radius")}
-STRENGTH = "spread"
-PROBE = 0.25
-NESTED = True
-CONDITIONS = ()
-EXPLANATION = ("natural snow has a spread of grain sizes; small grains fill voids and large ones "
-               "roll, changing packing and the slope (three sizes, same mean grain volume)")
+from calib.model.effects.base import Effect
+from calib.model.effects.changes import NONE, Changes, Sphere
 
 _Z = (-math.sqrt(1.5), 0.0, math.sqrt(1.5))  # three equally numerous sizes with SD 1 of z
 
@@ -25,26 +17,20 @@ def radii(R: float, spread: float) -> list[float]:
     return [R * x / s for x in r]
 
 
-def apply(ctx: dict, params: dict, spec) -> None:
+def changes(params: dict, spec) -> Changes:
+    """Three equally numerous sizes; the smallest sets the time step."""
     c = params["spread"]
     if c <= 0:
-        return
-    base = ctx["particle_templates"][0]
-    rs = radii(base["radius"], c)
+        return NONE
+    rs = radii(spec.material["radius"], c)
     # LIGGGHTS particledistribution/discrete weights are mass fractions: equal numbers -> w ~ r^3
     w = [x**3 for x in rs]
-    tot = sum(w)
-    used = {ctx["distribution_seed"], ctx["insertion_seed"]}
-    seed = base["seed"]
-    temps = []
-    for i, (r, wi) in enumerate(zip(rs, w)):
-        if i:
-            seed = next_prime(seed)
-            while seed in used:
-                seed = next_prime(seed)
-        used.add(seed)
-        temps.append({"kind": "sphere", "id": f"pts{i + 1}", "seed": seed, "density": base["density"],
-                      "radius": r, "fraction": wi / tot})
-    ctx["particle_templates"] = temps
-    # the largest grain sets the fill spacing and the time step needs the smallest
-    ctx["dt"] = ctx["dt"] * min(rs) / base["radius"]
+    return Changes(grains=tuple(Sphere(radius=r, fraction=wi / sum(w)) for r, wi in zip(rs, w)))
+
+
+EFFECT = Effect(
+    name="polydisperse", params={"spread": (0.0, 0.0, 0.35, "relative SD of radius")}, strength="spread",
+    probe=0.25, nested=True,
+    explanation=("natural snow has a spread of grain sizes; small grains fill voids and large ones "
+                 "roll, changing packing and the slope (three sizes, same mean grain volume)"),
+    changes=changes)

@@ -4,19 +4,8 @@ from __future__ import annotations
 
 from calib.model import physics
 from calib.errors import UserError
-
-NAME = "thornton_ning"
-PARAMS = {
-    "gamma_J_m2": (0.23, 0.01, 2.0, "J/m2"),
-    "yield_ratio": (0.05, 0.02, 0.3, "a_y/R"),
-    "gamma_membrane_ratio": (1.0, 0.0, 2.0, "-"),
-}
-STRENGTH = "gamma_J_m2"
-PROBE = 0.23
-NESTED = False  # replaces the contact law: compared by BIC, not a likelihood ratio
-CONDITIONS = ()
-EXPLANATION = ("contacts yield plastically and stick by JKR adhesion (Thornton-Ning) instead of "
-               "elastic Hertz plus an area-proportional SJKR pull")
+from calib.model.effects.base import Effect
+from calib.model.effects.changes import Changes, ExtraProperty
 
 
 def _pairs(spec, params):
@@ -40,21 +29,28 @@ def check(params: dict, spec) -> None:
                             f"yield stress for {name} (W = {w:g} J/m2); use at least {need:.3g}")
 
 
-def apply(ctx: dict, params: dict, spec) -> None:
+def changes(params: dict, spec) -> Changes:
     check(params, spec)
     R, W, W_m, _ = _pairs(spec, params)
     # grain-grain contacts only; walls keep Hertz + SJKR. NB: the Debian LIGGGHTS 3.8 build aborts
     # ("Internal error (./src/tri_mesh_I.h:109)") at the first grain-STL contact whenever the pair
     # style is thornton_ning, whatever the wall model: the run is recorded as crashed with that reason.
-    ctx["normal_model"] = "thornton_ning"
-    ctx["cohesion_model"] = "off"
-    ctx["limit_force"] = False
-    k = ctx["cohesion"]
-    ctx["cohesion"] = [0.0, k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8]]
-    # types 1 snow, 2 membrane, 3 funnel; the funnel is not adhesive
-    ctx["extra_properties"] = list(ctx["extra_properties"]) + [
-        {"id": "tn1", "name": "surfaceEnergy", "kind": "peratomtypepair",
-         "values": [W, W_m, 0.0, W_m, 0.0, 0.0, 0.0, 0.0, 0.0]},
-        {"id": "tn2", "name": "coefficientYieldRatio", "kind": "peratomtype",
-         "values": [params["yield_ratio"]] * 3},
-    ]
+    return Changes(
+        set={"cohesion.snow_snow": 0.0},
+        contact={"normal_model": "thornton_ning", "cohesion_model": "off", "limit_force": False},
+        extra_properties=(
+            ExtraProperty("tn1", "surfaceEnergy", pairs={"snow_snow": W, "snow_membrane": W_m, "snow_funnel": 0.0}),
+            ExtraProperty("tn2", "coefficientYieldRatio",
+                          types={t: params["yield_ratio"] for t in ("snow", "membrane", "funnel")}),
+        ))
+
+
+EFFECT = Effect(
+    name="thornton_ning",
+    params={"gamma_J_m2": (0.23, 0.01, 2.0, "J/m2"), "yield_ratio": (0.05, 0.02, 0.3, "a_y/R"),
+            "gamma_membrane_ratio": (1.0, 0.0, 2.0, "-")},
+    strength="gamma_J_m2", probe=0.23,
+    nested=False,  # replaces the contact law: compared by BIC, not a likelihood ratio
+    explanation=("contacts yield plastically and stick by JKR adhesion (Thornton-Ning) instead of "
+                 "elastic Hertz plus an area-proportional SJKR pull"),
+    changes=changes, check=check)

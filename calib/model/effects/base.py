@@ -1,0 +1,46 @@
+"""The effect contract: one Effect record per plugin module, registered by name."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+from calib.model.effects.changes import Changes
+
+
+def _no_check(params: dict, spec) -> None:
+    return None
+
+
+@dataclass(frozen=True)
+class Effect:
+    """A physical effect a study can switch on.
+
+    params: {param: (default, low, high, unit)}; strength: the parameter diagnose fits; probe: a strength
+    large enough to see in a pile, inside [low, high]; nested: some strength reproduces the base model
+    (`null`, default 0.0); conditions: measured conditions read from spec.conditions; changes(params, spec)
+    returns the named Changes; check(params, spec) raises UserError for a set LIGGGHTS would refuse.
+    """
+
+    name: str
+    params: dict
+    strength: str
+    probe: float
+    nested: bool
+    explanation: str
+    changes: Callable[[dict, object], Changes]
+    conditions: tuple = ()
+    null: Callable[[object], float] | None = None
+    check: Callable[[dict, object], None] = field(default=_no_check)
+
+    def null_strength(self, spec=None) -> float:
+        return float(self.null(spec)) if self.null is not None else 0.0
+
+    # the upper-case names the rest of the code has always read
+    NAME = property(lambda self: self.name)
+    PARAMS = property(lambda self: self.params)
+    STRENGTH = property(lambda self: self.strength)
+    PROBE = property(lambda self: self.probe)
+    NESTED = property(lambda self: self.nested)
+    CONDITIONS = property(lambda self: self.conditions)
+    EXPLANATION = property(lambda self: self.explanation)
