@@ -125,13 +125,13 @@ def test_small_cones_are_underestimated():
 def test_recorded_pile_counts_mass_height():
     g, spec = _kept("pile_x0_1.3e5")
     R = spec.material["radius"]
-    assert len(g) == 317
+    assert len(g) == 314  # re-recorded on the fixed deck (#11); 317 kept on the deck of f3d2263
     assert np.allclose(g.radius, R)
     mass_g = len(g) * spec.material["density"] * math.pi * (2 * R) ** 3 / 6 * 1000
-    assert mass_g == pytest.approx(3.4074, abs=1e-3)
+    assert mass_g == pytest.approx(3.3752, abs=1e-3)
     height_mm = float(np.max(g.xyz[:, 2] + g.radius)) * 1000
-    assert height_mm == pytest.approx(16.80, abs=0.01)
-    assert height_mm / (2 * R * 1000) == pytest.approx(5.09, abs=0.01)  # five grains tall
+    assert height_mm == pytest.approx(16.66, abs=0.01)
+    assert height_mm / (2 * R * 1000) == pytest.approx(5.05, abs=0.01)  # five grains tall
 
 
 def test_measure_on_recorded_pile(tmp_path):
@@ -222,7 +222,8 @@ def test_read_series_and_discharge():
     assert s.shape[1] == 7 and len(s) > 50
     assert np.all(np.diff(s[:, 0]) > 0)
     assert s[0, 1] == 480  # all grains inserted at once
-    release = spec.sim["fill_steps"] * spec.sim["dt"]
+    release = runner.release_time(folder)  # printed by the run (#11), not fill_steps * dt
+    assert release == pytest.approx(0.2, abs=1e-4)  # the tiny preset's fill_time_s
     t = ob.discharge_time(s, release, 480)
     assert 0 < t < s[-1, 0] - release
     assert t == pytest.approx(rec["observables"]["discharge_s"])
@@ -341,14 +342,16 @@ def test_sectors_are_the_paper_method_on_exact_views():
 
 
 def test_image_reproduces_the_exact_outline_on_tiny_piles():
-    """The camera route against the coordinates on 13-grain piles: line fits within 1.6 deg, the paper's
+    """The camera route against the coordinates on 13-grain piles: line fits within 2 deg, the paper's
     angle within 1 deg at the median (its worst flanks are not defined to 1 deg, see the xfail below)."""
     d = _tiny_differences()
     paper = np.abs([p for p, _ in d])
     line = np.abs([q for _, q in d])
     assert len(d) == 2 * VIEWS * len(OK_PILES) and np.all(np.isfinite(paper)) and np.all(np.isfinite(line))
-    assert line.max() <= 1.6 and np.median(line) <= 0.3, d  # measured 1.53 / 0.25
-    assert np.median(paper) <= 1.0, d  # measured 0.53
+    # measured 1.94 / 0.29 and 0.93 on the piles re-recorded on the fixed deck (#11); 1.53 / 0.25 and 0.53
+    # on those of f3d2263
+    assert line.max() <= 2.0 and np.median(line) <= 0.3, d
+    assert np.median(paper) <= 1.0, d
 
 
 @pytest.mark.xfail(strict=True, reason="issue 3's 1 deg per flank cannot hold on 13-grain tiny piles: the exact "

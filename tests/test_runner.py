@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import math
 import os
 import shutil
@@ -88,6 +89,43 @@ def test_pile_ok(first, session_tiny):
         assert (run / f).is_file(), f
     assert json.loads((run / "result.json").read_text())["status"] == "ok"
     assert not list(run.parent.glob(".*.tmp-*")), "temporary run folder left behind"
+
+
+def _discharge_off_the_series(run: Path, n: int) -> tuple[float, float]:
+    """(release time printed by the run, discharge time read off series.txt by hand): the first row at
+    or after the release with at most 1 % of the grains left in the funnel."""
+    screen = (run / "screen.txt").read_text()
+    release = float(re.search(r"^SNOWCAL fill_done release_s=(\S+)", screen, flags=re.M).group(1))
+    rows = [ln.split() for ln in (run / "series.txt").read_text().splitlines() if ln[:1].isdigit()]
+    t = [float(r[0]) for r in rows if float(r[0]) >= release and float(r[3]) <= 0.01 * n]
+    return release, t[0] - release
+
+
+def test_discharge_time_is_the_one_of_the_mass_flow_series(first, session_tiny):
+    """The run prints its release time (fill steps after `run 1`); the recorded discharge time equals
+    the one read off the run's own series from that time."""
+    spec = make_spec(session_tiny)
+    release, by_hand = _discharge_off_the_series(Path(first.run_dir), 480)
+    assert release == pytest.approx((spec.sim["fill_steps"] + 1) * spec.sim["dt"], rel=1e-9)
+    assert first.observables["discharge_s"] == pytest.approx(by_hand, rel=1e-12)
+    assert 0.02 < by_hand < 1.0
+
+
+@pytest.mark.parametrize("effect", ["polydisperse"])
+def test_release_time_is_the_fill_time_with_an_effect(tmp_path, session_tiny, effect):
+    """With an effect that shrinks the time step the outlet still opens at the study's fill time
+    (was 0.131 s instead of 0.2 s with polydisperse 0.25), and discharge is measured from it."""
+    from calib.model import effects as E
+
+    st = session_tiny
+    spec = make_spec(st, effects={effect: E.params_with(effect, E.get_effect(effect).PROBE)})
+    r = runner.run_pile(spec, tmp_path / "runs")
+    assert r.status in ("ok", "run-off"), r.reason
+    release, by_hand = _discharge_off_the_series(Path(r.run_dir), r.observables["n_inserted"])
+    fill = st.simulation["fill_time_s"]
+    assert fill <= release <= fill + 2 * spec.sim["dt"]
+    assert spec.sim["dt"] < 0.8 * st.timestep
+    assert r.observables["discharge_s"] == pytest.approx(by_hand, rel=1e-12)
 
 
 def test_same_seed_same_pile(first, tmp_path, session_tiny):

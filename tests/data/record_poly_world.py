@@ -1,0 +1,55 @@
+"""Make the recorded polydisperse world (tests/data/hidden_polydisperse) again from real runs.
+
+    PYTHONPATH=. nice -n 10 python tests/data/record_poly_world.py WORK_DIR [--record]
+
+The tiny study calibrated at X0 = 1.3e5 J/m3; truth = polydisperse spread 0.25 at platforms 5.5 / 7 / 9 mm,
+two piles each (`snowcal synth`, observables angle, height, mass, discharge); then the four commands the
+tests run (compare, diagnose, extend --add polydisperse, plan) fill the run cache. With --record the world
+is copied into tests/data/hidden_polydisperse by record_world.py. About 100 tiny piles.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from click.testing import CliRunner
+
+from calib.cli import main as cli
+from calib.model.presets import init_study
+
+HERE = Path(__file__).parent
+
+
+def _run(args):
+    res = CliRunner().invoke(cli, args + ["--jobs", "1"], catch_exceptions=False)
+    if res.exit_code != 0:
+        raise SystemExit(res.output)
+    print(res.output.strip().splitlines()[-1][:200], flush=True)
+
+
+def make(world: Path) -> None:
+    st = world / "st"
+    if not (st / "study.toml").exists():
+        init_study(st, "tiny")
+        with open(st / "study.toml", "a") as fh:
+            fh.write("\n[calibrated]\nX0_J_m3 = 130000.0\n")
+    cond = world / "cond.csv"
+    cond.write_text("experiment,platform_diameter_mm\nP5.5,5.5\nP7,7\nP9,9\n")
+    m = str(world / "m_poly.csv")
+    _run(["synth", "--study", str(st), "--effect", "polydisperse=0.25", "--conditions", str(cond), "--out", m,
+          "--noise-deg", "0.5", "--replicates", "2", "--observables", "angle_deg,height_mm,mass_g,discharge_s"])
+    _run(["compare", "--study", str(st), "--measurements", m, "--json"])
+    _run(["diagnose", "--study", str(st), "--measurements", m, "--json"])
+    _run(["extend", "--study", str(st), "--add", "polydisperse", "--measurements", m, "--json"])
+    _run(["plan", "--study", str(st), "--conditions", str(cond), "--json"])
+
+
+if __name__ == "__main__":
+    world = Path(sys.argv[1])
+    make(world)
+    if "--record" in sys.argv:
+        sys.path.insert(0, str(HERE))
+        from record_world import record
+
+        print(record(world, HERE / "hidden_polydisperse"), "runs recorded")
