@@ -184,6 +184,11 @@ def poly_world(tmp_path_factory):
     if shutil.which("liggghts") is None:
         pytest.skip("LIGGGHTS not installed")
     build = json.loads(next((POLY / "st" / "runs").glob("*/result.json")).read_text())["build"]
+    from calib.sim.spec import SPEC_VERSION
+
+    if json.loads(next((POLY / "st" / "runs").glob("*/spec.json")).read_text()).get("spec_version", 1) < SPEC_VERSION:
+        pytest.skip("recorded on the deck before #11 (IDs renumbered at checks, polydisperse release at 0.131 s): "
+                    "re-record with `python tests/data/record_poly_world.py DIR --record` (~100 tiny piles)")
     if liggghts_build() != build:
         pytest.skip(f"recorded with {build}, this is {liggghts_build()}")
     root = tmp_path_factory.mktemp("poly") / "w"

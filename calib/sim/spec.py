@@ -56,11 +56,12 @@ class RunSpec:
         return hashlib.sha256(payload.encode()).hexdigest()[:20]
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """spec.json: every field plus the spec_version it was made under (1 when absent: before #11)."""
+        return {**asdict(self), "spec_version": SPEC_VERSION}
 
     @classmethod
     def from_dict(cls, d: dict) -> "RunSpec":
-        return cls(**d)
+        return cls(**{k: v for k, v in d.items() if k != "spec_version"})
 
     def fill_fall_time_s(self) -> float:
         """Free-fall time from the top of the fill region onto the closed outlet (a lower bound of the fill)."""

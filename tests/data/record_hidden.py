@@ -20,7 +20,7 @@ from calib.sim.runner import run_pile
 from calib.sim.spec import RunSpec, make_spec
 
 HERE = Path(__file__).parent / "hidden"
-KEEP = ("mean_deg", "left_deg", "right_deg", "height_mm", "n_kept", "n_inserted", "mass_kept_g", "discharge_s")
+KEEP = ("mean_deg", "left_deg", "right_deg", "sector_mean_deg", "height_mm", "n_kept", "n_inserted", "mass_kept_g", "discharge_s")
 
 
 def main(work: Path) -> None:
