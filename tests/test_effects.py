@@ -109,7 +109,10 @@ def test_every_effect_renders(study, name):
 
 # thornton_ning as the pair style aborts this build at the first grain-STL contact, whatever the wall
 # model (checked with Hertz walls, with and without rolling friction); a working build fails this test
-ENGINE_LIMIT = {"thornton_ning": "Internal error (./src/tri_mesh_I.h:109)"}
+# The Debian 3.8 build dies at the first grain-STL contact with a thornton_ning pair style, during the fill:
+# seen as "Internal error (./src/tri_mesh_I.h:109)" and, with another seed, as a segfault in bin_atoms.
+ENGINE_LIMIT = {"thornton_ning": ("Internal error (./src/tri_mesh_I.h:109)",
+                                  "Segmentation fault (signal 11) in _ZN9LAMMPS_NS8Neighbor9bin_atomsEv")}
 
 
 @pytest.mark.liggghts
@@ -124,7 +127,8 @@ def test_effect_runs_in_liggghts(study, name):
                      conditions={"temperature_c": -5.0} if "temperature_c" in m.CONDITIONS else {})
     r = run_batch([spec], study.root / "runs", jobs=1)[0]
     if name in ENGINE_LIMIT:
-        assert r.status == "crashed" and ENGINE_LIMIT[name] in r.reason, (r.status, r.reason)
+        assert r.status == "crashed" and any(m in r.reason for m in ENGINE_LIMIT[name]), (r.status, r.reason)
+        assert r.steps == 0  # in the fill, before the first check
         return
     assert r.status == "ok", r.reason
     assert 0 < r.observables["mean_deg"] < 90

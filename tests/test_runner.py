@@ -212,7 +212,7 @@ def test_step_cap_is_timeout(tmp_path, session_tiny):
 
 
 def _simulate_cmd(folder: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "calib.cli", "simulate", "--study", str(folder), "--json", *extra]
+    return [sys.executable, "-m", "calib", "simulate", "--study", str(folder), "--json", *extra]
 
 
 def _finished(folder: Path) -> list[Path]:

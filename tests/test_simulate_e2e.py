@@ -17,7 +17,7 @@ RECORDED = Path(__file__).parent / "data" / "pile_x0_1.3e5"
 
 def _snowcal(*args, timeout=300):
     exe = shutil.which("snowcal")
-    cmd = [exe, *args] if exe else [sys.executable, "-m", "calib.cli", *args]
+    cmd = [exe, *args] if exe else [sys.executable, "-m", "calib", *args]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
 
 

@@ -188,6 +188,10 @@ def _command(spec: RunSpec, binary: str) -> list[str]:
 _ERROR = re.compile(r"^(ERROR.*|.*ERROR on proc.*)$", re.M)
 
 
+_SIGNAL = re.compile(r"Signal: ([^\n(]+?) \((\d+)\)")
+_FRAME = re.compile(r"libliggghts\.so[^(]*\((_Z[^+)]+)")
+
+
 def _first_error(folder: Path) -> str:
     for name in ("screen.txt", "log.liggghts"):
         p = folder / name
@@ -195,6 +199,13 @@ def _first_error(folder: Path) -> str:
             m = _ERROR.search(p.read_text(errors="replace"))
             if m:
                 return m.group(1).strip()[:300]
+    p = folder / "screen.txt"
+    text = p.read_text(errors="replace") if p.is_file() else ""
+    sig = _SIGNAL.search(text)
+    if sig:  # a crash inside the engine: its signal and innermost LIGGGHTS function
+        frame = _FRAME.search(text)
+        where = f" in {frame.group(1)}" if frame else ""
+        return f"LIGGGHTS died of {sig.group(1)} (signal {sig.group(2)}){where}; see screen.txt"[:300]
     return ""
 
 
@@ -259,8 +270,18 @@ def classify(spec: RunSpec, folder: Path, rc: int | None, timed_out: bool) -> tu
     if n_ins == 0:
         return "crashed", "no grains were inserted (fill region too small?)", facts
     if facts.get("stop") == "capped":
-        return "timeout", (f"step cap {spec.sim['max_steps']} (max_time_s) reached before the pile settled"), facts
+        try:
+            left = float(facts.get("last_check", {}).get("atoms", "nan"))
+        except ValueError:
+            left = math.nan
+        if left < spec.sim["runoff_fraction"] * n_ins:
+            # fewer grains left anywhere than a pile needs: a run-off, whatever the last ones still do
+            return "ok", "", facts
+        return "timeout", _CAPPED.format(spec.sim["max_steps"]), facts
     return "ok", "", facts
+
+
+_CAPPED = "step cap {} (max_time_s) reached before the pile settled"
 
 
 def measure(spec: RunSpec, folder: Path, n_inserted: int, release_s: float | None = None) -> observables.PileObservables:
@@ -349,6 +370,11 @@ def _assess(spec: RunSpec, work: Path, res: RunResult, facts: dict) -> None:
                                 "at the end (a grain spinning in place?)")
     except ValueError:
         pass
+    if facts.get("stop") == "capped":
+        if res.status == "ok":  # cannot happen when classify let it through; never a settled pile anyway
+            res.status, res.reason = "timeout", _CAPPED.format(spec.sim["max_steps"])
+            return
+        res.reason += "; the step cap was reached while the last grains still moved"
     res.observables = obs.to_dict()
     res.warnings = list(obs.warnings)
 
