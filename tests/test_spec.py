@@ -234,3 +234,29 @@ def test_time_step_above_the_limit_is_refused(tiny_text):
     bad = dataclasses.replace(spec, sim={**spec.sim, "dt": spec.sim["dt"] * 3})
     with pytest.raises(UserError, match=r"^\[simulation\] timestep_fraction: .* lower timestep_fraction"):
         check_settings(st, bad)
+
+
+def test_a_condition_whose_fill_cannot_finish_is_refused(tiny_text):
+    """A 20 mm platform needs 2.6x the grains: their fill column is too tall to fall in the tiny study's 0.2 s."""
+    from calib.errors import UserError
+    from calib.sim.conditions import spec_for
+
+    st = parse(tiny_text)
+    assert spec_for(st, {"platform_diameter_mm": 9.0}).sim["n_grains"] > 480  # still fits
+    with pytest.raises(UserError, match=r"^\[simulation\] fill_time_s: 0.2 s is shorter than the 0.39\d s"):
+        spec_for(st, {"platform_diameter_mm": 20.0})
+
+
+def test_cli_refuses_unfinishable_fill_with_exit_2(tmp_path):
+    from click.testing import CliRunner
+
+    from calib.cli import main
+    from calib.model.presets import init_study
+
+    init_study(tmp_path / "S", "tiny")
+    toml = tmp_path / "S" / "study.toml"
+    toml.write_text(set_key(toml.read_text(), "fill_time_s", "0.05"))
+    res = CliRunner().invoke(main, ["simulate", "--study", str(tmp_path / "S")])
+    assert res.exit_code == 2, res.output
+    assert "[simulation] fill_time_s" in res.output and len(res.output.strip().splitlines()) == 1
+    assert not (tmp_path / "S" / "runs").exists() or not any((tmp_path / "S" / "runs").iterdir())
