@@ -284,7 +284,8 @@ def classify(spec: RunSpec, folder: Path, rc: int | None, timed_out: bool) -> tu
 _CAPPED = "step cap {} (max_time_s) reached before the pile settled"
 
 
-def measure(spec: RunSpec, folder: Path, n_inserted: int, release_s: float | None = None) -> observables.PileObservables:
+def measure(spec: RunSpec, folder: Path, n_inserted: int,
+            release_s: float | None = None) -> observables.PileObservables:
     """Observables of the final snapshot: sectors from coordinates, image angles from the silhouette.
     release_s: the simulated time the outlet opened, as the run printed it (default: read from the
     run's screen.txt); a run that did not print it has no discharge time."""
@@ -305,10 +306,12 @@ def measure(spec: RunSpec, folder: Path, n_inserted: int, release_s: float | Non
         height_mm=float(np.max(kept.xyz[:, 2] + kept.radius) * 1000.0) if len(kept) else 0.0,
         bulk_density_kg_m3=mass / volume if volume > 0 else math.nan,
         sector=observables.sector_angles(kept, r_plat),
-        discharge_s=observables.discharge_time(series, release, n_inserted) if math.isfinite(release) else math.nan,
+        discharge_s=(observables.discharge_time(series, release, n_inserted) if math.isfinite(release)
+                     else math.nan),
     )
     if not math.isfinite(release):
-        obs.warnings.append("the run did not print its release time (a deck from before #11): no discharge time")
+        obs.warnings.append("the run did not print its release time (a deck from before #11): "
+                            "no discharge time")
     if len(kept) >= 10:
         img, mm_per_px, row0 = observables.silhouette(kept, r_plat, a["platform_thickness"])
         import cv2

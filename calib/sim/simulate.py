@@ -21,7 +21,8 @@ def runs_dir(study: Study):
 def simulate(study: Study, overrides: dict | None = None, seed: int | None = None, replicates: int = 1,
              **batch) -> list[RunResult]:
     """Piles for one parameter set; replicate r uses its own seeds (see study.replicate_seed)."""
-    specs = [make_spec(study, overrides, seed=seed, replicate=r, seed_rule="replicate") for r in range(replicates)]
+    specs = [make_spec(study, overrides, seed=seed, replicate=r, seed_rule="replicate")
+             for r in range(replicates)]
     return run_batch(specs, runs_dir(study), **batch)
 
 

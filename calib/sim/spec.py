@@ -64,7 +64,7 @@ class RunSpec:
         return cls(**{k: v for k, v in d.items() if k != "spec_version"})
 
     def fill_fall_time_s(self) -> float:
-        """Free-fall time from the top of the fill region onto the closed outlet (a lower bound of the fill)."""
+        """Free-fall time from the top of the fill region onto the closed outlet (a lower bound of a fill)."""
         h = fill_region(self)["zhi"] - self.apparatus["outlet_height"]
         return math.sqrt(2 * max(h, 0.0) / GRAVITY)
 
@@ -136,6 +136,8 @@ def derived_settings(study: Study, spec: RunSpec) -> dict:
     interval and cap are the same seconds whatever the effect."""
     sim = study.simulation
     r_min = min(g.radius for g in grains(spec))
+    if not r_min > 0:
+        raise UserError("[effects]: an effect leaves spheres of no size; check its parameters")
     dt = study.timestep * min(1.0, r_min / (study.grain_diameter / 2.0))
     d = 2 * spec.material["radius"]
     if sim["n_grains"] == "auto":
@@ -187,11 +189,10 @@ def check_settings(study: Study, spec: RunSpec) -> None:
                         f"({sim['min_radius'] * 1000:.3g} mm) after the effects; lower timestep_fraction")
     fall = spec.fill_fall_time_s()
     if study.simulation["fill_time_s"] < fall:
-        raise UserError(f"[simulation] fill_time_s: {study.simulation['fill_time_s']:g} s is shorter than the "
+        t = study.simulation["fill_time_s"]
+        raise UserError(f"[simulation] fill_time_s: {t:g} s is shorter than the "
                         f"{fall:.3g} s the top grains of the fill need to fall onto the closed outlet; "
                         f"raise fill_time_s to at least {math.ceil(fall * 1.5 * 100) / 100:g}")
-    if sim["min_radius"] <= 0:
-        raise UserError("[snow] grain_diameter_mm: an effect leaves spheres of no size; check its parameters")
 
 
 def _steps(t: float, dt: float) -> int:

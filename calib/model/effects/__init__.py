@@ -17,7 +17,8 @@ from calib.model.effects.base import Effect
 from calib.model.effects.changes import NONE, Changes, Clump, ExtraProperty, Sphere
 
 _MODULES = ("sintering", "polydisperse", "clumps", "membrane_adhesion", "thornton_ning")
-REGISTRY: dict[str, Effect] = {m: importlib.import_module(f"calib.model.effects.{m}").EFFECT for m in _MODULES}
+REGISTRY: dict[str, Effect] = {m: importlib.import_module(f"calib.model.effects.{m}").EFFECT
+                               for m in _MODULES}
 CATALOGUE: tuple[str, ...] = tuple(REGISTRY)
 
 __all__ = ["CATALOGUE", "REGISTRY", "Changes", "Clump", "Effect", "ExtraProperty", "NONE", "Sphere",

@@ -39,7 +39,8 @@ def changes(params: dict, spec) -> Changes:
         set={"cohesion.snow_snow": 0.0},
         contact={"normal_model": "thornton_ning", "cohesion_model": "off", "limit_force": False},
         extra_properties=(
-            ExtraProperty("tn1", "surfaceEnergy", pairs={"snow_snow": W, "snow_membrane": W_m, "snow_funnel": 0.0}),
+            ExtraProperty("tn1", "surfaceEnergy",
+                          pairs={"snow_snow": W, "snow_membrane": W_m, "snow_funnel": 0.0}),
             ExtraProperty("tn2", "coefficientYieldRatio",
                           types={t: params["yield_ratio"] for t in ("snow", "membrane", "funnel")}),
         ))
