@@ -16,6 +16,7 @@ import uuid
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 from filelock import FileLock
 
@@ -179,6 +180,10 @@ def _command(spec: RunSpec, binary: str) -> list[str]:
 _ERROR = re.compile(r"^(ERROR.*|.*ERROR on proc.*)$", re.M)
 
 
+_SIGNAL = re.compile(r"Signal: ([^\n(]+?) \((\d+)\)")
+_FRAME = re.compile(r"libliggghts\.so[^(]*\((_Z[^+)]+)")
+
+
 def _first_error(folder: Path) -> str:
     for name in ("screen.txt", "log.liggghts"):
         p = folder / name
@@ -186,6 +191,13 @@ def _first_error(folder: Path) -> str:
             m = _ERROR.search(p.read_text(errors="replace"))
             if m:
                 return m.group(1).strip()[:300]
+    p = folder / "screen.txt"
+    text = p.read_text(errors="replace") if p.is_file() else ""
+    sig = _SIGNAL.search(text)
+    if sig:  # a crash inside the engine: its signal and innermost LIGGGHTS function
+        frame = _FRAME.search(text)
+        where = f" in {frame.group(1)}" if frame else ""
+        return f"LIGGGHTS died of {sig.group(1)} (signal {sig.group(2)}){where}; see screen.txt"[:300]
     return ""
 
 
@@ -230,6 +242,10 @@ def classify(spec: RunSpec, folder: Path, rc: int | None, timed_out: bool) -> tu
     for ln in lines:
         if ln.startswith("inserted "):
             facts["n_inserted"] = int(float(ln.split()[1]))
+        elif ln.startswith("fill_done"):
+            kv = dict(p.split("=", 1) for p in ln.split()[1:] if "=" in p)
+            if "release_s" in kv:
+                facts["release_s"] = float(kv["release_s"])
         elif ln.startswith("stop="):
             facts["stop"] = ln[5:]
         elif ln.startswith("check "):
@@ -246,12 +262,25 @@ def classify(spec: RunSpec, folder: Path, rc: int | None, timed_out: bool) -> tu
     if n_ins == 0:
         return "crashed", "no grains were inserted (fill region too small?)", facts
     if facts.get("stop") == "capped":
-        return "timeout", (f"step cap {spec.sim['max_steps']} (max_time_s) reached before the pile settled"), facts
+        try:
+            left = float(facts.get("last_check", {}).get("atoms", "nan"))
+        except ValueError:
+            left = math.nan
+        if left < spec.sim["runoff_fraction"] * n_ins:
+            # fewer grains left anywhere than a pile needs: a run-off, whatever the last ones still do
+            return "ok", "", facts
+        return "timeout", _CAPPED.format(spec.sim["max_steps"]), facts
     return "ok", "", facts
 
 
-def measure(spec: RunSpec, folder: Path, n_inserted: int) -> observables.PileObservables:
-    """Observables of the final snapshot: sectors from coordinates, image angles from the silhouette."""
+_CAPPED = "step cap {} (max_time_s) reached before the pile settled"
+
+
+def measure(spec: RunSpec, folder: Path, n_inserted: int,
+            release_s: float | None = None) -> observables.PileObservables:
+    """Observables of the final snapshot: sectors from coordinates, image angles from the silhouette.
+    release_s: the simulated time the outlet opened, as the run printed it (default: read from the
+    run's screen.txt); a run that did not print it has no discharge time."""
     a = spec.apparatus
     r_plat = a["platform_diameter"] / 2
     grains = observables.read_vtk(folder / "final.vtk")
@@ -262,7 +291,7 @@ def measure(spec: RunSpec, folder: Path, n_inserted: int) -> observables.PileObs
     mass = float(np.sum(spec.material["density"] * 4.0 / 3.0 * math.pi * kept.radius**3))
     volume = observables.pile_volume(kept, r_plat)
     series = observables.read_series(folder / "series.txt")
-    release = spec.sim["fill_steps"] * spec.sim["dt"]
+    release = release_time(folder) if release_s is None else release_s
     obs = observables.PileObservables(
         n_inserted=n_inserted, n_kept=len(kept), n_in_funnel=in_funnel,
         mass_kept_g=mass * 1000.0,
@@ -270,12 +299,14 @@ def measure(spec: RunSpec, folder: Path, n_inserted: int) -> observables.PileObs
         bulk_density_kg_m3=mass / volume if volume > 0 else math.nan,
         sector=observables.sector_angles(kept, r_plat),
         surface=observables.surface_angles(kept, r_plat),
-        discharge_s=observables.discharge_time(series, release, n_inserted),
+        discharge_s=(observables.discharge_time(series, release, n_inserted) if math.isfinite(release)
+                     else math.nan),
     )
+    if not math.isfinite(release):
+        obs.warnings.append("the run did not print its release time (a deck from before #11): "
+                            "no discharge time")
     if len(kept) >= 10:
         img, mm_per_px, row0 = observables.silhouette(kept, r_plat, a["platform_thickness"])
-        import cv2
-
         cv2.imwrite(str(folder / "silhouette.png"), img)
         try:
             angles = measure_silhouette(img, mm_per_px, row0, folder)
@@ -287,6 +318,16 @@ def measure(spec: RunSpec, folder: Path, n_inserted: int) -> observables.PileObs
         obs.traditional_deg = angles.get("traditional_deg", math.nan)
         obs.warnings.extend(angles.get("warnings", []))
     return obs
+
+
+def release_time(folder: Path) -> float:
+    """The simulated time the outlet opened, read from the run's `SNOWCAL fill_done release_s=` line."""
+    for ln in _snowcal_lines(Path(folder)):
+        if ln.startswith("fill_done"):
+            kv = dict(p.split("=", 1) for p in ln.split()[1:] if "=" in p)
+            if "release_s" in kv:
+                return float(kv["release_s"])
+    return math.nan
 
 
 def measure_silhouette(img: np.ndarray, mm_per_px: float, platform_row: int, folder: Path | None = None) -> dict:
@@ -304,7 +345,7 @@ def measure_silhouette(img: np.ndarray, mm_per_px: float, platform_row: int, fol
 
 def _assess(spec: RunSpec, work: Path, res: RunResult, facts: dict) -> None:
     """Measure a finished pile into `res`; a pile that jammed or ran off gets that status instead."""
-    obs = measure(spec, work, facts.get("n_inserted", 0))
+    obs = measure(spec, work, facts.get("n_inserted", 0), facts.get("release_s", math.nan))
     n_ins = max(obs.n_inserted, 1)
     if obs.n_in_funnel >= spec.sim["clogged_fraction"] * n_ins:
         res.status = "clogged"
@@ -323,6 +364,11 @@ def _assess(spec: RunSpec, work: Path, res: RunResult, facts: dict) -> None:
                                 "at the end (a grain spinning in place?)")
     except ValueError:
         pass
+    if facts.get("stop") == "capped":
+        if res.status == "ok":  # cannot happen when classify let it through; never a settled pile anyway
+            res.status, res.reason = "timeout", _CAPPED.format(spec.sim["max_steps"])
+            return
+        res.reason += "; the step cap was reached while the last grains still moved"
     res.observables = obs.to_dict()
     res.warnings = list(obs.warnings)
 
@@ -372,7 +418,7 @@ def observables_version() -> str:
 
     try:
         src = "".join(inspect.getsource(o) for o in (observables, repose, measure, measure_silhouette,
-                                                      classify, _assess))
+                                                      release_time, classify, _assess))
     except (OSError, TypeError):  # no sources shipped: the hand-kept number alone
         return str(OBSERVABLES_VERSION)
     return f"{OBSERVABLES_VERSION}-{hashlib.sha256(src.encode()).hexdigest()[:10]}"

@@ -264,7 +264,7 @@ def signatures(study: Study, pred: Predictor, reqs: dict) -> tuple[list[Signatur
     for name, null, step, req0, req1 in reqs["effects"]:
         mod = get_effect(name)
         unit = mod.PARAMS[mod.STRENGTH][3]
-        bounded = bool(getattr(mod, "BOUNDED", True))
+        bounded = mod.bounded
         v1 = nanmean(pred.values(req1), axis=2)
         if req0 is None:
             cands.append(Signature(name, "effect", step, null, (v1 - ref) / step, explanation=mod.EXPLANATION,
