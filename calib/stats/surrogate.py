@@ -41,9 +41,13 @@ def design(lows, highs, n: int | None = None, seed: int = 0) -> np.ndarray:
             p[i] = v
             pts.append(p)
     if len(pts) < n:
+        import warnings
+
         from scipy.stats import qmc
 
-        extra = qmc.Sobol(d, scramble=True, seed=seed).random(max(2, n - len(pts)))
+        with warnings.catch_warnings():  # n need not be a power of 2: the fill is a space filler, not a QMC sum
+            warnings.simplefilter("ignore", UserWarning)
+            extra = qmc.Sobol(d, scramble=True, seed=seed).random(max(2, n - len(pts)))
         pts.extend(extra[: n - len(pts)])
     u = np.array(pts[:max(n, 1)])
     return lo + u * (hi - lo)
@@ -124,3 +128,227 @@ def calibrate(sur: QuadSurrogate, y: np.ndarray, sigma: np.ndarray, x0=None) -> 
     at_bound = [bool(np.isclose(t[i], sur.lows[i]) or np.isclose(t[i], sur.highs[i])) for i in range(d)]
     return {"theta": t, "sd": sd, "cov": cov, "chi2": float(best.fun), "n": n, "overdispersion": phi,
             "at_bound": at_bound}
+
+
+# ---- replicated design runs, outputs that share piles, honest prediction variance (#13 item 7, #16) ----
+
+@dataclass
+class RepSurrogate:
+    """Quadratic per output over replicated design points, with the prediction variance of the fit.
+
+    An output is one (condition, observable): every measured row of a condition shares its piles, so
+    the surrogate is fitted once per condition, not once per row. `sigma2[o]` is the variance of one
+    pile about the surrogate (pooled per observable over conditions and points: pure error of the
+    replicates, or the residual mean square when that is larger, i.e. lack of fit); `cov[o]` the
+    coefficients' covariance.
+    """
+    lows: np.ndarray
+    highs: np.ndarray
+    coef: np.ndarray        # (terms, outputs)
+    cov: np.ndarray         # (outputs, terms, terms)
+    sigma2: np.ndarray      # (outputs,) one-pile variance about the surrogate
+    pe_var: np.ndarray      # (observables,) pooled pure-error variance of one pile
+    lof_p: np.ndarray       # (observables,) lack-of-fit p value (F test against pure error); NaN without replicates
+    lof_df: tuple           # (df lack of fit, df pure error) of the first observable
+    obs: np.ndarray         # (outputs,) observable index of each output
+    n_points: int
+    group: np.ndarray = None    # (outputs,) condition index: outputs of one condition share their piles
+    pe_corr: np.ndarray = None  # (observables, observables) correlation of one pile's observables
+
+    def pred_cov(self, theta) -> np.ndarray:
+        """(outputs, outputs) covariance of the surrogate's predictions at theta: the outputs of one
+        condition come from the same piles, so their errors correlate as the piles' observables do."""
+        sd = np.sqrt(np.clip(self.pred_var(theta), 0, None))
+        if self.group is None or self.pe_corr is None:
+            return np.diag(sd ** 2)
+        same = self.group[:, None] == self.group[None, :]
+        rho = np.nan_to_num(self.pe_corr[np.ix_(self.obs, self.obs)])
+        return np.where(same, rho * np.outer(sd, sd), 0.0)
+
+    def _x(self, theta):
+        u = (np.atleast_2d(theta) - self.lows) / (self.highs - self.lows)
+        return _features(u)
+
+    def predict(self, theta) -> np.ndarray:
+        """(outputs,) for one theta; (points, outputs) for several."""
+        out = self._x(theta) @ np.nan_to_num(self.coef)
+        out[:, ~np.all(np.isfinite(self.coef), axis=0)] = np.nan
+        return out[0] if np.ndim(theta) == 1 else out
+
+    def pred_var(self, theta) -> np.ndarray:
+        """(outputs,) variance of the surrogate's mean prediction at one theta (x' C x)."""
+        x = self._x(theta)[0]
+        return np.einsum("i,oij,j->o", x, np.nan_to_num(self.cov), x)
+
+
+def fit_replicated(points, Yrep, lows, highs, obs=None, group=None) -> RepSurrogate:
+    """Fit every output of Yrep (points, outputs, replicates; NaN = failed pile) on the point means.
+
+    Weighted by the number of piles a mean holds. Quadratic when there are at least terms + 2 points
+    with a value, else linear. Pure error and lack of fit are pooled per observable (`obs`).
+    """
+    from scipy import stats
+
+    P = np.atleast_2d(np.asarray(points, float))
+    Yrep = np.asarray(Yrep, float)
+    if Yrep.ndim == 2:
+        Yrep = Yrep[..., None]
+    n, m, _ = Yrep.shape
+    lows, highs = np.asarray(lows, float), np.asarray(highs, float)
+    d = P.shape[1]
+    obs = np.zeros(m, int) if obs is None else np.asarray(obs, int)
+    Fq = _features((P - lows) / (highs - lows))
+    p_full = n_terms(d)
+    cnt = np.sum(np.isfinite(Yrep), axis=2)
+    with np.errstate(invalid="ignore"):
+        mean = np.where(cnt > 0, np.nansum(Yrep, axis=2) / np.maximum(cnt, 1), np.nan)
+    coef = np.full((p_full, m), np.nan)
+    cov_unit = np.full((m, p_full, p_full), np.nan)
+    ss_res, df_res = np.zeros(m), np.zeros(m)
+    ss_pe = np.nansum((Yrep - mean[..., None]) ** 2, axis=(0, 2))
+    df_pe = np.sum(np.maximum(cnt - 1, 0), axis=0).astype(float)
+    for o in range(m):
+        ok = cnt[:, o] > 0
+        k = p_full if ok.sum() >= p_full + 2 else 1 + d
+        if ok.sum() < k + 1:
+            continue
+        F, w = Fq[ok, :k], cnt[ok, o].astype(float)
+        A = F.T @ (F * w[:, None])
+        try:
+            Ainv = np.linalg.inv(A)
+        except np.linalg.LinAlgError:
+            Ainv = np.linalg.pinv(A)
+        c = Ainv @ (F.T @ (w * mean[ok, o]))
+        coef[:, o] = 0.0
+        coef[:k, o] = c
+        cov_unit[o] = 0.0
+        cov_unit[o, :k, :k] = Ainv
+        ss_res[o] = float(np.sum(w * (mean[ok, o] - F @ c) ** 2))
+        df_res[o] = ok.sum() - k
+    J = int(obs.max()) + 1 if m else 0
+    pe_var, lof_p, sig_j = np.full(J, np.nan), np.full(J, np.nan), np.full(J, np.nan)
+    lof_df = (0.0, 0.0)
+    for j in range(J):
+        sel = (obs == j) & np.isfinite(coef[0])
+        dr, dp = df_res[sel].sum(), df_pe[sel].sum()
+        ms_res = ss_res[sel].sum() / dr if dr > 0 else np.nan
+        pe_var[j] = ss_pe[sel].sum() / dp if dp > 0 else np.nan
+        if dr > 0 and dp > 0 and pe_var[j] > 0:
+            lof_p[j] = float(stats.f.sf(ms_res / pe_var[j], dr, dp))
+        if j == 0:
+            lof_df = (float(dr), float(dp))
+        cands = [v for v in (ms_res, pe_var[j]) if np.isfinite(v)]
+        sig_j[j] = max(cands) if cands else np.nan
+    sigma2 = sig_j[obs] if m else np.zeros(0)
+    cov = cov_unit * np.nan_to_num(sigma2)[:, None, None]
+    group = np.arange(m) if group is None else np.asarray(group, int)
+    return RepSurrogate(lows, highs, coef, cov, sigma2, pe_var, lof_p, lof_df, obs, n, group,
+                        pile_correlation(Yrep, obs, group))
+
+
+def pile_correlation(Yrep, obs, group) -> np.ndarray:
+    """Pooled correlation between the observables of one pile (replicate deviations, same condition)."""
+    Yrep = np.asarray(Yrep, float)
+    obs, group = np.asarray(obs, int), np.asarray(group, int)
+    J = int(obs.max()) + 1 if len(obs) else 0
+    dev = Yrep - np.nanmean(np.where(np.isfinite(Yrep), Yrep, np.nan), axis=2, keepdims=True) \
+        if Yrep.shape[2] > 1 else np.full_like(Yrep, np.nan)
+    S, N = np.zeros((J, J)), np.zeros((J, J))
+    for g in np.unique(group):
+        idx = np.flatnonzero(group == g)
+        for a in idx:
+            for b in idx:
+                prod = dev[:, a, :] * dev[:, b, :]
+                ok = np.isfinite(prod)
+                S[obs[a], obs[b]] += prod[ok].sum()
+                N[obs[a], obs[b]] += ok.sum()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        C = np.where(N > 0, S / np.maximum(N, 1), np.nan)
+        sd = np.sqrt(np.diag(C))
+        R = C / np.outer(sd, sd)
+    R = np.where(np.isfinite(R), R, 0.0)
+    np.fill_diagonal(R, 1.0)
+    return R
+
+
+def jacobian(sur: RepSurrogate, theta) -> np.ndarray:
+    """(outputs, d) derivative of the surrogate at theta (central differences, 1e-4 of the box)."""
+    theta = np.asarray(theta, float)
+    h = 1e-4 * (sur.highs - sur.lows)
+    cols = []
+    for i in range(len(theta)):
+        e = np.zeros_like(theta)
+        e[i] = h[i]
+        cols.append((sur.predict(theta + e) - sur.predict(theta - e)) / (2 * h[i]))
+    return np.column_stack(cols)
+
+
+def calibrate_gls(sur: RepSurrogate, ybar, S, lows=None, highs=None, level: float = 0.90,
+                  x0=None, exclude=None) -> dict:
+    """Generalised least squares of condition means on the surrogate; uncertainty with every error in it.
+
+    chi2(theta) = r' V^-1 r, r = ybar - q(theta), V = S (the measured means' covariance: a vector is
+    its diagonal, a matrix carries the correlation of the observables of one pile) + the surrogate's
+    prediction covariance at the optimum (fixed-point iteration). Covariance of theta: Gauss-Newton
+    (J' V^-1 J)^-1, times the overdispersion phi = max(1, chi2 / (M - d)) (model discrepancy the fit
+    leaves, at condition level); the interval uses t(M - d) when phi > 1.
+    `exclude`: boolean mask of outputs left out (leave-one-condition-out).
+    """
+    from scipy import stats
+
+    lows = sur.lows if lows is None else np.asarray(lows, float)
+    highs = sur.highs if highs is None else np.asarray(highs, float)
+    ybar = np.asarray(ybar, float)
+    S = np.asarray(S, float)
+    S = np.diag(S) if S.ndim == 1 else S
+    ok = np.isfinite(ybar) & np.isfinite(np.diag(S)) & np.all(np.isfinite(sur.coef), axis=0)
+    if exclude is not None:
+        ok &= ~np.asarray(exclude, bool)
+    S = np.nan_to_num(S)
+    d = len(lows)
+
+    def weight(t):
+        V = (S + sur.pred_cov(t))[np.ix_(ok, ok)]
+        return np.linalg.pinv(V, hermitian=True), V
+
+    W, V = weight(0.5 * (lows + highs))
+
+    def chi2(t, W):
+        r = ybar[ok] - sur.predict(t)[ok]
+        return float(r @ W @ r)
+
+    starts = ([np.asarray(x0, float)] if x0 is not None else []) + list(design(lows, highs, 2 * d + 3, seed=1))
+    t = None
+    for _ in range(4):
+        best = None
+        for s0 in ([t] if t is not None else []) + starts:
+            r = optimize.minimize(chi2, np.clip(s0, lows, highs), args=(W,), method="L-BFGS-B",
+                                  bounds=list(zip(lows, highs)))
+            if best is None or r.fun < best.fun:
+                best = r
+        t_new = best.x
+        W, V = weight(t_new)
+        done = t is not None and np.allclose(t, t_new, atol=1e-6 * (highs - lows).max())
+        t = t_new
+        if done:
+            break
+    c2 = chi2(t, W)
+    M = int(ok.sum())
+    dof = M - d
+    phi_hat = c2 / dof if dof > 0 else np.nan
+    phi = max(1.0, phi_hat) if np.isfinite(phi_hat) else 1.0
+    Jm = jacobian(sur, t)[ok]
+    try:
+        cov = phi * np.linalg.inv(Jm.T @ W @ Jm)
+        sd = np.sqrt(np.clip(np.diag(cov), 0, None))
+    except np.linalg.LinAlgError:
+        cov, sd = np.full((d, d), np.nan), np.full(d, np.nan)
+    q = stats.t.ppf(0.5 + level / 2, dof) if (phi > 1 and dof > 0) else stats.norm.ppf(0.5 + level / 2)
+    tol = 1e-3 * (highs - lows)
+    at_low = t <= lows + tol
+    at_high = t >= highs - tol
+    return {"theta": t, "sd": sd, "cov": cov, "chi2": c2, "n": M, "dof": dof, "overdispersion": phi,
+            "overdispersion_estimate": phi_hat, "quantile": float(q), "level": level,
+            "interval": np.column_stack([t - q * sd, t + q * sd]),
+            "at_low": at_low.tolist(), "at_high": at_high.tolist(),
+            "at_bound": (at_low | at_high).tolist()}

@@ -9,76 +9,158 @@ import numpy as np
 
 from calib.validate import compare as C
 from calib.validate import signatures as S
-from calib.stats import surrogate
+from calib.stats import surrogate, trust
 from calib.model.effects import get_effect, null_strength, params_with
 from calib.errors import UserError
 from calib.model.study import PARAM_KEYS, Study, load
 
 
+PHYSICAL = {"X1": (1e-3, 1.0), "X4": (1e-3, 1.0)}  # restitution in (0, 1]; cohesion and friction >= 0
+
+
 def _bounds(study: Study, free: list[str], effect: str | None):
-    names, lows, highs = [], [], []
+    """Names, study ranges and physical limits of the calibrated parameters."""
+    names, lows, highs, llo, lhi = [], [], [], [], []
     for k in free:
         if k not in PARAM_KEYS:
             raise UserError(f"--free {k}: unknown parameter (known: {', '.join(PARAM_KEYS)})")
         p = study.parameters[k]
         names.append(k); lows.append(p.low); highs.append(p.high)
+        a, b = PHYSICAL.get(k, (0.0, np.inf))
+        llo.append(a); lhi.append(b)
     if effect:
         mod = get_effect(effect)
         _, lo, hi, _ = mod.PARAMS[mod.STRENGTH]
         names.append(f"{effect}.{mod.STRENGTH}"); lows.append(lo); highs.append(hi)
-    return names, np.array(lows, float), np.array(highs, float)
+        llo.append(lo); lhi.append(hi)
+    return names, np.array(lows, float), np.array(highs, float), np.array(llo, float), np.array(lhi, float)
 
 
-def calibrate_to_measurements(study: Study, meas, free=("X0",), effect: str | None = None,
-                              effect_params: dict | None = None, hint: dict | None = None,
-                              n_design: int | None = None, design_replicates: int = 2, jobs=None,
-                              progress=None, **batch) -> dict:
-    """Fit the free base parameters (and an effect's strength) to every measured row.
-
-    Design points inside the bounds (narrowed around `hint` {name: value} when given), each simulated at
-    every condition; quadratic surrogate per row; chi2 minimised; Laplace uncertainty.
-    """
-    free = list(free)
-    names, lo, hi = _bounds(study, free, effect)
-    if not names:
-        raise UserError("nothing to calibrate: give --free parameters or an effect")
+def first_box(study: Study, names, lo, hi, free, effect, hint=None):
+    """The first search box: +-20 % of a base parameter's range around its current value; the effect's
+    strength around the (linearised) hint, else its whole catalogue range."""
     lo2, hi2 = lo.copy(), hi.copy()
     base_vals = study.values()
     for i, n in enumerate(names):
-        if n in free:  # base parameters: a box of +-20 % of their range around the current value
+        if n in free:
             c, w = base_vals[n], 0.2 * (hi[i] - lo[i])
-        elif hint and hint.get(n) is not None:  # the effect: around the (linearised) estimate
+        elif hint and hint.get(n) is not None:
             null = null_strength(effect, S.spec_for(study, {}, base_vals))
             c = hint[n]
             w = max(0.8 * abs(c - null), 0.05 * (hi[i] - lo[i]))
         else:
             continue
-        lo2[i], hi2[i] = max(lo[i], c - w), min(hi[i], c + w)
-    pts = surrogate.design(lo2, hi2, n_design or (surrogate.n_terms(len(names)) + 2))
+        lo2[i], hi2[i] = c - w, c + w
+    return lo2, hi2
+
+
+def measured_means(study: Study, meas, observables):
+    """Condition means of the measured rows and their covariance (outputs = condition x observable).
+
+    Var of a mean = mean(sd^2) / n of its rows; observables of one condition correlate as the measured
+    rows do (pooled within-condition correlation, when at least 5 rows' deviations give it)."""
+    from calib.measure import measurements as M
+
+    y, sd = S.observed(meas, observables)
+    for j, col in enumerate(observables):
+        miss = ~np.isfinite(sd[:, j])
+        sd[miss, j] = [M.default_sd(col, v if np.isfinite(v) else 1.0, study) for v in y[miss, j]]
+    groups = np.array(C.condition_groups(meas))
+    G, J = int(groups.max()) + 1, len(observables)
+    ybar, s2 = np.full((G, J), np.nan), np.full((G, J), np.nan)
+    dev = np.full_like(y, np.nan)
+    for g in range(G):
+        rows = groups == g
+        for j in range(J):
+            v = y[rows, j]
+            ok = np.isfinite(v)
+            if ok.any():
+                ybar[g, j] = v[ok].mean()
+                s2[g, j] = np.mean(sd[rows, j][ok] ** 2) / ok.sum()
+                if ok.sum() > 1:
+                    dev[np.flatnonzero(rows)[ok], j] = v[ok] - v[ok].mean()
+    R = np.eye(J)
+    for a in range(J):
+        for b in range(a + 1, J):
+            ok = np.isfinite(dev[:, a]) & np.isfinite(dev[:, b])
+            if ok.sum() >= 5:
+                R[a, b] = R[b, a] = np.corrcoef(dev[ok, a], dev[ok, b])[0, 1]
+    sq = np.sqrt(np.nan_to_num(s2.reshape(-1)))
+    obs = np.tile(np.arange(J), G)
+    grp = np.repeat(np.arange(G), J)
+    Smat = np.where(grp[:, None] == grp[None, :], R[np.ix_(obs, obs)] * np.outer(sq, sq), 0.0)
+    Smat[np.diag_indices_from(Smat)] = s2.reshape(-1)
+    return ybar.reshape(-1), Smat, obs, grp, groups, y
+
+
+def dem_problem(study: Study, meas, free, effect, effect_params, box_lo, box_hi, jobs=None, progress=None,
+                **batch):
+    """A trust.Problem whose evaluator runs DEM piles (cached) at every measured condition."""
+    names, lo, hi, llo, lhi = _bounds(study, list(free), effect)
     pred = S.Predictor(study, meas, jobs=jobs, progress=progress, **batch)
-    base_eff = S.study_effects(study)
-    reqs = []
-    for t in pts:
-        vals, eff = _point(base_vals, base_eff, free, effect, effect_params, t)
-        reqs.append(pred.request(vals, eff, range(design_replicates)))
-    pred.run()
-    y, _ = S.observed(meas, pred.observables)
-    Y, sig = [], None
-    for rq in reqs:
-        ev = C.evaluate(study, meas, pred, rq)
-        Y.append(ev["f"].reshape(-1))
-        if sig is None:
-            sig = np.sqrt(ev["sd"] ** 2).reshape(-1)
-    Y = np.array(Y)
-    sur = surrogate.fit(pts, Y, lo2, hi2)
-    fit = surrogate.calibrate(sur, y.reshape(-1), sig)
-    theta = fit["theta"]
-    vals, eff = _point(base_vals, base_eff, free, effect, effect_params, theta)
-    return {"names": names, "theta": theta.tolist(), "sd": fit["sd"].tolist(), "chi2": fit["chi2"],
-            "overdispersion": fit["overdispersion"],
-            "at_bound": fit["at_bound"], "values": {k: vals[k] for k in free}, "effects": eff,
-            "design": pts.tolist(), "n_runs": pred.n_runs, "n_new_runs": pred.n_new_runs,
-            "surrogate": sur}
+    ybar, Smat, obs, grp, groups, _ = measured_means(study, meas, pred.observables)
+    first = [int(np.flatnonzero(groups == g)[0]) for g in range(int(groups.max()) + 1)]
+    base_vals, base_eff = study.values(), S.study_effects(study)
+
+    def evaluate(points, replicates):
+        reqs = [pred.request(*_point(base_vals, base_eff, list(free), effect, effect_params, t), replicates)
+                for t in np.atleast_2d(points)]
+        pred.run()
+        return np.stack([pred.values(rq)[first].reshape(-1, len(replicates)) for rq in reqs])
+
+    pb = trust.Problem(names, np.asarray(box_lo, float), np.asarray(box_hi, float), llo, lhi, ybar, Smat,
+                       obs, grp, evaluate, lambda: pred.n_new_runs, list(pred.observables))
+    return pb, pred
+
+
+def limit_notes(names, theta, at_limit, at_low, effect=None) -> list[str]:
+    """What an optimum on a physical limit means, one line per parameter."""
+    out = []
+    for n, t, lim, low in zip(names, theta, at_limit, at_low):
+        if not lim:
+            continue
+        if "." in n and low:
+            out.append(f"{n} = {t:.4g} is the effect's null: the measurements show no evidence of {effect}")
+        elif "." in n:
+            out.append(f"{n} = {t:.4g} is the catalogue's upper limit: the data want more of {effect} than "
+                       "it allows; it is probably not the missing physics (or its form is wrong)")
+        else:
+            out.append(f"{n} = {t:.4g} is its physical limit: the data want it beyond what is physical, so "
+                       "other parameters or a missing effect must explain them (see `snowcal diagnose`)")
+    return out
+
+
+def calibrate_to_measurements(study: Study, meas, free=("X0",), effect: str | None = None,
+                              effect_params: dict | None = None, hint: dict | None = None,
+                              n_design: int | None = None, design_replicates: int = 2, verify: int = 2,
+                              max_rounds: int = 8, box: tuple | None = None, jobs=None, progress=None,
+                              **batch) -> dict:
+    """Fit the free base parameters (and an effect's strength) to every measured row: trust region.
+
+    The first box is `first_box` (or `box` = (lows, highs)); it moves and widens while the surrogate's
+    optimum sits on a bound that is not a physical limit (calib.stats.trust). `converged` says whether
+    the optimum is interior, the surrogate fits within the pile noise and the verification piles agree.
+    """
+    free = list(free)
+    names, lo, hi, _, _ = _bounds(study, free, effect)
+    if not names:
+        raise UserError("nothing to calibrate: give --free parameters or an effect")
+    lo2, hi2 = box if box is not None else first_box(study, names, lo, hi, free, effect, hint)
+    pb, pred = dem_problem(study, meas, free, effect, effect_params, lo2, hi2, jobs=jobs, progress=progress,
+                           **batch)
+    res = trust.solve(pb, n_design=n_design, replicates=design_replicates, verify=verify,
+                      max_rounds=max_rounds)
+    theta = res["theta"]
+    vals, eff = _point(study.values(), S.study_effects(study), free, effect, effect_params, theta)
+    notes = limit_notes(names, theta, res["at_limit"], res["fit"]["at_low"], effect)
+    return {"names": names, "theta": theta.tolist(), "sd": res["sd"].tolist(),
+            "interval": res["interval"].tolist(), "level": res["level"], "chi2": res["chi2"], "dof": res["dof"],
+            "overdispersion": res["overdispersion"], "at_bound": res["at_bound"], "at_limit": res["at_limit"],
+            "limit_notes": notes, "converged": res["converged"], "reasons": res["reasons"],
+            "rounds": res["rounds"], "verification": res["verification"],
+            "values": {k: vals[k] for k in free}, "effects": eff,
+            "n_runs": pred.n_runs, "n_new_runs": pred.n_new_runs, "surrogate": res["surrogate"],
+            "problem": pb}
 
 
 def _point(base_vals, base_eff, free, effect, effect_params, t):
@@ -91,9 +173,28 @@ def _point(base_vals, base_eff, free, effect, effect_params, t):
     return vals, eff
 
 
-def extend(study: Study, meas, effect: str, free=(), replicates: int = 2, hint: float | None = None,
-           effect_params: dict | None = None, jobs=None, progress=None, **batch) -> dict:
-    """New study `<root>/extended-<effect>/` with the effect, recalibrated; before/after comparison."""
+def loo_by_observable(pb, sur, groups, y, theta0=None) -> dict:
+    """Leave-one-condition-out RMSE per observable: refit on the surrogate without a condition, predict
+    its measured rows (errors in each observable's own unit, never pooled)."""
+    J = len(pb.observables)
+    errs = {o: [] for o in pb.observables}
+    for g in np.unique(groups):
+        fit = surrogate.calibrate_gls(sur, pb.ybar, pb.S, exclude=pb.group == g, x0=theta0)
+        q = sur.predict(fit["theta"]).reshape(-1, J)[g]
+        for j, o in enumerate(pb.observables):
+            e = y[groups == g, j] - q[j]
+            errs[o].extend(e[np.isfinite(e)].tolist())
+    return {o: C._rmse(e) for o, e in errs.items()}
+
+
+def extend(study: Study, meas, effect: str, free=("X0",), replicates: int = 2, hint: float | None = None,
+           effect_params: dict | None = None, verify: int = 2, max_rounds: int = 8,
+           write_anyway: bool = False, jobs=None, progress=None, **batch) -> dict:
+    """New study `<root>/extended-<effect>/` with the effect, base and strength recalibrated together.
+
+    The study file is written only when the calibration converged (or `write_anyway`); extend-fit.json
+    always. Leave-one-condition-out RMSE per observable, before (base alone, refitted on its own
+    surrogate the same way) and after."""
     t0 = time.perf_counter()
     mod = get_effect(effect)
     free = list(free)
@@ -107,49 +208,56 @@ def extend(study: Study, meas, effect: str, free=(), replicates: int = 2, hint: 
         hint = float(est[0]) if est and np.isfinite(est[0]) else None
     hint_d = {f"{effect}.{mod.STRENGTH}": hint} if hint is not None else None
     cal = calibrate_to_measurements(study, meas, free=free, effect=effect, effect_params=effect_params,
-                                    hint=hint_d, jobs=jobs, progress=progress, **batch)
+                                    hint=hint_d, design_replicates=replicates, verify=verify,
+                                    max_rounds=max_rounds, jobs=jobs, progress=progress, **batch)
     after = C.compare(study, meas, replicates=replicates, jobs=jobs, progress=progress,
                       values=cal["values"], effects=cal["effects"], **batch)
-    # leave-one-condition-out: refit the surrogate's chi2 without each condition group, predict it
-    groups = np.array(C.condition_groups(meas))
-    obs = after["observables"]
-    y = before["arrays"]["y"]
-    sur = cal["surrogate"]
-    sig = before["arrays"]["sd"].reshape(-1)
-    loo_b, loo_a = [], []
-    fb = before["arrays"]["f"]
-    yflat = y.reshape(-1)
-    gflat = np.repeat(groups, len(obs))
-    for g in np.unique(groups):
-        te = gflat == g
-        ytr = np.where(te, np.nan, yflat)
-        fit = surrogate.calibrate(sur, ytr, sig)
-        p = sur.predict(fit["theta"])[0]
-        loo_a.extend((yflat[te] - p[te]).tolist())
-        # before: base model with the free parameters refitted (constant offset for a 1-D shift)
-        eb = (y - fb).reshape(-1)
-        loo_b.extend((eb[te] - (np.nanmean(eb[~te]) if free else 0.0)).tolist())
+    pb = cal["problem"]
+    _, _, _, _, groups, y = measured_means(study, meas, pb.observables)
+    loo_a = loo_by_observable(pb, cal["surrogate"], groups, y, cal["theta"])
+    base_cal, loo_b = None, {o: before["summary"][o]["rmse"] for o in pb.observables}
+    if free:  # before: the base model alone, its free parameters refitted on a surrogate of their own
+        base_cal = calibrate_to_measurements(study, meas, free=free, design_replicates=replicates, verify=0,
+                                             max_rounds=max_rounds, jobs=jobs, progress=progress, **batch)
+        loo_b = loo_by_observable(base_cal["problem"], base_cal["surrogate"], groups, y, base_cal["theta"])
     new_root = study.root / f"extended-{mod.NAME}"
     new_root.mkdir(parents=True, exist_ok=True)
-    text = _with_calibrated(study.source, {**study.calibrated, **cal["values"]}, cal["effects"])
-    (new_root / "study.toml").write_text(text)
+    written = None
+    if cal["converged"] or write_anyway:
+        written = _write_extended(new_root, study, cal)
     (new_root / "extend-fit.json").write_text(json.dumps({
-        "effects": cal["effects"], "measurements": str(meas.path),
-        "fit": dict(zip(cal["names"], cal["theta"])), "sd": dict(zip(cal["names"], cal["sd"]))}, indent=1))
-    load(new_root / "study.toml")
+        "effects": cal["effects"], "measurements": str(meas.path), "converged": cal["converged"],
+        "reasons": cal["reasons"], "fit": dict(zip(cal["names"], cal["theta"])),
+        "sd": dict(zip(cal["names"], cal["sd"])), "rounds": cal["rounds"]}, indent=1, default=float))
+    obs = after["observables"]
     key = obs[0]
     rb = before["summary"][key]["rmse"]
     ra = after["summary"][key]["rmse"]
-    return {"study": str(new_root / "study.toml"), "effect": mod.NAME, "observable": key,
+    return {"study": str(new_root / "study.toml"), "written": written, "effect": mod.NAME, "observable": key,
+            "converged": cal["converged"], "reasons": cal["reasons"], "limit_notes": cal["limit_notes"],
+            "rounds": cal["rounds"], "verification": cal["verification"],
             "rmse_before": rb, "rmse_after": ra,
-            "loo_rmse_before": C._rmse(loo_b), "loo_rmse_after": C._rmse(loo_a),
-            "fit": {n: {"value": v, "sd": s, "at_bound": b}
-                    for n, v, s, b in zip(cal["names"], cal["theta"], cal["sd"], cal["at_bound"])},
+            "loo_rmse_before": loo_b[key], "loo_rmse_after": loo_a[key],
+            "loo_rmse_before_by_observable": loo_b, "loo_rmse_after_by_observable": loo_a,
+            "fit": {n: {"value": v, "sd": s, "interval": iv, "at_bound": b, "at_limit": lim}
+                    for n, v, s, iv, b, lim in zip(cal["names"], cal["theta"], cal["sd"], cal["interval"],
+                                                   cal["at_bound"], cal["at_limit"])},
+            "level": cal["level"], "base_refit": ({"fit": dict(zip(base_cal["names"], base_cal["theta"])),
+                                                   "converged": base_cal["converged"]} if base_cal else None),
             "target_rmse": after["summary"][key]["target_rmse"], "overdispersion": cal["overdispersion"],
             "summary_before": before["summary"], "summary_after": after["summary"],
             "rows_before": before["rows"], "rows_after": after["rows"],
-            "n_runs": (before["n_runs"] or 0) + cal["n_runs"] + (after["n_runs"] or 0),
+            "n_runs": (before["n_runs"] or 0) + cal["n_runs"] + (after["n_runs"] or 0)
+            + (base_cal["n_runs"] if base_cal else 0),
             "wall_s": time.perf_counter() - t0}
+
+
+def _write_extended(new_root, study: Study, cal) -> str:
+    """The one place extend writes a study file ([calibrated] + [effects.NAME]); validated by loading."""
+    text = _with_calibrated(study.source, {**study.calibrated, **cal["values"]}, cal["effects"])
+    (new_root / "study.toml").write_text(text)
+    load(new_root / "study.toml")
+    return str(new_root / "study.toml")
 
 
 def _with_calibrated(source: str, calibrated: dict, effects: dict | None = None) -> str:

@@ -1,0 +1,189 @@
+"""Trust-region calibration on a quadratic surrogate: the box follows the optimum until it is interior.
+
+A surrogate fitted in a box can only place its optimum inside that box; an optimum on a bound says the
+answer lies beyond it. Each round fits the surrogate on every evaluated design point inside the current
+box (earlier points are reused), minimises chi2, and then
+- optimum on a bound that is not a physical limit: the box is re-centred on it and widened in that
+  direction (new design points), and the round repeats;
+- optimum interior (or on a physical limit): the surrogate's lack of fit is tested against the pure
+  error of the replicate piles, and verification piles at the optimum must agree with the surrogate
+  within their band (mean of K piles: sigma^2/K + the surrogate's prediction variance). A failure
+  shrinks the box around the optimum (the quadratic is then a better local model) and repeats.
+- interior and verified, but the box much wider than the uncertainty: one more round in a box of
+  +-`refine` SD around the optimum (a quadratic over a wide box is biased on a cliff).
+Converged = optimum interior (or on a physical limit, stated), no lack of fit, verification in band.
+The evaluator is any function of design points, so the loop runs on DEM piles or on analytic worlds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+from scipy import stats
+
+from calib.stats import surrogate as SU
+
+
+@dataclass
+class Problem:
+    """What the loop needs: parameter boxes, the measured condition means, and an evaluator.
+
+    evaluate(points (n, d), replicates) -> predictions (n, outputs, len(replicates)), NaN = failed pile.
+    piles() -> new piles run so far (the cost; cached piles are free).
+    Outputs are (condition, observable) pairs: ybar holds the condition means of the measured rows.
+    """
+    names: list
+    box_lo: np.ndarray
+    box_hi: np.ndarray
+    limit_lo: np.ndarray
+    limit_hi: np.ndarray
+    ybar: np.ndarray
+    S: np.ndarray          # covariance of ybar (outputs, outputs), or its diagonal
+    obs: np.ndarray        # observable index of each output
+    group: np.ndarray      # condition index of each output
+    evaluate: Callable[[np.ndarray, Sequence[int]], np.ndarray]
+    piles: Callable[[], int]
+    observables: list = field(default_factory=list)
+
+
+VERIFY_REPLICATE = 500  # verification piles use replicate indices from here (seeds no design run has)
+
+
+def _clip_box(lo, hi, llo, lhi):
+    """Shift a box inside the physical limits, keeping its width where the limits allow."""
+    w = np.minimum(hi - lo, lhi - llo)
+    lo = np.maximum(lo, llo)
+    hi = np.minimum(lo + w, lhi)
+    return hi - w, hi
+
+
+def solve(pb: Problem, n_design: int | None = None, replicates: int = 2, verify: int = 2,
+          max_rounds: int = 8, widen: float = 2.0, alpha: float = 0.01, level: float = 0.90,
+          refine: float = 4.0) -> dict:
+    """Run the trust-region loop; returns the fit, a `converged` verdict with its reasons, every round."""
+    d = len(pb.names)
+    p = SU.n_terms(d)
+    n_design = n_design or 2 * p
+    lo, hi = np.array(pb.box_lo, float), np.array(pb.box_hi, float)
+    llo, lhi = np.asarray(pb.limit_lo, float), np.asarray(pb.limit_hi, float)
+    lo, hi = _clip_box(lo, hi, llo, lhi)
+    pts: list[np.ndarray] = []     # every evaluated design point
+    reps: list[np.ndarray] = []    # its piles (outputs, replicates)
+    rounds = []
+    fit = sur = ver = None
+    reasons: list[str] = []
+    at_limit = [False] * d
+    for rnd in range(max_rounds):
+        piles0 = pb.piles()
+        tol = 1e-9 * (hi - lo)
+        inside = [i for i, t in enumerate(pts) if np.all(t >= lo - tol) and np.all(t <= hi + tol)]
+        n_new = max(p + 2, n_design - len(inside))
+        new = SU.design(lo, hi, n_new, seed=rnd)
+        Y = pb.evaluate(new, range(replicates))
+        for t, y in zip(new, Y):
+            pts.append(np.asarray(t, float))
+            reps.append(y)
+            inside.append(len(pts) - 1)
+        R = max(reps[i].shape[1] for i in inside)
+        Yrep = np.full((len(inside), len(pb.ybar), R), np.nan)
+        for k, i in enumerate(inside):
+            Yrep[k, :, : reps[i].shape[1]] = reps[i]
+        sur = SU.fit_replicated(np.array([pts[i] for i in inside]), Yrep, lo, hi, pb.obs, pb.group)
+        fit = SU.calibrate_gls(sur, pb.ybar, pb.S, lo, hi, level=level)
+        theta = fit["theta"]
+        w = hi - lo
+        edge_lo = np.array(fit["at_low"])
+        edge_hi = np.array(fit["at_high"])
+        lim_lo = edge_lo & (lo <= llo + 1e-9 * np.maximum(w, 1))
+        lim_hi = edge_hi & (hi >= lhi - 1e-9 * np.maximum(w, 1))
+        at_limit = (lim_lo | lim_hi).tolist()
+        movable = (edge_lo & ~lim_lo) | (edge_hi & ~lim_hi)
+        rec = {"round": rnd + 1, "box_low": lo.tolist(), "box_high": hi.tolist(), "points": len(inside),
+               "theta": theta.tolist(), "sd": fit["sd"].tolist(), "at_bound": fit["at_bound"],
+               "at_limit": at_limit, "lack_of_fit_p": np.nan_to_num(sur.lof_p, nan=1.0).tolist()}
+        if movable.any():
+            nlo, nhi = theta - w / 2, theta + w / 2
+            nlo = np.where(movable, theta - widen * w / 2, nlo)
+            nhi = np.where(movable, theta + widen * w / 2, nhi)
+            lo, hi = _clip_box(nlo, nhi, llo, lhi)
+            rec["action"] = "moved " + ", ".join(f"{pb.names[i]} {'up' if edge_hi[i] else 'down'}"
+                                                  for i in np.flatnonzero(movable))
+            rec["piles"] = pb.piles() - piles0
+            rounds.append(rec)
+            continue
+        lof_ok = bool(np.all(np.nan_to_num(sur.lof_p, nan=1.0) >= alpha / max(len(sur.lof_p), 1)))
+        ver = _verify(pb, sur, theta, verify, rnd, alpha) if verify > 0 else None
+        rec["verification_p"] = ver["p"] if ver else None
+        if ver is not None and np.isfinite(ver["p"]):
+            pts.append(theta.copy())
+            reps.append(ver["piles"])
+        ok = lof_ok and (ver is None or ver["p"] >= alpha)
+        half = np.clip(refine * fit["sd"], w / 8, w / 2)
+        misfit = fit["dof"] > 0 and stats.chi2.sf(fit["chi2"], fit["dof"]) < alpha
+        refined = bool(rounds) and rounds[-1]["action"].startswith("refined")
+        wide = np.any(half < 0.75 * w / 2)
+        if ok and np.all(np.isfinite(fit["sd"])) and (wide or (misfit and not refined)) and rnd + 1 < max_rounds:
+            # the box is much wider than the uncertainty: a quadratic over it can be biased on a
+            # cliff-shaped response, so the last round fits it over +-refine SD around the optimum
+            lo, hi = _clip_box(theta - half, theta + half, llo, lhi)
+            rec["action"] = "refined around the optimum"
+            rec["piles"] = pb.piles() - piles0
+            rounds.append(rec)
+            continue
+        if ok:
+            rec["action"] = "converged"
+            rec["piles"] = pb.piles() - piles0
+            rounds.append(rec)
+            break
+        lo, hi = _clip_box(theta - w / 4, theta + w / 4, llo, lhi)
+        rec["action"] = "shrunk: " + ("lack of fit" if not lof_ok else "verification outside its band")
+        rec["piles"] = pb.piles() - piles0
+        rounds.append(rec)
+    interior = not any(b and not lim for b, lim in zip(fit["at_bound"], at_limit))
+    last = rounds[-1]["action"]
+    if not interior:
+        reasons.append("optimum on a bound of the search box after the last round: "
+                       + ", ".join(n for n, b, l in zip(pb.names, fit["at_bound"], at_limit) if b and not l))
+    if sur is not None and np.any(np.nan_to_num(sur.lof_p, nan=1.0) < alpha / max(len(sur.lof_p), 1)):
+        bad = [pb.observables[j] if j < len(pb.observables) else str(j)
+               for j in np.flatnonzero(np.nan_to_num(sur.lof_p, nan=1.0) < alpha / len(sur.lof_p))]
+        reasons.append("surrogate residuals exceed the pile noise (lack of fit) for " + ", ".join(bad))
+    if interior and ver is not None and not ver["p"] >= alpha:
+        reasons.append(f"verification piles at the optimum outside their band (p = {ver['p']:.2g})")
+    if verify <= 0:
+        reasons.append("no verification piles (--verify 0)")
+    converged = interior and not reasons and last == "converged"
+    if not converged and not reasons:
+        reasons.append(f"stopped after {max_rounds} rounds")
+    return {"names": list(pb.names), "theta": fit["theta"], "sd": fit["sd"], "cov": fit["cov"],
+            "interval": fit["interval"], "level": level, "chi2": fit["chi2"], "dof": fit["dof"],
+            "overdispersion": fit["overdispersion"], "overdispersion_estimate": fit["overdispersion_estimate"],
+            "at_bound": fit["at_bound"], "at_limit": at_limit, "converged": bool(converged),
+            "reasons": reasons, "rounds": rounds, "verification": _public(ver), "surrogate": sur,
+            "fit": fit, "box_low": np.array(rounds[-1]["box_low"]), "box_high": np.array(rounds[-1]["box_high"]),
+            "piles": int(sum(r["piles"] for r in rounds)), "design_points": len(pts)}
+
+
+def _verify(pb: Problem, sur, theta, K: int, rnd: int, alpha: float) -> dict:
+    """K piles at theta on seeds of their own; chi2 of (mean - surrogate) over the outputs."""
+    piles = pb.evaluate(theta[None, :], range(VERIFY_REPLICATE + 10 * rnd, VERIFY_REPLICATE + 10 * rnd + K))[0]
+    n = np.sum(np.isfinite(piles), axis=1)
+    with np.errstate(invalid="ignore"):
+        mean = np.where(n > 0, np.nansum(piles, axis=1) / np.maximum(n, 1), np.nan)
+    q = sur.predict(theta)
+    var = sur.sigma2 / np.maximum(n, 1) + sur.pred_var(theta)
+    ok = np.isfinite(mean) & np.isfinite(q) & (var > 0)
+    z = (mean[ok] - q[ok]) / np.sqrt(var[ok])
+    c2 = float(np.sum(z * z))
+    pval = float(stats.chi2.sf(c2, ok.sum())) if ok.any() else np.nan
+    return {"piles": piles, "mean": mean, "surrogate": q, "z": z, "chi2": c2, "df": int(ok.sum()), "p": pval,
+            "K": K, "failed": int(np.sum(~np.isfinite(piles)))}
+
+
+def _public(ver):
+    if ver is None:
+        return None
+    return {"chi2": ver["chi2"], "df": ver["df"], "p": ver["p"], "piles": ver["K"], "failed": ver["failed"],
+            "max_abs_z": float(np.max(np.abs(ver["z"]))) if len(ver["z"]) else np.nan}
