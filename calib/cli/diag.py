@@ -215,12 +215,19 @@ def _cond_only(path, st):
 @STUDY
 @click.option("--add", "effect", required=True, help="catalogued effect to add")
 @click.option("--measurements", "meas_path", required=True, type=click.Path())
-@click.option("--free", default="", help="base parameters recalibrated with the effect, e.g. X0,X2")
+@click.option("--free", default="X0", show_default=True,
+              help="base parameters recalibrated with the effect, e.g. X0,X2 ('none': the strength alone)")
 @click.option("--replicates", type=click.IntRange(1, 50), default=2, show_default=True)
 @click.option("--hint", type=float, default=None, help="expected strength (e.g. diagnose's estimate)")
+@click.option("--verify", type=click.IntRange(0, 50), default=2, show_default=True,
+              help="verification piles at the optimum per condition")
+@click.option("--trust-rounds", type=click.IntRange(1, 30), default=8, show_default=True,
+              help="at most this many rounds of moving / refitting the search box")
+@click.option("--write-anyway", is_flag=True, help="write the extended study even when the fit did not converge")
 @click.option("--json", "as_json", is_flag=True)
 @batch_options
-def extend_cmd(study_path, effect, meas_path, free, replicates, hint, as_json, **b):
+def extend_cmd(study_path, effect, meas_path, free, replicates, hint, verify, trust_rounds, write_anyway,
+               as_json, **b):
     """A new study with the effect, recalibrated against all measurements; RMSE before/after."""
     from calib.model.effects import get_effect
     from calib.validate.extend import extend
@@ -228,7 +235,9 @@ def extend_cmd(study_path, effect, meas_path, free, replicates, hint, as_json, *
     st, meas = _load(study_path, meas_path)
     name = get_effect(effect).NAME
     with terminate_as_interrupt(), progress_bar("calibration piles", not as_json) as cb:
-        res = extend(st, meas, name, free=_free(free), replicates=replicates, hint=hint, progress=cb, **_batch(**b))
+        res = extend(st, meas, name, free=[] if free.strip().lower() == "none" else _free(free),
+                     replicates=replicates, hint=hint, verify=verify, max_rounds=trust_rounds,
+                     write_anyway=write_anyway, progress=cb, **_batch(**b))
     from calib.viz.plots_diag import extend_plot
 
     folder = Path(res["study"]).parent
@@ -238,11 +247,26 @@ def extend_cmd(study_path, effect, meas_path, free, replicates, hint, as_json, *
         click.echo(json_line({**res, "plot": str(pic)}))
         return
     o = res["observable"]
-    click.echo(f"wrote {res['study']} (+ effects.json)")
+    for r in res["rounds"]:
+        click.echo(f"  round {r['round']}: {r['points']} points, {r['piles']} new piles; {r['action']}")
+    pct = round(100 * res["level"])
     for n, f in res["fit"].items():
-        click.echo(f"  {n} = {f['value']:.4g} +- {f['sd']:.2g}{' (at its bound)' if f['at_bound'] else ''}")
-    click.echo(f"{o} RMSE {res['rmse_before']:.2f} -> {res['rmse_after']:.2f}; leave-one-condition-out "
-               f"{res['loo_rmse_before']:.2f} -> {res['loo_rmse_after']:.2f}; target <= {fmt(res['target_rmse'])}")
+        tag = " (at its physical limit)" if f["at_limit"] else " (at a bound of the search box)" if f["at_bound"] else ""
+        click.echo(f"  {n} = {f['value']:.4g} +- {f['sd']:.2g} ({pct} % interval {f['interval'][0]:.4g} .. "
+                   f"{f['interval'][1]:.4g}){tag}")
+    for note in res["limit_notes"]:
+        click.echo(f"  note: {note}")
+    if res["converged"]:
+        click.echo("converged: true (interior optimum, surrogate within the pile noise, verification piles in band)")
+    else:
+        click.echo("converged: false: " + "; ".join(res["reasons"]))
+    click.echo(f"wrote {res['written']}" if res["written"] else
+               "extended study NOT written (the calibration did not converge; --write-anyway writes it); "
+               f"fit in {folder / 'extend-fit.json'}")
+    click.echo(f"{o} RMSE {res['rmse_before']:.2f} -> {res['rmse_after']:.2f}; target <= {fmt(res['target_rmse'])}")
+    for ob in res["loo_rmse_after_by_observable"]:
+        click.echo(f"  leave-one-condition-out RMSE {ob}: {res['loo_rmse_before_by_observable'][ob]:.3g} -> "
+                   f"{res['loo_rmse_after_by_observable'][ob]:.3g}")
     click.echo(f"plot {pic}")
 
 

@@ -240,10 +240,15 @@ def optimize(study_path, verify, method, no_write, jobs, executor, scheduler, re
 @click.option("--free", default="X0", show_default=True, help="with --measurements: parameters to fit")
 @click.option("--replicates", type=click.IntRange(1, 20), default=2, show_default=True,
               help="with --measurements: piles per design point and condition")
+@click.option("--trust-rounds", type=click.IntRange(1, 30), default=8, show_default=True,
+              help="with --measurements: at most this many rounds of moving / refitting the search box")
+@click.option("--write-anyway", is_flag=True,
+              help="with --measurements: write [calibrated] even when the calibration did not converge")
 @batch_options
 @click.pass_context
 def calibrate(ctx, study_path, quick, scan, design, steps, centre, alpha, bounds, outlier_rule, max_rounds,
-              drop_failed, verify, meas_path, free, replicates, jobs, executor, scheduler, retry_failed):
+              drop_failed, verify, meas_path, free, replicates, trust_rounds, write_anyway, jobs, executor,
+              scheduler, retry_failed):
     """The whole route: [scan] → PB → ascent → CCD + outliers → optimize + verify.
 
     With --measurements, fit the --free parameters to a whole measurement set at once (a quadratic
@@ -251,7 +256,8 @@ def calibrate(ctx, study_path, quick, scan, design, steps, centre, alpha, bounds
     """
     if meas_path:
         return _calibrate_measurements(study_path, meas_path, free, replicates, jobs, executor, scheduler,
-                                       retry_failed)
+                                       retry_failed, verify=2 if verify is None else verify,
+                                       max_rounds=trust_rounds, write_anyway=write_anyway)
     src = ctx.get_parameter_source
     if quick:
         centre = centre if src("centre").name == "COMMANDLINE" else 4
@@ -270,7 +276,8 @@ def calibrate(ctx, study_path, quick, scan, design, steps, centre, alpha, bounds
                f"`snowcal report --study {study_path}` writes the HTML report")
 
 
-def _calibrate_measurements(study_path, meas_path, free, replicates, jobs, executor, scheduler, retry_failed):
+def _calibrate_measurements(study_path, meas_path, free, replicates, jobs, executor, scheduler, retry_failed,
+                            verify=2, max_rounds=8, write_anyway=False):
     from calib.measure import measurements as M
     from calib.validate.extend import calibrate_to_measurements
     from calib.model.study import parse_overrides
@@ -281,13 +288,34 @@ def _calibrate_measurements(study_path, meas_path, free, replicates, jobs, execu
     meas = M.load(meas_path, study=st)
     with terminate_as_interrupt(), progress_bar("calibrate (measurements)") as prog:
         res = calibrate_to_measurements(st, meas, free=names, design_replicates=replicates, jobs=jobs,
-                                        progress=prog, executor=executor, scheduler=scheduler,
-                                        retry_failed=retry_failed)
-    path = route.write_calibrated(study_path, {**st.calibrated, **res["values"]},
-                                  by=f"snowcal calibrate --measurements {Path(meas_path).name}")
-    for n, t, sd, edge in zip(res["names"], res["theta"], res["sd"], res["at_bound"]):
-        click.echo(f"  {n} = {t:.5g} ± {sd:.2g}" + ("  (at a bound of the search box)" if edge else ""))
-    click.echo(f"chi2 {res['chi2']:.2f}; {res['n_runs']} piles ({res['n_new_runs']} new); wrote [calibrated] to {path}")
+                                        verify=verify, max_rounds=max_rounds, progress=prog, executor=executor,
+                                        scheduler=scheduler, retry_failed=retry_failed)
+    echo_trust(res)
+    if res["converged"] or write_anyway:
+        path = route.write_calibrated(study_path, {**st.calibrated, **res["values"]},
+                                      by=f"snowcal calibrate --measurements {Path(meas_path).name}")
+        click.echo(f"chi2 {res['chi2']:.2f}; {res['n_runs']} piles ({res['n_new_runs']} new); wrote [calibrated] to {path}")
+    else:
+        click.echo(f"chi2 {res['chi2']:.2f}; {res['n_runs']} piles ({res['n_new_runs']} new); [calibrated] NOT "
+                   "written (the calibration did not converge; --write-anyway writes it)")
+
+
+def echo_trust(res):
+    """Rounds of the trust region, the fit with its interval, and the convergence verdict."""
+    for r in res["rounds"]:
+        box = ", ".join(f"{n} [{a:.4g}, {b:.4g}]" for n, a, b in zip(res["names"], r["box_low"], r["box_high"]))
+        click.echo(f"  round {r['round']}: {box}; {r['points']} points, {r['piles']} new piles; {r['action']}")
+    pct = round(100 * res["level"])
+    for n, t, sd, iv, edge, lim in zip(res["names"], res["theta"], res["sd"], res["interval"], res["at_bound"],
+                                       res["at_limit"]):
+        tag = "  (at its physical limit)" if lim else "  (at a bound of the search box)" if edge else ""
+        click.echo(f"  {n} = {t:.5g} ± {sd:.2g}  ({pct} % interval {iv[0]:.4g} .. {iv[1]:.4g}){tag}")
+    for note in res.get("limit_notes", []):
+        click.echo(f"  note: {note}")
+    if res["converged"]:
+        click.echo("converged: true (interior optimum, surrogate within the pile noise, verification piles in band)")
+    else:
+        click.echo("converged: false: " + "; ".join(res["reasons"]))
 
 
 @click.command("report")

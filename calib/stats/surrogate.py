@@ -321,7 +321,7 @@ def calibrate_gls(sur: RepSurrogate, ybar, S, lows=None, highs=None, level: floa
     t = None
     for _ in range(4):
         best = None
-        for s0 in ([t] if t is not None else []) + starts:
+        for s0 in ([t] if t is not None else starts):  # global search once, then from the last optimum
             r = optimize.minimize(chi2, np.clip(s0, lows, highs), args=(W,), method="L-BFGS-B",
                                   bounds=list(zip(lows, highs)))
             if best is None or r.fun < best.fun:

@@ -9,8 +9,9 @@ box (earlier points are reused), minimises chi2, and then
   error of the replicate piles, and verification piles at the optimum must agree with the surrogate
   within their band (mean of K piles: sigma^2/K + the surrogate's prediction variance). A failure
   shrinks the box around the optimum (the quadratic is then a better local model) and repeats.
-- interior and verified, but the box much wider than the uncertainty: one more round in a box of
-  +-`refine` SD around the optimum (a quadratic over a wide box is biased on a cliff).
+- interior and verified, but the box much wider than the uncertainty (or chi2 significant): once, one
+  more round in a box of +-`refine` SD around the optimum, at least half as wide (a quadratic over a
+  wide box is biased on a cliff; one much narrower than the noise resolves has noise for slopes).
 Converged = optimum interior (or on a physical limit, stated), no lack of fit, verification in band.
 The evaluator is any function of design points, so the loop runs on DEM piles or on analytic worlds.
 """
@@ -61,7 +62,7 @@ def _clip_box(lo, hi, llo, lhi):
 
 def solve(pb: Problem, n_design: int | None = None, replicates: int = 2, verify: int = 2,
           max_rounds: int = 8, widen: float = 2.0, alpha: float = 0.01, level: float = 0.90,
-          refine: float = 4.0) -> dict:
+          refine: float = 6.0) -> dict:
     """Run the trust-region loop; returns the fit, a `converged` verdict with its reasons, every round."""
     d = len(pb.names)
     p = SU.n_terms(d)
@@ -120,11 +121,13 @@ def solve(pb: Problem, n_design: int | None = None, replicates: int = 2, verify:
             pts.append(theta.copy())
             reps.append(ver["piles"])
         ok = lof_ok and (ver is None or ver["p"] >= alpha)
-        half = np.clip(refine * fit["sd"], w / 8, w / 2)
+        half = np.clip(refine * fit["sd"], w / 4, w / 2)
         misfit = fit["dof"] > 0 and stats.chi2.sf(fit["chi2"], fit["dof"]) < alpha
-        refined = bool(rounds) and rounds[-1]["action"].startswith("refined")
+        refined = any(r["action"].startswith("refined") for r in rounds)
         wide = np.any(half < 0.75 * w / 2)
-        if ok and np.all(np.isfinite(fit["sd"])) and (wide or (misfit and not refined)) and rnd + 1 < max_rounds:
+        # once only, and never below half the width: in a box much narrower than the pile noise can
+        # resolve, the surrogate's slopes are noise, and the Gauss-Newton SD shrinks with them
+        if ok and np.all(np.isfinite(fit["sd"])) and (wide or misfit) and not refined and rnd + 1 < max_rounds:
             # the box is much wider than the uncertainty: a quadratic over it can be biased on a
             # cliff-shaped response, so the last round fits it over +-refine SD around the optimum
             lo, hi = _clip_box(theta - half, theta + half, llo, lhi)
@@ -137,7 +140,7 @@ def solve(pb: Problem, n_design: int | None = None, replicates: int = 2, verify:
             rec["piles"] = pb.piles() - piles0
             rounds.append(rec)
             break
-        lo, hi = _clip_box(theta - w / 4, theta + w / 4, llo, lhi)
+        lo, hi = _clip_box(theta - w / 2.5, theta + w / 2.5, llo, lhi)
         rec["action"] = "shrunk: " + ("lack of fit" if not lof_ok else "verification outside its band")
         rec["piles"] = pb.piles() - piles0
         rounds.append(rec)

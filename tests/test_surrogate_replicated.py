@@ -1,0 +1,62 @@
+"""calib.stats.surrogate.fit_replicated / calibrate_gls: lack of fit, prediction variance, coverage."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import stats
+
+from calib.stats import surrogate as SU
+
+
+def _data(rng, f, n=12, R=3, sd=0.5):
+    pts = SU.design([0.0], [1.0], n, seed=int(rng.integers(100)))
+    Y = np.stack([f(pts[:, 0])[:, None] + rng.normal(0, sd, (n, R))], axis=1)  # (n, 1 output, R)
+    return pts, Y
+
+
+def test_lack_of_fit_is_uniform_for_a_quadratic_and_small_for_a_cliff():
+    rng = np.random.default_rng(0)
+    quad = [SU.fit_replicated(*_data(rng, lambda x: 1 + 2 * x - 3 * x**2), [0.0], [1.0]).lof_p[0] for _ in range(300)]
+    assert 0.004 < np.mean(np.array(quad) < 0.05) < 0.1          # size 5 %, 300 fits: SE 1.3 %
+    cliff = [SU.fit_replicated(*_data(rng, lambda x: 10 / (1 + np.exp(-(x - 0.6) / 0.05))), [0.0], [1.0]).lof_p[0]
+             for _ in range(50)]
+    assert np.mean(np.array(cliff) < 0.01) > 0.9
+
+
+def test_prediction_variance_matches_the_scatter_of_refits():
+    rng = np.random.default_rng(1)
+    f = lambda x: 1 + 2 * x - 3 * x**2
+    preds, var = [], []
+    for _ in range(400):
+        sur = SU.fit_replicated(*_data(rng, f), [0.0], [1.0])
+        preds.append(sur.predict(np.array([0.3]))[0])
+        var.append(sur.pred_var(np.array([0.3]))[0])
+    z = (np.array(preds) - f(0.3)) / np.sqrt(var)
+    assert 0.85 < np.std(z) < 1.15
+    assert abs(np.mean(np.abs(z) < stats.norm.ppf(0.95)) - 0.9) < 0.05
+
+
+def test_gls_interval_covers_with_shared_piles_and_correlated_observables():
+    """Two observables per condition from the same piles (correlation 0.7), condition means measured
+    with correlated errors: the 90 % interval of the parameter covers in 85-95 % of 200 sets (SE 2 %)."""
+    rng = np.random.default_rng(2)
+    conds = np.array([0.0, 0.5, 1.0, 1.5])
+    truth = 0.55
+
+    def mean(t):  # (C*2,) outputs: condition-major, two observables
+        return np.column_stack([3 * t + conds * t**2, 2 * t + 0.5 * conds]).reshape(-1)
+
+    L = np.linalg.cholesky(np.array([[1.0, 0.7], [0.7, 1.0]]))
+    obs, grp = np.tile([0, 1], 4), np.repeat(np.arange(4), 2)
+    pts = SU.design([0.0], [1.0], 8, seed=0)
+    hits = []
+    for _ in range(200):
+        pile = lambda m: m + (rng.standard_normal((4, 2)) @ L.T * 0.4).reshape(-1)
+        Y = np.stack([np.stack([pile(mean(p[0])) for _ in range(2)], axis=1) for p in pts])
+        sur = SU.fit_replicated(pts, Y, [0.0], [1.0], obs, grp)
+        rows = np.stack([pile(mean(truth)) for _ in range(4)])      # 4 measured piles per condition
+        ybar = rows.mean(0)
+        S = np.kron(np.eye(4), 0.16 * np.array([[1.0, 0.7], [0.7, 1.0]])) / 4
+        fit = SU.calibrate_gls(sur, ybar, S)
+        hits.append(fit["interval"][0, 0] <= truth <= fit["interval"][0, 1])
+    assert 0.85 <= np.mean(hits) <= 0.95, np.mean(hits)
