@@ -43,7 +43,7 @@ def main():
     lines = ["# Trust-region calibration against measurements: coverage on worlds with a known truth", "",
              f"`python bench/bench_calibrate_measurements.py {n}` ({n} repeats per world; analytic stand-ins, not DEM:",
              "`calib.validate.worlds`). The first box excludes the truth in both parameters. 90 % intervals:",
-             "estimate +- q SD, q = t(M - d) when the overdispersion phi > 1. SE of a coverage = sqrt(p (1 - p) / n).", "",
+             "estimate +- q SD, q = t(M - d). SE of a coverage = sqrt(p (1 - p) / n).", "",
              "| world | parameter | truth | first box | converged | interior | coverage 90 % (SE) | SD of z | median half-width | rounds | piles |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name in WORLDS:

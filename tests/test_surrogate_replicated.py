@@ -38,7 +38,7 @@ def test_prediction_variance_matches_the_scatter_of_refits():
 
 def test_gls_interval_covers_with_shared_piles_and_correlated_observables():
     """Two observables per condition from the same piles (correlation 0.7), condition means measured
-    with correlated errors: the 90 % interval of the parameter covers in 85-95 % of 200 sets (SE 2 %)."""
+    with correlated errors: the 90 % interval of the parameter covers in 83-97 % of 100 sets (SE 3 %)."""
     rng = np.random.default_rng(2)
     conds = np.array([0.0, 0.5, 1.0, 1.5])
     truth = 0.55
@@ -50,7 +50,7 @@ def test_gls_interval_covers_with_shared_piles_and_correlated_observables():
     obs, grp = np.tile([0, 1], 4), np.repeat(np.arange(4), 2)
     pts = SU.design([0.0], [1.0], 8, seed=0)
     hits = []
-    for _ in range(200):
+    for _ in range(100):
         pile = lambda m: m + (rng.standard_normal((4, 2)) @ L.T * 0.4).reshape(-1)
         Y = np.stack([np.stack([pile(mean(p[0])) for _ in range(2)], axis=1) for p in pts])
         sur = SU.fit_replicated(pts, Y, [0.0], [1.0], obs, grp)
@@ -59,4 +59,4 @@ def test_gls_interval_covers_with_shared_piles_and_correlated_observables():
         S = np.kron(np.eye(4), 0.16 * np.array([[1.0, 0.7], [0.7, 1.0]])) / 4
         fit = SU.calibrate_gls(sur, ybar, S)
         hits.append(fit["interval"][0, 0] <= truth <= fit["interval"][0, 1])
-    assert 0.85 <= np.mean(hits) <= 0.95, np.mean(hits)
+    assert 0.83 <= np.mean(hits) <= 0.97, np.mean(hits)

@@ -74,10 +74,20 @@ def test_a_fit_that_cannot_converge_says_so():
 
 
 def test_strength_at_its_physical_limit_is_stated():
-    """No effect in the truth (slope 0): the strength ends on its null, flagged as a physical limit."""
-    w = W.cliff(truth=(1.7e5, 0.0))
+    """The truth wants a negative strength (cohesion falling towards 0 degC), the catalogue's limit is 0:
+    the strength ends on its limit, flagged as such (not as a box bound), and the loop stops there."""
+    w = W.cliff(truth=(1.7e5, -0.03))
     pb = W.problem(w, np.random.default_rng(5), [6e4, 0.02], [1.4e5, 0.12])
     r = trust.solve(pb)
     assert r["at_limit"][1] and r["theta"][1] == pytest.approx(0.0, abs=1e-9)
     assert not r["at_limit"][0]
+    assert not any("bound of the search box" in s for s in r["reasons"])
+
+
+def test_no_effect_in_the_truth_is_covered():
+    """Slope 0 in the truth: the interval of the strength contains 0 (its null)."""
+    w = W.cliff(truth=(1.7e5, 0.0))
+    pb = W.problem(w, np.random.default_rng(5), [6e4, 0.02], [1.4e5, 0.12])
+    r = trust.solve(pb)
+    assert r["at_limit"][1] or r["interval"][1][0] <= 0.0 <= r["interval"][1][1]
     assert r["interval"][0][0] <= 1.7e5 <= r["interval"][0][1]

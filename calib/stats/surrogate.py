@@ -291,7 +291,7 @@ def calibrate_gls(sur: RepSurrogate, ybar, S, lows=None, highs=None, level: floa
     its diagonal, a matrix carries the correlation of the observables of one pile) + the surrogate's
     prediction covariance at the optimum (fixed-point iteration). Covariance of theta: Gauss-Newton
     (J' V^-1 J)^-1, times the overdispersion phi = max(1, chi2 / (M - d)) (model discrepancy the fit
-    leaves, at condition level); the interval uses t(M - d) when phi > 1.
+    leaves, at condition level); the interval uses t(M - d).
     `exclude`: boolean mask of outputs left out (leave-one-condition-out).
     """
     from scipy import stats
@@ -343,7 +343,8 @@ def calibrate_gls(sur: RepSurrogate, ybar, S, lows=None, highs=None, level: floa
         sd = np.sqrt(np.clip(np.diag(cov), 0, None))
     except np.linalg.LinAlgError:
         cov, sd = np.full((d, d), np.nan), np.full(d, np.nan)
-    q = stats.t.ppf(0.5 + level / 2, dof) if (phi > 1 and dof > 0) else stats.norm.ppf(0.5 + level / 2)
+    # t(M - d) always: the measured covariance and the surrogate's variance are estimated, not known
+    q = stats.t.ppf(0.5 + level / 2, dof) if dof > 0 else stats.norm.ppf(0.5 + level / 2)
     tol = 1e-3 * (highs - lows)
     at_low = t <= lows + tol
     at_high = t >= highs - tol
