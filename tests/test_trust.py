@@ -36,8 +36,7 @@ def _repeats(name, n, seed0=0, **kw):
 @pytest.mark.parametrize("name", list(WORLDS))
 def test_walks_out_of_the_first_box_ends_interior_and_covers_the_truth(name):
     w, lo, hi, res = _repeats(name, 8, seed0=11)
-    assert np.all(w.truth < np.array(lo)) | np.all(w.truth > np.array(hi)) or np.any(
-        (w.truth < np.array(lo)) | (w.truth > np.array(hi)))
+    assert np.all((w.truth < np.array(lo)) | (w.truth > np.array(hi)))   # both outside the first box
     conv = [r["converged"] for r in res]
     assert sum(conv) >= 6, [r["reasons"] for r in res]
     for r in res:
@@ -47,9 +46,9 @@ def test_walks_out_of_the_first_box_ends_interior_and_covers_the_truth(name):
     iv = np.array([r["interval"] for r in res])                     # (reps, d, 2)
     cover = (iv[:, :, 0] <= w.truth) & (w.truth <= iv[:, :, 1])
     assert np.all(cover.sum(axis=0) >= 5), cover
-    # and the intervals are not uselessly wide: the median half-width is within a fifth of the truth
+    # and the intervals are not uselessly wide: the median half-width is below half the first box's width
     half = np.median((iv[:, :, 1] - iv[:, :, 0]) / 2, axis=0)
-    assert np.all(half < 0.2 * np.abs(w.truth)), half
+    assert np.all(half < 0.5 * (np.array(hi) - np.array(lo))), half
 
 
 def test_reused_points_cost_no_piles():

@@ -154,6 +154,8 @@ class RepSurrogate:
     n_points: int
     group: np.ndarray = None    # (outputs,) condition index: outputs of one condition share their piles
     pe_corr: np.ndarray = None  # (observables, observables) correlation of one pile's observables
+    lof_var: np.ndarray = None  # (observables,) squared bias of a quadratic that misses the response:
+    #                             (residual mean square - pure error) / piles per point, >= 0
 
     def pred_cov(self, theta) -> np.ndarray:
         """(outputs, outputs) covariance of the surrogate's predictions at theta: the outputs of one
@@ -178,7 +180,8 @@ class RepSurrogate:
     def pred_var(self, theta) -> np.ndarray:
         """(outputs,) variance of the surrogate's mean prediction at one theta (x' C x)."""
         x = self._x(theta)[0]
-        return np.einsum("i,oij,j->o", x, np.nan_to_num(self.cov), x)
+        v = np.einsum("i,oij,j->o", x, np.nan_to_num(self.cov), x)
+        return v + (np.nan_to_num(self.lof_var[self.obs]) if self.lof_var is not None else 0.0)
 
 
 def fit_replicated(points, Yrep, lows, highs, obs=None, group=None) -> RepSurrogate:
@@ -227,6 +230,7 @@ def fit_replicated(points, Yrep, lows, highs, obs=None, group=None) -> RepSurrog
         df_res[o] = ok.sum() - k
     J = int(obs.max()) + 1 if m else 0
     pe_var, lof_p, sig_j = np.full(J, np.nan), np.full(J, np.nan), np.full(J, np.nan)
+    lof_var = np.zeros(J)
     lof_df = (0.0, 0.0)
     for j in range(J):
         sel = (obs == j) & np.isfinite(coef[0])
@@ -239,11 +243,14 @@ def fit_replicated(points, Yrep, lows, highs, obs=None, group=None) -> RepSurrog
             lof_df = (float(dr), float(dp))
         cands = [v for v in (ms_res, pe_var[j]) if np.isfinite(v)]
         sig_j[j] = max(cands) if cands else np.nan
+        if np.isfinite(ms_res) and np.isfinite(pe_var[j]):
+            wbar = float(np.mean(cnt[:, sel][cnt[:, sel] > 0])) if np.any(cnt[:, sel] > 0) else 1.0
+            lof_var[j] = max(0.0, ms_res - pe_var[j]) / wbar
     sigma2 = sig_j[obs] if m else np.zeros(0)
     cov = cov_unit * np.nan_to_num(sigma2)[:, None, None]
     group = np.arange(m) if group is None else np.asarray(group, int)
     return RepSurrogate(lows, highs, coef, cov, sigma2, pe_var, lof_p, lof_df, obs, n, group,
-                        pile_correlation(Yrep, obs, group))
+                        pile_correlation(Yrep, obs, group), lof_var)
 
 
 def pile_correlation(Yrep, obs, group) -> np.ndarray:
