@@ -27,7 +27,14 @@ from calib.cli.common import progress_bar  # noqa: E402
 from calib.model.presets import init_study  # noqa: E402
 from calib.model.study import load  # noqa: E402
 
-TINY = {"target": 24.0, "x0": (1.2e5, 1.0e5, 1.4e5), "centre": 3, "max_rounds": 2, "verify": 2, "bounds": "clip"}
+TINY = {
+    "target": 24.0,
+    "x0": (1.2e5, 1.0e5, 1.4e5),
+    "centre": 3,
+    "max_rounds": 2,
+    "verify": 2,
+    "bounds": "clip",
+}
 SMALL = {"target": None, "x0": None, "centre": 14, "max_rounds": 3, "verify": 3, "bounds": "refuse"}
 
 
@@ -65,34 +72,48 @@ def main(argv=None) -> int:
     run = route.make_runner(st, progress_factory=progress_bar, jobs=a.jobs)
     load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     t0 = time.perf_counter()
-    out = route.calibrate(st, run, path, centre=cfg["centre"], max_rounds=cfg["max_rounds"], verify=cfg["verify"],
-                          bounds=cfg["bounds"])
+    out = route.calibrate(
+        st,
+        run,
+        path,
+        centre=cfg["centre"],
+        max_rounds=cfg["max_rounds"],
+        verify=cfg["verify"],
+        bounds=cfg["bounds"],
+    )
     wall = time.perf_counter() - t0
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     rows = []
     for name in ("pb", "ascent", "ccd", "optimize"):
         s = out[name]
-        rows.append(f"| {name} | {s['piles']} | {s['dem_runs']} | {s['wall_s']:.0f} | {s['liggghts_s']:.0f} |")
+        rows.append(
+            f"| {name} | {s['piles']} | {s['dem_runs']} | {s['wall_s']:.0f} | {s['liggghts_s']:.0f} |"
+        )
     tot = out["summary"]
     v = out["optimize"]["verification"]
     ccd = out["ccd"]
     ci = v.get("error_ci95_deg")
     lines = [
-        "# Calibration route benchmark (`bench/bench_calibrate.py`)", "",
+        "# Calibration route benchmark (`bench/bench_calibrate.py`)",
+        "",
         f"Preset **{a.preset}**, {st.n_grains} grains per pile, target {st.target['angle_deg']:g}°; "
         f"{cores} cores, runs 2 at a time by default; LIGGGHTS from Debian; {platform.platform()}; "
         f"{time.strftime('%Y-%m-%d')}. Cold cache (fresh study folder). Options: centre runs {cfg['centre']}, "
         f"≤ {cfg['max_rounds']} outlier re-run rounds ({ccd['outlier_rule']} rule), {cfg['verify']} verification "
         f"piles, axial bounds {cfg['bounds']}. Load average at start {load0:.1f} / at end "
         f"{os.getloadavg()[0] if hasattr(os, 'getloadavg') else float('nan'):.1f} (wall times scale with other work "
-        "on the machine).", "",
+        "on the machine).",
+        "",
         "| stage | piles | new DEM runs | wall time (s) | LIGGGHTS time summed over runs (s) |",
-        "|---|---|---|---|---|", *rows,
+        "|---|---|---|---|---|",
+        *rows,
         f"| **whole route** | {tot['piles']} | {tot['dem_runs']} | {wall:.0f} | "
-        f"{sum(out[n]['liggghts_s'] for n in ('pb', 'ascent', 'ccd', 'optimize')):.0f} |", "",
+        f"{sum(out[n]['liggghts_s'] for n in ('pb', 'ascent', 'ccd', 'optimize')):.0f} |",
+        "",
         f"- PB significant factors: {', '.join(out['pb']['significant']) or 'none'} "
         f"(error from {out['pb']['error_source']}, {out['pb']['error_df']} df); CCD factors: "
-        f"{', '.join(ccd['factors'])}" + (f" — {'; '.join(out['ascent']['warnings'])}" if out['ascent']['warnings'] else ""),
+        f"{', '.join(ccd['factors'])}"
+        + (f" — {'; '.join(out['ascent']['warnings'])}" if out["ascent"]["warnings"] else ""),
         f"- CCD: {ccd['n_design_runs']} design runs, {len(ccd['groups'])} group(s); {ccd['outlier_stop']}; "
         f"final R² {ccd['model']['r2']:.3f}, pred R² {ccd['model']['pred_r2']:.3f}, lack-of-fit p "
         f"{ccd['model']['lack_of_fit_p'] if ccd['model']['lack_of_fit_p'] is None else round(ccd['model']['lack_of_fit_p'], 3)}",
@@ -100,11 +121,15 @@ def main(argv=None) -> int:
         f"{out['optimize']['prediction_interval_deg'][0]:.2f}–{out['optimize']['prediction_interval_deg'][1]:.2f}°)",
         f"- **Verification: {v['n_ok']}/{v['piles']} piles, mean {v['mean_deg']:.2f}° (left−right "
         f"{v['left_minus_right_deg']:.2f}°), SEM {v['sem_deg']:.2f}°, error to target {v['error_deg']:+.2f}°"
-        + (f" (95 % CI {ci[0]:+.2f} … {ci[1]:+.2f}°)" if ci else "") + "**",
-        "- Calibrated: " + ", ".join(f"{k} = {val:.4g}" for k, val in out["optimize"]["calibrated"].items()), "",
+        + (f" (95 % CI {ci[0]:+.2f} … {ci[1]:+.2f}°)" if ci else "")
+        + "**",
+        "- Calibrated: " + ", ".join(f"{k} = {val:.4g}" for k, val in out["optimize"]["calibrated"].items()),
+        "",
         "Tiny-preset angles are grain-scale toys (about 13 grains across the platform); these numbers measure the "
         "cost and the plumbing of the route, not the quality of a calibration. `--preset small` gives the demo's "
-        "counts (PB 12 + ascent 6 + CCD 38 + re-runs + 3 verification ≈ 60–70 piles of ~1 min/core).", ""]
+        "counts (PB 12 + ascent 6 + CCD 38 + re-runs + 3 verification ≈ 60–70 piles of ~1 min/core).",
+        "",
+    ]
     Path(a.out).write_text("\n".join(lines))
     print("\n".join(lines))
     return 0

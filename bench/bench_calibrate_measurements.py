@@ -31,21 +31,33 @@ def run(name, n, seed0=1000):
         pb = W.problem(w, np.random.default_rng(seed0 + rep), lo, hi)
         r = trust.solve(pb)
         iv = r["interval"]
-        rows.append({"conv": r["converged"], "interior": not any(b and not l for b, l in zip(r["at_bound"], r["at_limit"])),
-                     "cover": (iv[:, 0] <= w.truth) & (w.truth <= iv[:, 1]), "z": (r["theta"] - w.truth) / r["sd"],
-                     "rounds": len(r["rounds"]), "piles": r["piles"], "half": (iv[:, 1] - iv[:, 0]) / 2})
+        rows.append(
+            {
+                "conv": r["converged"],
+                "interior": not any(b and not l for b, l in zip(r["at_bound"], r["at_limit"])),
+                "cover": (iv[:, 0] <= w.truth) & (w.truth <= iv[:, 1]),
+                "z": (r["theta"] - w.truth) / r["sd"],
+                "rounds": len(r["rounds"]),
+                "piles": r["piles"],
+                "half": (iv[:, 1] - iv[:, 0]) / 2,
+            }
+        )
     return w, lo, hi, rows
 
 
 def main():
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 60
     t0 = time.perf_counter()
-    lines = ["# Trust-region calibration against measurements: coverage on worlds with a known truth", "",
-             f"`python bench/bench_calibrate_measurements.py {n}` ({n} repeats per world; analytic stand-ins, not DEM:",
-             "`calib.validate.worlds`). The first box excludes the truth in both parameters. 90 % intervals:",
-             "estimate +- q SD, q = t(M - d). SE of a coverage = sqrt(p (1 - p) / n).", "",
-             "| world | parameter | truth | first box | converged | interior | coverage 90 % (SE) | SD of z | median half-width | rounds | piles |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Trust-region calibration against measurements: coverage on worlds with a known truth",
+        "",
+        f"`python bench/bench_calibrate_measurements.py {n}` ({n} repeats per world; analytic stand-ins, not DEM:",
+        "`calib.validate.worlds`). The first box excludes the truth in both parameters. 90 % intervals:",
+        "estimate +- q SD, q = t(M - d). SE of a coverage = sqrt(p (1 - p) / n).",
+        "",
+        "| world | parameter | truth | first box | converged | interior | coverage 90 % (SE) | SD of z | median half-width | rounds | piles |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for name in WORLDS:
         w, lo, hi, rows = run(name, n)
         cov = np.array([r["cover"] for r in rows])
@@ -53,10 +65,12 @@ def main():
         half = np.array([r["half"] for r in rows])
         for i, p in enumerate(w.names):
             c = cov[:, i].mean()
-            lines.append(f"| {name} | {p} | {w.truth[i]:.4g} | [{lo[i]:.4g}, {hi[i]:.4g}] | "
-                         f"{np.mean([r['conv'] for r in rows]):.2f} | {np.mean([r['interior'] for r in rows]):.2f} | "
-                         f"{c:.3f} ({np.sqrt(c * (1 - c) / n):.3f}) | {np.std(z[:, i]):.2f} | {np.median(half[:, i]):.3g} | "
-                         f"{np.mean([r['rounds'] for r in rows]):.1f} | {np.mean([r['piles'] for r in rows]):.0f} |")
+            lines.append(
+                f"| {name} | {p} | {w.truth[i]:.4g} | [{lo[i]:.4g}, {hi[i]:.4g}] | "
+                f"{np.mean([r['conv'] for r in rows]):.2f} | {np.mean([r['interior'] for r in rows]):.2f} | "
+                f"{c:.3f} ({np.sqrt(c * (1 - c) / n):.3f}) | {np.std(z[:, i]):.2f} | {np.median(half[:, i]):.3g} | "
+                f"{np.mean([r['rounds'] for r in rows]):.1f} | {np.mean([r['piles'] for r in rows]):.0f} |"
+            )
     lines += ["", f"Wall time {time.perf_counter() - t0:.0f} s (shared machine).", ""]
     out = Path(__file__).with_name("calibrate_measurements.md")
     out.write_text("\n".join(lines))

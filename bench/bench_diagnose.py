@@ -15,7 +15,6 @@ usage: python bench/bench_diagnose.py --world DIR --work FRESH [--naive count|ru
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -42,14 +41,14 @@ def main():
     ap.add_argument("--out", default=str(Path(__file__).with_name("diagnose.md")))
     ap.add_argument("--jobs", type=int, default=None)
     a = ap.parse_args()
+    import shutil
+
     from calib.measure import measurements as M
-    from calib.validate import signatures as S
-    from calib.validate.diagnose import candidate_effects, run_diagnosis
-    from calib.validate.extend import calibrate_to_measurements, extend
     from calib.model.study import load
     from calib.stats.surrogate import design, n_terms
-
-    import shutil
+    from calib.validate import signatures as S
+    from calib.validate.diagnose import candidate_effects, run_diagnosis
+    from calib.validate.extend import extend
 
     src, world = Path(a.world), Path(a.work)
     if world.exists():
@@ -93,29 +92,46 @@ def main():
         t_naive, how = naive_specs * per_run, "estimated from this run's mean wall time per run"
     rates = standin_rates()
     lines = [
-        "# diagnose / extend benchmark", "",
+        "# diagnose / extend benchmark",
+        "",
         f"World: `{world}` (tiny preset, hidden effect recorded in m_hidden.csv; {len(meas.rows)} rows, "
-        f"observables {', '.join(meas.observables)}). Machine: 2 shared cores.", "",
-        "| step | DEM runs (specs) | new runs | wall s |", "|---|---|---|---|",
+        f"observables {', '.join(meas.observables)}). Machine: 2 shared cores.",
+        "",
+        "| step | DEM runs (specs) | new runs | wall s |",
+        "|---|---|---|---|",
         f"| diagnose (signatures, all candidates) | {diag['n_runs']} | {diag['n_new_runs']} | {t_diag:.0f} |",
         f"| extend --add {top['name']} (1-D surrogate + before/after compare) | {ext['n_runs']} | - | {t_ext:.0f} |",
-        f"| naive: full 2-D recalibration per candidate | {naive_specs} | - | {t_naive:.0f} ({how}) |", "",
-        "## diagnosis of the hidden-effect set", "",
-        "| effect | p (Holm) | dBIC | RMSE after (linearised) | cos to base span |", "|---|---|---|---|---|",
+        f"| naive: full 2-D recalibration per candidate | {naive_specs} | - | {t_naive:.0f} ({how}) |",
+        "",
+        "## diagnosis of the hidden-effect set",
+        "",
+        "| effect | p (Holm) | dBIC | RMSE after (linearised) | cos to base span |",
+        "|---|---|---|---|---|",
     ]
     for e in diag["effects"]:
-        lines.append(f"| {e['name']} | {e['p_holm']:.3g} | {e['delta_bic']:.1f} | {e['rmse_after']:.2f} | {e['cos_base_span']:.2f} |")
-    lines += ["", "Negative control (no hidden effect): " + ", ".join(
-        f"{e['name']} p={e['p_holm']:.3g}" for e in null["effects"]), "",
+        lines.append(
+            f"| {e['name']} | {e['p_holm']:.3g} | {e['delta_bic']:.1f} | {e['rmse_after']:.2f} | {e['cos_base_span']:.2f} |"
+        )
+    lines += [
+        "",
+        "Negative control (no hidden effect): "
+        + ", ".join(f"{e['name']} p={e['p_holm']:.3g}" for e in null["effects"]),
+        "",
         f"extend: {ext['observable']} RMSE {ext['rmse_before']:.2f} -> {ext['rmse_after']:.2f}; "
         f"leave-one-condition-out {ext['loo_rmse_before']:.2f} -> {ext['loo_rmse_after']:.2f}; "
-        f"target 1.5 sqrt(sd^2 + dem^2/K) = {ext['target_rmse']:.2f}", "",
-        "Per observable after extend: " + ", ".join(
+        f"target 1.5 sqrt(sd^2 + dem^2/K) = {ext['target_rmse']:.2f}",
+        "",
+        "Per observable after extend: "
+        + ", ".join(
             f"{k} {ext['summary_before'][k]['rmse']:.3g} -> {v['rmse']:.3g} (target {v['target_rmse']:.3g})"
-            for k, v in ext["summary_after"].items()), "",
-        "## stand-in response model (analytic, not DEM): error rates of the test procedure", "",
+            for k, v in ext["summary_after"].items()
+        ),
+        "",
+        "## stand-in response model (analytic, not DEM): error rates of the test procedure",
+        "",
         "8 rows (4 temperatures x 2), sigma 1 deg, probe noise 0.5, candidates sintering-like and "
-        "offset-like (collinear with the base parameter), alpha 0.01, Holm over 2.", "",
+        "offset-like (collinear with the base parameter), alpha 0.01, Holm over 2.",
+        "",
         f"- false-positive rate (any candidate significant, no effect): {rates['null']['any']:.4f} (2000 datasets)",
     ]
     for s in (0.005, 0.01, 0.02, 0.03):

@@ -30,8 +30,9 @@ FIXED_LINE = "delete_atoms    region below compress no"
 def old_template(folder: Path) -> Path:
     """The deck of commit f3d2263 (IDs renumbered at every check) and the same deck with the fix."""
     root = Path(__file__).resolve().parents[1]
-    text = subprocess.run(["git", "show", f"{OLD}:templates/funnel.in.j2"], cwd=root, check=True,
-                          capture_output=True, text=True).stdout
+    text = subprocess.run(
+        ["git", "show", f"{OLD}:templates/funnel.in.j2"], cwd=root, check=True, capture_output=True, text=True
+    ).stdout
     (folder / "old.in.j2").write_text(text)
     assert "delete_atoms    region below\n" in text
     (folder / "fixed.in.j2").write_text(text.replace("delete_atoms    region below\n", FIXED_LINE + "\n"))
@@ -81,15 +82,25 @@ def summarise(path: str) -> dict:
     rows = [json.loads(ln) for ln in Path(path).read_text().splitlines() if ln.strip()]
     out = {}
     for p in sorted({r["point"] for r in rows}):
-        pairs = [(r["old"].get("sector_mean_deg"), r["fixed"].get("sector_mean_deg")) for r in rows
-                 if r["point"] == p and r["old"]["status"] == "ok" and r["fixed"]["status"] == "ok"]
+        pairs = [
+            (r["old"].get("sector_mean_deg"), r["fixed"].get("sector_mean_deg"))
+            for r in rows
+            if r["point"] == p and r["old"]["status"] == "ok" and r["fixed"]["status"] == "ok"
+        ]
         pairs = np.array([x for x in pairs if None not in x and all(map(math.isfinite, x))], float)
         d = pairs[:, 1] - pairs[:, 0]
         n = len(d)
-        out[p] = {"n": n, "old_mean": pairs[:, 0].mean(), "old_sd": pairs[:, 0].std(ddof=1),
-                  "fixed_mean": pairs[:, 1].mean(), "fixed_sd": pairs[:, 1].std(ddof=1),
-                  "shift": d.mean(), "sd_diff": d.std(ddof=1), "se_shift": d.std(ddof=1) / math.sqrt(n),
-                  "corr": float(np.corrcoef(pairs.T)[0, 1])}
+        out[p] = {
+            "n": n,
+            "old_mean": pairs[:, 0].mean(),
+            "old_sd": pairs[:, 0].std(ddof=1),
+            "fixed_mean": pairs[:, 1].mean(),
+            "fixed_sd": pairs[:, 1].std(ddof=1),
+            "shift": d.mean(),
+            "sd_diff": d.std(ddof=1),
+            "se_shift": d.std(ddof=1) / math.sqrt(n),
+            "corr": float(np.corrcoef(pairs.T)[0, 1]),
+        }
     return out
 
 

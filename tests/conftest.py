@@ -18,8 +18,10 @@ DATA = Path(__file__).parent / "data"
 
 
 def _have_liggghts() -> bool:
-    return shutil.which(os.environ.get("SNOWCAL_LIGGGHTS", "liggghts")) is not None and \
-        shutil.which("mpirun") is not None
+    return (
+        shutil.which(os.environ.get("SNOWCAL_LIGGGHTS", "liggghts")) is not None
+        and shutil.which("mpirun") is not None
+    )
 
 
 HAVE_LIGGGHTS = _have_liggghts()
@@ -29,8 +31,10 @@ def pytest_collection_modifyitems(config, items):
     if HAVE_LIGGGHTS:
         return
     if os.environ.get("SNOWCAL_REQUIRE_LIGGGHTS") or os.environ.get("CI"):
-        raise pytest.UsageError("LIGGGHTS (or mpirun) not found but CI/SNOWCAL_REQUIRE_LIGGGHTS is set: "
-                                "install it with `apt-get install liggghts`")
+        raise pytest.UsageError(
+            "LIGGGHTS (or mpirun) not found but CI/SNOWCAL_REQUIRE_LIGGGHTS is set: "
+            "install it with `apt-get install liggghts`"
+        )
     skip = pytest.mark.skip(reason="LIGGGHTS binary not found (apt-get install liggghts)")
     for item in items:
         if "liggghts" in item.keywords:
@@ -55,7 +59,7 @@ def set_key(text: str, key: str, value: str, section: str | None = None) -> str:
     pat = re.compile(rf"^{re.escape(key)}\s*=.*$", flags=re.M)
     m = pat.search(text, start)
     assert m, f"{key} not found in study text"
-    return text[:m.start()] + f"{key} = {value}" + text[m.end():]
+    return text[: m.start()] + f"{key} = {value}" + text[m.end() :]
 
 
 @pytest.fixture

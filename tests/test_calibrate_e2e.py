@@ -20,10 +20,11 @@ from click.testing import CliRunner
 
 pytestmark = pytest.mark.liggghts
 
-needs_liggghts = pytest.mark.skipif(shutil.which("liggghts") is None or shutil.which("mpirun") is None,
-                                    reason="LIGGGHTS/mpirun not installed")
+needs_liggghts = pytest.mark.skipif(
+    shutil.which("liggghts") is None or shutil.which("mpirun") is None, reason="LIGGGHTS/mpirun not installed"
+)
 
-TARGET = 24.0   # near the mean of the tiny PB piles (15–38°), so the CCD box straddles it
+TARGET = 24.0  # near the mean of the tiny PB piles (15–38°), so the CCD box straddles it
 
 
 def tiny_study(tmp_path):
@@ -46,14 +47,44 @@ def test_calibrate_tiny_with_liggghts(tmp_path):
     from calib.model.study import load
 
     path = tiny_study(tmp_path)
-    r = CliRunner().invoke(main, ["calibrate", "--study", str(path), "--centre", "3", "--max-rounds", "2",
-                                  "--verify", "2", "--bounds", "clip", "--jobs", "2"])
+    r = CliRunner().invoke(
+        main,
+        [
+            "calibrate",
+            "--study",
+            str(path),
+            "--centre",
+            "3",
+            "--max-rounds",
+            "2",
+            "--verify",
+            "2",
+            "--bounds",
+            "clip",
+            "--jobs",
+            "2",
+        ],
+    )
     assert r.exit_code == 0, r.output
     res = route.results_dir(load(path))
-    for f in ["pb/stage.json", "pb/effects.csv", "pb/runs.csv", "pb/pareto.png", "ascent/path.csv",
-              "ascent/ccd_ranges.json", "ascent/ascent.png", "ccd/stage.json", "ccd/anova.csv", "ccd/runs.csv",
-              "ccd/group1_qq.png", "ccd/contours.png", "optimize/stage.json", "optimize/verification.csv",
-              "optimize/level_set.png", "calibrate.json"]:
+    for f in [
+        "pb/stage.json",
+        "pb/effects.csv",
+        "pb/runs.csv",
+        "pb/pareto.png",
+        "ascent/path.csv",
+        "ascent/ccd_ranges.json",
+        "ascent/ascent.png",
+        "ccd/stage.json",
+        "ccd/anova.csv",
+        "ccd/runs.csv",
+        "ccd/group1_qq.png",
+        "ccd/contours.png",
+        "optimize/stage.json",
+        "optimize/verification.csv",
+        "optimize/level_set.png",
+        "calibrate.json",
+    ]:
         assert (res / f).is_file(), f
     for stage in ("pb", "ascent", "ccd", "optimize"):
         name = "verification.csv" if stage == "optimize" else "runs.csv"
@@ -82,8 +113,22 @@ def test_scan_cohesion_tiny_finds_the_clog(tmp_path):
     from calib.cli import main
 
     path = tiny_study(tmp_path)
-    r = CliRunner().invoke(main, ["scan-cohesion", "--study", str(path), "--points", "4", "--low-J-m3", "6e4",
-                                  "--high-J-m3", "2.7e5", "--jobs", "2"])
+    r = CliRunner().invoke(
+        main,
+        [
+            "scan-cohesion",
+            "--study",
+            str(path),
+            "--points",
+            "4",
+            "--low-J-m3",
+            "6e4",
+            "--high-J-m3",
+            "2.7e5",
+            "--jobs",
+            "2",
+        ],
+    )
     assert r.exit_code == 0, r.output
     s = json.loads((path.parent / "results" / "scan" / "stage.json").read_text())
     assert s["cliffs"]["high_side"] == "clogged"

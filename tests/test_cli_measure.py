@@ -116,8 +116,9 @@ def test_wrong_scale_is_a_user_error(images, opt):
 
 def test_disagreeing_scales_warn(images):
     paths, _ = images
-    res = CliRunner().invoke(main, ["measure", "--json", "--mm-per-px", "0.2", "--platform-width-mm", "1000",
-                                    str(paths[0])])
+    res = CliRunner().invoke(
+        main, ["measure", "--json", "--mm-per-px", "0.2", "--platform-width-mm", "1000", str(paths[0])]
+    )
     row = json.loads(res.stdout)
     assert row["mm_per_px"] == 0.2 and any(w.startswith("wrong scale?") for w in row["warnings"])
 
@@ -131,7 +132,9 @@ def test_no_pile_and_two_piles_rows(tmp_path):
     noise = np.random.default_rng(0).normal(128, 3, (400, 600)).clip(0, 255).astype(np.uint8)
     for name, im in (("two.png", two), ("noise.png", noise), ("one.png", img)):
         cv2.imwrite(str(tmp_path / name), im)
-    res = CliRunner().invoke(main, ["measure", "--json", *(str(tmp_path / n) for n in ("two.png", "noise.png", "one.png"))])
+    res = CliRunner().invoke(
+        main, ["measure", "--json", *(str(tmp_path / n) for n in ("two.png", "noise.png", "one.png"))]
+    )
     assert res.exit_code == 0, res.output
     rows = {Path(r["file"]).name: r for r in map(json.loads, res.stdout.splitlines())}
     assert not rows["two.png"]["ok"] and rows["two.png"]["mean_deg"] is None

@@ -12,8 +12,16 @@ from click.testing import CliRunner
 from calib.cli import main
 from calib.model.study import load
 
-JSON_KEYS = {"left_deg", "right_deg", "mean_deg", "sector_sd_deg", "height_mm", "bulk_density_kg_m3",
-             "status", "run_dir"}
+JSON_KEYS = {
+    "left_deg",
+    "right_deg",
+    "mean_deg",
+    "sector_sd_deg",
+    "height_mm",
+    "bulk_density_kg_m3",
+    "status",
+    "run_dir",
+}
 
 
 @pytest.mark.liggghts

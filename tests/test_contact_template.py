@@ -11,15 +11,16 @@ from __future__ import annotations
 import re
 
 import pytest
+from conftest import DATA
 
 from calib.model import presets
 from calib.model.study import parse
 from calib.sim.deck import render
 from calib.sim.spec import deck_context, make_spec
 
-from conftest import DATA
-
-_CONTACT = re.compile(r"^(fix m\d |fix \S+ all property/global |pair_style |pair_coeff |fix +\S+ all wall/gran )")
+_CONTACT = re.compile(
+    r"^(fix m\d |fix \S+ all property/global |pair_style |pair_coeff |fix +\S+ all wall/gran )"
+)
 
 
 def _contact_lines(deck: str) -> list[str]:
@@ -34,8 +35,9 @@ def _deck(preset: str, effect: str | None = None) -> str:
     return render("funnel.in.j2", deck_context(make_spec(st, effects=effects), "0123456789abcdef0123"))
 
 
-@pytest.mark.parametrize("preset,effect,n", [("tiny", None, 10), ("small", None, 10),
-                                             ("tiny", "thornton_ning", 12)])
+@pytest.mark.parametrize(
+    "preset,effect,n", [("tiny", None, 10), ("small", None, 10), ("tiny", "thornton_ning", 12)]
+)
 def test_contact_lines_identical_to_f3d2263(preset, effect, n):
     """n: m1..m6 (+ thornton_ning's two extra properties), pair_style, pair_coeff, mesh walls, plug."""
     name = f"{preset}_{effect}" if effect else preset
@@ -52,9 +54,15 @@ def test_contact_macros_render_same_law_for_other_type_counts():
         '{% import "contact.j2" as c %}{{ c.materials(2, [1e7, 2e7], [0.3, 0.4], [0.5] * 4, [0.3] * 4, '
         '[0.1] * 4, [0.0] * 4, []) }}\n{{ c.pair("hertz", "sjkr", "epsd2", True, []) }}\n'
         'fix w all wall/gran {{ c.wall_model({"normal_model": "hertz", "cohesion_model": "sjkr"}, "epsd2") }}'
-        ' primitive type 2 zplane 0.0{{ c.wall_limit({"limit_force": True}) }}')
+        ' primitive type 2 zplane 0.0{{ c.wall_limit({"limit_force": True}) }}'
+    )
     text = tmpl.render()
     assert "coefficientRestitution peratomtypepair 2 0.5 0.5 0.5 0.5" in text
-    assert "pair_style      gran model hertz tangential history cohesion sjkr rolling_friction epsd2 limitForce on" in text
-    assert text.rstrip().endswith("model hertz tangential history cohesion sjkr rolling_friction epsd2 "
-                                  "primitive type 2 zplane 0.0 limitForce on")
+    assert (
+        "pair_style      gran model hertz tangential history cohesion sjkr rolling_friction epsd2 limitForce on"
+        in text
+    )
+    assert text.rstrip().endswith(
+        "model hertz tangential history cohesion sjkr rolling_friction epsd2 "
+        "primitive type 2 zplane 0.0 limitForce on"
+    )

@@ -3,32 +3,46 @@
 from __future__ import annotations
 
 import numpy as np
-
 import pytest
 
-from calib.sim.batch import run_batch
 from calib.errors import UserError
+from calib.sim.batch import run_batch
 from calib.sim.spec import make_spec
 
 pytestmark = pytest.mark.liggghts
 
-COMPARE = ("left_deg", "right_deg", "mean_deg", "sector_deg", "n_kept", "n_inserted", "height_mm",
-           "bulk_density_kg_m3", "discharge_s")
+COMPARE = (
+    "left_deg",
+    "right_deg",
+    "mean_deg",
+    "sector_deg",
+    "n_kept",
+    "n_inserted",
+    "height_mm",
+    "bulk_density_kg_m3",
+    "discharge_s",
+)
 
 
 @pytest.fixture(scope="module")
 def cluster():
     distributed = pytest.importorskip("dask.distributed")
-    with distributed.LocalCluster(processes=True, n_workers=2, threads_per_worker=1, host="127.0.0.1",
-                                  dashboard_address=None) as c:
+    with distributed.LocalCluster(
+        processes=True, n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
+    ) as c:
         yield c
 
 
 def test_dask_batch_equals_local(cluster, session_tiny, tmp_path):
     specs = [make_spec(session_tiny, replicate=r) for r in range(2)]
     seen = []
-    dask_res = run_batch(specs, tmp_path / "dask-runs", executor="dask", scheduler=cluster.scheduler_address,
-                         progress=lambda done, total, r: seen.append((done, total)))
+    dask_res = run_batch(
+        specs,
+        tmp_path / "dask-runs",
+        executor="dask",
+        scheduler=cluster.scheduler_address,
+        progress=lambda done, total, r: seen.append((done, total)),
+    )
     assert [r.status for r in dask_res] == ["ok", "ok"], [r.reason for r in dask_res]
     assert not any(r.cached for r in dask_res)
     assert sorted(seen) == [(1, 2), (2, 2)]

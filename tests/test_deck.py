@@ -7,17 +7,31 @@ import re
 
 import jinja2
 import pytest
-
-from calib.templating import DeckValueError, render
-from calib.templating import integer as _int, num as _num, word as _word
-from calib.resources import data_dir
-from calib.sim.spec import deck_context, make_spec
-from calib.model.study import parse
-
 from conftest import set_key
 
-EVIL = ["x\nshell rm -rf /", "x; shell rm -rf /", "${HOME}", "$(touch /tmp/pwned)", 'a"b', "a'b",
-        "a b", "shell", "x\r\nshell", "x\tshell", "#", "a&&b", "`id`"]
+from calib.model.study import parse
+from calib.resources import data_dir
+from calib.sim.spec import deck_context, make_spec
+from calib.templating import DeckValueError, render
+from calib.templating import integer as _int
+from calib.templating import num as _num
+from calib.templating import word as _word
+
+EVIL = [
+    "x\nshell rm -rf /",
+    "x; shell rm -rf /",
+    "${HOME}",
+    "$(touch /tmp/pwned)",
+    'a"b',
+    "a'b",
+    "a b",
+    "shell",
+    "x\r\nshell",
+    "x\tshell",
+    "#",
+    "a&&b",
+    "`id`",
+]
 _NUMBER = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 _TEMPLATE = "\n".join((data_dir("templates") / name).read_text() for name in ("funnel.in.j2", "contact.j2"))
 
@@ -73,8 +87,13 @@ def test_study_name_cannot_inject_a_command(tiny_text):
     base = parse(tiny_text)
     plain = render("funnel.in.j2", deck_context(make_spec(base.with_values(name="plain")), "k"))
     for evil in EVIL:
-        toml_name = evil.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") \
-            .replace("\r", "\\r").replace("\t", "\\t")
+        toml_name = (
+            evil.replace("\\", "\\\\")
+            .replace('"', '\\"')
+            .replace("\n", "\\n")
+            .replace("\r", "\\r")
+            .replace("\t", "\\t")
+        )
         try:
             st = parse(set_key(tiny_text, "name", f'"{toml_name}"'))
             assert st.name == evil
@@ -95,8 +114,15 @@ def test_study_name_cannot_inject_a_command(tiny_text):
             assert len(diff) <= 1 and len(plain.split("\n")) == len(lines)
 
 
-WORD_FIELDS = ["study_name", "run_key", "normal_model", "cohesion_model", "rolling_model", "platform_stl",
-               "funnel_stl"]
+WORD_FIELDS = [
+    "study_name",
+    "run_key",
+    "normal_model",
+    "cohesion_model",
+    "rolling_model",
+    "platform_stl",
+    "funnel_stl",
+]
 
 
 @pytest.mark.parametrize("field", WORD_FIELDS)
@@ -121,11 +147,22 @@ def test_nested_word_fields_refuse_injection(ctx, where):
         render("funnel.in.j2", bad)
 
 
-@pytest.mark.parametrize("field,value", [
-    ("dt", "1e-6\nshell rm -rf /"), ("dt", float("nan")), ("dt", float("inf")), ("dt", True), ("dt", None),
-    ("skin", "0.001"), ("n_grains", 480.5), ("n_grains", "480"), ("fill_steps", True), ("E", ["1e6", 2, 3]),
-    ("outlet_z", [0.02]),
-])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("dt", "1e-6\nshell rm -rf /"),
+        ("dt", float("nan")),
+        ("dt", float("inf")),
+        ("dt", True),
+        ("dt", None),
+        ("skin", "0.001"),
+        ("n_grains", 480.5),
+        ("n_grains", "480"),
+        ("fill_steps", True),
+        ("E", ["1e6", 2, 3]),
+        ("outlet_z", [0.02]),
+    ],
+)
 def test_numeric_fields_refuse_non_numbers(ctx, field, value):
     bad = dict(ctx)
     bad[field] = value
@@ -147,8 +184,10 @@ def test_filters():
 _MISSING = (jinja2.UndefinedError, DeckValueError)
 
 
-@pytest.mark.parametrize("missing", ["dt", "box", "fill", "n_grains", "particle_templates", "vmax_tol",
-                                     "limit_force", "multisphere"])
+@pytest.mark.parametrize(
+    "missing",
+    ["dt", "box", "fill", "n_grains", "particle_templates", "vmax_tol", "limit_force", "multisphere"],
+)
 def test_strict_undefined(ctx, missing):
     bad = dict(ctx)
     del bad[missing]
@@ -187,16 +226,20 @@ OLD_DECK = "funnel_f3d2263.in.j2"  # tests/data: the deck before the fix (delete
 def _instrument(deck: str) -> str:
     """Count, at every check, the grains whose atom ID is not the one they had when the outlet opened:
     `fix store/state 0 id` keeps each grain's ID from then on (per-atom, it travels with the grain)."""
-    probe = ("unfix           plug\n"
-             "fix             idcheck all store/state 0 id\n"
-             "variable        idmoved atom abs(f_idcheck-id)>0.5\n"
-             "compute         nidmoved all reduce sum v_idmoved\n"
-             "variable        nidm equal c_nidmoved\n"
-             "thermo_style    custom step time atoms v_nplat v_nfun c_tke c_rke v_vmax c_nidmoved\n")
+    probe = (
+        "unfix           plug\n"
+        "fix             idcheck all store/state 0 id\n"
+        "variable        idmoved atom abs(f_idcheck-id)>0.5\n"
+        "compute         nidmoved all reduce sum v_idmoved\n"
+        "variable        nidm equal c_nidmoved\n"
+        "thermo_style    custom step time atoms v_nplat v_nfun c_tke c_rke v_vmax c_nidmoved\n"
+    )
     assert deck.count("unfix           plug\n") == 1 and deck.count('print           "SNOWCAL check ') == 1
     deck = deck.replace("unfix           plug\n", probe)
-    return deck.replace('print           "SNOWCAL check ', 'print           "SNOWCAL idcheck changed=${nidm}"\n'
-                        'print           "SNOWCAL check ')
+    return deck.replace(
+        'print           "SNOWCAL check ',
+        'print           "SNOWCAL idcheck changed=${nidm}"\nprint           "SNOWCAL check ',
+    )
 
 
 def _ids_changed(study, template_dir, template, folder) -> list[int]:
@@ -206,8 +249,9 @@ def _ids_changed(study, template_dir, template, folder) -> list[int]:
     spec = make_spec(study, seed_rule="replicate")
     folder.mkdir()
     runner.write_geometry(spec, folder)
-    (folder / "in.deck").write_text(_instrument(render(template, deck_context(spec, "idcheck"),
-                                                       template_dir=template_dir)))
+    (folder / "in.deck").write_text(
+        _instrument(render(template, deck_context(spec, "idcheck"), template_dir=template_dir))
+    )
     rc, _, timed_out = runner.execute(spec, folder, runner.liggghts_binary())
     screen = (folder / "screen.txt").read_text(errors="replace")
     changed = [int(float(m)) for m in re.findall(r"^SNOWCAL idcheck changed=(\S+)", screen, flags=re.M)]

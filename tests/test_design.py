@@ -3,8 +3,8 @@ import itertools
 import numpy as np
 import pytest
 
-from calib.stats import design as D
 from calib.errors import UserError
+from calib.stats import design as D
 
 # Plackett & Burman (1946) N = 12, as tabulated (e.g. NIST/SEMATECH handbook 5.3.3.5)
 PUBLISHED_PB12 = """
@@ -55,11 +55,11 @@ def test_dsd_properties():
     X = d[[f"X{i}" for i in range(7)]].to_numpy(float)
     assert set(np.unique(X)) == {-1, 0, 1}
     G = X.T @ X
-    assert np.allclose(G, np.diag(np.diag(G)))                   # main effects mutually orthogonal
-    assert np.allclose(X.T @ (X**2), 0)                          # ... and orthogonal to quadratic effects
+    assert np.allclose(G, np.diag(np.diag(G)))  # main effects mutually orthogonal
+    assert np.allclose(X.T @ (X**2), 0)  # ... and orthogonal to quadratic effects
     for i, j in itertools.combinations(range(7), 2):
-        assert np.allclose(X.T @ (X[:, i] * X[:, j]), 0)         # ... and to two-factor interactions
-    assert (X[:8] == -X[8:16]).all() and (X[16] == 0).all()      # [C; −C; 0]
+        assert np.allclose(X.T @ (X[:, i] * X[:, j]), 0)  # ... and to two-factor interactions
+    assert (X[:8] == -X[8:16]).all() and (X[16] == 0).all()  # [C; −C; 0]
     C = D.conference_matrix(8)
     assert (np.diag(C) == 0).all() and (C.T @ C == 7 * np.eye(8)).all()
 
@@ -103,9 +103,9 @@ def test_ascent_path_direction_and_pick():
     p = D.ascent_path(eff, current=35.0, target=40.75, ranges=r, steps=6)
     assert list(p["step"]) == [1, 2, 3, 4, 5, 6]
     assert p["X0"].is_monotonic_increasing and p["X0"].iloc[0] == 0.0 and p["X0"].iloc[-1] == 0.6
-    assert p["X1"].is_monotonic_decreasing                       # negative effect, target above → decrease
-    assert np.allclose(p["X3"], 0.03)                            # not in effects → centre
-    assert np.isclose(p["X1"].iloc[-1], 0.3 - 0.5 * 0.2)         # half the largest effect → half the range
+    assert p["X1"].is_monotonic_decreasing  # negative effect, target above → decrease
+    assert np.allclose(p["X3"], 0.03)  # not in effects → centre
+    assert np.isclose(p["X1"].iloc[-1], 0.3 - 0.5 * 0.2)  # half the largest effect → half the range
     down = D.ascent_path(eff, current=45.0, target=40.75, ranges=r, steps=6)
     assert down["X0"].is_monotonic_decreasing
     pick = D.pick_ccd_ranges(p, [30, 33, 37, 40, 42, 45], 40.75)

@@ -8,11 +8,12 @@ false-positive rate and the power of the whole test procedure over many syntheti
 from __future__ import annotations
 
 import math
+
 import numpy as np
 import pytest
 
-from calib.validate import diagnose as D
 from calib.stats import surrogate as SU
+from calib.validate import diagnose as D
 
 TEMPS = np.repeat([-18.0, -12.0, -6.0, -2.0], 2)
 PLAT = np.full_like(TEMPS, 7.0)
@@ -23,16 +24,30 @@ def dataset(rng, strength, sigma=1.0, theta_true=1.0, theta_model=0.9, probe_noi
     y = D.standin_response(theta_true, TEMPS, PLAT, strength, kind) + rng.normal(0, sigma, TEMPS.size)
     f = D.standin_response(theta_model, TEMPS, PLAT) + rng.normal(0, 0.3, TEMPS.size)
     h = 0.2
-    J = ((D.standin_response(theta_model + h, TEMPS, PLAT) - D.standin_response(theta_model, TEMPS, PLAT)
-          + rng.normal(0, probe_noise, TEMPS.size)) / h)[:, None]
+    J = (
+        (
+            D.standin_response(theta_model + h, TEMPS, PLAT)
+            - D.standin_response(theta_model, TEMPS, PLAT)
+            + rng.normal(0, probe_noise, TEMPS.size)
+        )
+        / h
+    )[:, None]
     step = 0.04
-    s_sint = (D.standin_response(theta_model, TEMPS, PLAT, step, "sintering") - D.standin_response(theta_model, TEMPS, PLAT)
-              + rng.normal(0, probe_noise, TEMPS.size)) / step
-    s_off = (D.standin_response(theta_model, TEMPS, PLAT, 0.5, "offset") - D.standin_response(theta_model, TEMPS, PLAT)
-             + rng.normal(0, probe_noise, TEMPS.size)) / 0.5
+    s_sint = (
+        D.standin_response(theta_model, TEMPS, PLAT, step, "sintering")
+        - D.standin_response(theta_model, TEMPS, PLAT)
+        + rng.normal(0, probe_noise, TEMPS.size)
+    ) / step
+    s_off = (
+        D.standin_response(theta_model, TEMPS, PLAT, 0.5, "offset")
+        - D.standin_response(theta_model, TEMPS, PLAT)
+        + rng.normal(0, probe_noise, TEMPS.size)
+    ) / 0.5
     sig = np.full(TEMPS.size, np.hypot(sigma, 0.3))
-    cands = {"sintering": {"s": s_sint, "nested": True, "bounded": True, "shift": None},
-             "offset": {"s": s_off, "nested": True, "bounded": True, "shift": None}}
+    cands = {
+        "sintering": {"s": s_sint, "nested": True, "bounded": True, "shift": None},
+        "offset": {"s": s_off, "nested": True, "bounded": True, "shift": None},
+    }
     groups = np.repeat(np.arange(4), 2)
     return y, f, sig, J, cands, groups
 
@@ -60,11 +75,13 @@ def test_mixture_p_values_uniform_under_null():
         s = rng.normal(size=n)
         ps.append(D.lr_test(r, J, s, bounded=True, overdispersion=False)["p_value"])
     ps = np.array(ps)
-    assert abs(np.mean(ps == 1.0) - 0.5) < 0.04          # half the fits hit the bound
+    assert abs(np.mean(ps == 1.0) - 0.5) < 0.04  # half the fits hit the bound
     for a in (0.05, 0.1, 0.2):
         assert abs(np.mean(ps < a) - a) < 0.015, (a, np.mean(ps < a))
     # the naive chi2_1 p value would be twice as large: the mixture halves it
-    two = [D.lr_test(rng.normal(size=n), None, rng.normal(size=n), bounded=False)["p_value"] for _ in range(2000)]
+    two = [
+        D.lr_test(rng.normal(size=n), None, rng.normal(size=n), bounded=False)["p_value"] for _ in range(2000)
+    ]
     assert abs(np.mean(np.array(two) < 0.1) - 0.1) < 0.025
 
 
@@ -79,14 +96,16 @@ def test_bic_and_cosines():
     J = np.array([[1.0, 0], [0, 1], [0, 0]])
     assert D.cosine_to_span(np.array([1.0, 1, 0]), J) == pytest.approx(1.0)
     assert D.cosine_to_span(np.array([0.0, 0, 1]), J) == pytest.approx(0.0)
-    assert D.cosine(np.array([1.0, 0]), np.array([1.0, 1])) == pytest.approx(2 ** -0.5)
+    assert D.cosine(np.array([1.0, 0]), np.array([1.0, 1])) == pytest.approx(2**-0.5)
 
 
 def test_false_positive_rate_and_power_on_standin():
     null = rates(0.0, n=600, seed=11)
     power = rates(0.03, n=300, seed=12)
-    print(f"stand-in: false positives (alpha 0.01, Holm over 2) {null['any']:.3f}; "
-          f"power at strength 0.03: {power['first']:.3f} (sintering ranked first and significant)")
+    print(
+        f"stand-in: false positives (alpha 0.01, Holm over 2) {null['any']:.3f}; "
+        f"power at strength 0.03: {power['first']:.3f} (sintering ranked first and significant)"
+    )
     assert null["any"] <= 0.02
     assert null["offset"] == 0.0  # collinear with the base parameter: never claimed
     assert power["first"] >= 0.8
@@ -120,8 +139,11 @@ def test_surrogate_recovers_quadratic_optimum():
     # the same data with sigmas stated 5x too small: the misfit widens the SDs back (Birge ratio)
     small = SU.calibrate(sur, y, np.full(x.size, 0.004))
     assert small["overdispersion"] > 5
-    np.testing.assert_allclose(small["sd"], res["sd"] * np.sqrt(small["overdispersion"] / max(res["overdispersion"], 1)) / 5,
-                               rtol=0.05)
+    np.testing.assert_allclose(
+        small["sd"],
+        res["sd"] * np.sqrt(small["overdispersion"] / max(res["overdispersion"], 1)) / 5,
+        rtol=0.05,
+    )
 
 
 def test_photo_sd_combines_views_piles_and_camera():
@@ -137,8 +159,13 @@ def test_photo_sd_combines_views_piles_and_camera():
             pile = mu + rng.normal(0, sb)
             views = pile + rng.normal(0, sw, 4)
             flanks = np.concatenate([views, views])  # left = right here: the view mean is the view
-            prov.append({"status": "ok", "observables": {"sector_deg": flanks.tolist()},
-                         "image_angle_deg": float(views[0] + rng.normal(0, sc))})
+            prov.append(
+                {
+                    "status": "ok",
+                    "observables": {"sector_deg": flanks.tolist()},
+                    "image_angle_deg": float(views[0] + rng.normal(0, sc)),
+                }
+            )
             meta.append((ci, r))
     prov.append({"status": "clogged", "observables": {}})
     meta.append((0, 3))
@@ -153,8 +180,10 @@ def test_candidate_without_usable_rows_is_left_out():
     n = 12
     y = rng.normal(0, 1, n)
     J = rng.normal(0, 1, (n, 1))
-    cands = {"ok": {"s": rng.normal(0, 1, n), "nested": True, "bounded": True, "shift": None},
-             "failed": {"s": np.full(n, np.nan), "nested": True, "bounded": True, "shift": None}}
+    cands = {
+        "ok": {"s": rng.normal(0, 1, n), "nested": True, "bounded": True, "shift": None},
+        "failed": {"s": np.full(n, np.nan), "nested": True, "bounded": True, "shift": None},
+    }
     res = diagnose_arrays(y, np.zeros(n), np.ones(n), J, cands, np.arange(n))
     assert [e["name"] for e in res["effects"]] == ["ok"]
     assert res["left_out"] == ["failed"]
@@ -171,9 +200,11 @@ def test_second_candidate_explaining_the_same_misfit_is_not_needed_given_the_bes
     s_alike = s_true + rng.normal(0, 0.3, n)
     s_other = rng.normal(0, 1, n) ** 2
     y = 0.5 * J[:, 0] + 3.0 * s_true + rng.normal(0, 1, n)
-    cands = {"truth": {"s": s_true, "nested": True, "bounded": True, "shift": None},
-             "alike": {"s": s_alike, "nested": True, "bounded": True, "shift": None},
-             "other": {"s": s_other, "nested": True, "bounded": True, "shift": None}}
+    cands = {
+        "truth": {"s": s_true, "nested": True, "bounded": True, "shift": None},
+        "alike": {"s": s_alike, "nested": True, "bounded": True, "shift": None},
+        "other": {"s": s_other, "nested": True, "bounded": True, "shift": None},
+    }
     res = diagnose_arrays(y, np.zeros(n), np.ones(n), J, cands, np.arange(n), overdispersion=False)
     e = {x["name"]: x for x in res["effects"]}
     assert res["effects"][0]["name"] == "truth"
@@ -189,4 +220,6 @@ def test_loo_with_a_single_group_has_no_prediction():
     y, f = np.array([1.0, 2.0, 3.0]), np.zeros(3)
     X = np.ones((3, 1))
     assert math.isnan(loo_rmse(y, f, X, np.ones(3), [0, 0, 0]))
-    assert loo_rmse(y, f, X, np.ones(3), [0, 1, 2]) == pytest.approx(math.sqrt(np.mean([1.5**2, 0.0, 1.5**2])))
+    assert loo_rmse(y, f, X, np.ones(3), [0, 1, 2]) == pytest.approx(
+        math.sqrt(np.mean([1.5**2, 0.0, 1.5**2]))
+    )

@@ -58,8 +58,8 @@ def test_f_not_chi2_when_the_scale_is_estimated():
         t = G.nested_test(w, w.X, w.col(s[:, None]))
         F.append(t["p_value"])
         chi.append(float(stats.chi2.sf(t["F"], 1)))
-    assert 0.002 < np.mean(np.array(F) < 0.01) < 0.02, np.mean(np.array(F) < 0.01)   # SE 0.3 %
-    assert np.mean(np.array(chi) < 0.01) > 0.02, np.mean(np.array(chi) < 0.01)    # chi2_1: too liberal
+    assert 0.002 < np.mean(np.array(F) < 0.01) < 0.02, np.mean(np.array(F) < 0.01)  # SE 0.3 %
+    assert np.mean(np.array(chi) < 0.01) > 0.02, np.mean(np.array(chi) < 0.01)  # chi2_1: too liberal
 
 
 def test_bootstrap_agrees_with_the_exact_f_reference():
@@ -85,7 +85,7 @@ def test_gauss_newton_removes_a_quadratic_base_misfit():
     assert bb[0] == pytest.approx(b, rel=1e-6) and np.max(np.abs(dn)) < 1e-8
     cd.J2 = None
     _, dlin, _ = G.gauss_newton(cd)
-    assert np.max(np.abs(dlin)) > 0.1   # the linear refit leaves the curvature as misfit
+    assert np.max(np.abs(dlin)) > 0.1  # the linear refit leaves the curvature as misfit
 
 
 def _many(kind, effect, strength, n, seed, **kw):
@@ -95,7 +95,11 @@ def _many(kind, effect, strength, n, seed, **kw):
     out = []
     for _ in range(n):
         cd, c, p, _t = SI.simulate(rng, kind, effect, strength, w=w, noise=nz)
-        out.append(D.diagnose_conditions(cd, c, patterns=p, bootstrap=kw.get("B", 400), seed=int(rng.integers(1 << 30))))
+        out.append(
+            D.diagnose_conditions(
+                cd, c, patterns=p, bootstrap=kw.get("B", 400), seed=int(rng.integers(1 << 30))
+            )
+        )
     return out
 
 
@@ -104,7 +108,7 @@ def test_null_world_claims_nothing_and_gof_has_its_size():
     gof = np.array([r["base"]["gof"]["p_value"] for r in res])
     anysig = np.mean([any(e["significant"] for e in r["effects"]) for r in res])
     unexpl = np.mean([bool(r["unexplained"]) for r in res])
-    assert 0.02 < np.mean(gof < 0.1) < 0.2, np.mean(gof < 0.1)   # nominal 0.10, SE 0.034
+    assert 0.02 < np.mean(gof < 0.1) < 0.2, np.mean(gof < 0.1)  # nominal 0.10, SE 0.034
     assert anysig <= 0.05 and unexpl <= 0.05
     off = [e for r in res for e in r["effects"] if e["name"] == "offset"]
     assert not any(e["significant"] for e in off)
@@ -116,9 +120,15 @@ def test_power_and_interval_on_a_catalogued_effect():
     assert first >= 0.8
     explains = np.mean([r["effects"][0]["verdict"] == "explains the misfit" for r in res])
     assert explains >= 0.7
-    cov = np.mean([e["strength_ci"][0] <= 0.2 <= e["strength_ci"][1] for r in res for e in r["effects"]
-                   if e["name"] == "sintering"])
-    assert cov >= 0.6   # nominal 0.90; the bench measures it on 200 sets
+    cov = np.mean(
+        [
+            e["strength_ci"][0] <= 0.2 <= e["strength_ci"][1]
+            for r in res
+            for e in r["effects"]
+            if e["name"] == "sintering"
+        ]
+    )
+    assert cov >= 0.6  # nominal 0.90; the bench measures it on 200 sets
 
 
 @pytest.mark.parametrize("kind", ["cliff", "resampled"])
@@ -140,8 +150,9 @@ def test_too_few_conditions_says_it_cannot_decide():
     g = np.array([0, 0, 1, 1])
     J = np.ones((4, 1, 1))
     cd, _ = G.from_rows(y, np.zeros((4, 1)), g, J, dem_reps=rng.normal(0, 1, (4, 1, 2)))
-    res = D.diagnose_conditions(cd, {"x": {"s": np.array([[1.0], [2.0]]), "nested": True, "bounded": True}},
-                                bootstrap=100)
+    res = D.diagnose_conditions(
+        cd, {"x": {"s": np.array([[1.0], [2.0]]), "nested": True, "bounded": True}}, bootstrap=100
+    )
     e = res["effects"][0]
     assert not e["significant"] and not np.isfinite(e["p_value"])
     assert any("too few conditions" in c for c in res["cannot_decide"])
@@ -152,7 +163,11 @@ def test_collinear_candidate_is_named_undecidable():
     rng = np.random.default_rng(9)
     for _ in range(3):
         cd, c, p, _t = SI.simulate(rng, "cliff", "sintering", 0.3)
-        c["refit_copy"] = {"s": 2.0 * cd.J[:, :, 0] + rng.normal(0, 0.01, cd.d.shape), "nested": True, "bounded": False}
+        c["refit_copy"] = {
+            "s": 2.0 * cd.J[:, :, 0] + rng.normal(0, 0.01, cd.d.shape),
+            "nested": True,
+            "bounded": False,
+        }
         r = D.diagnose_conditions(cd, c, patterns=p, bootstrap=400)
         e = [x for x in r["effects"] if x["name"] == "refit_copy"][0]
         assert e["cos_base_span"] > 0.95 and not e["significant"]
@@ -179,9 +194,9 @@ def test_verification_band_for_a_mean_of_k_piles():
     assert one["lower"].iloc[0] == pytest.approx(pi["lower"].iloc[0])
     four = verification_band(m, x, piles=4)
     se_fit = pi["se_fit"].iloc[0]
-    assert four["se_band"].iloc[0] == pytest.approx(np.sqrt(m.mse_ / 4 + se_fit ** 2))
+    assert four["se_band"].iloc[0] == pytest.approx(np.sqrt(m.mse_ / 4 + se_fit**2))
     tse = verification_band(m, x, piles=4, target_se=0.8)
-    assert tse["se_band"].iloc[0] == pytest.approx(np.sqrt(m.mse_ / 4 + se_fit ** 2 + 0.64))
+    assert tse["se_band"].iloc[0] == pytest.approx(np.sqrt(m.mse_ / 4 + se_fit**2 + 0.64))
 
 
 def test_categorical_pattern_at_condition_level():
@@ -192,7 +207,7 @@ def test_categorical_pattern_at_condition_level():
     for i in range(40):
         for shift, key in ((0.0, "null"), (6.0, "alt")):
             cd, c, _p, _t = SI.simulate(rng, "cliff")
-            cd.d[2:4, 0] += shift   # the steel conditions' angles
+            cd.d[2:4, 0] += shift  # the steel conditions' angles
             pats = G.pattern_columns({"substrate": labels}, 6, 2, SI.OBS)
             assert ("substrate", "angle_deg", "categorical") in pats
             r = D.diagnose_conditions(cd, c, patterns=pats, bootstrap=200)

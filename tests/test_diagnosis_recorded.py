@@ -14,7 +14,7 @@ import pytest
 from click.testing import CliRunner
 
 POLY = Path(__file__).parent / "data" / "hidden_polydisperse"
-pytestmark = pytest.mark.liggghts   # needs the recorded build (runs no pile); with the other recorded tests
+pytestmark = pytest.mark.liggghts  # needs the recorded build (runs no pile); with the other recorded tests
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +36,9 @@ def recorded_only(monkeypatch):
     from calib.sim import runner
 
     def missing(spec, folder, binary):
-        raise AssertionError("a run is not in tests/data/hidden_polydisperse: re-record it (tests/data/record_world.py)")
+        raise AssertionError(
+            "a run is not in tests/data/hidden_polydisperse: re-record it (tests/data/record_world.py)"
+        )
 
     monkeypatch.setattr(runner, "execute", missing)
 
@@ -44,15 +46,25 @@ def recorded_only(monkeypatch):
 def test_goodness_of_fit_fails_before_and_passes_after_the_hidden_effect(world, recorded_only):
     from calib.cli import main
 
-    r = CliRunner().invoke(main, ["diagnose", "--study", str(world / "st"), "--measurements",
-                                  str(world / "m_poly.csv"), "--json"])
+    r = CliRunner().invoke(
+        main,
+        ["diagnose", "--study", str(world / "st"), "--measurements", str(world / "m_poly.csv"), "--json"],
+    )
     assert r.exit_code == 0, r.output
     res = json.loads(r.output.strip().splitlines()[-1])
-    print("gof base", res["base"]["gof"]["F"], res["base"]["gof"]["p_value"], "after", res["gof_after"]["p_value"],
-          [(e["name"], e["p_holm"], e["verdict"]) for e in res["effects"]], res["cannot_decide"], res["notes"])
+    print(
+        "gof base",
+        res["base"]["gof"]["F"],
+        res["base"]["gof"]["p_value"],
+        "after",
+        res["gof_after"]["p_value"],
+        [(e["name"], e["p_holm"], e["verdict"]) for e in res["effects"]],
+        res["cannot_decide"],
+        res["notes"],
+    )
     assert res["best"] == "polydisperse"
-    assert res["base"]["gof"]["p_value"] < 0.01          # measured F 17.9 on 7 dof, bootstrap p 0.003
-    assert res["gof_after"]["p_value"] >= 0.01           # measured 0.14: the misfit is explained
+    assert res["base"]["gof"]["p_value"] < 0.01  # measured F 17.9 on 7 dof, bootstrap p 0.003
+    assert res["gof_after"]["p_value"] >= 0.01  # measured 0.14: the misfit is explained
     top = res["effects"][0]
     assert top["verdict"] == "explains the misfit" and not res["unexplained"]
     assert top["strength_ci90"][0] < top["strength_gls"] < top["strength_ci90"][1]
@@ -64,7 +76,9 @@ def test_goodness_of_fit_fails_before_and_passes_after_the_hidden_effect(world, 
 def test_text_output_names_the_fit_and_what_cannot_be_decided(world, recorded_only):
     from calib.cli import main
 
-    r = CliRunner().invoke(main, ["diagnose", "--study", str(world / "st"), "--measurements", str(world / "m_poly.csv")])
+    r = CliRunner().invoke(
+        main, ["diagnose", "--study", str(world / "st"), "--measurements", str(world / "m_poly.csv")]
+    )
     assert r.exit_code == 0, r.output
     assert "fit of the base (condition means vs replicate scatter" in r.output
     assert "with polydisperse: p" in r.output

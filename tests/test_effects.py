@@ -7,12 +7,12 @@ import shutil
 
 import pytest
 
-from calib.model import effects as E
-from calib.sim.deck import render
 from calib.errors import UserError
+from calib.model import effects as E
 from calib.model.presets import init_study
-from calib.sim.spec import deck_context, make_spec
 from calib.model.study import load
+from calib.sim.deck import render
+from calib.sim.spec import deck_context, make_spec
 
 
 @pytest.fixture(scope="module")
@@ -111,8 +111,12 @@ def test_every_effect_renders(study, name):
 # model (checked with Hertz walls, with and without rolling friction); a working build fails this test
 # The Debian 3.8 build dies at the first grain-STL contact with a thornton_ning pair style, during the fill:
 # seen as "Internal error (./src/tri_mesh_I.h:109)" and, with another seed, as a segfault in bin_atoms.
-ENGINE_LIMIT = {"thornton_ning": ("Internal error (./src/tri_mesh_I.h:109)",
-                                  "Segmentation fault (signal 11) in _ZN9LAMMPS_NS8Neighbor9bin_atomsEv")}
+ENGINE_LIMIT = {
+    "thornton_ning": (
+        "Internal error (./src/tri_mesh_I.h:109)",
+        "Segmentation fault (signal 11) in _ZN9LAMMPS_NS8Neighbor9bin_atomsEv",
+    )
+}
 
 
 @pytest.mark.liggghts
@@ -123,8 +127,12 @@ def test_effect_runs_in_liggghts(study, name):
     from calib.sim.batch import run_batch
 
     m = E.get_effect(name)
-    spec = make_spec(study, {"X0": 1.3e5}, effects={name: E.params_with(name, m.PROBE)},
-                     conditions={"temperature_c": -5.0} if "temperature_c" in m.CONDITIONS else {})
+    spec = make_spec(
+        study,
+        {"X0": 1.3e5},
+        effects={name: E.params_with(name, m.PROBE)},
+        conditions={"temperature_c": -5.0} if "temperature_c" in m.CONDITIONS else {},
+    )
     r = run_batch([spec], study.root / "runs", jobs=1)[0]
     if name in ENGINE_LIMIT:
         assert r.status == "crashed" and any(m in r.reason for m in ENGINE_LIMIT[name]), (r.status, r.reason)

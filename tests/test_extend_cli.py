@@ -47,9 +47,13 @@ def analytic(monkeypatch):
 
 def _run(study, tmp_path, *extra):
     m = tmp_path / "m.csv"
-    m.write_text("experiment,temperature_c,angle_deg,height_mm\n" + "".join(
-        f"T{t}-r{r},{t},30,3.5\n" for t in (-18, -12, -6, -2) for r in (1, 2)))
-    return CliRunner().invoke(main, ["calibrate", "--study", str(study.root), "--measurements", str(m), *extra])
+    m.write_text(
+        "experiment,temperature_c,angle_deg,height_mm\n"
+        + "".join(f"T{t}-r{r},{t},30,3.5\n" for t in (-18, -12, -6, -2) for r in (1, 2))
+    )
+    return CliRunner().invoke(
+        main, ["calibrate", "--study", str(study.root), "--measurements", str(m), *extra]
+    )
 
 
 def test_not_converged_is_a_clear_line_exit_0_and_nothing_written(tiny_study, tmp_path, analytic):

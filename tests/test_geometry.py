@@ -48,8 +48,9 @@ def test_funnel_surface_normals_point_inward(tmp_path):
 
 @pytest.mark.parametrize("binary", [False, True])
 def test_thick_funnel_is_closed_solid(tmp_path, binary):
-    f = geo.funnel_stl(tmp_path / "fs.stl", 0.06, 0.01, 0.04, 0.1, segments=32,
-                       wall_thickness=0.002, binary=binary)
+    f = geo.funnel_stl(
+        tmp_path / "fs.stl", 0.06, 0.01, 0.04, 0.1, segments=32, wall_thickness=0.002, binary=binary
+    )
     assert geo.check_watertight(f) and geo.outward_normals_ok(f)
 
 
@@ -96,11 +97,25 @@ run             100
 
 def _run_liggghts(workdir):
     (workdir / "in.test").write_text(DECK)
-    cmd = ["mpirun", "--allow-run-as-root", "-np", "1", "--bind-to", "none", "liggghts",
-           "-in", "in.test", "-log", "log.test", "-screen", "screen.test"]
-    proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True,
-                          errors="replace", timeout=300)
-    screen = (workdir / "screen.test").read_text(errors="replace") if (workdir / "screen.test").exists() else ""
+    cmd = [
+        "mpirun",
+        "--allow-run-as-root",
+        "-np",
+        "1",
+        "--bind-to",
+        "none",
+        "liggghts",
+        "-in",
+        "in.test",
+        "-log",
+        "log.test",
+        "-screen",
+        "screen.test",
+    ]
+    proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, errors="replace", timeout=300)
+    screen = (
+        (workdir / "screen.test").read_text(errors="replace") if (workdir / "screen.test").exists() else ""
+    )
     return proc.returncode, screen + proc.stdout + proc.stderr
 
 
@@ -110,13 +125,14 @@ def _imported(screen):
 
 
 @pytest.mark.liggghts
-@pytest.mark.skipif(shutil.which("liggghts") is None or shutil.which("mpirun") is None,
-                    reason="LIGGGHTS (and mpirun) not installed")
+@pytest.mark.skipif(
+    shutil.which("liggghts") is None or shutil.which("mpirun") is None,
+    reason="LIGGGHTS (and mpirun) not installed",
+)
 @pytest.mark.parametrize("wall_thickness", [None, 0.002])
 def test_liggghts_loads_both_stls(tmp_path, wall_thickness):
     geo.platform_stl(tmp_path / "platform.stl", 0.05, 0.005, segments=64)
-    geo.funnel_stl(tmp_path / "funnel.stl", 0.06, 0.01, 0.04, 0.1, segments=64,
-                   wall_thickness=wall_thickness)
+    geo.funnel_stl(tmp_path / "funnel.stl", 0.06, 0.01, 0.04, 0.1, segments=64, wall_thickness=wall_thickness)
     rc, out = _run_liggghts(tmp_path)
     assert rc == 0, out[-2000:]
     assert "ERROR" not in out and "non-manifold" not in out.lower()
@@ -126,8 +142,10 @@ def test_liggghts_loads_both_stls(tmp_path, wall_thickness):
 
 
 @pytest.mark.liggghts
-@pytest.mark.skipif(shutil.which("liggghts") is None or shutil.which("mpirun") is None,
-                    reason="LIGGGHTS (and mpirun) not installed")
+@pytest.mark.skipif(
+    shutil.which("liggghts") is None or shutil.which("mpirun") is None,
+    reason="LIGGGHTS (and mpirun) not installed",
+)
 def test_liggghts_rejects_mesh_outside_domain(tmp_path):
     """The check above can fail: a platform wider than the box is an error."""
     geo.platform_stl(tmp_path / "platform.stl", 0.2, 0.005)

@@ -8,7 +8,6 @@ without any effect (other seeds). About 110 piles of ~10 s on 2 cores; runs are 
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
 from pathlib import Path
@@ -63,10 +62,42 @@ def world(tmp_path_factory):
             fh.write("\n[calibrated]\nX0_J_m3 = 130000.0\n")
     cond = root / "cond.csv"
     cond.write_text("experiment,temperature_c\n" + "".join(f"T{t},{t}\n" for t in TEMPS))
-    _run(["synth", "--study", str(st), "--effect", HIDDEN, "--conditions", str(cond),
-          "--out", str(root / "m_hidden.csv"), "--noise-deg", "0.5", "--replicates", TRUTH_REPLICATES, "--seed", "1"])
-    _run(["synth", "--study", str(st), "--conditions", str(cond),
-          "--out", str(root / "m_null.csv"), "--noise-deg", "0.5", "--replicates", TRUTH_REPLICATES, "--seed", "2"])
+    _run(
+        [
+            "synth",
+            "--study",
+            str(st),
+            "--effect",
+            HIDDEN,
+            "--conditions",
+            str(cond),
+            "--out",
+            str(root / "m_hidden.csv"),
+            "--noise-deg",
+            "0.5",
+            "--replicates",
+            TRUTH_REPLICATES,
+            "--seed",
+            "1",
+        ]
+    )
+    _run(
+        [
+            "synth",
+            "--study",
+            str(st),
+            "--conditions",
+            str(cond),
+            "--out",
+            str(root / "m_null.csv"),
+            "--noise-deg",
+            "0.5",
+            "--replicates",
+            TRUTH_REPLICATES,
+            "--seed",
+            "2",
+        ]
+    )
     return {"root": root, "study": st, "hidden": root / "m_hidden.csv", "null": root / "m_null.csv"}
 
 
@@ -99,26 +130,46 @@ def test_diagnose_negative_control(world):
 
 
 def test_extend_brings_rmse_to_noise_floor(world):
-    res = _json(["extend", "--study", str(world["study"]), "--add", "sintering",
-                 "--measurements", str(world["hidden"])])
+    res = _json(
+        [
+            "extend",
+            "--study",
+            str(world["study"]),
+            "--add",
+            "sintering",
+            "--measurements",
+            str(world["hidden"]),
+        ]
+    )
     s = res["summary_after"]
-    print("extend:", {k: res[k] for k in ("rmse_before", "rmse_after", "loo_rmse_before", "loo_rmse_after",
-                                          "target_rmse")}, res["fit"])
+    print(
+        "extend:",
+        {
+            k: res[k]
+            for k in ("rmse_before", "rmse_after", "loo_rmse_before", "loo_rmse_after", "target_rmse")
+        },
+        res["fit"],
+    )
     ok = {}
     for obs, d in s.items():
         ok[obs] = d["rmse"] <= d["target_rmse"]
-        print(f"  {obs}: RMSE {res['summary_before'][obs]['rmse']:.3f} -> {d['rmse']:.3f}, "
-              f"target 1.5*sqrt(sd^2 + dem^2/K) = {d['target_rmse']:.3f}")
+        print(
+            f"  {obs}: RMSE {res['summary_before'][obs]['rmse']:.3f} -> {d['rmse']:.3f}, "
+            f"target 1.5*sqrt(sd^2 + dem^2/K) = {d['target_rmse']:.3f}"
+        )
     chi_b = sum(d["chi2"] for d in res["summary_before"].values())
     chi_a = sum(d["chi2"] for d in s.values())
-    print(f"  chi2 over all observables {chi_b:.1f} -> {chi_a:.1f}; fitted slope "
-          f"{res['fit']['sintering.slope_per_C']['value']:.4f} (truth 0.05)")
+    print(
+        f"  chi2 over all observables {chi_b:.1f} -> {chi_a:.1f}; fitted slope "
+        f"{res['fit']['sintering.slope_per_C']['value']:.4f} (truth 0.05)"
+    )
     # the weighted misfit must fall, and every observable must reach 1.5 x its noise floor
     # (measured: angle 7.1 -> 4.9 deg, target 9.2; height 0.68 -> 0.24 mm, target 0.31; chi2 196 -> 29)
     assert chi_a < 0.5 * chi_b
     assert all(ok.values()), ok
     assert res["summary_after"]["height_mm"]["rmse"] < 0.5 * res["summary_before"]["height_mm"]["rmse"]
     from calib.model.study import load
+
     assert "sintering" in load(res["study"]).effects
 
 
@@ -139,8 +190,9 @@ def test_recorded_hidden_runs_reproduce(tmp_path, name):
     spec = RunSpec.from_dict(json.loads((folder / "spec.json").read_text()))
     rec = json.loads((folder / "result.json").read_text())
     strip = lambda t: [ln for ln in t.splitlines() if not ln.startswith("# Study:")]
-    assert strip(render(TEMPLATE, deck_context(spec, "x"))) == strip((folder / "in.deck").read_text()), \
+    assert strip(render(TEMPLATE, deck_context(spec, "x"))) == strip((folder / "in.deck").read_text()), (
         "the deck no longer renders as recorded (template or effect changed): re-record tests/data/hidden"
+    )
     if liggghts_build() != rec["build"]:
         pytest.skip(f"recorded with {rec['build']}, this is {liggghts_build()}")
     r = run_pile(spec, tmp_path / "runs")
@@ -158,14 +210,30 @@ def test_calibrate_against_measurements_writes_back(world, tmp_path):
     st = tmp_path / "st"
     shutil.copytree(world["study"], st, ignore=shutil.ignore_patterns("runs", "results", "extended-*"))
     (st / "runs").symlink_to(world["study"] / "runs")  # share the piles already run
-    res = CliRunner().invoke(main, ["calibrate", "--study", str(st), "--measurements", str(world["null"]),
-                                    "--free", "X0", "--replicates", "1"], catch_exceptions=False)
+    res = CliRunner().invoke(
+        main,
+        [
+            "calibrate",
+            "--study",
+            str(st),
+            "--measurements",
+            str(world["null"]),
+            "--free",
+            "X0",
+            "--replicates",
+            "1",
+        ],
+        catch_exceptions=False,
+    )
     assert res.exit_code == 0, res.output
     assert "X0 = " in res.output and "wrote [calibrated]" in res.output
     after = load(st / "study.toml")
     assert set(after.calibrated) == {"X0"}
     # the null set was made at X0 = 1.3e5; the fit searches 1.3e5 +- 20 % of the X0 range
-    assert abs(after.calibrated["X0"] - 1.3e5) <= 0.2 * (after.parameters["X0"].high - after.parameters["X0"].low) + 1
+    assert (
+        abs(after.calibrated["X0"] - 1.3e5)
+        <= 0.2 * (after.parameters["X0"].high - after.parameters["X0"].low) + 1
+    )
 
 
 # ---- the second hidden effect, recorded: polydisperse grains at three platform sizes ---------------
@@ -186,9 +254,14 @@ def poly_world(tmp_path_factory):
     build = json.loads(next((POLY / "st" / "runs").glob("*/result.json")).read_text())["build"]
     from calib.sim.spec import SPEC_VERSION
 
-    if json.loads(next((POLY / "st" / "runs").glob("*/spec.json")).read_text()).get("spec_version", 1) < SPEC_VERSION:
-        pytest.skip("recorded on the deck before #11 (IDs renumbered at checks, polydisperse release at 0.131 s): "
-                    "re-record with `python tests/data/record_poly_world.py DIR --record` (~100 tiny piles)")
+    if (
+        json.loads(next((POLY / "st" / "runs").glob("*/spec.json")).read_text()).get("spec_version", 1)
+        < SPEC_VERSION
+    ):
+        pytest.skip(
+            "recorded on the deck before #11 (IDs renumbered at checks, polydisperse release at 0.131 s): "
+            "re-record with `python tests/data/record_poly_world.py DIR --record` (~100 tiny piles)"
+        )
     if liggghts_build() != build:
         pytest.skip(f"recorded with {build}, this is {liggghts_build()}")
     root = tmp_path_factory.mktemp("poly") / "w"
@@ -201,8 +274,10 @@ def recorded_only(monkeypatch):
     from calib.sim import runner
 
     def missing(spec, folder, binary):
-        raise AssertionError("a run is not in tests/data/hidden_polydisperse (template, effect, statistics or "
-                             "build changed): re-record it with tests/data/record_world.py")
+        raise AssertionError(
+            "a run is not in tests/data/hidden_polydisperse (template, effect, statistics or "
+            "build changed): re-record it with tests/data/record_world.py"
+        )
 
     monkeypatch.setattr(runner, "execute", missing)
 
@@ -222,16 +297,22 @@ def test_recorded_polydisperse_compare_shows_misfit(poly_world, recorded_only):
 def test_recorded_polydisperse_diagnose_ranks_it_first(poly_world, recorded_only):
     res = _poly(poly_world, "diagnose", "--measurements", str(poly_world / "m_poly.csv"))
     top = res["effects"][0]
-    print("diagnose:", [(e["name"], e["p_holm"], e["delta_bic"], e.get("p_given_best")) for e in res["effects"]])
+    print(
+        "diagnose:", [(e["name"], e["p_holm"], e["delta_bic"], e.get("p_given_best")) for e in res["effects"]]
+    )
     assert top["name"] == "polydisperse" and top["significant"] and top["p_holm"] < 0.01
     assert res["n_new_runs"] == 0
 
 
 def test_recorded_polydisperse_extend_reaches_the_noise_floor(poly_world, recorded_only):
-    res = _poly(poly_world, "extend", "--add", "polydisperse", "--measurements", str(poly_world / "m_poly.csv"))
+    res = _poly(
+        poly_world, "extend", "--add", "polydisperse", "--measurements", str(poly_world / "m_poly.csv")
+    )
     fit = res["fit"]["polydisperse.spread"]
     for obs, d in res["summary_after"].items():
-        print(f"  {obs}: RMSE {res['summary_before'][obs]['rmse']:.4g} -> {d['rmse']:.4g}, target {d['target_rmse']:.4g}")
+        print(
+            f"  {obs}: RMSE {res['summary_before'][obs]['rmse']:.4g} -> {d['rmse']:.4g}, target {d['target_rmse']:.4g}"
+        )
     print("extend: spread", fit)
     assert abs(fit["value"] - 0.25) <= max(3 * fit["sd"], 0.02)
     assert all(d["rmse"] <= d["target_rmse"] for d in res["summary_after"].values())

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from calib.sim import conditions as C
-from calib.measure import measurements as M
 from calib.errors import UserError
+from calib.measure import measurements as M
 from calib.model.presets import init_study
 from calib.model.study import load
+from calib.sim import conditions as C
 
 
 @pytest.fixture(scope="module")
@@ -28,9 +28,12 @@ def write(tmp_path, text, name="m.csv"):
 
 
 def test_load_rows_covariates_and_sd(tmp_path, study):
-    p = write(tmp_path, "experiment,temperature_c,substrate,angle_deg,sd_deg,height_mm,humidity_pct,operator\n"
-                        "a,-10,pvc,40.5,2.0,3.1,55,ann\n"
-                        "b,-4,,42,,,60,bo\n")
+    p = write(
+        tmp_path,
+        "experiment,temperature_c,substrate,angle_deg,sd_deg,height_mm,humidity_pct,operator\n"
+        "a,-10,pvc,40.5,2.0,3.1,55,ann\n"
+        "b,-4,,42,,,60,bo\n",
+    )
     m = M.load(p, study=study)
     assert [r.experiment for r in m.rows] == ["a", "b"]
     assert m.rows[0].conditions["temperature_c"] == -10 and m.rows[0].conditions["substrate"] == "pvc"
@@ -41,19 +44,22 @@ def test_load_rows_covariates_and_sd(tmp_path, study):
     assert set(m.varied_columns()) == {"temperature_c", "substrate", "humidity_pct", "operator"}
 
 
-@pytest.mark.parametrize("text,match", [
-    ("experiment,temperature_c\na,-5\n", "no usable observation"),
-    ("temperature_c,angle_deg\n-5,40\n", "experiment"),
-    ("experiment,angle_deg\na,abc\n", "line 2 angle_deg"),
-    ("experiment,angle_deg\na,95\n", "line 2 angle_deg"),
-    ("experiment,angle_deg\na,\n", "line 2: no observation"),
-    ("experiment,angle_deg,temperature_c\na,40,5\n", "line 2 temperature_c"),
-    ("experiment,angle_deg,platform_diameter_mm\na,40,1\n", "line 2 platform_diameter_mm"),
-    ("experiment,angle_deg,particle_diameter_mm\na,40,2\n", "line 2 particle_diameter_mm"),
-    ("experiment,angle_deg,clogged\na,40,maybe\n", "line 2 clogged"),
-    ("experiment,image\na,nothere.png\n", "line 2 image"),
-    ("experiment,angle_deg,sd_volume\na,40,1\n", "sd_volume"),
-])
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("experiment,temperature_c\na,-5\n", "no usable observation"),
+        ("temperature_c,angle_deg\n-5,40\n", "experiment"),
+        ("experiment,angle_deg\na,abc\n", "line 2 angle_deg"),
+        ("experiment,angle_deg\na,95\n", "line 2 angle_deg"),
+        ("experiment,angle_deg\na,\n", "line 2: no observation"),
+        ("experiment,angle_deg,temperature_c\na,40,5\n", "line 2 temperature_c"),
+        ("experiment,angle_deg,platform_diameter_mm\na,40,1\n", "line 2 platform_diameter_mm"),
+        ("experiment,angle_deg,particle_diameter_mm\na,40,2\n", "line 2 particle_diameter_mm"),
+        ("experiment,angle_deg,clogged\na,40,maybe\n", "line 2 clogged"),
+        ("experiment,image\na,nothere.png\n", "line 2 image"),
+        ("experiment,angle_deg,sd_volume\na,40,1\n", "sd_volume"),
+    ],
+)
 def test_bad_input_names_row_and_column(tmp_path, study, text, match):
     with pytest.raises(UserError, match=match):
         M.load(write(tmp_path, text), study=study)
@@ -76,17 +82,28 @@ def test_image_is_measured_and_blank_image_refused(tmp_path, study):
 def test_conditions_map_to_spec(study):
     f = study.scaling["factor"]
     base = C.spec_for(study, {})
-    s = C.spec_for(study, {"platform_diameter_mm": 8.0, "drop_height_mm": 5.0, "particle_diameter_mm": 0.5,
-                           "temperature_c": -3.0, "substrate": "steel"},
-                   effects={"sintering": {"slope_per_C": 0.05, "T_ref_C": -10.0}})
+    s = C.spec_for(
+        study,
+        {
+            "platform_diameter_mm": 8.0,
+            "drop_height_mm": 5.0,
+            "particle_diameter_mm": 0.5,
+            "temperature_c": -3.0,
+            "substrate": "steel",
+        },
+        effects={"sintering": {"slope_per_C": 0.05, "T_ref_C": -10.0}},
+    )
     assert s.apparatus["platform_diameter"] == pytest.approx(8.0e-3 * f)
     assert s.apparatus["outlet_height"] == pytest.approx(5.0e-3 * f)
     assert s.material["radius"] == pytest.approx(0.5e-3 * f / 2)
-    assert s.sim["dt"] < base.sim["dt"]                     # smaller grains, smaller step
-    assert s.sim["n_grains"] != base.sim["n_grains"]         # auto grain count follows the platform
-    assert s.conditions == {"temperature_c": -3.0}          # only what the effect reads
+    assert s.sim["dt"] < base.sim["dt"]  # smaller grains, smaller step
+    assert s.sim["n_grains"] != base.sim["n_grains"]  # auto grain count follows the platform
+    assert s.conditions == {"temperature_c": -3.0}  # only what the effect reads
     # a base-model spec ignores temperature: one cache entry for all temperatures
-    assert C.spec_for(study, {"temperature_c": -3.0}).key_payload() == C.spec_for(study, {"temperature_c": -9.0}).key_payload()
+    assert (
+        C.spec_for(study, {"temperature_c": -3.0}).key_payload()
+        == C.spec_for(study, {"temperature_c": -9.0}).key_payload()
+    )
 
 
 def test_to_real_scaling():
@@ -109,15 +126,18 @@ def test_cli_bad_input_exits_2(tmp_path, study):
     for c in COMMANDS:
         g.add_command(c)
     bad = write(tmp_path, "experiment,temperature_c\na,-5\n")
-    for args in (["compare", "--study", str(study.root), "--measurements", str(bad)],
-                 ["diagnose", "--study", str(study.root), "--measurements", str(bad)],
-                 ["extend", "--study", str(study.root), "--add", "magic", "--measurements", str(bad)]):
+    for args in (
+        ["compare", "--study", str(study.root), "--measurements", str(bad)],
+        ["diagnose", "--study", str(study.root), "--measurements", str(bad)],
+        ["extend", "--study", str(study.root), "--add", "magic", "--measurements", str(bad)],
+    ):
         res = CliRunner().invoke(g, args)
         assert res.exit_code == 2, res.output
         assert "error:" in res.output
     good = write(tmp_path, "experiment,angle_deg\na,40\n", "g.csv")
-    res = CliRunner().invoke(g, ["diagnose", "--study", str(study.root), "--measurements", str(good),
-                                 "--effects", "magic"])
+    res = CliRunner().invoke(
+        g, ["diagnose", "--study", str(study.root), "--measurements", str(good), "--effects", "magic"]
+    )
     assert res.exit_code == 2 and "unknown" in res.output
     res = CliRunner().invoke(g, ["effects"])
     assert res.exit_code == 0 and "sintering" in res.output

@@ -20,12 +20,11 @@ import shutil
 
 import numpy as np
 import pytest
+from conftest import DATA
 
 from calib.measure import observables as ob
 from calib.sim import runner
 from calib.sim.spec import RunSpec
-
-from conftest import DATA
 
 OK_PILES = ["pile_x0_1.3e5", "pile_x0_1e5", "pile_x0_2e5"]
 
@@ -45,6 +44,7 @@ def _kept(name):
 
 # ---- a straight-line estimate from the coordinates: line fit to the exact projected outline ------------------
 
+
 def projected_angles(grains: ob.Grains, half_width: float, band=(0.15, 0.92)) -> tuple[float, float]:
     """Left/right flank angles: straight lines through the projected outline within `band` of its height."""
     xs, h = ob.projected_outline(grains, 0.0, half_width / 2000, half_width)
@@ -63,6 +63,7 @@ def image_angles(grains: ob.Grains, r_plat: float, thickness: float = 1e-3) -> d
 
 
 # ---- synthetic grain cones of known angle ---------------------------------------------------------
+
 
 def grain_cone(angle_deg: float, grains_across: int, R: float = 1.65e-3, seed: int = 0):
     """Spheres on a lattice over a cone surface: centres one radius inside the surface along its normal."""
@@ -122,6 +123,7 @@ def test_small_cones_are_underestimated():
 
 # ---- recorded real piles -------------------------------------------------------------------------
 
+
 def test_recorded_pile_counts_mass_height():
     g, spec = _kept("pile_x0_1.3e5")
     R = spec.material["radius"]
@@ -142,8 +144,16 @@ def test_measure_on_recorded_pile(tmp_path):
         shutil.copytree(src, folder)
         obs = runner.measure(spec, folder, rec["observables"]["n_inserted"])
         d = obs.to_dict()
-        for k in ("n_kept", "height_mm", "mass_kept_g", "bulk_density_kg_m3", "left_deg", "right_deg",
-                  "sector_mean_deg", "discharge_s"):
+        for k in (
+            "n_kept",
+            "height_mm",
+            "mass_kept_g",
+            "bulk_density_kg_m3",
+            "left_deg",
+            "right_deg",
+            "sector_mean_deg",
+            "discharge_s",
+        ):
             assert d[k] == pytest.approx(rec["observables"][k], rel=1e-9), (name, k)
         assert (folder / "silhouette.png").is_file() and (folder / "final.npz").is_file()
         back = ob.load_npz(folder / "final.npz")
@@ -169,8 +179,6 @@ def test_bulk_density_against_convex_hull():
         assert 0.35 * hull < vol < 1.05 * hull, (name, vol, hull)
         solid = len(g) * math.pi * (2 * spec.material["radius"]) ** 3 / 6
         assert 0.25 < solid / vol < 0.74, (name, solid / vol)  # a packing fraction spheres can have
-
-
 
 
 def test_sector_angles_properties():
@@ -269,11 +277,18 @@ def _flank_differences(g0: ob.Grains, spec: RunSpec, rule: str = "cv") -> list[t
         img, mm_per_px, row0 = ob.silhouette(g, r_plat, spec.apparatus["platform_thickness"])
         a = repose.measure_mask(img > 127, mm_per_px=mm_per_px, platform_row=row0, order_rule=rule)
         step = mm_per_px / 1000.0
-        b = repose.measure_outline(*ob.projected_outline(g, 0.0, step, r_plat + 6 * float(np.median(g.radius))),
-                                   resolution=step, order_rule=rule)
+        b = repose.measure_outline(
+            *ob.projected_outline(g, 0.0, step, r_plat + 6 * float(np.median(g.radius))),
+            resolution=step,
+            order_rule=rule,
+        )
         for side in ("left", "right"):
-            out.append((getattr(a, f"{side}_deg") - getattr(b, f"{side}_deg"),
-                        getattr(a, f"line_{side}_deg") - getattr(b, f"line_{side}_deg")))
+            out.append(
+                (
+                    getattr(a, f"{side}_deg") - getattr(b, f"{side}_deg"),
+                    getattr(a, f"line_{side}_deg") - getattr(b, f"line_{side}_deg"),
+                )
+            )
     return out
 
 
@@ -297,7 +312,9 @@ def test_silhouette_draws_grains_at_their_true_size():
     g = ob.Grains(np.array([[3e-4, 0.0, 4e-3]]), np.array([R]), np.array([1]))
     img, mm_per_px, row0 = ob.silhouette(g, 0.01, 1e-3)
     disc = img[: row0 - 1] > 127  # above the platform bar
-    assert math.sqrt(disc.sum() / math.pi) * mm_per_px / 1000 == pytest.approx(R, rel=0.02)  # was 8 % too wide
+    assert math.sqrt(disc.sum() / math.pi) * mm_per_px / 1000 == pytest.approx(
+        R, rel=0.02
+    )  # was 8 % too wide
     top = np.argmax(disc.any(axis=1))
     assert (row0 - top) * mm_per_px / 1000 == pytest.approx(5e-3, abs=mm_per_px / 1000)
 
@@ -317,7 +334,9 @@ def test_a_grain_on_a_flat_top_does_not_take_the_apex():
 
 
 def test_projected_outline_is_the_sphere_envelope():
-    g = ob.Grains(np.array([[0.0, 0.0, 0.001], [0.002, 0.5, 0.003]]), np.array([0.001, 0.001]), np.array([1, 1]))
+    g = ob.Grains(
+        np.array([[0.0, 0.0, 0.001], [0.002, 0.5, 0.003]]), np.array([0.001, 0.001]), np.array([1, 1])
+    )
     us, h = ob.projected_outline(g, 0.0, 1e-4, 0.004)
     at = lambda u: h[np.argmin(np.abs(us - u))]  # noqa: E731
     assert at(0.0) == pytest.approx(0.002) and at(0.002) == pytest.approx(0.004)  # depth (y) is ignored
@@ -338,7 +357,9 @@ def test_sectors_are_the_paper_method_on_exact_views():
     for k in range(4):
         half = max(r_plat, float(np.max(np.hypot(g.xyz[:, 0], g.xyz[:, 1]) + g.radius))) + 2 * step
         b = repose.measure_outline(*ob.projected_outline(g, 2 * math.pi * k / 8, step, half), resolution=step)
-        assert s.angles_deg[k] == pytest.approx(b.right_deg) and s.angles_deg[k + 4] == pytest.approx(b.left_deg)
+        assert s.angles_deg[k] == pytest.approx(b.right_deg) and s.angles_deg[k + 4] == pytest.approx(
+            b.left_deg
+        )
 
 
 def test_image_reproduces_the_exact_outline_on_tiny_piles():
@@ -354,9 +375,12 @@ def test_image_reproduces_the_exact_outline_on_tiny_piles():
     assert np.median(paper) <= 1.0, d
 
 
-@pytest.mark.xfail(strict=True, reason="issue 3's 1 deg per flank cannot hold on 13-grain tiny piles: the exact "
-                                       "outline sampled half a step to the right moves the paper's angle by up "
-                                       "to 3.7 deg, the image by up to 5.4 deg (bench/dem_outline.md)")
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 3's 1 deg per flank cannot hold on 13-grain tiny piles: the exact "
+    "outline sampled half a step to the right moves the paper's angle by up "
+    "to 3.7 deg, the image by up to 5.4 deg (bench/dem_outline.md)",
+)
 def test_paper_method_within_one_degree_on_every_flank_of_tiny_piles():
     assert max(abs(p) for p, _ in _tiny_differences()) <= 1.0
 
@@ -376,7 +400,10 @@ def test_image_agrees_with_exact_outline_on_large_piles():
     assert {k: len(v) // (2 * VIEWS) for k, v in flanks.items()} == LARGE_PILES
     for across, (median, share, worst, pile) in LARGE_GOALS.items():
         v = np.array(flanks[across])
-        assert np.median(v) <= median and np.mean(v <= 1.0) >= share and v.max() <= worst, (across, np.round(v, 2))
+        assert np.median(v) <= median and np.mean(v <= 1.0) >= share and v.max() <= worst, (
+            across,
+            np.round(v, 2),
+        )
         assert max(means[across]) <= pile, (across, means[across])
     assert max(lines) <= 0.3, lines
 
@@ -384,6 +411,6 @@ def test_image_agrees_with_exact_outline_on_large_piles():
 def test_every_flank_within_one_degree_at_60_grains_with_order_averaging():
     """The literal per-flank goal of issue 3, met on the 60-grain pile by `--order-rule average`: no
     single order's flip decides the angle there (the cv rule leaves one flank at 2.8 deg)."""
-    (name, g, spec, _), = [p for p in _large_piles() if p[0].startswith("d60_")]
+    ((name, g, spec, _),) = [p for p in _large_piles() if p[0].startswith("d60_")]
     paper = np.abs([p for p, _ in _flank_differences(g, spec, rule="average")])
     assert paper.max() <= 1.0, (name, np.round(paper, 2))  # measured 0.20

@@ -1,10 +1,15 @@
 import numpy as np
 import pytest
 
-from calib.stats.design import central_composite
 from calib.errors import UserError
-from calib.stats.optimize import (check_target, closest_to_centre, desirability_optimum, desirability_target,
-                            level_set)
+from calib.stats.design import central_composite
+from calib.stats.optimize import (
+    check_target,
+    closest_to_centre,
+    desirability_optimum,
+    desirability_target,
+    level_set,
+)
 from calib.stats.rsm import QuadraticRSM
 
 F = ["A", "B"]
@@ -33,7 +38,7 @@ def test_closest_to_centre_known_optimum():
 
 def test_closest_to_centre_respects_box():
     m = _model()
-    o = closest_to_centre(m, 43.0)                    # needs A near the edge
+    o = closest_to_centre(m, 43.0)  # needs A near the edge
     assert max(abs(v) for v in o.coded.values()) <= 1 + 1e-9
     assert o.predicted == pytest.approx(43.0, abs=1e-5)
 

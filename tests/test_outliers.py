@@ -3,7 +3,13 @@ import pytest
 from scipy import stats
 
 from calib.stats.design import central_composite
-from calib.stats.outliers import iterate_outliers, kde_quantile, paper_rule, plotting_positions, studentized_outliers
+from calib.stats.outliers import (
+    iterate_outliers,
+    kde_quantile,
+    paper_rule,
+    plotting_positions,
+    studentized_outliers,
+)
 from calib.stats.rsm import QuadraticRSM
 
 F = list("ABCD")
@@ -42,7 +48,7 @@ def test_paper_rule_false_flag_rate_is_high():
 def test_studentized_clean_and_planted():
     rng = np.random.default_rng(1)
     clean = [bool(studentized_outliers(_fit(MU + rng.normal(0, 0.5, 38))).flagged) for _ in range(200)]
-    assert np.mean(clean) < 0.12                       # nominal ≤ 5 % (Bonferroni)
+    assert np.mean(clean) < 0.12  # nominal ≤ 5 % (Bonferroni)
     found = 0
     for _ in range(50):
         y = MU + rng.normal(0, 0.5, 38)
@@ -56,6 +62,7 @@ def test_studentized_clean_and_planted():
     assert s.bound == pytest.approx(stats.t.ppf(1 - 0.05 / 76, 38 - 15 - 1))
     # deleted residual formula against statsmodels
     import statsmodels.api as sm
+
     r = sm.OLS(m.y_, m.M_).fit()
     assert np.allclose(s.t, r.get_influence().resid_studentized_external)
 
@@ -76,7 +83,7 @@ def test_iteration_keeps_groups_and_averages():
     assert len(rounds) == len(calls) + 1
     assert rounds[1].data.loc[5, "n_rep"] == 3
     assert rounds[1].data.loc[5, "y"] != y[5]
-    assert rounds[0].data.loc[5, "y"] == y[5]          # earlier groups are kept unchanged
+    assert rounds[0].data.loc[5, "y"] == y[5]  # earlier groups are kept unchanged
     assert "A" in rounds[-1].equation
     first = iterate_outliers(X.assign(y=y), F, "y", rerun=None)
     assert len(first) == 1
@@ -85,6 +92,7 @@ def test_iteration_keeps_groups_and_averages():
 def test_iteration_cap():
     rng = np.random.default_rng(3)
     y = MU + rng.normal(0, 0.5, 38)
-    rounds = iterate_outliers(X.assign(y=y), F, "y", max_reruns=2,
-                              rerun=lambda rows: list(MU[rows.index] + 5.0))   # re-runs always bad
+    rounds = iterate_outliers(
+        X.assign(y=y), F, "y", max_reruns=2, rerun=lambda rows: list(MU[rows.index] + 5.0)
+    )  # re-runs always bad
     assert len(rounds) <= 3

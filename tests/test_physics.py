@@ -2,13 +2,12 @@
 
 import math
 
-import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
 
 from calib.model import physics as ph
 
-R = 1.65e-3                     # 3.3 mm grain
+R = 1.65e-3  # 3.3 mm grain
 E = ph.youngs_modulus(10e6, 0.3)
 E_SS = ph.effective_modulus(E, 0.3, E, 0.3)
 

@@ -53,23 +53,38 @@ def _images(html: str) -> list[str]:
 
 def test_page_covers_route_and_loop_in_order(report):
     h = report["html"]
-    for needle in ["Summary", "2. Screening (Plackett–Burman)", "5. Optimum, level set and verification",
-                   "Comparison: m_sinter", "Diagnosis: m_sinter", "Plan: cond", "Extension: +sintering",
-                   "Ranking (best first", "RMSE per observable", "measured vs predicted per condition",
-                   "z against every varied condition", "still unexplained"]:
+    for needle in [
+        "Summary",
+        "2. Screening (Plackett–Burman)",
+        "5. Optimum, level set and verification",
+        "Comparison: m_sinter",
+        "Diagnosis: m_sinter",
+        "Plan: cond",
+        "Extension: +sintering",
+        "Ranking (best first",
+        "RMSE per observable",
+        "measured vs predicted per condition",
+        "z against every varied condition",
+        "still unexplained",
+    ]:
         assert needle in h, needle
     # the loop's steps in the order they were made: compare, diagnose, plan, extend
-    pos = [h.index(t) for t in ("Comparison: m_sinter", "Diagnosis: m_sinter", "Plan: cond", "Extension: +sintering")]
+    pos = [
+        h.index(t)
+        for t in ("Comparison: m_sinter", "Diagnosis: m_sinter", "Plan: cond", "Extension: +sintering")
+    ]
     assert pos == sorted(pos)
     # the summary names the effect with its fitted strength and interval, and the RMSE before → after
-    summary = h[h.index('id="summary"'):h.index("<nav>")]
-    assert re.search(r"added sintering .*sintering\.slope_per_C = [0-9.]+ ± [0-9.]+ \(95 % [-0-9.]+ … [0-9.]+\)", summary)
+    summary = h[h.index('id="summary"') : h.index("<nav>")]
+    assert re.search(
+        r"added sintering .*sintering\.slope_per_C = [0-9.]+ ± [0-9.]+ \(95 % [-0-9.]+ … [0-9.]+\)", summary
+    )
     assert re.search(r"angle_deg [0-9.]+ → [0-9.]+", summary)
 
 
 def test_piles_side_by_side(report):
     h = report["html"]
-    piles = h[h.index("Piles: measured photograph"):h.index("Comparison: m_sinter")]
+    piles = h[h.index("Piles: measured photograph") : h.index("Comparison: m_sinter")]
     cards = piles.count('class="pilecard')
     assert cards == 3  # three measured temperatures
     # each card: the measured photograph, the model as compared, the model with sintering: all found
@@ -158,9 +173,19 @@ window.addEventListener('load', function () { setTimeout(function () {
 
 
 def chromium(args: list[str], tmp: Path) -> subprocess.CompletedProcess:
-    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-             "--disable-background-networking", "--disable-component-update", "--disable-sync",
-             f"--user-data-dir={tmp / 'chromium-profile'}", "--enable-logging=stderr", "--v=0"]
+    flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={tmp / 'chromium-profile'}",
+        "--enable-logging=stderr",
+        "--v=0",
+    ]
     return subprocess.run([CHROMIUM, *flags, *args], capture_output=True, text=True, timeout=120)
 
 
@@ -176,7 +201,9 @@ def browser_check(html: str, tmp: Path, width: int) -> tuple[dict, list[str]]:
     """Open `html` in headless chromium at this window width: (in-page check result, console lines)."""
     page = tmp / f"checked-{width}.html"
     page.write_text(html.replace("<head>", "<head>" + _CHECK, 1))
-    p = chromium([f"--window-size={width},1000", "--virtual-time-budget=10000", "--dump-dom", page.as_uri()], tmp)
+    p = chromium(
+        [f"--window-size={width},1000", "--virtual-time-budget=10000", "--dump-dom", page.as_uri()], tmp
+    )
     m = re.search(r'<pre id="snowcal-check">(.*?)</pre>', p.stdout)
     assert m, f"no check result in the DOM (rc {p.returncode}): {p.stderr[-2000:]}"
     res = json.loads(m.group(1).replace("&quot;", '"').replace("&amp;", "&"))
@@ -196,9 +223,11 @@ def test_opens_in_headless_chromium(report, tmp_path, width):
 def test_browser_check_sees_broken_pages(tmp_path):
     """Negative control: a broken image, a script error and a too-wide table are all caught."""
     _need_chromium()
-    bad = ('<html><head></head><body><img alt="broken" src="data:image/png;base64,AAAA">'
-           '<script>console.error("boom"); undefinedFunction();</script>'
-           '<div style="width:900px">wide</div></body></html>')
+    bad = (
+        '<html><head></head><body><img alt="broken" src="data:image/png;base64,AAAA">'
+        '<script>console.error("boom"); undefinedFunction();</script>'
+        '<div style="width:900px">wide</div></body></html>'
+    )
     res, console = browser_check(bad, tmp_path, 500)
     assert res["undecoded"] == ["broken"] and res["errors"] and console
     assert res["scrollWidth"] > res["innerWidth"]
@@ -209,8 +238,7 @@ def test_screenshot_is_not_blank(report, tmp_path):
     import cv2
 
     shot = tmp_path / "shot.png"
-    p = chromium(["--window-size=1200,1600", f"--screenshot={shot}", report["path"].as_uri()],
-                 tmp_path)
+    p = chromium(["--window-size=1200,1600", f"--screenshot={shot}", report["path"].as_uri()], tmp_path)
     assert shot.is_file(), p.stderr[-2000:]
     img = cv2.imread(str(shot), cv2.IMREAD_GRAYSCALE)
     assert img is not None and img.shape == (1600, 1200)
@@ -241,7 +269,9 @@ def test_3d_views_pyvista_and_the_matplotlib_fallback(report, tmp_path):
     assert uri and uri.startswith("data:image/png;base64,")
     img = cv2.imread(str(out), cv2.IMREAD_GRAYSCALE)
     assert img is not None and img.std() > 10
-    assert "rendered with pyvista (off-screen)" in report["html"] or "rendered with matplotlib" in report["html"]
+    assert (
+        "rendered with pyvista (off-screen)" in report["html"] or "rendered with matplotlib" in report["html"]
+    )
 
 
 def test_prints_to_pdf(report, tmp_path):

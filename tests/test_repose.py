@@ -147,9 +147,22 @@ def test_to_dict_is_json_and_has_units():
     r = measure_image(np.zeros((50, 50), np.uint8))
     d = json.loads(json.dumps(r.to_dict()))
     assert d["left_deg"] is None and d["ok"] is False
-    for key in ("file", "left_deg", "right_deg", "mean_deg", "r2", "traditional_deg", "warnings",
-                "line_left_deg", "line_right_deg", "height_px", "height_mm", "base_width_px",
-                "poly_order", "eps"):
+    for key in (
+        "file",
+        "left_deg",
+        "right_deg",
+        "mean_deg",
+        "r2",
+        "traditional_deg",
+        "warnings",
+        "line_left_deg",
+        "line_right_deg",
+        "height_px",
+        "height_mm",
+        "base_width_px",
+        "poly_order",
+        "eps",
+    ):
         assert key in d
 
 
@@ -164,6 +177,7 @@ def test_debug_overlay_is_written(tmp_path):
 
 
 # ---- the outline API and the order rules ---------------------------------------------------------
+
 
 def test_order_average_rule_is_as_accurate_on_synthetic_piles():
     err = []
@@ -193,12 +207,16 @@ def test_measure_outline_is_unit_free():
     from calib.measure.repose import measure_outline
 
     x = np.arange(0, 600.0)
-    h = np.clip(np.minimum((x - 50) * math.tan(math.radians(35)), (550 - x) * math.tan(math.radians(42))), 0, None)
+    h = np.clip(
+        np.minimum((x - 50) * math.tan(math.radians(35)), (550 - x) * math.tan(math.radians(42))), 0, None
+    )
     h = np.minimum(h, 160.0)
     a = measure_outline(x, h)
     b = measure_outline(x * 1e-4, h * 1e-4, resolution=1e-4)
     assert a.left_deg == pytest.approx(35.0, abs=0.3) and a.right_deg == pytest.approx(42.0, abs=0.3)
-    assert b.left_deg == pytest.approx(a.left_deg, abs=1e-6) and b.right_deg == pytest.approx(a.right_deg, abs=1e-6)
+    assert b.left_deg == pytest.approx(a.left_deg, abs=1e-6) and b.right_deg == pytest.approx(
+        a.right_deg, abs=1e-6
+    )
     assert not measure_outline(x[:10], h[:10]).ok
 
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import re
 
 import numpy as np
@@ -20,8 +19,8 @@ from click.testing import CliRunner
 from calib import route
 from calib.errors import UserError
 from calib.model.presets import init_study
-from calib.sim.runner import RunResult
 from calib.model.study import load
+from calib.sim.runner import RunResult
 
 TARGET = 27.0
 NOISE = 0.3
@@ -30,8 +29,15 @@ NOISE = 0.3
 def truth(v: dict) -> float:
     """Synthetic angle (deg): strong X0, X2, X5, weaker X1, curvature in X2; X3, X4, X6 inert."""
     k = v["X0"] / 1e5
-    return (20 + 12 * (k - 1) + 15 * (v["X2"] - 0.4) - 20 * (v["X2"] - 0.4) ** 2 + 10 * (v["X5"] - 0.3)
-            - 3 * (v["X1"] - 0.25) + 4 * (k - 1) * (v["X2"] - 0.4))
+    return (
+        20
+        + 12 * (k - 1)
+        + 15 * (v["X2"] - 0.4)
+        - 20 * (v["X2"] - 0.4) ** 2
+        + 10 * (v["X5"] - 0.3)
+        - 3 * (v["X1"] - 0.25)
+        + 4 * (k - 1) * (v["X2"] - 0.4)
+    )
 
 
 class FakeRunner:
@@ -45,17 +51,28 @@ class FakeRunner:
     def result(self, spec) -> RunResult:
         v = dict(spec.values)
         key = hashlib.sha256(json.dumps([v, spec.seed], sort_keys=True).encode()).hexdigest()[:20]
-        base = dict(key=key, run_dir=f"/fake/{key}", seed=spec.seed, np=1, build="fake", values=v,
-                    wall_s=0.0, liggghts_s=0.0)
+        base = dict(
+            key=key,
+            run_dir=f"/fake/{key}",
+            seed=spec.seed,
+            np=1,
+            build="fake",
+            values=v,
+            wall_s=0.0,
+            liggghts_s=0.0,
+        )
         if v["X0"] > self.clog_above:
-            return RunResult(status="clogged", reason=f"funnel jammed: 480 of 480 grains stayed in the funnel", **base)
+            return RunResult(
+                status="clogged", reason="funnel jammed: 480 of 480 grains stayed in the funnel", **base
+            )
         if v["X0"] < self.runoff_below:
             return RunResult(status="run-off", reason="only 3 of 480 grains stayed on the platform", **base)
         rng = np.random.default_rng(int(key[:12], 16))
         y = truth(v) + rng.normal(0, self.noise)
         d = rng.normal(0, 1.0)
-        return RunResult(status="ok", reason="", observables={"mean_deg": y, "left_deg": y + d, "right_deg": y - d},
-                         **base)
+        return RunResult(
+            status="ok", reason="", observables={"mean_deg": y, "left_deg": y + d, "right_deg": y - d}, **base
+        )
 
     def __call__(self, specs, label):
         self.calls.append((label, len(specs)))
@@ -81,7 +98,7 @@ def test_full_route_hits_the_known_target(study_path):
     assert not {"X3", "X4", "X6"} & set(pb["significant"])
     assert pb["effects"]["X0"] > 0 and pb["effects"]["X2"] > 0
     asc = route.run_ascent(st, run)
-    assert asc["direction"]["X0"] == +1          # target above the PB mean → increase X0
+    assert asc["direction"]["X0"] == +1  # target above the PB mean → increase X0
     ccd = route.run_ccd(st, run, centre=6, max_rounds=2)
     k = len(ccd["factors"])
     assert ccd["n_design_runs"] == 2**k + 2 * k + 6
@@ -112,9 +129,18 @@ def test_full_route_hits_the_known_target(study_path):
     assert st2.calibrated["X0"] == pytest.approx(cal["X0"])
     for stage in route.STAGES[1:]:
         assert (route.results_dir(st, stage) / "stage.json").is_file()
-    for f in ["pb/effects.csv", "pb/pareto.png", "ascent/ccd_ranges.json", "ascent/ascent.png", "ccd/anova.csv",
-              "ccd/contours.png", "ccd/group1_qq.png", "ccd/groups.csv", "optimize/level_set.png",
-              "optimize/verification.csv"]:
+    for f in [
+        "pb/effects.csv",
+        "pb/pareto.png",
+        "ascent/ccd_ranges.json",
+        "ascent/ascent.png",
+        "ccd/anova.csv",
+        "ccd/contours.png",
+        "ccd/group1_qq.png",
+        "ccd/groups.csv",
+        "optimize/level_set.png",
+        "optimize/verification.csv",
+    ]:
         assert (route.results_dir(st) / f).is_file(), f
 
 
@@ -132,7 +158,7 @@ def test_write_back_replaces_the_table_once(study_path):
 
 def test_pb_refuses_failed_runs_and_names_them(study_path):
     st = load(study_path)
-    run = FakeRunner(clog_above=1.3e5)       # X0 high = 1.4e5 clogs: half the PB runs
+    run = FakeRunner(clog_above=1.3e5)  # X0 high = 1.4e5 clogs: half the PB runs
     with pytest.raises(UserError) as e:
         route.run_pb(st, run)
     msg = str(e.value)
@@ -159,7 +185,7 @@ def test_stages_read_previous_stage_files(study_path):
     route.run_pb(st, run)
     p = route.results_dir(st, "pb") / "stage.json"
     s = json.loads(p.read_text())
-    s["significant"] = ["X3", "X4"]          # what ascent sees comes from the file, not from memory
+    s["significant"] = ["X3", "X4"]  # what ascent sees comes from the file, not from memory
     p.write_text(json.dumps(s))
     asc = route.run_ascent(st, run)
     assert asc["factors"] == ["X3", "X4"]
@@ -180,7 +206,7 @@ def test_ccd_failed_runs_named_or_dropped(study_path):
     route.run_ascent(st, run)
     ranges = json.loads((route.results_dir(st, "ascent") / "ccd_ranges.json").read_text())["ranges"]
     lo, hi = ranges["X0"]
-    run.clog_above = hi + 0.4 * (hi - lo)    # only the +α axial X0 point (coded 2) clogs
+    run.clog_above = hi + 0.4 * (hi - lo)  # only the +α axial X0 point (coded 2) clogs
     with pytest.raises(UserError) as e:
         route.run_ccd(st, run, centre=6)
     assert "1 of" in str(e.value) and "row " in str(e.value) and "clogged" in str(e.value)
@@ -231,7 +257,7 @@ def test_scan_suggests_a_range_off_the_cliff(study_path):
 def test_foldover_and_dsd_designs(study_path):
     st = load(study_path)
     f = route.run_pb(st, FakeRunner(), design="foldover")
-    assert f["n_design_runs"] == 24 and f["error_df"] == 4   # the 4 folded dummy columns
+    assert f["n_design_runs"] == 24 and f["error_df"] == 4  # the 4 folded dummy columns
     d = route.run_pb(st, FakeRunner(), design="dsd", replicates=1)
     assert d["n_design_runs"] == 17 and {"X0", "X2"} <= set(d["significant"])
     r = route.run_pb(st, FakeRunner(), replicates=2)
@@ -245,8 +271,18 @@ def test_report_contains_the_tables(study_path):
     from calib.viz.report import write_report
 
     html = write_report(load(study_path)).read_text()
-    for needle in ["Effects", "ANOVA", "Lack of Fit", "Outlier groups", "Level set", "Verification piles",
-                   "Calibrated parameter set", "data:image/png;base64,", "dummy columns", "coded equation"]:
+    for needle in [
+        "Effects",
+        "ANOVA",
+        "Lack of Fit",
+        "Outlier groups",
+        "Level set",
+        "Verification piles",
+        "Calibrated parameter set",
+        "data:image/png;base64,",
+        "dummy columns",
+        "coded equation",
+    ]:
         assert needle in html, needle
     assert "{{" not in html and html.count("<img") >= 6
 

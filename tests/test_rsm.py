@@ -4,8 +4,8 @@ import pytest
 import statsmodels.api as sm
 import statsmodels.formula.api as smf
 
-from calib.stats.design import central_composite
 from calib.errors import UserError
+from calib.stats.design import central_composite
 from calib.stats.rsm import QuadraticRSM
 
 F = list("ABCD")
@@ -67,8 +67,8 @@ def test_lack_of_fit_known_answer():
     g = [(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)]
     X = pd.DataFrame(g + [(0, 0)] * 3, columns=["A", "B"])
     base = np.zeros(len(X))
-    base[9:] = [1.0, -1.0, 0.0]          # centre replicates scatter: pure error
-    base[8] = 2.0                         # corner (1,1) deviates: lack of fit
+    base[9:] = [1.0, -1.0, 0.0]  # centre replicates scatter: pure error
+    base[8] = 2.0  # corner (1,1) deviates: lack of fit
     m = QuadraticRSM(["A", "B"]).fit(X, base)
     an = m.anova()
     # pure error: centre runs (row 4 and 9..11) values 0,1,−1,0 → SS = 2, df = 3

@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import re
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -18,13 +18,12 @@ import time
 from pathlib import Path
 
 import pytest
-
-from calib.sim import runner
-from calib.model.presets import init_study
-from calib.sim.spec import RunSpec, make_spec
-from calib.model.study import load
-
 from conftest import set_key
+
+from calib.model.presets import init_study
+from calib.model.study import load
+from calib.sim import runner
+from calib.sim.spec import RunSpec, make_spec
 
 pytestmark = pytest.mark.liggghts
 
@@ -171,11 +170,15 @@ def test_broken_template_is_crashed(tmp_path, session_tiny, monkeypatch):
     orig = runner.render
 
     def broken(template, ctx, template_dir=None):
-        return orig(template, ctx, template_dir).replace("create_box      3 domain", "create_box      3 nowhere")
+        return orig(template, ctx, template_dir).replace(
+            "create_box      3 domain", "create_box      3 nowhere"
+        )
 
     monkeypatch.setattr(runner, "render", broken)
     r = runner.run_pile(make_spec(session_tiny), tmp_path / "runs")
-    assert r.status == "crashed" and r.reason.startswith("ERROR") and "region ID does not exist" in r.reason, r.reason
+    assert (
+        r.status == "crashed" and r.reason.startswith("ERROR") and "region ID does not exist" in r.reason
+    ), r.reason
 
 
 def test_jammed_funnel_is_clogged(tmp_path, session_tiny):
@@ -188,8 +191,9 @@ def test_jammed_funnel_is_clogged(tmp_path, session_tiny):
 
 
 def test_cohesionless_slippery_pile_runs_off(tmp_path, session_tiny):
-    r = runner.run_pile(make_spec(session_tiny, {"X0": 0.0, "X2": 0.05, "X3": 0.0, "X5": 0.05, "X6": 0.0}),
-                        tmp_path / "runs")
+    r = runner.run_pile(
+        make_spec(session_tiny, {"X0": 0.0, "X2": 0.05, "X3": 0.0, "X5": 0.05, "X6": 0.0}), tmp_path / "runs"
+    )
     assert r.status == "run-off", (r.status, r.reason)
     assert r.observables["n_kept"] < 0.1 * r.observables["n_inserted"]
 
@@ -205,8 +209,10 @@ def test_wall_clock_timeout(tmp_path, session_tiny):
 
 def test_step_cap_is_timeout(tmp_path, session_tiny):
     spec = make_spec(session_tiny)
-    capped = dataclasses.replace(spec, sim={**spec.sim, "max_steps": spec.sim["fill_steps"] + 1,
-                                            "min_steps": spec.sim["fill_steps"] + 1})
+    capped = dataclasses.replace(
+        spec,
+        sim={**spec.sim, "max_steps": spec.sim["fill_steps"] + 1, "min_steps": spec.sim["fill_steps"] + 1},
+    )
     r = runner.run_pile(capped, tmp_path / "runs")
     assert r.status == "timeout" and "step cap" in r.reason, r.reason
 
@@ -241,8 +247,14 @@ def killed(tmp_path_factory):
     records = {p.parent.name: json.loads(p.read_text()) for p in _finished(folder)}
     leftovers = list((folder / "runs").glob(".*.tmp-*"))
     rerun = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    return {"rc": proc.returncode, "err": err, "records": records, "leftovers": leftovers, "rerun": rerun,
-            "folder": folder}
+    return {
+        "rc": proc.returncode,
+        "err": err,
+        "records": records,
+        "leftovers": leftovers,
+        "rerun": rerun,
+        "folder": folder,
+    }
 
 
 def test_killed_batch_stops_cleanly(killed):
@@ -266,8 +278,9 @@ def test_killed_batch_resumes_with_finished_runs(killed):
 
 def test_interrupted_pile_is_not_recorded(killed):
     """A pile stopped by the interrupt is not an outcome: nothing is cached for it, the rerun runs it."""
-    assert all(r["status"] == "ok" for r in killed["records"].values()), \
-        [(r["status"], r["reason"]) for r in killed["records"].values()]
+    assert all(r["status"] == "ok" for r in killed["records"].values()), [
+        (r["status"], r["reason"]) for r in killed["records"].values()
+    ]
     rows = [json.loads(ln) for ln in killed["rerun"].stdout.splitlines()]
     assert all(r["status"] == "ok" for r in rows)
 
@@ -309,8 +322,9 @@ def test_stale_observables_are_remeasured_without_a_run(tmp_path, monkeypatch):
     shutil.copytree(src, folder)
     rec = json.loads((folder / "result.json").read_text())
     good = rec["observables"]["mean_deg"]
-    rec.update(key=key, status="ok", observables_version=0,
-               observables={**rec["observables"], "mean_deg": -1.0})
+    rec.update(
+        key=key, status="ok", observables_version=0, observables={**rec["observables"], "mean_deg": -1.0}
+    )
     (folder / "result.json").write_text(json.dumps(rec))
 
     def no_process(*a, **k):
@@ -321,4 +335,7 @@ def test_stale_observables_are_remeasured_without_a_run(tmp_path, monkeypatch):
     assert r.cached and r.status == "ok"
     assert r.observables["mean_deg"] == pytest.approx(good, rel=1e-9)
     assert r.observables_version == runner.observables_version()
-    assert json.loads((folder / "result.json").read_text())["observables_version"] == runner.observables_version()
+    assert (
+        json.loads((folder / "result.json").read_text())["observables_version"]
+        == runner.observables_version()
+    )

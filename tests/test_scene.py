@@ -17,7 +17,10 @@ from calib.measure.repose import measure_image
 
 @pytest.fixture(scope="module")
 def band_photos():
-    return [(t, measure_image(img)) for t, img in ((t, img) for img, t in (ss.analytic_photo(s) for s in range(12)))]
+    return [
+        (t, measure_image(img))
+        for t, img in ((t, img) for img, t in (ss.analytic_photo(s) for s in range(12)))
+    ]
 
 
 def test_platform_band_of_any_brightness_is_found(band_photos):
@@ -48,7 +51,11 @@ def test_frustum_and_twin_peaks_detected_and_measured_on_the_flank(shape):
         r = measure_image(img)
         assert r.shape == shape, (s, r.warnings)
         assert any(f"pile shape {shape}" in w for w in r.warnings)
-        assert abs(r.left_deg - t["left_deg"]) < 1 and abs(r.right_deg - t["right_deg"]) < 1, (s, r.left_deg, t)
+        assert abs(r.left_deg - t["left_deg"]) < 1 and abs(r.right_deg - t["right_deg"]) < 1, (
+            s,
+            r.left_deg,
+            t,
+        )
 
 
 def test_clutter_is_reported_and_left_out():
@@ -58,7 +65,10 @@ def test_clutter_is_reported_and_left_out():
         r = measure_image(img)
         kinds |= {o["kind"] for o in r.scene["objects"]}
         assert r.ok and r.shape == "cone"
-        assert abs(r.left_deg - t["left_deg"]) < 0.5 and abs(r.right_deg - t["right_deg"]) < 0.5, (s, r.warnings)
+        assert abs(r.left_deg - t["left_deg"]) < 0.5 and abs(r.right_deg - t["right_deg"]) < 0.5, (
+            s,
+            r.warnings,
+        )
     assert {"ruler", "funnel", "stray grain"} <= kinds
 
 
@@ -78,7 +88,7 @@ def test_pile_cut_by_a_border_keeps_the_other_flank():
     assert math.isnan(r.left_deg) and math.isnan(r.traditional_deg)
     assert abs(r.right_deg - r0.right_deg) < 0.3 and r.ok
     assert any("cut by the left image border" in w for w in r.warnings)
-    top = measure_image(img[int(r0.platform_row - 0.7 * r0.height_px):, :])  # the apex leaves the frame
+    top = measure_image(img[int(r0.platform_row - 0.7 * r0.height_px) :, :])  # the apex leaves the frame
     assert not top.ok and math.isnan(top.mean_deg) and any("top image border" in w for w in top.warnings)
 
 

@@ -34,7 +34,7 @@ def test_effects_ss_contribution():
 def test_t_p_match_main_effects_ols():
     d = _data(seed=3)
     r = analyze_pb(d, "y", F, dummies=["d1", "d2", "d3", "d4"])
-    ols = smf.ols("y ~ " + " + ".join(F), d).fit()          # residual = the dummy columns
+    ols = smf.ols("y ~ " + " + ".join(F), d).fit()  # residual = the dummy columns
     assert np.allclose(r.table["t"], ols.tvalues[F])
     assert np.allclose(r.table["p"], ols.pvalues[F])
 

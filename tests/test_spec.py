@@ -7,14 +7,13 @@ import json
 import shutil
 
 import pytest
+from conftest import set_key  # noqa: E402
 
-from calib.sim import runner
-from calib.resources import data_dir
-from calib.sim.spec import RunSpec, deck_context, make_spec
 from calib.model.seeds import design_seed, is_prime, seed_triplet
 from calib.model.study import PARAM_KEYS, parse, replicate_seed
-
-from conftest import set_key  # noqa: E402
+from calib.resources import data_dir
+from calib.sim import runner
+from calib.sim.spec import RunSpec, deck_context, make_spec
 
 BUILD, TEMPLATE = "liggghts-3.8.0+repack1-3-abcdef012345", "0123456789ab"
 
@@ -66,8 +65,12 @@ def test_key_changes_with_seed_np_build_template(tiny_text, spec):
         "apparatus": make_spec(st, apparatus_overrides={"platform_diameter": 0.05}).key(BUILD, TEMPLATE),
         "effects": dataclasses.replace(spec, effects={"sintering": {"rate": 1.0}}).key(BUILD, TEMPLATE),
         "conditions": make_spec(st, conditions={"temperature_c": -10.0}).key(BUILD, TEMPLATE),
-        "material": dataclasses.replace(spec, material={**spec.material, "E_snow": 27e6}).key(BUILD, TEMPLATE),
-        "sim": dataclasses.replace(spec, sim={**spec.sim, "max_steps": spec.sim["max_steps"] + 1}).key(BUILD, TEMPLATE),
+        "material": dataclasses.replace(spec, material={**spec.material, "E_snow": 27e6}).key(
+            BUILD, TEMPLATE
+        ),
+        "sim": dataclasses.replace(spec, sim={**spec.sim, "max_steps": spec.sim["max_steps"] + 1}).key(
+            BUILD, TEMPLATE
+        ),
     }
     for what, other in keys.items():
         assert other != k, what
@@ -133,6 +136,7 @@ def test_deck_context_pairs_and_seeds(spec):
 
 # ---- seeds of the classic route (#11 item 3) ------------------------------------------------------
 
+
 def test_every_ccd_run_gets_its_own_seed(tiny_text):
     """A CCD's runs (non-centre rows all replicate 0, centre rows 0, 1, 2) each get their own primes,
     reproducibly; runs of the replicate rule share seeds across parameter sets as before."""
@@ -145,14 +149,18 @@ def test_every_ccd_run_gets_its_own_seed(tiny_text):
     actual = D.to_actual(coded, ranges)
     keys = coded[factors].round(9).apply(tuple, axis=1)
     rep = keys.groupby(keys).cumcount().to_numpy()
-    specs = [make_spec(st, {f: float(actual.iloc[i][f]) for f in factors}, replicate=int(rep[i]))
-             for i in range(len(coded))]
+    specs = [
+        make_spec(st, {f: float(actual.iloc[i][f]) for f in factors}, replicate=int(rep[i]))
+        for i in range(len(coded))
+    ]
     triplets = [seed_triplet(s.seed) for s in specs]
     flat = [p for t in triplets for p in t]
     assert len(set(flat)) == len(flat) == 3 * len(specs)
     assert all(is_prime(p) and 10000 < p < 2**31 - 1 for p in flat)
-    again = [make_spec(st, {f: float(actual.iloc[i][f]) for f in factors}, replicate=int(rep[i])).seed
-             for i in range(len(coded))]
+    again = [
+        make_spec(st, {f: float(actual.iloc[i][f]) for f in factors}, replicate=int(rep[i])).seed
+        for i in range(len(coded))
+    ]
     assert again == [s.seed for s in specs]
     shared = {make_spec(st, {"X2": x}, seed_rule="replicate").seed for x in (0.3, 0.5, 0.7)}
     assert shared == {15485863}
@@ -166,13 +174,15 @@ def test_design_seed_stays_in_range_for_a_large_base():
 
 # ---- one owner of the derived run settings (#11 item 2) -------------------------------------------
 
+
 def _seconds(spec):
     sim = spec.sim
     return {k: sim[f"{k}_steps"] * sim["dt"] for k in ("fill", "chunk", "min", "max")}
 
 
-@pytest.mark.parametrize("effect", [None, "polydisperse", "clumps", "sintering", "membrane_adhesion",
-                                    "thornton_ning"])
+@pytest.mark.parametrize(
+    "effect", [None, "polydisperse", "clumps", "sintering", "membrane_adhesion", "thornton_ning"]
+)
 def test_fill_time_and_cap_in_seconds_are_the_same_for_every_effect(tiny_text, effect):
     """Every effect keeps the study's fill time, check interval, minimum time and step cap in seconds
     (to one step); the time step follows the smallest sphere the effect leaves."""
@@ -182,8 +192,12 @@ def test_fill_time_and_cap_in_seconds_are_the_same_for_every_effect(tiny_text, e
     eff = {effect: E.params_with(effect, E.get_effect(effect).PROBE)} if effect else {}
     spec = make_spec(st, effects=eff, conditions={"temperature_c": -5.0})
     sim = st.simulation
-    want = {"fill": sim["fill_time_s"], "chunk": sim["check_interval_s"], "min": sim["min_time_s"],
-            "max": sim["max_time_s"]}
+    want = {
+        "fill": sim["fill_time_s"],
+        "chunk": sim["check_interval_s"],
+        "min": sim["min_time_s"],
+        "max": sim["max_time_s"],
+    }
     for k, t in _seconds(spec).items():
         assert t == pytest.approx(want[k], abs=spec.sim["dt"] * 1.0001), (effect, k)
         assert t >= want[k]
@@ -194,7 +208,10 @@ def test_fill_time_and_cap_in_seconds_are_the_same_for_every_effect(tiny_text, e
     assert ctx["max_steps"] == spec.sim["max_steps"]
     if effect == "polydisperse":
         assert ratio < 0.8 and len(ctx["particle_templates"]) == 3
-        seeds = [t["seed"] for t in ctx["particle_templates"]] + [ctx["distribution_seed"], ctx["insertion_seed"]]
+        seeds = [t["seed"] for t in ctx["particle_templates"]] + [
+            ctx["distribution_seed"],
+            ctx["insertion_seed"],
+        ]
         assert len(set(seeds)) == 5
 
 
@@ -204,7 +221,9 @@ def test_condition_radius_goes_through_the_one_owner(tiny_text):
     from calib.sim.conditions import spec_for
 
     st = parse(tiny_text)
-    small = spec_for(st, {"particle_diameter_mm": 0.45}, effects={"polydisperse": E.params_with("polydisperse", 0.25)})
+    small = spec_for(
+        st, {"particle_diameter_mm": 0.45}, effects={"polydisperse": E.params_with("polydisperse", 0.25)}
+    )
     R = 0.45e-3 * st.scaling["factor"] / 2
     assert small.material["radius"] == pytest.approx(R)
     assert small.sim["dt"] == pytest.approx(st.timestep * small.sim["min_radius"] / (st.grain_diameter / 2))
@@ -217,7 +236,9 @@ def test_settings_that_cannot_hold_are_refused(tiny_text):
     from calib.model import effects as E
 
     st = parse(set_key(tiny_text, "fill_time_s", "0.05"))
-    with pytest.raises(UserError, match=r"^\[simulation\] fill_time_s: 0.05 s is shorter .* raise fill_time_s"):
+    with pytest.raises(
+        UserError, match=r"^\[simulation\] fill_time_s: 0.05 s is shorter .* raise fill_time_s"
+    ):
         make_spec(st)
     st = parse(tiny_text)
     both = {"polydisperse": E.params_with("polydisperse", 0.25), "clumps": E.params_with("clumps", 1.5)}

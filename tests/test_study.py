@@ -6,14 +6,13 @@ import math
 
 import pytest
 from click.testing import CliRunner
+from conftest import set_key
 
-from calib.model import physics
 from calib.cli import main
 from calib.errors import UserError
+from calib.model import physics
 from calib.model.presets import PRESETS, init_study, study_text
 from calib.model.study import is_prime, load, next_prime, parse, parse_overrides, replicate_seed, seed_triplet
-
-from conftest import set_key
 
 
 def _error(text: str) -> str:
@@ -35,53 +34,121 @@ def test_tiny_preset_is_valid(tiny_text):
 
 BAD = [
     # (description, edit, words the message must contain: the field and a hint of the fix)
-    ("unknown key", lambda t: t.replace("porosity = 0.45", "porosity = 0.45\nporosty = 0.4"),
-     ["[snow] porosty", "unknown key", "porosity"]),
-    ("unit suffix missing", lambda t: t.replace("grain_diameter_mm =", "grain_diameter ="),
-     ["[snow] grain_diameter", "unknown key", "unit suffix"]),
-    ("unknown section", lambda t: t + "\n[simulaton]\nseed = 15485863\n",
-     ["[simulaton]", "unknown section", "simulation"]),
+    (
+        "unknown key",
+        lambda t: t.replace("porosity = 0.45", "porosity = 0.45\nporosty = 0.4"),
+        ["[snow] porosty", "unknown key", "porosity"],
+    ),
+    (
+        "unit suffix missing",
+        lambda t: t.replace("grain_diameter_mm =", "grain_diameter ="),
+        ["[snow] grain_diameter", "unknown key", "unit suffix"],
+    ),
+    (
+        "unknown section",
+        lambda t: t + "\n[simulaton]\nseed = 15485863\n",
+        ["[simulaton]", "unknown section", "simulation"],
+    ),
     ("wrong type", lambda t: set_key(t, "porosity", '"high"'), ["[snow] porosity", "must be a number"]),
     ("wrong type int", lambda t: set_key(t, "seed", "15485863.0"), ["[simulation] seed", "whole number"]),
-    ("bool for number", lambda t: set_key(t, "poisson", "true", "snow"), ["[snow] poisson", "must be a number"]),
-    ("restitution above 1", lambda t: set_key(t, "high", "1.2", "parameters.X1"),
-     ["[parameters.X1]", "high", "restitution", "(0, 1]"]),
-    ("restitution zero", lambda t: set_key(set_key(t, "low", "0.0", "parameters.X4"), "value", "0.0",
-                                           "parameters.X4"),
-     ["[parameters.X4]", "restitution", "(0, 1]"]),
-    ("negative friction", lambda t: set_key(t, "low", "-0.1", "parameters.X2"),
-     ["[parameters.X2]", "low", "friction", "negative"]),
-    ("negative rolling", lambda t: set_key(t, "low", "-0.01", "parameters.X6"),
-     ["[parameters.X6]", "low", "negative"]),
-    ("negative cohesion", lambda t: set_key(t, "low_J_m3", "-1.0", "parameters.X0"),
-     ["[parameters.X0]", "low_J_m3", "negative"]),
-    ("low equals high", lambda t: set_key(t, "low", repr(parse(t).parameters["X2"].high), "parameters.X2"),
-     ["[parameters.X2]", "low", "below high"]),
-    ("low above high", lambda t: set_key(t, "low_J_m3", "2e5", "parameters.X0"),
-     ["[parameters.X0]", "low_J_m3", "below high_J_m3"]),
-    ("value outside range", lambda t: set_key(t, "value", "0.9", "parameters.X2"),
-     ["[parameters.X2]", "value", "outside [low, high]"]),
-    ("missing parameter key", lambda t: t.replace("value_J_m3 = 100000.0\n", ""),
-     ["[parameters.X0]", "missing value_J_m3"]),
-    ("unknown parameter", lambda t: t + "\n[parameters.X7]\nvalue = 1.0\nlow = 0.0\nhigh = 2.0\n",
-     ["[parameters.X7]", "unknown parameter", "X0"]),
-    ("grains too large for the outlet", lambda t: set_key(t, "grain_diameter_mm", "1.5"),
-     ["funnel_outlet_diameter_mm", "grain diameters wide", "at least 4"]),
-    ("time step fraction above 0.3", lambda t: set_key(t, "timestep_fraction", "0.35"),
-     ["[simulation] timestep_fraction", "unstable", "0.3"]),
-    ("seed not prime", lambda t: set_key(t, "seed", "15485864"),
-     ["[simulation] seed", "prime above 10000", "e.g. "]),
-    ("seed too small", lambda t: set_key(t, "seed", "9973"),
-     ["[simulation] seed", "prime above 10000", "e.g. "]),
-    ("restitution of the funnel wall", lambda t: set_key(t, "restitution", "1.5", "funnel_wall"),
-     ["[funnel_wall] restitution", "(0, 1]"]),
+    (
+        "bool for number",
+        lambda t: set_key(t, "poisson", "true", "snow"),
+        ["[snow] poisson", "must be a number"],
+    ),
+    (
+        "restitution above 1",
+        lambda t: set_key(t, "high", "1.2", "parameters.X1"),
+        ["[parameters.X1]", "high", "restitution", "(0, 1]"],
+    ),
+    (
+        "restitution zero",
+        lambda t: set_key(set_key(t, "low", "0.0", "parameters.X4"), "value", "0.0", "parameters.X4"),
+        ["[parameters.X4]", "restitution", "(0, 1]"],
+    ),
+    (
+        "negative friction",
+        lambda t: set_key(t, "low", "-0.1", "parameters.X2"),
+        ["[parameters.X2]", "low", "friction", "negative"],
+    ),
+    (
+        "negative rolling",
+        lambda t: set_key(t, "low", "-0.01", "parameters.X6"),
+        ["[parameters.X6]", "low", "negative"],
+    ),
+    (
+        "negative cohesion",
+        lambda t: set_key(t, "low_J_m3", "-1.0", "parameters.X0"),
+        ["[parameters.X0]", "low_J_m3", "negative"],
+    ),
+    (
+        "low equals high",
+        lambda t: set_key(t, "low", repr(parse(t).parameters["X2"].high), "parameters.X2"),
+        ["[parameters.X2]", "low", "below high"],
+    ),
+    (
+        "low above high",
+        lambda t: set_key(t, "low_J_m3", "2e5", "parameters.X0"),
+        ["[parameters.X0]", "low_J_m3", "below high_J_m3"],
+    ),
+    (
+        "value outside range",
+        lambda t: set_key(t, "value", "0.9", "parameters.X2"),
+        ["[parameters.X2]", "value", "outside [low, high]"],
+    ),
+    (
+        "missing parameter key",
+        lambda t: t.replace("value_J_m3 = 100000.0\n", ""),
+        ["[parameters.X0]", "missing value_J_m3"],
+    ),
+    (
+        "unknown parameter",
+        lambda t: t + "\n[parameters.X7]\nvalue = 1.0\nlow = 0.0\nhigh = 2.0\n",
+        ["[parameters.X7]", "unknown parameter", "X0"],
+    ),
+    (
+        "grains too large for the outlet",
+        lambda t: set_key(t, "grain_diameter_mm", "1.5"),
+        ["funnel_outlet_diameter_mm", "grain diameters wide", "at least 4"],
+    ),
+    (
+        "time step fraction above 0.3",
+        lambda t: set_key(t, "timestep_fraction", "0.35"),
+        ["[simulation] timestep_fraction", "unstable", "0.3"],
+    ),
+    (
+        "seed not prime",
+        lambda t: set_key(t, "seed", "15485864"),
+        ["[simulation] seed", "prime above 10000", "e.g. "],
+    ),
+    (
+        "seed too small",
+        lambda t: set_key(t, "seed", "9973"),
+        ["[simulation] seed", "prime above 10000", "e.g. "],
+    ),
+    (
+        "restitution of the funnel wall",
+        lambda t: set_key(t, "restitution", "1.5", "funnel_wall"),
+        ["[funnel_wall] restitution", "(0, 1]"],
+    ),
     ("porosity", lambda t: set_key(t, "porosity", "1.0"), ["[snow] porosity", "(0, 1)"]),
     ("n_grains text", lambda t: set_key(t, "n_grains", '"many"'), ["[simulation] n_grains", '"auto"']),
     ("n_grains too few", lambda t: set_key(t, "n_grains", "3"), ["[simulation] n_grains", "at least 10"]),
-    ("min time above max", lambda t: set_key(t, "min_time_s", "5.0"), ["[simulation] min_time_s", "max_time_s"]),
-    ("scaling convention", lambda t: set_key(t, "convention", '"froude2"'), ["[scaling] convention", "paper"]),
-    ("study name with a line break", lambda t: set_key(t, "name", '"x\\nshell rm -rf /"'),
-     ["[study] name", "one line"]),
+    (
+        "min time above max",
+        lambda t: set_key(t, "min_time_s", "5.0"),
+        ["[simulation] min_time_s", "max_time_s"],
+    ),
+    (
+        "scaling convention",
+        lambda t: set_key(t, "convention", '"froude2"'),
+        ["[scaling] convention", "paper"],
+    ),
+    (
+        "study name with a line break",
+        lambda t: set_key(t, "name", '"x\\nshell rm -rf /"'),
+        ["[study] name", "one line"],
+    ),
     ("not TOML", lambda t: t.replace("[snow]", "[snow"), ["not valid TOML", "syntax"]),
     ("section missing", lambda t: t.replace("[target]", "[target_old]"), ["unknown section"]),
 ]
@@ -112,14 +179,17 @@ def test_missing_section_names_it(tiny_text):
     assert "[target]" in msg and "missing" in msg and "snowcal init" in msg
 
 
-@pytest.mark.parametrize("item,words", [
-    ("X9=1", ["--set X9=1", "X0"]),
-    ("X2", ["--set X2", "KEY=VALUE"]),
-    ("X2=abc", ["--set X2=abc", "not a number"]),
-    ("X2=nan", ["--set X2=nan", "finite"]),
-    ("X1=1.5", ["--set X1", "(0, 1]"]),
-    ("X2=-0.2", ["--set X2", "negative"]),
-])
+@pytest.mark.parametrize(
+    "item,words",
+    [
+        ("X9=1", ["--set X9=1", "X0"]),
+        ("X2", ["--set X2", "KEY=VALUE"]),
+        ("X2=abc", ["--set X2=abc", "not a number"]),
+        ("X2=nan", ["--set X2=nan", "finite"]),
+        ("X1=1.5", ["--set X1", "(0, 1]"]),
+        ("X2=-0.2", ["--set X2", "negative"]),
+    ],
+)
 def test_bad_set(item, words):
     with pytest.raises(UserError) as info:
         parse_overrides([item])
@@ -134,6 +204,7 @@ def test_good_set():
 
 
 # ---- CLI: exit code 2, one line on stderr, nothing written ---------------------------------------
+
 
 def _write_bad(tmp_path, tiny_text):
     folder = tmp_path / "bad"
@@ -202,6 +273,7 @@ def test_preset_sizes_ordered(tmp_path):
 
 
 # ---- derived numbers ---------------------------------------------------------------------------
+
 
 def test_equivalent_density(tiny_text):
     st = parse(tiny_text)

@@ -8,12 +8,11 @@ import math
 
 import numpy as np
 import pytest
+from conftest import DATA
 
 from calib.measure import observables as ob
 from calib.measure.synthgrains import grain_cone
 from calib.sim.spec import RunSpec
-
-from conftest import DATA
 
 
 @pytest.mark.parametrize("angle", [25.0, 35.0, 45.0, 55.0])
@@ -64,8 +63,16 @@ def test_surface_angle_on_recorded_large_piles_is_near_the_sectors():
 
 def test_observables_carry_the_surface_fields():
     g, Rb = grain_cone(35.0, 30)
-    obs = ob.PileObservables(n_inserted=1, n_kept=len(g), n_in_funnel=0, mass_kept_g=1.0, height_mm=1.0,
-                             bulk_density_kg_m3=1.0, sector=ob.sector_angles(g, Rb), surface=ob.surface_angles(g, Rb))
+    obs = ob.PileObservables(
+        n_inserted=1,
+        n_kept=len(g),
+        n_in_funnel=0,
+        mass_kept_g=1.0,
+        height_mm=1.0,
+        bulk_density_kg_m3=1.0,
+        sector=ob.sector_angles(g, Rb),
+        surface=ob.surface_angles(g, Rb),
+    )
     d = obs.to_dict()
     for k in ("surface_deg", "surface_se_deg", "surface_sd_deg", "surface_sector_deg", "sector_mean_deg"):
         assert k in d

@@ -16,10 +16,15 @@ def _data(rng, f, n=12, R=3, sd=0.5):
 
 def test_lack_of_fit_is_uniform_for_a_quadratic_and_small_for_a_cliff():
     rng = np.random.default_rng(0)
-    quad = [SU.fit_replicated(*_data(rng, lambda x: 1 + 2 * x - 3 * x**2), [0.0], [1.0]).lof_p[0] for _ in range(300)]
-    assert 0.004 < np.mean(np.array(quad) < 0.05) < 0.1          # size 5 %, 300 fits: SE 1.3 %
-    cliff = [SU.fit_replicated(*_data(rng, lambda x: 10 / (1 + np.exp(-(x - 0.6) / 0.05))), [0.0], [1.0]).lof_p[0]
-             for _ in range(50)]
+    quad = [
+        SU.fit_replicated(*_data(rng, lambda x: 1 + 2 * x - 3 * x**2), [0.0], [1.0]).lof_p[0]
+        for _ in range(300)
+    ]
+    assert 0.004 < np.mean(np.array(quad) < 0.05) < 0.1  # size 5 %, 300 fits: SE 1.3 %
+    cliff = [
+        SU.fit_replicated(*_data(rng, lambda x: 10 / (1 + np.exp(-(x - 0.6) / 0.05))), [0.0], [1.0]).lof_p[0]
+        for _ in range(50)
+    ]
     assert np.mean(np.array(cliff) < 0.01) > 0.9
 
 
@@ -54,7 +59,7 @@ def test_gls_interval_covers_with_shared_piles_and_correlated_observables():
         pile = lambda m: m + (rng.standard_normal((4, 2)) @ L.T * 0.4).reshape(-1)
         Y = np.stack([np.stack([pile(mean(p[0])) for _ in range(2)], axis=1) for p in pts])
         sur = SU.fit_replicated(pts, Y, [0.0], [1.0], obs, grp)
-        rows = np.stack([pile(mean(truth)) for _ in range(4)])      # 4 measured piles per condition
+        rows = np.stack([pile(mean(truth)) for _ in range(4)])  # 4 measured piles per condition
         ybar = rows.mean(0)
         S = np.kron(np.eye(4), 0.16 * np.array([[1.0, 0.7], [0.7, 1.0]])) / 4
         fit = SU.calibrate_gls(sur, ybar, S)

@@ -36,14 +36,16 @@ def _repeats(name, n, seed0=0, **kw):
 @pytest.mark.parametrize("name", list(WORLDS))
 def test_walks_out_of_the_first_box_ends_interior_and_covers_the_truth(name):
     w, lo, hi, res = _repeats(name, 8, seed0=11)
-    assert np.all((w.truth < np.array(lo)) | (w.truth > np.array(hi)))   # both outside the first box
+    assert np.all((w.truth < np.array(lo)) | (w.truth > np.array(hi)))  # both outside the first box
     conv = [r["converged"] for r in res]
     assert sum(conv) >= 6, [r["reasons"] for r in res]
     for r in res:
-        assert r["rounds"][0]["action"].startswith("moved")          # the first box held no optimum
+        assert r["rounds"][0]["action"].startswith("moved")  # the first box held no optimum
         assert not any(b and not lim for b, lim in zip(r["at_bound"], r["at_limit"]))
-        assert all(rr["piles"] >= 0 for rr in r["rounds"]) and r["piles"] == sum(rr["piles"] for rr in r["rounds"])
-    iv = np.array([r["interval"] for r in res])                     # (reps, d, 2)
+        assert all(rr["piles"] >= 0 for rr in r["rounds"]) and r["piles"] == sum(
+            rr["piles"] for rr in r["rounds"]
+        )
+    iv = np.array([r["interval"] for r in res])  # (reps, d, 2)
     cover = (iv[:, :, 0] <= w.truth) & (w.truth <= iv[:, :, 1])
     assert np.all(cover.sum(axis=0) >= 5), cover
     # and the intervals are not uselessly wide: the median half-width is below half the first box's width

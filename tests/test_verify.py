@@ -28,6 +28,7 @@ def mat():
 
 # --- theory, no LIGGGHTS -------------------------------------------------------------------------
 
+
 def test_hertz_contact_time_matches_textbook_constant():
     """Johnson's t = 2.868 (m*^2 / (R* E*^2 v))^(1/5) (rounded constant: 0.1 %)."""
     m, R, E, v = 5.4e-6, 8.25e-4, 1.43e7, 0.5
@@ -62,9 +63,19 @@ def test_verify_decks_use_the_funnel_contact_law(mat, tmp_path):
     """The pair_style line of a verification deck is the funnel deck's, character for character."""
     st = parse(presets.study_text("tiny", name="tiny"))
     funnel = render("funnel.in.j2", deck_context(make_spec(st), "k" * 20))
-    ctx = V._context(mat, "t", [{"pos": [0.0, 0.0, 0.0], "vel": [0.0, 0.0, 0.0]}], restitution=[0.5] * 4,
-                     friction=[0.0] * 4, rolling=[0.0] * 4, cohesion=[0.0] * 4, dt=mat.dt, wall=True,
-                     box=[-1.0, 1.0] * 3, steps=1)
+    ctx = V._context(
+        mat,
+        "t",
+        [{"pos": [0.0, 0.0, 0.0], "vel": [0.0, 0.0, 0.0]}],
+        restitution=[0.5] * 4,
+        friction=[0.0] * 4,
+        rolling=[0.0] * 4,
+        cohesion=[0.0] * 4,
+        dt=mat.dt,
+        wall=True,
+        box=[-1.0, 1.0] * 3,
+        steps=1,
+    )
     deck = render("verify_impact.in.j2", {"template": "verify_impact.in.j2", **ctx})
     pick = lambda text, key: [ln for ln in text.splitlines() if ln.startswith(key)]
     assert pick(deck, "pair_style") == pick(funnel, "pair_style")
@@ -77,7 +88,10 @@ def test_cli_exit_code_and_json_follow_the_verdict(monkeypatch):
     from calib.cli import main
 
     def fake_suite(mat, folder, only=None, progress=None):
-        return [V._judge("x", "q", "-", 1.1, 1.0, 0.02, "rel"), V._judge("y", "q", "-", 1.0, 1.0, 0.02, "rel")]
+        return [
+            V._judge("x", "q", "-", 1.1, 1.0, 0.02, "rel"),
+            V._judge("y", "q", "-", 1.0, 1.0, 0.02, "rel"),
+        ]
 
     monkeypatch.setattr(V, "run_suite", fake_suite)
     monkeypatch.setattr("calib.sim.runner.liggghts_binary", lambda: "liggghts")
@@ -100,6 +114,7 @@ def test_refuses_a_study_whose_effect_changes_the_law():
 
 
 # --- the suite in real LIGGGHTS ------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def suite(mat, tmp_path_factory):

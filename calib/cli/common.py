@@ -22,8 +22,13 @@ from rich.progress import (
 
 from calib.jsonsafe import plain
 
-STUDY = click.option("--study", "study_path", required=True, type=click.Path(),
-                     help="study.toml (or its folder); runs and results go beside it")
+STUDY = click.option(
+    "--study",
+    "study_path",
+    required=True,
+    type=click.Path(),
+    help="study.toml (or its folder); runs and results go beside it",
+)
 
 
 def parse_alpha(text: str) -> float | str:
@@ -36,11 +41,19 @@ def parse_alpha(text: str) -> float | str:
 
 def batch_options(f):
     """--jobs, --executor, --scheduler, --retry-failed."""
-    f = click.option("--retry-failed", is_flag=True, help="re-run crashed and timed-out runs instead of reusing them")(f)
+    f = click.option(
+        "--retry-failed", is_flag=True, help="re-run crashed and timed-out runs instead of reusing them"
+    )(f)
     f = click.option("--scheduler", default=None, help="Dask scheduler address, with --executor dask")(f)
-    f = click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True)(f)
-    f = click.option("--jobs", type=click.IntRange(1, 512), default=None,
-                     help="runs at once (default: the cores / MPI processes per run)")(f)
+    f = click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True)(
+        f
+    )
+    f = click.option(
+        "--jobs",
+        type=click.IntRange(1, 512),
+        default=None,
+        help="runs at once (default: the cores / MPI processes per run)",
+    )(f)
     return f
 
 
@@ -55,9 +68,17 @@ def progress_bar(label: str, enabled: bool = True):
     if not console.is_terminal:
         yield _plain_progress(label)
         return
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TextColumn("{task.fields[last]}"), TimeElapsedColumn(), TextColumn("ETA"),
-                  TimeRemainingColumn(), console=console, transient=False) as prog:
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[last]}"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+    ) as prog:
         task = None
 
         def update(done, total, result):
@@ -78,8 +99,10 @@ def _plain_progress(label: str):
         elapsed = time.monotonic() - t0
         eta = elapsed / done * (total - done) if done else math.nan
         tag = "cached" if getattr(result, "cached", False) else result.status
-        click.echo(f"{label} {done}/{total} {result.key[:8]} {tag}  elapsed {_hms(elapsed)}  ETA {_hms(eta)}",
-                   err=True)
+        click.echo(
+            f"{label} {done}/{total} {result.key[:8]} {tag}  elapsed {_hms(elapsed)}  ETA {_hms(eta)}",
+            err=True,
+        )
 
     return update
 
@@ -95,6 +118,7 @@ def _hms(seconds: float) -> str:
 @contextlib.contextmanager
 def terminate_as_interrupt():
     """SIGTERM behaves like Ctrl-C, so an interrupted batch stops its LIGGGHTS runs and can resume."""
+
     def handler(signum, frame):
         raise KeyboardInterrupt
 

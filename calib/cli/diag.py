@@ -35,10 +35,16 @@ def effects_cmd(as_json):
         click.echo(json_line(rows))
         return
     for r in rows:
-        ps = ", ".join(f"{k}={v['default']:g} [{v['low']:g}, {v['high']:g}] {v['unit']}" for k, v in r["params"].items())
-        click.echo(f"{r['name']:<18} {'nested' if r['nested'] else 'replaces contact law'}; strength {r['strength']}")
+        ps = ", ".join(
+            f"{k}={v['default']:g} [{v['low']:g}, {v['high']:g}] {v['unit']}" for k, v in r["params"].items()
+        )
+        click.echo(
+            f"{r['name']:<18} {'nested' if r['nested'] else 'replaces contact law'}; strength {r['strength']}"
+        )
         click.echo(f"    {r['explanation']}")
-        click.echo(f"    parameters: {ps}" + (f"; reads {', '.join(r['conditions'])}" if r["conditions"] else ""))
+        click.echo(
+            f"    parameters: {ps}" + (f"; reads {', '.join(r['conditions'])}" if r["conditions"] else "")
+        )
 
 
 @click.command("synth")
@@ -46,26 +52,48 @@ def effects_cmd(as_json):
 @click.option("--effect", "effect_opts", multiple=True, help="NAME=strength or NAME:param=v,... (truth only)")
 @click.option("--conditions", "cond_path", required=True, type=click.Path())
 @click.option("--out", "out", required=True, type=click.Path())
-@click.option("--noise-deg", type=float, default=0.5, show_default=True, help="reading noise added to each angle")
-@click.option("--replicates", type=click.IntRange(1, 50), default=2, show_default=True, help="truth piles per condition")
+@click.option(
+    "--noise-deg", type=float, default=0.5, show_default=True, help="reading noise added to each angle"
+)
+@click.option(
+    "--replicates", type=click.IntRange(1, 50), default=2, show_default=True, help="truth piles per condition"
+)
 @click.option("--seed", type=int, default=0, help="seed of the image degradation and noise")
-@click.option("--observables", default="angle_deg,height_mm", show_default=True,
-              help="measured columns: angle_deg plus any of height_mm, mass_g, bulk_density_kg_m3, discharge_s")
+@click.option(
+    "--observables",
+    default="angle_deg,height_mm",
+    show_default=True,
+    help="measured columns: angle_deg plus any of height_mm, mass_g, bulk_density_kg_m3, discharge_s",
+)
 @click.option("--json", "as_json", is_flag=True)
 @batch_options
-def synth_cmd(study_path, effect_opts, cond_path, out, noise_deg, replicates, seed, observables, as_json, **b):
+def synth_cmd(
+    study_path, effect_opts, cond_path, out, noise_deg, replicates, seed, observables, as_json, **b
+):
     """Measurements from a truth model with an effect the model under test lacks."""
     st = S.load(study_path)
     effects = dict(parse_effect_option(e) for e in effect_opts)
     conds = load_conditions(cond_path, st)
     with terminate_as_interrupt(), progress_bar("truth piles", not as_json) as cb:
-        res = synth(st, effects, conds, out, noise_deg=noise_deg, replicates=replicates, seed=seed,
-                    observables=[o.strip() for o in observables.split(",") if o.strip()], progress=cb, **_batch(**b))
+        res = synth(
+            st,
+            effects,
+            conds,
+            out,
+            noise_deg=noise_deg,
+            replicates=replicates,
+            seed=seed,
+            observables=[o.strip() for o in observables.split(",") if o.strip()],
+            progress=cb,
+            **_batch(**b),
+        )
     if as_json:
         click.echo(json_line(res))
     else:
-        click.echo(f"wrote {res['out']}: {res['rows']} rows from {res['runs']} piles ({res['new_runs']} new); "
-                   f"pile-to-pile SD {fmt(res['pile_sd_deg'])} deg")
+        click.echo(
+            f"wrote {res['out']}: {res['rows']} rows from {res['runs']} piles ({res['new_runs']} new); "
+            f"pile-to-pile SD {fmt(res['pile_sd_deg'])} deg"
+        )
         for f in res["failed"]:
             click.echo(f"  {f['experiment']}: {f['note']}")
 
@@ -98,9 +126,15 @@ def compare_cmd(study_path, meas_path, replicates, as_json, plots, **b):
         click.echo(json_line({**out, "plots": [str(p) for p in pics]}))
         return
     for o, s in res["summary"].items():
-        click.echo(f"{o}: n={s['n']} RMSE {fmt(s['rmse'])} bias {fmt(s['bias'], 2)} mean|z| {fmt(s['mean_abs_z'])} "
-                   f"(DEM SD {fmt(s['dem_sd'])}, K={s['replicates']})")
-    keys = [k for k in res["rows"][0] if k.endswith("_z") or "_measured" in k or "_predicted_" not in k and "_predicted" in k]
+        click.echo(
+            f"{o}: n={s['n']} RMSE {fmt(s['rmse'])} bias {fmt(s['bias'], 2)} mean|z| {fmt(s['mean_abs_z'])} "
+            f"(DEM SD {fmt(s['dem_sd'])}, K={s['replicates']})"
+        )
+    keys = [
+        k
+        for k in res["rows"][0]
+        if k.endswith("_z") or "_measured" in k or "_predicted_" not in k and "_predicted" in k
+    ]
     click.echo("line experiment " + " ".join(keys) + " flags")
     for r in res["rows"]:
         click.echo(f"{r['line']} {r['experiment']} " + " ".join(fmt(r[k]) for k in keys) + f" {r['flags']}")
@@ -111,9 +145,13 @@ def compare_cmd(study_path, meas_path, replicates, as_json, plots, **b):
 @click.command("diagnose")
 @STUDY
 @click.option("--measurements", "meas_path", required=True, type=click.Path())
-@click.option("--free", default="X0", show_default=True, help="base parameters refitted alongside each candidate")
+@click.option(
+    "--free", default="X0", show_default=True, help="base parameters refitted alongside each candidate"
+)
 @click.option("--replicates", type=click.IntRange(2, 50), default=2, show_default=True)
-@click.option("--effects", "only", default="", help="comma-separated candidates (default: all the study lacks)")
+@click.option(
+    "--effects", "only", default="", help="comma-separated candidates (default: all the study lacks)"
+)
 @click.option("--alpha", type=float, default=0.01, show_default=True)
 @click.option("--curvature", is_flag=True, help="one more probe per free parameter: Gauss-Newton base refit")
 @click.option("--json", "as_json", is_flag=True)
@@ -123,8 +161,17 @@ def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, curvature
     st, meas = _load(study_path, meas_path)
     cands = [get_effect(c).NAME for c in only.split(",") if c.strip()] or None
     with terminate_as_interrupt(), progress_bar("probe piles", not as_json) as cb:
-        res = run_diagnosis(st, meas, free=_free(free), replicates=replicates, candidates=cands, alpha=alpha,
-                            curvature=curvature, progress=cb, **_batch(**b))
+        res = run_diagnosis(
+            st,
+            meas,
+            free=_free(free),
+            replicates=replicates,
+            candidates=cands,
+            alpha=alpha,
+            curvature=curvature,
+            progress=cb,
+            **_batch(**b),
+        )
     folder = st.root / "results" / "diagnose" / Path(meas_path).stem
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "diagnosis.json").write_text(json_line(res))
@@ -135,12 +182,18 @@ def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, curvature
         return
     bs = res["base"]
     by = ", ".join(f"{k} {fmt(v)}" for k, v in bs["rmse_now_by_observable"].items())
-    click.echo(f"base model: n={bs['n']} chi2 {bs['chi2']:.1f}; RMSE {by}; {res['n_runs']} runs ({res['n_new_runs']} new)")
+    click.echo(
+        f"base model: n={bs['n']} chi2 {bs['chi2']:.1f}; RMSE {by}; {res['n_runs']} runs ({res['n_new_runs']} new)"
+    )
     head = res["observables"][0]
-    click.echo(f"{'rank':<5}{'effect':<19}{'p_holm':>9}{'LR':>8}{'dBIC':>8}{'RMSE_' + head:>18}{'cos_base':>9}  explanation")
+    click.echo(
+        f"{'rank':<5}{'effect':<19}{'p_holm':>9}{'LR':>8}{'dBIC':>8}{'RMSE_' + head:>18}{'cos_base':>9}  explanation"
+    )
     for i, e in enumerate(res["effects"], 1):
-        click.echo(f"{i:<5}{e['name']:<19}{fmt(e['p_holm'], 4):>9}{fmt(e['lr'], 1):>8}{fmt(e['delta_bic'], 1):>8}"
-                   f"{fmt(e['rmse_after']):>18}{fmt(e['cos_base_span']):>9}  {'*' if e['significant'] else ' '} {e['explanation']}")
+        click.echo(
+            f"{i:<5}{e['name']:<19}{fmt(e['p_holm'], 4):>9}{fmt(e['lr'], 1):>8}{fmt(e['delta_bic'], 1):>8}"
+            f"{fmt(e['rmse_after']):>18}{fmt(e['cos_base_span']):>9}  {'*' if e['significant'] else ' '} {e['explanation']}"
+        )
     for e in res["effects"]:
         if "p_given_best" in e:
             verdict = "still needed" if e["significant_given_best"] else "not needed"
@@ -148,12 +201,17 @@ def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, curvature
     for s in res["skipped"]:
         click.echo(f"not evaluated: {s['name']}: {s['reason']}")
     g = res["base"]["gof"]
-    click.echo(f"fit of the base (condition means vs replicate scatter; {res['method']['p_values']}): "
-               f"F {fmt(g['F'])} on {g['dof']} dof, p {fmt(g['p_value'], 4)}"
-               + (f"; with {res['best']}: p {fmt(res['gof_after']['p_value'], 4)}" if res["best"] else ""))
+    click.echo(
+        f"fit of the base (condition means vs replicate scatter; {res['method']['p_values']}): "
+        f"F {fmt(g['F'])} on {g['dof']} dof, p {fmt(g['p_value'], 4)}"
+        + (f"; with {res['best']}: p {fmt(res['gof_after']['p_value'], 4)}" if res["best"] else "")
+    )
     for u in res["unexplained"]:
-        click.echo(f"unexplained: {u['what']} (after {u['after']}: p {fmt(u['p_value'], 4)}); conditions: "
-                   f"{'; '.join(u['conditions'])}" + (f"; patterns: {', '.join(u['patterns'])}" if u["patterns"] else ""))
+        click.echo(
+            f"unexplained: {u['what']} (after {u['after']}: p {fmt(u['p_value'], 4)}); conditions: "
+            f"{'; '.join(u['conditions'])}"
+            + (f"; patterns: {', '.join(u['patterns'])}" if u["patterns"] else "")
+        )
     for c in res["cannot_decide"]:
         click.echo(f"cannot decide: {c}")
     for c in res["notes"]:
@@ -170,7 +228,11 @@ def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, curvature
 def plan_cmd(study_path, cond_path, free, as_json, **b):
     """Which conditions and observables would separate the candidate effects (from probe signatures)."""
     st = S.load(study_path)
-    meas = M.load(cond_path, study=st, measure_images=False) if _has_obs(cond_path) else _cond_only(cond_path, st)
+    meas = (
+        M.load(cond_path, study=st, measure_images=False)
+        if _has_obs(cond_path)
+        else _cond_only(cond_path, st)
+    )
     with terminate_as_interrupt(), progress_bar("probe piles", not as_json) as cb:
         res = plan(st, meas, free=_free(free), progress=cb, **_batch(**b))
     folder = st.root / "results" / "plan" / Path(cond_path).stem  # for `snowcal report`
@@ -184,9 +246,11 @@ def plan_cmd(study_path, cond_path, free, as_json, **b):
             click.echo(f"{c['name']:<18} {c['note']}")
             continue
         by = ", ".join(f"{o} {fmt(v)}" for o, v in c["cos_base_span_by_observable"].items())
-        click.echo(f"{c['name']:<18} cos to base span {fmt(c['cos_base_span'])} (alone: {by}); most telling: "
-                   f"line {c['best_row']} ({c['best_experiment']}) {c['best_observable']} "
-                   f"{c['best_change_sd']:+.2f} SD beyond a refit")
+        click.echo(
+            f"{c['name']:<18} cos to base span {fmt(c['cos_base_span'])} (alone: {by}); most telling: "
+            f"line {c['best_row']} ({c['best_experiment']}) {c['best_observable']} "
+            f"{c['best_change_sd']:+.2f} SD beyond a refit"
+        )
     for p in res["pairs"]:
         click.echo(f"  {p['a']} vs {p['b']}: cosine {fmt(p['cosine'])}")
 
@@ -201,9 +265,18 @@ def _cond_only(path, st):
     conds = load_conditions(path, st)
     rows = []
     for i, c in enumerate(conds, start=2):
-        rows.append(M.Row(line=i, experiment=c["experiment"],
-                          conditions={k: c.get(k, float("nan") if k != "substrate" else "") for k in M.CONDITION_COLUMNS},
-                          covariates={}, obs={}, sd={}))
+        rows.append(
+            M.Row(
+                line=i,
+                experiment=c["experiment"],
+                conditions={
+                    k: c.get(k, float("nan") if k != "substrate" else "") for k in M.CONDITION_COLUMNS
+                },
+                covariates={},
+                obs={},
+                sd={},
+            )
+        )
     return M.Measurements(path=Path(path), rows=rows, columns=["experiment", *M.CONDITION_COLUMNS])
 
 
@@ -211,26 +284,53 @@ def _cond_only(path, st):
 @STUDY
 @click.option("--add", "effect", required=True, help="catalogued effect to add")
 @click.option("--measurements", "meas_path", required=True, type=click.Path())
-@click.option("--free", default="X0", show_default=True,
-              help="base parameters recalibrated with the effect, e.g. X0,X2 ('none': the strength alone)")
+@click.option(
+    "--free",
+    default="X0",
+    show_default=True,
+    help="base parameters recalibrated with the effect, e.g. X0,X2 ('none': the strength alone)",
+)
 @click.option("--replicates", type=click.IntRange(1, 50), default=2, show_default=True)
 @click.option("--hint", type=float, default=None, help="expected strength (e.g. diagnose's estimate)")
-@click.option("--verify", type=click.IntRange(0, 50), default=2, show_default=True,
-              help="verification piles at the optimum per condition")
-@click.option("--trust-rounds", type=click.IntRange(1, 30), default=8, show_default=True,
-              help="at most this many rounds of moving / refitting the search box")
-@click.option("--write-anyway", is_flag=True, help="write the extended study even when the fit did not converge")
+@click.option(
+    "--verify",
+    type=click.IntRange(0, 50),
+    default=2,
+    show_default=True,
+    help="verification piles at the optimum per condition",
+)
+@click.option(
+    "--trust-rounds",
+    type=click.IntRange(1, 30),
+    default=8,
+    show_default=True,
+    help="at most this many rounds of moving / refitting the search box",
+)
+@click.option(
+    "--write-anyway", is_flag=True, help="write the extended study even when the fit did not converge"
+)
 @click.option("--json", "as_json", is_flag=True)
 @batch_options
-def extend_cmd(study_path, effect, meas_path, free, replicates, hint, verify, trust_rounds, write_anyway,
-               as_json, **b):
+def extend_cmd(
+    study_path, effect, meas_path, free, replicates, hint, verify, trust_rounds, write_anyway, as_json, **b
+):
     """A new study with the effect, recalibrated against all measurements; RMSE before/after."""
     st, meas = _load(study_path, meas_path)
     name = get_effect(effect).NAME
     with terminate_as_interrupt(), progress_bar("calibration piles", not as_json) as cb:
-        res = extend(st, meas, name, free=[] if free.strip().lower() == "none" else _free(free),
-                     replicates=replicates, hint=hint, verify=verify, max_rounds=trust_rounds,
-                     write_anyway=write_anyway, progress=cb, **_batch(**b))
+        res = extend(
+            st,
+            meas,
+            name,
+            free=[] if free.strip().lower() == "none" else _free(free),
+            replicates=replicates,
+            hint=hint,
+            verify=verify,
+            max_rounds=trust_rounds,
+            write_anyway=write_anyway,
+            progress=cb,
+            **_batch(**b),
+        )
 
     folder = Path(res["study"]).parent
     pic = extend_plot(res, folder / "rmse_fall.png")
@@ -243,22 +343,39 @@ def extend_cmd(study_path, effect, meas_path, free, replicates, hint, verify, tr
         click.echo(f"  round {r['round']}: {r['points']} points, {r['piles']} new piles; {r['action']}")
     pct = round(100 * res["level"])
     for n, f in res["fit"].items():
-        tag = " (at its physical limit)" if f["at_limit"] else " (at a bound of the search box)" if f["at_bound"] else ""
-        click.echo(f"  {n} = {f['value']:.4g} +- {f['sd']:.2g} ({pct} % interval {f['interval'][0]:.4g} .. "
-                   f"{f['interval'][1]:.4g}){tag}")
+        tag = (
+            " (at its physical limit)"
+            if f["at_limit"]
+            else " (at a bound of the search box)"
+            if f["at_bound"]
+            else ""
+        )
+        click.echo(
+            f"  {n} = {f['value']:.4g} +- {f['sd']:.2g} ({pct} % interval {f['interval'][0]:.4g} .. "
+            f"{f['interval'][1]:.4g}){tag}"
+        )
     for note in res["limit_notes"]:
         click.echo(f"  note: {note}")
     if res["converged"]:
-        click.echo("converged: true (interior optimum, surrogate within the pile noise, verification piles in band)")
+        click.echo(
+            "converged: true (interior optimum, surrogate within the pile noise, verification piles in band)"
+        )
     else:
         click.echo("converged: false: " + "; ".join(res["reasons"]))
-    click.echo(f"wrote {res['written']}" if res["written"] else
-               "extended study NOT written (the calibration did not converge; --write-anyway writes it); "
-               f"fit in {folder / 'extend-fit.json'}")
-    click.echo(f"{o} RMSE {res['rmse_before']:.2f} -> {res['rmse_after']:.2f}; target <= {fmt(res['target_rmse'])}")
+    click.echo(
+        f"wrote {res['written']}"
+        if res["written"]
+        else "extended study NOT written (the calibration did not converge; --write-anyway writes it); "
+        f"fit in {folder / 'extend-fit.json'}"
+    )
+    click.echo(
+        f"{o} RMSE {res['rmse_before']:.2f} -> {res['rmse_after']:.2f}; target <= {fmt(res['target_rmse'])}"
+    )
     for ob in res["loo_rmse_after_by_observable"]:
-        click.echo(f"  leave-one-condition-out RMSE {ob}: {res['loo_rmse_before_by_observable'][ob]:.3g} -> "
-                   f"{res['loo_rmse_after_by_observable'][ob]:.3g}")
+        click.echo(
+            f"  leave-one-condition-out RMSE {ob}: {res['loo_rmse_before_by_observable'][ob]:.3g} -> "
+            f"{res['loo_rmse_after_by_observable'][ob]:.3g}"
+        )
     click.echo(f"plot {pic}")
 
 

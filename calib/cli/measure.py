@@ -20,14 +20,36 @@ def _fmt(v, nd=2):
 
 def _table(results):
     t = Table(title="repose angle (deg)")
-    for col in ("file", "shape", "left", "right", "mean", "traditional", "line L", "line R", "R²", "order", "height"):
+    for col in (
+        "file",
+        "shape",
+        "left",
+        "right",
+        "mean",
+        "traditional",
+        "line L",
+        "line R",
+        "R²",
+        "order",
+        "height",
+    ):
         t.add_column(col, justify="left" if col == "file" else "right")
     for r in results:
         height = f"{_fmt(r.height_mm, 1)} mm" if r.height_mm is not None else f"{_fmt(r.height_px, 0)} px"
         order = "/".join("-" if o is None else str(o) for o in r.poly_order)
-        t.add_row(Path(r.file).name, r.shape, _fmt(r.left_deg), _fmt(r.right_deg), _fmt(r.mean_deg),
-                  _fmt(r.traditional_deg), _fmt(r.line_left_deg), _fmt(r.line_right_deg),
-                  _fmt(r.r2, 4), order, height)
+        t.add_row(
+            Path(r.file).name,
+            r.shape,
+            _fmt(r.left_deg),
+            _fmt(r.right_deg),
+            _fmt(r.mean_deg),
+            _fmt(r.traditional_deg),
+            _fmt(r.line_left_deg),
+            _fmt(r.line_right_deg),
+            _fmt(r.r2, 4),
+            order,
+            height,
+        )
     console = Console()
     if not console.is_terminal:
         console.width = 160
@@ -37,15 +59,31 @@ def _table(results):
 @click.command()
 @click.argument("images", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="One JSON object per image per line.")
-@click.option("--debug", "debug_dir", type=click.Path(file_okay=False, path_type=Path),
-              help="Write an overlay PNG per image into this folder.")
-@click.option("--eps", type=float, default=DEFAULT_EPS, show_default=True,
-              help="Bound on |y''| for a linear interval, x and y scaled so the pile base is 1000 units wide.")
+@click.option(
+    "--debug",
+    "debug_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Write an overlay PNG per image into this folder.",
+)
+@click.option(
+    "--eps",
+    type=float,
+    default=DEFAULT_EPS,
+    show_default=True,
+    help="Bound on |y''| for a linear interval, x and y scaled so the pile base is 1000 units wide.",
+)
 @click.option("--mm-per-px", type=float, help="Image scale, for heights in mm.")
-@click.option("--platform-width-mm", type=float, help="Known platform width; sets the scale if --mm-per-px is absent.")
-@click.option("--order-rule", type=click.Choice(ORDER_RULES), default="cv", show_default=True,
-              help="cv: the paper's single polynomial, order by cross-validation; average: every order's "
-                   "angle weighted by its CV error (docs/measurement.md).")
+@click.option(
+    "--platform-width-mm", type=float, help="Known platform width; sets the scale if --mm-per-px is absent."
+)
+@click.option(
+    "--order-rule",
+    type=click.Choice(ORDER_RULES),
+    default="cv",
+    show_default=True,
+    help="cv: the paper's single polynomial, order by cross-validation; average: every order's "
+    "angle weighted by its CV error (docs/measurement.md).",
+)
 def measure(images, as_json, debug_dir, eps, mm_per_px, platform_width_mm, order_rule):
     """Measure the repose angle of pile side images (polynomial fit + linear intervals, paper §3.1).
 
@@ -54,12 +92,15 @@ def measure(images, as_json, debug_dir, eps, mm_per_px, platform_width_mm, order
     """
     for opt, v in (("--mm-per-px", mm_per_px), ("--platform-width-mm", platform_width_mm)):
         if v is not None and not (math.isfinite(v) and v > 0):
-            raise UserError(f"{opt} {v}: a scale must be a positive number (mm per pixel, or the platform's width in mm)")
+            raise UserError(
+                f"{opt} {v}: a scale must be a positive number (mm per pixel, or the platform's width in mm)"
+            )
     results = []
     for path in images:
         try:
-            r = measure_image(path, eps=eps, mm_per_px=mm_per_px, platform_width_mm=platform_width_mm,
-                              order_rule=order_rule)
+            r = measure_image(
+                path, eps=eps, mm_per_px=mm_per_px, platform_width_mm=platform_width_mm, order_rule=order_rule
+            )
         except UserError as err:
             r = PileAngles(file=str(path), ok=False, shape="none", warnings=[str(err)])
         else:
@@ -78,7 +119,10 @@ def measure(images, as_json, debug_dir, eps, mm_per_px, platform_width_mm, order
         reason = r.warnings[-1] if r.warnings else "no pile found"
         click.echo(f"error: {r.file}: {reason}", err=True)
     if failed and len(failed) == len(results):
-        click.echo(f"error: {len(failed)} of {len(results)} images could not be measured; nothing to report", err=True)
+        click.echo(
+            f"error: {len(failed)} of {len(results)} images could not be measured; nothing to report",
+            err=True,
+        )
         raise SystemExit(2)
 
 

@@ -16,8 +16,14 @@ from calib.viz import report as rep
 
 
 def _runner(st, jobs, executor, scheduler, retry_failed):
-    return route.make_runner(st, progress_factory=progress_bar, jobs=jobs, executor=executor, scheduler=scheduler,
-                             retry_failed=retry_failed)
+    return route.make_runner(
+        st,
+        progress_factory=progress_bar,
+        jobs=jobs,
+        executor=executor,
+        scheduler=scheduler,
+        retry_failed=retry_failed,
+    )
 
 
 def echo_result(st, result):
@@ -29,68 +35,133 @@ def echo_result(st, result):
 @click.command("scan-cohesion")
 @STUDY
 @click.option("--points", type=click.IntRange(3, 200), default=9, show_default=True, help="scan points in X0")
-@click.option("--low-J-m3", "low", type=float, default=None, help="scan start (default: half the study's X0 low)")
-@click.option("--high-J-m3", "high", type=float, default=None, help="scan end (default: 1.5 x the study's X0 high)")
+@click.option(
+    "--low-J-m3", "low", type=float, default=None, help="scan start (default: half the study's X0 low)"
+)
+@click.option(
+    "--high-J-m3", "high", type=float, default=None, help="scan end (default: 1.5 x the study's X0 high)"
+)
 @click.option("--replicates", type=click.IntRange(1, 100), default=1, show_default=True)
 @batch_options
 def scan_cohesion(study_path, points, low, high, replicates, jobs, executor, scheduler, retry_failed):
     """1-D scan of X0: where piles stop running off and start to clog; suggests an X0 range."""
     st = load(study_path)
     with terminate_as_interrupt():
-        s = route.scan_cohesion(st, _runner(st, jobs, executor, scheduler, retry_failed), points, low, high, replicates)
+        s = route.scan_cohesion(
+            st, _runner(st, jobs, executor, scheduler, retry_failed), points, low, high, replicates
+        )
     echo_result(st, s)
 
 
 @click.command("run-pb")
 @STUDY
-@click.option("--design", type=click.Choice(["pb", "foldover", "dsd"]), default="pb", show_default=True,
-              help="pb: Plackett–Burman 12 (the paper); foldover: 24 runs; dsd: definitive screening, 17 runs")
+@click.option(
+    "--design",
+    type=click.Choice(["pb", "foldover", "dsd"]),
+    default="pb",
+    show_default=True,
+    help="pb: Plackett–Burman 12 (the paper); foldover: 24 runs; dsd: definitive screening, 17 runs",
+)
 @click.option("--replicates", type=click.IntRange(1, 100), default=1, show_default=True)
-@click.option("--alpha", "alpha", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.05,
-              show_default=True, help="significance level")
+@click.option(
+    "--alpha",
+    "alpha",
+    type=click.FloatRange(0, 1, min_open=True, max_open=True),
+    default=0.05,
+    show_default=True,
+    help="significance level",
+)
 @click.option("--x0-from-scan", is_flag=True, help="use the X0 range suggested by scan-cohesion")
 @batch_options
 def run_pb(study_path, design, replicates, alpha, x0_from_scan, jobs, executor, scheduler, retry_failed):
     """Screening of X0–X6: run the design, effects table, t/p, significant factors, Pareto chart."""
     st = load(study_path)
     with terminate_as_interrupt():
-        s = route.run_pb(st, _runner(st, jobs, executor, scheduler, retry_failed), design, replicates, alpha,
-                         x0_from_scan=x0_from_scan)
+        s = route.run_pb(
+            st,
+            _runner(st, jobs, executor, scheduler, retry_failed),
+            design,
+            replicates,
+            alpha,
+            x0_from_scan=x0_from_scan,
+        )
     echo_result(st, s)
 
 
 @click.command("ascent")
 @STUDY
 @click.option("--steps", type=click.IntRange(2, 50), default=6, show_default=True)
-@click.option("--start", type=click.Choice(["edge", "centre"]), default="edge", show_default=True,
-              help="edge: −1 → +1 over the steps; centre: 0 → +1")
+@click.option(
+    "--start",
+    type=click.Choice(["edge", "centre"]),
+    default="edge",
+    show_default=True,
+    help="edge: −1 → +1 over the steps; centre: 0 → +1",
+)
 @click.option("--replicates", type=click.IntRange(1, 100), default=1, show_default=True)
 @click.option("--factors", default=None, help="override the PB-significant factors, e.g. X0,X2,X5")
 @click.option("--max-factors", type=click.IntRange(2, 7), default=4, show_default=True)
 @batch_options
-def ascent(study_path, steps, start, replicates, factors, max_factors, jobs, executor, scheduler, retry_failed):
+def ascent(
+    study_path, steps, start, replicates, factors, max_factors, jobs, executor, scheduler, retry_failed
+):
     """Steepest ascent toward the target over the significant factors; writes the CCD ranges."""
     st = load(study_path)
     names = [f.strip() for f in factors.split(",") if f.strip()] if factors else None
     with terminate_as_interrupt():
-        s = route.run_ascent(st, _runner(st, jobs, executor, scheduler, retry_failed), steps, start, replicates,
-                             names, max_factors)
+        s = route.run_ascent(
+            st,
+            _runner(st, jobs, executor, scheduler, retry_failed),
+            steps,
+            start,
+            replicates,
+            names,
+            max_factors,
+        )
     echo_result(st, s)
 
 
 def ccd_options(f):
-    f = click.option("--drop-failed", is_flag=True,
-                     help="fit without failed piles (listed in the results) instead of refusing")(f)
-    f = click.option("--max-rounds", type=click.IntRange(0, 50), default=3, show_default=True,
-                     help="outlier re-run rounds (the paper needed 3)")(f)
-    f = click.option("--outlier-rule", type=click.Choice(["paper", "studentized"]), default="paper",
-                     show_default=True, help="paper: Q–Q/KDE (flags ~99 % of clean data); studentized: Bonferroni")(f)
-    f = click.option("--bounds", type=click.Choice(["refuse", "clip"]), default="refuse", show_default=True,
-                     help="axial points outside physical bounds: refuse, or clip with a warning")(f)
-    f = click.option("--alpha", "alpha", default="rotatable", show_default=True,
-                     help="axial distance: rotatable, orthogonal, face or a number")(f)
-    f = click.option("--centre", type=click.IntRange(0, 100), default=14, show_default=True,
-                     help="centre runs (the paper: 14)")(f)
+    f = click.option(
+        "--drop-failed",
+        is_flag=True,
+        help="fit without failed piles (listed in the results) instead of refusing",
+    )(f)
+    f = click.option(
+        "--max-rounds",
+        type=click.IntRange(0, 50),
+        default=3,
+        show_default=True,
+        help="outlier re-run rounds (the paper needed 3)",
+    )(f)
+    f = click.option(
+        "--outlier-rule",
+        type=click.Choice(["paper", "studentized"]),
+        default="paper",
+        show_default=True,
+        help="paper: Q–Q/KDE (flags ~99 % of clean data); studentized: Bonferroni",
+    )(f)
+    f = click.option(
+        "--bounds",
+        type=click.Choice(["refuse", "clip"]),
+        default="refuse",
+        show_default=True,
+        help="axial points outside physical bounds: refuse, or clip with a warning",
+    )(f)
+    f = click.option(
+        "--alpha",
+        "alpha",
+        default="rotatable",
+        show_default=True,
+        help="axial distance: rotatable, orthogonal, face or a number",
+    )(f)
+    f = click.option(
+        "--centre",
+        type=click.IntRange(0, 100),
+        default=14,
+        show_default=True,
+        help="centre runs (the paper: 14)",
+    )(f)
     return f
 
 
@@ -98,67 +169,156 @@ def ccd_options(f):
 @STUDY
 @ccd_options
 @batch_options
-def run_ccd(study_path, centre, alpha, bounds, outlier_rule, max_rounds, drop_failed, jobs, executor, scheduler,
-            retry_failed):
+def run_ccd(
+    study_path,
+    centre,
+    alpha,
+    bounds,
+    outlier_rule,
+    max_rounds,
+    drop_failed,
+    jobs,
+    executor,
+    scheduler,
+    retry_failed,
+):
     """CCD over the ascent factors: quadratic, ANOVA, surfaces, and the outlier iteration with re-runs."""
     st = load(study_path)
     with terminate_as_interrupt():
-        s = route.run_ccd(st, _runner(st, jobs, executor, scheduler, retry_failed), centre, parse_alpha(alpha), bounds,
-                          outlier_rule, max_rounds, drop_failed)
+        s = route.run_ccd(
+            st,
+            _runner(st, jobs, executor, scheduler, retry_failed),
+            centre,
+            parse_alpha(alpha),
+            bounds,
+            outlier_rule,
+            max_rounds,
+            drop_failed,
+        )
     echo_result(st, s)
 
 
 @click.command("optimize")
 @STUDY
-@click.option("--verify", type=click.IntRange(0, 100), default=3, show_default=True,
-              help="verification piles at the optimum")
-@click.option("--method", type=click.Choice(["closest", "desirability"]), default="closest", show_default=True,
-              help="closest: the paper's solution nearest the centre; desirability: Derringer–Suich")
+@click.option(
+    "--verify",
+    type=click.IntRange(0, 100),
+    default=3,
+    show_default=True,
+    help="verification piles at the optimum",
+)
+@click.option(
+    "--method",
+    type=click.Choice(["closest", "desirability"]),
+    default="closest",
+    show_default=True,
+    help="closest: the paper's solution nearest the centre; desirability: Derringer–Suich",
+)
 @click.option("--no-write", is_flag=True, help="do not write [calibrated] into the study file")
 @batch_options
 def optimize(study_path, verify, method, no_write, jobs, executor, scheduler, retry_failed):
     """Solve ŷ = target, show the level set, verify with piles, write [calibrated] into the study."""
     st = load(study_path)
     with terminate_as_interrupt():
-        s = route.optimize(st, _runner(st, jobs, executor, scheduler, retry_failed),
-                           study_file=study_file(study_path), verify=verify, method=method,
-                           write_back=not no_write)
+        s = route.optimize(
+            st,
+            _runner(st, jobs, executor, scheduler, retry_failed),
+            study_file=study_file(study_path),
+            verify=verify,
+            method=method,
+            write_back=not no_write,
+        )
     echo_result(st, s)
 
 
 @click.command("calibrate")
 @STUDY
-@click.option("--quick", is_flag=True, help="fewer piles: 4 centre runs, 1 outlier round, 2 verification piles")
-@click.option("--scan/--no-scan", default=False, show_default=True,
-              help="scan X0 first and screen over the suggested X0 range")
+@click.option(
+    "--quick", is_flag=True, help="fewer piles: 4 centre runs, 1 outlier round, 2 verification piles"
+)
+@click.option(
+    "--scan/--no-scan",
+    default=False,
+    show_default=True,
+    help="scan X0 first and screen over the suggested X0 range",
+)
 @click.option("--design", type=click.Choice(["pb", "foldover", "dsd"]), default="pb", show_default=True)
 @click.option("--steps", type=click.IntRange(2, 50), default=6, show_default=True)
 @ccd_options
 @click.option("--verify", type=click.IntRange(0, 100), default=None, help="verification piles (default 3)")
-@click.option("--measurements", "meas_path", type=click.Path(dir_okay=False), default=None,
-              help="calibrate against this measurement set (CSV) with the surrogate calibrator instead of the "
-                   "classic route")
+@click.option(
+    "--measurements",
+    "meas_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="calibrate against this measurement set (CSV) with the surrogate calibrator instead of the "
+    "classic route",
+)
 @click.option("--free", default="X0", show_default=True, help="with --measurements: parameters to fit")
-@click.option("--replicates", type=click.IntRange(1, 20), default=2, show_default=True,
-              help="with --measurements: piles per design point and condition")
-@click.option("--trust-rounds", type=click.IntRange(1, 30), default=8, show_default=True,
-              help="with --measurements: at most this many rounds of moving / refitting the search box")
-@click.option("--write-anyway", is_flag=True,
-              help="with --measurements: write [calibrated] even when the calibration did not converge")
+@click.option(
+    "--replicates",
+    type=click.IntRange(1, 20),
+    default=2,
+    show_default=True,
+    help="with --measurements: piles per design point and condition",
+)
+@click.option(
+    "--trust-rounds",
+    type=click.IntRange(1, 30),
+    default=8,
+    show_default=True,
+    help="with --measurements: at most this many rounds of moving / refitting the search box",
+)
+@click.option(
+    "--write-anyway",
+    is_flag=True,
+    help="with --measurements: write [calibrated] even when the calibration did not converge",
+)
 @batch_options
 @click.pass_context
-def calibrate(ctx, study_path, quick, scan, design, steps, centre, alpha, bounds, outlier_rule, max_rounds,
-              drop_failed, verify, meas_path, free, replicates, trust_rounds, write_anyway, jobs, executor,
-              scheduler, retry_failed):
+def calibrate(
+    ctx,
+    study_path,
+    quick,
+    scan,
+    design,
+    steps,
+    centre,
+    alpha,
+    bounds,
+    outlier_rule,
+    max_rounds,
+    drop_failed,
+    verify,
+    meas_path,
+    free,
+    replicates,
+    trust_rounds,
+    write_anyway,
+    jobs,
+    executor,
+    scheduler,
+    retry_failed,
+):
     """The whole route: [scan] → PB → ascent → CCD + outliers → optimize + verify.
 
     With --measurements, fit the --free parameters to a whole measurement set at once (a quadratic
     surrogate over DEM runs at every measured condition) and write them back as [calibrated].
     """
     if meas_path:
-        return _calibrate_measurements(study_path, meas_path, free, replicates, jobs, executor, scheduler,
-                                       retry_failed, verify=2 if verify is None else verify,
-                                       max_rounds=trust_rounds, write_anyway=write_anyway)
+        return _calibrate_measurements(
+            study_path,
+            meas_path,
+            free,
+            replicates,
+            jobs,
+            executor,
+            scheduler,
+            retry_failed,
+            verify=2 if verify is None else verify,
+            max_rounds=trust_rounds,
+            write_anyway=write_anyway,
+        )
     src = ctx.get_parameter_source
     if quick:
         centre = centre if src("centre").name == "COMMANDLINE" else 4
@@ -167,57 +327,110 @@ def calibrate(ctx, study_path, quick, scan, design, steps, centre, alpha, bounds
     verify = 3 if verify is None else verify
     st = load(study_path)
     with terminate_as_interrupt():
-        out = route.calibrate(st, _runner(st, jobs, executor, scheduler, retry_failed), study_path, scan=scan,
-                              design=design, steps=steps, centre=centre, alpha=parse_alpha(alpha), bounds=bounds,
-                              outlier_rule=outlier_rule, max_rounds=max_rounds, verify=verify,
-                              drop_failed=drop_failed, on_stage=lambda name, s: echo_result(st, s))
+        out = route.calibrate(
+            st,
+            _runner(st, jobs, executor, scheduler, retry_failed),
+            study_path,
+            scan=scan,
+            design=design,
+            steps=steps,
+            centre=centre,
+            alpha=parse_alpha(alpha),
+            bounds=bounds,
+            outlier_rule=outlier_rule,
+            max_rounds=max_rounds,
+            verify=verify,
+            drop_failed=drop_failed,
+            on_stage=lambda name, s: echo_result(st, s),
+        )
     t = out["summary"]
-    click.echo(f"route finished: {t['piles']} piles ({t['dem_runs']} new DEM runs) in {t['wall_s']:.0f} s; "
-               f"`snowcal report --study {study_path}` writes the HTML report")
+    click.echo(
+        f"route finished: {t['piles']} piles ({t['dem_runs']} new DEM runs) in {t['wall_s']:.0f} s; "
+        f"`snowcal report --study {study_path}` writes the HTML report"
+    )
 
 
-def _calibrate_measurements(study_path, meas_path, free, replicates, jobs, executor, scheduler, retry_failed,
-                            verify=2, max_rounds=8, write_anyway=False):
+def _calibrate_measurements(
+    study_path,
+    meas_path,
+    free,
+    replicates,
+    jobs,
+    executor,
+    scheduler,
+    retry_failed,
+    verify=2,
+    max_rounds=8,
+    write_anyway=False,
+):
     st = load(study_path)
     names = [f.strip() for f in free.split(",") if f.strip()]
     parse_overrides([f"{n}=1" for n in names])  # names must be X0..X6
     meas = M.load(meas_path, study=st)
     with terminate_as_interrupt(), progress_bar("calibrate (measurements)") as prog:
-        res = calibrate_to_measurements(st, meas, free=names, design_replicates=replicates, jobs=jobs,
-                                        verify=verify, max_rounds=max_rounds, progress=prog, executor=executor,
-                                        scheduler=scheduler, retry_failed=retry_failed)
+        res = calibrate_to_measurements(
+            st,
+            meas,
+            free=names,
+            design_replicates=replicates,
+            jobs=jobs,
+            verify=verify,
+            max_rounds=max_rounds,
+            progress=prog,
+            executor=executor,
+            scheduler=scheduler,
+            retry_failed=retry_failed,
+        )
     echo_trust(res)
     if res["converged"] or write_anyway:
-        path = write_calibrated(study_path, {**st.calibrated, **res["values"]},
-                               by=f"snowcal calibrate --measurements {Path(meas_path).name}")
-        click.echo(f"chi2 {res['chi2']:.2f}; {res['n_runs']} piles ({res['n_new_runs']} new); wrote [calibrated] to {path}")
+        path = write_calibrated(
+            study_path,
+            {**st.calibrated, **res["values"]},
+            by=f"snowcal calibrate --measurements {Path(meas_path).name}",
+        )
+        click.echo(
+            f"chi2 {res['chi2']:.2f}; {res['n_runs']} piles ({res['n_new_runs']} new); wrote [calibrated] to {path}"
+        )
     else:
-        click.echo(f"chi2 {res['chi2']:.2f}; {res['n_runs']} piles ({res['n_new_runs']} new); [calibrated] NOT "
-                   "written (the calibration did not converge; --write-anyway writes it)")
+        click.echo(
+            f"chi2 {res['chi2']:.2f}; {res['n_runs']} piles ({res['n_new_runs']} new); [calibrated] NOT "
+            "written (the calibration did not converge; --write-anyway writes it)"
+        )
 
 
 def echo_trust(res):
     """Rounds of the trust region, the fit with its interval, and the convergence verdict."""
     for r in res["rounds"]:
-        box = ", ".join(f"{n} [{a:.4g}, {b:.4g}]" for n, a, b in zip(res["names"], r["box_low"], r["box_high"]))
-        click.echo(f"  round {r['round']}: {box}; {r['points']} points, {r['piles']} new piles; {r['action']}")
+        box = ", ".join(
+            f"{n} [{a:.4g}, {b:.4g}]" for n, a, b in zip(res["names"], r["box_low"], r["box_high"])
+        )
+        click.echo(
+            f"  round {r['round']}: {box}; {r['points']} points, {r['piles']} new piles; {r['action']}"
+        )
     pct = round(100 * res["level"])
-    for n, t, sd, iv, edge, lim in zip(res["names"], res["theta"], res["sd"], res["interval"], res["at_bound"],
-                                       res["at_limit"]):
+    for n, t, sd, iv, edge, lim in zip(
+        res["names"], res["theta"], res["sd"], res["interval"], res["at_bound"], res["at_limit"]
+    ):
         tag = "  (at its physical limit)" if lim else "  (at a bound of the search box)" if edge else ""
         click.echo(f"  {n} = {t:.5g} ± {sd:.2g}  ({pct} % interval {iv[0]:.4g} .. {iv[1]:.4g}){tag}")
     for note in res.get("limit_notes", []):
         click.echo(f"  note: {note}")
     if res["converged"]:
-        click.echo("converged: true (interior optimum, surrogate within the pile noise, verification piles in band)")
+        click.echo(
+            "converged: true (interior optimum, surrogate within the pile noise, verification piles in band)"
+        )
     else:
         click.echo("converged: false: " + "; ".join(res["reasons"]))
 
 
 @click.command("report")
 @STUDY
-@click.option("--out", type=click.Path(dir_okay=False), default=None,
-              help="HTML file (default: <study>/results/report.html)")
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="HTML file (default: <study>/results/report.html)",
+)
 def report(study_path, out):
     """One self-contained HTML page with every table and plot of the stages that exist."""
     st = load(study_path)

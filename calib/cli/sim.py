@@ -23,8 +23,10 @@ def init(folder, preset, force):
     """Write a commented FOLDER/study.toml from a preset."""
     path = presets.init_study(folder, preset, force)
     st = load(path)
-    click.echo(f"wrote {path}: {st.n_grains} grains of {st.grain_diameter * 1000:.2f} mm, "
-               f"time step {st.timestep:.3g} s ({st.simulation['timestep_fraction']:g} of Rayleigh)")
+    click.echo(
+        f"wrote {path}: {st.n_grains} grains of {st.grain_diameter * 1000:.2f} mm, "
+        f"time step {st.timestep:.3g} s ({st.simulation['timestep_fraction']:g} of Rayleigh)"
+    )
 
 
 @click.command()
@@ -48,15 +50,33 @@ def simulate(study_path, sets, seed, replicates, as_json, jobs, executor, schedu
     st = load(study_path)
     overrides = parse_overrides(sets)
     with terminate_as_interrupt(), progress_bar("piles", enabled=replicates > 1) as prog:
-        results = sim.simulate(st, overrides, seed=seed, replicates=replicates, jobs=jobs,
-                               executor=executor, scheduler=scheduler, progress=prog, retry_failed=retry_failed)
+        results = sim.simulate(
+            st,
+            overrides,
+            seed=seed,
+            replicates=replicates,
+            jobs=jobs,
+            executor=executor,
+            scheduler=scheduler,
+            progress=prog,
+            retry_failed=retry_failed,
+        )
     rows = [sim.summary_row(r) for r in results]
     if as_json:
         for row in rows:
             click.echo(json_line(row))
         return
-    cols = ["status", "left_deg", "right_deg", "mean_deg", "sector_sd_deg", "height_mm", "bulk_density_kg_m3",
-            "mass_kept_g", "discharge_s"]
+    cols = [
+        "status",
+        "left_deg",
+        "right_deg",
+        "mean_deg",
+        "sector_sd_deg",
+        "height_mm",
+        "bulk_density_kg_m3",
+        "mass_kept_g",
+        "discharge_s",
+    ]
     click.echo("  ".join(f"{c:>12s}" for c in ["seed"] + cols))
     for row in rows:
         click.echo("  ".join(f"{fmt(row[c]):>12s}" for c in ["seed"] + cols))
@@ -67,13 +87,17 @@ def simulate(study_path, sets, seed, replicates, as_json, jobs, executor, schedu
         click.echo(f"    run dir: {row['run_dir']}")
     if len(rows) > 1:
         stats = sim.replicate_stats(results)
-        click.echo(f"mean of {stats['n_ok']} ok piles: {fmt(stats['mean_deg'])} deg, SD {fmt(stats['sd_deg'])}, "
-                   f"SEM {fmt(stats['sem_deg'])}")
+        click.echo(
+            f"mean of {stats['n_ok']} ok piles: {fmt(stats['mean_deg'])} deg, SD {fmt(stats['sd_deg'])}, "
+            f"SEM {fmt(stats['sem_deg'])}"
+        )
 
 
 @click.command()
 @STUDY
-@click.option("--format", "fmt_", type=click.Choice(["liggghts", "json"]), default="liggghts", show_default=True)
+@click.option(
+    "--format", "fmt_", type=click.Choice(["liggghts", "json"]), default="liggghts", show_default=True
+)
 @click.option("--out", type=click.Path(dir_okay=False), default=None, help="file to write (default: stdout)")
 def export(study_path, fmt_, out):
     """Write the calibrated contact properties as a LIGGGHTS deck fragment (or JSON)."""
@@ -88,7 +112,9 @@ def export(study_path, fmt_, out):
 
 @click.command("geometry")
 @STUDY
-@click.option("--out", type=click.Path(file_okay=False), required=True, help="folder for platform.stl, funnel.stl")
+@click.option(
+    "--out", type=click.Path(file_okay=False), required=True, help="folder for platform.stl, funnel.stl"
+)
 def geometry_cmd(study_path, out):
     """Write the study's simulated platform and funnel as STL files (metres), e.g. to open in ParaView."""
     Path(out).mkdir(parents=True, exist_ok=True)
@@ -98,7 +124,9 @@ def geometry_cmd(study_path, out):
 
 @click.command("runs")
 @STUDY
-@click.option("--csv", "csv_out", type=click.Path(dir_okay=False), default=None, help="also write the table as CSV")
+@click.option(
+    "--csv", "csv_out", type=click.Path(dir_okay=False), default=None, help="also write the table as CSV"
+)
 def runs_cmd(study_path, csv_out):
     """List every run in the study's cache with its status, reason and angle."""
     st = load(study_path)
@@ -113,8 +141,10 @@ def runs_cmd(study_path, csv_out):
     click.echo(f"{len(df)} runs: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
     for _, r in df.iterrows():
         params = " ".join(f"{k}={r[k]:.4g}" for k in ("X0", "X1", "X2", "X3", "X4", "X5", "X6"))
-        click.echo(f"{r['key'][:10]}  {r['status']:8s} {fmt(r['mean_deg']):>6s} deg  seed {r['seed']}  {params}"
-                   + (f"  ({r['reason']})" if r["reason"] else ""))
+        click.echo(
+            f"{r['key'][:10]}  {r['status']:8s} {fmt(r['mean_deg']):>6s} deg  seed {r['seed']}  {params}"
+            + (f"  ({r['reason']})" if r["reason"] else "")
+        )
 
 
 COMMANDS = [init, check, simulate, export, geometry_cmd, runs_cmd]

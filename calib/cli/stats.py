@@ -43,7 +43,9 @@ def parse_ranges(text: str | None, factors: list[str]) -> dict[str, tuple[float,
             name, span = item.split("=")
             lo, hi = (float(v) for v in span.split(":"))
         except ValueError:
-            raise UserError(f"--ranges: cannot read {item.strip()!r}; write NAME=LOW:HIGH, e.g. A=0.1:0.5") from None
+            raise UserError(
+                f"--ranges: cannot read {item.strip()!r}; write NAME=LOW:HIGH, e.g. A=0.1:0.5"
+            ) from None
         name = name.strip()
         if name not in factors:
             raise UserError(f"--ranges: {name!r} is not one of --factors {', '.join(factors)}")
@@ -59,9 +61,19 @@ def parse_ranges(text: str | None, factors: list[str]) -> dict[str, tuple[float,
 @click.command()
 @click.argument("kind", type=click.Choice(["pb", "foldover", "dsd", "ccd"]))
 @click.option("--factors", required=True, help="Comma-separated factor names, in order.")
-@click.option("--centre", type=int, default=14, show_default=True, help="CCD centre runs (the paper used 14).")
-@click.option("--alpha", "alpha", default="rotatable", show_default=True, help="CCD α: rotatable, orthogonal, face or a number.")
-@click.option("--ranges", default=None, help='Actual ranges "A=LOW:HIGH,B=…" (coded −1/+1); without, write coded units.')
+@click.option(
+    "--centre", type=int, default=14, show_default=True, help="CCD centre runs (the paper used 14)."
+)
+@click.option(
+    "--alpha",
+    "alpha",
+    default="rotatable",
+    show_default=True,
+    help="CCD α: rotatable, orthogonal, face or a number.",
+)
+@click.option(
+    "--ranges", default=None, help='Actual ranges "A=LOW:HIGH,B=…" (coded −1/+1); without, write coded units.'
+)
 @click.option("--seed", type=int, default=None, help="Randomise run_order with this seed.")
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="CSV file to write.")
 def design(kind, factors, centre, alpha, ranges, seed, out):
@@ -85,32 +97,47 @@ def _read(path: str) -> pd.DataFrame:
     try:
         return pd.read_csv(p)
     except Exception as err:  # pandas raises many kinds
-        raise UserError(f"data file {path}: cannot read as CSV ({type(err).__name__}); save it as comma-separated text") from None
+        raise UserError(
+            f"data file {path}: cannot read as CSV ({type(err).__name__}); save it as comma-separated text"
+        ) from None
 
 
-def fit_report(data: pd.DataFrame, factors: list[str], response: str, ranges=None, weights: str | None = None,
-               source: str = "data") -> tuple[QuadraticRSM, dict, object]:
+def fit_report(
+    data: pd.DataFrame,
+    factors: list[str],
+    response: str,
+    ranges=None,
+    weights: str | None = None,
+    source: str = "data",
+) -> tuple[QuadraticRSM, dict, object]:
     """Validate, fit the quadratic, run both outlier checks once; return (model, JSON-ready dict, QQResult)."""
     missing = [c for c in [*factors, response, *([weights] if weights else [])] if c not in data.columns]
     if missing:
-        raise UserError(f"{source}: column(s) {', '.join(missing)} missing; columns are {', '.join(map(str, data.columns))}")
+        raise UserError(
+            f"{source}: column(s) {', '.join(missing)} missing; columns are {', '.join(map(str, data.columns))}"
+        )
     for c in [*factors, response]:
         if not pd.api.types.is_numeric_dtype(data[c]) or data[c].isna().any():
             raise UserError(f"{source}: column {c!r} must be numeric with no blanks; fill or drop those rows")
     need = n_params(len(factors)) + 1
     if len(data) < need:
-        raise UserError(f"{source}: {len(data)} rows is too few to fit the quadratic in {len(factors)} factors; "
-                        f"at least {need} needed")
+        raise UserError(
+            f"{source}: {len(data)} rows is too few to fit the quadratic in {len(factors)} factors; "
+            f"at least {need} needed"
+        )
     X = D.to_coded(data, ranges) if ranges else data
-    model = QuadraticRSM(factors).fit(X[factors], data[response].to_numpy(float),
-                                      data[weights].to_numpy(float) if weights else None)
+    model = QuadraticRSM(factors).fit(
+        X[factors], data[response].to_numpy(float), data[weights].to_numpy(float) if weights else None
+    )
     qq = paper_rule(model.resid_)
     st = studentized_outliers(model)
     s = model.summary_dict(ranges, response)
     s["outliers"] = qq.flagged
     s["studentized_outliers"] = st.flagged
-    s["outlier_rule"] = {"paper": "Q–Q/KDE, Z=Φ⁻¹((i−0.5)/n), Scott bandwidth, Δq at KDE-CDF 0.95",
-                         "studentized": f"externally studentised, Bonferroni |t| > {st.bound:.4g} (α=0.05)"}
+    s["outlier_rule"] = {
+        "paper": "Q–Q/KDE, Z=Φ⁻¹((i−0.5)/n), Scott bandwidth, Δq at KDE-CDF 0.95",
+        "studentized": f"externally studentised, Bonferroni |t| > {st.bound:.4g} (α=0.05)",
+    }
     s["response"] = response
     s = plain(s)
     return model, s, qq
@@ -127,26 +154,42 @@ def _print_tables(model: QuadraticRSM, s: dict, response: str) -> None:
     a = Table("source", "sum sq", "df", "mean sq", "F", "p")
     fmt = lambda v, f: "" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, f)
     for src, row in s["anova"].items():
-        a.add_row(src, fmt(row["sum_sq"], ".5g"), str(int(row["df"])), fmt(row["mean_sq"], ".4g"),
-                  fmt(row["F"], ".4g"), fmt(row["p"], ".4g"))
+        a.add_row(
+            src,
+            fmt(row["sum_sq"], ".5g"),
+            str(int(row["df"])),
+            fmt(row["mean_sq"], ".4g"),
+            fmt(row["F"], ".4g"),
+            fmt(row["p"], ".4g"),
+        )
     con.print(a)
-    con.print(f"R² {s['r2']:.4f}  adj R² {s['adj_r2']:.4f}  pred R² {s['pred_r2']:.4f}  "
-              f"adeq precision {s['adeq_precision']:.3g}  CV {s['cv_pct']:.3g} %  std dev {s['std_dev']:.4g}")
+    con.print(
+        f"R² {s['r2']:.4f}  adj R² {s['adj_r2']:.4f}  pred R² {s['pred_r2']:.4f}  "
+        f"adeq precision {s['adeq_precision']:.3g}  CV {s['cv_pct']:.3g} %  std dev {s['std_dev']:.4g}"
+    )
     con.print(f"coded: {s['coded_equation']}")
     if "actual_equation" in s:
         con.print(f"actual: {s['actual_equation']}")
-    con.print(f"paper-rule outliers (0-based rows): {s['outliers'] or 'none'}; "
-              f"studentised (Bonferroni) outliers: {s['studentized_outliers'] or 'none'}")
+    con.print(
+        f"paper-rule outliers (0-based rows): {s['outliers'] or 'none'}; "
+        f"studentised (Bonferroni) outliers: {s['studentized_outliers'] or 'none'}"
+    )
 
 
 @click.command()
 @click.argument("data_file", metavar="DATA.csv")
-@click.option("--factors", required=True, help="Comma-separated factor columns, in order (letters A, B, … follow it).")
+@click.option(
+    "--factors", required=True, help="Comma-separated factor columns, in order (letters A, B, … follow it)."
+)
 @click.option("--response", required=True, help="Response column.")
-@click.option("--ranges", default=None, help='Actual ranges "A=LOW:HIGH,…"; without, factor columns are coded units.')
+@click.option(
+    "--ranges", default=None, help='Actual ranges "A=LOW:HIGH,…"; without, factor columns are coded units.'
+)
 @click.option("--weights", default=None, help="Column of replicate counts when rows are averages (WLS).")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary instead of tables.")
-@click.option("--plots", type=click.Path(file_okay=False), default=None, help="Write Q–Q and contour plots here.")
+@click.option(
+    "--plots", type=click.Path(file_okay=False), default=None, help="Write Q–Q and contour plots here."
+)
 def fit(data_file, factors, response, ranges, weights, as_json, plots):
     """Fit the full quadratic with ANOVA and a first-pass outlier check (no simulation)."""
     names = parse_factors(factors)
@@ -154,7 +197,10 @@ def fit(data_file, factors, response, ranges, weights, as_json, plots):
     data = _read(data_file)
     model, s, qq = fit_report(data, names, response, rng, weights, source=data_file)
     if plots:
-        s["plots"] = [str(qq_plot(qq, Path(plots) / "qq.png")), str(contour_plots(model, Path(plots) / "contours.png", rng))]
+        s["plots"] = [
+            str(qq_plot(qq, Path(plots) / "qq.png")),
+            str(contour_plots(model, Path(plots) / "contours.png", rng)),
+        ]
     if as_json:
         click.echo(json.dumps(s, indent=2))
     else:

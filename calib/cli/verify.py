@@ -18,16 +18,34 @@ from calib.viz.plots_verify import verify_plot
 
 
 @click.command("verify")
-@click.option("--study", "study_path", type=click.Path(), default=None,
-              help="study.toml (or its folder) whose material and contact law to verify; default: the tiny preset")
-@click.option("--case", "only", multiple=True, metavar="NAME",
-              help="run only this case (repeatable); `--list` names them")
+@click.option(
+    "--study",
+    "study_path",
+    type=click.Path(),
+    default=None,
+    help="study.toml (or its folder) whose material and contact law to verify; default: the tiny preset",
+)
+@click.option(
+    "--case",
+    "only",
+    multiple=True,
+    metavar="NAME",
+    help="run only this case (repeatable); `--list` names them",
+)
 @click.option("--list", "list_cases", is_flag=True, help="print the case names and exit")
-@click.option("--out", type=click.Path(file_okay=False), default=None,
-              help="keep the decks and LIGGGHTS output in this folder (default: a temporary one, removed)")
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="keep the decks and LIGGGHTS output in this folder (default: a temporary one, removed)",
+)
 @click.option("--json", "as_json", is_flag=True, help="one JSON object per compared quantity per line")
-@click.option("--plot", type=click.Path(dir_okay=False), default=None, help="write a PNG of the recorded series")
-@click.option("--markdown", type=click.Path(dir_okay=False), default=None, help="also write the table as markdown")
+@click.option(
+    "--plot", type=click.Path(dir_okay=False), default=None, help="write a PNG of the recorded series"
+)
+@click.option(
+    "--markdown", type=click.Path(dir_okay=False), default=None, help="also write the table as markdown"
+)
 def verify_cmd(study_path, only, list_cases, out, as_json, plot, markdown):
     """Run tiny real LIGGGHTS cases of the study's contact law and compare each with theory.
 
@@ -64,8 +82,11 @@ def verify_cmd(study_path, only, list_cases, out, as_json, plot, markdown):
         bad = [r for r in results if r.status in ("fail", "error")]
         for r in bad:
             click.echo(f"{r.status}: {r.case} {r.quantity}: {r.note}", err=True)
-        click.echo(f"{len(results) - len(bad)} of {len(results)} within tolerance or reported only; "
-                   f"{len(bad)} failed", err=True)
+        click.echo(
+            f"{len(results) - len(bad)} of {len(results)} within tolerance or reported only; "
+            f"{len(bad)} failed",
+            err=True,
+        )
     if not V.passed(results):
         sys.exit(1)
 

@@ -16,8 +16,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from calib.sim.conditions import CONDITION_COLUMNS
 from calib.errors import UserError
+from calib.sim.conditions import CONDITION_COLUMNS
 
 # observation column -> (RunResult observable, how the simulated value maps to real scale)
 # scale: "angle" unchanged, "length" / factor, "mass" / factor^3, "time" / sqrt(factor), "none"
@@ -34,19 +34,23 @@ OBSERVABLES: dict[str, tuple[str, str]] = {
     "bulk_density_kg_m3": ("bulk_density_kg_m3", "none"),
     "discharge_s": ("discharge_s", "time"),
 }
-RESERVED = {"experiment", "image", "clogged", "sd_deg"} | set(CONDITION_COLUMNS) | set(OBSERVABLES) | {
-    f"sd_{k}" for k in OBSERVABLES}
+RESERVED = (
+    {"experiment", "image", "clogged", "sd_deg"}
+    | set(CONDITION_COLUMNS)
+    | set(OBSERVABLES)
+    | {f"sd_{k}" for k in OBSERVABLES}
+)
 DEFAULT_REL_SD = 0.05  # relative SD assumed for non-angle observables without an sd_ column
 
 
 @dataclass
 class Row:
-    line: int                  # line number in the CSV (header = 1)
+    line: int  # line number in the CSV (header = 1)
     experiment: str
-    conditions: dict           # real-scale condition values (NaN / "" when blank)
+    conditions: dict  # real-scale condition values (NaN / "" when blank)
     covariates: dict
-    obs: dict                  # observation column -> value
-    sd: dict                   # observation column -> SD (as given; NaN = use the default)
+    obs: dict  # observation column -> value
+    sd: dict  # observation column -> SD (as given; NaN = use the default)
     clogged: bool | None = None
     image: str = ""
     image_warnings: list = field(default_factory=list)
@@ -116,8 +120,10 @@ def load(path, study=None, measure_images: bool = True) -> Measurements:
     if "experiment" not in cols:
         raise UserError(f"{p}: column `experiment` is missing (one label per measured pile)")
     if not any(c in cols for c in list(OBSERVABLES) + ["image"]):
-        raise UserError(f"{p}: no usable observation column; give `angle_deg` or `image` "
-                        f"(or one of {', '.join(OBSERVABLES)})")
+        raise UserError(
+            f"{p}: no usable observation column; give `angle_deg` or `image` "
+            f"(or one of {', '.join(OBSERVABLES)})"
+        )
     for c in cols:
         if c.startswith("sd_") and c != "sd_deg" and c[3:] not in OBSERVABLES:
             raise UserError(f"{p}: column {c}: no observable {c[3:]!r} to attach an SD to")
@@ -152,8 +158,9 @@ def load(path, study=None, measure_images: bool = True) -> Measurements:
         for c in ("angle_deg", "angle_left_deg", "angle_right_deg"):
             if c in obs and not 0 < obs[c] < 90:
                 raise UserError(f"{where} {c}: {obs[c]:g} is not an angle in (0, 90) degrees")
-        row = Row(line=i, experiment=exp, conditions=cond, covariates={}, obs=obs, sd=sd,
-                  image=rec.get("image", ""))
+        row = Row(
+            line=i, experiment=exp, conditions=cond, covariates={}, obs=obs, sd=sd, image=rec.get("image", "")
+        )
         if rec.get("clogged", ""):
             row.clogged = _bool(rec["clogged"], f"{where} clogged")
         for c in cols:
@@ -166,7 +173,9 @@ def load(path, study=None, measure_images: bool = True) -> Measurements:
         if row.image and measure_images:
             _measure_row_image(row, p.parent, where)
         if not row.obs and not row.clogged:
-            raise UserError(f"{where}: no observation (angle_deg, image or another observable column is blank)")
+            raise UserError(
+                f"{where}: no observation (angle_deg, image or another observable column is blank)"
+            )
         if study is not None:
             from calib.sim.conditions import check_conditions
 
@@ -178,7 +187,7 @@ def load(path, study=None, measure_images: bool = True) -> Measurements:
 def _measure_row_image(row: Row, folder: Path, where: str) -> None:
     from calib.measure import repose
 
-    img = (folder / row.image)
+    img = folder / row.image
     if not img.is_file():
         raise UserError(f"{where} image: {row.image} not found (paths are relative to the CSV's folder)")
     width = row.conditions.get("platform_diameter_mm", math.nan)
@@ -235,6 +244,10 @@ def write_csv(path, rows: list[dict], columns: list[str] | None = None) -> Path:
         w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()
         for r in rows:
-            w.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
-                        for k, v in r.items()})
+            w.writerow(
+                {
+                    k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
+                    for k, v in r.items()
+                }
+            )
     return path

@@ -26,7 +26,7 @@ class Grains:
     def __len__(self) -> int:
         return len(self.radius)
 
-    def select(self, mask: np.ndarray) -> "Grains":
+    def select(self, mask: np.ndarray) -> Grains:
         return Grains(self.xyz[mask], self.radius[mask], self.type[mask])
 
 
@@ -70,7 +70,9 @@ def _profile(r: np.ndarray, top: np.ndarray, dr: float, r_max: float) -> tuple[n
     return centres, h
 
 
-def projected_outline(grains: Grains, theta: float, step: float, half_width: float) -> tuple[np.ndarray, np.ndarray]:
+def projected_outline(
+    grains: Grains, theta: float, step: float, half_width: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Exact upper outline of the spheres seen side-on, looking perpendicular to azimuth theta.
 
     Positions u = x cos(theta) + y sin(theta) sampled every `step` over [-half_width, half_width] (and a step);
@@ -108,8 +110,9 @@ class SectorAngles:
         return asdict(self)
 
 
-def sector_angles(grains: Grains, platform_radius: float, n_sectors: int = N_SECTORS,
-                  px_per_grain: float = 12.0) -> SectorAngles:
+def sector_angles(
+    grains: Grains, platform_radius: float, n_sectors: int = N_SECTORS, px_per_grain: float = 12.0
+) -> SectorAngles:
     """The paper's flank angle on the exact outlines of the pile seen from n/2 directions (n flanks).
 
     Sector k is the flank at azimuth 2 pi k / n: the right flank of the outline seen perpendicular to
@@ -150,7 +153,6 @@ class SurfaceAngles:
     band_m: list[float] = field(default_factory=list)  # [r_from, r_to] of the flank band fitted
 
 
-
 def _radial_envelope(r: np.ndarray, z: np.ndarray, R: np.ndarray, step: float, n: int) -> np.ndarray:
     """Highest sphere surface over radial positions step * (0..n-1) (0 where no grain is): h(r)."""
     h = np.zeros(n)
@@ -166,8 +168,9 @@ def _radial_envelope(r: np.ndarray, z: np.ndarray, R: np.ndarray, step: float, n
     return h
 
 
-def surface_angles(grains: Grains, platform_radius: float, n_sectors: int = N_SECTORS,
-                   px_per_grain: float = 12.0) -> SurfaceAngles:
+def surface_angles(
+    grains: Grains, platform_radius: float, n_sectors: int = N_SECTORS, px_per_grain: float = 12.0
+) -> SurfaceAngles:
     """The pile's angle from the grain coordinates of its free surface, with its own standard error.
 
     The free surface of each azimuth wedge (wedge k centred on azimuth 2 pi k / n, the side of
@@ -191,8 +194,12 @@ def surface_angles(grains: Grains, platform_radius: float, n_sectors: int = N_SE
     n = int(math.ceil((platform_radius + d) / step)) + 1
     phi = np.mod(np.arctan2(y, x) + math.pi / n_sectors, 2 * math.pi)
     sector = np.minimum((phi / (2 * math.pi) * n_sectors).astype(int), n_sectors - 1)
-    prof = np.array([_radial_envelope(r[sector == k], z[sector == k], grains.radius[sector == k], step, n)
-                     for k in range(n_sectors)])
+    prof = np.array(
+        [
+            _radial_envelope(r[sector == k], z[sector == k], grains.radius[sector == k], step, n)
+            for k in range(n_sectors)
+        ]
+    )
     grid = step * np.arange(n)
     mean = prof.mean(axis=0)
     xs = np.concatenate([-grid[:0:-1], grid])
@@ -217,11 +224,17 @@ def surface_angles(grains: Grains, platform_radius: float, n_sectors: int = N_SE
     arr = np.array(angles, float)
     good = arr[np.isfinite(arr)]
     if good.size < 2:
-        return SurfaceAngles(float(good.mean()) if good.size else math.nan, math.nan, math.nan,
-                             [float(a) for a in arr], [float(lo), float(hi)])
+        return SurfaceAngles(
+            float(good.mean()) if good.size else math.nan,
+            math.nan,
+            math.nan,
+            [float(a) for a in arr],
+            [float(lo), float(hi)],
+        )
     sd = float(good.std(ddof=1))
-    return SurfaceAngles(float(good.mean()), sd / math.sqrt(good.size), sd, [float(a) for a in arr],
-                         [float(lo), float(hi)])
+    return SurfaceAngles(
+        float(good.mean()), sd / math.sqrt(good.size), sd, [float(a) for a in arr], [float(lo), float(hi)]
+    )
 
 
 def pile_volume(grains: Grains, platform_radius: float) -> float:
@@ -242,8 +255,13 @@ def pile_volume(grains: Grains, platform_radius: float) -> float:
     return float(np.sum(2 * np.pi * rc * h * dr))
 
 
-def silhouette(grains: Grains, platform_radius: float, platform_thickness: float,
-               px_per_grain: float = 12.0, margin_grains: float = 3.0) -> tuple[np.ndarray, float, int]:
+def silhouette(
+    grains: Grains,
+    platform_radius: float,
+    platform_thickness: float,
+    px_per_grain: float = 12.0,
+    margin_grains: float = 3.0,
+) -> tuple[np.ndarray, float, int]:
     """Side view along y as a camera would see it: white grains and platform on black.
 
     Returns (uint8 image, mm per pixel, platform top row).
@@ -261,8 +279,13 @@ def silhouette(grains: Grains, platform_radius: float, platform_thickness: float
     img = np.zeros((H, W), np.uint8)
     row0 = int(round(height / m_per_px))  # z = 0 (platform top)
     col = lambda xv: (xv + half_w) / m_per_px  # noqa: E731
-    cv2.rectangle(img, (int(round(col(-platform_radius))), row0),
-                  (int(round(col(platform_radius))), row0 + int(round(thick / m_per_px))), 255, -1)
+    cv2.rectangle(
+        img,
+        (int(round(col(-platform_radius))), row0),
+        (int(round(col(platform_radius))), row0 + int(round(thick / m_per_px))),
+        255,
+        -1,
+    )
     shift = 4  # sub-pixel drawing
     for (xv, _, zv), rv in zip(grains.xyz, grains.radius):
         c = (int(round(col(xv) * 2**shift)), int(round((row0 - zv / m_per_px) * 2**shift)))

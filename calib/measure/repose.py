@@ -89,6 +89,7 @@ class PileAngles:
 
 # ---------------------------------------------------------------- image -> level binary mask
 
+
 def _load_gray(img_or_path) -> tuple[np.ndarray, str | None]:
     """Grayscale uint8 image from a path or an array; unreadable input raises UserError."""
     if isinstance(img_or_path, (str, Path)):
@@ -108,7 +109,9 @@ def _load_gray(img_or_path) -> tuple[np.ndarray, str | None]:
     if img.dtype != np.uint8:
         img = img.astype(np.float64)
         lo, hi = float(img.min()), float(img.max())
-        img = np.zeros(img.shape, np.uint8) if hi <= lo else ((img - lo) * (255.0 / (hi - lo))).astype(np.uint8)
+        img = (
+            np.zeros(img.shape, np.uint8) if hi <= lo else ((img - lo) * (255.0 / (hi - lo))).astype(np.uint8)
+        )
     return img, name
 
 
@@ -166,7 +169,7 @@ def _platform_row(blob: np.ndarray) -> tuple[int, bool]:
     r_bot = rows[-1]
     left = np.argmax(blob, axis=1)
     right = blob.shape[1] - 1 - np.argmax(blob[:, ::-1], axis=1)
-    ref_l, ref_r = np.median(left[r_bot - 2:r_bot + 1]), np.median(right[r_bot - 2:r_bot + 1])
+    ref_l, ref_r = np.median(left[r_bot - 2 : r_bot + 1]), np.median(right[r_bot - 2 : r_bot + 1])
     r = r_bot
     while r > rows[0] and abs(left[r - 1] - ref_l) <= 2 and abs(right[r - 1] - ref_r) <= 2:
         r -= 1
@@ -176,6 +179,7 @@ def _platform_row(blob: np.ndarray) -> tuple[int, bool]:
 
 
 # ---------------------------------------------------------------- outline -> polynomial fit
+
 
 def _cheb_design(t: np.ndarray, order: int) -> np.ndarray:
     return np.polynomial.chebyshev.chebvander(t, order)
@@ -200,7 +204,7 @@ def _cv_errors(t, y, max_order, block=8, folds=5, pos=None):
     V = _cheb_design(t, max_order)
     cv = np.empty((max_order, folds))
     for i, k in enumerate(range(1, max_order + 1)):
-        A = V[:, :k + 1]
+        A = V[:, : k + 1]
         for f in range(folds):
             tr = fold != f
             c, *_ = np.linalg.lstsq(A[tr], y[tr], rcond=None)
@@ -263,15 +267,19 @@ def _linear_intervals(u, d1, d2, eps, min_frac, side, line):
         if kept or eps == 0:
             break
     if kept and used_eps > eps:
-        warnings.append(f"{side} flank: no linear interval spans {min_frac:.0%} of the base width at "
-                        f"eps={eps:g}; used eps={used_eps:g}")
+        warnings.append(
+            f"{side} flank: no linear interval spans {min_frac:.0%} of the base width at "
+            f"eps={eps:g}; used eps={used_eps:g}"
+        )
     elif not kept and runs:
         kept = [runs[int(np.argmax(ext))]]
-        warnings.append(f"{side} flank: no linear interval spans {min_frac:.0%} of the base width even at "
-                        f"eps={used_eps:g} (longest {max(ext) / REF_WIDTH:.0%}); used the longest interval")
+        warnings.append(
+            f"{side} flank: no linear interval spans {min_frac:.0%} of the base width even at "
+            f"eps={used_eps:g} (longest {max(ext) / REF_WIDTH:.0%}); used the longest interval"
+        )
     used = np.zeros(u.size, bool)
     for i, j in kept:
-        used[i:j + 1] = True
+        used[i : j + 1] = True
     if used.any():
         return float(np.mean(d1[used])), used, kept, warnings
     warnings.append(f"{side} flank: no stretch with |y''| < eps={eps:g}; used the straight-line fit")
@@ -310,11 +318,21 @@ def _fit_flank(x, y, line_x, line_y, *, base_w, eps, min_frac, max_order, side, 
                 angles.append(angle)
                 continue
             _, e1, e2 = _poly(t, v, k, dt)
-            angles.append(math.degrees(math.atan(abs(_linear_intervals(u, e1, e2, eps, min_frac, side, line)[0]))))
+            angles.append(
+                math.degrees(math.atan(abs(_linear_intervals(u, e1, e2, eps, min_frac, side, line)[0])))
+            )
         angle = float(np.dot(w, angles))
-    return FlankFit(x=x, y=y, fit=fit / s, used=used, order=order, r2=float(r2), angle_deg=angle,
-                    line_deg=math.degrees(math.atan(abs(line))),
-                    intervals=[(float(x[i]), float(x[j])) for i, j in kept])
+    return FlankFit(
+        x=x,
+        y=y,
+        fit=fit / s,
+        used=used,
+        order=order,
+        r2=float(r2),
+        angle_deg=angle,
+        line_deg=math.degrees(math.atan(abs(line))),
+        intervals=[(float(x[i]), float(x[j])) for i, j in kept],
+    )
 
 
 SHAPES = ("cone", "frustum", "irregular")
@@ -350,11 +368,15 @@ def classify_shape(cols, h, apex, base_width, resolution, slope_band=SLOPE_BAND)
         top, mid = cols[h >= 0.95 * hm], cols[h >= 0.7 * hm]
         if hm < FRUSTUM_DROP * h_int and np.ptp(top) > 0.15 * base_width and np.ptp(top) > 0.5 * np.ptp(mid):
             shape = "frustum"
-            reasons.append(f"flat top {np.ptp(top) / base_width:.0%} of the base wide, "
-                           f"{hm / h_int:.0%} of the height where the flank lines meet")
+            reasons.append(
+                f"flat top {np.ptp(top) / base_width:.0%} of the base wide, "
+                f"{hm / h_int:.0%} of the height where the flank lines meet"
+            )
             high = np.flatnonzero(h >= slope_band[1] * hm)
-            limits = {"left": (float(cols[0]), float(cols[high[0]]), hm),
-                      "right": (float(cols[high[-1]]), float(cols[-1]), hm)}
+            limits = {
+                "left": (float(cols[0]), float(cols[high[0]]), hm),
+                "right": (float(cols[high[-1]]), float(cols[-1]), hm),
+            }
     else:
         shape = "irregular"
         reasons.append("a flank does not rise towards the apex")
@@ -373,21 +395,37 @@ def classify_shape(cols, h, apex, base_width, resolution, slope_band=SLOPE_BAND)
                 if abs(float(cols[idx[end]] - cols[idx[low[0]]])) < 0.05 * base_width:
                     low = low[:0]
             if low.size:
-                j = idx[int(np.argmax(hh[:low[0]]))]  # the flank's own peak, before the dip
+                j = idx[int(np.argmax(hh[: low[0]]))]  # the flank's own peak, before the dip
                 shape = "irregular"
-                reasons.append(f"{side} flank dips {float((run - hh)[low[0]]) / hm:.0%} of the height "
-                               f"below its own peak before the apex")
-                limits[side] = ((float(cols[0]), float(cols[j]), float(h[j])) if side == "left"
-                                else (float(cols[j]), float(cols[-1]), float(h[j])))
+                reasons.append(
+                    f"{side} flank dips {float((run - hh)[low[0]]) / hm:.0%} of the height "
+                    f"below its own peak before the apex"
+                )
+                limits[side] = (
+                    (float(cols[0]), float(cols[j]), float(h[j]))
+                    if side == "left"
+                    else (float(cols[j]), float(cols[-1]), float(h[j]))
+                )
     return shape, limits, "; ".join(reasons)
 
 
 # ---------------------------------------------------------------- public API
 
-def measure_outline(x: np.ndarray, h: np.ndarray, *, base_width: float | None = None, resolution: float = 1.0,
-                    eps: float = DEFAULT_EPS, min_interval_frac: float = 0.3, max_order: int = DEFAULT_MAX_ORDER,
-                    slope_band: tuple[float, float] = SLOPE_BAND, order_rule: str = "cv",
-                    warnings: list | None = None, classify: bool | str = True) -> PileAngles:
+
+def measure_outline(
+    x: np.ndarray,
+    h: np.ndarray,
+    *,
+    base_width: float | None = None,
+    resolution: float = 1.0,
+    eps: float = DEFAULT_EPS,
+    min_interval_frac: float = 0.3,
+    max_order: int = DEFAULT_MAX_ORDER,
+    slope_band: tuple[float, float] = SLOPE_BAND,
+    order_rule: str = "cv",
+    warnings: list | None = None,
+    classify: bool | str = True,
+) -> PileAngles:
     """The paper's angles from an upper outline: heights h above the platform at increasing positions x.
 
     Any length unit (image px, or metres of an outline computed from grain coordinates); `resolution`
@@ -419,15 +457,24 @@ def measure_outline(x: np.ndarray, h: np.ndarray, *, base_width: float | None = 
     if classify == "flank":
         high = np.flatnonzero(h >= slope_band[1] * hm)
         shape, why = "frustum", ""
-        limits = {"left": (float(cols[0]), float(cols[high[0]]), hm), "right": (float(cols[high[-1]]), float(cols[-1]), hm)}
+        limits = {
+            "left": (float(cols[0]), float(cols[high[0]]), hm),
+            "right": (float(cols[high[-1]]), float(cols[-1]), hm),
+        }
     elif classify:
         shape, limits, why = classify_shape(cols, h, apex, base_width, resolution, slope_band)
     else:  # the caller knows the outline is one pile's symmetric profile: split at the apex
-        shape, limits, why = "cone", {"left": (float(cols[0]), apex, hm), "right": (apex, float(cols[-1]), hm)}, ""
+        shape, limits, why = (
+            "cone",
+            {"left": (float(cols[0]), apex, hm), "right": (apex, float(cols[-1]), hm)},
+            "",
+        )
     res.shape = shape
     if shape != "cone" and classify is True:
-        warnings.append(f"pile shape {shape}: {why}; flank angles measured from the toe to "
-                        + ("the shoulder of the flat top" if shape == "frustum" else "each flank's own peak"))
+        warnings.append(
+            f"pile shape {shape}: {why}; flank angles measured from the toe to "
+            + ("the shoulder of the flat top" if shape == "frustum" else "each flank's own peak")
+        )
     fits = {}
     for side in ("left", "right"):
         lo, hi, top_h = limits[side]
@@ -442,9 +489,19 @@ def measure_outline(x: np.ndarray, h: np.ndarray, *, base_width: float | None = 
         order = np.argsort(u)
         # the 30 % rule is relative to the base; on a frustum or a lone flank, to twice the flank's extent
         ref_w = base_width if shape == "cone" else 2.0 * float(np.ptp(cols[on]) + resolution)
-        f = _fit_flank(u[order], h[sel][order], np.abs(cols[on] - end), h[on], base_w=ref_w, eps=eps,
-                       min_frac=min_interval_frac, max_order=max_order, side=side, warnings=warnings,
-                       order_rule=order_rule)
+        f = _fit_flank(
+            u[order],
+            h[sel][order],
+            np.abs(cols[on] - end),
+            h[on],
+            base_w=ref_w,
+            eps=eps,
+            min_frac=min_interval_frac,
+            max_order=max_order,
+            side=side,
+            warnings=warnings,
+            order_rule=order_rule,
+        )
         f.x = xs[order]
         if side == "left":
             f.intervals = [(end - b, end - a) for a, b in f.intervals]
@@ -466,12 +523,22 @@ def measure_outline(x: np.ndarray, h: np.ndarray, *, base_width: float | None = 
     return res
 
 
-def measure_mask(mask: np.ndarray, *, mm_per_px: float | None = None, platform_row: int | None = None,
-                 eps: float = DEFAULT_EPS, min_interval_frac: float = 0.3,
-                 platform_width_mm: float | None = None, max_order: int = DEFAULT_MAX_ORDER,
-                 slope_band: tuple[float, float] = SLOPE_BAND, order_rule: str = "cv",
-                 file: str | None = None, platform_width_px: float | None = None,
-                 _warnings: list | None = None, _one_blob: bool = False) -> PileAngles:
+def measure_mask(
+    mask: np.ndarray,
+    *,
+    mm_per_px: float | None = None,
+    platform_row: int | None = None,
+    eps: float = DEFAULT_EPS,
+    min_interval_frac: float = 0.3,
+    platform_width_mm: float | None = None,
+    max_order: int = DEFAULT_MAX_ORDER,
+    slope_band: tuple[float, float] = SLOPE_BAND,
+    order_rule: str = "cv",
+    file: str | None = None,
+    platform_width_px: float | None = None,
+    _warnings: list | None = None,
+    _one_blob: bool = False,
+) -> PileAngles:
     """Repose angles of a level binary silhouette (True/nonzero = pile, rows >= platform_row ignored).
 
     platform_width_px: the platform's width when the caller found it (sets the scale from platform_width_mm).
@@ -503,8 +570,10 @@ def measure_mask(mask: np.ndarray, *, mm_per_px: float | None = None, platform_r
     res.outline = np.stack([cols.astype(float), top[cols].astype(float)], axis=1)
     cut = [side for side, c in (("left", cols[0] == 0), ("right", cols[-1] == pile.shape[1] - 1)) if c]
     for side in cut:
-        warnings.append(f"pile cut by the {side} image border: that flank and the base width are incomplete; "
-                        "no angle given for it")
+        warnings.append(
+            f"pile cut by the {side} image border: that flank and the base width are incomplete; "
+            "no angle given for it"
+        )
     cut_top = bool(pile[0].any())
     if cut_top:
         warnings.append("pile cut by the top image border: height and apex are missing; no angle given")
@@ -517,28 +586,54 @@ def measure_mask(mask: np.ndarray, *, mm_per_px: float | None = None, platform_r
         plat_w = base_w
     if platform_width_mm is not None:
         if not bar and platform_width_px is None:
-            warnings.append("scale from --platform-width-mm taken on the pile's base: no platform band was seen")
+            warnings.append(
+                "scale from --platform-width-mm taken on the pile's base: no platform band was seen"
+            )
         scale = platform_width_mm / plat_w
         if mm_per_px is None:
             mm_per_px = scale
         elif abs(scale / mm_per_px - 1) > 0.05:
-            warnings.append(f"wrong scale? --mm-per-px {mm_per_px:g} and --platform-width-mm give "
-                            f"{scale:.4g} mm/px ({scale / mm_per_px - 1:+.0%}); used --mm-per-px")
+            warnings.append(
+                f"wrong scale? --mm-per-px {mm_per_px:g} and --platform-width-mm give "
+                f"{scale:.4g} mm/px ({scale / mm_per_px - 1:+.0%}); used --mm-per-px"
+            )
     if mm_per_px is not None:
         res.mm_per_px = float(mm_per_px)
         res.px_per_mm = 1.0 / float(mm_per_px)
         res.height_mm, res.base_width_mm = res.height_px * mm_per_px, base_w * mm_per_px
     res.traditional_deg = math.degrees(math.atan(res.height_px / (base_w / 2)))
 
-    flanks = measure_outline(cols.astype(float), h, base_width=base_w, resolution=1.0, eps=eps,
-                             min_interval_frac=min_interval_frac, max_order=max_order,
-                             slope_band=slope_band, order_rule=order_rule, warnings=warnings)
+    flanks = measure_outline(
+        cols.astype(float),
+        h,
+        base_width=base_w,
+        resolution=1.0,
+        eps=eps,
+        min_interval_frac=min_interval_frac,
+        max_order=max_order,
+        slope_band=slope_band,
+        order_rule=order_rule,
+        warnings=warnings,
+    )
     for f in (flanks.left_fit, flanks.right_fit):
         if f is not None:  # heights above the platform -> rows of the level image
             f.y = platform_row - f.y
             f.fit = platform_row - f.fit
-    for k in ("left_deg", "right_deg", "mean_deg", "r2", "line_left_deg", "line_right_deg", "r2_left",
-              "r2_right", "poly_order", "left_fit", "right_fit", "ok", "shape"):
+    for k in (
+        "left_deg",
+        "right_deg",
+        "mean_deg",
+        "r2",
+        "line_left_deg",
+        "line_right_deg",
+        "r2_left",
+        "r2_right",
+        "poly_order",
+        "left_fit",
+        "right_fit",
+        "ok",
+        "shape",
+    ):
         setattr(res, k, getattr(flanks, k))
     if cut_top:
         cut = ["left", "right"]
@@ -553,10 +648,18 @@ def measure_mask(mask: np.ndarray, *, mm_per_px: float | None = None, platform_r
     return res
 
 
-def measure_image(img_or_path, *, eps: float = DEFAULT_EPS, min_interval_frac: float = 0.3,
-                  mm_per_px: float | None = None, platform_width_mm: float | None = None,
-                  platform_row: int | None = None, max_order: int = DEFAULT_MAX_ORDER,
-                  slope_band: tuple[float, float] = SLOPE_BAND, order_rule: str = "cv") -> PileAngles:
+def measure_image(
+    img_or_path,
+    *,
+    eps: float = DEFAULT_EPS,
+    min_interval_frac: float = 0.3,
+    mm_per_px: float | None = None,
+    platform_width_mm: float | None = None,
+    platform_row: int | None = None,
+    max_order: int = DEFAULT_MAX_ORDER,
+    slope_band: tuple[float, float] = SLOPE_BAND,
+    order_rule: str = "cv",
+) -> PileAngles:
     """Repose angles from a photo or rendering: scene (background, level, platform, pile), then the outline fit.
 
     With `platform_row` given the image is taken as already level and that row as the platform surface.
@@ -566,23 +669,44 @@ def measure_image(img_or_path, *, eps: float = DEFAULT_EPS, min_interval_frac: f
     _check_scale(mm_per_px, platform_width_mm)
     gray, name = _load_gray(img_or_path)
     if int(gray.max()) - int(gray.min()) < 10:
-        return PileAngles(file=name, ok=False, eps=eps, mm_per_px=mm_per_px,
-                          warnings=["no pile found: the image is blank (no contrast)"])
+        return PileAngles(
+            file=name,
+            ok=False,
+            eps=eps,
+            mm_per_px=mm_per_px,
+            warnings=["no pile found: the image is blank (no contrast)"],
+        )
     smooth = cv2.GaussianBlur(gray, (5, 5), 0)
     sc = scene_mod.analyse(smooth, platform_row=platform_row)
     if sc.fatal is not None or sc.pile is None:
-        res = PileAngles(file=name, ok=False, eps=eps, mm_per_px=mm_per_px,
-                         warnings=sc.warnings + [sc.fatal or "no pile found"])
+        res = PileAngles(
+            file=name,
+            ok=False,
+            eps=eps,
+            mm_per_px=mm_per_px,
+            warnings=sc.warnings + [sc.fatal or "no pile found"],
+        )
         res.tilt_deg, res.level_matrix, res.scene = float(sc.tilt_deg), sc.level_matrix, sc.to_dict()
         res.shape = "none"
         return res
     plat_w = None
     if sc.platform_found and sc.platform_ends_px is not None:
         plat_w = sc.platform_ends_px[1] - sc.platform_ends_px[0] + 1
-    res = measure_mask(sc.pile, mm_per_px=mm_per_px, platform_row=int(sc.platform_row), eps=eps,
-                       min_interval_frac=min_interval_frac, platform_width_mm=platform_width_mm,
-                       max_order=max_order, slope_band=slope_band, order_rule=order_rule, file=name,
-                       platform_width_px=plat_w, _warnings=list(sc.warnings), _one_blob=True)
+    res = measure_mask(
+        sc.pile,
+        mm_per_px=mm_per_px,
+        platform_row=int(sc.platform_row),
+        eps=eps,
+        min_interval_frac=min_interval_frac,
+        platform_width_mm=platform_width_mm,
+        max_order=max_order,
+        slope_band=slope_band,
+        order_rule=order_rule,
+        file=name,
+        platform_width_px=plat_w,
+        _warnings=list(sc.warnings),
+        _one_blob=True,
+    )
     res.tilt_deg, res.level_matrix, res.scene = float(sc.tilt_deg), sc.level_matrix, sc.to_dict()
     return res
 
@@ -613,42 +737,66 @@ def save_debug_overlay(result: PileAngles, image, path) -> Path:
             continue
         cv2.polylines(img, [to_img(f.x, f.fit)], False, (255, 80, 0), lw)
         for i, j in _runs(f.used):
-            cv2.polylines(img, [to_img(f.x[i:j + 1], f.fit[i:j + 1])], False, (0, 0, 255), 4 * lw)
+            cv2.polylines(img, [to_img(f.x[i : j + 1], f.fit[i : j + 1])], False, (0, 0, 255), 4 * lw)
     if not math.isnan(result.platform_row):
         w = img.shape[1]
-        cv2.polylines(img, [to_img(np.array([0.0, w - 1.0]), np.full(2, result.platform_row))],
-                      False, (0, 220, 220), lw)
+        cv2.polylines(
+            img, [to_img(np.array([0.0, w - 1.0]), np.full(2, result.platform_row))], False, (0, 220, 220), lw
+        )
     sc = result.scene or {}
     row = result.platform_row
     for key, colour in (("platform_ends_px", (0, 220, 220)), ("base_ends_px", (255, 0, 255))):
         ends = sc.get(key)
         if ends and not math.isnan(row):  # ticks at the platform's ends and at the pile's base ends
             for e in ends:
-                cv2.polylines(img, [to_img(np.array([e, e], float), np.array([row - 15.0, row + 15.0]))],
-                              False, colour, 2 * lw)
+                cv2.polylines(
+                    img,
+                    [to_img(np.array([e, e], float), np.array([row - 15.0, row + 15.0]))],
+                    False,
+                    colour,
+                    2 * lw,
+                )
     for o in sc.get("objects", []):  # things that are not the pile, boxed in the level frame
         x, y, bw, bh = o["box_px"]
         box = to_img(np.array([x, x + bw, x + bw, x], float), np.array([y, y, y + bh, y + bh], float))
         cv2.polylines(img, [box], True, (0, 140, 255), lw)
         p = box[0, 0]
-        cv2.putText(img, o["kind"], (int(p[0]), max(int(p[1]) - 4, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
-                    (0, 140, 255), 1, cv2.LINE_AA)
+        cv2.putText(
+            img,
+            o["kind"],
+            (int(p[0]), max(int(p[1]) - 4, 10)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.5,
+            (0, 140, 255),
+            1,
+            cv2.LINE_AA,
+        )
 
     def fmt(v):
         return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.2f}"
 
-    lines = [f"left {fmt(result.left_deg)}  right {fmt(result.right_deg)}  mean {fmt(result.mean_deg)} deg",
-             f"line fit L {fmt(result.line_left_deg)} R {fmt(result.line_right_deg)}  "
-             f"traditional {fmt(result.traditional_deg)} deg",
-             f"R2 {fmt(result.r2)}  order {result.poly_order}  eps {result.eps:g}  tilt {fmt(result.tilt_deg)} deg"
-             f"  shape {result.shape}"]
+    lines = [
+        f"left {fmt(result.left_deg)}  right {fmt(result.right_deg)}  mean {fmt(result.mean_deg)} deg",
+        f"line fit L {fmt(result.line_left_deg)} R {fmt(result.line_right_deg)}  "
+        f"traditional {fmt(result.traditional_deg)} deg",
+        f"R2 {fmt(result.r2)}  order {result.poly_order}  eps {result.eps:g}  tilt {fmt(result.tilt_deg)} deg"
+        f"  shape {result.shape}",
+    ]
     lines += result.warnings
     scale = max(img.shape[1] / 1400, 0.4)
     step = int(28 * scale)
     cv2.rectangle(img, (0, 0), (img.shape[1] - 1, step * len(lines) + step // 2), (30, 30, 30), -1)
     for k, text in enumerate(lines):
-        cv2.putText(img, text, (10, step * (k + 1)), cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale,
-                    (255, 255, 255), 1, cv2.LINE_AA)
+        cv2.putText(
+            img,
+            text,
+            (10, step * (k + 1)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.7 * scale,
+            (255, 255, 255),
+            1,
+            cv2.LINE_AA,
+        )
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out), img):

@@ -56,15 +56,22 @@ class Scene:
 
     def to_dict(self) -> dict:
         f = lambda v: None if v is None or (isinstance(v, float) and math.isnan(v)) else float(v)  # noqa: E731
-        return {"pile_polarity": "bright" if self.bright else "dark", "contrast": f(self.contrast),
-                "tilt_deg": f(self.tilt_deg), "platform_found": self.platform_found,
-                "platform_row": f(self.platform_row),
-                "platform_ends_px": None if self.platform_ends_px is None else [float(v) for v in self.platform_ends_px],
-                "base_ends_px": None if self.base_ends_px is None else [float(v) for v in self.base_ends_px],
-                "objects": [o.to_dict() for o in self.objects]}
+        return {
+            "pile_polarity": "bright" if self.bright else "dark",
+            "contrast": f(self.contrast),
+            "tilt_deg": f(self.tilt_deg),
+            "platform_found": self.platform_found,
+            "platform_row": f(self.platform_row),
+            "platform_ends_px": None
+            if self.platform_ends_px is None
+            else [float(v) for v in self.platform_ends_px],
+            "base_ends_px": None if self.base_ends_px is None else [float(v) for v in self.base_ends_px],
+            "objects": [o.to_dict() for o in self.objects],
+        }
 
 
 # ---------------------------------------------------------------- background
+
 
 def _design(x, y):
     return np.stack([np.ones_like(x), x, y, x * x, y * y, x * y], axis=1)
@@ -97,7 +104,7 @@ def _eval_bg(c, shape, step=8):
     small = (_design(X.ravel(), Y.ravel()) @ c).reshape(X.shape).astype(np.float32)
     big = cv2.resize(small, (xs.size * step, ys.size * step), interpolation=cv2.INTER_LINEAR)
     off = step // 2  # resize maps pixel centres; shift so that grid node k sits at pixel k*step
-    return big[off:off + H, off:off + W] if big.shape[0] >= H + off else cv2.resize(small, (W, H))
+    return big[off : off + H, off : off + W] if big.shape[0] >= H + off else cv2.resize(small, (W, H))
 
 
 def background(gray: np.ndarray) -> tuple[np.ndarray, float]:
@@ -106,13 +113,13 @@ def background(gray: np.ndarray) -> tuple[np.ndarray, float]:
     st = max(2, min(H, W) // 150)
     bt, bs = max(2, H // 16), max(2, W // 25)
     ys, xs = np.mgrid[0:bt:st, 0:W:st]
-    ly, lx = np.mgrid[0:H // 2:st, 0:bs:st]
+    ly, lx = np.mgrid[0 : H // 2 : st, 0:bs:st]
     sy = np.concatenate([ys.ravel(), ly.ravel(), ly.ravel()])
     sx = np.concatenate([xs.ravel(), lx.ravel(), (W - 1 - lx).ravel()])
     c, s = _fit_bg(gray, sy, sx)
     bg = _eval_bg(c, gray.shape)
     # second pass: every pixel (subsampled) that the first model calls background
-    gy, gx = np.mgrid[0:H:3 * st, 0:W:3 * st]
+    gy, gx = np.mgrid[0 : H : 3 * st, 0 : W : 3 * st]
     gy, gx = gy.ravel(), gx.ravel()
     near = np.abs(gray[gy, gx] - bg[gy, gx]) < max(4 * s, 6)
     if near.sum() > 50:
@@ -123,6 +130,7 @@ def background(gray: np.ndarray) -> tuple[np.ndarray, float]:
 
 # ---------------------------------------------------------------- tilt
 
+
 def _tilt(fg: np.ndarray) -> tuple[float, float, float, float, float]:
     """The strongest near-horizontal edge of a mask: (tilt_deg, length_px, slope, intercept, x range start).
 
@@ -131,8 +139,14 @@ def _tilt(fg: np.ndarray) -> tuple[float, float, float, float, float]:
     """
     e = cv2.Canny(fg.astype(np.uint8) * 255, 50, 150)
     H, W = fg.shape
-    lines = cv2.HoughLines(e, 1, math.radians(0.1), max(30, W // 10),
-                           min_theta=math.radians(90 - MAX_TILT_DEG), max_theta=math.radians(90 + MAX_TILT_DEG))
+    lines = cv2.HoughLines(
+        e,
+        1,
+        math.radians(0.1),
+        max(30, W // 10),
+        min_theta=math.radians(90 - MAX_TILT_DEG),
+        max_theta=math.radians(90 + MAX_TILT_DEG),
+    )
     if lines is None or len(lines) == 0:
         return 0.0, 0.0, 0.0, 0.0, 0.0
     rho, th = lines[0][0]
@@ -158,8 +172,9 @@ def _tilt_vertical(fg: np.ndarray) -> tuple[float, float]:
     H, W = fg.shape
     best = None
     for lo, hi in ((0.0, MAX_TILT_DEG), (180 - MAX_TILT_DEG, 180.0)):
-        lines = cv2.HoughLines(e, 1, math.radians(0.1), max(30, H // 8),
-                               min_theta=math.radians(lo), max_theta=math.radians(hi))
+        lines = cv2.HoughLines(
+            e, 1, math.radians(0.1), max(30, H // 8), min_theta=math.radians(lo), max_theta=math.radians(hi)
+        )
         if lines is not None and len(lines) and (best is None):
             best = lines[0][0]
     if best is None:
@@ -203,6 +218,7 @@ def _refine_tilt(ad: np.ndarray, a: float, b: float, x0: float, x1: float) -> fl
 
 # ---------------------------------------------------------------- platform
 
+
 def _band_edge(fg: np.ndarray) -> tuple[int | None, tuple | None]:
     """The band's top as a row with many background-to-foreground edges going down (its exposed top).
 
@@ -212,7 +228,7 @@ def _band_edge(fg: np.ndarray) -> tuple[int | None, tuple | None]:
     """
     H, W = fg.shape
     lo = int(0.3 * H)
-    edges = fg[lo + 1:] & ~fg[lo:-1]
+    edges = fg[lo + 1 :] & ~fg[lo:-1]
     count = edges.sum(axis=1)
     for j in np.flatnonzero(count >= 0.08 * W)[::-1]:
         r = lo + 1 + int(j)  # first foreground row of the band
@@ -242,7 +258,7 @@ def _band(fg: np.ndarray) -> tuple[int | None, tuple | None]:
     left = np.argmax(fg, axis=1)
     right = fg.shape[1] - 1 - np.argmax(fg[:, ::-1], axis=1)
     r_bot = rows[-1]
-    ref_l, ref_r = np.median(left[r_bot - 2:r_bot + 1]), np.median(right[r_bot - 2:r_bot + 1])
+    ref_l, ref_r = np.median(left[r_bot - 2 : r_bot + 1]), np.median(right[r_bot - 2 : r_bot + 1])
     r = r_bot
     while r > rows[0] and any_r[r - 1] and abs(left[r - 1] - ref_l) <= 2 and abs(right[r - 1] - ref_r) <= 2:
         r -= 1
@@ -259,6 +275,7 @@ def _band(fg: np.ndarray) -> tuple[int | None, tuple | None]:
 
 
 # ---------------------------------------------------------------- objects
+
 
 def _classify(stats_k, pile_box, pile_area, on_platform) -> str:
     x, y, w, h, a = (int(v) for v in stats_k)
@@ -289,7 +306,9 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
     thr_low = max(5.0 * noise, 0.15 * hi, 6.0)
     M = _IDENT.copy()
     if platform_row is None:  # the tilt on a half-size mask: a slope does not depend on the scale
-        small = cv2.morphologyEx((ad[::2, ::2] > thr_low).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        small = cv2.morphologyEx(
+            (ad[::2, ::2] > thr_low).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)
+        )
         tilt, length, a, b, x0 = _tilt(small > 0)
         length *= 2
         if length > 0:  # half-size px -> full-size px, then sub-pixel edge rows
@@ -339,7 +358,7 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
         if platform_row >= H:
             sc.warnings.append("platform not visible (the pile reaches the bottom border)")
     sc.platform_row = float(platform_row)
-    pile_m[int(platform_row):] = 0
+    pile_m[int(platform_row) :] = 0
     n, lab, stats, _ = cv2.connectedComponentsWithStats(pile_m, connectivity=8)
     if n <= 1:
         sc.fatal = "no pile found above the platform row"
@@ -362,17 +381,28 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
         if j == k or stats[j, cv2.CC_STAT_AREA] < 12:
             continue
         x, y, w, h = (int(v) for v in stats[j, :4])
-        if any(o.kind != "stray grain" and o.box[0] - 3 <= x and x + w <= o.box[0] + o.box[2] + 3
-               and o.box[1] - 3 <= y and y + h <= o.box[1] + o.box[3] + 3 for o in sc.objects):
+        if any(
+            o.kind != "stray grain"
+            and o.box[0] - 3 <= x
+            and x + w <= o.box[0] + o.box[2] + 3
+            and o.box[1] - 3 <= y
+            and y + h <= o.box[1] + o.box[3] + 3
+            for o in sc.objects
+        ):
             continue  # a piece of an object already found (a ruler's marks)
         kind = _classify(stats[j], box, areas[k - 1], bool(standing[j - 1]))
         sc.objects.append(SceneObject(kind, (x, y, w, h), int(stats[j, cv2.CC_STAT_AREA])))
     # shadow: foreground of the other polarity, or of low contrast, touching the pile's surroundings
-    other = (s < -0.3 * sc.contrast)[:int(platform_row)]
+    other = (s < -0.3 * sc.contrast)[: int(platform_row)]
     if other.sum() > 0.05 * areas[k - 1]:
         ys, xs = np.nonzero(other)
-        sc.objects.append(SceneObject("shadow", (int(xs.min()), int(ys.min()), int(np.ptp(xs) + 1),
-                                                 int(np.ptp(ys) + 1)), int(other.sum())))
+        sc.objects.append(
+            SceneObject(
+                "shadow",
+                (int(xs.min()), int(ys.min()), int(np.ptp(xs) + 1), int(np.ptp(ys) + 1)),
+                int(other.sum()),
+            )
+        )
     kinds = [o.kind for o in sc.objects]
     if "second pile" in kinds:
         sc.fatal = "two piles: a second pile-sized blob stands on the platform; crop the image to one pile"

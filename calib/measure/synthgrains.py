@@ -13,8 +13,9 @@ import numpy as np
 from calib.measure.observables import Grains
 
 
-def grain_cone(angle_deg: float, grains_across: int, R: float = 1.65e-3, seed: int = 0,
-               jitter: float = 0.0) -> tuple[Grains, float]:
+def grain_cone(
+    angle_deg: float, grains_across: int, R: float = 1.65e-3, seed: int = 0, jitter: float = 0.0
+) -> tuple[Grains, float]:
     """Spheres on a lattice over a cone surface: centres one radius inside the surface along its normal.
 
     jitter: random radial displacement of each grain, in radii (surface roughness). Returns (grains,
@@ -33,7 +34,13 @@ def grain_cone(angle_deg: float, grains_across: int, R: float = 1.65e-3, seed: i
         ph = rng.uniform(0, 2 * math.pi) + 2 * math.pi * np.arange(n) / n
         cr, cz = rs - R * math.sin(th), max(R, zs - R * math.cos(th))
         dn = jitter * R * rng.uniform(-1, 1, size=n)
-        pts += [((cr + q * math.sin(th)) * math.cos(p), (cr + q * math.sin(th)) * math.sin(p),
-                 max(R, cz + q * math.cos(th))) for p, q in zip(ph, dn)]
+        pts += [
+            (
+                (cr + q * math.sin(th)) * math.cos(p),
+                (cr + q * math.sin(th)) * math.sin(p),
+                max(R, cz + q * math.cos(th)),
+            )
+            for p, q in zip(ph, dn)
+        ]
     xyz = np.array(pts)
     return Grains(xyz, np.full(len(xyz), R), np.ones(len(xyz), int)), Rb

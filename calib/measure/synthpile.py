@@ -78,9 +78,22 @@ def roughness(rng, n, ss, grain_px, amp_px):
     return r + bumps
 
 
-def make_pile(seed=0, *, left_deg=None, right_deg=None, size=(1400, 800), bright=None,
-              tilt_deg=None, platform_bar=None, noise=None, blur=None, lighting=None,
-              roughness_px=None, cap_frac=None, toe_frac=None):
+def make_pile(
+    seed=0,
+    *,
+    left_deg=None,
+    right_deg=None,
+    size=(1400, 800),
+    bright=None,
+    tilt_deg=None,
+    platform_bar=None,
+    noise=None,
+    blur=None,
+    lighting=None,
+    roughness_px=None,
+    cap_frac=None,
+    toe_frac=None,
+):
     """Return (uint8 grayscale image, PileTruth); every unset parameter is drawn from `seed`."""
     rng = np.random.default_rng(seed)
     W, H = size
@@ -106,8 +119,9 @@ def make_pile(seed=0, *, left_deg=None, right_deg=None, size=(1400, 800), bright
 
     ss = 4  # vertical anti-aliasing by supersampling columns
     x = (np.arange(W * ss) + 0.5) / ss - 0.5
-    h = pile_profile(x, left_deg=aL, right_deg=aR, x_left=xl, x_right=xr,
-                     cap_r=cap_frac * wp, toe_r=toe_frac * wp)
+    h = pile_profile(
+        x, left_deg=aL, right_deg=aR, x_left=xl, x_right=xr, cap_r=cap_frac * wp, toe_r=toe_frac * wp
+    )
     rough_v = roughness(rng, W * ss, ss, rng.uniform(3, 8), rough)
     h = np.where(h > 0, np.maximum(h + rough_v * np.minimum(h / 3, 1), 0), 0)
     rows = np.arange(H)[:, None] + 0.5
@@ -117,18 +131,26 @@ def make_pile(seed=0, *, left_deg=None, right_deg=None, size=(1400, 800), bright
     if bar:
         thick = int(rng.uniform(15, 40))
         xs = (np.arange(W) >= xl) & (np.arange(W) <= xr)
-        snow[base_row:base_row + thick, xs] = 0.85
+        snow[base_row : base_row + thick, xs] = 0.85
 
-    fg, bg = (rng.uniform(190, 235), rng.uniform(20, 60)) if bright else (rng.uniform(25, 70), rng.uniform(180, 230))
+    fg, bg = (
+        (rng.uniform(190, 235), rng.uniform(20, 60))
+        if bright
+        else (rng.uniform(25, 70), rng.uniform(180, 230))
+    )
     img = bg + (fg - bg) * snow
     yy, xx = np.mgrid[0:H, 0:W]
     gx, gy = rng.uniform(-1, 1, size=2)
-    shade = 1 + lighting * (gx * (xx / W - 0.5) + gy * (yy / H - 0.5)) \
+    shade = (
+        1
+        + lighting * (gx * (xx / W - 0.5) + gy * (yy / H - 0.5))
         - 0.5 * lighting * ((xx / W - 0.5) ** 2 + (yy / H - 0.5) ** 2)
+    )
     img = img * shade
     M = cv2.getRotationMatrix2D((W / 2, H / 2), tilt, 1.0)
-    img = cv2.warpAffine(img.astype(np.float32), M, (W, H), flags=cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE)
+    img = cv2.warpAffine(
+        img.astype(np.float32), M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
     img = cv2.GaussianBlur(img, (0, 0), blur)
     img = img + rng.normal(0, noise, size=img.shape)
     img = np.clip(img, 0, 255).astype(np.uint8)
@@ -138,6 +160,16 @@ def make_pile(seed=0, *, left_deg=None, right_deg=None, size=(1400, 800), bright
 
 def make_silhouette(left_deg, right_deg, *, size=(1400, 800), platform_bar=True, seed=0):
     """Binary DEM-like silhouette (pile 255 on 0), level, with an optional white platform bar."""
-    img, truth = make_pile(seed, left_deg=left_deg, right_deg=right_deg, size=size, bright=True,
-                           tilt_deg=0.0, platform_bar=platform_bar, noise=0.0, blur=0.3, lighting=0.0)
+    img, truth = make_pile(
+        seed,
+        left_deg=left_deg,
+        right_deg=right_deg,
+        size=size,
+        bright=True,
+        tilt_deg=0.0,
+        platform_bar=platform_bar,
+        noise=0.0,
+        blur=0.3,
+        lighting=0.0,
+    )
     return np.where(img > 128, 255, 0).astype(np.uint8), truth

@@ -19,7 +19,7 @@ import math
 import cv2
 import numpy as np
 
-from calib.measure.synthpile import roughness, pile_profile
+from calib.measure.synthpile import pile_profile, roughness
 
 
 def _keystone(W, H, rng, strength):
@@ -89,17 +89,29 @@ def analytic_photo(seed=0, *, shape="cone", size=(1400, 800), bright=None, max_t
     elif shape == "irregular":  # twin peaks: a lower pile on one side, the main one beside it
         split = rng.uniform(0.5, 0.6) * wp
         if rng.random() < 0.5:  # secondary on the left: its left flank is the pile's left flank
-            h2 = pile_profile(x, left_deg=aL, right_deg=aR, x_left=xl, x_right=xl + split, cap_r=cap, toe_r=toe)
-            h1 = pile_profile(x, left_deg=aL, right_deg=aR, x_left=xl + 0.3 * wp, x_right=xr, cap_r=cap, toe_r=toe)
+            h2 = pile_profile(
+                x, left_deg=aL, right_deg=aR, x_left=xl, x_right=xl + split, cap_r=cap, toe_r=toe
+            )
+            h1 = pile_profile(
+                x, left_deg=aL, right_deg=aR, x_left=xl + 0.3 * wp, x_right=xr, cap_r=cap, toe_r=toe
+            )
         else:
-            h2 = pile_profile(x, left_deg=aL, right_deg=aR, x_left=xr - split, x_right=xr, cap_r=cap, toe_r=toe)
-            h1 = pile_profile(x, left_deg=aL, right_deg=aR, x_left=xl, x_right=xr - 0.3 * wp, cap_r=cap, toe_r=toe)
+            h2 = pile_profile(
+                x, left_deg=aL, right_deg=aR, x_left=xr - split, x_right=xr, cap_r=cap, toe_r=toe
+            )
+            h1 = pile_profile(
+                x, left_deg=aL, right_deg=aR, x_left=xl, x_right=xr - 0.3 * wp, cap_r=cap, toe_r=toe
+            )
         h = np.maximum(h1, h2)
     rough = roughness(rng, W * ss, ss, rng.uniform(3, 7), rng.uniform(0.4, 1.5))
     h = np.where(h > 0, np.maximum(h + rough * np.minimum(h / 3, 1), 0), 0)
     rows = np.arange(H)[:, None] + 0.5
     cover = (np.clip(h[None, :] - (base - rows) + 0.5, 0, 1) * (rows < base)).reshape(H, W, ss).mean(axis=2)
-    fg, bg = (rng.uniform(185, 235), rng.uniform(15, 70)) if bright else (rng.uniform(20, 75), rng.uniform(170, 235))
+    fg, bg = (
+        (rng.uniform(185, 235), rng.uniform(15, 70))
+        if bright
+        else (rng.uniform(20, 75), rng.uniform(170, 235))
+    )
     img = bg + (fg - bg) * cover
     # the platform band: an edge-on plate, as wide as the pile base or wider, maybe to the bottom border
     wide = rng.random() < 0.5
@@ -118,16 +130,33 @@ def analytic_photo(seed=0, *, shape="cone", size=(1400, 800), bright=None, max_t
     persp = rng.random() < 0.6
     if persp:
         P = _keystone(W, H, rng, perspective) @ P
-    img = cv2.warpPerspective(img.astype(np.float32), P, (W, H), flags=cv2.INTER_LINEAR,
-                              borderMode=cv2.BORDER_REPLICATE)
-    img = _finish(img, rng, vignetting=rng.uniform(0, 0.35), noise=rng.uniform(2, 6), blur=rng.uniform(0.7, 1.8),
-                  jpeg=int(rng.uniform(60, 95)) if rng.random() < 0.6 else 0)
+    img = cv2.warpPerspective(
+        img.astype(np.float32), P, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
+    img = _finish(
+        img,
+        rng,
+        vignetting=rng.uniform(0, 0.35),
+        noise=rng.uniform(2, 6),
+        blur=rng.uniform(0.7, 1.8),
+        jpeg=int(rng.uniform(60, 95)) if rng.random() < 0.6 else 0,
+    )
     q0, q1 = (0, base), (W, base)
     tl, tr = math.tan(math.radians(aL)), math.tan(math.radians(aR))
     left = _angle_after(P, (xl, base), (xl + 100, base - 100 * tl), q0, q1)
     right = _angle_after(P, (xr, base), (xr - 100, base - 100 * tr), q0, q1)
-    return img, dict(family="analytic", shape=shape, left_deg=left, right_deg=right, bright=bright, tilt_deg=tilt,
-                     band_level=lvl, band_wide=bool(wide), band_to_bottom=bool(bottom == H), perspective=persp)
+    return img, dict(
+        family="analytic",
+        shape=shape,
+        left_deg=left,
+        right_deg=right,
+        bright=bright,
+        tilt_deg=tilt,
+        band_level=lvl,
+        band_wide=bool(wide),
+        band_to_bottom=bool(bottom == H),
+        perspective=persp,
+    )
 
 
 def _soft_profile(x, aL, aR, xl, xr, cap_w, toe_w, plateau=None):
@@ -144,8 +173,9 @@ def _soft_profile(x, aL, aR, xl, xr, cap_w, toe_w, plateau=None):
     return h
 
 
-def clutter_photo(seed=0, *, size=(1400, 800), objects=("funnel", "ruler", "grains", "shadow"), shape="cone",
-                  max_tilt=3.0):
+def clutter_photo(
+    seed=0, *, size=(1400, 800), objects=("funnel", "ruler", "grains", "shadow"), shape="cone", max_tilt=3.0
+):
     """Soft-profile pile on a bar, with a funnel, a ruler, stray grains and a cast shadow."""
     rng = np.random.default_rng(10_000 + seed)
     W, H = size
@@ -166,12 +196,18 @@ def clutter_photo(seed=0, *, size=(1400, 800), objects=("funnel", "ruler", "grai
         plateau = rng.uniform(0.45, 0.65) * apex_h
     h = _soft_profile(x, aL, aR, xl, xr, rng.uniform(0.01, 0.03) * wp, rng.uniform(2, 6), plateau)
     # roughness: sum of random sinusoids of grain-scale wavelengths
-    rough = sum(rng.uniform(0.2, 0.6) * np.sin(2 * np.pi * x / rng.uniform(4, 20) + rng.uniform(0, 6.3))
-                for _ in range(6))
+    rough = sum(
+        rng.uniform(0.2, 0.6) * np.sin(2 * np.pi * x / rng.uniform(4, 20) + rng.uniform(0, 6.3))
+        for _ in range(6)
+    )
     h = np.where(h > 0.5, np.maximum(h + rough, 0), 0)
     rows = np.arange(H)[:, None] + 0.5
     cover = (np.clip(h[None, :] - (base - rows) + 0.5, 0, 1) * (rows < base)).reshape(H, W, ss).mean(axis=2)
-    fg, bg = (rng.uniform(190, 235), rng.uniform(20, 60)) if bright else (rng.uniform(25, 70), rng.uniform(175, 230))
+    fg, bg = (
+        (rng.uniform(190, 235), rng.uniform(20, 60))
+        if bright
+        else (rng.uniform(25, 70), rng.uniform(175, 230))
+    )
     img = bg + (fg - bg) * cover
     top = base - float(h.max())
     yy, xx = np.mgrid[0:H, 0:W]
@@ -184,7 +220,7 @@ def clutter_photo(seed=0, *, size=(1400, 800), objects=("funnel", "ruler", "grai
     bar_lvl = _band_level(rng, fg, bg)
     bl, br = max(xl - rng.uniform(0.05, 0.12) * W, 0), min(xr + rng.uniform(0.05, 0.12) * W, W - 1)
     thick = int(rng.uniform(18, 45))
-    img[base:base + thick, int(bl):int(br)] = bar_lvl
+    img[base : base + thick, int(bl) : int(br)] = bar_lvl
     if "funnel" in objects:  # a trapezoid above the apex, touching the top border
         gap = rng.uniform(25, 60)
         fb = int(top - gap)
@@ -197,9 +233,9 @@ def clutter_photo(seed=0, *, size=(1400, 800), objects=("funnel", "ruler", "grai
         rx = int((xl - rng.uniform(40, 70)) if side < 0 else (xr + rng.uniform(20, 50)))
         rx = int(np.clip(rx, 5, W - 30))
         rh = int(rng.uniform(0.35, 0.6) * H)
-        img[base - rh:base, rx:rx + 18] = fg * 0.9 + bg * 0.1
+        img[base - rh : base, rx : rx + 18] = fg * 0.9 + bg * 0.1
         for t in range(base - rh, base, 10):
-            img[t:t + 2, rx:rx + (9 if (t // 10) % 5 else 16)] = bg
+            img[t : t + 2, rx : rx + (9 if (t // 10) % 5 else 16)] = bg
     if "grains" in objects:  # stray grains on the background and on the bar
         for _ in range(int(rng.integers(2, 6))):
             gx_ = rng.uniform(0.05, 0.95) * W
@@ -208,11 +244,26 @@ def clutter_photo(seed=0, *, size=(1400, 800), objects=("funnel", "ruler", "grai
                 continue
             cv2.circle(img, (int(gx_), int(gy_)), int(rng.uniform(2, 5)), float(fg), -1, cv2.LINE_AA)
     M = cv2.getRotationMatrix2D((W / 2, H / 2), tilt, 1.0)
-    img = cv2.warpAffine(img.astype(np.float32), M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    img = _finish(img, rng, vignetting=rng.uniform(0, 0.3), noise=rng.uniform(2, 6), blur=rng.uniform(0.7, 1.5),
-                  jpeg=int(rng.uniform(60, 95)) if rng.random() < 0.6 else 0)
-    return img, dict(family="clutter", shape=shape, left_deg=float(aL), right_deg=float(aR), bright=bright,
-                     tilt_deg=tilt, objects=list(objects))
+    img = cv2.warpAffine(
+        img.astype(np.float32), M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
+    img = _finish(
+        img,
+        rng,
+        vignetting=rng.uniform(0, 0.3),
+        noise=rng.uniform(2, 6),
+        blur=rng.uniform(0.7, 1.5),
+        jpeg=int(rng.uniform(60, 95)) if rng.random() < 0.6 else 0,
+    )
+    return img, dict(
+        family="clutter",
+        shape=shape,
+        left_deg=float(aL),
+        right_deg=float(aR),
+        bright=bright,
+        tilt_deg=tilt,
+        objects=list(objects),
+    )
 
 
 def grain_photo(grains, r_plat, *, seed=0, size=(1400, 800), distance=12.0, bright=None, max_tilt=3.0):
@@ -236,7 +287,11 @@ def grain_photo(grains, r_plat, *, seed=0, size=(1400, 800), distance=12.0, brig
     v0 = 0.74 * H  # row of z = 0 on the axis
     v = v0 - f * (xyz[:, 2] - zc) / depth - f * zc / D
     rp = f * R / depth
-    fg, bg = (rng.uniform(185, 235), rng.uniform(15, 70)) if bright else (rng.uniform(25, 80), rng.uniform(170, 235))
+    fg, bg = (
+        (rng.uniform(185, 235), rng.uniform(15, 70))
+        if bright
+        else (rng.uniform(25, 80), rng.uniform(170, 235))
+    )
     img = np.full((H, W), bg, np.float32)
     yy, xx = np.mgrid[0:H, 0:W]
     gx, gy = rng.uniform(-1, 1, 2)
@@ -245,15 +300,22 @@ def grain_photo(grains, r_plat, *, seed=0, size=(1400, 800), distance=12.0, brig
     row0 = v0 - f * (0 - zc) / D - f * zc / D
     pl, pr = W / 2 - f * r_plat / D, W / 2 + f * r_plat / D
     lvl = _band_level(rng, fg, bg)
-    img[int(round(row0)):int(round(row0 + rng.uniform(20, 60))), int(round(pl)):int(round(pr))] = lvl
+    img[int(round(row0)) : int(round(row0 + rng.uniform(20, 60))), int(round(pl)) : int(round(pr))] = lvl
     order = np.argsort(-depth)  # far to near
     light = rng.uniform(0.5, 1.0)
     albedo = rng.uniform(0.85, 1.0, size=len(R))
     sh = 4
     for i in order:
         shade = fg * albedo[i] * (light + (1 - light) * 0.5) if bright else fg / albedo[i]
-        cv2.circle(img, (int(round(u[i] * 2**sh)), int(round(v[i] * 2**sh))), int(round(max(rp[i] - 0.5, 0.5) * 2**sh)),
-                   float(np.clip(shade, 0, 255)), -1, lineType=cv2.LINE_AA, shift=sh)
+        cv2.circle(
+            img,
+            (int(round(u[i] * 2**sh)), int(round(v[i] * 2**sh))),
+            int(round(max(rp[i] - 0.5, 0.5) * 2**sh)),
+            float(np.clip(shade, 0, 255)),
+            -1,
+            lineType=cv2.LINE_AA,
+            shift=sh,
+        )
     # exact envelope of the projected discs (sub-pixel columns)
     cols = np.arange(0, W, 0.5)
     env = np.full(cols.size, np.inf)
@@ -271,7 +333,20 @@ def grain_photo(grains, r_plat, *, seed=0, size=(1400, 800), distance=12.0, brig
     tilt = rng.uniform(-max_tilt, max_tilt)
     M = cv2.getRotationMatrix2D((W / 2, H / 2), tilt, 1.0)
     img = cv2.warpAffine(img, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    img = _finish(img, rng, vignetting=rng.uniform(0, 0.3), noise=rng.uniform(2, 5), blur=rng.uniform(0.6, 1.2),
-                  jpeg=int(rng.uniform(65, 95)) if rng.random() < 0.6 else 0)
-    return img, dict(family="grain render", shape="cone", left_deg=truth[0], right_deg=truth[1], bright=bright,
-                     tilt_deg=tilt, band_level=lvl)
+    img = _finish(
+        img,
+        rng,
+        vignetting=rng.uniform(0, 0.3),
+        noise=rng.uniform(2, 5),
+        blur=rng.uniform(0.6, 1.2),
+        jpeg=int(rng.uniform(65, 95)) if rng.random() < 0.6 else 0,
+    )
+    return img, dict(
+        family="grain render",
+        shape="cone",
+        left_deg=truth[0],
+        right_deg=truth[1],
+        bright=bright,
+        tilt_deg=tilt,
+        band_level=lvl,
+    )

@@ -25,6 +25,7 @@ DEFAULT_SJKR_RULE = "pulloff"
 
 # --- material --------------------------------------------------------------------------------
 
+
 def equivalent_density(rho_bulk: float, rho_ice: float, porosity: float) -> float:
     """The paper's volume-weighted particle density rho_bulk*phi + rho_ice*(1-phi)."""
     return rho_bulk * porosity + rho_ice * (1.0 - porosity)
@@ -75,6 +76,7 @@ def sphere_mass(d: float, rho: float) -> float:
 
 # --- dimensionless groups ----------------------------------------------------------------------
 
+
 def froude_number(v: float, g: float, L: float) -> float:
     """Froude number v^2 / (g L)."""
     return v**2 / (g * L)
@@ -86,6 +88,7 @@ def bond_number(F: float, m: float, g: float) -> float:
 
 
 # --- JKR and SJKR ------------------------------------------------------------------------------
+
 
 def work_of_adhesion(gamma1: float, gamma2: float | None = None, gamma12: float = 0.0) -> float:
     """JKR work of adhesion W = gamma1 + gamma2 - gamma12; like surfaces give 2 gamma."""
@@ -126,8 +129,9 @@ def sjkr_force(k: float, delta: float, R1: float, R2: float = math.inf) -> float
     return k * sjkr_contact_area(delta, R1, R2)
 
 
-def sjkr_k_from_surface_energy(gamma: float, R_star: float, E_star: float,
-                               rule: str = DEFAULT_SJKR_RULE, W: float | None = None) -> float:
+def sjkr_k_from_surface_energy(
+    gamma: float, R_star: float, E_star: float, rule: str = DEFAULT_SJKR_RULE, W: float | None = None
+) -> float:
     """SJKR cohesion energy density k (J/m3) equivalent to surface energy gamma (J/m2).
 
     k = c_rule (W E*^2 / R*)^(1/3) with W = 2 gamma (like surfaces) unless W is given;
@@ -137,8 +141,9 @@ def sjkr_k_from_surface_energy(gamma: float, R_star: float, E_star: float,
     return _rule_constant(rule) * (W * E_star**2 / R_star) ** (1.0 / 3.0)
 
 
-def surface_energy_from_sjkr_k(k: float, R_star: float, E_star: float,
-                               rule: str = DEFAULT_SJKR_RULE) -> float:
+def surface_energy_from_sjkr_k(
+    k: float, R_star: float, E_star: float, rule: str = DEFAULT_SJKR_RULE
+) -> float:
     """Inverse of sjkr_k_from_surface_energy: the like-surface gamma = W/2 equivalent to k."""
     W = (k / _rule_constant(rule)) ** 3 * R_star / E_star**2
     return W / 2.0
@@ -153,9 +158,15 @@ def sjkr_peak_attraction(k: float, R_star: float, E_star: float) -> tuple[float,
     return 2.0 / 3.0 * math.pi**3 * k**3 * R_star**2 / E_star**2, delta_m
 
 
-def sjkr_pair_table(gamma: float, R: float, E_snow: float, nu_snow: float,
-                    E_wall: float | None = None, nu_wall: float | None = None,
-                    rule: str = DEFAULT_SJKR_RULE) -> dict[str, float]:
+def sjkr_pair_table(
+    gamma: float,
+    R: float,
+    E_snow: float,
+    nu_snow: float,
+    E_wall: float | None = None,
+    nu_wall: float | None = None,
+    rule: str = DEFAULT_SJKR_RULE,
+) -> dict[str, float]:
     """k for both type pairs: snow-snow (R* = R/2) and snow-wall (R* = R, wall defaults to snow)."""
     E_wall = E_snow if E_wall is None else E_wall
     nu_wall = nu_snow if nu_wall is None else nu_wall
@@ -176,21 +187,20 @@ def _rule_constant(rule: str) -> float:
 
 # --- thornton_ning -----------------------------------------------------------------------------
 
+
 def thornton_ning_surface_energy(gamma: float) -> float:
     """Value for LIGGGHTS' `surfaceEnergy` property: the work of adhesion W = 2 gamma."""
     return 2.0 * gamma
 
 
-def thornton_ning_yield_stress(W: float, E_star: float, R_star: float, R: float,
-                               yield_ratio: float) -> float:
+def thornton_ning_yield_stress(W: float, E_star: float, R_star: float, R: float, yield_ratio: float) -> float:
     """Yield stress as normal_model_thornton_ning.h computes it, a_y = yield_ratio * R:
     2 E* a_y / (pi R*) - sqrt(2 W E* / (pi a_y))."""
     a_y = yield_ratio * R
     return 2.0 * E_star * a_y / (math.pi * R_star) - math.sqrt(2.0 * W * E_star / (math.pi * a_y))
 
 
-def thornton_ning_yield_ok(W: float, E_star: float, R_star: float, R: float,
-                           yield_ratio: float) -> bool:
+def thornton_ning_yield_ok(W: float, E_star: float, R_star: float, R: float, yield_ratio: float) -> bool:
     """True unless LIGGGHTS would abort with "Invalid yield stress" (it needs a stress > 0)."""
     return thornton_ning_yield_stress(W, E_star, R_star, R, yield_ratio) > 0.0
 
@@ -202,14 +212,16 @@ def thornton_ning_min_yield_ratio(W: float, E_star: float, R_star: float, R: flo
 
 # --- rolling friction --------------------------------------------------------------------------
 
+
 def rolling_lever_ratio(pair: str) -> float:
     """Contact-to-centre distance over LIGGGHTS' lever arm R*: 2 snow-snow, 1 snow-wall."""
     _check_pair(pair)
     return 2.0 if pair == "snow-snow" else 1.0
 
 
-def rolling_coefficient_to_liggghts(mu_r: float, convention_from: str = "edem",
-                                    pair: str = "snow-snow") -> float:
+def rolling_coefficient_to_liggghts(
+    mu_r: float, convention_from: str = "edem", pair: str = "snow-snow"
+) -> float:
     """Rolling-friction coefficient for LIGGGHTS `cdt`/`epsd2` (torque = mu_r R* F_n) from one
     defined with the contact-to-centre distance (EDEM-like, torque = mu_r R F_n)."""
     if convention_from == "liggghts":
@@ -226,8 +238,14 @@ def rolling_coefficient_from_liggghts(mu_r: float, pair: str = "snow-snow") -> f
 
 # --- pile size ---------------------------------------------------------------------------------
 
-def grains_needed(platform_diameter: float, grain_diameter: float, angle_deg: float,
-                  packing: float = 0.6, margin: float = 0.3) -> int:
+
+def grains_needed(
+    platform_diameter: float,
+    grain_diameter: float,
+    angle_deg: float,
+    packing: float = 0.6,
+    margin: float = 0.3,
+) -> int:
     """Grains for a cone over the platform at the steepest expected angle, plus a margin."""
     r = platform_diameter / 2.0
     cone = math.pi * r**2 * (r * math.tan(math.radians(angle_deg))) / 3.0
@@ -256,13 +274,13 @@ class ScalingReport:
     g: float
     E_real: float
     E_scaled: float
-    cohesion_kind: str          # "gamma" (J/m2) or "k" (J/m3, SJKR energy density)
+    cohesion_kind: str  # "gamma" (J/m2) or "k" (J/m3, SJKR energy density)
     cohesion_real: float
     cohesion_scaled: float
-    gamma_real: float           # surface energy equivalent (J/m2), for the Bond number
+    gamma_real: float  # surface energy equivalent (J/m2), for the Bond number
     gamma_scaled: float
     froude_real: float
-    froude_scaled: float        # with the velocity the convention claims (v_real * velocity_factor)
+    froude_scaled: float  # with the velocity the convention claims (v_real * velocity_factor)
     froude_scaled_actual: float  # with gravity-driven velocity in the scaled apparatus
     bond_real: float
     bond_scaled: float
@@ -272,10 +290,20 @@ class ScalingReport:
         return asdict(self)
 
 
-def scale_system(d_real: float, factor: float, rho: float, g: float, gamma_or_k: float,
-                 E: float, apparatus_length: float, convention: str = "paper",
-                 cohesion: str = "gamma", nu: float = 0.3, velocity: float | None = None,
-                 rule: str = DEFAULT_SJKR_RULE) -> ScalingReport:
+def scale_system(
+    d_real: float,
+    factor: float,
+    rho: float,
+    g: float,
+    gamma_or_k: float,
+    E: float,
+    apparatus_length: float,
+    convention: str = "paper",
+    cohesion: str = "gamma",
+    nu: float = 0.3,
+    velocity: float | None = None,
+    rule: str = DEFAULT_SJKR_RULE,
+) -> ScalingReport:
     """Scale grains and apparatus by `factor` (h) and report Fr and Bo, real vs scaled.
 
     paper:  L, T x h, rho, E, gamma unchanged, g kept at 9.81 (Fr / h, Bo / h^2).
@@ -304,16 +332,27 @@ def scale_system(d_real: float, factor: float, rho: float, g: float, gamma_or_k:
     if cohesion == "gamma":
         coh_s = gamma_s
     else:
-        coh_s = sjkr_k_from_surface_energy(gamma_s, d_s / 4.0, effective_modulus(E_s, nu, E_s, nu),
-                                           rule)
+        coh_s = sjkr_k_from_surface_energy(gamma_s, d_s / 4.0, effective_modulus(E_s, nu, E_s, nu), rule)
 
     v_r = math.sqrt(g * apparatus_length) if velocity is None else velocity
     return ScalingReport(
-        convention=convention, factor=h, d_real=d_real, d_scaled=d_s,
-        length_real=apparatus_length, length_scaled=L_s,
-        time_factor=t_f, velocity_factor=v_f, rho=rho, g=g, E_real=E, E_scaled=E_s,
-        cohesion_kind=cohesion, cohesion_real=gamma_or_k, cohesion_scaled=coh_s,
-        gamma_real=gamma_r, gamma_scaled=gamma_s,
+        convention=convention,
+        factor=h,
+        d_real=d_real,
+        d_scaled=d_s,
+        length_real=apparatus_length,
+        length_scaled=L_s,
+        time_factor=t_f,
+        velocity_factor=v_f,
+        rho=rho,
+        g=g,
+        E_real=E,
+        E_scaled=E_s,
+        cohesion_kind=cohesion,
+        cohesion_real=gamma_or_k,
+        cohesion_scaled=coh_s,
+        gamma_real=gamma_r,
+        gamma_scaled=gamma_s,
         froude_real=froude_number(v_r, g, apparatus_length),
         froude_scaled=froude_number(v_r * v_f, g, L_s),
         froude_scaled_actual=froude_number(v_r * math.sqrt(h), g, L_s),

@@ -4,34 +4,64 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from calib.model import physics
-from calib.templating import environment
 from calib.errors import UserError
+from calib.model import physics
 from calib.model.study import load
+from calib.templating import environment
 
 PRESETS = {
     "small": {
         "factor": 6.0,
         # real mm; x6 in the simulation: platform 66 mm (20 grains), outlet 30 mm (9 grains), drop 42 mm
-        "app": {"platform_diameter_mm": 11.0, "platform_thickness_mm": 1.0, "funnel_top_diameter_mm": 12.0,
-                "funnel_outlet_diameter_mm": 5.0, "funnel_height_mm": 8.0, "outlet_height_mm": 7.0},
-        "n_grains": '"auto"', "timeout_s": 900.0, "fill_time_s": 0.3, "min_time_s": 0.6, "max_time_s": 3.0,
+        "app": {
+            "platform_diameter_mm": 11.0,
+            "platform_thickness_mm": 1.0,
+            "funnel_top_diameter_mm": 12.0,
+            "funnel_outlet_diameter_mm": 5.0,
+            "funnel_height_mm": 8.0,
+            "outlet_height_mm": 7.0,
+        },
+        "n_grains": '"auto"',
+        "timeout_s": 900.0,
+        "fill_time_s": 0.3,
+        "min_time_s": 0.6,
+        "max_time_s": 3.0,
         "x0": {"value": 1.2e5, "low": 9.0e4, "high": 1.5e5},
     },
     "tiny": {
         "factor": 6.0,
         # for tests and CI only: 13 grains across, ~500 grains, seconds per pile; angles are toys
-        "app": {"platform_diameter_mm": 7.0, "platform_thickness_mm": 1.0, "funnel_top_diameter_mm": 8.0,
-                "funnel_outlet_diameter_mm": 4.5, "funnel_height_mm": 5.0, "outlet_height_mm": 4.0},
-        "n_grains": '"auto"', "timeout_s": 600.0, "fill_time_s": 0.2, "min_time_s": 0.4, "max_time_s": 2.0,
+        "app": {
+            "platform_diameter_mm": 7.0,
+            "platform_thickness_mm": 1.0,
+            "funnel_top_diameter_mm": 8.0,
+            "funnel_outlet_diameter_mm": 4.5,
+            "funnel_height_mm": 5.0,
+            "outlet_height_mm": 4.0,
+        },
+        "n_grains": '"auto"',
+        "timeout_s": 600.0,
+        "fill_time_s": 0.2,
+        "min_time_s": 0.4,
+        "max_time_s": 2.0,
         "x0": {"value": 1.0e5, "low": 6.0e4, "high": 1.4e5},
     },
     "paper": {
         "factor": 6.0,
         # the paper's D = 50 mm, H = 100 mm; funnel dimensions are not given in the paper: chosen here
-        "app": {"platform_diameter_mm": 50.0, "platform_thickness_mm": 3.0, "funnel_top_diameter_mm": 60.0,
-                "funnel_outlet_diameter_mm": 10.0, "funnel_height_mm": 40.0, "outlet_height_mm": 100.0},
-        "n_grains": '"auto"', "timeout_s": 86400.0, "fill_time_s": 0.8, "min_time_s": 2.0, "max_time_s": 12.0,
+        "app": {
+            "platform_diameter_mm": 50.0,
+            "platform_thickness_mm": 3.0,
+            "funnel_top_diameter_mm": 60.0,
+            "funnel_outlet_diameter_mm": 10.0,
+            "funnel_height_mm": 40.0,
+            "outlet_height_mm": 100.0,
+        },
+        "n_grains": '"auto"',
+        "timeout_s": 86400.0,
+        "fill_time_s": 0.8,
+        "min_time_s": 2.0,
+        "max_time_s": 12.0,
         "x0": {"value": 1.2e5, "low": 9.0e4, "high": 1.5e5},
     },
 }
@@ -45,16 +75,33 @@ def study_text(preset: str, name: str | None = None) -> str:
     f = p["factor"]
     d = 0.55 * f
     app = p["app"]
-    sim = {"platform": app["platform_diameter_mm"] * f, "platform_d": app["platform_diameter_mm"] * f / d,
-           "outlet": app["funnel_outlet_diameter_mm"] * f, "outlet_d": app["funnel_outlet_diameter_mm"] * f / d,
-           "drop": app["outlet_height_mm"] * f}
+    sim = {
+        "platform": app["platform_diameter_mm"] * f,
+        "platform_d": app["platform_diameter_mm"] * f / d,
+        "outlet": app["funnel_outlet_diameter_mm"] * f,
+        "outlet_d": app["funnel_outlet_diameter_mm"] * f / d,
+        "drop": app["outlet_height_mm"] * f,
+    }
     rho = physics.equivalent_density(145.0, 920.0, 0.45)
-    return environment().get_template("study.toml.j2").render(
-        preset=preset, name=name or preset, factor=f, app=app, sim=sim, n_grains=p["n_grains"],
-        timeout_s=p["timeout_s"], fill_time_s=p["fill_time_s"], min_time_s=p["min_time_s"],
-        max_time_s=p["max_time_s"], x0=p["x0"], rho_eq=rho,
-        implied_porosity=physics.implied_porosity(145.0, 920.0),
-        dt_rayleigh=physics.rayleigh_timestep(d / 2000.0, 10e6, 0.3, rho),
+    return (
+        environment()
+        .get_template("study.toml.j2")
+        .render(
+            preset=preset,
+            name=name or preset,
+            factor=f,
+            app=app,
+            sim=sim,
+            n_grains=p["n_grains"],
+            timeout_s=p["timeout_s"],
+            fill_time_s=p["fill_time_s"],
+            min_time_s=p["min_time_s"],
+            max_time_s=p["max_time_s"],
+            x0=p["x0"],
+            rho_eq=rho,
+            implied_porosity=physics.implied_porosity(145.0, 920.0),
+            dt_rayleigh=physics.rayleigh_timestep(d / 2000.0, 10e6, 0.3, rho),
+        )
     )
 
 

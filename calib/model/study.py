@@ -4,14 +4,20 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from calib.model import physics
+import tomllib
+
 from calib.errors import UserError
+from calib.model import physics
 from calib.model.seeds import (  # noqa: F401  (re-exported: study's public seed helpers)
-    is_prime, next_prime, primes_from, replicate_seed, seed_triplet)
+    is_prime,
+    next_prime,
+    primes_from,
+    replicate_seed,
+    seed_triplet,
+)
 
 # The paper's seven contact parameters. Key -> (name, unit suffix of value/low/high, description).
 PARAMETERS: dict[str, tuple[str, str, str]] = {
@@ -21,32 +27,61 @@ PARAMETERS: dict[str, tuple[str, str, str]] = {
     "X3": ("rolling_snow_snow", "", "rolling friction coefficient (LIGGGHTS epsd2, R* lever), snow-snow"),
     "X4": ("restitution_snow_membrane", "", "coefficient of restitution, snow-membrane"),
     "X5": ("friction_snow_membrane", "", "static (sliding) friction coefficient, snow-membrane"),
-    "X6": ("rolling_snow_membrane", "", "rolling friction coefficient (LIGGGHTS epsd2, R* lever), snow-membrane"),
+    "X6": (
+        "rolling_snow_membrane",
+        "",
+        "rolling friction coefficient (LIGGGHTS epsd2, R* lever), snow-membrane",
+    ),
 }
 PARAM_KEYS = tuple(PARAMETERS)
 
 _SECTIONS: dict[str, dict[str, type]] = {
     "study": {"name": str},
     "snow": {
-        "bulk_density_kg_m3": float, "ice_density_kg_m3": float, "porosity": float,
-        "grain_diameter_mm": float, "poisson": float, "shear_modulus_MPa": float,
+        "bulk_density_kg_m3": float,
+        "ice_density_kg_m3": float,
+        "porosity": float,
+        "grain_diameter_mm": float,
+        "poisson": float,
+        "shear_modulus_MPa": float,
     },
-    "membrane": {"poisson": float, "youngs_modulus_MPa": float, "density_kg_m3": float,
-                 "cohesion_ratio": float},
-    "funnel_wall": {"poisson": float, "youngs_modulus_MPa": float, "restitution": float,
-                    "friction": float, "rolling_friction": float},
+    "membrane": {
+        "poisson": float,
+        "youngs_modulus_MPa": float,
+        "density_kg_m3": float,
+        "cohesion_ratio": float,
+    },
+    "funnel_wall": {
+        "poisson": float,
+        "youngs_modulus_MPa": float,
+        "restitution": float,
+        "friction": float,
+        "rolling_friction": float,
+    },
     "scaling": {"factor": float, "convention": str},
     "apparatus": {
-        "platform_diameter_mm": float, "platform_thickness_mm": float,
-        "funnel_top_diameter_mm": float, "funnel_outlet_diameter_mm": float,
-        "funnel_height_mm": float, "outlet_height_mm": float,
+        "platform_diameter_mm": float,
+        "platform_thickness_mm": float,
+        "funnel_top_diameter_mm": float,
+        "funnel_outlet_diameter_mm": float,
+        "funnel_height_mm": float,
+        "outlet_height_mm": float,
     },
     "simulation": {
-        "timestep_fraction": float, "n_grains": object, "steepest_angle_deg": float,
-        "seed": int, "mpi_processes": int, "timeout_s": float, "fill_time_s": float,
-        "min_time_s": float, "max_time_s": float, "check_interval_s": float,
-        "stop_mean_speed_mm_s": float, "stop_max_speed_mm_s": float,
-        "clogged_fraction": float, "runoff_fraction": float,
+        "timestep_fraction": float,
+        "n_grains": object,
+        "steepest_angle_deg": float,
+        "seed": int,
+        "mpi_processes": int,
+        "timeout_s": float,
+        "fill_time_s": float,
+        "min_time_s": float,
+        "max_time_s": float,
+        "check_interval_s": float,
+        "stop_mean_speed_mm_s": float,
+        "stop_max_speed_mm_s": float,
+        "clogged_fraction": float,
+        "runoff_fraction": float,
     },
     "target": {"angle_deg": float, "sd_deg": float},
 }
@@ -112,8 +147,9 @@ class Study:
     @property
     def rayleigh_timestep(self) -> float:
         s = self.snow
-        return physics.rayleigh_timestep(self.grain_diameter / 2, s["shear_modulus"], s["poisson"],
-                                         self.particle_density)
+        return physics.rayleigh_timestep(
+            self.grain_diameter / 2, s["shear_modulus"], s["poisson"], self.particle_density
+        )
 
     @property
     def timestep(self) -> float:
@@ -123,8 +159,11 @@ class Study:
     def n_grains(self) -> int:
         n = self.simulation["n_grains"]
         if n == "auto":
-            return physics.grains_needed(self.sim_length("platform_diameter"), self.grain_diameter,
-                                         self.simulation["steepest_angle_deg"])
+            return physics.grains_needed(
+                self.sim_length("platform_diameter"),
+                self.grain_diameter,
+                self.simulation["steepest_angle_deg"],
+            )
         return int(n)
 
     def values(self, overrides: dict[str, float] | None = None) -> dict[str, float]:
@@ -133,11 +172,12 @@ class Study:
         out.update(overrides or {})
         return out
 
-    def with_values(self, **changes) -> "Study":
+    def with_values(self, **changes) -> Study:
         return dataclasses.replace(self, **changes)
 
 
 # ---- loading and validation -------------------------------------------------------------------
+
 
 def _fail(where: str, msg: str):
     raise UserError(f"{where}: {msg}")
@@ -171,8 +211,10 @@ def _section(doc: dict, name: str, path: str) -> dict:
     out = {}
     for key, value in raw.items():
         if key not in schema:
-            _fail(f"{path}: [{name}] {key}",
-                  f"unknown key (known: {', '.join(schema)}); check the spelling and the unit suffix")
+            _fail(
+                f"{path}: [{name}] {key}",
+                f"unknown key (known: {', '.join(schema)}); check the spelling and the unit suffix",
+            )
         out[key] = _typed(f"{path}: [{name}] {key}", value, schema[key])
     missing = [k for k in schema if k not in out]
     if missing:
@@ -207,12 +249,17 @@ def _parameters(doc: dict, path: str) -> dict[str, Parameter]:
     _check(isinstance(raw, dict), f"{path}: [parameters]", "section is missing")
     out = {}
     for key in raw:
-        _check(key in PARAMETERS, f"{path}: [parameters.{key}]",
-               f"unknown parameter (known: {', '.join(PARAM_KEYS)})")
+        _check(
+            key in PARAMETERS,
+            f"{path}: [parameters.{key}]",
+            f"unknown parameter (known: {', '.join(PARAM_KEYS)})",
+        )
     for key, (name, suffix, _) in PARAMETERS.items():
         where = f"{path}: [parameters.{key}]"
         table = raw.get(key)
-        _check(isinstance(table, dict), where, f"missing ({name}); give value{suffix}, low{suffix}, high{suffix}")
+        _check(
+            isinstance(table, dict), where, f"missing ({name}); give value{suffix}, low{suffix}, high{suffix}"
+        )
         allowed = {f"value{suffix}", f"low{suffix}", f"high{suffix}"}
         for k in table:
             _check(k in allowed, f"{where} {k}", f"unknown key (expected {', '.join(sorted(allowed))})")
@@ -241,9 +288,17 @@ def _check_physical(key: str, v: float, where: str):
 
 def _validate(st: Study, path: str):
     s, m, f, a, sim = st.snow, st.membrane, st.funnel_wall, st.apparatus, st.simulation
-    _check(st.name.isprintable(), f"{path}: [study] name", "must be one line of printable text (no line breaks, tabs or control characters)")
-    for name, val in (("bulk_density_kg_m3", s["bulk_density"]), ("ice_density_kg_m3", s["ice_density"]),
-                      ("grain_diameter_mm", s["grain_diameter"]), ("shear_modulus_MPa", s["shear_modulus"])):
+    _check(
+        st.name.isprintable(),
+        f"{path}: [study] name",
+        "must be one line of printable text (no line breaks, tabs or control characters)",
+    )
+    for name, val in (
+        ("bulk_density_kg_m3", s["bulk_density"]),
+        ("ice_density_kg_m3", s["ice_density"]),
+        ("grain_diameter_mm", s["grain_diameter"]),
+        ("shear_modulus_MPa", s["shear_modulus"]),
+    ):
         _check(val > 0, f"{path}: [snow] {name}", "must be positive")
     _check(0 < s["porosity"] < 1, f"{path}: [snow] porosity", "must lie in (0, 1)")
     for sec, d in (("snow", s), ("membrane", m), ("funnel_wall", f)):
@@ -253,36 +308,71 @@ def _validate(st: Study, path: str):
     _check(m["density"] > 0, f"{path}: [membrane] density_kg_m3", "must be positive")
     _check(m["cohesion_ratio"] >= 0, f"{path}: [membrane] cohesion_ratio", "cannot be negative")
     _check(0 < f["restitution"] <= 1, f"{path}: [funnel_wall] restitution", "must lie in (0, 1]")
-    _check(f["friction"] >= 0 and f["rolling_friction"] >= 0, f"{path}: [funnel_wall]",
-           "friction coefficients cannot be negative")
+    _check(
+        f["friction"] >= 0 and f["rolling_friction"] >= 0,
+        f"{path}: [funnel_wall]",
+        "friction coefficients cannot be negative",
+    )
     _check(st.scaling["factor"] >= 1, f"{path}: [scaling] factor", "must be 1 or more (coarse-graining)")
-    _check(st.scaling["convention"] in _CONVENTIONS, f"{path}: [scaling] convention",
-           f"must be one of {', '.join(_CONVENTIONS)}")
+    _check(
+        st.scaling["convention"] in _CONVENTIONS,
+        f"{path}: [scaling] convention",
+        f"must be one of {', '.join(_CONVENTIONS)}",
+    )
     for key, val in a.items():
         _check(val > 0, f"{path}: [apparatus] {key}_mm", "must be positive")
     d = st.grain_diameter
-    _check(a["funnel_outlet_diameter"] < a["funnel_top_diameter"], f"{path}: [apparatus] funnel_outlet_diameter_mm",
-           "must be smaller than funnel_top_diameter_mm")
+    _check(
+        a["funnel_outlet_diameter"] < a["funnel_top_diameter"],
+        f"{path}: [apparatus] funnel_outlet_diameter_mm",
+        "must be smaller than funnel_top_diameter_mm",
+    )
     ratio = a["funnel_outlet_diameter"] * st.scaling["factor"] / d
-    _check(ratio >= 4.0, f"{path}: [apparatus] funnel_outlet_diameter_mm",
-           f"outlet is only {ratio:.1f} simulated grain diameters wide; make it at least 4 (better 8) "
-           "or lower [scaling] factor")
-    _check(a["platform_diameter"] * st.scaling["factor"] / d >= 5, f"{path}: [apparatus] platform_diameter_mm",
-           "platform is narrower than 5 simulated grains; widen it or lower [scaling] factor")
+    _check(
+        ratio >= 4.0,
+        f"{path}: [apparatus] funnel_outlet_diameter_mm",
+        f"outlet is only {ratio:.1f} simulated grain diameters wide; make it at least 4 (better 8) "
+        "or lower [scaling] factor",
+    )
+    _check(
+        a["platform_diameter"] * st.scaling["factor"] / d >= 5,
+        f"{path}: [apparatus] platform_diameter_mm",
+        "platform is narrower than 5 simulated grains; widen it or lower [scaling] factor",
+    )
     frac = sim["timestep_fraction"]
-    _check(0 < frac <= DT_FRACTION_LIMIT, f"{path}: [simulation] timestep_fraction",
-           f"{frac:g} of the Rayleigh step is unstable; use 0.1-0.2 (at most {DT_FRACTION_LIMIT})")
+    _check(
+        0 < frac <= DT_FRACTION_LIMIT,
+        f"{path}: [simulation] timestep_fraction",
+        f"{frac:g} of the Rayleigh step is unstable; use 0.1-0.2 (at most {DT_FRACTION_LIMIT})",
+    )
     n = sim["n_grains"]
-    _check(n == "auto" or (isinstance(n, int) and not isinstance(n, bool) and n >= 10),
-           f"{path}: [simulation] n_grains", "must be \"auto\" or a whole number of at least 10")
-    _check(0 < sim["steepest_angle_deg"] < 90, f"{path}: [simulation] steepest_angle_deg", "must lie in (0, 90)")
-    _check(sim["seed"] > 10000 and is_prime(sim["seed"]), f"{path}: [simulation] seed",
-           f"{sim['seed']} is refused by LIGGGHTS: use a prime above 10000, e.g. {next_prime(max(sim['seed'], 10007))}")
+    _check(
+        n == "auto" or (isinstance(n, int) and not isinstance(n, bool) and n >= 10),
+        f"{path}: [simulation] n_grains",
+        'must be "auto" or a whole number of at least 10',
+    )
+    _check(
+        0 < sim["steepest_angle_deg"] < 90, f"{path}: [simulation] steepest_angle_deg", "must lie in (0, 90)"
+    )
+    _check(
+        sim["seed"] > 10000 and is_prime(sim["seed"]),
+        f"{path}: [simulation] seed",
+        f"{sim['seed']} is refused by LIGGGHTS: use a prime above 10000, e.g. {next_prime(max(sim['seed'], 10007))}",
+    )
     _check(1 <= sim["mpi_processes"] <= 64, f"{path}: [simulation] mpi_processes", "must lie in 1..64")
-    for key in ("timeout_s", "fill_time_s", "min_time_s", "max_time_s", "check_interval_s",
-                "stop_mean_speed", "stop_max_speed"):
+    for key in (
+        "timeout_s",
+        "fill_time_s",
+        "min_time_s",
+        "max_time_s",
+        "check_interval_s",
+        "stop_mean_speed",
+        "stop_max_speed",
+    ):
         _check(sim[key] > 0, f"{path}: [simulation] {key}", "must be positive")
-    _check(sim["min_time_s"] < sim["max_time_s"], f"{path}: [simulation] min_time_s", "must be below max_time_s")
+    _check(
+        sim["min_time_s"] < sim["max_time_s"], f"{path}: [simulation] min_time_s", "must be below max_time_s"
+    )
     for key in ("clogged_fraction", "runoff_fraction"):
         _check(0 < sim[key] < 1, f"{path}: [simulation] {key}", "must lie in (0, 1)")
     _check(0 < st.target["angle_deg"] < 90, f"{path}: [target] angle_deg", "must lie in (0, 90)")
@@ -317,18 +407,28 @@ def parse(text: str, path: str = "study.toml", root: Path | None = None) -> Stud
     calibrated = {}
     for key, value in (doc.get("calibrated") or {}).items():
         base = key.removesuffix("_J_m3")
-        _check(base in PARAMETERS, f"{path}: [calibrated] {key}", f"unknown parameter (known: {', '.join(PARAM_KEYS)})")
+        _check(
+            base in PARAMETERS,
+            f"{path}: [calibrated] {key}",
+            f"unknown parameter (known: {', '.join(PARAM_KEYS)})",
+        )
         calibrated[base] = _typed(f"{path}: [calibrated] {key}", value, float)
         _check_physical(base, calibrated[base], f"{path}: [calibrated] {key}")
     effects = _effects(doc.get("effects") or {}, path)
     st = Study(
         root=Path(root) if root is not None else Path(path).resolve().parent,
         name=sections["study"]["name"],
-        snow=_si(sections["snow"]), membrane=_si(sections["membrane"]),
-        funnel_wall=_si(sections["funnel_wall"]), scaling=sections["scaling"],
-        apparatus=_si(sections["apparatus"]), simulation=_si(sections["simulation"]),
-        target=sections["target"], parameters=_parameters(doc, path), calibrated=calibrated,
-        effects=effects, source=text,
+        snow=_si(sections["snow"]),
+        membrane=_si(sections["membrane"]),
+        funnel_wall=_si(sections["funnel_wall"]),
+        scaling=sections["scaling"],
+        apparatus=_si(sections["apparatus"]),
+        simulation=_si(sections["simulation"]),
+        target=sections["target"],
+        parameters=_parameters(doc, path),
+        calibrated=calibrated,
+        effects=effects,
+        source=text,
     )
     _validate(st, path)
     return st

@@ -101,8 +101,9 @@ def optimize(
         verification = verification_stats(vt, target, pi, alpha)
         if verification["n_ok"] > 0:
             # a mean of K piles is compared with σ²/K + se_fit², not with a single pile's interval
-            band = verification_band(model, np.array([[chosen.coded[f] for f in factors]]),
-                                     piles=verification["n_ok"], alpha=alpha).iloc[0]
+            band = verification_band(
+                model, np.array([[chosen.coded[f] for f in factors]]), piles=verification["n_ok"], alpha=alpha
+            ).iloc[0]
             verification["band_deg"] = [float(band["lower"]), float(band["upper"])]
             verification["within_band"] = bool(band["lower"] <= verification["mean_deg"] <= band["upper"])
         verification_plot(vt, target, pi, study.target.get("sd_deg"), out / "verification.png")

@@ -447,8 +447,10 @@ class OptimumResult(StageResult):
             )
             band = v.get("band_deg")
             if band:
-                s.line(f"band for a mean of {v['n_ok']} piles: {band[0]:.2f} … {band[1]:.2f} deg — the mean is "
-                       + ("inside" if v.get("within_band") else "OUTSIDE"))
+                s.line(
+                    f"band for a mean of {v['n_ok']} piles: {band[0]:.2f} … {band[1]:.2f} deg — the mean is "
+                    + ("inside" if v.get("within_band") else "OUTSIDE")
+                )
         s.line("calibrated: " + ", ".join(f"{k}={val:.5g}" for k, val in self.calibrated.items()))
         if self.study_file_written:
             s.line(f"wrote [calibrated] to {self.study_file_written}")

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
-from typing import Callable, Sequence
 
 from calib.errors import UserError
 from calib.sim.runner import RunResult, kill_live_runs, liggghts_binary, run_pile
@@ -20,9 +20,15 @@ def default_jobs(np_per_run: int = 1) -> int:
     return max(1, cores // max(1, np_per_run))
 
 
-def run_batch(specs: Sequence[RunSpec], runs_dir, jobs: int | None = None, executor: str = "local",
-              scheduler: str | None = None, progress: Progress | None = None,
-              retry_failed: bool = False) -> list[RunResult]:
+def run_batch(
+    specs: Sequence[RunSpec],
+    runs_dir,
+    jobs: int | None = None,
+    executor: str = "local",
+    scheduler: str | None = None,
+    progress: Progress | None = None,
+    retry_failed: bool = False,
+) -> list[RunResult]:
     """Run every spec (finished runs are reused from the cache); results in the order of `specs`."""
     runs_dir = Path(runs_dir)
     if not specs:
@@ -57,7 +63,8 @@ def _local(specs, runs_dir, jobs, progress, retry_failed):
 
 def _dask(specs, runs_dir, scheduler, progress, retry_failed):
     try:
-        from dask.distributed import Client, as_completed as dask_completed
+        from dask.distributed import Client
+        from dask.distributed import as_completed as dask_completed
     except ImportError:
         raise UserError("--executor dask needs dask.distributed: pip install 'snowcal[dask]'") from None
     if not scheduler:

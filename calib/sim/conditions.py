@@ -12,8 +12,8 @@ import math
 
 from calib.errors import UserError
 from calib.model.effects import get_effect
-from calib.sim.spec import RunSpec, make_spec
 from calib.model.study import Study
+from calib.sim.spec import RunSpec, make_spec
 
 APPARATUS_CONDITIONS = ("platform_diameter_mm", "drop_height_mm", "particle_diameter_mm")
 EFFECT_CONDITIONS = ("temperature_c", "substrate")
@@ -22,10 +22,13 @@ CONDITION_COLUMNS = APPARATUS_CONDITIONS + EFFECT_CONDITIONS
 
 def study_conditions(study: Study) -> dict:
     """The conditions the study itself describes (real scale)."""
-    return {"platform_diameter_mm": study.apparatus["platform_diameter"] * 1000.0,
-            "drop_height_mm": study.apparatus["outlet_height"] * 1000.0,
-            "particle_diameter_mm": study.snow["grain_diameter"] * 1000.0,
-            "temperature_c": math.nan, "substrate": ""}
+    return {
+        "platform_diameter_mm": study.apparatus["platform_diameter"] * 1000.0,
+        "drop_height_mm": study.apparatus["outlet_height"] * 1000.0,
+        "particle_diameter_mm": study.snow["grain_diameter"] * 1000.0,
+        "temperature_c": math.nan,
+        "substrate": "",
+    }
 
 
 def check_conditions(study: Study, cond: dict, where: str = "conditions") -> None:
@@ -41,16 +44,22 @@ def check_conditions(study: Study, cond: dict, where: str = "conditions") -> Non
     outlet = study.apparatus["funnel_outlet_diameter"] * 1000.0 * f
     if plat / d < 5:
         col = "particle_diameter_mm" if _given(cond.get("particle_diameter_mm")) else "platform_diameter_mm"
-        raise UserError(f"{where} {col}: a {full['platform_diameter_mm']:g} mm platform is only "
-                        f"{plat / d:.1f} grains of {full['particle_diameter_mm']:g} mm wide (needs 5); "
-                        "the apparatus cannot represent it")
+        raise UserError(
+            f"{where} {col}: a {full['platform_diameter_mm']:g} mm platform is only "
+            f"{plat / d:.1f} grains of {full['particle_diameter_mm']:g} mm wide (needs 5); "
+            "the apparatus cannot represent it"
+        )
     if outlet / d < 4:
-        raise UserError(f"{where} particle_diameter_mm: {full['particle_diameter_mm']:g} mm grains leave the "
-                        f"funnel outlet only {outlet / d:.1f} grains wide (needs 4)")
+        raise UserError(
+            f"{where} particle_diameter_mm: {full['particle_diameter_mm']:g} mm grains leave the "
+            f"funnel outlet only {outlet / d:.1f} grains wide (needs 4)"
+        )
     top = study.apparatus["funnel_top_diameter"] * 1000.0
     if full["platform_diameter_mm"] > 4 * top:
-        raise UserError(f"{where} platform_diameter_mm: {full['platform_diameter_mm']:g} mm is more than 4x "
-                        f"the funnel top ({top:g} mm); the simulated box is sized for the study's funnel")
+        raise UserError(
+            f"{where} platform_diameter_mm: {full['platform_diameter_mm']:g} mm is more than 4x "
+            f"the funnel top ({top:g} mm); the simulated box is sized for the study's funnel"
+        )
     if full["drop_height_mm"] < full["particle_diameter_mm"]:
         raise UserError(f"{where} drop_height_mm: {full['drop_height_mm']:g} mm is below one grain diameter")
     t = full.get("temperature_c")
@@ -72,8 +81,15 @@ def _given(v) -> bool:
     return isinstance(v, (int, float)) and math.isfinite(v)
 
 
-def spec_for(study: Study, cond: dict, overrides: dict | None = None, effects: dict | None = None,
-             replicate: int = 0, seed: int | None = None, where: str = "conditions") -> RunSpec:
+def spec_for(
+    study: Study,
+    cond: dict,
+    overrides: dict | None = None,
+    effects: dict | None = None,
+    replicate: int = 0,
+    seed: int | None = None,
+    where: str = "conditions",
+) -> RunSpec:
     """The RunSpec of one measured condition with parameter overrides and effects. Seeds follow the
     replicate rule: replicate r shares its seeds across parameter sets and effects (common random
     numbers for the probe pairs of calib.validate.signatures)."""
@@ -88,6 +104,14 @@ def spec_for(study: Study, cond: dict, overrides: dict | None = None, effects: d
     radius = None
     if _given(cond.get("particle_diameter_mm")):
         radius = cond["particle_diameter_mm"] / 1000.0 * study.scaling["factor"] / 2.0
-    return make_spec(study, overrides, seed=seed, replicate=replicate, effects=effects,
-                     apparatus_overrides=apparatus_overrides(study, cond), conditions=used, radius=radius,
-                     seed_rule="replicate")
+    return make_spec(
+        study,
+        overrides,
+        seed=seed,
+        replicate=replicate,
+        effects=effects,
+        apparatus_overrides=apparatus_overrides(study, cond),
+        conditions=used,
+        radius=radius,
+        seed_rule="replicate",
+    )

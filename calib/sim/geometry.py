@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-
 # --- builders ----------------------------------------------------------------------------------
+
 
 def _ring(radius: float, z: float, segments: int) -> np.ndarray:
     t = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
@@ -47,9 +47,14 @@ def _disc(ring: np.ndarray, up: bool) -> np.ndarray:
     return tris if up else tris[:, ::-1]
 
 
-def funnel_triangles(top_diameter: float, outlet_diameter: float, height: float,
-                     outlet_z: float, segments: int = 64,
-                     wall_thickness: float | None = None) -> np.ndarray:
+def funnel_triangles(
+    top_diameter: float,
+    outlet_diameter: float,
+    height: float,
+    outlet_z: float,
+    segments: int = 64,
+    wall_thickness: float | None = None,
+) -> np.ndarray:
     """Triangles (n, 3, 3) of a truncated-cone funnel, outlet at z = outlet_z, top at + height.
 
     Without `wall_thickness`: an open surface, normals pointing inward (toward the grains).
@@ -65,8 +70,9 @@ def funnel_triangles(top_diameter: float, outlet_diameter: float, height: float,
     t = float(wall_thickness)
     lo_o = _ring(outlet_diameter / 2.0 + t, outlet_z, segments)
     hi_o = _ring(top_diameter / 2.0 + t, outlet_z + height, segments)
-    return np.concatenate([inner, _band(lo_o, hi_o), _annulus(hi, hi_o, up=True),
-                           _annulus(lo, lo_o, up=False)])
+    return np.concatenate(
+        [inner, _band(lo_o, hi_o), _annulus(hi, hi_o, up=True), _annulus(lo, lo_o, up=False)]
+    )
 
 
 def platform_triangles(diameter: float, thickness: float, segments: int = 64) -> np.ndarray:
@@ -78,23 +84,28 @@ def platform_triangles(diameter: float, thickness: float, segments: int = 64) ->
     return np.concatenate([_disc(top, up=True), _disc(bottom, up=False), _band(bottom, top)])
 
 
-def funnel_stl(path, top_diameter: float, outlet_diameter: float, height: float,
-               outlet_z: float, segments: int = 64, wall_thickness: float | None = None,
-               binary: bool = False) -> Path:
+def funnel_stl(
+    path,
+    top_diameter: float,
+    outlet_diameter: float,
+    height: float,
+    outlet_z: float,
+    segments: int = 64,
+    wall_thickness: float | None = None,
+    binary: bool = False,
+) -> Path:
     """Write the funnel (see funnel_triangles) to `path` as STL; returns the path."""
-    tris = funnel_triangles(top_diameter, outlet_diameter, height, outlet_z, segments,
-                            wall_thickness)
+    tris = funnel_triangles(top_diameter, outlet_diameter, height, outlet_z, segments, wall_thickness)
     return write_stl(path, tris, name="funnel", binary=binary)
 
 
-def platform_stl(path, diameter: float, thickness: float, segments: int = 64,
-                 binary: bool = False) -> Path:
+def platform_stl(path, diameter: float, thickness: float, segments: int = 64, binary: bool = False) -> Path:
     """Write the closed platform cylinder (see platform_triangles) to `path`; returns the path."""
-    return write_stl(path, platform_triangles(diameter, thickness, segments), name="platform",
-                     binary=binary)
+    return write_stl(path, platform_triangles(diameter, thickness, segments), name="platform", binary=binary)
 
 
 # --- STL I/O -----------------------------------------------------------------------------------
+
 
 def triangle_normals(tris: np.ndarray) -> np.ndarray:
     """Unit normals from vertex order (right-hand rule)."""
@@ -133,8 +144,7 @@ def read_stl(path) -> tuple[np.ndarray, np.ndarray]:
     if len(data) >= 84:
         (count,) = struct.unpack("<I", data[80:84])
         if len(data) == 84 + 50 * count:
-            rec = np.frombuffer(data[84:], dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)),
-                                                  ("a", "<u2")])
+            rec = np.frombuffer(data[84:], dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
             return rec["v"].astype(float), rec["n"].astype(float)
     normals, verts = [], []
     for line in data.decode().splitlines():
@@ -147,6 +157,7 @@ def read_stl(path) -> tuple[np.ndarray, np.ndarray]:
 
 
 # --- checks ------------------------------------------------------------------------------------
+
 
 def _vertex_ids(tris: np.ndarray, decimals: int = 9) -> np.ndarray:
     pts = np.round(tris.reshape(-1, 3), decimals)

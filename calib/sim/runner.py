@@ -20,13 +20,11 @@ import cv2
 import numpy as np
 from filelock import FileLock
 
-from calib.sim import geometry
-
-from calib.measure import observables
-from calib.sim.deck import render
 from calib.errors import UserError
 from calib.jsonsafe import plain
-from calib.resources import data_dir
+from calib.measure import observables
+from calib.sim import geometry
+from calib.sim.deck import render
 from calib.sim.spec import RunSpec, deck_context
 
 TEMPLATE = "funnel.in.j2"
@@ -81,7 +79,7 @@ class RunResult:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict, cached: bool = False) -> "RunResult":
+    def from_dict(cls, d: dict, cached: bool = False) -> RunResult:
         known = {f for f in cls.__dataclass_fields__}
         return cls(**{k: v for k, v in d.items() if k in known}, cached=cached)
 
@@ -90,9 +88,21 @@ class RunResult:
         row = {"key": self.key, "status": self.status, "reason": self.reason, "seed": self.seed}
         row.update(self.values)
         obs = self.observables
-        for k in ("left_deg", "right_deg", "mean_deg", "sector_mean_deg", "sector_sd_deg", "height_mm",
-                  "mass_kept_g", "bulk_density_kg_m3", "discharge_s", "n_kept", "n_inserted", "image_r2",
-                  "traditional_deg"):
+        for k in (
+            "left_deg",
+            "right_deg",
+            "mean_deg",
+            "sector_mean_deg",
+            "sector_sd_deg",
+            "height_mm",
+            "mass_kept_g",
+            "bulk_density_kg_m3",
+            "discharge_s",
+            "n_kept",
+            "n_inserted",
+            "image_r2",
+            "traditional_deg",
+        ):
             row[k] = obs.get(k, math.nan)
         row["run_dir"] = self.run_dir
         return row
@@ -100,13 +110,16 @@ class RunResult:
 
 # ---- environment ---------------------------------------------------------------------------------
 
+
 def liggghts_binary() -> str:
     """Path of the LIGGGHTS executable (env SNOWCAL_LIGGGHTS overrides), or a UserError with the fix."""
     exe = os.environ.get("SNOWCAL_LIGGGHTS", "liggghts")
     path = shutil.which(exe)
     if path is None:
-        raise UserError(f"LIGGGHTS binary {exe!r} not found on PATH; install it with "
-                        "`apt-get install liggghts` (or set SNOWCAL_LIGGGHTS)")
+        raise UserError(
+            f"LIGGGHTS binary {exe!r} not found on PATH; install it with "
+            "`apt-get install liggghts` (or set SNOWCAL_LIGGGHTS)"
+        )
     if shutil.which("mpirun") is None:
         raise UserError("mpirun not found on PATH; install OpenMPI (`apt-get install openmpi-bin`)")
     return path
@@ -118,8 +131,9 @@ def liggghts_build(binary: str | None = None) -> str:
     binary = binary or liggghts_binary()
     version = "unknown"
     try:
-        out = subprocess.run(["dpkg-query", "-W", "-f", "${Version}", "liggghts"],
-                             capture_output=True, text=True, timeout=20)
+        out = subprocess.run(
+            ["dpkg-query", "-W", "-f", "${Version}", "liggghts"], capture_output=True, text=True, timeout=20
+        )
         if out.returncode == 0 and out.stdout.strip():
             version = out.stdout.strip()
     except (OSError, subprocess.TimeoutExpired):
@@ -142,13 +156,21 @@ def run_key(spec: RunSpec) -> str:
 
 # ---- one run ------------------------------------------------------------------------------------
 
+
 def write_geometry(spec: RunSpec, folder) -> tuple[Path, Path]:
     """The solid platform and the funnel of the simulated apparatus as STL (metres)."""
     a = spec.apparatus
     folder = Path(folder)
-    return (geometry.platform_stl(folder / "platform.stl", a["platform_diameter"], a["platform_thickness"]),
-            geometry.funnel_stl(folder / "funnel.stl", a["funnel_top_diameter"], a["funnel_outlet_diameter"],
-                                a["funnel_height"], a["outlet_height"]))
+    return (
+        geometry.platform_stl(folder / "platform.stl", a["platform_diameter"], a["platform_thickness"]),
+        geometry.funnel_stl(
+            folder / "funnel.stl",
+            a["funnel_top_diameter"],
+            a["funnel_outlet_diameter"],
+            a["funnel_height"],
+            a["outlet_height"],
+        ),
+    )
 
 
 def write_inputs(spec: RunSpec, folder: Path, key: str) -> Path:
@@ -205,16 +227,25 @@ def _snowcal_lines(folder: Path) -> list[str]:
     p = folder / "screen.txt"
     if not p.is_file():
         return []
-    return [ln[len("SNOWCAL "):].strip() for ln in p.read_text(errors="replace").splitlines()
-            if ln.startswith("SNOWCAL ")]
+    return [
+        ln[len("SNOWCAL ") :].strip()
+        for ln in p.read_text(errors="replace").splitlines()
+        if ln.startswith("SNOWCAL ")
+    ]
 
 
 def execute(spec: RunSpec, folder: Path, binary: str) -> tuple[int | None, float, bool]:
     """Run LIGGGHTS in `folder`; returns (return code, wall seconds, timed out)."""
     t0 = time.perf_counter()
     with open(folder / "screen.txt", "wb") as out:
-        proc = subprocess.Popen(_command(spec, binary), cwd=folder, stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
+        proc = subprocess.Popen(
+            _command(spec, binary),
+            cwd=folder,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
         _LIVE.add(proc.pid)
         try:
             rc = proc.wait(timeout=spec.timeout_s)
@@ -276,8 +307,9 @@ def classify(spec: RunSpec, folder: Path, rc: int | None, timed_out: bool) -> tu
 _CAPPED = "step cap {} (max_time_s) reached before the pile settled"
 
 
-def measure(spec: RunSpec, folder: Path, n_inserted: int,
-            release_s: float | None = None) -> observables.PileObservables:
+def measure(
+    spec: RunSpec, folder: Path, n_inserted: int, release_s: float | None = None
+) -> observables.PileObservables:
     """Observables of the final snapshot: sectors from coordinates, image angles from the silhouette.
     release_s: the simulated time the outlet opened, as the run printed it (default: read from the
     run's screen.txt); a run that did not print it has no discharge time."""
@@ -293,27 +325,39 @@ def measure(spec: RunSpec, folder: Path, n_inserted: int,
     series = observables.read_series(folder / "series.txt")
     release = release_time(folder) if release_s is None else release_s
     obs = observables.PileObservables(
-        n_inserted=n_inserted, n_kept=len(kept), n_in_funnel=in_funnel,
+        n_inserted=n_inserted,
+        n_kept=len(kept),
+        n_in_funnel=in_funnel,
         mass_kept_g=mass * 1000.0,
         height_mm=float(np.max(kept.xyz[:, 2] + kept.radius) * 1000.0) if len(kept) else 0.0,
         bulk_density_kg_m3=mass / volume if volume > 0 else math.nan,
         sector=observables.sector_angles(kept, r_plat),
         surface=observables.surface_angles(kept, r_plat),
-        discharge_s=(observables.discharge_time(series, release, n_inserted) if math.isfinite(release)
-                     else math.nan),
+        discharge_s=(
+            observables.discharge_time(series, release, n_inserted) if math.isfinite(release) else math.nan
+        ),
     )
     if not math.isfinite(release):
-        obs.warnings.append("the run did not print its release time (a deck from before #11): "
-                            "no discharge time")
+        obs.warnings.append(
+            "the run did not print its release time (a deck from before #11): no discharge time"
+        )
     if len(kept) >= 10:
         img, mm_per_px, row0 = observables.silhouette(kept, r_plat, a["platform_thickness"])
         cv2.imwrite(str(folder / "silhouette.png"), img)
         try:
             angles = measure_silhouette(img, mm_per_px, row0, folder)
         except Exception as err:  # a pile that cannot be measured has no angle, never a made-up one
-            angles = {"left_deg": math.nan, "right_deg": math.nan, "mean_deg": math.nan,
-                      "warnings": [f"image measurement of the silhouette failed: {type(err).__name__}: {err}"]}
-        obs.left_deg, obs.right_deg, obs.mean_deg = angles["left_deg"], angles["right_deg"], angles["mean_deg"]
+            angles = {
+                "left_deg": math.nan,
+                "right_deg": math.nan,
+                "mean_deg": math.nan,
+                "warnings": [f"image measurement of the silhouette failed: {type(err).__name__}: {err}"],
+            }
+        obs.left_deg, obs.right_deg, obs.mean_deg = (
+            angles["left_deg"],
+            angles["right_deg"],
+            angles["mean_deg"],
+        )
         obs.image_r2 = angles.get("r2", math.nan)
         obs.traditional_deg = angles.get("traditional_deg", math.nan)
         obs.warnings.extend(angles.get("warnings", []))
@@ -330,7 +374,9 @@ def release_time(folder: Path) -> float:
     return math.nan
 
 
-def measure_silhouette(img: np.ndarray, mm_per_px: float, platform_row: int, folder: Path | None = None) -> dict:
+def measure_silhouette(
+    img: np.ndarray, mm_per_px: float, platform_row: int, folder: Path | None = None
+) -> dict:
     """The image method of calib.repose on a DEM silhouette (debug overlay kept beside it)."""
     from calib.measure import repose
 
@@ -352,16 +398,20 @@ def _assess(spec: RunSpec, work: Path, res: RunResult, facts: dict) -> None:
         res.reason = f"funnel jammed: {obs.n_in_funnel} of {obs.n_inserted} grains stayed in the funnel"
     elif obs.n_kept < spec.sim["runoff_fraction"] * n_ins:
         res.status = "run-off"
-        res.reason = (f"only {obs.n_kept} of {obs.n_inserted} grains stayed on the platform "
-                      f"(runoff_fraction {spec.sim['runoff_fraction']:g})")
+        res.reason = (
+            f"only {obs.n_kept} of {obs.n_inserted} grains stayed on the platform "
+            f"(runoff_fraction {spec.sim['runoff_fraction']:g})"
+        )
     if obs.n_inserted < spec.sim["n_grains"]:
         obs.warnings.append(f"only {obs.n_inserted} of {spec.sim['n_grains']} grains could be inserted")
     last = facts.get("last_check", {})
     try:
         ke, rke = float(last.get("ke", "nan")), float(last.get("rke", "nan"))
         if rke > 100 * max(ke, 1e-30) and rke > 1e-6:
-            obs.warnings.append(f"rotational energy {rke:.3g} J far above translational {ke:.3g} J "
-                                "at the end (a grain spinning in place?)")
+            obs.warnings.append(
+                f"rotational energy {rke:.3g} J far above translational {ke:.3g} J "
+                "at the end (a grain spinning in place?)"
+            )
     except ValueError:
         pass
     if facts.get("stop") == "capped":
@@ -417,8 +467,10 @@ def observables_version() -> str:
     from calib.measure import repose
 
     try:
-        src = "".join(inspect.getsource(o) for o in (observables, repose, measure, measure_silhouette,
-                                                      release_time, classify, _assess))
+        src = "".join(
+            inspect.getsource(o)
+            for o in (observables, repose, measure, measure_silhouette, release_time, classify, _assess)
+        )
     except (OSError, TypeError):  # no sources shipped: the hand-kept number alone
         return str(OBSERVABLES_VERSION)
     return f"{OBSERVABLES_VERSION}-{hashlib.sha256(src.encode()).hexdigest()[:10]}"
@@ -426,8 +478,11 @@ def observables_version() -> str:
 
 def is_stale(res: RunResult) -> bool:
     """A measured run whose observables predate the current measurement code."""
-    return res.status in _MEASURED and str(res.observables_version) != observables_version() \
+    return (
+        res.status in _MEASURED
+        and str(res.observables_version) != observables_version()
         and (Path(res.run_dir) / "final.vtk").is_file()
+    )
 
 
 def remeasure(spec: RunSpec, folder: Path, res: RunResult) -> RunResult:
@@ -457,8 +512,18 @@ def _run_in(spec: RunSpec, work: Path, key: str, binary: str, build: str) -> Run
     t0 = time.perf_counter()
     rc, lig_s, timed_out = execute(spec, work, binary)
     status, reason, facts = classify(spec, work, rc, timed_out)
-    res = RunResult(key=key, status=status, reason=reason, run_dir=str(work), seed=spec.seed, np=spec.np,
-                    build=build, values=dict(spec.values), liggghts_s=lig_s, steps=facts.get("steps", 0))
+    res = RunResult(
+        key=key,
+        status=status,
+        reason=reason,
+        run_dir=str(work),
+        seed=spec.seed,
+        np=spec.np,
+        build=build,
+        values=dict(spec.values),
+        liggghts_s=lig_s,
+        steps=facts.get("steps", 0),
+    )
     if status == "ok":
         _assess(spec, work, res, facts)
     res.observables_version = observables_version()

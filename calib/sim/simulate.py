@@ -8,21 +8,23 @@ import math
 import numpy as np
 
 from calib.model import physics
+from calib.model.study import PARAMETERS, Study
 from calib.sim.batch import run_batch
 from calib.sim.runner import RunResult
 from calib.sim.spec import make_spec
-from calib.model.study import PARAMETERS, Study
 
 
 def runs_dir(study: Study):
     return study.root / "runs"
 
 
-def simulate(study: Study, overrides: dict | None = None, seed: int | None = None, replicates: int = 1,
-             **batch) -> list[RunResult]:
+def simulate(
+    study: Study, overrides: dict | None = None, seed: int | None = None, replicates: int = 1, **batch
+) -> list[RunResult]:
     """Piles for one parameter set; replicate r uses its own seeds (see study.replicate_seed)."""
-    specs = [make_spec(study, overrides, seed=seed, replicate=r, seed_rule="replicate")
-             for r in range(replicates)]
+    specs = [
+        make_spec(study, overrides, seed=seed, replicate=r, seed_rule="replicate") for r in range(replicates)
+    ]
     return run_batch(specs, runs_dir(study), **batch)
 
 
@@ -30,15 +32,27 @@ def summary_row(r: RunResult) -> dict:
     """The fields `snowcal simulate` prints for a run."""
     o = r.observables
     return {
-        "seed": r.seed, "status": r.status, "reason": r.reason,
-        "left_deg": o.get("left_deg", math.nan), "right_deg": o.get("right_deg", math.nan),
-        "mean_deg": o.get("mean_deg", math.nan), "sector_mean_deg": o.get("sector_mean_deg", math.nan),
-        "sector_sd_deg": o.get("sector_sd_deg", math.nan), "traditional_deg": o.get("traditional_deg", math.nan),
-        "height_mm": o.get("height_mm", math.nan), "bulk_density_kg_m3": o.get("bulk_density_kg_m3", math.nan),
-        "mass_kept_g": o.get("mass_kept_g", math.nan), "n_kept": o.get("n_kept"),
-        "n_inserted": o.get("n_inserted"), "discharge_s": o.get("discharge_s", math.nan),
-        "values": r.values, "warnings": r.warnings, "cached": r.cached, "run_dir": r.run_dir,
-        "wall_s": r.wall_s, "liggghts_s": r.liggghts_s,
+        "seed": r.seed,
+        "status": r.status,
+        "reason": r.reason,
+        "left_deg": o.get("left_deg", math.nan),
+        "right_deg": o.get("right_deg", math.nan),
+        "mean_deg": o.get("mean_deg", math.nan),
+        "sector_mean_deg": o.get("sector_mean_deg", math.nan),
+        "sector_sd_deg": o.get("sector_sd_deg", math.nan),
+        "traditional_deg": o.get("traditional_deg", math.nan),
+        "height_mm": o.get("height_mm", math.nan),
+        "bulk_density_kg_m3": o.get("bulk_density_kg_m3", math.nan),
+        "mass_kept_g": o.get("mass_kept_g", math.nan),
+        "n_kept": o.get("n_kept"),
+        "n_inserted": o.get("n_inserted"),
+        "discharge_s": o.get("discharge_s", math.nan),
+        "values": r.values,
+        "warnings": r.warnings,
+        "cached": r.cached,
+        "run_dir": r.run_dir,
+        "wall_s": r.wall_s,
+        "liggghts_s": r.liggghts_s,
     }
 
 
@@ -47,10 +61,13 @@ def replicate_stats(results: list[RunResult], column: str = "mean_deg") -> dict:
     vals = np.array([r.observables.get(column, math.nan) for r in results if r.status == "ok"], float)
     vals = vals[np.isfinite(vals)]
     n = len(vals)
-    return {"n_ok": n, "n_failed": sum(r.status != "ok" for r in results),
-            "mean_deg": float(vals.mean()) if n else math.nan,
-            "sd_deg": float(vals.std(ddof=1)) if n > 1 else math.nan,
-            "sem_deg": float(vals.std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan}
+    return {
+        "n_ok": n,
+        "n_failed": sum(r.status != "ok" for r in results),
+        "mean_deg": float(vals.mean()) if n else math.nan,
+        "sd_deg": float(vals.std(ddof=1)) if n > 1 else math.nan,
+        "sem_deg": float(vals.std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan,
+    }
 
 
 def equivalent_surface_energy(study: Study, k: float) -> dict:
@@ -63,7 +80,9 @@ def equivalent_surface_energy(study: Study, k: float) -> dict:
     ratio = m["cohesion_ratio"]
     out = {
         "gamma_snow_snow_J_m2": physics.surface_energy_from_sjkr_k(k, R / 2, e_ss),
-        "gamma_snow_membrane_J_m2": physics.surface_energy_from_sjkr_k(k * ratio, R, e_sm) if ratio > 0 else 0.0,
+        "gamma_snow_membrane_J_m2": physics.surface_energy_from_sjkr_k(k * ratio, R, e_sm)
+        if ratio > 0
+        else 0.0,
         "rule": "pulloff: max Hertz+SJKR attraction = JKR pull-off 1.5 pi W R*, W = 2 gamma (docs/physics.md)",
     }
     if study.scaling["convention"] == "bond":
@@ -88,12 +107,21 @@ def derived_report(study: Study) -> dict:
     }
     gam = equivalent_surface_energy(study, study.values()["X0"])
     # paper's convention: the surface energy is the same at both scales
-    sc = physics.scale_system(study.snow["grain_diameter"], study.scaling["factor"], study.particle_density, 9.81,
-                              gam["gamma_snow_snow_J_m2"], study.snow_youngs_modulus,
-                              study.apparatus["outlet_height"], convention="paper", cohesion="gamma",
-                              nu=study.snow["poisson"])
-    rep["Froude real / paper-scaled / actual"] = (f"{sc.froude_real:.3g} / {sc.froude_scaled:.3g} / "
-                                                  f"{sc.froude_scaled_actual:.3g}  (docs/physics.md)")
+    sc = physics.scale_system(
+        study.snow["grain_diameter"],
+        study.scaling["factor"],
+        study.particle_density,
+        9.81,
+        gam["gamma_snow_snow_J_m2"],
+        study.snow_youngs_modulus,
+        study.apparatus["outlet_height"],
+        convention="paper",
+        cohesion="gamma",
+        nu=study.snow["poisson"],
+    )
+    rep["Froude real / paper-scaled / actual"] = (
+        f"{sc.froude_real:.3g} / {sc.froude_scaled:.3g} / {sc.froude_scaled_actual:.3g}  (docs/physics.md)"
+    )
     rep["cohesive Bond number real / scaled"] = f"{sc.bond_real:.3g} / {sc.bond_scaled:.3g}"
     rep["equivalent gamma snow-snow (J/m2)"] = f"{gam['gamma_snow_snow_J_m2']:.4g}"
     return rep
@@ -105,10 +133,19 @@ def export_text(study: Study, fmt: str = "liggghts") -> str:
     m = study.membrane
     gam = equivalent_surface_energy(study, v["X0"])
     if fmt == "json":
-        return json.dumps({"parameters": {PARAMETERS[k][0]: v[k] for k in v}, "calibrated": bool(study.calibrated),
-                           "cohesion_snow_membrane_J_m3": v["X0"] * m["cohesion_ratio"],
-                           "equivalent_surface_energy": gam,
-                           "conventions": _CONVENTIONS}, indent=1) + "\n"
+        return (
+            json.dumps(
+                {
+                    "parameters": {PARAMETERS[k][0]: v[k] for k in v},
+                    "calibrated": bool(study.calibrated),
+                    "cohesion_snow_membrane_J_m3": v["X0"] * m["cohesion_ratio"],
+                    "equivalent_surface_energy": gam,
+                    "conventions": _CONVENTIONS,
+                },
+                indent=1,
+            )
+            + "\n"
+        )
     k_sm = v["X0"] * m["cohesion_ratio"]
     source = "calibrated" if study.calibrated else "study values (not yet calibrated)"
     lines = [

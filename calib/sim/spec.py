@@ -51,8 +51,11 @@ class RunSpec:
 
     def key(self, build: str, deck_digest: str) -> str:
         """Cache key: this spec, the LIGGGHTS build and the digest of the deck it renders to."""
-        payload = json.dumps({"spec": self.key_payload(), "build": build, "template": deck_digest},
-                             sort_keys=True, default=float)
+        payload = json.dumps(
+            {"spec": self.key_payload(), "build": build, "template": deck_digest},
+            sort_keys=True,
+            default=float,
+        )
         return hashlib.sha256(payload.encode()).hexdigest()[:20]
 
     def to_dict(self) -> dict:
@@ -60,7 +63,7 @@ class RunSpec:
         return {**asdict(self), "spec_version": SPEC_VERSION}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "RunSpec":
+    def from_dict(cls, d: dict) -> RunSpec:
         return cls(**{k: v for k, v in d.items() if k != "spec_version"})
 
     def fill_fall_time_s(self) -> float:
@@ -69,11 +72,18 @@ class RunSpec:
         return math.sqrt(2 * max(h, 0.0) / GRAVITY)
 
 
-def make_spec(study: Study, overrides: dict | None = None, seed: int | None = None,
-              replicate: int = 0, effects: dict | None = None,
-              apparatus_overrides: dict | None = None, np_override: int | None = None,
-              conditions: dict | None = None, radius: float | None = None,
-              seed_rule: str = "design") -> RunSpec:
+def make_spec(
+    study: Study,
+    overrides: dict | None = None,
+    seed: int | None = None,
+    replicate: int = 0,
+    effects: dict | None = None,
+    apparatus_overrides: dict | None = None,
+    np_override: int | None = None,
+    conditions: dict | None = None,
+    radius: float | None = None,
+    seed_rule: str = "design",
+) -> RunSpec:
     """Resolve a study, parameter overrides, a condition (apparatus, grain `radius` in m) and effects
     into a RunSpec with its derived run settings. seed: base prime (default the study's); seed_rule
     "design" gives every parameter set and replicate its own seed, "replicate" shares seeds across
@@ -105,10 +115,18 @@ def make_spec(study: Study, overrides: dict | None = None, seed: int | None = No
         "friction_funnel": study.funnel_wall["friction"],
         "rolling_funnel": study.funnel_wall["rolling_friction"],
     }
-    pre = RunSpec(study_name=study.name, values=vals, seed=run_seed, np=np_override or sim["mpi_processes"],
-                  material=material, apparatus=app, sim={},
-                  effects={**study.effects, **(effects or {})}, conditions=dict(conditions or {}),
-                  timeout_s=sim["timeout_s"])
+    pre = RunSpec(
+        study_name=study.name,
+        values=vals,
+        seed=run_seed,
+        np=np_override or sim["mpi_processes"],
+        material=material,
+        apparatus=app,
+        sim={},
+        effects={**study.effects, **(effects or {})},
+        conditions=dict(conditions or {}),
+        timeout_s=sim["timeout_s"],
+    )
     spec = dataclasses.replace(pre, sim=derived_settings(study, pre))
     check_settings(study, spec)
     return spec
@@ -123,8 +141,10 @@ def grains(spec: RunSpec) -> tuple:
     """The grain templates after the effects (one base sphere if none replaces it)."""
     replaced = [(n, c.grains) for n, c in effect_changes(spec) if c.grains is not None]
     if len(replaced) > 1:
-        raise UserError(f"effects {' and '.join(n for n, _ in replaced)}: both replace the grains; "
-                        "switch on one of them ([effects] of the study or --effect)")
+        raise UserError(
+            f"effects {' and '.join(n for n, _ in replaced)}: both replace the grains; "
+            "switch on one of them ([effects] of the study or --effect)"
+        )
     return replaced[0][1] if replaced else (Sphere(radius=spec.material["radius"]),)
 
 
@@ -184,15 +204,19 @@ def check_settings(study: Study, spec: RunSpec) -> None:
     sim = spec.sim
     limit = DT_FRACTION_LIMIT * rayleigh_step(spec, sim["min_radius"])
     if sim["dt"] > limit * (1 + 1e-9):
-        raise UserError(f"[simulation] timestep_fraction: the time step {sim['dt']:.3g} s is above "
-                        f"{DT_FRACTION_LIMIT:g} of the Rayleigh step of the smallest sphere "
-                        f"({sim['min_radius'] * 1000:.3g} mm) after the effects; lower timestep_fraction")
+        raise UserError(
+            f"[simulation] timestep_fraction: the time step {sim['dt']:.3g} s is above "
+            f"{DT_FRACTION_LIMIT:g} of the Rayleigh step of the smallest sphere "
+            f"({sim['min_radius'] * 1000:.3g} mm) after the effects; lower timestep_fraction"
+        )
     fall = spec.fill_fall_time_s()
     if study.simulation["fill_time_s"] < fall:
         t = study.simulation["fill_time_s"]
-        raise UserError(f"[simulation] fill_time_s: {t:g} s is shorter than the "
-                        f"{fall:.3g} s the top grains of the fill need to fall onto the closed outlet; "
-                        f"raise fill_time_s to at least {math.ceil(fall * 1.5 * 100) / 100:g}")
+        raise UserError(
+            f"[simulation] fill_time_s: {t:g} s is shorter than the "
+            f"{fall:.3g} s the top grains of the fill need to fall onto the closed outlet; "
+            f"raise fill_time_s to at least {math.ceil(fall * 1.5 * 100) / 100:g}"
+        )
 
 
 def _steps(t: float, dt: float) -> int:
@@ -209,9 +233,22 @@ def _pair_list(table: dict, prop: str, wall_wall: float) -> list[float]:
 def _extra(prop) -> dict:
     if prop.pairs:
         v = {p: prop.pairs.get(p, 0.0) for p in PAIRS}
-        return {"id": prop.id, "name": prop.name, "kind": "peratomtypepair",
-                "values": [v["snow_snow"], v["snow_membrane"], v["snow_funnel"], v["snow_membrane"], 0.0, 0.0,
-                           v["snow_funnel"], 0.0, 0.0]}
+        return {
+            "id": prop.id,
+            "name": prop.name,
+            "kind": "peratomtypepair",
+            "values": [
+                v["snow_snow"],
+                v["snow_membrane"],
+                v["snow_funnel"],
+                v["snow_membrane"],
+                0.0,
+                0.0,
+                v["snow_funnel"],
+                0.0,
+                0.0,
+            ],
+        }
     return {"id": prop.id, "name": prop.name, "kind": "peratomtype", "values": [prop.types[t] for t in TYPES]}
 
 
@@ -258,8 +295,14 @@ def deck_context(spec: RunSpec, run_key: str) -> dict:
     return {
         "study_name": "".join(c if c.isalnum() or c in "_-." else "_" for c in spec.study_name) or "study",
         "run_key": run_key,
-        "box": {"xlo": -half, "xhi": half, "ylo": -half, "yhi": half,
-                "zlo": -(a["platform_thickness"] + 2 * d), "zhi": fill["zhi"] + 2 * d},
+        "box": {
+            "xlo": -half,
+            "xhi": half,
+            "ylo": -half,
+            "yhi": half,
+            "zlo": -(a["platform_thickness"] + 2 * d),
+            "zhi": fill["zhi"] + 2 * d,
+        },
         "skin": 0.5 * d,
         "E": [m["E_snow"], m["E_membrane"], m["E_funnel"]],
         "nu": [m["nu_snow"], m["nu_membrane"], m["nu_funnel"]],
@@ -268,24 +311,32 @@ def deck_context(spec: RunSpec, run_key: str) -> dict:
         "rolling": _pair_list(table, "rolling", 0.0),
         "cohesion": _pair_list(table, "cohesion", 0.0),
         "extra_properties": extra,
-        "normal_model": contact["normal_model"], "cohesion_model": contact["cohesion_model"],
-        "rolling_model": "epsd2", "limit_force": contact["limit_force"],
+        "normal_model": contact["normal_model"],
+        "cohesion_model": contact["cohesion_model"],
+        "rolling_model": "epsd2",
+        "limit_force": contact["limit_force"],
         # grain-wall contacts; an effect may change the grain-grain law alone
         "wall": {"normal_model": "hertz", "cohesion_model": "sjkr", "limit_force": True},
-        "dt": sim["dt"], "check_every": max(1, sim["chunk_steps"] // 2),
+        "dt": sim["dt"],
+        "check_every": max(1, sim["chunk_steps"] // 2),
         "dt_fraction_max": sim["dt_fraction_max"],
-        "platform_stl": "platform.stl", "funnel_stl": "funnel.stl",
+        "platform_stl": "platform.stl",
+        "funnel_stl": "funnel.stl",
         "outlet_z": outlet_z,
         "particle_templates": templates,
-        "distribution_seed": seeds[1], "insertion_seed": seeds[2],
-        "multisphere": any(t["kind"] == "multisphere" for t in templates), "model_keywords": [],
+        "distribution_seed": seeds[1],
+        "insertion_seed": seeds[2],
+        "multisphere": any(t["kind"] == "multisphere" for t in templates),
+        "model_keywords": [],
         "radius": R,
         "fill": fill,
         "n_grains": sim["n_grains"],
         "platform_radius": r_plat,
         "thermo_every": max(1, sim["chunk_steps"] // 5),
-        "fill_steps": sim["fill_steps"], "chunk_steps": sim["chunk_steps"],
-        "max_steps": sim["max_steps"], "min_steps": sim["min_steps"],
+        "fill_steps": sim["fill_steps"],
+        "chunk_steps": sim["chunk_steps"],
+        "max_steps": sim["max_steps"],
+        "min_steps": sim["min_steps"],
         "ke_per_grain_tol": 0.5 * mass * sim["stop_mean_speed"] ** 2,
         "vmax_tol": sim["stop_max_speed"],
     }

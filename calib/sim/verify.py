@@ -26,9 +26,9 @@ from calib.sim.runner import liggghts_binary
 from calib.sim.spec import deck_context, make_spec
 
 G = 9.81
-FINE = 10          # the impact cases are also run at the study time step / FINE (engine against theory)
+FINE = 10  # the impact cases are also run at the study time step / FINE (engine against theory)
 IMPACT_SPEED = 0.5  # m/s, about the speed of a grain leaving the tiny funnel's outlet
-PULL_SPEED = 2e-6   # m/s, slow enough that normal damping adds < 0.2 % to the pull-off force
+PULL_SPEED = 2e-6  # m/s, slow enough that normal damping adds < 0.2 % to the pull-off force
 
 
 @dataclass(frozen=True)
@@ -64,17 +64,37 @@ def material_from_study(study) -> Material:
     spec = make_spec(study)
     ctx = deck_context(spec, "verify")
     m = spec.material
-    law = {k: ctx[k] for k in ("normal_model", "cohesion_model", "rolling_model", "limit_force",
-                               "model_keywords", "extra_properties")}
+    law = {
+        k: ctx[k]
+        for k in (
+            "normal_model",
+            "cohesion_model",
+            "rolling_model",
+            "limit_force",
+            "model_keywords",
+            "extra_properties",
+        )
+    }
     law["wall"] = dict(ctx["wall"])
     got = (law["normal_model"], law["cohesion_model"], law["rolling_model"], law["wall"]["normal_model"])
     if got != ("hertz", "sjkr", "epsd2", "hertz") or law["extra_properties"]:
-        raise UserError(f"study {study.name!r}: its effects change the contact law to {'/'.join(got)}; "
-                        "`snowcal verify` checks hertz/sjkr/epsd2: run it on the study without those effects")
-    return Material(radius=m["radius"], density=m["density"], E=m["E_snow"], nu=m["nu_snow"],
-                    E_wall=m["E_membrane"], nu_wall=m["nu_membrane"], dt=ctx["dt"],
-                    timestep_fraction=study.simulation["timestep_fraction"], values=dict(spec.values),
-                    cohesion_ratio=m["membrane_cohesion_ratio"], law=law)
+        raise UserError(
+            f"study {study.name!r}: its effects change the contact law to {'/'.join(got)}; "
+            "`snowcal verify` checks hertz/sjkr/epsd2: run it on the study without those effects"
+        )
+    return Material(
+        radius=m["radius"],
+        density=m["density"],
+        E=m["E_snow"],
+        nu=m["nu_snow"],
+        E_wall=m["E_membrane"],
+        nu_wall=m["nu_membrane"],
+        dt=ctx["dt"],
+        timestep_fraction=study.simulation["timestep_fraction"],
+        values=dict(spec.values),
+        cohesion_ratio=m["membrane_cohesion_ratio"],
+        law=law,
+    )
 
 
 @dataclass
@@ -123,6 +143,7 @@ class RunFailed(RuntimeError):
 
 # --- theory -------------------------------------------------------------------------------------
 
+
 def hertz_contact_time(m_star: float, R_star: float, E_star: float, v: float) -> float:
     """Elastic Hertz contact time 2 (d_max/v) * integral_0^1 (1 - x^2.5)^-1/2 dx = 2.9432 d_max / v."""
     k = 4.0 / 3.0 * E_star * math.sqrt(R_star)
@@ -130,8 +151,9 @@ def hertz_contact_time(m_star: float, R_star: float, E_star: float, v: float) ->
     return 2.0 * d_max / v * 0.4 * beta_fn(0.4, 0.5)
 
 
-def liggghts_hertz_impact(e_set: float, m_star: float, R_star: float, E_star: float, v: float,
-                          limit_force: bool) -> tuple[float, float]:
+def liggghts_hertz_impact(
+    e_set: float, m_star: float, R_star: float, E_star: float, v: float, limit_force: bool
+) -> tuple[float, float]:
     """(restitution, contact time) of LIGGGHTS' `model hertz` as its source writes it, solved exactly:
     F = 4/3 E* sqrt(R* d) d - gamma_n d', gamma_n = -2 sqrt(5/6) beta sqrt(2 E* sqrt(R* d) m*),
     beta = ln e / sqrt(ln^2 e + pi^2); limitForce clips F at 0 (no pull from damping)."""
@@ -151,10 +173,12 @@ def liggghts_hertz_impact(e_set: float, m_star: float, R_star: float, E_star: fl
 
     def leave(t, y):
         return y[0] if t > 0 else 1.0
+
     leave.terminal, leave.direction = True, -1
     t_guess = 10.0 * hertz_contact_time(m_star, R_star, E_star, v)
-    sol = solve_ivp(rhs, [0.0, t_guess], [0.0, v], events=leave, rtol=1e-10, atol=1e-18,
-                    max_step=t_guess / 5000)
+    sol = solve_ivp(
+        rhs, [0.0, t_guess], [0.0, v], events=leave, rtol=1e-10, atol=1e-18, max_step=t_guess / 5000
+    )
     return -float(sol.y_events[0][0][1]) / v, float(sol.t_events[0][0])
 
 
@@ -175,12 +199,17 @@ def sjkr_equilibrium_overlap(k: float, R: float, E_star: float, wall: bool) -> f
 def sjkr_exact_peak(k: float, R: float, E_star: float, wall: bool) -> float:
     """Largest net attraction of the exact LIGGGHTS contact (lens area), found numerically."""
     d_eq = sjkr_equilibrium_overlap(k, R, E_star, wall)
-    res = minimize_scalar(lambda d: -sjkr_net_force(d, k, R, E_star, wall), bounds=(0.0, d_eq),
-                          method="bounded", options={"xatol": d_eq * 1e-9})
+    res = minimize_scalar(
+        lambda d: -sjkr_net_force(d, k, R, E_star, wall),
+        bounds=(0.0, d_eq),
+        method="bounded",
+        options={"xatol": d_eq * 1e-9},
+    )
     return -float(res.fun)
 
 
 # --- running a deck -----------------------------------------------------------------------------
+
 
 def run_deck(template: str, ctx: dict, folder: Path, timeout_s: float = 300.0) -> tuple[np.ndarray, float]:
     """Render `template`, run it with one MPI rank in `folder`, return (series.txt as an array, wall s)."""
@@ -193,15 +222,23 @@ def run_deck(template: str, ctx: dict, folder: Path, timeout_s: float = 300.0) -
     t0 = time.perf_counter()
     with open(folder / "screen.txt", "wb") as out:
         try:
-            rc = subprocess.run(cmd, cwd=folder, stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, timeout=timeout_s).returncode
+            rc = subprocess.run(
+                cmd,
+                cwd=folder,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                timeout=timeout_s,
+            ).returncode
         except subprocess.TimeoutExpired:
             raise RunFailed(f"{folder.name}: wall-clock timeout after {timeout_s:g} s") from None
     wall_s = time.perf_counter() - t0
     screen = (folder / "screen.txt").read_text(errors="replace")
     if rc != 0 or "SNOWCAL done" not in screen:
         err = next((ln.strip() for ln in screen.splitlines() if "ERROR" in ln), "")
-        raise RunFailed(f"{folder.name}: {err or f'LIGGGHTS exited with code {rc}'} (see {folder}/screen.txt)")
+        raise RunFailed(
+            f"{folder.name}: {err or f'LIGGGHTS exited with code {rc}'} (see {folder}/screen.txt)"
+        )
     data = np.loadtxt(folder / "series.txt", skiprows=1, ndmin=2)
     return data, wall_s
 
@@ -210,18 +247,50 @@ def _pairs(snow_snow: float, snow_wall: float, wall_wall: float = 0.0) -> list[f
     return [snow_snow, snow_wall, snow_wall, wall_wall]
 
 
-def _context(mat: Material, case: str, grains: list[dict], *, restitution, friction, rolling, cohesion,
-             dt: float, wall: bool, box: list[float], limit_force: bool | None = None, **extra) -> dict:
+def _context(
+    mat: Material,
+    case: str,
+    grains: list[dict],
+    *,
+    restitution,
+    friction,
+    rolling,
+    cohesion,
+    dt: float,
+    wall: bool,
+    box: list[float],
+    limit_force: bool | None = None,
+    **extra,
+) -> dict:
     law = dict(mat.law)
     if limit_force is not None:
         law["limit_force"] = limit_force
         law["wall"] = {**law["wall"], "limit_force": limit_force}
     ctx = {
-        "case": case, "box": box, "skin": 0.1 * mat.radius, "E": [mat.E, mat.E_wall], "nu": [mat.nu, mat.nu_wall],
-        "restitution": restitution, "friction": friction, "rolling": rolling, "cohesion": cohesion,
-        "dt": dt, "grains": grains, "density": mat.density, "radius": mat.radius,
-        **{k: law[k] for k in ("normal_model", "cohesion_model", "rolling_model", "limit_force",
-                               "model_keywords", "extra_properties")},
+        "case": case,
+        "box": box,
+        "skin": 0.1 * mat.radius,
+        "E": [mat.E, mat.E_wall],
+        "nu": [mat.nu, mat.nu_wall],
+        "restitution": restitution,
+        "friction": friction,
+        "rolling": rolling,
+        "cohesion": cohesion,
+        "dt": dt,
+        "grains": grains,
+        "density": mat.density,
+        "radius": mat.radius,
+        **{
+            k: law[k]
+            for k in (
+                "normal_model",
+                "cohesion_model",
+                "rolling_model",
+                "limit_force",
+                "model_keywords",
+                "extra_properties",
+            )
+        },
         "wall": {**law["wall"], "z": 0.0} if wall else None,
     }
     ctx.update(extra)
@@ -240,28 +309,57 @@ def _crossing(t: np.ndarray, y: np.ndarray, falling: bool) -> float:
 
 # --- cases --------------------------------------------------------------------------------------
 
-def impact(mat: Material, folder: Path, pair: str, e_set: float, dt: float, label: str,
-           limit_force: bool | None = None, info: bool = False) -> list[CaseResult]:
+
+def impact(
+    mat: Material,
+    folder: Path,
+    pair: str,
+    e_set: float,
+    dt: float,
+    label: str,
+    limit_force: bool | None = None,
+    info: bool = False,
+) -> list[CaseResult]:
     """Head-on impact at IMPACT_SPEED without gravity: restitution and contact time against the law's exact
     solution (Hertz's analytic contact time when e = 1)."""
     R, v = mat.radius, IMPACT_SPEED
     m_s, R_s, E_s = mat.pair(pair)
     wall = pair == "snow-wall"
-    lf = (mat.law["wall"]["limit_force"] if wall else mat.law["limit_force"]) if limit_force is None else limit_force
+    lf = (
+        (mat.law["wall"]["limit_force"] if wall else mat.law["limit_force"])
+        if limit_force is None
+        else limit_force
+    )
     gap = 0.05 * R
     if wall:
         grains = [{"pos": [0.0, 0.0, R + gap], "vel": [0.0, 0.0, -v]}]
         box = [-2 * R, 2 * R, -2 * R, 2 * R, -2 * R, 6 * R]
     else:
-        grains = [{"pos": [-(R + gap / 2), 0.0, 0.0], "vel": [v / 2, 0.0, 0.0]},
-                  {"pos": [R + gap / 2, 0.0, 0.0], "vel": [-v / 2, 0.0, 0.0]}]
+        grains = [
+            {"pos": [-(R + gap / 2), 0.0, 0.0], "vel": [v / 2, 0.0, 0.0]},
+            {"pos": [R + gap / 2, 0.0, 0.0], "vel": [-v / 2, 0.0, 0.0]},
+        ]
         box = [-6 * R, 6 * R, -2 * R, 2 * R, -2 * R, 2 * R]
-    e_ref, tc_ref = (1.0, hertz_contact_time(m_s, R_s, E_s, v)) if e_set >= 1.0 else \
-        liggghts_hertz_impact(e_set, m_s, R_s, E_s, v, lf)
+    e_ref, tc_ref = (
+        (1.0, hertz_contact_time(m_s, R_s, E_s, v))
+        if e_set >= 1.0
+        else liggghts_hertz_impact(e_set, m_s, R_s, E_s, v, lf)
+    )
     steps = int(math.ceil((gap / v + 2.5 * tc_ref) / dt))
-    ctx = _context(mat, label, grains, restitution=_pairs(e_set, e_set, 0.5), friction=_pairs(0.0, 0.0),
-                   rolling=_pairs(0.0, 0.0), cohesion=_pairs(0.0, 0.0), dt=dt, wall=wall, box=box,
-                   limit_force=limit_force, steps=steps)
+    ctx = _context(
+        mat,
+        label,
+        grains,
+        restitution=_pairs(e_set, e_set, 0.5),
+        friction=_pairs(0.0, 0.0),
+        rolling=_pairs(0.0, 0.0),
+        cohesion=_pairs(0.0, 0.0),
+        dt=dt,
+        wall=wall,
+        box=box,
+        limit_force=limit_force,
+        steps=steps,
+    )
     data, wall_s = run_deck("verify_impact.in.j2", ctx, folder / label)
     t, g, vn = data[:, 0], data[:, 1], data[:, 2]
     t_in, t_out = _crossing(t, g, True), _crossing(t, g, False)
@@ -271,11 +369,35 @@ def impact(mat: Material, folder: Path, pair: str, e_set: float, dt: float, labe
     out = []
     if e_set < 1.0:
         src = "set e" if not lf else f"law with limitForce (set e = {e_set:g})"
-        out.append(_judge(label, "restitution", "-", e_meas, e_ref, 0.02, "rel", f"{where}; reference: {src}",
-                          info=info, run_s=wall_s))
+        out.append(
+            _judge(
+                label,
+                "restitution",
+                "-",
+                e_meas,
+                e_ref,
+                0.02,
+                "rel",
+                f"{where}; reference: {src}",
+                info=info,
+                run_s=wall_s,
+            )
+        )
     ref_src = "Hertz analytic" if e_set >= 1.0 else "exact solution of the damped law"
-    out.append(_judge(label, "contact time", "s", t_out - t_in, tc_ref, 0.02, "rel", f"{where}; reference: {ref_src}",
-                      info=info, run_s=wall_s))
+    out.append(
+        _judge(
+            label,
+            "contact time",
+            "s",
+            t_out - t_in,
+            tc_ref,
+            0.02,
+            "rel",
+            f"{where}; reference: {ref_src}",
+            info=info,
+            run_s=wall_s,
+        )
+    )
     out[0].series = {"t": t, "gap": g, "vn": vn}
     return out
 
@@ -296,11 +418,21 @@ def slide(mat: Material, folder: Path) -> list[CaseResult]:
         th = math.radians(onset + off)
         fn = mat.mass * G * math.cos(th)
         d0 = (3.0 * fn / (4.0 * E_s * math.sqrt(R_s))) ** (2.0 / 3.0)
-        ctx = _context(mat, "slide", [{"pos": [0.0, 0.0, R - d0], "vel": [0.0, 0.0, 0.0]}],
-                       restitution=_pairs(mat.values["X4"], mat.values["X4"], 0.5), friction=_pairs(mu, mu),
-                       rolling=_pairs(2.0, 2.0), cohesion=_pairs(0.0, 0.0), dt=mat.dt, wall=True,
-                       box=[-0.05, 0.05, -2 * R, 2 * R, -2 * R, 4 * R],
-                       gdir=[math.sin(th), 0.0, -math.cos(th)], every=every, steps=steps)
+        ctx = _context(
+            mat,
+            "slide",
+            [{"pos": [0.0, 0.0, R - d0], "vel": [0.0, 0.0, 0.0]}],
+            restitution=_pairs(mat.values["X4"], mat.values["X4"], 0.5),
+            friction=_pairs(mu, mu),
+            rolling=_pairs(2.0, 2.0),
+            cohesion=_pairs(0.0, 0.0),
+            dt=mat.dt,
+            wall=True,
+            box=[-0.05, 0.05, -2 * R, 2 * R, -2 * R, 4 * R],
+            gdir=[math.sin(th), 0.0, -math.cos(th)],
+            every=every,
+            steps=steps,
+        )
         data, s = run_deck("verify_slide.in.j2", ctx, folder / f"slide_{off:+.2f}deg")
         run_s += s
         t, x = data[:, 0], data[:, 1]
@@ -311,12 +443,34 @@ def slide(mat: Material, folder: Path) -> list[CaseResult]:
         a = 2.0 * np.polyfit(t[late], x[late], 2)[0]
         mu_est = (math.sin(th) - a / G) / math.cos(th)
         estimates.append(math.degrees(math.atan(mu_est)))
-    results.append(_judge("slide", "creep at atan(mu) - 0.25 deg", "um", creep * 1e6, 0.0, 0.1, "abs",
-                          f"mu = {mu:g} membrane; must stick (elastic creep only) over {T / 2:g} s", run_s=run_s))
+    results.append(
+        _judge(
+            "slide",
+            "creep at atan(mu) - 0.25 deg",
+            "um",
+            creep * 1e6,
+            0.0,
+            0.1,
+            "abs",
+            f"mu = {mu:g} membrane; must stick (elastic creep only) over {T / 2:g} s",
+            run_s=run_s,
+        )
+    )
     mean = float(np.mean(estimates))
-    results.append(_judge("slide", "onset angle", "deg", mean, onset, 0.5, "abs",
-                          "from the sliding acceleration at atan(mu) + 0.25, 1, 2, 4 deg: "
-                          + ", ".join(f"{e:.3f}" for e in estimates), run_s=run_s))
+    results.append(
+        _judge(
+            "slide",
+            "onset angle",
+            "deg",
+            mean,
+            onset,
+            0.5,
+            "abs",
+            "from the sliding acceleration at atan(mu) + 0.25, 1, 2, 4 deg: "
+            + ", ".join(f"{e:.3f}" for e in estimates),
+            run_s=run_s,
+        )
+    )
     return results
 
 
@@ -336,15 +490,30 @@ def roll(mat: Material, folder: Path, pair: str) -> list[CaseResult]:
         press, axis, moving = [0.0, 0.0, -F], 1, 1
         box = [-2 * R, 2 * R, -2 * R, 2 * R, -2 * R, 4 * R]
     else:
-        grains = [{"pos": [0.0, 0.0, 0.0], "vel": [0.0, 0.0, 0.0]},
-                  {"pos": [2 * R - d0, 0.0, 0.0], "vel": [0.0, 0.0, 0.0], "omega": [0.0, w0, 0.0]}]
+        grains = [
+            {"pos": [0.0, 0.0, 0.0], "vel": [0.0, 0.0, 0.0]},
+            {"pos": [2 * R - d0, 0.0, 0.0], "vel": [0.0, 0.0, 0.0], "omega": [0.0, w0, 0.0]},
+        ]
         press, axis, moving = [-F, 0.0, 0.0], 2, 2
         box = [-2 * R, 4 * R, -2 * R, 2 * R, -2 * R, 2 * R]
     label = f"roll_{'wall' if wall else 'grain'}"
-    ctx = _context(mat, label, grains, restitution=_pairs(mat.values["X1"], mat.values["X4"], 0.5),
-                   friction=_pairs(0.0, 0.0), rolling=_pairs(mu_r, mu_r), cohesion=_pairs(0.0, 0.0),
-                   dt=mat.dt, wall=wall, box=box, press=press, axis=axis, moving=moving, every=5,
-                   steps=int(math.ceil(2.5 * t_stop / mat.dt)))
+    ctx = _context(
+        mat,
+        label,
+        grains,
+        restitution=_pairs(mat.values["X1"], mat.values["X4"], 0.5),
+        friction=_pairs(0.0, 0.0),
+        rolling=_pairs(mu_r, mu_r),
+        cohesion=_pairs(0.0, 0.0),
+        dt=mat.dt,
+        wall=wall,
+        box=box,
+        press=press,
+        axis=axis,
+        moving=moving,
+        every=5,
+        steps=int(math.ceil(2.5 * t_stop / mat.dt)),
+    )
     data, wall_s = run_deck("verify_roll.in.j2", ctx, folder / label)
     t, w = data[:, 0], data[:, 1]
     sel = (w < 0.8 * w0) & (w > 0.2 * w0)
@@ -352,9 +521,18 @@ def roll(mat: Material, folder: Path, pair: str) -> list[CaseResult]:
         raise RunFailed(f"{label}: the spin did not decay through 80 % .. 20 % of its start")
     alpha = -np.polyfit(t[sel], w[sel], 1)[0]
     lever = inertia * alpha / (mu_r * F)
-    r = _judge(label, "rolling lever / R", "-", lever / R, R_s / R, 0.02, "rel",
-               f"{pair}, mu_r = {mu_r:g}, F_n = weight; torque/(mu_r F_n R); LIGGGHTS docs R* = "
-               f"{R_s / R:g} R, EDEM R", run_s=wall_s)
+    r = _judge(
+        label,
+        "rolling lever / R",
+        "-",
+        lever / R,
+        R_s / R,
+        0.02,
+        "rel",
+        f"{pair}, mu_r = {mu_r:g}, F_n = weight; torque/(mu_r F_n R); LIGGGHTS docs R* = "
+        f"{R_s / R:g} R, EDEM R",
+        run_s=wall_s,
+    )
     r.series = {"t": t, "omega": w}
     return [r]
 
@@ -373,20 +551,43 @@ def pulloff(mat: Material, folder: Path, pair: str) -> list[CaseResult]:
         grains = [{"pos": [0.0, 0.0, R - d_eq], "vel": [0.0, 0.0, PULL_SPEED]}]
         axis, moving, box = 3, 1, [-2 * R, 2 * R, -2 * R, 2 * R, -2 * R, 4 * R]
     else:
-        grains = [{"pos": [0.0, 0.0, 0.0], "vel": [0.0, 0.0, 0.0]},
-                  {"pos": [2 * R - d_eq, 0.0, 0.0], "vel": [PULL_SPEED, 0.0, 0.0]}]
+        grains = [
+            {"pos": [0.0, 0.0, 0.0], "vel": [0.0, 0.0, 0.0]},
+            {"pos": [2 * R - d_eq, 0.0, 0.0], "vel": [PULL_SPEED, 0.0, 0.0]},
+        ]
         axis, moving, box = 1, 2, [-2 * R, 4 * R, -2 * R, 2 * R, -2 * R, 2 * R]
     label = f"pulloff_{'wall' if wall else 'grain'}"
-    ctx = _context(mat, label, grains, restitution=_pairs(mat.values["X1"], mat.values["X4"], 0.5),
-                   friction=_pairs(0.0, 0.0), rolling=_pairs(0.0, 0.0), cohesion=_pairs(k, k), dt=mat.dt,
-                   wall=wall, box=box, axis=axis, moving=moving, every=10,
-                   steps=int(math.ceil(1.3 * d_eq / PULL_SPEED / mat.dt)))
+    ctx = _context(
+        mat,
+        label,
+        grains,
+        restitution=_pairs(mat.values["X1"], mat.values["X4"], 0.5),
+        friction=_pairs(0.0, 0.0),
+        rolling=_pairs(0.0, 0.0),
+        cohesion=_pairs(k, k),
+        dt=mat.dt,
+        wall=wall,
+        box=box,
+        axis=axis,
+        moving=moving,
+        every=10,
+        steps=int(math.ceil(1.3 * d_eq / PULL_SPEED / mat.dt)),
+    )
     data, wall_s = run_deck("verify_pulloff.in.j2", ctx, folder / label)
     g, f = data[:, 1], data[:, 2]
     f_meas = float((-f).max())
-    r = _judge(label, "pull-off force", "N", f_meas, f_rule, 0.02, "rel",
-               f"{pair}, k = {k:.3g} J/m3 -> gamma = {gamma:.4g} J/m2 (rule 'pulloff'); exact lens-area "
-               f"peak {sjkr_exact_peak(k, R, E_s, wall):.4g} N", run_s=wall_s)
+    r = _judge(
+        label,
+        "pull-off force",
+        "N",
+        f_meas,
+        f_rule,
+        0.02,
+        "rel",
+        f"{pair}, k = {k:.3g} J/m3 -> gamma = {gamma:.4g} J/m2 (rule 'pulloff'); exact lens-area "
+        f"peak {sjkr_exact_peak(k, R, E_s, wall):.4g} N",
+        run_s=wall_s,
+    )
     r.series = {"overlap": -g, "force": -f, "k": k, "wall": wall, "E_star": E_s, "radius": R}
     return [r]
 
@@ -399,10 +600,21 @@ def energy(mat: Material, folder: Path) -> list[CaseResult]:
     ztop = 11.0 * R
     grains = [{"pos": [0.0, 0.0, z], "vel": [0.0, 0.0, v]} for z, v in zip(zs, vs)]
     T = 0.2
-    ctx = _context(mat, "energy", grains, restitution=_pairs(1.0, 1.0, 0.5), friction=_pairs(0.0, 0.0),
-                   rolling=_pairs(0.0, 0.0), cohesion=_pairs(0.0, 0.0), dt=mat.dt, wall=True,
-                   box=[-2 * R, 2 * R, -2 * R, 2 * R, -2 * R, 13 * R], ztop=ztop, every=1,
-                   steps=int(math.ceil(T / mat.dt)))
+    ctx = _context(
+        mat,
+        "energy",
+        grains,
+        restitution=_pairs(1.0, 1.0, 0.5),
+        friction=_pairs(0.0, 0.0),
+        rolling=_pairs(0.0, 0.0),
+        cohesion=_pairs(0.0, 0.0),
+        dt=mat.dt,
+        wall=True,
+        box=[-2 * R, 2 * R, -2 * R, 2 * R, -2 * R, 13 * R],
+        ztop=ztop,
+        every=1,
+        steps=int(math.ceil(T / mat.dt)),
+    )
     data, wall_s = run_deck("verify_elastic.in.j2", ctx, folder / "energy")
     ke, z = data[:, 1], data[:, 2:]
     gaps = np.column_stack([z[:, 0] - R, np.diff(z, axis=1) - 2 * R, ztop - z[:, -1] - R])
@@ -411,13 +623,23 @@ def energy(mat: Material, folder: Path) -> list[CaseResult]:
     ke_free = ke[free]
     drift = float((ke_free[-1] - ke_free[0]) / ke_free[0])
     worst = float(np.abs(ke_free / ke_free[0] - 1.0).max())
-    r = _judge("energy", "kinetic energy drift", "-", drift, 0.0, 0.01, "abs",
-               f"{contacts} contacts in {T:g} s at dt = {mat.dt:.3g} s ({mat.timestep_fraction:g} of Rayleigh); "
-               f"largest excursion {worst:.2e}", run_s=wall_s)
+    r = _judge(
+        "energy",
+        "kinetic energy drift",
+        "-",
+        drift,
+        0.0,
+        0.01,
+        "abs",
+        f"{contacts} contacts in {T:g} s at dt = {mat.dt:.3g} s ({mat.timestep_fraction:g} of Rayleigh); "
+        f"largest excursion {worst:.2e}",
+        run_s=wall_s,
+    )
     return [r]
 
 
 # --- the suite ----------------------------------------------------------------------------------
+
 
 def cases(mat: Material):
     """(name, callable(folder) -> results) for every case, in the order they run."""
@@ -426,14 +648,20 @@ def cases(mat: Material):
     return [
         ("impact_grain", lambda f: impact(mat, f, "snow-snow", e_gg, fine, "impact_grain")),
         ("impact_wall", lambda f: impact(mat, f, "snow-wall", e_gw, fine, "impact_wall")),
-        ("impact_grain_nolimit", lambda f: impact(mat, f, "snow-snow", e_gg, fine, "impact_grain_nolimit",
-                                                  limit_force=False)),
+        (
+            "impact_grain_nolimit",
+            lambda f: impact(mat, f, "snow-snow", e_gg, fine, "impact_grain_nolimit", limit_force=False),
+        ),
         ("hertz_grain", lambda f: impact(mat, f, "snow-snow", 1.0, fine, "hertz_grain")),
         ("hertz_wall", lambda f: impact(mat, f, "snow-wall", 1.0, fine, "hertz_wall")),
-        ("impact_grain_study_dt", lambda f: impact(mat, f, "snow-snow", e_gg, mat.dt, "impact_grain_study_dt",
-                                                   info=True)),
-        ("impact_wall_study_dt", lambda f: impact(mat, f, "snow-wall", e_gw, mat.dt, "impact_wall_study_dt",
-                                                  info=True)),
+        (
+            "impact_grain_study_dt",
+            lambda f: impact(mat, f, "snow-snow", e_gg, mat.dt, "impact_grain_study_dt", info=True),
+        ),
+        (
+            "impact_wall_study_dt",
+            lambda f: impact(mat, f, "snow-wall", e_gw, mat.dt, "impact_wall_study_dt", info=True),
+        ),
         ("slide", lambda f: slide(mat, f)),
         ("roll_grain", lambda f: roll(mat, f, "snow-snow")),
         ("roll_wall", lambda f: roll(mat, f, "snow-wall")),
@@ -459,8 +687,19 @@ def run_suite(mat: Material, folder: Path, only: list[str] | None = None, progre
 
 
 def case_names() -> list[str]:
-    dummy = Material(1e-3, 500.0, 1e7, 0.3, 1e8, 0.4, 1e-6, 0.2, {f"X{i}": 0.5 for i in range(7)}, 1.0,
-                     {"limit_force": True, "wall": {"limit_force": True}})
+    dummy = Material(
+        1e-3,
+        500.0,
+        1e7,
+        0.3,
+        1e8,
+        0.4,
+        1e-6,
+        0.2,
+        {f"X{i}": 0.5 for i in range(7)},
+        1.0,
+        {"limit_force": True, "wall": {"limit_force": True}},
+    )
     return [n for n, _ in cases(dummy)]
 
 
@@ -495,14 +734,18 @@ TABLE_COLUMNS = ("case", "quantity", "unit", "measured", "reference", "deviation
 
 def table_rows(results: list[CaseResult]) -> list[list[str]]:
     """Rows of text for the result table (TABLE_COLUMNS), notes left out."""
-    return [[r.case, r.quantity, r.unit, _g(r.measured), _g(r.reference), _dev_text(r), _tol_text(r), r.status]
-            for r in results]
+    return [
+        [r.case, r.quantity, r.unit, _g(r.measured), _g(r.reference), _dev_text(r), _tol_text(r), r.status]
+        for r in results
+    ]
 
 
 def markdown_table(results: list[CaseResult]) -> str:
     """The result table in markdown, one row per compared quantity, with each case's note."""
-    lines = ["| " + " | ".join(TABLE_COLUMNS + ("conditions / reference",)) + " |",
-             "|" + "---|" * (len(TABLE_COLUMNS) + 1)]
+    lines = [
+        "| " + " | ".join(TABLE_COLUMNS + ("conditions / reference",)) + " |",
+        "|" + "---|" * (len(TABLE_COLUMNS) + 1),
+    ]
     for r, row in zip(results, table_rows(results)):
         lines.append("| " + " | ".join(row + [r.note.replace("|", "/")]) + " |")
     return "\n".join(lines) + "\n"

@@ -61,7 +61,9 @@ def conference_matrix(order: int) -> np.ndarray:
     """Paley conference matrix C (zero diagonal, ±1 elsewhere, CᵀC = (order−1)I) for order−1 prime."""
     q = order - 1
     if not _is_prime(q) or q == 2:
-        raise UserError(f"conference matrix of order {order} not available (need order−1 an odd prime); use fewer/more factors")
+        raise UserError(
+            f"conference matrix of order {order} not available (need order−1 an odd prime); use fewer/more factors"
+        )
     residues = {(x * x) % q for x in range(1, q)}
     chi = np.array([0] + [1 if r in residues else -1 for r in range(1, q)])
     Q = np.array([[chi[(j - i) % q] for j in range(q)] for i in range(q)])
@@ -119,8 +121,9 @@ def ccd_alpha(k: int, alpha: str | float = "rotatable", n_centre: int = 14) -> f
         raise UserError(f"--alpha: use rotatable, orthogonal, face or a number, got {alpha!r}") from None
 
 
-def central_composite(factors: list[str], n_centre: int = 14, alpha: str | float = "rotatable",
-                      seed: int | None = None) -> pd.DataFrame:
+def central_composite(
+    factors: list[str], n_centre: int = 14, alpha: str | float = "rotatable", seed: int | None = None
+) -> pd.DataFrame:
     """CCD: 2^k factorial, 2k axial at ±α, n_centre centre runs; a `point_type` column says which."""
     k = len(factors)
     if k < 2:
@@ -162,8 +165,9 @@ def to_coded(actual: pd.DataFrame, ranges: dict[str, tuple[float, float]]) -> pd
     return out
 
 
-def check_bounds(actual: pd.DataFrame, bounds: dict[str, tuple[float, float]],
-                 mode: str = "refuse") -> tuple[pd.DataFrame, list[str]]:
+def check_bounds(
+    actual: pd.DataFrame, bounds: dict[str, tuple[float, float]], mode: str = "refuse"
+) -> tuple[pd.DataFrame, list[str]]:
     """Flag runs outside physical bounds (e.g. axial points below 0): 'refuse' raises UserError, 'clip' clips and warns."""
     if mode not in ("refuse", "clip"):
         raise ValueError("mode must be 'refuse' or 'clip'")
@@ -181,9 +185,15 @@ def check_bounds(actual: pd.DataFrame, bounds: dict[str, tuple[float, float]],
     return out, warnings
 
 
-def ascent_path(effects: dict[str, float], current: float, target: float,
-                ranges: dict[str, tuple[float, float]], steps: int = 6, start: str = "edge",
-                proportional: bool = True) -> pd.DataFrame:
+def ascent_path(
+    effects: dict[str, float],
+    current: float,
+    target: float,
+    ranges: dict[str, tuple[float, float]],
+    steps: int = 6,
+    start: str = "edge",
+    proportional: bool = True,
+) -> pd.DataFrame:
     """Steepest ascent/descent path toward target, in actual units (one row per step, factors not in effects at centre).
 
     Direction per factor = sign(effect)·sign(target − current). The factor with the largest |effect| moves
@@ -204,7 +214,7 @@ def ascent_path(effects: dict[str, float], current: float, target: float,
     coded = {}
     for f in ranges:
         e = effects.get(f, 0.0)
-        scale = (abs(e) / emax if proportional else float(e != 0))
+        scale = abs(e) / emax if proportional else float(e != 0)
         coded[f] = np.sign(e) * sgn_t * scale * s
     df = to_actual(pd.DataFrame(coded), ranges)
     df.insert(0, "step", np.arange(1, steps + 1))
@@ -222,7 +232,9 @@ def pick_ccd_ranges(path: pd.DataFrame, responses, target: float) -> dict:
     b = int(np.nanargmin(np.abs(y - target)))
     warnings = []
     if b in (0, len(path) - 1):
-        warnings.append(f"step {b + 1} (an end of the path) is closest to {target}; the target may lie beyond the path — extend it")
+        warnings.append(
+            f"step {b + 1} (an end of the path) is closest to {target}; the target may lie beyond the path — extend it"
+        )
     lo_row, hi_row = path.iloc[max(b - 1, 0)], path.iloc[min(b + 1, len(path) - 1)]
     factors = [c for c in path.columns if c != "step"]
     ranges = {}

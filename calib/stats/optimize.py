@@ -23,7 +23,7 @@ class Optimum:
     coded: dict[str, float]
     actual: dict[str, float] | None
     predicted: float
-    distance: float             # Euclidean distance from the design centre, coded units
+    distance: float  # Euclidean distance from the design centre, coded units
     method: str
     desirability: float | None = None
 
@@ -31,8 +31,10 @@ class Optimum:
 def _actual(model: QuadraticRSM, x, ranges) -> dict[str, float] | None:
     if not ranges:
         return None
-    return {f: (ranges[f][0] + ranges[f][1]) / 2 + xi * (ranges[f][1] - ranges[f][0]) / 2
-            for f, xi in zip(model.factors, x)}
+    return {
+        f: (ranges[f][0] + ranges[f][1]) / 2 + xi * (ranges[f][1] - ranges[f][0]) / 2
+        for f, xi in zip(model.factors, x)
+    }
 
 
 def _box_extremes(model: QuadraticRSM, box: float, seed: int = 0, starts: int = 8) -> tuple[float, float]:
@@ -43,14 +45,16 @@ def _box_extremes(model: QuadraticRSM, box: float, seed: int = 0, starts: int = 
     best = [np.inf, -np.inf]
     for x0 in np.vstack([np.zeros(k), rng.uniform(-box, box, (starts, k))]):
         lo = optimize.minimize(f, x0, jac=model.gradient, bounds=[(-box, box)] * k, method="L-BFGS-B")
-        hi = optimize.minimize(lambda x: -f(x), x0, jac=lambda x: -model.gradient(x),
-                               bounds=[(-box, box)] * k, method="L-BFGS-B")
+        hi = optimize.minimize(
+            lambda x: -f(x), x0, jac=lambda x: -model.gradient(x), bounds=[(-box, box)] * k, method="L-BFGS-B"
+        )
         best = [min(best[0], lo.fun), max(best[1], -hi.fun)]
     return best[0], best[1]
 
 
-def check_target(model: QuadraticRSM, target: float, box: float = 1.0, observed=None,
-                 response: str = "response") -> None:
+def check_target(
+    model: QuadraticRSM, target: float, box: float = 1.0, observed=None, response: str = "response"
+) -> None:
     """Raise UserError if the target lies outside every observed response or outside ŷ over the coded box."""
     b = model.coefficients
     lin = {f: b[L] for L, f in model.letters.items()}
@@ -63,45 +67,84 @@ def check_target(model: QuadraticRSM, target: float, box: float = 1.0, observed=
     y = np.asarray(model.y_ if observed is None else observed, float)
     if target > y.max() or target < y.min():
         up = target > y.max()
-        raise UserError(f"target {target:g} lies outside every {response} the design produced "
-                        f"[{y.min():.4g}, {y.max():.4g}]; {advice(up)}")
+        raise UserError(
+            f"target {target:g} lies outside every {response} the design produced "
+            f"[{y.min():.4g}, {y.max():.4g}]; {advice(up)}"
+        )
     lo, hi = _box_extremes(model, box)
     if not lo <= target <= hi:
-        raise UserError(f"target {target:g} is outside the model's range [{lo:.4g}, {hi:.4g}] inside the coded box "
-                        f"±{box:g}; {advice(target > hi)}")
+        raise UserError(
+            f"target {target:g} is outside the model's range [{lo:.4g}, {hi:.4g}] inside the coded box "
+            f"±{box:g}; {advice(target > hi)}"
+        )
 
 
-def closest_to_centre(model: QuadraticRSM, target: float, box: float = 1.0, ranges=None,
-                      starts: int = 10, seed: int = 0, tol: float = 1e-6) -> Optimum:
+def closest_to_centre(
+    model: QuadraticRSM,
+    target: float,
+    box: float = 1.0,
+    ranges=None,
+    starts: int = 10,
+    seed: int = 0,
+    tol: float = 1e-6,
+) -> Optimum:
     """The paper's solution: minimise ‖x‖ (coded) subject to ŷ(x) = target and −box ≤ x ≤ box (SLSQP, multistart)."""
     check_target(model, target, box)
     k = len(model.factors)
     rng = np.random.default_rng(seed)
-    cons = {"type": "eq", "fun": lambda x: float(model.predict(x[None, :])[0] - target),
-            "jac": lambda x: model.gradient(x)[None, :]}
+    cons = {
+        "type": "eq",
+        "fun": lambda x: float(model.predict(x[None, :])[0] - target),
+        "jac": lambda x: model.gradient(x)[None, :],
+    }
     best = None
     for x0 in np.vstack([np.zeros(k) + 1e-3, rng.uniform(-box, box, (starts, k))]):
-        r = optimize.minimize(lambda x: float(x @ x), x0, jac=lambda x: 2 * x, constraints=[cons],
-                              bounds=[(-box, box)] * k, method="SLSQP", options={"ftol": 1e-10, "maxiter": 200})
+        r = optimize.minimize(
+            lambda x: float(x @ x),
+            x0,
+            jac=lambda x: 2 * x,
+            constraints=[cons],
+            bounds=[(-box, box)] * k,
+            method="SLSQP",
+            options={"ftol": 1e-10, "maxiter": 200},
+        )
         gap = abs(float(model.predict(r.x[None, :])[0]) - target)
         if gap < tol and (best is None or r.x @ r.x < best @ best - 1e-12):
             best = r.x
     if best is None:
-        raise UserError(f"no setting inside the coded box ±{box:g} reaches target {target:g}; widen the ranges")
-    return Optimum(dict(zip(model.factors, map(float, best))), _actual(model, best, ranges),
-                   float(model.predict(best[None, :])[0]), float(np.sqrt(best @ best)), "closest_to_centre")
+        raise UserError(
+            f"no setting inside the coded box ±{box:g} reaches target {target:g}; widen the ranges"
+        )
+    return Optimum(
+        dict(zip(model.factors, map(float, best))),
+        _actual(model, best, ranges),
+        float(model.predict(best[None, :])[0]),
+        float(np.sqrt(best @ best)),
+        "closest_to_centre",
+    )
 
 
 def desirability_target(y, target: float, low: float, high: float, s: float = 1.0, t: float = 1.0):
     """Derringer–Suich target-is-best desirability: 1 at target, 0 outside [low, high]."""
     y = np.asarray(y, float)
-    d = np.where(y <= target, ((y - low) / (target - low)) ** s if target > low else 0.0,
-                 ((high - y) / (high - target)) ** t if high > target else 0.0)
+    d = np.where(
+        y <= target,
+        ((y - low) / (target - low)) ** s if target > low else 0.0,
+        ((high - y) / (high - target)) ** t if high > target else 0.0,
+    )
     return np.clip(np.where((y < low) | (y > high), 0.0, d), 0.0, 1.0)
 
 
-def desirability_optimum(model: QuadraticRSM, target: float, low: float | None = None, high: float | None = None,
-                         box: float = 1.0, ranges=None, starts: int = 8, seed: int = 0) -> Optimum:
+def desirability_optimum(
+    model: QuadraticRSM,
+    target: float,
+    low: float | None = None,
+    high: float | None = None,
+    box: float = 1.0,
+    ranges=None,
+    starts: int = 8,
+    seed: int = 0,
+) -> Optimum:
     """Maximise target desirability in the box (Design-Expert style); ties (d = 1) broken by distance to centre."""
     check_target(model, target, box)
     y = model.y_
@@ -109,21 +152,35 @@ def desirability_optimum(model: QuadraticRSM, target: float, low: float | None =
     high = y.max() if high is None else high
     k = len(model.factors)
     rng = np.random.default_rng(seed)
-    obj = lambda x: -float(desirability_target(model.predict(x[None, :]), target, low, high)[0]) + 1e-6 * float(x @ x)
+    obj = lambda x: (
+        -float(desirability_target(model.predict(x[None, :]), target, low, high)[0]) + 1e-6 * float(x @ x)
+    )
     best, bval = None, np.inf
     for x0 in np.vstack([np.zeros(k), rng.uniform(-box, box, (starts, k))]):
-        r = optimize.minimize(obj, x0, bounds=[(-box, box)] * k, method="Powell",
-                              options={"xtol": 1e-8, "ftol": 1e-12})
+        r = optimize.minimize(
+            obj, x0, bounds=[(-box, box)] * k, method="Powell", options={"xtol": 1e-8, "ftol": 1e-12}
+        )
         if r.fun < bval:
             best, bval = r.x, r.fun
     pred = float(model.predict(best[None, :])[0])
-    return Optimum(dict(zip(model.factors, map(float, best))), _actual(model, best, ranges), pred,
-                   float(np.sqrt(best @ best)), "desirability",
-                   float(desirability_target(pred, target, low, high)))
+    return Optimum(
+        dict(zip(model.factors, map(float, best))),
+        _actual(model, best, ranges),
+        pred,
+        float(np.sqrt(best @ best)),
+        "desirability",
+        float(desirability_target(pred, target, low, high)),
+    )
 
 
-def verification_band(model: QuadraticRSM, X, piles: int = 1, alpha: float = 0.05, target_se: float = 0.0,
-                      sd_pile: float | None = None) -> pd.DataFrame:
+def verification_band(
+    model: QuadraticRSM,
+    X,
+    piles: int = 1,
+    alpha: float = 0.05,
+    target_se: float = 0.0,
+    sd_pile: float | None = None,
+) -> pd.DataFrame:
     """Band for the mean of `piles` verification piles at coded points X: ŷ ± t·√(σ²/K + se_fit² + se_target²).
 
     σ² is one pile's variance (the model's MSE unless sd_pile is given), se_fit the fitted mean's SE at X,
@@ -137,22 +194,32 @@ def verification_band(model: QuadraticRSM, X, piles: int = 1, alpha: float = 0.0
     se = np.sqrt(var_pile / piles + pi["se_fit"].to_numpy() ** 2 + float(target_se) ** 2)
     t = stats.t.ppf(1 - alpha / 2, model.df_resid_)
     mean = pi["mean"].to_numpy()
-    return pd.DataFrame({"mean": mean, "se_fit": pi["se_fit"], "se_band": se, "lower": mean - t * se,
-                         "upper": mean + t * se, "piles": piles})
+    return pd.DataFrame(
+        {
+            "mean": mean,
+            "se_fit": pi["se_fit"],
+            "se_band": se,
+            "lower": mean - t * se,
+            "upper": mean + t * se,
+            "piles": piles,
+        }
+    )
 
 
 @dataclass
 class LevelSet:
     """Samples of ŷ = target in the box, and of the band where the target lies inside the prediction interval."""
 
-    points: pd.DataFrame        # coded samples on ŷ = target
-    band: pd.DataFrame          # coded samples where lower ≤ target ≤ upper
-    extents: pd.DataFrame       # per factor: level_min, level_max, band_min, band_max (coded, + actual if ranges)
+    points: pd.DataFrame  # coded samples on ŷ = target
+    band: pd.DataFrame  # coded samples where lower ≤ target ≤ upper
+    extents: pd.DataFrame  # per factor: level_min, level_max, band_min, band_max (coded, + actual if ranges)
     target: float
     alpha: float
 
 
-def _project(model: QuadraticRSM, x: np.ndarray, target: float, box: float, iters: int = 50, tol: float = 1e-8):
+def _project(
+    model: QuadraticRSM, x: np.ndarray, target: float, box: float, iters: int = 50, tol: float = 1e-8
+):
     """Newton projection of many points onto ŷ = target, clipped to the box; returns points and converged mask."""
     for _ in range(iters):
         r = model.predict(x) - target
@@ -164,8 +231,17 @@ def _project(model: QuadraticRSM, x: np.ndarray, target: float, box: float, iter
     return x, np.abs(model.predict(x) - target) < 1e-6
 
 
-def level_set(model: QuadraticRSM, target: float, box: float = 1.0, n: int = 2000, alpha: float = 0.05,
-              ranges=None, seed: int = 0, piles: int = 1, target_se: float = 0.0) -> LevelSet:
+def level_set(
+    model: QuadraticRSM,
+    target: float,
+    box: float = 1.0,
+    n: int = 2000,
+    alpha: float = 0.05,
+    ranges=None,
+    seed: int = 0,
+    piles: int = 1,
+    target_se: float = 0.0,
+) -> LevelSet:
     """Sample ŷ = target inside the coded box (random starts projected onto it) and the band where the target
     lies inside the interval of a mean of `piles` piles (verification_band; 1 pile = the prediction interval)."""
     check_target(model, target, box)
@@ -174,14 +250,20 @@ def level_set(model: QuadraticRSM, target: float, box: float = 1.0, n: int = 200
     x, ok = _project(model, rng.uniform(-box, box, (n, k)), target, box)
     pts = pd.DataFrame(x[ok], columns=model.factors)
     cand = np.vstack([rng.uniform(-box, box, (20 * n, k)), x[ok]])
-    pi = (model.predict_interval(cand, alpha) if piles == 1 and target_se == 0
-          else verification_band(model, cand, piles, alpha, target_se))
+    pi = (
+        model.predict_interval(cand, alpha)
+        if piles == 1 and target_se == 0
+        else verification_band(model, cand, piles, alpha, target_se)
+    )
     inband = ((pi["lower"] <= target) & (target <= pi["upper"])).to_numpy()
     band = pd.DataFrame(cand[inband], columns=model.factors)
-    ext = pd.DataFrame({"level_min": pts.min(), "level_max": pts.max(),
-                        "band_min": band.min(), "band_max": band.max()})
+    ext = pd.DataFrame(
+        {"level_min": pts.min(), "level_max": pts.max(), "band_min": band.min(), "band_max": band.max()}
+    )
     if ranges:
         for c in list(ext.columns):
-            ext[c + "_actual"] = [(ranges[f][0] + ranges[f][1]) / 2 + v * (ranges[f][1] - ranges[f][0]) / 2
-                                  for f, v in ext[c].items()]
+            ext[c + "_actual"] = [
+                (ranges[f][0] + ranges[f][1]) / 2 + v * (ranges[f][1] - ranges[f][0]) / 2
+                for f, v in ext[c].items()
+            ]
     return LevelSet(pts, band, ext, target, alpha)

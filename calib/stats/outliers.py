@@ -9,8 +9,8 @@ plotting position Z(i) = Φ⁻¹((i − 0.5)/n) (Hazen; 'blom' = (i − 3/8)/(n 
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 import pandas as pd
@@ -23,13 +23,13 @@ from calib.stats.rsm import QuadraticRSM
 class QQResult:
     """The paper rule on one residual vector. Arrays in sorted order except `flags` (original order)."""
 
-    order: np.ndarray          # original positions of the sorted residuals
-    sorted_resid: np.ndarray   # u(i)
-    z: np.ndarray              # Z(i)
-    reference: np.ndarray      # y(i) = μ + σ Z(i)
-    delta: np.ndarray          # Δi (sorted order)
-    threshold: float           # Δq
-    flags: np.ndarray          # bool, original order
+    order: np.ndarray  # original positions of the sorted residuals
+    sorted_resid: np.ndarray  # u(i)
+    z: np.ndarray  # Z(i)
+    reference: np.ndarray  # y(i) = μ + σ Z(i)
+    delta: np.ndarray  # Δi (sorted order)
+    threshold: float  # Δq
+    flags: np.ndarray  # bool, original order
     plotting_position: str
     bandwidth: str
 
@@ -107,10 +107,10 @@ class OutlierRound:
     """One group of the paper's iteration: the data fitted, the model, and what was flagged."""
 
     group: int
-    data: pd.DataFrame                 # factor columns, response (averaged), n_rep
+    data: pd.DataFrame  # factor columns, response (averaged), n_rep
     coefficients: dict[str, float]
     equation: str
-    flagged: list[int]                 # 0-based row positions flagged in this group
+    flagged: list[int]  # 0-based row positions flagged in this group
     qq: QQResult | StudentizedResult
     stats: dict[str, float] = field(default_factory=dict)
     model: QuadraticRSM | None = None
@@ -125,10 +125,17 @@ def screen(model: QuadraticRSM, rule: str = "paper", **kw) -> QQResult | Student
     raise ValueError("rule must be 'paper' or 'studentized'")
 
 
-def iterate_outliers(data: pd.DataFrame, factors: list[str], response: str,
-                     rerun: Callable[[pd.DataFrame], Sequence] | None = None, max_reruns: int = 10,
-                     rule: str = "paper", weighted: bool = True, replicates: str = "n_rep",
-                     **rule_kw) -> list[OutlierRound]:
+def iterate_outliers(
+    data: pd.DataFrame,
+    factors: list[str],
+    response: str,
+    rerun: Callable[[pd.DataFrame], Sequence] | None = None,
+    max_reruns: int = 10,
+    rule: str = "paper",
+    weighted: bool = True,
+    replicates: str = "n_rep",
+    **rule_kw,
+) -> list[OutlierRound]:
     """Fit, flag, re-run flagged rows via `rerun(rows) -> new values`, average with earlier replicates, refit; repeat.
 
     `rerun` gets the flagged rows (factor columns in coded units, index = row position) and returns one item per
@@ -145,8 +152,18 @@ def iterate_outliers(data: pd.DataFrame, factors: list[str], response: str,
         w = cur[replicates].to_numpy(float) if weighted else None
         model = QuadraticRSM(factors).fit(cur[factors], cur[response].to_numpy(float), w)
         res = screen(model, rule, **rule_kw)
-        rounds.append(OutlierRound(g, cur.copy(), model.coefficients, model.coded_equation(response),
-                                   res.flagged, res, model.fit_statistics(), model))
+        rounds.append(
+            OutlierRound(
+                g,
+                cur.copy(),
+                model.coefficients,
+                model.coded_equation(response),
+                res.flagged,
+                res,
+                model.fit_statistics(),
+                model,
+            )
+        )
         if not res.flagged or rerun is None or g == max_reruns + 1:
             break
         rows = cur.iloc[res.flagged]

@@ -54,15 +54,18 @@ class QuadraticRSM:
         if isinstance(X, pd.DataFrame):
             missing = [f for f in self.factors if f not in X.columns]
             if missing:
-                raise UserError(f"factor column(s) {', '.join(missing)} missing; columns are {', '.join(map(str, X.columns))}")
+                raise UserError(
+                    f"factor column(s) {', '.join(missing)} missing; columns are {', '.join(map(str, X.columns))}"
+                )
             Z = X[self.factors].to_numpy(float)
         else:
             Z = np.atleast_2d(np.asarray(X, float))
-        cols = [np.ones(len(Z))] + [Z[:, idx[0]] if len(idx) == 1 else Z[:, idx[0]] * Z[:, idx[1]]
-                                    for _, idx in self.terms]
+        cols = [np.ones(len(Z))] + [
+            Z[:, idx[0]] if len(idx) == 1 else Z[:, idx[0]] * Z[:, idx[1]] for _, idx in self.terms
+        ]
         return np.column_stack(cols)
 
-    def fit(self, X, y, weights=None) -> "QuadraticRSM":
+    def fit(self, X, y, weights=None) -> QuadraticRSM:
         """Weighted least squares on coded factors; weights = replicate counts (None = all 1)."""
         M = self._matrix(X)
         y = np.asarray(y, float).ravel()
@@ -70,13 +73,19 @@ class QuadraticRSM:
         if len(y) != n:
             raise UserError(f"response has {len(y)} values for {n} design rows")
         if not np.isfinite(y).all() or not np.isfinite(M).all():
-            raise UserError("response or factor columns contain missing/non-numeric values; drop or re-run those rows")
+            raise UserError(
+                "response or factor columns contain missing/non-numeric values; drop or re-run those rows"
+            )
         if n < p + 1:
-            raise UserError(f"too few rows to fit the quadratic in {len(self.factors)} factors: "
-                            f"{n} given, at least {p + 1} needed ({p} coefficients + 1 residual df)")
+            raise UserError(
+                f"too few rows to fit the quadratic in {len(self.factors)} factors: "
+                f"{n} given, at least {p + 1} needed ({p} coefficients + 1 residual df)"
+            )
         if np.linalg.matrix_rank(M) < p:
-            raise UserError(f"the design cannot estimate the full quadratic in {len(self.factors)} factors "
-                            "(need ≥3 levels per factor and enough distinct points, e.g. a CCD)")
+            raise UserError(
+                f"the design cannot estimate the full quadratic in {len(self.factors)} factors "
+                "(need ≥3 levels per factor and enough distinct points, e.g. a CCD)"
+            )
         w = np.ones(n) if weights is None else np.asarray(weights, float).ravel()
         if len(w) != n or (w <= 0).any():
             raise UserError("weights must be positive, one per row")
@@ -94,7 +103,7 @@ class QuadraticRSM:
         ybar = np.sum(w * y) / np.sum(w)
         self.ymean_ = float(ybar)
         self.sst_ = float(np.sum(w * (y - ybar) ** 2))
-        self._design_points = M[:, 1:1 + len(self.factors)]
+        self._design_points = M[:, 1 : 1 + len(self.factors)]
         return self
 
     # ---------------------------------------------------------------- prediction
@@ -125,8 +134,15 @@ class QuadraticRSM:
         se_fit = np.sqrt(self.mse_ * np.einsum("ij,jk,ik->i", M, self.xtwx_inv_, M))
         se_pred = np.sqrt(self.mse_ + se_fit**2)
         t = stats.t.ppf(1 - alpha / 2, self.df_resid_)
-        return pd.DataFrame({"mean": mean, "se_fit": se_fit, "se_pred": se_pred,
-                             "lower": mean - t * se_pred, "upper": mean + t * se_pred})
+        return pd.DataFrame(
+            {
+                "mean": mean,
+                "se_fit": se_fit,
+                "se_pred": se_pred,
+                "lower": mean - t * se_pred,
+                "upper": mean + t * se_pred,
+            }
+        )
 
     # ---------------------------------------------------------------- statistics
     @property
@@ -171,13 +187,22 @@ class QuadraticRSM:
             rows.append(("Lack of Fit", self.sse_ - ss_pe, df_lof))
             rows.append(("Pure Error", ss_pe, df_pe))
         rows.append(("Cor Total", self.sst_, self.n_ - 1))
-        tab = pd.DataFrame(rows, columns=["source", "sum_sq", "df", ]).set_index("source")
+        tab = pd.DataFrame(
+            rows,
+            columns=[
+                "source",
+                "sum_sq",
+                "df",
+            ],
+        ).set_index("source")
         tab["mean_sq"] = tab["sum_sq"] / tab["df"]
         tab["F"] = np.nan
         tab["p"] = np.nan
         effect_rows = ["Model"] + [t for t, _ in self.terms]
         tab.loc[effect_rows, "F"] = tab.loc[effect_rows, "mean_sq"] / self.mse_
-        tab.loc[effect_rows, "p"] = stats.f.sf(tab.loc[effect_rows, "F"], tab.loc[effect_rows, "df"], self.df_resid_)
+        tab.loc[effect_rows, "p"] = stats.f.sf(
+            tab.loc[effect_rows, "F"], tab.loc[effect_rows, "df"], self.df_resid_
+        )
         if "Lack of Fit" in tab.index:
             F = tab.loc["Lack of Fit", "mean_sq"] / tab.loc["Pure Error", "mean_sq"]
             tab.loc["Lack of Fit", "F"] = F
@@ -194,9 +219,16 @@ class QuadraticRSM:
         sd = np.sqrt(self.mse_)
         v_mean = p * self.mse_ / n
         adeq = (self.fitted_.max() - self.fitted_.min()) / np.sqrt(v_mean)
-        return {"r2": float(r2), "adj_r2": float(adj), "pred_r2": float(1 - press / self.sst_),
-                "press": press, "adeq_precision": float(adeq), "std_dev": float(sd),
-                "mean": self.ymean_, "cv_pct": float(100 * sd / self.ymean_) if self.ymean_ else float("nan")}
+        return {
+            "r2": float(r2),
+            "adj_r2": float(adj),
+            "pred_r2": float(1 - press / self.sst_),
+            "press": press,
+            "adeq_precision": float(adeq),
+            "std_dev": float(sd),
+            "mean": self.ymean_,
+            "cv_pct": float(100 * sd / self.ymean_) if self.ymean_ else float("nan"),
+        }
 
     # ---------------------------------------------------------------- equations
     def coded_equation(self, response: str = "y", digits: int = 4) -> str:
@@ -236,7 +268,9 @@ class QuadraticRSM:
         out.update({f"{F[i]}^2": float(sq[i]) for i in range(k)})
         return out
 
-    def actual_equation(self, ranges: dict[str, tuple[float, float]], response: str = "y", digits: int = 6) -> str:
+    def actual_equation(
+        self, ranges: dict[str, tuple[float, float]], response: str = "y", digits: int = 6
+    ) -> str:
         """The same model in actual units of the factors."""
         return _equation(response, self.actual_coefficients(ranges), digits, lambda t: t.replace(":", "*"))
 
@@ -244,15 +278,24 @@ class QuadraticRSM:
         """JSON-friendly summary: coefficients, equations, fit statistics, ANOVA rows."""
         an = self.anova()
         fs = self.fit_statistics()
-        d = {"factor_letters": self.letters, "coefficients": self.coefficients,
-             "std_errors": dict(zip(self.term_names, map(float, self.bse()))),
-             "coded_equation": self.coded_equation(response), **fs,
-             "model_F": float(an.loc["Model", "F"]), "model_p": float(an.loc["Model", "p"]),
-             "lack_of_fit_F": float(an.loc["Lack of Fit", "F"]) if "Lack of Fit" in an.index else None,
-             "lack_of_fit_p": float(an.loc["Lack of Fit", "p"]) if "Lack of Fit" in an.index else None,
-             "n": self.n_, "df_resid": self.df_resid_, "anova_typ": 3,
-             "anova": {src: {k: (None if pd.isna(v) else float(v)) for k, v in row.items()}
-                       for src, row in an.iterrows()}}
+        d = {
+            "factor_letters": self.letters,
+            "coefficients": self.coefficients,
+            "std_errors": dict(zip(self.term_names, map(float, self.bse()))),
+            "coded_equation": self.coded_equation(response),
+            **fs,
+            "model_F": float(an.loc["Model", "F"]),
+            "model_p": float(an.loc["Model", "p"]),
+            "lack_of_fit_F": float(an.loc["Lack of Fit", "F"]) if "Lack of Fit" in an.index else None,
+            "lack_of_fit_p": float(an.loc["Lack of Fit", "p"]) if "Lack of Fit" in an.index else None,
+            "n": self.n_,
+            "df_resid": self.df_resid_,
+            "anova_typ": 3,
+            "anova": {
+                src: {k: (None if pd.isna(v) else float(v)) for k, v in row.items()}
+                for src, row in an.iterrows()
+            },
+        }
         if ranges:
             d["actual_coefficients"] = self.actual_coefficients(ranges)
             d["actual_equation"] = self.actual_equation(ranges, response)
@@ -269,10 +312,13 @@ def _equation(response: str, coefs: dict[str, float], digits: int, fmt) -> str:
     return f"{response} = " + " ".join(parts)
 
 
-def fit_quadratic(data: pd.DataFrame, factors: list[str], response: str, weights: str | None = None) -> QuadraticRSM:
+def fit_quadratic(
+    data: pd.DataFrame, factors: list[str], response: str, weights: str | None = None
+) -> QuadraticRSM:
     """Fit the quadratic to columns of a DataFrame (factors in coded units)."""
     for c in [response, *([weights] if weights else [])]:
         if c not in data.columns:
             raise UserError(f"column {c!r} missing; columns are {', '.join(map(str, data.columns))}")
-    return QuadraticRSM(factors).fit(data, data[response].to_numpy(float),
-                                     None if weights is None else data[weights].to_numpy(float))
+    return QuadraticRSM(factors).fit(
+        data, data[response].to_numpy(float), None if weights is None else data[weights].to_numpy(float)
+    )

@@ -21,7 +21,7 @@ class PBResult:
     """PB analysis. `table` has one row per factor: effect, coefficient, ss, contribution_pct, rank, t, p, significant."""
 
     table: pd.DataFrame
-    error_source: str           # "dummy columns", "replicates", "dummy columns + replicates" or "none"
+    error_source: str  # "dummy columns", "replicates", "dummy columns + replicates" or "none"
     error_df: int
     ms_error: float
     alpha: float
@@ -41,8 +41,14 @@ def _column_stats(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     return float(eff), float(len(y) * eff**2 / 4)
 
 
-def analyze_pb(data: pd.DataFrame, response: str, factors: list[str], dummies: list[str] | None = None,
-               error: str = "auto", alpha: float = 0.05) -> PBResult:
+def analyze_pb(
+    data: pd.DataFrame,
+    response: str,
+    factors: list[str],
+    dummies: list[str] | None = None,
+    error: str = "auto",
+    alpha: float = 0.05,
+) -> PBResult:
     """Analyse a (possibly replicated) two-level screening design in coded ±1 units.
 
     error: 'dummy' (SS of the dummy columns), 'replicates' (pure error of repeated runs),
@@ -50,7 +56,9 @@ def analyze_pb(data: pd.DataFrame, response: str, factors: list[str], dummies: l
     """
     for c in [response, *factors, *(dummies or [])]:
         if c not in data.columns:
-            raise UserError(f"column {c!r} missing from the screening data; columns are {', '.join(map(str, data.columns))}")
+            raise UserError(
+                f"column {c!r} missing from the screening data; columns are {', '.join(map(str, data.columns))}"
+            )
     dummies = list(dummies or [])
     y = data[response].to_numpy(float)
     N = len(y)
@@ -101,8 +109,17 @@ def analyze_pb(data: pd.DataFrame, response: str, factors: list[str], dummies: l
     out["significant"] = out["p"] < alpha
     out = out[["effect", "coefficient", "ss", "contribution_pct", "rank", "t", "p", "significant"]]
     sig = out[out["significant"]].sort_values("rank").index.tolist()
-    return PBResult(table=out, error_source=src, error_df=int(df_e), ms_error=float(ms_e), alpha=alpha,
-                    significant=sig, total_ss=total_ss, n_runs=N, dummy_table=tab.loc[dummies].copy())
+    return PBResult(
+        table=out,
+        error_source=src,
+        error_df=int(df_e),
+        ms_error=float(ms_e),
+        alpha=alpha,
+        significant=sig,
+        total_ss=total_ss,
+        n_runs=N,
+        dummy_table=tab.loc[dummies].copy(),
+    )
 
 
 def analyze_dsd(data: pd.DataFrame, response: str, factors: list[str], alpha: float = 0.05) -> PBResult:
@@ -122,12 +139,21 @@ def analyze_dsd(data: pd.DataFrame, response: str, factors: list[str], alpha: fl
         t = coef[j] / math.sqrt(ms_e * inv[j, j]) if df_e > 0 and ms_e > 0 else math.nan
         p = float(2 * stats.t.sf(abs(t), df_e)) if math.isfinite(t) else math.nan
         rows.append((f, 2 * coef[j], coef[j], ss, 100 * ss / total if total > 0 else math.nan, t, p))
-    tab = pd.DataFrame(rows, columns=["factor", "effect", "coefficient", "ss", "contribution_pct", "t", "p"]
-                       ).set_index("factor")
+    tab = pd.DataFrame(
+        rows, columns=["factor", "effect", "coefficient", "ss", "contribution_pct", "t", "p"]
+    ).set_index("factor")
     tab.insert(4, "rank", tab["ss"].rank(ascending=False, method="min").astype(int))
     tab["significant"] = tab["p"] < alpha
     sig = tab[tab["significant"]].sort_values("rank").index.tolist()
     # PBResult's t-critical line uses 2·sqrt(MS/N) as the effect SE; for a DSD the SE of a main effect is
     # 2·sqrt(MS/(N−1)) (the centre run has x = 0), so n_runs is stored as N − 1 for the plot.
-    return PBResult(table=tab, error_source="residual of the main-effects fit", error_df=int(df_e), ms_error=ms_e,
-                    alpha=alpha, significant=sig, total_ss=total, n_runs=len(y) - 1)
+    return PBResult(
+        table=tab,
+        error_source="residual of the main-effects fit",
+        error_df=int(df_e),
+        ms_error=ms_e,
+        alpha=alpha,
+        significant=sig,
+        total_ss=total,
+        n_runs=len(y) - 1,
+    )

@@ -45,11 +45,13 @@ def design(lows, highs, n: int | None = None, seed: int = 0) -> np.ndarray:
 
         from scipy.stats import qmc
 
-        with warnings.catch_warnings():  # n need not be a power of 2: the fill is a space filler, not a QMC sum
+        with (
+            warnings.catch_warnings()
+        ):  # n need not be a power of 2: the fill is a space filler, not a QMC sum
             warnings.simplefilter("ignore", UserWarning)
             extra = qmc.Sobol(d, scramble=True, seed=seed).random(max(2, n - len(pts)))
         pts.extend(extra[: n - len(pts)])
-    u = np.array(pts[:max(n, 1)])
+    u = np.array(pts[: max(n, 1)])
     return lo + u * (hi - lo)
 
 
@@ -57,7 +59,7 @@ def design(lows, highs, n: int | None = None, seed: int = 0) -> np.ndarray:
 class QuadSurrogate:
     lows: np.ndarray
     highs: np.ndarray
-    coef: np.ndarray      # (terms, outputs)
+    coef: np.ndarray  # (terms, outputs)
     resid_sd: np.ndarray  # per output
 
     def _u(self, theta):
@@ -106,8 +108,9 @@ def calibrate(sur: QuadSurrogate, y: np.ndarray, sigma: np.ndarray, x0=None) -> 
     starts += list(design(sur.lows, sur.highs, 2 * d + 3, seed=1))
     best = None
     for s in starts:
-        r = optimize.minimize(chi2, np.clip(s, sur.lows, sur.highs), method="L-BFGS-B",
-                              bounds=list(zip(sur.lows, sur.highs)))
+        r = optimize.minimize(
+            chi2, np.clip(s, sur.lows, sur.highs), method="L-BFGS-B", bounds=list(zip(sur.lows, sur.highs))
+        )
         if best is None or r.fun < best.fun:
             best = r
     t = best.x
@@ -116,7 +119,9 @@ def calibrate(sur: QuadSurrogate, y: np.ndarray, sigma: np.ndarray, x0=None) -> 
     for i in range(d):
         for j in range(d):
             ei, ej = np.eye(d)[i] * h[i], np.eye(d)[j] * h[j]
-            H[i, j] = (chi2(t + ei + ej) - chi2(t + ei - ej) - chi2(t - ei + ej) + chi2(t - ei - ej)) / (4 * h[i] * h[j])
+            H[i, j] = (chi2(t + ei + ej) - chi2(t + ei - ej) - chi2(t - ei + ej) + chi2(t - ei - ej)) / (
+                4 * h[i] * h[j]
+            )
     # overdispersion (Birge ratio): a misfit beyond the stated sigmas widens the uncertainty, never narrows it
     n = int(ok.sum())
     phi = max(1.0, float(best.fun) / (n - d)) if n > d else 1.0
@@ -126,11 +131,19 @@ def calibrate(sur: QuadSurrogate, y: np.ndarray, sigma: np.ndarray, x0=None) -> 
     except np.linalg.LinAlgError:
         cov, sd = np.full((d, d), np.nan), np.full(d, np.nan)
     at_bound = [bool(np.isclose(t[i], sur.lows[i]) or np.isclose(t[i], sur.highs[i])) for i in range(d)]
-    return {"theta": t, "sd": sd, "cov": cov, "chi2": float(best.fun), "n": n, "overdispersion": phi,
-            "at_bound": at_bound}
+    return {
+        "theta": t,
+        "sd": sd,
+        "cov": cov,
+        "chi2": float(best.fun),
+        "n": n,
+        "overdispersion": phi,
+        "at_bound": at_bound,
+    }
 
 
 # ---- replicated design runs, outputs that share piles, honest prediction variance (#13 item 7, #16) ----
+
 
 @dataclass
 class RepSurrogate:
@@ -142,17 +155,20 @@ class RepSurrogate:
     replicates, or the residual mean square when that is larger, i.e. lack of fit); `cov[o]` the
     coefficients' covariance.
     """
+
     lows: np.ndarray
     highs: np.ndarray
-    coef: np.ndarray        # (terms, outputs)
-    cov: np.ndarray         # (outputs, terms, terms)
-    sigma2: np.ndarray      # (outputs,) one-pile variance about the surrogate
-    pe_var: np.ndarray      # (observables,) pooled pure-error variance of one pile
-    lof_p: np.ndarray       # (observables,) lack-of-fit p value (F test against pure error); NaN without replicates
-    lof_df: tuple           # (df lack of fit, df pure error) of the first observable
-    obs: np.ndarray         # (outputs,) observable index of each output
+    coef: np.ndarray  # (terms, outputs)
+    cov: np.ndarray  # (outputs, terms, terms)
+    sigma2: np.ndarray  # (outputs,) one-pile variance about the surrogate
+    pe_var: np.ndarray  # (observables,) pooled pure-error variance of one pile
+    lof_p: (
+        np.ndarray
+    )  # (observables,) lack-of-fit p value (F test against pure error); NaN without replicates
+    lof_df: tuple  # (df lack of fit, df pure error) of the first observable
+    obs: np.ndarray  # (outputs,) observable index of each output
     n_points: int
-    group: np.ndarray = None    # (outputs,) condition index: outputs of one condition share their piles
+    group: np.ndarray = None  # (outputs,) condition index: outputs of one condition share their piles
     pe_corr: np.ndarray = None  # (observables, observables) correlation of one pile's observables
     lof_var: np.ndarray = None  # (observables,) squared bias of a quadratic that misses the response:
     #                             (residual mean square - pure error) / piles per point, >= 0
@@ -162,7 +178,7 @@ class RepSurrogate:
         condition come from the same piles, so their errors correlate as the piles' observables do."""
         sd = np.sqrt(np.clip(self.pred_var(theta), 0, None))
         if self.group is None or self.pe_corr is None:
-            return np.diag(sd ** 2)
+            return np.diag(sd**2)
         same = self.group[:, None] == self.group[None, :]
         rho = np.nan_to_num(self.pe_corr[np.ix_(self.obs, self.obs)])
         return np.where(same, rho * np.outer(sd, sd), 0.0)
@@ -249,8 +265,21 @@ def fit_replicated(points, Yrep, lows, highs, obs=None, group=None) -> RepSurrog
     sigma2 = sig_j[obs] if m else np.zeros(0)
     cov = cov_unit * np.nan_to_num(sigma2)[:, None, None]
     group = np.arange(m) if group is None else np.asarray(group, int)
-    return RepSurrogate(lows, highs, coef, cov, sigma2, pe_var, lof_p, lof_df, obs, n, group,
-                        pile_correlation(Yrep, obs, group), lof_var)
+    return RepSurrogate(
+        lows,
+        highs,
+        coef,
+        cov,
+        sigma2,
+        pe_var,
+        lof_p,
+        lof_df,
+        obs,
+        n,
+        group,
+        pile_correlation(Yrep, obs, group),
+        lof_var,
+    )
 
 
 def pile_correlation(Yrep, obs, group) -> np.ndarray:
@@ -258,8 +287,11 @@ def pile_correlation(Yrep, obs, group) -> np.ndarray:
     Yrep = np.asarray(Yrep, float)
     obs, group = np.asarray(obs, int), np.asarray(group, int)
     J = int(obs.max()) + 1 if len(obs) else 0
-    dev = Yrep - np.nanmean(np.where(np.isfinite(Yrep), Yrep, np.nan), axis=2, keepdims=True) \
-        if Yrep.shape[2] > 1 else np.full_like(Yrep, np.nan)
+    dev = (
+        Yrep - np.nanmean(np.where(np.isfinite(Yrep), Yrep, np.nan), axis=2, keepdims=True)
+        if Yrep.shape[2] > 1
+        else np.full_like(Yrep, np.nan)
+    )
     S, N = np.zeros((J, J)), np.zeros((J, J))
     for g in np.unique(group):
         idx = np.flatnonzero(group == g)
@@ -290,8 +322,9 @@ def jacobian(sur: RepSurrogate, theta) -> np.ndarray:
     return np.column_stack(cols)
 
 
-def calibrate_gls(sur: RepSurrogate, ybar, S, lows=None, highs=None, level: float = 0.90,
-                  x0=None, exclude=None) -> dict:
+def calibrate_gls(
+    sur: RepSurrogate, ybar, S, lows=None, highs=None, level: float = 0.90, x0=None, exclude=None
+) -> dict:
     """Generalised least squares of condition means on the surrogate; uncertainty with every error in it.
 
     chi2(theta) = r' V^-1 r, r = ybar - q(theta), V = S (the measured means' covariance: a vector is
@@ -324,13 +357,16 @@ def calibrate_gls(sur: RepSurrogate, ybar, S, lows=None, highs=None, level: floa
         r = ybar[ok] - sur.predict(t)[ok]
         return float(r @ W @ r)
 
-    starts = ([np.asarray(x0, float)] if x0 is not None else []) + list(design(lows, highs, 2 * d + 3, seed=1))
+    starts = ([np.asarray(x0, float)] if x0 is not None else []) + list(
+        design(lows, highs, 2 * d + 3, seed=1)
+    )
     t = None
     for _ in range(4):
         best = None
-        for s0 in ([t] if t is not None else starts):  # global search once, then from the last optimum
-            r = optimize.minimize(chi2, np.clip(s0, lows, highs), args=(W,), method="L-BFGS-B",
-                                  bounds=list(zip(lows, highs)))
+        for s0 in [t] if t is not None else starts:  # global search once, then from the last optimum
+            r = optimize.minimize(
+                chi2, np.clip(s0, lows, highs), args=(W,), method="L-BFGS-B", bounds=list(zip(lows, highs))
+            )
             if best is None or r.fun < best.fun:
                 best = r
         t_new = best.x
@@ -355,8 +391,19 @@ def calibrate_gls(sur: RepSurrogate, ybar, S, lows=None, highs=None, level: floa
     tol = 1e-3 * (highs - lows)
     at_low = t <= lows + tol
     at_high = t >= highs - tol
-    return {"theta": t, "sd": sd, "cov": cov, "chi2": c2, "n": M, "dof": dof, "overdispersion": phi,
-            "overdispersion_estimate": phi_hat, "quantile": float(q), "level": level,
-            "interval": np.column_stack([t - q * sd, t + q * sd]),
-            "at_low": at_low.tolist(), "at_high": at_high.tolist(),
-            "at_bound": (at_low | at_high).tolist()}
+    return {
+        "theta": t,
+        "sd": sd,
+        "cov": cov,
+        "chi2": c2,
+        "n": M,
+        "dof": dof,
+        "overdispersion": phi,
+        "overdispersion_estimate": phi_hat,
+        "quantile": float(q),
+        "level": level,
+        "interval": np.column_stack([t - q * sd, t + q * sd]),
+        "at_low": at_low.tolist(),
+        "at_high": at_high.tolist(),
+        "at_bound": (at_low | at_high).tolist(),
+    }

@@ -18,8 +18,8 @@ The evaluator is any function of design points, so the loop runs on DEM piles or
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 from scipy import stats
@@ -35,15 +35,16 @@ class Problem:
     piles() -> new piles run so far (the cost; cached piles are free).
     Outputs are (condition, observable) pairs: ybar holds the condition means of the measured rows.
     """
+
     names: list
     box_lo: np.ndarray
     box_hi: np.ndarray
     limit_lo: np.ndarray
     limit_hi: np.ndarray
     ybar: np.ndarray
-    S: np.ndarray          # covariance of ybar (outputs, outputs), or its diagonal
-    obs: np.ndarray        # observable index of each output
-    group: np.ndarray      # condition index of each output
+    S: np.ndarray  # covariance of ybar (outputs, outputs), or its diagonal
+    obs: np.ndarray  # observable index of each output
+    group: np.ndarray  # condition index of each output
     evaluate: Callable[[np.ndarray, Sequence[int]], np.ndarray]
     piles: Callable[[], int]
     observables: list = field(default_factory=list)
@@ -60,9 +61,17 @@ def _clip_box(lo, hi, llo, lhi):
     return hi - w, hi
 
 
-def solve(pb: Problem, n_design: int | None = None, replicates: int = 2, verify: int = 2,
-          max_rounds: int = 8, widen: float = 2.0, alpha: float = 0.01, level: float = 0.90,
-          refine: float = 6.0) -> dict:
+def solve(
+    pb: Problem,
+    n_design: int | None = None,
+    replicates: int = 2,
+    verify: int = 2,
+    max_rounds: int = 8,
+    widen: float = 2.0,
+    alpha: float = 0.01,
+    level: float = 0.90,
+    refine: float = 6.0,
+) -> dict:
     """Run the trust-region loop; returns the fit, a `converged` verdict with its reasons, every round."""
     d = len(pb.names)
     p = SU.n_terms(d)
@@ -70,8 +79,8 @@ def solve(pb: Problem, n_design: int | None = None, replicates: int = 2, verify:
     lo, hi = np.array(pb.box_lo, float), np.array(pb.box_hi, float)
     llo, lhi = np.asarray(pb.limit_lo, float), np.asarray(pb.limit_hi, float)
     lo, hi = _clip_box(lo, hi, llo, lhi)
-    pts: list[np.ndarray] = []     # every evaluated design point
-    reps: list[np.ndarray] = []    # its piles (outputs, replicates)
+    pts: list[np.ndarray] = []  # every evaluated design point
+    reps: list[np.ndarray] = []  # its piles (outputs, replicates)
     rounds = []
     fit = sur = ver = None
     reasons: list[str] = []
@@ -101,16 +110,25 @@ def solve(pb: Problem, n_design: int | None = None, replicates: int = 2, verify:
         lim_hi = edge_hi & (hi >= lhi - 1e-9 * np.maximum(w, 1))
         at_limit = (lim_lo | lim_hi).tolist()
         movable = (edge_lo & ~lim_lo) | (edge_hi & ~lim_hi)
-        rec = {"round": rnd + 1, "box_low": lo.tolist(), "box_high": hi.tolist(), "points": len(inside),
-               "theta": theta.tolist(), "sd": fit["sd"].tolist(), "at_bound": fit["at_bound"],
-               "at_limit": at_limit, "lack_of_fit_p": np.nan_to_num(sur.lof_p, nan=1.0).tolist()}
+        rec = {
+            "round": rnd + 1,
+            "box_low": lo.tolist(),
+            "box_high": hi.tolist(),
+            "points": len(inside),
+            "theta": theta.tolist(),
+            "sd": fit["sd"].tolist(),
+            "at_bound": fit["at_bound"],
+            "at_limit": at_limit,
+            "lack_of_fit_p": np.nan_to_num(sur.lof_p, nan=1.0).tolist(),
+        }
         if movable.any():
             nlo, nhi = theta - w / 2, theta + w / 2
             nlo = np.where(movable, theta - widen * w / 2, nlo)
             nhi = np.where(movable, theta + widen * w / 2, nhi)
             lo, hi = _clip_box(nlo, nhi, llo, lhi)
-            rec["action"] = "moved " + ", ".join(f"{pb.names[i]} {'up' if edge_hi[i] else 'down'}"
-                                                  for i in np.flatnonzero(movable))
+            rec["action"] = "moved " + ", ".join(
+                f"{pb.names[i]} {'up' if edge_hi[i] else 'down'}" for i in np.flatnonzero(movable)
+            )
             rec["piles"] = pb.piles() - piles0
             rounds.append(rec)
             continue
@@ -127,7 +145,13 @@ def solve(pb: Problem, n_design: int | None = None, replicates: int = 2, verify:
         wide = np.any(half < 0.75 * w / 2)
         # once only, and never below half the width: in a box much narrower than the pile noise can
         # resolve, the surrogate's slopes are noise, and the Gauss-Newton SD shrinks with them
-        if ok and np.all(np.isfinite(fit["sd"])) and (wide or misfit) and not refined and rnd + 1 < max_rounds:
+        if (
+            ok
+            and np.all(np.isfinite(fit["sd"]))
+            and (wide or misfit)
+            and not refined
+            and rnd + 1 < max_rounds
+        ):
             # the box is much wider than the uncertainty: a quadratic over it can be biased on a
             # cliff-shaped response, so the last round fits it over +-refine SD around the optimum
             lo, hi = _clip_box(theta - half, theta + half, llo, lhi)
@@ -147,11 +171,15 @@ def solve(pb: Problem, n_design: int | None = None, replicates: int = 2, verify:
     interior = not any(b and not lim for b, lim in zip(fit["at_bound"], at_limit))
     last = rounds[-1]["action"]
     if not interior:
-        reasons.append("optimum on a bound of the search box after the last round: "
-                       + ", ".join(n for n, b, l in zip(pb.names, fit["at_bound"], at_limit) if b and not l))
+        reasons.append(
+            "optimum on a bound of the search box after the last round: "
+            + ", ".join(n for n, b, l in zip(pb.names, fit["at_bound"], at_limit) if b and not l)
+        )
     if sur is not None and np.any(np.nan_to_num(sur.lof_p, nan=1.0) < alpha / max(len(sur.lof_p), 1)):
-        bad = [pb.observables[j] if j < len(pb.observables) else str(j)
-               for j in np.flatnonzero(np.nan_to_num(sur.lof_p, nan=1.0) < alpha / len(sur.lof_p))]
+        bad = [
+            pb.observables[j] if j < len(pb.observables) else str(j)
+            for j in np.flatnonzero(np.nan_to_num(sur.lof_p, nan=1.0) < alpha / len(sur.lof_p))
+        ]
         reasons.append("surrogate residuals exceed the pile noise (lack of fit) for " + ", ".join(bad))
     if interior and ver is not None and not ver["p"] >= alpha:
         reasons.append(f"verification piles at the optimum outside their band (p = {ver['p']:.2g})")
@@ -160,18 +188,37 @@ def solve(pb: Problem, n_design: int | None = None, replicates: int = 2, verify:
     converged = interior and not reasons and last == "converged"
     if not converged and not reasons:
         reasons.append(f"stopped after {max_rounds} rounds")
-    return {"names": list(pb.names), "theta": fit["theta"], "sd": fit["sd"], "cov": fit["cov"],
-            "interval": fit["interval"], "level": level, "chi2": fit["chi2"], "dof": fit["dof"],
-            "overdispersion": fit["overdispersion"], "overdispersion_estimate": fit["overdispersion_estimate"],
-            "at_bound": fit["at_bound"], "at_limit": at_limit, "converged": bool(converged),
-            "reasons": reasons, "rounds": rounds, "verification": _public(ver), "surrogate": sur,
-            "fit": fit, "box_low": np.array(rounds[-1]["box_low"]), "box_high": np.array(rounds[-1]["box_high"]),
-            "piles": int(sum(r["piles"] for r in rounds)), "design_points": len(pts)}
+    return {
+        "names": list(pb.names),
+        "theta": fit["theta"],
+        "sd": fit["sd"],
+        "cov": fit["cov"],
+        "interval": fit["interval"],
+        "level": level,
+        "chi2": fit["chi2"],
+        "dof": fit["dof"],
+        "overdispersion": fit["overdispersion"],
+        "overdispersion_estimate": fit["overdispersion_estimate"],
+        "at_bound": fit["at_bound"],
+        "at_limit": at_limit,
+        "converged": bool(converged),
+        "reasons": reasons,
+        "rounds": rounds,
+        "verification": _public(ver),
+        "surrogate": sur,
+        "fit": fit,
+        "box_low": np.array(rounds[-1]["box_low"]),
+        "box_high": np.array(rounds[-1]["box_high"]),
+        "piles": int(sum(r["piles"] for r in rounds)),
+        "design_points": len(pts),
+    }
 
 
 def _verify(pb: Problem, sur, theta, K: int, rnd: int, alpha: float) -> dict:
     """K piles at theta on seeds of their own; chi2 of (mean - surrogate) over the outputs."""
-    piles = pb.evaluate(theta[None, :], range(VERIFY_REPLICATE + 10 * rnd, VERIFY_REPLICATE + 10 * rnd + K))[0]
+    piles = pb.evaluate(theta[None, :], range(VERIFY_REPLICATE + 10 * rnd, VERIFY_REPLICATE + 10 * rnd + K))[
+        0
+    ]
     n = np.sum(np.isfinite(piles), axis=1)
     with np.errstate(invalid="ignore"):
         mean = np.where(n > 0, np.nansum(piles, axis=1) / np.maximum(n, 1), np.nan)
@@ -181,12 +228,27 @@ def _verify(pb: Problem, sur, theta, K: int, rnd: int, alpha: float) -> dict:
     z = (mean[ok] - q[ok]) / np.sqrt(var[ok])
     c2 = float(np.sum(z * z))
     pval = float(stats.chi2.sf(c2, ok.sum())) if ok.any() else np.nan
-    return {"piles": piles, "mean": mean, "surrogate": q, "z": z, "chi2": c2, "df": int(ok.sum()), "p": pval,
-            "K": K, "failed": int(np.sum(~np.isfinite(piles)))}
+    return {
+        "piles": piles,
+        "mean": mean,
+        "surrogate": q,
+        "z": z,
+        "chi2": c2,
+        "df": int(ok.sum()),
+        "p": pval,
+        "K": K,
+        "failed": int(np.sum(~np.isfinite(piles))),
+    }
 
 
 def _public(ver):
     if ver is None:
         return None
-    return {"chi2": ver["chi2"], "df": ver["df"], "p": ver["p"], "piles": ver["K"], "failed": ver["failed"],
-            "max_abs_z": float(np.max(np.abs(ver["z"]))) if len(ver["z"]) else np.nan}
+    return {
+        "chi2": ver["chi2"],
+        "df": ver["df"],
+        "p": ver["p"],
+        "piles": ver["K"],
+        "failed": ver["failed"],
+        "max_abs_z": float(np.max(np.abs(ver["z"]))) if len(ver["z"]) else np.nan,
+    }

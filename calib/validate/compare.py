@@ -7,9 +7,9 @@ import math
 import numpy as np
 
 from calib.measure import measurements as M
-from calib.validate import signatures as S
 from calib.model.study import Study
 from calib.stats.metrics import rmse
+from calib.validate import signatures as S
 
 
 def condition_groups(meas: M.Measurements) -> list:
@@ -35,18 +35,36 @@ def evaluate(study: Study, meas: M.Measurements, pred: S.Predictor, req: S.Reque
     dem = S.dem_scatter(vals, spec_groups(pred, req)) if K > 1 else np.full(len(pred.observables), np.nan)
     for j, col in enumerate(pred.observables):
         if not np.isfinite(dem[j]):
-            dem[j] = M.default_sd(col, float(np.nanmean(y[:, j])) if np.isfinite(y[:, j]).any() else 1.0, study)
+            dem[j] = M.default_sd(
+                col, float(np.nanmean(y[:, j])) if np.isfinite(y[:, j]).any() else 1.0, study
+            )
         miss = ~np.isfinite(sd[:, j])
         sd[miss, j] = [M.default_sd(col, v if np.isfinite(v) else 1.0, study) for v in y[miss, j]]
     n_ok = np.sum(np.isfinite(vals), axis=2)
     sem = dem[None, :] / np.sqrt(np.maximum(n_ok, 1))
     sigma = np.sqrt(sd**2 + sem**2)
-    return {"y": y, "sd": sd, "f": f, "sem": sem, "sigma": sigma, "dem_sd": dem, "K": K,
-            "statuses": pred.statuses(req)}
+    return {
+        "y": y,
+        "sd": sd,
+        "f": f,
+        "sem": sem,
+        "sigma": sigma,
+        "dem_sd": dem,
+        "K": K,
+        "statuses": pred.statuses(req),
+    }
 
 
-def compare(study: Study, meas: M.Measurements, replicates: int = 2, jobs=None, progress=None,
-            values: dict | None = None, effects: dict | None = None, **batch) -> dict:
+def compare(
+    study: Study,
+    meas: M.Measurements,
+    replicates: int = 2,
+    jobs=None,
+    progress=None,
+    values: dict | None = None,
+    effects: dict | None = None,
+    **batch,
+) -> dict:
     """Simulate every measured condition with the study's (calibrated) values; table and summaries."""
     pred = S.Predictor(study, meas, jobs=jobs, progress=progress, **batch)
     vals = study.values(values)
@@ -60,18 +78,25 @@ def summarise(study, meas, observables, ev, vals, eff, pred=None) -> dict:
     y, f, sigma, sem = ev["y"], ev["f"], ev["sigma"], ev["sem"]
     rows = []
     for i, r in enumerate(meas.rows):
-        row = {"line": r.line, "experiment": r.experiment,
-               **{k: v for k, v in r.conditions.items()},
-               "model_status": ",".join(sorted(set(ev["statuses"][i])))}
+        row = {
+            "line": r.line,
+            "experiment": r.experiment,
+            **{k: v for k, v in r.conditions.items()},
+            "model_status": ",".join(sorted(set(ev["statuses"][i]))),
+        }
         flags = []
         for j, col in enumerate(observables):
             base = col.removesuffix("_deg").removesuffix("_mm").removesuffix("_g").removesuffix("_s")
-            unit = col[len(base):]
+            unit = col[len(base) :]
             row[f"{base}_measured{unit}"] = y[i, j]
             row[f"{base}_predicted{unit}"] = f[i, j]
             row[f"{base}_predicted_sem{unit}"] = sem[i, j]
             row[f"{base}_sigma{unit}"] = sigma[i, j]
-            z = (y[i, j] - f[i, j]) / sigma[i, j] if np.isfinite(y[i, j]) and np.isfinite(f[i, j]) else math.nan
+            z = (
+                (y[i, j] - f[i, j]) / sigma[i, j]
+                if np.isfinite(y[i, j]) and np.isfinite(f[i, j])
+                else math.nan
+            )
             row[f"{base}_z"] = z
             if np.isfinite(y[i, j]) and not np.isfinite(f[i, j]):
                 flags.append(f"{col}: model run failed ({row['model_status']})")
@@ -88,11 +113,20 @@ def summarise(study, meas, observables, ev, vals, eff, pred=None) -> dict:
         e = y[:, j] - f[:, j]
         m = np.isfinite(e)
         z = e[m] / sigma[m, j]
-        summary[col] = {"n": int(m.sum()), "rmse": rmse(e), "bias": float(np.mean(e[m])) if m.any() else math.nan,
-                        "chi2": float(np.sum(z**2)), "mean_abs_z": float(np.mean(np.abs(z))) if m.any() else math.nan,
-                        "dem_sd": float(ev["dem_sd"][j]), "replicates": int(ev["K"]),
-                        "target_rmse": float(1.5 * np.sqrt(np.nanmean(ev["sd"][m, j] ** 2) + ev["dem_sd"][j] ** 2 / ev["K"]))
-                        if m.any() else math.nan}
+        summary[col] = {
+            "n": int(m.sum()),
+            "rmse": rmse(e),
+            "bias": float(np.mean(e[m])) if m.any() else math.nan,
+            "chi2": float(np.sum(z**2)),
+            "mean_abs_z": float(np.mean(np.abs(z))) if m.any() else math.nan,
+            "dem_sd": float(ev["dem_sd"][j]),
+            "replicates": int(ev["K"]),
+            "target_rmse": float(
+                1.5 * np.sqrt(np.nanmean(ev["sd"][m, j] ** 2) + ev["dem_sd"][j] ** 2 / ev["K"])
+            )
+            if m.any()
+            else math.nan,
+        }
     per_exp = {}
     for i, r in enumerate(meas.rows):
         d = per_exp.setdefault(r.experiment, {"rows": 0, "z2": 0.0, "n": 0})
@@ -104,6 +138,14 @@ def summarise(study, meas, observables, ev, vals, eff, pred=None) -> dict:
     for d in per_exp.values():
         d["rms_z"] = math.sqrt(d["z2"] / d["n"]) if d["n"] else math.nan
         d.pop("z2")
-    return {"rows": rows, "summary": summary, "experiments": per_exp, "values": vals, "effects": eff,
-            "observables": observables, "arrays": ev,
-            "n_runs": pred.n_runs if pred else None, "n_new_runs": pred.n_new_runs if pred else None}
+    return {
+        "rows": rows,
+        "summary": summary,
+        "experiments": per_exp,
+        "values": vals,
+        "effects": eff,
+        "observables": observables,
+        "arrays": ev,
+        "n_runs": pred.n_runs if pred else None,
+        "n_new_runs": pred.n_new_runs if pred else None,
+    }

@@ -39,8 +39,9 @@ def lstsq(r: np.ndarray, J: np.ndarray | None, nonneg_last: bool = False) -> tup
 MAX_COS = 0.95  # a signature this close to the base parameters' span cannot be told from a refit
 
 
-def lr_test(r: np.ndarray, J: np.ndarray | None, s: np.ndarray, bounded: bool = True,
-            overdispersion: bool = True) -> dict:
+def lr_test(
+    r: np.ndarray, J: np.ndarray | None, s: np.ndarray, bounded: bool = True, overdispersion: bool = True
+) -> dict:
     """Likelihood-ratio test of one extra regressor s (strength >= 0 if bounded).
 
     With overdispersion, LR is divided by phi = max(1, chi2_with / (n - k)) and referred to F(1, n - k):
@@ -54,13 +55,24 @@ def lr_test(r: np.ndarray, J: np.ndarray | None, s: np.ndarray, bounded: bool = 
     phi = max(1.0, chi1 / dof) if overdispersion and dof > 0 else 1.0
     lr = max(0.0, chi0 - chi1) / phi
     # phi estimated from the residuals: the reference is F(1, dof), not chi2_1 (#13)
-    sf = (lambda x: float(stats.f.sf(x, 1, dof))) if overdispersion and dof > 0 else (lambda x: float(stats.chi2.sf(x, 1)))
+    sf = (
+        (lambda x: float(stats.f.sf(x, 1, dof)))
+        if overdispersion and dof > 0
+        else (lambda x: float(stats.chi2.sf(x, 1)))
+    )
     if bounded:
         p = 1.0 if lr <= 1e-12 else 0.5 * sf(lr)
     else:
         p = sf(lr)
-    return {"lr": lr, "p_value": p, "strength": float(b[-1]), "base_shift": b[:-1], "chi2_base": chi0,
-            "chi2_with": chi1, "dispersion": phi}
+    return {
+        "lr": lr,
+        "p_value": p,
+        "strength": float(b[-1]),
+        "base_shift": b[:-1],
+        "chi2_base": chi0,
+        "chi2_with": chi1,
+        "dispersion": phi,
+    }
 
 
 def holm(p_values) -> np.ndarray:
@@ -97,8 +109,9 @@ def cosine_to_span(s: np.ndarray, J: np.ndarray | None) -> float:
     return float(np.linalg.norm(proj) / np.linalg.norm(s))
 
 
-def loo_rmse(y: np.ndarray, f: np.ndarray, X: np.ndarray | None, sigma: np.ndarray, groups,
-             nonneg_last: bool = False) -> float:
+def loo_rmse(
+    y: np.ndarray, f: np.ndarray, X: np.ndarray | None, sigma: np.ndarray, groups, nonneg_last: bool = False
+) -> float:
     """Leave-one-group-out RMSE (unweighted units) of the linearised model y ~ f + X b, fitted weighted."""
     groups = np.asarray(groups)
     err = []
@@ -135,8 +148,14 @@ def residual_correlations(resid: np.ndarray, columns: dict) -> list[dict]:
                 groups = [resid[ok & (np.array(labels) == lev)] for lev in levels]
                 if all(len(g) >= 1 for g in groups) and sum(len(g) for g in groups) > len(groups):
                     f, p = stats.f_oneway(*groups) if all(len(g) >= 2 for g in groups) else (np.nan, np.nan)
-                    out.append({"column": name, "kind": "categorical", "r": float("nan"),
-                                "p_value": float(p) if np.isfinite(p) else float("nan")})
+                    out.append(
+                        {
+                            "column": name,
+                            "kind": "categorical",
+                            "r": float("nan"),
+                            "p_value": float(p) if np.isfinite(p) else float("nan"),
+                        }
+                    )
     return out
 
 
@@ -144,8 +163,18 @@ def _rmse_by(e, labels) -> dict:
     return {str(k): rmse(e[labels == k]) for k in np.unique(labels)}
 
 
-def diagnose_arrays(y, f, sigma, J_base, candidates: dict, groups, alpha: float = 0.01,
-                    max_cos: float = MAX_COS, overdispersion: bool = True, labels=None) -> dict:
+def diagnose_arrays(
+    y,
+    f,
+    sigma,
+    J_base,
+    candidates: dict,
+    groups,
+    alpha: float = 0.01,
+    max_cos: float = MAX_COS,
+    overdispersion: bool = True,
+    labels=None,
+) -> dict:
     """The whole diagnosis on flat arrays (unweighted signatures; weights applied here).
 
     candidates: name -> {"s": signature, "nested": bool, "bounded": bool, "shift": array or None}
@@ -169,10 +198,16 @@ def diagnose_arrays(y, f, sigma, J_base, candidates: dict, groups, alpha: float 
     n = len(y)
     k0 = J.shape[1]
     b0, chi0 = lstsq(r, Jw)
-    base = {"n": n, "chi2": chi0, "bic": bic(chi0, k0, n), "rmse_now": rmse(y - f),
-            "rmse_refit": rmse(y - f - J @ b0) if k0 else rmse(y - f), "loo_rmse": loo_rmse(y, f, J, sigma, g),
-            "rmse_now_by_observable": _rmse_by(y - f, lab),
-            "rmse_refit_by_observable": _rmse_by(y - f - (J @ b0 if k0 else 0), lab)}
+    base = {
+        "n": n,
+        "chi2": chi0,
+        "bic": bic(chi0, k0, n),
+        "rmse_now": rmse(y - f),
+        "rmse_refit": rmse(y - f - J @ b0) if k0 else rmse(y - f),
+        "loo_rmse": loo_rmse(y, f, J, sigma, g),
+        "rmse_now_by_observable": _rmse_by(y - f, lab),
+        "rmse_refit_by_observable": _rmse_by(y - f - (J @ b0 if k0 else 0), lab),
+    }
 
     def usable(c):
         """The rows where the candidate's probe runs succeeded (the base is refitted on the same rows)."""
@@ -196,9 +231,12 @@ def diagnose_arrays(y, f, sigma, J_base, candidates: dict, groups, alpha: float 
         bic0 = bic(chi0, k0, n)
         loo0 = loo_rmse(y, f, J, sigma, g)
         s = np.asarray(c["s"], float)[ok]
-        entry = {"name": name, "nested": bool(c["nested"]),
-                 "cos_base_span": cosine_to_span(s * w, Jw),
-                 "cos_other": {}}
+        entry = {
+            "name": name,
+            "nested": bool(c["nested"]),
+            "cos_base_span": cosine_to_span(s * w, Jw),
+            "cos_other": {},
+        }
         entry["n"] = n
         entry["rmse_base_same_rows"] = rmse(y - f - J @ b0) if k0 else rmse(y - f)
         entry["loo_rmse_base_same_rows"] = loo0
@@ -241,8 +279,11 @@ def diagnose_arrays(y, f, sigma, J_base, candidates: dict, groups, alpha: float 
     for e in rows:
         if not e["nested"]:
             e["p_holm"] = float("nan")
-            e["significant"] = bool(e["delta_bic"] < -6 and e["loo_rmse_after"] < e["loo_rmse_base_same_rows"]
-                                    and e["distinguishable"])
+            e["significant"] = bool(
+                e["delta_bic"] < -6
+                and e["loo_rmse_after"] < e["loo_rmse_base_same_rows"]
+                and e["distinguishable"]
+            )
     rows.sort(key=lambda e: (not e["significant"], e["p_holm"] if e["nested"] else 2.0, e["delta_bic"]))
     _given_best(rows, candidates, ok0, y_all, f_all, s_all, J_all, alpha)
     return {"base": base, "effects": rows, "left_out": left_out, "mask": ok0}
@@ -275,7 +316,10 @@ def _given_best(rows, candidates, ok0, y, f, sigma, J, alpha):
 
 # ---- the fast stand-in response model (for tests and docs; NOT physics) ---------------------------
 
-def standin_response(theta: float, temperature_c, platform_mm, strength: float = 0.0, kind: str = "sintering"):
+
+def standin_response(
+    theta: float, temperature_c, platform_mm, strength: float = 0.0, kind: str = "sintering"
+):
     """A cheap analytic 'repose angle' of a base parameter theta and conditions, with a hidden effect.
 
     base: 30 + 12 theta + 0.4 (platform - 7); sintering: + 25 strength (T + 10) theta-independent;
@@ -304,9 +348,20 @@ def candidate_effects(study, exclude=()) -> list[str]:
     return [e for e in CATALOGUE if e not in have]
 
 
-def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidates=None, alpha: float = 0.01,
-                  probe_replicates: int = 2, jobs=None, progress=None, curvature: bool = False,
-                  bootstrap: int = 1000, **batch) -> dict:
+def run_diagnosis(
+    study,
+    meas,
+    free=DEFAULT_FREE,
+    replicates: int = 2,
+    candidates=None,
+    alpha: float = 0.01,
+    probe_replicates: int = 2,
+    jobs=None,
+    progress=None,
+    curvature: bool = False,
+    bootstrap: int = 1000,
+    **batch,
+) -> dict:
     """Probe runs at the measured conditions, signatures, the tests; a JSON-ready report.
 
     The statistics run on condition means (diagnose_conditions, calib.validate.gls). curvature: one more
@@ -315,10 +370,10 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
     """
     import time
 
+    from calib.model.effects import get_effect
     from calib.validate import compare as C
     from calib.validate import gls as G
     from calib.validate import signatures as S
-    from calib.model.effects import get_effect
 
     t0 = time.perf_counter()
     pred = S.Predictor(study, meas, jobs=jobs, progress=progress, **batch)
@@ -326,8 +381,16 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
     base_eff = S.study_effects(study)
     cands = list(candidates) if candidates is not None else candidate_effects(study)
     free = [k for k in free]
-    reqs = S.compute(study, pred, vals, base_eff, free, cands, K=replicates,
-                     probe_replicates=tuple(range(probe_replicates)))
+    reqs = S.compute(
+        study,
+        pred,
+        vals,
+        base_eff,
+        free,
+        cands,
+        K=replicates,
+        probe_replicates=tuple(range(probe_replicates)),
+    )
     down = []
     if curvature:
         reps = tuple(replicates + r for r in range(probe_replicates))
@@ -347,30 +410,56 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
             up = p.values * p.step
             dn = S.nanmean(pred.values(req), axis=2) - ref
             Jc.append((up - dn) / (2 * p.step))
-            J2.append((up + dn) / p.step ** 2)
+            J2.append((up + dn) / p.step**2)
         J_rows, J2_rows = np.stack(Jc, axis=2), np.stack(J2, axis=2)
     relative = [not o.endswith("_deg") for o in pred.observables]
-    cd, gi = G.from_rows(ev["y"], ev["f"], groups, J_rows, dem_reps=pred.values(reqs["base"]), sd_rows=ev["sd"],
-                         J2_rows=J2_rows, relative=relative)
+    cd, gi = G.from_rows(
+        ev["y"],
+        ev["f"],
+        groups,
+        J_rows,
+        dem_reps=pred.values(reqs["base"]),
+        sd_rows=ev["sd"],
+        J2_rows=J2_rows,
+        relative=relative,
+    )
     first = [int(np.flatnonzero(gi == c)[0]) for c in range(len(cd.labels))]
     varied = [c for c in meas.varied_columns()]
-    cd.labels = [", ".join(f"{c}={meas.column_values(c)[i]}" for c in varied) or meas.rows[i].experiment
-                 for i in first]
+    cd.labels = [
+        ", ".join(f"{c}={meas.column_values(c)[i]}" for c in varied) or meas.rows[i].experiment for i in first
+    ]
     cand_in, skipped = {}, []
     for c in csig:
-        cand_in[c.name] = {"s": c.values[first], "nested": c.kind == "effect", "bounded": c.bounded,
-                           "shift": c.shift[first] if c.shift is not None else None}
-    pats = G.pattern_columns({c: [meas.column_values(c)[i] for i in first] for c in varied},
-                             len(first), n_obs, pred.observables)
+        cand_in[c.name] = {
+            "s": c.values[first],
+            "nested": c.kind == "effect",
+            "bounded": c.bounded,
+            "shift": c.shift[first] if c.shift is not None else None,
+        }
+    pats = G.pattern_columns(
+        {c: [meas.column_values(c)[i] for i in first] for c in varied}, len(first), n_obs, pred.observables
+    )
     res = diagnose_conditions(cd, cand_in, alpha=alpha, patterns=pats, bootstrap=bootstrap)
     # the row-level linearised strength of the earlier diagnosis: extend centres its design on it, and the
     # recorded worlds hold exactly those design runs (kept as `strength_estimate` until extend re-records)
     flat = lambda a: np.asarray(a, float).reshape(-1)
-    old = diagnose_arrays(flat(ev["y"]), flat(ev["f"]), flat(ev["sigma"]),
-                          np.column_stack([flat(p.values) for p in psig]) if psig else np.zeros((n_rows * n_obs, 0)),
-                          {c.name: {"s": flat(c.values), "nested": c.kind == "effect", "bounded": c.bounded,
-                                    "shift": flat(c.shift) if c.shift is not None else None} for c in csig},
-                          np.repeat(groups, n_obs), alpha)
+    old = diagnose_arrays(
+        flat(ev["y"]),
+        flat(ev["f"]),
+        flat(ev["sigma"]),
+        np.column_stack([flat(p.values) for p in psig]) if psig else np.zeros((n_rows * n_obs, 0)),
+        {
+            c.name: {
+                "s": flat(c.values),
+                "nested": c.kind == "effect",
+                "bounded": c.bounded,
+                "shift": flat(c.shift) if c.shift is not None else None,
+            }
+            for c in csig
+        },
+        np.repeat(groups, n_obs),
+        alpha,
+    )
     hint = {e["name"]: e["strength_change"] for e in old["effects"]}
     head = pred.observables[0]
     by_name = {c.name: c for c in csig}
@@ -385,7 +474,9 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
         return {o: rmse(e[:, j]) for j, o in enumerate(pred.observables)}
 
     base = dict(res["base"])
-    base["rmse_now_by_observable"] = {o: rmse(y_rows[:, j] - f_rows[:, j]) for j, o in enumerate(pred.observables)}
+    base["rmse_now_by_observable"] = {
+        o: rmse(y_rows[:, j] - f_rows[:, j]) for j, o in enumerate(pred.observables)
+    }
     base["rmse_refit_by_observable"] = rmse_obs(base["fit_change"])
     base["n_rows"] = n_rows
     effects = []
@@ -409,19 +500,36 @@ def run_diagnosis(study, meas, free=DEFAULT_FREE, replicates: int = 2, candidate
         effects.append(d)
     resid = (ev["y"] - ev["f"]) / ev["sigma"]
     return {
-        "study": study.name, "measurements": str(meas.path), "n_rows": n_rows,
-        "observables": pred.observables, "free_parameters": free, "replicates": replicates,
-        "method": {"unit": "condition means (GLS, covariance from replicate piles)", "refit": base["refit"],
-                   "p_values": f"parametric bootstrap, {bootstrap} draws" if bootstrap else "analytic F",
-                   "covariance": cd.cov_source, "nu": cd.nu},
-        "base": base, "conditions": cd.labels,
+        "study": study.name,
+        "measurements": str(meas.path),
+        "n_rows": n_rows,
+        "observables": pred.observables,
+        "free_parameters": free,
+        "replicates": replicates,
+        "method": {
+            "unit": "condition means (GLS, covariance from replicate piles)",
+            "refit": base["refit"],
+            "p_values": f"parametric bootstrap, {bootstrap} draws" if bootstrap else "analytic F",
+            "covariance": cd.cov_source,
+            "nu": cd.nu,
+        },
+        "base": base,
+        "conditions": cd.labels,
         "dem_sd": {o: float(ev["dem_sd"][j]) for j, o in enumerate(pred.observables)},
-        "parameter_signatures": {p.name: {o: p.values[:, j].tolist() for j, o in enumerate(pred.observables)}
-                                 for p in psig},
-        "effects": effects, "skipped": skipped, "residual_patterns": res["patterns"],
-        "unexplained": res["unexplained"], "gof_after": res["gof_after"], "best": res["best"],
-        "cannot_decide": res["cannot_decide"], "notes": res["notes"],
-        "n_runs": pred.n_runs, "n_new_runs": pred.n_new_runs, "wall_s": time.perf_counter() - t0,
+        "parameter_signatures": {
+            p.name: {o: p.values[:, j].tolist() for j, o in enumerate(pred.observables)} for p in psig
+        },
+        "effects": effects,
+        "skipped": skipped,
+        "residual_patterns": res["patterns"],
+        "unexplained": res["unexplained"],
+        "gof_after": res["gof_after"],
+        "best": res["best"],
+        "cannot_decide": res["cannot_decide"],
+        "notes": res["notes"],
+        "n_runs": pred.n_runs,
+        "n_new_runs": pred.n_new_runs,
+        "wall_s": time.perf_counter() - t0,
         "rows": [{"line": r.line, "experiment": r.experiment, **r.conditions} for r in meas.rows],
         "residual_z": resid.tolist(),
     }
@@ -440,17 +548,31 @@ def plan(study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=No
     from calib.measure import measurements as M
     from calib.validate import signatures as S
 
-    pred = S.Predictor(study, meas, observables=meas.observables or list(PLAN_OBSERVABLES),
-                       jobs=jobs, progress=progress, **batch)
+    pred = S.Predictor(
+        study,
+        meas,
+        observables=meas.observables or list(PLAN_OBSERVABLES),
+        jobs=jobs,
+        progress=progress,
+        **batch,
+    )
     vals = study.values()
     cands = list(candidates) if candidates is not None else candidate_effects(study)
     # the same replicates as run_diagnosis, so a plan after a diagnosis (or before it) shares its runs
-    reqs = S.compute(study, pred, vals, S.study_effects(study), list(free), cands, K=2, probe_replicates=(0, 1))
+    reqs = S.compute(
+        study, pred, vals, S.study_effects(study), list(free), cands, K=2, probe_replicates=(0, 1)
+    )
     psig, csig = S.signatures(study, pred, reqs)
     n_rows, n_obs = len(meas.rows), len(pred.observables)
     base = S.nanmean(pred.values(reqs["base"]), axis=2)
-    scale = np.array([M.default_sd(o, float(np.nanmean(np.abs(base[:, j]))) if np.isfinite(base[:, j]).any()
-                                   else 1.0, study) for j, o in enumerate(pred.observables)])
+    scale = np.array(
+        [
+            M.default_sd(
+                o, float(np.nanmean(np.abs(base[:, j]))) if np.isfinite(base[:, j]).any() else 1.0, study
+            )
+            for j, o in enumerate(pred.observables)
+        ]
+    )
     w = np.tile(1.0 / scale, n_rows)
     J = np.column_stack([p.values.reshape(-1) * w for p in psig]) if psig else np.zeros((n_rows * n_obs, 0))
     obs_of = np.tile(np.arange(n_obs), n_rows)
@@ -471,25 +593,42 @@ def plan(study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=No
         for jj, o in enumerate(pred.observables):
             mj = m & (obs_of == jj)
             by_obs[o] = cosine_to_span(s[mj], J[mj]) if mj.sum() > J.shape[1] else None
-        out.append({"name": c.name, "cos_base_span": cosine_to_span(s[m], J[m]),
-                    "cos_base_span_by_observable": by_obs,
-                    "unexplained_change_sd": {o: R[:, jj].tolist() for jj, o in enumerate(pred.observables)},
-                    "best_row": meas.rows[i].line, "best_experiment": meas.rows[i].experiment,
-                    "best_observable": pred.observables[j], "best_change_sd": float(R[i, j])})
+        out.append(
+            {
+                "name": c.name,
+                "cos_base_span": cosine_to_span(s[m], J[m]),
+                "cos_base_span_by_observable": by_obs,
+                "unexplained_change_sd": {o: R[:, jj].tolist() for jj, o in enumerate(pred.observables)},
+                "best_row": meas.rows[i].line,
+                "best_experiment": meas.rows[i].experiment,
+                "best_observable": pred.observables[j],
+                "best_change_sd": float(R[i, j]),
+            }
+        )
     pairs = []
     for a in range(len(csig)):
         for b2 in range(a + 1, len(csig)):
             sa, sb = csig[a].values.reshape(-1) * w, csig[b2].values.reshape(-1) * w
             m = np.isfinite(sa) & np.isfinite(sb)
-            pairs.append({"a": csig[a].name, "b": csig[b2].name, "cosine": cosine(sa[m], sb[m]) if m.any() else None})
+            pairs.append(
+                {"a": csig[a].name, "b": csig[b2].name, "cosine": cosine(sa[m], sb[m]) if m.any() else None}
+            )
     return {"candidates": out, "pairs": pairs, "observables": list(pred.observables), "n_runs": pred.n_runs}
 
 
 # ---- the condition-level diagnosis (GLS; calib.validate.gls) ------------------------------------------
 
-def diagnose_conditions(cd, candidates: dict, alpha: float = 0.01, max_cos: float = MAX_COS,
-                        patterns: dict | None = None, level: float = 0.90, bootstrap: int = 1000,
-                        seed: int = 0) -> dict:
+
+def diagnose_conditions(
+    cd,
+    candidates: dict,
+    alpha: float = 0.01,
+    max_cos: float = MAX_COS,
+    patterns: dict | None = None,
+    level: float = 0.90,
+    bootstrap: int = 1000,
+    seed: int = 0,
+) -> dict:
     """The diagnosis on condition means (CondData): base refit, goodness of fit, candidates, patterns.
 
     candidates: name -> {"s": (C, m) signature, "nested": bool, "bounded": bool, "shift": (C, m) or None}.
@@ -510,7 +649,11 @@ def diagnose_conditions(cd, candidates: dict, alpha: float = 0.01, max_cos: floa
     raw = {name: np.asarray(c["s"], float)[:, :, None] for name, c in candidates.items()}
 
     def boot(A_raw, add_raw, observed, bounded=False):
-        return G.bootstrap_p(cd, A_raw, add_raw, observed, bounded, B=bootstrap, seed=seed) if bootstrap else None
+        return (
+            G.bootstrap_p(cd, A_raw, add_raw, observed, bounded, B=bootstrap, seed=seed)
+            if bootstrap
+            else None
+        )
 
     def boot_gof(g, A_raw):
         if bootstrap and not g["undecidable"]:
@@ -519,14 +662,32 @@ def diagnose_conditions(cd, candidates: dict, alpha: float = 0.01, max_cos: floa
         return g
 
     gof0 = boot_gof(G.gof(w, X, alpha), J_new)
-    base_change = cd.d - d_new + (np.einsum("cmk,k->cm", np.nan_to_num(J_new), gof0["coef"])
-                                  if k and gof0.get("coef") is not None else 0.0)
+    base_change = (
+        cd.d
+        - d_new
+        + (
+            np.einsum("cmk,k->cm", np.nan_to_num(J_new), gof0["coef"])
+            if k and gof0.get("coef") is not None
+            else 0.0
+        )
+    )
     if gof0["undecidable"]:
         cannot.append(gof0["undecidable"])
-    base = {"n_conditions": len(cd.labels), "n": N, "k": k, "nu": cd.nu, "chi2": gof0["Q"],
-            "bic": bic(gof0["Q"], k, N), "gof": _gof_public(gof0), "base_shift": b_base.tolist(),
-            "refit": "Gauss-Newton on the per-condition quadratic" if cd.J2 is not None else "linear (one GLS step)",
-            "covariance": cd.cov_source, "fit_change": np.asarray(base_change).tolist()}
+    base = {
+        "n_conditions": len(cd.labels),
+        "n": N,
+        "k": k,
+        "nu": cd.nu,
+        "chi2": gof0["Q"],
+        "bic": bic(gof0["Q"], k, N),
+        "gof": _gof_public(gof0),
+        "base_shift": b_base.tolist(),
+        "refit": "Gauss-Newton on the per-condition quadratic"
+        if cd.J2 is not None
+        else "linear (one GLS step)",
+        "covariance": cd.cov_source,
+        "fit_change": np.asarray(base_change).tolist(),
+    }
     cols = {name: w.col(np.asarray(c["s"], float)) for name, c in candidates.items()}
     rows, left_out = [], []
     for name, c in candidates.items():
@@ -534,8 +695,12 @@ def diagnose_conditions(cd, candidates: dict, alpha: float = 0.01, max_cos: floa
         if s.size != N or not np.isfinite(s).any():
             left_out.append(name)
             continue
-        e = {"name": name, "nested": bool(c["nested"]), "cos_base_span": G.cos_to_span(s, X),
-             "cos_other": {o: G.cosine(s, cols[o]) for o in candidates if o != name and cols[o].size == N}}
+        e = {
+            "name": name,
+            "nested": bool(c["nested"]),
+            "cos_base_span": G.cos_to_span(s, X),
+            "cos_other": {o: G.cosine(s, cols[o]) for o in candidates if o != name and cols[o].size == N},
+        }
         e["distinguishable"] = bool(np.isfinite(e["cos_base_span"]) and e["cos_base_span"] < max_cos)
         if c["nested"]:
             t = G.nested_test(w, X, s, bounded=c.get("bounded", True), level=level)
@@ -543,34 +708,54 @@ def diagnose_conditions(cd, candidates: dict, alpha: float = 0.01, max_cos: floa
                 bd = c.get("bounded", True)
                 t["p_analytic"] = t["p_value"]
                 t["p_value"] = boot(J_new, raw[name], t["F"] if not bd or t["estimate"][0] > 0 else 0.0, bd)
-            e.update(p_value=t["p_value"], F=t.get("F"), lr=t.get("F"), dof=t["dof"], nu=t["nu"],
-                     strength_change=float(t["estimate"][0]), strength_se=float(t["se"][0]),
-                     strength_ci=[float(x) for x in t["ci"][0]] if t.get("ci") is not None else [np.nan, np.nan],
-                     dispersion=t.get("phi", np.nan), undecidable=t["undecidable"])
+            e.update(
+                p_value=t["p_value"],
+                F=t.get("F"),
+                lr=t.get("F"),
+                dof=t["dof"],
+                nu=t["nu"],
+                strength_change=float(t["estimate"][0]),
+                strength_se=float(t["se"][0]),
+                strength_ci=[float(x) for x in t["ci"][0]] if t.get("ci") is not None else [np.nan, np.nan],
+                dispersion=t.get("phi", np.nan),
+                undecidable=t["undecidable"],
+            )
             chi1 = t.get("Q1", np.nan)
             if t.get("coef") is not None:
                 cf = t["coef"]
                 sraw = np.nan_to_num(np.asarray(c["s"], float))
-                e["fit_change"] = (cd.d - d_new + np.einsum("cmk,k->cm", np.nan_to_num(J_new), cf[:k])
-                                   + sraw * cf[k]).tolist()
+                e["fit_change"] = (
+                    cd.d - d_new + np.einsum("cmk,k->cm", np.nan_to_num(J_new), cf[:k]) + sraw * cf[k]
+                ).tolist()
         else:
             sh = w.col(np.asarray(c["shift"], float)) if c.get("shift") is not None else np.zeros(N)
             ok = np.isfinite(sh) & np.isfinite(s)
             A = np.column_stack([X, s])[ok]
             bb, *_ = np.linalg.lstsq(A, (w.z - sh)[ok], rcond=None)
             chi1 = float(np.sum(((w.z - sh)[ok] - A @ bb) ** 2))
-            e.update(p_value=float("nan"), F=float("nan"), lr=float("nan"), strength_change=float(bb[-1]),
-                     strength_se=float("nan"), strength_ci=[np.nan, np.nan], undecidable=None)
+            e.update(
+                p_value=float("nan"),
+                F=float("nan"),
+                lr=float("nan"),
+                strength_change=float(bb[-1]),
+                strength_se=float("nan"),
+                strength_ci=[np.nan, np.nan],
+                undecidable=None,
+            )
         if e["undecidable"] and np.nanmax(np.abs(s)) < 1e-9 * (1 + np.nanmax(np.abs(w.z))):
-            e["undecidable"] = "no signature at these conditions (nothing it reads varies, or it changes nothing)"
+            e["undecidable"] = (
+                "no signature at these conditions (nothing it reads varies, or it changes nothing)"
+            )
         e["chi2_with"] = chi1
         e["bic"] = bic(chi1, k + 1, N)
         e["delta_bic"] = e["bic"] - base["bic"]
         if e["undecidable"]:
             cannot.append(f"{name}: {e['undecidable']}")
         elif not e["distinguishable"]:
-            cannot.append(f"{name}: its signature lies within the base parameters' span (cos {e['cos_base_span']:.2f}); "
-                          "the data cannot tell it from a refit of the base")
+            cannot.append(
+                f"{name}: its signature lies within the base parameters' span (cos {e['cos_base_span']:.2f}); "
+                "the data cannot tell it from a refit of the base"
+            )
         rows.append(e)
     nested = [e for e in rows if e["nested"]]
     adj = G.holm([e["p_value"] for e in nested]) if nested else []
@@ -581,12 +766,16 @@ def diagnose_conditions(cd, candidates: dict, alpha: float = 0.01, max_cos: floa
         if not e["nested"]:
             e["p_holm"] = float("nan")
             e["significant"] = bool(e["delta_bic"] < -6 and e["distinguishable"])
-    rows.sort(key=lambda e: (not e["significant"], e["p_holm"] if np.isfinite(e["p_holm"]) else 2.0, e["delta_bic"]))
+    rows.sort(
+        key=lambda e: (not e["significant"], e["p_holm"] if np.isfinite(e["p_holm"]) else 2.0, e["delta_bic"])
+    )
     for e in rows:
         for o, cv in e["cos_other"].items():
             if np.isfinite(cv) and cv >= max_cos and e["name"] < o:
-                cannot.append(f"{e['name']} and {o} have nearly the same signature (cos {cv:.2f}): "
-                              "these data cannot tell them apart")
+                cannot.append(
+                    f"{e['name']} and {o} have nearly the same signature (cos {cv:.2f}): "
+                    "these data cannot tell them apart"
+                )
     best = rows[0] if rows and rows[0]["significant"] and rows[0]["nested"] else None
     X_after = np.column_stack([X, cols[best["name"]]]) if best else X
     A_after = np.concatenate([J_new, raw[best["name"]]], axis=2) if best else J_new
@@ -598,7 +787,9 @@ def diagnose_conditions(cd, candidates: dict, alpha: float = 0.01, max_cos: floa
             bd = candidates[e["name"]].get("bounded", True)
             t = G.nested_test(w, X_after, cols[e["name"]], bounded=bd)
             if bootstrap and not t["undecidable"]:
-                t["p_value"] = boot(A_after, raw[e["name"]], t["F"] if not bd or t["estimate"][0] > 0 else 0.0, bd)
+                t["p_value"] = boot(
+                    A_after, raw[e["name"]], t["F"] if not bd or t["estimate"][0] > 0 else 0.0, bd
+                )
             ps.append(t["p_value"])
         for e, a in zip(others, G.holm(ps) if ps else []):
             e["given_best"] = best["name"]
@@ -613,36 +804,75 @@ def diagnose_conditions(cd, candidates: dict, alpha: float = 0.01, max_cos: floa
         if bootstrap and not t0["undecidable"]:
             t0 = {**t0, "p_value": boot(J_new, R, t0["F"])}
             t1 = {**t1, "p_value": boot(A_after, R, t1["F"])} if best and not t1["undecidable"] else t0
-        pats.append({"column": col, "observable": obs, "kind": kind, "q": t0["q"], "p_value": t0["p_value"],
-                     "p_after_best": t1["p_value"], "undecidable": t0["undecidable"],
-                     "estimate": float(t0["estimate"][0]) if kind == "numeric" else float("nan")})
+        pats.append(
+            {
+                "column": col,
+                "observable": obs,
+                "kind": kind,
+                "q": t0["q"],
+                "p_value": t0["p_value"],
+                "p_after_best": t1["p_value"],
+                "undecidable": t0["undecidable"],
+                "estimate": float(t0["estimate"][0]) if kind == "numeric" else float("nan"),
+            }
+        )
     padj = G.holm([p["p_value"] for p in pats]) if pats else []
     for p, a in zip(pats, padj):
         p["p_holm"] = float(a)
         p["significant"] = bool(np.isfinite(a) and a < alpha)
         pa = p["p_after_best"]
-        p["covered"] = bool(p["significant"] and best is not None and np.isfinite(pa) and pa * len(pats) >= alpha)
+        p["covered"] = bool(
+            p["significant"] and best is not None and np.isfinite(pa) and pa * len(pats) >= alpha
+        )
     fails = bool(np.isfinite(gof1["p_value"]) and gof1["p_value"] < alpha)
     where = [c["condition"] for c in gof1["conditions"] if c["fails"]]
     if fails and not where:  # no single condition fails alone: name the largest shares of the misfit
         share = sorted(gof1["conditions"], key=lambda c: -c["chi2"] / max(c["dof"], 1e-9))
         where = [c["condition"] for c in share[:2]]
     for e in rows:
-        e["verdict"] = ("not significant" if not e["significant"] else
-                        "explains the misfit" if e is best and not fails else
-                        "significant, but misfit remains" if e is best else "significant alone")
+        e["verdict"] = (
+            "not significant"
+            if not e["significant"]
+            else "explains the misfit"
+            if e is best and not fails
+            else "significant, but misfit remains"
+            if e is best
+            else "significant alone"
+        )
     unexplained = []
     if fails:
-        unexplained.append({"what": "the model still fails here and no catalogued effect explains it",
-                            "after": best["name"] if best else "base refit", "p_value": gof1["p_value"],
-                            "F": gof1["F"], "dof": gof1["dof"], "nu": gof1["nu"], "conditions": where,
-                            "patterns": [f"{p['observable']} vs {p['column']}" for p in pats
-                                         if p["significant"] and not p["covered"]]})
-    return {"base": base, "effects": rows, "left_out": left_out, "gof_after": _gof_public(gof1),
-            "unexplained": unexplained, "patterns": pats, "cannot_decide": list(dict.fromkeys(cannot)),
-            "notes": list(cd.notes),
-            "best": best["name"] if best else None}
+        unexplained.append(
+            {
+                "what": "the model still fails here and no catalogued effect explains it",
+                "after": best["name"] if best else "base refit",
+                "p_value": gof1["p_value"],
+                "F": gof1["F"],
+                "dof": gof1["dof"],
+                "nu": gof1["nu"],
+                "conditions": where,
+                "patterns": [
+                    f"{p['observable']} vs {p['column']}"
+                    for p in pats
+                    if p["significant"] and not p["covered"]
+                ],
+            }
+        )
+    return {
+        "base": base,
+        "effects": rows,
+        "left_out": left_out,
+        "gof_after": _gof_public(gof1),
+        "unexplained": unexplained,
+        "patterns": pats,
+        "cannot_decide": list(dict.fromkeys(cannot)),
+        "notes": list(cd.notes),
+        "best": best["name"] if best else None,
+    }
 
 
 def _gof_public(g: dict) -> dict:
-    return {k: g[k] for k in ("Q", "dof", "nu", "F", "p_value", "p_analytic", "undecidable", "conditions") if k in g}
+    return {
+        k: g[k]
+        for k in ("Q", "dof", "nu", "F", "p_value", "p_analytic", "undecidable", "conditions")
+        if k in g
+    }

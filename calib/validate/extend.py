@@ -7,15 +7,14 @@ import time
 
 import numpy as np
 
-from calib.validate import compare as C
-from calib.validate import signatures as S
-from calib.stats import surrogate, trust
-from calib.model.effects import get_effect, null_strength, params_with
 from calib.errors import UserError
+from calib.model.effects import get_effect, null_strength, params_with
 from calib.model.study import PARAM_KEYS, Study, load
 from calib.model.studyfile import write_calibrated
+from calib.stats import surrogate, trust
 from calib.stats.metrics import rmse
-
+from calib.validate import compare as C
+from calib.validate import signatures as S
 
 PHYSICAL = {"X1": (1e-3, 1.0), "X4": (1e-3, 1.0)}  # restitution in (0, 1]; cohesion and friction >= 0
 
@@ -27,14 +26,20 @@ def _bounds(study: Study, free: list[str], effect: str | None):
         if k not in PARAM_KEYS:
             raise UserError(f"--free {k}: unknown parameter (known: {', '.join(PARAM_KEYS)})")
         p = study.parameters[k]
-        names.append(k); lows.append(p.low); highs.append(p.high)
+        names.append(k)
+        lows.append(p.low)
+        highs.append(p.high)
         a, b = PHYSICAL.get(k, (0.0, np.inf))
-        llo.append(a); lhi.append(b)
+        llo.append(a)
+        lhi.append(b)
     if effect:
         mod = get_effect(effect)
         _, lo, hi, _ = mod.PARAMS[mod.STRENGTH]
-        names.append(f"{effect}.{mod.STRENGTH}"); lows.append(lo); highs.append(hi)
-        llo.append(lo); lhi.append(hi)
+        names.append(f"{effect}.{mod.STRENGTH}")
+        lows.append(lo)
+        highs.append(hi)
+        llo.append(lo)
+        lhi.append(hi)
     return names, np.array(lows, float), np.array(highs, float), np.array(llo, float), np.array(lhi, float)
 
 
@@ -95,8 +100,9 @@ def measured_means(study: Study, meas, observables):
     return ybar.reshape(-1), Smat, obs, grp, groups, y
 
 
-def dem_problem(study: Study, meas, free, effect, effect_params, box_lo, box_hi, jobs=None, progress=None,
-                **batch):
+def dem_problem(
+    study: Study, meas, free, effect, effect_params, box_lo, box_hi, jobs=None, progress=None, **batch
+):
     """A trust.Problem whose evaluator runs DEM piles (cached) at every measured condition."""
     names, lo, hi, llo, lhi = _bounds(study, list(free), effect)
     pred = S.Predictor(study, meas, jobs=jobs, progress=progress, **batch)
@@ -105,13 +111,27 @@ def dem_problem(study: Study, meas, free, effect, effect_params, box_lo, box_hi,
     base_vals, base_eff = study.values(), S.study_effects(study)
 
     def evaluate(points, replicates):
-        reqs = [pred.request(*_point(base_vals, base_eff, list(free), effect, effect_params, t), replicates)
-                for t in np.atleast_2d(points)]
+        reqs = [
+            pred.request(*_point(base_vals, base_eff, list(free), effect, effect_params, t), replicates)
+            for t in np.atleast_2d(points)
+        ]
         pred.run()
         return np.stack([pred.values(rq)[first].reshape(-1, len(replicates)) for rq in reqs])
 
-    pb = trust.Problem(names, np.asarray(box_lo, float), np.asarray(box_hi, float), llo, lhi, ybar, Smat,
-                       obs, grp, evaluate, lambda: pred.n_new_runs, list(pred.observables))
+    pb = trust.Problem(
+        names,
+        np.asarray(box_lo, float),
+        np.asarray(box_hi, float),
+        llo,
+        lhi,
+        ybar,
+        Smat,
+        obs,
+        grp,
+        evaluate,
+        lambda: pred.n_new_runs,
+        list(pred.observables),
+    )
     return pb, pred
 
 
@@ -124,19 +144,34 @@ def limit_notes(names, theta, at_limit, at_low, effect=None) -> list[str]:
         if "." in n and low:
             out.append(f"{n} = {t:.4g} is the effect's null: the measurements show no evidence of {effect}")
         elif "." in n:
-            out.append(f"{n} = {t:.4g} is the catalogue's upper limit: the data want more of {effect} than "
-                       "it allows; it is probably not the missing physics (or its form is wrong)")
+            out.append(
+                f"{n} = {t:.4g} is the catalogue's upper limit: the data want more of {effect} than "
+                "it allows; it is probably not the missing physics (or its form is wrong)"
+            )
         else:
-            out.append(f"{n} = {t:.4g} is its physical limit: the data want it beyond what is physical, so "
-                       "other parameters or a missing effect must explain them (see `snowcal diagnose`)")
+            out.append(
+                f"{n} = {t:.4g} is its physical limit: the data want it beyond what is physical, so "
+                "other parameters or a missing effect must explain them (see `snowcal diagnose`)"
+            )
     return out
 
 
-def calibrate_to_measurements(study: Study, meas, free=("X0",), effect: str | None = None,
-                              effect_params: dict | None = None, hint: dict | None = None,
-                              n_design: int | None = None, design_replicates: int = 2, verify: int = 2,
-                              max_rounds: int = 8, box: tuple | None = None, jobs=None, progress=None,
-                              **batch) -> dict:
+def calibrate_to_measurements(
+    study: Study,
+    meas,
+    free=("X0",),
+    effect: str | None = None,
+    effect_params: dict | None = None,
+    hint: dict | None = None,
+    n_design: int | None = None,
+    design_replicates: int = 2,
+    verify: int = 2,
+    max_rounds: int = 8,
+    box: tuple | None = None,
+    jobs=None,
+    progress=None,
+    **batch,
+) -> dict:
     """Fit the free base parameters (and an effect's strength) to every measured row: trust region.
 
     The first box is `first_box` (or `box` = (lows, highs)); it moves and widens while the surrogate's
@@ -148,21 +183,38 @@ def calibrate_to_measurements(study: Study, meas, free=("X0",), effect: str | No
     if not names:
         raise UserError("nothing to calibrate: give --free parameters or an effect")
     lo2, hi2 = box if box is not None else first_box(study, names, lo, hi, free, effect, hint)
-    pb, pred = dem_problem(study, meas, free, effect, effect_params, lo2, hi2, jobs=jobs, progress=progress,
-                           **batch)
-    res = trust.solve(pb, n_design=n_design, replicates=design_replicates, verify=verify,
-                      max_rounds=max_rounds)
+    pb, pred = dem_problem(
+        study, meas, free, effect, effect_params, lo2, hi2, jobs=jobs, progress=progress, **batch
+    )
+    res = trust.solve(
+        pb, n_design=n_design, replicates=design_replicates, verify=verify, max_rounds=max_rounds
+    )
     theta = res["theta"]
     vals, eff = _point(study.values(), S.study_effects(study), free, effect, effect_params, theta)
     notes = limit_notes(names, theta, res["at_limit"], res["fit"]["at_low"], effect)
-    return {"names": names, "theta": theta.tolist(), "sd": res["sd"].tolist(),
-            "interval": res["interval"].tolist(), "level": res["level"], "chi2": res["chi2"], "dof": res["dof"],
-            "overdispersion": res["overdispersion"], "at_bound": res["at_bound"], "at_limit": res["at_limit"],
-            "limit_notes": notes, "converged": res["converged"], "reasons": res["reasons"],
-            "rounds": res["rounds"], "verification": res["verification"],
-            "values": {k: vals[k] for k in free}, "effects": eff,
-            "n_runs": pred.n_runs, "n_new_runs": pred.n_new_runs, "surrogate": res["surrogate"],
-            "problem": pb}
+    return {
+        "names": names,
+        "theta": theta.tolist(),
+        "sd": res["sd"].tolist(),
+        "interval": res["interval"].tolist(),
+        "level": res["level"],
+        "chi2": res["chi2"],
+        "dof": res["dof"],
+        "overdispersion": res["overdispersion"],
+        "at_bound": res["at_bound"],
+        "at_limit": res["at_limit"],
+        "limit_notes": notes,
+        "converged": res["converged"],
+        "reasons": res["reasons"],
+        "rounds": res["rounds"],
+        "verification": res["verification"],
+        "values": {k: vals[k] for k in free},
+        "effects": eff,
+        "n_runs": pred.n_runs,
+        "n_new_runs": pred.n_new_runs,
+        "surrogate": res["surrogate"],
+        "problem": pb,
+    }
 
 
 def _point(base_vals, base_eff, free, effect, effect_params, t):
@@ -189,9 +241,21 @@ def loo_by_observable(pb, sur, groups, y, theta0=None) -> dict:
     return {o: rmse(e) for o, e in errs.items()}
 
 
-def extend(study: Study, meas, effect: str, free=("X0",), replicates: int = 2, hint: float | None = None,
-           effect_params: dict | None = None, verify: int = 2, max_rounds: int = 8,
-           write_anyway: bool = False, jobs=None, progress=None, **batch) -> dict:
+def extend(
+    study: Study,
+    meas,
+    effect: str,
+    free=("X0",),
+    replicates: int = 2,
+    hint: float | None = None,
+    effect_params: dict | None = None,
+    verify: int = 2,
+    max_rounds: int = 8,
+    write_anyway: bool = False,
+    jobs=None,
+    progress=None,
+    **batch,
+) -> dict:
     """New study `<root>/extended-<effect>/` with the effect, base and strength recalibrated together.
 
     The study file is written only when the calibration converged (or `write_anyway`); extend-fit.json
@@ -204,55 +268,129 @@ def extend(study: Study, meas, effect: str, free=("X0",), replicates: int = 2, h
     if hint is None:  # the linearised estimate of diagnose (its probe runs are cached when it ran)
         from calib.validate.diagnose import run_diagnosis
 
-        d = run_diagnosis(study, meas, free=free or ("X0",), replicates=replicates, candidates=[mod.NAME],
-                          jobs=jobs, progress=progress, **batch)
+        d = run_diagnosis(
+            study,
+            meas,
+            free=free or ("X0",),
+            replicates=replicates,
+            candidates=[mod.NAME],
+            jobs=jobs,
+            progress=progress,
+            **batch,
+        )
         est = [e["strength_estimate"] for e in d["effects"] if e["name"] == mod.NAME]
         hint = float(est[0]) if est and np.isfinite(est[0]) else None
     hint_d = {f"{effect}.{mod.STRENGTH}": hint} if hint is not None else None
-    cal = calibrate_to_measurements(study, meas, free=free, effect=effect, effect_params=effect_params,
-                                    hint=hint_d, design_replicates=replicates, verify=verify,
-                                    max_rounds=max_rounds, jobs=jobs, progress=progress, **batch)
-    after = C.compare(study, meas, replicates=replicates, jobs=jobs, progress=progress,
-                      values=cal["values"], effects=cal["effects"], **batch)
+    cal = calibrate_to_measurements(
+        study,
+        meas,
+        free=free,
+        effect=effect,
+        effect_params=effect_params,
+        hint=hint_d,
+        design_replicates=replicates,
+        verify=verify,
+        max_rounds=max_rounds,
+        jobs=jobs,
+        progress=progress,
+        **batch,
+    )
+    after = C.compare(
+        study,
+        meas,
+        replicates=replicates,
+        jobs=jobs,
+        progress=progress,
+        values=cal["values"],
+        effects=cal["effects"],
+        **batch,
+    )
     pb = cal["problem"]
     _, _, _, _, groups, y = measured_means(study, meas, pb.observables)
     loo_a = loo_by_observable(pb, cal["surrogate"], groups, y, cal["theta"])
     base_cal, loo_b = None, {o: before["summary"][o]["rmse"] for o in pb.observables}
     if free:  # before: the base model alone, its free parameters refitted on a surrogate of their own
-        base_cal = calibrate_to_measurements(study, meas, free=free, design_replicates=replicates, verify=0,
-                                             max_rounds=max_rounds, jobs=jobs, progress=progress, **batch)
+        base_cal = calibrate_to_measurements(
+            study,
+            meas,
+            free=free,
+            design_replicates=replicates,
+            verify=0,
+            max_rounds=max_rounds,
+            jobs=jobs,
+            progress=progress,
+            **batch,
+        )
         loo_b = loo_by_observable(base_cal["problem"], base_cal["surrogate"], groups, y, base_cal["theta"])
     new_root = study.root / f"extended-{mod.NAME}"
     new_root.mkdir(parents=True, exist_ok=True)
     written = None
     if cal["converged"] or write_anyway:
-        write_calibrated(new_root / "study.toml", {**study.calibrated, **cal["values"]}, by="snowcal extend",
-                         effects=cal["effects"] or {}, source=study.source)
+        write_calibrated(
+            new_root / "study.toml",
+            {**study.calibrated, **cal["values"]},
+            by="snowcal extend",
+            effects=cal["effects"] or {},
+            source=study.source,
+        )
         load(new_root / "study.toml")
         written = str(new_root / "study.toml")
-    (new_root / "extend-fit.json").write_text(json.dumps({
-        "effects": cal["effects"], "measurements": str(meas.path), "converged": cal["converged"],
-        "reasons": cal["reasons"], "fit": dict(zip(cal["names"], cal["theta"])),
-        "sd": dict(zip(cal["names"], cal["sd"])), "rounds": cal["rounds"]}, indent=1, default=float))
+    (new_root / "extend-fit.json").write_text(
+        json.dumps(
+            {
+                "effects": cal["effects"],
+                "measurements": str(meas.path),
+                "converged": cal["converged"],
+                "reasons": cal["reasons"],
+                "fit": dict(zip(cal["names"], cal["theta"])),
+                "sd": dict(zip(cal["names"], cal["sd"])),
+                "rounds": cal["rounds"],
+            },
+            indent=1,
+            default=float,
+        )
+    )
     obs = after["observables"]
     key = obs[0]
     rb = before["summary"][key]["rmse"]
     ra = after["summary"][key]["rmse"]
-    return {"study": str(new_root / "study.toml"), "written": written, "effect": mod.NAME, "observable": key,
-            "converged": cal["converged"], "reasons": cal["reasons"], "limit_notes": cal["limit_notes"],
-            "rounds": cal["rounds"], "verification": cal["verification"],
-            "rmse_before": rb, "rmse_after": ra,
-            "loo_rmse_before": loo_b[key], "loo_rmse_after": loo_a[key],
-            "loo_rmse_before_by_observable": loo_b, "loo_rmse_after_by_observable": loo_a,
-            "fit": {n: {"value": v, "sd": s, "interval": iv, "at_bound": b, "at_limit": lim}
-                    for n, v, s, iv, b, lim in zip(cal["names"], cal["theta"], cal["sd"], cal["interval"],
-                                                   cal["at_bound"], cal["at_limit"])},
-            "level": cal["level"], "base_refit": ({"fit": dict(zip(base_cal["names"], base_cal["theta"])),
-                                                   "converged": base_cal["converged"]} if base_cal else None),
-            "target_rmse": after["summary"][key]["target_rmse"], "overdispersion": cal["overdispersion"],
-            "summary_before": before["summary"], "summary_after": after["summary"],
-            "rows_before": before["rows"], "rows_after": after["rows"],
-            "n_runs": (before["n_runs"] or 0) + cal["n_runs"] + (after["n_runs"] or 0)
-            + (base_cal["n_runs"] if base_cal else 0),
-            "wall_s": time.perf_counter() - t0}
-
+    return {
+        "study": str(new_root / "study.toml"),
+        "written": written,
+        "effect": mod.NAME,
+        "observable": key,
+        "converged": cal["converged"],
+        "reasons": cal["reasons"],
+        "limit_notes": cal["limit_notes"],
+        "rounds": cal["rounds"],
+        "verification": cal["verification"],
+        "rmse_before": rb,
+        "rmse_after": ra,
+        "loo_rmse_before": loo_b[key],
+        "loo_rmse_after": loo_a[key],
+        "loo_rmse_before_by_observable": loo_b,
+        "loo_rmse_after_by_observable": loo_a,
+        "fit": {
+            n: {"value": v, "sd": s, "interval": iv, "at_bound": b, "at_limit": lim}
+            for n, v, s, iv, b, lim in zip(
+                cal["names"], cal["theta"], cal["sd"], cal["interval"], cal["at_bound"], cal["at_limit"]
+            )
+        },
+        "level": cal["level"],
+        "base_refit": (
+            {"fit": dict(zip(base_cal["names"], base_cal["theta"])), "converged": base_cal["converged"]}
+            if base_cal
+            else None
+        ),
+        "target_rmse": after["summary"][key]["target_rmse"],
+        "overdispersion": cal["overdispersion"],
+        "summary_before": before["summary"],
+        "summary_after": after["summary"],
+        "rows_before": before["rows"],
+        "rows_after": after["rows"],
+        "n_runs": (before["n_runs"] or 0)
+        + cal["n_runs"]
+        + (after["n_runs"] or 0)
+        + (base_cal["n_runs"] if base_cal else 0),
+        "wall_s": time.perf_counter() - t0,
+    }

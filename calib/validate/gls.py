@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
-MIN_DOF = 2          # fewer residual dof than this and a test says "cannot decide"
-MAX_COS = 0.95       # a signature this close to the base span cannot be told from a refit
+MIN_DOF = 2  # fewer residual dof than this and a test says "cannot decide"
+MAX_COS = 0.95  # a signature this close to the base span cannot be told from a refit
 
 
 @dataclass
@@ -35,9 +35,9 @@ class CondData:
     V: np.ndarray
     J: np.ndarray
     nu: float
-    n: np.ndarray                       # measured piles per condition
+    n: np.ndarray  # measured piles per condition
     labels: list = field(default_factory=list)
-    J2: np.ndarray | None = None        # (C, m, k) second derivatives of the base response, or None
+    J2: np.ndarray | None = None  # (C, m, k) second derivatives of the base response, or None
     notes: list = field(default_factory=list)
     cov_source: str = "replicate piles"
 
@@ -74,8 +74,18 @@ def satterthwaite(parts) -> float:
     return float(tot * tot / den)
 
 
-def from_rows(y, f, groups, J_rows, dem_reps=None, sd_rows=None, J2_rows=None, min_rep_dof=None,
-              sd_dem=None, relative=None) -> tuple[CondData, np.ndarray]:
+def from_rows(
+    y,
+    f,
+    groups,
+    J_rows,
+    dem_reps=None,
+    sd_rows=None,
+    J2_rows=None,
+    min_rep_dof=None,
+    sd_dem=None,
+    relative=None,
+) -> tuple[CondData, np.ndarray]:
     """Condition means and their covariance from row arrays.
 
     y, f: (rows, m) measured and predicted (f equal within a condition); J_rows (rows, m, k);
@@ -94,11 +104,13 @@ def from_rows(y, f, groups, J_rows, dem_reps=None, sd_rows=None, J2_rows=None, m
     first = np.array([np.flatnonzero(gi == c)[0] for c in range(C)])
     n = np.array([[np.sum(np.isfinite(y[gi == c, j])) for j in range(m)] for c in range(C)])
     with np.errstate(invalid="ignore"):
-        ybar = np.array([[np.nanmean(y[gi == c, j]) if n[c, j] else np.nan for j in range(m)] for c in range(C)])
+        ybar = np.array(
+            [[np.nanmean(y[gi == c, j]) if n[c, j] else np.nan for j in range(m)] for c in range(C)]
+        )
     fc = f[first]
     d = ybar - fc
     rel = np.zeros(m, bool) if relative is None else np.asarray(relative, bool)
-    scale = np.where(rel[None, :], np.abs(np.where(np.isfinite(fc), fc, ybar)), 1.0)   # (C, m)
+    scale = np.where(rel[None, :], np.abs(np.where(np.isfinite(fc), fc, ybar)), 1.0)  # (C, m)
     scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
     notes = []
     need = m + 2 if min_rep_dof is None else min_rep_dof
@@ -106,11 +118,13 @@ def from_rows(y, f, groups, J_rows, dem_reps=None, sd_rows=None, J2_rows=None, m
     source = "replicate piles"
     full_w = True
     if 2 <= nu_w < need and np.all(np.isfinite(np.diag(Sw))):
-        Sw = np.diag(np.diag(Sw))   # too few dof for a full covariance: variances only
+        Sw = np.diag(np.diag(Sw))  # too few dof for a full covariance: variances only
         full_w = False
         source = "replicate piles (variances only)"
-        notes.append(f"measured replicate piles give {nu_w} dof: fewer than {need}, so the cross-observable "
-                     "correlation is not estimated (taken as 0)")
+        notes.append(
+            f"measured replicate piles give {nu_w} dof: fewer than {need}, so the cross-observable "
+            "correlation is not estimated (taken as 0)"
+        )
     elif nu_w < 2 or not np.all(np.isfinite(np.diag(Sw))):
         if sd_rows is None:
             raise ValueError("no replicate piles and no stated SDs")
@@ -119,12 +133,14 @@ def from_rows(y, f, groups, J_rows, dem_reps=None, sd_rows=None, J2_rows=None, m
         nu_w = float("inf")
         full_w = False
         source = "stated SDs (too few replicate piles to estimate them)"
-        notes.append(f"measurement covariance from the stated SDs, taken as exact: the replicate piles give "
-                     f"{pooled_cov(y, gi)[1]} dof; the goodness of fit then trusts those SDs")
+        notes.append(
+            f"measurement covariance from the stated SDs, taken as exact: the replicate piles give "
+            f"{pooled_cov(y, gi)[1]} dof; the goodness of fit then trusts those SDs"
+        )
     full_D = False
     if dem_reps is not None:
-        reps = np.asarray(dem_reps, float)[first]           # (C, m, K)
-        Kc = np.sum(np.isfinite(reps), axis=2)               # (C, m)
+        reps = np.asarray(dem_reps, float)[first]  # (C, m, K)
+        Kc = np.sum(np.isfinite(reps), axis=2)  # (C, m)
         flat = (reps / scale[:, :, None]).transpose(0, 2, 1).reshape(-1, m)
         SD, nu_D = pooled_cov(flat, np.repeat(np.arange(C), reps.shape[2]))
         if not np.all(np.isfinite(np.diag(SD))) or nu_D < 1:
@@ -132,15 +148,30 @@ def from_rows(y, f, groups, J_rows, dem_reps=None, sd_rows=None, J2_rows=None, m
         full_D = nu_D >= need
         if not full_D:
             SD = np.diag(np.diag(SD))
-            notes.append(f"the model's replicate piles give {nu_D} dof: DEM cross-observable correlation taken as 0")
+            notes.append(
+                f"the model's replicate piles give {nu_D} dof: DEM cross-observable correlation taken as 0"
+            )
     else:
-        SD = np.diag((np.asarray(sd_dem, float) / np.nanmean(scale, 0)) ** 2) if sd_dem is not None else np.zeros((m, m))
+        SD = (
+            np.diag((np.asarray(sd_dem, float) / np.nanmean(scale, 0)) ** 2)
+            if sd_dem is not None
+            else np.zeros((m, m))
+        )
         nu_D = float("inf")
         Kc = np.ones((C, m))
     nn_all = np.maximum(n, 1).astype(float)
     kk_all = np.maximum(Kc, 1).astype(float)
-    parts = {"Sw": Sw, "nu_w": nu_w, "full_w": full_w, "SD": SD, "nu_D": nu_D, "full_D": full_D,
-             "n": nn_all, "K": kk_all, "scale": scale}
+    parts = {
+        "Sw": Sw,
+        "nu_w": nu_w,
+        "full_w": full_w,
+        "SD": SD,
+        "nu_D": nu_D,
+        "full_D": full_D,
+        "n": nn_all,
+        "K": kk_all,
+        "scale": scale,
+    }
     V = compose_V(parts)
     nus = []
     for c in range(C):
@@ -165,7 +196,7 @@ def compose_V(parts, Sw=None, SD=None) -> np.ndarray:
     Dm = D[:, :, None] * D[:, None, :]
     if Sw.ndim == 2:
         return Dm * (Sw[None] * inv_n + SD[None] * inv_k)
-    return Dm[None] * (Sw[:, None] * inv_n[None] + SD[:, None] * inv_k[None])   # (B, C, m, m)
+    return Dm[None] * (Sw[:, None] * inv_n[None] + SD[:, None] * inv_k[None])  # (B, C, m, m)
 
 
 class Whitened:
@@ -222,7 +253,9 @@ def f_sf(F: float, q: float, dof2: float) -> float:
     return float(stats.f.sf(F, q, dof2))
 
 
-def nested_test(w: Whitened, X0: np.ndarray, add: np.ndarray, bounded: bool = False, level: float = 0.90) -> dict:
+def nested_test(
+    w: Whitened, X0: np.ndarray, add: np.ndarray, bounded: bool = False, level: float = 0.90
+) -> dict:
     """F test of the columns `add` (N, q) beyond X0; bounded: the single added coefficient is >= 0."""
     nu = w.cd.nu
     add = add.reshape(w.N, -1)
@@ -234,9 +267,17 @@ def nested_test(w: Whitened, X0: np.ndarray, add: np.ndarray, bounded: bool = Fa
     rank = np.linalg.matrix_rank(X1) if X1.size else 0
     out = {"q": q, "dof": dof, "nu": nu, "n": len(z)}
     if dof < MIN_DOF or rank < X1.shape[1]:
-        out.update(F=float("nan"), p_value=float("nan"), estimate=np.full(q, np.nan), se=np.full(q, np.nan),
-                   undecidable=("too few conditions: %d whitened residuals for %d coefficients" % (len(z), X1.shape[1])
-                                if dof < MIN_DOF else "the added column is collinear with the base signatures"))
+        out.update(
+            F=float("nan"),
+            p_value=float("nan"),
+            estimate=np.full(q, np.nan),
+            se=np.full(q, np.nan),
+            undecidable=(
+                "too few conditions: %d whitened residuals for %d coefficients" % (len(z), X1.shape[1])
+                if dof < MIN_DOF
+                else "the added column is collinear with the base signatures"
+            ),
+        )
         return out
     _, Q0 = _lstsq(z, A)
     b, Q1 = _lstsq(z, X1)
@@ -250,8 +291,18 @@ def nested_test(w: Whitened, X0: np.ndarray, add: np.ndarray, bounded: bool = Fa
     if bounded and q == 1:
         p = 1.0 if est[0] <= 0 else 0.5 * p
     t = stats.t.ppf(0.5 + level / 2, dof2) if np.isfinite(dof2) else stats.norm.ppf(0.5 + level / 2)
-    out.update(F=float(F), p_value=float(p), estimate=est, se=se, ci=np.column_stack([est - t * se, est + t * se]),
-               Q0=Q0, Q1=Q1, phi=float(phi), coef=b, undecidable=None)
+    out.update(
+        F=float(F),
+        p_value=float(p),
+        estimate=est,
+        se=se,
+        ci=np.column_stack([est - t * se, est + t * se]),
+        Q0=Q0,
+        Q1=Q1,
+        phi=float(phi),
+        coef=b,
+        undecidable=None,
+    )
     return out
 
 
@@ -266,8 +317,15 @@ def gof(w: Whitened, X: np.ndarray, alpha: float = 0.01) -> dict:
     dof = len(z) - (np.linalg.matrix_rank(A) if A.size else 0)
     nu = w.cd.nu
     if dof < 1:
-        return {"Q": float("nan"), "dof": dof, "nu": nu, "F": float("nan"), "p_value": float("nan"),
-                "undecidable": "too few conditions to test the fit", "conditions": []}
+        return {
+            "Q": float("nan"),
+            "dof": dof,
+            "nu": nu,
+            "F": float("nan"),
+            "p_value": float("nan"),
+            "undecidable": "too few conditions to test the fit",
+            "conditions": [],
+        }
     b, Q = _lstsq(z, A)
     e = z - (A @ b if A.shape[1] else 0)
     H = A @ np.linalg.pinv(A) if A.shape[1] else np.zeros((len(z), len(z)))
@@ -280,10 +338,26 @@ def gof(w: Whitened, X: np.ndarray, alpha: float = 0.01) -> dict:
         df_c = float(mc.sum() - np.trace(H[np.ix_(mc, mc)]))
         qc = float(e[mc] @ e[mc])
         pc = f_sf(qc / df_c, df_c, nu) if df_c > 0.05 else float("nan")
-        per.append({"condition": w.cd.labels[c], "index": int(c), "chi2": qc, "dof": df_c, "p_value": pc,
-                    "fails": bool(np.isfinite(pc) and pc < alpha / max(C, 1))})
-    return {"Q": Q, "dof": dof, "nu": nu, "F": float(F), "p_value": p, "undecidable": None,
-            "conditions": per, "coef": b}
+        per.append(
+            {
+                "condition": w.cd.labels[c],
+                "index": int(c),
+                "chi2": qc,
+                "dof": df_c,
+                "p_value": pc,
+                "fails": bool(np.isfinite(pc) and pc < alpha / max(C, 1)),
+            }
+        )
+    return {
+        "Q": Q,
+        "dof": dof,
+        "nu": nu,
+        "F": float(F),
+        "p_value": p,
+        "undecidable": None,
+        "conditions": per,
+        "coef": b,
+    }
 
 
 def gauss_newton(cd: CondData, iters: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -346,7 +420,9 @@ def pattern_columns(values: dict, C: int, m: int, observables) -> dict:
     out = {}
     for name, vals in values.items():
         v = list(vals)
-        num = np.array([x if isinstance(x, (int, float)) and not isinstance(x, bool) else np.nan for x in v], float)
+        num = np.array(
+            [x if isinstance(x, (int, float)) and not isinstance(x, bool) else np.nan for x in v], float
+        )
         for j, obs in enumerate(observables):
             if np.all(np.isfinite(num)) and len(np.unique(num)) >= 3:
                 col = np.zeros((C, m, 1))
@@ -369,6 +445,7 @@ def whiten_cols(w: Whitened, cols: np.ndarray) -> np.ndarray:
 
 
 # ---- parametric bootstrap of the covariance estimation ---------------------------------------------
+
 
 def _draw_cov(rng, S, nu, full, B):
     """B draws of a covariance estimate with nu dof around S (Wishart; variances only: scaled chi2)."""
@@ -401,7 +478,9 @@ def _rss(z, X):
     G = Xt @ X
     r = (Xt @ z[..., None])[..., 0]
     p = G.shape[-1]
-    coef = np.linalg.solve(G + 1e-12 * np.trace(G, axis1=1, axis2=2)[:, None, None] * np.eye(p), r[..., None])[..., 0]
+    coef = np.linalg.solve(
+        G + 1e-12 * np.trace(G, axis1=1, axis2=2)[:, None, None] * np.eye(p), r[..., None]
+    )[..., 0]
     e = z - (X @ coef[..., None])[..., 0]
     return np.sum(e * e, axis=1), coef[:, -1]
 
@@ -416,8 +495,11 @@ def _boot_draws(cd, M, B, seed):
         C, m = cd.d.shape
         Lt = np.linalg.cholesky(_masked(cd.V, M))
         e = np.einsum("cij,bcj->bci", Lt, rng.standard_normal((B, C, m))) * M[None]
-        Vs = compose_V(parts, _draw_cov(rng, parts["Sw"], parts["nu_w"], parts["full_w"], B),
-                       _draw_cov(rng, parts["SD"], parts["nu_D"], parts["full_D"], B))
+        Vs = compose_V(
+            parts,
+            _draw_cov(rng, parts["Sw"], parts["nu_w"], parts["full_w"], B),
+            _draw_cov(rng, parts["SD"], parts["nu_D"], parts["full_D"], B),
+        )
         Li = np.linalg.inv(np.linalg.cholesky(_masked(Vs, np.broadcast_to(M, Vs.shape[:-1]))))
         z = (Li @ e[..., None])[..., 0].reshape(B, -1)
         cache.clear()
@@ -432,8 +514,15 @@ def _white(Li, M, R):
     return out.reshape(Li.shape[0], -1, R.shape[2])
 
 
-def bootstrap_p(cd: CondData, A_raw: np.ndarray, add_raw: np.ndarray | None, observed: float,
-                bounded: bool = False, B: int = 1000, seed: int = 0) -> float:
+def bootstrap_p(
+    cd: CondData,
+    A_raw: np.ndarray,
+    add_raw: np.ndarray | None,
+    observed: float,
+    bounded: bool = False,
+    B: int = 1000,
+    seed: int = 0,
+) -> float:
     """p value of a test statistic calibrated by parametric bootstrap (the null with the estimated V).
 
     The data are redrawn from N(0, V) and the covariances S_w, S_D re-estimated (Wishart at their dof),

@@ -24,11 +24,12 @@ def nanmean(a, axis):
         warnings.simplefilter("ignore", RuntimeWarning)
         return np.nanmean(a, axis=axis)
 
+
 from calib.measure import measurements as M
-from calib.sim.batch import run_batch
-from calib.sim.conditions import spec_for
 from calib.model.effects import get_effect, null_strength, params_with
 from calib.model.study import PARAMETERS, Study
+from calib.sim.batch import run_batch
+from calib.sim.conditions import spec_for
 
 
 def runs_dir(study: Study):
@@ -52,14 +53,21 @@ class Request:
     overrides: dict
     effects: dict
     replicates: tuple
-    idx: list = field(default_factory=list)   # per row, per replicate: index into the batch
+    idx: list = field(default_factory=list)  # per row, per replicate: index into the batch
 
 
 class Predictor:
     """Collects requested predictions, runs them in one batch, returns real-scale observables."""
 
-    def __init__(self, study: Study, meas: M.Measurements, observables: list[str] | None = None,
-                 jobs: int | None = None, progress=None, **batch):
+    def __init__(
+        self,
+        study: Study,
+        meas: M.Measurements,
+        observables: list[str] | None = None,
+        jobs: int | None = None,
+        progress=None,
+        **batch,
+    ):
         self.study, self.meas = study, meas
         self.observables = observables or meas.observables
         self.jobs, self.progress, self.batch = jobs, progress, batch
@@ -68,14 +76,19 @@ class Predictor:
         self._results: list = []
         self.n_runs_requested = 0
 
-    def request(self, overrides: dict | None = None, effects: dict | None = None,
-                replicates=(0,)) -> Request:
+    def request(self, overrides: dict | None = None, effects: dict | None = None, replicates=(0,)) -> Request:
         req = Request(dict(overrides or {}), dict(effects or {}), tuple(replicates))
         for i, row in enumerate(self.meas.rows):
             ids = []
             for r in req.replicates:
-                spec = spec_for(self.study, _given(row.conditions), req.overrides, req.effects, replicate=r,
-                                where=f"{self.meas.path.name} line {row.line}")
+                spec = spec_for(
+                    self.study,
+                    _given(row.conditions),
+                    req.overrides,
+                    req.effects,
+                    replicate=r,
+                    where=f"{self.meas.path.name} line {row.line}",
+                )
                 key = spec.key_payload()
                 import json
 
@@ -88,11 +101,14 @@ class Predictor:
         return req
 
     def run(self) -> None:
-        todo = self._specs[len(self._results):]
+        todo = self._specs[len(self._results) :]
         if todo:
             self.n_runs_requested += len(todo)
-            self._results.extend(resilient_batch(todo, runs_dir(self.study), jobs=self.jobs,
-                                                 progress=self.progress, **self.batch))
+            self._results.extend(
+                resilient_batch(
+                    todo, runs_dir(self.study), jobs=self.jobs, progress=self.progress, **self.batch
+                )
+            )
 
     def results(self, req: Request) -> list[list]:
         self.run()
@@ -148,10 +164,16 @@ def resilient_batch(specs, folder, jobs=None, progress=None, executor: str = "lo
             try:
                 out[i] = fut.result()
             except Exception as err:  # noqa: BLE001 - recorded as the run's status
-                out[i] = RunResult(key="measure-failed", status="crashed",
-                                   reason=f"measuring the pile failed: {type(err).__name__}: {err}",
-                                   run_dir="", seed=specs[i].seed, np=specs[i].np, build="",
-                                   values=dict(specs[i].values))
+                out[i] = RunResult(
+                    key="measure-failed",
+                    status="crashed",
+                    reason=f"measuring the pile failed: {type(err).__name__}: {err}",
+                    run_dir="",
+                    seed=specs[i].seed,
+                    np=specs[i].np,
+                    build="",
+                    values=dict(specs[i].values),
+                )
             if progress:
                 progress(done, len(specs), out[i])
     except BaseException:
@@ -199,12 +221,12 @@ def dem_scatter(pred: np.ndarray, groups: list) -> np.ndarray:
 
 @dataclass
 class Signature:
-    name: str                 # base parameter key or effect name
-    kind: str                 # "parameter" | "effect" | "alternative"
-    step: float               # change in the strength between the probe pair
-    base_value: float         # strength at the base (null) point
-    values: np.ndarray        # (rows, observables) d prediction / d strength
-    shift: np.ndarray | None = None   # alternative models: prediction(alt at base_value) - base
+    name: str  # base parameter key or effect name
+    kind: str  # "parameter" | "effect" | "alternative"
+    step: float  # change in the strength between the probe pair
+    base_value: float  # strength at the base (null) point
+    values: np.ndarray  # (rows, observables) d prediction / d strength
+    shift: np.ndarray | None = None  # alternative models: prediction(alt at base_value) - base
     failures: list = field(default_factory=list)
     explanation: str = ""
     unit: str = ""
@@ -217,8 +239,16 @@ def parameter_step(study: Study, key: str, value: float) -> float:
     return h if value + h <= p.high * 1.5 else -h
 
 
-def compute(study: Study, pred: Predictor, base_values: dict, base_effects: dict, free: list[str],
-            candidates: list[str], probe_replicates: tuple = (0,), K: int = 2) -> dict:
+def compute(
+    study: Study,
+    pred: Predictor,
+    base_values: dict,
+    base_effects: dict,
+    free: list[str],
+    candidates: list[str],
+    probe_replicates: tuple = (0,),
+    K: int = 2,
+) -> dict:
     """Request and run every probe pair; returns {"base": Request, "params": [...], "effects": [...]}."""
     reps = tuple(K + r for r in probe_replicates)
     base_req = pred.request(base_values, base_effects, range(K))
@@ -226,7 +256,9 @@ def compute(study: Study, pred: Predictor, base_values: dict, base_effects: dict
     par_reqs = []
     for key in free:
         h = parameter_step(study, key, base_values[key])
-        par_reqs.append((key, h, pred.request({**base_values, key: base_values[key] + h}, base_effects, reps)))
+        par_reqs.append(
+            (key, h, pred.request({**base_values, key: base_values[key] + h}, base_effects, reps))
+        )
     eff_reqs = []
     spec0 = None
     for name in candidates:
@@ -245,8 +277,9 @@ def compute(study: Study, pred: Predictor, base_values: dict, base_effects: dict
             step = 0.5 * probe
             e0 = {**base_effects, name: params_with(name, probe)}
             e1 = {**base_effects, name: params_with(name, probe + step)}
-            eff_reqs.append((name, probe, step, pred.request(base_values, e0, reps),
-                             pred.request(base_values, e1, reps)))
+            eff_reqs.append(
+                (name, probe, step, pred.request(base_values, e0, reps), pred.request(base_values, e1, reps))
+            )
     pred.run()
     return {"base": base_req, "ref": ref_req, "params": par_reqs, "effects": eff_reqs}
 
@@ -257,9 +290,18 @@ def signatures(study: Study, pred: Predictor, reqs: dict) -> tuple[list[Signatur
     params = []
     for key, h, req in reqs["params"]:
         v = (nanmean(pred.values(req), axis=2) - ref) / h
-        params.append(Signature(key, "parameter", h, 0.0, v, unit=study.parameters[key].unit,
-                                explanation=PARAMETERS[key][2],
-                                failures=_fails(pred, req)))
+        params.append(
+            Signature(
+                key,
+                "parameter",
+                h,
+                0.0,
+                v,
+                unit=study.parameters[key].unit,
+                explanation=PARAMETERS[key][2],
+                failures=_fails(pred, req),
+            )
+        )
     cands = []
     for name, null, step, req0, req1 in reqs["effects"]:
         mod = get_effect(name)
@@ -267,13 +309,35 @@ def signatures(study: Study, pred: Predictor, reqs: dict) -> tuple[list[Signatur
         bounded = mod.bounded
         v1 = nanmean(pred.values(req1), axis=2)
         if req0 is None:
-            cands.append(Signature(name, "effect", step, null, (v1 - ref) / step, explanation=mod.EXPLANATION,
-                                   unit=unit, bounded=bounded, failures=_fails(pred, req1)))
+            cands.append(
+                Signature(
+                    name,
+                    "effect",
+                    step,
+                    null,
+                    (v1 - ref) / step,
+                    explanation=mod.EXPLANATION,
+                    unit=unit,
+                    bounded=bounded,
+                    failures=_fails(pred, req1),
+                )
+            )
         else:
             v0 = nanmean(pred.values(req0), axis=2)
-            cands.append(Signature(name, "alternative", step, null, (v1 - v0) / step, shift=v0 - ref,
-                                   explanation=mod.EXPLANATION, unit=unit, bounded=False,
-                                   failures=_fails(pred, req0) + _fails(pred, req1)))
+            cands.append(
+                Signature(
+                    name,
+                    "alternative",
+                    step,
+                    null,
+                    (v1 - v0) / step,
+                    shift=v0 - ref,
+                    explanation=mod.EXPLANATION,
+                    unit=unit,
+                    bounded=False,
+                    failures=_fails(pred, req0) + _fails(pred, req1),
+                )
+            )
     return params, cands
 
 

@@ -51,7 +51,7 @@ def recorded_residuals(folder: Path = RECORDED) -> np.ndarray:
         if len(a) >= 2:
             mu = a.mean(0)
             e = (a - mu) * np.sqrt(len(a) / (len(a) - 1))
-            e[:, 1] /= mu[1]          # height as a relative residual
+            e[:, 1] /= mu[1]  # height as a relative residual
             out.append(e)
     if not out:
         raise FileNotFoundError(f"no recorded replicate piles under {folder}")
@@ -64,11 +64,11 @@ class World:
     temps: np.ndarray
     plat: np.ndarray
     humid: np.ndarray
-    n: int            # measured piles per condition
-    K: int            # model piles per condition
+    n: int  # measured piles per condition
+    K: int  # model piles per condition
     theta_true: float
     theta_model: float
-    h: float          # base probe step (a quarter of the range)
+    h: float  # base probe step (a quarter of the range)
 
 
 def world(kind: str = "cliff") -> World:
@@ -124,7 +124,11 @@ def effect_change(w: World, name: str, a: float, T, P, H):
     return z
 
 
-CANDIDATES = {"sintering": (0.2, True), "offset": (1.0, True), "membrane": (1.0, False)}   # probe step, bounded
+CANDIDATES = {
+    "sintering": (0.2, True),
+    "offset": (1.0, True),
+    "membrane": (1.0, False),
+}  # probe step, bounded
 
 
 class Noise:
@@ -152,25 +156,37 @@ class Noise:
             Cm = np.array([[1, 0.3], [0.3, 1]]) * np.outer(sd, sd)
             return mean + rng.multivariate_normal(np.zeros(2), Cm, size)
         e = self.pool[rng.integers(len(self.pool), size=size)]
-        e = np.stack([0.9 * e[..., 0] + 0.8 * rng.standard_t(5, size), e[..., 1] * mean[..., 1] * 1.5], axis=-1)
+        e = np.stack(
+            [0.9 * e[..., 0] + 0.8 * rng.standard_t(5, size), e[..., 1] * mean[..., 1] * 1.5], axis=-1
+        )
         return mean + e
 
 
-def simulate(rng, kind: str = "cliff", effect: str | None = None, strength: float = 0.0,
-             curvature: bool = True, probe_reps: int = 2, w: World | None = None, noise: Noise | None = None):
+def simulate(
+    rng,
+    kind: str = "cliff",
+    effect: str | None = None,
+    strength: float = 0.0,
+    curvature: bool = True,
+    probe_reps: int = 2,
+    w: World | None = None,
+    noise: Noise | None = None,
+):
     """One diagnosis dataset: (CondData, candidates, patterns, truth dict)."""
     w = w or world(kind)
     noise = noise or Noise(w)
     C, n, K = len(w.temps), w.n, w.K
     T, P, H = w.temps, w.plat, w.humid
     truth = base_response(w, w.theta_true, T, P) + effect_change(w, effect, strength, T, P, H)
-    y = noise.measured(rng, np.repeat(truth, n, axis=0), C * n)                   # (C n, 2)
+    y = noise.measured(rng, np.repeat(truth, n, axis=0), C * n)  # (C n, 2)
     f0 = base_response(w, w.theta_model, T, P)
-    reps = noise.model(rng, np.repeat(f0[:, None, :], K, axis=1), (C, K))       # (C, K, 2)
+    reps = noise.model(rng, np.repeat(f0[:, None, :], K, axis=1), (C, K))  # (C, K, 2)
     f = reps.mean(axis=1)
 
-    zero = lambda: noise.model(rng, np.repeat(f0[:, None, :], probe_reps, axis=1), (C, probe_reps)) - f0[:, None, :]
-    ref_own = zero()   # the probe reference runs: shared by every probe pair, as in calib.validate.signatures
+    zero = lambda: (
+        noise.model(rng, np.repeat(f0[:, None, :], probe_reps, axis=1), (C, probe_reps)) - f0[:, None, :]
+    )
+    ref_own = zero()  # the probe reference runs: shared by every probe pair, as in calib.validate.signatures
 
     def probe(mean_change):
         """Probe minus reference; the pair shares seeds, so half of each pile's scatter cancels."""
@@ -190,9 +206,20 @@ def simulate(rng, kind: str = "cliff", effect: str | None = None, strength: floa
         cands[name] = {"s": s, "nested": True, "bounded": bounded, "shift": None}
     groups = np.repeat(np.arange(C), n)
     rows = lambda a: np.repeat(a, n, axis=0)
-    cd, _ = G.from_rows(y, rows(f), groups, rows(J), dem_reps=rows(reps.transpose(0, 2, 1)), relative=(False, True),
-                        J2_rows=rows(J2) if J2 is not None else None)
+    cd, _ = G.from_rows(
+        y,
+        rows(f),
+        groups,
+        rows(J),
+        dem_reps=rows(reps.transpose(0, 2, 1)),
+        relative=(False, True),
+        J2_rows=rows(J2) if J2 is not None else None,
+    )
     cd.labels = [f"T{t:g}/P{p:g}" for t, p in zip(T, P)]
-    pats = G.pattern_columns({"temperature_c": T.tolist(), "platform_diameter_mm": P.tolist(),
-                              "humidity_pct": H.tolist()}, C, 2, OBS)
+    pats = G.pattern_columns(
+        {"temperature_c": T.tolist(), "platform_diameter_mm": P.tolist(), "humidity_pct": H.tolist()},
+        C,
+        2,
+        OBS,
+    )
     return cd, cands, pats, {"effect": effect, "strength": strength}

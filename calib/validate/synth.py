@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.errors import UserError
 from calib.measure import measurements as M
 from calib.sim.batch import run_batch
 from calib.sim.conditions import CONDITION_COLUMNS, spec_for
-from calib.errors import UserError
 from calib.validate.signatures import runs_dir
 
 SEED_OFFSET = 1000  # truth replicates start here, far from the model's replicates 0..K+P
@@ -56,7 +56,9 @@ def load_conditions(path, study) -> list[dict]:
     return out
 
 
-def photo_like(silhouette: np.ndarray, rng: np.random.Generator, blur: float = 1.2, noise: float = 6.0) -> np.ndarray:
+def photo_like(
+    silhouette: np.ndarray, rng: np.random.Generator, blur: float = 1.2, noise: float = 6.0
+) -> np.ndarray:
     """A binary DEM silhouette (pile 255 on 0) as a grey photograph: soft edge, lighting, sensor noise."""
     import cv2
 
@@ -76,9 +78,20 @@ EXTRA_OBSERVABLES = {"height_mm": 0.01, "mass_g": 0.005, "bulk_density_kg_m3": 0
 DEFAULT_OBSERVABLES = ("angle_deg", "height_mm")
 
 
-def synth(study, effects: dict, conditions: list[dict], out, noise_deg: float = 0.5, replicates: int = 2,
-          values: dict | None = None, seed: int = 0, observables=DEFAULT_OBSERVABLES, jobs=None,
-          progress=None, **batch) -> dict:
+def synth(
+    study,
+    effects: dict,
+    conditions: list[dict],
+    out,
+    noise_deg: float = 0.5,
+    replicates: int = 2,
+    values: dict | None = None,
+    seed: int = 0,
+    observables=DEFAULT_OBSERVABLES,
+    jobs=None,
+    progress=None,
+    **batch,
+) -> dict:
     """Write the measurements CSV `out` (+ images/, provenance); returns a summary.
 
     `observables`: angle_deg (always, from the photograph) plus any of EXTRA_OBSERVABLES, each a
@@ -109,12 +122,19 @@ def synth(study, effects: dict, conditions: list[dict], out, noise_deg: float = 
     rows, prov = [], []
     for spec, res, (ci, r) in zip(specs, results, meta):
         c = conditions[ci]
-        row = {"experiment": f"{c['experiment']}-r{r + 1}",
-               **{k: c.get(k, "") for k in CONDITION_COLUMNS}}
+        row = {"experiment": f"{c['experiment']}-r{r + 1}", **{k: c.get(k, "") for k in CONDITION_COLUMNS}}
         row.update({k: v for k, v in c.items() if k not in row and k != "experiment"})
-        rec = {"experiment": row["experiment"], "run_key": res.key, "status": res.status, "seed": res.seed,
-               "np": res.np, "deck": str(Path(res.run_dir) / "in.deck"), "effects": spec.effects,
-               "values": spec.values, "observables": res.observables}
+        rec = {
+            "experiment": row["experiment"],
+            "run_key": res.key,
+            "status": res.status,
+            "seed": res.seed,
+            "np": res.np,
+            "deck": str(Path(res.run_dir) / "in.deck"),
+            "effects": spec.effects,
+            "values": spec.values,
+            "observables": res.observables,
+        }
         if res.status == "ok" and (Path(res.run_dir) / "silhouette.png").is_file():
             sil = cv2.imread(str(Path(res.run_dir) / "silhouette.png"), cv2.IMREAD_GRAYSCALE)
             photo = photo_like(sil, rng)
@@ -126,7 +146,9 @@ def synth(study, effects: dict, conditions: list[dict], out, noise_deg: float = 
                 row["clogged"] = ""
             else:
                 row["image"] = f"{img_dir.name}/{name}"
-                row["angle_deg"] = float(m.mean_deg + rng.normal(0, noise_deg)) if noise_deg > 0 else float(m.mean_deg)
+                row["angle_deg"] = (
+                    float(m.mean_deg + rng.normal(0, noise_deg)) if noise_deg > 0 else float(m.mean_deg)
+                )
                 rec["image_angle_deg"] = float(m.mean_deg)
                 for o in extra:
                     v = res.observables.get(M.OBSERVABLES[o][0])
@@ -150,19 +172,43 @@ def synth(study, effects: dict, conditions: list[dict], out, noise_deg: float = 
     pooled = {o: _pooled_sd(rows, o) for o in extra}
     for row in rows:
         if "angle_deg" in row:
-            row["sd_deg"] = math.sqrt(noise_deg**2 + (sds if math.isfinite(sds) else study.target["sd_deg"]) ** 2)
+            row["sd_deg"] = math.sqrt(
+                noise_deg**2 + (sds if math.isfinite(sds) else study.target["sd_deg"]) ** 2
+            )
         for o in extra:
             if o in row and math.isfinite(pooled[o]):
                 row[f"sd_{o}"] = math.sqrt(pooled[o] ** 2 + (EXTRA_OBSERVABLES[o] * row[o]) ** 2)
-    cols = ["experiment", *CONDITION_COLUMNS, "angle_deg", "sd_deg",
-            *[c for o in extra for c in (o, f"sd_{o}")], "image", "clogged"]
+    cols = [
+        "experiment",
+        *CONDITION_COLUMNS,
+        "angle_deg",
+        "sd_deg",
+        *[c for o in extra for c in (o, f"sd_{o}")],
+        "image",
+        "clogged",
+    ]
     M.write_csv(out, rows, cols)
-    (out.parent / (out.stem + ".provenance.json")).write_text(json.dumps(
-        {"effects": effects, "values": vals, "noise_deg": noise_deg, "replicates": replicates, "runs": prov},
-        indent=1, default=float))
-    return {"out": str(out), "rows": len(rows), "runs": len(specs),
-            "new_runs": sum(not r.cached for r in results), "pile_sd_deg": sds,
-            "failed": [p for p in prov if "note" in p]}
+    (out.parent / (out.stem + ".provenance.json")).write_text(
+        json.dumps(
+            {
+                "effects": effects,
+                "values": vals,
+                "noise_deg": noise_deg,
+                "replicates": replicates,
+                "runs": prov,
+            },
+            indent=1,
+            default=float,
+        )
+    )
+    return {
+        "out": str(out),
+        "rows": len(rows),
+        "runs": len(specs),
+        "new_runs": sum(not r.cached for r in results),
+        "pile_sd_deg": sds,
+        "failed": [p for p in prov if "note" in p],
+    }
 
 
 def _photo_sd(prov: list[dict], meta: list[tuple[int, int]]) -> float:

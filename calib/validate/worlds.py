@@ -13,8 +13,8 @@ independent constructions, so an estimator is never tuned to one generator:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -26,13 +26,13 @@ class World:
     name: str
     names: list
     observables: list
-    conditions: np.ndarray            # (C, c) condition values
-    mean: Callable                    # mean(theta (d,), conditions) -> (C, J)
-    pile_noise: Callable              # pile_noise(rng, mean (C, J)) -> one pile per condition (C, J)
+    conditions: np.ndarray  # (C, c) condition values
+    mean: Callable  # mean(theta (d,), conditions) -> (C, J)
+    pile_noise: Callable  # pile_noise(rng, mean (C, J)) -> one pile per condition (C, J)
     truth: np.ndarray
     limit_lo: np.ndarray
     limit_hi: np.ndarray
-    discrepancy: np.ndarray | None = None   # (C, J) added to the truth only
+    discrepancy: np.ndarray | None = None  # (C, J) added to the truth only
 
 
 def _cliff_mean(theta, cond):
@@ -46,27 +46,35 @@ def _cliff_mean(theta, cond):
 
 def _cliff_noise(rng, m):
     z = rng.standard_normal(m.shape)
-    z[:, 1] = 0.6 * z[:, 0] + 0.8 * z[:, 1]           # observables of one pile are correlated
+    z[:, 1] = 0.6 * z[:, 0] + 0.8 * z[:, 1]  # observables of one pile are correlated
     return m + z * np.array([2.5, 0.25])
 
 
 def cliff(truth=(1.7e5, 0.04)) -> World:
-    return World("cliff", ["X0", "sintering.slope_per_C"], ["angle_deg", "height_mm"],
-                 np.array([[-18.0], [-12.0], [-6.0], [-2.0]]), _cliff_mean, _cliff_noise,
-                 np.asarray(truth, float), np.array([0.0, 0.0]), np.array([np.inf, 0.3]))
+    return World(
+        "cliff",
+        ["X0", "sintering.slope_per_C"],
+        ["angle_deg", "height_mm"],
+        np.array([[-18.0], [-12.0], [-6.0], [-2.0]]),
+        _cliff_mean,
+        _cliff_noise,
+        np.asarray(truth, float),
+        np.array([0.0, 0.0]),
+        np.array([np.inf, 0.3]),
+    )
 
 
 def _power_mean(theta, cond):
     mu, spread = theta
     D, H = cond[:, 0], cond[:, 1]
     angle = 20.0 + 14.0 * np.abs(mu) ** 0.7 + 2.0 * (7.0 / D) + 0.1 * H
-    discharge = 0.05 * (1.0 + 6.0 * spread ** 2 * (9.0 / D) ** 2) * (1.0 + 0.3 * mu)
-    mass = 1e-3 * D ** 2 * (0.5 + 0.4 * mu / (0.3 + mu)) * (1.0 - 0.5 * spread)
+    discharge = 0.05 * (1.0 + 6.0 * spread**2 * (9.0 / D) ** 2) * (1.0 + 0.3 * mu)
+    mass = 1e-3 * D**2 * (0.5 + 0.4 * mu / (0.3 + mu)) * (1.0 - 0.5 * spread)
     return np.column_stack([angle, discharge, mass])
 
 
 def _power_noise(rng, m):
-    t = rng.standard_t(4, m.shape) / np.sqrt(2.0)     # unit variance, heavy tails
+    t = rng.standard_t(4, m.shape) / np.sqrt(2.0)  # unit variance, heavy tails
     out = m.copy()
     out[:, 0] = m[:, 0] + 2.0 * t[:, 0]
     out[:, 1] = m[:, 1] * np.exp(0.04 * t[:, 1])
@@ -79,9 +87,18 @@ def powerlaw(truth=(0.9, 0.25), discrepancy: float = 1.0) -> World:
     # a model error no parameter can absorb: a wiggle in platform x drop height, `discrepancy` x the noise
     wig = np.sin(1.7 * cond[:, 0] + 0.5 * cond[:, 1])
     disc = discrepancy * np.column_stack([1.0 * wig, 0.0015 * wig, 0.0 * wig])
-    return World("powerlaw", ["X2", "polydisperse.spread"], ["angle_deg", "discharge_s", "mass_g"], cond,
-                 _power_mean, _power_noise, np.asarray(truth, float), np.array([0.0, 0.0]),
-                 np.array([np.inf, 0.35]), disc)
+    return World(
+        "powerlaw",
+        ["X2", "polydisperse.spread"],
+        ["angle_deg", "discharge_s", "mass_g"],
+        cond,
+        _power_mean,
+        _power_noise,
+        np.asarray(truth, float),
+        np.array([0.0, 0.0]),
+        np.array([np.inf, 0.35]),
+        disc,
+    )
 
 
 def measure(world: World, rng, rows_per_condition: int = 4, reading=None):
@@ -92,9 +109,9 @@ def measure(world: World, rng, rows_per_condition: int = 4, reading=None):
     m = world.mean(world.truth, world.conditions)
     if world.discrepancy is not None:
         m = m + world.discrepancy
-    rows = np.stack([world.pile_noise(rng, m) for _ in range(rows_per_condition)])   # (n, C, J)
+    rows = np.stack([world.pile_noise(rng, m) for _ in range(rows_per_condition)])  # (n, C, J)
     # the stated SD of one measured value: what a user would state, from the rows' own pooled scatter
-    sd = np.sqrt(np.mean(np.var(rows, axis=0, ddof=1), axis=0))                      # (J,)
+    sd = np.sqrt(np.mean(np.var(rows, axis=0, ddof=1), axis=0))  # (J,)
     ybar = rows.mean(axis=0)
     dev = (rows - ybar).reshape(-1, rows.shape[2])
     corr = np.corrcoef(dev.T)
@@ -121,6 +138,17 @@ def problem(world: World, rng, box_lo, box_hi, rows_per_condition: int = 4) -> P
                 out[i, :, k] = cache[key]
         return out
 
-    return Problem(list(world.names), np.asarray(box_lo, float), np.asarray(box_hi, float),
-                   world.limit_lo, world.limit_hi, ybar, S, np.tile(np.arange(J), C), np.repeat(np.arange(C), J), evaluate,
-                   lambda: len(cache) * C, list(world.observables))
+    return Problem(
+        list(world.names),
+        np.asarray(box_lo, float),
+        np.asarray(box_hi, float),
+        world.limit_lo,
+        world.limit_hi,
+        ybar,
+        S,
+        np.tile(np.arange(J), C),
+        np.repeat(np.arange(C), J),
+        evaluate,
+        lambda: len(cache) * C,
+        list(world.observables),
+    )

@@ -18,7 +18,13 @@ from calib.viz.loopdata import Step, num
 
 BAND_Z = 2.0
 NA = "not available"
-CONDITION_KEYS = ("platform_diameter_mm", "drop_height_mm", "particle_diameter_mm", "temperature_c", "substrate")
+CONDITION_KEYS = (
+    "platform_diameter_mm",
+    "drop_height_mm",
+    "particle_diameter_mm",
+    "temperature_c",
+    "substrate",
+)
 
 
 def _plt():
@@ -70,14 +76,18 @@ def table(rows: list[dict], cols: list[str] | None = None, heads: dict | None = 
         for c in cols:
             v = r.get(c)
             text = fmt(v) if not isinstance(v, (list, dict)) else html.escape(str(v))
-            cells.append(f"<td class='txt'>{text}</td>" if isinstance(v, str) and len(v) > 30 else f"<td>{text}</td>")
+            cells.append(
+                f"<td class='txt'>{text}</td>" if isinstance(v, str) and len(v) > 30 else f"<td>{text}</td>"
+            )
         body.append(f"<tr{f' class={cls!r}' if cls else ''}>" + "".join(cells) + "</tr>")
     return f"<table><thead><tr>{th}</tr></thead><tbody>{''.join(body)}</tbody></table>"
 
 
 def kv(d: dict) -> str:
-    rows = "".join(f"<tr><th>{html.escape(str(k))}</th><td>{v if isinstance(v, Raw) else fmt(v)}</td></tr>"
-                   for k, v in d.items())
+    rows = "".join(
+        f"<tr><th>{html.escape(str(k))}</th><td>{v if isinstance(v, Raw) else fmt(v)}</td></tr>"
+        for k, v in d.items()
+    )
     return f"<table class='kv'>{rows}</table>"
 
 
@@ -87,18 +97,27 @@ class Raw(str):
 
 def more(data: dict, known: set) -> dict:
     """Scalar keys a newer file has that this report does not know (shown, never interpreted)."""
-    return {k: v for k, v in data.items() if k not in known and not k.startswith("_")
-            and (isinstance(v, (int, float, str, bool)) or v is None)}
+    return {
+        k: v
+        for k, v in data.items()
+        if k not in known and not k.startswith("_") and (isinstance(v, (int, float, str, bool)) or v is None)
+    }
 
 
 # ---- observables in compare rows ------------------------------------------------------------------
 
+
 def obs_keys(col: str) -> dict:
     """Keys of one observable in a compare row (the naming of calib.validate.compare.summarise)."""
     base = col.removesuffix("_deg").removesuffix("_mm").removesuffix("_g").removesuffix("_s")
-    unit = col[len(base):]
-    return {"measured": f"{base}_measured{unit}", "predicted": f"{base}_predicted{unit}",
-            "sem": f"{base}_predicted_sem{unit}", "sigma": f"{base}_sigma{unit}", "z": f"{base}_z"}
+    unit = col[len(base) :]
+    return {
+        "measured": f"{base}_measured{unit}",
+        "predicted": f"{base}_predicted{unit}",
+        "sem": f"{base}_predicted_sem{unit}",
+        "sigma": f"{base}_sigma{unit}",
+        "z": f"{base}_z",
+    }
 
 
 def observables_of(data: dict) -> list[str]:
@@ -148,6 +167,7 @@ def varied_columns(rows: list[dict], covariates: dict[int, dict]) -> dict[str, l
 
 # ---- plots --------------------------------------------------------------------------------------------
 
+
 def plot_per_condition(rows: list[dict], observables: list[str], after: list[tuple[str, list[dict]]]) -> str:
     """Measured (± its SD) and predicted (± SEM) per row and observable; after each extension too."""
     plt = _plt()
@@ -161,13 +181,23 @@ def plot_per_condition(rows: list[dict], observables: list[str], after: list[tup
         bad = np.isfinite(a["z"]) & (np.abs(a["z"]) > BAND_Z)
         for i in np.where(bad)[0]:
             ax.axvspan(i - 0.45, i + 0.45, color="#fde2e2", zorder=0)
-        ax.errorbar(x - 0.15, a["y"], yerr=a["sd"], fmt="s", color="k", ms=4, capsize=2, label="measured ± SD")
+        ax.errorbar(
+            x - 0.15, a["y"], yerr=a["sd"], fmt="s", color="k", ms=4, capsize=2, label="measured ± SD"
+        )
         ax.errorbar(x, a["f"], yerr=a["sem"], fmt="o", color="C0", ms=4, capsize=2, label="model ± SEM")
         for k, (name, rws) in enumerate(after):
             b = row_arrays(rws, col) if len(rws) == len(rows) else None
             if b is not None:
-                ax.errorbar(x + 0.15 * (k + 1), b["f"], yerr=b["sem"], fmt="^", color=f"C{k + 1}", ms=4,
-                            capsize=2, label=f"with {name} ± SEM")
+                ax.errorbar(
+                    x + 0.15 * (k + 1),
+                    b["f"],
+                    yerr=b["sem"],
+                    fmt="^",
+                    color=f"C{k + 1}",
+                    ms=4,
+                    capsize=2,
+                    label=f"with {name} ± SEM",
+                )
         ax.set_ylabel(col, fontsize=8)
         ax.set_xticks(x, labels if j == n - 1 else [""] * len(x), rotation=45, ha="right", fontsize=7)
         ax.tick_params(labelsize=7)
@@ -178,15 +208,20 @@ def plot_per_condition(rows: list[dict], observables: list[str], after: list[tup
     return fig_uri(fig)
 
 
-def plot_residuals(rows: list[dict], observables: list[str], varied: dict[str, list],
-                   after: list[tuple[str, list[dict]]]) -> str | None:
+def plot_residuals(
+    rows: list[dict], observables: list[str], varied: dict[str, list], after: list[tuple[str, list[dict]]]
+) -> str | None:
     """z of every observable against every varied condition and covariate, band |z| <= 2 shaded."""
     if not varied:
         return None
     plt = _plt()
     cols = list(varied)
-    fig, axes = plt.subplots(len(observables), len(cols), figsize=(3.0 * len(cols) + 0.6, 2.3 * len(observables) + 0.3),
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        len(observables),
+        len(cols),
+        figsize=(3.0 * len(cols) + 0.6, 2.3 * len(observables) + 0.3),
+        squeeze=False,
+    )
     for j, o in enumerate(observables):
         z = row_arrays(rows, o)["z"]
         zs_after = [(name, row_arrays(rws, o)["z"]) for name, rws in after if len(rws) == len(rows)]
@@ -260,6 +295,7 @@ def plot_ranking(effects: list[dict]) -> str | None:
 
 # ---- sections -----------------------------------------------------------------------------------------
 
+
 def _img(uri, caption):
     return {"uri": uri, "caption": caption} if uri else None
 
@@ -271,6 +307,7 @@ def _rows_class(observables):
             if math.isfinite(z) and abs(z) > BAND_Z:
                 return "failed"
         return ""
+
     return cls
 
 
@@ -279,59 +316,152 @@ def compare_section(step: Step, covariates: dict, after: list[tuple[str, list[di
     rows = [r for r in d.get("rows") or [] if isinstance(r, dict)]
     obs = observables_of(d)
     summ = d.get("summary") or {}
-    facts = {"study": step.study_label, "rows": len(rows) or NA, "observables": ", ".join(obs) or NA,
-             "model runs (new)": f"{d.get('n_runs', '–')} ({d.get('n_new_runs', '–')})",
-             "values": ", ".join(f"{k}={fmt(v)}" for k, v in (d.get("values") or {}).items()) or NA,
-             "effects in the model": ", ".join(f"{k} {v}" for k, v in (d.get("effects") or {}).items()) or "none"}
-    facts.update(more(d, {"rows", "summary", "experiments", "values", "effects", "n_runs", "n_new_runs",
-                          "observables", "measurements"}))
+    facts = {
+        "study": step.study_label,
+        "rows": len(rows) or NA,
+        "observables": ", ".join(obs) or NA,
+        "model runs (new)": f"{d.get('n_runs', '–')} ({d.get('n_new_runs', '–')})",
+        "values": ", ".join(f"{k}={fmt(v)}" for k, v in (d.get("values") or {}).items()) or NA,
+        "effects in the model": ", ".join(f"{k} {v}" for k, v in (d.get("effects") or {}).items()) or "none",
+    }
+    facts.update(
+        more(
+            d,
+            {
+                "rows",
+                "summary",
+                "experiments",
+                "values",
+                "effects",
+                "n_runs",
+                "n_new_runs",
+                "observables",
+                "measurements",
+            },
+        )
+    )
     tables = [("Summary per observable", table([{"observable": o, **(s or {})} for o, s in summ.items()]))]
-    cols = ["line", "experiment"] + [c for c in CONDITION_KEYS if any(r.get(c) not in (None, "") for r in rows)]
+    cols = ["line", "experiment"] + [
+        c for c in CONDITION_KEYS if any(r.get(c) not in (None, "") for r in rows)
+    ]
     for o in obs:
         k = obs_keys(o)
         cols += [k["measured"], k["predicted"], k["sem"], k["z"]]
-    tables.append((f"Every row (red: |z| > {BAND_Z:g} in some observable)",
-                   table(rows, cols + ["model_status", "flags"], row_class=_rows_class(obs))))
+    tables.append(
+        (
+            f"Every row (red: |z| > {BAND_Z:g} in some observable)",
+            table(rows, cols + ["model_status", "flags"], row_class=_rows_class(obs)),
+        )
+    )
     images = []
     if rows and obs:
-        images.append(_img(plot_per_condition(rows, obs, after),
-                           "measured vs predicted per condition and observable (error bars: measured SD, model SEM)"))
-        images.append(_img(plot_residuals(rows, obs, varied_columns(rows, covariates), after),
-                           f"z against every varied condition and covariate; green band |z| ≤ {BAND_Z:g}"))
+        images.append(
+            _img(
+                plot_per_condition(rows, obs, after),
+                "measured vs predicted per condition and observable (error bars: measured SD, model SEM)",
+            )
+        )
+        images.append(
+            _img(
+                plot_residuals(rows, obs, varied_columns(rows, covariates), after),
+                f"z against every varied condition and covariate; green band |z| ≤ {BAND_Z:g}",
+            )
+        )
     bad = out_of_band(rows, obs)
     notes = [f"outside the band: {', '.join(bad)}"] if bad else ["every row within |z| ≤ 2"] if rows else [NA]
-    return {"kind": "compare", "title": f"Comparison: {step.set} on {step.study_label}", "facts": kv(facts),
-            "tables": tables, "images": [i for i in images if i], "notes": notes}
+    return {
+        "kind": "compare",
+        "title": f"Comparison: {step.set} on {step.study_label}",
+        "facts": kv(facts),
+        "tables": tables,
+        "images": [i for i in images if i],
+        "notes": notes,
+    }
 
 
-_EFFECT_COLS = ["name", "p_value", "p_holm", "lr", "delta_bic", "rmse_after", "loo_rmse_after", "cos_base_span",
-                "strength_estimate", "significant", "p_given_best", "significant_given_best", "explanation"]
+_EFFECT_COLS = [
+    "name",
+    "p_value",
+    "p_holm",
+    "lr",
+    "delta_bic",
+    "rmse_after",
+    "loo_rmse_after",
+    "cos_base_span",
+    "strength_estimate",
+    "significant",
+    "p_given_best",
+    "significant_given_best",
+    "explanation",
+]
 
 
 def diagnose_section(step: Step) -> dict:
     d = step.data
     eff = [e for e in d.get("effects") or [] if isinstance(e, dict)]
     base = d.get("base") or {}
-    facts = {"study": step.study_label, "rows": d.get("n_rows", NA), "free parameters": ", ".join(d.get("free_parameters") or []) or NA,
-             "replicates": d.get("replicates", NA), "base χ²": base.get("chi2", NA),
-             "base RMSE": ", ".join(f"{k} {fmt(v)}" for k, v in (base.get("rmse_now_by_observable") or {}).items()) or NA,
-             "probe runs (new)": f"{d.get('n_runs', '–')} ({d.get('n_new_runs', '–')})"}
-    facts.update(more(d, {"study", "measurements", "n_rows", "observables", "free_parameters", "replicates", "base",
-                          "dem_sd", "parameter_signatures", "effects", "skipped", "residual_patterns", "unexplained",
-                          "n_runs", "n_new_runs", "wall_s", "rows", "residual_z"}))
-    tables = [("Ranking (best first; Holm-corrected p for nested candidates, ΔBIC = BIC_with − BIC_base)",
-               table([{"rank": i + 1, **e} for i, e in enumerate(eff)], ["rank"] + _EFFECT_COLS,
-                     row_class=lambda r: "hit" if r.get("significant") else ""))]
+    facts = {
+        "study": step.study_label,
+        "rows": d.get("n_rows", NA),
+        "free parameters": ", ".join(d.get("free_parameters") or []) or NA,
+        "replicates": d.get("replicates", NA),
+        "base χ²": base.get("chi2", NA),
+        "base RMSE": ", ".join(f"{k} {fmt(v)}" for k, v in (base.get("rmse_now_by_observable") or {}).items())
+        or NA,
+        "probe runs (new)": f"{d.get('n_runs', '–')} ({d.get('n_new_runs', '–')})",
+    }
+    facts.update(
+        more(
+            d,
+            {
+                "study",
+                "measurements",
+                "n_rows",
+                "observables",
+                "free_parameters",
+                "replicates",
+                "base",
+                "dem_sd",
+                "parameter_signatures",
+                "effects",
+                "skipped",
+                "residual_patterns",
+                "unexplained",
+                "n_runs",
+                "n_new_runs",
+                "wall_s",
+                "rows",
+                "residual_z",
+            },
+        )
+    )
+    tables = [
+        (
+            "Ranking (best first; Holm-corrected p for nested candidates, ΔBIC = BIC_with − BIC_base)",
+            table(
+                [{"rank": i + 1, **e} for i, e in enumerate(eff)],
+                ["rank"] + _EFFECT_COLS,
+                row_class=lambda r: "hit" if r.get("significant") else "",
+            ),
+        )
+    ]
     pats = [p for p in d.get("residual_patterns") or [] if isinstance(p, dict)]
     if pats:
         tables.append(("Residual patterns of the base model (Pearson r / one-way ANOVA)", table(pats)))
     if d.get("skipped"):
         tables.append(("Not evaluated", table([s for s in d["skipped"] if isinstance(s, dict)])))
-    notes = [f"unexplained: {u}" for u in unexplained_items(d)] or ["nothing left unexplained by the catalogue"
-                                                                      if "unexplained" in d else f"unexplained: {NA}"]
+    notes = [f"unexplained: {u}" for u in unexplained_items(d)] or [
+        "nothing left unexplained by the catalogue" if "unexplained" in d else f"unexplained: {NA}"
+    ]
     images = [_img(plot_ranking(eff), "diagnosis ranking")]
-    return {"kind": "diagnose", "title": f"Diagnosis: {step.set} on {step.study_label}", "facts": kv(facts),
-            "tables": tables, "images": [i for i in images if i], "notes": notes}
+    return {
+        "kind": "diagnose",
+        "title": f"Diagnosis: {step.set} on {step.study_label}",
+        "facts": kv(facts),
+        "tables": tables,
+        "images": [i for i in images if i],
+        "notes": notes,
+    }
 
 
 def unexplained_items(d: dict) -> list[str]:
@@ -341,11 +471,19 @@ def unexplained_items(d: dict) -> list[str]:
         if not k.startswith("unexplained"):
             continue
         if isinstance(v, list):
-            out += [x if isinstance(x, str) else ", ".join(f"{a}: {fmt(b)}" for a, b in x.items())
-                    if isinstance(x, dict) else str(x) for x in v]
+            out += [
+                x
+                if isinstance(x, str)
+                else ", ".join(f"{a}: {fmt(b)}" for a, b in x.items())
+                if isinstance(x, dict)
+                else str(x)
+                for x in v
+            ]
         elif isinstance(v, dict):
-            out.append(f"{k}: " + ", ".join(f"{a} {fmt(b) if not isinstance(b, (list, dict)) else '…'}"
-                                            for a, b in v.items()))
+            out.append(
+                f"{k}: "
+                + ", ".join(f"{a} {fmt(b) if not isinstance(b, (list, dict)) else '…'}" for a, b in v.items())
+            )
         elif isinstance(v, str) and v:
             out.append(v)
     return out
@@ -354,14 +492,30 @@ def unexplained_items(d: dict) -> list[str]:
 def plan_section(step: Step) -> dict:
     d = step.data
     cands = [c for c in d.get("candidates") or [] if isinstance(c, dict)]
-    facts = {"study": step.study_label, "observables": ", ".join(d.get("observables") or []) or NA,
-             "probe runs": d.get("n_runs", NA)}
-    tables = [("What a refit of the base parameters cannot absorb, per candidate",
-               table(cands, ["name", "cos_base_span", "best_experiment", "best_observable", "best_change_sd", "note"],
-                     {"best_change_sd": "largest change beyond a refit (SD)"})),
-              ("Cosines between candidates", table([p for p in d.get("pairs") or [] if isinstance(p, dict)]))]
-    return {"kind": "plan", "title": f"Plan: {step.set} on {step.study_label}", "facts": kv(facts),
-            "tables": tables, "images": [], "notes": []}
+    facts = {
+        "study": step.study_label,
+        "observables": ", ".join(d.get("observables") or []) or NA,
+        "probe runs": d.get("n_runs", NA),
+    }
+    tables = [
+        (
+            "What a refit of the base parameters cannot absorb, per candidate",
+            table(
+                cands,
+                ["name", "cos_base_span", "best_experiment", "best_observable", "best_change_sd", "note"],
+                {"best_change_sd": "largest change beyond a refit (SD)"},
+            ),
+        ),
+        ("Cosines between candidates", table([p for p in d.get("pairs") or [] if isinstance(p, dict)])),
+    ]
+    return {
+        "kind": "plan",
+        "title": f"Plan: {step.set} on {step.study_label}",
+        "facts": kv(facts),
+        "tables": tables,
+        "images": [],
+        "notes": [],
+    }
 
 
 def fit_rows(d: dict) -> list[dict]:
@@ -374,42 +528,109 @@ def fit_rows(d: dict) -> list[dict]:
     for n, f in fit.items():
         f = f if isinstance(f, dict) else {"value": f}
         v, s = num(f.get("value")), num(f.get("sd"))
-        out.append({"parameter": n, "value": v, "sd": s, "95 % low": v - 1.96 * s, "95 % high": v + 1.96 * s,
-                    "at bound": f.get("at_bound")})
+        out.append(
+            {
+                "parameter": n,
+                "value": v,
+                "sd": s,
+                "95 % low": v - 1.96 * s,
+                "95 % high": v + 1.96 * s,
+                "at bound": f.get("at_bound"),
+            }
+        )
     return out
 
 
 def rmse_rows(d: dict) -> list[dict]:
     b, a = d.get("summary_before") or {}, d.get("summary_after") or {}
-    return [{"observable": o, "n": (a.get(o) or {}).get("n"), "RMSE before": (b.get(o) or {}).get("rmse"),
-             "RMSE after": (a.get(o) or {}).get("rmse"), "target (1.5 × floor)": (a.get(o) or {}).get("target_rmse"),
-             "mean |z| before": (b.get(o) or {}).get("mean_abs_z"), "mean |z| after": (a.get(o) or {}).get("mean_abs_z")}
-            for o in b if o in a]
+    return [
+        {
+            "observable": o,
+            "n": (a.get(o) or {}).get("n"),
+            "RMSE before": (b.get(o) or {}).get("rmse"),
+            "RMSE after": (a.get(o) or {}).get("rmse"),
+            "target (1.5 × floor)": (a.get(o) or {}).get("target_rmse"),
+            "mean |z| before": (b.get(o) or {}).get("mean_abs_z"),
+            "mean |z| after": (a.get(o) or {}).get("mean_abs_z"),
+        }
+        for o in b
+        if o in a
+    ]
 
 
 def extend_section(step: Step) -> dict:
     d = step.data
     eff = d.get("effect") or next(iter((d.get("_fit_file") or {}).get("effects") or {}), NA)
-    facts = {"effect added": eff, "new study": str(step.folder / "study.toml"),
-             f"RMSE {d.get('observable', '')} (all rows)": Raw(f"{fmt(num(d.get('rmse_before')))} → {fmt(num(d.get('rmse_after')))}"),
-             "leave-one-condition-out RMSE": Raw(f"{fmt(num(d.get('loo_rmse_before')))} → {fmt(num(d.get('loo_rmse_after')))}"),
-             "overdispersion": d.get("overdispersion", NA), "runs": d.get("n_runs", NA)}
-    facts.update(more(d, {"study", "effect", "observable", "rmse_before", "rmse_after", "loo_rmse_before",
-                          "loo_rmse_after", "fit", "target_rmse", "overdispersion", "summary_before", "summary_after",
-                          "rows_before", "rows_after", "n_runs", "measurements"}))
-    tables = [("Fitted (95 % interval = value ± 1.96 SD)", table(fit_rows(d))),
-              ("RMSE per observable", table(rmse_rows(d)))]
+    facts = {
+        "effect added": eff,
+        "new study": str(step.folder / "study.toml"),
+        f"RMSE {d.get('observable', '')} (all rows)": Raw(
+            f"{fmt(num(d.get('rmse_before')))} → {fmt(num(d.get('rmse_after')))}"
+        ),
+        "leave-one-condition-out RMSE": Raw(
+            f"{fmt(num(d.get('loo_rmse_before')))} → {fmt(num(d.get('loo_rmse_after')))}"
+        ),
+        "overdispersion": d.get("overdispersion", NA),
+        "runs": d.get("n_runs", NA),
+    }
+    facts.update(
+        more(
+            d,
+            {
+                "study",
+                "effect",
+                "observable",
+                "rmse_before",
+                "rmse_after",
+                "loo_rmse_before",
+                "loo_rmse_after",
+                "fit",
+                "target_rmse",
+                "overdispersion",
+                "summary_before",
+                "summary_after",
+                "rows_before",
+                "rows_after",
+                "n_runs",
+                "measurements",
+            },
+        )
+    )
+    tables = [
+        ("Fitted (95 % interval = value ± 1.96 SD)", table(fit_rows(d))),
+        ("RMSE per observable", table(rmse_rows(d))),
+    ]
     rows_after = [r for r in d.get("rows_after") or [] if isinstance(r, dict)]
     obs = observables_of(d)
     bad = out_of_band(rows_after, obs)
-    notes = [f"still outside the band with {eff}: {', '.join(bad)}"] if bad else \
-        [f"with {eff} every row is within |z| ≤ {BAND_Z:g}"] if rows_after else []
+    notes = (
+        [f"still outside the band with {eff}: {', '.join(bad)}"]
+        if bad
+        else [f"with {eff} every row is within |z| ≤ {BAND_Z:g}"]
+        if rows_after
+        else []
+    )
     if not d.get("summary_before"):
         notes.append(f"RMSE per observable: {NA} (older extend.json)")
-    images = [_img(plot_rmse_fall(d.get("summary_before") or {}, d.get("summary_after") or {}, str(eff)),
-                   "RMSE fall per observable")]
-    return {"kind": "extend", "title": f"Extension: +{eff} against {step.set}", "facts": kv(facts),
-            "tables": tables, "images": [i for i in images if i], "notes": notes}
+    images = [
+        _img(
+            plot_rmse_fall(d.get("summary_before") or {}, d.get("summary_after") or {}, str(eff)),
+            "RMSE fall per observable",
+        )
+    ]
+    return {
+        "kind": "extend",
+        "title": f"Extension: +{eff} against {step.set}",
+        "facts": kv(facts),
+        "tables": tables,
+        "images": [i for i in images if i],
+        "notes": notes,
+    }
 
 
-SECTIONS = {"compare": compare_section, "diagnose": diagnose_section, "plan": plan_section, "extend": extend_section}
+SECTIONS = {
+    "compare": compare_section,
+    "diagnose": diagnose_section,
+    "plan": plan_section,
+    "extend": extend_section,
+}

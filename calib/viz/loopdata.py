@@ -65,10 +65,11 @@ def _when(data: dict | None, path: Path) -> float:
 @dataclass
 class Step:
     """One thing the user did in the loop: kind, measurement set (file stem), the study it ran on, its data."""
+
     kind: str
     set: str
-    root: Path               # folder of the study the command ran on (base or extended-*)
-    folder: Path             # where its files are
+    root: Path  # folder of the study the command ran on (base or extended-*)
+    folder: Path  # where its files are
     data: dict
     when: float
     images: list = field(default_factory=list)
@@ -118,8 +119,17 @@ def discover(root) -> list[Step]:
             data.setdefault("_fit_file", fit)
             meas = data.get("measurements") or fit.get("measurements")
             imgs = [p for p in (st / "rmse_fall.png",) if p.is_file()]
-            steps.append(Step("extend", _stem_of(meas) or "?", st.parent, st, data,
-                              _when(data, f if f.is_file() else st / "extend-fit.json"), imgs))
+            steps.append(
+                Step(
+                    "extend",
+                    _stem_of(meas) or "?",
+                    st.parent,
+                    st,
+                    data,
+                    _when(data, f if f.is_file() else st / "extend-fit.json"),
+                    imgs,
+                )
+            )
     steps.sort(key=lambda s: (s.when, LOOP_KINDS.index(s.kind)))
     return steps
 

@@ -64,8 +64,9 @@ def given(cond: dict) -> dict:
     return out
 
 
-def find_pile(index: RunIndex, study, cond: dict, values: dict | None, effects: dict | None,
-              replicates=range(4)) -> Path | None:
+def find_pile(
+    index: RunIndex, study, cond: dict, values: dict | None, effects: dict | None, replicates=range(4)
+) -> Path | None:
     """The run folder of the model (values, effects) at this condition, first replicate recorded."""
     for r in replicates:
         try:
@@ -85,18 +86,27 @@ def run_facts(run_dir: Path) -> dict:
     except (OSError, ValueError):
         return {}
     o = r.get("observables") or {}
-    return {"status": r.get("status"), "angle_deg": o.get("sector_mean_deg", o.get("mean_deg")),
-            "height_mm": o.get("height_mm"), "n_kept": o.get("n_kept"), "seed": r.get("seed")}
+    return {
+        "status": r.get("status"),
+        "angle_deg": o.get("sector_mean_deg", o.get("mean_deg")),
+        "height_mm": o.get("height_mm"),
+        "n_kept": o.get("n_kept"),
+        "seed": r.get("seed"),
+    }
 
 
 # ---- images ----------------------------------------------------------------------------------------
+
 
 def png_uri(path_or_img, max_width: int = 420) -> str | None:
     """A PNG data URI of an image file or array, shrunk to `max_width` pixels (None if unreadable)."""
     import cv2
 
-    img = cv2.imread(str(path_or_img), cv2.IMREAD_COLOR) if not isinstance(path_or_img, np.ndarray) \
+    img = (
+        cv2.imread(str(path_or_img), cv2.IMREAD_COLOR)
+        if not isinstance(path_or_img, np.ndarray)
         else path_or_img
+    )
     if img is None or img.size == 0:
         return None
     h, w = img.shape[:2]
@@ -132,6 +142,7 @@ def pile_overlay(run_dir: Path) -> str | None:
 
 # ---- 3D view -----------------------------------------------------------------------------------------
 
+
 def _platform_radius(vtk: Path) -> float | None:
     try:
         return json.loads((vtk.parent / "spec.json").read_text())["apparatus"]["platform_diameter"] / 2
@@ -146,15 +157,20 @@ def render_pyvista(vtk: Path, png: Path, size=(480, 320)) -> None:
     pv.OFF_SCREEN = True
     mesh = pv.read(str(vtk))
     mesh["height_mm"] = np.asarray(mesh.points)[:, 2] * 1000.0
-    glyphs = mesh.glyph(scale="radius", factor=2.0, geom=pv.Sphere(radius=0.5, theta_resolution=12,
-                                                                   phi_resolution=12), orient=False)
+    glyphs = mesh.glyph(
+        scale="radius",
+        factor=2.0,
+        geom=pv.Sphere(radius=0.5, theta_resolution=12, phi_resolution=12),
+        orient=False,
+    )
     p = pv.Plotter(off_screen=True, window_size=list(size))
     p.set_background("white")
     p.add_mesh(glyphs, scalars="height_mm", cmap="viridis", show_scalar_bar=False, smooth_shading=True)
     r = _platform_radius(vtk)
     if r:
-        p.add_mesh(pv.Cylinder(center=(0, 0, -0.0005), direction=(0, 0, 1), radius=r, height=0.001),
-                   color="#bbbbbb")
+        p.add_mesh(
+            pv.Cylinder(center=(0, 0, -0.0005), direction=(0, 0, 1), radius=r, height=0.001), color="#bbbbbb"
+        )
     p.camera_position = "xz"
     p.camera.elevation = 25
     p.camera.azimuth = 30
@@ -191,8 +207,12 @@ def view_3d(vtk: Path, timeout_s: float = 120.0) -> tuple[str | None, str]:
         png = Path(tmp) / "v.png"
         why = ""
         try:
-            proc = subprocess.run([sys.executable, "-m", "calib.viz.piles", str(vtk), str(png)],
-                                  capture_output=True, text=True, timeout=timeout_s)
+            proc = subprocess.run(
+                [sys.executable, "-m", "calib.viz.piles", str(vtk), str(png)],
+                capture_output=True,
+                text=True,
+                timeout=timeout_s,
+            )
             if proc.returncode == 0 and png.is_file() and png.stat().st_size > 0:
                 return png_uri(png, 480), "pyvista (off-screen)"
             why = (proc.stderr.strip().splitlines() or ["no image"])[-1][:160]

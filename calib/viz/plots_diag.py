@@ -75,8 +75,11 @@ def diagnosis_plot(result: dict, path) -> Path:
     axes[0].invert_yaxis()
     axes[1].invert_yaxis()
     skipped = ", ".join(x["name"] for x in result.get("skipped", []))
-    fig.suptitle(f"{Path(result.get('measurements', '')).name}: {result.get('n_rows', '?')} rows"
-                 + (f"; not evaluated (probe runs failed): {skipped}" if skipped else ""), fontsize=9)
+    fig.suptitle(
+        f"{Path(result.get('measurements', '')).name}: {result.get('n_rows', '?')} rows"
+        + (f"; not evaluated (probe runs failed): {skipped}" if skipped else ""),
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

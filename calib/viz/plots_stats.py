@@ -88,7 +88,7 @@ def contour_plots(model, path, ranges=None, levels: int = 15, target: float | No
             ax.contour(xa, xb, Z, levels=[target], colors="red", linewidths=1.5)
         ax.set_xlabel(fi)
         ax.set_ylabel(fj)
-    for ax in list(axes.flat)[len(pairs):]:
+    for ax in list(axes.flat)[len(pairs) :]:
         ax.axis("off")
     return save(fig, path)
 
@@ -120,6 +120,6 @@ def level_set_plot(ls, path) -> Path:
         ax.set_xlabel(f"{f[i]} (coded)")
         ax.set_ylabel(f"{f[j]} (coded)")
     axes.flat[0].legend(fontsize=7, markerscale=3)
-    for ax in list(axes.flat)[len(pairs):]:
+    for ax in list(axes.flat)[len(pairs) :]:
         ax.axis("off")
     return save(fig, path)

@@ -24,14 +24,22 @@ def verify_plot(results, path) -> Path:
     by_case = {r.case: r for r in results if r.series}
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     ax = axes[0]
-    for name, style in (("impact_grain", "-"), ("impact_grain_study_dt", "o--"), ("impact_grain_nolimit", ":")):
+    for name, style in (
+        ("impact_grain", "-"),
+        ("impact_grain_study_dt", "o--"),
+        ("impact_grain_nolimit", ":"),
+    ):
         r = by_case.get(name)
         if r:
             s = r.series
             t0 = s["t"][np.argmax(s["gap"] < 0)] if (s["gap"] < 0).any() else 0.0
             ax.plot((s["t"] - t0) * 1e3, s["vn"], style, ms=3, label=name)
-    ax.set(xlabel="time from first contact (ms)", ylabel="relative normal velocity (m/s)",
-           title="grain-grain impact", xlim=(-0.05, 0.3))
+    ax.set(
+        xlabel="time from first contact (ms)",
+        ylabel="relative normal velocity (m/s)",
+        title="grain-grain impact",
+        xlim=(-0.05, 0.3),
+    )
     _legend(ax)
     ax = axes[1]
     for name in ("roll_grain", "roll_wall"):
@@ -52,7 +60,9 @@ def verify_plot(results, path) -> Path:
                 th = [sjkr_net_force(x, s["k"], R, s["E_star"], s["wall"]) for x in d]
                 ax.plot(d * 1e6, np.array(th) * 1e6, "k:", lw=1)
             ax.axhline(r.reference * 1e6, color="grey", lw=0.8, ls="--")
-    ax.set(xlabel="overlap (um)", ylabel="attraction (uN)", title="SJKR pull-off (dotted: theory, dashed: rule)")
+    ax.set(
+        xlabel="overlap (um)", ylabel="attraction (uN)", title="SJKR pull-off (dotted: theory, dashed: rule)"
+    )
     _legend(ax)
     fig.tight_layout()
     path = Path(path)

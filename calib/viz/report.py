@@ -28,12 +28,17 @@ from calib.viz import loop as L
 from calib.viz import loopdata as D
 from calib.viz import piles as P
 
-TITLES = {"scan": "1. Cohesion scan (X0)", "pb": "2. Screening (Plackett–Burman)", "ascent": "3. Steepest ascent",
-          "ccd": "4. Central composite design, quadratic model and outlier iteration",
-          "optimize": "5. Optimum, level set and verification"}
+TITLES = {
+    "scan": "1. Cohesion scan (X0)",
+    "pb": "2. Screening (Plackett–Burman)",
+    "ascent": "3. Steepest ascent",
+    "ccd": "4. Central composite design, quadratic model and outlier iteration",
+    "optimize": "5. Optimum, level set and verification",
+}
 
-_RUN_COLS = ["status", "reason", "angle_deg", "left_deg", "right_deg", "cached"] + \
-    [f"{k}{PARAMETERS[k][1]}" for k in PARAM_KEYS]
+_RUN_COLS = ["status", "reason", "angle_deg", "left_deg", "right_deg", "cached"] + [
+    f"{k}{PARAMETERS[k][1]}" for k in PARAM_KEYS
+]
 
 
 def _fmt(v) -> str:
@@ -61,8 +66,11 @@ def table_html(df: pd.DataFrame, index: bool = False) -> str:
         cls = ""
         if "status" in df.columns and r["status"] not in ("ok", None) and isinstance(r["status"], str):
             cls = ' class="failed"'
-        rows.append(f"<tr{cls}>" + "".join(f"<td>{_fmt(v.item() if hasattr(v, 'item') else v)}</td>"
-                                            for v in r.values) + "</tr>")
+        rows.append(
+            f"<tr{cls}>"
+            + "".join(f"<td>{_fmt(v.item() if hasattr(v, 'item') else v)}</td>" for v in r.values)
+            + "</tr>"
+        )
     return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>"
 
 
@@ -80,12 +88,17 @@ def _img(folder: Path, name: str) -> dict | None:
     p = folder / name
     if not p.is_file():
         return None
-    return {"caption": name, "uri": "data:image/png;base64," + base64.b64encode(p.read_bytes()).decode("ascii")}
+    return {
+        "caption": name,
+        "uri": "data:image/png;base64," + base64.b64encode(p.read_bytes()).decode("ascii"),
+    }
 
 
 def _kv(d: dict) -> str:
-    rows = "".join(f"<tr><th>{html.escape(str(k))}</th><td>{_fmt(v) if not isinstance(v, (list, dict)) else html.escape(json.dumps(v))}</td></tr>"
-                   for k, v in d.items())
+    rows = "".join(
+        f"<tr><th>{html.escape(str(k))}</th><td>{_fmt(v) if not isinstance(v, (list, dict)) else html.escape(json.dumps(v))}</td></tr>"
+        for k, v in d.items()
+    )
     return f"<table class='kv'>{rows}</table>"
 
 
@@ -94,9 +107,16 @@ def _section(study: Study, stage: str) -> dict | None:
     try:
         return _route_section(study, stage)
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
-        return {"id": stage, "title": TITLES[stage], "facts": "", "accounting": "", "tables": [], "images": [],
-                "equations": [], "notes": [f"stage.json not readable by this report ({type(err).__name__}: {err}): "
-                                           "not available"]}
+        return {
+            "id": stage,
+            "title": TITLES[stage],
+            "facts": "",
+            "accounting": "",
+            "tables": [],
+            "images": [],
+            "equations": [],
+            "notes": [f"stage.json not readable by this report ({type(err).__name__}: {err}): not available"],
+        }
 
 
 def _route_section(study: Study, stage: str) -> dict | None:
@@ -105,45 +125,107 @@ def _route_section(study: Study, stage: str) -> dict | None:
     if s is None:
         return None
     tables, notes, equations = [], list(s.get("warnings", []) or []), []
-    acct = {"piles": s.get("piles"), "new DEM runs": s.get("dem_runs"), "cached runs": s.get("cached_runs"),
-            "wall time (s)": s.get("wall_s")}
+    acct = {
+        "piles": s.get("piles"),
+        "new DEM runs": s.get("dem_runs"),
+        "cached runs": s.get("cached_runs"),
+        "wall time (s)": s.get("wall_s"),
+    }
     if stage == "scan":
-        facts = {"scan range X0 (J/m3)": f"{s['low_J_m3']:.4g} – {s['high_J_m3']:.4g}", "points": s["points"],
-                 "suggested X0 low (J/m3)": s["suggested_low_J_m3"], "suggested X0 high (J/m3)": s["suggested_high_J_m3"],
-                 "failure below the range": s["cliffs"]["low_side"], "failure above the range": s["cliffs"]["high_side"]}
+        facts = {
+            "scan range X0 (J/m3)": f"{s['low_J_m3']:.4g} – {s['high_J_m3']:.4g}",
+            "points": s["points"],
+            "suggested X0 low (J/m3)": s["suggested_low_J_m3"],
+            "suggested X0 high (J/m3)": s["suggested_high_J_m3"],
+            "failure below the range": s["cliffs"]["low_side"],
+            "failure above the range": s["cliffs"]["high_side"],
+        }
         tables.append(("Scan points", _csv(folder, "points.csv")))
-        tables.append(("Every pile", _csv(folder, "runs.csv", ["point", "replicate", "X0_J_m3_scan"] + _RUN_COLS[:6])))
+        tables.append(
+            ("Every pile", _csv(folder, "runs.csv", ["point", "replicate", "X0_J_m3_scan"] + _RUN_COLS[:6]))
+        )
     elif stage == "pb":
-        facts = {"design": s["design"], "design runs × replicates": f"{s['n_design_runs']} × {s['replicates']}",
-                 "error estimate": f"{s['error_source']} ({s['error_df']} df)", "significance level": s["alpha"],
-                 "significant factors": ", ".join(s["significant"]) or "none",
-                 "mean angle (°)": s["mean_angle_deg"], "target (°)": s["target_deg"]}
+        facts = {
+            "design": s["design"],
+            "design runs × replicates": f"{s['n_design_runs']} × {s['replicates']}",
+            "error estimate": f"{s['error_source']} ({s['error_df']} df)",
+            "significance level": s["alpha"],
+            "significant factors": ", ".join(s["significant"]) or "none",
+            "mean angle (°)": s["mean_angle_deg"],
+            "target (°)": s["target_deg"],
+        }
         if s.get("resolution_note"):
             notes.append(s["resolution_note"])
         notes += s.get("notes", [])
-        tables.append(("Effects (contribution % = SS / total SS; t and p from the error estimate above)",
-                       _csv(folder, "effects.csv", index=True)))
+        tables.append(
+            (
+                "Effects (contribution % = SS / total SS; t and p from the error estimate above)",
+                _csv(folder, "effects.csv", index=True),
+            )
+        )
         tables.append(("Design and piles", _csv(folder, "runs.csv", ["run", "replicate"] + _RUN_COLS)))
-        tables.append(("Ranges (−1 / +1)", table_html(pd.DataFrame(
-            [{"factor": k, "parameter": PARAMETERS[k][0], "low": v[0], "high": v[1]} for k, v in s["ranges"].items()]))))
+        tables.append(
+            (
+                "Ranges (−1 / +1)",
+                table_html(
+                    pd.DataFrame(
+                        [
+                            {"factor": k, "parameter": PARAMETERS[k][0], "low": v[0], "high": v[1]}
+                            for k, v in s["ranges"].items()
+                        ]
+                    )
+                ),
+            )
+        )
     elif stage == "ascent":
-        facts = {"factors": ", ".join(s["factors"]), "start angle (PB mean, °)": s["current_angle_deg"],
-                 "target (°)": s["target_deg"], "best step": s["best_step"], "best angle (°)": s["best_angle_deg"],
-                 "direction (+1 up, −1 down)": ", ".join(f"{f} {d:+d}" for f, d in s["direction"].items())}
+        facts = {
+            "factors": ", ".join(s["factors"]),
+            "start angle (PB mean, °)": s["current_angle_deg"],
+            "target (°)": s["target_deg"],
+            "best step": s["best_step"],
+            "best angle (°)": s["best_angle_deg"],
+            "direction (+1 up, −1 down)": ", ".join(f"{f} {d:+d}" for f, d in s["direction"].items()),
+        }
         tables.append(("Path", _csv(folder, "path.csv")))
-        tables.append(("CCD ranges chosen (neighbours of the best step)", table_html(pd.DataFrame(
-            [{"factor": f, "low": lo, "high": hi, "centre": s["ccd"]["centre"][f]} for f, (lo, hi) in s["ccd"]["ranges"].items()]))))
+        tables.append(
+            (
+                "CCD ranges chosen (neighbours of the best step)",
+                table_html(
+                    pd.DataFrame(
+                        [
+                            {"factor": f, "low": lo, "high": hi, "centre": s["ccd"]["centre"][f]}
+                            for f, (lo, hi) in s["ccd"]["ranges"].items()
+                        ]
+                    )
+                ),
+            )
+        )
         if s["ccd"]["fixed"]:
-            tables.append(("Held at the middle level", table_html(pd.DataFrame(
-                [{"factor": f, "value": v} for f, v in s["ccd"]["fixed"].items()]))))
+            tables.append(
+                (
+                    "Held at the middle level",
+                    table_html(
+                        pd.DataFrame([{"factor": f, "value": v} for f, v in s["ccd"]["fixed"].items()])
+                    ),
+                )
+            )
     elif stage == "ccd":
         m = s["model"]
-        facts = {"factors (letters)": ", ".join(f"{L} = {f}" for L, f in s["letters"].items()),
-                 "design": f"{s['n_design_runs']} runs, α = {s['alpha_value']:.4g} ({s['alpha']}), {s['centre']} centre",
-                 "R²": m["r2"], "adjusted R²": m["adj_r2"], "predicted R²": m["pred_r2"],
-                 "adequate precision": m["adeq_precision"], "CV %": m["cv_pct"], "std dev (°)": m["std_dev"],
-                 "model p": m["model_p"], "lack-of-fit p": m["lack_of_fit_p"], "fit": s["weights"],
-                 "outlier rule": s["outlier_rule"], "outlier iteration": s["outlier_stop"]}
+        facts = {
+            "factors (letters)": ", ".join(f"{L} = {f}" for L, f in s["letters"].items()),
+            "design": f"{s['n_design_runs']} runs, α = {s['alpha_value']:.4g} ({s['alpha']}), {s['centre']} centre",
+            "R²": m["r2"],
+            "adjusted R²": m["adj_r2"],
+            "predicted R²": m["pred_r2"],
+            "adequate precision": m["adeq_precision"],
+            "CV %": m["cv_pct"],
+            "std dev (°)": m["std_dev"],
+            "model p": m["model_p"],
+            "lack-of-fit p": m["lack_of_fit_p"],
+            "fit": s["weights"],
+            "outlier rule": s["outlier_rule"],
+            "outlier iteration": s["outlier_stop"],
+        }
         equations = [("coded", m["coded_equation"]), ("actual", m.get("actual_equation", ""))]
         notes += s.get("bounds_warnings", [])
         notes.append(s["outlier_note"])
@@ -151,44 +233,114 @@ def _route_section(study: Study, stage: str) -> dict | None:
             notes.append(f"dropped failed row {d['row']} ({d['point_type']}, {d['status']}: {d['reason']})")
         tables.append(("ANOVA (type III partial sums of squares)", _csv(folder, "anova.csv", index=True)))
         tables.append(("Coefficients", _csv(folder, "coefficients.csv")))
-        tables.append(("Outlier groups (rows are 1-based design rows)", table_html(pd.DataFrame([
-            {"group": g["group"], "piles": g["n_piles"], "R²": g["stats"]["r2"],
-             f"flagged ({s['outlier_rule']})": ", ".join(map(str, g["flagged_rows"])) or "none",
-             "paper rule Δq": g["paper_threshold_deg"],
-             "paper rule rows": ", ".join(map(str, g["paper_rule_rows"])) or "none",
-             "Bonferroni bound": g["studentized_bound"], "max |t|": g["max_abs_studentized_t"],
-             "studentised rows": ", ".join(map(str, g["studentized_rows"])) or "none",
-             "equation": g["equation"]} for g in s["groups"]]))))
-        tables.append(("Response per group (θg = mean angle of the row in group g)", _csv(folder, "groups.csv")))
-        tables.append(("Every pile (design and re-runs)", _csv(folder, "runs.csv",
-                                                            ["row", "point_type", "replicate", "round"] + _RUN_COLS)))
+        tables.append(
+            (
+                "Outlier groups (rows are 1-based design rows)",
+                table_html(
+                    pd.DataFrame(
+                        [
+                            {
+                                "group": g["group"],
+                                "piles": g["n_piles"],
+                                "R²": g["stats"]["r2"],
+                                f"flagged ({s['outlier_rule']})": ", ".join(map(str, g["flagged_rows"]))
+                                or "none",
+                                "paper rule Δq": g["paper_threshold_deg"],
+                                "paper rule rows": ", ".join(map(str, g["paper_rule_rows"])) or "none",
+                                "Bonferroni bound": g["studentized_bound"],
+                                "max |t|": g["max_abs_studentized_t"],
+                                "studentised rows": ", ".join(map(str, g["studentized_rows"])) or "none",
+                                "equation": g["equation"],
+                            }
+                            for g in s["groups"]
+                        ]
+                    )
+                ),
+            )
+        )
+        tables.append(
+            ("Response per group (θg = mean angle of the row in group g)", _csv(folder, "groups.csv"))
+        )
+        tables.append(
+            (
+                "Every pile (design and re-runs)",
+                _csv(folder, "runs.csv", ["row", "point_type", "replicate", "round"] + _RUN_COLS),
+            )
+        )
     else:  # optimize
         v = s["verification"]
-        facts = {"target (°)": s["target_deg"], "method": s["method"], "predicted (°)": s["predicted_deg"],
-                 "95 % prediction interval (°)": " – ".join(f"{x:.2f}" for x in s["prediction_interval_deg"])}
+        facts = {
+            "target (°)": s["target_deg"],
+            "method": s["method"],
+            "predicted (°)": s["predicted_deg"],
+            "95 % prediction interval (°)": " – ".join(f"{x:.2f}" for x in s["prediction_interval_deg"]),
+        }
         if v.get("piles"):
-            facts.update({"verification piles (ok)": f"{v['n_ok']} of {v['piles']}", "simulated mean (°)": v["mean_deg"],
-                          "left / right (°)": f"{_fmt(v['left_mean_deg'])} / {_fmt(v['right_mean_deg'])}",
-                          "left − right (°)": v["left_minus_right_deg"], "SEM (°)": v["sem_deg"],
-                          "error to target (°)": v["error_deg"],
-                          "error 95 % CI (°)": " … ".join(f"{x:.2f}" for x in v["error_ci95_deg"]) if v.get("error_ci95_deg") else None,
-                          "relative error %": v["relative_error_pct"]})
+            facts.update(
+                {
+                    "verification piles (ok)": f"{v['n_ok']} of {v['piles']}",
+                    "simulated mean (°)": v["mean_deg"],
+                    "left / right (°)": f"{_fmt(v['left_mean_deg'])} / {_fmt(v['right_mean_deg'])}",
+                    "left − right (°)": v["left_minus_right_deg"],
+                    "SEM (°)": v["sem_deg"],
+                    "error to target (°)": v["error_deg"],
+                    "error 95 % CI (°)": " … ".join(f"{x:.2f}" for x in v["error_ci95_deg"])
+                    if v.get("error_ci95_deg")
+                    else None,
+                    "relative error %": v["relative_error_pct"],
+                }
+            )
         notes.append(s["non_uniqueness_note"])
-        tables.append(("Calibrated parameter set", table_html(pd.DataFrame(
-            [{"key": k, "parameter": PARAMETERS[k.removesuffix('_J_m3')][0], "value": val,
-              "from": "optimum" if k.removesuffix("_J_m3") in s["factors"] else "middle level / study value"}
-             for k, val in s["calibrated"].items()]))))
-        tables.append(("Solutions (closest to centre = the paper's; desirability)", _csv(folder, "solutions.csv")))
-        tables.append(("Level set ŷ = target and prediction-interval band: extent per parameter",
-                       _csv(folder, "level_set_extents.csv", index=True)))
-        tables.append(("Verification piles", _csv(folder, "verification.csv",
-                                                  ["pile", "left_minus_right_deg"] + _RUN_COLS)))
+        tables.append(
+            (
+                "Calibrated parameter set",
+                table_html(
+                    pd.DataFrame(
+                        [
+                            {
+                                "key": k,
+                                "parameter": PARAMETERS[k.removesuffix("_J_m3")][0],
+                                "value": val,
+                                "from": "optimum"
+                                if k.removesuffix("_J_m3") in s["factors"]
+                                else "middle level / study value",
+                            }
+                            for k, val in s["calibrated"].items()
+                        ]
+                    )
+                ),
+            )
+        )
+        tables.append(
+            ("Solutions (closest to centre = the paper's; desirability)", _csv(folder, "solutions.csv"))
+        )
+        tables.append(
+            (
+                "Level set ŷ = target and prediction-interval band: extent per parameter",
+                _csv(folder, "level_set_extents.csv", index=True),
+            )
+        )
+        tables.append(
+            (
+                "Verification piles",
+                _csv(folder, "verification.csv", ["pile", "left_minus_right_deg"] + _RUN_COLS),
+            )
+        )
     images = [i for i in (_img(folder, n) for n in s.get("plots", [])) if i]
-    return {"id": stage, "title": TITLES[stage], "facts": _kv(facts), "accounting": _kv(acct),
-            "tables": [(t, h) for t, h in tables if h], "images": images, "notes": notes, "equations": equations}
+    return {
+        "id": stage,
+        "title": TITLES[stage],
+        "facts": _kv(facts),
+        "accounting": _kv(acct),
+        "tables": [(t, h) for t, h in tables if h],
+        "images": images,
+        "notes": notes,
+        "equations": equations,
+    }
 
 
 # ---- the loop: measurement sets, their steps and their piles -----------------------------------------
+
 
 def _load_study(path: Path):
     try:
@@ -224,10 +376,17 @@ def _pile_cell(index, st, cond, values, effects, label) -> dict:
     if run is None:
         return {"label": label, "uri": None, "note": "no recorded run of this model at this condition"}
     f = P.run_facts(run)
-    note = f"{f.get('status')}; sector angle {L.fmt(L.num(f.get('angle_deg')))}°, height " \
-           f"{L.fmt(L.num(f.get('height_mm')))} mm (simulated scale), run {run.name[:10]}"
-    return {"label": label, "uri": P.pile_overlay(run), "note": note, "run": str(run),
-            "vtk": str(run / "final.vtk") if (run / "final.vtk").is_file() else None}
+    note = (
+        f"{f.get('status')}; sector angle {L.fmt(L.num(f.get('angle_deg')))}°, height "
+        f"{L.fmt(L.num(f.get('height_mm')))} mm (simulated scale), run {run.name[:10]}"
+    )
+    return {
+        "label": label,
+        "uri": P.pile_overlay(run),
+        "note": note,
+        "run": str(run),
+        "vtk": str(run / "final.vtk") if (run / "final.vtk").is_file() else None,
+    }
 
 
 def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, render_3d: bool) -> dict | None:
@@ -243,8 +402,14 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
     ext_models = []
     for s in exts:
         est = _load_study(s.folder / "study.toml")
-        ext_models.append((s.data.get("effect") or s.folder.name, est,
-                           est.values() if est else None, study_effects(est) if est else None))
+        ext_models.append(
+            (
+                s.data.get("effect") or s.folder.name,
+                est,
+                est.values() if est else None,
+                study_effects(est) if est else None,
+            )
+        )
     obs = L.observables_of(base.data)
     groups: dict = {}
     for r in rows:
@@ -259,20 +424,35 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
             img = (by_line.get(r.get("line")) or {}).get("image")
             if img and csv_path and (csv_path.parent / img).is_file():
                 uri, m = P.photo_overlay(csv_path.parent / img, L.num(cond.get("platform_diameter_mm")))
-                photo = {"label": f"measured: {r.get('experiment')}", "uri": uri, "image": str(csv_path.parent / img),
-                         "note": m.get("error") or f"image method {L.fmt(L.num(m.get('angle_deg')))}° "
-                                                   f"(left {L.fmt(L.num(m.get('left_deg')))}, right "
-                                                   f"{L.fmt(L.num(m.get('right_deg')))})"}
+                photo = {
+                    "label": f"measured: {r.get('experiment')}",
+                    "uri": uri,
+                    "image": str(csv_path.parent / img),
+                    "note": m.get("error")
+                    or f"image method {L.fmt(L.num(m.get('angle_deg')))}° "
+                    f"(left {L.fmt(L.num(m.get('left_deg')))}, right "
+                    f"{L.fmt(L.num(m.get('right_deg')))})",
+                }
                 break
-        cells = [photo, _pile_cell(index, study, cond, base.data.get("values"), base.data.get("effects"),
-                                   "model as compared")]
+        cells = [
+            photo,
+            _pile_cell(
+                index, study, cond, base.data.get("values"), base.data.get("effects"), "model as compared"
+            ),
+        ]
         for name, est, vals, eff in ext_models:
             cells.append(_pile_cell(index, est, cond, vals, eff, f"model with {name}"))
         zs = [abs(L.num(r.get(L.obs_keys(o)["z"]))) for r in rs for o in obs]
         zmax = max([z for z in zs if math.isfinite(z)], default=math.nan)
         bad = math.isfinite(zmax) and zmax > L.BAND_Z
-        cards.append({"label": label, "cells": cells, "bad": bad,
-                      "note": f"largest |z| {L.fmt(zmax)}" + (" (outside the band)" if bad else "")})
+        cards.append(
+            {
+                "label": label,
+                "cells": cells,
+                "bad": bad,
+                "note": f"largest |z| {L.fmt(zmax)}" + (" (outside the band)" if bad else ""),
+            }
+        )
         if math.isfinite(zmax) and zmax > worst_z:
             worst, worst_z = cards[-1], zmax
     views = []
@@ -280,7 +460,9 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
         for c in worst["cells"][1:]:
             if c.get("vtk"):
                 uri, how = P.view_3d(Path(c["vtk"]))
-                views.append({"label": f"{c['label']} at {worst['label']}", "uri": uri, "how": how, "vtk": c["vtk"]})
+                views.append(
+                    {"label": f"{c['label']} at {worst['label']}", "uri": uri, "how": how, "vtk": c["vtk"]}
+                )
     return {"cards": cards, "views": views}
 
 
@@ -299,23 +481,45 @@ def _loop_groups(study: Study, render_3d: bool) -> list[dict]:
         mine = [s for s in steps if group_of[id(s)] == name]
         csv_path = paths.get(name)
         cov = _covariates(D.read_csv_rows(csv_path)) if csv_path else {}
-        after = [(s.data.get("effect") or s.folder.name, [r for r in s.data.get("rows_after") or [] if isinstance(r, dict)])
-                 for s in mine if s.kind == "extend" and s.root == study.root]
+        after = [
+            (
+                s.data.get("effect") or s.folder.name,
+                [r for r in s.data.get("rows_after") or [] if isinstance(r, dict)],
+            )
+            for s in mine
+            if s.kind == "extend" and s.root == study.root
+        ]
         sections = []
         for i, s in enumerate(mine):
             try:
-                sec = L.compare_section(s, cov, after if s.root == study.root else []) if s.kind == "compare" \
+                sec = (
+                    L.compare_section(s, cov, after if s.root == study.root else [])
+                    if s.kind == "compare"
                     else L.SECTIONS[s.kind](s)
+                )
             except Exception as err:  # a file of a shape this code does not know: say so, keep the page
-                sec = {"kind": s.kind, "title": f"{s.kind}: {name}", "facts": "", "tables": [], "images": [],
-                       "notes": [f"{s.folder}: not readable by this report ({type(err).__name__}: {err})"]}
+                sec = {
+                    "kind": s.kind,
+                    "title": f"{s.kind}: {name}",
+                    "facts": "",
+                    "tables": [],
+                    "images": [],
+                    "notes": [f"{s.folder}: not readable by this report ({type(err).__name__}: {err})"],
+                }
             sec["id"] = f"m{k}-{i}-{s.kind}"
             sec["when"] = time.strftime("%Y-%m-%d %H:%M", time.localtime(s.when))
             sec["folder"] = str(s.folder)
             sections.append(sec)
-        groups.append({"id": f"m{k}", "name": name, "csv": str(csv_path) if csv_path else "not found",
-                       "sections": sections, "piles": _piles(study, name, mine, csv_path, render_3d),
-                       "steps": mine})
+        groups.append(
+            {
+                "id": f"m{k}",
+                "name": name,
+                "csv": str(csv_path) if csv_path else "not found",
+                "sections": sections,
+                "piles": _piles(study, name, mine, csv_path, render_3d),
+                "steps": mine,
+            }
+        )
     return groups
 
 
@@ -326,15 +530,19 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
     if opt:
         cal = ", ".join(f"{k} = {L.fmt(L.num(v))}" for k, v in (opt.get("calibrated") or {}).items())
         v = opt.get("verification") or {}
-        lines.append(f"Classic route: calibrated to the target angle of repose {study.target.get('angle_deg')}° "
-                     f"(SD {study.target.get('sd_deg')}°); {cal}; verification mean {L.fmt(L.num(v.get('mean_deg')))}° "
-                     f"over {v.get('n_ok', '–')} piles.")
+        lines.append(
+            f"Classic route: calibrated to the target angle of repose {study.target.get('angle_deg')}° "
+            f"(SD {study.target.get('sd_deg')}°); {cal}; verification mean {L.fmt(L.num(v.get('mean_deg')))}° "
+            f"over {v.get('n_ok', '–')} piles."
+        )
     elif route_sections:
         lines.append("Classic route: " + ", ".join(s["title"] for s in route_sections) + " (no optimum yet).")
     m = re.search(r"#\s*written by (snowcal [^\n]*)", study.source or "")
     if study.calibrated:
-        lines.append(f"Study [calibrated]: {', '.join(f'{k} = {L.fmt(v)}' for k, v in study.calibrated.items())}"
-                     + (f" ({m.group(1)})" if m else ""))
+        lines.append(
+            f"Study [calibrated]: {', '.join(f'{k} = {L.fmt(v)}' for k, v in study.calibrated.items())}"
+            + (f" ({m.group(1)})" if m else "")
+        )
     sets = []
     for g in groups:
         st = g["steps"]
@@ -344,31 +552,50 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
         item = {"name": g["name"], "id": g["id"], "facts": []}
         if comp:
             summ = comp.data.get("summary") or {}
-            item["facts"].append(f"{len(comp.data.get('rows') or [])} measured rows; RMSE as calibrated: " + (
-                ", ".join(f"{o} {L.fmt(L.num((s or {}).get('rmse')))}" for o, s in summ.items()) or L.NA))
+            item["facts"].append(
+                f"{len(comp.data.get('rows') or [])} measured rows; RMSE as calibrated: "
+                + (", ".join(f"{o} {L.fmt(L.num((s or {}).get('rmse')))}" for o, s in summ.items()) or L.NA)
+            )
         if diag:
             d = diag[0].data
             eff = [e for e in d.get("effects") or [] if isinstance(e, dict)]
             if eff:
                 b = eff[0]
-                item["facts"].append(f"diagnosis: best candidate {b.get('name')} (Holm p {L.fmt(L.num(b.get('p_holm')))}, "
-                                     f"ΔBIC {L.fmt(L.num(b.get('delta_bic')))}; "
-                                     f"{'significant' if b.get('significant') else 'not significant'})")
+                item["facts"].append(
+                    f"diagnosis: best candidate {b.get('name')} (Holm p {L.fmt(L.num(b.get('p_holm')))}, "
+                    f"ΔBIC {L.fmt(L.num(b.get('delta_bic')))}; "
+                    f"{'significant' if b.get('significant') else 'not significant'})"
+                )
         for s in exts:
             d = s.data
-            fits = "; ".join(f"{r['parameter']} = {L.fmt(r['value'])} ± {L.fmt(r['sd'])} "
-                             f"(95 % {L.fmt(r['95 % low'])} … {L.fmt(r['95 % high'])})" for r in L.fit_rows(d))
-            rm = ", ".join(f"{r['observable']} {L.fmt(L.num(r['RMSE before']))} → {L.fmt(L.num(r['RMSE after']))}"
-                           for r in L.rmse_rows(d)) or L.NA
-            item["facts"].append(f"added {d.get('effect', s.folder.name)} on {s.root.name}: {fits or L.NA}; RMSE {rm}")
+            fits = "; ".join(
+                f"{r['parameter']} = {L.fmt(r['value'])} ± {L.fmt(r['sd'])} "
+                f"(95 % {L.fmt(r['95 % low'])} … {L.fmt(r['95 % high'])})"
+                for r in L.fit_rows(d)
+            )
+            rm = (
+                ", ".join(
+                    f"{r['observable']} {L.fmt(L.num(r['RMSE before']))} → {L.fmt(L.num(r['RMSE after']))}"
+                    for r in L.rmse_rows(d)
+                )
+                or L.NA
+            )
+            item["facts"].append(
+                f"added {d.get('effect', s.folder.name)} on {s.root.name}: {fits or L.NA}; RMSE {rm}"
+            )
         left = []
         if diag:
             left += L.unexplained_items(diag[-1].data)
         if exts:
             ra = [r for r in exts[-1].data.get("rows_after") or [] if isinstance(r, dict)]
             bad = L.out_of_band(ra, L.observables_of(exts[-1].data))
-            left.append("after the last extension, outside the band: " + ", ".join(bad) if bad
-                        else "after the last extension every row is within |z| ≤ 2" if ra else "")
+            left.append(
+                "after the last extension, outside the band: " + ", ".join(bad)
+                if bad
+                else "after the last extension every row is within |z| ≤ 2"
+                if ra
+                else ""
+            )
         elif comp:
             bad = L.out_of_band(comp.data.get("rows") or [], L.observables_of(comp.data))
             left.append("outside the band: " + ", ".join(bad) if bad else "every row within |z| ≤ 2")
@@ -379,19 +606,42 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
 
 def build_context(study: Study, render_3d: bool = True) -> dict:
     sections = [s for s in (_section(study, st) for st in TITLES) if s]
-    params = pd.DataFrame([{"key": k, "parameter": p.name, "unit": p.unit, "value": p.value, "low": p.low,
-                            "high": p.high, "calibrated": study.calibrated.get(k)} for k, p in study.parameters.items()])
+    params = pd.DataFrame(
+        [
+            {
+                "key": k,
+                "parameter": p.name,
+                "unit": p.unit,
+                "value": p.value,
+                "low": p.low,
+                "high": p.high,
+                "calibrated": study.calibrated.get(k),
+            }
+            for k, p in study.parameters.items()
+        ]
+    )
     route = D.read_json(results_dir(study) / "calibrate.json")
     groups = _loop_groups(study, render_3d)
-    return {"study": study.name, "root": str(study.root), "target": study.target, "sections": sections,
-            "parameters": table_html(params), "generated": time.strftime("%Y-%m-%d %H:%M"),
-            "route": route if route and isinstance(route.get("wall_s"), (int, float)) else None,
-            "groups": groups, "summary": _summary(study, sections, groups), "band_z": L.BAND_Z}
+    return {
+        "study": study.name,
+        "root": str(study.root),
+        "target": study.target,
+        "sections": sections,
+        "parameters": table_html(params),
+        "generated": time.strftime("%Y-%m-%d %H:%M"),
+        "route": route if route and isinstance(route.get("wall_s"), (int, float)) else None,
+        "groups": groups,
+        "summary": _summary(study, sections, groups),
+        "band_z": L.BAND_Z,
+    }
 
 
 def render_report(study: Study, render_3d: bool = True) -> str:
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(data_dir("templates"))),
-                             autoescape=jinja2.select_autoescape(["html", "j2"]), undefined=jinja2.StrictUndefined)
+    env = jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(data_dir("templates"))),
+        autoescape=jinja2.select_autoescape(["html", "j2"]),
+        undefined=jinja2.StrictUndefined,
+    )
     return env.get_template("report.html.j2").render(**build_context(study, render_3d))
 
 
@@ -401,8 +651,10 @@ def write_report(study: Study, out=None, render_3d: bool = True) -> Path:
 
     has_route = any(D.read_stage(study.root, st) is not None for st in TITLES)
     if not has_route and not D.discover(study.root):
-        raise UserError(f"report: nothing to report under {results_dir(study)}; run `snowcal calibrate` "
-                        "(or `snowcal run-pb`, `snowcal compare`) first")
+        raise UserError(
+            f"report: nothing to report under {results_dir(study)}; run `snowcal calibrate` "
+            "(or `snowcal run-pb`, `snowcal compare`) first"
+        )
     path = Path(out) if out else results_dir(study) / "report.html"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(render_report(study, render_3d))

@@ -20,7 +20,17 @@ from calib.sim.runner import run_pile
 from calib.sim.spec import RunSpec, make_spec
 
 HERE = Path(__file__).parent / "hidden"
-KEEP = ("mean_deg", "left_deg", "right_deg", "sector_mean_deg", "height_mm", "n_kept", "n_inserted", "mass_kept_g", "discharge_s")
+KEEP = (
+    "mean_deg",
+    "left_deg",
+    "right_deg",
+    "sector_mean_deg",
+    "height_mm",
+    "n_kept",
+    "n_inserted",
+    "mass_kept_g",
+    "discharge_s",
+)
 
 
 def main(work: Path) -> None:
@@ -30,18 +40,30 @@ def main(work: Path) -> None:
     for name in ("polydisperse", "sintering", "polydisperse_p5.5"):
         folder = HERE / name
         old = RunSpec.from_dict(json.loads((folder / "spec.json").read_text()))
-        spec = make_spec(st, old.values, seed=old.seed, seed_rule="replicate", effects=old.effects,
-                         apparatus_overrides=old.apparatus, conditions=old.conditions,
-                         radius=old.material["radius"])
+        spec = make_spec(
+            st,
+            old.values,
+            seed=old.seed,
+            seed_rule="replicate",
+            effects=old.effects,
+            apparatus_overrides=old.apparatus,
+            conditions=old.conditions,
+            radius=old.material["radius"],
+        )
         assert spec.material == old.material, (name, spec.material, old.material)
         spec = RunSpec.from_dict({**spec.to_dict(), "study_name": old.study_name})
         r = run_pile(spec, work / "runs")
         run = Path(r.run_dir)
         shutil.copy2(run / "in.deck", folder / "in.deck")
         shutil.copy2(run / "spec.json", folder / "spec.json")
-        rec = {k: v for k, v in r.to_dict().items() if k in ("key", "status", "seed", "np", "build", "values", "steps")}
-        rec["observables"] = {k: r.observables[k] for k in KEEP if k in r.observables
-                              and r.observables[k] == r.observables[k]}  # NaN (no pile) left out
+        rec = {
+            k: v
+            for k, v in r.to_dict().items()
+            if k in ("key", "status", "seed", "np", "build", "values", "steps")
+        }
+        rec["observables"] = {
+            k: r.observables[k] for k in KEEP if k in r.observables and r.observables[k] == r.observables[k]
+        }  # NaN (no pile) left out
         (folder / "result.json").write_text(json.dumps(rec, indent=1) + "\n")
         print(name, r.status, r.steps, rec["observables"])
 

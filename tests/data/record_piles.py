@@ -18,8 +18,12 @@ from calib.sim.simulate import simulate
 
 HERE = Path(__file__).parent
 # folder -> (overrides, replicates, which replicate to keep)
-PILES = {"pile_x0_1e5": ({}, 1, 0), "pile_x0_1.3e5": ({"X0": 1.3e5}, 1, 0),
-         "pile_x0_2e5": ({"X0": 2e5}, 2, 1), "clogged_x0_2e5": ({"X0": 2e5}, 2, 0)}
+PILES = {
+    "pile_x0_1e5": ({}, 1, 0),
+    "pile_x0_1.3e5": ({"X0": 1.3e5}, 1, 0),
+    "pile_x0_2e5": ({"X0": 2e5}, 2, 1),
+    "clogged_x0_2e5": ({"X0": 2e5}, 2, 0),
+}
 FILES = ("final.vtk", "spec.json", "series.txt", "screen.txt", "result.json")
 
 
@@ -35,7 +39,9 @@ def main(work: Path) -> None:
         dest.mkdir()
         for f in FILES:
             shutil.copy2(Path(res.run_dir) / f, dest / f)
-        print(name, res.status, res.seed, res.observables.get("n_kept"), res.observables.get("sector_mean_deg"))
+        print(
+            name, res.status, res.seed, res.observables.get("n_kept"), res.observables.get("sector_mean_deg")
+        )
 
 
 if __name__ == "__main__":

@@ -37,8 +37,25 @@ def make(world: Path) -> None:
     cond = world / "cond.csv"
     cond.write_text("experiment,platform_diameter_mm\nP5.5,5.5\nP7,7\nP9,9\n")
     m = str(world / "m_poly.csv")
-    _run(["synth", "--study", str(st), "--effect", "polydisperse=0.25", "--conditions", str(cond), "--out", m,
-          "--noise-deg", "0.5", "--replicates", "2", "--observables", "angle_deg,height_mm,mass_g,discharge_s"])
+    _run(
+        [
+            "synth",
+            "--study",
+            str(st),
+            "--effect",
+            "polydisperse=0.25",
+            "--conditions",
+            str(cond),
+            "--out",
+            m,
+            "--noise-deg",
+            "0.5",
+            "--replicates",
+            "2",
+            "--observables",
+            "angle_deg,height_mm,mass_g,discharge_s",
+        ]
+    )
     _run(["compare", "--study", str(st), "--measurements", m, "--json"])
     _run(["diagnose", "--study", str(st), "--measurements", m, "--json"])
     _run(["extend", "--study", str(st), "--add", "polydisperse", "--measurements", m, "--json"])

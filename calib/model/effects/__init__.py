@@ -17,20 +17,36 @@ from calib.model.effects.base import Effect
 from calib.model.effects.changes import NONE, Changes, Clump, ExtraProperty, Sphere
 
 _MODULES = ("sintering", "polydisperse", "clumps", "membrane_adhesion", "thornton_ning")
-REGISTRY: dict[str, Effect] = {m: importlib.import_module(f"calib.model.effects.{m}").EFFECT
-                               for m in _MODULES}
+REGISTRY: dict[str, Effect] = {
+    m: importlib.import_module(f"calib.model.effects.{m}").EFFECT for m in _MODULES
+}
 CATALOGUE: tuple[str, ...] = tuple(REGISTRY)
 
-__all__ = ["CATALOGUE", "REGISTRY", "Changes", "Clump", "Effect", "ExtraProperty", "NONE", "Sphere",
-           "describe", "get_effect", "null_strength", "parse_effect_option", "params_with", "validate_params"]
+__all__ = [
+    "CATALOGUE",
+    "REGISTRY",
+    "Changes",
+    "Clump",
+    "Effect",
+    "ExtraProperty",
+    "NONE",
+    "Sphere",
+    "describe",
+    "get_effect",
+    "null_strength",
+    "parse_effect_option",
+    "params_with",
+    "validate_params",
+]
 
 
 def get_effect(name: str) -> Effect:
     """The registered Effect `name` (dashes become underscores)."""
     key = name.replace("-", "_")
     if key not in REGISTRY:
-        raise UserError(f"effect {name!r}: unknown (known: {', '.join(CATALOGUE) or 'none yet'}); "
-                        "see `snowcal effects`")
+        raise UserError(
+            f"effect {name!r}: unknown (known: {', '.join(CATALOGUE) or 'none yet'}); see `snowcal effects`"
+        )
     return REGISTRY[key]
 
 
@@ -98,8 +114,16 @@ def describe() -> list[dict]:
     rows = []
     for name in CATALOGUE:
         m = get_effect(name)
-        rows.append({"name": m.NAME, "nested": bool(m.NESTED), "strength": m.STRENGTH,
-                     "params": {k: {"default": v[0], "low": v[1], "high": v[2], "unit": v[3]}
-                                for k, v in m.PARAMS.items()},
-                     "conditions": list(m.CONDITIONS), "explanation": m.EXPLANATION})
+        rows.append(
+            {
+                "name": m.NAME,
+                "nested": bool(m.NESTED),
+                "strength": m.STRENGTH,
+                "params": {
+                    k: {"default": v[0], "low": v[1], "high": v[2], "unit": v[3]} for k, v in m.PARAMS.items()
+                },
+                "conditions": list(m.CONDITIONS),
+                "explanation": m.EXPLANATION,
+            }
+        )
     return rows

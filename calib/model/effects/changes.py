@@ -61,8 +61,10 @@ class Changes:
         for key in list(self.set) + list(self.scale):
             prop, _, pair = key.partition(".")
             if prop not in PROPERTIES or pair not in PAIRS:
-                raise ValueError(f"effect change {key!r}: expected property.pair with property in "
-                                 f"{PROPERTIES} and pair in {PAIRS}")
+                raise ValueError(
+                    f"effect change {key!r}: expected property.pair with property in "
+                    f"{PROPERTIES} and pair in {PAIRS}"
+                )
         bad = set(self.contact) - {"normal_model", "cohesion_model", "limit_force"}
         if bad:
             raise ValueError(f"effect change: unknown contact field(s) {sorted(bad)}")
@@ -76,13 +78,17 @@ def base_table(values: dict, material: dict) -> dict:
     v, m = values, material
     k = v["X0"]
     return {
-        "restitution.snow_snow": v["X1"], "restitution.snow_membrane": v["X4"],
+        "restitution.snow_snow": v["X1"],
+        "restitution.snow_membrane": v["X4"],
         "restitution.snow_funnel": m["restitution_funnel"],
-        "friction.snow_snow": v["X2"], "friction.snow_membrane": v["X5"],
+        "friction.snow_snow": v["X2"],
+        "friction.snow_membrane": v["X5"],
         "friction.snow_funnel": m["friction_funnel"],
-        "rolling.snow_snow": v["X3"], "rolling.snow_membrane": v["X6"],
+        "rolling.snow_snow": v["X3"],
+        "rolling.snow_membrane": v["X6"],
         "rolling.snow_funnel": m["rolling_funnel"],
-        "cohesion.snow_snow": k, "cohesion.snow_membrane": k * m["membrane_cohesion_ratio"],
+        "cohesion.snow_snow": k,
+        "cohesion.snow_membrane": k * m["membrane_cohesion_ratio"],
         "cohesion.snow_funnel": 0.0,
     }
 

@@ -37,8 +37,15 @@ def changes(params: dict, spec) -> Changes:
 
 
 EFFECT = Effect(
-    name="clumps", params={"aspect": (1.0, 1.0, 1.8, "length/width")}, strength="aspect", probe=1.5,
+    name="clumps",
+    params={"aspect": (1.0, 1.0, 1.8, "length/width")},
+    strength="aspect",
+    probe=1.5,
     nested=True,  # approximately: aspect 1 is one sphere, but integrated as a rigid clump
-    explanation=("elongated grains interlock and resist rolling, steepening piles beyond what rolling "
-                 "friction on spheres gives (two overlapping spheres, aspect = length/width)"),
-    changes=changes, null=lambda spec: 1.0)
+    explanation=(
+        "elongated grains interlock and resist rolling, steepening piles beyond what rolling "
+        "friction on spheres gives (two overlapping spheres, aspect = length/width)"
+    ),
+    changes=changes,
+    null=lambda spec: 1.0,
+)

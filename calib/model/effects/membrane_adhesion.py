@@ -18,9 +18,17 @@ def changes(params: dict, spec) -> Changes:
 
 
 EFFECT = Effect(
-    name="membrane_adhesion", params={"k_membrane_J_m3": (1.0e5, 0.0, 6.0e5, "J/m3")},
-    strength="k_membrane_J_m3", probe=3.0e5, nested=True, conditions=("substrate",),
+    name="membrane_adhesion",
+    params={"k_membrane_J_m3": (1.0e5, 0.0, 6.0e5, "J/m3")},
+    strength="k_membrane_J_m3",
+    probe=3.0e5,
+    nested=True,
+    conditions=("substrate",),
     bounded=False,  # two-sided: the platform may hold grains more or less than k x ratio
-    explanation=("grains stick to the platform with their own SJKR energy density, not a fixed ratio of "
-                 "snow-snow cohesion (ice adhesion to PVC differs from ice-ice bonding)"),
-    changes=changes, null=null_strength)
+    explanation=(
+        "grains stick to the platform with their own SJKR energy density, not a fixed ratio of "
+        "snow-snow cohesion (ice adhesion to PVC differs from ice-ice bonding)"
+    ),
+    changes=changes,
+    null=null_strength,
+)

@@ -29,8 +29,14 @@ def changes(params: dict, spec) -> Changes:
 
 
 EFFECT = Effect(
-    name="polydisperse", params={"spread": (0.0, 0.0, 0.35, "relative SD of radius")}, strength="spread",
-    probe=0.25, nested=True,
-    explanation=("natural snow has a spread of grain sizes; small grains fill voids and large ones "
-                 "roll, changing packing and the slope (three sizes, same mean grain volume)"),
-    changes=changes)
+    name="polydisperse",
+    params={"spread": (0.0, 0.0, 0.35, "relative SD of radius")},
+    strength="spread",
+    probe=0.25,
+    nested=True,
+    explanation=(
+        "natural snow has a spread of grain sizes; small grains fill voids and large ones "
+        "roll, changing packing and the slope (three sizes, same mean grain volume)"
+    ),
+    changes=changes,
+)

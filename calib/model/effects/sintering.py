@@ -23,7 +23,13 @@ def changes(params: dict, spec) -> Changes:
 EFFECT = Effect(
     name="sintering",
     params={"slope_per_C": (0.0, 0.0, 0.3, "1/degC"), "T_ref_C": (-10.0, -40.0, 0.0, "degC")},
-    strength="slope_per_C", probe=0.04, nested=True, conditions=("temperature_c",),
-    explanation=("snow-snow cohesion k grows towards 0 degC as sintering necks form: "
-                 "k(T) = k * exp(slope * (T - T_ref)) (and the snow-membrane pair with it)"),
-    changes=changes)
+    strength="slope_per_C",
+    probe=0.04,
+    nested=True,
+    conditions=("temperature_c",),
+    explanation=(
+        "snow-snow cohesion k grows towards 0 degC as sintering necks form: "
+        "k(T) = k * exp(slope * (T - T_ref)) (and the snow-membrane pair with it)"
+    ),
+    changes=changes,
+)

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from calib.model import physics
 from calib.errors import UserError
+from calib.model import physics
 from calib.model.effects.base import Effect
 from calib.model.effects.changes import Changes, ExtraProperty
 
@@ -16,7 +16,12 @@ def _pairs(spec, params):
     E_sf = physics.effective_modulus(m["E_snow"], m["nu_snow"], m["E_funnel"], m["nu_funnel"])
     W = physics.thornton_ning_surface_energy(params["gamma_J_m2"])
     W_m = W * params["gamma_membrane_ratio"]
-    return R, W, W_m, ((W, E_ss, R / 2, "snow-snow"), (W_m, E_sm, R, "snow-membrane"), (0.0, E_sf, R, "snow-funnel"))
+    return (
+        R,
+        W,
+        W_m,
+        ((W, E_ss, R / 2, "snow-snow"), (W_m, E_sm, R, "snow-membrane"), (0.0, E_sf, R, "snow-funnel")),
+    )
 
 
 def check(params: dict, spec) -> None:
@@ -25,8 +30,10 @@ def check(params: dict, spec) -> None:
     for w, E, Rs, name in pairs:
         if w > 0 and not physics.thornton_ning_yield_ok(w, E, Rs, R, params["yield_ratio"]):
             need = physics.thornton_ning_min_yield_ratio(w, E, Rs, R)
-            raise UserError(f"effect thornton_ning: yield_ratio {params['yield_ratio']:g} gives no positive "
-                            f"yield stress for {name} (W = {w:g} J/m2); use at least {need:.3g}")
+            raise UserError(
+                f"effect thornton_ning: yield_ratio {params['yield_ratio']:g} gives no positive "
+                f"yield stress for {name} (W = {w:g} J/m2); use at least {need:.3g}"
+            )
 
 
 def changes(params: dict, spec) -> Changes:
@@ -39,19 +46,32 @@ def changes(params: dict, spec) -> Changes:
         set={"cohesion.snow_snow": 0.0},
         contact={"normal_model": "thornton_ning", "cohesion_model": "off", "limit_force": False},
         extra_properties=(
-            ExtraProperty("tn1", "surfaceEnergy",
-                          pairs={"snow_snow": W, "snow_membrane": W_m, "snow_funnel": 0.0}),
-            ExtraProperty("tn2", "coefficientYieldRatio",
-                          types={t: params["yield_ratio"] for t in ("snow", "membrane", "funnel")}),
-        ))
+            ExtraProperty(
+                "tn1", "surfaceEnergy", pairs={"snow_snow": W, "snow_membrane": W_m, "snow_funnel": 0.0}
+            ),
+            ExtraProperty(
+                "tn2",
+                "coefficientYieldRatio",
+                types={t: params["yield_ratio"] for t in ("snow", "membrane", "funnel")},
+            ),
+        ),
+    )
 
 
 EFFECT = Effect(
     name="thornton_ning",
-    params={"gamma_J_m2": (0.23, 0.01, 2.0, "J/m2"), "yield_ratio": (0.05, 0.02, 0.3, "a_y/R"),
-            "gamma_membrane_ratio": (1.0, 0.0, 2.0, "-")},
-    strength="gamma_J_m2", probe=0.23,
+    params={
+        "gamma_J_m2": (0.23, 0.01, 2.0, "J/m2"),
+        "yield_ratio": (0.05, 0.02, 0.3, "a_y/R"),
+        "gamma_membrane_ratio": (1.0, 0.0, 2.0, "-"),
+    },
+    strength="gamma_J_m2",
+    probe=0.23,
     nested=False,  # replaces the contact law: compared by BIC, not a likelihood ratio
-    explanation=("contacts yield plastically and stick by JKR adhesion (Thornton-Ning) instead of "
-                 "elastic Hertz plus an area-proportional SJKR pull"),
-    changes=changes, check=check)
+    explanation=(
+        "contacts yield plastically and stick by JKR adhesion (Thornton-Ning) instead of "
+        "elastic Hertz plus an area-proportional SJKR pull"
+    ),
+    changes=changes,
+    check=check,
+)

@@ -20,8 +20,19 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROUTE_FILES = ["stage.json", "points.csv", "runs.csv", "effects.csv", "path.csv", "anova.csv", "coefficients.csv",
-               "groups.csv", "solutions.csv", "level_set_extents.csv", "verification.csv"]
+ROUTE_FILES = [
+    "stage.json",
+    "points.csv",
+    "runs.csv",
+    "effects.csv",
+    "path.csv",
+    "anova.csv",
+    "coefficients.csv",
+    "groups.csv",
+    "solutions.csv",
+    "level_set_extents.csv",
+    "verification.csv",
+]
 LOOP_FILES = {"compare": "compare.json", "diagnose": "diagnosis.json", "plan": "plan.json"}
 
 
@@ -34,16 +45,60 @@ def make(world: Path) -> None:
     (world / "st" / "study.toml").write_text(t.replace("angle_deg = 40.75", "angle_deg = 30.0", 1))
     run("calibrate", "--study", "st", "--quick", "--steps", "3", "--jobs", "2")
     (world / "cond.csv").write_text("experiment,temperature_c\nT-18,-18\nT-10,-10\nT-2,-2\n")
-    run("synth", "--study", "st", "--effect", "sintering=0.05", "--conditions", "cond.csv", "--out", "m_sinter.csv",
-        "--noise-deg", "0.5", "--replicates", "2", "--seed", "1", "--jobs", "2")
+    run(
+        "synth",
+        "--study",
+        "st",
+        "--effect",
+        "sintering=0.05",
+        "--conditions",
+        "cond.csv",
+        "--out",
+        "m_sinter.csv",
+        "--noise-deg",
+        "0.5",
+        "--replicates",
+        "2",
+        "--seed",
+        "1",
+        "--jobs",
+        "2",
+    )
     run("compare", "--study", "st", "--measurements", "m_sinter.csv", "--replicates", "2", "--jobs", "2")
-    out = run("diagnose", "--study", "st", "--measurements", "m_sinter.csv", "--effects", "sintering,polydisperse",
-              "--replicates", "2", "--jobs", "2", "--json", capture_output=True, text=True).stdout
+    out = run(
+        "diagnose",
+        "--study",
+        "st",
+        "--measurements",
+        "m_sinter.csv",
+        "--effects",
+        "sintering,polydisperse",
+        "--replicates",
+        "2",
+        "--jobs",
+        "2",
+        "--json",
+        capture_output=True,
+        text=True,
+    ).stdout
     d = json.loads(out.strip().splitlines()[-1])
     hint = [e["strength_estimate"] for e in d["effects"] if e["name"] == "sintering"][0]
     run("plan", "--study", "st", "--conditions", "cond.csv", "--jobs", "2", "--json", capture_output=True)
-    run("extend", "--study", "st", "--add", "sintering", "--measurements", "m_sinter.csv", "--replicates", "1",
-        "--hint", str(hint), "--jobs", "2")
+    run(
+        "extend",
+        "--study",
+        "st",
+        "--add",
+        "sintering",
+        "--measurements",
+        "m_sinter.csv",
+        "--replicates",
+        "1",
+        "--hint",
+        str(hint),
+        "--jobs",
+        "2",
+    )
 
 
 def copy(world: Path, dest: Path) -> int:
@@ -68,7 +123,9 @@ def copy(world: Path, dest: Path) -> int:
                 if cell.get("image"):
                     files.add(Path(cell["image"]))
                 if cell.get("run"):
-                    files |= {Path(cell["run"]) / n for n in ("spec.json", "result.json", "silhouette_debug.png")}
+                    files |= {
+                        Path(cell["run"]) / n for n in ("spec.json", "result.json", "silhouette_debug.png")
+                    }
         for v in (g["piles"] or {}).get("views", []):
             files.add(Path(v["vtk"]))
     keep = {"record.py"}
