@@ -50,13 +50,16 @@ demo: install
 	$(SNOWCAL) calibrate --study $(DEMO_DIR)/study.toml
 	$(SNOWCAL) report --study $(DEMO_DIR)/study.toml
 
-# make test installed LIGGGHTS, so a LIGGGHTS test must run, never skip (conftest turns a skip into an error).
-test: install
+# make test runs lint first, then pytest. It installed LIGGGHTS, so a LIGGGHTS test must run, never skip
+# (conftest turns a skip into an error).
+test: install lint
 	SNOWCAL_REQUIRE_LIGGGHTS=1 SNOWCAL_REQUIRE_CHROMIUM=1 $(VPY) -m pytest -q -ra
 
-# ruff over the tree ([tool.ruff] in pyproject.toml); to be added to `test` once the tree is formatted
+# ruff over the tree ([tool.ruff] in pyproject.toml): the linter, then the formatter's check (changes nothing)
+LINT_DIRS := calib tests bench tools
 lint: install
-	$(VPY) -m ruff check calib tests bench
+	$(VPY) -m ruff check $(LINT_DIRS)
+	$(VPY) -m ruff format --check $(LINT_DIRS)
 
 test-fast: install
 	$(VPY) -m pytest -q -m "not liggghts"

@@ -1,11 +1,12 @@
-"""Benchmark the whole calibration route with real LIGGGHTS: DEM runs and wall time per stage, and the final error.
+"""Benchmark the whole calibration route with real LIGGGHTS: DEM runs and wall time per stage, and the
+final error.
 
     python bench/bench_calibrate.py                  # tiny preset, reduced counts (≈ 5–10 min on 2 cores)
     python bench/bench_calibrate.py --preset small   # the demo study with the full counts (hours)
 
-Writes bench/calibrate.md (or --out). Every run starts from an empty run cache in a fresh folder (--workdir), so the
-numbers are cold-cache costs. Tiny-preset angles are toys: the tiny study's target and X0 range are set as in
-tests/test_calibrate_e2e.py so that piles neither clog nor run off.
+Writes bench/calibrate.md (or --out). Every run starts from an empty run cache in a fresh folder
+(--workdir), so the numbers are cold-cache costs. Tiny-preset angles are toys: the tiny study's target and
+X0 range are set as in tests/test_calibrate_e2e.py so that piles neither clog nor run off.
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ def make_study(folder: Path, preset: str, cfg: dict) -> Path:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", choices=["tiny", "small"], default="tiny")
     ap.add_argument("--workdir", default=None, help="folder for the study (default: a new temporary folder)")
     ap.add_argument("--out", default=str(HERE / "calibrate.md"))
@@ -93,16 +94,19 @@ def main(argv=None) -> int:
     v = out["optimize"]["verification"]
     ccd = out["ccd"]
     ci = v.get("error_ci95_deg")
+    lof_p = ccd["model"]["lack_of_fit_p"]
     lines = [
         "# Calibration route benchmark (`bench/bench_calibrate.py`)",
         "",
         f"Preset **{a.preset}**, {st.n_grains} grains per pile, target {st.target['angle_deg']:g}°; "
         f"{cores} cores, runs 2 at a time by default; LIGGGHTS from Debian; {platform.platform()}; "
-        f"{time.strftime('%Y-%m-%d')}. Cold cache (fresh study folder). Options: centre runs {cfg['centre']}, "
-        f"≤ {cfg['max_rounds']} outlier re-run rounds ({ccd['outlier_rule']} rule), {cfg['verify']} verification "
+        f"{time.strftime('%Y-%m-%d')}. Cold cache (fresh study folder). "
+        f"Options: centre runs {cfg['centre']}, "
+        f"≤ {cfg['max_rounds']} outlier re-run rounds ({ccd['outlier_rule']} rule), "
+        f"{cfg['verify']} verification "
         f"piles, axial bounds {cfg['bounds']}. Load average at start {load0:.1f} / at end "
-        f"{os.getloadavg()[0] if hasattr(os, 'getloadavg') else float('nan'):.1f} (wall times scale with other work "
-        "on the machine).",
+        f"{os.getloadavg()[0] if hasattr(os, 'getloadavg') else float('nan'):.1f} "
+        "(wall times scale with other work on the machine).",
         "",
         "| stage | piles | new DEM runs | wall time (s) | LIGGGHTS time summed over runs (s) |",
         "|---|---|---|---|---|",
@@ -116,7 +120,7 @@ def main(argv=None) -> int:
         + (f" — {'; '.join(out['ascent']['warnings'])}" if out["ascent"]["warnings"] else ""),
         f"- CCD: {ccd['n_design_runs']} design runs, {len(ccd['groups'])} group(s); {ccd['outlier_stop']}; "
         f"final R² {ccd['model']['r2']:.3f}, pred R² {ccd['model']['pred_r2']:.3f}, lack-of-fit p "
-        f"{ccd['model']['lack_of_fit_p'] if ccd['model']['lack_of_fit_p'] is None else round(ccd['model']['lack_of_fit_p'], 3)}",
+        f"{lof_p if lof_p is None else round(lof_p, 3)}",
         f"- Predicted angle at the optimum {out['optimize']['predicted_deg']:.2f}° (95 % PI "
         f"{out['optimize']['prediction_interval_deg'][0]:.2f}–{out['optimize']['prediction_interval_deg'][1]:.2f}°)",
         f"- **Verification: {v['n_ok']}/{v['piles']} piles, mean {v['mean_deg']:.2f}° (left−right "
@@ -125,8 +129,9 @@ def main(argv=None) -> int:
         + "**",
         "- Calibrated: " + ", ".join(f"{k} = {val:.4g}" for k, val in out["optimize"]["calibrated"].items()),
         "",
-        "Tiny-preset angles are grain-scale toys (about 13 grains across the platform); these numbers measure the "
-        "cost and the plumbing of the route, not the quality of a calibration. `--preset small` gives the demo's "
+        "Tiny-preset angles are grain-scale toys (about 13 grains across the platform); these numbers "
+        "measure the cost and the plumbing of the route, not the quality of a calibration. "
+        "`--preset small` gives the demo's "
         "counts (PB 12 + ascent 6 + CCD 38 + re-runs + 3 verification ≈ 60–70 piles of ~1 min/core).",
         "",
     ]

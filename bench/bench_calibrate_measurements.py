@@ -34,7 +34,7 @@ def run(name, n, seed0=1000):
         rows.append(
             {
                 "conv": r["converged"],
-                "interior": not any(b and not l for b, l in zip(r["at_bound"], r["at_limit"])),
+                "interior": not any(b and not lim for b, lim in zip(r["at_bound"], r["at_limit"])),
                 "cover": (iv[:, 0] <= w.truth) & (w.truth <= iv[:, 1]),
                 "z": (r["theta"] - w.truth) / r["sd"],
                 "rounds": len(r["rounds"]),
@@ -51,11 +51,13 @@ def main():
     lines = [
         "# Trust-region calibration against measurements: coverage on worlds with a known truth",
         "",
-        f"`python bench/bench_calibrate_measurements.py {n}` ({n} repeats per world; analytic stand-ins, not DEM:",
+        f"`python bench/bench_calibrate_measurements.py {n}` "
+        f"({n} repeats per world; analytic stand-ins, not DEM:",
         "`calib.validate.worlds`). The first box excludes the truth in both parameters. 90 % intervals:",
         "estimate +- q SD, q = t(M - d). SE of a coverage = sqrt(p (1 - p) / n).",
         "",
-        "| world | parameter | truth | first box | converged | interior | coverage 90 % (SE) | SD of z | median half-width | rounds | piles |",
+        "| world | parameter | truth | first box | converged | interior | coverage 90 % (SE) | SD of z "
+        "| median half-width | rounds | piles |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name in WORLDS:
@@ -68,7 +70,8 @@ def main():
             lines.append(
                 f"| {name} | {p} | {w.truth[i]:.4g} | [{lo[i]:.4g}, {hi[i]:.4g}] | "
                 f"{np.mean([r['conv'] for r in rows]):.2f} | {np.mean([r['interior'] for r in rows]):.2f} | "
-                f"{c:.3f} ({np.sqrt(c * (1 - c) / n):.3f}) | {np.std(z[:, i]):.2f} | {np.median(half[:, i]):.3g} | "
+                f"{c:.3f} ({np.sqrt(c * (1 - c) / n):.3f}) | {np.std(z[:, i]):.2f} | "
+                f"{np.median(half[:, i]):.3g} | "
                 f"{np.mean([r['rounds'] for r in rows]):.1f} | {np.mean([r['piles'] for r in rows]):.0f} |"
             )
     lines += ["", f"Wall time {time.perf_counter() - t0:.0f} s (shared machine).", ""]

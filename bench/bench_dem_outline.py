@@ -72,7 +72,7 @@ def compare(g: ob.Grains, r_plat: float, thick: float, rule: str) -> dict:
     )
     out = {}
     for side in ("left", "right"):
-        deg = lambda r: getattr(r, f"{side}_deg")  # noqa: E731
+        deg = lambda r, side=side: getattr(r, f"{side}_deg")  # noqa: E731
         out[side] = (
             deg(a) - deg(b),
             deg(a2) - deg(a),

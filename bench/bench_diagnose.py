@@ -100,7 +100,8 @@ def main():
         "| step | DEM runs (specs) | new runs | wall s |",
         "|---|---|---|---|",
         f"| diagnose (signatures, all candidates) | {diag['n_runs']} | {diag['n_new_runs']} | {t_diag:.0f} |",
-        f"| extend --add {top['name']} (1-D surrogate + before/after compare) | {ext['n_runs']} | - | {t_ext:.0f} |",
+        f"| extend --add {top['name']} (1-D surrogate + before/after compare) | {ext['n_runs']} | - "
+        f"| {t_ext:.0f} |",
         f"| naive: full 2-D recalibration per candidate | {naive_specs} | - | {t_naive:.0f} ({how}) |",
         "",
         "## diagnosis of the hidden-effect set",
@@ -110,7 +111,8 @@ def main():
     ]
     for e in diag["effects"]:
         lines.append(
-            f"| {e['name']} | {e['p_holm']:.3g} | {e['delta_bic']:.1f} | {e['rmse_after']:.2f} | {e['cos_base_span']:.2f} |"
+            f"| {e['name']} | {e['p_holm']:.3g} | {e['delta_bic']:.1f} | {e['rmse_after']:.2f} "
+            f"| {e['cos_base_span']:.2f} |"
         )
     lines += [
         "",
@@ -132,7 +134,8 @@ def main():
         "8 rows (4 temperatures x 2), sigma 1 deg, probe noise 0.5, candidates sintering-like and "
         "offset-like (collinear with the base parameter), alpha 0.01, Holm over 2.",
         "",
-        f"- false-positive rate (any candidate significant, no effect): {rates['null']['any']:.4f} (2000 datasets)",
+        f"- false-positive rate (any candidate significant, no effect): {rates['null']['any']:.4f} "
+        "(2000 datasets)",
     ]
     for s in (0.005, 0.01, 0.02, 0.03):
         lines.append(f"- power at strength {s}: {rates[f'power_{s}']['first']:.3f} (500 datasets)")

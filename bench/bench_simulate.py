@@ -9,8 +9,8 @@ What it measures (issue 2):
 - peak memory per pile (ru_maxrss of the mpirun/LIGGGHTS children, each pile in its own Python process);
 - the whitelisted contact model (hertz + sjkr, rolling friction off) against the one used (+ epsd2).
 
-Every pile runs in a fresh cache folder, so nothing is reused. Run: python bench/bench_simulate.py [--sections sizes,batch,np2,model]
-(about 10-20 minutes on 2 cores).
+Every pile runs in a fresh cache folder, so nothing is reused.
+Run: python bench/bench_simulate.py [--sections sizes,batch,np2,model] (about 10-20 minutes on 2 cores).
 """
 
 from __future__ import annotations
@@ -132,7 +132,8 @@ def fmt(v, d=2):
 
 
 MD = HERE / "simulate.md"
-# the raw section results ride along at the end of simulate.md, so one section can be re-run (--sections np2,model)
+# the raw section results ride along at the end of simulate.md, so one section can be re-run
+# (--sections np2,model)
 _DATA_TAG = "<!-- bench-data"
 
 
@@ -218,7 +219,8 @@ def render_md(data: dict) -> str:
     lines = [
         "# Simulation benchmark (real LIGGGHTS)",
         "",
-        f"CPU: {cpu_model()}, {os.cpu_count()} cores; LIGGGHTS build {liggghts_build()}. The machine is shared "
+        f"CPU: {cpu_model()}, {os.cpu_count()} cores; LIGGGHTS build {liggghts_build()}. "
+        "The machine is shared "
         "with other engineers running LIGGGHTS: the load average (1, 5, 15 min) before each run is in the "
         "tables; with load above 2 on 2 cores the times are upper bounds.",
         "",
@@ -265,7 +267,8 @@ def render_md(data: dict) -> str:
         for jobs, r in b.items():
             j = int(jobs)
             lines.append(
-                f"| {j} | {r['wall']:.1f} | {r['lig']:.1f} | {r['wsum']:.1f} | {r['wall'] / (r['lig'] / j):.3f} "
+                f"| {j} | {r['wall']:.1f} | {r['lig']:.1f} | {r['wsum']:.1f} | "
+                f"{r['wall'] / (r['lig'] / j):.3f} "
                 f"| {w1 / r['wall']:.2f} | {w1 / r['wall'] / j:.2f} | {', '.join(r['statuses'])} | "
                 f"{r['load_before']} / {r['load_after']} |"
             )
@@ -290,7 +293,8 @@ def render_md(data: dict) -> str:
             lines.append(
                 f"| {np_} | {r['status']} | {r['steps']} | {r['liggghts_s']:.1f} | {p / 1e6:.2f} | "
                 f"{p / p1:.2f} | {r1['liggghts_s'] / r['liggghts_s']:.2f} | "
-                f"{fmt(r.get('observables', {}).get('mean_deg'))} | {r['maxrss_mb']:.0f} | {r['load_before']} |"
+                f"{fmt(r.get('observables', {}).get('mean_deg'))} | {r['maxrss_mb']:.0f} | "
+                f"{r['load_before']} |"
             )
         lines += [
             "",

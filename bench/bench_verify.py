@@ -16,22 +16,25 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).parent))
 
-from machine import cpu_model, loadavg  # bench/machine.py
+# Below the sys.path lines above: they make calib and bench/machine.py importable from a checkout.
+from machine import cpu_model, loadavg  # noqa: E402 (bench/machine.py)
 
-from calib.model import presets
-from calib.model.study import parse
-from calib.sim import verify as V
-from calib.sim.runner import liggghts_build
-from calib.viz.plots_verify import verify_plot
+from calib.model import presets  # noqa: E402
+from calib.model.study import parse  # noqa: E402
+from calib.sim import verify as V  # noqa: E402
+from calib.sim.runner import liggghts_build  # noqa: E402
+from calib.viz.plots_verify import verify_plot  # noqa: E402
 
 DOC = ROOT / "docs" / "verification.md"
 START, END = "<!-- verify-table:start -->", "<!-- verify-table:end -->"
 
 
 def dt_sweep(mat, folder: Path) -> str:
-    """Impact error against the exact law at several Rayleigh fractions, three restitutions (grain-grain)."""
+    """Impact error against the exact law at several Rayleigh fractions, three restitutions
+    (grain-grain)."""
     lines = [
-        "| Rayleigh fraction | dt (s) | e set | e realised (law) | steps per contact | e error | contact-time error |",
+        "| Rayleigh fraction | dt (s) | e set | e realised (law) | steps per contact | e error "
+        "| contact-time error |",
         "|---|---|---|---|---|---|---|",
     ]
     for frac in (0.2, 0.15, 0.1, 0.05):
@@ -69,7 +72,8 @@ def main() -> None:
             f"Verdict: {'PASS' if V.passed(results) else 'FAIL'}.",
             "",
             V.markdown_table(results),
-            "Impact at other time steps (grain-grain, v = 0.5 m/s; error against the exact solution of the law):",
+            "Impact at other time steps (grain-grain, v = 0.5 m/s; "
+            "error against the exact solution of the law):",
             "",
             sweep,
             "![verify series](verification.png)",

@@ -1,11 +1,13 @@
-"""The whole calibration route with the REAL LIGGGHTS engine on the tiny preset (≈ 50 piles of ~10 s, 2 at a time).
+"""The whole calibration route with the REAL LIGGGHTS engine on the tiny preset (≈ 50 piles of ~10 s, 2 at
+a time).
 
-The tiny study's ranges are narrowed so that piles neither clog nor run off (checked with real runs: in the tiny
-apparatus the funnel jams between k = 1.6e5 and 2.0e5 J/m3; every PB12 corner with X0 in 1.0e5–1.4e5 and the preset
-friction ranges gives a measured pile), and the target is set inside what the tiny piles produce (their angles are
-toys, 15–38°, not the paper's 40.75°). The route runs with 3 centre points, at most 2 outlier rounds and 2
-verification piles. What it checks: every stage's files exist, every pile's status is recorded, a [calibrated] table
-was written; not the calibrated numbers (tiny piles are too rough for that).
+The tiny study's ranges are narrowed so that piles neither clog nor run off (checked with real runs: in the
+tiny apparatus the funnel jams between k = 1.6e5 and 2.0e5 J/m3; every PB12 corner with X0 in 1.0e5–1.4e5
+and the preset friction ranges gives a measured pile), and the target is set inside what the tiny piles
+produce (their angles are toys, 15–38°, not the paper's 40.75°). The route runs with 3 centre points, at
+most 2 outlier rounds and 2 verification piles. What it checks: every stage's files exist, every pile's
+status is recorded, a [calibrated] table was written; not the calibrated numbers (tiny piles are too rough
+for that).
 """
 
 from __future__ import annotations

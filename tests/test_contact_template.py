@@ -59,8 +59,8 @@ def test_contact_macros_render_same_law_for_other_type_counts():
     text = tmpl.render()
     assert "coefficientRestitution peratomtypepair 2 0.5 0.5 0.5 0.5" in text
     assert (
-        "pair_style      gran model hertz tangential history cohesion sjkr rolling_friction epsd2 limitForce on"
-        in text
+        "pair_style      gran model hertz tangential history cohesion sjkr rolling_friction epsd2 "
+        "limitForce on" in text
     )
     assert text.rstrip().endswith(
         "model hertz tangential history cohesion sjkr rolling_friction epsd2 "

@@ -80,8 +80,9 @@ def test_rendered_numbers_round_trip(ctx):
 
 
 def test_study_name_cannot_inject_a_command(tiny_text):
-    """Through the study file a name with a line break is refused; any other text reaches the deck only as a
-    sanitised word inside one comment line. The deck sanitiser is also checked on its own (defence in depth)."""
+    """Through the study file a name with a line break is refused; any other text reaches the deck only as
+    a sanitised word inside one comment line. The deck sanitiser is also checked on its own (defence in
+    depth)."""
     from calib.errors import UserError
 
     base = parse(tiny_text)

@@ -204,7 +204,7 @@ def test_categorical_pattern_at_condition_level():
     rng = np.random.default_rng(10)
     hits_null, hits_alt = 0, 0
     labels = ["pvc", "pvc", "steel", "steel", "wood", "wood"]
-    for i in range(40):
+    for _ in range(40):
         for shift, key in ((0.0, "null"), (6.0, "alt")):
             cd, c, _p, _t = SI.simulate(rng, "cliff")
             cd.d[2:4, 0] += shift  # the steel conditions' angles

@@ -27,7 +27,7 @@ def test_plugin_contract(name):
     m = E.get_effect(name)
     assert m.NAME == name and isinstance(m.EXPLANATION, str) and "\n" not in m.EXPLANATION
     assert m.STRENGTH in m.PARAMS and isinstance(m.NESTED, bool)
-    for k, (d, lo, hi, unit) in m.PARAMS.items():
+    for d, lo, hi, unit in m.PARAMS.values():
         assert lo <= d <= hi and isinstance(unit, str)
     _, lo, hi, _ = m.PARAMS[m.STRENGTH]
     assert lo <= m.PROBE <= hi

@@ -92,7 +92,7 @@ thermo_style    custom step atoms ke
 thermo          50
 thermo_modify   lost ignore norm no
 run             100
-"""
+"""  # noqa: E501 (a LIGGGHTS deck, kept verbatim: its long fix lines are what the test runs)
 
 
 def _run_liggghts(workdir):

@@ -311,7 +311,8 @@ def test_recorded_polydisperse_extend_reaches_the_noise_floor(poly_world, record
     fit = res["fit"]["polydisperse.spread"]
     for obs, d in res["summary_after"].items():
         print(
-            f"  {obs}: RMSE {res['summary_before'][obs]['rmse']:.4g} -> {d['rmse']:.4g}, target {d['target_rmse']:.4g}"
+            f"  {obs}: RMSE {res['summary_before'][obs]['rmse']:.4g} -> {d['rmse']:.4g}, "
+            f"target {d['target_rmse']:.4g}"
         )
     print("extend: spread", fit)
     assert abs(fit["value"] - 0.25) <= max(3 * fit["sd"], 0.02)

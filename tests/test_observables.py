@@ -42,7 +42,7 @@ def _kept(name):
     return ob.on_platform(ob.read_vtk(folder / "final.vtk"), r_plat), spec
 
 
-# ---- a straight-line estimate from the coordinates: line fit to the exact projected outline ------------------
+# ---- a straight-line estimate from the coordinates: line fit to the exact projected outline ---------
 
 
 def projected_angles(grains: ob.Grains, half_width: float, band=(0.15, 0.92)) -> tuple[float, float]:
@@ -386,7 +386,8 @@ def test_paper_method_within_one_degree_on_every_flank_of_tiny_piles():
 
 
 def test_image_agrees_with_exact_outline_on_large_piles():
-    """Issue 3's goal on real piles 30-60 grains across: per flank and per pile, camera route vs coordinates."""
+    """Issue 3's goal on real piles 30-60 grains across: per flank and per pile, camera route vs
+    coordinates."""
     flanks, means, lines = {}, {}, []
     for name, g, spec, rec in _large_piles():
         assert len(g) == rec["observables"]["n_kept"], name

@@ -25,7 +25,8 @@ def _model(noise=0.0, seed=0):
 
 
 def test_closest_to_centre_known_optimum():
-    # ŷ ≈ 40 + 2A + B: closest point to the origin on 2A + B = 1 is (0.4, 0.2) (A² term is tiny there; solve exactly)
+    # ŷ ≈ 40 + 2A + B: closest point to the origin on 2A + B = 1 is (0.4, 0.2)
+    # (A² term is tiny there; solve exactly)
     d = central_composite(F, n_centre=5)
     X = d[F]
     y = 40 + 2 * X.A + X.B + np.random.default_rng(0).normal(0, 1e-3, len(d))

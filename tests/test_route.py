@@ -1,9 +1,10 @@
 """The calibration route's STATISTICS FLOW with a fake runner (no LIGGGHTS).
 
-The fake runner returns angles from a known synthetic function of the parameters plus seeded noise, and fails piles
-(clogged / run-off) where the function says so. These tests check that the stages chain, read each other's files,
-refuse failed runs by name, find a setting that hits the target of the known function, and report. They do NOT test
-the simulation or the physics: tests/test_calibrate_e2e.py does that with the real engine.
+The fake runner returns angles from a known synthetic function of the parameters plus seeded noise, and
+fails piles (clogged / run-off) where the function says so. These tests check that the stages chain, read
+each other's files, refuse failed runs by name, find a setting that hits the target of the known function,
+and report. They do NOT test the simulation or the physics: tests/test_calibrate_e2e.py does that with the
+real engine.
 """
 
 from __future__ import annotations

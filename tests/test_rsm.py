@@ -82,7 +82,8 @@ def test_lack_of_fit_known_answer():
     wts[4] = 4
     mm = QuadraticRSM(["A", "B"]).fit(X.iloc[:9], means, wts)
     assert an.loc["Lack of Fit", "sum_sq"] == pytest.approx(mm.sse_)
-    # a spike of size 2 at one point leaves residual SS 2²·(1 − h) on the group means (h = its weighted leverage)
+    # a spike of size 2 at one point leaves residual SS 2²·(1 − h) on the group means
+    # (h = its weighted leverage)
     assert an.loc["Lack of Fit", "sum_sq"] == pytest.approx(4 * (1 - _lev_corner()), rel=1e-9)
     F_ = (an.loc["Lack of Fit", "sum_sq"] / 3) / (2.0 / 3)
     assert an.loc["Lack of Fit", "F"] == pytest.approx(F_)

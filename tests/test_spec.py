@@ -258,7 +258,8 @@ def test_time_step_above_the_limit_is_refused(tiny_text):
 
 
 def test_a_condition_whose_fill_cannot_finish_is_refused(tiny_text):
-    """A 20 mm platform needs 2.6x the grains: their fill column is too tall to fall in the tiny study's 0.2 s."""
+    """A 20 mm platform needs 2.6x the grains: their fill column is too tall to fall in the tiny study's
+    0.2 s."""
     from calib.errors import UserError
     from calib.sim.conditions import spec_for
 

@@ -1,4 +1,5 @@
-"""Study file validation (one-line UserErrors naming the field and the fix), derived numbers, presets, init."""
+"""Study file validation (one-line UserErrors naming the field and the fix), derived numbers, presets,
+init."""
 
 from __future__ import annotations
 

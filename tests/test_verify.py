@@ -148,7 +148,8 @@ def test_rolling_lever_is_r_star_not_edem(suite):
 @pytest.mark.liggghts
 @pytest.mark.verify
 def test_restitution_with_limit_force_is_not_the_set_one(suite, mat):
-    """A finding: with limitForce on (the funnel deck) the realised e is 0.36 for a set 0.25; off, it is 0.25."""
+    """A finding: with limitForce on (the funnel deck) the realised e is 0.36 for a set 0.25; off, it is
+    0.25."""
     on = _row(suite, "impact_grain", "restitution").measured
     off = _row(suite, "impact_grain_nolimit", "restitution").measured
     assert off == pytest.approx(mat.values["X1"], rel=0.02)

@@ -183,16 +183,19 @@ def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, curvature
     bs = res["base"]
     by = ", ".join(f"{k} {fmt(v)}" for k, v in bs["rmse_now_by_observable"].items())
     click.echo(
-        f"base model: n={bs['n']} chi2 {bs['chi2']:.1f}; RMSE {by}; {res['n_runs']} runs ({res['n_new_runs']} new)"
+        f"base model: n={bs['n']} chi2 {bs['chi2']:.1f}; RMSE {by}; "
+        f"{res['n_runs']} runs ({res['n_new_runs']} new)"
     )
     head = res["observables"][0]
     click.echo(
-        f"{'rank':<5}{'effect':<19}{'p_holm':>9}{'LR':>8}{'dBIC':>8}{'RMSE_' + head:>18}{'cos_base':>9}  explanation"
+        f"{'rank':<5}{'effect':<19}{'p_holm':>9}{'LR':>8}{'dBIC':>8}"
+        f"{'RMSE_' + head:>18}{'cos_base':>9}  explanation"
     )
     for i, e in enumerate(res["effects"], 1):
         click.echo(
             f"{i:<5}{e['name']:<19}{fmt(e['p_holm'], 4):>9}{fmt(e['lr'], 1):>8}{fmt(e['delta_bic'], 1):>8}"
-            f"{fmt(e['rmse_after']):>18}{fmt(e['cos_base_span']):>9}  {'*' if e['significant'] else ' '} {e['explanation']}"
+            f"{fmt(e['rmse_after']):>18}{fmt(e['cos_base_span']):>9}  "
+            f"{'*' if e['significant'] else ' '} {e['explanation']}"
         )
     for e in res["effects"]:
         if "p_given_best" in e:

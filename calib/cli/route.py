@@ -1,4 +1,5 @@
-"""CLI for the calibration route: scan-cohesion, run-pb, ascent, run-ccd, optimize, calibrate, report (thin)."""
+"""CLI for the calibration route: scan-cohesion, run-pb, ascent, run-ccd, optimize, calibrate, report
+(thin)."""
 
 from __future__ import annotations
 
@@ -389,7 +390,8 @@ def _calibrate_measurements(
             by=f"snowcal calibrate --measurements {Path(meas_path).name}",
         )
         click.echo(
-            f"chi2 {res['chi2']:.2f}; {res['n_runs']} piles ({res['n_new_runs']} new); wrote [calibrated] to {path}"
+            f"chi2 {res['chi2']:.2f}; {res['n_runs']} piles ({res['n_new_runs']} new); "
+            f"wrote [calibrated] to {path}"
         )
     else:
         click.echo(

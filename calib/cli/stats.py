@@ -110,11 +110,13 @@ def fit_report(
     weights: str | None = None,
     source: str = "data",
 ) -> tuple[QuadraticRSM, dict, object]:
-    """Validate, fit the quadratic, run both outlier checks once; return (model, JSON-ready dict, QQResult)."""
+    """Validate, fit the quadratic, run both outlier checks once; return (model, JSON-ready dict,
+    QQResult)."""
     missing = [c for c in [*factors, response, *([weights] if weights else [])] if c not in data.columns]
     if missing:
         raise UserError(
-            f"{source}: column(s) {', '.join(missing)} missing; columns are {', '.join(map(str, data.columns))}"
+            f"{source}: column(s) {', '.join(missing)} missing; "
+            f"columns are {', '.join(map(str, data.columns))}"
         )
     for c in [*factors, response]:
         if not pd.api.types.is_numeric_dtype(data[c]) or data[c].isna().any():

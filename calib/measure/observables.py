@@ -75,9 +75,9 @@ def projected_outline(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact upper outline of the spheres seen side-on, looking perpendicular to azimuth theta.
 
-    Positions u = x cos(theta) + y sin(theta) sampled every `step` over [-half_width, half_width] (and a step);
-    h(u) = highest sphere surface over u (0 where no grain is): the envelope through the pile's depth that
-    a camera's silhouette shows, computed from the coordinates, with no image.
+    Positions u = x cos(theta) + y sin(theta) sampled every `step` over [-half_width, half_width] (and a
+    step); h(u) = highest sphere surface over u (0 where no grain is): the envelope through the pile's
+    depth that a camera's silhouette shows, computed from the coordinates, with no image.
     """
     n = int(math.ceil(half_width / step))
     us = step * np.arange(-n, n + 1)  # symmetric about the axis: the view from behind samples the same u
@@ -177,10 +177,10 @@ def surface_angles(
     sector_angles' sector k) is the upper envelope h_k(r) of its spheres. The wedges' mean profile,
     mirrored about the axis, is measured once by the paper's method on its flank, from the toe to the
     shoulder (repose.measure_outline, classify="flank": the rounded top is never part of it): its linear
-    interval is the flank band. Each wedge's angle is a straight-line fit of h_k(r)
-    over that one band: no polynomial order or linear interval can flip from wedge to wedge, so the
-    wedges scatter only by their surface. Estimate: the mean over wedges; standard error: their SD / sqrt(n). On a smooth cone the
-    band is the straight flank and the estimate is the cone's angle, as the camera's outline gives.
+    interval is the flank band. Each wedge's angle is a straight-line fit of h_k(r) over that one band:
+    no polynomial order or linear interval can flip from wedge to wedge, so the wedges scatter only by
+    their surface. Estimate: the mean over wedges; standard error: their SD / sqrt(n). On a smooth cone
+    the band is the straight flank and the estimate is the cone's angle, as the camera's outline gives.
     """
     from calib.measure import repose
 

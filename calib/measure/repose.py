@@ -660,7 +660,8 @@ def measure_image(
     slope_band: tuple[float, float] = SLOPE_BAND,
     order_rule: str = "cv",
 ) -> PileAngles:
-    """Repose angles from a photo or rendering: scene (background, level, platform, pile), then the outline fit.
+    """Repose angles from a photo or rendering: scene (background, level, platform, pile), then the
+    outline fit.
 
     With `platform_row` given the image is taken as already level and that row as the platform surface.
     """

@@ -357,7 +357,8 @@ def _validate(st: Study, path: str):
     _check(
         sim["seed"] > 10000 and is_prime(sim["seed"]),
         f"{path}: [simulation] seed",
-        f"{sim['seed']} is refused by LIGGGHTS: use a prime above 10000, e.g. {next_prime(max(sim['seed'], 10007))}",
+        f"{sim['seed']} is refused by LIGGGHTS: use a prime above 10000, "
+        f"e.g. {next_prime(max(sim['seed'], 10007))}",
     )
     _check(1 <= sim["mpi_processes"] <= 64, f"{path}: [simulation] mpi_processes", "must lie in 1..64")
     for key in (

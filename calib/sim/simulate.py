@@ -83,7 +83,8 @@ def equivalent_surface_energy(study: Study, k: float) -> dict:
         "gamma_snow_membrane_J_m2": physics.surface_energy_from_sjkr_k(k * ratio, R, e_sm)
         if ratio > 0
         else 0.0,
-        "rule": "pulloff: max Hertz+SJKR attraction = JKR pull-off 1.5 pi W R*, W = 2 gamma (docs/physics.md)",
+        "rule": "pulloff: max Hertz+SJKR attraction = JKR pull-off 1.5 pi W R*, W = 2 gamma "
+        "(docs/physics.md)",
     }
     if study.scaling["convention"] == "bond":
         h = study.scaling["factor"]
@@ -94,9 +95,10 @@ def equivalent_surface_energy(study: Study, k: float) -> dict:
 def derived_report(study: Study) -> dict:
     """Derived quantities a user checks before running (shown by `snowcal check`)."""
     d = study.grain_diameter
+    porosity = physics.implied_porosity(study.snow["bulk_density"], study.snow["ice_density"])
     rep = {
         "equivalent density (kg/m3)": f"{study.particle_density:.2f}",
-        "porosity implied by bulk/ice": f"{physics.implied_porosity(study.snow['bulk_density'], study.snow['ice_density']):.3f}",
+        "porosity implied by bulk/ice": f"{porosity:.3f}",
         "simulated grain diameter (mm)": f"{d * 1000:.3f}",
         "Young's modulus of snow (MPa)": f"{study.snow_youngs_modulus / 1e6:.2f}",
         "Rayleigh time step (s)": f"{study.rayleigh_timestep:.4g}",
@@ -151,7 +153,8 @@ def export_text(study: Study, fmt: str = "liggghts") -> str:
     lines = [
         f"# snowcal export of study '{study.name}': {source}",
         "# Types: 1 = snow grains, 2 = membrane (PVC). Contact law:",
-        "#   pair_style gran model hertz tangential history cohesion sjkr rolling_friction epsd2 limitForce on",
+        "#   pair_style gran model hertz tangential history cohesion sjkr rolling_friction epsd2 "
+        "limitForce on",
         "# Conventions: rolling friction coefficients use LIGGGHTS' lever R* (R/2 snow-snow, R snow-wall);",
         "#   a code using the contact-to-centre distance needs half the snow-snow value.",
         f"#   cohesionEnergyDensity k (J/m3) is SJKR's F = k*A; equivalent gamma snow-snow "
@@ -159,12 +162,17 @@ def export_text(study: Study, fmt: str = "liggghts") -> str:
         f"#   ({gam['rule']}).",
         f"#   Grains {study.grain_diameter * 1000:.3f} mm (scaled x{study.scaling['factor']:g}), "
         f"density {study.particle_density:.2f} kg/m3.",
-        f"fix m1 all property/global youngsModulus peratomtype {study.snow_youngs_modulus!r} {m['youngs_modulus']!r}",
+        f"fix m1 all property/global youngsModulus peratomtype "
+        f"{study.snow_youngs_modulus!r} {m['youngs_modulus']!r}",
         f"fix m2 all property/global poissonsRatio peratomtype {study.snow['poisson']!r} {m['poisson']!r}",
-        f"fix m3 all property/global coefficientRestitution peratomtypepair 2 {v['X1']!r} {v['X4']!r} {v['X4']!r} {v['X4']!r}",
-        f"fix m4 all property/global coefficientFriction peratomtypepair 2 {v['X2']!r} {v['X5']!r} {v['X5']!r} {v['X5']!r}",
-        f"fix m5 all property/global coefficientRollingFriction peratomtypepair 2 {v['X3']!r} {v['X6']!r} {v['X6']!r} {v['X6']!r}",
-        f"fix m6 all property/global cohesionEnergyDensity peratomtypepair 2 {v['X0']!r} {k_sm!r} {k_sm!r} 0.0",
+        f"fix m3 all property/global coefficientRestitution peratomtypepair 2 "
+        f"{v['X1']!r} {v['X4']!r} {v['X4']!r} {v['X4']!r}",
+        f"fix m4 all property/global coefficientFriction peratomtypepair 2 "
+        f"{v['X2']!r} {v['X5']!r} {v['X5']!r} {v['X5']!r}",
+        f"fix m5 all property/global coefficientRollingFriction peratomtypepair 2 "
+        f"{v['X3']!r} {v['X6']!r} {v['X6']!r} {v['X6']!r}",
+        f"fix m6 all property/global cohesionEnergyDensity peratomtypepair 2 "
+        f"{v['X0']!r} {k_sm!r} {k_sm!r} 0.0",
     ]
     return "\n".join(lines) + "\n"
 

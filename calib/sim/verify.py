@@ -99,7 +99,8 @@ def material_from_study(study) -> Material:
 
 @dataclass
 class CaseResult:
-    """One compared quantity. status: ok / fail (outside tolerance) / error (run failed) / info (reported only)."""
+    """One compared quantity. status: ok / fail (outside tolerance) / error (run failed) / info (reported
+    only)."""
 
     case: str
     quantity: str

@@ -1,4 +1,5 @@
-"""Experimental designs as DataFrames: Plackett–Burman, foldover, definitive screening, CCD; coding and bounds."""
+"""Experimental designs as DataFrames: Plackett–Burman, foldover, definitive screening, CCD; coding and
+bounds."""
 
 from __future__ import annotations
 
@@ -33,7 +34,8 @@ def pb12_matrix() -> np.ndarray:
 
 
 def plackett_burman(factors: list[str], seed: int | None = None) -> pd.DataFrame:
-    """12-run PB design: the first len(factors) columns for the factors, the rest as dummy columns d1, d2, …"""
+    """12-run PB design: the first len(factors) columns for the factors, the rest as dummy columns d1,
+    d2, …"""
     if not 1 <= len(factors) <= 11:
         raise UserError(f"--factors: PB12 takes 1 to 11 factors, got {len(factors)}")
     m = pb12_matrix()
@@ -47,7 +49,8 @@ def dummy_columns(design: pd.DataFrame) -> list[str]:
 
 
 def foldover(design: pd.DataFrame, seed: int | None = None) -> pd.DataFrame:
-    """Full foldover: the design followed by its mirror image (all signs flipped); main effects clear of 2FI."""
+    """Full foldover: the design followed by its mirror image (all signs flipped); main effects clear of
+    2FI."""
     cols = [c for c in design.columns if c not in ("run_order", "std_order")]
     base = design[cols].reset_index(drop=True)
     return _finish(pd.concat([base, -base], ignore_index=True), seed)
@@ -62,7 +65,8 @@ def conference_matrix(order: int) -> np.ndarray:
     q = order - 1
     if not _is_prime(q) or q == 2:
         raise UserError(
-            f"conference matrix of order {order} not available (need order−1 an odd prime); use fewer/more factors"
+            f"conference matrix of order {order} not available (need order−1 an odd prime); "
+            "use fewer/more factors"
         )
     residues = {(x * x) % q for x in range(1, q)}
     chi = np.array([0] + [1 if r in residues else -1 for r in range(1, q)])
@@ -75,7 +79,8 @@ def conference_matrix(order: int) -> np.ndarray:
 
 
 def definitive_screening(factors: list[str], seed: int | None = None) -> pd.DataFrame:
-    """Jones & Nachtsheim (2011) DSD: rows [C; −C; 0] of a conference matrix, 2m+1 runs (m even) or 2m+3 (m odd)."""
+    """Jones & Nachtsheim (2011) DSD: rows [C; −C; 0] of a conference matrix, 2m+1 runs (m even) or 2m+3
+    (m odd)."""
     m = len(factors)
     if m < 3:
         raise UserError(f"--factors: a definitive screening design needs at least 3 factors, got {m}")
@@ -89,7 +94,8 @@ SCREENING_DESIGNS = ("pb", "foldover", "dsd")
 
 
 def screening_design(kind: str, factors: list[str], seed: int | None = None) -> pd.DataFrame:
-    """The screening design named `kind`: pb (Plackett–Burman 12), foldover (PB 24) or dsd (definitive screening)."""
+    """The screening design named `kind`: pb (Plackett–Burman 12), foldover (PB 24) or dsd (definitive
+    screening)."""
     if kind == "pb":
         return plackett_burman(factors, seed)
     if kind == "foldover":
@@ -100,7 +106,8 @@ def screening_design(kind: str, factors: list[str], seed: int | None = None) -> 
 
 
 def ccd_alpha(k: int, alpha: str | float = "rotatable", n_centre: int = 14) -> float:
-    """Axial distance: 'rotatable' (2^k)^(1/4), 'orthogonal' (QF/4)^(1/4) with Q=(√(F+T)−√F)², T=2k+n0, 'face' 1, or a number."""
+    """Axial distance: 'rotatable' (2^k)^(1/4), 'orthogonal' (QF/4)^(1/4) with Q=(√(F+T)−√F)², T=2k+n0,
+    'face' 1, or a number."""
     F = 2**k
     if isinstance(alpha, (int, float)) and not isinstance(alpha, bool):
         if alpha <= 0:
@@ -168,7 +175,8 @@ def to_coded(actual: pd.DataFrame, ranges: dict[str, tuple[float, float]]) -> pd
 def check_bounds(
     actual: pd.DataFrame, bounds: dict[str, tuple[float, float]], mode: str = "refuse"
 ) -> tuple[pd.DataFrame, list[str]]:
-    """Flag runs outside physical bounds (e.g. axial points below 0): 'refuse' raises UserError, 'clip' clips and warns."""
+    """Flag runs outside physical bounds (e.g. axial points below 0): 'refuse' raises UserError, 'clip'
+    clips and warns."""
     if mode not in ("refuse", "clip"):
         raise ValueError("mode must be 'refuse' or 'clip'")
     out, warnings = actual.copy(), []
@@ -194,7 +202,8 @@ def ascent_path(
     start: str = "edge",
     proportional: bool = True,
 ) -> pd.DataFrame:
-    """Steepest ascent/descent path toward target, in actual units (one row per step, factors not in effects at centre).
+    """Steepest ascent/descent path toward target, in actual units (one row per step, factors not in
+    effects at centre).
 
     Direction per factor = sign(effect)·sign(target − current). The factor with the largest |effect| moves
     over its whole coded range ('edge': −1 → +1 across the steps) or half of it ('centre': 0 → +1);
@@ -233,7 +242,8 @@ def pick_ccd_ranges(path: pd.DataFrame, responses, target: float) -> dict:
     warnings = []
     if b in (0, len(path) - 1):
         warnings.append(
-            f"step {b + 1} (an end of the path) is closest to {target}; the target may lie beyond the path — extend it"
+            f"step {b + 1} (an end of the path) is closest to {target}; "
+            "the target may lie beyond the path — extend it"
         )
     lo_row, hi_row = path.iloc[max(b - 1, 0)], path.iloc[min(b + 1, len(path) - 1)]
     factors = [c for c in path.columns if c != "step"]

@@ -88,7 +88,8 @@ def closest_to_centre(
     seed: int = 0,
     tol: float = 1e-6,
 ) -> Optimum:
-    """The paper's solution: minimise ‖x‖ (coded) subject to ŷ(x) = target and −box ≤ x ≤ box (SLSQP, multistart)."""
+    """The paper's solution: minimise ‖x‖ (coded) subject to ŷ(x) = target and −box ≤ x ≤ box (SLSQP,
+    multistart)."""
     check_target(model, target, box)
     k = len(model.factors)
     rng = np.random.default_rng(seed)
@@ -145,7 +146,8 @@ def desirability_optimum(
     starts: int = 8,
     seed: int = 0,
 ) -> Optimum:
-    """Maximise target desirability in the box (Design-Expert style); ties (d = 1) broken by distance to centre."""
+    """Maximise target desirability in the box (Design-Expert style); ties (d = 1) broken by distance to
+    centre."""
     check_target(model, target, box)
     y = model.y_
     low = y.min() if low is None else low
@@ -181,7 +183,8 @@ def verification_band(
     target_se: float = 0.0,
     sd_pile: float | None = None,
 ) -> pd.DataFrame:
-    """Band for the mean of `piles` verification piles at coded points X: ŷ ± t·√(σ²/K + se_fit² + se_target²).
+    """Band for the mean of `piles` verification piles at coded points X:
+    ŷ ± t·√(σ²/K + se_fit² + se_target²).
 
     σ² is one pile's variance (the model's MSE unless sd_pile is given), se_fit the fitted mean's SE at X,
     se_target the target's own SE (a measured angle is an estimate too). K = 1, se_target = 0 is the
@@ -208,7 +211,8 @@ def verification_band(
 
 @dataclass
 class LevelSet:
-    """Samples of ŷ = target in the box, and of the band where the target lies inside the prediction interval."""
+    """Samples of ŷ = target in the box, and of the band where the target lies inside the prediction
+    interval."""
 
     points: pd.DataFrame  # coded samples on ŷ = target
     band: pd.DataFrame  # coded samples where lower ≤ target ≤ upper
@@ -220,7 +224,8 @@ class LevelSet:
 def _project(
     model: QuadraticRSM, x: np.ndarray, target: float, box: float, iters: int = 50, tol: float = 1e-8
 ):
-    """Newton projection of many points onto ŷ = target, clipped to the box; returns points and converged mask."""
+    """Newton projection of many points onto ŷ = target, clipped to the box; returns points and converged
+    mask."""
     for _ in range(iters):
         r = model.predict(x) - target
         if np.all(np.abs(r) < tol):
@@ -242,8 +247,9 @@ def level_set(
     piles: int = 1,
     target_se: float = 0.0,
 ) -> LevelSet:
-    """Sample ŷ = target inside the coded box (random starts projected onto it) and the band where the target
-    lies inside the interval of a mean of `piles` piles (verification_band; 1 pile = the prediction interval)."""
+    """Sample ŷ = target inside the coded box (random starts projected onto it) and the band where the
+    target lies inside the interval of a mean of `piles` piles (verification_band; 1 pile = the prediction
+    interval)."""
     check_target(model, target, box)
     k = len(model.factors)
     rng = np.random.default_rng(seed)

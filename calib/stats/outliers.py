@@ -1,4 +1,5 @@
-"""Outlier screening of RSM residuals: the paper's Q–Q/KDE rule, a Bonferroni studentised test, and the re-run loop.
+"""Outlier screening of RSM residuals: the paper's Q–Q/KDE rule, a Bonferroni studentised test, and the
+re-run loop.
 
 Paper rule (section 3.4.1), with the choices the paper's lost formulas leave open stated here:
 plotting position Z(i) = Φ⁻¹((i − 0.5)/n) (Hazen; 'blom' = (i − 3/8)/(n + 1/4) selectable),
@@ -63,7 +64,8 @@ def kde_quantile(x: np.ndarray, level: float = 0.95, bandwidth: str = "scott") -
 
 
 def paper_rule(residuals, level: float = 0.95, plotting: str = "hazen", bandwidth: str = "scott") -> QQResult:
-    """The paper's Q–Q/KDE rule: flag residuals whose distance Δ from the Q–Q reference line is ≥ the KDE 95 % point."""
+    """The paper's Q–Q/KDE rule: flag residuals whose distance Δ from the Q–Q reference line is ≥ the KDE
+    95 % point."""
     e = np.asarray(residuals, float)
     order = np.argsort(e, kind="stable")
     u = e[order]
@@ -91,7 +93,8 @@ class StudentizedResult:
 
 
 def studentized_outliers(model: QuadraticRSM, alpha: float = 0.05) -> StudentizedResult:
-    """Bonferroni outlier test on externally studentised (deleted) residuals of a fitted model (weights honoured)."""
+    """Bonferroni outlier test on externally studentised (deleted) residuals of a fitted model (weights
+    honoured)."""
     n, p = model.n_, model.p_
     h = model.leverage_
     e = np.sqrt(model.w_) * model.resid_
@@ -136,11 +139,12 @@ def iterate_outliers(
     replicates: str = "n_rep",
     **rule_kw,
 ) -> list[OutlierRound]:
-    """Fit, flag, re-run flagged rows via `rerun(rows) -> new values`, average with earlier replicates, refit; repeat.
+    """Fit, flag, re-run flagged rows via `rerun(rows) -> new values`, average with earlier replicates,
+    refit; repeat.
 
-    `rerun` gets the flagged rows (factor columns in coded units, index = row position) and returns one item per
-    row: a float or a sequence of floats (several seeds). Stops when nothing is flagged, after max_reruns
-    re-runs, or at once when rerun is None (first pass only). Group 1 is the original data.
+    `rerun` gets the flagged rows (factor columns in coded units, index = row position) and returns one item
+    per row: a float or a sequence of floats (several seeds). Stops when nothing is flagged, after
+    max_reruns re-runs, or at once when rerun is None (first pass only). Group 1 is the original data.
     """
     cur = data.reset_index(drop=True).copy()
     if replicates not in cur.columns:

@@ -1,7 +1,8 @@
 """Full quadratic response-surface model on coded factors, with a Design-Expert style ANOVA.
 
 Terms are named A, B, …, A:B, A^2 (letters in factor order, skipping I as Design-Expert does).
-Term sums of squares are partial (type III) — equal to statsmodels `anova_lm(typ=3)` because every term has 1 df.
+Term sums of squares are partial (type III) — equal to statsmodels `anova_lm(typ=3)` because every term
+has 1 df.
 Weighted least squares when rows are averages of replicates (weight = number of replicates).
 """
 
@@ -41,7 +42,8 @@ def n_params(k: int) -> int:
 
 
 class QuadraticRSM:
-    """Full quadratic RSM: `QuadraticRSM(factors).fit(X_coded, y, weights)`, then predict / anova / summary_dict."""
+    """Full quadratic RSM: `QuadraticRSM(factors).fit(X_coded, y, weights)`, then predict / anova /
+    summary_dict."""
 
     def __init__(self, factors: list[str]):
         self.factors = list(factors)
@@ -55,7 +57,8 @@ class QuadraticRSM:
             missing = [f for f in self.factors if f not in X.columns]
             if missing:
                 raise UserError(
-                    f"factor column(s) {', '.join(missing)} missing; columns are {', '.join(map(str, X.columns))}"
+                    f"factor column(s) {', '.join(missing)} missing; "
+                    f"columns are {', '.join(map(str, X.columns))}"
                 )
             Z = X[self.factors].to_numpy(float)
         else:
@@ -173,7 +176,8 @@ class QuadraticRSM:
         return float(np.sum(self.w_ * (self.resid_ / (1 - self.leverage_)) ** 2))
 
     def anova(self) -> pd.DataFrame:
-        """Design-Expert ANOVA: Model, each term (type III partial SS), Residual, Lack of Fit, Pure Error, Cor Total."""
+        """Design-Expert ANOVA: Model, each term (type III partial SS), Residual, Lack of Fit, Pure Error,
+        Cor Total."""
         rows = []
         ssm = self.sst_ - self.sse_
         dfm = self.p_ - 1

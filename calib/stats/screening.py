@@ -18,7 +18,8 @@ from calib.errors import UserError
 
 @dataclass
 class PBResult:
-    """PB analysis. `table` has one row per factor: effect, coefficient, ss, contribution_pct, rank, t, p, significant."""
+    """PB analysis. `table` has one row per factor: effect, coefficient, ss, contribution_pct, rank, t, p,
+    significant."""
 
     table: pd.DataFrame
     error_source: str  # "dummy columns", "replicates", "dummy columns + replicates" or "none"
@@ -57,7 +58,8 @@ def analyze_pb(
     for c in [response, *factors, *(dummies or [])]:
         if c not in data.columns:
             raise UserError(
-                f"column {c!r} missing from the screening data; columns are {', '.join(map(str, data.columns))}"
+                f"column {c!r} missing from the screening data; "
+                f"columns are {', '.join(map(str, data.columns))}"
             )
     dummies = list(dummies or [])
     y = data[response].to_numpy(float)

@@ -173,7 +173,7 @@ def solve(
     if not interior:
         reasons.append(
             "optimum on a bound of the search box after the last round: "
-            + ", ".join(n for n, b, l in zip(pb.names, fit["at_bound"], at_limit) if b and not l)
+            + ", ".join(n for n, b, lim in zip(pb.names, fit["at_bound"], at_limit) if b and not lim)
         )
     if sur is not None and np.any(np.nan_to_num(sur.lof_p, nan=1.0) < alpha / max(len(sur.lof_p), 1)):
         bad = [

@@ -753,8 +753,8 @@ def diagnose_conditions(
             cannot.append(f"{name}: {e['undecidable']}")
         elif not e["distinguishable"]:
             cannot.append(
-                f"{name}: its signature lies within the base parameters' span (cos {e['cos_base_span']:.2f}); "
-                "the data cannot tell it from a refit of the base"
+                f"{name}: its signature lies within the base parameters' span "
+                f"(cos {e['cos_base_span']:.2f}); the data cannot tell it from a refit of the base"
             )
         rows.append(e)
     nested = [e for e in rows if e["nested"]]

@@ -273,7 +273,7 @@ def nested_test(
             estimate=np.full(q, np.nan),
             se=np.full(q, np.nan),
             undecidable=(
-                "too few conditions: %d whitened residuals for %d coefficients" % (len(z), X1.shape[1])
+                f"too few conditions: {len(z)} whitened residuals for {X1.shape[1]} coefficients"
                 if dof < MIN_DOF
                 else "the added column is collinear with the base signatures"
             ),

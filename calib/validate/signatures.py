@@ -11,25 +11,23 @@ share every run they have in common.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
-
-
-def nanmean(a, axis):
-    """nanmean without the warning for all-NaN slices (failed runs): those give NaN."""
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanmean(a, axis=axis)
-
 
 from calib.measure import measurements as M
 from calib.model.effects import get_effect, null_strength, params_with
 from calib.model.study import PARAMETERS, Study
 from calib.sim.batch import run_batch
 from calib.sim.conditions import spec_for
+
+
+def nanmean(a, axis):
+    """nanmean without the warning for all-NaN slices (failed runs): those give NaN."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(a, axis=axis)
 
 
 def runs_dir(study: Study):
@@ -78,7 +76,7 @@ class Predictor:
 
     def request(self, overrides: dict | None = None, effects: dict | None = None, replicates=(0,)) -> Request:
         req = Request(dict(overrides or {}), dict(effects or {}), tuple(replicates))
-        for i, row in enumerate(self.meas.rows):
+        for row in self.meas.rows:
             ids = []
             for r in req.replicates:
                 spec = spec_for(

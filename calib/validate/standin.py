@@ -6,7 +6,8 @@ height) from the same pile, noisy probe-pair signatures on seeds of their own, a
 calibration has slightly wrong.
   "cliff":     a tanh cliff in the base parameter (secants over a quarter range are far from tangents),
                Gaussian noise with the DEM figures measured on the recorded worlds (angle SD 2.8 deg,
-               height 5 %, correlation 0.18 between a pile's angle and height; tests/data/hidden_polydisperse).
+               height 5 %, correlation 0.18 between a pile's angle and height;
+               tests/data/hidden_polydisperse).
   "resampled": a saturating exponential response, a different layout, and noise drawn from the recorded
                LIGGGHTS piles' own residual vectors (pile minus its spec's mean), heavy-tailed reading noise.
 Effects: catalogued ones the diagnosis is told about ("sintering" bounded, "offset" collinear with the

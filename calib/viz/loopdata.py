@@ -64,7 +64,8 @@ def _when(data: dict | None, path: Path) -> float:
 
 @dataclass
 class Step:
-    """One thing the user did in the loop: kind, measurement set (file stem), the study it ran on, its data."""
+    """One thing the user did in the loop: kind, measurement set (file stem), the study it ran on, its
+    data."""
 
     kind: str
     set: str

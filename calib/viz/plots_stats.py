@@ -1,4 +1,5 @@
-"""Figures for the statistics stages (matplotlib, Agg). Each function takes results and a path, returns the path."""
+"""Figures for the statistics stages (matplotlib, Agg). Each function takes results and a path, returns
+the path."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ from scipy import stats
 
 
 def pyplot():
-    """matplotlib.pyplot on the Agg backend, imported on first use (it is the slowest import of the package)."""
+    """matplotlib.pyplot on the Agg backend, imported on first use (it is the slowest import of the
+    package)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -64,7 +66,8 @@ def qq_plot(qq, path, title: str = "Q–Q plot of residuals") -> Path:
 
 
 def contour_plots(model, path, ranges=None, levels: int = 15, target: float | None = None) -> Path:
-    """Response contours for every factor pair, other factors at the centre (coded axes unless ranges given)."""
+    """Response contours for every factor pair, other factors at the centre (coded axes unless ranges
+    given)."""
     k = len(model.factors)
     pairs = list(itertools.combinations(range(k), 2))
     ncol = min(3, len(pairs))

@@ -15,7 +15,8 @@ def _legend(ax) -> None:
 
 
 def verify_plot(results, path) -> Path:
-    """One figure with three panels from the recorded series of the cases that ran (missing ones left blank)."""
+    """One figure with three panels from the recorded series of the cases that ran (missing ones left
+    blank)."""
     import matplotlib
 
     matplotlib.use("Agg")

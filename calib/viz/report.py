@@ -96,7 +96,8 @@ def _img(folder: Path, name: str) -> dict | None:
 
 def _kv(d: dict) -> str:
     rows = "".join(
-        f"<tr><th>{html.escape(str(k))}</th><td>{_fmt(v) if not isinstance(v, (list, dict)) else html.escape(json.dumps(v))}</td></tr>"
+        f"<tr><th>{html.escape(str(k))}</th>"
+        f"<td>{_fmt(v) if not isinstance(v, (list, dict)) else html.escape(json.dumps(v))}</td></tr>"
         for k, v in d.items()
     )
     return f"<table class='kv'>{rows}</table>"
@@ -213,7 +214,8 @@ def _route_section(study: Study, stage: str) -> dict | None:
         m = s["model"]
         facts = {
             "factors (letters)": ", ".join(f"{L} = {f}" for L, f in s["letters"].items()),
-            "design": f"{s['n_design_runs']} runs, α = {s['alpha_value']:.4g} ({s['alpha']}), {s['centre']} centre",
+            "design": f"{s['n_design_runs']} runs, α = {s['alpha_value']:.4g} ({s['alpha']}), "
+            f"{s['centre']} centre",
             "R²": m["r2"],
             "adjusted R²": m["adj_r2"],
             "predicted R²": m["pred_r2"],
@@ -532,8 +534,8 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
         v = opt.get("verification") or {}
         lines.append(
             f"Classic route: calibrated to the target angle of repose {study.target.get('angle_deg')}° "
-            f"(SD {study.target.get('sd_deg')}°); {cal}; verification mean {L.fmt(L.num(v.get('mean_deg')))}° "
-            f"over {v.get('n_ok', '–')} piles."
+            f"(SD {study.target.get('sd_deg')}°); {cal}; "
+            f"verification mean {L.fmt(L.num(v.get('mean_deg')))}° over {v.get('n_ok', '–')} piles."
         )
     elif route_sections:
         lines.append("Classic route: " + ", ".join(s["title"] for s in route_sections) + " (no optimum yet).")
