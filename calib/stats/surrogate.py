@@ -10,10 +10,12 @@ the surrogate's residual variance), widened by the overdispersion chi2_min / (n 
 from __future__ import annotations
 
 import itertools
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import optimize
+from scipy import optimize, stats
+from scipy.stats import qmc
 
 
 def _features(u: np.ndarray) -> np.ndarray:
@@ -41,10 +43,6 @@ def design(lows, highs, n: int | None = None, seed: int = 0) -> np.ndarray:
             p[i] = v
             pts.append(p)
     if len(pts) < n:
-        import warnings
-
-        from scipy.stats import qmc
-
         with (
             warnings.catch_warnings()
         ):  # n need not be a power of 2: the fill is a space filler, not a QMC sum
@@ -53,6 +51,9 @@ def design(lows, highs, n: int | None = None, seed: int = 0) -> np.ndarray:
         pts.extend(extra[: n - len(pts)])
     u = np.array(pts[: max(n, 1)])
     return lo + u * (hi - lo)
+
+
+LOF_ALPHA = 0.05  # lack-of-fit p below which the surrogate's bias enters its prediction variance
 
 
 @dataclass
@@ -171,7 +172,8 @@ class RepSurrogate:
     group: np.ndarray = None  # (outputs,) condition index: outputs of one condition share their piles
     pe_corr: np.ndarray = None  # (observables, observables) correlation of one pile's observables
     lof_var: np.ndarray = None  # (observables,) squared bias of a quadratic that misses the response:
-    #                             (residual mean square - pure error) / piles per point, >= 0
+    #                             (residual mean square - pure error) / piles per point, >= 0,
+    #                             where the lack-of-fit test rejects at LOF_ALPHA, else 0
 
     def pred_cov(self, theta) -> np.ndarray:
         """(outputs, outputs) covariance of the surrogate's predictions at theta: the outputs of one
@@ -206,8 +208,6 @@ def fit_replicated(points, Yrep, lows, highs, obs=None, group=None) -> RepSurrog
     Weighted by the number of piles a mean holds. Quadratic when there are at least terms + 2 points
     with a value, else linear. Pure error and lack of fit are pooled per observable (`obs`).
     """
-    from scipy import stats
-
     P = np.atleast_2d(np.asarray(points, float))
     Yrep = np.asarray(Yrep, float)
     if Yrep.ndim == 2:
@@ -259,7 +259,9 @@ def fit_replicated(points, Yrep, lows, highs, obs=None, group=None) -> RepSurrog
             lof_df = (float(dr), float(dp))
         cands = [v for v in (ms_res, pe_var[j]) if np.isfinite(v)]
         sig_j[j] = max(cands) if cands else np.nan
-        if np.isfinite(ms_res) and np.isfinite(pe_var[j]):
+        # only where the lack-of-fit test sees a bias: without one, the positive part of a noisy
+        # (MS_res - PE) would inflate every prediction variance (measured: SD of z 0.77 instead of 1)
+        if np.isfinite(ms_res) and np.isfinite(pe_var[j]) and lof_p[j] < LOF_ALPHA:
             wbar = float(np.mean(cnt[:, sel][cnt[:, sel] > 0])) if np.any(cnt[:, sel] > 0) else 1.0
             lof_var[j] = max(0.0, ms_res - pe_var[j]) / wbar
     sigma2 = sig_j[obs] if m else np.zeros(0)
@@ -334,8 +336,6 @@ def calibrate_gls(
     leaves, at condition level); the interval uses t(M - d).
     `exclude`: boolean mask of outputs left out (leave-one-condition-out).
     """
-    from scipy import stats
-
     lows = sur.lows if lows is None else np.asarray(lows, float)
     highs = sur.highs if highs is None else np.asarray(highs, float)
     ybar = np.asarray(ybar, float)

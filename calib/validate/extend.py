@@ -8,6 +8,7 @@ import time
 import numpy as np
 
 from calib.errors import UserError
+from calib.measure import measurements as M
 from calib.model.effects import get_effect, null_strength, params_with
 from calib.model.study import PARAM_KEYS, Study, load
 from calib.model.studyfile import write_calibrated
@@ -15,6 +16,7 @@ from calib.stats import surrogate, trust
 from calib.stats.metrics import rmse
 from calib.validate import compare as C
 from calib.validate import signatures as S
+from calib.validate.diagnose import run_diagnosis
 
 PHYSICAL = {"X1": (1e-3, 1.0), "X4": (1e-3, 1.0)}  # restitution in (0, 1]; cohesion and friction >= 0
 
@@ -66,8 +68,6 @@ def measured_means(study: Study, meas, observables):
 
     Var of a mean = mean(sd^2) / n of its rows; observables of one condition correlate as the measured
     rows do (pooled within-condition correlation, when at least 5 rows' deviations give it)."""
-    from calib.measure import measurements as M
-
     y, sd = S.observed(meas, observables)
     for j, col in enumerate(observables):
         miss = ~np.isfinite(sd[:, j])
@@ -266,8 +266,6 @@ def extend(
     free = list(free)
     before = C.compare(study, meas, replicates=replicates, jobs=jobs, progress=progress, **batch)
     if hint is None:  # the linearised estimate of diagnose (its probe runs are cached when it ran)
-        from calib.validate.diagnose import run_diagnosis
-
         d = run_diagnosis(
             study,
             meas,
