@@ -7,6 +7,7 @@ suite can never pass in CI by silently skipping them.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -15,6 +16,7 @@ from pathlib import Path
 import pytest
 
 DATA = Path(__file__).parent / "data"
+POLY = DATA / "hidden_polydisperse"
 
 
 def _have_liggghts() -> bool:
@@ -82,3 +84,40 @@ def session_tiny(tmp_path_factory):
     folder = tmp_path_factory.mktemp("session") / "tiny"
     init_study(folder, "tiny")
     return load(folder)
+
+
+@pytest.fixture(scope="module")
+def poly_world(tmp_path_factory):
+    """A copy of the recorded polydisperse world (tests/data/hidden_polydisperse), skipped when its runs
+    cannot be this code's: another LIGGGHTS build, or a deck older than the run spec (#11)."""
+    from calib.sim.runner import liggghts_build
+    from calib.sim.spec import SPEC_VERSION
+
+    if shutil.which("liggghts") is None:
+        pytest.skip("LIGGGHTS not installed (the recorded runs are keyed by its build)")
+    build = json.loads(next((POLY / "st" / "runs").glob("*/result.json")).read_text())["build"]
+    recorded = json.loads(next((POLY / "st" / "runs").glob("*/spec.json")).read_text()).get("spec_version", 1)
+    if recorded < SPEC_VERSION:
+        pytest.skip(
+            "recorded on the deck before #11 (IDs renumbered at checks, polydisperse release at 0.131 s): "
+            "re-record with `python tests/data/record_poly_world.py DIR --record` (some hundred tiny piles)"
+        )
+    if liggghts_build() != build:
+        pytest.skip(f"recorded with {build}, this is {liggghts_build()}")
+    root = tmp_path_factory.mktemp("poly") / "w"
+    shutil.copytree(POLY, root)
+    return root
+
+
+@pytest.fixture
+def recorded_only(monkeypatch):
+    """LIGGGHTS must not run: every pile the test needs is recorded, and a missing one fails loudly."""
+    from calib.sim import runner
+
+    def missing(spec, folder, binary):
+        raise AssertionError(
+            f"a run is not recorded in {folder.parents[1]} (template, effect, statistics or build changed): "
+            "re-record the world (tests/data/record_world.py)"
+        )
+
+    monkeypatch.setattr(runner, "execute", missing)

@@ -7,48 +7,26 @@ run the diagnosis needs is recorded, and a missing one fails the test instead of
 from __future__ import annotations
 
 import json
-import shutil
-from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
 
-POLY = Path(__file__).parent / "data" / "hidden_polydisperse"
 pytestmark = pytest.mark.liggghts  # needs the recorded build (runs no pile); with the other recorded tests
 
 
-@pytest.fixture(scope="module")
-def world(tmp_path_factory):
-    from calib.sim.runner import liggghts_build
-
-    if shutil.which("liggghts") is None:
-        pytest.skip("LIGGGHTS not installed (the recorded runs are keyed by its build)")
-    build = json.loads(next((POLY / "st" / "runs").glob("*/result.json")).read_text())["build"]
-    if liggghts_build() != build:
-        pytest.skip(f"recorded with {build}, this is {liggghts_build()}")
-    root = tmp_path_factory.mktemp("polyd") / "w"
-    shutil.copytree(POLY, root)
-    return root
-
-
-@pytest.fixture
-def recorded_only(monkeypatch):
-    from calib.sim import runner
-
-    def missing(spec, folder, binary):
-        raise AssertionError(
-            "a run is not in tests/data/hidden_polydisperse: re-record it (tests/data/record_world.py)"
-        )
-
-    monkeypatch.setattr(runner, "execute", missing)
-
-
-def test_goodness_of_fit_fails_before_and_passes_after_the_hidden_effect(world, recorded_only):
+def test_goodness_of_fit_fails_before_and_passes_after_the_hidden_effect(poly_world, recorded_only):
     from calib.cli import main
 
     r = CliRunner().invoke(
         main,
-        ["diagnose", "--study", str(world / "st"), "--measurements", str(world / "m_poly.csv"), "--json"],
+        [
+            "diagnose",
+            "--study",
+            str(poly_world / "st"),
+            "--measurements",
+            str(poly_world / "m_poly.csv"),
+            "--json",
+        ],
     )
     assert r.exit_code == 0, r.output
     res = json.loads(r.output.strip().splitlines()[-1])
@@ -73,11 +51,12 @@ def test_goodness_of_fit_fails_before_and_passes_after_the_hidden_effect(world, 
     assert res["n_new_runs"] == 0
 
 
-def test_text_output_names_the_fit_and_what_cannot_be_decided(world, recorded_only):
+def test_text_output_names_the_fit_and_what_cannot_be_decided(poly_world, recorded_only):
     from calib.cli import main
 
     r = CliRunner().invoke(
-        main, ["diagnose", "--study", str(world / "st"), "--measurements", str(world / "m_poly.csv")]
+        main,
+        ["diagnose", "--study", str(poly_world / "st"), "--measurements", str(poly_world / "m_poly.csv")],
     )
     assert r.exit_code == 0, r.output
     assert "fit of the base (condition means vs replicate scatter" in r.output

@@ -242,44 +242,6 @@ def test_calibrate_against_measurements_writes_back(world, tmp_path):
 # in tests/data/hidden_polydisperse (result.json + spec.json; python tests/data/record_world.py), so
 # these tests run the statistics on real piles without LIGGGHTS; a missing run fails loudly.
 
-POLY = Path(__file__).parent / "data" / "hidden_polydisperse"
-
-
-@pytest.fixture(scope="module")
-def poly_world(tmp_path_factory):
-    from calib.sim.runner import liggghts_build
-
-    if shutil.which("liggghts") is None:
-        pytest.skip("LIGGGHTS not installed")
-    build = json.loads(next((POLY / "st" / "runs").glob("*/result.json")).read_text())["build"]
-    from calib.sim.spec import SPEC_VERSION
-
-    if (
-        json.loads(next((POLY / "st" / "runs").glob("*/spec.json")).read_text()).get("spec_version", 1)
-        < SPEC_VERSION
-    ):
-        pytest.skip(
-            "recorded on the deck before #11 (IDs renumbered at checks, polydisperse release at 0.131 s): "
-            "re-record with `python tests/data/record_poly_world.py DIR --record` (~100 tiny piles)"
-        )
-    if liggghts_build() != build:
-        pytest.skip(f"recorded with {build}, this is {liggghts_build()}")
-    root = tmp_path_factory.mktemp("poly") / "w"
-    shutil.copytree(POLY, root)
-    return root
-
-
-@pytest.fixture
-def recorded_only(monkeypatch):
-    from calib.sim import runner
-
-    def missing(spec, folder, binary):
-        raise AssertionError(
-            "a run is not in tests/data/hidden_polydisperse (template, effect, statistics or "
-            "build changed): re-record it with tests/data/record_world.py"
-        )
-
-    monkeypatch.setattr(runner, "execute", missing)
 
 
 def _poly(world, *args):
