@@ -41,29 +41,20 @@ PENDING = {
         "calib.sim.conditions",
     ): "measure imports sim: move CONDITION_COLUMNS / check_conditions below measure (calib/model/)",
     ("calib/model/study.py", "calib.model.effects"): "study → effects → study loop (seeds helper)",
-    (
-        "calib/sim/conditions.py",
-        "calib.model.effects",
-    ): "import at the top once the study/effects loop is gone",
-    ("calib/sim/spec.py", "calib.model.effects"): "import at the top once the study/effects loop is gone",
     ("calib/sim/runner.py", "inspect"): "stdlib import inside a function: move to the top",
     ("calib/validate/diagnose.py", "calib.model.effects"): "import at the top",
     ("calib/validate/diagnose.py", "calib.validate.signatures"): "import at the top",
     ("calib/validate/diagnose.py", "calib.validate"): "import at the top",
     ("calib/validate/diagnose.py", "calib.measure"): "import at the top",
     ("calib/validate/diagnose.py", "time"): "stdlib import inside a function: move to the top",
-    ("calib/validate/extend.py", "calib.validate.diagnose"): "import at the top",
-    ("calib/validate/signatures.py", "warnings"): "stdlib import inside a function: move to the top",
     ("calib/validate/signatures.py", "json"): "stdlib import inside a function: move to the top",
     (
         "calib/validate/signatures.py",
         "concurrent.futures",
     ): "stdlib import inside a function: move to the top",
     ("calib/validate/signatures.py", "calib.sim.batch"): "import at the top",
-    ("calib/validate/signatures.py", "calib.sim.runner"): "import at the top",
     ("calib/validate/synth.py", "csv"): "stdlib import inside a function: move to the top",
     ("calib/viz/report.py", "calib.errors"): "import at the top",
-    ("calib/stats/surrogate.py", "scipy.stats"): "import at the top",
 }
 
 
