@@ -34,29 +34,6 @@ LAYER = {
 BOTTOM = {"errors", "jsonsafe", "resources", "templating"}
 HEAVY = {"dask", "distributed", "dask_jobqueue", "cv2", "matplotlib", "pyvista", "meshio"}
 
-# Known violations in files other branches own, each with its fix; the list may only shrink.
-PENDING = {
-    (
-        "calib/measure/measurements.py",
-        "calib.sim.conditions",
-    ): "measure imports sim: move CONDITION_COLUMNS / check_conditions below measure (calib/model/)",
-    ("calib/model/study.py", "calib.model.effects"): "study → effects → study loop (seeds helper)",
-    ("calib/sim/runner.py", "inspect"): "stdlib import inside a function: move to the top",
-    ("calib/validate/diagnose.py", "calib.model.effects"): "import at the top",
-    ("calib/validate/diagnose.py", "calib.validate.signatures"): "import at the top",
-    ("calib/validate/diagnose.py", "calib.validate"): "import at the top",
-    ("calib/validate/diagnose.py", "calib.measure"): "import at the top",
-    ("calib/validate/diagnose.py", "time"): "stdlib import inside a function: move to the top",
-    ("calib/validate/signatures.py", "json"): "stdlib import inside a function: move to the top",
-    (
-        "calib/validate/signatures.py",
-        "concurrent.futures",
-    ): "stdlib import inside a function: move to the top",
-    ("calib/validate/signatures.py", "calib.sim.batch"): "import at the top",
-    ("calib/validate/synth.py", "csv"): "stdlib import inside a function: move to the top",
-    ("calib/viz/report.py", "calib.errors"): "import at the top",
-}
-
 
 def package_of(module: str) -> str:
     """'calib.sim.deck' -> 'sim'; 'calib.viz.plots_stats' -> 'viz.plots'; 'calib.errors' -> 'bottom'."""
@@ -177,12 +154,29 @@ def test_every_module_is_in_a_known_layer():
 
 
 def test_import_rule_holds():
-    bad = [f"{f}: {what}" for f, target, what in violations() if (f, target) not in PENDING]
+    bad = [f"{f}: {what}" for f, _, what in violations()]
     assert not bad, "\n".join(bad)
 
 
 def test_no_private_names_imported():
     bad = [f"{f}: {what}" for f, _, what in violations() if "private" in what]
+    assert not bad, "\n".join(bad)
+
+
+def test_tests_use_public_names_only():
+    """Tests, bench/ and tools/ reach calib by public names: no `from calib.x import _y`, no `mod._y`."""
+    known = {m for m, _, _ in modules()}
+    bad = []
+    for path in sorted(p for d in ("tests", "bench", "tools") for p in (ROOT.parent / d).rglob("*.py")):
+        tree = parsed(path)
+        rel = path.relative_to(ROOT.parent)
+        for n in ast.walk(tree):
+            if isinstance(n, ast.ImportFrom) and (n.module or "").startswith("calib"):
+                private = [a.name for a in n.names if a.name.startswith("_") and not a.name.startswith("__")]
+                if private:
+                    bad.append(f"{rel}: line {n.lineno}: imports private {n.module}.{', '.join(private)}")
+        for line, alias, attr in private_attributes(tree, known):
+            bad.append(f"{rel}: line {line}: uses private name {alias}.{attr}")
     assert not bad, "\n".join(bad)
 
 

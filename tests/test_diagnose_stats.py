@@ -148,7 +148,7 @@ def test_surrogate_recovers_quadratic_optimum():
 
 def test_photo_sd_combines_views_piles_and_camera():
     """synth's stated SD of one photographed angle: view-to-view + pile-to-pile + camera route."""
-    from calib.validate.synth import _photo_sd
+    from calib.validate.synth import photo_sd
 
     rng = np.random.default_rng(0)
     sw, sb, sc = 3.0, 2.0, 1.0
@@ -169,8 +169,8 @@ def test_photo_sd_combines_views_piles_and_camera():
             meta.append((ci, r))
     prov.append({"status": "clogged", "observables": {}})
     meta.append((0, 3))
-    assert _photo_sd(prov, meta) == pytest.approx(math.sqrt(sw**2 + sb**2 + sc**2), rel=0.08)
-    assert math.isnan(_photo_sd(prov[:1], meta[:1]))  # one pile: no pile-to-pile estimate
+    assert photo_sd(prov, meta) == pytest.approx(math.sqrt(sw**2 + sb**2 + sc**2), rel=0.08)
+    assert math.isnan(photo_sd(prov[:1], meta[:1]))  # one pile: no pile-to-pile estimate
 
 
 def test_candidate_without_usable_rows_is_left_out():

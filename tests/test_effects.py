@@ -70,10 +70,10 @@ def test_polydisperse_keeps_mean_volume(study):
 
 
 def test_clumps_same_volume_and_aspect(study):
-    from calib.model.effects.clumps import _union_volume, geometry
+    from calib.model.effects.clumps import geometry, union_volume
 
     r, s = geometry(1.0, 1.5)
-    assert _union_volume(r, s) == pytest.approx(4 / 3 * math.pi, rel=1e-6)
+    assert union_volume(r, s) == pytest.approx(4 / 3 * math.pi, rel=1e-6)
     assert (s + 2 * r) / (2 * r) == pytest.approx(1.5)
     _, c = ctx(study, "clumps", 1.5)
     assert c["multisphere"] and c["particle_templates"][0]["kind"] == "multisphere"

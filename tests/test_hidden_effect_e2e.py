@@ -12,10 +12,11 @@ import os
 import shutil
 from pathlib import Path
 
-import click
 import numpy as np
 import pytest
 from click.testing import CliRunner
+
+from calib.cli import main
 
 pytestmark = pytest.mark.liggghts
 
@@ -24,21 +25,8 @@ TEMPS = (-18, -12, -6, -2)
 TRUTH_REPLICATES = "4"  # piles per temperature: with 2, the stated pile-to-pile SD had 4 degrees of freedom
 
 
-def _cli():
-    from calib.cli import _Group
-    from calib.cli.diag import COMMANDS
-
-    @click.group(cls=_Group)
-    def g():
-        pass
-
-    for c in COMMANDS:
-        g.add_command(c)
-    return g
-
-
 def _run(args):
-    res = CliRunner().invoke(_cli(), args, catch_exceptions=False)
+    res = CliRunner().invoke(main, args, catch_exceptions=False)
     assert res.exit_code == 0, res.output
     return res.output
 
@@ -241,7 +229,6 @@ def test_calibrate_against_measurements_writes_back(world, tmp_path):
 # photographed angle, height, mass kept, discharge time. Every DEM run the commands need is recorded
 # in tests/data/hidden_polydisperse (result.json + spec.json; python tests/data/record_world.py), so
 # these tests run the statistics on real piles without LIGGGHTS; a missing run fails loudly.
-
 
 
 def _poly(world, *args):

@@ -113,18 +113,10 @@ def test_to_real_scaling():
 
 
 def test_cli_bad_input_exits_2(tmp_path, study):
-    import click
     from click.testing import CliRunner
 
-    from calib.cli import _Group
-    from calib.cli.diag import COMMANDS
+    from calib.cli import main as g
 
-    @click.group(cls=_Group)
-    def g():
-        pass
-
-    for c in COMMANDS:
-        g.add_command(c)
     bad = write(tmp_path, "experiment,temperature_c\na,-5\n")
     for args in (
         ["compare", "--study", str(study.root), "--measurements", str(bad)],

@@ -63,7 +63,7 @@ def test_verify_decks_use_the_funnel_contact_law(mat, tmp_path):
     """The pair_style line of a verification deck is the funnel deck's, character for character."""
     st = parse(presets.study_text("tiny", name="tiny"))
     funnel = render("funnel.in.j2", deck_context(make_spec(st), "k" * 20))
-    ctx = V._context(
+    ctx = V.case_context(
         mat,
         "t",
         [{"pos": [0.0, 0.0, 0.0], "vel": [0.0, 0.0, 0.0]}],
@@ -89,8 +89,8 @@ def test_cli_exit_code_and_json_follow_the_verdict(monkeypatch):
 
     def fake_suite(mat, folder, only=None, progress=None):
         return [
-            V._judge("x", "q", "-", 1.1, 1.0, 0.02, "rel"),
-            V._judge("y", "q", "-", 1.0, 1.0, 0.02, "rel"),
+            V.judge("x", "q", "-", 1.1, 1.0, 0.02, "rel"),
+            V.judge("y", "q", "-", 1.0, 1.0, 0.02, "rel"),
         ]
 
     monkeypatch.setattr(V, "run_suite", fake_suite)

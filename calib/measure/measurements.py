@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from calib.errors import UserError
-from calib.sim.conditions import CONDITION_COLUMNS
+from calib.model.conditions import CONDITION_COLUMNS, check_conditions
 
 # observation column -> (RunResult observable, how the simulated value maps to real scale)
 # scale: "angle" unchanged, "length" / factor, "mass" / factor^3, "time" / sqrt(factor), "none"
@@ -177,8 +177,6 @@ def load(path, study=None, measure_images: bool = True) -> Measurements:
                 f"{where}: no observation (angle_deg, image or another observable column is blank)"
             )
         if study is not None:
-            from calib.sim.conditions import check_conditions
-
             check_conditions(study, {k: v for k, v in cond.items() if v == v and v != ""}, where)
         rows.append(row)
     return Measurements(path=p, rows=rows, columns=cols)

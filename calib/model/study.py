@@ -11,6 +11,7 @@ import tomllib
 
 from calib.errors import UserError
 from calib.model import physics
+from calib.model.effects import validate_params
 from calib.model.seeds import (  # noqa: F401  (re-exported: study's public seed helpers)
     is_prime,
     next_prime,
@@ -382,8 +383,6 @@ def _validate(st: Study, path: str):
 
 def _effects(raw: dict, path: str) -> dict[str, dict]:
     """[effects.NAME] tables: extra physics switched on, each with its parameters (see `snowcal effects`)."""
-    from calib.model.effects import validate_params
-
     out = {}
     _check(isinstance(raw, dict), f"{path}: [effects]", "must hold one table per effect, [effects.NAME]")
     for name, params in raw.items():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import inspect
 import json
 import math
 import os
@@ -462,8 +463,6 @@ _MEASURED = ("ok", "clogged", "run-off")
 def observables_version() -> str:
     """OBSERVABLES_VERSION plus a digest of the code that measures a pile (observables, repose, this
     module's measure/classify/_assess): no one has to remember to bump it."""
-    import inspect
-
     from calib.measure import repose
 
     try:

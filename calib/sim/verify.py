@@ -129,7 +129,8 @@ class CaseResult:
         return d
 
 
-def _judge(case, quantity, unit, measured, reference, tol, kind, note="", info=False, run_s=0.0):
+def judge(case, quantity, unit, measured, reference, tol, kind, note="", info=False, run_s=0.0):
+    """The CaseResult of one measured quantity against its reference: ok, fail (outside tol) or info."""
     r = CaseResult(case, quantity, unit, float(measured), float(reference), tol, kind, "ok", note, run_s)
     if info:
         r.status = "info"
@@ -248,7 +249,7 @@ def _pairs(snow_snow: float, snow_wall: float, wall_wall: float = 0.0) -> list[f
     return [snow_snow, snow_wall, snow_wall, wall_wall]
 
 
-def _context(
+def case_context(
     mat: Material,
     case: str,
     grains: list[dict],
@@ -263,6 +264,7 @@ def _context(
     limit_force: bool | None = None,
     **extra,
 ) -> dict:
+    """The template context of one verification deck: material, contact law (the funnel deck's), grains."""
     law = dict(mat.law)
     if limit_force is not None:
         law["limit_force"] = limit_force
@@ -347,7 +349,7 @@ def impact(
         else liggghts_hertz_impact(e_set, m_s, R_s, E_s, v, lf)
     )
     steps = int(math.ceil((gap / v + 2.5 * tc_ref) / dt))
-    ctx = _context(
+    ctx = case_context(
         mat,
         label,
         grains,
@@ -371,7 +373,7 @@ def impact(
     if e_set < 1.0:
         src = "set e" if not lf else f"law with limitForce (set e = {e_set:g})"
         out.append(
-            _judge(
+            judge(
                 label,
                 "restitution",
                 "-",
@@ -386,7 +388,7 @@ def impact(
         )
     ref_src = "Hertz analytic" if e_set >= 1.0 else "exact solution of the damped law"
     out.append(
-        _judge(
+        judge(
             label,
             "contact time",
             "s",
@@ -419,7 +421,7 @@ def slide(mat: Material, folder: Path) -> list[CaseResult]:
         th = math.radians(onset + off)
         fn = mat.mass * G * math.cos(th)
         d0 = (3.0 * fn / (4.0 * E_s * math.sqrt(R_s))) ** (2.0 / 3.0)
-        ctx = _context(
+        ctx = case_context(
             mat,
             "slide",
             [{"pos": [0.0, 0.0, R - d0], "vel": [0.0, 0.0, 0.0]}],
@@ -445,7 +447,7 @@ def slide(mat: Material, folder: Path) -> list[CaseResult]:
         mu_est = (math.sin(th) - a / G) / math.cos(th)
         estimates.append(math.degrees(math.atan(mu_est)))
     results.append(
-        _judge(
+        judge(
             "slide",
             "creep at atan(mu) - 0.25 deg",
             "um",
@@ -459,7 +461,7 @@ def slide(mat: Material, folder: Path) -> list[CaseResult]:
     )
     mean = float(np.mean(estimates))
     results.append(
-        _judge(
+        judge(
             "slide",
             "onset angle",
             "deg",
@@ -498,7 +500,7 @@ def roll(mat: Material, folder: Path, pair: str) -> list[CaseResult]:
         press, axis, moving = [-F, 0.0, 0.0], 2, 2
         box = [-2 * R, 4 * R, -2 * R, 2 * R, -2 * R, 2 * R]
     label = f"roll_{'wall' if wall else 'grain'}"
-    ctx = _context(
+    ctx = case_context(
         mat,
         label,
         grains,
@@ -522,7 +524,7 @@ def roll(mat: Material, folder: Path, pair: str) -> list[CaseResult]:
         raise RunFailed(f"{label}: the spin did not decay through 80 % .. 20 % of its start")
     alpha = -np.polyfit(t[sel], w[sel], 1)[0]
     lever = inertia * alpha / (mu_r * F)
-    r = _judge(
+    r = judge(
         label,
         "rolling lever / R",
         "-",
@@ -558,7 +560,7 @@ def pulloff(mat: Material, folder: Path, pair: str) -> list[CaseResult]:
         ]
         axis, moving, box = 1, 2, [-2 * R, 4 * R, -2 * R, 2 * R, -2 * R, 2 * R]
     label = f"pulloff_{'wall' if wall else 'grain'}"
-    ctx = _context(
+    ctx = case_context(
         mat,
         label,
         grains,
@@ -577,7 +579,7 @@ def pulloff(mat: Material, folder: Path, pair: str) -> list[CaseResult]:
     data, wall_s = run_deck("verify_pulloff.in.j2", ctx, folder / label)
     g, f = data[:, 1], data[:, 2]
     f_meas = float((-f).max())
-    r = _judge(
+    r = judge(
         label,
         "pull-off force",
         "N",
@@ -601,7 +603,7 @@ def energy(mat: Material, folder: Path) -> list[CaseResult]:
     ztop = 11.0 * R
     grains = [{"pos": [0.0, 0.0, z], "vel": [0.0, 0.0, v]} for z, v in zip(zs, vs)]
     T = 0.2
-    ctx = _context(
+    ctx = case_context(
         mat,
         "energy",
         grains,
@@ -624,7 +626,7 @@ def energy(mat: Material, folder: Path) -> list[CaseResult]:
     ke_free = ke[free]
     drift = float((ke_free[-1] - ke_free[0]) / ke_free[0])
     worst = float(np.abs(ke_free / ke_free[0] - 1.0).max())
-    r = _judge(
+    r = judge(
         "energy",
         "kinetic energy drift",
         "-",

@@ -14,11 +14,17 @@ leave-one-condition-out prediction error.
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 from scipy import stats
 
+from calib.measure import measurements as M
+from calib.model.effects import CATALOGUE, get_effect
 from calib.stats.metrics import rmse
+from calib.validate import compare as C
+from calib.validate import gls as G
+from calib.validate import signatures as S
 
 
 def lstsq(r: np.ndarray, J: np.ndarray | None, nonneg_last: bool = False) -> tuple[np.ndarray, float]:
@@ -341,10 +347,7 @@ DEFAULT_FREE = ("X0",)
 
 
 def candidate_effects(study, exclude=()) -> list[str]:
-    from calib.model.effects import CATALOGUE
-    from calib.validate.signatures import study_effects
-
-    have = set(study_effects(study)) | set(exclude)
+    have = set(S.study_effects(study)) | set(exclude)
     return [e for e in CATALOGUE if e not in have]
 
 
@@ -368,13 +371,6 @@ def run_diagnosis(
     probe per free base parameter (a step down), so the base is refitted by Gauss-Newton on a per-condition
     quadratic before the tests; without it the refit is linear in the secant signatures.
     """
-    import time
-
-    from calib.model.effects import get_effect
-    from calib.validate import compare as C
-    from calib.validate import gls as G
-    from calib.validate import signatures as S
-
     t0 = time.perf_counter()
     pred = S.Predictor(study, meas, jobs=jobs, progress=progress, **batch)
     vals = study.values()
@@ -545,9 +541,6 @@ def plan(study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=No
     by each observable's default SD (the study's sd_deg for angles, 5 % of the value otherwise) so that
     degrees, millimetres and grams weigh alike; `cos_base_span_by_observable` says what each alone can tell.
     """
-    from calib.measure import measurements as M
-    from calib.validate import signatures as S
-
     pred = S.Predictor(
         study,
         meas,
@@ -638,8 +631,6 @@ def diagnose_conditions(
     Returns base (refit, gof), effects (best first), gof_after (with the best significant candidate),
     unexplained (where the model still fails and no catalogued effect explains it), cannot_decide.
     """
-    from calib.validate import gls as G
-
     b_base, d_new, J_new = G.gauss_newton(cd)
     w = G.Whitened(cd, d_new, J_new)
     X = w.X

@@ -10,8 +10,10 @@ share every run they have in common.
 
 from __future__ import annotations
 
+import json
 import math
 import warnings
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,8 +21,9 @@ import numpy as np
 from calib.measure import measurements as M
 from calib.model.effects import get_effect, null_strength, params_with
 from calib.model.study import PARAMETERS, Study
-from calib.sim.batch import run_batch
+from calib.sim.batch import default_jobs, run_batch
 from calib.sim.conditions import spec_for
+from calib.sim.runner import RunResult, kill_live_runs, liggghts_binary, run_pile
 
 
 def nanmean(a, axis):
@@ -36,8 +39,6 @@ def runs_dir(study: Study):
 
 def study_effects(study: Study) -> dict:
     """Effects the study already has: its [effects.NAME] tables (and an older sidecar effects.json)."""
-    import json
-
     out = {}
     p = study.root / "effects.json"
     if p.is_file():
@@ -88,8 +89,6 @@ class Predictor:
                     where=f"{self.meas.path.name} line {row.line}",
                 )
                 key = spec.key_payload()
-                import json
-
                 h = json.dumps(key, sort_keys=True, default=float)
                 if h not in self._index:
                     self._index[h] = len(self._specs)
@@ -146,11 +145,6 @@ def resilient_batch(specs, folder, jobs=None, progress=None, executor: str = "lo
     """
     if executor != "local":
         return run_batch(specs, folder, jobs=jobs, progress=progress, executor=executor, **batch)
-    from concurrent.futures import ThreadPoolExecutor, as_completed
-
-    from calib.sim.batch import default_jobs
-    from calib.sim.runner import RunResult, kill_live_runs, liggghts_binary, run_pile
-
     binary = liggghts_binary()
     retry = batch.get("retry_failed", False)
     out = [None] * len(specs)

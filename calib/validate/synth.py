@@ -8,6 +8,7 @@ Provenance (deck, seed, np, run key, raw result) goes to <out>.provenance.json.
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from pathlib import Path
@@ -16,8 +17,9 @@ import numpy as np
 
 from calib.errors import UserError
 from calib.measure import measurements as M
+from calib.model.conditions import CONDITION_COLUMNS
 from calib.sim.batch import run_batch
-from calib.sim.conditions import CONDITION_COLUMNS, spec_for
+from calib.sim.conditions import spec_for
 from calib.validate.signatures import runs_dir
 
 SEED_OFFSET = 1000  # truth replicates start here, far from the model's replicates 0..K+P
@@ -25,8 +27,6 @@ SEED_OFFSET = 1000  # truth replicates start here, far from the model's replicat
 
 def load_conditions(path, study) -> list[dict]:
     """Conditions CSV (columns: experiment, any of the condition columns, covariates)."""
-    import csv
-
     p = Path(path)
     if not p.is_file():
         raise UserError(f"{p}: conditions file not found")
@@ -166,7 +166,7 @@ def synth(
     # SD of one measured value about its condition's mean. Angle: one photograph = one view of one pile,
     # so pile-to-pile + view-to-view (from the truth's 8 exact views) + camera route + reading noise.
     # Others: pile-to-pile of the replicates (pooled over conditions) + their relative reading noise.
-    sds = _photo_sd(prov, meta)
+    sds = photo_sd(prov, meta)
     if not math.isfinite(sds):
         sds = _pooled_sd(rows, "angle_deg")
     pooled = {o: _pooled_sd(rows, o) for o in extra}
@@ -211,7 +211,7 @@ def synth(
     }
 
 
-def _photo_sd(prov: list[dict], meta: list[tuple[int, int]]) -> float:
+def photo_sd(prov: list[dict], meta: list[tuple[int, int]]) -> float:
     """SD of one photographed angle about its condition's mean, from the truth piles' exact views.
 
     view-to-view: pooled variance of the n/2 view means (flank k and k + n/2) within each pile;

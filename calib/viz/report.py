@@ -19,6 +19,7 @@ from pathlib import Path
 import jinja2
 import pandas as pd
 
+from calib.errors import UserError
 from calib.measure.measurements import RESERVED
 from calib.model.study import PARAM_KEYS, PARAMETERS, Study, load
 from calib.resources import data_dir
@@ -649,8 +650,6 @@ def render_report(study: Study, render_3d: bool = True) -> str:
 
 def write_report(study: Study, out=None, render_3d: bool = True) -> Path:
     """Write the report (default `<study>/results/report.html`); returns its path."""
-    from calib.errors import UserError
-
     has_route = any(D.read_stage(study.root, st) is not None for st in TITLES)
     if not has_route and not D.discover(study.root):
         raise UserError(

@@ -8,7 +8,8 @@ from calib.model.effects.base import Effect
 from calib.model.effects.changes import NONE, Changes, Clump
 
 
-def _union_volume(r: float, s: float) -> float:
+def union_volume(r: float, s: float) -> float:
+    """Volume of two spheres of radius r whose centres are s apart (their lens counted once)."""
     lens = math.pi * (4 * r + s) * (2 * r - s) ** 2 / 12.0 if s < 2 * r else 0.0
     return 2 * 4.0 / 3.0 * math.pi * r**3 - lens
 
@@ -19,7 +20,7 @@ def geometry(R: float, aspect: float) -> tuple[float, float]:
     lo, hi = 0.3 * R, R
     for _ in range(80):
         r = 0.5 * (lo + hi)
-        if _union_volume(r, 2 * r * (aspect - 1)) > target:
+        if union_volume(r, 2 * r * (aspect - 1)) > target:
             hi = r
         else:
             lo = r
