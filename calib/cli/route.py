@@ -12,6 +12,7 @@ from calib.cli.common import STUDY, batch_options, parse_alpha, progress_bar, te
 from calib.measure import measurements as M
 from calib.model.study import load, parse_overrides
 from calib.model.studyfile import study_file, write_calibrated
+from calib.stats.design import SCREENING_DESIGNS
 from calib.validate.extend import calibrate_to_measurements
 from calib.viz import report as rep
 
@@ -58,7 +59,7 @@ def scan_cohesion(study_path, points, low, high, replicates, jobs, executor, sch
 @STUDY
 @click.option(
     "--design",
-    type=click.Choice(["pb", "foldover", "dsd"]),
+    type=click.Choice(SCREENING_DESIGNS),
     default="pb",
     show_default=True,
     help="pb: Plackett–Burman 12 (the paper); foldover: 24 runs; dsd: definitive screening, 17 runs",
@@ -243,7 +244,7 @@ def optimize(study_path, verify, method, no_write, jobs, executor, scheduler, re
     show_default=True,
     help="scan X0 first and screen over the suggested X0 range",
 )
-@click.option("--design", type=click.Choice(["pb", "foldover", "dsd"]), default="pb", show_default=True)
+@click.option("--design", type=click.Choice(SCREENING_DESIGNS), default="pb", show_default=True)
 @click.option("--steps", type=click.IntRange(2, 50), default=6, show_default=True)
 @ccd_options
 @click.option("--verify", type=click.IntRange(0, 100), default=None, help="verification piles (default 3)")

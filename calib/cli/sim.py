@@ -9,7 +9,7 @@ import pandas as pd
 
 from calib.cli.common import STUDY, batch_options, fmt, json_line, progress_bar, terminate_as_interrupt
 from calib.model import presets
-from calib.model.study import load, parse_overrides
+from calib.model.study import load, parse_overrides, runs_dir
 from calib.sim import simulate as sim
 from calib.sim.runner import write_geometry
 from calib.sim.spec import make_spec
@@ -132,7 +132,7 @@ def runs_cmd(study_path, csv_out):
     st = load(study_path)
     rows = [r.flat() for r in sim.cached_runs(st)]
     if not rows:
-        click.echo(f"no runs yet in {sim.runs_dir(st)}")
+        click.echo(f"no runs yet in {runs_dir(st)}")
         return
     df = pd.DataFrame(rows)
     if csv_out:

@@ -59,7 +59,7 @@ def parse_ranges(text: str | None, factors: list[str]) -> dict[str, tuple[float,
 
 
 @click.command()
-@click.argument("kind", type=click.Choice(["pb", "foldover", "dsd", "ccd"]))
+@click.argument("kind", type=click.Choice([*D.SCREENING_DESIGNS, "ccd"]))
 @click.option("--factors", required=True, help="Comma-separated factor names, in order.")
 @click.option(
     "--centre", type=int, default=14, show_default=True, help="CCD centre runs (the paper used 14)."

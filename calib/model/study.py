@@ -434,6 +434,11 @@ def parse(text: str, path: str = "study.toml", root: Path | None = None) -> Stud
     return st
 
 
+def runs_dir(study: Study) -> Path:
+    """`<study>/runs`: one folder per pile, keyed by its inputs, shared by the route and the loop."""
+    return study.root / "runs"
+
+
 def load(path) -> Study:
     """Read and validate a study file; its folder is the study's root."""
     p = Path(path)

@@ -18,11 +18,10 @@ import pandas as pd
 
 from calib.errors import UserError
 from calib.jsonsafe import plain
-from calib.model.study import PARAM_KEYS, PARAMETERS, Study
+from calib.model.study import PARAM_KEYS, PARAMETERS, Study, runs_dir
 from calib.route.results import RESULTS, StageResult
 from calib.sim.batch import run_batch
 from calib.sim.runner import RunResult
-from calib.sim.simulate import runs_dir
 from calib.sim.spec import RunSpec, make_spec
 
 RESPONSE = "mean_deg"  # image-method mean of the left and right flank angles

@@ -8,14 +8,10 @@ import math
 import numpy as np
 
 from calib.model import physics
-from calib.model.study import PARAMETERS, Study
+from calib.model.study import PARAMETERS, Study, runs_dir
 from calib.sim.batch import run_batch
 from calib.sim.runner import RunResult
 from calib.sim.spec import make_spec
-
-
-def runs_dir(study: Study):
-    return study.root / "runs"
 
 
 def simulate(

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 
 from calib.errors import UserError
+from calib.model.seeds import is_prime
 
 # Plackett & Burman (1946) first row for N = 12; rows 2..11 are cyclic right-shifts, row 12 all minus.
 PB12_GENERATOR = (1, 1, -1, 1, 1, 1, -1, -1, -1, 1, -1)
@@ -56,14 +57,10 @@ def foldover(design: pd.DataFrame, seed: int | None = None) -> pd.DataFrame:
     return _finish(pd.concat([base, -base], ignore_index=True), seed)
 
 
-def _is_prime(q: int) -> bool:
-    return q > 1 and all(q % d for d in range(2, int(q**0.5) + 1))
-
-
 def conference_matrix(order: int) -> np.ndarray:
     """Paley conference matrix C (zero diagonal, ±1 elsewhere, CᵀC = (order−1)I) for order−1 prime."""
     q = order - 1
-    if not _is_prime(q) or q == 2:
+    if not is_prime(q) or q == 2:
         raise UserError(
             f"conference matrix of order {order} not available (need order−1 an odd prime); "
             "use fewer/more factors"

@@ -20,7 +20,7 @@ import numpy as np
 
 from calib.measure import measurements as M
 from calib.model.effects import get_effect, null_strength, params_with
-from calib.model.study import PARAMETERS, Study
+from calib.model.study import PARAMETERS, Study, runs_dir
 from calib.sim.batch import default_jobs, run_batch
 from calib.sim.conditions import spec_for
 from calib.sim.runner import RunResult, kill_live_runs, liggghts_binary, run_pile
@@ -31,10 +31,6 @@ def nanmean(a, axis):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return np.nanmean(a, axis=axis)
-
-
-def runs_dir(study: Study):
-    return study.root / "runs"
 
 
 def study_effects(study: Study) -> dict:

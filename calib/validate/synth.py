@@ -18,9 +18,9 @@ import numpy as np
 from calib.errors import UserError
 from calib.measure import measurements as M
 from calib.model.conditions import CONDITION_COLUMNS
+from calib.model.study import runs_dir
 from calib.sim.batch import run_batch
 from calib.sim.conditions import spec_for
-from calib.validate.signatures import runs_dir
 
 SEED_OFFSET = 1000  # truth replicates start here, far from the model's replicates 0..K+P
 
