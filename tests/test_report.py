@@ -6,12 +6,14 @@ The browser test opens the page in headless Debian `chromium`: no console errors
 decodes, no sideways scrolling at phone or desktop width, and a screenshot that is not blank. It is
 skipped when chromium is missing, except in CI (CI / SNOWCAL_REQUIRE_CHROMIUM set), where it fails.
 
-Size budget of the page: at most 1.5 MB for this study (0.85 MB today: 3 conditions x 3 pile pictures,
-two 3D views, 4 route stages' plots, the loop's plots); each embedded image at most 200 kB.
+Size budget of the page: at most 1.5 MB for this study (0.97 MB as recorded on 2026-12-17: 3 conditions
+x 3 pile pictures, two 3D views, 4 route stages' plots, the loop's plots); each embedded image at most
+200 kB (a larger stage plot is embedded as a 256-colour copy).
 """
 
 from __future__ import annotations
 
+import html
 import json
 import os
 import re
@@ -77,9 +79,44 @@ def test_page_covers_route_and_loop_in_order(report):
     # the summary names the effect with its fitted strength and interval, and the RMSE before → after
     summary = h[h.index('id="summary"') : h.index("<nav>")]
     assert re.search(
-        r"added sintering .*sintering\.slope_per_C = [0-9.]+ ± [0-9.]+ \(95 % [-0-9.]+ … [0-9.]+\)", summary
+        r"added sintering .*sintering\.slope_per_C = [0-9.]+ ± [0-9.]+ \([0-9]+ % [-0-9.]+ … [0-9.]+\)",
+        summary,
     )
     assert re.search(r"angle_deg [0-9.]+ → [0-9.]+", summary)
+
+
+def test_extension_shows_the_trust_region_verdict(report):
+    """extend's verdict as recorded (converged, or did not and why), its rounds and its interval."""
+    from calib.viz.loop import fmt
+
+    d = json.loads((report["study"] / "extended-sintering" / "extend.json").read_text())
+    h = html.unescape(report["html"])
+    summary = h[h.index('id="summary"') : h.index("<nav>")]
+    ext = h[h.index("Extension: +sintering") :]
+    verdict = "converged" if d["converged"] else "did not converge: " + "; ".join(d["reasons"])
+    assert f"calibration {verdict}" in summary and verdict in ext
+    assert ("did not converge" in summary) == (not d["converged"])
+    assert "Trust-region rounds" in ext and all(r["action"] in ext for r in d["rounds"])
+    pct = f"{100 * d['level']:.0f} %"
+    lo, hi = d["fit"]["sintering.slope_per_C"]["interval"]
+    assert f"{pct} low" in ext and f"({pct} {fmt(lo)} … {fmt(hi)})" in summary
+    assert ("not written" in ext) == (not d["written"])
+
+
+def test_an_extension_that_did_not_converge_says_so(tmp_path):
+    """extend --write-anyway, or a fit that was not written: the summary and the section say why."""
+    from calib.model.study import load
+    from calib.viz.report import render_report
+
+    st = copy_study(tmp_path)
+    e = st / "extended-sintering" / "extend.json"
+    data = json.loads(e.read_text())
+    data.update(converged=False, reasons=["stopped after 3 rounds"], written=None)
+    e.write_text(json.dumps(data))
+    h = html.unescape(render_report(load(st), render_3d=False))
+    summary = h[h.index('id="summary"') : h.index("<nav>")]
+    assert "calibration did not converge: stopped after 3 rounds" in summary
+    assert "not written (the calibration did not converge)" in h[h.index("Extension: +sintering") :]
 
 
 def test_piles_side_by_side(report):

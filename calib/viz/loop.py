@@ -518,26 +518,66 @@ def plan_section(step: Step) -> dict:
     }
 
 
-def fit_rows(d: dict) -> list[dict]:
-    """Fitted values with SD and a 95 % interval (value ± 1.96 SD, Laplace approximation)."""
+def fit_rows(d: dict) -> tuple[list[dict], str, str]:
+    """Fitted values with SD and interval; the interval's level ("90 %") and how it was made.
+
+    The interval extend recorded (t-based, at its `level`); for an older file without one, value ±
+    1.96 SD at 95 % (Laplace approximation)."""
     fit = d.get("fit")
     if not isinstance(fit, dict):
         ff = d.get("_fit_file") or {}
         fit = {k: {"value": v, "sd": (ff.get("sd") or {}).get(k)} for k, v in (ff.get("fit") or {}).items()}
+    fits = {n: f if isinstance(f, dict) else {"value": f} for n, f in fit.items()}
+    recorded = bool(fits) and all(
+        isinstance(f.get("interval"), list) and len(f["interval"]) == 2 for f in fits.values()
+    )
+    level = num(d.get("level")) if recorded else 0.95
+    if not math.isfinite(level):
+        level, recorded = 0.95, False
     out = []
-    for n, f in fit.items():
-        f = f if isinstance(f, dict) else {"value": f}
+    for n, f in fits.items():
         v, s = num(f.get("value")), num(f.get("sd"))
+        lo, hi = (num(f["interval"][0]), num(f["interval"][1])) if recorded else (v - 1.96 * s, v + 1.96 * s)
         out.append(
             {
                 "parameter": n,
                 "value": v,
                 "sd": s,
-                "95 % low": v - 1.96 * s,
-                "95 % high": v + 1.96 * s,
+                "low": lo,
+                "high": hi,
                 "at bound": f.get("at_bound"),
+                "at physical limit": f.get("at_limit"),
             }
         )
+    how = "t-based, from the trust region's last surrogate" if recorded else "value ± 1.96 SD"
+    return out, f"{100 * level:.0f} %", how
+
+
+def convergence(d: dict) -> str:
+    """extend's verdict in words: "converged", "did not converge: <reasons>", or not available."""
+    c = d.get("converged")
+    if c is None:
+        c = (d.get("_fit_file") or {}).get("converged")
+    if c is None:
+        return f"{NA} (older extend.json)"
+    reasons = [str(r) for r in d.get("reasons") or (d.get("_fit_file") or {}).get("reasons") or []]
+    return "converged" if c else "did not converge" + (": " + "; ".join(reasons) if reasons else "")
+
+
+def round_rows(d: dict) -> list[dict]:
+    """extend's trust-region rounds: search box per parameter, points, new piles, what it did."""
+    names = list((d.get("fit") or {}).keys())
+    out = []
+    for r in d.get("rounds") or []:
+        if not isinstance(r, dict):
+            continue
+        lo, hi = r.get("box_low") or [], r.get("box_high") or []
+        row = {"round": r.get("round"), "points": r.get("points"), "new piles": r.get("piles")}
+        for i, (a, b) in enumerate(zip(lo, hi)):
+            row[f"box {names[i] if i < len(names) else i}"] = f"{fmt(num(a))} … {fmt(num(b))}"
+        row["verification p"] = num(r.get("verification_p")) if r.get("verification_p") is not None else None
+        row["action"] = r.get("action")
+        out.append(row)
     return out
 
 
@@ -561,9 +601,13 @@ def rmse_rows(d: dict) -> list[dict]:
 def extend_section(step: Step) -> dict:
     d = step.data
     eff = d.get("effect") or next(iter((d.get("_fit_file") or {}).get("effects") or {}), NA)
+    written = d.get("written", True)  # an older extend.json always wrote it; a path of when it ran
     facts = {
         "effect added": eff,
-        "new study": str(step.folder / "study.toml"),
+        "calibration": convergence(d),
+        "new study": str(step.folder / "study.toml")
+        if written
+        else "not written (the calibration did not converge)",
         f"RMSE {d.get('observable', '')} (all rows)": Raw(
             f"{fmt(num(d.get('rmse_before')))} → {fmt(num(d.get('rmse_after')))}"
         ),
@@ -571,6 +615,7 @@ def extend_section(step: Step) -> dict:
             f"{fmt(num(d.get('loo_rmse_before')))} → {fmt(num(d.get('loo_rmse_after')))}"
         ),
         "overdispersion": d.get("overdispersion", NA),
+        "trust-region rounds": len(d["rounds"]) if isinstance(d.get("rounds"), list) else NA,
         "runs": d.get("n_runs", NA),
     }
     facts.update(
@@ -593,13 +638,23 @@ def extend_section(step: Step) -> dict:
                 "rows_after",
                 "n_runs",
                 "measurements",
+                "converged",
+                "reasons",
+                "written",
+                "level",
             },
         )
     )
+    rows, pct, how = fit_rows(d)
     tables = [
-        ("Fitted (95 % interval = value ± 1.96 SD)", table(fit_rows(d))),
+        (
+            f"Fitted ({pct} interval, {how})",
+            table(rows, heads={"low": f"{pct} low", "high": f"{pct} high"}),
+        ),
         ("RMSE per observable", table(rmse_rows(d))),
     ]
+    if round_rows(d):
+        tables.append(("Trust-region rounds", table(round_rows(d))))
     rows_after = [r for r in d.get("rows_after") or [] if isinstance(r, dict)]
     obs = observables_of(d)
     bad = out_of_band(rows_after, obs)
@@ -610,6 +665,7 @@ def extend_section(step: Step) -> dict:
         if rows_after
         else []
     )
+    notes += [str(n) for n in d.get("limit_notes") or []]
     if not d.get("summary_before"):
         notes.append(f"RMSE per observable: {NA} (older extend.json)")
     images = [

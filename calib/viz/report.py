@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import base64
 import html
+import io
 import json
 import math
 import re
@@ -18,6 +19,7 @@ from pathlib import Path
 
 import jinja2
 import pandas as pd
+from PIL import Image  # pillow: a dependency of matplotlib
 
 from calib.measure.measurements import RESERVED
 from calib.model.study import PARAM_KEYS, PARAMETERS, Study, load
@@ -36,6 +38,7 @@ TITLES = {
     "optimize": "5. Optimum, level set and verification",
 }
 
+IMAGE_BYTES = 200_000  # a stage plot larger than this is embedded as a 256-colour PNG (page budget, #15)
 _RUN_COLS = ["status", "reason", "angle_deg", "left_deg", "right_deg", "cached"] + [
     f"{k}{PARAMETERS[k][1]}" for k in PARAM_KEYS
 ]
@@ -85,13 +88,17 @@ def _csv(folder: Path, name: str, cols=None, index=False) -> str | None:
 
 
 def _img(folder: Path, name: str) -> dict | None:
+    """A stage's plot as an embedded image; one over IMAGE_BYTES as a 256-colour copy (same pixel size)."""
     p = folder / name
     if not p.is_file():
         return None
-    return {
-        "caption": name,
-        "uri": "data:image/png;base64," + base64.b64encode(p.read_bytes()).decode("ascii"),
-    }
+    data = p.read_bytes()
+    if len(data) > IMAGE_BYTES:
+        buf = io.BytesIO()
+        with Image.open(p) as im:
+            im.convert("RGB").quantize(256).save(buf, "PNG", optimize=True)
+        data = min(data, buf.getvalue(), key=len)
+    return {"caption": name, "uri": "data:image/png;base64," + base64.b64encode(data).decode("ascii")}
 
 
 def _kv(d: dict) -> str:
@@ -570,10 +577,11 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
                 )
         for s in exts:
             d = s.data
+            rows, pct, _ = L.fit_rows(d)
             fits = "; ".join(
                 f"{r['parameter']} = {L.fmt(r['value'])} ± {L.fmt(r['sd'])} "
-                f"(95 % {L.fmt(r['95 % low'])} … {L.fmt(r['95 % high'])})"
-                for r in L.fit_rows(d)
+                f"({pct} {L.fmt(r['low'])} … {L.fmt(r['high'])})"
+                for r in rows
             )
             rm = (
                 ", ".join(
@@ -583,7 +591,8 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
                 or L.NA
             )
             item["facts"].append(
-                f"added {d.get('effect', s.folder.name)} on {s.root.name}: {fits or L.NA}; RMSE {rm}"
+                f"added {d.get('effect', s.folder.name)} on {s.root.name}: {fits or L.NA}; RMSE {rm}; "
+                f"calibration {L.convergence(d)}"
             )
         left = []
         if diag:
