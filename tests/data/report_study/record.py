@@ -1,15 +1,22 @@
 """Record the report's study (issue 15) from a world folder made by this script's `make` commands.
 
-    python tests/data/report_study/record.py make WORLD      # runs LIGGGHTS (~70 tiny piles)
+    python tests/data/report_study/record.py make WORLD  # LIGGGHTS: 114 tiny piles, 45 min on 2 cores
     python tests/data/report_study/record.py copy WORLD tests/data/report_study
 
 `make` runs, in WORLD: snowcal init st --preset tiny (target set to 30 deg, inside what tiny piles
 give), calibrate --quick --steps 3, synth (sintering 0.05 /degC at -18, -10, -2 degC, 2 piles each),
-compare, diagnose (sintering, polydisperse), plan, extend --add sintering. `copy` keeps only what the
+compare, diagnose (sintering, polydisperse), plan, extend --add sintering (trust region kept small:
+--verify 1 --trust-rounds 3, and --write-anyway so the extended study exists for the page even when the
+fit did not converge; the page then says so). `copy` keeps only what the
 report reads: route stage.json + the CSVs and plots it embeds, the loop's JSON files, the measurement
 CSVs with the photographs the page shows, and of the runs only those the page shows (spec.json,
 result.json, silhouette_debug.png; final.vtk for the two 3D views). mtimes.json keeps every copied
 file's modification time, so a checkout (which loses them) can restore the order the steps were made.
+
+Re-recorded on 2026-12-17 (issues 15, 11, 16): the deck fix of #11 (atom IDs kept, release time printed,
+make_spec owning derived settings, per-run seeds) changed every run key, so the old copy pointed at
+runs the page could no longer find; extend now calibrates by trust region (#16) and records its
+verdict, reasons, rounds and t-based interval, which the page shows.
 """
 
 from __future__ import annotations
@@ -96,6 +103,11 @@ def make(world: Path) -> None:
         "1",
         "--hint",
         str(hint),
+        "--verify",
+        "1",
+        "--trust-rounds",
+        "3",
+        "--write-anyway",
         "--jobs",
         "2",
     )
