@@ -103,17 +103,26 @@ cleanup() {
   fi
 }
 trap cleanup EXIT
-trap 'exit 130' INT TERM
 
 NAMES=(); RESULTS=(); TIMES=()
+CURRENT=; CURRENT_T0=0
+# Interrupted (Ctrl-C, kill): still print what ran, the running step marked as interrupted.
+interrupted() {
+  [ -n "$CURRENT" ] && { NAMES+=("$CURRENT"); RESULTS+=(interrupted); TIMES+=($(($(date +%s) - CURRENT_T0))); }
+  summary interrupted
+  exit 130
+}
+trap interrupted INT TERM
 # step NAME COMMAND...: run it, log to $LOGDIR/NAME.log (tail on failure), record pass/fail and time.
 step() {
   local name=$1; shift
   local log="$LOGDIR/${name// /-}.log" t0 t1 rc
   echo "== $name  (log: $log)"
   t0=$(date +%s)
+  CURRENT=$name; CURRENT_T0=$t0
   "$@" >"$log" 2>&1
   rc=$?
+  CURRENT=
   t1=$(date +%s)
   NAMES+=("$name"); TIMES+=($((t1 - t0)))
   if [ $rc = 0 ]; then RESULTS+=(pass); else RESULTS+=("FAIL($rc)"); tail -n 40 "$log"; fi
