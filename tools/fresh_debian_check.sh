@@ -84,12 +84,31 @@ if [ -z "$ROOT" ]; then
   rmdir "$ROOT"
 fi
 [ -e "$ROOT" ] && die "--root $ROOT already exists: give a new directory"
+ROOT=$(realpath -m "$ROOT")  # absolute, as /proc/PID/root shows it
 LOGDIR="$ROOT.logs"
 mkdir -p "$LOGDIR" || die "could not make $LOGDIR"
+
+# Stop what still runs inside the root (make, pytest, LIGGGHTS) before unmounting: snowcal's CLI turns
+# SIGTERM into an interrupt that a test run survives, so TERM first, then KILL.
+stop_in_root() {
+  local sig p r pids
+  for sig in TERM KILL; do
+    pids=()
+    for p in /proc/[0-9]*; do
+      r=$(readlink "$p/root" 2>/dev/null) || continue
+      if [ "$r" = "$ROOT" ] || [ "${r#"$ROOT"/}" != "$r" ]; then pids+=("${p#/proc/}"); fi
+    done
+    [ ${#pids[@]} = 0 ] && return 0
+    echo "fresh_debian_check: stopping ${#pids[@]} process(es) still running in $ROOT (SIG$sig)" >&2
+    kill -s "$sig" "${pids[@]}" 2>/dev/null
+    sleep 5
+  done
+}
 
 MOUNTED=()
 cleanup() {
   local i
+  [ -d "$ROOT" ] && stop_in_root
   for ((i = ${#MOUNTED[@]} - 1; i >= 0; i--)); do
     umount -R "${MOUNTED[i]}" 2>/dev/null || umount -R -l "${MOUNTED[i]}" 2>/dev/null
   done
