@@ -10,7 +10,7 @@ import numpy as np
 from calib.errors import UserError
 from calib.measure import measurements as M
 from calib.model.effects import get_effect, null_strength, params_with
-from calib.model.study import PARAM_KEYS, Study, load
+from calib.model.study import PARAM_KEYS, Study
 from calib.model.studyfile import write_calibrated
 from calib.stats import surrogate, trust
 from calib.stats.metrics import rmse
@@ -324,15 +324,15 @@ def extend(
     new_root.mkdir(parents=True, exist_ok=True)
     written = None
     if cal["converged"] or write_anyway:
-        write_calibrated(
-            new_root / "study.toml",
-            {**study.calibrated, **cal["values"]},
-            by="snowcal extend",
-            effects=cal["effects"] or {},
-            source=study.source,
+        written = str(
+            write_calibrated(  # validates the new study before writing it
+                new_root / "study.toml",
+                {**study.calibrated, **cal["values"]},
+                by="snowcal extend",
+                effects=cal["effects"] or {},
+                source=study.source,
+            )
         )
-        load(new_root / "study.toml")
-        written = str(new_root / "study.toml")
     (new_root / "extend-fit.json").write_text(
         json.dumps(
             {
