@@ -29,6 +29,15 @@ G = 9.81
 FINE = 10  # the impact cases are also run at the study time step / FINE (engine against theory)
 IMPACT_SPEED = 0.5  # m/s, about the speed of a grain leaving the tiny funnel's outlet
 PULL_SPEED = 2e-6  # m/s, slow enough that normal damping adds < 0.2 % to the pull-off force
+# the deck-context keys of the contact law: read from the funnel deck, written into every verify deck
+LAW_KEYS = (
+    "normal_model",
+    "cohesion_model",
+    "rolling_model",
+    "limit_force",
+    "model_keywords",
+    "extra_properties",
+)
 
 
 @dataclass(frozen=True)
@@ -64,17 +73,7 @@ def material_from_study(study) -> Material:
     spec = make_spec(study)
     ctx = deck_context(spec, "verify")
     m = spec.material
-    law = {
-        k: ctx[k]
-        for k in (
-            "normal_model",
-            "cohesion_model",
-            "rolling_model",
-            "limit_force",
-            "model_keywords",
-            "extra_properties",
-        )
-    }
+    law = {k: ctx[k] for k in LAW_KEYS}
     law["wall"] = dict(ctx["wall"])
     got = (law["normal_model"], law["cohesion_model"], law["rolling_model"], law["wall"]["normal_model"])
     if got != ("hertz", "sjkr", "epsd2", "hertz") or law["extra_properties"]:
@@ -283,17 +282,7 @@ def case_context(
         "grains": grains,
         "density": mat.density,
         "radius": mat.radius,
-        **{
-            k: law[k]
-            for k in (
-                "normal_model",
-                "cohesion_model",
-                "rolling_model",
-                "limit_force",
-                "model_keywords",
-                "extra_properties",
-            )
-        },
+        **{k: law[k] for k in LAW_KEYS},
         "wall": {**law["wall"], "z": 0.0} if wall else None,
     }
     ctx.update(extra)
