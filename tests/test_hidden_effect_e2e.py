@@ -127,6 +127,10 @@ def test_extend_brings_rmse_to_noise_floor(world):
             "sintering",
             "--measurements",
             str(world["hidden"]),
+            "--free",
+            "none",
+            "--verify",
+            "1",
         ]
     )
     s = res["summary_after"]
