@@ -132,8 +132,7 @@ def loo_rmse(
             b, _ = lstsq((y[tr] - f[tr]) / sigma[tr], X[tr] / sigma[tr, None], nonneg_last)
             pred = f[te] + X[te] @ b
         err.extend((y[te] - pred).tolist())
-    e = np.asarray(err)
-    return float(np.sqrt(np.mean(e**2))) if len(e) else float("nan")
+    return rmse(err, skipna=False)
 
 
 def residual_correlations(resid: np.ndarray, columns: dict) -> list[dict]:
