@@ -73,7 +73,7 @@ def main(argv=None) -> int:
     run = route.make_runner(st, progress_factory=progress_bar, jobs=a.jobs)
     load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     t0 = time.perf_counter()
-    out = route.calibrate(
+    out = route.run_route(
         st,
         run,
         path,

@@ -45,7 +45,7 @@ def main():
 
     from calib.measure import measurements as M
     from calib.model.study import load
-    from calib.stats.surrogate import design, n_terms
+    from calib.stats.surrogate import n_terms, space_filling
     from calib.validate import signatures as S
     from calib.validate.diagnose import candidate_effects, run_diagnosis
     from calib.validate.extend import extend
@@ -73,7 +73,7 @@ def main():
     pred = S.Predictor(st, meas)
     for c in candidate_effects(st):
         names_n = 2
-        pts = design(np.zeros(names_n), np.ones(names_n), n_terms(names_n) + 1)
+        pts = space_filling(np.zeros(names_n), np.ones(names_n), n_terms(names_n) + 1)
         from calib.model.effects import get_effect, params_with
 
         mod = get_effect(c)

@@ -6,7 +6,7 @@ The public API, imported on first use (PEP 562) so that `import calib` stays ins
     spec = calib.make_spec(study, {"X0": 1.2e5})
     results = calib.run_batch([spec], study.root / "runs")
     meas = calib.load_measurements("measurements.csv", study=study)
-    calib.run_pb(study, calib.make_runner(study)) … calib.optimize(…), or calib.calibrate(…)
+    calib.run_pb(study, calib.make_runner(study)) … calib.optimize(…), or calib.run_route(…)
     calib.diagnose(study, meas), calib.extend(study, meas, "sintering")
 """
 
@@ -29,7 +29,7 @@ _API = {
     "run_ascent": ("calib.route", "run_ascent"),
     "run_ccd": ("calib.route", "run_ccd"),
     "optimize": ("calib.route", "optimize"),
-    "calibrate": ("calib.route", "calibrate"),
+    "run_route": ("calib.route", "run_route"),
     "diagnose": ("calib.validate.diagnose", "run_diagnosis"),
     "extend": ("calib.validate.extend", "extend"),
     "UserError": ("calib.errors", "UserError"),

@@ -206,5 +206,5 @@ def test_public_api_resolves():
 
     for name in calib.__all__:
         assert getattr(calib, name) is not None, name
-    assert calib.run_pb is route.run_pb and calib.calibrate is route.calibrate
+    assert calib.run_pb is route.run_pb and calib.run_route is route.run_route
     assert callable(calib.load_study) and callable(calib.diagnose) and callable(calib.extend)

@@ -129,15 +129,15 @@ def test_surrogate_recovers_quadratic_optimum():
         return 3 * t[0] * x + t[1] * (x - 0.5) ** 2 * 4 + 0.5 * t[0] ** 2
 
     y = model(truth) + rng.normal(0, 0.02, x.size)
-    pts = SU.design(lo, hi, 9)
+    pts = SU.space_filling(lo, hi, 9)
     Y = np.array([model(p) for p in pts])
     sur = SU.fit(pts, Y, lo, hi)
-    res = SU.calibrate(sur, y, np.full(x.size, 0.02))
+    res = SU.invert_wls(sur, y, np.full(x.size, 0.02))
     np.testing.assert_allclose(res["theta"], truth, atol=0.05)
     assert np.all(res["sd"] > 0) and np.all(res["sd"] < 0.1)
     assert res["overdispersion"] < 3
     # the same data with sigmas stated 5x too small: the misfit widens the SDs back (Birge ratio)
-    small = SU.calibrate(sur, y, np.full(x.size, 0.004))
+    small = SU.invert_wls(sur, y, np.full(x.size, 0.004))
     assert small["overdispersion"] > 5
     np.testing.assert_allclose(
         small["sd"],

@@ -268,7 +268,7 @@ def test_foldover_and_dsd_designs(study_path):
 def test_report_contains_the_tables(study_path):
     st = load(study_path)
     run = FakeRunner()
-    route.calibrate(st, run, study_path, centre=4, max_rounds=1, verify=2)
+    route.run_route(st, run, study_path, centre=4, max_rounds=1, verify=2)
     from calib.viz.report import write_report
 
     html = write_report(load(study_path)).read_text()

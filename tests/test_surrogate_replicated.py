@@ -1,4 +1,4 @@
-"""calib.stats.surrogate.fit_replicated / calibrate_gls: lack of fit, prediction variance, coverage."""
+"""calib.stats.surrogate.fit_replicated / invert_gls: lack of fit, prediction variance, coverage."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from calib.stats import surrogate as SU
 
 
 def _data(rng, f, n=12, R=3, sd=0.5):
-    pts = SU.design([0.0], [1.0], n, seed=int(rng.integers(100)))
+    pts = SU.space_filling([0.0], [1.0], n, seed=int(rng.integers(100)))
     Y = np.stack([f(pts[:, 0])[:, None] + rng.normal(0, sd, (n, R))], axis=1)  # (n, 1 output, R)
     return pts, Y
 
@@ -53,7 +53,7 @@ def test_gls_interval_covers_with_shared_piles_and_correlated_observables():
 
     L = np.linalg.cholesky(np.array([[1.0, 0.7], [0.7, 1.0]]))
     obs, grp = np.tile([0, 1], 4), np.repeat(np.arange(4), 2)
-    pts = SU.design([0.0], [1.0], 8, seed=0)
+    pts = SU.space_filling([0.0], [1.0], 8, seed=0)
     hits = []
     for _ in range(100):
         pile = lambda m: m + (rng.standard_normal((4, 2)) @ L.T * 0.4).reshape(-1)
@@ -62,6 +62,6 @@ def test_gls_interval_covers_with_shared_piles_and_correlated_observables():
         rows = np.stack([pile(mean(truth)) for _ in range(4)])  # 4 measured piles per condition
         ybar = rows.mean(0)
         S = np.kron(np.eye(4), 0.16 * np.array([[1.0, 0.7], [0.7, 1.0]])) / 4
-        fit = SU.calibrate_gls(sur, ybar, S)
+        fit = SU.invert_gls(sur, ybar, S)
         hits.append(fit["interval"][0, 0] <= truth <= fit["interval"][0, 1])
     assert 0.83 <= np.mean(hits) <= 0.97, np.mean(hits)

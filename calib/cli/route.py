@@ -13,7 +13,7 @@ from calib.measure import measurements as M
 from calib.model.study import load, parse_overrides
 from calib.model.studyfile import study_file, write_calibrated
 from calib.stats.design import SCREENING_DESIGNS
-from calib.validate.extend import calibrate_to_measurements
+from calib.validate.extend import fit_to_measurements
 from calib.viz import report as rep
 
 
@@ -308,7 +308,7 @@ def calibrate(
     surrogate over DEM runs at every measured condition) and write them back as [calibrated].
     """
     if meas_path:
-        return _calibrate_measurements(
+        return _fit_to_measurements(
             study_path,
             meas_path,
             free,
@@ -329,7 +329,7 @@ def calibrate(
     verify = 3 if verify is None else verify
     st = load(study_path)
     with terminate_as_interrupt():
-        out = route.calibrate(
+        out = route.run_route(
             st,
             _runner(st, jobs, executor, scheduler, retry_failed),
             study_path,
@@ -352,7 +352,7 @@ def calibrate(
     )
 
 
-def _calibrate_measurements(
+def _fit_to_measurements(
     study_path,
     meas_path,
     free,
@@ -370,11 +370,11 @@ def _calibrate_measurements(
     parse_overrides([f"{n}=1" for n in names])  # names must be X0..X6
     meas = M.load(meas_path, study=st)
     with terminate_as_interrupt(), progress_bar("calibrate (measurements)") as prog:
-        res = calibrate_to_measurements(
+        res = fit_to_measurements(
             st,
             meas,
             free=names,
-            design_replicates=replicates,
+            replicates=replicates,
             jobs=jobs,
             verify=verify,
             max_rounds=max_rounds,

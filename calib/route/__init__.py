@@ -14,7 +14,7 @@ analyse a design with failed runs (the error names every failed run and its reas
 from calib.model.studyfile import calibrated_toml, study_file, write_calibrated
 from calib.route.ascent import run_ascent
 from calib.route.ccd import PHYSICAL_BOUNDS, load_ccd_model, run_ccd
-from calib.route.chain import calibrate
+from calib.route.chain import run_route
 from calib.route.optimum import optimize
 from calib.route.results import (
     AscentResult,
@@ -47,7 +47,7 @@ __all__ = [
     "run_ascent",
     "run_ccd",
     "optimize",
-    "calibrate",
+    "run_route",
     "load_ccd_model",
     "make_runner",
     "read_stage",

@@ -16,7 +16,7 @@ from calib.route.screening import run_pb
 from calib.route.stage import RunFn, results_dir, write_json
 
 
-def calibrate(
+def run_route(
     study: Study,
     run: RunFn,
     study_path,

@@ -31,7 +31,7 @@ def n_terms(d: int) -> int:
     return 1 + d + d * (d + 1) // 2
 
 
-def design(lows, highs, n: int | None = None, seed: int = 0) -> np.ndarray:
+def space_filling(lows, highs, n: int | None = None, seed: int = 0) -> np.ndarray:
     """Design points in the box: centre, axis points, then a scrambled Sobol fill up to n."""
     lo, hi = np.asarray(lows, float), np.asarray(highs, float)
     d = len(lo)
@@ -96,7 +96,7 @@ def fit(thetas: np.ndarray, Y: np.ndarray, lows, highs) -> QuadSurrogate:
     return QuadSurrogate(lows, highs, coef, sd)
 
 
-def calibrate(sur: QuadSurrogate, y: np.ndarray, sigma: np.ndarray, x0=None) -> dict:
+def invert_wls(sur: QuadSurrogate, y: np.ndarray, sigma: np.ndarray, x0=None) -> dict:
     """Minimise chi2 over the box; Laplace covariance of the parameters."""
     ok = np.isfinite(y) & np.isfinite(sigma) & np.all(np.isfinite(sur.coef), axis=0)
     var = sigma[ok] ** 2 + np.nan_to_num(sur.resid_sd[ok]) ** 2
@@ -106,7 +106,7 @@ def calibrate(sur: QuadSurrogate, y: np.ndarray, sigma: np.ndarray, x0=None) -> 
 
     d = len(sur.lows)
     starts = [x0] if x0 is not None else []
-    starts += list(design(sur.lows, sur.highs, 2 * d + 3, seed=1))
+    starts += list(space_filling(sur.lows, sur.highs, 2 * d + 3, seed=1))
     best = None
     for s in starts:
         r = optimize.minimize(
@@ -324,7 +324,7 @@ def jacobian(sur: RepSurrogate, theta) -> np.ndarray:
     return np.column_stack(cols)
 
 
-def calibrate_gls(
+def invert_gls(
     sur: RepSurrogate, ybar, S, lows=None, highs=None, level: float = 0.90, x0=None, exclude=None
 ) -> dict:
     """Generalised least squares of condition means on the surrogate; uncertainty with every error in it.
@@ -358,7 +358,7 @@ def calibrate_gls(
         return float(r @ W @ r)
 
     starts = ([np.asarray(x0, float)] if x0 is not None else []) + list(
-        design(lows, highs, 2 * d + 3, seed=1)
+        space_filling(lows, highs, 2 * d + 3, seed=1)
     )
     t = None
     for _ in range(4):

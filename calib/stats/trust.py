@@ -63,7 +63,7 @@ def _clip_box(lo, hi, llo, lhi):
 
 def solve(
     pb: Problem,
-    n_design: int | None = None,
+    n_points: int | None = None,
     replicates: int = 2,
     verify: int = 2,
     max_rounds: int = 8,
@@ -75,7 +75,7 @@ def solve(
     """Run the trust-region loop; returns the fit, a `converged` verdict with its reasons, every round."""
     d = len(pb.names)
     p = SU.n_terms(d)
-    n_design = n_design or 2 * p
+    n_points = n_points or 2 * p
     lo, hi = np.array(pb.box_lo, float), np.array(pb.box_hi, float)
     llo, lhi = np.asarray(pb.limit_lo, float), np.asarray(pb.limit_hi, float)
     lo, hi = _clip_box(lo, hi, llo, lhi)
@@ -89,8 +89,8 @@ def solve(
         piles0 = pb.piles()
         tol = 1e-9 * (hi - lo)
         inside = [i for i, t in enumerate(pts) if np.all(t >= lo - tol) and np.all(t <= hi + tol)]
-        n_new = max(p + 2, n_design - len(inside))
-        new = SU.design(lo, hi, n_new, seed=rnd)
+        n_new = max(p + 2, n_points - len(inside))
+        new = SU.space_filling(lo, hi, n_new, seed=rnd)
         Y = pb.evaluate(new, range(replicates))
         for t, y in zip(new, Y):
             pts.append(np.asarray(t, float))
@@ -101,7 +101,7 @@ def solve(
         for k, i in enumerate(inside):
             Yrep[k, :, : reps[i].shape[1]] = reps[i]
         sur = SU.fit_replicated(np.array([pts[i] for i in inside]), Yrep, lo, hi, pb.obs, pb.group)
-        fit = SU.calibrate_gls(sur, pb.ybar, pb.S, lo, hi, level=level)
+        fit = SU.invert_gls(sur, pb.ybar, pb.S, lo, hi, level=level)
         theta = fit["theta"]
         w = hi - lo
         edge_lo = np.array(fit["at_low"])

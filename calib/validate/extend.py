@@ -156,15 +156,15 @@ def limit_notes(names, theta, at_limit, at_low, effect=None) -> list[str]:
     return out
 
 
-def calibrate_to_measurements(
+def fit_to_measurements(
     study: Study,
     meas,
     free=("X0",),
     effect: str | None = None,
     effect_params: dict | None = None,
     hint: dict | None = None,
-    n_design: int | None = None,
-    design_replicates: int = 2,
+    n_points: int | None = None,
+    replicates: int = 2,
     verify: int = 2,
     max_rounds: int = 8,
     box: tuple | None = None,
@@ -186,9 +186,7 @@ def calibrate_to_measurements(
     pb, pred = dem_problem(
         study, meas, free, effect, effect_params, lo2, hi2, jobs=jobs, progress=progress, **batch
     )
-    res = trust.solve(
-        pb, n_design=n_design, replicates=design_replicates, verify=verify, max_rounds=max_rounds
-    )
+    res = trust.solve(pb, n_points=n_points, replicates=replicates, verify=verify, max_rounds=max_rounds)
     theta = res["theta"]
     vals, eff = _point(study.values(), S.study_effects(study), free, effect, effect_params, theta)
     notes = limit_notes(names, theta, res["at_limit"], res["fit"]["at_low"], effect)
@@ -233,7 +231,7 @@ def loo_by_observable(pb, sur, groups, y, theta0=None) -> dict:
     J = len(pb.observables)
     errs = {o: [] for o in pb.observables}
     for g in np.unique(groups):
-        fit = surrogate.calibrate_gls(sur, pb.ybar, pb.S, exclude=pb.group == g, x0=theta0)
+        fit = surrogate.invert_gls(sur, pb.ybar, pb.S, exclude=pb.group == g, x0=theta0)
         q = sur.predict(fit["theta"]).reshape(-1, J)[g]
         for j, o in enumerate(pb.observables):
             e = y[groups == g, j] - q[j]
@@ -279,14 +277,14 @@ def extend(
         est = [e["strength_estimate"] for e in d["effects"] if e["name"] == mod.NAME]
         hint = float(est[0]) if est and np.isfinite(est[0]) else None
     hint_d = {f"{effect}.{mod.STRENGTH}": hint} if hint is not None else None
-    cal = calibrate_to_measurements(
+    cal = fit_to_measurements(
         study,
         meas,
         free=free,
         effect=effect,
         effect_params=effect_params,
         hint=hint_d,
-        design_replicates=replicates,
+        replicates=replicates,
         verify=verify,
         max_rounds=max_rounds,
         jobs=jobs,
@@ -308,11 +306,11 @@ def extend(
     loo_a = loo_by_observable(pb, cal["surrogate"], groups, y, cal["theta"])
     base_cal, loo_b = None, {o: before["summary"][o]["rmse"] for o in pb.observables}
     if free:  # before: the base model alone, its free parameters refitted on a surrogate of their own
-        base_cal = calibrate_to_measurements(
+        base_cal = fit_to_measurements(
             study,
             meas,
             free=free,
-            design_replicates=replicates,
+            replicates=replicates,
             verify=0,
             max_rounds=max_rounds,
             jobs=jobs,

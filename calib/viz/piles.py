@@ -88,7 +88,7 @@ def run_facts(run_dir: Path) -> dict:
     o = r.get("observables") or {}
     return {
         "status": r.get("status"),
-        "angle_deg": o.get("sector_mean_deg", o.get("mean_deg")),
+        "sector_mean_deg": o.get("sector_mean_deg", o.get("mean_deg")),
         "height_mm": o.get("height_mm"),
         "n_kept": o.get("n_kept"),
         "seed": r.get("seed"),
@@ -126,7 +126,7 @@ def photo_overlay(image_path: Path, platform_mm: float | None = None) -> tuple[s
         with tempfile.TemporaryDirectory() as tmp:
             out = repose.save_debug_overlay(res, str(image_path), Path(tmp) / "o.png")
             uri = png_uri(out)
-        return uri, {"angle_deg": res.mean_deg, "left_deg": res.left_deg, "right_deg": res.right_deg}
+        return uri, {"mean_deg": res.mean_deg, "left_deg": res.left_deg, "right_deg": res.right_deg}
     except Exception as err:  # an unreadable photo is shown as missing with its reason
         return png_uri(image_path), {"error": f"{type(err).__name__}: {err}"}
 

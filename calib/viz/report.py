@@ -387,7 +387,7 @@ def _pile_cell(index, st, cond, values, effects, label) -> dict:
         return {"label": label, "uri": None, "note": "no recorded run of this model at this condition"}
     f = P.run_facts(run)
     note = (
-        f"{f.get('status')}; sector angle {L.fmt(L.num(f.get('angle_deg')))}°, height "
+        f"{f.get('status')}; sector angle {L.fmt(L.num(f.get('sector_mean_deg')))}°, height "
         f"{L.fmt(L.num(f.get('height_mm')))} mm (simulated scale), run {run.name[:10]}"
     )
     return {
@@ -439,7 +439,7 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
                     "uri": uri,
                     "image": str(csv_path.parent / img),
                     "note": m.get("error")
-                    or f"image method {L.fmt(L.num(m.get('angle_deg')))}° "
+                    or f"image method {L.fmt(L.num(m.get('mean_deg')))}° "
                     f"(left {L.fmt(L.num(m.get('left_deg')))}, right "
                     f"{L.fmt(L.num(m.get('right_deg')))})",
                 }
