@@ -17,7 +17,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1]))
 
-from calib import runner  # noqa: E402
+from calib.sim import runner  # noqa: E402
 from calib.sim.spec import RunSpec  # noqa: E402
 
 BASE = {"X0": 120000.0, "X1": 0.25, "X2": 0.5, "X3": 0.125, "X4": 0.25, "X5": 0.4, "X6": 0.125}
