@@ -1,8 +1,8 @@
 """Sample-efficient calibration against many measured rows: a quadratic surrogate over DEM runs.
 
-Each design point (a parameter vector) is simulated at every measured condition. Per row and
+Each surrogate point (a parameter vector) is simulated at every measured condition. Per row and
 observable the prediction is fitted as a full quadratic in the (scaled) parameters, by least squares
-over the design points. The calibrated point minimises chi2(theta) = sum ((y - q(theta)) / sigma)^2
+over the surrogate points. The calibrated point minimises chi2(theta) = sum ((y - q(theta)) / sigma)^2
 inside the bounds; its uncertainty is the Laplace (inverse-Hessian) covariance of chi2/2 (sigma^2 plus
 the surrogate's residual variance), widened by the overdispersion chi2_min / (n - d) when that exceeds 1.
 """
@@ -32,7 +32,7 @@ def n_terms(d: int) -> int:
 
 
 def space_filling(lows, highs, n: int | None = None, seed: int = 0) -> np.ndarray:
-    """Design points in the box: centre, axis points, then a scrambled Sobol fill up to n."""
+    """Surrogate points in the box: centre, axis points, then a scrambled Sobol fill up to n."""
     lo, hi = np.asarray(lows, float), np.asarray(highs, float)
     d = len(lo)
     n = n or n_terms(d) + 1
@@ -148,7 +148,7 @@ def invert_wls(sur: QuadSurrogate, y: np.ndarray, sigma: np.ndarray, x0=None) ->
 
 @dataclass
 class RepSurrogate:
-    """Quadratic per output over replicated design points, with the prediction variance of the fit.
+    """Quadratic per output over replicated surrogate points, with the prediction variance of the fit.
 
     An output is one (condition, observable): every measured row of a condition shares its piles, so
     the surrogate is fitted once per condition, not once per row. `sigma2[o]` is the variance of one

@@ -1,10 +1,10 @@
 """Trust-region calibration on a quadratic surrogate: the box follows the optimum until it is interior.
 
 A surrogate fitted in a box can only place its optimum inside that box; an optimum on a bound says the
-answer lies beyond it. Each round fits the surrogate on every evaluated design point inside the current
+answer lies beyond it. Each round fits the surrogate on every evaluated surrogate point inside the current
 box (earlier points are reused), minimises chi2, and then
 - optimum on a bound that is not a physical limit: the box is re-centred on it and widened in that
-  direction (new design points), and the round repeats;
+  direction (new surrogate points), and the round repeats;
 - optimum interior (or on a physical limit): the surrogate's lack of fit is tested against the pure
   error of the replicate piles, and verification piles at the optimum must agree with the surrogate
   within their band (mean of K piles: sigma^2/K + the surrogate's prediction variance). A failure
@@ -13,7 +13,7 @@ box (earlier points are reused), minimises chi2, and then
   more round in a box of +-`refine` SD around the optimum, at least half as wide (a quadratic over a
   wide box is biased on a cliff; one much narrower than the noise resolves has noise for slopes).
 Converged = optimum interior (or on a physical limit, stated), no lack of fit, verification in band.
-The evaluator is any function of design points, so the loop runs on DEM piles or on analytic worlds.
+The evaluator is any function of surrogate points, so the loop runs on DEM piles or on analytic worlds.
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def solve(
     lo, hi = np.array(pb.box_lo, float), np.array(pb.box_hi, float)
     llo, lhi = np.asarray(pb.limit_lo, float), np.asarray(pb.limit_hi, float)
     lo, hi = _clip_box(lo, hi, llo, lhi)
-    pts: list[np.ndarray] = []  # every evaluated design point
+    pts: list[np.ndarray] = []  # every evaluated surrogate point
     reps: list[np.ndarray] = []  # its piles (outputs, replicates)
     rounds = []
     fit = sur = ver = None
