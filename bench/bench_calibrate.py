@@ -6,7 +6,7 @@ final error.
 
 Writes bench/calibrate.md (or --out). Every run starts from an empty run cache in a fresh folder
 (--workdir), so the numbers are cold-cache costs. Tiny-preset angles are toys: the tiny study's target and
-X0 range are set as in tests/test_calibrate_e2e.py so that piles neither clog nor run off.
+X0 range are set as in tests/e2e/test_calibrate_e2e.py so that piles neither clog nor run off.
 """
 
 from __future__ import annotations

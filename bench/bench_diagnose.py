@@ -24,7 +24,7 @@ import numpy as np
 def standin_rates(n_null=2000, n_power=500):
     import sys
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "validate"))
     from test_diagnose_stats import rates
 
     out = {"null": rates(0.0, n=n_null, seed=101)}

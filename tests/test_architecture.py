@@ -167,7 +167,11 @@ def test_tests_use_public_names_only():
     """Tests, bench/ and tools/ reach calib by public names: no `from calib.x import _y`, no `mod._y`."""
     known = {m for m, _, _ in modules()}
     bad = []
-    for path in sorted(p for d in ("tests", "bench", "tools") for p in (ROOT.parent / d).rglob("*.py")):
+    paths = sorted(p for d in ("tests", "bench", "tools") for p in (ROOT.parent / d).rglob("*.py"))
+    # tests mirror the packages (tests/model/, tests/sim/, …): the scan must reach into every folder
+    folders = {p.parent for p in paths if p.name.startswith("test_")}
+    assert len(folders) > 1 and ROOT.parent / "tests" / "helpers" / "fixtures.py" in paths, folders
+    for path in paths:
         tree = parsed(path)
         rel = path.relative_to(ROOT.parent)
         for n in ast.walk(tree):

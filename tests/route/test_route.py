@@ -3,7 +3,7 @@
 The fake runner returns angles from a known synthetic function of the parameters plus seeded noise, and
 fails piles (clogged / run-off) where the function says so. These tests check that the stages chain, read
 each other's files, refuse failed runs by name, find a setting that hits the target of the known function,
-and report. They do NOT test the simulation or the physics: tests/test_calibrate_e2e.py does that with the
+and report. They do NOT test the simulation or the physics: tests/e2e/test_calibrate_e2e.py does that with the
 real engine.
 """
 

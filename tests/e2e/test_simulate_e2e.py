@@ -10,9 +10,10 @@ import sys
 from pathlib import Path
 
 import pytest
+from helpers import DATA
 
 pytestmark = pytest.mark.liggghts
-RECORDED = Path(__file__).parent / "data" / "pile_x0_1.3e5"
+RECORDED = DATA / "pile_x0_1.3e5"
 
 
 def _snowcal(*args, timeout=300):

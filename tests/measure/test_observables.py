@@ -20,7 +20,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import DATA
+from helpers import DATA
 
 from calib.measure import observables as ob
 from calib.sim import runner

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import set_key
+from helpers import DATA, set_key
 
 from calib.model.presets import init_study
 from calib.model.study import load
@@ -315,7 +315,7 @@ def test_stale_observables_are_remeasured_without_a_run(tmp_path, monkeypatch):
     binary = shutil.which("liggghts")
     if binary is None:
         pytest.skip("LIGGGHTS not installed (its build string keys the cache)")
-    src = Path(__file__).parent / "data" / "pile_x0_1.3e5"
+    src = DATA / "pile_x0_1.3e5"
     spec = RunSpec.from_dict(json.loads((src / "spec.json").read_text()))
     key = runner.run_key(spec)
     folder = tmp_path / "runs" / key

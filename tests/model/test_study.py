@@ -7,7 +7,7 @@ import math
 
 import pytest
 from click.testing import CliRunner
-from conftest import set_key
+from helpers import set_key
 
 from calib.cli import main
 from calib.errors import UserError

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import DATA
+from helpers import DATA
 
 from calib.measure import observables as ob
 from calib.measure.synthgrains import grain_cone

@@ -7,7 +7,7 @@ import json
 import shutil
 
 import pytest
-from conftest import set_key  # noqa: E402
+from helpers import set_key
 
 from calib.model.seeds import design_seed, is_prime, seed_triplet
 from calib.model.study import PARAM_KEYS, parse, replicate_seed

@@ -22,8 +22,9 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from helpers import DATA
 
-FIXTURE = Path(__file__).parent / "data" / "report_study"
+FIXTURE = DATA / "report_study"
 PAGE_BUDGET_BYTES = 1_500_000
 IMAGE_BUDGET_BYTES = 200_000
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")

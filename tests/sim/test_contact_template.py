@@ -11,7 +11,7 @@ from __future__ import annotations
 import re
 
 import pytest
-from conftest import DATA
+from helpers import DATA
 
 from calib.model import presets
 from calib.model.study import parse

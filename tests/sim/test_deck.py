@@ -7,7 +7,7 @@ import re
 
 import jinja2
 import pytest
-from conftest import set_key
+from helpers import DATA, set_key
 
 from calib.model.study import parse
 from calib.resources import data_dir
@@ -285,7 +285,5 @@ def test_atom_ids_survive_every_check(short_tiny, tmp_path):
 def test_the_old_deck_renumbers_ids_at_checks(short_tiny, tmp_path):
     """The same probe on the deck of f3d2263 (`delete_atoms` with compress yes) sees grains renumbered:
     the test above can fail, and did on that deck."""
-    from conftest import DATA
-
     changed = _ids_changed(short_tiny, DATA, OLD_DECK, tmp_path / "old")
     assert max(changed) > 10, changed

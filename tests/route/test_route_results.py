@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
+from helpers import DATA
 
 from calib.errors import UserError
 from calib.route import AscentResult, ScreeningResult, result_from_json
@@ -85,9 +85,7 @@ def test_nan_is_written_as_null_and_wrong_or_incomplete_files_are_refused(tmp_pa
         ScreeningResult.from_json({k: v for k, v in OLD_PB.items() if k != "design"})
 
 
-OLD = (
-    Path(__file__).parent / "data" / "stage_json_v0"
-)  # stage.json files the route wrote before result objects
+OLD = DATA / "stage_json_v0"  # stage.json files the route wrote before result objects
 
 
 @pytest.mark.parametrize("stage", ["scan", "pb", "ascent", "ccd", "optimize"])
