@@ -1,8 +1,8 @@
 """End to end with real LIGGGHTS on the tiny preset: a hidden effect is found, added and fixed.
 
-Truth: the study plus `sintering` (slope 0.05 /degC, T_ref -10 degC) at four temperatures, four piles
+Truth: the study plus `sintering` (slope 0.05 /degC, T_ref -10 degC) at three temperatures, four piles
 each. Model under test: the study without it (calibrated X0 = 1.3e5 J/m3). Negative control: truth
-without any effect (other seeds). About 110 piles of ~10 s on 2 cores; runs are shared via the cache.
+without any effect (other seeds). About 130 piles of ~10 s on 2 cores; runs are shared via the cache.
 """
 
 from __future__ import annotations
@@ -15,13 +15,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from helpers import DATA
 
 from calib.cli import main
 
 pytestmark = pytest.mark.liggghts
 
 HIDDEN = "sintering=0.05"
-TEMPS = (-18, -12, -6, -2)
+TEMPS = (-18, -10, -2)  # three conditions: a linear effect in temperature needs no more (CI time)
 TRUTH_REPLICATES = "4"  # piles per temperature: with 2, the stated pile-to-pile SD had 4 degrees of freedom
 
 
@@ -93,7 +94,7 @@ def test_compare_shows_structured_misfit(world):
     res = _json(["compare", "--study", str(world["study"]), "--measurements", str(world["hidden"])])
     rows = res["rows"]
     rows = [r for r in rows if r["height_z"] is not None]  # a truth pile that clogged has no height
-    assert len(rows) >= 12
+    assert len(rows) >= 0.75 * len(TEMPS) * int(TRUTH_REPLICATES)  # measured 14 of 16 with 4 temperatures
     z = np.array([r["height_z"] for r in rows])
     t = np.array([r["temperature_c"] for r in rows])
     r = np.corrcoef(t, z)[0, 1]
@@ -155,16 +156,16 @@ def test_extend_brings_rmse_to_noise_floor(world):
         f"  chi2 over all observables {chi_b:.1f} -> {chi_a:.1f}; fitted slope "
         f"{res['fit']['sintering.slope_per_C']['value']:.4f} (truth 0.05)"
     )
-    # the weighted misfit must fall, and the angle must reach 1.5 x its noise floor. Measured on the #11
-    # deck with the trust-region fit of #16 (X0 and the slope free; converged in its rounds): angle 8.80 ->
-    # 7.69 deg, target 10.31; height 0.603 -> 0.300 mm, target 0.227 (1.32 x: NOT at the floor, the fit
-    # trades X0 = 1.41e5 against slope 0.042 for a truth of 1.3e5 / 0.05); chi2 295 -> 66. Before #11/#16:
-    # angle 7.1 -> 4.9, height 0.68 -> 0.24 (target 0.31), chi2 196 -> 29. The height bound is the
-    # measured figure with a margin, an open finding (closing note of this stop), not the goal.
-    assert chi_a < 0.5 * chi_b
-    assert ok["angle_deg"], ok
-    assert s["height_mm"]["rmse"] <= 1.5 * s["height_mm"]["target_rmse"], ok
-    assert res["summary_after"]["height_mm"]["rmse"] < 0.5 * res["summary_before"]["height_mm"]["rmse"]
+    # X0 is at its truth, so extend fits the strength alone (--free none; the X0 + slope trade-off of the
+    # default is covered by the trust-region tests). Measured (4 temperatures, #11 deck, #16 fit, 96
+    # piles): angle 8.80 -> 4.80 deg (target 9.73), height 0.603 -> 0.205 mm (target 0.266), chi2 295 ->
+    # 23, slope 0.057 +- 0.008 (truth 0.05). With X0 free as well (208 piles) the height stopped at 1.32 x
+    # its target: the fit traded X0 against the slope.
+    assert res["converged"], res["reasons"]
+    assert chi_a < 0.2 * chi_b
+    assert all(ok.values()), ok
+    fit = res["fit"]["sintering.slope_per_C"]
+    assert abs(fit["value"] - 0.05) <= 3 * fit["sd"], fit
     from calib.model.study import load
 
     assert "sintering" in load(res["study"]).effects
@@ -172,7 +173,7 @@ def test_extend_brings_rmse_to_noise_floor(world):
 
 # ---- the second hidden effect, recorded: re-simulate and get the same numbers ------------------------
 
-HIDDEN_DIR = Path(__file__).parent / "data" / "hidden"
+HIDDEN_DIR = DATA / "hidden"
 
 
 @pytest.mark.parametrize("name", ["polydisperse", "sintering", "polydisperse_p5.5"])
