@@ -7,7 +7,7 @@ wall time per new run of this benchmark. Also reports the stand-in false-positiv
 
 usage: python bench/bench_diagnose.py --world DIR --work FRESH [--naive count|run] [--out bench/diagnose.md]
   DIR holds st/ (tiny study, calibrated X0), m_hidden.csv and m_null.csv (+ their images), as made by
-  tests/test_hidden_effect_e2e.py with SNOWCAL_E2E_DIR=DIR. The study and measurements are copied to
+  tests/e2e/test_hidden_effect_e2e.py with SNOWCAL_E2E_DIR=DIR. The study and measurements are copied to
   FRESH without the run cache, so diagnose and extend are timed from scratch (compare's base runs
   included in diagnose's count).
 """

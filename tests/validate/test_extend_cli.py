@@ -3,7 +3,7 @@ for a fit that did not converge (unless --write-anyway).
 
 The DEM evaluator is replaced by an analytic world (calib.validate.worlds) through
 calib.validate.extend.dem_problem: these tests check the command's verdict and what it writes, not the
-simulation (the DEM path is exercised by tests/test_hidden_effect_e2e.py).
+simulation (the DEM path is exercised by tests/e2e/test_hidden_effect_e2e.py).
 """
 
 from __future__ import annotations
