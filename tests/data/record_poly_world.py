@@ -1,6 +1,6 @@
 """Make the recorded polydisperse world (tests/data/hidden_polydisperse) again from real runs.
 
-    PYTHONPATH=. nice -n 10 python tests/data/record_poly_world.py WORK_DIR [--record]
+    PYTHONPATH=. nice -n 10 python tests/data/record_poly_world.py WORK_DIR [--record] [--jobs N]
 
 The tiny study calibrated at X0 = 1.3e5 J/m3; truth = polydisperse spread 0.25 at platforms 5.5 / 7 / 9 mm,
 two piles each (`snowcal synth`, observables angle, height, mass, discharge); then the four commands the
@@ -21,8 +21,11 @@ from calib.model.presets import init_study
 HERE = Path(__file__).parent
 
 
+JOBS = sys.argv[sys.argv.index("--jobs") + 1] if "--jobs" in sys.argv else "1"  # runs at once
+
+
 def _run(args):
-    res = CliRunner().invoke(cli, args + ["--jobs", "1"], catch_exceptions=False)
+    res = CliRunner().invoke(cli, args + ["--jobs", JOBS], catch_exceptions=False)
     if res.exit_code != 0:
         raise SystemExit(res.output)
     print(res.output.strip().splitlines()[-1][:200], flush=True)
