@@ -86,22 +86,31 @@ def power_cov(kind, strengths, n, seed):
         first = np.mean(
             [r["effects"][0]["name"] == "sintering" and r["effects"][0]["significant"] for r in res]
         )
-        cov, est = [], []
+        cov, old, est, eiv, unb = [], [], [], [], []
         for r in res:
             e = [x for x in r["effects"] if x["name"] == "sintering"][0]
             lo, hi = e["strength_ci"]
             cov.append(lo <= s <= hi)
+            unb.append(not np.isfinite(hi - lo))
+            lo, hi = e["strength_ci_gls"]
+            old.append(lo <= s <= hi)
             est.append(e["strength_change"])
+            eiv.append(e.get("strength_eiv", np.nan))
         explains = np.mean([r["effects"][0]["verdict"] == "explains the misfit" for r in res])
+        c, o = np.mean(cov), np.mean(old)
         rows.append(
             (
                 s,
                 first,
                 se(first, n),
-                np.mean(cov),
-                se(np.mean(cov), n),
+                c,
+                se(c, n),
+                o,
+                se(o, n),
+                np.mean(unb),
                 np.mean(est),
-                np.std(est),
+                np.median(eiv),
+                np.std(eiv),
                 explains,
                 n,
             )
@@ -176,18 +185,25 @@ def main():
     L += [f"| {k} | {p:.4f} | {s:.4f} |" for k, p, s, q, _ in rows if not k.startswith("pattern")]
     L.append("")
     for kind in ("cliff", "resampled"):
-        n = N(200)
-        rows = power_cov(kind, (0.05, 0.1, 0.2), n, 21)
+        n = N(400)
+        rows = power_cov(kind, (0.0, 0.05, 0.1, 0.2, 0.3), n, 21)
         L += [
             f"## Power and coverage: sintering-like effect, {kind} ({n} sets per strength)",
             "",
+            "Interval: test inversion with the signature's own noise from the probe replicates, "
+            "bootstrap critical value (gls.strength_interval); *before*: the GLS interval with the "
+            "signature taken as exact, on the same sets. Estimate: GLS (attenuated) and the "
+            "errors-in-variables profile estimate (median, SD).",
+            "",
             "| strength | ranked first and significant | SE | 90 % interval covers truth | SE "
-            "| mean estimate | SD | 'explains the misfit' |",
-            "|---|---|---|---|---|---|---|---|",
+            "| before (#13) | SE | unbounded | GLS mean estimate | EIV median estimate | SD "
+            "| 'explains the misfit' |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         L += [
-            f"| {s:g} | {p:.3f} | {e:.3f} | {c:.3f} | {ce:.3f} | {m:.4f} | {sd:.4f} | {x:.3f} |"
-            for s, p, e, c, ce, m, sd, x, _ in rows
+            f"| {s:g} | {p:.3f} | {e:.3f} | {c:.3f} | {ce:.3f} | {o:.3f} | {oe:.3f} | {u:.3f} "
+            f"| {m:.4f} | {me:.4f} | {sd:.4f} | {x:.3f} |"
+            for s, p, e, c, ce, o, oe, u, m, me, sd, x, _ in rows
         ]
         L.append("")
     L += [

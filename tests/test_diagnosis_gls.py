@@ -131,6 +131,42 @@ def test_power_and_interval_on_a_catalogued_effect():
     assert cov >= 0.6  # nominal 0.90; the bench measures it on 200 sets
 
 
+def test_strength_interval_without_signature_noise_is_the_gls_interval():
+    rng = np.random.default_rng(11)
+    cd, c, _p, _t = SI.simulate(rng, "cliff", "sintering", 0.2)
+    _b, dn, Jn = G.gauss_newton(cd)
+    w = G.Whitened(cd, dn, Jn)
+    t = G.nested_test(w, w.X, w.col(c["sintering"]["s"]))
+    zero = np.zeros(cd.V.shape)
+    r = G.strength_interval(cd, dn, Jn, c["sintering"]["s"], zero, start=(t["estimate"][0], t["se"][0]))
+    assert r["estimate"] == pytest.approx(t["estimate"][0], rel=1e-5)
+    assert r["ci"] == pytest.approx(list(t["ci"][0]), rel=1e-6)
+
+
+def test_strength_interval_covers_with_noisy_signatures():
+    """90 % intervals of a strong effect on both stand-in worlds (signatures from 2 noisy probe pairs).
+
+    50 sets per world, pooled 100: at a true coverage of 0.90 the SE is 0.03, so >= 0.82 fails with
+    probability ~0.4 %. The interval that takes the signature as exact (`strength_ci_gls`, before #13)
+    covers 0.62-0.75 at this strength (bench: 0.6-0.8), pooled SE ~0.045: it fails the same bound.
+    """
+    new, old = [], []
+    for kind, seed in (("cliff", 40), ("resampled", 41)):
+        rng = np.random.default_rng(seed)
+        w = SI.world(kind)
+        nz = SI.Noise(w)
+        for _ in range(50):
+            cd, c, _p, _t = SI.simulate(rng, kind, "sintering", 0.3, w=w, noise=nz)
+            r = D.diagnose_conditions(
+                cd, {"sintering": c["sintering"]}, bootstrap=200, seed=int(rng.integers(1 << 30))
+            )
+            e = r["effects"][0]
+            new.append(e["strength_ci"][0] <= 0.3 <= e["strength_ci"][1])
+            old.append(e["strength_ci_gls"][0] <= 0.3 <= e["strength_ci_gls"][1])
+    assert 0.82 <= np.mean(new) <= 0.98, np.mean(new)
+    assert np.mean(old) < 0.82, np.mean(old)  # the check would fail on the old interval
+
+
 @pytest.mark.parametrize("kind", ["cliff", "resampled"])
 def test_u_shaped_misfit_outside_the_catalogue_is_reported(kind):
     res = _many(kind, "u_shape", 10.0, 25, 7)

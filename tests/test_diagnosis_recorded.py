@@ -45,7 +45,8 @@ def test_goodness_of_fit_fails_before_and_passes_after_the_hidden_effect(poly_wo
     assert res["gof_after"]["p_value"] >= 0.01  # measured 0.14: the misfit is explained
     top = res["effects"][0]
     assert top["verdict"] == "explains the misfit" and not res["unexplained"]
-    assert top["strength_ci90"][0] < top["strength_gls"] < top["strength_ci90"][1]
+    # the interval (test inversion with the signature's probe noise, #13) holds its own estimate
+    assert top["strength_ci90"][0] < top.get("strength_eiv", top["strength_gls"]) < top["strength_ci90"][1]
     # sintering reads temperature, which does not vary here: said, not tested
     assert any(c.startswith("sintering:") for c in res["cannot_decide"])
     assert res["n_new_runs"] == 0

@@ -431,6 +431,7 @@ def run_diagnosis(
             "nested": c.kind == "effect",
             "bounded": c.bounded,
             "shift": c.shift[first] if c.shift is not None else None,
+            "s_reps": c.per_replicate[first] if c.per_replicate is not None else None,
         }
     pats = G.pattern_columns(
         {c: [meas.column_values(c)[i] for i in first] for c in varied}, len(first), n_obs, pred.observables
@@ -486,6 +487,8 @@ def run_diagnosis(
         d["strength_null"] = c.base_value
         d["strength_gls"] = c.base_value + e["strength_change"]
         d["strength_ci90"] = [c.base_value + x for x in e["strength_ci"]]
+        if "strength_eiv" in e:
+            d["strength_eiv"] = c.base_value + e["strength_eiv"]
         d["strength_estimate"] = c.base_value + hint.get(e["name"], e["strength_change"])
         d["probe_step"] = c.step
         d["signature"] = {obs: c.values[:, j].tolist() for j, obs in enumerate(pred.observables)}
@@ -711,6 +714,13 @@ def diagnose_conditions(
                 dispersion=t.get("phi", np.nan),
                 undecidable=t["undecidable"],
             )
+            e["strength_ci_gls"] = list(e["strength_ci"])  # the signature taken as exact (before #13)
+            crit = (
+                G.bootstrap_quantile(cd, J_new, raw[name], level, B=bootstrap, seed=seed)
+                if bootstrap and not t["undecidable"] and c.get("s_reps") is not None
+                else None
+            )
+            e.update(_eiv_interval(cd, d_new, J_new, c, t, level, crit))
             chi1 = t.get("Q1", np.nan)
             if t.get("coef") is not None:
                 cf = t["coef"]
@@ -858,6 +868,35 @@ def diagnose_conditions(
         "cannot_decide": list(dict.fromkeys(cannot)),
         "notes": list(cd.notes),
         "best": best["name"] if best else None,
+    }
+
+
+def _eiv_interval(cd, d_new, J_new, c: dict, t: dict, level: float, crit=None) -> dict:
+    """The strength's interval with the signature's own DEM noise (gls.strength_interval), when the
+    candidate carries its probe replicates (c["s_reps"], (C, m, R)); else the plain GLS interval stays."""
+    reps = c.get("s_reps")
+    if reps is None or t["undecidable"]:
+        return {"strength_interval": "GLS, signature taken as exact"}
+    parts = getattr(cd, "parts", None)
+    scale = parts["scale"] if parts is not None else np.ones(cd.d.shape)
+    S_s, dof = G.signature_cov(np.asarray(reps, float), scale)
+    if S_s is None:
+        return {"strength_interval": "GLS, signature taken as exact (one probe replicate: no noise estimate)"}
+    pr = G.strength_interval(
+        cd,
+        d_new,
+        J_new,
+        np.asarray(c["s"], float),
+        S_s,
+        level,
+        start=(float(t["estimate"][0]), float(t["se"][0])),
+        crit=crit,
+    )
+    return {
+        "strength_ci": pr["ci"],
+        "strength_eiv": pr["estimate"],
+        "strength_interval": f"test inversion with the signature's noise ({dof} dof from probe replicates)"
+        + (", bootstrap critical value" if crit is not None else ", F critical value"),
     }
 
 

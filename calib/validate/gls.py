@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import stats
+from scipy import optimize, stats
 
 MIN_DOF = 2  # fewer residual dof than this and a test says "cannot decide"
 MAX_COS = 0.95  # a signature this close to the base span cannot be told from a refit
@@ -306,6 +306,126 @@ def nested_test(
     return out
 
 
+def signature_cov(s_reps: np.ndarray, scale: np.ndarray, need: int | None = None):
+    """Sampling covariance of a mean signature from its probe replicates: ((C, m, m), dof) or (None, 0).
+
+    s_reps (C, m, R): the signature of each probe replicate pair, (probe_r - reference_r) / step. Their
+    scatter within a condition is the DEM noise the mean signature carries (pooled over conditions, as
+    relative scatter where `scale` is not 1, like V). Full cross-observable covariance with m + 2 dof,
+    else variances only; fewer than 1 dof: None.
+    """
+    s_reps = np.asarray(s_reps, float)
+    C, m, R = s_reps.shape
+    if R < 2:
+        return None, 0
+    flat = (s_reps / scale[:, :, None]).transpose(0, 2, 1).reshape(-1, m)
+    S, dof = pooled_cov(flat, np.repeat(np.arange(C), R))
+    if dof < 1 or not np.all(np.isfinite(np.diag(S))):
+        return None, 0
+    if dof < (m + 2 if need is None else need):
+        S = np.diag(np.diag(S))
+    Rc = np.maximum(np.sum(np.isfinite(s_reps), axis=2), 1).astype(float)  # (C, m)
+    inv_r = 1.0 / np.sqrt(Rc[:, :, None] * Rc[:, None, :])
+    return scale[:, :, None] * scale[:, None, :] * S[None] * inv_r, int(dof)
+
+
+def strength_interval(
+    cd: CondData,
+    d: np.ndarray,
+    J: np.ndarray,
+    s: np.ndarray,
+    S_s: np.ndarray,
+    level: float = 0.90,
+    start: tuple | None = None,
+    crit: float | None = None,
+) -> dict:
+    """Interval for a candidate's strength a when its signature is itself a noisy estimate (errors in
+    variables): d_c = J_c b + a s_c + e_c, the signature observed as s_c + eta_c, Var(e_c) = V_c,
+    Var(eta_c) = S_s,c (from the probe replicates).
+
+    Estimate: the minimum of the profile (true signatures profiled out, as in Deming regression)
+      Q(a) = min_b sum_c r_c' W_c^-1 r_c,   r_c = d_c - a s_c - J_c b,   W_c = V_c + a^2 S_s,c.
+    Interval: the values a0 that a test of a = a0 accepts (Fieller's construction for a ratio, as a
+    score test). Under a = a0, r(a0) = d - a0 s has covariance W(a0) and s~ = s + a0 S_s W^-1 r(a0) is
+    uncorrelated with it (independent for Gaussian noise), so the F test of s~ beyond J on r(a0), whitened
+    with W(a0), is the same F test as nested_test (F(1, dof + nu), phi from the replicate scatter) and
+    exact for known covariances. The interval is the connected set around the estimate where F stays
+    below its 1 - level quantile; a side where it never rises that far is unbounded (inf). With S_s = 0
+    it is the GLS interval. The profile's likelihood ratio is not used: it is anti-conservative here
+    (its minimum over a also inflates W).
+    d (C, m), J (C, m, k), s (C, m), S_s (C, m, m). start: (estimate, se) of the plain GLS fit.
+    crit: the critical F (default the F(1, dof + nu) quantile; bootstrap_quantile calibrates it for the
+    estimated V, as the p values are).
+    """
+    M = np.isfinite(d) & np.isfinite(np.einsum("cii->ci", cd.V)) & np.isfinite(s)
+    if J.shape[2]:
+        M &= np.all(np.isfinite(J), axis=2)
+    M &= np.isfinite(np.einsum("cii->ci", S_s))
+    N, k = int(M.sum()), J.shape[2]
+    dof = N - k - 1
+    nan = {"estimate": float("nan"), "ci": [float("nan")] * 2, "dof": dof}
+    if dof < MIN_DOF:
+        return nan
+    dz = np.where(M, d, 0.0)
+    sz = np.where(M, s, 0.0)
+    Jz = np.where(M[:, :, None], J, 0.0)
+    V = _masked(cd.V, M)
+    Ss = np.where(M[:, :, None] & M[:, None, :], S_s, 0.0)
+    nu = cd.nu
+    dof2 = dof + nu
+
+    def Q(a):
+        W = V + a * a * Ss
+        r = dz - a * sz
+        Wr = np.linalg.solve(W, r[..., None])[..., 0]
+        q = float(np.sum(r * Wr))
+        if k:
+            WJ = np.linalg.solve(W, Jz)
+            H = np.einsum("cmk,cml->kl", Jz, WJ)
+            g = np.einsum("cmk,cm->k", Jz, Wr)
+            q -= float(g @ np.linalg.lstsq(H, g, rcond=None)[0])
+        return q
+
+    def F(a):
+        W = V + a * a * Ss
+        r = dz - a * sz
+        L = np.linalg.cholesky(W)
+        st = sz + a * np.einsum("cij,cj->ci", Ss, np.linalg.solve(W, r[..., None])[..., 0])
+        z = np.linalg.solve(L, r[..., None])[..., 0][M]
+        X = np.linalg.solve(L, Jz)[M] if k else np.zeros((N, 0))
+        x = np.linalg.solve(L, st[..., None])[..., 0][M]
+        _, Q0 = _lstsq(z, X)
+        _, Q1 = _lstsq(z, np.column_stack([X, x]))
+        phi = (Q1 + nu) / dof2 if np.isfinite(nu) else 1.0
+        return max(Q0 - Q1, 0.0) / phi
+
+    a0, se0 = start if start is not None else (0.0, 1.0)
+    if not (np.isfinite(a0) and np.isfinite(se0) and se0 > 0):
+        return nan
+    grid = a0 + se0 * np.linspace(-8, 8, 65)
+    qs = np.array([Q(a) for a in grid])
+    i = int(np.argmin(qs))
+    lo_b, hi_b = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    res = optimize.minimize_scalar(Q, bounds=(lo_b, hi_b), method="bounded", options={"xatol": 1e-6 * se0})
+    a_hat = float(res.x) if res.fun <= qs[i] else float(grid[i])
+    if crit is None or not np.isfinite(crit):
+        crit = stats.f.ppf(level, 1, dof2) if np.isfinite(dof2) else stats.chi2.ppf(level, 1)
+    f = lambda a: F(a) - crit
+    ends = []
+    for sign in (-1.0, 1.0):
+        step, inner, end = 0.25 * se0, a_hat, float("inf") * sign
+        for _ in range(80):  # outward in growing steps: the first point beyond the critical level
+            outer = inner + sign * step
+            if f(outer) > 0:
+                end = optimize.brentq(f, inner, outer, xtol=1e-8 * se0) if f(inner) < 0 else outer
+                break
+            inner, step = outer, step * 1.5
+            if abs(inner - a_hat) > 1e6 * (abs(a_hat) + se0):
+                break
+        ends.append(float(end))
+    return {"estimate": a_hat, "ci": ends, "dof": dof, "F_at_estimate": F(a_hat)}
+
+
 def gof(w: Whitened, X: np.ndarray, alpha: float = 0.01) -> dict:
     """Lack of fit: between-condition misfit after fitting X, against the replicate scatter (F(dof, nu)).
 
@@ -533,8 +653,25 @@ def bootstrap_p(
         return float("nan")
     if bounded and observed <= 0:
         return 1.0
-    if getattr(cd, "parts", None) is None:
+    stat = _boot_stats(cd, A_raw, add_raw, bounded, B, seed)
+    if stat is None:
         return float("nan")
+    return float((1 + np.sum(stat >= observed * (1 - 1e-9))) / (B + 1))
+
+
+def bootstrap_quantile(
+    cd: CondData, A_raw: np.ndarray, add_raw: np.ndarray, level: float = 0.90, B: int = 1000, seed: int = 0
+) -> float:
+    """The level quantile of the (two-sided) nested F of add_raw beyond A_raw under the null, by the
+    parametric bootstrap of bootstrap_p: the critical value of an interval that inverts that test."""
+    stat = _boot_stats(cd, A_raw, add_raw, False, B, seed)
+    return float("nan") if stat is None else float(np.quantile(stat, level))
+
+
+def _boot_stats(cd, A_raw, add_raw, bounded, B, seed):
+    """Bootstrap draws of the goodness-of-fit (add_raw None) or nested F statistic under the null."""
+    if getattr(cd, "parts", None) is None:
+        return None
     M = np.isfinite(cd.d) & np.isfinite(np.einsum("cii->ci", cd.V))
     if A_raw.shape[2]:
         M &= np.all(np.isfinite(A_raw), axis=2)
@@ -556,4 +693,4 @@ def bootstrap_p(
         stat = np.maximum(Q0 - Q1, 0.0) / q / phi
         if bounded:
             stat = np.where(last > 0, stat, 0.0)
-    return float((1 + np.sum(stat >= observed * (1 - 1e-9))) / (B + 1))
+    return stat

@@ -219,6 +219,7 @@ class Signature:
     explanation: str = ""
     unit: str = ""
     bounded: bool = True
+    per_replicate: np.ndarray | None = None  # (rows, observables, R): each probe pair's own signature
 
 
 def parameter_step(study: Study, key: str, value: float) -> float:
@@ -274,7 +275,8 @@ def compute(
 
 def signatures(study: Study, pred: Predictor, reqs: dict) -> tuple[list[Signature], list[Signature]]:
     """Base-parameter and candidate signatures from finished probe runs (mean over probe replicates)."""
-    ref = nanmean(pred.values(reqs["ref"]), axis=2)
+    ref_reps = pred.values(reqs["ref"])
+    ref = nanmean(ref_reps, axis=2)
     params = []
     for key, h, req in reqs["params"]:
         v = (nanmean(pred.values(req), axis=2) - ref) / h
@@ -295,7 +297,8 @@ def signatures(study: Study, pred: Predictor, reqs: dict) -> tuple[list[Signatur
         mod = get_effect(name)
         unit = mod.PARAMS[mod.STRENGTH][3]
         bounded = mod.bounded
-        v1 = nanmean(pred.values(req1), axis=2)
+        v1_reps = pred.values(req1)
+        v1 = nanmean(v1_reps, axis=2)
         if req0 is None:
             cands.append(
                 Signature(
@@ -308,6 +311,7 @@ def signatures(study: Study, pred: Predictor, reqs: dict) -> tuple[list[Signatur
                     unit=unit,
                     bounded=bounded,
                     failures=_fails(pred, req1),
+                    per_replicate=(v1_reps - ref_reps) / step,  # pair r shares replicate r's seed
                 )
             )
         else:

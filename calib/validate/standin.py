@@ -172,8 +172,13 @@ def simulate(
     probe_reps: int = 2,
     w: World | None = None,
     noise: Noise | None = None,
+    probe_noise: bool = True,
 ):
-    """One diagnosis dataset: (CondData, candidates, patterns, truth dict)."""
+    """One diagnosis dataset: (CondData, candidates, patterns, truth dict).
+
+    Each candidate carries its per-replicate signatures ("s_reps", (C, m, probe_reps)), as
+    calib.validate.signatures gives them, unless probe_noise is False (the interval then takes the
+    signature as exact: the interval before #13's errors-in-variables fix)."""
     w = w or world(kind)
     noise = noise or Noise(w)
     C, n, K = len(w.temps), w.n, w.K
@@ -189,9 +194,13 @@ def simulate(
     )
     ref_own = zero()  # the probe reference runs: shared by every probe pair, as in calib.validate.signatures
 
+    def pairs(mean_change):
+        """Probe minus reference per replicate pair (C, probe_reps, 2); the pair shares seeds, so half of
+        each pile's scatter cancels."""
+        return mean_change[:, None, :] + np.sqrt(0.5) * (zero() - ref_own)
+
     def probe(mean_change):
-        """Probe minus reference; the pair shares seeds, so half of each pile's scatter cancels."""
-        return mean_change + np.sqrt(0.5) * (zero() - ref_own).mean(axis=1)
+        return pairs(mean_change).mean(axis=1)
 
     hp = w.h
     up = probe(base_response(w, w.theta_model + hp, T, P) - f0) / hp
@@ -203,8 +212,14 @@ def simulate(
         J2 = ((up - dn) / hp)[:, :, None]
     cands = {}
     for name, (step, bounded) in CANDIDATES.items():
-        s = probe(effect_change(w, name, step, T, P, H)) / step
-        cands[name] = {"s": s, "nested": True, "bounded": bounded, "shift": None}
+        sr = pairs(effect_change(w, name, step, T, P, H)) / step  # (C, R, 2)
+        cands[name] = {
+            "s": sr.mean(axis=1),
+            "s_reps": sr.transpose(0, 2, 1) if probe_noise else None,  # (C, 2, R)
+            "nested": True,
+            "bounded": bounded,
+            "shift": None,
+        }
     groups = np.repeat(np.arange(C), n)
     rows = lambda a: np.repeat(a, n, axis=0)
     cd, _ = G.from_rows(
