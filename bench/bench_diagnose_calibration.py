@@ -6,7 +6,7 @@ resampled from the recorded LIGGGHTS piles, t-distributed reading noise). Pure n
 
 usage: nice -n 10 python bench/bench_diagnose_calibration.py [--out bench/diagnose_calibration.md]
            [--scale 1] [--boot 1000]
-The committed table: --scale 0.6 --boot 500 (500 s on a shared core); its "Reading" section is by hand.
+The committed table: --scale 0.6 --boot 500 (941 s on a loaded shared core); its "Reading" section is by hand.
 """
 
 from __future__ import annotations

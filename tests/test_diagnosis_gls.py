@@ -128,7 +128,7 @@ def test_power_and_interval_on_a_catalogued_effect():
             if e["name"] == "sintering"
         ]
     )
-    assert cov >= 0.6  # nominal 0.90; the bench measures it on 200 sets
+    assert cov >= 0.75  # nominal 0.90, 30 sets: SE 0.055 (2.7 SE); measured 0.83; the bench uses 240 sets
 
 
 def test_strength_interval_without_signature_noise_is_the_gls_interval():
