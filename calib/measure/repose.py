@@ -203,12 +203,17 @@ def _cv_errors(t, y, max_order, block=8, folds=5, pos=None):
         fold = (np.arange(n) // block) % folds
     V = _cheb_design(t, max_order)
     cv = np.empty((max_order, folds))
-    for i, k in enumerate(range(1, max_order + 1)):
-        A = V[:, : k + 1]
-        for f in range(folds):
-            tr = fold != f
-            c, *_ = np.linalg.lstsq(A[tr], y[tr], rcond=None)
-            cv[i, f] = np.mean((A[~tr] @ c - y[~tr]) ** 2)
+    for f in range(folds):  # normal equations of each training set, once; every order is a leading block
+        te = fold == f
+        A, b = V[~te], y[~te]
+        G, g = A.T @ A, A.T @ b
+        Vt, yt = V[te], y[te]
+        for i, k in enumerate(range(1, max_order + 1)):
+            try:
+                c = np.linalg.solve(G[: k + 1, : k + 1], g[: k + 1])
+            except np.linalg.LinAlgError:  # a degenerate fold: the least-squares solution
+                c, *_ = np.linalg.lstsq(A[:, : k + 1], b, rcond=None)
+            cv[i, f] = np.mean((Vt[:, : k + 1] @ c - yt) ** 2)
     return cv.mean(axis=1), cv.std(axis=1, ddof=1) / math.sqrt(folds)
 
 
@@ -554,20 +559,25 @@ def measure_mask(
         platform_row, bar = _platform_row(blob)
     platform_row = int(platform_row)
     res.platform_row = float(platform_row)
-    pile = blob.copy()
-    pile[platform_row:] = False
-    if pile.sum() < 50:
+    pile = blob[:platform_row]  # a view: the rows above the platform
+    if np.count_nonzero(pile) < 50:
         warnings.append("no pile found above the platform row")
         return res
 
-    any_, _, _ = _column_extremes(pile)
-    cols = np.flatnonzero(any_)
+    # everything below works on the pile's bounding box, 4 px of empty margin around it: the same Canny
+    # edges (a 3 x 3 aperture sees only zeros there) at a fraction of the pixels
+    bx, by, bw, bh = cv2.boundingRect(pile.view(np.uint8))
+    x0, y0 = max(bx - 4, 0), max(by - 4, 0)
+    box = blob[y0 : by + bh + 4, x0 : bx + bw + 4].astype(np.uint8) * 255
+    box[pile.shape[0] - y0 :] = 0  # the platform row and below: empty, as in the whole image
+    cols = x0 + np.flatnonzero(box.any(axis=0))
     base_w = float(cols[-1] - cols[0] + 1)
-    edges = cv2.Canny(pile.astype(np.uint8) * 255, 50, 150) > 0  # the paper's Canny contour
+    edges = cv2.Canny(box, 50, 150) > 0  # the paper's Canny contour
     has_edge, top, _ = _column_extremes(edges)
-    cols = cols[has_edge[cols]]
-    h = (platform_row - top[cols]).astype(float)
-    res.outline = np.stack([cols.astype(float), top[cols].astype(float)], axis=1)
+    cols = cols[has_edge[cols - x0]]
+    rows = y0 + top[cols - x0]
+    h = (platform_row - rows).astype(float)
+    res.outline = np.stack([cols.astype(float), rows.astype(float)], axis=1)
     cut = [side for side, c in (("left", cols[0] == 0), ("right", cols[-1] == pile.shape[1] - 1)) if c]
     for side in cut:
         warnings.append(

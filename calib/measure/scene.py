@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
 _IDENT = np.array([[1.0, 0, 0], [0, 1.0, 0]])
 MAX_TILT_DEG = 5.0
@@ -188,9 +189,11 @@ def _tilt_vertical(fg: np.ndarray) -> tuple[float, float]:
     return math.degrees(math.atan(-c)), float(np.ptp(ys[on]))
 
 
-def _refine_tilt(ad: np.ndarray, a: float, b: float, x0: float, x1: float) -> float | None:
-    """Sub-pixel edge rows along the line y = a x + b (full-size px) -> robust slope, as a tilt in deg."""
-    H, W = ad.shape
+def _refine_tilt(d: np.ndarray, a: float, b: float, x0: float, x1: float) -> float | None:
+    """Sub-pixel edge rows along the line y = a x + b (full-size px) -> robust slope, as a tilt in deg.
+
+    d: the image minus its background; |d| is taken on the rows near the line only."""
+    H, W = d.shape
     xs = np.arange(max(int(x0), 0), min(int(x1) + 1, W))
     if xs.size < 20:
         return None
@@ -201,7 +204,8 @@ def _refine_tilt(ad: np.ndarray, a: float, b: float, x0: float, x1: float) -> fl
     xs, rows = xs[ok], rows[ok]
     if xs.size < 20:
         return None
-    g = np.abs(ad[rows + 1, xs[:, None]] - ad[rows, xs[:, None]])  # |d/dy| between row k and k + 1
+    ad = np.abs(d[rows[:, 0, None] + np.arange(off.size + 1)[None, :], xs[:, None]])  # rows k .. k + 11
+    g = np.abs(ad[:, 1:] - ad[:, :-1])  # |d/dy| between row k and k + 1
     strong = g.max(axis=1) > 0.25 * float(np.median(g.max(axis=1))) + 1.0
     w = g[strong]
     y = (w * (rows[strong] + 0.5)).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-9)
@@ -274,6 +278,29 @@ def _band(fg: np.ndarray) -> tuple[int | None, tuple | None]:
     return None, None
 
 
+# ---------------------------------------------------------------- components
+
+
+def _components(mask: np.ndarray):
+    """cv2.connectedComponentsWithStats(mask, connectivity=8) on the mask's bounding box.
+
+    Returns (n, labels of the box, stats in full-frame px, (x0, y0) of the box). The same labels and
+    stats, computed as labels (OpenCV) plus areas and boxes (bincount, find_objects): this OpenCV's stats
+    pass costs several times the labelling itself.
+    """
+    x0, y0, w, h = cv2.boundingRect(mask)
+    if w == 0 or h == 0:
+        return 1, np.zeros((0, 0), np.int32), np.zeros((1, 5), np.int32), (0, 0)
+    sub = mask[y0 : y0 + h, x0 : x0 + w]
+    n, lab = cv2.connectedComponents(sub, connectivity=8, ltype=cv2.CV_32S)
+    stats = np.zeros((n, 5), np.int32)
+    stats[:, cv2.CC_STAT_AREA] = np.bincount(lab.ravel(), minlength=n)[:n]
+    for j, sl in enumerate(ndimage.find_objects(lab), start=1):
+        ys, xs = sl
+        stats[j, :4] = (x0 + xs.start, y0 + ys.start, xs.stop - xs.start, ys.stop - ys.start)
+    return n, lab, stats, (x0, y0)
+
+
 # ---------------------------------------------------------------- objects
 
 
@@ -298,8 +325,7 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
     g = gray.astype(np.float32)
     bg, noise = background(g)
     d = g - bg
-    ad = np.abs(d)
-    hi = float(np.percentile(ad[::4, ::4], 99.5))
+    hi = float(np.percentile(np.abs(d[::4, ::4]), 99.5))
     if hi < 10:
         sc.fatal = "no pile found: the image is blank (no contrast)"
         return sc
@@ -307,12 +333,12 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
     M = _IDENT.copy()
     if platform_row is None:  # the tilt on a half-size mask: a slope does not depend on the scale
         small = cv2.morphologyEx(
-            (ad[::2, ::2] > thr_low).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)
+            (np.abs(d[::2, ::2]) > thr_low).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)
         )
         tilt, length, a, b, x0 = _tilt(small > 0)
         length *= 2
         if length > 0:  # half-size px -> full-size px, then sub-pixel edge rows
-            fine = _refine_tilt(ad, a, 2 * b + 0.5, 2 * x0, 2 * x0 + length)
+            fine = _refine_tilt(d, a, 2 * b + 0.5, 2 * x0, 2 * x0 + length)
             tilt = fine if fine is not None and abs(fine - tilt) < 0.5 else tilt
         if length < 0.1 * W:  # no horizontal edge (a pile-coloured band as wide as the pile, to the border)
             vt, vlen = _tilt_vertical(small > 0)
@@ -345,11 +371,12 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
         sc.fatal = "no pile found: nothing stands out from the background above the platform"
         return sc
     sc.bright = bool(np.median(vals) > 0)
-    s = d if sc.bright else -d
-    sc.contrast = float(np.percentile((s[:lim:3, ::3])[above[::3, ::3]], 75))
-    pile_m = (s > 0.5 * sc.contrast).astype(np.uint8)
+    sign = 1.0 if sc.bright else -1.0  # s = sign * d: the pile's contrast is positive
+    sc.contrast = float(np.percentile(sign * vals, 75))
+    # s > 0.5 contrast, without forming s: -d > t is d < -t exactly
+    pile_m = (d > 0.5 * sc.contrast if sc.bright else d < -0.5 * sc.contrast).view(np.uint8)
     if platform_row is None:  # no band: the platform is the row under the largest blob
-        n, lab, stats, _ = cv2.connectedComponentsWithStats(pile_m, connectivity=8)
+        n, lab, stats, _ = _components(pile_m)
         if n <= 1:
             sc.fatal = "no pile found: no foreground blob"
             return sc
@@ -359,7 +386,7 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
             sc.warnings.append("platform not visible (the pile reaches the bottom border)")
     sc.platform_row = float(platform_row)
     pile_m[int(platform_row) :] = 0
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(pile_m, connectivity=8)
+    n, lab, stats, (bx, by) = _components(pile_m)
     if n <= 1:
         sc.fatal = "no pile found above the platform row"
         return sc
@@ -371,7 +398,8 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
     if areas[k - 1] < 50:
         sc.fatal = "no pile found: the largest blob has fewer than 50 px"
         return sc
-    sc.pile = lab == k
+    sc.pile = np.zeros((H, W), bool)
+    sc.pile[by : by + lab.shape[0], bx : bx + lab.shape[1]] = lab == k
     box = tuple(int(v) for v in stats[k, :4])
     row = sc.pile[int(platform_row) - 1]
     cols = np.flatnonzero(row)
@@ -393,7 +421,8 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
         kind = _classify(stats[j], box, areas[k - 1], bool(standing[j - 1]))
         sc.objects.append(SceneObject(kind, (x, y, w, h), int(stats[j, cv2.CC_STAT_AREA])))
     # shadow: foreground of the other polarity, or of low contrast, touching the pile's surroundings
-    other = (s < -0.3 * sc.contrast)[: int(platform_row)]
+    dp = d[: int(platform_row)]
+    other = dp < -0.3 * sc.contrast if sc.bright else dp > 0.3 * sc.contrast
     if other.sum() > 0.05 * areas[k - 1]:
         ys, xs = np.nonzero(other)
         sc.objects.append(
