@@ -202,18 +202,20 @@ def _cv_errors(t, y, max_order, block=8, folds=5, pos=None):
     if fold is None or np.bincount(fold, minlength=folds).min() == 0:  # an outline with gaps
         fold = (np.arange(n) // block) % folds
     V = _cheb_design(t, max_order)
+    # normal equations of each fold's training set, all folds at once; order k is their leading block
+    onehot = fold[None, :] == np.arange(folds)[:, None]  # (folds, n): test points of each fold
+    Vw = V[None, :, :] * ~onehot[:, :, None]
+    G = np.einsum("fni,nj->fij", Vw, V)
+    g = np.einsum("fni,n->fi", Vw, y)
+    n_test = onehot.sum(axis=1)
     cv = np.empty((max_order, folds))
-    for f in range(folds):  # normal equations of each training set, once; every order is a leading block
-        te = fold == f
-        A, b = V[~te], y[~te]
-        G, g = A.T @ A, A.T @ b
-        Vt, yt = V[te], y[te]
-        for i, k in enumerate(range(1, max_order + 1)):
-            try:
-                c = np.linalg.solve(G[: k + 1, : k + 1], g[: k + 1])
-            except np.linalg.LinAlgError:  # a degenerate fold: the least-squares solution
-                c, *_ = np.linalg.lstsq(A[:, : k + 1], b, rcond=None)
-            cv[i, f] = np.mean((Vt[:, : k + 1] @ c - yt) ** 2)
+    for i, k in enumerate(range(1, max_order + 1)):
+        try:
+            c = np.linalg.solve(G[:, : k + 1, : k + 1], g[:, : k + 1, None])[:, :, 0]  # (folds, k + 1)
+        except np.linalg.LinAlgError:  # a degenerate fold: its least-squares solution
+            c = np.stack([np.linalg.lstsq(V[~te, : k + 1], y[~te], rcond=None)[0] for te in onehot])
+        pred = np.einsum("nj,nj->n", V[:, : k + 1], c[fold])  # each point by the fit that left it out
+        cv[i] = np.bincount(fold, weights=(pred - y) ** 2, minlength=folds) / n_test
     return cv.mean(axis=1), cv.std(axis=1, ddof=1) / math.sqrt(folds)
 
 
@@ -550,8 +552,10 @@ def measure_mask(
     """
     warnings = list(_warnings or [])
     res = PileAngles(file=file, ok=False, eps=eps, mm_per_px=mm_per_px, warnings=warnings)
-    blob = np.asarray(mask) > 0 if _one_blob else _largest_blob(np.asarray(mask) > 0)
-    if blob.sum() < 50:
+    mask = np.asarray(mask)
+    blob = mask if mask.dtype == bool and _one_blob else mask > 0
+    blob = blob if _one_blob else _largest_blob(blob)
+    if np.count_nonzero(blob) < 50:
         warnings.append("no pile found: the image has no foreground blob (blank or wrong threshold)")
         return res
     bar = False

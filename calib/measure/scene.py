@@ -97,14 +97,24 @@ def _fit_bg(gray, sel_y, sel_x):
     return c, s
 
 
-def _eval_bg(c, shape, step=8):
-    """The background model on the full grid (evaluated coarsely, then resized: it is smooth)."""
+def _eval_bg(c, shape, step=8, at=None):
+    """The background model on the full grid (evaluated coarsely, then resized: it is smooth).
+
+    at=(rows, cols): the same bilinear resize at those pixels only (to float32 rounding).
+    """
     H, W = shape
     ys, xs = np.arange(0, H + step, step), np.arange(0, W + step, step)
     X, Y = np.meshgrid(xs / W - 0.5, ys / H - 0.5)
     small = (_design(X.ravel(), Y.ravel()) @ c).reshape(X.shape).astype(np.float32)
-    big = cv2.resize(small, (xs.size * step, ys.size * step), interpolation=cv2.INTER_LINEAR)
     off = step // 2  # resize maps pixel centres; shift so that grid node k sits at pixel k*step
+    if at is not None:  # cv2.resize's INTER_LINEAR: source position (dst + 0.5) / step - 0.5
+        fy, fx = ((np.asarray(a) + off + 0.5) / step - 0.5 for a in at)
+        iy, ix = np.floor(fy).astype(int), np.floor(fx).astype(int)
+        wy, wx = (fy - iy).astype(np.float32), (fx - ix).astype(np.float32)
+        top = small[iy, ix] * (1 - wx) + small[iy, ix + 1] * wx
+        bottom = small[iy + 1, ix] * (1 - wx) + small[iy + 1, ix + 1] * wx
+        return top * (1 - wy) + bottom * wy
+    big = cv2.resize(small, (xs.size * step, ys.size * step), interpolation=cv2.INTER_LINEAR)
     return big[off : off + H, off : off + W] if big.shape[0] >= H + off else cv2.resize(small, (W, H))
 
 
@@ -118,15 +128,13 @@ def background(gray: np.ndarray) -> tuple[np.ndarray, float]:
     sy = np.concatenate([ys.ravel(), ly.ravel(), ly.ravel()])
     sx = np.concatenate([xs.ravel(), lx.ravel(), (W - 1 - lx).ravel()])
     c, s = _fit_bg(gray, sy, sx)
-    bg = _eval_bg(c, gray.shape)
     # second pass: every pixel (subsampled) that the first model calls background
     gy, gx = np.mgrid[0 : H : 3 * st, 0 : W : 3 * st]
     gy, gx = gy.ravel(), gx.ravel()
-    near = np.abs(gray[gy, gx] - bg[gy, gx]) < max(4 * s, 6)
+    near = np.abs(gray[gy, gx] - _eval_bg(c, gray.shape, at=(gy, gx))) < max(4 * s, 6)
     if near.sum() > 50:
         c, s = _fit_bg(gray, gy[near], gx[near])
-        bg = _eval_bg(c, gray.shape)
-    return bg, float(s)
+    return _eval_bg(c, gray.shape), float(s)
 
 
 # ---------------------------------------------------------------- tilt
