@@ -69,6 +69,7 @@ verify: install
 
 bench: install
 	$(VPY) bench/bench_measure.py
+	$(VPY) bench/bench_measure_speed.py
 	$(VPY) bench/outlier_rates.py
 	$(VPY) bench/bench_simulate.py
 	$(VPY) bench/bench_dem_outline.py

@@ -144,7 +144,8 @@ def main():
         "- Frustums and twin-peaked piles: shape detected in "
         f"{np.mean([r['found'] == r['shape'] for r in nonc]):.0%} "
         f"of {len(nonc)}; flanks within 1 deg: {np.mean(nonc_e[np.isfinite(nonc_e)] <= 1):.0%}.",
-        "- Time per 1400 x 800 image (measure_image, one call each, shared machine): "
+        "- Time per 1400 x 800 image (measure_image, one call each, shared machine; repeated timings and "
+        "CPU time in bench/measure_speed.md): "
         f"median {np.median(ms):.1f} ms, "
         f"90th percentile {np.percentile(ms, 90):.1f} ms.",
         "",

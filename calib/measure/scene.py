@@ -176,25 +176,46 @@ def _tilt(fg: np.ndarray) -> tuple[float, float, float, float, float]:
 
 
 def _tilt_vertical(fg: np.ndarray) -> tuple[float, float]:
-    """Tilt from the strongest near-vertical edge (a band's sides, when its top and bottom are hidden)."""
+    """Tilt from the near-vertical edges of a band's sides, when its top and bottom are hidden.
+
+    The strongest near-vertical line, averaged with the strongest one on the other side of the
+    foreground (the band's other side) when there is one: under perspective (a camera pitched over the
+    plate) the two sides lean by opposite amounts, and one side alone reads that lean as a tilt.
+    """
     e = cv2.Canny(fg.astype(np.uint8) * 255, 50, 150)
     H, W = fg.shape
-    best = None
+    found = []
     for lo, hi in ((0.0, MAX_TILT_DEG), (180 - MAX_TILT_DEG, 180.0)):
         lines = cv2.HoughLines(
             e, 1, math.radians(0.1), max(30, H // 8), min_theta=math.radians(lo), max_theta=math.radians(hi)
         )
-        if lines is not None and len(lines) and (best is None):
-            best = lines[0][0]
+        if lines is not None and len(lines):
+            found += [ln[0] for ln in lines]
+    if not found:
+        return 0.0, 0.0
+    ys, xs = np.nonzero(e)
+
+    def side(rho, th):  # (tilt deg, length, mean column) of the edge pixels on one line, or None
+        on = np.abs(xs * math.cos(th) + ys * math.sin(th) - rho) < 2.0
+        if on.sum() < 20:
+            return None
+        c = np.polyfit(ys[on].astype(float), xs[on].astype(float), 1)[0]
+        return math.degrees(math.atan(-c)), float(np.ptp(ys[on])), float(np.mean(xs[on]))
+
+    best = side(*found[0])
     if best is None:
         return 0.0, 0.0
-    rho, th = best
-    ys, xs = np.nonzero(e)
-    on = np.abs(xs * math.cos(th) + ys * math.sin(th) - rho) < 2.0
-    if on.sum() < 20:
-        return 0.0, 0.0
-    c = np.polyfit(ys[on].astype(float), xs[on].astype(float), 1)[0]
-    return math.degrees(math.atan(-c)), float(np.ptp(ys[on]))
+    cols = np.flatnonzero(fg.any(axis=0))
+    mid = 0.5 * (cols[0] + cols[-1])
+    for rho, th in found[1:]:
+        x_line = (rho - 0.5 * H * math.sin(th)) / math.cos(th)  # the line's column at mid-height
+        if (x_line - mid) * (best[2] - mid) >= 0:
+            continue  # the same side as the strongest line
+        other = side(rho, th)
+        if other is not None and (other[2] - mid) * (best[2] - mid) < 0 and other[1] >= 0.5 * best[1]:
+            return 0.5 * (best[0] + other[0]), best[1]
+        break
+    return best[0], best[1]
 
 
 def _refine_tilt(d: np.ndarray, a: float, b: float, x0: float, x1: float) -> float | None:
