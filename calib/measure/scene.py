@@ -100,7 +100,7 @@ def _fit_bg(gray, sel_y, sel_x):
 def _eval_bg(c, shape, step=8, at=None):
     """The background model on the full grid (evaluated coarsely, then resized: it is smooth).
 
-    at=(rows, cols): the same bilinear resize at those pixels only (to float32 rounding).
+    at=(rows, cols): the same bilinear resize on that grid of pixels only (to float32 rounding).
     """
     H, W = shape
     ys, xs = np.arange(0, H + step, step), np.arange(0, W + step, step)
@@ -110,10 +110,9 @@ def _eval_bg(c, shape, step=8, at=None):
     if at is not None:  # cv2.resize's INTER_LINEAR: source position (dst + 0.5) / step - 0.5
         fy, fx = ((np.asarray(a) + off + 0.5) / step - 0.5 for a in at)
         iy, ix = np.floor(fy).astype(int), np.floor(fx).astype(int)
-        wy, wx = (fy - iy).astype(np.float32), (fx - ix).astype(np.float32)
-        top = small[iy, ix] * (1 - wx) + small[iy, ix + 1] * wx
-        bottom = small[iy + 1, ix] * (1 - wx) + small[iy + 1, ix + 1] * wx
-        return top * (1 - wy) + bottom * wy
+        wy, wx = (fy - iy).astype(np.float32)[:, None], (fx - ix).astype(np.float32)
+        across = small[:, ix] * (1 - wx) + small[:, ix + 1] * wx  # along x first, as cv2.resize
+        return across[iy] * (1 - wy) + across[iy + 1] * wy
     big = cv2.resize(small, (xs.size * step, ys.size * step), interpolation=cv2.INTER_LINEAR)
     return big[off : off + H, off : off + W] if big.shape[0] >= H + off else cv2.resize(small, (W, H))
 
@@ -131,7 +130,10 @@ def background(gray: np.ndarray) -> tuple[np.ndarray, float]:
     # second pass: every pixel (subsampled) that the first model calls background
     gy, gx = np.mgrid[0 : H : 3 * st, 0 : W : 3 * st]
     gy, gx = gy.ravel(), gx.ravel()
-    near = np.abs(gray[gy, gx] - _eval_bg(c, gray.shape, at=(gy, gx))) < max(4 * s, 6)
+    rows, cols = np.arange(0, H, 3 * st), np.arange(0, W, 3 * st)
+    near = (
+        np.abs(gray[np.ix_(rows, cols)] - _eval_bg(c, gray.shape, at=(rows, cols))) < max(4 * s, 6)
+    ).ravel()
     if near.sum() > 50:
         c, s = _fit_bg(gray, gy[near], gx[near])
     return _eval_bg(c, gray.shape), float(s)
@@ -159,7 +161,11 @@ def _tilt(fg: np.ndarray) -> tuple[float, float, float, float, float]:
     if lines is None or len(lines) == 0:
         return 0.0, 0.0, 0.0, 0.0, 0.0
     rho, th = lines[0][0]
-    ys, xs = np.nonzero(e)
+    # the edge pixels within 2 px of the line lie in the rows it crosses (|sin th| > 0.99), +- 3
+    ends = [(rho - x * math.cos(th)) / math.sin(th) for x in (0.0, W - 1.0)]
+    r0, r1 = max(int(math.floor(min(ends))) - 3, 0), min(int(math.ceil(max(ends))) + 4, H)
+    ys, xs = np.nonzero(e[r0:r1])
+    ys = ys + r0
     d = xs * math.cos(th) + ys * math.sin(th) - rho
     on = np.abs(d) < 2.0
     if on.sum() < 20:
@@ -353,7 +359,8 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
     H, W = gray.shape
     g = gray.astype(np.float32)
     bg, noise = background(g)
-    d = g - bg
+    d = g
+    d -= bg  # in place: one full-frame array less
     hi = float(np.percentile(np.abs(d[::4, ::4]), 99.5))
     if hi < 10:
         sc.fatal = "no pile found: the image is blank (no contrast)"
