@@ -15,6 +15,7 @@ components are reported as objects.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -97,6 +98,16 @@ def _fit_bg(gray, sel_y, sel_x):
     return c, s
 
 
+@functools.lru_cache(maxsize=8)
+def _grid_design(H: int, W: int, step: int) -> np.ndarray:
+    """The design matrix of the coarse background grid of an H x W image (read-only, cached per size)."""
+    ys, xs = np.arange(0, H + step, step), np.arange(0, W + step, step)
+    X, Y = np.meshgrid(xs / W - 0.5, ys / H - 0.5)
+    A = _design(X.ravel(), Y.ravel())
+    A.flags.writeable = False
+    return A
+
+
 def _eval_bg(c, shape, step=8, at=None):
     """The background model on the full grid (evaluated coarsely, then resized: it is smooth).
 
@@ -104,8 +115,7 @@ def _eval_bg(c, shape, step=8, at=None):
     """
     H, W = shape
     ys, xs = np.arange(0, H + step, step), np.arange(0, W + step, step)
-    X, Y = np.meshgrid(xs / W - 0.5, ys / H - 0.5)
-    small = (_design(X.ravel(), Y.ravel()) @ c).reshape(X.shape).astype(np.float32)
+    small = (_grid_design(H, W, step) @ c).reshape(ys.size, xs.size).astype(np.float32)
     off = step // 2  # resize maps pixel centres; shift so that grid node k sits at pixel k*step
     if at is not None:  # cv2.resize's INTER_LINEAR: source position (dst + 0.5) / step - 0.5
         fy, fx = ((np.asarray(a) + off + 0.5) / step - 0.5 for a in at)
@@ -319,20 +329,26 @@ def _band(fg: np.ndarray) -> tuple[int | None, tuple | None]:
 def _components(mask: np.ndarray):
     """cv2.connectedComponentsWithStats(mask, connectivity=8) on the mask's bounding box.
 
-    Returns (n, labels of the box, stats in full-frame px, (x0, y0) of the box). The same labels and
-    stats, computed as labels (OpenCV) plus areas and boxes (bincount, find_objects): this OpenCV's stats
-    pass costs several times the labelling itself.
+    Returns (n, labels of the box, stats in full-frame px, (x0, y0) of the box; the background's row of
+    stats is empty). The same labels and stats, computed as labels (OpenCV) plus boxes (find_objects)
+    and each component's area within its box: this OpenCV's stats pass costs several times the
+    labelling itself.
     """
     x0, y0, w, h = cv2.boundingRect(mask)
     if w == 0 or h == 0:
         return 1, np.zeros((0, 0), np.int32), np.zeros((1, 5), np.int32), (0, 0)
     sub = mask[y0 : y0 + h, x0 : x0 + w]
     n, lab = cv2.connectedComponents(sub, connectivity=8, ltype=cv2.CV_32S)
-    stats = np.zeros((n, 5), np.int32)
-    stats[:, cv2.CC_STAT_AREA] = np.bincount(lab.ravel(), minlength=n)[:n]
+    stats = np.zeros((n, 5), np.int32)  # row 0, the background, is left empty
     for j, sl in enumerate(ndimage.find_objects(lab), start=1):
         ys, xs = sl
-        stats[j, :4] = (x0 + xs.start, y0 + ys.start, xs.stop - xs.start, ys.stop - ys.start)
+        stats[j] = (
+            x0 + xs.start,
+            y0 + ys.start,
+            xs.stop - xs.start,
+            ys.stop - ys.start,
+            np.count_nonzero(lab[sl] == j),
+        )
     return n, lab, stats, (x0, y0)
 
 
@@ -388,7 +404,7 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
         if abs(tilt) > 0.02:
             M = cv2.getRotationMatrix2D((W / 2, H / 2), tilt, 1.0)
             d = cv2.warpAffine(d, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    fg = np.abs(d) > thr_low
+    fg = (d > thr_low) | (d < -thr_low)  # |d| > thr_low, without a full-frame float temporary
     sc.level_matrix = M
     # platform
     ends = None
