@@ -369,8 +369,43 @@ def _classify(stats_k, pile_box, pile_area, on_platform) -> str:
     return "object"
 
 
+def _warp_rows(d: np.ndarray, M: np.ndarray, tau: float) -> np.ndarray:
+    """cv2.warpAffine(d, M) (linear, border replicated) on the output rows that can hold a value beyond
+    +-tau; the other rows are 0. A row is skipped when every source row it samples (with the border
+    replicated) is within +-tau, so it would be within +-tau too (bilinear weights are convex)."""
+    H, W = d.shape
+    live = (d.max(axis=1) > tau) | (d.min(axis=1) < -tau)  # source rows
+    iM = cv2.invertAffineTransform(M)
+    y = np.arange(H, dtype=float)
+    ends = [iM[1, 0] * x + iM[1, 1] * y + iM[1, 2] for x in (0.0, W - 1.0)]
+    lo = np.clip(np.floor(np.minimum(*ends)) - 1, 0, H - 1).astype(int)
+    hi = np.clip(np.floor(np.maximum(*ends)) + 2, 0, H - 1).astype(int)
+    n_live = np.concatenate([[0], np.cumsum(live)])
+    need = np.flatnonzero(n_live[hi + 1] - n_live[lo] > 0)  # output rows
+    out = np.zeros((H, W), np.float32)
+    if need.size:
+        r0, r1 = int(need[0]), int(need[-1]) + 1
+        sub = iM.copy()
+        sub[:, 2] += iM[:, 1] * r0  # output row y' of the band is row y' + r0 of the whole
+        out[r0:r1] = cv2.warpAffine(
+            d,
+            sub,
+            (W, r1 - r0),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+    return out
+
+
 def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
     """Find background, tilt, platform, pile and other objects in a smoothed grayscale image."""
+    sc = _analyse(gray, platform_row, full_warp=False)
+    return sc if sc is not None else _analyse(gray, platform_row, full_warp=True)
+
+
+def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Scene | None:
+    """analyse(); full_warp=False levels only the rows that can hold foreground (above thr_low) and
+    returns None when the pile's contrast turns out so low that a skipped row might matter."""
     sc = Scene()
     H, W = gray.shape
     g = gray.astype(np.float32)
@@ -383,6 +418,7 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
         return sc
     thr_low = max(5.0 * noise, 0.15 * hi, 6.0)
     M = _IDENT.copy()
+    skipped = False  # rows of the level frame left 0 by _warp_rows
     if platform_row is None:  # the tilt on a half-size mask: a slope does not depend on the scale
         small = cv2.morphologyEx(
             (np.abs(d[::2, ::2]) > thr_low).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)
@@ -403,7 +439,10 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
         sc.tilt_deg = float(tilt)
         if abs(tilt) > 0.02:
             M = cv2.getRotationMatrix2D((W / 2, H / 2), tilt, 1.0)
-            d = cv2.warpAffine(d, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            if full_warp:
+                d = cv2.warpAffine(d, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            else:  # rows left 0 are within +-thr_low in the full warp: below every threshold used here
+                d, skipped = _warp_rows(d, M, thr_low), True
     fg = (d > thr_low) | (d < -thr_low)  # |d| > thr_low, without a full-frame float temporary
     sc.level_matrix = M
     # platform
@@ -425,6 +464,8 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
     sc.bright = bool(np.median(vals) > 0)
     sign = 1.0 if sc.bright else -1.0  # s = sign * d: the pile's contrast is positive
     sc.contrast = float(np.percentile(sign * vals, 75))
+    if skipped and not 0.3 * sc.contrast >= thr_low:
+        return None  # the pile and shadow thresholds (0.5, 0.3 x contrast) are below the skipped rows' bound
     # s > 0.5 contrast, without forming s: -d > t is d < -t exactly
     pile_m = (d > 0.5 * sc.contrast if sc.bright else d < -0.5 * sc.contrast).view(np.uint8)
     if platform_row is None:  # no band: the platform is the row under the largest blob
