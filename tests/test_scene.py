@@ -100,3 +100,19 @@ def test_debug_overlay_draws_the_scene(tmp_path):
     over = cv2.imread(str(save_debug_overlay(r, img, tmp_path / "d.png")))
     orange = (over[..., 0] < 40) & (over[..., 1] > 110) & (over[..., 1] < 170) & (over[..., 2] > 220)
     assert orange.sum() > 200  # the object boxes
+
+
+def test_dim_pile_on_a_bright_band_tilted():
+    """A pile of low contrast (45 grey levels) on a bright band (200), tilted 2 deg: the pile's threshold
+    lies below the foreground threshold set by the band, so the whole frame is levelled (not only the rows
+    above that threshold); the angles are the cone's."""
+    yy, xx = np.mgrid[0:800, 0:1400]
+    img = np.full((800, 1400), 50, np.float32)
+    img[(yy >= 600) & (yy < 650) & (xx > 300) & (xx < 1100)] = 250
+    img[(yy < 600) & (600 - yy < 0.6 * (350 - np.abs(xx - 700)))] = 95
+    M = cv2.getRotationMatrix2D((700, 400), 2.0, 1.0)
+    img = cv2.warpAffine(img, M, (1400, 800), borderMode=cv2.BORDER_REPLICATE).astype(np.uint8)
+    r = measure_image(img)
+    truth = math.degrees(math.atan(0.6))
+    assert r.tilt_deg == pytest.approx(-2.0, abs=0.05)
+    assert r.left_deg == pytest.approx(truth, abs=0.2) and r.right_deg == pytest.approx(truth, abs=0.2)
