@@ -205,8 +205,8 @@ def _cv_errors(t, y, max_order, block=8, folds=5, pos=None):
     # normal equations of each fold's training set, all folds at once; order k is their leading block
     onehot = fold[None, :] == np.arange(folds)[:, None]  # (folds, n): test points of each fold
     Vw = V[None, :, :] * ~onehot[:, :, None]
-    G = np.einsum("fni,nj->fij", Vw, V)
-    g = np.einsum("fni,n->fi", Vw, y)
+    Vt = Vw.transpose(0, 2, 1)
+    G, g = Vt @ V, Vt @ y  # batched BLAS products: several times faster than einsum here
     n_test = onehot.sum(axis=1)
     cv = np.empty((max_order, folds))
     for i, k in enumerate(range(1, max_order + 1)):
