@@ -15,11 +15,13 @@ components are reported as objects.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
 _IDENT = np.array([[1.0, 0, 0], [0, 1.0, 0]])
 MAX_TILT_DEG = 5.0
@@ -96,14 +98,32 @@ def _fit_bg(gray, sel_y, sel_x):
     return c, s
 
 
-def _eval_bg(c, shape, step=8):
-    """The background model on the full grid (evaluated coarsely, then resized: it is smooth)."""
-    H, W = shape
+@functools.lru_cache(maxsize=8)
+def _grid_design(H: int, W: int, step: int) -> np.ndarray:
+    """The design matrix of the coarse background grid of an H x W image (read-only, cached per size)."""
     ys, xs = np.arange(0, H + step, step), np.arange(0, W + step, step)
     X, Y = np.meshgrid(xs / W - 0.5, ys / H - 0.5)
-    small = (_design(X.ravel(), Y.ravel()) @ c).reshape(X.shape).astype(np.float32)
-    big = cv2.resize(small, (xs.size * step, ys.size * step), interpolation=cv2.INTER_LINEAR)
+    A = _design(X.ravel(), Y.ravel())
+    A.flags.writeable = False
+    return A
+
+
+def _eval_bg(c, shape, step=8, at=None):
+    """The background model on the full grid (evaluated coarsely, then resized: it is smooth).
+
+    at=(rows, cols): the same bilinear resize on that grid of pixels only (to float32 rounding).
+    """
+    H, W = shape
+    ys, xs = np.arange(0, H + step, step), np.arange(0, W + step, step)
+    small = (_grid_design(H, W, step) @ c).reshape(ys.size, xs.size).astype(np.float32)
     off = step // 2  # resize maps pixel centres; shift so that grid node k sits at pixel k*step
+    if at is not None:  # cv2.resize's INTER_LINEAR: source position (dst + 0.5) / step - 0.5
+        fy, fx = ((np.asarray(a) + off + 0.5) / step - 0.5 for a in at)
+        iy, ix = np.floor(fy).astype(int), np.floor(fx).astype(int)
+        wy, wx = (fy - iy).astype(np.float32)[:, None], (fx - ix).astype(np.float32)
+        across = small[:, ix] * (1 - wx) + small[:, ix + 1] * wx  # along x first, as cv2.resize
+        return across[iy] * (1 - wy) + across[iy + 1] * wy
+    big = cv2.resize(small, (xs.size * step, ys.size * step), interpolation=cv2.INTER_LINEAR)
     return big[off : off + H, off : off + W] if big.shape[0] >= H + off else cv2.resize(small, (W, H))
 
 
@@ -117,15 +137,16 @@ def background(gray: np.ndarray) -> tuple[np.ndarray, float]:
     sy = np.concatenate([ys.ravel(), ly.ravel(), ly.ravel()])
     sx = np.concatenate([xs.ravel(), lx.ravel(), (W - 1 - lx).ravel()])
     c, s = _fit_bg(gray, sy, sx)
-    bg = _eval_bg(c, gray.shape)
     # second pass: every pixel (subsampled) that the first model calls background
     gy, gx = np.mgrid[0 : H : 3 * st, 0 : W : 3 * st]
     gy, gx = gy.ravel(), gx.ravel()
-    near = np.abs(gray[gy, gx] - bg[gy, gx]) < max(4 * s, 6)
+    rows, cols = np.arange(0, H, 3 * st), np.arange(0, W, 3 * st)
+    near = (
+        np.abs(gray[np.ix_(rows, cols)] - _eval_bg(c, gray.shape, at=(rows, cols))) < max(4 * s, 6)
+    ).ravel()
     if near.sum() > 50:
         c, s = _fit_bg(gray, gy[near], gx[near])
-        bg = _eval_bg(c, gray.shape)
-    return bg, float(s)
+    return _eval_bg(c, gray.shape), float(s)
 
 
 # ---------------------------------------------------------------- tilt
@@ -150,7 +171,11 @@ def _tilt(fg: np.ndarray) -> tuple[float, float, float, float, float]:
     if lines is None or len(lines) == 0:
         return 0.0, 0.0, 0.0, 0.0, 0.0
     rho, th = lines[0][0]
-    ys, xs = np.nonzero(e)
+    # the edge pixels within 2 px of the line lie in the rows it crosses (|sin th| > 0.99), +- 3
+    ends = [(rho - x * math.cos(th)) / math.sin(th) for x in (0.0, W - 1.0)]
+    r0, r1 = max(int(math.floor(min(ends))) - 3, 0), min(int(math.ceil(max(ends))) + 4, H)
+    ys, xs = np.nonzero(e[r0:r1])
+    ys = ys + r0
     d = xs * math.cos(th) + ys * math.sin(th) - rho
     on = np.abs(d) < 2.0
     if on.sum() < 20:
@@ -167,30 +192,53 @@ def _tilt(fg: np.ndarray) -> tuple[float, float, float, float, float]:
 
 
 def _tilt_vertical(fg: np.ndarray) -> tuple[float, float]:
-    """Tilt from the strongest near-vertical edge (a band's sides, when its top and bottom are hidden)."""
+    """Tilt from the near-vertical edges of a band's sides, when its top and bottom are hidden.
+
+    The strongest near-vertical line, averaged with the strongest one on the other side of the
+    foreground (the band's other side) when there is one: under perspective (a camera pitched over the
+    plate) the two sides lean by opposite amounts, and one side alone reads that lean as a tilt.
+    """
     e = cv2.Canny(fg.astype(np.uint8) * 255, 50, 150)
     H, W = fg.shape
-    best = None
+    found = []
     for lo, hi in ((0.0, MAX_TILT_DEG), (180 - MAX_TILT_DEG, 180.0)):
         lines = cv2.HoughLines(
             e, 1, math.radians(0.1), max(30, H // 8), min_theta=math.radians(lo), max_theta=math.radians(hi)
         )
-        if lines is not None and len(lines) and (best is None):
-            best = lines[0][0]
+        if lines is not None and len(lines):
+            found += [ln[0] for ln in lines]
+    if not found:
+        return 0.0, 0.0
+    ys, xs = np.nonzero(e)
+
+    def side(rho, th):  # (tilt deg, length, mean column) of the edge pixels on one line, or None
+        on = np.abs(xs * math.cos(th) + ys * math.sin(th) - rho) < 2.0
+        if on.sum() < 20:
+            return None
+        c = np.polyfit(ys[on].astype(float), xs[on].astype(float), 1)[0]
+        return math.degrees(math.atan(-c)), float(np.ptp(ys[on])), float(np.mean(xs[on]))
+
+    best = side(*found[0])
     if best is None:
         return 0.0, 0.0
-    rho, th = best
-    ys, xs = np.nonzero(e)
-    on = np.abs(xs * math.cos(th) + ys * math.sin(th) - rho) < 2.0
-    if on.sum() < 20:
-        return 0.0, 0.0
-    c = np.polyfit(ys[on].astype(float), xs[on].astype(float), 1)[0]
-    return math.degrees(math.atan(-c)), float(np.ptp(ys[on]))
+    cols = np.flatnonzero(fg.any(axis=0))
+    mid = 0.5 * (cols[0] + cols[-1])
+    for rho, th in found[1:]:
+        x_line = (rho - 0.5 * H * math.sin(th)) / math.cos(th)  # the line's column at mid-height
+        if (x_line - mid) * (best[2] - mid) >= 0:
+            continue  # the same side as the strongest line
+        other = side(rho, th)
+        if other is not None and (other[2] - mid) * (best[2] - mid) < 0 and other[1] >= 0.5 * best[1]:
+            return 0.5 * (best[0] + other[0]), best[1]
+        break
+    return best[0], best[1]
 
 
-def _refine_tilt(ad: np.ndarray, a: float, b: float, x0: float, x1: float) -> float | None:
-    """Sub-pixel edge rows along the line y = a x + b (full-size px) -> robust slope, as a tilt in deg."""
-    H, W = ad.shape
+def _refine_tilt(d: np.ndarray, a: float, b: float, x0: float, x1: float) -> float | None:
+    """Sub-pixel edge rows along the line y = a x + b (full-size px) -> robust slope, as a tilt in deg.
+
+    d: the image minus its background; |d| is taken on the rows near the line only."""
+    H, W = d.shape
     xs = np.arange(max(int(x0), 0), min(int(x1) + 1, W))
     if xs.size < 20:
         return None
@@ -201,7 +249,8 @@ def _refine_tilt(ad: np.ndarray, a: float, b: float, x0: float, x1: float) -> fl
     xs, rows = xs[ok], rows[ok]
     if xs.size < 20:
         return None
-    g = np.abs(ad[rows + 1, xs[:, None]] - ad[rows, xs[:, None]])  # |d/dy| between row k and k + 1
+    ad = np.abs(d[rows[:, 0, None] + np.arange(off.size + 1)[None, :], xs[:, None]])  # rows k .. k + 11
+    g = np.abs(ad[:, 1:] - ad[:, :-1])  # |d/dy| between row k and k + 1
     strong = g.max(axis=1) > 0.25 * float(np.median(g.max(axis=1))) + 1.0
     w = g[strong]
     y = (w * (rows[strong] + 0.5)).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-9)
@@ -274,6 +323,35 @@ def _band(fg: np.ndarray) -> tuple[int | None, tuple | None]:
     return None, None
 
 
+# ---------------------------------------------------------------- components
+
+
+def _components(mask: np.ndarray):
+    """cv2.connectedComponentsWithStats(mask, connectivity=8) on the mask's bounding box.
+
+    Returns (n, labels of the box, stats in full-frame px, (x0, y0) of the box; the background's row of
+    stats is empty). The same labels and stats, computed as labels (OpenCV) plus boxes (find_objects)
+    and each component's area within its box: this OpenCV's stats pass costs several times the
+    labelling itself.
+    """
+    x0, y0, w, h = cv2.boundingRect(mask)
+    if w == 0 or h == 0:
+        return 1, np.zeros((0, 0), np.int32), np.zeros((1, 5), np.int32), (0, 0)
+    sub = mask[y0 : y0 + h, x0 : x0 + w]
+    n, lab = cv2.connectedComponents(sub, connectivity=8, ltype=cv2.CV_32S)
+    stats = np.zeros((n, 5), np.int32)  # row 0, the background, is left empty
+    for j, sl in enumerate(ndimage.find_objects(lab), start=1):
+        ys, xs = sl
+        stats[j] = (
+            x0 + xs.start,
+            y0 + ys.start,
+            xs.stop - xs.start,
+            ys.stop - ys.start,
+            np.count_nonzero(lab[sl] == j),
+        )
+    return n, lab, stats, (x0, y0)
+
+
 # ---------------------------------------------------------------- objects
 
 
@@ -291,28 +369,64 @@ def _classify(stats_k, pile_box, pile_area, on_platform) -> str:
     return "object"
 
 
+def _warp_rows(d: np.ndarray, M: np.ndarray, tau: float) -> np.ndarray:
+    """cv2.warpAffine(d, M) (linear, border replicated) on the output rows that can hold a value beyond
+    +-tau; the other rows are 0. A row is skipped when every source row it samples (with the border
+    replicated) is within +-tau, so it would be within +-tau too (bilinear weights are convex)."""
+    H, W = d.shape
+    live = (d.max(axis=1) > tau) | (d.min(axis=1) < -tau)  # source rows
+    iM = cv2.invertAffineTransform(M)
+    y = np.arange(H, dtype=float)
+    ends = [iM[1, 0] * x + iM[1, 1] * y + iM[1, 2] for x in (0.0, W - 1.0)]
+    lo = np.clip(np.floor(np.minimum(*ends)) - 1, 0, H - 1).astype(int)
+    hi = np.clip(np.floor(np.maximum(*ends)) + 2, 0, H - 1).astype(int)
+    n_live = np.concatenate([[0], np.cumsum(live)])
+    need = np.flatnonzero(n_live[hi + 1] - n_live[lo] > 0)  # output rows
+    out = np.zeros((H, W), np.float32)
+    if need.size:
+        r0, r1 = int(need[0]), int(need[-1]) + 1
+        sub = iM.copy()
+        sub[:, 2] += iM[:, 1] * r0  # output row y' of the band is row y' + r0 of the whole
+        out[r0:r1] = cv2.warpAffine(
+            d,
+            sub,
+            (W, r1 - r0),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+    return out
+
+
 def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
     """Find background, tilt, platform, pile and other objects in a smoothed grayscale image."""
+    sc = _analyse(gray, platform_row, full_warp=False)
+    return sc if sc is not None else _analyse(gray, platform_row, full_warp=True)
+
+
+def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Scene | None:
+    """analyse(); full_warp=False levels only the rows that can hold foreground (above thr_low) and
+    returns None when the pile's contrast turns out so low that a skipped row might matter."""
     sc = Scene()
     H, W = gray.shape
     g = gray.astype(np.float32)
     bg, noise = background(g)
-    d = g - bg
-    ad = np.abs(d)
-    hi = float(np.percentile(ad[::4, ::4], 99.5))
+    d = g
+    d -= bg  # in place: one full-frame array less
+    hi = float(np.percentile(np.abs(d[::4, ::4]), 99.5))
     if hi < 10:
         sc.fatal = "no pile found: the image is blank (no contrast)"
         return sc
     thr_low = max(5.0 * noise, 0.15 * hi, 6.0)
     M = _IDENT.copy()
+    skipped = False  # rows of the level frame left 0 by _warp_rows
     if platform_row is None:  # the tilt on a half-size mask: a slope does not depend on the scale
         small = cv2.morphologyEx(
-            (ad[::2, ::2] > thr_low).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)
+            (np.abs(d[::2, ::2]) > thr_low).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)
         )
         tilt, length, a, b, x0 = _tilt(small > 0)
         length *= 2
         if length > 0:  # half-size px -> full-size px, then sub-pixel edge rows
-            fine = _refine_tilt(ad, a, 2 * b + 0.5, 2 * x0, 2 * x0 + length)
+            fine = _refine_tilt(d, a, 2 * b + 0.5, 2 * x0, 2 * x0 + length)
             tilt = fine if fine is not None and abs(fine - tilt) < 0.5 else tilt
         if length < 0.1 * W:  # no horizontal edge (a pile-coloured band as wide as the pile, to the border)
             vt, vlen = _tilt_vertical(small > 0)
@@ -325,8 +439,11 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
         sc.tilt_deg = float(tilt)
         if abs(tilt) > 0.02:
             M = cv2.getRotationMatrix2D((W / 2, H / 2), tilt, 1.0)
-            d = cv2.warpAffine(d, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    fg = np.abs(d) > thr_low
+            if full_warp:
+                d = cv2.warpAffine(d, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            else:  # rows left 0 are within +-thr_low in the full warp: below every threshold used here
+                d, skipped = _warp_rows(d, M, thr_low), True
+    fg = (d > thr_low) | (d < -thr_low)  # |d| > thr_low, without a full-frame float temporary
     sc.level_matrix = M
     # platform
     ends = None
@@ -345,11 +462,14 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
         sc.fatal = "no pile found: nothing stands out from the background above the platform"
         return sc
     sc.bright = bool(np.median(vals) > 0)
-    s = d if sc.bright else -d
-    sc.contrast = float(np.percentile((s[:lim:3, ::3])[above[::3, ::3]], 75))
-    pile_m = (s > 0.5 * sc.contrast).astype(np.uint8)
+    sign = 1.0 if sc.bright else -1.0  # s = sign * d: the pile's contrast is positive
+    sc.contrast = float(np.percentile(sign * vals, 75))
+    if skipped and not 0.3 * sc.contrast >= thr_low:
+        return None  # the pile and shadow thresholds (0.5, 0.3 x contrast) are below the skipped rows' bound
+    # s > 0.5 contrast, without forming s: -d > t is d < -t exactly
+    pile_m = (d > 0.5 * sc.contrast if sc.bright else d < -0.5 * sc.contrast).view(np.uint8)
     if platform_row is None:  # no band: the platform is the row under the largest blob
-        n, lab, stats, _ = cv2.connectedComponentsWithStats(pile_m, connectivity=8)
+        n, lab, stats, _ = _components(pile_m)
         if n <= 1:
             sc.fatal = "no pile found: no foreground blob"
             return sc
@@ -359,7 +479,7 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
             sc.warnings.append("platform not visible (the pile reaches the bottom border)")
     sc.platform_row = float(platform_row)
     pile_m[int(platform_row) :] = 0
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(pile_m, connectivity=8)
+    n, lab, stats, (bx, by) = _components(pile_m)
     if n <= 1:
         sc.fatal = "no pile found above the platform row"
         return sc
@@ -371,7 +491,8 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
     if areas[k - 1] < 50:
         sc.fatal = "no pile found: the largest blob has fewer than 50 px"
         return sc
-    sc.pile = lab == k
+    sc.pile = np.zeros((H, W), bool)
+    sc.pile[by : by + lab.shape[0], bx : bx + lab.shape[1]] = lab == k
     box = tuple(int(v) for v in stats[k, :4])
     row = sc.pile[int(platform_row) - 1]
     cols = np.flatnonzero(row)
@@ -393,7 +514,8 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
         kind = _classify(stats[j], box, areas[k - 1], bool(standing[j - 1]))
         sc.objects.append(SceneObject(kind, (x, y, w, h), int(stats[j, cv2.CC_STAT_AREA])))
     # shadow: foreground of the other polarity, or of low contrast, touching the pile's surroundings
-    other = (s < -0.3 * sc.contrast)[: int(platform_row)]
+    dp = d[: int(platform_row)]
+    other = dp < -0.3 * sc.contrast if sc.bright else dp > 0.3 * sc.contrast
     if other.sum() > 0.05 * areas[k - 1]:
         ys, xs = np.nonzero(other)
         sc.objects.append(
