@@ -1,9 +1,9 @@
 """Observables on recorded real piles (tests/data, tiny preset) and on synthetic grain cones of known angle.
 
 Recorded piles (LIGGGHTS 3.8, tiny preset, -np 1, seed 15485863 unless noted):
-  pile_x0_1.3e5   X0 = 1.3e5 J/m3, status ok, 317 of 480 grains kept (also has screen.txt)
-  pile_x0_1e5     X0 = 1.0e5 J/m3, status ok, 269 kept
-  pile_x0_2e5     X0 = 2.0e5 J/m3, seed 15485927 (replicate 1), status ok, 425 kept
+  pile_x0_1.3e5   X0 = 1.3e5 J/m3, status ok, 314 of 480 grains kept
+  pile_x0_1e5     X0 = 1.0e5 J/m3, status ok, 283 kept
+  pile_x0_2e5     X0 = 2.0e5 J/m3, seed 15485927 (replicate 1), status ok, 436 kept
   clogged_x0_2e5  X0 = 2.0e5 J/m3, status clogged: all 480 grains stayed in the funnel
 
   large_piles/    `small`-preset piles scaled up to 40 (and 30, 60) grains across, final.npz only
@@ -242,12 +242,12 @@ def test_read_series_and_discharge():
 
 # bench/dem_outline.md has the figures. Per flank, the paper's angle on the silhouette against the same
 # method on the exact outline of the same spheres:
-#   tiny recorded piles (13 grains across, 24 flanks):   median 0.53, max 7.4 deg, 67 % within 1 deg
+#   tiny recorded piles (13 grains across, 24 flanks):   median 0.43, max 13.4 deg, 62 % within 1 deg
 #   large recorded piles (30 and 40 grains across):      LARGE_GOALS below
 # The angle itself is not defined to 1 deg per flank: the exact outline sampled half a step to the right
-# moves it by up to 3.7 deg on the tiny piles and 2.7 deg at 40 grains (order and interval choices flip
+# moves it by up to 2.9 deg on the tiny piles and 2.7 deg at 40 grains (order and interval choices flip
 # on a grain-rough outline). The per-flank goal on tiny piles is a strict xfail that documents the
-# limit. Straight-line fits agree everywhere (within 1.6 deg on tiny piles, 0.3 deg on large ones).
+# limit. Straight-line fits agree within 0.3 deg on large piles; on tiny ones see the cone/frustum bounds.
 VIEWS = 4
 LARGE = DATA / "large_piles"
 LARGE_PILES = {30: 2, 40: 6, 60: 1}  # grains across: recorded piles
@@ -390,7 +390,7 @@ def test_image_reproduces_the_exact_outline_on_tiny_piles():
     strict=True,
     reason="issue 3's 1 deg per flank cannot hold on 13-grain tiny piles: the exact "
     "outline sampled half a step to the right moves the paper's angle by up "
-    "to 3.7 deg, the image by up to 5.4 deg (bench/dem_outline.md)",
+    "to 2.9 deg, the image by up to 13.2 deg (bench/dem_outline.md)",
 )
 def test_paper_method_within_one_degree_on_every_flank_of_tiny_piles():
     assert max(abs(p) for p, _ in _tiny_differences()) <= 1.0
