@@ -6,8 +6,13 @@ and ``snow-wall`` (sphere on a flat wall, R* = R).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass
+
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+from scipy.special import beta as beta_fn
 
 PAIRS = ("snow-snow", "snow-wall")
 
@@ -234,6 +239,138 @@ def rolling_coefficient_to_liggghts(
 def rolling_coefficient_from_liggghts(mu_r: float, pair: str = "snow-snow") -> float:
     """EDEM-like (contact-to-centre) rolling coefficient equivalent to a LIGGGHTS one."""
     return mu_r / rolling_lever_ratio(pair)
+
+
+# --- Hertz restitution with LIGGGHTS' limitForce ----------------------------------------------
+#
+# LIGGGHTS' `model hertz` damps with Tsuji's gamma_n (beta from the set e); with `limitForce on` (the
+# funnel deck) the net normal force is clipped at 0, so the damping never pulls, and the restitution a
+# collision shows is above the set one: a universal map of e alone (docs/physics.md, "Restitution").
+
+RESTITUTION_MEANINGS = ("liggghts_input", "realised")
+DEFAULT_RESTITUTION_MEANING = "liggghts_input"
+
+
+def hertz_contact_time(m_star: float, R_star: float, E_star: float, v: float) -> float:
+    """Elastic Hertz contact time 2 (d_max/v) * integral_0^1 (1 - x^2.5)^-1/2 dx = 2.9432 d_max / v."""
+    k = 4.0 / 3.0 * E_star * math.sqrt(R_star)
+    d_max = (5.0 * m_star * v**2 / (4.0 * k)) ** 0.4
+    return 2.0 * d_max / v * 0.4 * beta_fn(0.4, 0.5)
+
+
+def tsuji_beta(e: float) -> float:
+    """LIGGGHTS' damping ratio beta = ln e / sqrt(ln^2 e + pi^2), in (-1, 0] for e in (0, 1]."""
+    lne = math.log(e)
+    return lne / math.sqrt(lne**2 + math.pi**2)
+
+
+def liggghts_hertz_impact(
+    e_set: float, m_star: float, R_star: float, E_star: float, v: float, limit_force: bool
+) -> tuple[float, float]:
+    """(restitution, contact time) of LIGGGHTS' `model hertz` as its source writes it, solved exactly:
+    F = 4/3 E* sqrt(R* d) d - gamma_n d', gamma_n = -2 sqrt(5/6) beta sqrt(2 E* sqrt(R* d) m*),
+    beta = ln e / sqrt(ln^2 e + pi^2); limitForce clips F at 0 (no pull from damping)."""
+    return _hertz_impact_beta(tsuji_beta(e_set), m_star, R_star, E_star, v, limit_force)
+
+
+def _hertz_impact_beta(
+    b: float,
+    m_star: float,
+    R_star: float,
+    E_star: float,
+    v: float,
+    limit_force: bool,
+    method: str = "RK45",
+    rtol: float = 1e-10,
+    atol: float = 1e-18,
+    steps: int = 5000,
+) -> tuple[float, float]:
+    c = -2.0 * math.sqrt(5.0 / 6.0) * b * math.sqrt(2.0 * E_star * math.sqrt(R_star) * m_star)
+    kh = 4.0 / 3.0 * E_star * math.sqrt(R_star)
+
+    def rhs(t, y):
+        d, dv = y
+        if d <= 0.0:
+            return [dv, 0.0]
+        F = kh * d**1.5 + c * d**0.25 * dv
+        if limit_force:
+            F = max(F, 0.0)
+        return [dv, -F / m_star]
+
+    def leave(t, y):
+        return y[0] if t > 0 else 1.0
+
+    leave.terminal, leave.direction = True, -1
+    t_guess = 10.0 * hertz_contact_time(m_star, R_star, E_star, v)
+    sol = solve_ivp(
+        rhs,
+        [0.0, t_guess],
+        [0.0, v],
+        events=leave,
+        method=method,
+        rtol=rtol,
+        atol=atol,
+        max_step=t_guess / steps,
+    )
+    return -float(sol.y_events[0][0][1]) / v, float(sol.t_events[0][0])
+
+
+@functools.cache
+def _realised_of_beta(b: float) -> float:
+    # the map is universal: m* = R* = E* = v = 1 stand for every contact; DOP853 agrees with the
+    # dimensional RK45 solution to 1e-8 at a fifth of its cost (the inverse calls it ~15 times)
+    if b == 0.0:
+        return 1.0
+    return _hertz_impact_beta(b, 1.0, 1.0, 1.0, 1.0, True, "DOP853", 1e-11, 1e-14, 500)[0]
+
+
+def limit_force_restitution(e_input: float) -> float:
+    """Restitution a Hertz collision shows with limitForce on when LIGGGHTS is given `e_input` (any speed,
+    mass, radius and modulus)."""
+    if not 0.0 < e_input <= 1.0:
+        raise ValueError(f"restitution must lie in (0, 1], got {e_input:g}")
+    return _realised_of_beta(tsuji_beta(e_input))
+
+
+@functools.cache
+def limit_force_restitution_floor() -> float:
+    """The smallest restitution a Hertz collision can show with limitForce on: the limit e_input -> 0
+    (beta -> -1), about 0.153."""
+    return _realised_of_beta(-1.0)
+
+
+@functools.cache
+def liggghts_restitution_input(e_realised: float) -> float:
+    """The LIGGGHTS coefficientRestitution that makes a Hertz collision with limitForce on show
+    `e_realised`: the inverse of limit_force_restitution. ValueError at or below the floor."""
+    if not 0.0 < e_realised <= 1.0:
+        raise ValueError(f"restitution must lie in (0, 1], got {e_realised:g}")
+    if e_realised == 1.0:
+        return 1.0
+    floor = limit_force_restitution_floor()
+    if e_realised <= floor:
+        raise ValueError(
+            f"restitution {e_realised:g} is at or below {floor:.4f}, the least a Hertz collision with "
+            "limitForce shows"
+        )
+    b = brentq(lambda x: _realised_of_beta(x) - e_realised, -1.0, 0.0, xtol=1e-13, rtol=1e-13)
+    e_input = math.exp(b * math.pi / math.sqrt(1.0 - b * b))
+    if not e_input > 0.0:
+        raise ValueError(
+            f"restitution {e_realised:g} needs a LIGGGHTS restitution below the smallest float; "
+            f"choose one well above {floor:.4f}"
+        )
+    return e_input
+
+
+def deck_restitution(e: float, meaning: str, limit_force: bool = True) -> float:
+    """The coefficientRestitution to give LIGGGHTS for a study restitution `e` of `meaning`:
+    'liggghts_input' passes e; 'realised' inverts the limitForce law (no change without limitForce)."""
+    if meaning == "liggghts_input" or not limit_force:
+        return e
+    if meaning == "realised":
+        return liggghts_restitution_input(e)
+    raise ValueError(f"restitution meaning must be one of {RESTITUTION_MEANINGS}, not {meaning!r}")
 
 
 # --- pile size ---------------------------------------------------------------------------------

@@ -87,6 +87,10 @@ _SECTIONS: dict[str, dict[str, type]] = {
     "target": {"angle_deg": float, "sd_deg": float},
 }
 _CONVENTIONS = ("paper", "bond")
+# optional sections: key -> (type, default); absent keys take the default
+_OPTIONAL: dict[str, dict[str, tuple[type, object]]] = {
+    "contact": {"restitution": (str, physics.DEFAULT_RESTITUTION_MEANING)},
+}
 DT_FRACTION_LIMIT = 0.30
 
 
@@ -125,6 +129,8 @@ class Study:
     calibrated: dict[str, float] = field(default_factory=dict)
     effects: dict[str, dict] = field(default_factory=dict)
     source: str = ""
+    # [contact] restitution: what X1, X4 and the funnel restitution mean (docs/parameters.md)
+    contact: dict = field(default_factory=lambda: {"restitution": physics.DEFAULT_RESTITUTION_MEANING})
 
     # ---- derived quantities -------------------------------------------------------------
     @property
@@ -400,7 +406,7 @@ def parse(text: str, path: str = "study.toml", root: Path | None = None) -> Stud
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise UserError(f"{path}: not valid TOML ({err}); fix the syntax at that line") from None
-    known = set(_SECTIONS) | {"parameters", "calibrated", "effects"}
+    known = set(_SECTIONS) | set(_OPTIONAL) | {"parameters", "calibrated", "effects"}
     for key in doc:
         _check(key in known, f"{path}: [{key}]", f"unknown section (known: {', '.join(sorted(known))})")
     sections = {name: _section(doc, name, path) for name in _SECTIONS}
@@ -429,9 +435,55 @@ def parse(text: str, path: str = "study.toml", root: Path | None = None) -> Stud
         calibrated=calibrated,
         effects=effects,
         source=text,
+        contact=_optional(doc, "contact", path),
     )
     _validate(st, path)
+    _validate_restitution(st, path)
     return st
+
+
+def _optional(doc: dict, name: str, path: str) -> dict:
+    raw = doc.get(name, {})
+    _check(isinstance(raw, dict), f"{path}: [{name}]", "must be a table")
+    schema = _OPTIONAL[name]
+    for key in raw:
+        _check(key in schema, f"{path}: [{name}] {key}", f"unknown key (known: {', '.join(schema)})")
+    return {k: _typed(f"{path}: [{name}] {k}", raw.get(k, d), t) for k, (t, d) in schema.items()}
+
+
+def _validate_restitution(st: Study, path: str):
+    """[contact] restitution: a known meaning; with 'realised', every restitution (values, ranges,
+    calibrated) above the least a Hertz collision with limitForce can show."""
+    meaning = st.contact["restitution"]
+    _check(
+        meaning in physics.RESTITUTION_MEANINGS,
+        f"{path}: [contact] restitution",
+        f"must be one of {', '.join(repr(m) for m in physics.RESTITUTION_MEANINGS)}, not {meaning!r}",
+    )
+    if meaning != "realised":
+        return
+    fields = [
+        (f"[parameters.{k}] {part}", getattr(st.parameters[k], part))
+        for k in ("X1", "X4")
+        for part in ("low", "value", "high")
+    ]
+    fields += [(f"[calibrated] {k}", v) for k, v in st.calibrated.items() if k in ("X1", "X4")]
+    fields.append(("[funnel_wall] restitution", st.funnel_wall["restitution"]))
+    for where, v in fields:
+        check_realised_restitution(v, f"{path}: {where}")
+
+
+def check_realised_restitution(e: float, where: str) -> None:
+    """UserError naming `where` unless `e` is a restitution a Hertz collision with limitForce can show."""
+    try:
+        physics.liggghts_restitution_input(e)
+    except ValueError:
+        floor = physics.limit_force_restitution_floor()
+        raise UserError(
+            f"{where}: {e:g} is below {floor:.4f}, the least restitution a Hertz collision with limitForce "
+            f'shows; with [contact] restitution = "realised" raise it above {floor:.4f} '
+            f'(or use "liggghts_input")'
+        ) from None
 
 
 def runs_dir(study: Study) -> Path:

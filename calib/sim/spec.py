@@ -19,7 +19,7 @@ from calib.model import physics
 from calib.model.effects import Changes, Clump, Sphere, get_effect
 from calib.model.effects.changes import PAIRS, TYPES, apply_table, base_table
 from calib.model.seeds import design_seed, next_prime, replicate_seed, seed_triplet
-from calib.model.study import DT_FRACTION_LIMIT, PARAM_KEYS, Study
+from calib.model.study import DT_FRACTION_LIMIT, PARAM_KEYS, Study, check_realised_restitution
 
 SPEC_VERSION = 2  # 2: settings derived after every effect; design-rule seeds (#11)
 SEED_RULES = ("design", "replicate")
@@ -115,6 +115,11 @@ def make_spec(
         "friction_funnel": study.funnel_wall["friction"],
         "rolling_funnel": study.funnel_wall["rolling_friction"],
     }
+    if study.contact["restitution"] != physics.DEFAULT_RESTITUTION_MEANING:
+        # only a non-default meaning enters the material (and so the cache key): recorded runs keep theirs
+        material["restitution_meaning"] = study.contact["restitution"]
+        for k in ("X1", "X4"):
+            check_realised_restitution(vals[k], f"parameter {k} ({study.parameters[k].name})")
     pre = RunSpec(
         study_name=study.name,
         values=vals,
@@ -271,6 +276,26 @@ def _templates(spec: RunSpec, seeds: tuple[int, int, int]) -> list[dict]:
     return out
 
 
+def realised_table(table: dict, meaning: str, contact: dict) -> dict:
+    """The property table with every restitution turned into the coefficientRestitution LIGGGHTS is given
+    for the study's `meaning` of restitution (physics.deck_restitution): with 'realised', the input that
+    makes a Hertz collision with limitForce show the study's value. Grain-wall contacts are Hertz with
+    limitForce on; the grain-grain law is `contact` (after the effects)."""
+    if meaning == physics.DEFAULT_RESTITUTION_MEANING:
+        return table
+    if contact["normal_model"] != "hertz":
+        raise UserError(
+            f"[contact] restitution = {meaning!r} inverts the Hertz law, but an effect sets the normal model "
+            f'{contact["normal_model"]!r}; switch the effect off or use "liggghts_input"'
+        )
+    out = dict(table)
+    for p in PAIRS:
+        key = f"restitution.{p}"
+        lf = contact["limit_force"] if p == "snow_snow" else True
+        out[key] = physics.deck_restitution(table[key], meaning, lf)
+    return out
+
+
 def deck_context(spec: RunSpec, run_key: str) -> dict:
     """The numbers the Jinja deck needs, in LIGGGHTS' per-type-pair layout (3 types). Effects enter
     through their named changes; time step and step counts are the spec's own (make_spec)."""
@@ -284,6 +309,7 @@ def deck_context(spec: RunSpec, run_key: str) -> dict:
         table = apply_table(table, ch)
         contact.update(ch.contact)
         extra += [_extra(p) for p in ch.extra_properties]
+    table = realised_table(table, m.get("restitution_meaning", physics.DEFAULT_RESTITUTION_MEANING), contact)
     r_plat = a["platform_diameter"] / 2
     r_top = a["funnel_top_diameter"] / 2
     outlet_z = a["outlet_height"]

@@ -15,9 +15,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, minimize_scalar
-from scipy.special import beta as beta_fn
 
 from calib.errors import UserError
 from calib.model import physics
@@ -55,6 +53,15 @@ class Material:
     values: dict
     cohesion_ratio: float
     law: dict
+    # coefficientRestitution the funnel deck gives LIGGGHTS (snow-snow, snow-membrane): X1, X4 unless the
+    # study's [contact] restitution is "realised"
+    deck_restitution: tuple[float, float] | None = None
+
+    @property
+    def deck_e(self) -> tuple[float, float]:
+        if self.deck_restitution is None:
+            return self.values["X1"], self.values["X4"]
+        return self.deck_restitution
 
     @property
     def mass(self) -> float:
@@ -93,6 +100,7 @@ def material_from_study(study) -> Material:
         values=dict(spec.values),
         cohesion_ratio=m["membrane_cohesion_ratio"],
         law=law,
+        deck_restitution=(ctx["restitution"][0], ctx["restitution"][1]),
     )
 
 
@@ -143,44 +151,6 @@ class RunFailed(RuntimeError):
 
 
 # --- theory -------------------------------------------------------------------------------------
-
-
-def hertz_contact_time(m_star: float, R_star: float, E_star: float, v: float) -> float:
-    """Elastic Hertz contact time 2 (d_max/v) * integral_0^1 (1 - x^2.5)^-1/2 dx = 2.9432 d_max / v."""
-    k = 4.0 / 3.0 * E_star * math.sqrt(R_star)
-    d_max = (5.0 * m_star * v**2 / (4.0 * k)) ** 0.4
-    return 2.0 * d_max / v * 0.4 * beta_fn(0.4, 0.5)
-
-
-def liggghts_hertz_impact(
-    e_set: float, m_star: float, R_star: float, E_star: float, v: float, limit_force: bool
-) -> tuple[float, float]:
-    """(restitution, contact time) of LIGGGHTS' `model hertz` as its source writes it, solved exactly:
-    F = 4/3 E* sqrt(R* d) d - gamma_n d', gamma_n = -2 sqrt(5/6) beta sqrt(2 E* sqrt(R* d) m*),
-    beta = ln e / sqrt(ln^2 e + pi^2); limitForce clips F at 0 (no pull from damping)."""
-    lne = math.log(e_set)
-    b = lne / math.sqrt(lne**2 + math.pi**2)
-    c = -2.0 * math.sqrt(5.0 / 6.0) * b * math.sqrt(2.0 * E_star * math.sqrt(R_star) * m_star)
-    kh = 4.0 / 3.0 * E_star * math.sqrt(R_star)
-
-    def rhs(t, y):
-        d, dv = y
-        if d <= 0.0:
-            return [dv, 0.0]
-        F = kh * d**1.5 + c * d**0.25 * dv
-        if limit_force:
-            F = max(F, 0.0)
-        return [dv, -F / m_star]
-
-    def leave(t, y):
-        return y[0] if t > 0 else 1.0
-
-    leave.terminal, leave.direction = True, -1
-    t_guess = 10.0 * hertz_contact_time(m_star, R_star, E_star, v)
-    sol = solve_ivp(
-        rhs, [0.0, t_guess], [0.0, v], events=leave, rtol=1e-10, atol=1e-18, max_step=t_guess / 5000
-    )
-    return -float(sol.y_events[0][0][1]) / v, float(sol.t_events[0][0])
 
 
 def sjkr_net_force(delta: float, k: float, R: float, E_star: float, wall: bool) -> float:
@@ -311,9 +281,12 @@ def impact(
     label: str,
     limit_force: bool | None = None,
     info: bool = False,
+    realised: bool = False,
 ) -> list[CaseResult]:
     """Head-on impact at IMPACT_SPEED without gravity: restitution and contact time against the law's exact
-    solution (Hertz's analytic contact time when e = 1)."""
+    solution (Hertz's analytic contact time when e = 1). `realised`: LIGGGHTS is given the input that the
+    inverse of the limitForce law (physics.liggghts_restitution_input) finds for e_set, and the measured
+    restitution is compared with e_set itself."""
     R, v = mat.radius, IMPACT_SPEED
     m_s, R_s, E_s = mat.pair(pair)
     wall = pair == "snow-wall"
@@ -332,10 +305,13 @@ def impact(
             {"pos": [R + gap / 2, 0.0, 0.0], "vel": [-v / 2, 0.0, 0.0]},
         ]
         box = [-6 * R, 6 * R, -2 * R, 2 * R, -2 * R, 2 * R]
+    e_target = e_set
+    if realised:
+        e_set = physics.deck_restitution(e_target, "realised", lf)
     e_ref, tc_ref = (
-        (1.0, hertz_contact_time(m_s, R_s, E_s, v))
+        (1.0, physics.hertz_contact_time(m_s, R_s, E_s, v))
         if e_set >= 1.0
-        else liggghts_hertz_impact(e_set, m_s, R_s, E_s, v, lf)
+        else physics.liggghts_hertz_impact(e_set, m_s, R_s, E_s, v, lf)
     )
     steps = int(math.ceil((gap / v + 2.5 * tc_ref) / dt))
     ctx = case_context(
@@ -361,6 +337,9 @@ def impact(
     out = []
     if e_set < 1.0:
         src = "set e" if not lf else f"law with limitForce (set e = {e_set:g})"
+        if realised:
+            src = f"the study's realised e (LIGGGHTS given {e_set:.5g} by the inverse of the limitForce law)"
+            e_ref = e_target
         out.append(
             judge(
                 label,
@@ -414,7 +393,7 @@ def slide(mat: Material, folder: Path) -> list[CaseResult]:
             mat,
             "slide",
             [{"pos": [0.0, 0.0, R - d0], "vel": [0.0, 0.0, 0.0]}],
-            restitution=_pairs(mat.values["X4"], mat.values["X4"], 0.5),
+            restitution=_pairs(mat.deck_e[1], mat.deck_e[1], 0.5),
             friction=_pairs(mu, mu),
             rolling=_pairs(2.0, 2.0),
             cohesion=_pairs(0.0, 0.0),
@@ -493,7 +472,7 @@ def roll(mat: Material, folder: Path, pair: str) -> list[CaseResult]:
         mat,
         label,
         grains,
-        restitution=_pairs(mat.values["X1"], mat.values["X4"], 0.5),
+        restitution=_pairs(*mat.deck_e, 0.5),
         friction=_pairs(0.0, 0.0),
         rolling=_pairs(mu_r, mu_r),
         cohesion=_pairs(0.0, 0.0),
@@ -553,7 +532,7 @@ def pulloff(mat: Material, folder: Path, pair: str) -> list[CaseResult]:
         mat,
         label,
         grains,
-        restitution=_pairs(mat.values["X1"], mat.values["X4"], 0.5),
+        restitution=_pairs(*mat.deck_e, 0.5),
         friction=_pairs(0.0, 0.0),
         rolling=_pairs(0.0, 0.0),
         cohesion=_pairs(k, k),
@@ -636,13 +615,22 @@ def energy(mat: Material, folder: Path) -> list[CaseResult]:
 def cases(mat: Material):
     """(name, callable(folder) -> results) for every case, in the order they run."""
     fine = mat.dt / FINE
-    e_gg, e_gw = mat.values["X1"], mat.values["X4"]
+    e_gg, e_gw = mat.deck_e
+    x1, x4 = mat.values["X1"], mat.values["X4"]
     return [
         ("impact_grain", lambda f: impact(mat, f, "snow-snow", e_gg, fine, "impact_grain")),
         ("impact_wall", lambda f: impact(mat, f, "snow-wall", e_gw, fine, "impact_wall")),
         (
             "impact_grain_nolimit",
             lambda f: impact(mat, f, "snow-snow", e_gg, fine, "impact_grain_nolimit", limit_force=False),
+        ),
+        (
+            "impact_grain_realised",
+            lambda f: impact(mat, f, "snow-snow", x1, fine, "impact_grain_realised", realised=True),
+        ),
+        (
+            "impact_wall_realised",
+            lambda f: impact(mat, f, "snow-wall", x4, fine, "impact_wall_realised", realised=True),
         ),
         ("hertz_grain", lambda f: impact(mat, f, "snow-snow", 1.0, fine, "hertz_grain")),
         ("hertz_wall", lambda f: impact(mat, f, "snow-wall", 1.0, fine, "hertz_wall")),

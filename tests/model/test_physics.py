@@ -160,3 +160,40 @@ def test_froude_scaling_keeps_both():
     assert set(rep.as_dict()) >= {"froude_real", "bond_scaled", "cohesion_scaled"}
     with pytest.raises(ValueError):
         _scale("weber")
+
+
+# --- restitution with limitForce (#11) -----------------------------------------------------------
+
+
+@pytest.mark.parametrize("e", [0.14, 0.16, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.75, 0.9, 0.99])
+def test_restitution_input_realises_the_value_on_a_grid(e):
+    """The inverse maps back to within 1e-6, by the universal map and by the dimensional solver of a real
+    snow contact (RK45 in SI units: another integration of the same law)."""
+    e_in = ph.liggghts_restitution_input(e)
+    assert 0.0 < e_in < e
+    assert abs(ph.limit_force_restitution(e_in) - e) < 1e-6
+    got, _ = ph.liggghts_hertz_impact(e_in, 5.4e-6, 8.25e-4, 1.43e7, 0.5, limit_force=True)
+    assert abs(got - e) < 1e-6
+
+
+def test_limit_force_map_matches_the_measured_figures():
+    """docs/verification.md finding 1 (LIGGGHTS): set 0.10/0.25/0.40 -> 0.253/0.361/0.472."""
+    for e_set, e_real in ((0.1, 0.253), (0.25, 0.361), (0.4, 0.472)):
+        assert ph.limit_force_restitution(e_set) == pytest.approx(e_real, abs=1e-3)
+
+
+def test_restitution_floor_and_its_error():
+    floor = ph.limit_force_restitution_floor()
+    assert 0.13 < floor < ph.limit_force_restitution(1e-6) < ph.limit_force_restitution(1e-3)
+    assert ph.limit_force_restitution(1e-3) == pytest.approx(0.153, abs=1e-3)
+    with pytest.raises(ValueError, match="below"):
+        ph.liggghts_restitution_input(0.99 * floor)
+    assert ph.liggghts_restitution_input(1.0) == 1.0
+
+
+def test_deck_restitution_meanings():
+    assert ph.deck_restitution(0.25, "liggghts_input") == 0.25
+    assert ph.deck_restitution(0.25, "realised", limit_force=False) == 0.25
+    assert ph.deck_restitution(0.25, "realised") == ph.liggghts_restitution_input(0.25)
+    with pytest.raises(ValueError, match="meaning"):
+        ph.deck_restitution(0.25, "edem")

@@ -334,3 +334,37 @@ def test_calibrated_values_take_precedence(tiny_text):
     assert st.values({"X2": 0.5})["X2"] == 0.5
     with pytest.raises(UserError, match=r"\[calibrated\] X1"):
         parse(tiny_text + "\n[calibrated]\nX1 = 0.0\n")
+
+
+# --- [contact] restitution (#11) -------------------------------------------------------------------
+
+
+def _realised(text: str) -> str:
+    return text + '\n[contact]\nrestitution = "realised"\n'
+
+
+def test_contact_restitution_defaults_to_liggghts_input(tiny_text):
+    assert parse(tiny_text).contact == {"restitution": "liggghts_input"}
+    assert parse(tiny_text + '\n[contact]\nrestitution = "liggghts_input"\n').contact["restitution"] == (
+        "liggghts_input"
+    )
+
+
+def test_realised_below_the_floor_names_the_field(tiny_text):
+    """The tiny preset's X1 range starts at 0.1: below the ~0.135 a limitForce collision can show."""
+    msg = _error(_realised(tiny_text))
+    assert "[parameters.X1] low" in msg and "realised" in msg
+    assert f"{physics.limit_force_restitution_floor():.4f}" in msg
+
+
+def test_realised_above_the_floor_is_accepted(tiny_text):
+    text = _realised(tiny_text)
+    for sec in ("parameters.X1", "parameters.X4"):
+        text = set_key(text, "low", "0.15", section=sec)
+    assert parse(text).contact["restitution"] == "realised"
+
+
+def test_unknown_restitution_meaning(tiny_text):
+    msg = _error(tiny_text + '\n[contact]\nrestitution = "edem"\n')
+    assert "[contact] restitution" in msg and "realised" in msg
+    assert "[contact] colour" in _error(tiny_text + '\n[contact]\ncolour = "red"\n')

@@ -9,6 +9,8 @@ import shutil
 import pytest
 from helpers import set_key
 
+from calib.errors import UserError
+from calib.model import physics
 from calib.model.seeds import design_seed, is_prime, seed_triplet
 from calib.model.study import PARAM_KEYS, parse, replicate_seed
 from calib.resources import data_dir
@@ -282,3 +284,39 @@ def test_cli_refuses_unfinishable_fill_with_exit_2(tmp_path):
     assert res.exit_code == 2, res.output
     assert "[simulation] fill_time_s" in res.output and len(res.output.strip().splitlines()) == 1
     assert not (tmp_path / "S" / "runs").exists() or not any((tmp_path / "S" / "runs").iterdir())
+
+
+# --- [contact] restitution (#11) -------------------------------------------------------------------
+
+
+def _realised_text(tiny_text: str) -> str:
+    text = tiny_text + '\n[contact]\nrestitution = "realised"\n'
+    for sec in ("parameters.X1", "parameters.X4"):
+        text = set_key(text, "low", "0.15", section=sec)
+    return text
+
+
+def test_default_restitution_keeps_the_key_and_the_deck(tiny_text, spec):
+    """Recorded runs keep their keys: the default, absent or written out, adds nothing to the spec."""
+    explicit = make_spec(parse(tiny_text + '\n[contact]\nrestitution = "liggghts_input"\n'))
+    assert "restitution_meaning" not in spec.material
+    assert explicit.key(BUILD, TEMPLATE) == spec.key(BUILD, TEMPLATE)
+    assert deck_context(explicit, "k") == deck_context(spec, "k")
+    assert deck_context(spec, "k")["restitution"][:3] == [spec.values["X1"], spec.values["X4"], 0.3]
+
+
+def test_realised_restitution_changes_key_and_deck_input(tiny_text, spec):
+    st = parse(_realised_text(tiny_text))
+    real = make_spec(st)
+    assert real.values == spec.values
+    assert real.key(BUILD, TEMPLATE) != spec.key(BUILD, TEMPLATE)
+    e = deck_context(real, "k")["restitution"]
+    want = [physics.liggghts_restitution_input(x) for x in (real.values["X1"], real.values["X4"], 0.3)]
+    assert e[:3] == pytest.approx(want, rel=1e-12)
+    assert e[3] == e[1] and e[6] == e[2]
+
+
+def test_realised_override_below_the_floor_is_refused(tiny_text):
+    st = parse(_realised_text(tiny_text))
+    with pytest.raises(UserError, match="X4"):
+        make_spec(st, {"X4": 0.12})

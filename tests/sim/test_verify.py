@@ -32,20 +32,22 @@ def mat():
 def test_hertz_contact_time_matches_textbook_constant():
     """Johnson's t = 2.868 (m*^2 / (R* E*^2 v))^(1/5) (rounded constant: 0.1 %)."""
     m, R, E, v = 5.4e-6, 8.25e-4, 1.43e7, 0.5
-    assert V.hertz_contact_time(m, R, E, v) == pytest.approx(2.868 * (m**2 / (R * E**2 * v)) ** 0.2, rel=1e-3)
+    assert physics.hertz_contact_time(m, R, E, v) == pytest.approx(
+        2.868 * (m**2 / (R * E**2 * v)) ** 0.2, rel=1e-3
+    )
 
 
 @pytest.mark.parametrize("e", [0.25, 0.5, 0.9])
 def test_tsuji_damping_gives_the_set_restitution_without_limit_force(e):
     """With LIGGGHTS' beta(e) and damping ~ delta^(1/4) the restitution is exactly e, at any speed."""
     for v in (0.1, 2.0):
-        e_real, _ = V.liggghts_hertz_impact(e, 5.4e-6, 8.25e-4, 1.43e7, v, limit_force=False)
+        e_real, _ = physics.liggghts_hertz_impact(e, 5.4e-6, 8.25e-4, 1.43e7, v, limit_force=False)
         assert e_real == pytest.approx(e, rel=1e-5)
 
 
 def test_limit_force_raises_restitution_independently_of_scale():
-    a, _ = V.liggghts_hertz_impact(0.25, 5.4e-6, 8.25e-4, 1.43e7, 0.5, limit_force=True)
-    b, _ = V.liggghts_hertz_impact(0.25, 1e-3, 1e-2, 1e8, 3.0, limit_force=True)
+    a, _ = physics.liggghts_hertz_impact(0.25, 5.4e-6, 8.25e-4, 1.43e7, 0.5, limit_force=True)
+    b, _ = physics.liggghts_hertz_impact(0.25, 1e-3, 1e-2, 1e8, 3.0, limit_force=True)
     assert a == pytest.approx(b, rel=1e-4)
     assert a == pytest.approx(0.3608, abs=5e-4)
 
