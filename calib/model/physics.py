@@ -249,6 +249,8 @@ def rolling_coefficient_from_liggghts(mu_r: float, pair: str = "snow-snow") -> f
 
 RESTITUTION_MEANINGS = ("liggghts_input", "realised")
 DEFAULT_RESTITUTION_MEANING = "liggghts_input"
+# global_properties.cpp: "0.05 < coefficientRestitution <= 1 required" (LIGGGHTS-PUBLIC 3.8.0, tried)
+LIGGGHTS_MIN_RESTITUTION = 0.05
 
 
 def hertz_contact_time(m_star: float, R_star: float, E_star: float, v: float) -> float:
@@ -334,15 +336,17 @@ def limit_force_restitution(e_input: float) -> float:
 
 @functools.cache
 def limit_force_restitution_floor() -> float:
-    """The smallest restitution a Hertz collision can show with limitForce on: the limit e_input -> 0
-    (beta -> -1), about 0.153."""
-    return _realised_of_beta(-1.0)
+    """The least restitution a Hertz collision with limitForce on can show in LIGGGHTS: the one its
+    smallest accepted input (LIGGGHTS_MIN_RESTITUTION, exclusive) gives, about 0.20. (The law's own limit,
+    e_input -> 0, is 0.135.)"""
+    return limit_force_restitution(LIGGGHTS_MIN_RESTITUTION)
 
 
 @functools.cache
 def liggghts_restitution_input(e_realised: float) -> float:
     """The LIGGGHTS coefficientRestitution that makes a Hertz collision with limitForce on show
-    `e_realised`: the inverse of limit_force_restitution. ValueError at or below the floor."""
+    `e_realised`: the inverse of limit_force_restitution. ValueError at or below the floor (its input
+    would be one LIGGGHTS refuses)."""
     if not 0.0 < e_realised <= 1.0:
         raise ValueError(f"restitution must lie in (0, 1], got {e_realised:g}")
     if e_realised == 1.0:
@@ -351,16 +355,11 @@ def liggghts_restitution_input(e_realised: float) -> float:
     if e_realised <= floor:
         raise ValueError(
             f"restitution {e_realised:g} is at or below {floor:.4f}, the least a Hertz collision with "
-            "limitForce shows"
+            f"limitForce shows for a LIGGGHTS input above {LIGGGHTS_MIN_RESTITUTION:g}"
         )
-    b = brentq(lambda x: _realised_of_beta(x) - e_realised, -1.0, 0.0, xtol=1e-13, rtol=1e-13)
-    e_input = math.exp(b * math.pi / math.sqrt(1.0 - b * b))
-    if not e_input > 0.0:
-        raise ValueError(
-            f"restitution {e_realised:g} needs a LIGGGHTS restitution below the smallest float; "
-            f"choose one well above {floor:.4f}"
-        )
-    return e_input
+    lo = tsuji_beta(LIGGGHTS_MIN_RESTITUTION)
+    b = brentq(lambda x: _realised_of_beta(x) - e_realised, lo, 0.0, xtol=1e-13, rtol=1e-13)
+    return math.exp(b * math.pi / math.sqrt(1.0 - b * b))
 
 
 def deck_restitution(e: float, meaning: str, limit_force: bool = True) -> float:

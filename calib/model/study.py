@@ -480,9 +480,9 @@ def check_realised_restitution(e: float, where: str) -> None:
     except ValueError:
         floor = physics.limit_force_restitution_floor()
         raise UserError(
-            f"{where}: {e:g} is below {floor:.4f}, the least restitution a Hertz collision with limitForce "
-            f'shows; with [contact] restitution = "realised" raise it above {floor:.4f} '
-            f'(or use "liggghts_input")'
+            f"{where}: {e:g} is at or below {floor:.4f}, the least restitution a Hertz collision with "
+            f"limitForce shows (LIGGGHTS refuses inputs <= {physics.LIGGGHTS_MIN_RESTITUTION:g}); with "
+            f'[contact] restitution = "realised" raise it above {floor:.4f} (or use "liggghts_input")'
         ) from None
 
 

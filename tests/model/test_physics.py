@@ -165,12 +165,12 @@ def test_froude_scaling_keeps_both():
 # --- restitution with limitForce (#11) -----------------------------------------------------------
 
 
-@pytest.mark.parametrize("e", [0.14, 0.16, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.75, 0.9, 0.99])
+@pytest.mark.parametrize("e", [0.214, 0.22, 0.25, 0.3, 0.4, 0.5, 0.6, 0.75, 0.9, 0.99])
 def test_restitution_input_realises_the_value_on_a_grid(e):
     """The inverse maps back to within 1e-6, by the universal map and by the dimensional solver of a real
     snow contact (RK45 in SI units: another integration of the same law)."""
     e_in = ph.liggghts_restitution_input(e)
-    assert 0.0 < e_in < e
+    assert ph.LIGGGHTS_MIN_RESTITUTION < e_in < e
     assert abs(ph.limit_force_restitution(e_in) - e) < 1e-6
     got, _ = ph.liggghts_hertz_impact(e_in, 5.4e-6, 8.25e-4, 1.43e7, 0.5, limit_force=True)
     assert abs(got - e) < 1e-6
@@ -183,9 +183,14 @@ def test_limit_force_map_matches_the_measured_figures():
 
 
 def test_restitution_floor_and_its_error():
+    """LIGGGHTS refuses inputs <= 0.05, so no realised e at or below limit_force_restitution(0.05) ~ 0.214
+    can be given; the law's own limit (input -> 0) is lower still (0.135)."""
     floor = ph.limit_force_restitution_floor()
-    assert 0.13 < floor < ph.limit_force_restitution(1e-6) < ph.limit_force_restitution(1e-3)
+    assert floor == ph.limit_force_restitution(ph.LIGGGHTS_MIN_RESTITUTION)
+    assert 0.2 < floor < 0.22
+    assert 0.135 < ph.limit_force_restitution(1e-6) < ph.limit_force_restitution(1e-3) < floor
     assert ph.limit_force_restitution(1e-3) == pytest.approx(0.153, abs=1e-3)
+    assert ph.liggghts_restitution_input(floor + 1e-6) == pytest.approx(ph.LIGGGHTS_MIN_RESTITUTION, rel=1e-3)
     with pytest.raises(ValueError, match="below"):
         ph.liggghts_restitution_input(0.99 * floor)
     assert ph.liggghts_restitution_input(1.0) == 1.0

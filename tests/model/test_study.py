@@ -351,7 +351,8 @@ def test_contact_restitution_defaults_to_liggghts_input(tiny_text):
 
 
 def test_realised_below_the_floor_names_the_field(tiny_text):
-    """The tiny preset's X1 range starts at 0.1: below the ~0.135 a limitForce collision can show."""
+    """The tiny preset's X1 range starts at 0.1: at or below the ~0.214 a limitForce
+    collision can show."""
     msg = _error(_realised(tiny_text))
     assert "[parameters.X1] low" in msg and "realised" in msg
     assert f"{physics.limit_force_restitution_floor():.4f}" in msg
@@ -360,7 +361,7 @@ def test_realised_below_the_floor_names_the_field(tiny_text):
 def test_realised_above_the_floor_is_accepted(tiny_text):
     text = _realised(tiny_text)
     for sec in ("parameters.X1", "parameters.X4"):
-        text = set_key(text, "low", "0.15", section=sec)
+        text = set_key(text, "low", "0.22", section=sec)
     assert parse(text).contact["restitution"] == "realised"
 
 

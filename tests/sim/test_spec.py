@@ -292,7 +292,7 @@ def test_cli_refuses_unfinishable_fill_with_exit_2(tmp_path):
 def _realised_text(tiny_text: str) -> str:
     text = tiny_text + '\n[contact]\nrestitution = "realised"\n'
     for sec in ("parameters.X1", "parameters.X4"):
-        text = set_key(text, "low", "0.15", section=sec)
+        text = set_key(text, "low", "0.22", section=sec)
     return text
 
 

@@ -13,6 +13,7 @@ import math
 
 import pytest
 from click.testing import CliRunner
+from helpers import set_key
 
 from calib.model import physics, presets
 from calib.model.study import parse
@@ -115,6 +116,17 @@ def test_refuses_a_study_whose_effect_changes_the_law():
         V.material_from_study(st)
 
 
+def test_realised_study_gives_the_cases_the_deck_inputs():
+    """A "realised" study: the cases give LIGGGHTS what its funnel deck would (the inverse of the law)."""
+    text = presets.study_text("tiny", name="tiny") + '\n[contact]\nrestitution = "realised"\n'
+    for sec in ("parameters.X1", "parameters.X4"):
+        text = set_key(text, "low", "0.22", section=sec)
+    m = V.material_from_study(parse(text))
+    want = tuple(physics.liggghts_restitution_input(m.values[k]) for k in ("X1", "X4"))
+    assert m.deck_e == pytest.approx(want, rel=1e-12)
+    assert "impact_grain_realised" in V.case_names() and "impact_wall_realised" in V.case_names()
+
+
 # --- the suite in real LIGGGHTS ------------------------------------------------------------------
 
 
@@ -156,6 +168,19 @@ def test_restitution_with_limit_force_is_not_the_set_one(suite, mat):
     off = _row(suite, "impact_grain_nolimit", "restitution").measured
     assert off == pytest.approx(mat.values["X1"], rel=0.02)
     assert on > 1.3 * mat.values["X1"]
+
+
+@pytest.mark.liggghts
+@pytest.mark.verify
+def test_realised_mapping_gives_the_set_restitution(suite, mat):
+    """[contact] restitution = "realised" (#11): LIGGGHTS given the inverse of the limitForce law shows the
+    study's X1 / X4 within 2 %, and the plain input would be > 30 % off."""
+    for case, x in (("impact_grain_realised", "X1"), ("impact_wall_realised", "X4")):
+        r = _row(suite, case, "restitution")
+        assert r.status == "ok"
+        assert r.reference == mat.values[x]
+        assert r.measured == pytest.approx(mat.values[x], rel=0.02)
+    assert _row(suite, "impact_grain", "restitution").measured > 1.3 * mat.values["X1"]
 
 
 @pytest.mark.liggghts
