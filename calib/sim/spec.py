@@ -292,7 +292,13 @@ def realised_table(table: dict, meaning: str, contact: dict) -> dict:
     for p in PAIRS:
         key = f"restitution.{p}"
         lf = contact["limit_force"] if p == "snow_snow" else True
-        out[key] = physics.deck_restitution(table[key], meaning, lf)
+        try:
+            out[key] = physics.deck_restitution(table[key], meaning, lf)
+        except ValueError as err:
+            raise UserError(
+                f'[contact] restitution = "realised", {key} after the effects: {err}; raise it or switch the '
+                "effect off"
+            ) from None
     return out
 
 

@@ -642,6 +642,18 @@ def cases(mat: Material):
             "impact_wall_study_dt",
             lambda f: impact(mat, f, "snow-wall", e_gw, mat.dt, "impact_wall_study_dt", info=True),
         ),
+        (
+            "impact_grain_realised_study_dt",
+            lambda f: impact(
+                mat, f, "snow-snow", x1, mat.dt, "impact_grain_realised_study_dt", info=True, realised=True
+            ),
+        ),
+        (
+            "impact_wall_realised_study_dt",
+            lambda f: impact(
+                mat, f, "snow-wall", x4, mat.dt, "impact_wall_realised_study_dt", info=True, realised=True
+            ),
+        ),
         ("slide", lambda f: slide(mat, f)),
         ("roll_grain", lambda f: roll(mat, f, "snow-snow")),
         ("roll_wall", lambda f: roll(mat, f, "snow-wall")),
