@@ -97,6 +97,15 @@ def power_cov(kind, strengths, n, seed):
             est.append(e["strength_change"])
             eiv.append(e.get("strength_eiv", np.nan))
         explains = np.mean([r["effects"][0]["verdict"] == "explains the misfit" for r in res])
+        # the goodness of fit after the best candidate when it is the true one (#13): its size
+        after = [r for r in res if r["best"] == "sintering"]
+        g_new = np.mean([r["gof_after"]["p_value"] < ALPHA for r in after]) if after else np.nan
+        g_old = (
+            np.mean([r["gof_after_exact_signature"]["p_value"] < ALPHA for r in after]) if after else np.nan
+        )
+        un_new = np.mean([bool(r["unexplained"]) for r in res])
+        un_old = np.mean([r["gof_after_exact_signature"]["p_value"] < ALPHA for r in res])
+        gof_size = (len(after), g_new, se(0.01, max(len(after), 1)), g_old, un_new, un_old)
         c, o = np.mean(cov), np.mean(old)
         rows.append(
             (
@@ -113,6 +122,7 @@ def power_cov(kind, strengths, n, seed):
                 np.std(eiv),
                 explains,
                 n,
+                gof_size,
             )
         )
     return rows
@@ -121,6 +131,7 @@ def power_cov(kind, strengths, n, seed):
 def uncatalogued(kind, effect, strength, n, seed):
     res = run(kind, effect, strength, n, seed)
     rep = np.mean([bool(r["unexplained"]) for r in res])
+    rep_old = np.mean([r["gof_after_exact_signature"]["p_value"] < ALPHA for r in res])
     claim = np.mean([any(e["verdict"] == "explains the misfit" for e in r["effects"]) for r in res])
     sig = np.mean([any(e["significant"] for e in r["effects"]) for r in res])
     names = {}
@@ -129,7 +140,7 @@ def uncatalogued(kind, effect, strength, n, seed):
             for c in u["conditions"]:
                 names[c] = names.get(c, 0) + 1
     top = ", ".join(f"{k} {v / n:.2f}" for k, v in sorted(names.items(), key=lambda x: -x[1])[:3])
-    return rep, claim, sig, top
+    return rep, rep_old, claim, sig, top
 
 
 def main():
@@ -139,7 +150,15 @@ def main():
     ap.add_argument(
         "--boot", type=int, default=1000, help="bootstrap draws per test (p < 0.01 exact at 500, 1000)"
     )
+    ap.add_argument(
+        "--sections",
+        default="size,linear,power,uncatalogued",
+        help="comma-separated subset of size,linear,power,uncatalogued (the others are not run)",
+    )
+    ap.add_argument("--kinds", default="cliff,resampled", help="stand-in worlds to run")
     a = ap.parse_args()
+    sections = set(a.sections.split(","))
+    kinds = a.kinds.split(",")
     global BOOT
     BOOT = a.boot
     N = lambda x: max(int(x * a.scale), 20)
@@ -160,7 +179,7 @@ def main():
         f"alpha = 0.01. Monte Carlo sizes x {a.scale:g}.",
         "",
     ]
-    for kind in ("cliff", "resampled"):
+    for kind in kinds if "size" in sections else ():
         n = N(1200)
         rows = size_table(kind, n, 11 if kind == "cliff" else 12)
         L += [
@@ -174,17 +193,18 @@ def main():
             for k, p, s, q, _ in rows
         ]
         L.append("")
-    n = N(600)
-    rows = size_table("cliff", n, 13, curvature=False)
-    L += [
-        f"## Linearisation: cliff world, secant signatures without the Gauss-Newton refit ({n} sets)",
-        "",
-        "| test | rejection rate at 0.01 | SE |",
-        "|---|---|---|",
-    ]
-    L += [f"| {k} | {p:.4f} | {s:.4f} |" for k, p, s, q, _ in rows if not k.startswith("pattern")]
-    L.append("")
-    for kind in ("cliff", "resampled"):
+    if "linear" in sections:
+        n = N(600)
+        rows = size_table("cliff", n, 13, curvature=False)
+        L += [
+            f"## Linearisation: cliff world, secant signatures without the Gauss-Newton refit ({n} sets)",
+            "",
+            "| test | rejection rate at 0.01 | SE |",
+            "|---|---|---|",
+        ]
+        L += [f"| {k} | {p:.4f} | {s:.4f} |" for k, p, s, q, _ in rows if not k.startswith("pattern")]
+        L.append("")
+    for kind in kinds if "power" in sections else ():
         n = N(400)
         rows = power_cov(kind, (0.0, 0.05, 0.1, 0.2, 0.3), n, 21)
         L += [
@@ -203,22 +223,42 @@ def main():
         L += [
             f"| {s:g} | {p:.3f} | {e:.3f} | {c:.3f} | {ce:.3f} | {o:.3f} | {oe:.3f} | {u:.3f} "
             f"| {m:.4f} | {me:.4f} | {sd:.4f} | {x:.3f} |"
-            for s, p, e, c, ce, o, oe, u, m, me, sd, x, _ in rows
+            for s, p, e, c, ce, o, oe, u, m, me, sd, x, _, _g in rows
         ]
+        L += [
+            "",
+            "Goodness of fit after the best candidate when it is the true one (#13): rejection rate at "
+            "0.01 among the sets where sintering is the best significant candidate (its size; SE at "
+            "nominal 0.01), with the errors-in-variables covariance V + a^2 S_s at the fitted strength "
+            "(bootstrap reference that also redraws S_s) and *before*, the signature taken as exact, on "
+            "the same sets; and the share of all sets reported as 'unexplained misfit'.",
+            "",
+            "| strength | sets with sintering best | GOF after rejects | SE at 0.01 | before (#13) "
+            "| 'unexplained' reported | before |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for r in rows:
+            nb, gn, gse, go, un, uo = r[-1]
+            fmt = lambda v: "" if not np.isfinite(v) else f"{v:.3f}"
+            L.append(f"| {r[0]:g} | {nb} | {fmt(gn)} | {gse:.3f} | {fmt(go)} | {un:.3f} | {uo:.3f} |")
         L.append("")
-    L += [
-        "## Effects the catalogue lacks",
-        "",
-        "| world | effect (not a candidate) | sets | 'unexplained misfit' (p < 0.01) "
-        "| a catalogued effect claimed to explain it | some candidate significant "
-        "| conditions named (share of sets) |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for kind in ("cliff", "resampled"):
+    if "uncatalogued" in sections:
+        L += [
+            "## Effects the catalogue lacks",
+            "",
+            "| world | effect (not a candidate) | sets | 'unexplained misfit' (p < 0.01) | before (#13) "
+            "| a catalogued effect claimed to explain it | some candidate significant "
+            "| conditions named (share of sets) |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+    for kind in kinds if "uncatalogued" in sections else ():
         for eff, s in (("u_shape", 8.0), ("humid_friction", 6.0)):
             n = N(150)
-            rep, claim, sig, top = uncatalogued(kind, eff, s, n, 31)
-            L.append(f"| {kind} | {eff} {s:g} deg | {n} | {rep:.3f} | {claim:.3f} | {sig:.3f} | {top} |")
+            rep, rep_old, claim, sig, top = uncatalogued(kind, eff, s, n, 31)
+            L.append(
+                f"| {kind} | {eff} {s:g} deg | {n} | {rep:.3f} | {rep_old:.3f} | {claim:.3f} | {sig:.3f} "
+                f"| {top} |"
+            )
     L += ["", f"Wall time {time.perf_counter() - t0:.0f} s."]
     Path(a.out).write_text("\n".join(L) + "\n")
     print("\n".join(L))

@@ -683,6 +683,7 @@ def diagnose_conditions(
     }
     cols = {name: w.col(np.asarray(c["s"], float)) for name, c in candidates.items()}
     rows, left_out = [], []
+    sig_noise = {}  # name -> the signature's noise (gls.signature_parts), where its probe replicates give one
     for name, c in candidates.items():
         s = cols[name]
         if s.size != N or not np.isfinite(s).any():
@@ -719,7 +720,7 @@ def diagnose_conditions(
                 if bootstrap and not t["undecidable"] and c.get("s_reps") is not None
                 else None
             )
-            e.update(_eiv_interval(cd, d_new, J_new, c, t, level, crit))
+            e.update(_eiv_interval(cd, d_new, J_new, c, t, level, crit, sig_noise.setdefault(name, {})))
             chi1 = t.get("Q1", np.nan)
             if t.get("coef") is not None:
                 cf = t["coef"]
@@ -780,6 +781,25 @@ def diagnose_conditions(
     X_after = np.column_stack([X, cols[best["name"]]]) if best else X
     A_after = np.concatenate([J_new, raw[best["name"]]], axis=2) if best else J_new
     gof1 = boot_gof(G.gof(w, X_after, alpha), A_after) if best else gof0
+    gof1_exact = gof1  # the signature taken as an exact column (before #13's errors-in-variables fit)
+    sig = sig_noise.get(best["name"], {}).get("sig") if best else None
+    if best and sig is not None and np.isfinite(best.get("strength_eiv", np.nan)):
+        a_fit = best["strength_eiv"]
+        if candidates[best["name"]].get("bounded", True):
+            a_fit = max(a_fit, 0.0)
+        ge = G.eiv_gof(
+            cd,
+            d_new,
+            J_new,
+            np.asarray(candidates[best["name"]]["s"], float),
+            sig,
+            a_fit,
+            alpha,
+            bootstrap,
+            seed,
+        )
+        if not ge["undecidable"]:
+            gof1 = ge
     if best:
         others = [e for e in rows[1:] if e["nested"]]
         ps = []
@@ -796,6 +816,7 @@ def diagnose_conditions(
             e["p_given_best"] = float(a)
             e["significant_given_best"] = bool(np.isfinite(a) and a < alpha and e["distinguishable"])
         best["gof_after"] = _gof_public(gof1)
+        best["gof_after_exact_signature"] = _gof_public(gof1_exact)
     pats = []
     for (col, obs, kind), R in (patterns or {}).items():
         A = G.whiten_cols(w, R)
@@ -862,6 +883,7 @@ def diagnose_conditions(
         "effects": rows,
         "left_out": left_out,
         "gof_after": _gof_public(gof1),
+        "gof_after_exact_signature": _gof_public(gof1_exact),
         "unexplained": unexplained,
         "patterns": pats,
         "cannot_decide": list(dict.fromkeys(cannot)),
@@ -870,17 +892,21 @@ def diagnose_conditions(
     }
 
 
-def _eiv_interval(cd, d_new, J_new, c: dict, t: dict, level: float, crit=None) -> dict:
+def _eiv_interval(cd, d_new, J_new, c: dict, t: dict, level: float, crit=None, keep=None) -> dict:
     """The strength's interval with the signature's own DEM noise (gls.strength_interval), when the
-    candidate carries its probe replicates (c["s_reps"], (C, m, R)); else the plain GLS interval stays."""
+    candidate carries its probe replicates (c["s_reps"], (C, m, R)); else the plain GLS interval stays.
+    keep: a dict that receives the noise estimate as "sig" (gls.signature_parts) for the fit after it."""
     reps = c.get("s_reps")
     if reps is None or t["undecidable"]:
         return {"strength_interval": "GLS, signature taken as exact"}
     parts = getattr(cd, "parts", None)
     scale = parts["scale"] if parts is not None else np.ones(cd.d.shape)
-    S_s, dof = G.signature_cov(np.asarray(reps, float), scale)
-    if S_s is None:
+    sig = G.signature_parts(np.asarray(reps, float), scale)
+    if sig is None:
         return {"strength_interval": "GLS, signature taken as exact (one probe replicate: no noise estimate)"}
+    S_s, dof = sig["factor"] * sig["S"][None], sig["dof"]
+    if keep is not None:
+        keep["sig"] = sig
     pr = G.strength_interval(
         cd,
         d_new,
@@ -902,6 +928,17 @@ def _eiv_interval(cd, d_new, J_new, c: dict, t: dict, level: float, crit=None) -
 def _gof_public(g: dict) -> dict:
     return {
         k: g[k]
-        for k in ("Q", "dof", "nu", "F", "p_value", "p_analytic", "undecidable", "conditions")
+        for k in (
+            "Q",
+            "dof",
+            "nu",
+            "F",
+            "p_value",
+            "p_analytic",
+            "undecidable",
+            "conditions",
+            "strength",
+            "covariance",
+        )
         if k in g
     }

@@ -306,6 +306,31 @@ def nested_test(
     return out
 
 
+def signature_parts(s_reps: np.ndarray, scale: np.ndarray, need: int | None = None) -> dict | None:
+    """The pieces of signature_cov: pooled relative covariance "S" (m, m) of one replicate pair's
+    signature, its "dof", "full" (cross-observable covariance estimated) and "factor" (C, m, m), so that
+    the mean signature's covariance is factor * S. None where there is no noise estimate."""
+    s_reps = np.asarray(s_reps, float)
+    C, m, R = s_reps.shape
+    if R < 2:
+        return None
+    flat = (s_reps / scale[:, :, None]).transpose(0, 2, 1).reshape(-1, m)
+    S, dof = pooled_cov(flat, np.repeat(np.arange(C), R))
+    if dof < 1 or not np.all(np.isfinite(np.diag(S))):
+        return None
+    full = dof >= (m + 2 if need is None else need)
+    if not full:
+        S = np.diag(np.diag(S))
+    Rc = np.maximum(np.sum(np.isfinite(s_reps), axis=2), 1).astype(float)  # (C, m)
+    inv_r = 1.0 / np.sqrt(Rc[:, :, None] * Rc[:, None, :])
+    return {
+        "S": S,
+        "dof": int(dof),
+        "full": bool(full),
+        "factor": scale[:, :, None] * scale[:, None, :] * inv_r,
+    }
+
+
 def signature_cov(s_reps: np.ndarray, scale: np.ndarray, need: int | None = None):
     """Sampling covariance of a mean signature from its probe replicates: ((C, m, m), dof) or (None, 0).
 
@@ -314,19 +339,10 @@ def signature_cov(s_reps: np.ndarray, scale: np.ndarray, need: int | None = None
     relative scatter where `scale` is not 1, like V). Full cross-observable covariance with m + 2 dof,
     else variances only; fewer than 1 dof: None.
     """
-    s_reps = np.asarray(s_reps, float)
-    C, m, R = s_reps.shape
-    if R < 2:
+    sp = signature_parts(s_reps, scale, need)
+    if sp is None:
         return None, 0
-    flat = (s_reps / scale[:, :, None]).transpose(0, 2, 1).reshape(-1, m)
-    S, dof = pooled_cov(flat, np.repeat(np.arange(C), R))
-    if dof < 1 or not np.all(np.isfinite(np.diag(S))):
-        return None, 0
-    if dof < (m + 2 if need is None else need):
-        S = np.diag(np.diag(S))
-    Rc = np.maximum(np.sum(np.isfinite(s_reps), axis=2), 1).astype(float)  # (C, m)
-    inv_r = 1.0 / np.sqrt(Rc[:, :, None] * Rc[:, None, :])
-    return scale[:, :, None] * scale[:, None, :] * S[None] * inv_r, int(dof)
+    return sp["factor"] * sp["S"][None], sp["dof"]
 
 
 def strength_interval(
@@ -480,6 +496,63 @@ def gof(w: Whitened, X: np.ndarray, alpha: float = 0.01) -> dict:
     }
 
 
+def eiv_gof(
+    cd: CondData,
+    d: np.ndarray,
+    J: np.ndarray,
+    s: np.ndarray,
+    sig: dict,
+    a: float,
+    alpha: float = 0.01,
+    B: int = 0,
+    seed: int = 0,
+) -> dict:
+    """Lack of fit after a candidate whose signature is itself a noisy estimate (errors in variables).
+
+    Under the candidate at strength a the residual d - a s - J b has covariance W = V + a^2 S_s (S_s the
+    mean signature's covariance from the probe replicates, sig = signature_parts), not V: gof, whitened
+    with W at the fitted strength a (the errors-in-variables estimate of strength_interval), on [J, s].
+    The reference: F(dof, nu_W), nu_W the Satterthwaite dof of V + a^2 S_s; with B > 0 the parametric
+    bootstrap of bootstrap_p, which also redraws S_s (Wishart at its dof) beside S_w and S_D.
+    With S_s = 0 (or a = 0) it is gof on V. d (C, m), J (C, m, k), s (C, m).
+    """
+    a2 = float(a) ** 2 if np.isfinite(a) else 0.0
+    Ss = sig["factor"] * sig["S"][None]
+    W = cd.V + a2 * np.where(np.isfinite(Ss), Ss, 0.0)
+    nu = cd.nu
+    parts = getattr(cd, "parts", None)
+    if parts is not None and a2 > 0:
+        C, m = d.shape
+        nus = []
+        for c in range(C):
+            for j in range(m):
+                dd = parts["scale"][c, j] ** 2
+                nus.append(
+                    satterthwaite(
+                        [
+                            (dd * parts["Sw"][j, j] / parts["n"][c, j], parts["nu_w"]),
+                            (dd * parts["SD"][j, j] / parts["K"][c, j], parts["nu_D"]),
+                            (a2 * Ss[c, j, j], sig["dof"]),
+                        ]
+                    )
+                )
+        nu = float(np.min(nus))
+    cdW = CondData(cd.d, W, cd.J, nu, cd.n, cd.labels, cd.J2, cd.notes, cd.cov_source)
+    if parts is not None:
+        cdW.parts = {**parts, "Ss": sig["S"], "nu_s": sig["dof"], "full_s": sig["full"]}
+        cdW.parts["Ss_factor"] = a2 * sig["factor"]
+    w = Whitened(cdW, d, J)
+    g = gof(w, np.column_stack([w.X, w.col(np.asarray(s, float))]), alpha)
+    g["strength"] = float(a)
+    g["covariance"] = "V + a^2 S_s: the signature's probe-replicate noise at the fitted strength"
+    if B and not g["undecidable"] and parts is not None:
+        g["p_analytic"] = g["p_value"]
+        g["p_value"] = bootstrap_p(
+            cdW, np.concatenate([J, np.asarray(s, float)[:, :, None]], axis=2), None, g["F"], B=B, seed=seed
+        )
+    return g
+
+
 def gauss_newton(cd: CondData, iters: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Refit the base on the per-condition quadratic d - J b - J2 b^2 / 2 (GLS); returns (b, d_new, J_new).
 
@@ -620,6 +693,9 @@ def _boot_draws(cd, M, B, seed):
             _draw_cov(rng, parts["Sw"], parts["nu_w"], parts["full_w"], B),
             _draw_cov(rng, parts["SD"], parts["nu_D"], parts["full_D"], B),
         )
+        if "Ss" in parts:  # errors in variables (eiv_gof): the signature's covariance is an estimate too
+            Ss = _draw_cov(rng, parts["Ss"], parts["nu_s"], parts["full_s"], B)
+            Vs = Vs + parts["Ss_factor"][None] * Ss[:, None]
         Li = np.linalg.inv(np.linalg.cholesky(_masked(Vs, np.broadcast_to(M, Vs.shape[:-1]))))
         z = (Li @ e[..., None])[..., 0].reshape(B, -1)
         cache.clear()
