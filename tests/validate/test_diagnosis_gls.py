@@ -167,6 +167,50 @@ def test_strength_interval_covers_with_noisy_signatures():
     assert np.mean(old) < 0.82, np.mean(old)  # the check would fail on the old interval
 
 
+def test_gof_after_without_signature_noise_is_the_plain_gof():
+    rng = np.random.default_rng(12)
+    cd, c, _p, _t = SI.simulate(rng, "cliff", "sintering", 0.2)
+    _b, dn, Jn = G.gauss_newton(cd)
+    w = G.Whitened(cd, dn, Jn)
+    s = c["sintering"]["s"]
+    sig = G.signature_parts(c["sintering"]["s_reps"], cd.parts["scale"])
+    plain = G.gof(w, np.column_stack([w.X, w.col(s)]))
+    zero = {**sig, "S": np.zeros_like(sig["S"])}
+    assert G.eiv_gof(cd, dn, Jn, s, zero, 0.2)["F"] == pytest.approx(plain["F"], rel=1e-9)
+    assert G.eiv_gof(cd, dn, Jn, s, sig, 0.0)["F"] == pytest.approx(plain["F"], rel=1e-9)
+    assert G.eiv_gof(cd, dn, Jn, s, sig, 0.2)["F"] < plain["F"]  # W = V + a^2 S_s is larger than V
+
+
+def test_gof_after_the_true_candidate_has_its_size_with_noisy_signatures():
+    """A strong catalogued effect (0.3) on both stand-in worlds: once it is found, the goodness of fit after
+    it must not call the rest 'unexplained' much more often than its level.
+
+    30 sets per world, sintering the best in all 60 (seeds fixed). Measured: rejection rate 0.033 at
+    0.01 and 0.12 at 0.10 (the old GOF, signature as an exact column: 0.23 and 0.57). Bounds at n = 60:
+    at the 0.10 level SE 0.039 at nominal, so <= 0.20 is 2.6 SE of slack; the old GOF's 0.57 (SE 0.064)
+    is 3.4 SE above the 0.35 it must exceed, so the last assert makes the check fail on the old GOF. At
+    0.01: <= 0.10 (6 of 60; at a true 0.03, P(>= 7) < 1 %).
+    """
+    new, old = [], []
+    for kind, seed in (("cliff", 50), ("resampled", 51)):
+        rng = np.random.default_rng(seed)
+        w = SI.world(kind)
+        nz = SI.Noise(w)
+        for _ in range(30):
+            cd, c, _p, _t = SI.simulate(rng, kind, "sintering", 0.3, w=w, noise=nz)
+            r = D.diagnose_conditions(
+                cd, {"sintering": c["sintering"]}, bootstrap=200, seed=int(rng.integers(1 << 30))
+            )
+            if r["best"] == "sintering":
+                new.append(r["gof_after"]["p_value"])
+                old.append(r["gof_after_exact_signature"]["p_value"])
+    new, old = np.array(new), np.array(old)
+    assert len(new) >= 50, len(new)
+    assert np.mean(new < 0.01) <= 0.10, np.mean(new < 0.01)
+    assert np.mean(new < 0.10) <= 0.20, np.mean(new < 0.10)
+    assert np.mean(old < 0.10) >= 0.35, np.mean(old < 0.10)  # the old GOF fails the bound above
+
+
 @pytest.mark.parametrize("kind", ["cliff", "resampled"])
 def test_u_shaped_misfit_outside_the_catalogue_is_reported(kind):
     res = _many(kind, "u_shape", 10.0, 25, 7)
