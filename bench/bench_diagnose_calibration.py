@@ -6,7 +6,9 @@ resampled from the recorded LIGGGHTS piles, t-distributed reading noise). Pure n
 
 usage: nice -n 10 python bench/bench_diagnose_calibration.py [--out bench/diagnose_calibration.md]
            [--scale 1] [--boot 1000]
-The committed table: --scale 0.6 --boot 500 (941 s on a loaded shared core); its "Reading" section is by hand.
+The committed table: --scale 0.6 --boot 500 (941 s on a loaded shared core) for the size sections; the
+power and uncatalogued sections re-run after #13's goodness-of-fit change with --scale 0.3 --boot 500
+--sections power,uncatalogued, one process per --kinds (763 / 787 s); its "Reading" section is by hand.
 """
 
 from __future__ import annotations
@@ -240,7 +242,8 @@ def main():
         for r in rows:
             nb, gn, gse, go, un, uo = r[-1]
             fmt = lambda v: "" if not np.isfinite(v) else f"{v:.3f}"
-            L.append(f"| {r[0]:g} | {nb} | {fmt(gn)} | {gse:.3f} | {fmt(go)} | {un:.3f} | {uo:.3f} |")
+            gse = gse if nb else np.nan
+            L.append(f"| {r[0]:g} | {nb} | {fmt(gn)} | {fmt(gse)} | {fmt(go)} | {un:.3f} | {uo:.3f} |")
         L.append("")
     if "uncatalogued" in sections:
         L += [
