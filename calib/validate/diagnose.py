@@ -522,6 +522,7 @@ def run_diagnosis(
         "residual_patterns": res["patterns"],
         "unexplained": res["unexplained"],
         "gof_after": res["gof_after"],
+        "gof_after_exact_signature": res["gof_after_exact_signature"],
         "best": res["best"],
         "cannot_decide": res["cannot_decide"],
         "notes": res["notes"],
