@@ -23,6 +23,7 @@ import pytest
 from helpers import DATA
 
 from calib.measure import observables as ob
+from calib.measure.synthgrains import grain_cone
 from calib.sim import runner
 from calib.sim.spec import RunSpec
 
@@ -63,25 +64,6 @@ def image_angles(grains: ob.Grains, r_plat: float, thickness: float = 1e-3) -> d
 
 
 # ---- synthetic grain cones of known angle ---------------------------------------------------------
-
-
-def grain_cone(angle_deg: float, grains_across: int, R: float = 1.65e-3, seed: int = 0):
-    """Spheres on a lattice over a cone surface: centres one radius inside the surface along its normal."""
-    rng = np.random.default_rng(seed)
-    d, th = 2 * R, math.radians(angle_deg)
-    Rb = grains_across * R
-    slant = Rb / math.cos(th)
-    pts = []
-    for s in np.arange(d / 2, slant, 0.9 * d):
-        rs, zs = Rb - s * math.cos(th), s * math.sin(th)
-        if rs < 0:
-            break
-        n = max(1, int(2 * math.pi * rs / (0.9 * d)))
-        ph = rng.uniform(0, 2 * math.pi) + 2 * math.pi * np.arange(n) / n
-        cr, cz = rs - R * math.sin(th), max(R, zs - R * math.cos(th))
-        pts += [(cr * math.cos(p), cr * math.sin(p), cz) for p in ph]
-    xyz = np.array(pts)
-    return ob.Grains(xyz, np.full(len(xyz), R), np.ones(len(xyz), int)), Rb
 
 
 @pytest.mark.parametrize("angle", [25.0, 35.0, 45.0, 55.0])
