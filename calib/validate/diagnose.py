@@ -716,12 +716,15 @@ def diagnose_conditions(
                 undecidable=t["undecidable"],
             )
             e["strength_ci_gls"] = list(e["strength_ci"])  # the signature taken as exact (before #13)
+            sig = None if t["undecidable"] else _signature_noise(cd, c)
+            if sig is not None:
+                sig_noise[name] = sig
             crit = (
                 G.bootstrap_quantile(cd, J_new, raw[name], level, B=bootstrap, seed=seed)
-                if bootstrap and not t["undecidable"] and c.get("s_reps") is not None
+                if bootstrap and sig is not None
                 else None
             )
-            e.update(_eiv_interval(cd, d_new, J_new, c, t, level, crit, sig_noise.setdefault(name, {})))
+            e.update(_eiv_interval(cd, d_new, J_new, c, t, level, sig, crit))
             chi1 = t.get("Q1", np.nan)
             if t.get("coef") is not None:
                 cf = t["coef"]
@@ -783,7 +786,7 @@ def diagnose_conditions(
     A_after = np.concatenate([J_new, raw[best["name"]]], axis=2) if best else J_new
     gof1 = boot_gof(G.gof(w, X_after, alpha), A_after) if best else gof0
     gof1_exact = gof1  # the signature taken as an exact column (before #13's errors-in-variables fit)
-    sig = sig_noise.get(best["name"], {}).get("sig") if best else None
+    sig = sig_noise.get(best["name"]) if best else None
     if best and sig is not None and np.isfinite(best.get("strength_eiv", np.nan)):
         a_fit = best["strength_eiv"]
         if candidates[best["name"]].get("bounded", True):
@@ -893,27 +896,31 @@ def diagnose_conditions(
     }
 
 
-def _eiv_interval(cd, d_new, J_new, c: dict, t: dict, level: float, crit=None, keep=None) -> dict:
-    """The strength's interval with the signature's own DEM noise (gls.strength_interval), when the
-    candidate carries its probe replicates (c["s_reps"], (C, m, R)); else the plain GLS interval stays.
-    keep: a dict that receives the noise estimate as "sig" (gls.signature_parts) for the fit after it."""
+def _signature_noise(cd, c: dict) -> dict | None:
+    """The candidate's signature noise (gls.signature_parts) from its probe replicates (c["s_reps"],
+    (C, m, R)), on the scale of V; None without them or without a noise estimate."""
     reps = c.get("s_reps")
-    if reps is None or t["undecidable"]:
-        return {"strength_interval": "GLS, signature taken as exact"}
+    if reps is None:
+        return None
     parts = getattr(cd, "parts", None)
     scale = parts["scale"] if parts is not None else np.ones(cd.d.shape)
-    sig = G.signature_parts(np.asarray(reps, float), scale)
+    return G.signature_parts(np.asarray(reps, float), scale)
+
+
+def _eiv_interval(cd, d_new, J_new, c: dict, t: dict, level: float, sig: dict | None, crit=None) -> dict:
+    """The strength's interval with the signature's own DEM noise `sig` (_signature_noise;
+    gls.strength_interval), when the candidate carries its probe replicates; else the plain GLS interval
+    stays."""
+    if c.get("s_reps") is None or t["undecidable"]:
+        return {"strength_interval": "GLS, signature taken as exact"}
     if sig is None:
         return {"strength_interval": "GLS, signature taken as exact (one probe replicate: no noise estimate)"}
-    S_s, dof = sig["factor"] * sig["S"][None], sig["dof"]
-    if keep is not None:
-        keep["sig"] = sig
     pr = G.strength_interval(
         cd,
         d_new,
         J_new,
         np.asarray(c["s"], float),
-        S_s,
+        G.mean_signature_cov(sig),
         level,
         start=(float(t["estimate"][0]), float(t["se"][0])),
         crit=crit,
@@ -921,7 +928,8 @@ def _eiv_interval(cd, d_new, J_new, c: dict, t: dict, level: float, crit=None, k
     return {
         "strength_ci": pr["ci"],
         "strength_eiv": pr["estimate"],
-        "strength_interval": f"test inversion with the signature's noise ({dof} dof from probe replicates)"
+        "strength_interval": "test inversion with the signature's noise "
+        + f"({sig['dof']} dof from probe replicates)"
         + (", bootstrap critical value" if crit is not None else ", F critical value"),
     }
 

@@ -307,9 +307,15 @@ def nested_test(
 
 
 def signature_parts(s_reps: np.ndarray, scale: np.ndarray, need: int | None = None) -> dict | None:
-    """The pieces of signature_cov: pooled relative covariance "S" (m, m) of one replicate pair's
-    signature, its "dof", "full" (cross-observable covariance estimated) and "factor" (C, m, m), so that
-    the mean signature's covariance is factor * S. None where there is no noise estimate."""
+    """Sampling covariance of a mean signature from its probe replicates, and its pieces; None where
+    there is no noise estimate (one replicate, or fewer than 1 dof).
+
+    s_reps (C, m, R): the signature of each probe replicate pair, (probe_r - reference_r) / step. Their
+    scatter within a condition is the DEM noise the mean signature carries (pooled over conditions, as
+    relative scatter where `scale` is not 1, like V). Full cross-observable covariance with m + 2 dof
+    (or `need`), else variances only. Returns "S" (m, m), the pooled relative covariance of one pair's
+    signature, its "dof", "full", and "factor" (C, m, m): the covariance is mean_signature_cov(parts).
+    """
     s_reps = np.asarray(s_reps, float)
     C, m, R = s_reps.shape
     if R < 2:
@@ -323,26 +329,13 @@ def signature_parts(s_reps: np.ndarray, scale: np.ndarray, need: int | None = No
         S = np.diag(np.diag(S))
     Rc = np.maximum(np.sum(np.isfinite(s_reps), axis=2), 1).astype(float)  # (C, m)
     inv_r = 1.0 / np.sqrt(Rc[:, :, None] * Rc[:, None, :])
-    return {
-        "S": S,
-        "dof": int(dof),
-        "full": bool(full),
-        "factor": scale[:, :, None] * scale[:, None, :] * inv_r,
-    }
+    factor = scale[:, :, None] * scale[:, None, :] * inv_r
+    return {"S": S, "dof": int(dof), "full": bool(full), "factor": factor}
 
 
-def signature_cov(s_reps: np.ndarray, scale: np.ndarray, need: int | None = None):
-    """Sampling covariance of a mean signature from its probe replicates: ((C, m, m), dof) or (None, 0).
-
-    s_reps (C, m, R): the signature of each probe replicate pair, (probe_r - reference_r) / step. Their
-    scatter within a condition is the DEM noise the mean signature carries (pooled over conditions, as
-    relative scatter where `scale` is not 1, like V). Full cross-observable covariance with m + 2 dof,
-    else variances only; fewer than 1 dof: None.
-    """
-    sp = signature_parts(s_reps, scale, need)
-    if sp is None:
-        return None, 0
-    return sp["factor"] * sp["S"][None], sp["dof"]
+def mean_signature_cov(parts: dict) -> np.ndarray:
+    """(C, m, m) sampling covariance of the mean signature from signature_parts: factor * S."""
+    return parts["factor"] * parts["S"][None]
 
 
 def strength_interval(
@@ -517,7 +510,7 @@ def eiv_gof(
     With S_s = 0 (or a = 0) it is gof on V. d (C, m), J (C, m, k), s (C, m).
     """
     a2 = float(a) ** 2 if np.isfinite(a) else 0.0
-    Ss = sig["factor"] * sig["S"][None]
+    Ss = mean_signature_cov(sig)
     W = cd.V + a2 * np.where(np.isfinite(Ss), Ss, 0.0)
     nu = cd.nu
     parts = getattr(cd, "parts", None)
