@@ -55,13 +55,7 @@ class Material:
     law: dict
     # coefficientRestitution the funnel deck gives LIGGGHTS (snow-snow, snow-membrane): X1, X4 unless the
     # study's [contact] restitution is "realised"
-    deck_restitution: tuple[float, float] | None = None
-
-    @property
-    def deck_e(self) -> tuple[float, float]:
-        if self.deck_restitution is None:
-            return self.values["X1"], self.values["X4"]
-        return self.deck_restitution
+    deck_e: tuple[float, float]
 
     @property
     def mass(self) -> float:
@@ -100,7 +94,7 @@ def material_from_study(study) -> Material:
         values=dict(spec.values),
         cohesion_ratio=m["membrane_cohesion_ratio"],
         law=law,
-        deck_restitution=(ctx["restitution"][0], ctx["restitution"][1]),
+        deck_e=(ctx["restitution"][0], ctx["restitution"][1]),
     )
 
 
@@ -691,6 +685,7 @@ def case_names() -> list[str]:
         {f"X{i}": 0.5 for i in range(7)},
         1.0,
         {"limit_force": True, "wall": {"limit_force": True}},
+        (0.5, 0.5),
     )
     return [n for n, _ in cases(dummy)]
 
