@@ -276,6 +276,10 @@ def _templates(spec: RunSpec, seeds: tuple[int, int, int]) -> list[dict]:
     return out
 
 
+# the contact law before effects; grain-wall contacts keep it (an effect changes the grain-grain law alone)
+BASE_LAW = {"normal_model": "hertz", "cohesion_model": "sjkr", "limit_force": True}
+
+
 def realised_table(table: dict, meaning: str, contact: dict) -> dict:
     """The property table with every restitution turned into the coefficientRestitution LIGGGHTS is given
     for the study's `meaning` of restitution (physics.deck_restitution): with 'realised', the input that
@@ -291,7 +295,7 @@ def realised_table(table: dict, meaning: str, contact: dict) -> dict:
     out = dict(table)
     for p in PAIRS:
         key = f"restitution.{p}"
-        lf = contact["limit_force"] if p == "snow_snow" else True
+        lf = contact["limit_force"] if p == "snow_snow" else BASE_LAW["limit_force"]
         try:
             out[key] = physics.deck_restitution(table[key], meaning, lf)
         except ValueError as err:
@@ -309,7 +313,7 @@ def deck_context(spec: RunSpec, run_key: str) -> dict:
     R = m["radius"]
     d = 2 * R
     table = base_table(spec.values, m)
-    contact = {"normal_model": "hertz", "cohesion_model": "sjkr", "limit_force": True}
+    contact = dict(BASE_LAW)
     extra = []
     for _, ch in effect_changes(spec):
         table = apply_table(table, ch)
@@ -348,7 +352,7 @@ def deck_context(spec: RunSpec, run_key: str) -> dict:
         "rolling_model": "epsd2",
         "limit_force": contact["limit_force"],
         # grain-wall contacts; an effect may change the grain-grain law alone
-        "wall": {"normal_model": "hertz", "cohesion_model": "sjkr", "limit_force": True},
+        "wall": dict(BASE_LAW),
         "dt": sim["dt"],
         "check_every": max(1, sim["chunk_steps"] // 2),
         "dt_fraction_max": sim["dt_fraction_max"],
