@@ -5,7 +5,8 @@
 The tiny study calibrated at X0 = 1.3e5 J/m3; truth = polydisperse spread 0.25 at platforms 5.5 / 7 / 9 mm,
 two piles each (`snowcal synth`, observables angle, height, mass, discharge); then the four commands the
 tests run (compare, diagnose, extend --add polydisperse, plan) fill the run cache. With --record the world
-is copied into tests/data/hidden_polydisperse by record_world.py. About 100 tiny piles.
+is copied into tests/data/hidden_polydisperse by record_world.py. About 400 tiny piles (2026-12-17:
+396, 75 min at --jobs 2 on two cores; the extend is the trust-region fit with its base refit).
 """
 
 from __future__ import annotations

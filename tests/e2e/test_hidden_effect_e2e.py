@@ -237,33 +237,43 @@ def test_calibrate_against_measurements_writes_back(world, tmp_path):
 # ---- the second hidden effect, recorded: polydisperse grains at three platform sizes ---------------
 # Truth: the study + `polydisperse` spread 0.25, platforms 5.5 / 7 / 9 mm, two piles each; observed:
 # photographed angle, height, mass kept, discharge time. Every DEM run the commands need is recorded
-# in tests/data/hidden_polydisperse (result.json + spec.json; python tests/data/record_world.py), so
+# in tests/data/hidden_polydisperse (result.json + spec.json; python tests/data/record_poly_world.py), so
 # these tests run the statistics on real piles without LIGGGHTS; a missing run fails loudly.
+# Re-recorded on the fixed deck (#11, 2026-12-17): the effect is now weak at these conditions (one 9 mm
+# truth pile clogged, so 5 photographed piles). The old world's strong discharge signature (mean |z| 8.6)
+# came from runs whose outlet opened at 0.131 s while the runner assumed 0.2 s. These tests pin what
+# every command must say on a world whose effect is below its power: no false detection, the misfit it
+# does see (mass at 9 mm), the null reported as such, and plan saying these conditions cannot tell it.
 
 
 def _poly(world, *args):
     return _json([args[0], "--study", str(world / "st"), *args[1:]])
 
 
-def test_recorded_polydisperse_compare_shows_misfit(poly_world, recorded_only):
+def test_recorded_polydisperse_compare_shows_mass_not_discharge(poly_world, recorded_only):
     res = _poly(poly_world, "compare", "--measurements", str(poly_world / "m_poly.csv"))
     s = res["summary"]
     print("compare:", {k: (round(v["rmse"], 5), round(v["mean_abs_z"], 2)) for k, v in s.items()})
-    assert s["discharge_s"]["mean_abs_z"] > 4  # measured 8.6: polydisperse grains leave the funnel faster
-    assert s["discharge_s"]["rmse"] > s["discharge_s"]["target_rmse"]
-
-
-def test_recorded_polydisperse_diagnose_ranks_it_first(poly_world, recorded_only):
-    res = _poly(poly_world, "diagnose", "--measurements", str(poly_world / "m_poly.csv"))
-    top = res["effects"][0]
-    print(
-        "diagnose:", [(e["name"], e["p_holm"], e["delta_bic"], e.get("p_given_best")) for e in res["effects"]]
-    )
-    assert top["name"] == "polydisperse" and top["significant"] and top["p_holm"] < 0.01
+    assert s["mass_g"]["mean_abs_z"] > 2  # measured 2.67: the 9 mm pile keeps less mass (z -9.6)
+    assert s["discharge_s"]["mean_abs_z"] < 1.5  # measured 0.62 (8.6 with the release-time artefact)
     assert res["n_new_runs"] == 0
 
 
-def test_recorded_polydisperse_extend_reaches_the_noise_floor(poly_world, recorded_only):
+def test_recorded_polydisperse_diagnose_claims_nothing(poly_world, recorded_only):
+    res = _poly(poly_world, "diagnose", "--measurements", str(poly_world / "m_poly.csv"))
+    print(
+        "diagnose:", [(e["name"], e["p_holm"], e["delta_bic"], e.get("p_given_best")) for e in res["effects"]]
+    )
+    assert res["best"] is None
+    assert not any(e["significant"] for e in res["effects"])
+    assert {e["name"]: e["p_holm"] for e in res["effects"]}["polydisperse"] > 0.1  # measured 0.53
+    # failed probe runs are reported with their reason, not dropped
+    reasons = {s["name"]: s["reason"] for s in res["skipped"]}
+    assert "timeout" in reasons["clumps"] and "crashed" in reasons["thornton_ning"]
+    assert res["n_new_runs"] == 0
+
+
+def test_recorded_polydisperse_extend_reports_the_null(poly_world, recorded_only):
     res = _poly(
         poly_world, "extend", "--add", "polydisperse", "--measurements", str(poly_world / "m_poly.csv")
     )
@@ -273,17 +283,17 @@ def test_recorded_polydisperse_extend_reaches_the_noise_floor(poly_world, record
             f"  {obs}: RMSE {res['summary_before'][obs]['rmse']:.4g} -> {d['rmse']:.4g}, "
             f"target {d['target_rmse']:.4g}"
         )
-    print("extend: spread", fit)
-    assert abs(fit["value"] - 0.25) <= max(3 * fit["sd"], 0.02)
-    assert all(d["rmse"] <= d["target_rmse"] for d in res["summary_after"].values())
-    chi_b = sum(d["chi2"] for d in res["summary_before"].values())
-    chi_a = sum(d["chi2"] for d in res["summary_after"].values())
-    assert chi_a < 0.2 * chi_b  # measured 365 -> 21
+    print("extend: spread", fit, res["limit_notes"])
+    # measured: spread 0 at its null bound, SD 0.11; X0 refit 1.30e5 -> 1.48e5
+    assert fit["at_bound"] and fit["value"] == 0.0
+    assert any("no evidence of polydisperse" in n for n in res["limit_notes"])
+    assert res["verification"]["p"] > 0.05  # measured 0.55
 
 
-def test_recorded_polydisperse_plan_names_the_telling_observable(poly_world, recorded_only):
+def test_recorded_polydisperse_plan_says_these_conditions_cannot_tell(poly_world, recorded_only):
     res = _poly(poly_world, "plan", "--conditions", str(poly_world / "cond.csv"))
     c = {x["name"]: x for x in res["candidates"]}["polydisperse"]
     print("plan:", c["cos_base_span_by_observable"], c["best_observable"], c["best_change_sd"])
-    assert c["best_observable"] == "discharge_s" and abs(c["best_change_sd"]) > 3
-    assert c["cos_base_span_by_observable"]["discharge_s"] < c["cos_base_span_by_observable"]["height_mm"]
+    assert abs(c["best_change_sd"]) < 3  # measured 1.97 SD beyond a refit (angle)
+    # nearly collinear with X0 in the angle: a refit of X0 absorbs it
+    assert c["cos_base_span_by_observable"]["angle_deg"] < 0.1

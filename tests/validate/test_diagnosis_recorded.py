@@ -1,6 +1,6 @@
 """The condition-level diagnosis on recorded real piles (tests/data/hidden_polydisperse; no LIGGGHTS run).
 
-The world: polydisperse grains (spread 0.25) the model lacks; 3 platforms x 2 photographed piles; every
+The world: polydisperse grains (spread 0.25) the model lacks; 3 platforms x 2 piles (one clogged); every
 run the diagnosis needs is recorded, and a missing one fails the test instead of running LIGGGHTS.
 """
 
@@ -14,7 +14,12 @@ from click.testing import CliRunner
 pytestmark = pytest.mark.liggghts  # needs the recorded build (runs no pile); with the other recorded tests
 
 
-def test_goodness_of_fit_fails_before_and_passes_after_the_hidden_effect(poly_world, recorded_only):
+def test_goodness_of_fit_on_a_world_whose_effect_is_below_its_power(poly_world, recorded_only):
+    """Re-recorded on the fixed deck (#11): polydisperse 0.25 is weak at these 5 piles (one clogged).
+
+    The diagnosis must not claim it: the base fit is borderline (measured F 7.7 on 10 dof, bootstrap
+    p 0.046), no candidate passes Holm, and nothing is called unexplained at alpha 0.01.
+    """
     from calib.cli import main
 
     r = CliRunner().invoke(
@@ -34,19 +39,13 @@ def test_goodness_of_fit_fails_before_and_passes_after_the_hidden_effect(poly_wo
         "gof base",
         res["base"]["gof"]["F"],
         res["base"]["gof"]["p_value"],
-        "after",
-        res["gof_after"]["p_value"],
         [(e["name"], e["p_holm"], e["verdict"]) for e in res["effects"]],
         res["cannot_decide"],
         res["notes"],
     )
-    assert res["best"] == "polydisperse"
-    assert res["base"]["gof"]["p_value"] < 0.01  # measured F 17.9 on 7 dof, bootstrap p 0.003
-    assert res["gof_after"]["p_value"] >= 0.01  # measured 0.14: the misfit is explained
-    top = res["effects"][0]
-    assert top["verdict"] == "explains the misfit" and not res["unexplained"]
-    # the interval (test inversion with the signature's probe noise, #13) holds its own estimate
-    assert top["strength_ci90"][0] < top.get("strength_eiv", top["strength_gls"]) < top["strength_ci90"][1]
+    assert 0.01 < res["base"]["gof"]["p_value"] < 0.2
+    assert res["best"] is None and not res["unexplained"]
+    assert all(e["verdict"] == "not significant" for e in res["effects"])
     # sintering reads temperature, which does not vary here: said, not tested
     assert any(c.startswith("sintering:") for c in res["cannot_decide"])
     assert res["n_new_runs"] == 0
@@ -61,6 +60,6 @@ def test_text_output_names_the_fit_and_what_cannot_be_decided(poly_world, record
     )
     assert r.exit_code == 0, r.output
     assert "fit of the base (condition means vs replicate scatter" in r.output
-    assert "with polydisperse: p" in r.output
+    assert "not evaluated: thornton_ning: probe runs failed" in r.output
     assert "cannot decide: sintering" in r.output
     assert "note: measured replicate piles give" in r.output
