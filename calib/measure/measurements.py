@@ -23,8 +23,9 @@ from calib.model.conditions import CONDITION_COLUMNS, check_conditions
 # scale: "angle" unchanged, "length" / factor, "mass" / factor^3, "time" / sqrt(factor), "none"
 # A measured angle_deg is one photograph; its prediction is the same method on 8 exact views of each
 # simulated pile (sector_mean_deg): the same expected value with less scatter (bench/dem_outline.md).
-# surface_deg (free-surface fit) is reported beside it but not used: its bias against the camera route
-# is larger than its SE (bench/surface.md, docs/measurement.md).
+# surface_deg (line fits of each side's exact outlines over one band: under half the side-to-side SD on
+# the small preset) is reported beside it but not used: its bias against the camera route is larger than
+# its SE at some pile sizes (bench/surface.md, docs/measurement.md).
 OBSERVABLES: dict[str, tuple[str, str]] = {
     "angle_deg": ("sector_mean_deg", "angle"),
     "angle_left_deg": ("left_deg", "angle"),

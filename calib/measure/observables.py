@@ -144,7 +144,7 @@ def sector_angles(
 
 @dataclass
 class SurfaceAngles:
-    """Flank angle from the free-surface grains: line fits of the surface height h(r) in azimuth wedges."""
+    """DEM-pile flank angle per side from the exact outlines: line fits over one common flank band."""
 
     mean_deg: float
     se_deg: float
@@ -153,88 +153,99 @@ class SurfaceAngles:
     band_m: list[float] = field(default_factory=list)  # [r_from, r_to] of the flank band fitted
 
 
-def _radial_envelope(r: np.ndarray, z: np.ndarray, R: np.ndarray, step: float, n: int) -> np.ndarray:
-    """Highest sphere surface over radial positions step * (0..n-1) (0 where no grain is): h(r)."""
-    h = np.zeros(n)
-    centre = np.rint(r / step).astype(int)
-    reach = int(math.ceil(float(R.max()) / step)) + 1 if R.size else 0
-    grid = step * np.arange(n)
-    for j in range(-reach, reach + 1):
-        col = centre + j
-        ok = (col >= 0) & (col < n)
-        dd = grid[col[ok]] - r[ok]
-        inside = np.abs(dd) < R[ok]
-        np.maximum.at(h, col[ok][inside], z[ok][inside] + np.sqrt(R[ok][inside] ** 2 - dd[inside] ** 2))
-    return h
+FOOT_PASSES = 4  # line fit, then refit up to where the line is one grain high (3 times)
+SUB_VIEWS = 8  # camera azimuths averaged per side (over its own 360 / n_sectors degrees)
+
+
+def _flank_band(us: np.ndarray, h: np.ndarray, step: float) -> list[tuple[float, float]]:
+    """(inner, outer) |u| of the paper's linear interval on each flank of one exact outline."""
+    from calib.measure import repose
+
+    res = repose.measure_outline(us, h, resolution=step)
+    out = []
+    for f in (res.right_fit, res.left_fit):
+        if f is None or f.x.size == 0:
+            continue
+        ends = [abs(v) for ab in f.intervals for v in ab] or [abs(float(f.x.min())), abs(float(f.x.max()))]
+        out.append((min(ends), max(ends)))
+    return out
 
 
 def surface_angles(
-    grains: Grains, platform_radius: float, n_sectors: int = N_SECTORS, px_per_grain: float = 12.0
+    grains: Grains,
+    platform_radius: float,
+    n_sectors: int = N_SECTORS,
+    px_per_grain: float = 12.0,
+    sub_views: int = SUB_VIEWS,
 ) -> SurfaceAngles:
-    """The pile's angle from the grain coordinates of its free surface, with its own standard error.
+    """A low-scatter DEM angle per side of the pile, estimating what a camera reads, with its standard error.
 
-    The free surface of each azimuth wedge (wedge k centred on azimuth 2 pi k / n, the side of
-    sector_angles' sector k) is the upper envelope h_k(r) of its spheres. The wedges' mean profile,
-    mirrored about the axis, is measured once by the paper's method on its flank, from the toe to the
-    shoulder (repose.measure_outline, classify="flank": the rounded top is never part of it): its linear
-    interval is the flank band. Each wedge's angle is a straight-line fit of h_k(r) over that one band:
-    no polynomial order or linear interval can flip from wedge to wedge, so the wedges scatter only by
-    their surface. Estimate: the mean over wedges; standard error: their SD / sqrt(n). On a smooth cone
-    the band is the straight flank and the estimate is the cone's angle, as the camera's outline gives.
+    What: side k (azimuth 2 pi k / n, the side of sector_angles' sector k) is seen by `sub_views` cameras
+    whose flank azimuths cover its own 360 / n degrees (no camera is shared between sides). For each
+    camera the exact outline of the spheres (projected_outline: the silhouette a camera renders, from the
+    coordinates) is fitted by a straight line over one flank band, common to the pile; side k's angle is
+    the mean of its cameras' slopes. The band is the median, over the n exact views of sector_angles, of
+    where the paper's linear interval starts and ends (|u| from the axis). Estimate: the mean over sides;
+    SE: their SD / sqrt(n) (sides treated as independent); SD: over the n sides.
+
+    Why: on grain-rough piles most of sector_angles' side-to-side scatter is the paper's method itself,
+    not the pile: its polynomial order and linear interval flip from view to view on a few grains, and a
+    curved flank then reads several degrees apart (60 grains across: sector SD 2.2 deg, any fixed-band
+    line fit 0.3-0.5 deg). A fixed band removes that flip; the band taken where the paper's intervals lie
+    keeps the expected value on what the camera's method reads, and the silhouette (not a mean surface)
+    keeps the grain-envelope geometry the camera sees. Each side uses only its own cameras, so real
+    asymmetry of the pile stays in the side-to-side SD (an azimuthal cos(m phi) change of the angle is
+    kept to sin(m pi / n) / (m pi / n): 0.90 for m = 2 with 8 sides; bench/surface.md).
     """
-    from calib.measure import repose
-
     nan = SurfaceAngles(math.nan, math.nan, math.nan, [math.nan] * n_sectors)
-    if len(grains) < 10:
+    if len(grains) < 10 or n_sectors % 2 or sub_views < 1:
         return nan
-    x, y, z = grains.xyz.T
-    r = np.hypot(x, y)
     d = 2.0 * float(np.median(grains.radius))
     step = d / px_per_grain
-    n = int(math.ceil((platform_radius + d) / step)) + 1
-    phi = np.mod(np.arctan2(y, x) + math.pi / n_sectors, 2 * math.pi)
-    sector = np.minimum((phi / (2 * math.pi) * n_sectors).astype(int), n_sectors - 1)
-    prof = np.array(
-        [
-            _radial_envelope(r[sector == k], z[sector == k], grains.radius[sector == k], step, n)
-            for k in range(n_sectors)
-        ]
-    )
-    grid = step * np.arange(n)
-    mean = prof.mean(axis=0)
-    xs = np.concatenate([-grid[:0:-1], grid])
-    hs = np.concatenate([mean[:0:-1], mean])
-    ref = repose.measure_outline(xs, hs, resolution=step, classify="flank")
-    f = ref.right_fit
-    if f is None:
+    r_max = float(np.max(np.hypot(grains.xyz[:, 0], grains.xyz[:, 1]) + grains.radius))
+    half = max(platform_radius, r_max) + 2 * step
+    m_views = n_sectors // 2 * sub_views  # camera azimuths over half a turn; each gives two flanks
+    # flank j (0 .. 2 m_views - 1) at azimuth pi j / m_views: right flank of view j, left of view j - m
+    halves = [np.zeros(0)] * (2 * m_views)
+    ends = []
+    for j in range(m_views):
+        us, h = projected_outline(grains, math.pi * j / m_views, step, half)
+        c = (us.size - 1) // 2
+        halves[j], halves[j + m_views] = h[c:], h[c::-1]
+        if j % sub_views == 0:  # the n / 2 views of sector_angles
+            ends += _flank_band(us, h, step)
+    if not ends:
         return nan
-    if f.intervals:  # the paper's linear interval on the pile's mean profile is the flank band
-        lo, hi = min(a for a, _ in f.intervals), max(b for _, b in f.intervals)
-    else:
-        lo, hi = float(f.x.min()), float(f.x.max())
-    band = (grid >= lo) & (grid <= hi)
+    lo, hi = float(np.median([a for a, _ in ends])), float(np.median([b for _, b in ends]))
+    x = us[c:]
+    band = (x >= lo) & (x <= hi)
+    slopes = np.full(2 * m_views, math.nan)
+    for j, h in enumerate(halves):
+        ok = band & (h > step)
+        for _ in range(FOOT_PASSES):
+            if ok.sum() < 3:
+                break
+            b, a = np.polyfit(x[ok], h[ok], 1)
+            slopes[j] = b
+            if b >= 0:
+                break
+            # the flank ends where its line comes down to one grain layer: beyond, grains lie on the platform
+            toe = (d - a) / b
+            ok = band & (h > step) & (x <= toe)
+    with np.errstate(invalid="ignore"):
+        flank = np.degrees(np.arctan(-slopes))
+    flank[~(slopes < 0)] = math.nan
+    side = (np.arange(2 * m_views) + sub_views // 2) // sub_views % n_sectors
     angles = []
     for k in range(n_sectors):
-        ok = band & (prof[k] > 0)
-        if ok.sum() < 3:
-            angles.append(math.nan)
-            continue
-        slope = np.polyfit(grid[ok], prof[k][ok], 1)[0]
-        angles.append(math.degrees(math.atan(-slope)) if slope < 0 else math.nan)
-    arr = np.array(angles, float)
+        v = flank[side == k]
+        v = v[np.isfinite(v)]
+        angles.append(float(v.mean()) if v.size else math.nan)
+    arr = np.array(angles)
     good = arr[np.isfinite(arr)]
-    if good.size < 2:
-        return SurfaceAngles(
-            float(good.mean()) if good.size else math.nan,
-            math.nan,
-            math.nan,
-            [float(a) for a in arr],
-            [float(lo), float(hi)],
-        )
-    sd = float(good.std(ddof=1))
-    return SurfaceAngles(
-        float(good.mean()), sd / math.sqrt(good.size), sd, [float(a) for a in arr], [float(lo), float(hi)]
-    )
+    mean = float(good.mean()) if good.size else math.nan
+    sd = float(good.std(ddof=1)) if good.size > 1 else math.nan
+    return SurfaceAngles(mean, sd / math.sqrt(good.size) if good.size > 1 else math.nan, sd, angles, [lo, hi])
 
 
 def pile_volume(grains: Grains, platform_radius: float) -> float:
