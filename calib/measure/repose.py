@@ -259,8 +259,32 @@ def _poly(t, v, order, dt):
     return (C.chebval(t, c), C.chebval(t, C.chebder(c, 1)) * dt, C.chebval(t, C.chebder(c, 2)) * dt**2)
 
 
-def _linear_intervals(u, d1, d2, eps, min_frac, side, line):
-    """The paper's rule: runs with |y''| < eps wider than min_frac of the base; mean y' over them.
+def _interval_slope(u, v, d1, kept):
+    """Mean slope over the linear intervals: a least-squares line through each interval's outline points,
+    the intervals weighted by their number of points (as the mean of y' over them).
+
+    Within an interval the fit is straight (|y''| < eps), so y' there is the slope of a line; its mean
+    over the interval is the fit's chord between the interval's ends, where a polynomial fit is least
+    certain (at the end of the fitted range its variance is order + 1 times its mean over the points):
+    on a rough outline a curved fit tilts that chord. The least-squares line through the interval's own
+    points estimates the same slope with the least variance, whatever order found the interval.
+    """
+    num = den = 0.0
+    for i, j in kept:
+        n = j - i + 1
+        if n >= 3 and u[j] > u[i]:
+            uu = u[i : j + 1] - u[i : j + 1].mean()
+            slope = float(np.dot(uu, v[i : j + 1]) / np.dot(uu, uu))
+        else:
+            slope = float(np.mean(d1[i : j + 1]))
+        num += n * slope
+        den += n
+    return num / den
+
+
+def _linear_intervals(u, v, d1, d2, eps, min_frac, side, line):
+    """The paper's rule: runs with |y''| < eps wider than min_frac of the base; their mean slope
+    (`_interval_slope`, a line through each run's points v over u).
 
     Returns (slope, used mask, kept runs, warnings). eps is relaxed x2 ... x32 until a run qualifies.
     """
@@ -288,7 +312,7 @@ def _linear_intervals(u, d1, d2, eps, min_frac, side, line):
     for i, j in kept:
         used[i : j + 1] = True
     if used.any():
-        return float(np.mean(d1[used])), used, kept, warnings
+        return _interval_slope(u, v, d1, kept), used, kept, warnings
     warnings.append(f"{side} flank: no stretch with |y''| < eps={eps:g}; used the straight-line fit")
     return float(line), used, kept, warnings
 
@@ -314,7 +338,7 @@ def _fit_flank(x, y, line_x, line_y, *, base_w, eps, min_frac, max_order, side, 
     fit, d1, d2 = _poly(t, v, order, dt)
     r2 = 1 - np.sum((v - fit) ** 2) / np.sum((v - v.mean()) ** 2)
     line = np.polyfit(line_x * s, line_y * s, 1)[0]
-    slope, used, kept, notes = _linear_intervals(u, d1, d2, eps, min_frac, side, line)
+    slope, used, kept, notes = _linear_intervals(u, v, d1, d2, eps, min_frac, side, line)
     warnings.extend(notes)
     angle = math.degrees(math.atan(abs(slope)))
     if order_rule == "average":
@@ -326,7 +350,7 @@ def _fit_flank(x, y, line_x, line_y, *, base_w, eps, min_frac, max_order, side, 
                 continue
             _, e1, e2 = _poly(t, v, k, dt)
             angles.append(
-                math.degrees(math.atan(abs(_linear_intervals(u, e1, e2, eps, min_frac, side, line)[0])))
+                math.degrees(math.atan(abs(_linear_intervals(u, v, e1, e2, eps, min_frac, side, line)[0])))
             )
         angle = float(np.dot(w, angles))
     return FlankFit(

@@ -236,9 +236,12 @@ LARGE_PILES = {30: 2, 40: 6, 60: 1}  # grains across: recorded piles
 # |image - exact| goals from the measured figures (bench/dem_outline.md), deg: per flank (median, share
 # within 1 deg, worst), and the worst pile mean of 8 flanks
 LARGE_GOALS = {
-    30: (0.3, 0.8, 2.5, 0.7),  # measured 0.17, 88 %, 1.95; 0.53
-    40: (0.2, 0.85, 3.0, 0.4),  # measured 0.13, 92 %, 2.55 (the exact outline half a step over: 2.66); 0.28
-    60: (0.2, 0.85, 3.5, 0.4),  # measured 0.08, 7 of 8, 2.77 (exact half a step over: 1.31); 0.27
+    # measured with the interval slope as a line through the interval's points (#14); before, as mean y':
+    30: (0.3, 0.8, 2.5, 0.7),  # measured 0.16, 94 %, 2.14; 0.16 (mean y': 0.17, 88 %, 1.95; 0.53)
+    # 40: worst and pile mean worse on d40_X2_0.3_X3_0.05, where image and exact outline keep different
+    # intervals (its worst flank -2.55 -> -3.47 deg; the line fits agree to 0.02 deg there)
+    40: (0.2, 0.85, 3.5, 0.6),  # measured 0.08, 94 %, 3.47; 0.53 (mean y': 0.13, 92 %, 2.55; 0.28)
+    60: (0.2, 0.85, 3.5, 0.4),  # measured 0.12, 8 of 8, 0.91; 0.01 (mean y': 0.08, 7 of 8, 2.77; 0.27)
 }
 
 

@@ -224,3 +224,25 @@ def test_unknown_order_rule_is_a_user_error():
     img, _ = make_pile(0)
     with pytest.raises(UserError, match="order rule"):
         measure_image(img, order_rule="aic")
+
+
+def test_interval_slope_is_a_line_through_its_points_not_the_fits_chord():
+    """On rough straight flanks where cross-validation picks a curved fit, the slope of a linear interval
+    is the least-squares line through its outline points: the mean of a polynomial's y' over an interval
+    is its chord between the interval's ends, where the fit is least certain (#14: 0.74 deg off on one
+    analytic photo with an order-3 fit, a line 0.35). Mean y' gave an RMS error of 0.44 deg here."""
+    from calib.measure.repose import measure_outline
+    from calib.measure.synthpile import pile_profile, roughness
+
+    errs, orders = [], []
+    x = np.arange(0, 800.0)
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        h = pile_profile(x, left_deg=30.0, right_deg=30.0, x_left=50, x_right=750, cap_r=30, toe_r=50)
+        h = np.where(h > 0, np.maximum(h + roughness(rng, x.size, 1, 12.0, 2.0), 0), 0)
+        r = measure_outline(x, h)
+        for f in (r.left_fit, r.right_fit):
+            errs.append(f.angle_deg - 30.0)
+            orders.append(f.order)
+    assert sum(o >= 3 for o in orders) >= 8  # the case in question: curved fits on a straight flank
+    assert math.sqrt(np.mean(np.square(errs))) < 0.35
