@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from dataclasses import dataclass, field
 
 import cv2
@@ -24,6 +25,24 @@ import numpy as np
 from scipy import ndimage
 
 _IDENT = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+_WORK = threading.local()
+
+
+def _scratch(name: str, shape: tuple, dtype) -> np.ndarray:
+    """A full-frame work array kept between calls (per thread, the last size only), contents undefined.
+
+    A fresh array of a photo's size is new memory from the system on every call (glibc gives large blocks
+    back), and the first touch of each page costs a page fault: about 40 % of the CPU time per image.
+    """
+    pool = getattr(_WORK, "pool", None)
+    if pool is None:
+        pool = _WORK.pool = {}
+    a = pool.get(name)
+    if a is None or a.shape != tuple(shape) or a.dtype != dtype:
+        a = pool[name] = np.empty(shape, dtype)
+    return a
+
+
 MAX_TILT_DEG = 5.0
 
 
@@ -123,12 +142,16 @@ def _eval_bg(c, shape, step=8, at=None):
         wy, wx = (fy - iy).astype(np.float32)[:, None], (fx - ix).astype(np.float32)
         across = small[:, ix] * (1 - wx) + small[:, ix + 1] * wx  # along x first, as cv2.resize
         return across[iy] * (1 - wy) + across[iy + 1] * wy
-    big = cv2.resize(small, (xs.size * step, ys.size * step), interpolation=cv2.INTER_LINEAR)
+    big = _scratch("bg", (ys.size * step, xs.size * step), np.float32)
+    cv2.resize(small, (xs.size * step, ys.size * step), dst=big, interpolation=cv2.INTER_LINEAR)
     return big[off : off + H, off : off + W] if big.shape[0] >= H + off else cv2.resize(small, (W, H))
 
 
 def background(gray: np.ndarray) -> tuple[np.ndarray, float]:
-    """(background model image float32, noise SD): border first, then every pixel near the model."""
+    """(background model image float32, noise SD): border first, then every pixel near the model.
+
+    The image is a view of a work array that the next call in this thread overwrites.
+    """
     H, W = gray.shape
     st = max(2, min(H, W) // 150)
     bt, bs = max(2, H // 16), max(2, W // 25)
@@ -382,15 +405,18 @@ def _warp_rows(d: np.ndarray, M: np.ndarray, tau: float) -> np.ndarray:
     hi = np.clip(np.floor(np.maximum(*ends)) + 2, 0, H - 1).astype(int)
     n_live = np.concatenate([[0], np.cumsum(live)])
     need = np.flatnonzero(n_live[hi + 1] - n_live[lo] > 0)  # output rows
-    out = np.zeros((H, W), np.float32)
+    out = _scratch("level", (H, W), np.float32)
+    r0, r1 = (int(need[0]), int(need[-1]) + 1) if need.size else (H, H)
+    out[:r0] = 0
+    out[r1:] = 0
     if need.size:
-        r0, r1 = int(need[0]), int(need[-1]) + 1
         sub = iM.copy()
         sub[:, 2] += iM[:, 1] * r0  # output row y' of the band is row y' + r0 of the whole
-        out[r0:r1] = cv2.warpAffine(
+        cv2.warpAffine(
             d,
             sub,
             (W, r1 - r0),
+            dst=out[r0:r1],
             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
             borderMode=cv2.BORDER_REPLICATE,
         )
@@ -408,7 +434,8 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
     returns None when the pile's contrast turns out so low that a skipped row might matter."""
     sc = Scene()
     H, W = gray.shape
-    g = gray.astype(np.float32)
+    g = _scratch("frame", (H, W), np.float32)
+    g[...] = gray
     bg, noise = background(g)
     d = g
     d -= bg  # in place: one full-frame array less
@@ -443,7 +470,9 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
                 d = cv2.warpAffine(d, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             else:  # rows left 0 are within +-thr_low in the full warp: below every threshold used here
                 d, skipped = _warp_rows(d, M, thr_low), True
-    fg = (d > thr_low) | (d < -thr_low)  # |d| > thr_low, without a full-frame float temporary
+    # |d| > thr_low, without a full-frame float temporary, in work arrays
+    fg = np.greater(d, thr_low, out=_scratch("fg", (H, W), bool))
+    fg |= np.less(d, -thr_low, out=_scratch("mask", (H, W), bool))
     sc.level_matrix = M
     # platform
     ends = None
@@ -467,7 +496,9 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
     if skipped and not 0.3 * sc.contrast >= thr_low:
         return None  # the pile and shadow thresholds (0.5, 0.3 x contrast) are below the skipped rows' bound
     # s > 0.5 contrast, without forming s: -d > t is d < -t exactly
-    pile_m = (d > 0.5 * sc.contrast if sc.bright else d < -0.5 * sc.contrast).view(np.uint8)
+    pile_m = (np.greater if sc.bright else np.less)(
+        d, (0.5 if sc.bright else -0.5) * sc.contrast, out=_scratch("mask", (H, W), bool)
+    ).view(np.uint8)
     if platform_row is None:  # no band: the platform is the row under the largest blob
         n, lab, stats, _ = _components(pile_m)
         if n <= 1:
