@@ -546,7 +546,9 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
         sc.objects.append(SceneObject(kind, (x, y, w, h), int(stats[j, cv2.CC_STAT_AREA])))
     # shadow: foreground of the other polarity, or of low contrast, touching the pile's surroundings
     dp = d[: int(platform_row)]
-    other = dp < -0.3 * sc.contrast if sc.bright else dp > 0.3 * sc.contrast
+    other = (np.less if sc.bright else np.greater)(
+        dp, (-0.3 if sc.bright else 0.3) * sc.contrast, out=_scratch("other", (H, W), bool)[: dp.shape[0]]
+    )
     if other.sum() > 0.05 * areas[k - 1]:
         ys, xs = np.nonzero(other)
         sc.objects.append(
