@@ -116,3 +116,23 @@ def test_dim_pile_on_a_bright_band_tilted():
     truth = math.degrees(math.atan(0.6))
     assert r.tilt_deg == pytest.approx(-2.0, abs=0.05)
     assert r.left_deg == pytest.approx(truth, abs=0.2) and r.right_deg == pytest.approx(truth, abs=0.2)
+
+
+def test_work_arrays_kept_between_calls_do_not_leak_into_the_next_image():
+    """scene keeps its full-frame work arrays between calls: an image measured after others (of another
+    size, of the other polarity, on another thread) gives the same result as measured first."""
+    import threading
+
+    a, _ = ss.analytic_photo(3)
+    b, _ = ss.clutter_photo(5)
+    small, _ = ss.analytic_photo(4, size=(700, 400))
+    first = measure_image(a).to_dict()
+    measure_image(b)
+    measure_image(small)
+    assert measure_image(a).to_dict() == first
+    out = {}
+    t = threading.Thread(target=lambda: out.setdefault("r", measure_image(a).to_dict()))
+    t.start()
+    measure_image(b)
+    t.join()
+    assert out["r"] == first
