@@ -149,6 +149,14 @@ def main():
         f"median {np.median(ms):.1f} ms, "
         f"90th percentile {np.percentile(ms, 90):.1f} ms.",
         "",
+        "## Changes",
+        "",
+        "- 2026-12-17: the slope of a linear interval is a least-squares line through its outline points, "
+        "not the mean of the fit's y' (the fit's chord between the interval's ends). Cones of the three "
+        "families: MAE 0.097 -> 0.072 deg, worst 0.74 -> 0.34 deg; grain render MAE 0.143 -> 0.072 "
+        "(line 0.026); clutter cone 0.088 -> 0.058; analytic frustum 0.135 -> 0.141 (worst 0.62 -> 0.51); "
+        "clutter frustum 0.457 -> 0.308; DEM pile render 2.926 -> 2.916 (worst 7.50 -> 8.73).",
+        "",
     ]
     out = Path(__file__).with_name("measure.md")
     out.write_text("\n".join(md))

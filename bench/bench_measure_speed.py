@@ -83,6 +83,16 @@ def main():
         "|---|---|---|---|---|---|---|",
         *rows,
         "",
+        "CPU time here varies by up to 1.5x between runs minutes apart on this shared machine (same code, "
+        "same load average); compare versions in one session, alternating.",
+        "",
+        "## Changes",
+        "",
+        "- 2026-12-17: scene keeps its full-frame work arrays between calls (fresh ones cost a page fault "
+        "per page, up to 40 % of the CPU time on a loaded machine); same angles on all 125 images. "
+        "Before/after alternated in one session (shared, CPU median / p90 ms): 46.7 / 53.9 -> 37.8 / 46.4 "
+        "and 31.8 / 43.0 -> 20.1 / 29.0. Table before: CPU median 21.4, p90 35.3.",
+        "",
     ]
     out = Path(__file__).with_name("measure_speed.md")
     out.write_text("\n".join(md))
