@@ -11,7 +11,14 @@ from rich.console import Console
 from rich.table import Table
 
 from calib.errors import UserError
-from calib.measure.repose import DEFAULT_EPS, ORDER_RULES, PileAngles, measure_image, save_debug_overlay
+from calib.measure.repose import (
+    DEFAULT_EPS,
+    ORDER_RULES,
+    SLOPE_RULES,
+    PileAngles,
+    measure_image,
+    save_debug_overlay,
+)
 
 
 def _fmt(v, nd=2):
@@ -84,7 +91,15 @@ def _table(results):
     help="cv: the paper's single polynomial, order by cross-validation; average: every order's "
     "angle weighted by its CV error (docs/measurement.md).",
 )
-def measure(images, as_json, debug_dir, eps, mm_per_px, platform_width_mm, order_rule):
+@click.option(
+    "--slope-rule",
+    type=click.Choice(SLOPE_RULES),
+    default="points",
+    show_default=True,
+    help="points: each linear interval's slope is a line through its outline points; paper: the mean of "
+    "the fit's y' over the intervals, as the paper words it (docs/measurement.md, step 9).",
+)
+def measure(images, as_json, debug_dir, eps, mm_per_px, platform_width_mm, order_rule, slope_rule):
     """Measure the repose angle of pile side images (polynomial fit + linear intervals, paper §3.1).
 
     Each image is measured on its own: one that cannot be read or holds no measurable pile keeps its row
@@ -99,7 +114,12 @@ def measure(images, as_json, debug_dir, eps, mm_per_px, platform_width_mm, order
     for path in images:
         try:
             r = measure_image(
-                path, eps=eps, mm_per_px=mm_per_px, platform_width_mm=platform_width_mm, order_rule=order_rule
+                path,
+                eps=eps,
+                mm_per_px=mm_per_px,
+                platform_width_mm=platform_width_mm,
+                order_rule=order_rule,
+                slope_rule=slope_rule,
             )
         except UserError as err:
             r = PileAngles(file=str(path), ok=False, shape="none", warnings=[str(err)])

@@ -259,9 +259,10 @@ def _poly(t, v, order, dt):
     return (C.chebval(t, c), C.chebval(t, C.chebder(c, 1)) * dt, C.chebval(t, C.chebder(c, 2)) * dt**2)
 
 
-def _interval_slope(u, v, d1, kept):
+def _interval_slope(u, v, d1, kept, slope_rule="points"):
     """Mean slope over the linear intervals: a least-squares line through each interval's outline points,
-    the intervals weighted by their number of points (as the mean of y' over them).
+    the intervals weighted by their number of points (as the mean of y' over them); slope_rule "paper" is
+    the paper's mean of the fit's y' over the intervals instead.
 
     Within an interval the fit is straight (|y''| < eps), so y' there is the slope of a line; its mean
     over the interval is the fit's chord between the interval's ends, where a polynomial fit is least
@@ -269,6 +270,8 @@ def _interval_slope(u, v, d1, kept):
     on a rough outline a curved fit tilts that chord. The least-squares line through the interval's own
     points estimates the same slope with the least variance, whatever order found the interval.
     """
+    if slope_rule == "paper":
+        return float(np.mean(np.concatenate([d1[i : j + 1] for i, j in kept])))
     num = den = 0.0
     for i, j in kept:
         n = j - i + 1
@@ -282,7 +285,7 @@ def _interval_slope(u, v, d1, kept):
     return num / den
 
 
-def _linear_intervals(u, v, d1, d2, eps, min_frac, side, line):
+def _linear_intervals(u, v, d1, d2, eps, min_frac, side, line, slope_rule="points"):
     """The paper's rule: runs with |y''| < eps wider than min_frac of the base; their mean slope
     (`_interval_slope`, a line through each run's points v over u).
 
@@ -312,15 +315,32 @@ def _linear_intervals(u, v, d1, d2, eps, min_frac, side, line):
     for i, j in kept:
         used[i : j + 1] = True
     if used.any():
-        return _interval_slope(u, v, d1, kept), used, kept, warnings
+        return _interval_slope(u, v, d1, kept, slope_rule), used, kept, warnings
     warnings.append(f"{side} flank: no stretch with |y''| < eps={eps:g}; used the straight-line fit")
     return float(line), used, kept, warnings
 
 
 ORDER_RULES = ("cv", "average")
+# how the slope of the linear intervals is taken: "points", a line through the interval's outline points
+# (default: least variance); "paper", the mean of the fit's y' over them (the paper's wording, sec. 3.1)
+SLOPE_RULES = ("points", "paper")
 
 
-def _fit_flank(x, y, line_x, line_y, *, base_w, eps, min_frac, max_order, side, warnings, order_rule="cv"):
+def _fit_flank(
+    x,
+    y,
+    line_x,
+    line_y,
+    *,
+    base_w,
+    eps,
+    min_frac,
+    max_order,
+    side,
+    warnings,
+    order_rule="cv",
+    slope_rule="points",
+):
     """Fit one flank (x, y: distance from apex and height, px) and average y' over its linear intervals.
 
     line_x, line_y: the whole half-outline, for the straight-line comparison fit. order_rule "cv" is the
@@ -338,7 +358,7 @@ def _fit_flank(x, y, line_x, line_y, *, base_w, eps, min_frac, max_order, side, 
     fit, d1, d2 = _poly(t, v, order, dt)
     r2 = 1 - np.sum((v - fit) ** 2) / np.sum((v - v.mean()) ** 2)
     line = np.polyfit(line_x * s, line_y * s, 1)[0]
-    slope, used, kept, notes = _linear_intervals(u, v, d1, d2, eps, min_frac, side, line)
+    slope, used, kept, notes = _linear_intervals(u, v, d1, d2, eps, min_frac, side, line, slope_rule)
     warnings.extend(notes)
     angle = math.degrees(math.atan(abs(slope)))
     if order_rule == "average":
@@ -350,7 +370,9 @@ def _fit_flank(x, y, line_x, line_y, *, base_w, eps, min_frac, max_order, side, 
                 continue
             _, e1, e2 = _poly(t, v, k, dt)
             angles.append(
-                math.degrees(math.atan(abs(_linear_intervals(u, v, e1, e2, eps, min_frac, side, line)[0])))
+                math.degrees(
+                    math.atan(abs(_linear_intervals(u, v, e1, e2, eps, min_frac, side, line, slope_rule)[0]))
+                )
             )
         angle = float(np.dot(w, angles))
     return FlankFit(
@@ -454,6 +476,7 @@ def measure_outline(
     max_order: int = DEFAULT_MAX_ORDER,
     slope_band: tuple[float, float] = SLOPE_BAND,
     order_rule: str = "cv",
+    slope_rule: str = "points",
     warnings: list | None = None,
     classify: bool | str = True,
 ) -> PileAngles:
@@ -468,6 +491,8 @@ def measure_outline(
     """
     if order_rule not in ORDER_RULES:
         raise UserError(f"order rule {order_rule!r}: use one of {', '.join(ORDER_RULES)}")
+    if slope_rule not in SLOPE_RULES:
+        raise UserError(f"slope rule {slope_rule!r}: use one of {', '.join(SLOPE_RULES)}")
     warnings = warnings if warnings is not None else []
     res = PileAngles(file=None, ok=False, eps=eps, warnings=warnings)
     x, h = np.asarray(x, float), np.asarray(h, float)
@@ -532,6 +557,7 @@ def measure_outline(
             side=side,
             warnings=warnings,
             order_rule=order_rule,
+            slope_rule=slope_rule,
         )
         f.x = xs[order]
         if side == "left":
@@ -565,6 +591,7 @@ def measure_mask(
     max_order: int = DEFAULT_MAX_ORDER,
     slope_band: tuple[float, float] = SLOPE_BAND,
     order_rule: str = "cv",
+    slope_rule: str = "points",
     file: str | None = None,
     platform_width_px: float | None = None,
     _warnings: list | None = None,
@@ -651,6 +678,7 @@ def measure_mask(
         max_order=max_order,
         slope_band=slope_band,
         order_rule=order_rule,
+        slope_rule=slope_rule,
         warnings=warnings,
     )
     for f in (flanks.left_fit, flanks.right_fit):
@@ -697,6 +725,7 @@ def measure_image(
     max_order: int = DEFAULT_MAX_ORDER,
     slope_band: tuple[float, float] = SLOPE_BAND,
     order_rule: str = "cv",
+    slope_rule: str = "points",
 ) -> PileAngles:
     """Repose angles from a photo or rendering: scene (background, level, platform, pile), then the
     outline fit.
@@ -741,6 +770,7 @@ def measure_image(
         max_order=max_order,
         slope_band=slope_band,
         order_rule=order_rule,
+        slope_rule=slope_rule,
         file=name,
         platform_width_px=plat_w,
         _warnings=list(sc.warnings),

@@ -234,15 +234,31 @@ def test_interval_slope_is_a_line_through_its_points_not_the_fits_chord():
     from calib.measure.repose import measure_outline
     from calib.measure.synthpile import pile_profile, roughness
 
-    errs, orders = [], []
+    errs, orders, paper = [], [], []
     x = np.arange(0, 800.0)
     for seed in range(30):
         rng = np.random.default_rng(seed)
         h = pile_profile(x, left_deg=30.0, right_deg=30.0, x_left=50, x_right=750, cap_r=30, toe_r=50)
         h = np.where(h > 0, np.maximum(h + roughness(rng, x.size, 1, 12.0, 2.0), 0), 0)
         r = measure_outline(x, h)
-        for f in (r.left_fit, r.right_fit):
+        rp = measure_outline(x, h, slope_rule="paper")  # the paper's mean y', kept as an option
+        for f, fp in zip((r.left_fit, r.right_fit), (rp.left_fit, rp.right_fit)):
             errs.append(f.angle_deg - 30.0)
             orders.append(f.order)
+            paper.append(fp.angle_deg - 30.0)
+            assert fp.order == f.order and fp.intervals == f.intervals  # only the slope differs
     assert sum(o >= 3 for o in orders) >= 8  # the case in question: curved fits on a straight flank
     assert math.sqrt(np.mean(np.square(errs))) < 0.35
+    assert math.sqrt(np.mean(np.square(paper))) > 0.4  # measured 0.44: the option is the old rule
+
+
+def test_slope_rule_is_checked_and_reaches_the_cli(tmp_path):
+    from click.testing import CliRunner
+
+    from calib.cli import main
+    from calib.measure.repose import measure_outline
+
+    with pytest.raises(UserError, match="slope rule"):
+        measure_outline(np.arange(10.0), np.ones(10), slope_rule="chord")
+    r = CliRunner().invoke(main, ["measure", "--slope-rule", "chord", str(tmp_path / "x.png")])
+    assert r.exit_code == 2 and "--slope-rule" in r.output
