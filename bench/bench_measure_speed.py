@@ -48,7 +48,7 @@ def _time(imgs) -> tuple[np.ndarray, np.ndarray]:
 def _row(name, threads, wall, cpu):
     return (
         f"| {name} | {threads} | {np.median(wall):.1f} | {np.percentile(wall, 90):.1f} | {wall.max():.1f} "
-        f"| {np.median(cpu):.1f} | {np.percentile(cpu, 90):.1f} |"
+        f"| {np.median(cpu):.1f} | {np.percentile(cpu, 90):.1f} | {cpu.max():.1f} |"
     )
 
 
@@ -79,8 +79,8 @@ def main():
         "waiting for a CPU, the CPU time does not. Goal (#14): <= 30 ms per image.",
         "",
         "| setting | OpenCV threads | wall median ms | wall p90 ms | wall max ms "
-        "| CPU median ms | CPU p90 ms |",
-        "|---|---|---|---|---|---|---|",
+        "| CPU median ms | CPU p90 ms | CPU max ms |",
+        "|---|---|---|---|---|---|---|---|",
         *rows,
         "",
         "CPU time here varies by up to 1.5x between runs minutes apart on this shared machine (same code, "

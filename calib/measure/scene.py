@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
 _IDENT = np.array([[1.0, 0, 0], [0, 1.0, 0]])
 _WORK = threading.local()
@@ -300,8 +299,9 @@ def _band_edge(fg: np.ndarray) -> tuple[int | None, tuple | None]:
     """
     H, W = fg.shape
     lo = int(0.3 * H)
-    edges = fg[lo + 1 :] & ~fg[lo:-1]
-    count = edges.sum(axis=1)
+    # background above, foreground below (a & ~b is a > b for booleans), without temporaries
+    edges = np.greater(fg[lo + 1 :], fg[lo:-1], out=_scratch("edges", (H - lo - 1, W), bool))
+    count = np.count_nonzero(edges, axis=1)
     for j in np.flatnonzero(count >= 0.08 * W)[::-1]:
         r = lo + 1 + int(j)  # first foreground row of the band
         if r + 3 >= H or r - 4 < 0:
@@ -327,12 +327,24 @@ def _band(fg: np.ndarray) -> tuple[int | None, tuple | None]:
     rows = np.flatnonzero(any_r)
     if rows.size < 5:
         return None, None
-    left = np.argmax(fg, axis=1)
-    right = fg.shape[1] - 1 - np.argmax(fg[:, ::-1], axis=1)
     r_bot = rows[-1]
-    ref_l, ref_r = np.median(left[r_bot - 2 : r_bot + 1]), np.median(right[r_bot - 2 : r_bot + 1])
+    W = fg.shape[1]
+    left, right = {}, {}
+
+    def ends(r):  # first and last foreground column of row r, in blocks of rows from the bottom up
+        if r not in left:
+            a = max(r - 63, 0)
+            blk = fg[a : r + 1]
+            left.update(zip(range(a, r + 1), np.argmax(blk, axis=1).tolist()))
+            right.update(zip(range(a, r + 1), (W - 1 - np.argmax(blk[:, ::-1], axis=1)).tolist()))
+        return left[r], right[r]
+
+    ref_l = np.median([ends(k)[0] for k in range(r_bot - 2, r_bot + 1)])
+    ref_r = np.median([ends(k)[1] for k in range(r_bot - 2, r_bot + 1)])
     r = r_bot
-    while r > rows[0] and any_r[r - 1] and abs(left[r - 1] - ref_l) <= 2 and abs(right[r - 1] - ref_r) <= 2:
+    while (
+        r > rows[0] and any_r[r - 1] and abs(ends(r - 1)[0] - ref_l) <= 2 and abs(ends(r - 1)[1] - ref_r) <= 2
+    ):
         r -= 1
     if r_bot - r + 1 >= 4 and ref_r - ref_l > 20:
         # blur rounds the band's top corners, which ends the run of constant extents a row or two early:
@@ -353,9 +365,11 @@ def _components(mask: np.ndarray):
     """cv2.connectedComponentsWithStats(mask, connectivity=8) on the mask's bounding box.
 
     Returns (n, labels of the box, stats in full-frame px, (x0, y0) of the box; the background's row of
-    stats is empty). The same labels and stats, computed as labels (OpenCV) plus boxes (find_objects)
-    and each component's area within its box: this OpenCV's stats pass costs several times the
-    labelling itself.
+    stats is empty). The same labels and stats, computed as labels (OpenCV) plus boxes and areas per
+    component: this OpenCV's stats pass costs several times the labelling itself, and so does
+    scipy's find_objects. A component's box is the bounding box of its outer border (the top level of
+    findContours' two-level hierarchy: one per 8-connected component, islands in holes included),
+    its label is the one under that border, its area the count of that label in the box.
     """
     x0, y0, w, h = cv2.boundingRect(mask)
     if w == 0 or h == 0:
@@ -363,15 +377,13 @@ def _components(mask: np.ndarray):
     sub = mask[y0 : y0 + h, x0 : x0 + w]
     n, lab = cv2.connectedComponents(sub, connectivity=8, ltype=cv2.CV_32S)
     stats = np.zeros((n, 5), np.int32)  # row 0, the background, is left empty
-    for j, sl in enumerate(ndimage.find_objects(lab), start=1):
-        ys, xs = sl
-        stats[j] = (
-            x0 + xs.start,
-            y0 + ys.start,
-            xs.stop - xs.start,
-            ys.stop - ys.start,
-            np.count_nonzero(lab[sl] == j),
-        )
+    contours, hier = cv2.findContours(sub, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    for c, parent in zip(contours, hier[0, :, 3] if hier is not None else ()):
+        if parent >= 0:
+            continue  # a hole's border
+        bx, by, bw, bh = cv2.boundingRect(c)
+        j = int(lab[c[0, 0, 1], c[0, 0, 0]])
+        stats[j] = (x0 + bx, y0 + by, bw, bh, np.count_nonzero(lab[by : by + bh, bx : bx + bw] == j))
     return n, lab, stats, (x0, y0)
 
 
@@ -393,30 +405,48 @@ def _classify(stats_k, pile_box, pile_area, on_platform) -> str:
 
 
 def _warp_rows(d: np.ndarray, M: np.ndarray, tau: float) -> np.ndarray:
-    """cv2.warpAffine(d, M) (linear, border replicated) on the output rows that can hold a value beyond
-    +-tau; the other rows are 0. A row is skipped when every source row it samples (with the border
-    replicated) is within +-tau, so it would be within +-tau too (bilinear weights are convex)."""
+    """cv2.warpAffine(d, M) (linear, border replicated) on the output pixels that can hold a value beyond
+    +-tau; the others are 0. An output row (column) is skipped when every source row (column) it samples,
+    with the border replicated, lies outside the box of the pixels beyond +-tau, so it would be within
+    +-tau too (bilinear weights are convex)."""
     H, W = d.shape
-    live = (d.max(axis=1) > tau) | (d.min(axis=1) < -tau)  # source rows
-    iM = cv2.invertAffineTransform(M)
-    y = np.arange(H, dtype=float)
-    ends = [iM[1, 0] * x + iM[1, 1] * y + iM[1, 2] for x in (0.0, W - 1.0)]
-    lo = np.clip(np.floor(np.minimum(*ends)) - 1, 0, H - 1).astype(int)
-    hi = np.clip(np.floor(np.maximum(*ends)) + 2, 0, H - 1).astype(int)
-    n_live = np.concatenate([[0], np.cumsum(live)])
-    need = np.flatnonzero(n_live[hi + 1] - n_live[lo] > 0)  # output rows
+    live = np.greater(d, tau, out=_scratch("live", (H, W), bool))
+    live |= np.less(d, -tau, out=_scratch("live2", (H, W), bool))
+    lx, ly, lw, lh = cv2.boundingRect(live.view(np.uint8))
     out = _scratch("level", (H, W), np.float32)
-    r0, r1 = (int(need[0]), int(need[-1]) + 1) if need.size else (H, H)
+    iM = cv2.invertAffineTransform(M)
+
+    def span(k, n, lo_live, hi_live, other_ends):
+        """Output indices 0..n-1 along axis k whose source window along k meets [lo_live, hi_live]."""
+        t = np.arange(n, dtype=float)
+        ends = [iM[k, k] * t + iM[k, 1 - k] * o + iM[k, 2] for o in other_ends]
+        lo = np.clip(np.floor(np.minimum(*ends)) - 1, 0, n - 1)
+        hi = np.clip(np.floor(np.maximum(*ends)) + 2, 0, n - 1)
+        need = np.flatnonzero((hi >= lo_live) & (lo <= hi_live))
+        return (int(need[0]), int(need[-1]) + 1) if need.size else (n, n)
+
+    if lw == 0:
+        out[...] = 0
+        return out
+    r0, r1 = span(1, H, ly, ly + lh - 1, (0.0, W - 1.0))
+    if r0 >= r1:
+        out[...] = 0
+        return out
+    c0, c1 = span(0, W, lx, lx + lw - 1, (float(r0), float(r1 - 1)))
     out[:r0] = 0
     out[r1:] = 0
-    if need.size:
+    out[r0:r1, :c0] = 0
+    out[r0:r1, c1:] = 0
+    if c0 < c1:
         sub = iM.copy()
-        sub[:, 2] += iM[:, 1] * r0  # output row y' of the band is row y' + r0 of the whole
+        sub[:, 2] += (
+            iM[:, 1] * r0 + iM[:, 0] * c0
+        )  # output pixel (y', x') of the window is (y' + r0, x' + c0)
         cv2.warpAffine(
             d,
             sub,
-            (W, r1 - r0),
-            dst=out[r0:r1],
+            (c1 - c0, r1 - r0),
+            dst=out[r0:r1, c0:c1],
             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
             borderMode=cv2.BORDER_REPLICATE,
         )
@@ -435,10 +465,14 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
     sc = Scene()
     H, W = gray.shape
     g = _scratch("frame", (H, W), np.float32)
-    g[...] = gray
-    bg, noise = background(g)
-    d = g
-    d -= bg  # in place: one full-frame array less
+    if gray.dtype == np.uint8:  # the background samples read the same values; one pass converts and subtracts
+        bg, noise = background(gray)
+        d = cv2.subtract(gray, bg, dst=g, dtype=cv2.CV_32F)
+    else:
+        g[...] = gray
+        bg, noise = background(g)
+        d = g
+        d -= bg  # in place: one full-frame array less
     hi = float(np.percentile(np.abs(d[::4, ::4]), 99.5))
     if hi < 10:
         sc.fatal = "no pile found: the image is blank (no contrast)"
@@ -447,8 +481,11 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
     M = _IDENT.copy()
     skipped = False  # rows of the level frame left 0 by _warp_rows
     if platform_row is None:  # the tilt on a half-size mask: a slope does not depend on the scale
+        half = d[::2, ::2]  # |half| > thr_low without its float temporary
         small = cv2.morphologyEx(
-            (np.abs(d[::2, ::2]) > thr_low).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)
+            (np.greater(half, thr_low) | np.less(half, -thr_low)).view(np.uint8),
+            cv2.MORPH_OPEN,
+            np.ones((3, 3), np.uint8),
         )
         tilt, length, a, b, x0 = _tilt(small > 0)
         length *= 2
@@ -529,35 +566,30 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
     cols = np.flatnonzero(row)
     if cols.size:
         sc.base_ends_px = (float(cols[0]), float(cols[-1]))
-    for j in sorted(range(1, n), key=lambda j: -stats[j, cv2.CC_STAT_AREA]):  # large first
-        if j == k or stats[j, cv2.CC_STAT_AREA] < 12:
+    st = stats.tolist()
+    kept = []  # boxes of the objects found so far that are not stray grains
+    for j in (1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA], kind="stable")).tolist():  # large first
+        x, y, w, h, a = st[j]
+        if j == k or a < 12:
             continue
-        x, y, w, h = (int(v) for v in stats[j, :4])
         if any(
-            o.kind != "stray grain"
-            and o.box[0] - 3 <= x
-            and x + w <= o.box[0] + o.box[2] + 3
-            and o.box[1] - 3 <= y
-            and y + h <= o.box[1] + o.box[3] + 3
-            for o in sc.objects
+            ox - 3 <= x and x + w <= ox + ow + 3 and oy - 3 <= y and y + h <= oy + oh + 3
+            for ox, oy, ow, oh in kept
         ):
             continue  # a piece of an object already found (a ruler's marks)
-        kind = _classify(stats[j], box, areas[k - 1], bool(standing[j - 1]))
-        sc.objects.append(SceneObject(kind, (x, y, w, h), int(stats[j, cv2.CC_STAT_AREA])))
+        kind = _classify(st[j], box, areas[k - 1], bool(standing[j - 1]))
+        sc.objects.append(SceneObject(kind, (x, y, w, h), a))
+        if kind != "stray grain":
+            kept.append((x, y, w, h))
     # shadow: foreground of the other polarity, or of low contrast, touching the pile's surroundings
     dp = d[: int(platform_row)]
     other = (np.less if sc.bright else np.greater)(
         dp, (-0.3 if sc.bright else 0.3) * sc.contrast, out=_scratch("other", (H, W), bool)[: dp.shape[0]]
     )
-    if other.sum() > 0.05 * areas[k - 1]:
-        ys, xs = np.nonzero(other)
-        sc.objects.append(
-            SceneObject(
-                "shadow",
-                (int(xs.min()), int(ys.min()), int(np.ptp(xs) + 1), int(np.ptp(ys) + 1)),
-                int(other.sum()),
-            )
-        )
+    n_other = np.count_nonzero(other)
+    if n_other > 0.05 * areas[k - 1]:
+        ox, oy, ow, oh = cv2.boundingRect(other.view(np.uint8))
+        sc.objects.append(SceneObject("shadow", (ox, oy, ow, oh), int(n_other)))
     kinds = [o.kind for o in sc.objects]
     if "second pile" in kinds:
         sc.fatal = "two piles: a second pile-sized blob stands on the platform; crop the image to one pile"

@@ -136,3 +136,75 @@ def test_work_arrays_kept_between_calls_do_not_leak_into_the_next_image():
     measure_image(b)
     t.join()
     assert out["r"] == first
+
+
+def _random_masks(n):
+    """Blobs with holes and islands in the holes, speckle, and masks touching every border."""
+    rng = np.random.default_rng(11)
+    for i in range(n):
+        h, w = (int(v) for v in rng.integers(6, 150, 2))
+        if i % 3 == 0:
+            m = rng.random((h, w)) < rng.uniform(0.1, 0.6)
+        else:
+            field = cv2.GaussianBlur(rng.random((h, w)).astype(np.float32), (0, 0), rng.uniform(0.4, 3.0))
+            m = field > rng.uniform(0.45, 0.55)
+        m = m.astype(np.uint8)
+        if i % 5 == 0:  # a ring with an island inside its hole
+            cy, cx, r = h // 2, w // 2, min(h, w) // 3
+            yy, xx = np.ogrid[:h, :w]
+            rr = (yy - cy) ** 2 + (xx - cx) ** 2
+            m[(rr <= r * r) & (rr >= (r - 2) ** 2)] = 1
+            m[(rr < (r - 2) ** 2) & (rr >= (r // 2) ** 2)] = 0
+        yield m
+
+
+def test_components_match_opencv_stats_on_the_same_box():
+    """scene._components (labels, then boxes from outer borders and areas per label) gives exactly the
+    stats of cv2.connectedComponentsWithStats on the mask's bounding box, for 600 masks."""
+    from calib.measure.scene import _components
+
+    for m in _random_masks(600):
+        n, lab, stats, (x0, y0) = _components(m)
+        bx, by, bw, bh = cv2.boundingRect(m)
+        if bw == 0:
+            assert n == 1
+            continue
+        n2, lab2, st2, _ = cv2.connectedComponentsWithStats(m[by : by + bh, bx : bx + bw], connectivity=8)
+        st2 = st2.copy()
+        st2[1:, 0] += bx
+        st2[1:, 1] += by
+        st2[0] = 0
+        assert (n, x0, y0) == (n2, bx, by)
+        assert np.array_equal(lab, lab2)
+        assert np.array_equal(stats, st2)
+
+
+@pytest.mark.parametrize("tilt", [-4.7, -1.3, 0.31, 2.9])
+@pytest.mark.parametrize("blobs", ["inside", "on the borders", "band"])
+def test_partial_levelling_equals_the_full_warp_beyond_the_threshold(tilt, blobs):
+    """scene._warp_rows warps only the rows and columns that can hold |value| > tau: everywhere the full
+    warp is beyond tau it gives the same value, and nowhere does it put a value beyond tau that the full
+    warp does not have (blobs inside, and touching the borders, where the border is replicated)."""
+    from calib.measure.scene import _warp_rows
+
+    rng = np.random.default_rng(int(100 * tilt) % 97)
+    H, W = 400, 700
+    d = rng.normal(0, 1.0, (H, W)).astype(np.float32)
+    centres = (
+        [(200, 350, 60), (120, 250, 8)] if blobs == "inside" else [(0, 30, 25), (380, 690, 30), (150, 0, 20)]
+    )
+    yy, xx = np.ogrid[:H, :W]
+    for cy, cx, r in centres if blobs != "band" else []:
+        d[(yy - cy) ** 2 + (xx - cx) ** 2 <= r * r] += rng.choice([-40.0, 40.0])
+    if blobs == "band":  # a platform band across the frame: the row margins matter at its edges
+        d[250:300] += 40.0
+    tau = 6.0
+    M = cv2.getRotationMatrix2D((W / 2, H / 2), tilt, 1.0)
+    full = cv2.warpAffine(d, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    part = _warp_rows(d, M, tau).copy()
+    beyond = np.abs(full) > tau
+    assert beyond.sum() > 500
+    assert np.allclose(part[beyond], full[beyond], rtol=0, atol=1e-4)
+    assert not (np.abs(part[~beyond]) > tau).any()
+    if blobs != "on the borders":  # most of the frame is skipped
+        assert np.count_nonzero(part) < 0.5 * part.size
