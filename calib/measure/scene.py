@@ -361,7 +361,7 @@ def _band(fg: np.ndarray) -> tuple[int | None, tuple | None]:
 # ---------------------------------------------------------------- components
 
 
-def _components(mask: np.ndarray):
+def components(mask: np.ndarray):
     """cv2.connectedComponentsWithStats(mask, connectivity=8) on the mask's bounding box.
 
     Returns (n, labels of the box, stats in full-frame px, (x0, y0) of the box; the background's row of
@@ -404,7 +404,7 @@ def _classify(stats_k, pile_box, pile_area, on_platform) -> str:
     return "object"
 
 
-def _warp_rows(d: np.ndarray, M: np.ndarray, tau: float) -> np.ndarray:
+def warp_live(d: np.ndarray, M: np.ndarray, tau: float) -> np.ndarray:
     """cv2.warpAffine(d, M) (linear, border replicated) on the output pixels that can hold a value beyond
     +-tau; the others are 0. An output row (column) is skipped when every source row (column) it samples,
     with the border replicated, lies outside the box of the pixels beyond +-tau, so it would be within
@@ -479,7 +479,7 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
         return sc
     thr_low = max(5.0 * noise, 0.15 * hi, 6.0)
     M = _IDENT.copy()
-    skipped = False  # rows of the level frame left 0 by _warp_rows
+    skipped = False  # rows of the level frame left 0 by warp_live
     if platform_row is None:  # the tilt on a half-size mask: a slope does not depend on the scale
         half = d[::2, ::2]  # |half| > thr_low without its float temporary
         small = cv2.morphologyEx(
@@ -506,7 +506,7 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
             if full_warp:
                 d = cv2.warpAffine(d, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             else:  # rows left 0 are within +-thr_low in the full warp: below every threshold used here
-                d, skipped = _warp_rows(d, M, thr_low), True
+                d, skipped = warp_live(d, M, thr_low), True
     # |d| > thr_low, without a full-frame float temporary, in work arrays
     fg = np.greater(d, thr_low, out=_scratch("fg", (H, W), bool))
     fg |= np.less(d, -thr_low, out=_scratch("mask", (H, W), bool))
@@ -537,7 +537,7 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
         d, (0.5 if sc.bright else -0.5) * sc.contrast, out=_scratch("mask", (H, W), bool)
     ).view(np.uint8)
     if platform_row is None:  # no band: the platform is the row under the largest blob
-        n, lab, stats, _ = _components(pile_m)
+        n, lab, stats, _ = components(pile_m)
         if n <= 1:
             sc.fatal = "no pile found: no foreground blob"
             return sc
@@ -547,7 +547,7 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
             sc.warnings.append("platform not visible (the pile reaches the bottom border)")
     sc.platform_row = float(platform_row)
     pile_m[int(platform_row) :] = 0
-    n, lab, stats, (bx, by) = _components(pile_m)
+    n, lab, stats, (bx, by) = components(pile_m)
     if n <= 1:
         sc.fatal = "no pile found above the platform row"
         return sc

@@ -159,12 +159,12 @@ def _random_masks(n):
 
 
 def test_components_match_opencv_stats_on_the_same_box():
-    """scene._components (labels, then boxes from outer borders and areas per label) gives exactly the
+    """scene.components (labels, then boxes from outer borders and areas per label) gives exactly the
     stats of cv2.connectedComponentsWithStats on the mask's bounding box, for 600 masks."""
-    from calib.measure.scene import _components
+    from calib.measure.scene import components
 
     for m in _random_masks(600):
-        n, lab, stats, (x0, y0) = _components(m)
+        n, lab, stats, (x0, y0) = components(m)
         bx, by, bw, bh = cv2.boundingRect(m)
         if bw == 0:
             assert n == 1
@@ -182,10 +182,10 @@ def test_components_match_opencv_stats_on_the_same_box():
 @pytest.mark.parametrize("tilt", [-4.7, -1.3, 0.31, 2.9])
 @pytest.mark.parametrize("blobs", ["inside", "on the borders", "band"])
 def test_partial_levelling_equals_the_full_warp_beyond_the_threshold(tilt, blobs):
-    """scene._warp_rows warps only the rows and columns that can hold |value| > tau: everywhere the full
+    """scene.warp_live warps only the rows and columns that can hold |value| > tau: everywhere the full
     warp is beyond tau it gives the same value, and nowhere does it put a value beyond tau that the full
     warp does not have (blobs inside, and touching the borders, where the border is replicated)."""
-    from calib.measure.scene import _warp_rows
+    from calib.measure.scene import warp_live
 
     rng = np.random.default_rng(int(100 * tilt) % 97)
     H, W = 400, 700
@@ -201,7 +201,7 @@ def test_partial_levelling_equals_the_full_warp_beyond_the_threshold(tilt, blobs
     tau = 6.0
     M = cv2.getRotationMatrix2D((W / 2, H / 2), tilt, 1.0)
     full = cv2.warpAffine(d, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    part = _warp_rows(d, M, tau).copy()
+    part = warp_live(d, M, tau).copy()
     beyond = np.abs(full) > tau
     assert beyond.sum() > 500
     assert np.allclose(part[beyond], full[beyond], rtol=0, atol=1e-4)
