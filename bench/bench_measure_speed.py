@@ -2,7 +2,9 @@
 (bench_measure.images: 125 images, three generators); writes bench/measure_speed.md.
 
 Each image is measured REPEAT times after a warm-up; its time is the fastest repeat (wall clock) and the
-CPU time of that call (process time: every thread of this process). Two settings: OpenCV's default
+CPU time of that call (process time: every thread of this process). PASSES passes over all images, minutes
+apart: the first pass alone is the figure a loaded machine gives; the fastest of every pass per image is
+the code's own cost (noise from other work only ever adds time). Two settings: OpenCV's default
 thread count on the CPUs this process may use, and one core (cv2.setNumThreads(1), the process pinned to
 one CPU). On a shared machine the wall clock includes waiting for a CPU; the CPU time does not.
 
@@ -28,11 +30,10 @@ from machine import cpu_model, loadavg  # noqa: E402
 from calib.measure.repose import measure_image  # noqa: E402
 
 REPEAT = 3
+PASSES = 4
 
 
-def _time(imgs) -> tuple[np.ndarray, np.ndarray]:
-    for img in imgs[:5]:
-        measure_image(img)
+def _pass(imgs) -> tuple[np.ndarray, np.ndarray]:
     wall, cpu = [], []
     for img in imgs:
         best = (np.inf, np.inf)
@@ -43,6 +44,15 @@ def _time(imgs) -> tuple[np.ndarray, np.ndarray]:
         wall.append(1000 * best[0])
         cpu.append(1000 * best[1])
     return np.array(wall), np.array(cpu)
+
+
+def _time(imgs) -> tuple[tuple, tuple]:
+    """(first pass, per-image fastest of all passes), each (wall ms, CPU ms) per image."""
+    for img in imgs[:5]:
+        measure_image(img)
+    passes = [_pass(imgs) for _ in range(PASSES)]
+    best = tuple(np.min([p[k] for p in passes], axis=0) for k in (0, 1))
+    return passes[0], best
 
 
 def _row(name, threads, wall, cpu):
@@ -56,13 +66,20 @@ def main():
     imgs = [img for img, _ in images() if img.shape[:2] == (800, 1400)]
     cpus = sorted(os.sched_getaffinity(0))
     load0 = loadavg()
-    rows = [_row("shared", cv2.getNumThreads(), *_time(imgs))]
+    first, best = _time(imgs)
+    rows = [
+        _row("shared, first pass", cv2.getNumThreads(), *first),
+        _row(f"shared, fastest of {PASSES} passes", cv2.getNumThreads(), *best),
+    ]
     threads = cv2.getNumThreads()
     try:
         os.sched_setaffinity(0, {cpus[-1]})
         cv2.setNumThreads(1)
-        wall, cpu = _time(imgs)
-        rows.append(_row("one core", 1, wall, cpu))
+        first, best = _time(imgs)
+        rows += [
+            _row("one core, first pass", 1, *first),
+            _row(f"one core, fastest of {PASSES} passes", 1, *best),
+        ]
     finally:
         cv2.setNumThreads(threads)
         os.sched_setaffinity(0, cpus)
@@ -74,7 +91,9 @@ def main():
         f"niceness {os.nice(0)}; load average {load0} (1, 5, 15 min) at the start, {loadavg()} at the end.",
         "",
         f"{len(imgs)} images of 1400 x 800 px from `bench/bench_measure.py` (three generators). Per image "
-        f"`measure_image(array)`, the fastest of {REPEAT} calls after a warm-up; wall = elapsed time, "
+        f"`measure_image(array)`, the fastest of {REPEAT} calls after a warm-up, in {PASSES} passes over "
+        "all images (first pass: what a loaded machine gives; fastest of all passes: the code's own cost, "
+        "since other work only adds time); wall = elapsed time, "
         "CPU = process time of that call (all its threads). On a shared machine the wall clock includes "
         "waiting for a CPU, the CPU time does not. Goal (#14): <= 30 ms per image.",
         "",
@@ -92,6 +111,15 @@ def main():
         "per page, up to 40 % of the CPU time on a loaded machine); same angles on all 125 images. "
         "Before/after alternated in one session (shared, CPU median / p90 ms): 46.7 / 53.9 -> 37.8 / 46.4 "
         "and 31.8 / 43.0 -> 20.1 / 29.0. Table before: CPU median 21.4, p90 35.3.",
+        "- 2026-12-17 (session 4): scene's components take their boxes from outer borders (scipy's "
+        "find_objects cost more than the labelling), levelling warps only the live rows and columns, one "
+        "pass converts and subtracts the background, no full-frame temporaries in the edge, mask and shadow "
+        "steps; the same results on all 145 benchmark and test images. Alternated old/new, one core, 4 runs "
+        "each, per-image fastest of 12 calls (CPU median / p90 / max ms): 19.7 / 22.4 / 25.2 -> "
+        "18.9 / 20.7 / 24.4; single runs on the loaded machine (load 3): max 27.6-39.3 -> 25.0-35.6. "
+        "The table gained the max CPU column and the fastest-of-passes rows. Table before (shared, CPU "
+        "median / p90): 21.8 / 27.9, wall max 35.6. This table: two LIGGGHTS runs of another job used both "
+        "CPUs at autogroup nice 19, this process ran at autogroup nice -10 (os.nice reports 0).",
         "",
     ]
     out = Path(__file__).with_name("measure_speed.md")
