@@ -42,6 +42,13 @@ def _scratch(name: str, shape: tuple, dtype) -> np.ndarray:
     return a
 
 
+def _beyond(a: np.ndarray, t: float, name: str) -> np.ndarray:
+    """|a| > t (t >= 0) as a boolean work array `name`, without the float temporary of np.abs."""
+    out = np.greater(a, t, out=_scratch(name, a.shape, bool))
+    out |= np.less(a, -t, out=_scratch(name + "_neg", a.shape, bool))
+    return out
+
+
 MAX_TILT_DEG = 5.0
 
 
@@ -410,9 +417,7 @@ def warp_live(d: np.ndarray, M: np.ndarray, tau: float) -> np.ndarray:
     with the border replicated, lies outside the box of the pixels beyond +-tau, so it would be within
     +-tau too (bilinear weights are convex)."""
     H, W = d.shape
-    live = np.greater(d, tau, out=_scratch("live", (H, W), bool))
-    live |= np.less(d, -tau, out=_scratch("live2", (H, W), bool))
-    lx, ly, lw, lh = cv2.boundingRect(live.view(np.uint8))
+    lx, ly, lw, lh = cv2.boundingRect(_beyond(d, tau, "live").view(np.uint8))
     out = _scratch("level", (H, W), np.float32)
     iM = cv2.invertAffineTransform(M)
 
@@ -425,10 +430,7 @@ def warp_live(d: np.ndarray, M: np.ndarray, tau: float) -> np.ndarray:
         need = np.flatnonzero((hi >= lo_live) & (lo <= hi_live))
         return (int(need[0]), int(need[-1]) + 1) if need.size else (n, n)
 
-    if lw == 0:
-        out[...] = 0
-        return out
-    r0, r1 = span(1, H, ly, ly + lh - 1, (0.0, W - 1.0))
+    r0, r1 = span(1, H, ly, ly + lh - 1, (0.0, W - 1.0)) if lw else (H, H)
     if r0 >= r1:
         out[...] = 0
         return out
@@ -439,9 +441,8 @@ def warp_live(d: np.ndarray, M: np.ndarray, tau: float) -> np.ndarray:
     out[r0:r1, c1:] = 0
     if c0 < c1:
         sub = iM.copy()
-        sub[:, 2] += (
-            iM[:, 1] * r0 + iM[:, 0] * c0
-        )  # output pixel (y', x') of the window is (y' + r0, x' + c0)
+        # output pixel (y', x') of the window is pixel (y' + r0, x' + c0) of the whole
+        sub[:, 2] += iM[:, 1] * r0 + iM[:, 0] * c0
         cv2.warpAffine(
             d,
             sub,
@@ -481,11 +482,8 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
     M = _IDENT.copy()
     skipped = False  # rows of the level frame left 0 by warp_live
     if platform_row is None:  # the tilt on a half-size mask: a slope does not depend on the scale
-        half = d[::2, ::2]  # |half| > thr_low without its float temporary
         small = cv2.morphologyEx(
-            (np.greater(half, thr_low) | np.less(half, -thr_low)).view(np.uint8),
-            cv2.MORPH_OPEN,
-            np.ones((3, 3), np.uint8),
+            _beyond(d[::2, ::2], thr_low, "half").view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)
         )
         tilt, length, a, b, x0 = _tilt(small > 0)
         length *= 2
@@ -507,9 +505,7 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
                 d = cv2.warpAffine(d, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             else:  # rows left 0 are within +-thr_low in the full warp: below every threshold used here
                 d, skipped = warp_live(d, M, thr_low), True
-    # |d| > thr_low, without a full-frame float temporary, in work arrays
-    fg = np.greater(d, thr_low, out=_scratch("fg", (H, W), bool))
-    fg |= np.less(d, -thr_low, out=_scratch("mask", (H, W), bool))
+    fg = _beyond(d, thr_low, "fg")
     sc.level_matrix = M
     # platform
     ends = None
