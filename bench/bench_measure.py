@@ -151,6 +151,10 @@ def main():
         "",
         "## Changes",
         "",
+        "- 2026-12-17 (session 4): re-run after three 40-grain piles of tests/data/large_piles were "
+        're-recorded on the fixed deck (#11); the "DEM pile render" family renders those piles, so its '
+        "images changed: MAE 2.916 -> 3.016 deg, within 1 deg 22 -> 17 %, line fit 0.359 -> 0.375. Every "
+        "other family unchanged (the scene speed-up of this session gives the same results on all images).",
         "- 2026-12-17: the slope of a linear interval is a least-squares line through its outline points, "
         "not the mean of the fit's y' (the fit's chord between the interval's ends). Cones of the three "
         "families: MAE 0.097 -> 0.072 deg, worst 0.74 -> 0.34 deg; grain render MAE 0.143 -> 0.072 "
