@@ -4,7 +4,12 @@ Two independent analytic worlds (calib.validate.worlds: a sigmoid cliff with cor
 noise; a power law with Student-t / multiplicative noise and a model discrepancy), the truth outside
 the first box in both parameters. Per world: N repeats (new measurements and new piles each), the
 share that converged, ended interior, the 90 % interval coverage per parameter (with its binomial SE),
-mean rounds and piles. Usage: python bench/bench_calibrate_measurements.py [N]
+mean rounds and piles. Each world three ways: pile noise of its own per pile (seed share 0); 80 % of a
+pile's noise variance fixed by its seed (seed share 0.8, as DEM seeds fix the packing) with the loop's
+seeds per surrogate point; and the same with the seeds shared across points, as the loop did before
+2026-12-17 (`shared`). The verification column is the share of verification tests at the optimum that
+rejected at alpha = 0.01 (its size where the surrogate is right). Usage:
+python bench/bench_calibrate_measurements.py [N]
 """
 
 from __future__ import annotations
@@ -23,12 +28,35 @@ from calib.validate import worlds as W  # noqa: E402
 WORLDS = {"cliff": (W.cliff, [6e4, 0.06], [1.4e5, 0.16]), "powerlaw": (W.powerlaw, [0.2, 0.0], [0.5, 0.1])}
 
 
-def run(name, n, seed0=1000):
+CHANGES = [
+    "## Changes",
+    "",
+    "- 2026-12-17: the loop gives every surrogate point seeds of its own (`trust.design_replicates`);",
+    "  before, every point used replicates 0 .. R-1. The `share 0` rows are the same numbers as before",
+    "  (bit-identical). With 80 % of a pile's variance fixed by its seed, shared seeds made the verification",
+    "  at the optimum reject 15.8 % (cliff) and 33 % (power law) of its tests at alpha = 0.01, against 3.3 %",
+    "  and 5.9 % with seeds per point, and cost 10-15 % more piles (more rounds). Their 90 % coverage was",
+    "  higher (0.90-0.93 against 0.75-0.93): with one offset common to every point the surrogate's shape is",
+    "  nearly exact, which hides the shortfall of the Gauss-Newton interval that is there without any seed",
+    "  noise (share 0: SD of z 1.1-1.6, coverage 0.73-0.87). That under-coverage is the open problem, not",
+    "  the seeding.",
+    "",
+]
+
+
+def shared_replicates(first, n, R):
+    """The loop's seeds before 2026-12-17: every surrogate point on replicates 0 .. R-1."""
+    return np.tile(np.arange(R), (n, 1))
+
+
+def run(name, n, seed0=1000, seed_share=0.0, shared=False):
     make, lo, hi = WORLDS[name]
     w = make()
     rows = []
+    own = trust.design_replicates
+    trust.design_replicates = shared_replicates if shared else own
     for rep in range(n):
-        pb = W.problem(w, np.random.default_rng(seed0 + rep), lo, hi)
+        pb = W.problem(w, np.random.default_rng(seed0 + rep), lo, hi, seed_share=seed_share)
         r = trust.solve(pb)
         iv = r["interval"]
         rows.append(
@@ -40,8 +68,10 @@ def run(name, n, seed0=1000):
                 "rounds": len(r["rounds"]),
                 "piles": r["piles"],
                 "half": (iv[:, 1] - iv[:, 0]) / 2,
+                "ver": [x["verification_p"] for x in r["rounds"] if x.get("verification_p") is not None],
             }
         )
+    trust.design_replicates = own
     return w, lo, hi, rows
 
 
@@ -56,25 +86,28 @@ def main():
         "`calib.validate.worlds`). The first box excludes the truth in both parameters. 90 % intervals:",
         "estimate +- q SD, q = t(M - d). SE of a coverage = sqrt(p (1 - p) / n).",
         "",
-        "| world | parameter | truth | first box | converged | interior | coverage 90 % (SE) | SD of z "
-        "| median half-width | rounds | piles |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| world | seeds | parameter | truth | first box | converged | interior | coverage 90 % (SE) "
+        "| SD of z | median half-width | rounds | piles | verification rejects (tests) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for name in WORLDS:
-        w, lo, hi, rows = run(name, n)
+    ways = [("share 0", 0.0, False), ("share 0.8, per point", 0.8, False), ("share 0.8, shared", 0.8, True)]
+    for name, (label, share, shared) in ((nm, wy) for nm in WORLDS for wy in ways):
+        w, lo, hi, rows = run(name, n, seed_share=share, shared=shared)
+        ver = np.array([p for r in rows for p in r["ver"]])
         cov = np.array([r["cover"] for r in rows])
         z = np.array([r["z"] for r in rows])
         half = np.array([r["half"] for r in rows])
         for i, p in enumerate(w.names):
             c = cov[:, i].mean()
             lines.append(
-                f"| {name} | {p} | {w.truth[i]:.4g} | [{lo[i]:.4g}, {hi[i]:.4g}] | "
+                f"| {name} | {label} | {p} | {w.truth[i]:.4g} | [{lo[i]:.4g}, {hi[i]:.4g}] | "
                 f"{np.mean([r['conv'] for r in rows]):.2f} | {np.mean([r['interior'] for r in rows]):.2f} | "
                 f"{c:.3f} ({np.sqrt(c * (1 - c) / n):.3f}) | {np.std(z[:, i]):.2f} | "
                 f"{np.median(half[:, i]):.3g} | "
-                f"{np.mean([r['rounds'] for r in rows]):.1f} | {np.mean([r['piles'] for r in rows]):.0f} |"
+                f"{np.mean([r['rounds'] for r in rows]):.1f} | {np.mean([r['piles'] for r in rows]):.0f} | "
+                f"{np.mean(ver < 0.01):.3f} ({len(ver)}) |"
             )
-    lines += ["", f"Wall time {time.perf_counter() - t0:.0f} s (shared machine).", ""]
+    lines += ["", f"Wall time {time.perf_counter() - t0:.0f} s (shared machine).", "", *CHANGES]
     out = Path(__file__).with_name("calibrate_measurements.md")
     out.write_text("\n".join(lines))
     print("\n".join(lines))

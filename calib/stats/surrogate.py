@@ -289,11 +289,11 @@ def pile_correlation(Yrep, obs, group) -> np.ndarray:
     Yrep = np.asarray(Yrep, float)
     obs, group = np.asarray(obs, int), np.asarray(group, int)
     J = int(obs.max()) + 1 if len(obs) else 0
-    dev = (
-        Yrep - np.nanmean(np.where(np.isfinite(Yrep), Yrep, np.nan), axis=2, keepdims=True)
-        if Yrep.shape[2] > 1
-        else np.full_like(Yrep, np.nan)
-    )
+    fin = np.isfinite(Yrep)
+    cnt = fin.sum(axis=2, keepdims=True)
+    total = np.where(fin, Yrep, 0.0).sum(axis=2, keepdims=True)
+    mean = np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan)  # all piles failed: no mean, no warning
+    dev = Yrep - mean if Yrep.shape[2] > 1 else np.full_like(Yrep, np.nan)
     S, N = np.zeros((J, J)), np.zeros((J, J))
     for g in np.unique(group):
         idx = np.flatnonzero(group == g)

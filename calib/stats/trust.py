@@ -31,7 +31,8 @@ from calib.stats import surrogate as SU
 class Problem:
     """What the loop needs: parameter boxes, the measured condition means, and an evaluator.
 
-    evaluate(points (n, d), replicates) -> predictions (n, outputs, len(replicates)), NaN = failed pile.
+    evaluate(points (n, d), replicates (n, R)) -> predictions (n, outputs, R), NaN = failed pile; row i
+    of `replicates` holds point i's replicate indices (its seeds: every point has its own).
     piles() -> new piles run so far (the cost; cached piles are free).
     Outputs are (condition, observable) pairs: ybar holds the condition means of the measured rows.
     """
@@ -51,6 +52,16 @@ class Problem:
 
 
 VERIFY_REPLICATE = 500  # verification piles use replicate indices from here (seeds no design run has)
+DESIGN_REPLICATE = 1000  # surrogate point k uses replicates DESIGN_REPLICATE + R k ... (seeds of its own)
+
+
+def design_replicates(first: int, n: int, R: int) -> np.ndarray:
+    """(n, R) replicate indices of surrogate points first .. first + n - 1: no two points share a seed.
+
+    Shared seeds (common random numbers) make the piles of every point err together: the surrogate
+    then carries one seed offset that no pure-error or prediction variance counts (measured on the live
+    sintering world: verification p = 2e-18 in round 1, six rounds instead of two)."""
+    return DESIGN_REPLICATE + R * (first + np.arange(n))[:, None] + np.arange(R)[None, :]
 
 
 def _clip_box(lo, hi, llo, lhi):
@@ -80,6 +91,7 @@ def solve(
     llo, lhi = np.asarray(pb.limit_lo, float), np.asarray(pb.limit_hi, float)
     lo, hi = _clip_box(lo, hi, llo, lhi)
     pts: list[np.ndarray] = []  # every evaluated surrogate point
+    n_design = 0  # design points so far: the next one's seeds follow theirs
     reps: list[np.ndarray] = []  # its piles (outputs, replicates)
     rounds = []
     fit = sur = ver = None
@@ -91,7 +103,8 @@ def solve(
         inside = [i for i, t in enumerate(pts) if np.all(t >= lo - tol) and np.all(t <= hi + tol)]
         n_new = max(p + 2, n_points - len(inside))
         new = SU.space_filling(lo, hi, n_new, seed=rnd)
-        Y = pb.evaluate(new, range(replicates))
+        Y = pb.evaluate(new, design_replicates(n_design, len(new), replicates))
+        n_design += len(new)
         for t, y in zip(new, Y):
             pts.append(np.asarray(t, float))
             reps.append(y)
@@ -216,9 +229,8 @@ def solve(
 
 def _verify(pb: Problem, sur, theta, K: int, rnd: int, alpha: float) -> dict:
     """K piles at theta on seeds of their own; chi2 of (mean - surrogate) over the outputs."""
-    piles = pb.evaluate(theta[None, :], range(VERIFY_REPLICATE + 10 * rnd, VERIFY_REPLICATE + 10 * rnd + K))[
-        0
-    ]
+    first = VERIFY_REPLICATE + 10 * rnd
+    piles = pb.evaluate(theta[None, :], np.arange(first, first + K)[None, :])[0]
     n = np.sum(np.isfinite(piles), axis=1)
     with np.errstate(invalid="ignore"):
         mean = np.where(n > 0, np.nansum(piles, axis=1) / np.maximum(n, 1), np.nan)

@@ -111,12 +111,10 @@ def dem_problem(
     base_vals, base_eff = study.values(), S.study_effects(study)
 
     def evaluate(points, replicates):
-        reqs = [
-            pred.request(*_point(base_vals, base_eff, list(free), effect, effect_params, t), replicates)
-            for t in np.atleast_2d(points)
-        ]
+        at = lambda t: _point(base_vals, base_eff, list(free), effect, effect_params, t)  # noqa: E731
+        reqs = [pred.request(*at(t), tuple(map(int, r))) for t, r in zip(np.atleast_2d(points), replicates)]
         pred.run()
-        return np.stack([pred.values(rq)[first].reshape(-1, len(replicates)) for rq in reqs])
+        return np.stack([pred.values(rq)[first].reshape(-1, len(rq.replicates)) for rq in reqs])
 
     pb = trust.Problem(
         names,
@@ -135,11 +133,22 @@ def dem_problem(
     return pb, pred
 
 
-def limit_notes(names, theta, at_limit, at_low, effect=None) -> list[str]:
-    """What an optimum on a physical limit means, one line per parameter."""
+def limit_notes(names, theta, at_limit, at_low, effect=None, interval=None, null=None) -> list[str]:
+    """What an optimum on a physical limit means, one line per parameter; and an effect's strength
+    whose interval holds the effect's null (`null`): the measurements cannot tell the effect from none."""
     out = []
-    for n, t, lim, low in zip(names, theta, at_limit, at_low):
+    for i, (n, t, lim, low) in enumerate(zip(names, theta, at_limit, at_low)):
         if not lim:
+            if (
+                "." in n
+                and interval is not None
+                and null is not None
+                and interval[i][0] <= null <= interval[i][1]
+            ):
+                out.append(
+                    f"{n} = {t:.4g}, but its interval {interval[i][0]:.3g} .. {interval[i][1]:.3g} holds the "
+                    f"effect's null {null:.4g}: the measurements cannot tell {effect} from none"
+                )
             continue
         if "." in n and low:
             out.append(f"{n} = {t:.4g} is the effect's null: the measurements show no evidence of {effect}")
@@ -189,7 +198,8 @@ def fit_to_measurements(
     res = trust.solve(pb, n_points=n_points, replicates=replicates, verify=verify, max_rounds=max_rounds)
     theta = res["theta"]
     vals, eff = _point(study.values(), S.study_effects(study), free, effect, effect_params, theta)
-    notes = limit_notes(names, theta, res["at_limit"], res["fit"]["at_low"], effect)
+    null = null_strength(effect, S.spec_for(study, {}, study.values())) if effect else None
+    notes = limit_notes(names, theta, res["at_limit"], res["fit"]["at_low"], effect, res["interval"], null)
     return {
         "names": names,
         "theta": theta.tolist(),

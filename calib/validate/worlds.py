@@ -120,21 +120,36 @@ def measure(world: World, rng, rows_per_condition: int = 4, reading=None):
     return ybar.reshape(-1), S, rows
 
 
-def problem(world: World, rng, box_lo, box_hi, rows_per_condition: int = 4) -> Problem:
-    """A trust.Problem on this world; its evaluator caches piles per (point, replicate) like the run cache."""
+def problem(
+    world: World, rng, box_lo, box_hi, rows_per_condition: int = 4, seed_share: float = 0.0
+) -> Problem:
+    """A trust.Problem on this world; its evaluator caches piles per (point, replicate) like the run cache.
+
+    seed_share: the fraction of a pile's noise variance that its replicate index (its seed) fixes, as a
+    DEM seed fixes the packing: piles of one replicate index at different points share that part (the
+    same random numbers applied at each point's mean). 0: every pile's noise is its own."""
     ybar, S, _ = measure(world, rng, rows_per_condition)
     C, J = world.conditions.shape[0], len(world.observables)
     cache: dict = {}
     sim_rng = np.random.default_rng(rng.integers(2**32))
+    seed_base = int(rng.integers(2**32)) if seed_share > 0 else 0
+
+    def pile(m, r):
+        own = world.pile_noise(sim_rng, m)
+        if seed_share <= 0:
+            return own
+        shared = world.pile_noise(np.random.default_rng([seed_base, int(r)]), m)
+        return m + np.sqrt(seed_share) * (shared - m) + np.sqrt(1 - seed_share) * (own - m)
 
     def evaluate(points, replicates):
-        out = np.full((len(points), C * J, len(replicates)), np.nan)
+        replicates = np.atleast_2d(replicates)
+        out = np.full((len(points), C * J, replicates.shape[1]), np.nan)
         for i, t in enumerate(np.atleast_2d(points)):
             m = world.mean(np.asarray(t, float), world.conditions)
-            for k, r in enumerate(replicates):
+            for k, r in enumerate(replicates[i]):
                 key = (tuple(np.round(t, 12)), int(r))
                 if key not in cache:
-                    cache[key] = world.pile_noise(sim_rng, m).reshape(-1)
+                    cache[key] = pile(m, r).reshape(-1)
                 out[i, :, k] = cache[key]
         return out
 

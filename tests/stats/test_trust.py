@@ -92,3 +92,36 @@ def test_no_effect_in_the_truth_is_covered():
     r = trust.solve(pb)
     assert r["at_limit"][1] or r["interval"][1][0] <= 0.0 <= r["interval"][1][1]
     assert r["interval"][0][0] <= 1.7e5 <= r["interval"][0][1]
+
+
+def test_every_design_point_has_seeds_of_its_own():
+    """No two surrogate points share a replicate index (a seed), and none shares one with a verification
+    pile: a shared seed makes every point's piles err together, an offset no variance counts."""
+    make, lo, hi = WORLDS["cliff"]
+    pb = W.problem(make(), np.random.default_rng(6), lo, hi)
+    seen, inner = [], pb.evaluate
+
+    def evaluate(points, replicates):
+        seen.extend(tuple(map(int, r)) for r in np.atleast_2d(replicates))
+        assert len(np.atleast_2d(replicates)) == len(np.atleast_2d(points))
+        return inner(points, replicates)
+
+    pb.evaluate = evaluate
+    r = trust.solve(pb)
+    assert len(r["rounds"]) > 1 and len(seen) > 20
+    flat = [i for rep in seen for i in rep]
+    assert len(flat) == len(set(flat)), "two piles of the loop share a replicate index"
+
+
+def test_verification_keeps_its_size_when_seeds_fix_most_of_the_pile_noise():
+    """As DEM seeds do (seed_share 0.8 of the pile variance): verification at the optimum rejects at its
+    level, not more. bench/calibrate_measurements.md (60 repeats): P(p < 0.01) 0.033 with a seed per point,
+    0.158 with the replicate indices shared across points (the old loop). Here 16 repeats: 0 of 25 tests
+    rejected per point, 5 of 34 shared; the bound is at most 1."""
+    make, lo, hi = WORLDS["cliff"]
+    w, ps = make(), []
+    for rep in range(16):
+        r = trust.solve(W.problem(w, np.random.default_rng(100 + rep), lo, hi, seed_share=0.8))
+        ps += [rr["verification_p"] for rr in r["rounds"] if rr.get("verification_p") is not None]
+    assert len(ps) >= 24
+    assert sum(p < 0.01 for p in ps) <= 1, sorted(ps)[:5]
