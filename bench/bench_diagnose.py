@@ -43,6 +43,7 @@ def main():
     a = ap.parse_args()
     import shutil
 
+    from calib.errors import UserError
     from calib.measure import measurements as M
     from calib.model.study import load
     from calib.stats.surrogate import n_terms, space_filling
@@ -69,7 +70,7 @@ def main():
     t_ext = time.perf_counter() - t0
     null = run_diagnosis(st, M.load(world / "m_null.csv", study=st), jobs=a.jobs)
     # naive: a 2-D (X0 + strength) surrogate recalibration per candidate, K=1 per design point
-    naive_specs = 0
+    naive_specs = refused = 0
     pred = S.Predictor(st, meas)
     for c in candidate_effects(st):
         names_n = 2
@@ -81,7 +82,10 @@ def main():
         p = st.parameters["X0"]
         for u in pts:
             vals = dict(st.values(), X0=p.low + u[0] * (p.high - p.low))
-            pred.request(vals, {c: params_with(c, lo + u[1] * (hi - lo))}, (0,))
+            try:
+                pred.request(vals, {c: params_with(c, lo + u[1] * (hi - lo))}, (0,))
+            except UserError:  # e.g. thornton_ning below its yield-stress limit for this study
+                refused += 1
     naive_specs = pred.n_runs
     per_run = (t_diag + t_ext) / max(1, diag["n_new_runs"] + ext["n_runs"])
     if a.naive == "run":
@@ -100,9 +104,11 @@ def main():
         "| step | DEM runs (specs) | new runs | wall s |",
         "|---|---|---|---|",
         f"| diagnose (signatures, all candidates) | {diag['n_runs']} | {diag['n_new_runs']} | {t_diag:.0f} |",
-        f"| extend --add {top['name']} (1-D surrogate + before/after compare) | {ext['n_runs']} | - "
-        f"| {t_ext:.0f} |",
-        f"| naive: full 2-D recalibration per candidate | {naive_specs} | - | {t_naive:.0f} ({how}) |",
+        f"| extend --add {top['name']} ({len(ext['fit'])}-D surrogate + before/after compare) "
+        f"| {ext['n_runs']} | - | {t_ext:.0f} |",
+        f"| naive: full 2-D recalibration per candidate | {naive_specs} | - | {t_naive:.0f} ({how}"
+        + (f"; {refused} design points refused by an effect's validity rule, not counted" if refused else "")
+        + ") |",
         "",
         "## diagnosis of the hidden-effect set",
         "",

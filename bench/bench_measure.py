@@ -151,6 +151,11 @@ def main():
         "",
         "## Changes",
         "",
+        "- 2026-12-17 (session 5): re-run after both 30-grain piles of tests/data/large_piles were "
+        "re-recorded on the fixed deck (#11): DEM pile render MAE 3.016 -> 3.245 deg, within 1 deg "
+        "17 -> 11 %, line fit 0.375 -> 0.322, max tilt 2.3 -> 2.7 deg (its images render those piles); "
+        "every other family unchanged. Time per image 20.8 -> 28.4 ms median: load 4-5 (a DEM benchmark "
+        "and two LIGGGHTS runs beside it), same code.",
         "- 2026-12-17 (session 4): re-run after three 40-grain piles of tests/data/large_piles were "
         're-recorded on the fixed deck (#11); the "DEM pile render" family renders those piles, so its '
         "images changed: MAE 2.916 -> 3.016 deg, within 1 deg 22 -> 17 %, line fit 0.359 -> 0.375. Every "
