@@ -20,6 +20,28 @@ from pathlib import Path
 
 import numpy as np
 
+CHANGES = [
+    "## Changes",
+    "",
+    "- 2026-12-17 (session 5): first re-run since 2026-12-13, on the fixed deck (#11), the condition-level",
+    "  statistics of #13, the trust-region extend of #16 and its seeds per surrogate point. World: the CI",
+    "  hidden-effect world (3 temperatures x 4 piles = 12 rows; was 4 x 4 = 16 rows), copied fresh.",
+    "  - diagnose: sintering first, Holm p 1.0e-39 -> 0.003 (the bootstrap's floor now), dBIC -171 -> -263;",
+    "    22 runs (was 24). Negative control: nothing significant (smallest p 0.97).",
+    "  - extend (default: X0 free with the strength, a 2-D surrogate): 182 runs, 1100 s (was 50 runs and a",
+    "    1-D surrogate): converged in 2 rounds, slope 0.057 +- 0.005 (truth 0.05), X0 1.30e5 +- 3.7e3;",
+    "    angle RMSE 11.8 -> 4.84 deg (target 11.6), height 0.837 -> 0.134 mm (target 0.276).",
+    "  - leave-one-condition-out after: 84.65 deg. With 3 conditions and 2 free parameters, each refit",
+    "    sees 2 conditions and predicts the third by extrapolating its surrogate: not a usable figure at",
+    "    3 conditions (docs/diagnosis.md). The before figure (10.25) refits X0 alone.",
+    "  - X0 = 129999.98 is its starting value: `invert_gls` minimises in raw units and L-BFGS-B does not",
+    "    move X0 (scale 1e5) beside the slope (scale 0.05). The same fit in unit-box coordinates gives",
+    "    X0 1.273e5, slope 0.0598, chi2 3.61 instead of 4.37 (round 1: 1.795 instead of 2.095). Open.",
+    "  - stand-in rates (test_diagnose_stats.rates, #13's condition-level test): false positives",
+    "    0.0025 -> 0.0000; power at 0.005 / 0.01 / 0.02: 0.208 / 0.856 / 1.000 -> 0.036 / 0.478 / 0.992.",
+    "    The condition-level test pays for its honest size with power at small strengths.",
+]
+
 
 def standin_rates(n_null=2000, n_power=500):
     import sys
@@ -145,6 +167,7 @@ def main():
     ]
     for s in (0.005, 0.01, 0.02, 0.03):
         lines.append(f"- power at strength {s}: {rates[f'power_{s}']['first']:.3f} (500 datasets)")
+    lines += ["", *CHANGES]
     Path(a.out).write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
