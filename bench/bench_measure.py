@@ -151,6 +151,10 @@ def main():
         "",
         "## Changes",
         "",
+        "- 2026-12-17 (session 5, later): re-run after d40_X2_0.3_X3_0.05 and d40_X3_0.2 were re-recorded "
+        "on the fixed deck (#11): DEM pile render MAE 3.245 -> 2.871 deg, worst 8.73 -> 4.68, within 1 deg "
+        "11 -> 6 %, line fit 0.322 -> 0.349; every other family unchanged. Time per image 16.1 ms median "
+        "(load 1, one LIGGGHTS run beside it).",
         "- 2026-12-17 (session 5): re-run after both 30-grain piles of tests/data/large_piles were "
         "re-recorded on the fixed deck (#11): DEM pile render MAE 3.016 -> 3.245 deg, within 1 deg "
         "17 -> 11 %, line fit 0.375 -> 0.322, max tilt 2.3 -> 2.7 deg (its images render those piles); "
