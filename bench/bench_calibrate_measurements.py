@@ -44,20 +44,26 @@ CHANGES = [
 ]
 
 
-def shared_replicates(first, n, R):
-    """The loop's seeds before 2026-12-17: every surrogate point on replicates 0 .. R-1."""
-    return np.tile(np.arange(R), (n, 1))
+def shared_seeds(pb):
+    """The loop's seeds before 2026-12-17: every surrogate point back on replicates 0 .. R-1 (the
+    verification piles keep theirs)."""
+    inner, base = pb.evaluate, trust.DESIGN_REPLICATE
+
+    def evaluate(points, replicates):
+        reps = np.asarray(replicates)
+        return inner(points, np.where(reps >= base, (reps - base) % reps.shape[1], reps))
+
+    pb.evaluate = evaluate
+    return pb
 
 
 def run(name, n, seed0=1000, seed_share=0.0, shared=False):
     make, lo, hi = WORLDS[name]
     w = make()
     rows = []
-    own = trust.design_replicates
-    trust.design_replicates = shared_replicates if shared else own
     for rep in range(n):
         pb = W.problem(w, np.random.default_rng(seed0 + rep), lo, hi, seed_share=seed_share)
-        r = trust.solve(pb)
+        r = trust.solve(shared_seeds(pb) if shared else pb)
         iv = r["interval"]
         rows.append(
             {
@@ -71,7 +77,6 @@ def run(name, n, seed0=1000, seed_share=0.0, shared=False):
                 "ver": [x["verification_p"] for x in r["rounds"] if x.get("verification_p") is not None],
             }
         )
-    trust.design_replicates = own
     return w, lo, hi, rows
 
 

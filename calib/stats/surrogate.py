@@ -202,6 +202,16 @@ class RepSurrogate:
         return v + (np.nan_to_num(self.lof_var[self.obs]) if self.lof_var is not None else 0.0)
 
 
+def replicate_mean(Y, axis: int = -1) -> tuple[np.ndarray, np.ndarray]:
+    """Mean over the piles along `axis` and how many there were; NaN = failed pile, and an entry whose
+    piles all failed has a NaN mean (without numpy's empty-slice warning)."""
+    Y = np.asarray(Y, float)
+    fin = np.isfinite(Y)
+    cnt = fin.sum(axis=axis)
+    total = np.where(fin, Y, 0.0).sum(axis=axis)
+    return np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan), cnt
+
+
 def fit_replicated(points, Yrep, lows, highs, obs=None, group=None) -> RepSurrogate:
     """Fit every output of Yrep (points, outputs, replicates; NaN = failed pile) on the point means.
 
@@ -218,9 +228,7 @@ def fit_replicated(points, Yrep, lows, highs, obs=None, group=None) -> RepSurrog
     obs = np.zeros(m, int) if obs is None else np.asarray(obs, int)
     Fq = _features((P - lows) / (highs - lows))
     p_full = n_terms(d)
-    cnt = np.sum(np.isfinite(Yrep), axis=2)
-    with np.errstate(invalid="ignore"):
-        mean = np.where(cnt > 0, np.nansum(Yrep, axis=2) / np.maximum(cnt, 1), np.nan)
+    mean, cnt = replicate_mean(Yrep, axis=2)
     coef = np.full((p_full, m), np.nan)
     cov_unit = np.full((m, p_full, p_full), np.nan)
     ss_res, df_res = np.zeros(m), np.zeros(m)
@@ -289,11 +297,10 @@ def pile_correlation(Yrep, obs, group) -> np.ndarray:
     Yrep = np.asarray(Yrep, float)
     obs, group = np.asarray(obs, int), np.asarray(group, int)
     J = int(obs.max()) + 1 if len(obs) else 0
-    fin = np.isfinite(Yrep)
-    cnt = fin.sum(axis=2, keepdims=True)
-    total = np.where(fin, Yrep, 0.0).sum(axis=2, keepdims=True)
-    mean = np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan)  # all piles failed: no mean, no warning
-    dev = Yrep - mean if Yrep.shape[2] > 1 else np.full_like(Yrep, np.nan)
+    if Yrep.shape[2] > 1:
+        dev = Yrep - replicate_mean(Yrep, axis=2)[0][..., None]
+    else:
+        dev = np.full_like(Yrep, np.nan)
     S, N = np.zeros((J, J)), np.zeros((J, J))
     for g in np.unique(group):
         idx = np.flatnonzero(group == g)

@@ -231,9 +231,7 @@ def _verify(pb: Problem, sur, theta, K: int, rnd: int, alpha: float) -> dict:
     """K piles at theta on seeds of their own; chi2 of (mean - surrogate) over the outputs."""
     first = VERIFY_REPLICATE + 10 * rnd
     piles = pb.evaluate(theta[None, :], np.arange(first, first + K)[None, :])[0]
-    n = np.sum(np.isfinite(piles), axis=1)
-    with np.errstate(invalid="ignore"):
-        mean = np.where(n > 0, np.nansum(piles, axis=1) / np.maximum(n, 1), np.nan)
+    mean, n = SU.replicate_mean(piles, axis=1)
     q = sur.predict(theta)
     var = sur.sigma2 / np.maximum(n, 1) + sur.pred_var(theta)
     ok = np.isfinite(mean) & np.isfinite(q) & (var > 0)

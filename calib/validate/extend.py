@@ -45,6 +45,11 @@ def _bounds(study: Study, free: list[str], effect: str | None):
     return names, np.array(lows, float), np.array(highs, float), np.array(llo, float), np.array(lhi, float)
 
 
+def effect_null(study: Study, effect: str) -> float:
+    """The strength at which `effect` changes nothing, for this study's base run."""
+    return null_strength(effect, S.spec_for(study, {}, study.values()))
+
+
 def first_box(study: Study, names, lo, hi, free, effect, hint=None):
     """The first search box: +-20 % of a base parameter's range around its current value; the effect's
     strength around the (linearised) hint, else its whole catalogue range."""
@@ -54,7 +59,7 @@ def first_box(study: Study, names, lo, hi, free, effect, hint=None):
         if n in free:
             c, w = base_vals[n], 0.2 * (hi[i] - lo[i])
         elif hint and hint.get(n) is not None:
-            null = null_strength(effect, S.spec_for(study, {}, base_vals))
+            null = effect_null(study, effect)
             c = hint[n]
             w = max(0.8 * abs(c - null), 0.05 * (hi[i] - lo[i]))
         else:
@@ -198,7 +203,7 @@ def fit_to_measurements(
     res = trust.solve(pb, n_points=n_points, replicates=replicates, verify=verify, max_rounds=max_rounds)
     theta = res["theta"]
     vals, eff = _point(study.values(), S.study_effects(study), free, effect, effect_params, theta)
-    null = null_strength(effect, S.spec_for(study, {}, study.values())) if effect else None
+    null = effect_null(study, effect) if effect else None
     notes = limit_notes(names, theta, res["at_limit"], res["fit"]["at_low"], effect, res["interval"], null)
     return {
         "names": names,

@@ -25,7 +25,7 @@ HERE = Path(__file__).parent
 JOBS = sys.argv[sys.argv.index("--jobs") + 1] if "--jobs" in sys.argv else "1"  # runs at once
 
 
-def _run(args):
+def run_command(args):
     res = CliRunner().invoke(cli, args + ["--jobs", JOBS], catch_exceptions=False)
     if res.exit_code != 0:
         raise SystemExit(res.output)
@@ -41,7 +41,7 @@ def make(world: Path) -> None:
     cond = world / "cond.csv"
     cond.write_text("experiment,platform_diameter_mm\nP5.5,5.5\nP7,7\nP9,9\n")
     m = str(world / "m_poly.csv")
-    _run(
+    run_command(
         [
             "synth",
             "--study",
@@ -60,10 +60,19 @@ def make(world: Path) -> None:
             "angle_deg,height_mm,mass_g,discharge_s",
         ]
     )
-    _run(["compare", "--study", str(st), "--measurements", m, "--json"])
-    _run(["diagnose", "--study", str(st), "--measurements", m, "--json"])
-    _run(["extend", "--study", str(st), "--add", "polydisperse", "--measurements", m, "--json"])
-    _run(["plan", "--study", str(st), "--conditions", str(cond), "--json"])
+    for args in commands(world):
+        run_command(args)
+
+
+def commands(world: Path) -> list[list[str]]:
+    """The four commands the tests run on the world; their runs are what the recording holds."""
+    st, m, cond = str(world / "st"), str(world / "m_poly.csv"), str(world / "cond.csv")
+    return [
+        ["compare", "--study", st, "--measurements", m, "--json"],
+        ["diagnose", "--study", st, "--measurements", m, "--json"],
+        ["extend", "--study", st, "--add", "polydisperse", "--measurements", m, "--json"],
+        ["plan", "--study", st, "--conditions", cond, "--json"],
+    ]
 
 
 if __name__ == "__main__":

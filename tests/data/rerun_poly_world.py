@@ -15,13 +15,11 @@ import shutil
 import sys
 from pathlib import Path
 
-from click.testing import CliRunner
-
-from calib.cli import main as cli
 from calib.sim import runner
 
 HERE = Path(__file__).parent
-JOBS = sys.argv[sys.argv.index("--jobs") + 1] if "--jobs" in sys.argv else "1"
+sys.path.insert(0, str(HERE))
+from record_poly_world import commands, run_command  # noqa: E402  (the same commands and --jobs as a full recording)
 
 
 def rerun(work: Path) -> Path:
@@ -38,18 +36,11 @@ def rerun(work: Path) -> Path:
         return load(final, retry_failed)
 
     runner.load_cached = noting
-    st, m = str(world / "st"), str(world / "m_poly.csv")
-    for args in (
-        ["compare", "--study", st, "--measurements", m],
-        ["diagnose", "--study", st, "--measurements", m],
-        ["extend", "--study", st, "--add", "polydisperse", "--measurements", m],
-        ["plan", "--study", st, "--conditions", str(world / "cond.csv")],
-    ):
-        res = CliRunner().invoke(cli, [*args, "--json", "--jobs", JOBS], catch_exceptions=False)
-        if res.exit_code != 0:
-            raise SystemExit(res.output)
-        print(args[0], "done", flush=True)
-    runner.load_cached = load
+    try:
+        for args in commands(world):
+            run_command(args)
+    finally:
+        runner.load_cached = load
     shutil.copytree(world, kept, ignore=shutil.ignore_patterns("runs"))
     (kept / "st" / "runs").mkdir()
     for run in (world / "st" / "runs").iterdir():
@@ -60,7 +51,6 @@ def rerun(work: Path) -> Path:
 
 if __name__ == "__main__":
     kept = rerun(Path(sys.argv[1]))
-    sys.path.insert(0, str(HERE))
     from record_world import record
 
     print(record(kept, HERE / "hidden_polydisperse"), "runs recorded")
