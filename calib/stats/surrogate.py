@@ -12,6 +12,7 @@ from __future__ import annotations
 import itertools
 import warnings
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from scipy import optimize, stats
@@ -51,6 +52,26 @@ def space_filling(lows, highs, n: int | None = None, seed: int = 0) -> np.ndarra
         pts.extend(extra[: n - len(pts)])
     u = np.array(pts[: max(n, 1)])
     return lo + u * (hi - lo)
+
+
+def minimise_in_box(f, lows, highs, starts) -> optimize.OptimizeResult:
+    """Least f over the box from several starts, searched in unit-box coordinates.
+
+    In raw units one parameter of scale 1e5 beside one of scale 0.05 leaves L-BFGS-B's gradient test met
+    along the large one before it moves (X0 stayed at its start); u = (t - lo) / (hi - lo) makes every
+    direction the same size. Returns scipy's result with x and jac in raw units.
+    """
+    lo, hi = np.asarray(lows, float), np.asarray(highs, float)
+    span = np.where(hi > lo, hi - lo, 1.0)
+    best = None
+    for s0 in starts:
+        u0 = np.clip((np.asarray(s0, float) - lo) / span, 0.0, 1.0)
+        r = optimize.minimize(lambda u: f(lo + u * span), u0, method="L-BFGS-B", bounds=[(0, 1)] * lo.size)
+        if best is None or r.fun < best.fun:
+            best = r
+    best.x = np.clip(lo + best.x * span, lo, hi)
+    best.jac = best.jac / span
+    return best
 
 
 LOF_ALPHA = 0.05  # lack-of-fit p below which the surrogate's bias enters its prediction variance
@@ -107,13 +128,7 @@ def invert_wls(sur: QuadSurrogate, y: np.ndarray, sigma: np.ndarray, x0=None) ->
     d = len(sur.lows)
     starts = [x0] if x0 is not None else []
     starts += list(space_filling(sur.lows, sur.highs, 2 * d + 3, seed=1))
-    best = None
-    for s in starts:
-        r = optimize.minimize(
-            chi2, np.clip(s, sur.lows, sur.highs), method="L-BFGS-B", bounds=list(zip(sur.lows, sur.highs))
-        )
-        if best is None or r.fun < best.fun:
-            best = r
+    best = minimise_in_box(chi2, sur.lows, sur.highs, starts)
     t = best.x
     h = 1e-3 * (sur.highs - sur.lows)
     H = np.zeros((d, d))
@@ -369,13 +384,8 @@ def invert_gls(
     )
     t = None
     for _ in range(4):
-        best = None
-        for s0 in [t] if t is not None else starts:  # global search once, then from the last optimum
-            r = optimize.minimize(
-                chi2, np.clip(s0, lows, highs), args=(W,), method="L-BFGS-B", bounds=list(zip(lows, highs))
-            )
-            if best is None or r.fun < best.fun:
-                best = r
+        # global search once, then from the last optimum
+        best = minimise_in_box(partial(chi2, W=W), lows, highs, [t] if t is not None else starts)
         t_new = best.x
         W, V = weight(t_new)
         done = t is not None and np.allclose(t, t_new, atol=1e-6 * (highs - lows).max())

@@ -65,3 +65,27 @@ def test_gls_interval_covers_with_shared_piles_and_correlated_observables():
         fit = SU.invert_gls(sur, ybar, S)
         hits.append(fit["interval"][0, 0] <= truth <= fit["interval"][0, 1])
     assert 0.83 <= np.mean(hits) <= 0.97, np.mean(hits)
+
+
+def test_gls_fit_does_not_depend_on_the_units_of_a_parameter():
+    """A cohesion of scale 1e5 that moves the outputs little, beside a slope of scale 0.05 (the extend
+    fit's case): the fit finds both, and the same point in the box when the cohesion is written in units
+    of 1e5. Minimising in raw units stopped 0.04 of the box short along the cohesion."""
+    conds = np.array([-1.0, 0.0, 1.0])
+
+    def mean(u):  # u: (2,) unit-box coordinates -> (3 conditions x 2 observables,)
+        angle = 20 + u[0] + 8 * u[1] * conds
+        return np.column_stack([angle, 1.5 + 0.3 * u[0] ** 2 - 0.5 * u[1] + 0 * conds]).reshape(-1)
+
+    truth_u = np.array([0.8, 0.35])
+    found = []
+    for scale in (1e5, 1.0):
+        rng = np.random.default_rng(4)  # the same piles in both units
+        lo, hi = np.array([1.0 * scale, 0.0]), np.array([1.6 * scale, 0.1])
+        pts = SU.space_filling(lo, hi, 12, seed=3)
+        Y = np.stack([mean((p - lo) / (hi - lo))[:, None] + rng.normal(0, 0.01, (6, 2)) for p in pts])
+        sur = SU.fit_replicated(pts, Y, lo, hi)
+        fit = SU.invert_gls(sur, mean(truth_u), np.full(6, 0.01), x0=0.5 * (lo + hi))
+        found.append((fit["theta"] - lo) / (hi - lo))
+        np.testing.assert_allclose(found[-1], truth_u, atol=0.01)
+    np.testing.assert_allclose(found[0], found[1], atol=1e-3)
