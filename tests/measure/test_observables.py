@@ -240,10 +240,11 @@ LARGE_GOALS = {
     # both 30-grain piles re-recorded on the fixed deck (#11, session 5): worst flank 2.14 -> 2.95 deg on
     # d30_s15485863 (pile mean 0.52; line fits within 0.18 deg): bound 2.5 -> 3.5 deg
     30: (0.3, 0.8, 3.5, 0.7),  # measured 0.25, 94 %, 2.95; 0.52 (old deck: 0.16, 94 %, 2.14; 0.16)
-    # 40: five of six piles re-recorded on the fixed deck (#11, sessions 4-5): worst flank 0.41 -> 3.55 deg
+    # 40: all six piles re-recorded on the fixed deck (#11, sessions 4-6): worst flank 0.41 -> 3.55 deg
     # on d40_s15485959, 0.92 -> 3.73 on d40_X0_150000 (pile means 0.39, 0.49; line fits within 0.25 deg):
-    # bound 3.5 -> 4.0 deg; d40_X2_0.3_X3_0.05 3.47 -> 1.72 (image and exact keep different intervals)
-    40: (0.2, 0.85, 4.0, 0.6),  # measured 0.11, 92 %, 3.73; 0.49 (old deck, mean y': 0.13, 92 %, 2.55; 0.28)
+    # bound 3.5 -> 4.0 deg; d40_X2_0.3_X3_0.05 3.47 -> 1.72 (image and exact keep different intervals);
+    # d40_s15485927 (session 6) 0.25 -> 0.54
+    40: (0.2, 0.85, 4.0, 0.6),  # measured 0.13, 92 %, 3.73; 0.49 (old deck, mean y': 0.13, 92 %, 2.55; 0.28)
     60: (0.2, 0.85, 3.5, 0.4),  # measured 0.12, 8 of 8, 0.91; 0.01 (mean y': 0.08, 7 of 8, 2.77; 0.27)
 }
 
