@@ -297,10 +297,10 @@ def _cond_only(path, st):
 @click.option("--hint", type=float, default=None, help="expected strength (e.g. diagnose's estimate)")
 @click.option(
     "--verify",
-    type=click.IntRange(0, 50),
+    type=click.IntRange(0, 10),
     default=2,
     show_default=True,
-    help="verification piles at the optimum per condition",
+    help="verification piles at the optimum per condition (each round's piles have seeds of their own)",
 )
 @click.option(
     "--trust-rounds",

@@ -52,6 +52,8 @@ class Problem:
 
 
 VERIFY_REPLICATE = 500  # verification piles use replicate indices from here (seeds no design run has)
+VERIFY_MAX = 10  # verification piles per round: round r uses 500 + 10 r + k, below the design seeds (1000)
+MAX_ROUNDS = 50  # rounds whose verification seeds stay below DESIGN_REPLICATE
 DESIGN_REPLICATE = 1000  # surrogate point k uses replicates DESIGN_REPLICATE + R k ... (seeds of its own)
 
 
@@ -84,6 +86,9 @@ def solve(
     refine: float = 6.0,
 ) -> dict:
     """Run the trust-region loop; returns the fit, a `converged` verdict with its reasons, every round."""
+    if not 0 <= verify <= VERIFY_MAX or not 1 <= max_rounds <= MAX_ROUNDS:
+        # more would reuse the next round's verification seeds or a design point's
+        raise ValueError(f"verify must be 0..{VERIFY_MAX} and max_rounds 1..{MAX_ROUNDS}")
     d = len(pb.names)
     p = SU.n_terms(d)
     n_points = n_points or 2 * p
@@ -206,7 +211,8 @@ def solve(
         "theta": fit["theta"],
         "sd": fit["sd"],
         "cov": fit["cov"],
-        "interval": fit["interval"],
+        # cut to the physical limits: a truth inside them is never cut out, so coverage cannot fall
+        "interval": np.clip(fit["interval"], llo[:, None], lhi[:, None]),
         "level": level,
         "chi2": fit["chi2"],
         "dof": fit["dof"],
@@ -229,7 +235,7 @@ def solve(
 
 def _verify(pb: Problem, sur, theta, K: int, rnd: int, alpha: float) -> dict:
     """K piles at theta on seeds of their own; chi2 of (mean - surrogate) over the outputs."""
-    first = VERIFY_REPLICATE + 10 * rnd
+    first = VERIFY_REPLICATE + VERIFY_MAX * rnd
     piles = pb.evaluate(theta[None, :], np.arange(first, first + K)[None, :])[0]
     mean, n = SU.replicate_mean(piles, axis=1)
     q = sur.predict(theta)

@@ -83,6 +83,8 @@ def test_strength_at_its_physical_limit_is_stated():
     assert r["at_limit"][1] and r["theta"][1] == pytest.approx(0.0, abs=1e-9)
     assert not r["at_limit"][0]
     assert not any("bound of the search box" in s for s in r["reasons"])
+    # the interval stops at the limit (a Wald interval around 0 would reach below it)
+    assert r["interval"][1][0] == 0.0 and r["fit"]["interval"][1][0] < 0.0 < r["interval"][1][1]
 
 
 def test_no_effect_in_the_truth_is_covered():
@@ -94,9 +96,11 @@ def test_no_effect_in_the_truth_is_covered():
     assert r["interval"][0][0] <= 1.7e5 <= r["interval"][0][1]
 
 
-def test_every_design_point_has_seeds_of_its_own():
+@pytest.mark.parametrize("verify", [2, trust.VERIFY_MAX])
+def test_every_design_point_has_seeds_of_its_own(verify):
     """No two surrogate points share a replicate index (a seed), and none shares one with a verification
-    pile: a shared seed makes every point's piles err together, an offset no variance counts."""
+    pile: a shared seed makes every point's piles err together, an offset no variance counts. More
+    verification piles than VERIFY_MAX would take the next round's seeds: refused."""
     make, lo, hi = WORLDS["cliff"]
     pb = W.problem(make(), np.random.default_rng(6), lo, hi)
     seen, inner = [], pb.evaluate
@@ -107,10 +111,12 @@ def test_every_design_point_has_seeds_of_its_own():
         return inner(points, replicates)
 
     pb.evaluate = evaluate
-    r = trust.solve(pb)
+    r = trust.solve(pb, verify=verify)
     assert len(r["rounds"]) > 1 and len(seen) > 20
     flat = [i for rep in seen for i in rep]
     assert len(flat) == len(set(flat)), "two piles of the loop share a replicate index"
+    with pytest.raises(ValueError, match="verify"):
+        trust.solve(pb, verify=trust.VERIFY_MAX + 1)
 
 
 def test_verification_keeps_its_size_when_seeds_fix_most_of_the_pile_noise():
