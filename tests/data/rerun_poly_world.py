@@ -6,7 +6,8 @@ For a change that needs some new runs (e.g. new seeds for extend's surrogate poi
 piles of record_poly_world.py: the recording is copied to WORK_DIR/w, compare, diagnose, extend and plan
 run there (missing runs are simulated), and every run they read, old or new, is recorded into
 tests/data/hidden_polydisperse; runs no command reads any more are left out. 2026-12-17: 150 new
-piles, 204 kept, 42 min on two shared cores.
+piles, 204 kept, 42 min on two shared cores; 2026-12-18 (invert_gls in unit-box coordinates): 42 new,
+204 kept, about 10 min. The recording is written into the tests/data of the checkout this script runs from.
 """
 
 from __future__ import annotations

@@ -284,9 +284,11 @@ def test_recorded_polydisperse_extend_reports_the_null(poly_world, recorded_only
             f"target {d['target_rmse']:.4g}"
         )
     print("extend: spread", fit, res["limit_notes"])
-    # measured (seeds per surrogate point): spread 0.087 +- 0.068, 90 % interval -0.037 .. 0.21 holds the
-    # null (the truth 0.25 lies outside it); X0 refit 1.30e5 -> 1.25e5; verification p 0.20. With the
-    # seeds shared across points: spread 0 at its null bound (SD 0.11), X0 1.48e5, verification p 0.55.
+    # measured (seeds per surrogate point, invert_gls in unit-box coordinates): spread 0.075 +- 0.069,
+    # 90 % interval 0 .. 0.20 (cut at the limit; uncut -0.051) holds the null (the truth 0.25 lies
+    # outside it); X0 refit 1.30e5 -> 1.26e5; verification p 0.15. In raw units: spread 0.087 +- 0.068,
+    # X0 1.25e5, p 0.20. With the seeds shared across points: spread 0 at its null bound (SD 0.11),
+    # X0 1.48e5, verification p 0.55.
     # Either way the null must be said, at the bound or inside the interval.
     assert res["converged"], res["reasons"]
     assert fit["interval"][0] <= 0.0 <= fit["interval"][1] or (fit["at_bound"] and fit["value"] == 0.0)
