@@ -40,6 +40,14 @@ CHANGES = [
     "  nearly exact, which hides the shortfall of the Gauss-Newton interval that is there without any seed",
     "  noise (share 0: SD of z 1.1-1.6, coverage 0.73-0.87). That under-coverage is the open problem, not",
     "  the seeding.",
+    "- 2026-12-18: `invert_gls` minimises in unit-box coordinates (in raw units L-BFGS-B could stop with X0,",
+    "  scale 1e5, short of its optimum beside a slope of scale 0.05), and intervals are cut at a parameter's",
+    "  physical limit. Power law: every row the same. Cliff: the fit now reaches the chi2 minimum and its",
+    "  intervals are 7-18 % narrower (median half-width of X0 at share 0: 1.65e4 -> 1.36e4); coverage fell",
+    "  by 0.05 in both share-0 rows (slope 0.733 -> 0.683), rose by 0.02-0.05 in three rows, and the SD",
+    "  of z rose in five of six (slope at share 0: 1.63 -> 1.97). Each coverage move is about one SE.",
+    "  0.2 fewer rounds, 5 % fewer piles. The raw-unit stop had widened the intervals by accident; the",
+    "  under-coverage of the Gauss-Newton interval is plainer now, and still the open problem.",
     "",
 ]
 

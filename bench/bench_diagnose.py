@@ -40,6 +40,17 @@ CHANGES = [
     "  - stand-in rates (test_diagnose_stats.rates, #13's condition-level test): false positives",
     "    0.0025 -> 0.0000; power at 0.005 / 0.01 / 0.02: 0.208 / 0.856 / 1.000 -> 0.036 / 0.478 / 0.992.",
     "    The condition-level test pays for its honest size with power at small strengths.",
+    "- 2026-12-18 (session 6): `invert_gls` minimises in unit-box coordinates, and intervals stop at a",
+    "  parameter's physical limit; the same CI world, copied fresh. diagnose and the stand-in rates: the",
+    "  same (wall 239 -> 199 s, machine load).",
+    "  - extend: 172 runs (was 182), 1100 s; 2 rounds (refined around the optimum, verification p 0.66;",
+    "    converged, p 0.028). X0 is now fitted: 1.269e5 +- 2.7e3 (was 129999.98, its start and by chance",
+    "    the truth 1.3e5); slope 0.0616 +- 0.0049 (was 0.057 +- 0.005; truth 0.05, now 2.4 SD off). Angle",
+    "    RMSE 11.8 -> 5.09 deg (target 12.2), height 0.837 -> 0.140 mm (target 0.183): both under target.",
+    "  - leave-one-condition-out: 10.25 -> 84.65 became 11.55 -> 11.57 deg. The 84.65 was the raw-unit",
+    "    minimiser leaving X0 at its start in each refit, not extrapolation alone, as the last entry said.",
+    "    At 3 conditions extend does not improve the held-out error: in-sample 11.8 -> 5.09, held out",
+    "    11.55 -> 11.57.",
 ]
 
 
