@@ -17,6 +17,10 @@ Re-recorded on 2026-12-17 (issues 15, 11, 16): the deck fix of #11 (atom IDs kep
 make_spec owning derived settings, per-run seeds) changed every run key, so the old copy pointed at
 runs the page could no longer find; extend now calibrates by trust region (#16) and records its
 verdict, reasons, rounds and t-based interval, which the page shows.
+
+Re-recorded on 2026-12-18 (#11): seeds per surrogate point and `invert_gls` in unit-box coordinates
+moved every extend run (35 min on two cores beside one other LIGGGHTS run). extend converged in two
+rounds (63 piles): slope 0.0459 +- 0.0063 (90 % 0.0325 .. 0.0592; truth 0.05), X0 1.09e5 +- 4.9e3.
 """
 
 from __future__ import annotations
