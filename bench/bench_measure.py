@@ -151,6 +151,10 @@ def main():
         "",
         "## Changes",
         "",
+        "- 2026-12-18 (session 6): re-run after d40_s15485927 was re-recorded on the fixed deck (#11): "
+        "DEM pile render MAE 2.871 -> 2.485 deg, worst 4.68 -> 4.65, within 1 deg 6 -> 11 %, line fit "
+        "0.349 -> 0.345; every other family unchanged. Time per image 28.7 and 30.3 ms median in two runs "
+        "under load 3-5 (LIGGGHTS runs beside it).",
         "- 2026-12-17 (session 5, later): re-run after d40_X2_0.3_X3_0.05 and d40_X3_0.2 were re-recorded "
         "on the fixed deck (#11): DEM pile render MAE 3.245 -> 2.871 deg, worst 8.73 -> 4.68, within 1 deg "
         "11 -> 6 %, line fit 0.322 -> 0.349; every other family unchanged. Time per image 16.1 ms median "
