@@ -121,9 +121,9 @@ def test_every_design_point_has_seeds_of_its_own(verify):
 
 def test_verification_keeps_its_size_when_seeds_fix_most_of_the_pile_noise():
     """As DEM seeds do (seed_share 0.8 of the pile variance): verification at the optimum rejects at its
-    level, not more. bench/calibrate_measurements.md (60 repeats): P(p < 0.01) 0.033 with a seed per point,
-    0.158 with the replicate indices shared across points (the old loop). Here 16 repeats: 0 of 25 tests
-    rejected per point, 5 of 34 shared; the bound is at most 1."""
+    level, not more. bench/calibrate_measurements.md (60 repeats): P(p < 0.01) 0.034 with a seed per point,
+    0.162 with the replicate indices shared across points (the old loop). Here 16 repeats: 0 of 29 tests
+    rejected per point, 5 of 35 shared; the bound is at most 1."""
     make, lo, hi = WORLDS["cliff"]
     w, ps = make(), []
     for rep in range(16):
