@@ -11,6 +11,7 @@ from calib.measure import measurements as M
 from calib.measure.measurements import OBSERVABLES
 from calib.model import study as S
 from calib.model.effects import describe, get_effect, parse_effect_option
+from calib.stats.trust import VERIFY_MAX
 from calib.validate.compare import compare
 from calib.validate.diagnose import plan, run_diagnosis
 from calib.validate.extend import extend
@@ -297,7 +298,7 @@ def _cond_only(path, st):
 @click.option("--hint", type=float, default=None, help="expected strength (e.g. diagnose's estimate)")
 @click.option(
     "--verify",
-    type=click.IntRange(0, 10),
+    type=click.IntRange(0, VERIFY_MAX),
     default=2,
     show_default=True,
     help="verification piles at the optimum per condition (each round's piles have seeds of their own)",

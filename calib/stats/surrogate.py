@@ -59,18 +59,19 @@ def minimise_in_box(f, lows, highs, starts) -> optimize.OptimizeResult:
 
     In raw units one parameter of scale 1e5 beside one of scale 0.05 leaves L-BFGS-B's gradient test met
     along the large one before it moves (X0 stayed at its start); u = (t - lo) / (hi - lo) makes every
-    direction the same size. Returns scipy's result with x and jac in raw units.
+    direction the same size. Returns scipy's result with x in raw units (its other fields are in u).
+    A parameter with low == high stays there.
     """
     lo, hi = np.asarray(lows, float), np.asarray(highs, float)
     span = np.where(hi > lo, hi - lo, 1.0)
+    bounds = [(0.0, 1.0 if h > low else 0.0) for low, h in zip(lo, hi)]
     best = None
     for s0 in starts:
         u0 = np.clip((np.asarray(s0, float) - lo) / span, 0.0, 1.0)
-        r = optimize.minimize(lambda u: f(lo + u * span), u0, method="L-BFGS-B", bounds=[(0, 1)] * lo.size)
+        r = optimize.minimize(lambda u: f(lo + u * span), u0, method="L-BFGS-B", bounds=bounds)
         if best is None or r.fun < best.fun:
             best = r
     best.x = np.clip(lo + best.x * span, lo, hi)
-    best.jac = best.jac / span
     return best
 
 

@@ -52,9 +52,9 @@ class Problem:
 
 
 VERIFY_REPLICATE = 500  # verification piles use replicate indices from here (seeds no design run has)
-VERIFY_MAX = 10  # verification piles per round: round r uses 500 + 10 r + k, below the design seeds (1000)
-MAX_ROUNDS = 50  # rounds whose verification seeds stay below DESIGN_REPLICATE
+VERIFY_MAX = 10  # verification piles per round: round r uses VERIFY_REPLICATE + VERIFY_MAX r + k
 DESIGN_REPLICATE = 1000  # surrogate point k uses replicates DESIGN_REPLICATE + R k ... (seeds of its own)
+MAX_ROUNDS = (DESIGN_REPLICATE - VERIFY_REPLICATE) // VERIFY_MAX  # rounds whose verification seeds fit below
 
 
 def design_replicates(first: int, n: int, R: int) -> np.ndarray:
