@@ -13,11 +13,10 @@ Newton 0.83 / 0.70, basic bootstrap 0.83 / 0.80, SD of z 1.39 / 2.11 -> 1.28 / 1
 from __future__ import annotations
 
 import sys
-from functools import partial
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -32,33 +31,35 @@ def covers(lo, hi, truth):
     return (np.asarray(lo) <= truth) & (truth <= np.asarray(hi))
 
 
-def _mean(w, t):
-    return w.mean(t, w.conditions).reshape(-1)
+@dataclass
+class ExactModel:
+    """The world's exact mean in the shape invert_gls reads from a surrogate (no prediction error)."""
 
+    world: W.World
+    lows: np.ndarray
+    highs: np.ndarray
 
-def _chi2(f, ybar, Wm, t):
-    r = ybar - f(t)
-    return float(r @ Wm @ r)
+    def __post_init__(self):
+        self.coef = np.ones((1, self.world.conditions.shape[0] * len(self.world.observables)))
+
+    def predict(self, theta):
+        return self.world.mean(np.asarray(theta, float), self.world.conditions).reshape(-1)
+
+    def pred_cov(self, theta):
+        return np.zeros((self.coef.shape[1],) * 2)
 
 
 def exact(n: int) -> tuple:
-    """The loop's interval formula with the exact mean in place of a surrogate."""
+    """The loop's interval (invert_gls) with the exact mean in place of a surrogate."""
     w = W.cliff()
-    lo, hi = np.array([6e4, 0.0]), np.array([3e5, 0.3])
+    model = ExactModel(w, np.array([6e4, 0.0]), np.array([3e5, 0.3]))
     rng = np.random.default_rng(11)
     hits, zs = [], []
     for _ in range(n):
         ybar, S, _ = W.measure(w, rng, 4)
-        Wm = np.linalg.inv(S)
-        f = partial(_mean, w)
-        r = SU.minimise_in_box(partial(_chi2, f, ybar, Wm), lo, hi, SU.space_filling(lo, hi, 9))
-        t, h = r.x, 1e-5 * (hi - lo)
-        J = np.column_stack([(f(t + e) - f(t - e)) / (2 * h[i]) for i, e in enumerate(np.diag(h))])
-        dof = len(ybar) - 2
-        sd = np.sqrt(np.diag(max(1.0, r.fun / dof) * np.linalg.inv(J.T @ Wm @ J)))
-        q = stats.t.ppf(0.95, dof)
-        hits.append(covers(t - q * sd, t + q * sd, w.truth))
-        zs.append((t - w.truth) / sd)
+        fit = SU.invert_gls(model, ybar, S)
+        hits.append(covers(fit["interval"][:, 0], fit["interval"][:, 1], w.truth))
+        zs.append((fit["theta"] - w.truth) / fit["sd"])
     return np.mean(hits, 0), np.std(zs, 0)
 
 
@@ -98,7 +99,7 @@ def boot(n: int, B: int) -> dict:
         ths = []
         for _ in range(B):
             coef = sur.coef + np.column_stack([L @ rng.standard_normal(k) for L in Lc])
-            s2 = SU.RepSurrogate(**{**sur.__dict__, "coef": coef})
+            s2 = replace(sur, coef=coef)
             ths.append(
                 SU.invert_gls(s2, pb.ybar + LS @ rng.standard_normal(len(S)), S, lo, hi, x0=th)["theta"]
             )
