@@ -245,7 +245,8 @@ LARGE_GOALS = {
     # bound 3.5 -> 4.0 deg; d40_X2_0.3_X3_0.05 3.47 -> 1.72 (image and exact keep different intervals);
     # d40_s15485927 (session 6) 0.25 -> 0.54
     40: (0.2, 0.85, 4.0, 0.6),  # measured 0.13, 92 %, 3.73; 0.49 (old deck, mean y': 0.13, 92 %, 2.55; 0.28)
-    60: (0.2, 0.85, 3.5, 0.4),  # measured 0.12, 8 of 8, 0.91; 0.01 (mean y': 0.08, 7 of 8, 2.77; 0.27)
+    # 60: re-recorded on the fixed deck (#11, session 7, -np 2): worst flank 0.91 -> 0.19 deg
+    60: (0.2, 0.85, 3.5, 0.4),  # measured 0.04, 8 of 8, 0.19; 0.01 (old deck: 0.12, 8 of 8, 0.91; 0.01)
 }
 
 
@@ -410,8 +411,9 @@ def test_image_agrees_with_exact_outline_on_large_piles():
 
 
 def test_every_flank_within_one_degree_at_60_grains_with_order_averaging():
-    """The literal per-flank goal of issue 3, met on the 60-grain pile by `--order-rule average`: no
-    single order's flip decides the angle there (the cv rule leaves one flank at 2.8 deg)."""
+    """The literal per-flank goal of issue 3 on the 60-grain pile with `--order-rule average`, where no
+    single order's flip decides the angle. On the fixed-deck pile both rules meet it (average 0.61, cv
+    0.19 deg); the cv rule once left a flank at 2.8 deg there (old deck, mean-y' slope before #14)."""
     ((name, g, spec, _),) = [p for p in _large_piles() if p[0].startswith("d60_")]
     paper = np.abs([p for p, _ in _flank_differences(g, spec, rule="average")])
-    assert paper.max() <= 1.0, (name, np.round(paper, 2))  # measured 0.20
+    assert paper.max() <= 1.0, (name, np.round(paper, 2))  # measured 0.61 (old deck 0.16)
