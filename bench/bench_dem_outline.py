@@ -116,9 +116,9 @@ def main(argv):
         "settings from one owner) or the old deck (before #11: atom IDs renumbered at every check, so "
         "the piles are not piles of the fixed model; the image-against-exact comparison holds for any "
         "pile). The tiny piles in tests/data were re-recorded on the fixed deck on 2026-12-16; "
-        "tests/data/large_piles were recorded on 2026-12-13 on the old deck; 8 of 9 were re-recorded on "
-        "the fixed deck on 2026-12-17/18 (25-50 min of LIGGGHTS each at -np 1), all but the 60-grain "
-        "pile, as the deck column says.",
+        "tests/data/large_piles were recorded on 2026-12-13 on the old deck; all 9 were re-recorded on "
+        "the fixed deck on 2026-12-17/18 (25-50 min of LIGGGHTS each at -np 1; the 60-grain pile 52 min "
+        "at -np 2), as the deck column says.",
         "",
         "Per flank, |difference| in degrees: median / 90th percentile / max / share within 1 deg. "
         f"Each pile is seen from {VIEWS} directions (8 flanks).",

@@ -151,6 +151,11 @@ def main():
         "",
         "## Changes",
         "",
+        "- 2026-12-18 (session 7): re-run after d60_s15485863 was re-recorded on the fixed deck (#11; all 9 "
+        "large piles now): DEM pile render MAE 2.485 -> 2.569 deg, worst 4.65 unchanged, within 1 deg "
+        "11 -> 6 %, line fit MAE 0.345 -> 0.186, line worst 2.14 -> 0.81, max tilt 2.7 -> 2.9 deg; every "
+        "other family unchanged. Time per image 18.7 and 19.2 ms median in two runs (load 1.5, nothing "
+        "beside it).",
         "- 2026-12-18 (session 6): re-run after d40_s15485927 was re-recorded on the fixed deck (#11): "
         "DEM pile render MAE 2.871 -> 2.485 deg, worst 4.68 -> 4.65, within 1 deg 6 -> 11 %, line fit "
         "0.349 -> 0.345; every other family unchanged. Time per image 28.7 and 30.3 ms median in two runs "

@@ -260,9 +260,8 @@ def main():
         "deck (#11: atom IDs and contact history kept, `delete_atoms ... compress no`; run settings from "
         "one owner) or the old deck (before #11: atom IDs renumbered at every check). 13 grains across: the "
         "tiny piles (tests/data, fixed deck). 20 grains: the `small` preset's piles (tests/data/small_piles, "
-        "fixed deck), where present. 30-60 grains: tests/data/large_piles (8 of 9 re-recorded on the "
-        "fixed deck, all but the 60-grain pile; an old-deck pile compares estimators on the same dump but "
-        "is not a pile of the fixed model).",
+        "fixed deck), where present. 30-60 grains: tests/data/large_piles (all 9 re-recorded on the "
+        "fixed deck).",
         "",
         "## View-to-view scatter per pile size",
         "",
