@@ -380,7 +380,7 @@ def test_image_reproduces_the_exact_outline_on_tiny_piles():
     strict=True,
     reason="issue 3's 1 deg per flank cannot hold on 13-grain tiny piles: the exact "
     "outline sampled half a step to the right moves the paper's angle by up "
-    "to 2.9 deg, the image by up to 13.2 deg (bench/dem_outline.md)",
+    "to 1.3 deg (3.5 with order averaging), the image by up to 13.2 deg (bench/dem_outline.md)",
 )
 def test_paper_method_within_one_degree_on_every_flank_of_tiny_piles():
     assert max(abs(p) for p, _ in _tiny_differences()) <= 1.0
