@@ -217,8 +217,14 @@ def run_ccd(
     help="closest: the paper's solution nearest the centre; desirability: Derringer–Suich",
 )
 @click.option("--no-write", is_flag=True, help="do not write [calibrated] into the study file")
+@click.option(
+    "--require-target",
+    is_flag=True,
+    help="stop (exit 2) when the model cannot reach the target inside the box, instead of verifying the "
+    "nearest setting",
+)
 @batch_options
-def optimize(study_path, verify, method, no_write, jobs, executor, scheduler, retry_failed):
+def optimize(study_path, verify, method, no_write, require_target, jobs, executor, scheduler, retry_failed):
     """Solve ŷ = target, show the level set, verify with piles, write [calibrated] into the study."""
     st = load(study_path)
     with terminate_as_interrupt():
@@ -229,6 +235,7 @@ def optimize(study_path, verify, method, no_write, jobs, executor, scheduler, re
             verify=verify,
             method=method,
             write_back=not no_write,
+            require_target=require_target,
         )
     echo_result(st, s)
 
@@ -346,8 +353,10 @@ def calibrate(
             on_stage=lambda name, s: echo_result(st, s),
         )
     t = out["summary"]
+    reached = out["optimize"].target_reached
     click.echo(
-        f"route finished: {t['piles']} piles ({t['dem_runs']} new DEM runs) in {t['wall_s']:.0f} s; "
+        f"route finished{'' if reached else ' WITHOUT reaching the target (see optimize above)'}: "
+        f"{t['piles']} piles ({t['dem_runs']} new DEM runs) in {t['wall_s']:.0f} s; "
         f"`snowcal report --study {study_path}` writes the HTML report"
     )
 

@@ -33,6 +33,7 @@ from calib.stats.optimize import (
     closest_to_centre,
     desirability_optimum,
     level_set,
+    nearest_achievable,
     verification_band,
 )
 from calib.viz.plots_route import verification_plot
@@ -52,9 +53,14 @@ def optimize(
     method: str = "closest",
     alpha: float = 0.05,
     write_back: bool = True,
+    require_target: bool = False,
 ) -> OptimumResult:
     """Solve ŷ = target (closest to centre and desirability), sample the level set, verify with K piles,
-    and write `[calibrated]` into the study file."""
+    and write `[calibrated]` into the study file.
+
+    A target the model cannot reach inside the box is a finding, not bad input: the nearest setting is
+    verified and reported with the gap, and `[calibrated]` is not written (`require_target` refuses instead).
+    """
     t0 = time.perf_counter()
     model, s, d = load_ccd_model(study, "optimize")
     factors = s.factors
@@ -63,26 +69,40 @@ def optimize(
     if method not in ("closest", "desirability"):
         raise UserError(f"--method {method}: use closest or desirability")
     out = fresh(study, "optimize")
+    warnings, unreached = [], None
     try:
         check_target(model, target, observed=d["angle_deg"], response="angle of repose (°)")
     except UserError as err:
-        raise UserError(
-            f"optimize: {err}; then re-run `snowcal run-pb` … `run-ccd` (or choose the X0 range with "
-            "`snowcal scan-cohesion`)"
-        ) from None
-    closest = closest_to_centre(model, target, ranges=ranges)
-    desir = desirability_optimum(model, target, ranges=ranges)
-    chosen = closest if method == "closest" else desir
-    ls = level_set(model, target, ranges=ranges, alpha=alpha)
-    ext = ls.extents.copy()
-    ext.index.name = "factor"
-    ext.to_csv(out / "level_set_extents.csv")
-    ls.points.to_csv(out / "level_set_points.csv", index=False)
-    level_set_plot(ls, out / "level_set.png")
+        unreached = (
+            f"{err}; then re-run `snowcal run-pb` … `run-ccd` "
+            "(or choose the X0 range with `snowcal scan-cohesion`)"
+        )
+        if require_target:
+            raise UserError(f"optimize: {unreached}") from None
+    if unreached is None:
+        closest = closest_to_centre(model, target, ranges=ranges)
+        desir = desirability_optimum(model, target, ranges=ranges)
+        chosen = closest if method == "closest" else desir
+        ls = level_set(model, target, ranges=ranges, alpha=alpha)
+        ext = ls.extents.copy()
+        ext.index.name = "factor"
+        ext.to_csv(out / "level_set_extents.csv")
+        ls.points.to_csv(out / "level_set_points.csv", index=False)
+        level_set_plot(ls, out / "level_set.png")
+        optima, n_level, n_band, plots = [closest, desir], len(ls.points), len(ls.band), ["level_set.png"]
+    else:
+        chosen = nearest_achievable(model, target, ranges=ranges)
+        closest = desir = None
+        ext, optima, n_level, n_band, plots = pd.DataFrame(), [chosen], 0, 0, []
+        warnings.append(
+            f"TARGET NOT REACHED: {unreached}. The nearest the model reaches inside the box is "
+            f"{chosen.predicted:.2f}° ({chosen.predicted - target:+.2f}° from the target); [calibrated] is "
+            "not written" + ("; the verification piles are run there" if verify > 0 else "")
+        )
     pi = model.predict_interval(np.array([[chosen.coded[f] for f in factors]]), alpha).iloc[0]
     values = all_values(study, {**s.fixed, **chosen.actual})
-    solutions_table([closest, desir], factors).to_csv(out / "solutions.csv", index=False)
-    verification, warnings, results = {"piles": 0}, [], []
+    solutions_table(optima, factors).to_csv(out / "solutions.csv", index=False)
+    verification, results = {"piles": 0}, []
     if verify > 0:
         if run is None:
             raise UserError("optimize: verification needs a runner")
@@ -114,28 +134,29 @@ def optimize(
                 f"{failure_text(vt, 'pile')}; the optimum lies on a cliff, narrow the ranges"
             )
     written = None
-    if write_back and study_file is not None:
+    if write_back and study_file is not None and unreached is None:
         written = str(write_calibrated(study_file, values))
     result = OptimumResult(
         target_deg=target,
-        method=method,
+        method=method if unreached is None else chosen.method,
+        target_reached=unreached is None,
         factors=factors,
         solution=dataclasses.asdict(chosen),
-        closest_to_centre=dataclasses.asdict(closest),
-        desirability=dataclasses.asdict(desir),
+        closest_to_centre=dataclasses.asdict(closest) if closest else {},
+        desirability=dataclasses.asdict(desir) if desir else {},
         predicted_deg=float(pi["mean"]),
         prediction_interval_deg=[float(pi["lower"]), float(pi["upper"])],
         pi_alpha=alpha,
         level_set_extents={f: {c: float(v) for c, v in row.items()} for f, row in ext.iterrows()},
-        level_set_points=len(ls.points),
-        band_points=len(ls.band),
+        level_set_points=n_level,
+        band_points=n_band,
         calibrated=with_units(values),
         fixed_at_middle=s.fixed,
         verification=verification,
         warnings=warnings,
         study_file_written=written,
-        non_uniqueness_note=NON_UNIQUENESS_NOTE,
-        plots=["level_set.png"] + (["verification.png"] if verify > 0 else []),
+        non_uniqueness_note=NON_UNIQUENESS_NOTE if unreached is None else "",
+        plots=plots + (["verification.png"] if verify > 0 else []),
         **accounting(results, t0),
     )
     return finish(result, out)

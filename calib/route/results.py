@@ -399,11 +399,14 @@ class OptimumResult(StageResult):
     verification: {'piles', 'n_ok', 'mean_deg', 'sd_deg', 'sem_deg', 'left_mean_deg', 'right_mean_deg',
     'left_minus_right_deg', 'error_deg', 'error_ci95_deg', 'relative_error_pct',
     'within_prediction_interval', 'band_deg', 'within_band'} ({'piles': 0} without verification); band_deg is
-    the band for the mean of the n_ok piles (σ²/K + se_fit²); study_file_written (path or None)."""
+    the band for the mean of the n_ok piles (σ²/K + se_fit²); study_file_written (path or None).
+    target_reached False: the model cannot reach the target inside the box; solution is the nearest
+    setting (method 'nearest_achievable'), there is no level set and nothing is written."""
 
     STAGE: ClassVar[str] = "optimize"
     target_deg: float
     method: str = "closest"
+    target_reached: bool = True
     factors: list[str]
     solution: dict
     closest_to_centre: dict = field(default_factory=dict)
@@ -426,15 +429,21 @@ class OptimumResult(StageResult):
             f"optimum for {self.target_deg:g} deg ({self.method}): predicted {self.predicted_deg:.2f} deg, "
             f"95 % PI {lo:.2f}–{hi:.2f}"
         )
-        s.line(
-            "level set ŷ = target (actual units): "
-            + "; ".join(
-                f"{f} {e['level_min_actual']:.4g}–{e['level_max_actual']:.4g} "
-                f"(PI band {e['band_min_actual']:.4g}–"
-                f"{e['band_max_actual']:.4g})"
-                for f, e in self.level_set_extents.items()
+        if not self.target_reached:
+            s.line(
+                f"TARGET NOT REACHED inside the box: the nearest prediction is {self.predicted_deg:.2f} deg "
+                f"({self.predicted_deg - self.target_deg:+.2f}); no level set"
             )
-        )
+        else:
+            s.line(
+                "level set ŷ = target (actual units): "
+                + "; ".join(
+                    f"{f} {e['level_min_actual']:.4g}–{e['level_max_actual']:.4g} "
+                    f"(PI band {e['band_min_actual']:.4g}–"
+                    f"{e['band_max_actual']:.4g})"
+                    for f, e in self.level_set_extents.items()
+                )
+            )
         v = self.verification
         if v.get("piles"):
             ci = v.get("error_ci95_deg")
@@ -451,7 +460,8 @@ class OptimumResult(StageResult):
                     f"band for a mean of {v['n_ok']} piles: {band[0]:.2f} … {band[1]:.2f} deg — the mean is "
                     + ("inside" if v.get("within_band") else "OUTSIDE")
                 )
-        s.line("calibrated: " + ", ".join(f"{k}={val:.5g}" for k, val in self.calibrated.items()))
+        label = "calibrated" if self.target_reached else "nearest setting (not written)"
+        s.line(f"{label}: " + ", ".join(f"{k}={val:.5g}" for k, val in self.calibrated.items()))
         if self.study_file_written:
             s.line(f"wrote [calibrated] to {self.study_file_written}")
         return self._warnings(s)

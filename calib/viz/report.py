@@ -279,8 +279,12 @@ def _route_section(study: Study, stage: str) -> dict | None:
         )
     else:  # optimize
         v = s["verification"]
+        reached = s.get("target_reached", True)
         facts = {
             "target (°)": s["target_deg"],
+            "target reached inside the box": "yes"
+            if reached
+            else "NO: the nearest setting is shown and was not written",
             "method": s["method"],
             "predicted (°)": s["predicted_deg"],
             "95 % prediction interval (°)": " – ".join(f"{x:.2f}" for x in s["prediction_interval_deg"]),
@@ -300,10 +304,11 @@ def _route_section(study: Study, stage: str) -> dict | None:
                     "relative error %": v["relative_error_pct"],
                 }
             )
-        notes.append(s["non_uniqueness_note"])
+        if reached:
+            notes.append(s["non_uniqueness_note"])
         tables.append(
             (
-                "Calibrated parameter set",
+                "Calibrated parameter set" if reached else "Nearest setting to the target (not calibrated)",
                 table_html(
                     pd.DataFrame(
                         [

@@ -241,7 +241,21 @@ def test_target_outside_every_response(study_path):
     route.run_ccd(st, run, centre=4, max_rounds=0)
     st_far = st.with_values(target={"angle_deg": 70.0, "sd_deg": 2.5})
     with pytest.raises(UserError, match="outside every angle of repose"):
-        route.optimize(st_far, run, verify=0)
+        route.optimize(st_far, run, verify=0, require_target=True)
+    # by default the nearest setting is verified and reported, and nothing is written
+    before = study_path.read_text()
+    s = route.optimize(st_far, run, study_file=study_path, verify=2)
+    assert s["target_reached"] is False and s["method"] == "nearest_achievable"
+    assert s["study_file_written"] is None and study_path.read_text() == before
+    assert s["level_set_points"] == 0 and s["verification"]["n_ok"] == 2
+    assert any("TARGET NOT REACHED" in w and "outside every angle of repose" in w for w in s["warnings"])
+    assert s["predicted_deg"] < 70.0
+    out = route.results_dir(st_far, "optimize")
+    assert (out / "verification.csv").is_file() and not (out / "level_set_extents.csv").exists()
+    from calib.viz.report import write_report
+
+    html = write_report(st_far).read_text()
+    assert "NO: the nearest setting" in html and "Nearest setting to the target" in html
 
 
 def test_scan_suggests_a_range_off_the_cliff(study_path):

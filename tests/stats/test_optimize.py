@@ -9,6 +9,7 @@ from calib.stats.optimize import (
     desirability_optimum,
     desirability_target,
     level_set,
+    nearest_achievable,
 )
 from calib.stats.rsm import QuadraticRSM
 
@@ -70,6 +71,42 @@ def test_target_outside_responses():
     assert "\n" not in str(err.value) and "high end of A" in str(err.value)
     with pytest.raises(UserError, match="low end of A"):
         closest_to_centre(m, 20.0)
+
+
+def test_nearest_achievable_is_the_box_extreme():
+    # exact quadratic 30 + 3A + 2B − A²: over [−1, 1]² its max is 34 at (1, 1), its min 24 at (−1, −1)
+    d = central_composite(F, n_centre=5)
+    X = d[F]
+    y = 30 + 3 * X.A + 2 * X.B - X.A**2 + np.random.default_rng(2).normal(0, 1e-4, len(d))
+    m = QuadraticRSM(F).fit(X, y)
+    hi = nearest_achievable(m, 40.0, ranges={"A": (0, 1), "B": (10, 20)})
+    assert hi.coded == pytest.approx({"A": 1.0, "B": 1.0}, abs=1e-4) and hi.predicted == pytest.approx(
+        34, abs=1e-3
+    )
+    assert hi.actual["B"] == pytest.approx(20.0, abs=1e-3) and hi.method == "nearest_achievable"
+    lo = nearest_achievable(m, 10.0)
+    assert lo.coded == pytest.approx({"A": -1.0, "B": -1.0}, abs=1e-4) and lo.predicted == pytest.approx(
+        24, abs=1e-3
+    )
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_nearest_achievable_matches_a_grid_search(seed):
+    # a model fitted to noisy samples of another surface (interior maximum possible): the optimiser's
+    # ŷ must equal a dense grid's best ŷ over the box
+    rng = np.random.default_rng(seed)
+    d = central_composite(F, n_centre=4)
+    X = d[F]
+    y = 35 + 2 * np.sin(1.3 * X.A + 0.4) - 1.5 * (X.B - 0.3) ** 2 + rng.normal(0, 0.5, len(d))
+    m = QuadraticRSM(F).fit(X, y)
+    g = np.linspace(-1, 1, 401)
+    A, B = np.meshgrid(g, g)
+    yg = m.predict(np.column_stack([A.ravel(), B.ravel()]))
+    for target in (yg.max() + 3, yg.min() - 3):
+        o = nearest_achievable(m, target)
+        best = yg.max() if target > yg.max() else yg.min()
+        assert o.predicted == pytest.approx(best, abs=2e-3)
+        assert max(abs(v) for v in o.coded.values()) <= 1 + 1e-9
 
 
 def test_plots(tmp_path):
