@@ -319,3 +319,19 @@ def test_cli_calibrate_and_report_with_fake_runner(study_path, monkeypatch):
     fake.clog_above = 1.3e5
     r = CliRunner().invoke(main, ["run-pb", "--study", str(study_path)])
     assert r.exit_code == 2 and "have no angle" in r.output
+
+
+def test_cli_optimize_unreachable_target(study_path, monkeypatch):
+    from calib.cli import main
+
+    fake = FakeRunner()
+    monkeypatch.setattr(route, "make_runner", lambda st, **kw: fake)
+    r = CliRunner().invoke(main, ["calibrate", "--study", str(study_path), "--quick"])
+    assert r.exit_code == 0, r.output
+    study_path.write_text(re.sub(rf"angle_deg = {TARGET}\b", "angle_deg = 70.0", study_path.read_text()))
+    r = CliRunner().invoke(main, ["optimize", "--study", str(study_path), "--require-target"])
+    assert r.exit_code == 2 and "outside every angle of repose" in r.output
+    assert len(r.output.strip().splitlines()) == 1
+    r = CliRunner().invoke(main, ["optimize", "--study", str(study_path), "--verify", "1"])
+    assert r.exit_code == 0, r.output
+    assert "TARGET NOT REACHED" in r.output and "nearest setting (not written)" in r.output
