@@ -10,6 +10,7 @@ import pandas as pd
 
 from calib.errors import UserError
 from calib.model.study import PARAM_KEYS, Study
+from calib.route.ccd import PHYSICAL_BOUNDS
 from calib.route.results import AscentResult, ScreeningResult
 from calib.route.stage import (
     RunFn,
@@ -35,9 +36,14 @@ def run_ascent(
     replicates: int = 1,
     factors: list[str] | None = None,
     max_factors: int = 4,
+    beyond: int = 0,
 ) -> AscentResult:
     """Steepest ascent over the PB-significant factors toward the target; the best step's neighbours become
-    the CCD low/high (written to results/ascent/ccd_ranges.json)."""
+    the CCD low/high (written to results/ascent/ccd_ranges.json).
+
+    With `beyond` > 0, when the path's last step is the closest and still short of the target, up to that
+    many more steps run past the screening box (same spacing, inside physical bounds) — the paper's ascent
+    goes on until the response passes the target."""
     t0 = time.perf_counter()
     pb = read_stage(study, "pb", "ascent")
     target = study.target["angle_deg"]
@@ -48,10 +54,25 @@ def run_ascent(
         raise UserError("ascent: every chosen factor has zero effect; the screening found no direction")
     current = pb.mean_angle_deg
     out = fresh(study, "ascent")
-    path = D.ascent_path(effects, current, target, ranges, steps=steps, start=start)
+    full = D.ascent_path(effects, current, target, ranges, steps=steps, start=start, beyond=beyond)
+    path = full.iloc[:steps]
     specs, extra = row_specs(study, path, "step", path["step"], replicates)
     results = run(specs, f"ascent ({len(specs)} piles)")
     table = run_rows(results, extra)
+    y = path.merge(per_step(table), left_on="step", right_index=True)["angle_deg"].to_numpy(float)
+    more = past_the_box(full.iloc[steps:], chosen) if short_at_the_end(y, target, current) else full.iloc[:0]
+    if len(more):
+        specs, extra = row_specs(study, more, "step", more["step"], replicates)
+        results = results + run(specs, f"ascent past the box ({len(specs)} piles)")
+        table = pd.concat([table, run_rows(results[-len(specs) :], extra)], ignore_index=True)
+        path = full.iloc[: steps + len(more)]
+        warnings.append(
+            f"the end of the path was still short of the target: {len(more)} step(s) ran past the "
+            "screening box (--beyond)"
+            + ("; the next one leaves the physical bounds" if len(more) < beyond else "")
+        )
+    elif beyond and short_at_the_end(y, target, current):
+        warnings.append("the path could not go past the box: its next step leaves the physical bounds")
     table.to_csv(out / "runs.csv", index=False)
     steps_df = path.merge(per_step(table), left_on="step", right_index=True)
     steps_df.to_csv(out / "path.csv", index=False)
@@ -104,6 +125,24 @@ def run_ascent(
         **accounting(results, t0),
     )
     return finish(result, out)
+
+
+def short_at_the_end(y: np.ndarray, target: float, current: float) -> bool:
+    """True when the path's last step is the one closest to the target and has not passed it."""
+    if not np.isfinite(y).any() or not np.isfinite(y[-1]):
+        return False
+    sgn_t = np.sign(target - current) or 1.0
+    return int(np.nanargmin(np.abs(y - target))) == len(y) - 1 and sgn_t * (target - y[-1]) > 0
+
+
+def past_the_box(extra: pd.DataFrame, chosen: list[str]) -> pd.DataFrame:
+    """The leading steps of `extra` whose moving factors stay inside the physical bounds."""
+    ok = np.ones(len(extra), bool)
+    for f in chosen:
+        lo, hi = PHYSICAL_BOUNDS[f]
+        ok &= ((extra[f] >= lo) & (extra[f] <= hi)).to_numpy()
+    n = int(np.argmin(ok)) if not ok.all() else len(ok)
+    return extra.iloc[:n]
 
 
 def choose_factors(

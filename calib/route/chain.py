@@ -26,6 +26,7 @@ def run_route(
     pb_replicates: int = 1,
     steps: int = 6,
     ascent_replicates: int = 1,
+    beyond: int = 0,
     centre: int = 14,
     alpha: str | float = "rotatable",
     bounds: str = "refuse",
@@ -44,7 +45,7 @@ def run_route(
         stages.append(("scan", lambda: scan_cohesion(study, run, points=scan_points)))
     stages += [
         ("pb", lambda: run_pb(study, run, design=design, replicates=pb_replicates, x0_from_scan=scan)),
-        ("ascent", lambda: run_ascent(study, run, steps=steps, replicates=ascent_replicates)),
+        ("ascent", lambda: run_ascent(study, run, steps=steps, replicates=ascent_replicates, beyond=beyond)),
         (
             "ccd",
             lambda: run_ccd(

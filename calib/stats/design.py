@@ -198,13 +198,15 @@ def ascent_path(
     steps: int = 6,
     start: str = "edge",
     proportional: bool = True,
+    beyond: int = 0,
 ) -> pd.DataFrame:
     """Steepest ascent/descent path toward target, in actual units (one row per step, factors not in
     effects at centre).
 
     Direction per factor = sign(effect)·sign(target − current). The factor with the largest |effect| moves
     over its whole coded range ('edge': −1 → +1 across the steps) or half of it ('centre': 0 → +1);
-    the others move in proportion to |effect| (or equally when proportional=False).
+    the others move in proportion to |effect| (or equally when proportional=False). `beyond` more steps
+    continue the line past +1 with the same spacing, outside the screening box.
     """
     _check_ranges(ranges)
     if steps < 2:
@@ -214,16 +216,19 @@ def ascent_path(
         raise UserError(f"--ranges: no range for factor(s) {', '.join(missing)}")
     if start not in ("edge", "centre"):
         raise ValueError("start must be 'edge' or 'centre'")
+    if beyond < 0:
+        raise UserError(f"ascent: --beyond must be ≥ 0, got {beyond}")
     sgn_t = np.sign(target - current) or 1.0
     emax = max(abs(e) for e in effects.values()) or 1.0
     s = np.linspace(-1.0 if start == "edge" else 0.0, 1.0, steps)
+    s = np.concatenate([s, 1.0 + (s[1] - s[0]) * np.arange(1, beyond + 1)])
     coded = {}
     for f in ranges:
         e = effects.get(f, 0.0)
         scale = abs(e) / emax if proportional else float(e != 0)
         coded[f] = np.sign(e) * sgn_t * scale * s
     df = to_actual(pd.DataFrame(coded), ranges)
-    df.insert(0, "step", np.arange(1, steps + 1))
+    df.insert(0, "step", np.arange(1, len(s) + 1))
     return df
 
 
@@ -240,7 +245,7 @@ def pick_ccd_ranges(path: pd.DataFrame, responses, target: float) -> dict:
     if b in (0, len(path) - 1):
         warnings.append(
             f"step {b + 1} (an end of the path) is closest to {target}; "
-            "the target may lie beyond the path — extend it"
+            "the target may lie beyond the path — extend it (ascent --beyond N)"
         )
     lo_row, hi_row = path.iloc[max(b - 1, 0)], path.iloc[min(b + 1, len(path) - 1)]
     factors = [c for c in path.columns if c != "step"]

@@ -326,7 +326,7 @@ def test_cli_optimize_unreachable_target(study_path, monkeypatch):
 
     fake = FakeRunner()
     monkeypatch.setattr(route, "make_runner", lambda st, **kw: fake)
-    r = CliRunner().invoke(main, ["calibrate", "--study", str(study_path), "--quick"])
+    r = CliRunner().invoke(main, ["calibrate", "--study", str(study_path), "--quick", "--beyond", "2"])
     assert r.exit_code == 0, r.output
     study_path.write_text(re.sub(rf"angle_deg = {TARGET}\b", "angle_deg = 70.0", study_path.read_text()))
     r = CliRunner().invoke(main, ["optimize", "--study", str(study_path), "--require-target"])
@@ -335,3 +335,28 @@ def test_cli_optimize_unreachable_target(study_path, monkeypatch):
     r = CliRunner().invoke(main, ["optimize", "--study", str(study_path), "--verify", "1"])
     assert r.exit_code == 0, r.output
     assert "TARGET NOT REACHED" in r.output and "nearest setting (not written)" in r.output
+
+
+@pytest.mark.parametrize("target, best_past_box", [(35.0, True), (5.0, True), (24.0, False)])
+def test_ascent_beyond_the_box(study_path, target, best_past_box):
+    # truth() is monotone in X0 (the largest PB effect): a target past the screening box's end is reached
+    # by steps beyond it; a descent stops before X0 would go below 0; a target inside the path adds no step
+    st = load(study_path)
+    run = FakeRunner()
+    route.run_pb(st, run)
+    st_t = st.with_values(target={"angle_deg": target, "sd_deg": 2.5})
+    base = route.run_ascent(st_t, run)
+    a = route.run_ascent(st_t, run, beyond=4)
+    path = a["path"]
+    assert [r["step"] for r in path[:6]] == [r["step"] for r in base["path"]]
+    if not best_past_box:
+        assert len(path) == 6 and a["best_step"] == base["best_step"] < 6
+        return
+    assert base["best_step"] == 6 and len(path) > 6 and a["best_step"] > 6
+    assert abs(a["best_angle_deg"] - target) < abs(base["best_angle_deg"] - target)
+    assert all(r["X0"] >= 0 for r in path)
+    assert any("past the screening box" in w for w in a["warnings"])
+    lo, hi = a["ccd"]["ranges"]["X0"]
+    assert lo <= a["ccd"]["centre"]["X0"] <= hi
+    if target < 10:
+        assert len(path) < 10 and any("physical bounds" in w for w in a["warnings"])

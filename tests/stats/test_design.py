@@ -114,3 +114,17 @@ def test_ascent_path_direction_and_pick():
     assert pick["ranges"]["X1"][0] < pick["ranges"]["X1"][1]
     assert "X3" not in pick["ranges"]
     assert D.pick_ccd_ranges(p, [30, 31, 32, 33, 34, 35], 40.75)["warnings"]
+
+
+def test_ascent_path_beyond_the_box_continues_the_line():
+    r = {"X0": (0.0, 0.6), "X1": (0.1, 0.5)}
+    eff = {"X0": 4.0, "X1": -2.0}
+    p = D.ascent_path(eff, current=35.0, target=40.75, ranges=r, steps=6)
+    q = D.ascent_path(eff, current=35.0, target=40.75, ranges=r, steps=6, beyond=3)
+    assert len(q) == 9 and list(q["step"]) == list(range(1, 10))
+    assert np.allclose(q.iloc[:6][["X0", "X1"]], p[["X0", "X1"]])
+    for f in ("X0", "X1"):  # equal spacing on, past the box's +1
+        assert np.allclose(np.diff(q[f]), np.diff(q[f])[0])
+    assert q["X0"].iloc[-1] == pytest.approx(0.6 + 3 * 0.12) and q["X1"].iloc[-1] < r["X1"][0]
+    with pytest.raises(UserError, match="beyond"):
+        D.ascent_path(eff, 35.0, 40.75, r, beyond=-1)
