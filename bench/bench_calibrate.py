@@ -28,6 +28,9 @@ from calib.cli.common import progress_bar  # noqa: E402
 from calib.model.presets import init_study  # noqa: E402
 from calib.model.study import load  # noqa: E402
 
+sys.path.insert(0, str(HERE))
+from recorded import kept_changes  # noqa: E402
+
 TINY = {
     "target": 24.0,
     "x0": (1.2e5, 1.0e5, 1.4e5),
@@ -121,6 +124,11 @@ def main(argv=None) -> int:
         f"- CCD: {ccd['n_design_runs']} design runs, {len(ccd['groups'])} group(s); {ccd['outlier_stop']}; "
         f"final R² {ccd['model']['r2']:.3f}, pred R² {ccd['model']['pred_r2']:.3f}, lack-of-fit p "
         f"{lof_p if lof_p is None else round(lof_p, 3)}",
+        (
+            "- **Target not reached inside the box**: the nearest setting was verified, nothing written"
+            if not out["optimize"].get("target_reached", True)
+            else "- Target reached inside the box"
+        ),
         f"- Predicted angle at the optimum {out['optimize']['predicted_deg']:.2f}° (95 % PI "
         f"{out['optimize']['prediction_interval_deg'][0]:.2f}–{out['optimize']['prediction_interval_deg'][1]:.2f}°)",
         f"- **Verification: {v['n_ok']}/{v['piles']} piles, mean {v['mean_deg']:.2f}° (left−right "
@@ -135,6 +143,8 @@ def main(argv=None) -> int:
         "counts (PB 12 + ascent 6 + CCD 38 + re-runs + 3 verification ≈ 60–70 piles of ~1 min/core).",
         "",
     ]
+    # the hand-written sections (Changes, the make demo runs) stay when the table is regenerated
+    lines += kept_changes(Path(a.out))
     Path(a.out).write_text("\n".join(lines))
     print("\n".join(lines))
     return 0
