@@ -83,17 +83,18 @@ def nearest_achievable(
     model: QuadraticRSM, target: float, box: float = 1.0, ranges=None, starts: int = 10, seed: int = 0
 ) -> Optimum:
     """The setting inside the coded box whose ŷ is nearest the target: the box's arg-max (or arg-min) of ŷ
-    when the target lies beyond the model's range there; there is no level set to choose from then."""
+    when the target lies beyond the model's range there. Ties (ŷ reaches the target: the observations did
+    not, the model extrapolates) go to the start nearest the centre."""
     k = len(model.factors)
     rng = np.random.default_rng(seed)
     f = lambda x: float((model.predict(x[None, :])[0] - target) ** 2)
     jac = lambda x: 2 * (float(model.predict(x[None, :])[0]) - target) * model.gradient(x)
-    best = None
-    for x0 in np.vstack([np.zeros(k), rng.uniform(-box, box, (starts, k))]):
-        r = optimize.minimize(f, x0, jac=jac, bounds=[(-box, box)] * k, method="L-BFGS-B")
-        if best is None or r.fun < best.fun - 1e-12:
-            best = r
-    x = best.x
+    runs = [
+        optimize.minimize(f, x0, jac=jac, bounds=[(-box, box)] * k, method="L-BFGS-B")
+        for x0 in np.vstack([np.zeros(k), rng.uniform(-box, box, (starts, k))])
+    ]
+    floor = min(r.fun for r in runs)
+    x = min((r.x for r in runs if r.fun <= floor + 1e-9), key=lambda v: float(v @ v))
     return Optimum(
         dict(zip(model.factors, map(float, x))),
         _actual(model, x, ranges),

@@ -90,6 +90,14 @@ def test_nearest_achievable_is_the_box_extreme():
     )
 
 
+def test_nearest_achievable_on_a_reachable_target_goes_nearest_the_centre():
+    # when ŷ does reach the target (only the observations did not), the tie goes to the centre
+    m = _model()
+    o = nearest_achievable(m, 41.0)
+    assert o.predicted == pytest.approx(41.0, abs=1e-4)
+    assert o.distance <= closest_to_centre(m, 41.0).distance + 0.05
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_nearest_achievable_matches_a_grid_search(seed):
     # a model fitted to noisy samples of another surface (interior maximum possible): the optimiser's
