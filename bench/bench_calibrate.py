@@ -125,7 +125,8 @@ def main(argv=None) -> int:
         f"final R² {ccd['model']['r2']:.3f}, pred R² {ccd['model']['pred_r2']:.3f}, lack-of-fit p "
         f"{lof_p if lof_p is None else round(lof_p, 3)}",
         (
-            "- **Target not reached inside the box**: the nearest setting was verified, nothing written"
+            "- **Target not reached inside the box**: nothing written; the verification (if any) is at "
+            "the nearest setting"
             if not out["optimize"].get("target_reached", True)
             else "- Target reached inside the box"
         ),
@@ -135,12 +136,17 @@ def main(argv=None) -> int:
         f"{v['left_minus_right_deg']:.2f}°), SEM {v['sem_deg']:.2f}°, error to target {v['error_deg']:+.2f}°"
         + (f" (95 % CI {ci[0]:+.2f} … {ci[1]:+.2f}°)" if ci else "")
         + "**",
-        "- Calibrated: " + ", ".join(f"{k} = {val:.4g}" for k, val in out["optimize"]["calibrated"].items()),
+        (
+            "- Calibrated: "
+            if out["optimize"].get("target_reached", True)
+            else "- Nearest setting (not written): "
+        )
+        + ", ".join(f"{k} = {val:.4g}" for k, val in out["optimize"]["calibrated"].items()),
         "",
         "Tiny-preset angles are grain-scale toys (about 13 grains across the platform); these numbers "
         "measure the cost and the plumbing of the route, not the quality of a calibration. "
         "`--preset small` gives the demo's "
-        "counts (PB 12 + ascent 6 + CCD 38 + re-runs + 3 verification ≈ 60–70 piles of ~1 min/core).",
+        "counts (PB 12 + ascent 6 + CCD 22–38 + re-runs + 3 verification ≈ 45–70 piles of ~1 min/core).",
         "",
     ]
     # the hand-written sections (Changes, the make demo runs) stay when the table is regenerated

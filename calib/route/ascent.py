@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 
 from calib.errors import UserError
+from calib.model import physics
 from calib.model.study import PARAM_KEYS, Study
 from calib.route.ccd import PHYSICAL_BOUNDS
 from calib.route.results import AscentResult, ScreeningResult
@@ -60,19 +61,22 @@ def run_ascent(
     results = run(specs, f"ascent ({len(specs)} piles)")
     table = run_rows(results, extra)
     y = path.merge(per_step(table), left_on="step", right_index=True)["angle_deg"].to_numpy(float)
-    more = past_the_box(full.iloc[steps:], chosen) if short_at_the_end(y, target, current) else full.iloc[:0]
+    short = short_at_the_end(y, target, current)
+    more = past_the_box(study, full.iloc[steps:], chosen) if short else full.iloc[:0]
     if len(more):
         specs, extra = row_specs(study, more, "step", more["step"], replicates)
         results = results + run(specs, f"ascent past the box ({len(specs)} piles)")
         table = pd.concat([table, run_rows(results[-len(specs) :], extra)], ignore_index=True)
         path = full.iloc[: steps + len(more)]
+    if short:
         warnings.append(
             f"the end of the path was still short of the target: {len(more)} step(s) ran past the "
-            "screening box (--beyond)"
-            + ("; the next one leaves the physical bounds" if len(more) < beyond else "")
+            "screening box"
+            + ("; the next one leaves the physical or deck limits" if len(more) < beyond else "")
+            if beyond
+            else "the end of the path is still short of the target: `--beyond N` runs up to N steps past "
+            "the screening box"
         )
-    elif beyond and short_at_the_end(y, target, current):
-        warnings.append("the path could not go past the box: its next step leaves the physical bounds")
     table.to_csv(out / "runs.csv", index=False)
     steps_df = path.merge(per_step(table), left_on="step", right_index=True)
     steps_df.to_csv(out / "path.csv", index=False)
@@ -113,6 +117,8 @@ def run_ascent(
         current_angle_deg=current,
         direction={f: int(np.sign(e) * (np.sign(target - current) or 1)) for f, e in effects.items()},
         steps=steps,
+        beyond=beyond,
+        steps_past_box=len(more),
         start=start,
         replicates=replicates,
         target_deg=target,
@@ -129,19 +135,27 @@ def run_ascent(
 
 def short_at_the_end(y: np.ndarray, target: float, current: float) -> bool:
     """True when the path's last step is the one closest to the target and has not passed it."""
-    if not np.isfinite(y).any() or not np.isfinite(y[-1]):
+    if not np.isfinite(y[-1]):
         return False
     sgn_t = np.sign(target - current) or 1.0
     return int(np.nanargmin(np.abs(y - target))) == len(y) - 1 and sgn_t * (target - y[-1]) > 0
 
 
-def past_the_box(extra: pd.DataFrame, chosen: list[str]) -> pd.DataFrame:
-    """The leading steps of `extra` whose moving factors stay inside the physical bounds."""
-    ok = np.ones(len(extra), bool)
-    for f in chosen:
-        lo, hi = PHYSICAL_BOUNDS[f]
-        ok &= ((extra[f] >= lo) & (extra[f] <= hi)).to_numpy()
-    n = int(np.argmin(ok)) if not ok.all() else len(ok)
+def past_the_box(study: Study, extra: pd.DataFrame, chosen: list[str]) -> pd.DataFrame:
+    """The leading steps of `extra` whose moving factors stay inside the physical bounds and that the deck
+    accepts (e.g. a restitution above LIGGGHTS' floor, or the realised one's)."""
+    n = 0
+    for i in range(len(extra)):
+        vals = {f: float(extra.iloc[i][f]) for f in chosen}
+        if any(not PHYSICAL_BOUNDS[f][0] <= v <= PHYSICAL_BOUNDS[f][1] for f, v in vals.items()):
+            break
+        if any(f in ("X1", "X4") and v <= physics.LIGGGHTS_MIN_RESTITUTION for f, v in vals.items()):
+            break
+        try:
+            row_specs(study, extra.iloc[i : i + 1], "step", extra["step"].iloc[i : i + 1], 1)
+        except UserError:
+            break
+        n += 1
     return extra.iloc[:n]
 
 

@@ -39,6 +39,15 @@ from calib.stats.optimize import (
 from calib.viz.plots_route import verification_plot
 from calib.viz.plots_stats import level_set_plot
 
+OUTPUTS = (
+    "solutions.csv",
+    "level_set_extents.csv",
+    "level_set_points.csv",
+    "level_set.png",
+    "verification.csv",
+    "verification.png",
+    "partial.json",
+)
 NON_UNIQUENESS_NOTE = (
     "ŷ = target is a (k−1)-dimensional surface: every point of the level set predicts the "
     "target; the extents show how far each parameter can move"
@@ -69,6 +78,8 @@ def optimize(
     if method not in ("closest", "desirability"):
         raise UserError(f"--method {method}: use closest or desirability")
     out = fresh(study, "optimize")
+    for name in OUTPUTS:  # the report reads these by name: none may survive from an earlier run
+        (out / name).unlink(missing_ok=True)
     warnings, unreached = [], None
     try:
         check_target(model, target, observed=d["angle_deg"], response="angle of repose (°)")
@@ -94,10 +105,16 @@ def optimize(
         chosen = nearest_achievable(model, target, ranges=ranges)
         closest = desir = None
         ext, optima, n_level, n_band, plots = pd.DataFrame(), [chosen], 0, 0, []
+        where = (
+            f"ŷ reaches it only by extrapolating past every observed response, at {chosen.predicted:.2f}°"
+            if abs(chosen.predicted - target) < 1e-3
+            else f"the nearest the model reaches inside the box is {chosen.predicted:.2f}° "
+            f"({chosen.predicted - target:+.2f}° from the target)"
+        )
         warnings.append(
-            f"TARGET NOT REACHED: {unreached}. The nearest the model reaches inside the box is "
-            f"{chosen.predicted:.2f}° ({chosen.predicted - target:+.2f}° from the target); [calibrated] is "
-            "not written" + ("; the verification piles are run there" if verify > 0 else "")
+            f"TARGET NOT REACHED: {unreached}. {where[0].upper()}{where[1:]}; [calibrated] is not written"
+            + (" (the study file's older [calibrated] table stays as it was)" if study.calibrated else "")
+            + ("; the verification piles are run there" if verify > 0 else "")
         )
     pi = model.predict_interval(np.array([[chosen.coded[f] for f in factors]]), alpha).iloc[0]
     values = all_values(study, {**s.fixed, **chosen.actual})
@@ -131,7 +148,9 @@ def optimize(
             write_json(out / "partial.json", {"verification": verification, "values": values})
             raise UserError(
                 f"optimize: none of the {verify} verification piles gave an angle — "
-                f"{failure_text(vt, 'pile')}; the optimum lies on a cliff, narrow the ranges"
+                f"{failure_text(vt, 'pile')}; the "
+                + ("optimum" if unreached is None else "nearest setting")
+                + " lies on a cliff, narrow the ranges"
             )
     written = None
     if write_back and study_file is not None and unreached is None:

@@ -298,7 +298,8 @@ class AscentResult(StageResult):
     """Steepest ascent. factors; effects: {factor: PB effect}; current_angle_deg: the PB mean; direction:
     {factor: ±1}; steps, start, replicates; target_deg; best_step, best_angle_deg; ccd: the CCD setup
     {'factors', 'ranges', 'fixed', 'best_step', 'centre', 'best_angle_deg', 'target_deg'}; path: one dict
-    per step (step, factor values, angle_deg, statuses; empty in stage.json files written before it)."""
+    per step (step, factor values, angle_deg, statuses; empty in stage.json files written before it);
+    beyond: steps allowed past the screening box, steps_past_box: how many ran (path has steps + those)."""
 
     STAGE: ClassVar[str] = "ascent"
     factors: list[str]
@@ -306,6 +307,8 @@ class AscentResult(StageResult):
     current_angle_deg: float
     direction: dict
     steps: int
+    beyond: int = 0
+    steps_past_box: int = 0
     start: str = "edge"
     replicates: int = 1
     target_deg: float = math.nan
@@ -430,9 +433,15 @@ class OptimumResult(StageResult):
             f"95 % PI {lo:.2f}–{hi:.2f}"
         )
         if not self.target_reached:
+            gap = self.predicted_deg - self.target_deg
             s.line(
-                f"TARGET NOT REACHED inside the box: the nearest prediction is {self.predicted_deg:.2f} deg "
-                f"({self.predicted_deg - self.target_deg:+.2f}); no level set"
+                "TARGET NOT REACHED: "
+                + (
+                    "ŷ reaches it only by extrapolating past every observed response"
+                    if abs(gap) < 1e-3
+                    else f"inside the box the nearest prediction is {self.predicted_deg:.2f} deg ({gap:+.2f})"
+                )
+                + "; no level set"
             )
         else:
             s.line(

@@ -245,7 +245,7 @@ def pick_ccd_ranges(path: pd.DataFrame, responses, target: float) -> dict:
     if b in (0, len(path) - 1):
         warnings.append(
             f"step {b + 1} (an end of the path) is closest to {target}; "
-            "the target may lie beyond the path — extend it (ascent --beyond N)"
+            "the target may lie beyond the path — extend it"
         )
     lo_row, hi_row = path.iloc[max(b - 1, 0)], path.iloc[min(b + 1, len(path) - 1)]
     factors = [c for c in path.columns if c != "step"]

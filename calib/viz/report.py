@@ -327,7 +327,12 @@ def _route_section(study: Study, stage: str) -> dict | None:
             )
         )
         tables.append(
-            ("Solutions (closest to centre = the paper's; desirability)", _csv(folder, "solutions.csv"))
+            (
+                "Solutions (closest to centre = the paper's; desirability)"
+                if reached
+                else "Solution: the box point whose ŷ is nearest the target (not reached)",
+                _csv(folder, "solutions.csv"),
+            )
         )
         tables.append(
             (
@@ -545,9 +550,14 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
     if opt:
         cal = ", ".join(f"{k} = {L.fmt(L.num(v))}" for k, v in (opt.get("calibrated") or {}).items())
         v = opt.get("verification") or {}
-        lines.append(
+        head = (
             f"Classic route: calibrated to the target angle of repose {study.target.get('angle_deg')}° "
-            f"(SD {study.target.get('sd_deg')}°); {cal}; "
+            if opt.get("target_reached", True)
+            else f"Classic route: the target angle of repose {study.target.get('angle_deg')}° was NOT "
+            "reached inside the box (nothing written); nearest setting "
+        )
+        lines.append(
+            f"{head}(SD {study.target.get('sd_deg')}°); {cal}; "
             f"verification mean {L.fmt(L.num(v.get('mean_deg')))}° over {v.get('n_ok', '–')} piles."
         )
     elif route_sections:

@@ -14,6 +14,7 @@ import json
 import re
 
 import numpy as np
+import pandas as pd
 import pytest
 from click.testing import CliRunner
 
@@ -239,6 +240,7 @@ def test_target_outside_every_response(study_path):
     route.run_pb(st, run)
     route.run_ascent(st, run)
     route.run_ccd(st, run, centre=4, max_rounds=0)
+    route.optimize(st, run, verify=1)  # reachable: writes a level set, which must not survive below
     st_far = st.with_values(target={"angle_deg": 70.0, "sd_deg": 2.5})
     with pytest.raises(UserError, match="outside every angle of repose"):
         route.optimize(st_far, run, verify=0, require_target=True)
@@ -256,6 +258,7 @@ def test_target_outside_every_response(study_path):
 
     html = write_report(st_far).read_text()
     assert "NO: the nearest setting" in html and "Nearest setting to the target" in html
+    assert "was NOT reached" in html and "Level set" not in html
 
 
 def test_scan_suggests_a_range_off_the_cliff(study_path):
@@ -359,4 +362,14 @@ def test_ascent_beyond_the_box(study_path, target, best_past_box):
     lo, hi = a["ccd"]["ranges"]["X0"]
     assert lo <= a["ccd"]["centre"]["X0"] <= hi
     if target < 10:
-        assert len(path) < 10 and any("physical bounds" in w for w in a["warnings"])
+        assert len(path) < 10 and any("physical or deck limits" in w for w in a["warnings"])
+
+
+def test_past_the_box_stops_at_the_restitution_floor(study_path):
+    from calib.route.ascent import past_the_box
+
+    st = load(study_path)
+    extra = pd.DataFrame({"step": [7, 8, 9], "X0": [1e5, 1.1e5, 1.2e5], "X1": [0.1, 0.06, 0.04]})
+    assert list(past_the_box(st, extra, ["X0", "X1"])["step"]) == [7, 8]  # LIGGGHTS refuses e <= 0.05
+    neg = extra.assign(X0=[1e4, -1e4, -2e4])
+    assert list(past_the_box(st, neg, ["X0"])["step"]) == [7]
