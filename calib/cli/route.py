@@ -90,6 +90,16 @@ def run_pb(study_path, design, replicates, alpha, x0_from_scan, jobs, executor, 
     echo_result(st, s)
 
 
+BEYOND = click.option(
+    "--beyond",
+    type=click.IntRange(0, 20),
+    default=0,
+    show_default=True,
+    help="when the ascent's last step is closest and still short of the target, run up to this many more "
+    "steps past the screening box",
+)
+
+
 @click.command("ascent")
 @STUDY
 @click.option("--steps", type=click.IntRange(2, 50), default=6, show_default=True)
@@ -103,14 +113,7 @@ def run_pb(study_path, design, replicates, alpha, x0_from_scan, jobs, executor, 
 @click.option("--replicates", type=click.IntRange(1, 100), default=1, show_default=True)
 @click.option("--factors", default=None, help="override the PB-significant factors, e.g. X0,X2,X5")
 @click.option("--max-factors", type=click.IntRange(2, 7), default=4, show_default=True)
-@click.option(
-    "--beyond",
-    type=click.IntRange(0, 20),
-    default=0,
-    show_default=True,
-    help="when the last step is closest and still short of the target, run up to this many more steps "
-    "past the screening box",
-)
+@BEYOND
 @batch_options
 def ascent(
     study_path,
@@ -272,13 +275,7 @@ def optimize(study_path, verify, method, no_write, require_target, jobs, executo
 )
 @click.option("--design", type=click.Choice(SCREENING_DESIGNS), default="pb", show_default=True)
 @click.option("--steps", type=click.IntRange(2, 50), default=6, show_default=True)
-@click.option(
-    "--beyond",
-    type=click.IntRange(0, 20),
-    default=0,
-    show_default=True,
-    help="ascent steps allowed past the screening box when its end is still short of the target",
-)
+@BEYOND
 @ccd_options
 @click.option("--verify", type=click.IntRange(0, 100), default=None, help="verification piles (default 3)")
 @click.option(
