@@ -150,8 +150,6 @@ def run_ccd(
     if bwarn:  # clipped: the coded design follows the clipped actual values
         coded = D.to_coded(actual, ranges)
     out = fresh(study, "ccd")
-    for old in out.glob("group*"):
-        old.unlink()
     piles = CCDPiles(study, coded, actual, factors, fixed, run)
     results, extra = piles.design_run()
     table = run_rows(results, extra)

@@ -39,15 +39,6 @@ from calib.stats.optimize import (
 from calib.viz.plots_route import verification_plot
 from calib.viz.plots_stats import level_set_plot
 
-OUTPUTS = (
-    "solutions.csv",
-    "level_set_extents.csv",
-    "level_set_points.csv",
-    "level_set.png",
-    "verification.csv",
-    "verification.png",
-    "partial.json",
-)
 NON_UNIQUENESS_NOTE = (
     "ŷ = target is a (k−1)-dimensional surface: every point of the level set predicts the "
     "target; the extents show how far each parameter can move"
@@ -78,8 +69,6 @@ def optimize(
     if method not in ("closest", "desirability"):
         raise UserError(f"--method {method}: use closest or desirability")
     out = fresh(study, "optimize")
-    for name in OUTPUTS:  # the report reads these by name: none may survive from an earlier run
-        (out / name).unlink(missing_ok=True)
     warnings, unreached = [], None
     try:
         check_target(model, target, observed=d["angle_deg"], response="angle of repose (°)")

@@ -432,16 +432,10 @@ class OptimumResult(StageResult):
             f"optimum for {self.target_deg:g} deg ({self.method}): predicted {self.predicted_deg:.2f} deg, "
             f"95 % PI {lo:.2f}–{hi:.2f}"
         )
-        if not self.target_reached:
-            gap = self.predicted_deg - self.target_deg
+        if not self.target_reached:  # why: in the warning below
             s.line(
-                "TARGET NOT REACHED: "
-                + (
-                    "ŷ reaches it only by extrapolating past every observed response"
-                    if abs(gap) < 1e-3
-                    else f"inside the box the nearest prediction is {self.predicted_deg:.2f} deg ({gap:+.2f})"
-                )
-                + "; no level set"
+                f"TARGET NOT REACHED: the prediction at the nearest setting is {self.predicted_deg:.2f} deg "
+                f"({self.predicted_deg - self.target_deg:+.2f}); no level set"
             )
         else:
             s.line(

@@ -74,10 +74,13 @@ def results_dir(study: Study, stage: str | None = None) -> Path:
 
 
 def fresh(study: Study, stage: str) -> Path:
-    """The stage folder, with a stale stage.json removed so later stages never read an outdated result."""
+    """The stage folder, emptied of the files an earlier run wrote, so that neither later stages nor the
+    report read an outdated result (stage.json, or an output this run does not write again)."""
     out = results_dir(study, stage)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "stage.json").unlink(missing_ok=True)
+    for old in out.iterdir():
+        if old.is_file():
+            old.unlink()
     return out
 
 
