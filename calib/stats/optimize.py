@@ -27,6 +27,18 @@ class Optimum:
     method: str
     desirability: float | None = None
 
+    @classmethod
+    def at(cls, model: QuadraticRSM, x, ranges, method: str, desirability: float | None = None) -> Optimum:
+        """The optimum at coded point `x` of `model`: its actual values, prediction and distance."""
+        return cls(
+            dict(zip(model.factors, map(float, x))),
+            _actual(model, x, ranges),
+            float(model.predict(x[None, :])[0]),
+            float(np.sqrt(x @ x)),
+            method,
+            desirability,
+        )
+
 
 def _actual(model: QuadraticRSM, x, ranges) -> dict[str, float] | None:
     if not ranges:
@@ -95,13 +107,7 @@ def nearest_achievable(
     ]
     floor = min(r.fun for r in runs)
     x = min((r.x for r in runs if r.fun <= floor + 1e-9), key=lambda v: float(v @ v))
-    return Optimum(
-        dict(zip(model.factors, map(float, x))),
-        _actual(model, x, ranges),
-        float(model.predict(x[None, :])[0]),
-        float(np.sqrt(x @ x)),
-        "nearest_achievable",
-    )
+    return Optimum.at(model, x, ranges, "nearest_achievable")
 
 
 def closest_to_centre(
@@ -141,13 +147,7 @@ def closest_to_centre(
         raise UserError(
             f"no setting inside the coded box ±{box:g} reaches target {target:g}; widen the ranges"
         )
-    return Optimum(
-        dict(zip(model.factors, map(float, best))),
-        _actual(model, best, ranges),
-        float(model.predict(best[None, :])[0]),
-        float(np.sqrt(best @ best)),
-        "closest_to_centre",
-    )
+    return Optimum.at(model, best, ranges, "closest_to_centre")
 
 
 def desirability_target(y, target: float, low: float, high: float, s: float = 1.0, t: float = 1.0):
@@ -190,13 +190,8 @@ def desirability_optimum(
         if r.fun < bval:
             best, bval = r.x, r.fun
     pred = float(model.predict(best[None, :])[0])
-    return Optimum(
-        dict(zip(model.factors, map(float, best))),
-        _actual(model, best, ranges),
-        pred,
-        float(np.sqrt(best @ best)),
-        "desirability",
-        float(desirability_target(pred, target, low, high)),
+    return Optimum.at(
+        model, best, ranges, "desirability", float(desirability_target(pred, target, low, high))
     )
 
 
