@@ -22,6 +22,11 @@ DEFAULT_MAX_ORDER = 6
 _MIN_POINTS = 20
 SLOPE_BAND = (0.08, 0.92)  # kept part of the outline, as fractions of the pile height
 APEX_TAU = 0.02  # height scale of the apex weights, as a fraction of the pile height
+# A pile whose outline meets a side border below this fraction of its height has only its foot's run-out
+# outside the frame: the flank is measured (the base width is then a lower bound); above it, refused.
+TOE_CUT_FRAC = 0.2
+# A flank whose paper angle and straight-line fit differ by more than this is a measurement to doubt.
+DOUBT_DEG = 3.0
 
 
 @dataclass
@@ -66,6 +71,9 @@ class PileAngles:
     shape: str = "cone"  # cone | frustum | irregular (measure_outline's classification)
     px_per_mm: float | None = None
     scene: dict = field(default_factory=dict)  # what calib.measure.scene found (photos only)
+    base_width_lower_bound: bool = False  # the foot runs out of the frame: the true base is wider
+    height_lower_bound: bool = False  # the pile reaches the bottom border: the true height is larger
+    doubtful: str = ""  # why this measurement is to doubt ("" = not doubtful); see `doubt_reasons`
     warnings: list = field(default_factory=list)
     left_fit: FlankFit | None = field(default=None, repr=False)
     right_fit: FlankFit | None = field(default=None, repr=False)
@@ -633,12 +641,27 @@ def measure_mask(
     rows = y0 + top[cols - x0]
     h = (platform_row - rows).astype(float)
     res.outline = np.stack([cols.astype(float), rows.astype(float)], axis=1)
-    cut = [side for side, c in (("left", cols[0] == 0), ("right", cols[-1] == pile.shape[1] - 1)) if c]
-    for side in cut:
-        warnings.append(
-            f"pile cut by the {side} image border: that flank and the base width are incomplete; "
-            "no angle given for it"
-        )
+    cut, toe_cut = [], []
+    for side, c, ends in (
+        ("left", cols[0] == 0, h[:3]),
+        ("right", cols[-1] == pile.shape[1] - 1, h[-3:]),
+    ):
+        if not c:
+            continue
+        frac = float(np.median(ends)) / max(float(h.max()), 1.0)
+        if frac <= TOE_CUT_FRAC:
+            toe_cut.append(side)
+            warnings.append(
+                f"pile foot runs out of the {side} image border at {frac:.0%} of the height: the {side} "
+                "flank is measured above it; the base width is a lower bound (no traditional angle)"
+            )
+        else:
+            cut.append(side)
+            warnings.append(
+                f"pile cut by the {side} image border at {frac:.0%} of the height: that flank is "
+                "incomplete; no angle given for it"
+            )
+    res.base_width_lower_bound = bool(toe_cut)
     cut_top = bool(pile[0].any())
     if cut_top:
         warnings.append("pile cut by the top image border: height and apex are missing; no angle given")
@@ -703,15 +726,37 @@ def measure_mask(
         setattr(res, k, getattr(flanks, k))
     if cut_top:
         cut = ["left", "right"]
-    if cut:  # no made-up angle: a flank that leaves the frame, and the traditional angle, are not given
+    if cut or toe_cut:  # the traditional angle needs the whole base
         res.traditional_deg = math.nan
+    if cut:  # no made-up angle: a flank that leaves the frame is not given
         for side in cut:
             setattr(res, f"{side}_deg", math.nan)
             setattr(res, f"line_{side}_deg", math.nan)
         kept = [v for v in (res.left_deg, res.right_deg) if math.isfinite(v)]
         res.mean_deg = float(np.mean(kept)) if kept else math.nan
         res.ok = bool(kept)
+    res.doubtful = "; ".join(doubt_reasons(res)) if res.ok else ""
     return res
+
+
+def doubt_reasons(res: PileAngles) -> list[str]:
+    """Why a measured pile is to doubt: its paper angle and line fit disagree, no linear interval of the
+    paper's length was found, or the image could not be levelled or its platform was not seen.
+
+    A straight flank gives the same angle both ways (within a few tenths of a degree on every family of
+    bench/photos.md); several degrees apart, the outline is not the straight flank the method assumes.
+    """
+    out = []
+    for side in ("left", "right"):
+        a, b = getattr(res, f"{side}_deg"), getattr(res, f"line_{side}_deg")
+        if math.isfinite(a) and math.isfinite(b) and abs(a - b) > DOUBT_DEG:
+            out.append(f"{side} flank: paper angle {a:.1f} vs line fit {b:.1f} deg")
+    for w in res.warnings:
+        if "used the longest interval" in w:
+            out.append(w.split(":")[0] + ": no linear interval of the paper's length")
+        elif "image not levelled" in w or "platform not visible" in w:
+            out.append(w.split(";")[0])
+    return out
 
 
 def measure_image(
@@ -777,6 +822,7 @@ def measure_image(
         _one_blob=True,
     )
     res.tilt_deg, res.level_matrix, res.scene = float(sc.tilt_deg), sc.level_matrix, sc.to_dict()
+    res.height_lower_bound = any(w.startswith("platform not visible") for w in sc.warnings)
     return res
 
 

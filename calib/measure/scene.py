@@ -49,7 +49,7 @@ def _beyond(a: np.ndarray, t: float, name: str) -> np.ndarray:
     return out
 
 
-MAX_TILT_DEG = 5.0
+MAX_TILT_DEG = 10.0
 
 
 @dataclass
@@ -181,13 +181,25 @@ def background(gray: np.ndarray) -> tuple[np.ndarray, float]:
 # ---------------------------------------------------------------- tilt
 
 
-def _tilt(fg: np.ndarray) -> tuple[float, float, float, float, float]:
+def _grey_edges(d: np.ndarray, fg: np.ndarray, hi: float) -> np.ndarray:
+    """Edges of the mask and of the grey levels (the background-subtracted image d) together.
+
+    The grey edges hold the platform's top where a pile foot stands in front of a band of another grey
+    (pile and band are one blob in the mask, and the band's top shows only beside the pile): the foot's
+    lower edge and the band's exposed top are then one straight line, not a band top and a foot.
+    """
+    scaled = cv2.convertScaleAbs(d, alpha=127.0 / max(hi, 1.0), beta=128.0)
+    e = cv2.Canny(scaled, 0.1 * 127, 0.25 * 127)
+    return e | cv2.Canny(fg.astype(np.uint8) * 255, 50, 150)
+
+
+def _tilt(fg: np.ndarray, edges: np.ndarray | None = None) -> tuple[float, float, float, float, float]:
     """The strongest near-horizontal edge of a mask: (tilt_deg, length_px, slope, intercept, x range start).
 
     Hough over +-MAX_TILT_DEG, then least squares on its pixels. The image rotated counter-clockwise by
-    tilt_deg looks level.
+    tilt_deg looks level. edges: the edge image to use (default: the mask's Canny edges).
     """
-    e = cv2.Canny(fg.astype(np.uint8) * 255, 50, 150)
+    e = cv2.Canny(fg.astype(np.uint8) * 255, 50, 150) if edges is None else edges
     H, W = fg.shape
     lines = cv2.HoughLines(
         e,
@@ -365,6 +377,33 @@ def _band(fg: np.ndarray) -> tuple[int | None, tuple | None]:
     return None, None
 
 
+def _edge_row(d: np.ndarray, hi: float, top: int, bottom: int) -> tuple[int | None, tuple | None]:
+    """The platform surface of a level frame as the highest long horizontal grey-level edge in the lower
+    part of the pile blob (rows top..bottom): where a band of pile-like grey merges with the pile in the
+    mask, the band's top (exposed beside the pile, under the dark or bright foot in front of it) is still
+    an edge of the grey levels. A qualifying row holds horizontal edge pixels over 25 % of the width
+    (within +-1 row). Returns (row, (left, right)) or (None, None)."""
+    H, W = d.shape
+    lo, hi_r = max(int(top), 1), min(int(bottom) + 3, H - 1)
+    if hi_r - lo < 5:
+        return None, None
+    sub = d[lo - 1 : hi_r + 1]
+    scaled = cv2.convertScaleAbs(sub, alpha=127.0 / max(hi, 1.0), beta=128.0)
+    e = cv2.Canny(scaled, 0.1 * 127, 0.25 * 127) > 0
+    gy = np.abs(cv2.Sobel(sub, cv2.CV_32F, 0, 1, ksize=3))
+    gx = np.abs(cv2.Sobel(sub, cv2.CV_32F, 1, 0, ksize=3))
+    horiz = e & (gy > 2 * gx)
+    count = horiz.sum(axis=1).astype(float)
+    band = np.convolve(count, np.ones(3), mode="same")
+    good = np.flatnonzero(band >= 0.25 * W)
+    if good.size == 0:
+        return None, None
+    j0 = int(good[0])
+    j = j0 + int(np.argmax(count[j0 : j0 + 3]))  # the strongest row of the first qualifying run
+    cols = np.flatnonzero(horiz[max(j - 1, 0) : j + 2].any(axis=0))
+    return lo - 1 + j + 1, (float(cols[0]), float(cols[-1]))  # the first row below the edge
+
+
 # ---------------------------------------------------------------- components
 
 
@@ -485,7 +524,7 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
         small = cv2.morphologyEx(
             _beyond(d[::2, ::2], thr_low, "half").view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)
         )
-        tilt, length, a, b, x0 = _tilt(small > 0)
+        tilt, length, a, b, x0 = _tilt(small > 0, _grey_edges(d[::2, ::2], small > 0, hi))
         length *= 2
         if length > 0:  # half-size px -> full-size px, then sub-pixel edge rows
             fine = _refine_tilt(d, a, 2 * b + 0.5, 2 * x0, 2 * x0 + length)
@@ -538,9 +577,16 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
             sc.fatal = "no pile found: no foreground blob"
             return sc
         k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        platform_row = int(stats[k, cv2.CC_STAT_TOP] + stats[k, cv2.CC_STAT_HEIGHT])
-        if platform_row >= H:
-            sc.warnings.append("platform not visible (the pile reaches the bottom border)")
+        top, bh = int(stats[k, cv2.CC_STAT_TOP]), int(stats[k, cv2.CC_STAT_HEIGHT])
+        platform_row = top + bh
+        row, ends = _edge_row(d, hi, top + 0.4 * bh, platform_row)
+        if row is not None and row < platform_row - 3:  # a band merged with the pile: its top edge
+            platform_row, sc.platform_found, sc.platform_ends_px = row, True, ends
+        elif platform_row >= H:
+            sc.warnings.append(
+                "platform not visible (the pile reaches the bottom border): the height is a lower bound "
+                "and the flanks are measured on the visible part"
+            )
     sc.platform_row = float(platform_row)
     pile_m[int(platform_row) :] = 0
     n, lab, stats, (bx, by) = components(pile_m)
