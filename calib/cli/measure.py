@@ -39,6 +39,7 @@ def _table(results):
         "R²",
         "order",
         "height",
+        "doubtful",
     ):
         t.add_column(col, justify="left" if col == "file" else "right")
     for r in results:
@@ -55,7 +56,8 @@ def _table(results):
             _fmt(r.line_right_deg),
             _fmt(r.r2, 4),
             order,
-            height,
+            height + (" ≥" if r.height_lower_bound else ""),
+            r.doubtful or "-",
         )
     console = Console()
     if not console.is_terminal:
@@ -102,8 +104,11 @@ def _table(results):
 def measure(images, as_json, debug_dir, eps, mm_per_px, platform_width_mm, order_rule, slope_rule):
     """Measure the repose angle of pile side images (polynomial fit + linear intervals, paper §3.1).
 
-    Each image is measured on its own: one that cannot be read or holds no measurable pile keeps its row
-    (ok false, no angle, the reason in warnings); the exit code is 2 only when no image could be measured.
+    Each image is measured on its own: one that cannot be read or holds no measurable pile gets one line
+    `error: <file>: <reason>` (with --json also its row: ok false, the reason in warnings) and no table
+    row; the exit code is 2 only when no image could be measured. A measured pile whose paper angle and
+    line fit disagree (or that has no linear interval, no level, no platform) is flagged in the
+    `doubtful` column / field with the reason (docs/measurement.md).
     """
     for opt, v in (("--mm-per-px", mm_per_px), ("--platform-width-mm", platform_width_mm)):
         if v is not None and not (math.isfinite(v) and v > 0):
@@ -122,27 +127,29 @@ def measure(images, as_json, debug_dir, eps, mm_per_px, platform_width_mm, order
                 slope_rule=slope_rule,
             )
         except UserError as err:
-            r = PileAngles(file=str(path), ok=False, shape="none", warnings=[str(err)])
+            why = str(err).removeprefix(f"{path}: ")
+            r = PileAngles(file=str(path), ok=False, shape="none", warnings=[why])
         else:
             if debug_dir is not None:
                 save_debug_overlay(r, path, Path(debug_dir) / f"{path.stem}_repose.png")
         results.append(r)
         if as_json:
             click.echo(json.dumps(r.to_dict()))
-    if not as_json:
-        _table(results)
-        for r in results:
+    measured = [r for r in results if r.ok]
+    if not as_json and measured:
+        _table(measured)
+        for r in measured:
             for w in r.warnings:
                 click.echo(f"warning: {r.file}: {w}", err=True)
-    failed = [r for r in results if not r.ok]
-    for r in failed:
-        reason = r.warnings[-1] if r.warnings else "no pile found"
-        click.echo(f"error: {r.file}: {reason}", err=True)
-    if failed and len(failed) == len(results):
-        click.echo(
-            f"error: {len(failed)} of {len(results)} images could not be measured; nothing to report",
-            err=True,
-        )
+        doubtful = [Path(r.file).name for r in measured if r.doubtful]
+        if doubtful:
+            click.echo(
+                f"warning: doubtful measurement(s), see the doubtful column: {', '.join(doubtful)}", err=True
+            )
+    for r in results:
+        if not r.ok:
+            click.echo(f"error: {r.file}: {r.warnings[-1] if r.warnings else 'no pile found'}", err=True)
+    if not measured:
         raise SystemExit(2)
 
 

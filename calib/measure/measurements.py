@@ -42,6 +42,11 @@ RESERVED = (
     | {f"sd_{k}" for k in OBSERVABLES}
 )
 DEFAULT_REL_SD = 0.05  # relative SD assumed for non-angle observables without an sd_ column
+# What to do with a row whose photograph the image method doubts (repose.doubt_reasons): keep it as it
+# is, down-weight it (its angle SDs times DOUBT_SD_FACTOR, a weight of 1/9), or drop it.
+DOUBTFUL_CHOICES = ("keep", "downweight", "drop")
+DEFAULT_DOUBTFUL = "downweight"
+DOUBT_SD_FACTOR = 3.0
 
 
 @dataclass
@@ -55,6 +60,7 @@ class Row:
     clogged: bool | None = None
     image: str = ""
     image_warnings: list = field(default_factory=list)
+    doubtful: str = ""  # why the row's photograph is to doubt ("" = not doubtful)
 
 
 @dataclass
@@ -62,6 +68,9 @@ class Measurements:
     path: Path
     rows: list[Row]
     columns: list[str]
+    doubtful: str = DEFAULT_DOUBTFUL  # what was done with doubtful rows (DOUBTFUL_CHOICES)
+    doubtful_rows: list = field(default_factory=list)  # (experiment, reason) of every doubtful row
+    warnings: list = field(default_factory=list)  # one line each, for the CLI to print
 
     @property
     def observables(self) -> list[str]:
@@ -104,11 +113,14 @@ def _bool(text: str, where: str) -> bool:
     raise UserError(f"{where}: {text!r} is not yes/no (use 1/0, true/false or yes/no)")
 
 
-def load(path, study=None, measure_images: bool = True) -> Measurements:
+def load(path, study=None, measure_images: bool = True, doubtful: str = DEFAULT_DOUBTFUL) -> Measurements:
     """Read and validate a measurements CSV; images are measured with calib.repose.measure_image.
 
     With `study` given, each row's conditions are checked against what the apparatus can represent.
+    doubtful: keep | downweight | drop the rows whose photograph the image method doubts (`apply_doubt`).
     """
+    if doubtful not in DOUBTFUL_CHOICES:
+        raise UserError(f"doubtful rows: {doubtful!r}; use one of {', '.join(DOUBTFUL_CHOICES)}")
     p = Path(path)
     if not p.is_file():
         raise UserError(f"{p}: measurements file not found")
@@ -180,7 +192,40 @@ def load(path, study=None, measure_images: bool = True) -> Measurements:
         if study is not None:
             check_conditions(study, {k: v for k, v in cond.items() if v == v and v != ""}, where)
         rows.append(row)
-    return Measurements(path=p, rows=rows, columns=cols)
+    return apply_doubt(Measurements(path=p, rows=rows, columns=cols), doubtful, study)
+
+
+def apply_doubt(meas: Measurements, choice: str, study=None) -> Measurements:
+    """Keep, down-weight (angle SDs x DOUBT_SD_FACTOR) or drop the doubtful rows; one warning names them.
+
+    Down-weighting is the default: a doubtful photo still says something about its condition (often its
+    only replicate), but at full weight one misread flank can decide a fit alone."""
+    bad = [r for r in meas.rows if r.doubtful]
+    meas.doubtful = choice
+    meas.doubtful_rows = [(r.experiment, r.doubtful) for r in bad]
+    if not bad:
+        return meas
+    if choice == "drop" and len(bad) == len(meas.rows):
+        raise UserError(
+            f"{meas.path.name}: every row's photo is doubtful ({', '.join(r.experiment for r in bad)}); "
+            "nothing left after dropping them: use doubtful rows keep or downweight"
+        )
+    if choice == "drop":
+        meas.rows = [r for r in meas.rows if not r.doubtful]
+    elif choice == "downweight":
+        for r in bad:
+            for c in ("angle_deg", "angle_left_deg", "angle_right_deg"):
+                if c in r.obs:
+                    base = r.sd.get(c, math.nan)
+                    if not math.isfinite(base):
+                        base = default_sd(c, r.obs[c], study)
+                    r.sd[c] = DOUBT_SD_FACTOR * base
+    done = {"keep": "kept at full weight", "downweight": f"down-weighted (SD x {DOUBT_SD_FACTOR:g})"}
+    meas.warnings.append(
+        f"{meas.path.name}: doubtful photo(s) {done.get(choice, 'dropped')}: "
+        + "; ".join(f"{r.experiment} ({r.doubtful})" for r in bad)
+    )
+    return meas
 
 
 def _measure_row_image(row: Row, folder: Path, where: str) -> None:
@@ -202,6 +247,7 @@ def _measure_row_image(row: Row, folder: Path, where: str) -> None:
         why = "; ".join(res.warnings) or "no pile outline found"
         raise UserError(f"{where} image: {row.image} is unmeasurable ({why})")
     row.image_warnings = list(res.warnings)
+    row.doubtful = res.doubtful
     if "angle_deg" in row.obs:  # a given angle wins; the image is then only checked to be measurable
         return
     row.obs["angle_deg"] = float(res.mean_deg)

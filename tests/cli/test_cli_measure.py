@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from helpers import DATA
 
 from calib.cli import main
 from calib.measure.synthpile import make_pile
@@ -69,8 +70,36 @@ def test_blank_image_reports_and_exits_2(tmp_path):
     cv2.imwrite(str(blank), np.zeros((200, 300), np.uint8))
     res = CliRunner().invoke(main, ["measure", "--json", str(blank)])
     assert res.exit_code == 2
-    assert "blank.png" in res.stderr and "could not be measured" in res.stderr
+    assert res.stderr.splitlines() == [f"error: {blank}: no pile found: the image is blank (no contrast)"]
     assert '"ok": false' in res.stdout
+
+
+def test_unreadable_image_gives_one_line_naming_it_once(tmp_path):
+    """No table, no repeated reason: one line `error: <file>: <reason>`, exit 2 (nothing measured)."""
+    fake = tmp_path / "fake.png"
+    fake.write_bytes(b"not an image")
+    res = CliRunner().invoke(main, ["measure", str(fake)])
+    assert res.exit_code == 2
+    assert res.stdout == ""
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {fake}: cannot decode"), lines
+    assert lines[0].count("fake.png") == 1
+
+
+def test_doubtful_photo_is_flagged(tmp_path):
+    """The report study's T-2-r1 (paper angle 13.8, line fits 25.6 / 38.9 deg) is flagged with its reason."""
+    img = DATA / "report_study" / "m_sinter_images" / "T-2-r1.png"
+    ok = DATA / "report_study" / "m_sinter_images" / "T-18-r1.png"
+    res = CliRunner().invoke(main, ["measure", "--json", str(img), str(ok)])
+    assert res.exit_code == 0, res.output
+    rows = [json.loads(line) for line in res.stdout.splitlines()]
+    assert "paper angle" in rows[0]["doubtful"] and "line fit" in rows[0]["doubtful"]
+    assert rows[1]["doubtful"] == ""
+    table = CliRunner().invoke(main, ["measure", str(img), str(ok)])
+    assert "doubtful" in table.stdout
+    assert any(
+        line.startswith("warning: doubtful") and "T-2-r1.png" in line for line in table.stderr.splitlines()
+    )
 
 
 def test_order_rule_option(images):

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import DATA
 
 from calib.errors import UserError
 from calib.measure import measurements as M
@@ -133,3 +134,30 @@ def test_cli_bad_input_exits_2(tmp_path, study):
     assert res.exit_code == 2 and "unknown" in res.output
     res = CliRunner().invoke(g, ["effects"])
     assert res.exit_code == 0 and "sintering" in res.output
+
+
+def _doubt_csv(tmp_path):
+    """Two photos of the report study: T-2-r1 (paper angle far from its line fits) and T-18-r1 (agree)."""
+    src = DATA / "report_study" / "m_sinter_images"
+    (tmp_path / "img").mkdir()
+    for n in ("T-2-r1", "T-18-r1"):
+        (tmp_path / "img" / f"{n}.png").write_bytes((src / f"{n}.png").read_bytes())
+    p = tmp_path / "m.csv"
+    p.write_text("experiment,image,sd_deg\nT-2-r1,img/T-2-r1.png,2.0\nT-18-r1,img/T-18-r1.png,2.0\n")
+    return p
+
+
+def test_doubtful_photo_rows_keep_downweight_drop(tmp_path):
+    p = _doubt_csv(tmp_path)
+    default = M.load(p)
+    assert default.doubtful == "downweight" and [e for e, _ in default.doubtful_rows] == ["T-2-r1"]
+    sds = {r.experiment: r.sd["angle_deg"] for r in default.rows}
+    assert sds == {"T-2-r1": 6.0, "T-18-r1": 2.0}
+    w = default.warnings
+    assert len(w) == 1 and "T-2-r1" in w[0] and "T-18" not in w[0]
+    keep = M.load(p, doubtful="keep")
+    assert {r.experiment: r.sd["angle_deg"] for r in keep.rows} == {"T-2-r1": 2.0, "T-18-r1": 2.0}
+    drop = M.load(p, doubtful="drop")
+    assert [r.experiment for r in drop.rows] == ["T-18-r1"] and "dropped" in drop.warnings[0]
+    with pytest.raises(UserError, match="doubtful"):
+        M.load(p, doubtful="maybe")
