@@ -740,22 +740,24 @@ def measure_mask(
 
 
 def doubt_reasons(res: PileAngles) -> list[str]:
-    """Why a measured pile is to doubt: its paper angle and line fit disagree, no linear interval of the
-    paper's length was found, or the image could not be levelled or its platform was not seen.
+    """Why a measured pile is to doubt: a flank's paper angle and a straight line through the same
+    outline points (8-92 % of the height) differ by over DOUBT_DEG, or the image could not be levelled, or
+    its platform was not seen.
 
-    A straight flank gives the same angle both ways (within a few tenths of a degree on every family of
-    bench/photos.md); several degrees apart, the outline is not the straight flank the method assumes.
+    A straight flank gives the same angle both ways (within a degree on every family of bench/photos.md);
+    several degrees apart, the outline is not the straight flank the method assumes.
     """
     out = []
     for side in ("left", "right"):
-        a, b = getattr(res, f"{side}_deg"), getattr(res, f"line_{side}_deg")
-        if math.isfinite(a) and math.isfinite(b) and abs(a - b) > DOUBT_DEG:
+        a, f = getattr(res, f"{side}_deg"), getattr(res, f"{side}_fit")
+        if f is None or not math.isfinite(a) or f.x.size < 3 or np.ptp(f.x) == 0:
+            continue
+        b = math.degrees(math.atan(abs(np.polyfit(f.x, f.y, 1)[0])))  # a line through the fitted points
+        if abs(a - b) > DOUBT_DEG:
             out.append(f"{side} flank: paper angle {a:.1f} vs line fit {b:.1f} deg")
     for w in res.warnings:
-        if "used the longest interval" in w:
-            out.append(w.split(":")[0] + ": no linear interval of the paper's length")
-        elif "image not levelled" in w or "platform not visible" in w:
-            out.append(w.split(";")[0])
+        if "image not levelled" in w or "platform not visible" in w:
+            out.append(w.split(";")[0].split(":")[0])
     return out
 
 

@@ -365,7 +365,10 @@ def _band(fg: np.ndarray) -> tuple[int | None, tuple | None]:
         r > rows[0] and any_r[r - 1] and abs(ends(r - 1)[0] - ref_l) <= 2 and abs(ends(r - 1)[1] - ref_r) <= 2
     ):
         r -= 1
-    if r_bot - r + 1 >= 4 and ref_r - ref_l > 20:
+    # a pile cut by the bottom border ends in a few rows of nearly constant extents (blur, a steep flank):
+    # a band that reaches the border must be taller than that
+    min_rows = 10 if r_bot >= fg.shape[0] - 2 else 4
+    if r_bot - r + 1 >= min_rows and ref_r - ref_l > 20:
         # blur rounds the band's top corners, which ends the run of constant extents a row or two early:
         # go on up while both corners (4 px in) are still foreground, at most 4 rows
         cl, cr = int(ref_l) + 4, int(ref_r) - 4
