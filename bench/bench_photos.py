@@ -50,7 +50,7 @@ FAMILIES = {"polygon": pf.polygon_photo, "grain": pf.grain_photo, "analytic": an
 
 def run_family(gen, n):
     errs, refused, level_tilts, doubtful, rows = [], 0, [], 0, []
-    toe, gap = 0, 0.0
+    toe, gap, cropped, flagged = 0, 0.0, 0, 0
     for s in range(n):
         img, t = gen(s, tilt_deg=0.0 if s % 3 == 0 else None)
         r = measure_image(img)
@@ -62,6 +62,10 @@ def run_family(gen, n):
                 refused += 1
         if t["level"]:
             level_tilts.append(abs(r.tilt_deg))
+            if math.isfinite(r.platform_row):  # the same photo with its base cropped off: must be doubtful
+                cut = measure_image(img[: int(r.platform_row) - 30])
+                cropped += 1
+                flagged += bool(cut.doubtful) or not cut.ok
         doubtful += bool(r.doubtful)
         for f, a in ((r.left_fit, r.left_deg), (r.right_fit, r.right_deg)):
             if f is not None and math.isfinite(a):
@@ -84,6 +88,8 @@ def run_family(gen, n):
         "max_level_tilt": float(max(level_tilts)),
         "doubtful": doubtful,
         "gap": gap,
+        "cropped": cropped,
+        "flagged": flagged,
     }
 
 
@@ -112,20 +118,27 @@ def main():
         "",
         "| family | photos | flanks measured | refused | toe to frame | MAE deg (SE) | worst deg "
         "| max tilt deg | level photos | false tilt > 0.3 | max tilt read on level | doubtful "
-        "| max paper - line deg |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| max paper - line deg | base cropped off: flagged |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, r in res.items():
         lines.append(
             f"| {name} | {r['photos']} | {r['measured']} / {r['flanks']} | {r['refused']} | {r['toe']} | "
             f"{r['mae']:.3f} ({r['se']:.3f}) | {r['worst']:.2f} | {r['max_tilt']:.1f} | {r['level']} | "
-            f"{r['false_tilt']} | {r['max_level_tilt']:.2f} | {r['doubtful']} | {r['gap']:.2f} |"
+            f"{r['false_tilt']} | {r['max_level_tilt']:.2f} | {r['doubtful']} | {r['gap']:.2f} | "
+            f"{r['flagged']} / {r['cropped']} |"
         )
+    t2 = measure_image(ROOT / "tests" / "data" / "report_study" / "m_sinter_images" / "T-2-r1.png")
     goal = all(
         r["mae"] <= 0.2 and r["worst"] <= 0.6 and r["refused"] == 0 and r["false_tilt"] == 0
         for r in res.values()
     )
     lines += [
+        "",
+        "Base cropped off: each level photo measured again with its rows from 30 px above the platform "
+        "down cut away (the pile runs off the bottom edge); flagged = doubtful or refused.",
+        "",
+        f"The report study's T-2-r1 (tests/data/report_study): doubtful = {t2.doubtful!r}.",
         "",
         f"Goal (MAE <= 0.2, worst <= 0.6, none refused, no false tilt) met on every family: {goal}.",
     ]

@@ -754,7 +754,7 @@ def doubt_reasons(res: PileAngles) -> list[str]:
             continue
         b = math.degrees(math.atan(abs(np.polyfit(f.x, f.y, 1)[0])))  # a line through the fitted points
         if abs(a - b) > DOUBT_DEG:
-            out.append(f"{side} flank: paper angle {a:.1f} vs line fit {b:.1f} deg")
+            out.append(f"{side} flank: paper angle {a:.1f} deg, a line through its fitted points {b:.1f} deg")
     for w in res.warnings:
         if "image not levelled" in w or "platform not visible" in w:
             out.append(w.split(";")[0].split(":")[0])
@@ -899,6 +899,8 @@ def save_debug_overlay(result: PileAngles, image, path) -> Path:
         f"R2 {fmt(result.r2)}  order {result.poly_order}  eps {result.eps:g}  tilt {fmt(result.tilt_deg)} deg"
         f"  shape {result.shape}",
     ]
+    if result.doubtful:  # first and in red: the warning that matters most, not lost among the others
+        lines.insert(0, f"DOUBTFUL: {result.doubtful}")
     lines += result.warnings
     scale = max(img.shape[1] / 1400, 0.4)
     step = int(28 * scale)
@@ -910,7 +912,7 @@ def save_debug_overlay(result: PileAngles, image, path) -> Path:
             (10, step * (k + 1)),
             cv2.FONT_HERSHEY_SIMPLEX,
             0.7 * scale,
-            (255, 255, 255),
+            (60, 60, 255) if text.startswith("DOUBTFUL") else (255, 255, 255),
             1,
             cv2.LINE_AA,
         )

@@ -93,7 +93,7 @@ def test_doubtful_photo_is_flagged(tmp_path):
     res = CliRunner().invoke(main, ["measure", "--json", str(img), str(ok)])
     assert res.exit_code == 0, res.output
     rows = [json.loads(line) for line in res.stdout.splitlines()]
-    assert "paper angle" in rows[0]["doubtful"] and "line fit" in rows[0]["doubtful"]
+    assert "paper angle" in rows[0]["doubtful"] and "a line through its fitted points" in rows[0]["doubtful"]
     assert rows[1]["doubtful"] == ""
     table = CliRunner().invoke(main, ["measure", str(img), str(ok)])
     assert "doubtful" in table.stdout
