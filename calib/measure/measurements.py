@@ -43,9 +43,11 @@ RESERVED = (
 )
 DEFAULT_REL_SD = 0.05  # relative SD assumed for non-angle observables without an sd_ column
 # What to do with a row whose photograph the image method doubts (repose.doubt_reasons): keep it as it
-# is, down-weight it (its angle SDs times DOUBT_SD_FACTOR, a weight of 1/9), or drop it.
+# is (default, with a warning naming it), down-weight it (its angle SDs times DOUBT_SD_FACTOR, a weight
+# of 1/9), or drop it. Why keep: the prediction is the same paper method on simulated outlines, so a gap
+# between the paper angle and a line on a rough pile is part of what is compared (docs/measurement.md).
 DOUBTFUL_CHOICES = ("keep", "downweight", "drop")
-DEFAULT_DOUBTFUL = "downweight"
+DEFAULT_DOUBTFUL = "keep"
 DOUBT_SD_FACTOR = 3.0
 
 
@@ -196,10 +198,7 @@ def load(path, study=None, measure_images: bool = True, doubtful: str = DEFAULT_
 
 
 def apply_doubt(meas: Measurements, choice: str, study=None) -> Measurements:
-    """Keep, down-weight (angle SDs x DOUBT_SD_FACTOR) or drop the doubtful rows; one warning names them.
-
-    Down-weighting is the default: a doubtful photo still says something about its condition (often its
-    only replicate), but at full weight one misread flank can decide a fit alone."""
+    """Keep, down-weight (angle SDs x DOUBT_SD_FACTOR) or drop the doubtful rows; one warning names them."""
     bad = [r for r in meas.rows if r.doubtful]
     meas.doubtful = choice
     meas.doubtful_rows = [(r.experiment, r.doubtful) for r in bad]

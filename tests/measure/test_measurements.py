@@ -150,13 +150,12 @@ def _doubt_csv(tmp_path):
 def test_doubtful_photo_rows_keep_downweight_drop(tmp_path):
     p = _doubt_csv(tmp_path)
     default = M.load(p)
-    assert default.doubtful == "downweight" and [e for e, _ in default.doubtful_rows] == ["T-2-r1"]
-    sds = {r.experiment: r.sd["angle_deg"] for r in default.rows}
-    assert sds == {"T-2-r1": 6.0, "T-18-r1": 2.0}
+    assert default.doubtful == "keep" and [e for e, _ in default.doubtful_rows] == ["T-2-r1"]
+    assert {r.experiment: r.sd["angle_deg"] for r in default.rows} == {"T-2-r1": 2.0, "T-18-r1": 2.0}
     w = default.warnings
-    assert len(w) == 1 and "T-2-r1" in w[0] and "T-18" not in w[0]
-    keep = M.load(p, doubtful="keep")
-    assert {r.experiment: r.sd["angle_deg"] for r in keep.rows} == {"T-2-r1": 2.0, "T-18-r1": 2.0}
+    assert len(w) == 1 and "T-2-r1" in w[0] and "T-18" not in w[0] and "kept at full weight" in w[0]
+    down = M.load(p, doubtful="downweight")
+    assert {r.experiment: r.sd["angle_deg"] for r in down.rows} == {"T-2-r1": 6.0, "T-18-r1": 2.0}
     drop = M.load(p, doubtful="drop")
     assert [r.experiment for r in drop.rows] == ["T-18-r1"] and "dropped" in drop.warnings[0]
     with pytest.raises(UserError, match="doubtful"):
