@@ -588,6 +588,33 @@ def measure_outline(
     return res
 
 
+def _border_cuts(cols, h, width, warnings) -> tuple[list, list]:
+    """Sides whose outline meets the image border: (flank cut: refused, only the toe cut: measured).
+
+    The toe is cut when the outline's height at the border is at most TOE_CUT_FRAC of the pile's."""
+    cut, toe_cut = [], []
+    for side, c, ends in (
+        ("left", cols[0] == 0, h[:3]),
+        ("right", cols[-1] == width - 1, h[-3:]),
+    ):
+        if not c:
+            continue
+        frac = float(np.median(ends)) / max(float(h.max()), 1.0)
+        if frac <= TOE_CUT_FRAC:
+            toe_cut.append(side)
+            warnings.append(
+                f"pile foot runs out of the {side} image border at {frac:.0%} of the height: the {side} "
+                "flank is measured above it; the base width is a lower bound (no traditional angle)"
+            )
+        else:
+            cut.append(side)
+            warnings.append(
+                f"pile cut by the {side} image border at {frac:.0%} of the height: that flank is "
+                "incomplete; no angle given for it"
+            )
+    return cut, toe_cut
+
+
 def measure_mask(
     mask: np.ndarray,
     *,
@@ -641,26 +668,7 @@ def measure_mask(
     rows = y0 + top[cols - x0]
     h = (platform_row - rows).astype(float)
     res.outline = np.stack([cols.astype(float), rows.astype(float)], axis=1)
-    cut, toe_cut = [], []
-    for side, c, ends in (
-        ("left", cols[0] == 0, h[:3]),
-        ("right", cols[-1] == pile.shape[1] - 1, h[-3:]),
-    ):
-        if not c:
-            continue
-        frac = float(np.median(ends)) / max(float(h.max()), 1.0)
-        if frac <= TOE_CUT_FRAC:
-            toe_cut.append(side)
-            warnings.append(
-                f"pile foot runs out of the {side} image border at {frac:.0%} of the height: the {side} "
-                "flank is measured above it; the base width is a lower bound (no traditional angle)"
-            )
-        else:
-            cut.append(side)
-            warnings.append(
-                f"pile cut by the {side} image border at {frac:.0%} of the height: that flank is "
-                "incomplete; no angle given for it"
-            )
+    cut, toe_cut = _border_cuts(cols, h, pile.shape[1], warnings)
     res.base_width_lower_bound = bool(toe_cut)
     cut_top = bool(pile[0].any())
     if cut_top:

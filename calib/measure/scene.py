@@ -496,6 +496,27 @@ def warp_live(d: np.ndarray, M: np.ndarray, tau: float) -> np.ndarray:
     return out
 
 
+def _platform_under_blob(sc: Scene, pile_m: np.ndarray, d: np.ndarray, hi: float) -> int | None:
+    """The platform row when no band stood out: the top edge of a band merged with the largest blob, else
+    the row under that blob (with a warning when that is the bottom border). None (sc.fatal set): no blob."""
+    n, lab, stats, _ = components(pile_m)
+    if n <= 1:
+        sc.fatal = "no pile found: no foreground blob"
+        return None
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    top, bh = int(stats[k, cv2.CC_STAT_TOP]), int(stats[k, cv2.CC_STAT_HEIGHT])
+    row, ends = _edge_row(d, hi, top + 0.4 * bh, top + bh)
+    if row is not None and row < top + bh - 3:  # a band merged with the pile: its top edge
+        sc.platform_found, sc.platform_ends_px = True, ends
+        return int(row)
+    if top + bh >= d.shape[0]:
+        sc.warnings.append(
+            "platform not visible (the pile reaches the bottom border): the height is a lower bound "
+            "and the flanks are measured on the visible part"
+        )
+    return top + bh
+
+
 def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
     """Find background, tilt, platform, pile and other objects in a smoothed grayscale image."""
     sc = _analyse(gray, platform_row, full_warp=False)
@@ -574,22 +595,10 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
     pile_m = (np.greater if sc.bright else np.less)(
         d, (0.5 if sc.bright else -0.5) * sc.contrast, out=_scratch("mask", (H, W), bool)
     ).view(np.uint8)
-    if platform_row is None:  # no band: the platform is the row under the largest blob
-        n, lab, stats, _ = components(pile_m)
-        if n <= 1:
-            sc.fatal = "no pile found: no foreground blob"
+    if platform_row is None:  # no band seen: under the largest blob
+        platform_row = _platform_under_blob(sc, pile_m, d, hi)
+        if platform_row is None:
             return sc
-        k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        top, bh = int(stats[k, cv2.CC_STAT_TOP]), int(stats[k, cv2.CC_STAT_HEIGHT])
-        platform_row = top + bh
-        row, ends = _edge_row(d, hi, top + 0.4 * bh, platform_row)
-        if row is not None and row < platform_row - 3:  # a band merged with the pile: its top edge
-            platform_row, sc.platform_found, sc.platform_ends_px = row, True, ends
-        elif platform_row >= H:
-            sc.warnings.append(
-                "platform not visible (the pile reaches the bottom border): the height is a lower bound "
-                "and the flanks are measured on the visible part"
-            )
     sc.platform_row = float(platform_row)
     pile_m[int(platform_row) :] = 0
     n, lab, stats, (bx, by) = components(pile_m)
