@@ -49,7 +49,7 @@ def _beyond(a: np.ndarray, t: float, name: str) -> np.ndarray:
     return out
 
 
-MAX_TILT_DEG = 5.0
+MAX_TILT_DEG = 10.0
 
 
 @dataclass
@@ -181,13 +181,25 @@ def background(gray: np.ndarray) -> tuple[np.ndarray, float]:
 # ---------------------------------------------------------------- tilt
 
 
-def _tilt(fg: np.ndarray) -> tuple[float, float, float, float, float]:
+def _grey_edges(d: np.ndarray, fg: np.ndarray, hi: float) -> np.ndarray:
+    """Edges of the mask and of the grey levels (the background-subtracted image d) together.
+
+    The grey edges hold the platform's top where a pile foot stands in front of a band of another grey
+    (pile and band are one blob in the mask, and the band's top shows only beside the pile): the foot's
+    lower edge and the band's exposed top are then one straight line, not a band top and a foot.
+    """
+    scaled = cv2.convertScaleAbs(d, alpha=127.0 / max(hi, 1.0), beta=128.0)
+    e = cv2.Canny(scaled, 0.1 * 127, 0.25 * 127)
+    return e | cv2.Canny(fg.astype(np.uint8) * 255, 50, 150)
+
+
+def _tilt(fg: np.ndarray, edges: np.ndarray | None = None) -> tuple[float, float, float, float, float]:
     """The strongest near-horizontal edge of a mask: (tilt_deg, length_px, slope, intercept, x range start).
 
     Hough over +-MAX_TILT_DEG, then least squares on its pixels. The image rotated counter-clockwise by
-    tilt_deg looks level.
+    tilt_deg looks level. edges: the edge image to use (default: the mask's Canny edges).
     """
-    e = cv2.Canny(fg.astype(np.uint8) * 255, 50, 150)
+    e = cv2.Canny(fg.astype(np.uint8) * 255, 50, 150) if edges is None else edges
     H, W = fg.shape
     lines = cv2.HoughLines(
         e,
@@ -353,7 +365,10 @@ def _band(fg: np.ndarray) -> tuple[int | None, tuple | None]:
         r > rows[0] and any_r[r - 1] and abs(ends(r - 1)[0] - ref_l) <= 2 and abs(ends(r - 1)[1] - ref_r) <= 2
     ):
         r -= 1
-    if r_bot - r + 1 >= 4 and ref_r - ref_l > 20:
+    # a pile cut by the bottom border ends in a few rows of nearly constant extents (blur, a steep flank):
+    # a band that reaches the border must be taller than that
+    min_rows = 10 if r_bot >= fg.shape[0] - 2 else 4
+    if r_bot - r + 1 >= min_rows and ref_r - ref_l > 20:
         # blur rounds the band's top corners, which ends the run of constant extents a row or two early:
         # go on up while both corners (4 px in) are still foreground, at most 4 rows
         cl, cr = int(ref_l) + 4, int(ref_r) - 4
@@ -363,6 +378,33 @@ def _band(fg: np.ndarray) -> tuple[int | None, tuple | None]:
             k += 1
         return int(r), (float(ref_l), float(ref_r))
     return None, None
+
+
+def _edge_row(d: np.ndarray, hi: float, top: int, bottom: int) -> tuple[int | None, tuple | None]:
+    """The platform surface of a level frame as the highest long horizontal grey-level edge in the lower
+    part of the pile blob (rows top..bottom): where a band of pile-like grey merges with the pile in the
+    mask, the band's top (exposed beside the pile, under the dark or bright foot in front of it) is still
+    an edge of the grey levels. A qualifying row holds horizontal edge pixels over 25 % of the width
+    (within +-1 row). Returns (row, (left, right)) or (None, None)."""
+    H, W = d.shape
+    lo, hi_r = max(int(top), 1), min(int(bottom) + 3, H - 1)
+    if hi_r - lo < 5:
+        return None, None
+    sub = d[lo - 1 : hi_r + 1]
+    scaled = cv2.convertScaleAbs(sub, alpha=127.0 / max(hi, 1.0), beta=128.0)
+    e = cv2.Canny(scaled, 0.1 * 127, 0.25 * 127) > 0
+    gy = np.abs(cv2.Sobel(sub, cv2.CV_32F, 0, 1, ksize=3))
+    gx = np.abs(cv2.Sobel(sub, cv2.CV_32F, 1, 0, ksize=3))
+    horiz = e & (gy > 2 * gx)
+    count = horiz.sum(axis=1).astype(float)
+    band = np.convolve(count, np.ones(3), mode="same")
+    good = np.flatnonzero(band >= 0.25 * W)
+    if good.size == 0:
+        return None, None
+    j0 = int(good[0])
+    j = j0 + int(np.argmax(count[j0 : j0 + 3]))  # the strongest row of the first qualifying run
+    cols = np.flatnonzero(horiz[max(j - 1, 0) : j + 2].any(axis=0))
+    return lo - 1 + j + 1, (float(cols[0]), float(cols[-1]))  # the first row below the edge
 
 
 # ---------------------------------------------------------------- components
@@ -454,6 +496,27 @@ def warp_live(d: np.ndarray, M: np.ndarray, tau: float) -> np.ndarray:
     return out
 
 
+def _platform_under_blob(sc: Scene, pile_m: np.ndarray, d: np.ndarray, hi: float) -> int | None:
+    """The platform row when no band stood out: the top edge of a band merged with the largest blob, else
+    the row under that blob (with a warning when that is the bottom border). None (sc.fatal set): no blob."""
+    n, lab, stats, _ = components(pile_m)
+    if n <= 1:
+        sc.fatal = "no pile found: no foreground blob"
+        return None
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    top, bh = int(stats[k, cv2.CC_STAT_TOP]), int(stats[k, cv2.CC_STAT_HEIGHT])
+    row, ends = _edge_row(d, hi, top + 0.4 * bh, top + bh)
+    if row is not None and row < top + bh - 3:  # a band merged with the pile: its top edge
+        sc.platform_found, sc.platform_ends_px = True, ends
+        return int(row)
+    if top + bh >= d.shape[0]:
+        sc.warnings.append(
+            "platform not visible (the pile reaches the bottom border): the height is a lower bound "
+            "and the flanks are measured on the visible part"
+        )
+    return top + bh
+
+
 def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
     """Find background, tilt, platform, pile and other objects in a smoothed grayscale image."""
     sc = _analyse(gray, platform_row, full_warp=False)
@@ -485,7 +548,7 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
         small = cv2.morphologyEx(
             _beyond(d[::2, ::2], thr_low, "half").view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)
         )
-        tilt, length, a, b, x0 = _tilt(small > 0)
+        tilt, length, a, b, x0 = _tilt(small > 0, _grey_edges(d[::2, ::2], small > 0, hi))
         length *= 2
         if length > 0:  # half-size px -> full-size px, then sub-pixel edge rows
             fine = _refine_tilt(d, a, 2 * b + 0.5, 2 * x0, 2 * x0 + length)
@@ -532,15 +595,10 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
     pile_m = (np.greater if sc.bright else np.less)(
         d, (0.5 if sc.bright else -0.5) * sc.contrast, out=_scratch("mask", (H, W), bool)
     ).view(np.uint8)
-    if platform_row is None:  # no band: the platform is the row under the largest blob
-        n, lab, stats, _ = components(pile_m)
-        if n <= 1:
-            sc.fatal = "no pile found: no foreground blob"
+    if platform_row is None:  # no band seen: under the largest blob
+        platform_row = _platform_under_blob(sc, pile_m, d, hi)
+        if platform_row is None:
             return sc
-        k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        platform_row = int(stats[k, cv2.CC_STAT_TOP] + stats[k, cv2.CC_STAT_HEIGHT])
-        if platform_row >= H:
-            sc.warnings.append("platform not visible (the pile reaches the bottom border)")
     sc.platform_row = float(platform_row)
     pile_m[int(platform_row) :] = 0
     n, lab, stats, (bx, by) = components(pile_m)
