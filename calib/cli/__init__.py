@@ -9,9 +9,44 @@ import click
 
 from calib.errors import UserError
 
+# The commands in the order of the work, for `snowcal --help` (a command missing here is listed under
+# "other", so none can vanish from the help).
+SECTIONS = (
+    ("Set up a study", ("init", "check", "export", "geometry", "runs")),
+    ("Simulate", ("simulate",)),
+    ("Measure photographs", ("measure",)),
+    (
+        "The paper route (one target angle)",
+        ("calibrate", "scan-cohesion", "run-pb", "ascent", "run-ccd", "optimize", "report"),
+    ),
+    (
+        "The measurement loop (many measured rows)",
+        ("compare", "diagnose", "plan", "extend", "effects", "synth"),
+    ),
+    ("Tools", ("design", "fit", "verify")),
+)
+
 
 class _Group(click.Group):
-    """Turns a UserError anywhere below into one line on stderr and exit code 2."""
+    """Lists the commands by workflow, and turns a UserError or a usage error anywhere below into one
+    line on stderr and exit code 2."""
+
+    def list_commands(self, ctx):
+        return list(self.commands)
+
+    def format_commands(self, ctx, formatter):
+        listed = set()
+        for title, names in (*SECTIONS, ("Other", tuple(sorted(self.commands)))):
+            rows = []
+            for name in names:
+                cmd = self.commands.get(name)
+                if cmd is None or cmd.hidden or name in listed:
+                    continue
+                listed.add(name)
+                rows.append((name, cmd.get_short_help_str(formatter.width - 6 - 20)))
+            if rows:
+                with formatter.section(title):
+                    formatter.write_dl(rows)
 
     def invoke(self, ctx):
         try:
@@ -19,6 +54,23 @@ class _Group(click.Group):
         except UserError as err:
             click.echo(f"error: {err}", err=True)
             sys.exit(UserError.exit_code)
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except click.UsageError as err:
+            where = err.ctx.command_path if err.ctx else "snowcal"
+            click.echo(f"error: {where}: {err.format_message()} (see `{where} --help`)", err=True)
+            sys.exit(UserError.exit_code)
+        except click.ClickException as err:
+            err.show()
+            sys.exit(err.exit_code)
+        except click.Abort:
+            click.echo("Aborted!", err=True)
+            sys.exit(1)
+        if not standalone_mode:
+            return rv
+        sys.exit(rv if isinstance(rv, int) else 0)
 
 
 @click.group(cls=_Group)

@@ -8,6 +8,7 @@ import math
 import signal
 import sys
 import time
+from pathlib import Path
 
 import click
 from rich.console import Console
@@ -20,23 +21,133 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
+from calib.errors import UserError
 from calib.jsonsafe import plain
+from calib.model.seeds import check_seed
+from calib.model.study import parse_free
+
+
+def _study_file(ctx, param, value) -> str:
+    """--study PATH (a study.toml or its folder), or the study.toml of the current folder; checked at once."""
+    where = Path(value) if value else Path(".")
+    path = where / "study.toml" if where.is_dir() else where
+    if not path.is_file():
+        if value is None:
+            raise UserError(
+                f"no study.toml in the current folder ({Path.cwd()}); pass --study PATH or create one with "
+                "`snowcal init DIR`"
+            )
+        raise UserError(f"--study {value}: study file not found; create one with `snowcal init DIR`")
+    return str(path)
+
 
 STUDY = click.option(
     "--study",
     "study_path",
-    required=True,
+    default=None,
     type=click.Path(),
-    help="study.toml (or its folder); runs and results go beside it",
+    callback=_study_file,
+    help="study.toml (or its folder); runs and results go beside it  [default: ./study.toml]",
 )
 
+AXIAL_NAMES = ("rotatable", "orthogonal", "face")
 
-def parse_alpha(text: str) -> float | str:
-    """A CCD axial distance option: a number, or a name (rotatable, orthogonal, face) passed on as text."""
-    try:
-        return float(text)
-    except ValueError:
-        return text
+
+class Axial(click.ParamType):
+    """A CCD axial distance: rotatable, orthogonal, face, or a positive number."""
+
+    name = "rotatable|orthogonal|face|NUMBER"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, float) or str(value).lower() in AXIAL_NAMES:
+            return value if isinstance(value, float) else str(value).lower()
+        try:
+            number = float(value)
+        except ValueError:
+            number = math.nan
+        if not (math.isfinite(number) and number > 0):
+            raise UserError(f"--axial {value}: use rotatable, orthogonal, face or a positive number")
+        return number
+
+
+def axial_option(f):
+    """--axial (the CCD axial distance), and the old spelling --alpha refused with a pointer to it."""
+
+    def refuse(ctx, param, value):
+        if value is not None:
+            raise UserError(
+                f"--alpha {value}: the CCD axial distance is --axial here (rotatable, orthogonal, face or a "
+                "number); --alpha is the significance level of run-pb and diagnose"
+            )
+
+    f = click.option(
+        "--alpha",
+        hidden=True,
+        expose_value=False,
+        callback=refuse,
+        help="renamed: the CCD axial distance is --axial",
+    )(f)
+    return click.option(
+        "--axial",
+        type=Axial(),
+        default="rotatable",
+        show_default=True,
+        help="CCD axial distance in coded units: rotatable, orthogonal, face or a number",
+    )(f)
+
+
+class FreeNames(click.ParamType):
+    """A comma-separated list of contact parameters (X0..X6), checked by calib.model.study.parse_free."""
+
+    name = "X0,X2,..."
+
+    def __init__(self, allow_none: bool = False):
+        self.allow_none = allow_none
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, list):
+            return value
+        if self.allow_none and str(value).strip().lower() == "none":
+            return []
+        return parse_free(value, param.opts[0] if param else "--free")
+
+
+class Finite(click.ParamType):
+    """A finite real number, optionally at least (or above) a lower bound (click's FloatRange lets NaN by)."""
+
+    name = "NUMBER"
+
+    def __init__(self, low: float | None = None, low_open: bool = False):
+        self.low, self.low_open = low, low_open
+
+    def convert(self, value, param, ctx):
+        where = param.opts[0] if param else "value"
+        try:
+            number = float(value)
+        except ValueError:
+            raise UserError(f"{where} {value}: not a number") from None
+        if not math.isfinite(number):
+            raise UserError(f"{where} {value}: give a finite number")
+        if self.low is not None and (number <= self.low if self.low_open else number < self.low):
+            raise UserError(
+                f"{where} {value}: must be {'above' if self.low_open else 'at least'} {self.low:g}"
+            )
+        return number
+
+
+class PrimeSeed(click.ParamType):
+    """A LIGGGHTS base seed, checked by calib.model.seeds.check_seed (the rule study.toml obeys)."""
+
+    name = "PRIME"
+
+    def convert(self, value, param, ctx):
+        try:
+            number = int(value)
+        except ValueError:
+            raise UserError(
+                f"--seed {value}: not a whole number; use a prime above 10000, e.g. 10007"
+            ) from None
+        return check_seed(number, "--seed")
 
 
 def batch_options(f):
@@ -45,9 +156,13 @@ def batch_options(f):
         "--retry-failed", is_flag=True, help="re-run crashed and timed-out runs instead of reusing them"
     )(f)
     f = click.option("--scheduler", default=None, help="Dask scheduler address, with --executor dask")(f)
-    f = click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True)(
-        f
-    )
+    f = click.option(
+        "--executor",
+        type=click.Choice(["local", "dask"]),
+        default="local",
+        show_default=True,
+        help="where piles run: this machine, or a Dask cluster (--scheduler)",
+    )(f)
     f = click.option(
         "--jobs",
         type=click.IntRange(1, 512),

@@ -6,7 +6,16 @@ from pathlib import Path
 
 import click
 
-from calib.cli.common import STUDY, batch_options, fmt, json_line, progress_bar, terminate_as_interrupt
+from calib.cli.common import (
+    STUDY,
+    Finite,
+    FreeNames,
+    batch_options,
+    fmt,
+    json_line,
+    progress_bar,
+    terminate_as_interrupt,
+)
 from calib.measure import measurements as M
 from calib.measure.measurements import OBSERVABLES
 from calib.model import study as S
@@ -23,12 +32,28 @@ def _batch(jobs, executor, scheduler, retry_failed):
     return {"jobs": jobs, "executor": executor, "scheduler": scheduler, "retry_failed": retry_failed}
 
 
-def _free(text: str) -> list[str]:
-    return [t.strip().removesuffix("_J_m3") for t in text.split(",") if t.strip()] if text else []
+JSON = click.option("--json", "as_json", is_flag=True, help="print the result as one JSON object")
+MEASUREMENTS = click.option(
+    "--measurements",
+    "meas_path",
+    required=True,
+    type=click.Path(),
+    help="measurements CSV (one row per measured pile and its conditions)",
+)
+
+
+def _replicates(low: int, default: int, what: str = "model piles per measured condition"):
+    return click.option(
+        "--replicates", type=click.IntRange(low, 50), default=default, show_default=True, help=what
+    )
+
+
+def _free_option(help_text: str, allow_none: bool = False):
+    return click.option("--free", type=FreeNames(allow_none), default="X0", show_default=True, help=help_text)
 
 
 @click.command("effects")
-@click.option("--json", "as_json", is_flag=True)
+@JSON
 def effects_cmd(as_json):
     """List the catalogued effects, their parameters and the physics each adds."""
     rows = describe()
@@ -50,30 +75,42 @@ def effects_cmd(as_json):
 
 @click.command("synth")
 @STUDY
-@click.option("--effect", "effect_opts", multiple=True, help="NAME=strength or NAME:param=v,... (truth only)")
-@click.option("--conditions", "cond_path", required=True, type=click.Path())
-@click.option("--out", "out", required=True, type=click.Path())
 @click.option(
-    "--noise-deg", type=float, default=0.5, show_default=True, help="reading noise added to each angle"
+    "--effect",
+    "effect_opts",
+    multiple=True,
+    callback=lambda ctx, param, v: dict(parse_effect_option(e) for e in v),
+    help="NAME=strength or NAME:param=v,... (truth only)",
+)
+@click.option(
+    "--conditions",
+    "cond_path",
+    required=True,
+    type=click.Path(),
+    help="CSV of the conditions to make measurements at (experiment plus condition columns)",
+)
+@click.option("--out", "out", required=True, type=click.Path(), help="measurements CSV to write")
+@click.option(
+    "--noise-deg", type=Finite(0), default=0.5, show_default=True, help="reading noise added to each angle"
 )
 @click.option(
     "--replicates", type=click.IntRange(1, 50), default=2, show_default=True, help="truth piles per condition"
 )
-@click.option("--seed", type=int, default=0, help="seed of the image degradation and noise")
+@click.option("--seed", type=click.IntRange(0), default=0, help="seed of the image degradation and noise")
 @click.option(
     "--observables",
     default="angle_deg,height_mm",
     show_default=True,
     help="measured columns: angle_deg plus any of height_mm, mass_g, bulk_density_kg_m3, discharge_s",
 )
-@click.option("--json", "as_json", is_flag=True)
+@JSON
 @batch_options
 def synth_cmd(
     study_path, effect_opts, cond_path, out, noise_deg, replicates, seed, observables, as_json, **b
 ):
     """Measurements from a truth model with an effect the model under test lacks."""
     st = S.load(study_path)
-    effects = dict(parse_effect_option(e) for e in effect_opts)
+    effects = effect_opts
     conds = load_conditions(cond_path, st)
     with terminate_as_interrupt(), progress_bar("truth piles", not as_json) as cb:
         res = synth(
@@ -106,10 +143,10 @@ def _load(study_path, meas_path):
 
 @click.command("compare")
 @STUDY
-@click.option("--measurements", "meas_path", required=True, type=click.Path())
-@click.option("--replicates", type=click.IntRange(1, 50), default=2, show_default=True)
-@click.option("--json", "as_json", is_flag=True)
-@click.option("--plots/--no-plots", default=True)
+@MEASUREMENTS
+@_replicates(1, 2)
+@JSON
+@click.option("--plots/--no-plots", default=True, help="write the measured-vs-predicted plots")
 @batch_options
 def compare_cmd(study_path, meas_path, replicates, as_json, plots, **b):
     """Measured vs predicted at every measured condition: RMSE, bias, z, failures."""
@@ -145,27 +182,35 @@ def compare_cmd(study_path, meas_path, replicates, as_json, plots, **b):
 
 @click.command("diagnose")
 @STUDY
-@click.option("--measurements", "meas_path", required=True, type=click.Path())
+@MEASUREMENTS
+@_free_option("base parameters refitted alongside each candidate, e.g. X0,X2")
+@_replicates(2, 2, "model piles per probe and measured condition (2 or more: the scatter is needed)")
 @click.option(
-    "--free", default="X0", show_default=True, help="base parameters refitted alongside each candidate"
+    "--effects",
+    "only",
+    default="",
+    callback=lambda ctx, param, v: [get_effect(c).NAME for c in v.split(",") if c.strip()],
+    help="comma-separated candidates (default: all the study lacks)",
 )
-@click.option("--replicates", type=click.IntRange(2, 50), default=2, show_default=True)
 @click.option(
-    "--effects", "only", default="", help="comma-separated candidates (default: all the study lacks)"
+    "--alpha",
+    type=click.FloatRange(0, 1, min_open=True, max_open=True),
+    default=0.01,
+    show_default=True,
+    help="significance level of the likelihood-ratio tests (Holm-corrected)",
 )
-@click.option("--alpha", type=float, default=0.01, show_default=True)
 @click.option("--curvature", is_flag=True, help="one more probe per free parameter: Gauss-Newton base refit")
-@click.option("--json", "as_json", is_flag=True)
+@JSON
 @batch_options
 def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, curvature, as_json, **b):
     """Which catalogued effect explains the misfit: signatures, LR tests (Holm), BIC, residual patterns."""
     st, meas = _load(study_path, meas_path)
-    cands = [get_effect(c).NAME for c in only.split(",") if c.strip()] or None
+    cands = only or None
     with terminate_as_interrupt(), progress_bar("probe piles", not as_json) as cb:
         res = run_diagnosis(
             st,
             meas,
-            free=_free(free),
+            free=free,
             replicates=replicates,
             candidates=cands,
             alpha=alpha,
@@ -225,9 +270,15 @@ def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, curvature
 
 @click.command("plan")
 @STUDY
-@click.option("--conditions", "cond_path", required=True, type=click.Path())
-@click.option("--free", default="X0", show_default=True)
-@click.option("--json", "as_json", is_flag=True)
+@click.option(
+    "--conditions",
+    "cond_path",
+    required=True,
+    type=click.Path(),
+    help="CSV of candidate conditions (a measurements CSV also works)",
+)
+@_free_option("base parameters refitted before a candidate's change is judged, e.g. X0,X2")
+@JSON
 @batch_options
 def plan_cmd(study_path, cond_path, free, as_json, **b):
     """Which conditions and observables would separate the candidate effects (from probe signatures)."""
@@ -238,7 +289,7 @@ def plan_cmd(study_path, cond_path, free, as_json, **b):
         else _cond_only(cond_path, st)
     )
     with terminate_as_interrupt(), progress_bar("probe piles", not as_json) as cb:
-        res = plan(st, meas, free=_free(free), progress=cb, **_batch(**b))
+        res = plan(st, meas, free=free, progress=cb, **_batch(**b))
     folder = st.root / "results" / "plan" / Path(cond_path).stem  # for `snowcal report`
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "plan.json").write_text(json_line(res))
@@ -286,16 +337,17 @@ def _cond_only(path, st):
 
 @click.command("extend")
 @STUDY
-@click.option("--add", "effect", required=True, help="catalogued effect to add")
-@click.option("--measurements", "meas_path", required=True, type=click.Path())
 @click.option(
-    "--free",
-    default="X0",
-    show_default=True,
-    help="base parameters recalibrated with the effect, e.g. X0,X2 ('none': the strength alone)",
+    "--add",
+    "effect",
+    required=True,
+    callback=lambda ctx, param, v: get_effect(v).NAME,
+    help="catalogued effect to add (see `snowcal effects`)",
 )
-@click.option("--replicates", type=click.IntRange(1, 50), default=2, show_default=True)
-@click.option("--hint", type=float, default=None, help="expected strength (e.g. diagnose's estimate)")
+@MEASUREMENTS
+@_free_option("base parameters recalibrated with the effect, e.g. X0,X2 ('none': the strength alone)", True)
+@_replicates(1, 2)
+@click.option("--hint", type=Finite(), default=None, help="expected strength (e.g. diagnose's estimate)")
 @click.option(
     "--verify",
     type=click.IntRange(0, VERIFY_MAX),
@@ -313,20 +365,20 @@ def _cond_only(path, st):
 @click.option(
     "--write-anyway", is_flag=True, help="write the extended study even when the fit did not converge"
 )
-@click.option("--json", "as_json", is_flag=True)
+@JSON
 @batch_options
 def extend_cmd(
     study_path, effect, meas_path, free, replicates, hint, verify, trust_rounds, write_anyway, as_json, **b
 ):
     """A new study with the effect, recalibrated against all measurements; RMSE before/after."""
     st, meas = _load(study_path, meas_path)
-    name = get_effect(effect).NAME
+    name = effect
     with terminate_as_interrupt(), progress_bar("calibration piles", not as_json) as cb:
         res = extend(
             st,
             meas,
             name,
-            free=[] if free.strip().lower() == "none" else _free(free),
+            free=free,
             replicates=replicates,
             hint=hint,
             verify=verify,

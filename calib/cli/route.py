@@ -8,9 +8,17 @@ from pathlib import Path
 import click
 
 from calib import route
-from calib.cli.common import STUDY, batch_options, parse_alpha, progress_bar, terminate_as_interrupt
+from calib.cli.common import (
+    STUDY,
+    Finite,
+    FreeNames,
+    axial_option,
+    batch_options,
+    progress_bar,
+    terminate_as_interrupt,
+)
 from calib.measure import measurements as M
-from calib.model.study import load, parse_overrides
+from calib.model.study import load
 from calib.model.studyfile import study_file, write_calibrated
 from calib.stats.design import SCREENING_DESIGNS
 from calib.validate.extend import fit_to_measurements
@@ -38,12 +46,26 @@ def echo_result(st, result):
 @STUDY
 @click.option("--points", type=click.IntRange(3, 200), default=9, show_default=True, help="scan points in X0")
 @click.option(
-    "--low-J-m3", "low", type=float, default=None, help="scan start (default: half the study's X0 low)"
+    "--low-J-m3",
+    "low",
+    type=Finite(0, True),
+    default=None,
+    help="scan start (default: half the study's X0 low)",
 )
 @click.option(
-    "--high-J-m3", "high", type=float, default=None, help="scan end (default: 1.5 x the study's X0 high)"
+    "--high-J-m3",
+    "high",
+    type=Finite(0, True),
+    default=None,
+    help="scan end (default: 1.5 x the study's X0 high)",
 )
-@click.option("--replicates", type=click.IntRange(1, 100), default=1, show_default=True)
+@click.option(
+    "--replicates",
+    type=click.IntRange(1, 100),
+    default=1,
+    show_default=True,
+    help="piles per design point (each with its own seed)",
+)
 @batch_options
 def scan_cohesion(study_path, points, low, high, replicates, jobs, executor, scheduler, retry_failed):
     """1-D scan of X0: where piles stop running off and start to clog; suggests an X0 range."""
@@ -64,7 +86,13 @@ def scan_cohesion(study_path, points, low, high, replicates, jobs, executor, sch
     show_default=True,
     help="pb: Plackett–Burman 12 (the paper); foldover: 24 runs; dsd: definitive screening, 17 runs",
 )
-@click.option("--replicates", type=click.IntRange(1, 100), default=1, show_default=True)
+@click.option(
+    "--replicates",
+    type=click.IntRange(1, 100),
+    default=1,
+    show_default=True,
+    help="piles per design point (each with its own seed)",
+)
 @click.option(
     "--alpha",
     "alpha",
@@ -102,7 +130,13 @@ BEYOND = click.option(
 
 @click.command("ascent")
 @STUDY
-@click.option("--steps", type=click.IntRange(2, 50), default=6, show_default=True)
+@click.option(
+    "--steps",
+    type=click.IntRange(2, 50),
+    default=6,
+    show_default=True,
+    help="points along the steepest-ascent path",
+)
 @click.option(
     "--start",
     type=click.Choice(["edge", "centre"]),
@@ -110,9 +144,26 @@ BEYOND = click.option(
     show_default=True,
     help="edge: −1 → +1 over the steps; centre: 0 → +1",
 )
-@click.option("--replicates", type=click.IntRange(1, 100), default=1, show_default=True)
-@click.option("--factors", default=None, help="override the PB-significant factors, e.g. X0,X2,X5")
-@click.option("--max-factors", type=click.IntRange(2, 7), default=4, show_default=True)
+@click.option(
+    "--replicates",
+    type=click.IntRange(1, 100),
+    default=1,
+    show_default=True,
+    help="piles per design point (each with its own seed)",
+)
+@click.option(
+    "--factors",
+    type=FreeNames(),
+    default=None,
+    help="override the PB-significant factors, e.g. X0,X2,X5",
+)
+@click.option(
+    "--max-factors",
+    type=click.IntRange(2, 7),
+    default=4,
+    show_default=True,
+    help="at most this many significant factors go on (the largest effects)",
+)
 @BEYOND
 @batch_options
 def ascent(
@@ -130,7 +181,7 @@ def ascent(
 ):
     """Steepest ascent toward the target over the significant factors; writes the CCD ranges."""
     st = load(study_path)
-    names = [f.strip() for f in factors.split(",") if f.strip()] if factors else None
+    names = factors or None
     with terminate_as_interrupt():
         s = route.run_ascent(
             st,
@@ -172,13 +223,7 @@ def ccd_options(f):
         show_default=True,
         help="axial points outside physical bounds: refuse, or clip with a warning",
     )(f)
-    f = click.option(
-        "--alpha",
-        "alpha",
-        default="rotatable",
-        show_default=True,
-        help="axial distance: rotatable, orthogonal, face or a number",
-    )(f)
+    f = axial_option(f)
     f = click.option(
         "--centre",
         type=click.IntRange(0, 100),
@@ -196,7 +241,7 @@ def ccd_options(f):
 def run_ccd(
     study_path,
     centre,
-    alpha,
+    axial,
     bounds,
     outlier_rule,
     max_rounds,
@@ -213,7 +258,7 @@ def run_ccd(
             st,
             _runner(st, jobs, executor, scheduler, retry_failed),
             centre,
-            parse_alpha(alpha),
+            axial,
             bounds,
             outlier_rule,
             max_rounds,
@@ -273,8 +318,20 @@ def optimize(study_path, verify, method, no_write, require_target, jobs, executo
     show_default=True,
     help="scan X0 first and screen over the suggested X0 range",
 )
-@click.option("--design", type=click.Choice(SCREENING_DESIGNS), default="pb", show_default=True)
-@click.option("--steps", type=click.IntRange(2, 50), default=6, show_default=True)
+@click.option(
+    "--design",
+    type=click.Choice(SCREENING_DESIGNS),
+    default="pb",
+    show_default=True,
+    help="screening design (see run-pb --help)",
+)
+@click.option(
+    "--steps",
+    type=click.IntRange(2, 50),
+    default=6,
+    show_default=True,
+    help="points along the steepest-ascent path",
+)
 @BEYOND
 @ccd_options
 @click.option("--verify", type=click.IntRange(0, 100), default=None, help="verification piles (default 3)")
@@ -286,7 +343,13 @@ def optimize(study_path, verify, method, no_write, require_target, jobs, executo
     help="calibrate against this measurement set (CSV) with the surrogate calibrator instead of the "
     "classic route",
 )
-@click.option("--free", default="X0", show_default=True, help="with --measurements: parameters to fit")
+@click.option(
+    "--free",
+    type=FreeNames(),
+    default="X0",
+    show_default=True,
+    help="with --measurements: parameters to fit, e.g. X0,X2",
+)
 @click.option(
     "--replicates",
     type=click.IntRange(1, 20),
@@ -317,7 +380,7 @@ def calibrate(
     steps,
     beyond,
     centre,
-    alpha,
+    axial,
     bounds,
     outlier_rule,
     max_rounds,
@@ -369,7 +432,7 @@ def calibrate(
             steps=steps,
             beyond=beyond,
             centre=centre,
-            alpha=parse_alpha(alpha),
+            alpha=axial,
             bounds=bounds,
             outlier_rule=outlier_rule,
             max_rounds=max_rounds,
@@ -400,8 +463,7 @@ def _fit_to_measurements(
     write_anyway=False,
 ):
     st = load(study_path)
-    names = [f.strip() for f in free.split(",") if f.strip()]
-    parse_overrides([f"{n}=1" for n in names])  # names must be X0..X6
+    names = free
     meas = M.load(meas_path, study=st)
     with terminate_as_interrupt(), progress_bar("calibrate (measurements)") as prog:
         res = fit_to_measurements(

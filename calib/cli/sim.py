@@ -7,7 +7,15 @@ from pathlib import Path
 import click
 import pandas as pd
 
-from calib.cli.common import STUDY, batch_options, fmt, json_line, progress_bar, terminate_as_interrupt
+from calib.cli.common import (
+    STUDY,
+    PrimeSeed,
+    batch_options,
+    fmt,
+    json_line,
+    progress_bar,
+    terminate_as_interrupt,
+)
 from calib.model import presets
 from calib.model.study import load, parse_overrides, runs_dir
 from calib.sim import simulate as sim
@@ -17,7 +25,13 @@ from calib.sim.spec import make_spec
 
 @click.command()
 @click.argument("folder", type=click.Path(file_okay=False))
-@click.option("--preset", type=click.Choice(sorted(presets.PRESETS)), default="small", show_default=True)
+@click.option(
+    "--preset",
+    type=click.Choice(sorted(presets.PRESETS)),
+    default="small",
+    show_default=True,
+    help="tiny: seconds per pile (tests); small: the default; paper: the paper's apparatus and grains",
+)
 @click.option("--force", is_flag=True, help="overwrite an existing study.toml")
 def init(folder, preset, force):
     """Write a commented FOLDER/study.toml from a preset."""
@@ -41,8 +55,16 @@ def check(study_path):
 @click.command()
 @STUDY
 @click.option("--set", "sets", multiple=True, metavar="X2=0.3", help="override a parameter (repeatable)")
-@click.option("--seed", type=int, default=None, help="base seed (prime > 10000); default: the study's")
-@click.option("--replicates", type=click.IntRange(1, 1000), default=1, show_default=True)
+@click.option(
+    "--seed", type=PrimeSeed(), default=None, help="base seed (prime > 10000); default: the study's"
+)
+@click.option(
+    "--replicates",
+    type=click.IntRange(1, 1000),
+    default=1,
+    show_default=True,
+    help="piles with their own seeds",
+)
 @click.option("--json", "as_json", is_flag=True, help="one JSON object per run per line")
 @batch_options
 def simulate(study_path, sets, seed, replicates, as_json, jobs, executor, scheduler, retry_failed):
@@ -66,37 +88,52 @@ def simulate(study_path, sets, seed, replicates, as_json, jobs, executor, schedu
         for row in rows:
             click.echo(json_line(row))
         return
+    # (header, field): sector_mean_deg is what compare sets against a measured angle_deg; the camera
+    # view's flanks follow; the rest are at the simulated (coarse-grained) scale
     cols = [
-        "status",
-        "left_deg",
-        "right_deg",
-        "mean_deg",
-        "sector_sd_deg",
-        "height_mm",
-        "bulk_density_kg_m3",
-        "mass_kept_g",
-        "discharge_s",
+        ("status", "status"),
+        ("sector_mean_deg", "sector_mean_deg"),
+        ("sector_sd_deg", "sector_sd_deg"),
+        ("camera_L_deg", "left_deg"),
+        ("camera_R_deg", "right_deg"),
+        ("camera_mean_deg", "mean_deg"),
+        ("height_sim_mm", "height_mm"),
+        ("bulk_kg_m3", "bulk_density_kg_m3"),
+        ("mass_sim_g", "mass_kept_g"),
+        ("discharge_sim_s", "discharge_s"),
     ]
-    click.echo("  ".join(f"{c:>12s}" for c in ["seed"] + cols))
+    cols = [("seed", "seed"), *cols]
+    width = [max(len(c), 8) for c, _ in cols]
+    click.echo("  ".join(f"{c:>{w}s}" for (c, _), w in zip(cols, width)))
     for row in rows:
-        click.echo("  ".join(f"{fmt(row[c]):>12s}" for c in ["seed"] + cols))
+        click.echo("  ".join(f"{fmt(row[k]):>{w}s}" for (_, k), w in zip(cols, width)))
         if row["status"] != "ok":
             click.echo(f"    {row['status']}: {row['reason']}")
         for w in row["warnings"]:
             click.echo(f"    warning: {w}")
         click.echo(f"    run dir: {row['run_dir']}")
+    click.echo(
+        "sector_mean_deg: the angle `compare` sets against a measured angle_deg (8 azimuthal views); "
+        f"camera_*: one view; *_sim: at the simulated scale (lengths x{st.scaling['factor']:g}), which "
+        "compare converts to real scale"
+    )
     if len(rows) > 1:
-        stats = sim.replicate_stats(results)
+        stats = sim.replicate_stats(results, "sector_mean_deg")
         click.echo(
-            f"mean of {stats['n_ok']} ok piles: {fmt(stats['mean_deg'])} deg, SD {fmt(stats['sd_deg'])}, "
-            f"SEM {fmt(stats['sem_deg'])}"
+            f"sector_mean_deg over {stats['n_ok']} ok piles: mean {fmt(stats['mean_deg'])} deg, "
+            f"SD {fmt(stats['sd_deg'])}, SEM {fmt(stats['sem_deg'])}"
         )
 
 
 @click.command()
 @STUDY
 @click.option(
-    "--format", "fmt_", type=click.Choice(["liggghts", "json"]), default="liggghts", show_default=True
+    "--format",
+    "fmt_",
+    type=click.Choice(["liggghts", "json"]),
+    default="liggghts",
+    show_default=True,
+    help="a LIGGGHTS deck fragment, or the values as JSON",
 )
 @click.option("--out", type=click.Path(dir_okay=False), default=None, help="file to write (default: stdout)")
 def export(study_path, fmt_, out):

@@ -11,7 +11,7 @@ import pandas as pd
 from rich.console import Console
 from rich.table import Table
 
-from calib.cli.common import parse_alpha
+from calib.cli.common import axial_option
 from calib.errors import UserError
 from calib.jsonsafe import plain
 from calib.stats import design as D
@@ -62,28 +62,26 @@ def parse_ranges(text: str | None, factors: list[str]) -> dict[str, tuple[float,
 @click.argument("kind", type=click.Choice([*D.SCREENING_DESIGNS, "ccd"]))
 @click.option("--factors", required=True, help="Comma-separated factor names, in order.")
 @click.option(
-    "--centre", type=int, default=14, show_default=True, help="CCD centre runs (the paper used 14)."
-)
-@click.option(
-    "--alpha",
-    "alpha",
-    default="rotatable",
+    "--centre",
+    type=click.IntRange(0, 100),
+    default=14,
     show_default=True,
-    help="CCD α: rotatable, orthogonal, face or a number.",
+    help="CCD centre runs (the paper used 14).",
 )
+@axial_option
 @click.option(
     "--ranges", default=None, help='Actual ranges "A=LOW:HIGH,B=…" (coded −1/+1); without, write coded units.'
 )
-@click.option("--seed", type=int, default=None, help="Randomise run_order with this seed.")
+@click.option("--seed", type=click.IntRange(0), default=None, help="Randomise run_order with this seed.")
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="CSV file to write.")
-def design(kind, factors, centre, alpha, ranges, seed, out):
+def design(kind, factors, centre, axial, ranges, seed, out):
     """Write a PB12, foldover PB24, definitive screening or central composite design as CSV."""
     names = parse_factors(factors)
     rng = parse_ranges(ranges, names)
     if kind in D.SCREENING_DESIGNS:
         df = D.screening_design(kind, names, seed)
     else:
-        df = D.central_composite(names, n_centre=centre, alpha=parse_alpha(alpha), seed=seed)
+        df = D.central_composite(names, n_centre=centre, alpha=axial, seed=seed)
     if rng:
         df = D.to_actual(df, rng)
     df.to_csv(out, index=False)

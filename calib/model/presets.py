@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from calib.errors import UserError
@@ -91,7 +92,8 @@ def study_text(preset: str, name: str | None = None) -> str:
         .get_template("study.toml.j2")
         .render(
             preset=preset,
-            name=name or preset,
+            # a JSON string is a TOML basic string: quotes, backslashes and control characters escaped
+            name=json.dumps(name or preset, ensure_ascii=False),
             factor=f,
             app=app,
             sim=sim,

@@ -14,6 +14,8 @@ from __future__ import annotations
 import hashlib
 import json
 
+from calib.errors import UserError
+
 SEED_MAX = 2**31 - 1  # LIGGGHTS' Park-Miller generator takes a positive 32-bit int
 _DESIGN_SLOTS = 2_000_000  # design-rule seeds lie in [10007, 10007 + 1000 * slots), below SEED_MAX
 _DESIGN_STRIDE = 1000  # a triplet spans about 3 prime gaps (< 100 at this size), so slots never overlap
@@ -40,6 +42,16 @@ def is_prime(n: int) -> bool:
         else:
             return False
     return True
+
+
+def check_seed(seed, where: str) -> int:
+    """A LIGGGHTS base seed: a whole prime above 10000 and below 2^31; else a UserError naming `where`."""
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise UserError(f"{where}: {seed!r} is not a whole number; use a prime above 10000, e.g. 10007")
+    if not (10000 < seed <= SEED_MAX and is_prime(seed)):
+        hint = next_prime(max(seed, 10007)) if seed < SEED_MAX - 1000 else 10007
+        raise UserError(f"{where}: {seed} is refused by LIGGGHTS: use a prime above 10000, e.g. {hint}")
+    return seed
 
 
 def next_prime(n: int) -> int:

@@ -13,6 +13,7 @@ from calib.errors import UserError
 from calib.model import physics
 from calib.model.effects import validate_params
 from calib.model.seeds import (  # noqa: F401  (re-exported: study's public seed helpers)
+    check_seed,
     is_prime,
     next_prime,
     primes_from,
@@ -361,12 +362,7 @@ def _validate(st: Study, path: str):
     _check(
         0 < sim["steepest_angle_deg"] < 90, f"{path}: [simulation] steepest_angle_deg", "must lie in (0, 90)"
     )
-    _check(
-        sim["seed"] > 10000 and is_prime(sim["seed"]),
-        f"{path}: [simulation] seed",
-        f"{sim['seed']} is refused by LIGGGHTS: use a prime above 10000, "
-        f"e.g. {next_prime(max(sim['seed'], 10007))}",
-    )
+    check_seed(sim["seed"], f"{path}: [simulation] seed")
     _check(1 <= sim["mpi_processes"] <= 64, f"{path}: [simulation] mpi_processes", "must lie in 1..64")
     for key in (
         "timeout_s",
@@ -517,3 +513,18 @@ def parse_overrides(items: tuple[str, ...] | list[str]) -> dict[str, float]:
             raise UserError(f"--set {item}: value must be finite")
         _check_physical(key, out[key], f"--set {key}")
     return out
+
+
+def parse_free(text: str | None, option: str = "--free") -> list[str]:
+    """A comma-separated list of contact parameters ('X0,X2'; 'X0_J_m3' is X0) checked against X0..X6."""
+    names = [t.strip().removesuffix("_J_m3") for t in (text or "").split(",") if t.strip()]
+    for n in names:
+        if n not in PARAMETERS:
+            raise UserError(
+                f"{option} {n}: not a contact parameter; use a comma-separated list of "
+                f"{', '.join(PARAM_KEYS)}"
+            )
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise UserError(f"{option}: {', '.join(dup)} given twice; name each parameter once")
+    return names

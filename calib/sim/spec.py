@@ -329,7 +329,11 @@ def deck_context(spec: RunSpec, run_key: str) -> dict:
     seeds = seed_triplet(spec.seed)
     templates = _templates(spec, seeds)
     return {
-        "study_name": "".join(c if c.isalnum() or c in "_-." else "_" for c in spec.study_name) or "study",
+        # the deck's comment line takes ASCII letters, digits and _-. only (str.isalnum accepts é)
+        "study_name": "".join(
+            c if c.isascii() and c.isalnum() or c in "_-." else "_" for c in spec.study_name
+        )
+        or "study",
         "run_key": run_key,
         "box": {
             "xlo": -half,

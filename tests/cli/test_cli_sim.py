@@ -44,7 +44,8 @@ def test_simulate_table(session_tiny):
     res = CliRunner().invoke(main, ["simulate", "--study", str(session_tiny.root)])
     assert res.exit_code == 0, res.output
     header = res.stdout.splitlines()[0].split()
-    assert header[:4] == ["seed", "status", "left_deg", "right_deg"]
+    assert header[:3] == ["seed", "status", "sector_mean_deg"]  # the angle compare uses comes first
+    assert "height_sim_mm" in header and "height_mm" not in header  # the scale is in the name
     assert "run dir:" in res.stdout
 
 
@@ -125,3 +126,17 @@ def test_study_name_cannot_inject_into_export(tmp_path, evil):
     assert res.exit_code == 0, res.output
     for ln in res.stdout.rstrip("\n").split("\n"):  # LIGGGHTS splits its input at \n only
         assert ln.startswith("#") or ln.startswith("fix m"), f"injected line {ln!r}"
+
+
+@pytest.mark.liggghts
+def test_simulate_in_a_non_ascii_folder_with_spaces(tmp_path, monkeypatch):
+    """LIGGGHTS is run in a folder named `my study ❄ é`: the pile finishes and is cached there."""
+    folder = tmp_path / "my study ❄ é"
+    assert CliRunner().invoke(main, ["init", str(folder), "--preset", "tiny"]).exit_code == 0
+    monkeypatch.chdir(folder)
+    res = CliRunner().invoke(main, ["simulate", "--jobs", "1", "--json"])
+    assert res.exit_code == 0, res.output
+    row = json.loads(res.stdout.splitlines()[-1])
+    assert row["status"] == "ok", row["reason"]
+    assert math.isfinite(row["sector_mean_deg"])
+    assert row["run_dir"].startswith(str(folder / "runs"))

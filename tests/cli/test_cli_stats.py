@@ -38,7 +38,7 @@ def test_design_commands(tmp_path):
         assert len(d) == n and {"run_order", "std_order", "X3"} <= set(d.columns)
     r = run(
         main,
-        ["design", "ccd", "--factors", "A,B,C,D", "--alpha", "orthogonal", "--out", str(tmp_path / "o.csv")],
+        ["design", "ccd", "--factors", "A,B,C,D", "--axial", "orthogonal", "--out", str(tmp_path / "o.csv")],
     )
     assert pd.read_csv(tmp_path / "o.csv")["A"].max() == pytest.approx(2.0806, abs=1e-4)
     r = run(
