@@ -8,6 +8,7 @@ import math
 import signal
 import sys
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 
 import click
@@ -245,6 +246,12 @@ def terminate_as_interrupt():
         sys.exit(130)
     finally:
         signal.signal(signal.SIGTERM, old)
+
+
+def stamped(result: dict) -> dict:
+    """A result to write as a file, with the time it was made (`created_utc`: the report orders by it)."""
+    now = datetime.now(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+    return {"created_utc": now, **result}
 
 
 def json_line(obj) -> str:

@@ -14,6 +14,7 @@ from calib.cli.common import (
     fmt,
     json_line,
     progress_bar,
+    stamped,
     terminate_as_interrupt,
 )
 from calib.measure import measurements as M
@@ -159,7 +160,7 @@ def compare_cmd(study_path, meas_path, replicates, as_json, plots, **b):
         pics = compare_plots(res, meas, folder)
     folder.mkdir(parents=True, exist_ok=True)
     out = {k: res[k] for k in ("rows", "summary", "experiments", "values", "effects", "n_runs", "n_new_runs")}
-    (folder / "compare.json").write_text(json_line(out))
+    (folder / "compare.json").write_text(json_line(stamped(out)))
     if as_json:
         click.echo(json_line({**out, "plots": [str(p) for p in pics]}))
         return
@@ -220,7 +221,7 @@ def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, curvature
         )
     folder = st.root / "results" / "diagnose" / Path(meas_path).stem
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "diagnosis.json").write_text(json_line(res))
+    (folder / "diagnosis.json").write_text(json_line(stamped(res)))
 
     pic = diagnosis_plot(res, folder / "diagnosis.png")
     if as_json:
@@ -292,7 +293,7 @@ def plan_cmd(study_path, cond_path, free, as_json, **b):
         res = plan(st, meas, free=free, progress=cb, **_batch(**b))
     folder = st.root / "results" / "plan" / Path(cond_path).stem  # for `snowcal report`
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "plan.json").write_text(json_line(res))
+    (folder / "plan.json").write_text(json_line(stamped(res)))
     if as_json:
         click.echo(json_line(res))
         return
@@ -390,7 +391,7 @@ def extend_cmd(
 
     folder = Path(res["study"]).parent
     pic = extend_plot(res, folder / "rmse_fall.png")
-    (folder / "extend.json").write_text(json_line(res))
+    (folder / "extend.json").write_text(json_line(stamped(res)))
     if as_json:
         click.echo(json_line({**res, "plot": str(pic)}))
         return

@@ -199,7 +199,7 @@ def fit(data_file, factors, response, ranges, weights, as_json, plots):
     if plots:
         s["plots"] = [
             str(qq_plot(qq, Path(plots) / "qq.png")),
-            str(contour_plots(model, Path(plots) / "contours.png", rng)),
+            str(contour_plots(model, Path(plots) / "contours.png", rng, label=f"predicted {response}")),
         ]
     if as_json:
         click.echo(json.dumps(s, indent=2))

@@ -260,7 +260,7 @@ def plot_rmse_fall(before: dict, after: dict, effect: str) -> str | None:
         ax = axes[0, k]
         b, a = num((before[o] or {}).get("rmse")), num((after[o] or {}).get("rmse"))
         ax.bar([0, 1], [b, a], color=["C0", "C1"])
-        t = num((after[o] or {}).get("target_rmse"))
+        t = num((before[o] or {}).get("target_rmse", (after[o] or {}).get("target_rmse")))
         if math.isfinite(t):
             ax.axhline(t, color="k", ls="--", lw=1)
         ax.set_xticks([0, 1], ["before", f"+{effect}"], fontsize=7)
@@ -334,6 +334,7 @@ def compare_section(step: Step, covariates: dict, after: list[tuple[str, list[di
                 "values",
                 "effects",
                 "n_runs",
+                "created_utc",
                 "n_new_runs",
                 "observables",
                 "measurements",
@@ -428,6 +429,7 @@ def diagnose_section(step: Step) -> dict:
                 "residual_patterns",
                 "unexplained",
                 "n_runs",
+                "created_utc",
                 "n_new_runs",
                 "wall_s",
                 "rows",
@@ -450,9 +452,7 @@ def diagnose_section(step: Step) -> dict:
         tables.append(("Residual patterns of the base model (Pearson r / one-way ANOVA)", table(pats)))
     if d.get("skipped"):
         tables.append(("Not evaluated", table([s for s in d["skipped"] if isinstance(s, dict)])))
-    notes = [f"unexplained: {u}" for u in unexplained_items(d)] or [
-        "nothing left unexplained by the catalogue" if "unexplained" in d else f"unexplained: {NA}"
-    ]
+    notes = diagnosis_verdict(d)
     images = [_img(plot_ranking(eff), "diagnosis ranking")]
     return {
         "kind": "diagnose",
@@ -462,6 +462,37 @@ def diagnose_section(step: Step) -> dict:
         "images": [i for i in images if i],
         "notes": notes,
     }
+
+
+def diagnosis_verdict(d: dict) -> list[str]:
+    """What the diagnosis leaves unexplained, in the words the summary repeats (one source, one text)."""
+    items = unexplained_items(d)
+    if items:
+        return [f"diagnosis: still unexplained: {u}" for u in items]
+    if "unexplained" not in d:
+        return [f"diagnosis: unexplained: {NA}"]
+    best = d.get("best")
+    return [
+        "diagnosis of the base model: nothing left unexplained by the catalogue"
+        + (f" once {best} is added (its likelihood-ratio tests)" if best else "")
+    ]
+
+
+def extension_verdict(d: dict, effect: str) -> str | None:
+    """Rows outside the |z| band after an extension, with how many chance alone would put there."""
+    rows = [r for r in d.get("rows_after") or [] if isinstance(r, dict)]
+    if not rows:
+        return None
+    obs = observables_of(d)
+    bad = out_of_band(rows, obs)
+    n = sum(int(np.isfinite(row_arrays(rows, o)["z"]).sum()) for o in obs)
+    if not bad:
+        return f"after +{effect}: every row within |z| ≤ {BAND_Z:g}"
+    chance = n * math.erfc(BAND_Z / math.sqrt(2))
+    return (
+        f"after +{effect}: {len(bad)} of {n} row-observables outside |z| ≤ {BAND_Z:g} ({', '.join(bad)}; "
+        f"chance alone puts {chance:.1f} there)"
+    )
 
 
 def unexplained_items(d: dict) -> list[str]:
@@ -581,15 +612,26 @@ def round_rows(d: dict) -> list[dict]:
     return out
 
 
-def rmse_rows(d: dict) -> list[dict]:
-    b, a = d.get("summary_before") or {}, d.get("summary_after") or {}
+def before_summary(d: dict, base: dict | None = None) -> tuple[dict, str]:
+    """The base model's numbers per observable and their source: the standalone compare of the same study
+    and set when there is one (so the page shows one RMSE and one target for it), else the extension's
+    own compare before the fit."""
+    if base and isinstance(base.get("summary"), dict) and base["summary"]:
+        k = {(v or {}).get("replicates") for v in base["summary"].values()} - {None}
+        return base["summary"], f"`compare` ({'K = ' + str(min(k)) if k else 'its'} piles per condition)"
+    return d.get("summary_before") or {}, "the extension's own compare before the fit"
+
+
+def rmse_rows(d: dict, base: dict | None = None) -> list[dict]:
+    b, _ = before_summary(d, base)
+    a = d.get("summary_after") or {}
     return [
         {
             "observable": o,
             "n": (a.get(o) or {}).get("n"),
             "RMSE before": (b.get(o) or {}).get("rmse"),
             "RMSE after": (a.get(o) or {}).get("rmse"),
-            "target (1.5 × floor)": (a.get(o) or {}).get("target_rmse"),
+            "target (1.5 × floor)": (b.get(o) or {}).get("target_rmse", (a.get(o) or {}).get("target_rmse")),
             "mean |z| before": (b.get(o) or {}).get("mean_abs_z"),
             "mean |z| after": (a.get(o) or {}).get("mean_abs_z"),
         }
@@ -598,8 +640,12 @@ def rmse_rows(d: dict) -> list[dict]:
     ]
 
 
-def extend_section(step: Step) -> dict:
+def extend_section(step: Step, base: dict | None = None) -> dict:
+    """An extension; `base` is the compare of the same study and set, the one source of "before"."""
     d = step.data
+    before, source = before_summary(d, base)
+    ob = d.get("observable", "")
+    after_k = {(v or {}).get("replicates") for v in (d.get("summary_after") or {}).values()} - {None}
     eff = d.get("effect") or next(iter((d.get("_fit_file") or {}).get("effects") or {}), NA)
     written = d.get("written", True)  # an older extend.json always wrote it; a path of when it ran
     facts = {
@@ -608,8 +654,9 @@ def extend_section(step: Step) -> dict:
         "new study": str(step.folder / "study.toml")
         if written
         else "not written (the calibration did not converge)",
-        f"RMSE {d.get('observable', '')} (all rows)": Raw(
-            f"{fmt(num(d.get('rmse_before')))} → {fmt(num(d.get('rmse_after')))}"
+        f"RMSE {ob} (all rows)": Raw(
+            f"{fmt(num((before.get(ob) or {}).get('rmse', d.get('rmse_before'))))} → "
+            f"{fmt(num(d.get('rmse_after')))}"
         ),
         "leave-one-condition-out RMSE": Raw(
             f"{fmt(num(d.get('loo_rmse_before')))} → {fmt(num(d.get('loo_rmse_after')))}"
@@ -637,6 +684,7 @@ def extend_section(step: Step) -> dict:
                 "rows_before",
                 "rows_after",
                 "n_runs",
+                "created_utc",
                 "measurements",
                 "converged",
                 "reasons",
@@ -651,26 +699,22 @@ def extend_section(step: Step) -> dict:
             f"Fitted ({pct} interval, {how})",
             table(rows, heads={"low": f"{pct} low", "high": f"{pct} high"}),
         ),
-        ("RMSE per observable", table(rmse_rows(d))),
+        ("RMSE per observable", table(rmse_rows(d, base))),
     ]
     if round_rows(d):
         tables.append(("Trust-region rounds", table(round_rows(d))))
-    rows_after = [r for r in d.get("rows_after") or [] if isinstance(r, dict)]
-    obs = observables_of(d)
-    bad = out_of_band(rows_after, obs)
-    notes = (
-        [f"still outside the band with {eff}: {', '.join(bad)}"]
-        if bad
-        else [f"with {eff} every row is within |z| ≤ {BAND_Z:g}"]
-        if rows_after
-        else []
+    verdict = extension_verdict(d, str(eff))
+    notes = [verdict] if verdict else []
+    notes.append(
+        f"before: the base model as measured by {source}; after: the extension's compare at the fitted "
+        f"values ({'K = ' + str(min(after_k)) if after_k else 'its'} piles per condition)"
     )
     notes += [str(n) for n in d.get("limit_notes") or []]
     if not d.get("summary_before"):
         notes.append(f"RMSE per observable: {NA} (older extend.json)")
     images = [
         _img(
-            plot_rmse_fall(d.get("summary_before") or {}, d.get("summary_after") or {}, str(eff)),
+            plot_rmse_fall(before, d.get("summary_after") or {}, str(eff)),
             "RMSE fall per observable",
         )
     ]

@@ -10,13 +10,13 @@ from __future__ import annotations
 import csv
 import json
 import math
-import time
 from dataclasses import dataclass, field
+from datetime import datetime, timezone
 from pathlib import Path
 
 LOOP_KINDS = ("compare", "diagnose", "plan", "extend")
 _FILES = {"compare": "compare.json", "diagnose": "diagnosis.json", "plan": "plan.json"}
-_TIME_KEYS = ("finished_utc", "written_utc", "timestamp_utc", "timestamp", "created_utc", "time_utc")
+_TIME_KEYS = ("created_utc", "finished_utc", "written_utc", "timestamp_utc", "timestamp", "time_utc")
 
 
 def read_json(path) -> dict | None:
@@ -44,22 +44,20 @@ def num(v) -> float:
     return f if math.isfinite(f) else math.nan
 
 
-def _when(data: dict | None, path: Path) -> float:
-    """When a step was done: a recorded timestamp if the file has one, else the file's mtime."""
+def recorded_time(data: dict | None) -> float | None:
+    """When a step was done, as the file records it (`created_utc`, ISO 8601 UTC, or epoch seconds); None
+    when it records no time (older files). File mtimes are not used: a copy (`cp -r`) resets them."""
     for k in _TIME_KEYS:
         v = (data or {}).get(k)
-        if isinstance(v, (int, float)) and not isinstance(v, bool):
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
             return float(v)
-        if isinstance(v, str):
-            for fmt in ("%Y-%m-%dT%H:%M:%SZ", "%Y-%m-%dT%H:%M:%S", "%Y-%m-%d %H:%M:%S", "%Y-%m-%d %H:%M"):
-                try:
-                    return time.mktime(time.strptime(v[:19] if "T" in v or len(v) > 16 else v, fmt))
-                except ValueError:
-                    continue
-    try:
-        return path.stat().st_mtime
-    except OSError:
-        return 0.0
+        if isinstance(v, str) and v.strip():
+            try:
+                t = datetime.fromisoformat(v.strip().replace("Z", "+00:00"))
+            except ValueError:
+                continue
+            return (t if t.tzinfo else t.replace(tzinfo=timezone.utc)).timestamp()
+    return None
 
 
 @dataclass
@@ -72,8 +70,9 @@ class Step:
     root: Path  # folder of the study the command ran on (base or extended-*)
     folder: Path  # where its files are
     data: dict
-    when: float
+    when: float | None  # the time the result records, None for an older file
     images: list = field(default_factory=list)
+    depth: int = 0  # 0: the study itself; 1: an extended-* study below it, ...
 
     @property
     def study_label(self) -> str:
@@ -99,6 +98,7 @@ def discover(root) -> list[Step]:
     root = Path(root)
     steps = []
     for st in _studies(root):
+        depth = len(st.relative_to(root).parts)
         for kind, name in _FILES.items():
             base = st / "results" / kind
             if not base.is_dir():
@@ -109,7 +109,7 @@ def discover(root) -> list[Step]:
                 if data is None:
                     continue
                 imgs = sorted(folder.glob("*.png"))
-                steps.append(Step(kind, folder.name, st, folder, data, _when(data, f), imgs))
+                steps.append(Step(kind, folder.name, st, folder, data, recorded_time(data), imgs, depth))
         if st is not root:
             f = st / "extend.json"
             data = read_json(f)
@@ -127,12 +127,20 @@ def discover(root) -> list[Step]:
                     st.parent,
                     st,
                     data,
-                    _when(data, f if f.is_file() else st / "extend-fit.json"),
+                    recorded_time(data),
                     imgs,
+                    depth - 1,
                 )
             )
-    steps.sort(key=lambda s: (s.when, LOOP_KINDS.index(s.kind)))
-    return steps
+    return order_steps(steps)
+
+
+def order_steps(steps: list[Step]) -> list[Step]:
+    """The steps in the order they were made: by their recorded times when every file records one, else
+    in the order of the work (the study before its extensions; compare, diagnose, plan, extend)."""
+    if steps and all(s.when is not None for s in steps):
+        return sorted(steps, key=lambda s: (s.when, s.depth, LOOP_KINDS.index(s.kind)))
+    return sorted(steps, key=lambda s: (s.depth, LOOP_KINDS.index(s.kind), s.when or 0.0, s.set))
 
 
 def measurement_paths(root, steps: list[Step]) -> dict[str, Path]:

@@ -66,6 +66,8 @@ def main_effects_plot(data, factors, path):
 
 def ascent_path_plot(steps_df, table, target, path, best):
     """Piles and mean angle along the ascent path, failed steps marked, the CCD range shaded."""
+    from matplotlib.ticker import MaxNLocator
+
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     ok = table[table["angle_deg"].notna()]
@@ -90,6 +92,7 @@ def ascent_path_plot(steps_df, table, target, path, best):
         label="CCD range",
     )
     ax.set_xlabel("ascent step")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # steps are whole numbers
     ax.set_ylabel("angle of repose (°)")
     ax.set_title("Steepest ascent")
     ax.legend(fontsize=7)

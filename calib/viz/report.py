@@ -94,12 +94,21 @@ def _img(folder: Path, name: str) -> dict | None:
     if not p.is_file():
         return None
     data = p.read_bytes()
+    try:
+        with Image.open(p) as im:
+            wide = im.width > 800  # a multi-panel figure: shown at the page's width, not 560 px
+    except OSError:
+        wide = False
     if len(data) > IMAGE_BYTES:
         buf = io.BytesIO()
         with Image.open(p) as im:
             im.convert("RGB").quantize(256).save(buf, "PNG", optimize=True)
         data = min(data, buf.getvalue(), key=len)
-    return {"caption": name, "uri": "data:image/png;base64," + base64.b64encode(data).decode("ascii")}
+    return {
+        "caption": name,
+        "uri": "data:image/png;base64," + base64.b64encode(data).decode("ascii"),
+        "wide": wide,
+    }
 
 
 def _kv(d: dict) -> str:
@@ -448,10 +457,7 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
                     "label": f"measured: {r.get('experiment')}",
                     "uri": uri,
                     "image": str(csv_path.parent / img),
-                    "note": m.get("error")
-                    or f"image method {L.fmt(L.num(m.get('mean_deg')))}° "
-                    f"(left {L.fmt(L.num(m.get('left_deg')))}, right "
-                    f"{L.fmt(L.num(m.get('right_deg')))})",
+                    "note": _photo_note(r, m),
                 }
                 break
         cells = [
@@ -486,6 +492,28 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
     return {"cards": cards, "views": views}
 
 
+def _base_compare(steps: list, root: Path) -> dict | None:
+    """The compare of the study at `root` against this set (the last one): the one source of the base
+    model's RMSE and target on the page."""
+    comps = [s for s in steps if s.kind == "compare" and s.root == root]
+    return comps[-1].data if comps else None
+
+
+def _photo_note(row: dict, m: dict) -> str:
+    """The photo's angle as compare used it (the measurement set's value: one number on the page); the
+    overlay's own reading is named only when it differs from it by more than 0.5°."""
+    used = L.num(row.get(L.obs_keys("angle_deg")["measured"]))
+    again = L.num(m.get("mean_deg"))
+    if not math.isfinite(used):
+        return m.get("error") or f"image method {L.fmt(again)}° (no angle in the measurement set)"
+    note = f"angle {L.fmt(used)}° (the measurement set's, as compared)"
+    if math.isfinite(again) and abs(again - used) > 0.5:
+        note += f"; the image method now reads {L.fmt(again)}° on this photo"
+    elif m.get("error"):
+        note += f"; overlay: {m['error']}"
+    return note
+
+
 def _loop_groups(study: Study, render_3d: bool) -> list[dict]:
     steps = D.discover(study.root)
     paths = D.measurement_paths(study.root, steps)
@@ -512,11 +540,12 @@ def _loop_groups(study: Study, render_3d: bool) -> list[dict]:
         sections = []
         for i, s in enumerate(mine):
             try:
-                sec = (
-                    L.compare_section(s, cov, after if s.root == study.root else [])
-                    if s.kind == "compare"
-                    else L.SECTIONS[s.kind](s)
-                )
+                if s.kind == "compare":
+                    sec = L.compare_section(s, cov, after if s.root == study.root else [])
+                elif s.kind == "extend":
+                    sec = L.extend_section(s, _base_compare(mine, s.root))
+                else:
+                    sec = L.SECTIONS[s.kind](s)
             except Exception as err:  # a file of a shape this code does not know: say so, keep the page
                 sec = {
                     "kind": s.kind,
@@ -527,7 +556,11 @@ def _loop_groups(study: Study, render_3d: bool) -> list[dict]:
                     "notes": [f"{s.folder}: not readable by this report ({type(err).__name__}: {err})"],
                 }
             sec["id"] = f"m{k}-{i}-{s.kind}"
-            sec["when"] = time.strftime("%Y-%m-%d %H:%M", time.localtime(s.when))
+            sec["when"] = (
+                time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(s.when))
+                if s.when is not None
+                else "(the file records no time)"
+            )
             sec["folder"] = str(s.folder)
             sections.append(sec)
         groups.append(
@@ -602,7 +635,7 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
             rm = (
                 ", ".join(
                     f"{r['observable']} {L.fmt(L.num(r['RMSE before']))} → {L.fmt(L.num(r['RMSE after']))}"
-                    for r in L.rmse_rows(d)
+                    for r in L.rmse_rows(d, _base_compare(st, s.root))
                 )
                 or L.NA
             )
@@ -610,22 +643,17 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
                 f"added {d.get('effect', s.folder.name)} on {s.root.name}: {fits or L.NA}; RMSE {rm}; "
                 f"calibration {L.convergence(d)}"
             )
-        left = []
-        if diag:
-            left += L.unexplained_items(diag[-1].data)
+        left = L.diagnosis_verdict(diag[-1].data) if diag else []
         if exts:
-            ra = [r for r in exts[-1].data.get("rows_after") or [] if isinstance(r, dict)]
-            bad = L.out_of_band(ra, L.observables_of(exts[-1].data))
-            left.append(
-                "after the last extension, outside the band: " + ", ".join(bad)
-                if bad
-                else "after the last extension every row is within |z| ≤ 2"
-                if ra
-                else ""
-            )
+            d = exts[-1].data
+            left.append(L.extension_verdict(d, str(d.get("effect", exts[-1].folder.name))) or "")
         elif comp:
             bad = L.out_of_band(comp.data.get("rows") or [], L.observables_of(comp.data))
-            left.append("outside the band: " + ", ".join(bad) if bad else "every row within |z| ≤ 2")
+            left.append(
+                "as compared, outside |z| ≤ 2: " + ", ".join(bad)
+                if bad
+                else "as compared, every row within |z| ≤ 2"
+            )
         item["unexplained"] = [x for x in left if x] or [L.NA]
         sets.append(item)
     return {"lines": lines, "sets": sets}

@@ -193,3 +193,15 @@ def test_every_option_has_help():
         if isinstance(p, click.Option) and not (p.help or "").strip()
     ]
     assert not missing, missing
+
+
+def test_result_files_record_when_they_were_made():
+    """compare / diagnose / plan / extend files carry `created_utc`, which the report orders by."""
+    import time
+
+    from calib.cli.common import stamped
+    from calib.viz.loopdata import recorded_time
+
+    data = stamped({"rows": []})
+    assert data["created_utc"].endswith("Z") and abs(recorded_time(data) - time.time()) < 60
+    assert recorded_time({"rows": []}) is None  # an older file: no time, not the file's mtime

@@ -68,7 +68,7 @@ def test_page_covers_route_and_loop_in_order(report):
         "RMSE per observable",
         "measured vs predicted per condition",
         "z against every varied condition",
-        "still unexplained",
+        "what is left",
     ]:
         assert needle in h, needle
     # the loop's steps in the order they were made: compare, diagnose, plan, extend
@@ -84,6 +84,105 @@ def test_page_covers_route_and_loop_in_order(report):
         summary,
     )
     assert re.search(r"angle_deg [0-9.]+ → [0-9.]+", summary)
+
+
+def _loop_order(h: str) -> list[str]:
+    titles = ("Comparison: m_sinter", "Diagnosis: m_sinter", "Plan: cond", "Extension: +sintering")
+    return [t for _, t in sorted((h.index(t), t) for t in titles)]
+
+
+def test_a_plain_copy_keeps_the_order_of_the_work(tmp_path):
+    """`cp -r` resets the files' mtimes: the loop is still compare, diagnose, plan, extend (these older
+    files record no times), and no section claims the copy's time as its own."""
+    from calib.model.study import load
+    from calib.viz.report import render_report
+
+    shutil.copytree(FIXTURE, tmp_path / "w")
+    st = tmp_path / "w" / "st"
+    for f in ("extended-sintering/extend.json", "results/plan/cond/plan.json"):
+        os.utime(st / f, (2e9, 2e9))  # newest on disk, as a copy may leave them
+    h = render_report(load(st), render_3d=False)
+    assert _loop_order(h) == [
+        "Comparison: m_sinter",
+        "Diagnosis: m_sinter",
+        "Plan: cond",
+        "Extension: +sintering",
+    ]
+    assert "the file records no time" in h
+
+
+def test_recorded_times_order_the_loop(tmp_path):
+    """Results that record `created_utc` (the CLI writes it) are shown in that order, whatever the mtimes."""
+    from calib.model.study import load
+    from calib.viz.report import render_report
+
+    st = copy_study(tmp_path)
+    files = {
+        "results/plan/cond/plan.json": "2026-12-01T10:00:00.000Z",
+        "results/compare/m_sinter/compare.json": "2026-12-01T11:00:00.000Z",
+        "extended-sintering/extend.json": "2026-12-01T12:00:00.000Z",
+        "results/diagnose/m_sinter/diagnosis.json": "2026-12-01T13:00:00.000Z",
+    }
+    for rel, t in files.items():
+        data = json.loads((st / rel).read_text())
+        (st / rel).write_text(json.dumps({"created_utc": t, **data}))
+        os.utime(st / rel, (1e9, 1e9))  # identical mtimes: only the recorded times can order them
+    h = render_report(load(st), render_3d=False)
+    assert _loop_order(h) == [
+        "Plan: cond",
+        "Comparison: m_sinter",
+        "Extension: +sintering",
+        "Diagnosis: m_sinter",
+    ]
+    assert "2026-12-01 13:00 UTC" in h and "created_utc" not in h
+
+
+def test_one_number_per_quantity(report):
+    """The base model's RMSE and target come from compare alone; the photo's angle is the one compare used;
+    the summary's verdicts are the sections' own words."""
+    from calib.viz.loop import fmt
+
+    h = html.unescape(report["html"])
+    comp = json.loads((report["study"] / "results/compare/m_sinter/compare.json").read_text())
+    ext = json.loads((report["study"] / "extended-sintering/extend.json").read_text())
+    rmse, target = comp["summary"]["angle_deg"]["rmse"], comp["summary"]["angle_deg"]["target_rmse"]
+
+    def shown(v) -> bool:
+        return re.search(rf"(?<![\d.]){re.escape(fmt(v))}(?![\d])", h) is not None
+
+    assert shown(rmse) and shown(target)
+    # extend's own (fewer-pile) re-estimates of the same two numbers are not shown beside them
+    assert not shown(ext["rmse_before"]) and not shown(ext["target_rmse"])
+    assert f"{fmt(rmse)} → {fmt(ext['rmse_after'])}" in h
+    # the photograph's caption gives the angle of the measurement set, as compared
+    row = next(r for r in comp["rows"] if r["experiment"] == "T-2-r1")
+    assert f"angle {fmt(row['angle_measured_deg'])}°" in h
+    summary = h[h.index('id="summary"') : h.index("<nav>")]
+    diag = h[h.index("Diagnosis: m_sinter") : h.index("Plan: cond")]
+    verdict = "diagnosis of the base model: nothing left unexplained by the catalogue"
+    assert verdict in summary and verdict in diag and "still unexplained" not in summary
+    ext_sec = h[h.index("Extension: +sintering") :]
+    left = re.search(r"after \+sintering: 1 of \d+ row-observables outside[^<]*", summary).group(0)
+    assert left in ext_sec
+
+
+def test_wide_figures_and_labelled_axes(tmp_path):
+    """A multi-panel figure is shown at the page's width; contour colour bars and X0 axes carry units."""
+    from PIL import Image
+
+    from calib.viz.plots_stats import axis_label
+    from calib.viz.report import render_report
+
+    assert (
+        axis_label("X0", True) == "X0 cohesion snow-snow (J/m³)" and axis_label("X0", False) == "X0 (coded)"
+    )
+    assert axis_label("X2", True) == "X2 friction snow-snow"
+    with Image.open(FIXTURE / "st/results/ccd/contours.png") as im:
+        assert im.width > 800
+    from calib.model.study import load
+
+    h = render_report(load(copy_study(tmp_path)), render_3d=False)
+    assert re.search(r'<figure class="wide"><img alt="contours.png"', h)
 
 
 def test_extension_shows_the_trust_region_verdict(report):
