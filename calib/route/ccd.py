@@ -227,7 +227,7 @@ def _fit_data(table: pd.DataFrame, coded: pd.DataFrame, factors: list[str], drop
                 table,
                 out,
                 len(table),
-                "narrow the ascent ranges (fewer/closer steps), use --alpha face, or pass --drop-failed "
+                "narrow the ascent ranges (fewer/closer steps), use --axial face, or pass --drop-failed "
                 "to fit without them",
                 label="row",
             )

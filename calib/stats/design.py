@@ -108,7 +108,7 @@ def ccd_alpha(k: int, alpha: str | float = "rotatable", n_centre: int = 14) -> f
     F = 2**k
     if isinstance(alpha, (int, float)) and not isinstance(alpha, bool):
         if alpha <= 0:
-            raise UserError(f"--alpha must be positive, got {alpha}")
+            raise UserError(f"--axial must be positive, got {alpha}")
         return float(alpha)
     name = str(alpha).lower()
     if name == "rotatable":
@@ -122,7 +122,7 @@ def ccd_alpha(k: int, alpha: str | float = "rotatable", n_centre: int = 14) -> f
     try:
         return ccd_alpha(k, float(name), n_centre)
     except ValueError:
-        raise UserError(f"--alpha: use rotatable, orthogonal, face or a number, got {alpha!r}") from None
+        raise UserError(f"--axial: use rotatable, orthogonal, face or a number, got {alpha!r}") from None
 
 
 def central_composite(
@@ -184,7 +184,7 @@ def check_bounds(
         vals = ", ".join(f"{v:g}" for v in out.loc[bad, f].unique())
         msg = f"{f}: {int(bad.sum())} run(s) at {vals} outside physical bounds [{lo:g}, {hi:g}]"
         if mode == "refuse":
-            raise UserError(msg + "; narrow the range, use --alpha face, or clip")
+            raise UserError(msg + "; narrow the range, use --axial face, or clip")
         out[f] = out[f].clip(lo, hi)
         warnings.append(msg + "; clipped (the design is no longer rotatable/orthogonal)")
     return out, warnings
