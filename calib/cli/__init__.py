@@ -36,6 +36,7 @@ class _Group(click.Group):
 
     def format_commands(self, ctx, formatter):
         listed = set()
+        limit = formatter.width - 6 - max(len(n) for n in self.commands)
         for title, names in (*SECTIONS, ("Other", tuple(sorted(self.commands)))):
             rows = []
             for name in names:
@@ -43,7 +44,7 @@ class _Group(click.Group):
                 if cmd is None or cmd.hidden or name in listed:
                     continue
                 listed.add(name)
-                rows.append((name, cmd.get_short_help_str(formatter.width - 6 - 20)))
+                rows.append((name, cmd.get_short_help_str(limit)))
             if rows:
                 with formatter.section(title):
                     formatter.write_dl(rows)
@@ -73,7 +74,7 @@ class _Group(click.Group):
         sys.exit(rv if isinstance(rv, int) else 0)
 
 
-@click.group(cls=_Group)
+@click.group(cls=_Group, context_settings={"max_content_width": 110})
 @click.version_option(package_name="snowcal")
 def main():
     """Calibrate DEM contact parameters of snow (and any cohesive granular material) with LIGGGHTS."""

@@ -406,7 +406,7 @@ def _pile_cell(index, st, cond, values, effects, label) -> dict:
         return {"label": label, "uri": None, "note": "no recorded run of this model at this condition"}
     f = P.run_facts(run)
     note = (
-        f"{f.get('status')}; sector angle {L.fmt(L.num(f.get('sector_mean_deg')))}°, height "
+        f"{f.get('status')}; this pile: sector angle {L.fmt(L.num(f.get('sector_mean_deg')))}°, height "
         f"{L.fmt(L.num(f.get('height_mm')))} mm (simulated scale), run {run.name[:10]}"
     )
     return {
@@ -569,6 +569,7 @@ def _loop_groups(study: Study, render_3d: bool) -> list[dict]:
                 "name": name,
                 "csv": str(csv_path) if csv_path else "not found",
                 "sections": sections,
+                "timed": all(s.when is not None for s in steps),  # the order the loop's files record
                 "piles": _piles(study, name, mine, csv_path, render_3d),
                 "steps": mine,
             }
