@@ -34,13 +34,26 @@ def _batch(jobs, executor, scheduler, retry_failed):
 
 
 JSON = click.option("--json", "as_json", is_flag=True, help="print the result as one JSON object")
-MEASUREMENTS = click.option(
+_MEASUREMENTS_CSV = click.option(
     "--measurements",
     "meas_path",
     required=True,
     type=click.Path(),
     help="measurements CSV (one row per measured pile and its conditions)",
 )
+DOUBTFUL = click.option(
+    "--doubtful",
+    type=click.Choice(M.DOUBTFUL_CHOICES),
+    default=M.DEFAULT_DOUBTFUL,
+    show_default=True,
+    help="rows whose photograph the image method doubts: keep them (named in a warning), "
+    "downweight (angle SD x 3) or drop them",
+)
+
+
+def MEASUREMENTS(f):
+    """--measurements CSV and --doubtful (what to do with rows whose photograph is doubtful)."""
+    return _MEASUREMENTS_CSV(DOUBTFUL(f))
 
 
 def _replicates(low: int, default: int, what: str = "model piles per measured condition"):
@@ -137,9 +150,13 @@ def synth_cmd(
             click.echo(f"  {f['experiment']}: {f['note']}")
 
 
-def _load(study_path, meas_path):
+def _load(study_path, meas_path, doubtful=M.DEFAULT_DOUBTFUL):
+    """The study and its measurements; the loader's warnings (doubtful photos) go to stderr."""
     st = S.load(study_path)
-    return st, M.load(meas_path, study=st)
+    meas = M.load(meas_path, study=st, doubtful=doubtful)
+    for line in meas.warnings:
+        click.echo(f"warning: {line}", err=True)
+    return st, meas
 
 
 @click.command("compare")
@@ -149,9 +166,9 @@ def _load(study_path, meas_path):
 @JSON
 @click.option("--plots/--no-plots", default=True, help="write the measured-vs-predicted plots")
 @batch_options
-def compare_cmd(study_path, meas_path, replicates, as_json, plots, **b):
+def compare_cmd(study_path, meas_path, doubtful, replicates, as_json, plots, **b):
     """Measured vs predicted at every measured condition: RMSE, bias, z, failures."""
-    st, meas = _load(study_path, meas_path)
+    st, meas = _load(study_path, meas_path, doubtful)
     with terminate_as_interrupt(), progress_bar("model piles", not as_json) as cb:
         res = compare(st, meas, replicates=replicates, progress=cb, **_batch(**b))
     folder = st.root / "results" / "compare" / Path(meas_path).stem
@@ -203,9 +220,9 @@ def compare_cmd(study_path, meas_path, replicates, as_json, plots, **b):
 @click.option("--curvature", is_flag=True, help="one more probe per free parameter: Gauss-Newton base refit")
 @JSON
 @batch_options
-def diagnose_cmd(study_path, meas_path, free, replicates, only, alpha, curvature, as_json, **b):
+def diagnose_cmd(study_path, meas_path, doubtful, free, replicates, only, alpha, curvature, as_json, **b):
     """Which catalogued effect explains the misfit: signatures, LR tests (Holm), BIC, residual patterns."""
-    st, meas = _load(study_path, meas_path)
+    st, meas = _load(study_path, meas_path, doubtful)
     cands = only or None
     with terminate_as_interrupt(), progress_bar("probe piles", not as_json) as cb:
         res = run_diagnosis(
@@ -369,10 +386,21 @@ def _cond_only(path, st):
 @JSON
 @batch_options
 def extend_cmd(
-    study_path, effect, meas_path, free, replicates, hint, verify, trust_rounds, write_anyway, as_json, **b
+    study_path,
+    effect,
+    meas_path,
+    doubtful,
+    free,
+    replicates,
+    hint,
+    verify,
+    trust_rounds,
+    write_anyway,
+    as_json,
+    **b,
 ):
     """A new study with the effect, recalibrated against all measurements; RMSE before/after."""
-    st, meas = _load(study_path, meas_path)
+    st, meas = _load(study_path, meas_path, doubtful)
     name = effect
     with terminate_as_interrupt(), progress_bar("calibration piles", not as_json) as cb:
         res = extend(
