@@ -11,14 +11,14 @@ from calib.errors import UserError
 
 
 class _Group(click.Group):
-    """Turns a UserError anywhere below into one line on stderr and exit code 2."""
+    """Turns a UserError anywhere below into one line on stderr and its exit code (2; 75 for the machine)."""
 
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
         except UserError as err:
             click.echo(f"error: {err}", err=True)
-            sys.exit(UserError.exit_code)
+            sys.exit(err.exit_code)
 
 
 @click.group(cls=_Group)

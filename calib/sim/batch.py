@@ -8,7 +8,8 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 from calib.errors import UserError
-from calib.sim.runner import RunResult, kill_live_runs, liggghts_binary, run_pile
+from calib.sim.faults import DiskFull, MachineError
+from calib.sim.runner import RunResult, allow_runs, kill_live_runs, liggghts_binary, run_pile
 from calib.sim.spec import RunSpec
 
 Progress = Callable[[int, int, RunResult], None]
@@ -28,29 +29,85 @@ def run_batch(
     scheduler: str | None = None,
     progress: Progress | None = None,
     retry_failed: bool = False,
+    record_errors: bool = False,
 ) -> list[RunResult]:
-    """Run every spec (finished runs are reused from the cache); results in the order of `specs`."""
+    """Run every spec (finished runs are reused from the cache); results in the order of `specs`.
+
+    record_errors: a pile whose run or measurement raises becomes a 'crashed' result with the error as
+    its reason (not cached), instead of stopping the batch. Never for a failure of the machine: a pile
+    killed from outside or a missing program is not recorded, the other piles finish and the batch then
+    raises one MachineError; a full disk (DiskFull) stops the batch at once, finished runs kept."""
     runs_dir = Path(runs_dir)
     if not specs:
         return []
     if executor == "local":
-        return _local(specs, runs_dir, jobs or default_jobs(max(s.np for s in specs)), progress, retry_failed)
+        jobs = jobs or default_jobs(max(s.np for s in specs))
+        return _local(specs, runs_dir, jobs, progress, retry_failed, record_errors)
     if executor == "dask":
-        return _dask(specs, runs_dir, scheduler, progress, retry_failed)
+        return _dask(specs, runs_dir, scheduler, progress, retry_failed, record_errors)
     raise UserError(f"--executor {executor}: unknown executor (use local or dask)")
 
 
-def _local(specs, runs_dir, jobs, progress, retry_failed):
+class _Outcomes:
+    """Results in spec order, the machine failures beside them, and the progress callback."""
+
+    def __init__(self, specs, progress: Progress | None, record_errors: bool):
+        self.specs, self.progress, self.record_errors = specs, progress, record_errors
+        self.results: list[RunResult | None] = [None] * len(specs)
+        self.lost: list[MachineError] = []
+        self.done = 0
+
+    def take(self, i: int, fut) -> None:
+        """The outcome of pile i's future: its result, a recorded error, a lost pile; DiskFull raises."""
+        try:
+            self.results[i] = fut.result()
+        except DiskFull:
+            raise
+        except MachineError as err:
+            self.lost.append(err)
+            return
+        except Exception as err:
+            if not self.record_errors:
+                raise
+            self.results[i] = _error_result(self.specs[i], err)
+        self.done += 1
+        if self.progress:
+            self.progress(self.done, len(self.specs), self.results[i])
+
+    def finish(self) -> list[RunResult]:
+        if self.lost:
+            n, more = len(self.lost), f" (and {len(self.lost) - 1} more)" if len(self.lost) > 1 else ""
+            raise MachineError(
+                f"{n} of {len(self.specs)} piles did not finish: {self.lost[0]}{more}; "
+                f"{self.done} finished {'pile is' if self.done == 1 else 'piles are'} kept; "
+                "run the same command again to retry"
+            )
+        return self.results  # type: ignore[return-value]
+
+
+def _error_result(spec: RunSpec, err: Exception) -> RunResult:
+    """A pile whose run or measurement raised, as a 'crashed' result (record_errors)."""
+    return RunResult(
+        key="measure-failed",
+        status="crashed",
+        reason=f"measuring the pile failed: {type(err).__name__}: {err}",
+        run_dir="",
+        seed=spec.seed,
+        np=spec.np,
+        build="",
+        values=dict(spec.values),
+    )
+
+
+def _local(specs, runs_dir, jobs, progress, retry_failed, record_errors):
     binary = liggghts_binary()
-    results: list[RunResult | None] = [None] * len(specs)
+    out = _Outcomes(specs, progress, record_errors)
     pool = ThreadPoolExecutor(max_workers=jobs)
+    futures = {}
     try:
         futures = {pool.submit(run_pile, s, runs_dir, binary, retry_failed): i for i, s in enumerate(specs)}
-        for done, fut in enumerate(as_completed(futures), 1):
-            i = futures[fut]
-            results[i] = fut.result()
-            if progress:
-                progress(done, len(specs), results[i])
+        for fut in as_completed(futures):
+            out.take(futures[fut], fut)
     except BaseException:
         for f in futures:
             f.cancel()
@@ -58,10 +115,11 @@ def _local(specs, runs_dir, jobs, progress, retry_failed):
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
-    return results  # type: ignore[return-value]
+        allow_runs()
+    return out.finish()
 
 
-def _dask(specs, runs_dir, scheduler, progress, retry_failed):
+def _dask(specs, runs_dir, scheduler, progress, retry_failed, record_errors):
     try:
         from dask.distributed import Client
         from dask.distributed import as_completed as dask_completed
@@ -70,15 +128,12 @@ def _dask(specs, runs_dir, scheduler, progress, retry_failed):
     if not scheduler:
         raise UserError("--executor dask needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
     client = Client(scheduler, timeout="30s")
+    out = _Outcomes(specs, progress, record_errors)
     try:
         futures = [client.submit(run_pile, s, str(runs_dir), None, retry_failed, pure=False) for s in specs]
         index = {f.key: i for i, f in enumerate(futures)}
-        results: list[RunResult | None] = [None] * len(specs)
-        for done, fut in enumerate(dask_completed(futures), 1):
-            i = index[fut.key]
-            results[i] = fut.result()
-            if progress:
-                progress(done, len(specs), results[i])
-        return results  # type: ignore[return-value]
+        for fut in dask_completed(futures):
+            out.take(index[fut.key], fut)
+        return out.finish()
     finally:
         client.close()

@@ -12,6 +12,7 @@ import re
 import shutil
 import signal
 import subprocess
+import threading
 import time
 import uuid
 from dataclasses import asdict, dataclass, field
@@ -19,12 +20,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from filelock import FileLock
 
 from calib.errors import UserError
 from calib.jsonsafe import plain
 from calib.measure import observables
-from calib.sim import geometry
+from calib.sim import cache, faults, geometry
 from calib.sim.deck import render
 from calib.sim.spec import RunSpec, deck_context
 
@@ -34,9 +34,12 @@ TEMPLATE = "funnel.in.j2"
 OBSERVABLES_VERSION = 3
 STATUSES = ("ok", "clogged", "run-off", "crashed", "timeout")
 
-# LIGGGHTS process groups still running in this process, so an interrupted batch can stop them.
+# LIGGGHTS process groups still running in this process, so an interrupted batch can stop them;
+# while a batch stops (_STOPPING), no new one starts.
 _LIVE: set[int] = set()
 _KILLED: set[int] = set()
+_LIVE_LOCK = threading.Lock()
+_STOPPING = threading.Event()
 
 
 class RunInterrupted(KeyboardInterrupt):
@@ -44,14 +47,22 @@ class RunInterrupted(KeyboardInterrupt):
 
 
 def kill_live_runs() -> None:
-    """Kill every LIGGGHTS process group this process started and that is still running."""
-    for pgid in list(_LIVE):
-        _KILLED.add(pgid)
-        try:
-            os.killpg(pgid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        _LIVE.discard(pgid)
+    """Kill every LIGGGHTS process group this process started and that is still running; until
+    allow_runs(), a run about to start is stopped instead."""
+    with _LIVE_LOCK:
+        _STOPPING.set()
+        for pgid in list(_LIVE):
+            _KILLED.add(pgid)
+            try:
+                os.killpg(pgid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            _LIVE.discard(pgid)
+
+
+def allow_runs() -> None:
+    """End the stop begun by kill_live_runs (a stopped batch has finished its teardown)."""
+    _STOPPING.clear()
 
 
 @dataclass
@@ -73,10 +84,12 @@ class RunResult:
     warnings: list = field(default_factory=list)
     observables_version: int | str = 0
     cached: bool = False
+    notices: list = field(default_factory=list)  # what the cache did (a record set aside): not stored
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d.pop("cached")
+        d.pop("notices")
         return d
 
     @classmethod
@@ -235,31 +248,43 @@ def _snowcal_lines(folder: Path) -> list[str]:
     ]
 
 
-def execute(spec: RunSpec, folder: Path, binary: str) -> tuple[int | None, float, bool]:
-    """Run LIGGGHTS in `folder`; returns (return code, wall seconds, timed out)."""
+def execute(
+    spec: RunSpec, folder: Path, binary: str, lock_fd: int | None = None
+) -> tuple[int | None, float, bool]:
+    """Run LIGGGHTS in `folder`; returns (return code, wall seconds, timed out). The process gets the run's
+    lock descriptor `lock_fd` (held while it lives) and is stopped by the kernel if this process dies."""
     t0 = time.perf_counter()
-    with open(folder / "screen.txt", "wb") as out:
-        proc = subprocess.Popen(
-            _command(spec, binary),
-            cwd=folder,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            start_new_session=True,
-        )
-        _LIVE.add(proc.pid)
+    cmd = _command(spec, binary)
+    with open(folder / "screen.txt", "wb") as out, _LIVE_LOCK:
+        if _STOPPING.is_set():
+            raise RunInterrupted(f"run in {folder} was not started: the batch is stopping")
         try:
-            rc = proc.wait(timeout=spec.timeout_s)
-            timed_out = False
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-            rc, timed_out = None, True
-        except BaseException:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-            raise
-        finally:
+            proc = subprocess.Popen(
+                cmd,
+                cwd=folder,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                start_new_session=True,
+                pass_fds=() if lock_fd is None else (lock_fd,),
+                preexec_fn=faults.die_with_parent(os.getpid()),
+            )
+        except OSError as err:
+            raise faults.missing_program(err, cmd[0], folder.name) from None
+        _LIVE.add(proc.pid)
+    try:
+        rc = proc.wait(timeout=spec.timeout_s)
+        timed_out = False
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        rc, timed_out = None, True
+    except BaseException:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        raise
+    finally:
+        with _LIVE_LOCK:
             _LIVE.discard(proc.pid)
     if proc.pid in _KILLED:
         _KILLED.discard(proc.pid)
@@ -425,35 +450,100 @@ def _assess(spec: RunSpec, work: Path, res: RunResult, facts: dict) -> None:
 
 
 def run_pile(spec: RunSpec, runs_dir, binary: str | None = None, retry_failed: bool = False) -> RunResult:
-    """Run (or reuse) one pile under `runs_dir/<key>`; safe with other processes sharing the folder."""
+    """Run (or reuse) one pile under `runs_dir/<key>`; safe with other processes sharing the folder.
+    A cached record (or dump) failing its checksum is set aside and the pile run again; a failure of the
+    machine (faults.MachineError, DiskFull) records nothing."""
     binary = binary or liggghts_binary()
     runs = Path(runs_dir)
     runs.mkdir(parents=True, exist_ok=True)
     build = liggghts_build(binary)
     key = spec.key(build, deck_digest(spec))
     final = runs / key
-    cached = load_cached(final, retry_failed)
+    cached, _ = load_cached(final, retry_failed)
     if cached is not None and not is_stale(cached):
         return cached
-    with FileLock(str(runs / f".{key}.lock")):
-        cached = load_cached(final, retry_failed)
+    notices: list[str] = []
+    with cache.run_lock(runs / f".{key}.lock") as lock_fd:
+        cached = _checked(final, retry_failed, notices)
+        if cached is not None and not is_stale(cached):
+            return cached
         if cached is not None:
-            return remeasure(spec, final, cached) if is_stale(cached) else cached
+            again = _remeasure_or_set_aside(spec, final, cached, notices)
+            if again is not None:
+                return again
         if final.exists():  # a failed run being retried: keep its record beside the new attempt
             final.rename(runs / f".{key}.failed-{uuid.uuid4().hex[:6]}")
-        for stale in runs.glob(f".{key}.tmp-*"):
+        for stale in runs.glob(f".{key}.tmp-*"):  # the lock is free: no process runs in them
             shutil.rmtree(stale, ignore_errors=True)
-        work = runs / f".{key}.tmp-{os.getpid()}-{uuid.uuid4().hex[:6]}"
-        work.mkdir()
-        try:
-            result = _run_in(spec, work, key, binary, build)
-            result.run_dir = str(final)
-            _atomic_json(work / "result.json", result.to_dict())
-            os.replace(work, final)
-        except BaseException:
-            shutil.rmtree(work, ignore_errors=True)
-            raise
+        faults.check_space(runs, spec.sim["n_grains"], key)
+        result = _run_and_store(spec, runs, key, binary, build, lock_fd)
+    result.notices = notices
     return result
+
+
+def _run_and_store(spec: RunSpec, runs: Path, key: str, binary: str, build: str, lock_fd: int) -> RunResult:
+    """Run the pile in a temporary folder, then move it into place with its record; nothing stays behind
+    when it fails (a full disk is a DiskFull, never an outcome)."""
+    final = runs / key
+    work = runs / f".{key}.tmp-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+    try:
+        work.mkdir()
+        result = _run_in(spec, work, key, binary, build, lock_fd)
+        result.run_dir = str(final)
+        cache.write_record(work, result.to_dict())
+        os.replace(work, final)
+    except OSError as err:
+        shutil.rmtree(work, ignore_errors=True)
+        if faults.is_disk_full(err):
+            raise faults.DiskFull(faults.disk_full_message(runs, key, spec.sim["n_grains"])) from None
+        raise
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    return result
+
+
+def _checked(final: Path, retry_failed: bool, notices: list[str]) -> RunResult | None:
+    """The cached run under the lock; a record failing its checks is set aside (notice) and None."""
+    cached, problem = load_cached(final, retry_failed)
+    if problem:
+        notices.append(cache.set_aside(final, problem)[1])
+    return cached
+
+
+def _remeasure_or_set_aside(spec: RunSpec, final: Path, cached: RunResult, notices: list[str]):
+    """Re-measure a stale run from its dump; a dump that cannot be read is set aside (None: run again),
+    never measured as an empty platform."""
+    problem = dump_problem(final)
+    if not problem:
+        try:
+            return remeasure(spec, final, cached)
+        except (OSError, ValueError, KeyError, IndexError, EOFError) as err:
+            problem = f"its dump could not be measured again ({type(err).__name__}: {str(err)[:80]})"
+    notices.append(cache.set_aside(final, problem)[1])
+    return None
+
+
+def dump_problem(folder: Path) -> str:
+    """What is wrong with a run's final.vtk ("" when it is a whole LIGGGHTS dump): its header, its
+    declared point count, the radius and type of every point."""
+    path = Path(folder) / "final.vtk"
+    try:
+        with open(path, "rb") as f:
+            head = f.read(512).decode("ascii", errors="replace").splitlines()
+    except OSError:
+        return "final.vtk is missing"
+    points = next((ln.split() for ln in head[:8] if ln.startswith("POINTS ")), None)
+    if not head or not head[0].startswith("# vtk DataFile") or points is None or not points[1].isdigit():
+        return "final.vtk is not a VTK dump (no header)"
+    n = int(points[1])
+    try:
+        grains = observables.read_vtk(path)
+    except (OSError, ValueError, KeyError, IndexError) as err:
+        return f"final.vtk is incomplete ({type(err).__name__}: {str(err)[:60]})"
+    if len(grains) != n or len(grains.radius) != n or len(grains.type) != n:
+        return f"final.vtk is incomplete ({len(grains)} of its {n} grains)"
+    return ""
 
 
 _MEASURED = ("ok", "clogged", "run-off")
@@ -491,26 +581,36 @@ def remeasure(spec: RunSpec, folder: Path, res: RunResult) -> RunResult:
     if status == "ok":
         _assess(spec, folder, res, facts)
     res.observables_version = observables_version()
-    _atomic_json(folder / "result.json", res.to_dict())
+    cache.write_record(folder, res.to_dict())
     return res
 
 
-def load_cached(final: Path, retry_failed: bool) -> RunResult | None:
-    rec = final / "result.json"
-    if not rec.is_file():
-        return None
-    res = RunResult.from_dict(json.loads(rec.read_text()), cached=True)
+def load_cached(final: Path, retry_failed: bool) -> tuple[RunResult | None, str]:
+    """(the cached run of `final` or None, what is wrong with its record or files: "" when nothing)."""
+    rec, problem = cache.read_record(final)
+    if rec is None:
+        return None, problem
+    try:
+        res = RunResult.from_dict(rec, cached=True)
+    except TypeError as err:  # a field missing
+        return None, f"result.json is not a whole run record ({err})"
     if retry_failed and res.status in ("crashed", "timeout"):
-        return None
+        return None, ""
     res.run_dir = str(final)
-    return res
+    return res, ""
 
 
-def _run_in(spec: RunSpec, work: Path, key: str, binary: str, build: str) -> RunResult:
+def _run_in(spec: RunSpec, work: Path, key: str, binary: str, build: str, lock_fd: int | None = None):
     write_inputs(spec, work, key)
     t0 = time.perf_counter()
-    rc, lig_s, timed_out = execute(spec, work, binary)
+    rc, lig_s, timed_out = execute(spec, work, binary, lock_fd)
+    if not timed_out:
+        faults.check_finished_process(work, rc, key, spec.sim["n_grains"])
     status, reason, facts = classify(spec, work, rc, timed_out)
+    if status == "ok" and dump_problem(work):
+        raise faults.MachineError(
+            f"pile {key}: LIGGGHTS finished but {dump_problem(work)} (a file system error?); not recorded"
+        )
     res = RunResult(
         key=key,
         status=status,

@@ -10,7 +10,8 @@ import numpy as np
 from calib.model import physics
 from calib.model.study import PARAMETERS, Study, runs_dir
 from calib.sim.batch import run_batch
-from calib.sim.runner import RunResult
+from calib.sim.cache import run_lock, set_aside
+from calib.sim.runner import RunResult, load_cached
 from calib.sim.spec import make_spec
 
 
@@ -44,7 +45,7 @@ def summary_row(r: RunResult) -> dict:
         "n_inserted": o.get("n_inserted"),
         "discharge_s": o.get("discharge_s", math.nan),
         "values": r.values,
-        "warnings": r.warnings,
+        "warnings": r.notices + r.warnings,
         "cached": r.cached,
         "run_dir": r.run_dir,
         "wall_s": r.wall_s,
@@ -181,9 +182,45 @@ _CONVENTIONS = {
 
 
 def cached_runs(study: Study) -> list[RunResult]:
-    """Every finished run in the study's cache (newest last), failed ones included."""
+    """Every finished run in the study's cache (newest last), failed ones included; a run whose record or
+    files fail their checksum is set aside (listed with status 'set-aside' and where it went)."""
     folder = runs_dir(study)
     out = []
-    for rec in sorted(folder.glob("*/result.json"), key=lambda p: p.stat().st_mtime):
-        out.append(RunResult.from_dict(json.loads(rec.read_text()), cached=True))
+    for run in sorted((p.parent for p in folder.glob("*/result.json")), key=_mtime):
+        res, problem = load_cached(run, retry_failed=False)
+        if res is None and problem:
+            res = _set_aside(run)
+        if res is not None:
+            out.append(res)
     return out
+
+
+def _mtime(run) -> float:
+    try:
+        return (run / "result.json").stat().st_mtime
+    except OSError:
+        return math.inf
+
+
+def _set_aside(run) -> RunResult | None:
+    """Set a failing run aside under its lock (a run being re-measured is not judged half-written)."""
+    with run_lock(run.parent / f".{run.name}.lock"):
+        res, problem = load_cached(run, retry_failed=False)
+        if not problem:
+            return res
+        where, line = set_aside(run, problem)
+    values = {k: math.nan for k in PARAMETERS}
+    try:
+        values.update(json.loads((where / "spec.json").read_text())["values"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    return RunResult(
+        key=run.name,
+        status="set-aside",
+        reason=line,
+        run_dir=str(where),
+        seed=0,
+        np=0,
+        build="",
+        values=values,
+    )

@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,9 +20,8 @@ import numpy as np
 from calib.measure import measurements as M
 from calib.model.effects import get_effect, null_strength, params_with
 from calib.model.study import PARAMETERS, Study, runs_dir
-from calib.sim.batch import default_jobs, run_batch
+from calib.sim.batch import run_batch
 from calib.sim.conditions import spec_for
-from calib.sim.runner import RunResult, kill_live_runs, liggghts_binary, run_pile
 
 
 def nanmean(a, axis):
@@ -139,37 +137,9 @@ def resilient_batch(specs, folder, jobs=None, progress=None, executor: str = "lo
 
     (calib.runner.measure can raise on a degenerate silhouette; one bad probe must not lose a diagnosis.)
     """
-    if executor != "local":
-        return run_batch(specs, folder, jobs=jobs, progress=progress, executor=executor, **batch)
-    binary = liggghts_binary()
-    retry = batch.get("retry_failed", False)
-    out = [None] * len(specs)
-    pool = ThreadPoolExecutor(max_workers=jobs or default_jobs(max(s.np for s in specs)))
-    try:
-        futs = {pool.submit(run_pile, s, folder, binary, retry): i for i, s in enumerate(specs)}
-        for done, fut in enumerate(as_completed(futs), 1):
-            i = futs[fut]
-            try:
-                out[i] = fut.result()
-            except Exception as err:  # noqa: BLE001 - recorded as the run's status
-                out[i] = RunResult(
-                    key="measure-failed",
-                    status="crashed",
-                    reason=f"measuring the pile failed: {type(err).__name__}: {err}",
-                    run_dir="",
-                    seed=specs[i].seed,
-                    np=specs[i].np,
-                    build="",
-                    values=dict(specs[i].values),
-                )
-            if progress:
-                progress(done, len(specs), out[i])
-    except BaseException:
-        kill_live_runs()
-        raise
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-    return out
+    return run_batch(
+        specs, folder, jobs=jobs, progress=progress, executor=executor, record_errors=True, **batch
+    )
 
 
 def _given(cond: dict) -> dict:
