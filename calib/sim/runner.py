@@ -202,14 +202,15 @@ def _atomic_json(path: Path, data) -> None:
     os.replace(tmp, path)
 
 
-def _command(spec: RunSpec, binary: str) -> list[str]:
+def mpirun_command(np: int, binary: str) -> list[str]:
+    """The command line of every LIGGGHTS run: `mpirun ... liggghts -in in.deck -log log.liggghts`."""
     cmd = ["mpirun"]
     if hasattr(os, "geteuid") and os.geteuid() == 0:
         cmd.append("--allow-run-as-root")
     # --bind-to none: separate mpirun calls otherwise all bind to core 0
     # The screen goes to stdout, captured in screen.txt: with `-screen FILE` an abort loses the
     # buffered ERROR line, and the screen-off option crashes on STL reads.
-    cmd += ["--bind-to", "none", "-np", str(spec.np), binary, "-in", "in.deck", "-log", "log.liggghts"]
+    cmd += ["--bind-to", "none", "-np", str(np), binary, "-in", "in.deck", "-log", "log.liggghts"]
     return cmd
 
 
@@ -251,10 +252,17 @@ def _snowcal_lines(folder: Path) -> list[str]:
 def execute(
     spec: RunSpec, folder: Path, binary: str, lock_fd: int | None = None
 ) -> tuple[int | None, float, bool]:
-    """Run LIGGGHTS in `folder`; returns (return code, wall seconds, timed out). The process gets the run's
-    lock descriptor `lock_fd` (held while it lives) and is stopped by the kernel if this process dies."""
+    """Run LIGGGHTS in `folder`; returns (return code, wall seconds, timed out)."""
+    return launch(mpirun_command(spec.np, binary), folder, spec.timeout_s, lock_fd)
+
+
+def launch(
+    cmd: list[str], folder: Path, timeout_s: float, lock_fd: int | None = None
+) -> tuple[int | None, float, bool]:
+    """The one place LIGGGHTS starts: `cmd` in `folder` (screen to screen.txt), in its own process group,
+    stopped by the kernel if this process dies, holding the run's lock descriptor `lock_fd` while it
+    lives; killed at `timeout_s`. Returns (return code, wall seconds, timed out)."""
     t0 = time.perf_counter()
-    cmd = _command(spec, binary)
     with open(folder / "screen.txt", "wb") as out, _LIVE_LOCK:
         if _STOPPING.is_set():
             raise RunInterrupted(f"run in {folder} was not started: the batch is stopping")
@@ -273,7 +281,7 @@ def execute(
             raise faults.missing_program(err, cmd[0], folder.name) from None
         _LIVE.add(proc.pid)
     try:
-        rc = proc.wait(timeout=spec.timeout_s)
+        rc = proc.wait(timeout=timeout_s)
         timed_out = False
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)

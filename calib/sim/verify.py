@@ -8,9 +8,6 @@ the tiny preset). Method, cases, tolerances and measured figures: docs/verificat
 from __future__ import annotations
 
 import math
-import os
-import subprocess
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -20,7 +17,7 @@ from scipy.optimize import brentq, minimize_scalar
 from calib.errors import UserError
 from calib.model import physics
 from calib.sim.deck import render
-from calib.sim.runner import liggghts_binary
+from calib.sim.runner import launch, liggghts_binary, mpirun_command
 from calib.sim.spec import deck_context, make_spec
 
 G = 9.81
@@ -180,24 +177,9 @@ def run_deck(template: str, ctx: dict, folder: Path, timeout_s: float = 300.0) -
     """Render `template`, run it with one MPI rank in `folder`, return (series.txt as an array, wall s)."""
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "in.deck").write_text(render(template, {"template": template, **ctx}))
-    cmd = ["mpirun"]
-    if hasattr(os, "geteuid") and os.geteuid() == 0:
-        cmd.append("--allow-run-as-root")
-    cmd += ["--bind-to", "none", "-np", "1", liggghts_binary(), "-in", "in.deck", "-log", "log.liggghts"]
-    t0 = time.perf_counter()
-    with open(folder / "screen.txt", "wb") as out:
-        try:
-            rc = subprocess.run(
-                cmd,
-                cwd=folder,
-                stdout=out,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-                timeout=timeout_s,
-            ).returncode
-        except subprocess.TimeoutExpired:
-            raise RunFailed(f"{folder.name}: wall-clock timeout after {timeout_s:g} s") from None
-    wall_s = time.perf_counter() - t0
+    rc, wall_s, timed_out = launch(mpirun_command(1, liggghts_binary()), folder, timeout_s)
+    if timed_out:
+        raise RunFailed(f"{folder.name}: wall-clock timeout after {timeout_s:g} s")
     screen = (folder / "screen.txt").read_text(errors="replace")
     if rc != 0 or "SNOWCAL done" not in screen:
         err = next((ln.strip() for ln in screen.splitlines() if "ERROR" in ln), "")
