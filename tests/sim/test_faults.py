@@ -344,3 +344,46 @@ def test_checksum_catches_an_edit(tmp_path):
     cache.write_record(run, {"key": "k", "status": "ok"})
     (run / "series.txt").write_text("1 2 4\n")
     assert cache.read_record(run) == (None, "series.txt does not match its checksum")
+
+
+def _batch_of_three(monkeypatch, tmp_path, errors: dict):
+    """run_batch over three specs of a tiny study, piles replaced by stand-ins: an ok result each,
+    or the error `errors` gives for its index."""
+    from calib.sim import batch
+
+    init_study(tmp_path / "st", "tiny")
+    specs = [make_spec(load(tmp_path / "st"), replicate=r, seed_rule="replicate") for r in range(3)]
+    index = {s.seed: i for i, s in enumerate(specs)}
+
+    def run_pile(spec, runs_dir, binary, retry_failed):
+        i = index[spec.seed]
+        if i in errors:
+            raise errors[i]
+        return runner.RunResult(
+            key=f"k{i}", status="ok", reason="", run_dir="", seed=spec.seed, np=1, build="", values={}
+        )
+
+    monkeypatch.setattr(batch, "run_pile", run_pile)
+    monkeypatch.setattr(batch, "liggghts_binary", lambda: "liggghts")
+    return lambda **kw: batch.run_batch(specs, tmp_path / "runs", jobs=1, **kw)
+
+
+def test_record_errors_records_a_failed_pile_but_never_a_machine_failure(monkeypatch, tmp_path):
+    """The one run path: record_errors turns a pile that raised into a 'crashed' result; without it the
+    error stops the batch; a machine failure is never recorded (the batch raises one line at its end)."""
+    run = _batch_of_three(monkeypatch, tmp_path, {1: ValueError("degenerate silhouette")})
+    res = run(record_errors=True)
+    assert [r.status for r in res] == ["ok", "crashed", "ok"]
+    assert res[1].reason == "measuring the pile failed: ValueError: degenerate silhouette"
+    with pytest.raises(ValueError):
+        run()
+    run = _batch_of_three(
+        monkeypatch, tmp_path / "m", {1: faults.MachineError("pile k1: LIGGGHTS was killed")}
+    )
+    with pytest.raises(
+        faults.MachineError, match=r"^1 of 3 piles did not finish: pile k1: .*2 finished piles"
+    ):
+        run(record_errors=True)
+    run = _batch_of_three(monkeypatch, tmp_path / "d", {0: faults.DiskFull("disk full: x")})
+    with pytest.raises(faults.DiskFull, match="^disk full: x$"):
+        run(record_errors=True)
