@@ -21,11 +21,11 @@ from calib.errors import UserError
 # Signals a process gets from outside (the out-of-memory killer, kill, a closed terminal, a resource
 # limit); a crash of the engine raises its own (SIGSEGV, SIGABRT, SIGFPE, SIGBUS, SIGILL) and is recorded.
 EXTERNAL = {
-    signal.SIGKILL: "killed by SIGKILL from outside LIGGGHTS (the out-of-memory killer? see `dmesg`)",
-    signal.SIGTERM: "stopped by SIGTERM from outside LIGGGHTS",
-    signal.SIGINT: "stopped by SIGINT from outside LIGGGHTS",
+    signal.SIGKILL: "killed by SIGKILL from outside (the out-of-memory killer? see `dmesg`)",
+    signal.SIGTERM: "stopped by SIGTERM from outside",
+    signal.SIGINT: "stopped by SIGINT from outside",
     signal.SIGHUP: "stopped by SIGHUP (its terminal closed)",
-    signal.SIGQUIT: "stopped by SIGQUIT from outside LIGGGHTS",
+    signal.SIGQUIT: "stopped by SIGQUIT from outside",
     signal.SIGXFSZ: "stopped by SIGXFSZ: a file outgrew the file-size limit (`ulimit -f`)",
     signal.SIGXCPU: "stopped by SIGXCPU: the CPU-time limit (`ulimit -t`) was reached",
 }
