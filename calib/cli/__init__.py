@@ -29,7 +29,7 @@ SECTIONS = (
 
 class _Group(click.Group):
     """Lists the commands by workflow, and turns a UserError or a usage error anywhere below into one
-    line on stderr and exit code 2."""
+    line on stderr and its exit code (2 for bad input; 75 for a failure of the machine, run again)."""
 
     def list_commands(self, ctx):
         return list(self.commands)
@@ -54,7 +54,7 @@ class _Group(click.Group):
             return super().invoke(ctx)
         except UserError as err:
             click.echo(f"error: {err}", err=True)
-            sys.exit(UserError.exit_code)
+            sys.exit(err.exit_code)
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
         try:
