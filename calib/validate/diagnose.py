@@ -362,6 +362,9 @@ def run_diagnosis(
     progress=None,
     curvature: bool = False,
     bootstrap: int = 1000,
+    probe_rel_se: float = 0.25,
+    probe_budget: int | None = None,
+    check_structural: bool = False,
     **batch,
 ) -> dict:
     """Probe runs at the measured conditions, signatures, the tests; a JSON-ready report.
@@ -369,6 +372,10 @@ def run_diagnosis(
     The statistics run on condition means (diagnose_conditions, calib.validate.gls). curvature: one more
     probe per free base parameter (a step down), so the base is refitted by Gauss-Newton on a per-condition
     quadratic before the tests; without it the refit is linear in the secant signatures.
+    A candidate with a parameter map gets its structural signature (calib.validate.structural: no probe
+    piles; check_structural also runs its probes and reports how they agree). Other candidates' probe
+    pairs are added, `probe_replicates` at a time, until the signature's SE is at most probe_rel_se of its
+    size or it has probe_budget replicates (default probe_replicates: no piles beyond the first pairs).
     """
     t0 = time.perf_counter()
     pred = S.Predictor(study, meas, jobs=jobs, progress=progress, **batch)
@@ -376,15 +383,19 @@ def run_diagnosis(
     base_eff = S.study_effects(study)
     cands = list(candidates) if candidates is not None else candidate_effects(study)
     free = [k for k in free]
+    structural = S.structural_candidates(study, pred, vals, base_eff, cands)
     reqs = S.compute(
         study,
         pred,
         vals,
         base_eff,
         free,
-        cands,
+        [c for c in cands if c not in structural or check_structural],
         K=replicates,
         probe_replicates=tuple(range(probe_replicates)),
+    )
+    stops = S.adaptive_probes(
+        study, pred, reqs, vals, base_eff, probe_rel_se, probe_budget or probe_replicates, probe_replicates
     )
     down = []
     if curvature:
@@ -394,6 +405,7 @@ def run_diagnosis(
         pred.run()
     ev = C.evaluate(study, meas, pred, reqs["base"])
     psig, csig = S.signatures(study, pred, reqs)
+    csig = _with_structural(study, pred, vals, base_eff, csig, structural, stops, replicates)
     n_rows, n_obs = ev["y"].shape
     groups = C.condition_groups(meas)
     J_rows = np.stack([p.values for p in psig], axis=2) if psig else np.zeros((n_rows, n_obs, 0))
@@ -431,11 +443,21 @@ def run_diagnosis(
             "bounded": c.bounded,
             "shift": c.shift[first] if c.shift is not None else None,
             "s_reps": c.per_replicate[first] if c.per_replicate is not None else None,
+            "reads": tuple(get_effect(c.name).CONDITIONS),
+            "source": c.source,
         }
     pats = G.pattern_columns(
         {c: [meas.column_values(c)[i] for i in first] for c in varied}, len(first), n_obs, pred.observables
     )
-    res = diagnose_conditions(cd, cand_in, alpha=alpha, patterns=pats, bootstrap=bootstrap)
+    spec_groups = C.spec_groups(pred, reqs["base"])
+    res = diagnose_conditions(
+        cd,
+        cand_in,
+        alpha=alpha,
+        patterns=pats,
+        bootstrap=bootstrap,
+        spec_groups=[spec_groups[i] for i in first],
+    )
     # the row-level linearised strength of the earlier diagnosis: extend centres its design on it, and the
     # recorded worlds hold exactly those design runs (kept as `strength_estimate` until extend re-records)
     flat = lambda a: np.asarray(a, float).reshape(-1)
@@ -492,6 +514,7 @@ def run_diagnosis(
         d["probe_step"] = c.step
         d["signature"] = {obs: c.values[:, j].tolist() for j, obs in enumerate(pred.observables)}
         d["failures"] = c.failures
+        d.update(_signature_fields(c, e, pred.observables, first))
         d["rmse_after_by_observable"] = rmse_obs(e["fit_change"]) if "fit_change" in e else {}
         d["rmse_after"] = d["rmse_after_by_observable"].get(head, float("nan"))
         d["rmse_after_observable"] = head
@@ -525,13 +548,90 @@ def run_diagnosis(
         "gof_after_exact_signature": res["gof_after_exact_signature"],
         "best": res["best"],
         "cannot_decide": res["cannot_decide"],
-        "notes": res["notes"],
+        "notes": res["notes"] + [_piles_note(effects)],
+        "would_decide": res["would_decide"],
+        "piles_by_candidate": {e["name"]: e["piles"] for e in effects},
         "n_runs": pred.n_runs,
         "n_new_runs": pred.n_new_runs,
         "wall_s": time.perf_counter() - t0,
         "rows": [{"line": r.line, "experiment": r.experiment, **r.conditions} for r in meas.rows],
         "residual_z": resid.tolist(),
     }
+
+
+def _with_structural(study, pred, vals, base_eff, csig, structural, stops, K) -> list:
+    """The candidates' signatures: structural ones in place of (or, checked, beside) their probes; the
+    probe candidates with their stopping rule."""
+    by = {c.name: c for c in csig}
+    out = []
+    for c in csig:
+        c.info.update(stops.get(c.name, {}))
+        if c.name not in structural:
+            out.append(c)
+    for name in structural:
+        st = S.structural_signature(study, pred, vals, base_eff, name, K)
+        probe = by.get(name)
+        if probe is not None:  # the optional check: how the probe pairs agree with the structural signature
+            a, b = st.values.reshape(-1), probe.values.reshape(-1)
+            ok = np.isfinite(a) & np.isfinite(b)
+            st.info["probe_check"] = {
+                "cosine": G.cosine(a[ok], b[ok]) if ok.any() else float("nan"),
+                "probe_over_structural": float(b[ok] @ a[ok] / (a[ok] @ a[ok]))
+                if ok.any() and a[ok].any()
+                else float("nan"),
+                "probe_piles": probe.info.get("probe_piles", 0),
+                "probe_signature": probe.values.tolist(),
+            }
+        out.append(st)
+    return out
+
+
+def _signature_fields(c, e: dict, observables, first) -> dict:
+    """Where a candidate's signature came from and the piles it cost, for the report."""
+    info = dict(c.info)
+    d = {
+        "signature_source": c.source,
+        "piles": {
+            "probe": int(info.get("probe_piles", 0)),
+            "design": int(info.get("design_piles", 0)),
+            "probe_replicates": int(info.get("probe_replicates", 0)),
+        },
+        "probe_stop": info.get("stop"),
+        "probe_relative_se": info.get("relative_se"),
+        "pair_correlation": info.get("pair_correlation"),
+    }
+    if c.se is not None:
+        d["signature_se"] = {o: c.se[:, j].tolist() for j, o in enumerate(observables)}
+        d["structural"] = {k: v for k, v in info.items() if k in ("response", "parameters", "probe_check")}
+        d["structural"]["base_spec_groups"] = info.get("base_spec_groups")
+        # the shape is exact within a base-spec group; the scale's SE widens the strength's SE
+        rel = _scale_rel_se(c, first)
+        if np.isfinite(rel) and np.isfinite(e.get("strength_se", np.nan)):
+            est = e["strength_change"]
+            d["strength_se_with_scale"] = float(np.hypot(e["strength_se"], est * rel))
+        d["signature_scale_rel_se"] = rel
+    return d
+
+
+def _scale_rel_se(c, first) -> float:
+    """The structural signature's relative SE (its scale) on its first observable, largest over rows."""
+    v, se = np.abs(c.values[first, 0]), c.se[first, 0]
+    ok = np.isfinite(v) & np.isfinite(se) & (v > 0)
+    return float(np.max(se[ok] / v[ok])) if ok.any() else float("nan")
+
+
+def _piles_note(effects: list) -> str:
+    parts = []
+    for e in effects:
+        p = e["piles"]
+        if e["signature_source"] == "structural":
+            parts.append(f"{e['name']} 0 (structural signature; {p['design']} design piles)")
+        else:
+            stop = {"se": "SE rule met", "budget": "budget spent", "failed": "probe piles failed"}.get(
+                e.get("probe_stop"), "?"
+            )
+            parts.append(f"{e['name']} {p['probe']} ({p['probe_replicates']} pairs per spec, {stop})")
+    return "probe piles per candidate: " + "; ".join(parts)
 
 
 PLAN_OBSERVABLES = ("angle_deg", "height_mm", "mass_g", "bulk_density_kg_m3", "discharge_s")
@@ -624,6 +724,7 @@ def diagnose_conditions(
     level: float = 0.90,
     bootstrap: int = 1000,
     seed: int = 0,
+    spec_groups=None,
 ) -> dict:
     """The diagnosis on condition means (CondData): base refit, goodness of fit, candidates, patterns.
 
@@ -632,7 +733,10 @@ def diagnose_conditions(
     bootstrap: p values from that many parametric-bootstrap draws of the covariance estimation
     (gls.bootstrap_p); 0: the analytic F references.
     Returns base (refit, gof), effects (best first), gof_after (with the best significant candidate),
-    unexplained (where the model still fails and no catalogued effect explains it), cannot_decide.
+    unexplained (where the model still fails and no catalogued effect explains it), cannot_decide,
+    would_decide (a significant pattern in a column a candidate reads ("reads") that its test cannot
+    confirm: the piles that would give 80 % power; spec_groups: each condition's base spec, for the
+    model piles).
     """
     b_base, d_new, J_new = G.gauss_newton(cd)
     w = G.Whitened(cd, d_new, J_new)
@@ -849,6 +953,8 @@ def diagnose_conditions(
         p["covered"] = bool(
             p["significant"] and best is not None and np.isfinite(pa) and pa * len(pats) >= alpha
         )
+    decide = would_decide(cd, J_new, candidates, rows, pats, alpha, spec_groups)
+    cannot.extend(x["sentence"] for x in decide)
     fails = bool(np.isfinite(gof1["p_value"]) and gof1["p_value"] < alpha)
     where = [c["condition"] for c in gof1["conditions"] if c["fails"]]
     if fails and not where:  # no single condition fails alone: name the largest shares of the misfit
@@ -866,9 +972,13 @@ def diagnose_conditions(
         )
     unexplained = []
     if fails:
+        readers = sorted({x["effect"] for x in decide})
         unexplained.append(
             {
-                "what": "the model still fails here and no catalogued effect explains it",
+                "what": "the model still fails here and no catalogued effect explains it"
+                if not readers
+                else f"the model still fails here; {', '.join(readers)} read(s) the column of its pattern "
+                "but cannot be confirmed with these piles (would_decide says what would)",
                 "after": best["name"] if best else "base refit",
                 "p_value": gof1["p_value"],
                 "F": gof1["F"],
@@ -893,7 +1003,116 @@ def diagnose_conditions(
         "cannot_decide": list(dict.fromkeys(cannot)),
         "notes": list(cd.notes),
         "best": best["name"] if best else None,
+        "would_decide": decide,
     }
+
+
+POWER = 0.80
+
+
+def strength_se(cd, J_new, s_raw, add_measured: float = 0, add_model: float = 0) -> float:
+    """The GLS SE (dispersion 1) of a candidate's coefficient beside the base columns, with add_measured
+    more measured piles at every condition and add_model more model piles per prediction."""
+    parts = dict(cd.parts)
+    parts["n"] = parts["n"] + add_measured
+    parts["K"] = parts["K"] + add_model
+    V = G.compose_V(parts)
+    X = np.concatenate([np.nan_to_num(J_new), np.asarray(s_raw, float)[:, :, None]], axis=2)
+    info = np.zeros((X.shape[2], X.shape[2]))
+    for c in range(X.shape[0]):
+        o = np.isfinite(cd.d[c]) & np.all(np.isfinite(X[c]), axis=1)
+        if o.any():
+            Vi = np.linalg.inv(V[c][np.ix_(o, o)])
+            info += X[c][o].T @ Vi @ X[c][o]
+    try:
+        return float(np.sqrt(np.linalg.inv(info)[-1, -1]))
+    except np.linalg.LinAlgError:
+        return float("nan")
+
+
+def piles_for_power(cd, J_new, s_raw, estimate, se_now, z_need, which: str, limit: int = 500):
+    """The fewest more piles (measured per condition, or model per prediction) at which the estimate
+    over its SE reaches z_need; None when even `limit` more do not (the other source of noise dominates)."""
+    base = strength_se(cd, J_new, s_raw)
+    if not (np.isfinite(base) and base > 0 and np.isfinite(se_now)):
+        return None
+    for add in (*range(1, 20), *range(20, limit + 1, 5)):
+        kw = {"add_measured": add} if which == "measured" else {"add_model": add}
+        se = se_now * strength_se(cd, J_new, s_raw, **kw) / base
+        if abs(estimate) / se >= z_need:
+            return add
+    return None
+
+
+def would_decide(cd, J_new, candidates: dict, rows: list, pats: list, alpha: float, spec_groups=None) -> list:
+    """For every significant residual pattern and every candidate that reads its column but is not
+    significant: the piles that would give POWER to confirm it at its present estimate (normal
+    approximation, Holm's first step over the nested candidates)."""
+    if getattr(cd, "parts", None) is None:
+        return []
+    n_tests = max(1, sum(1 for e in rows if e["nested"]))
+    C = len(cd.labels)
+    n_specs = len(set(spec_groups)) if spec_groups is not None else C
+    out = []
+    for p in pats:
+        if not p.get("significant"):
+            continue
+        for e in rows:
+            c = candidates.get(e["name"], {})
+            if e["significant"] or not e["nested"] or p["column"] not in c.get("reads", ()):
+                continue
+            if e.get("undecidable") or not e["distinguishable"] or any(x["effect"] == e["name"] for x in out):
+                continue
+            bounded = c.get("bounded", True)
+            est, se = float(e["strength_change"]), float(e["strength_se"])  # se includes the dispersion
+            a = alpha / n_tests / (1 if bounded else 2)
+            z_need = float(stats.norm.isf(a) + stats.norm.ppf(POWER))
+            x = {
+                "effect": e["name"],
+                "column": p["column"],
+                "observable": p["observable"],
+                "pattern_p_holm": p["p_holm"],
+                "effect_p_holm": e["p_holm"],
+                "estimate": est,
+                "se": se,
+                "power_target": POWER,
+                "conditions": list(cd.labels),
+                "measured_piles_per_condition": None,
+                "model_piles_per_prediction": None,
+            }
+            head = (
+                f"{p['observable']} varies with {p['column']} (p_holm {p['p_holm']:.2g}) and {e['name']} "
+                f"reads {p['column']}, but its test cannot confirm it (p_holm {e['p_holm']:.2g}, strength "
+                f"change {est:.3g} +- {se:.2g})"
+            )
+            if bounded and est <= 0:
+                x["sentence"] = (
+                    head + ": its estimate lies at or below its null, so more piles would not confirm it"
+                )
+                out.append(x)
+                continue
+            s_raw = np.asarray(c["s"], float)
+            dn = piles_for_power(cd, J_new, s_raw, est, se, z_need, "measured")
+            dk = piles_for_power(cd, J_new, s_raw, est, se, z_need, "model")
+            x["measured_piles_per_condition"], x["model_piles_per_prediction"] = dn, dk
+            x["measured_piles_total"] = dn * C if dn else None
+            x["model_piles_total"] = dk * n_specs if dk else None
+            parts = []
+            if dn:
+                parts.append(f"{dn} more measured piles at each of the {C} conditions ({dn * C} in all)")
+            if dk:
+                parts.append(
+                    f"{dk} more model piles per prediction ({dk * n_specs} piles over {n_specs} specs)"
+                )
+            x["sentence"] = head + (
+                f": {POWER:.0%} power at alpha {alpha:g} needs "
+                + " or ".join(parts)
+                + ", if the strength is as estimated now"
+                if parts
+                else ": no number of piles up to 500 more gives it 80 % power at the present estimate"
+            )
+            out.append(x)
+    return out
 
 
 def _signature_noise(cd, c: dict) -> dict | None:

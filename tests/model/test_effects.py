@@ -140,3 +140,41 @@ def test_effect_runs_in_liggghts(study, name):
         return
     assert r.status == "ok", r.reason
     assert 0 < r.observables["mean_deg"] < 90
+
+
+def test_sintering_declares_a_parameter_map_that_reproduces_its_changes(study):
+    """sintering's base_map (X0 -> X0 exp(s (T - T_ref))) gives the same contact table as its changes, at
+    every strength and temperature; effects that change grains or the contact law declare none."""
+    from calib.validate.structural import parameter_derivative, structural_ok
+
+    for s in (0.0, 0.02, 0.1, 0.3):
+        for T in (-25.0, -10.0, -2.0):
+            params = E.params_with("sintering", s, T_ref_C=-12.0)
+            spec = make_spec(study, effects={"sintering": params}, conditions={"temperature_c": T})
+            assert E.map_reproduces("sintering", params, spec)
+    for name in ("polydisperse", "clumps", "thornton_ning", "membrane_adhesion"):
+        assert E.get_effect(name).base_map is None
+    # d X0 / d slope at the null = X0 (T - T_ref): proportional to (T - T_ref), so monotone in T
+    temps = [-20.0, -14.0, -8.0, -3.0]
+    d = []
+    for T in temps:
+        spec = make_spec(
+            study, effects={"sintering": E.params_with("sintering", 0.0)}, conditions={"temperature_c": T}
+        )
+        assert structural_ok("sintering", spec)
+        d.append(parameter_derivative("sintering", spec)["X0"])
+    x0 = study.values()["X0"]
+    assert d == pytest.approx([x0 * (T + 10.0) for T in temps], rel=1e-6)
+    assert all(b > a for a, b in zip(d, d[1:]))
+
+
+def test_a_map_does_not_stand_for_sintering_beside_an_effect_that_sets_the_membrane_pair(study):
+    """With membrane_adhesion switched on, sintering's scaling of the membrane pair is no longer X0's."""
+    from calib.validate.structural import structural_ok
+
+    eff = {
+        "membrane_adhesion": E.params_with("membrane_adhesion", 2.0e5),
+        "sintering": E.params_with("sintering"),
+    }
+    spec = make_spec(study, effects=eff, conditions={"temperature_c": -3.0})
+    assert not structural_ok("sintering", spec)

@@ -14,7 +14,7 @@ import math
 
 from calib.errors import UserError
 from calib.model.effects.base import Effect
-from calib.model.effects.changes import NONE, Changes, Clump, ExtraProperty, Sphere
+from calib.model.effects.changes import NONE, Changes, Clump, ExtraProperty, Sphere, apply_table, base_table
 
 _MODULES = ("sintering", "polydisperse", "clumps", "membrane_adhesion", "thornton_ning")
 REGISTRY: dict[str, Effect] = {
@@ -33,6 +33,7 @@ __all__ = [
     "Sphere",
     "describe",
     "get_effect",
+    "map_reproduces",
     "null_strength",
     "parse_effect_option",
     "params_with",
@@ -107,6 +108,24 @@ def parse_effect_option(text: str) -> tuple[str, dict]:
             kv[k.strip()] = v
         return mod.NAME, validate_params(mod.NAME, kv)
     return mod.NAME, validate_params(mod.NAME, {mod.STRENGTH: rest})
+
+
+def map_reproduces(name: str, params: dict, spec, others=(), rel: float = 1e-9) -> bool:
+    """Whether effect `name`'s base_map stands for it at `spec`: the contact table after `others`
+    ((name, Changes) of the effects switched on with it, in order) and its changes equals the table after
+    `others` at the mapped base values, and it changes no grains, contact law or extra property."""
+    mod = get_effect(name)
+    if mod.base_map is None:
+        return False
+    ch = mod.changes(params, spec)
+    if ch.grains is not None or ch.contact or ch.extra_properties:
+        return False
+    mapped = {**spec.values, **mod.base_map(params, spec)}
+    a, b = base_table(spec.values, spec.material), base_table(mapped, spec.material)
+    for _, c in others:
+        a, b = apply_table(a, c), apply_table(b, c)
+    a = apply_table(a, ch)
+    return all(math.isclose(a[k], b[k], rel_tol=rel, abs_tol=1e-12) for k in a)
 
 
 def describe() -> list[dict]:

@@ -21,6 +21,10 @@ class Effect:
     (`null`, default 0.0); bounded: the strength cannot pass its null (False: it may go either side);
     conditions: measured conditions read from spec.conditions; changes(params, spec)
     returns the named Changes; check(params, spec) raises UserError for a set LIGGGHTS would refuse.
+    base_map(params, spec) -> {base parameter: value}: for an effect that acts only by changing base
+    parameters per condition, the base values that reproduce it at that spec (None: it does more, e.g.
+    changes the grains, the contact law or a pair value no base parameter sets). The diagnosis then
+    takes its signature by the chain rule from the response to those parameters, without probe piles.
     """
 
     name: str
@@ -34,6 +38,7 @@ class Effect:
     bounded: bool = True
     null: Callable[[object], float] | None = None
     check: Callable[[dict, object], None] = field(default=_no_check)
+    base_map: Callable[[dict, object], dict] | None = None
 
     def null_strength(self, spec=None) -> float:
         return float(self.null(spec)) if self.null is not None else 0.0

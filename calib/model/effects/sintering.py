@@ -20,6 +20,12 @@ def changes(params: dict, spec) -> Changes:
     return Changes(scale={"cohesion.snow_snow": f, "cohesion.snow_membrane": f})
 
 
+def base_map(params: dict, spec) -> dict:
+    """Scaling both snow pairs' cohesion by f is the base model at cohesion X0 f (the membrane pair is
+    X0 x its ratio in the base model)."""
+    return {"X0": spec.values["X0"] * factor(params, spec.conditions.get("temperature_c"))}
+
+
 EFFECT = Effect(
     name="sintering",
     params={"slope_per_C": (0.0, 0.0, 0.3, "1/degC"), "T_ref_C": (-10.0, -40.0, 0.0, "degC")},
@@ -32,4 +38,5 @@ EFFECT = Effect(
         "k(T) = k * exp(slope * (T - T_ref)) (and the snow-membrane pair with it)"
     ),
     changes=changes,
+    base_map=base_map,
 )
