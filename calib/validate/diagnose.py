@@ -365,6 +365,7 @@ def run_diagnosis(
     probe_rel_se: float = 0.25,
     probe_budget: int | None = None,
     check_structural: bool = False,
+    structural: bool = True,
     **batch,
 ) -> dict:
     """Probe runs at the measured conditions, signatures, the tests; a JSON-ready report.
@@ -376,6 +377,7 @@ def run_diagnosis(
     piles; check_structural also runs its probes and reports how they agree). Other candidates' probe
     pairs are added, `probe_replicates` at a time, until the signature's SE is at most probe_rel_se of its
     size or it has probe_budget replicates (default probe_replicates: no piles beyond the first pairs).
+    structural False: every candidate by its probe pairs (the method before structural signatures).
     """
     t0 = time.perf_counter()
     pred = S.Predictor(study, meas, jobs=jobs, progress=progress, **batch)
@@ -383,7 +385,7 @@ def run_diagnosis(
     base_eff = S.study_effects(study)
     cands = list(candidates) if candidates is not None else candidate_effects(study)
     free = [k for k in free]
-    structural = S.structural_candidates(study, pred, vals, base_eff, cands)
+    structural = S.structural_candidates(study, pred, vals, base_eff, cands) if structural else []
     reqs = S.compute(
         study,
         pred,
