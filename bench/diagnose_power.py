@@ -129,17 +129,19 @@ def main():
     ap.add_argument("--repeats", type=int, default=40)
     ap.add_argument("--null-repeats", type=int, default=100)
     ap.add_argument("--probes", action="store_true", help="also the probe-pair signatures (the old method)")
+    ap.add_argument("--null-only", action="store_true", help="only the negative controls")
+    ap.add_argument("--null-seed", type=int, default=5000)
     ap.add_argument("--out", default=str(Path(__file__).with_name("diagnose_power.md")))
     a = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         for world in ("sigmoid", "log"):
-            for slope in (0.03, 0.05):
+            for slope in () if a.null_only else (0.03, 0.05):
                 rows.append(cell(world, slope, a.repeats, 1000 + int(slope * 1e3), False, True, work))
                 if a.probes:
                     rows.append(cell(world, slope, a.repeats, 1000 + int(slope * 1e3), False, False, work))
-            rows.append(cell(world, 0.0, a.null_repeats, 5000, True, True, work))
+            rows.append(cell(world, 0.0, a.null_repeats, a.null_seed, True, True, work))
     text = [
         "# diagnose: power to name a hidden sintering effect (stand-in piles)",
         "",

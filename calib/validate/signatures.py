@@ -424,10 +424,10 @@ def adaptive_probes(
             r = relative_se(pair)
             if r <= rel_se:
                 stop = "se"
-            elif len(ep.reps) >= budget:
-                stop = "budget"
             elif sig.failures:
                 stop = "failed"
+            elif len(ep.reps) >= budget:
+                stop = "budget"
             else:
                 reps = tuple(range(ep.reps[0], ep.reps[-1] + 1 + min(add, budget - len(ep.reps))))
                 ep = probe_request(study, pred, base_values, base_effects, ep.name, reps)
