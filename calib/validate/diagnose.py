@@ -22,6 +22,8 @@ from scipy import stats
 from calib.measure import measurements as M
 from calib.model.effects import CATALOGUE, get_effect
 from calib.stats.metrics import rmse
+from calib.stats.multiple import MAX_COS, cosine, holm
+from calib.stats.multiple import cos_to_span as cosine_to_span
 from calib.validate import compare as C
 from calib.validate import gls as G
 from calib.validate import signatures as S
@@ -40,9 +42,6 @@ def lstsq(r: np.ndarray, J: np.ndarray | None, nonneg_last: bool = False) -> tup
             b = np.zeros(1)
     res = r - J @ b
     return b, float(res @ res)
-
-
-MAX_COS = 0.95  # a signature this close to the base parameters' span cannot be told from a refit
 
 
 def lr_test(
@@ -81,38 +80,9 @@ def lr_test(
     }
 
 
-def holm(p_values) -> np.ndarray:
-    """Holm step-down adjusted p values (same order as given)."""
-    p = np.asarray(p_values, float)
-    m = len(p)
-    order = np.argsort(p)
-    adj = np.empty(m)
-    running = 0.0
-    for rank, i in enumerate(order):
-        running = max(running, min(1.0, (m - rank) * p[i]))
-        adj[i] = running
-    return adj
-
-
 def bic(chi2: float, k: int, n: int) -> float:
     """BIC with known sigmas: chi2 + k ln n (constants common to every model dropped)."""
     return float(chi2 + k * math.log(max(n, 1)))
-
-
-def cosine(a: np.ndarray, b: np.ndarray) -> float:
-    na, nb = np.linalg.norm(a), np.linalg.norm(b)
-    if na == 0 or nb == 0:
-        return float("nan")
-    return float(abs(a @ b) / (na * nb))
-
-
-def cosine_to_span(s: np.ndarray, J: np.ndarray | None) -> float:
-    """|cos| of the angle between s and its projection on span(J): 1 = indistinguishable from J."""
-    if J is None or J.size == 0 or np.linalg.norm(s) == 0:
-        return 0.0 if np.linalg.norm(s) > 0 else float("nan")
-    b, *_ = np.linalg.lstsq(J, s, rcond=None)
-    proj = J @ b
-    return float(np.linalg.norm(proj) / np.linalg.norm(s))
 
 
 def loo_rmse(
@@ -417,6 +387,7 @@ def run_diagnosis(
         sd_rows=ev["sd"],
         J2_rows=J2_rows,
         relative=relative,
+        names=pred.observables,
     )
     first = [int(np.flatnonzero(gi == c)[0]) for c in range(len(cd.labels))]
     varied = [c for c in meas.varied_columns()]
@@ -693,8 +664,8 @@ def diagnose_conditions(
         e = {
             "name": name,
             "nested": bool(c["nested"]),
-            "cos_base_span": G.cos_to_span(s, X),
-            "cos_other": {o: G.cosine(s, cols[o]) for o in candidates if o != name and cols[o].size == N},
+            "cos_base_span": cosine_to_span(s, X),
+            "cos_other": {o: cosine(s, cols[o]) for o in candidates if o != name and cols[o].size == N},
         }
         e["distinguishable"] = bool(np.isfinite(e["cos_base_span"]) and e["cos_base_span"] < max_cos)
         if c["nested"]:
@@ -763,7 +734,7 @@ def diagnose_conditions(
             )
         rows.append(e)
     nested = [e for e in rows if e["nested"]]
-    adj = G.holm([e["p_value"] for e in nested]) if nested else []
+    adj = holm([e["p_value"] for e in nested]) if nested else []
     for e, a in zip(nested, adj):
         e["p_holm"] = float(a)
         e["significant"] = bool(np.isfinite(a) and a < alpha and e["distinguishable"])
@@ -815,14 +786,19 @@ def diagnose_conditions(
                     A_after, raw[e["name"]], t["F"] if not bd or t["estimate"][0] > 0 else 0.0, bd
                 )
             ps.append(t["p_value"])
-        for e, a in zip(others, G.holm(ps) if ps else []):
+        for e, a in zip(others, holm(ps) if ps else []):
             e["given_best"] = best["name"]
             e["p_given_best"] = float(a)
             e["significant_given_best"] = bool(np.isfinite(a) and a < alpha and e["distinguishable"])
         best["gof_after"] = _gof_public(gof1)
         best["gof_after_exact_signature"] = _gof_public(gof1_exact)
     pats = []
+    dropped = set((getattr(cd, "parts", None) or {}).get("dropped", []))
     for (col, obs, kind), R in (patterns or {}).items():
+        if dropped and all(
+            int(j) in dropped for j in np.flatnonzero(np.any(np.asarray(R) != 0, axis=(0, 2)))
+        ):
+            continue  # a pattern on a redundant observable only: its parts carry it
         A = G.whiten_cols(w, R)
         t0 = G.nested_test(w, X, A)
         t1 = G.nested_test(w, X_after, A) if best else t0
@@ -841,7 +817,7 @@ def diagnose_conditions(
                 "estimate": float(t0["estimate"][0]) if kind == "numeric" else float("nan"),
             }
         )
-    padj = G.holm([p["p_value"] for p in pats]) if pats else []
+    padj = holm([p["p_value"] for p in pats]) if pats else []
     for p, a in zip(pats, padj):
         p["p_holm"] = float(a)
         p["significant"] = bool(np.isfinite(a) and a < alpha)
@@ -882,10 +858,18 @@ def diagnose_conditions(
                 ],
             }
         )
+    # a significant pattern no significant candidate covers, whether or not the overall fit test fails
+    # (a pattern is a sharper test than the overall one): shown on its own, not only inside unexplained
+    pat_unexp = [
+        {k: p[k] for k in ("column", "observable", "kind", "p_holm", "p_after_best", "estimate")}
+        for p in pats
+        if p["significant"] and not p["covered"]
+    ]
     return {
         "base": base,
         "effects": rows,
         "left_out": left_out,
+        "patterns_unexplained": pat_unexp,
         "gof_after": _gof_public(gof1),
         "gof_after_exact_signature": _gof_public(gof1_exact),
         "unexplained": unexplained,

@@ -23,8 +23,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import optimize, stats
 
+from calib.stats.multiple import MAX_COS, cos_to_span, cosine, holm, tail_p
+
+__all__ = ["MAX_COS", "cos_to_span", "cosine", "holm"]  # re-exported: defined once in calib.stats.multiple
+
 MIN_DOF = 2  # fewer residual dof than this and a test says "cannot decide"
-MAX_COS = 0.95  # a signature this close to the base span cannot be told from a refit
+MIN_EIG = 1e-6  # smallest eigenvalue of an estimated correlation matrix before it is shrunk
 
 
 @dataclass
@@ -85,6 +89,7 @@ def from_rows(
     min_rep_dof=None,
     sd_dem=None,
     relative=None,
+    names=None,
 ) -> tuple[CondData, np.ndarray]:
     """Condition means and their covariance from row arrays.
 
@@ -93,7 +98,9 @@ def from_rows(
     used (as exact) when the measured replicates give fewer than 2 dof; sd_dem: DEM SD per observable
     used when dem_reps is missing (taken as exact); relative: per observable, whether its scatter scales
     with its value (heights, masses, times: pooled as relative scatter). Full cross-observable covariances
-    need m + 2 dof, else variances only. Returns (CondData, index of each row's condition).
+    need m + 2 dof, else variances only; an observable that is a combination of others on every row
+    (redundant_observables) is left out of the tests; names: the observables' names for the notes.
+    Returns (CondData, index of each row's condition).
     """
     y, f = np.asarray(y, float), np.asarray(f, float)
     groups = np.asarray(groups)
@@ -113,8 +120,19 @@ def from_rows(
     scale = np.where(rel[None, :], np.abs(np.where(np.isfinite(fc), fc, ybar)), 1.0)  # (C, m)
     scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
     notes = []
-    need = m + 2 if min_rep_dof is None else min_rep_dof
-    Sw, nu_w = pooled_cov(y / scale[gi], gi)
+    dropped = redundant_observables(y)
+    keep = np.array([j for j in range(m) if j not in dropped], int)
+    nm = list(names) if names is not None else [f"observable {j}" for j in range(m)]
+    for j, (others, coef) in dropped.items():
+        d[:, j] = np.nan  # its rows carry no evidence beyond the observables it is made of
+        notes.append(
+            f"{nm[j]} is {' + '.join(f'{c:.3g} {nm[o]}' for o, c in zip(others, coef))} on every measured "
+            "row: left out of the tests (its evidence is that of the others, counted once)"
+        )
+    mk = len(keep)
+    need = mk + 2 if min_rep_dof is None else min_rep_dof
+    Sw_k, nu_w = pooled_cov((y / scale[gi])[:, keep], gi)
+    Sw = _embed(Sw_k, keep, m)
     source = "replicate piles"
     full_w = True
     if 2 <= nu_w < need and np.all(np.isfinite(np.diag(Sw))):
@@ -130,6 +148,7 @@ def from_rows(
             raise ValueError("no replicate piles and no stated SDs")
         sd = np.asarray(sd_rows, float)
         Sw = np.diag([np.nanmean((sd[:, j] / scale[gi, j]) ** 2) for j in range(m)])
+        Sw = _embed(Sw[np.ix_(keep, keep)], keep, m)
         nu_w = float("inf")
         full_w = False
         source = "stated SDs (too few replicate piles to estimate them)"
@@ -137,20 +156,36 @@ def from_rows(
             f"measurement covariance from the stated SDs, taken as exact: the replicate piles give "
             f"{pooled_cov(y, gi)[1]} dof; the goodness of fit then trusts those SDs"
         )
+    if full_w:
+        Sw = _well_posed(Sw, keep, "measured replicate piles", notes)
     full_D = False
+    share = np.arange(C)
     if dem_reps is not None:
         reps = np.asarray(dem_reps, float)[first]  # (C, m, K)
         Kc = np.sum(np.isfinite(reps), axis=2)  # (C, m)
-        flat = (reps / scale[:, :, None]).transpose(0, 2, 1).reshape(-1, m)
-        SD, nu_D = pooled_cov(flat, np.repeat(np.arange(C), reps.shape[2]))
+        share = shared_piles(reps)
+        own = np.flatnonzero(share == np.arange(C))  # one condition per distinct set of model piles
+        if len(own) < C:
+            notes.append(
+                f"{C} conditions share {len(own)} distinct sets of model piles (the base model reads "
+                "nothing that tells them apart): the DEM covariance is pooled over the distinct piles "
+                "only, and the bootstrap draws one DEM error per shared set"
+            )
+        flat = (reps[own] / scale[own, :, None]).transpose(0, 2, 1).reshape(-1, m)
+        SD_k, nu_D = pooled_cov(flat[:, keep], np.repeat(np.arange(len(own)), reps.shape[2]))
+        SD = _embed(SD_k, keep, m)
         if not np.all(np.isfinite(np.diag(SD))) or nu_D < 1:
             raise ValueError("model replicate piles give no DEM covariance (K = 1?)")
         full_D = nu_D >= need
         if not full_D:
             SD = np.diag(np.diag(SD))
-            notes.append(
-                f"the model's replicate piles give {nu_D} dof: DEM cross-observable correlation taken as 0"
-            )
+            if mk > 1:
+                notes.append(
+                    f"the model's replicate piles give {nu_D} dof: DEM cross-observable correlation "
+                    "taken as 0"
+                )
+        else:
+            SD = _well_posed(SD, keep, "model replicate piles", notes)
     else:
         SD = (
             np.diag((np.asarray(sd_dem, float) / np.nanmean(scale, 0)) ** 2)
@@ -171,11 +206,13 @@ def from_rows(
         "n": nn_all,
         "K": kk_all,
         "scale": scale,
+        "share": share,
+        "dropped": sorted(dropped),
     }
     V = compose_V(parts)
     nus = []
     for c in range(C):
-        for j in range(m):
+        for j in keep:
             if n[c, j]:
                 nus.append(satterthwaite([(Sw[j, j] / nn_all[c, j], nu_w), (SD[j, j] / kk_all[c, j], nu_D)]))
     nu = float(np.min(nus)) if nus else float("inf")
@@ -184,6 +221,90 @@ def from_rows(
     cd = CondData(d, V, J, nu, n[:, 0] if m else n, levels, J2, notes, source)
     cd.parts = parts
     return cd, gi
+
+
+def redundant_observables(y: np.ndarray, tol: float = 1e-3) -> dict:
+    """Observables that are a non-negative combination of the others on every measured row (a photo's
+    angle_deg is the mean of its two flank angles): {index: (others, coefficients)}.
+
+    Found from the rows themselves (intercept included; 1 - R^2 < tol on at least m + 3 complete rows,
+    rounding of the CSV allowed for), and only where the observable is never measured without them.
+    Such an observable adds no evidence, and with few replicates its correlation with its parts would be
+    taken as 0: it would count the same evidence again.
+    """
+    y = np.asarray(y, float)
+    m = y.shape[1]
+    out: dict = {}
+    live = list(range(m))
+    for j in range(m):
+        others = [o for o in live if o != j]
+        if not others:
+            continue
+        fin = np.isfinite(y[:, j])
+        ok = fin & np.all(np.isfinite(y[:, others]), axis=1)
+        if ok.sum() < m + 3 or ok.sum() < fin.sum():
+            continue
+        A = np.column_stack([np.ones(ok.sum()), y[ok][:, others]])
+        yj = y[ok, j]
+        tot = float(np.sum((yj - yj.mean()) ** 2))
+        if tot <= 0:
+            continue
+        b, *_ = np.linalg.lstsq(A, yj, rcond=None)
+        if float(np.sum((yj - A @ b) ** 2)) / tot < tol and np.all(b[1:] > -tol):
+            out[j] = (others, b[1:])
+            live.remove(j)
+    return out
+
+
+def shared_piles(reps: np.ndarray) -> np.ndarray:
+    """For model piles (C, m, K) per condition: the index of the first condition with the very same piles
+    (conditions whose base spec is the same share one cache entry, so one DEM error)."""
+    keys = [np.nan_to_num(r, nan=np.inf).tobytes() for r in np.asarray(reps, float)]
+    first: dict = {}
+    return np.array([first.setdefault(k, c) for c, k in enumerate(keys)], int)
+
+
+def _embed(S_k: np.ndarray, keep: np.ndarray, m: int) -> np.ndarray:
+    """An (m, m) covariance with S_k on the kept observables, unit variance and no correlation elsewhere
+    (the dropped observables' d are NaN, so these entries are never used)."""
+    S = np.eye(m)
+    S[np.ix_(keep, keep)] = S_k
+    return S
+
+
+def _well_posed(S: np.ndarray, keep: np.ndarray, what: str, notes: list) -> np.ndarray:
+    """A full covariance estimate made positive definite: shrunk toward its diagonal just enough that its
+    correlation matrix has eigenvalues >= MIN_EIG (a rank-deficient estimate would make V singular)."""
+    Sk = S[np.ix_(keep, keep)]
+    sd = np.sqrt(np.diag(Sk))
+    if len(keep) < 2 or not np.all(sd > 0):
+        return S
+    R = Sk / np.outer(sd, sd)
+    lo = float(np.linalg.eigvalsh(R)[0])
+    if lo >= MIN_EIG:
+        return S
+    lam = (MIN_EIG - lo) / (1.0 - lo)
+    out = S.copy()
+    out[np.ix_(keep, keep)] = (1 - lam) * Sk + lam * np.diag(np.diag(Sk))
+    notes.append(
+        f"the {what} give a singular cross-observable covariance: shrunk toward its diagonal "
+        f"(weight {lam:.3g} on the diagonal) to make it positive definite"
+    )
+    return out
+
+
+def psd_factor(S: np.ndarray) -> np.ndarray:
+    """A factor L with L L' = S for a symmetric positive semi-definite S (negative rounding clipped)."""
+    w, U = np.linalg.eigh(0.5 * (S + np.swapaxes(S, -1, -2)))
+    return U * np.sqrt(np.clip(w, 0.0, None))[..., None, :]
+
+
+def _factor(S: np.ndarray) -> np.ndarray:
+    """Cholesky factor of S (as before: the same draws where it exists), else the PSD factor."""
+    try:
+        return np.linalg.cholesky(S + 1e-15 * np.eye(S.shape[-1]))
+    except np.linalg.LinAlgError:
+        return psd_factor(S)
 
 
 def compose_V(parts, Sw=None, SD=None) -> np.ndarray:
@@ -570,36 +691,6 @@ def gauss_newton(cd: CondData, iters: int = 20) -> tuple[np.ndarray, np.ndarray,
     return b, dn, cd.J + J2 * b
 
 
-def holm(p_values) -> np.ndarray:
-    """Holm step-down adjusted p values (same order as given; NaN stays NaN)."""
-    p = np.asarray(p_values, float)
-    adj = np.full(len(p), np.nan)
-    idx = np.flatnonzero(np.isfinite(p))
-    m = len(idx)
-    running = 0.0
-    for rank, i in enumerate(idx[np.argsort(p[idx])]):
-        running = max(running, min(1.0, (m - rank) * p[i]))
-        adj[i] = running
-    return adj
-
-
-def cos_to_span(s: np.ndarray, X: np.ndarray) -> float:
-    ok = np.isfinite(s) & (np.all(np.isfinite(X), axis=1) if X.size else True)
-    s = s[ok]
-    if np.linalg.norm(s) == 0:
-        return float("nan")
-    if X.size == 0 or X.shape[1] == 0:
-        return 0.0
-    b, *_ = np.linalg.lstsq(X[ok], s, rcond=None)
-    return float(np.linalg.norm(X[ok] @ b) / np.linalg.norm(s))
-
-
-def cosine(a, b) -> float:
-    ok = np.isfinite(a) & np.isfinite(b)
-    na, nb = np.linalg.norm(a[ok]), np.linalg.norm(b[ok])
-    return float(abs(a[ok] @ b[ok]) / (na * nb)) if na > 0 and nb > 0 else float("nan")
-
-
 def pattern_columns(values: dict, C: int, m: int, observables) -> dict:
     """Regressors (C, m, q) for residual-pattern tests: a numeric column's centred value on one observable
     (q = 1), or a label column's level indicators (q = levels - 1). values: column -> per-condition value."""
@@ -640,7 +731,7 @@ def _draw_cov(rng, S, nu, full, B):
         return np.repeat(S[None], B, axis=0)
     nu_i = max(int(round(nu)), 1)
     if full:
-        Lc = np.linalg.cholesky(S + 1e-15 * np.eye(m))
+        Lc = _factor(S)
         Xd = rng.standard_normal((B, nu_i, m)) @ Lc.T
         return np.einsum("bni,bnj->bij", Xd, Xd) / nu_i
     out = np.zeros((B, m, m))
@@ -671,6 +762,25 @@ def _rss(z, X):
     return np.sum(e * e, axis=1), coef[:, -1]
 
 
+def _null_errors(rng, cd, M, B):
+    """B null draws of the condition-mean errors (B, C, m): the measured part per condition, the DEM part
+    once per set of conditions that share their model piles (parts["share"]), so it is common to them."""
+    parts = cd.parts
+    C, m = cd.d.shape
+    share = parts.get("share", np.arange(C))
+    if len(np.unique(share)) == C:
+        Lt = _factor(_masked(cd.V, M))
+        return np.einsum("cij,bcj->bci", Lt, rng.standard_normal((B, C, m))) * M[None]
+    Vw = compose_V(parts, SD=np.zeros_like(parts["SD"]))
+    Lw = _factor(_masked(Vw, M))
+    e = np.einsum("cij,bcj->bci", Lw, rng.standard_normal((B, C, m)))
+    K = parts["K"]
+    SDk = parts["SD"][None] / np.sqrt(K[:, :, None] * K[:, None, :])  # (C, m, m) relative, per condition
+    LD = _factor(SDk)
+    eps = np.einsum("cij,bcj->bci", LD, rng.standard_normal((B, C, m)))[:, share]  # one per shared set
+    return (e + parts["scale"][None] * eps) * M[None]
+
+
 def _boot_draws(cd, M, B, seed):
     """Null data and inverse Cholesky factors of re-estimated covariances (cached: common random numbers)."""
     cache = cd.__dict__.setdefault("_boot", {})
@@ -678,9 +788,7 @@ def _boot_draws(cd, M, B, seed):
     if key not in cache:
         parts = cd.parts
         rng = np.random.default_rng(seed)
-        C, m = cd.d.shape
-        Lt = np.linalg.cholesky(_masked(cd.V, M))
-        e = np.einsum("cij,bcj->bci", Lt, rng.standard_normal((B, C, m))) * M[None]
+        e = _null_errors(rng, cd, M, B)
         Vs = compose_V(
             parts,
             _draw_cov(rng, parts["Sw"], parts["nu_w"], parts["full_w"], B),
@@ -691,7 +799,8 @@ def _boot_draws(cd, M, B, seed):
             Vs = Vs + parts["Ss_factor"][None] * Ss[:, None]
         Li = np.linalg.inv(np.linalg.cholesky(_masked(Vs, np.broadcast_to(M, Vs.shape[:-1]))))
         z = (Li @ e[..., None])[..., 0].reshape(B, -1)
-        cache.clear()
+        while len(cache) >= 2:  # the draws at B and at the extended count stay side by side
+            cache.pop(next(iter(cache)))
         cache[key] = (Li, z)
     return cache[key]
 
@@ -701,6 +810,9 @@ def _white(Li, M, R):
     R = np.where(M[:, :, None], R, 0.0)
     out = Li @ R
     return out.reshape(Li.shape[0], -1, R.shape[2])
+
+
+EXTEND = 10  # a p value beyond the reach of B draws is redrawn with EXTEND x B before the tail is used
 
 
 def bootstrap_p(
@@ -717,15 +829,24 @@ def bootstrap_p(
     The data are redrawn from N(0, V) and the covariances S_w, S_D re-estimated (Wishart at their dof),
     then whitened and tested exactly as the data were. add_raw None: the goodness-of-fit statistic
     Q / dof; else the nested F of the added columns (C, m, q) beyond A_raw (C, m, k).
+    Not floored at 1 / (B + 1): where fewer than 10 of B draws reach the observed value, EXTEND x B draws
+    are made, and beyond their reach the analytic F tail is used, scaled to the draws' own tail
+    (calib.stats.multiple.tail_p), so that Holm over many tests can still reach a small level.
     """
     if not np.isfinite(observed):
         return float("nan")
     if bounded and observed <= 0:
         return 1.0
-    stat = _boot_stats(cd, A_raw, add_raw, bounded, B, seed)
-    if stat is None:
-        return float("nan")
-    return float((1 + np.sum(stat >= observed * (1 - 1e-9))) / (B + 1))
+    out = None
+    for b in (B, EXTEND * B):
+        out = _boot_stats(cd, A_raw, add_raw, bounded, b, seed)
+        if out is None:
+            return float("nan")
+        stat, q, dof2 = out
+        p, how = tail_p(stat, observed, lambda x, q=q, d2=dof2: f_sf(x, q, d2))
+        if how == "bootstrap" and p * (b + 1) >= 11:
+            return p
+    return p
 
 
 def bootstrap_quantile(
@@ -733,12 +854,13 @@ def bootstrap_quantile(
 ) -> float:
     """The level quantile of the (two-sided) nested F of add_raw beyond A_raw under the null, by the
     parametric bootstrap of bootstrap_p: the critical value of an interval that inverts that test."""
-    stat = _boot_stats(cd, A_raw, add_raw, False, B, seed)
-    return float("nan") if stat is None else float(np.quantile(stat, level))
+    out = _boot_stats(cd, A_raw, add_raw, False, B, seed)
+    return float("nan") if out is None else float(np.quantile(out[0], level))
 
 
 def _boot_stats(cd, A_raw, add_raw, bounded, B, seed):
-    """Bootstrap draws of the goodness-of-fit (add_raw None) or nested F statistic under the null."""
+    """Bootstrap draws of the goodness-of-fit (add_raw None) or nested F statistic under the null, with
+    the dofs (q, dof2) of its analytic F reference."""
     if getattr(cd, "parts", None) is None:
         return None
     M = np.isfinite(cd.d) & np.isfinite(np.einsum("cii->ci", cd.V))
@@ -753,6 +875,7 @@ def _boot_stats(cd, A_raw, add_raw, bounded, B, seed):
     kA = np.linalg.matrix_rank(A_raw[M]) if A_raw.shape[2] else 0
     if add_raw is None:
         stat = Q0 / max(N - kA, 1)
+        ref = (max(N - kA, 1), cd.nu)
     else:
         q = add_raw.shape[2]
         Q1, last = _rss(z, np.concatenate([A, _white(Li, M, add_raw)], axis=2))
@@ -762,4 +885,5 @@ def _boot_stats(cd, A_raw, add_raw, bounded, B, seed):
         stat = np.maximum(Q0 - Q1, 0.0) / q / phi
         if bounded:
             stat = np.where(last > 0, stat, 0.0)
-    return stat
+        ref = (q, dof + nu)
+    return stat, ref[0], ref[1]
