@@ -799,8 +799,7 @@ def _boot_draws(cd, M, B, seed):
             Vs = Vs + parts["Ss_factor"][None] * Ss[:, None]
         Li = np.linalg.inv(np.linalg.cholesky(_masked(Vs, np.broadcast_to(M, Vs.shape[:-1]))))
         z = (Li @ e[..., None])[..., 0].reshape(B, -1)
-        while len(cache) >= 2:  # the draws at B and at the extended count stay side by side
-            cache.pop(next(iter(cache)))
+        cache.clear()
         cache[key] = (Li, z)
     return cache[key]
 
@@ -810,9 +809,6 @@ def _white(Li, M, R):
     R = np.where(M[:, :, None], R, 0.0)
     out = Li @ R
     return out.reshape(Li.shape[0], -1, R.shape[2])
-
-
-EXTEND = 10  # a p value beyond the reach of B draws is redrawn with EXTEND x B before the tail is used
 
 
 def bootstrap_p(
@@ -829,24 +825,19 @@ def bootstrap_p(
     The data are redrawn from N(0, V) and the covariances S_w, S_D re-estimated (Wishart at their dof),
     then whitened and tested exactly as the data were. add_raw None: the goodness-of-fit statistic
     Q / dof; else the nested F of the added columns (C, m, q) beyond A_raw (C, m, k).
-    Not floored at 1 / (B + 1): where fewer than 10 of B draws reach the observed value, EXTEND x B draws
-    are made, and beyond their reach the analytic F tail is used, scaled to the draws' own tail
+    Not floored at 1 / (B + 1): where fewer than 10 draws reach the observed value, the analytic F tail
+    is used, scaled to equal the draws' own tail at their 10th-largest value
     (calib.stats.multiple.tail_p), so that Holm over many tests can still reach a small level.
     """
     if not np.isfinite(observed):
         return float("nan")
     if bounded and observed <= 0:
         return 1.0
-    out = None
-    for b in (B, EXTEND * B):
-        out = _boot_stats(cd, A_raw, add_raw, bounded, b, seed)
-        if out is None:
-            return float("nan")
-        stat, q, dof2 = out
-        p, how = tail_p(stat, observed, lambda x, q=q, d2=dof2: f_sf(x, q, d2))
-        if how == "bootstrap" and p * (b + 1) >= 11:
-            return p
-    return p
+    out = _boot_stats(cd, A_raw, add_raw, bounded, B, seed)
+    if out is None:
+        return float("nan")
+    stat, q, dof2 = out
+    return tail_p(stat, observed, lambda x: f_sf(x, q, dof2))[0]
 
 
 def bootstrap_quantile(

@@ -217,9 +217,9 @@ def test_u_shaped_misfit_outside_the_catalogue_is_reported(kind):
     rep = [r for r in res if r["unexplained"]]
     assert len(rep) >= 0.8 * len(res)
     assert all(u["p_value"] < 0.01 for r in rep for u in r["unexplained"])
-    # a catalogued candidate that absorbs the U leaving no detectable misfit: 2/25 when bootstrap p values
-    # were floored at 1/(B+1) = 1/401, 3/25 (resampled) with the unfloored p (one more set where the
-    # two-sided membrane fit reaches Holm p < 0.01 and leaves a fit that passes)
+    # a catalogued candidate that absorbs the U leaving no detectable misfit: 2/25 (resampled) when
+    # bootstrap p values were floored at 1/(B+1) = 1/401, 4/25 with the unfloored tail p (two more sets
+    # where the two-sided membrane fit reaches Holm p < 0.01 and leaves a fit that passes)
     assert np.mean([any(e["verdict"] == "explains the misfit" for e in r["effects"]) for r in res]) <= 0.16
     # the conditions at the ends of the U (coldest, warmest) are named most often
     names = [c for r in rep for u in r["unexplained"] for c in u["conditions"]]
