@@ -776,20 +776,10 @@ def diagnose_conditions(
         if not ge["undecidable"]:
             gof1 = ge
     if best:
-        others = [e for e in rows[1:] if e["nested"]]
-        ps = []
-        for e in others:
-            bd = candidates[e["name"]].get("bounded", True)
-            t = G.nested_test(w, X_after, cols[e["name"]], bounded=bd)
-            if bootstrap and not t["undecidable"]:
-                t["p_value"] = boot(
-                    A_after, raw[e["name"]], t["F"] if not bd or t["estimate"][0] > 0 else 0.0, bd
-                )
-            ps.append(t["p_value"])
-        for e, a in zip(others, holm(ps) if ps else []):
-            e["given_best"] = best["name"]
-            e["p_given_best"] = float(a)
-            e["significant_given_best"] = bool(np.isfinite(a) and a < alpha and e["distinguishable"])
+        a_fit = gof1.get("strength", np.nan) if sig is not None else np.nan
+        _given_best_conditions(
+            cd, w, d_new, J_new, rows, candidates, raw, best, sig, a_fit, alpha, bootstrap, seed
+        )
         best["gof_after"] = _gof_public(gof1)
         best["gof_after_exact_signature"] = _gof_public(gof1_exact)
     pats = []
@@ -878,6 +868,36 @@ def diagnose_conditions(
         "notes": list(cd.notes),
         "best": best["name"] if best else None,
     }
+
+
+def _given_best_conditions(cd, w, d_new, J_new, rows, candidates, raw, best, sig, a, alpha, B, seed):
+    """Is any other candidate still needed once the best is in? Nested tests beyond [J, s_best], Holm.
+
+    The best's signature is itself a noisy estimate (its probe replicates, sig): with it in at strength
+    a, the residual's covariance is W = V + a^2 S_s (gls.noisy_cd), so the tests are whitened with W and
+    the bootstrap redraws S_s too; without a noise estimate the signature is taken as exact.
+    """
+    s_best = np.asarray(candidates[best["name"]]["s"], float)
+    if sig is not None and np.isfinite(a) and a != 0:
+        cd = G.noisy_cd(cd, d_new, sig, a)
+        w = G.Whitened(cd, d_new, J_new)
+    col = w.col
+    X_after = np.column_stack([w.X, col(s_best)])
+    A_after = np.concatenate([J_new, s_best[:, :, None]], axis=2)
+    others = [e for e in rows[1:] if e["nested"]]
+    ps = []
+    for e in others:
+        bd = candidates[e["name"]].get("bounded", True)
+        t = G.nested_test(w, X_after, col(np.asarray(candidates[e["name"]]["s"], float)), bounded=bd)
+        if B and not t["undecidable"]:
+            obs = t["F"] if not bd or t["estimate"][0] > 0 else 0.0
+            t["p_value"] = G.bootstrap_p(cd, A_after, raw[e["name"]], obs, bd, B=B, seed=seed)
+        ps.append(t["p_value"])
+    for e, p in zip(others, holm(ps) if ps else []):
+        e["given_best"] = best["name"]
+        e["p_given_best"] = float(p)
+        e["significant_given_best"] = bool(np.isfinite(p) and p < alpha and e["distinguishable"])
+        e["given_best_signature"] = "with its probe noise" if sig is not None else "taken as exact"
 
 
 def _signature_noise(cd, c: dict) -> dict | None:

@@ -28,6 +28,7 @@ from calib.stats.multiple import MAX_COS, cos_to_span, cosine, holm, tail_p
 __all__ = ["MAX_COS", "cos_to_span", "cosine", "holm"]  # re-exported: defined once in calib.stats.multiple
 
 MIN_DOF = 2  # fewer residual dof than this and a test says "cannot decide"
+STATED_SD_DOF = 10  # stated SDs are estimates: a 1.5x understated SD then keeps the 1 % tests near 2 %
 MIN_EIG = 1e-6  # smallest eigenvalue of an estimated correlation matrix before it is shrunk
 
 
@@ -95,11 +96,12 @@ def from_rows(
 
     y, f: (rows, m) measured and predicted (f equal within a condition); J_rows (rows, m, k);
     dem_reps: (rows, m, K) the model's replicate piles behind f (for S_D); sd_rows: stated SDs (rows, m),
-    used (as exact) when the measured replicates give fewer than 2 dof; sd_dem: DEM SD per observable
-    used when dem_reps is missing (taken as exact); relative: per observable, whether its scatter scales
-    with its value (heights, masses, times: pooled as relative scatter). Full cross-observable covariances
-    need m + 2 dof, else variances only; an observable that is a combination of others on every row
-    (redundant_observables) is left out of the tests; names: the observables' names for the notes.
+    used (as estimates with STATED_SD_DOF dof) when the measured replicates give fewer than 2 dof;
+    sd_dem: DEM SD per observable used when dem_reps is missing (taken as exact); relative: per
+    observable, whether its scatter scales with its value (heights, masses, times: pooled as relative).
+    Full cross-observable covariances need m + 2 dof, else variances only; an observable that is a
+    combination of others on every row (redundant_observables) is left out of the tests; names: the
+    observables' names for the notes.
     Returns (CondData, index of each row's condition).
     """
     y, f = np.asarray(y, float), np.asarray(f, float)
@@ -149,12 +151,13 @@ def from_rows(
         sd = np.asarray(sd_rows, float)
         Sw = np.diag([np.nanmean((sd[:, j] / scale[gi, j]) ** 2) for j in range(m)])
         Sw = _embed(Sw[np.ix_(keep, keep)], keep, m)
-        nu_w = float("inf")
+        nu_w = STATED_SD_DOF
         full_w = False
-        source = "stated SDs (too few replicate piles to estimate them)"
+        source = f"stated SDs (too few replicate piles to estimate them; taken to have {STATED_SD_DOF} dof)"
         notes.append(
-            f"measurement covariance from the stated SDs, taken as exact: the replicate piles give "
-            f"{pooled_cov(y, gi)[1]} dof; the goodness of fit then trusts those SDs"
+            f"measurement covariance from the stated SDs: the replicate piles give {pooled_cov(y, gi)[1]} "
+            f"dof, so the SDs are taken as estimates with {STATED_SD_DOF} dof (an allowance for SDs stated "
+            "too small), not as exact; the goodness of fit then tests the scatter against them"
         )
     if full_w:
         Sw = _well_posed(Sw, keep, "measured replicate piles", notes)
@@ -610,6 +613,40 @@ def gof(w: Whitened, X: np.ndarray, alpha: float = 0.01) -> dict:
     }
 
 
+def noisy_cd(cd: CondData, d: np.ndarray, sig: dict, a: float) -> CondData:
+    """cd with V replaced by W = V + a^2 S_s: the residual's covariance once a candidate whose signature
+    is a noisy estimate (sig = signature_parts) is in at strength a; nu the Satterthwaite dof of W, and
+    the bootstrap parts extended so that S_s is redrawn (Wishart at its dof) beside S_w and S_D."""
+    a2 = float(a) ** 2 if np.isfinite(a) else 0.0
+    Ss = mean_signature_cov(sig)
+    W = cd.V + a2 * np.where(np.isfinite(Ss), Ss, 0.0)
+    nu = cd.nu
+    parts = getattr(cd, "parts", None)
+    if parts is not None and a2 > 0:
+        C, m = d.shape
+        nus = []
+        for c in range(C):
+            for j in range(m):
+                if j in parts.get("dropped", []):
+                    continue
+                dd = parts["scale"][c, j] ** 2
+                nus.append(
+                    satterthwaite(
+                        [
+                            (dd * parts["Sw"][j, j] / parts["n"][c, j], parts["nu_w"]),
+                            (dd * parts["SD"][j, j] / parts["K"][c, j], parts["nu_D"]),
+                            (a2 * Ss[c, j, j], sig["dof"]),
+                        ]
+                    )
+                )
+        nu = float(np.min(nus)) if nus else nu
+    cdW = CondData(cd.d, W, cd.J, nu, cd.n, cd.labels, cd.J2, cd.notes, cd.cov_source)
+    if parts is not None:
+        cdW.parts = {**parts, "Ss": sig["S"], "nu_s": sig["dof"], "full_s": sig["full"]}
+        cdW.parts["Ss_factor"] = a2 * sig["factor"]
+    return cdW
+
+
 def eiv_gof(
     cd: CondData,
     d: np.ndarray,
@@ -630,31 +667,8 @@ def eiv_gof(
     bootstrap of bootstrap_p, which also redraws S_s (Wishart at its dof) beside S_w and S_D.
     With S_s = 0 (or a = 0) it is gof on V. d (C, m), J (C, m, k), s (C, m).
     """
-    a2 = float(a) ** 2 if np.isfinite(a) else 0.0
-    Ss = mean_signature_cov(sig)
-    W = cd.V + a2 * np.where(np.isfinite(Ss), Ss, 0.0)
-    nu = cd.nu
+    cdW = noisy_cd(cd, d, sig, a)
     parts = getattr(cd, "parts", None)
-    if parts is not None and a2 > 0:
-        C, m = d.shape
-        nus = []
-        for c in range(C):
-            for j in range(m):
-                dd = parts["scale"][c, j] ** 2
-                nus.append(
-                    satterthwaite(
-                        [
-                            (dd * parts["Sw"][j, j] / parts["n"][c, j], parts["nu_w"]),
-                            (dd * parts["SD"][j, j] / parts["K"][c, j], parts["nu_D"]),
-                            (a2 * Ss[c, j, j], sig["dof"]),
-                        ]
-                    )
-                )
-        nu = float(np.min(nus))
-    cdW = CondData(cd.d, W, cd.J, nu, cd.n, cd.labels, cd.J2, cd.notes, cd.cov_source)
-    if parts is not None:
-        cdW.parts = {**parts, "Ss": sig["S"], "nu_s": sig["dof"], "full_s": sig["full"]}
-        cdW.parts["Ss_factor"] = a2 * sig["factor"]
     w = Whitened(cdW, d, J)
     g = gof(w, np.column_stack([w.X, w.col(np.asarray(s, float))]), alpha)
     g["strength"] = float(a)

@@ -82,7 +82,7 @@ def test_random_small_sets_never_raise_and_state_their_dof(seed):
         cd, cands, pats = _set(rng, C=C, m=m, n=n, K=K, shared=shared, redundant=redundant)
         distinct = 1 if shared else C
         assert cd.parts["nu_D"] == distinct * (K - 1)
-        assert cd.parts["nu_w"] == (C * (n - 1) if n > 1 else np.inf)
+        assert cd.parts["nu_w"] == (C * (n - 1) if n > 1 else G.STATED_SD_DOF)
         kept = m - len(cd.parts["dropped"])
         assert cd.parts["full_D"] == (cd.parts["nu_D"] >= kept + 2)
         if redundant and n > 1:
