@@ -491,6 +491,7 @@ def run_diagnosis(
         "effects": effects,
         "skipped": skipped,
         "residual_patterns": res["patterns"],
+        "patterns_unexplained": res["patterns_unexplained"],
         "unexplained": res["unexplained"],
         "gof_after": res["gof_after"],
         "gof_after_exact_signature": res["gof_after_exact_signature"],

@@ -161,42 +161,7 @@ def from_rows(
         )
     if full_w:
         Sw = _well_posed(Sw, keep, "measured replicate piles", notes)
-    full_D = False
-    share = np.arange(C)
-    if dem_reps is not None:
-        reps = np.asarray(dem_reps, float)[first]  # (C, m, K)
-        Kc = np.sum(np.isfinite(reps), axis=2)  # (C, m)
-        share = shared_piles(reps)
-        own = np.flatnonzero(share == np.arange(C))  # one condition per distinct set of model piles
-        if len(own) < C:
-            notes.append(
-                f"{C} conditions share {len(own)} distinct sets of model piles (the base model reads "
-                "nothing that tells them apart): the DEM covariance is pooled over the distinct piles "
-                "only, and the bootstrap draws one DEM error per shared set"
-            )
-        flat = (reps[own] / scale[own, :, None]).transpose(0, 2, 1).reshape(-1, m)
-        SD_k, nu_D = pooled_cov(flat[:, keep], np.repeat(np.arange(len(own)), reps.shape[2]))
-        SD = _embed(SD_k, keep, m)
-        if not np.all(np.isfinite(np.diag(SD))) or nu_D < 1:
-            raise ValueError("model replicate piles give no DEM covariance (K = 1?)")
-        full_D = nu_D >= need
-        if not full_D:
-            SD = np.diag(np.diag(SD))
-            if mk > 1:
-                notes.append(
-                    f"the model's replicate piles give {nu_D} dof: DEM cross-observable correlation "
-                    "taken as 0"
-                )
-        else:
-            SD = _well_posed(SD, keep, "model replicate piles", notes)
-    else:
-        SD = (
-            np.diag((np.asarray(sd_dem, float) / np.nanmean(scale, 0)) ** 2)
-            if sd_dem is not None
-            else np.zeros((m, m))
-        )
-        nu_D = float("inf")
-        Kc = np.ones((C, m))
+    SD, nu_D, full_D, Kc, share = _dem_cov(dem_reps, sd_dem, first, scale, keep, need, notes)
     nn_all = np.maximum(n, 1).astype(float)
     kk_all = np.maximum(Kc, 1).astype(float)
     parts = {
@@ -224,6 +189,49 @@ def from_rows(
     cd = CondData(d, V, J, nu, n[:, 0] if m else n, levels, J2, notes, source)
     cd.parts = parts
     return cd, gi
+
+
+def _dem_cov(dem_reps, sd_dem, first, scale, keep, need, notes):
+    """The model piles' pooled covariance S_D over the distinct sets of piles (conditions whose base spec
+    is the same share them), its dof, whether full, the piles per condition (C, m), the sharing index."""
+    C, m = scale.shape
+    full_D = False
+    share = np.arange(C)
+    if dem_reps is not None:
+        reps = np.asarray(dem_reps, float)[first]  # (C, m, K)
+        Kc = np.sum(np.isfinite(reps), axis=2)  # (C, m)
+        share = shared_piles(reps)
+        own = np.flatnonzero(share == np.arange(C))  # one condition per distinct set of model piles
+        if len(own) < C:
+            notes.append(
+                f"{C} conditions share {len(own)} distinct sets of model piles (the base model reads "
+                "nothing that tells them apart): the DEM covariance is pooled over the distinct piles "
+                "only, and the bootstrap draws one DEM error per shared set"
+            )
+        flat = (reps[own] / scale[own, :, None]).transpose(0, 2, 1).reshape(-1, m)
+        SD_k, nu_D = pooled_cov(flat[:, keep], np.repeat(np.arange(len(own)), reps.shape[2]))
+        SD = _embed(SD_k, keep, m)
+        if not np.all(np.isfinite(np.diag(SD))) or nu_D < 1:
+            raise ValueError("model replicate piles give no DEM covariance (K = 1?)")
+        full_D = nu_D >= need
+        if not full_D:
+            SD = np.diag(np.diag(SD))
+            if len(keep) > 1:
+                notes.append(
+                    f"the model's replicate piles give {nu_D} dof: DEM cross-observable correlation "
+                    "taken as 0"
+                )
+        else:
+            SD = _well_posed(SD, keep, "model replicate piles", notes)
+    else:
+        SD = (
+            np.diag((np.asarray(sd_dem, float) / np.nanmean(scale, 0)) ** 2)
+            if sd_dem is not None
+            else np.zeros((m, m))
+        )
+        nu_D = float("inf")
+        Kc = np.ones((C, m))
+    return SD, nu_D, full_D, Kc, share
 
 
 def redundant_observables(y: np.ndarray, tol: float = 1e-3) -> dict:
