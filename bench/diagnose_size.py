@@ -161,12 +161,66 @@ def run(make, reps, boot, seed):
     return hits
 
 
+def given_best(kind, reps, boot, seed, strength=0.1):
+    """A true single effect (sintering): how often another candidate looks still needed given the best,
+    with the best's signature noise (now) and with its signature taken as exact (before)."""
+    rng = np.random.default_rng(seed)
+    w = SI.world(kind)
+    nz = SI.Noise(w)
+    found, cnt = 0, {"with noise": [0, 0], "exact": [0, 0]}
+    for _ in range(reps):
+        cd, c, p, _ = SI.simulate(rng, kind, "sintering", strength, w=w, noise=nz)
+        sd = int(rng.integers(1 << 30))
+        r = D.diagnose_conditions(cd, c, patterns=p, bootstrap=boot, seed=sd)
+        if r["best"] != "sintering":
+            continue
+        found += 1
+        ce = {k: {**v, "s_reps": None} for k, v in c.items()}
+        for lab, res in (
+            ("with noise", r),
+            ("exact", D.diagnose_conditions(cd, ce, patterns=p, bootstrap=boot, seed=sd)),
+        ):
+            ps = (
+                [e.get("p_given_best", np.nan) for e in res["effects"][1:]]
+                if res["best"] == "sintering"
+                else []
+            )
+            for j, al in enumerate((0.01, 0.05)):
+                cnt[lab][j] += int(any(np.isfinite(q) and q < al for q in ps))
+    return found, cnt
+
+
 def main():
     ap = argparse.ArgumentParser()
+    ap.add_argument("--given-best", type=int, default=0, help="only the given-best section: this many sets")
     ap.add_argument("--reps", type=int, default=300)
     ap.add_argument("--boot", type=int, default=500)
     ap.add_argument("--seed", type=int, default=20261220)
     a = ap.parse_args()
+    if a.given_best:
+        lines = [
+            "",
+            "## Still needed given the best, with a true single effect (sintering 0.1)",
+            "",
+            f"{dt.date.today().isoformat()}; `nice -n 10 python bench/diagnose_size.py "
+            f"--given-best {a.given_best} --boot {a.boot}`; sets where sintering is the best; rate of any "
+            "other candidate at Holm p < alpha given it (count/sets, Monte Carlo SE).",
+            "",
+            "| stand-in | sets (best = sintering) | signature | alpha 0.01 | alpha 0.05 |",
+            "|---|---|---|---|---|",
+        ]
+        for i, kind in enumerate(("cliff", "resampled")):
+            found, cnt = given_best(kind, a.given_best, a.boot, a.seed + 100 + i)
+            for lab, v in cnt.items():
+                rate = [x / max(found, 1) for x in v]
+                cells = [
+                    f"{x} = {100 * r:.1f} % ({100 * np.sqrt(r * (1 - r) / max(found, 1)):.1f})"
+                    for x, r in zip(v, rate)
+                ]
+                lines.append(f"| {kind} | {a.given_best} ({found}) | {lab} | " + " | ".join(cells) + " |")
+        with OUT.open("a") as fh:
+            fh.write("\n".join(lines) + "\n")
+        return
     wc = worlds_cliff_set()
     gens = [
         ("standin cliff", "null", standin_set("cliff")),

@@ -45,6 +45,12 @@ class CondData:
     J2: np.ndarray | None = None  # (C, m, k) second derivatives of the base response, or None
     notes: list = field(default_factory=list)
     cov_source: str = "replicate piles"
+    nu_tests: float | None = None  # nu of the nested tests' scale when it differs from nu (stated SDs: 0)
+
+    def nu_nested(self) -> float:
+        """nu in the nested tests' scale phi = (Q1 + nu) / (dof + nu): 0 with stated SDs, so the scale
+        comes from the residual alone (a quasi-likelihood F test, robust to SDs stated too small)."""
+        return self.nu if self.nu_tests is None else self.nu_tests
 
 
 def pooled_cov(x: np.ndarray, groups) -> tuple[np.ndarray, int]:
@@ -157,7 +163,8 @@ def from_rows(
         notes.append(
             f"measurement covariance from the stated SDs: the replicate piles give {pooled_cov(y, gi)[1]} "
             f"dof, so the SDs are taken as estimates with {STATED_SD_DOF} dof (an allowance for SDs stated "
-            "too small), not as exact; the goodness of fit then tests the scatter against them"
+            "too small), not as exact; the goodness of fit then tests the scatter against them, and the "
+            "candidate and pattern tests take their scale from the residual (F references)"
         )
     if full_w:
         Sw = _well_posed(Sw, keep, "measured replicate piles", notes)
@@ -187,6 +194,8 @@ def from_rows(
     J = np.asarray(J_rows, float)[first] if k else np.zeros((C, m, 0))
     J2 = np.asarray(J2_rows, float)[first] if J2_rows is not None else None
     cd = CondData(d, V, J, nu, n[:, 0] if m else n, levels, J2, notes, source)
+    if "stated SDs" in source:
+        cd.nu_tests = 0.0
     cd.parts = parts
     return cd, gi
 
@@ -389,7 +398,7 @@ def nested_test(
     w: Whitened, X0: np.ndarray, add: np.ndarray, bounded: bool = False, level: float = 0.90
 ) -> dict:
     """F test of the columns `add` (N, q) beyond X0; bounded: the single added coefficient is >= 0."""
-    nu = w.cd.nu
+    nu = w.cd.nu_nested()
     add = add.reshape(w.N, -1)
     ok = np.all(np.isfinite(add), axis=1)
     z, A, B = w.z[ok], X0[ok], add[ok]
@@ -512,7 +521,7 @@ def strength_interval(
     Jz = np.where(M[:, :, None], J, 0.0)
     V = _masked(cd.V, M)
     Ss = np.where(M[:, :, None] & M[:, None, :], S_s, 0.0)
-    nu = cd.nu
+    nu = cd.nu_nested()
     dof2 = dof + nu
 
     def Q(a):
@@ -648,7 +657,7 @@ def noisy_cd(cd: CondData, d: np.ndarray, sig: dict, a: float) -> CondData:
                     )
                 )
         nu = float(np.min(nus)) if nus else nu
-    cdW = CondData(cd.d, W, cd.J, nu, cd.n, cd.labels, cd.J2, cd.notes, cd.cov_source)
+    cdW = CondData(cd.d, W, cd.J, nu, cd.n, cd.labels, cd.J2, cd.notes, cd.cov_source, cd.nu_tests)
     if parts is not None:
         cdW.parts = {**parts, "Ss": sig["S"], "nu_s": sig["dof"], "full_s": sig["full"]}
         cdW.parts["Ss_factor"] = a2 * sig["factor"]
@@ -893,7 +902,7 @@ def _boot_stats(cd, A_raw, add_raw, bounded, B, seed):
         q = add_raw.shape[2]
         Q1, last = _rss(z, np.concatenate([A, _white(Li, M, add_raw)], axis=2))
         dof = N - kA - q
-        nu = cd.nu
+        nu = cd.nu_nested()
         phi = (Q1 + nu) / (dof + nu) if np.isfinite(nu) else 1.0
         stat = np.maximum(Q0 - Q1, 0.0) / q / phi
         if bounded:
