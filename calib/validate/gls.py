@@ -859,6 +859,7 @@ def bootstrap_p(
     Not floored at 1 / (B + 1): where fewer than 10 draws reach the observed value, the analytic F tail
     is used, scaled to equal the draws' own tail at their 10th-largest value
     (calib.stats.multiple.tail_p), so that Holm over many tests can still reach a small level.
+    With stated SDs a nested test's p is the larger of this and the residual-scaled F reference's.
     """
     if not np.isfinite(observed):
         return float("nan")
@@ -868,7 +869,12 @@ def bootstrap_p(
     if out is None:
         return float("nan")
     stat, q, dof2 = out
-    return tail_p(stat, observed, lambda x: f_sf(x, q, dof2))[0]
+    p = tail_p(stat, observed, lambda x: f_sf(x, q, dof2))[0]
+    if add_raw is not None and cd.nu_tests == 0.0:
+        # stated SDs: the bootstrap trusts their size relative to the DEM part, the quasi-likelihood F
+        # does not; the larger of the two p values holds when the stated SDs are too small
+        p = max(p, (0.5 if bounded else 1.0) * f_sf(observed, q, dof2))
+    return p
 
 
 def bootstrap_quantile(
