@@ -1,4 +1,4 @@
-"""CLI for the calibration route: scan-cohesion, run-pb, ascent, run-ccd, optimize, calibrate, report
+"""CLI for the calibration routes: scan-cohesion, run-pb, ascent, run-ccd, optimize, seek, calibrate, report
 (thin)."""
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ import click
 
 from calib import route
 from calib.cli.common import STUDY, batch_options, parse_alpha, progress_bar, terminate_as_interrupt
+from calib.errors import UserError
 from calib.measure import measurements as M
 from calib.model.study import load, parse_overrides
 from calib.model.studyfile import study_file, write_calibrated
@@ -262,8 +263,57 @@ def optimize(study_path, verify, method, no_write, require_target, jobs, executo
     echo_result(st, s)
 
 
+@click.command("seek")
+@STUDY
+@click.option("--parameter", default="X0", show_default=True, help="the one parameter the target pins")
+@click.option(
+    "--points", type=click.IntRange(2, 50), default=5, show_default=True, help="first design values"
+)
+@click.option(
+    "--replicates", type=click.IntRange(1, 20), default=1, show_default=True, help="piles per value"
+)
+@click.option(
+    "--batch", type=click.IntRange(2, 50), default=4, show_default=True, help="first verification batch"
+)
+@click.option(
+    "--tolerance-deg", type=float, default=2.0, show_default=True, help="95 % CI half-width to reach"
+)
+@click.option("--budget", type=click.IntRange(4, 10000), default=40, show_default=True, help="piles at most")
+@click.option("--low", type=float, default=None, help="first box low (default: the study's range)")
+@click.option("--high", type=float, default=None, help="first box high (default: the study's range)")
+@click.option("--no-write", is_flag=True, help="do not write [calibrated] into the study file")
+@batch_options
+def seek(
+    study_path, parameter, points, replicates, batch, tolerance_deg, budget, low, high, no_write, **batch_kw
+):
+    """The recommended route: seek the one parameter's value whose piles reach the target; verify by CI."""
+    st = load(study_path)
+    opts = route.SeekOptions(
+        parameter=parameter,
+        points=points,
+        replicates=replicates,
+        batch=batch,
+        tolerance_deg=tolerance_deg,
+        budget=budget,
+        low=low,
+        high=high,
+    )
+    with terminate_as_interrupt():
+        s = route.seek(st, _runner(st, **batch_kw), study_file(study_path), opts, write_back=not no_write)
+    echo_result(st, s)
+
+
 @click.command("calibrate")
 @STUDY
+@click.option(
+    "--route",
+    "route_name",
+    type=click.Choice(["seek", "paper"]),
+    default="seek",
+    show_default=True,
+    help="seek: the recommended noise-aware route (`snowcal seek` with its defaults); paper: the paper's "
+    "PB → ascent → CCD → optimize chain, which the options below shape",
+)
 @click.option(
     "--quick", is_flag=True, help="fewer piles: 4 centre runs, 1 outlier round, 2 verification piles"
 )
@@ -311,6 +361,7 @@ def optimize(study_path, verify, method, no_write, require_target, jobs, executo
 def calibrate(
     ctx,
     study_path,
+    route_name,
     quick,
     scan,
     design,
@@ -333,7 +384,8 @@ def calibrate(
     scheduler,
     retry_failed,
 ):
-    """The whole route: [scan] → PB → ascent → CCD + outliers → optimize + verify.
+    """Calibrate to the target: by default the recommended route (seek); --route paper runs the whole
+    paper's route, [scan] → PB → ascent → CCD + outliers → optimize + verify.
 
     With --measurements, fit the --free parameters to a whole measurement set at once (a quadratic
     surrogate over DEM runs at every measured condition) and write them back as [calibrated].
@@ -353,6 +405,8 @@ def calibrate(
             write_anyway=write_anyway,
         )
     src = ctx.get_parameter_source
+    if route_name == "seek":
+        return _seek_route(ctx, study_path, jobs, executor, scheduler, retry_failed)
     if quick:
         centre = centre if src("centre").name == "COMMANDLINE" else 4
         max_rounds = max_rounds if src("max_rounds").name == "COMMANDLINE" else 1
@@ -381,6 +435,33 @@ def calibrate(
     reached = out["optimize"].target_reached
     click.echo(
         f"route finished{'' if reached else ' WITHOUT reaching the target (see optimize above)'}: "
+        f"{t['piles']} piles ({t['dem_runs']} new DEM runs) in {t['wall_s']:.0f} s; "
+        f"`snowcal report --study {study_path}` writes the HTML report"
+    )
+
+
+PAPER_ONLY = ("quick", "scan", "design", "steps", "beyond", "centre", "alpha", "bounds", "outlier_rule")
+PAPER_ONLY += ("max_rounds", "drop_failed", "verify")
+
+
+def _seek_route(ctx, study_path, jobs, executor, scheduler, retry_failed):
+    given = [p for p in PAPER_ONLY if ctx.get_parameter_source(p).name == "COMMANDLINE"]
+    if given:
+        names = ", ".join("--" + p.replace("_", "-") for p in given)
+        raise UserError(
+            f"calibrate: {names} shape the paper's route; add --route paper (or use `snowcal seek`)"
+        )
+    st = load(study_path)
+    with terminate_as_interrupt():
+        out = route.run_seek_route(
+            st,
+            _runner(st, jobs, executor, scheduler, retry_failed),
+            study_path,
+            on_stage=lambda name, s: echo_result(st, s),
+        )
+    t = out["summary"]
+    click.echo(
+        f"route seek finished{'' if t['target_reached'] else ' WITHOUT reaching the target'}: "
         f"{t['piles']} piles ({t['dem_runs']} new DEM runs) in {t['wall_s']:.0f} s; "
         f"`snowcal report --study {study_path}` writes the HTML report"
     )
@@ -475,4 +556,4 @@ def report(study_path, out):
     click.echo(f"wrote {path}")
 
 
-COMMANDS = [scan_cohesion, run_pb, ascent, run_ccd, optimize, calibrate, report]
+COMMANDS = [scan_cohesion, run_pb, ascent, run_ccd, optimize, seek, calibrate, report]

@@ -1,4 +1,5 @@
-"""The classic calibration route, one module per stage: scan → screening → ascent → CCD + outliers → optimum.
+"""The calibration routes: the paper's, one module per stage (scan → screening → ascent → CCD + outliers →
+optimum), and the recommended one, `seek` (one parameter, a pooled surrogate, verification by CI).
 
 Every stage reads the files the previous stage wrote under `<study>/results/<stage>/` and writes its own (CSV,
 JSON, PNG), so any stage can be re-run or inspected alone. Simulations go through an injectable
@@ -14,7 +15,7 @@ analyse a design with failed runs (the error names every failed run and its reas
 from calib.model.studyfile import calibrated_toml, study_file, write_calibrated
 from calib.route.ascent import run_ascent
 from calib.route.ccd import PHYSICAL_BOUNDS, load_ccd_model, run_ccd
-from calib.route.chain import run_route
+from calib.route.chain import run_route, run_seek_route
 from calib.route.optimum import optimize
 from calib.route.results import (
     AscentResult,
@@ -22,14 +23,18 @@ from calib.route.results import (
     OptimumResult,
     ScanResult,
     ScreeningResult,
+    SeekResult,
     StageResult,
     Summary,
     result_from_json,
 )
 from calib.route.scan import scan_cohesion
 from calib.route.screening import run_pb
+from calib.route.seek import Options as SeekOptions
+from calib.route.seek import seek
 from calib.route.stage import (
     RESPONSE,
+    ROUTES,
     STAGES,
     RunFn,
     all_values,
@@ -48,6 +53,11 @@ __all__ = [
     "run_ccd",
     "optimize",
     "run_route",
+    "run_seek_route",
+    "seek",
+    "SeekOptions",
+    "SeekResult",
+    "ROUTES",
     "load_ccd_model",
     "make_runner",
     "read_stage",

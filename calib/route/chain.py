@@ -1,4 +1,5 @@
-"""The whole classic route chained: [scan] → screening → ascent → CCD + outliers → optimum + verification."""
+"""The routes chained: the paper's ([scan] → screening → ascent → CCD + outliers → optimum + verification)
+and the recommended one (seek: one noise-aware stage)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from calib.route.optimum import optimize
 from calib.route.results import StageResult
 from calib.route.scan import scan_cohesion
 from calib.route.screening import run_pb
+from calib.route.seek import Options, seek
 from calib.route.stage import RunFn, results_dir, write_json
 
 
@@ -75,3 +77,29 @@ def run_route(
     }
     write_json(results_dir(study) / "calibrate.json", total)
     return {"summary": total, **done}
+
+
+def run_seek_route(
+    study: Study,
+    run: RunFn,
+    study_path,
+    options: Options | None = None,
+    on_stage: Callable[[str, StageResult], None] | None = None,
+) -> dict:
+    """The recommended route: the seek stage alone (calls `on_stage('seek', result)`); returns
+    {'summary': totals, 'seek': its result} and writes `results/calibrate.json` like `run_route`."""
+    t0 = time.perf_counter()
+    res = seek(study, run, study_file=study_file(study_path), options=options)
+    if on_stage:
+        on_stage("seek", res)
+    total = {
+        "stage": "calibrate",
+        "route": "seek",
+        "stages": ["seek"],
+        "wall_s": time.perf_counter() - t0,
+        "dem_runs": res.dem_runs,
+        "piles": res.piles,
+        "target_reached": res.target_reached,
+    }
+    write_json(results_dir(study) / "calibrate.json", total)
+    return {"summary": total, "seek": res}

@@ -470,8 +470,83 @@ class OptimumResult(StageResult):
         return self._warnings(s)
 
 
+@dataclass(kw_only=True)
+class SeekResult(StageResult):
+    """The recommended route's one stage: seek one parameter's value whose piles reach the target.
+    target_deg; parameter, unit; first_box: [low, high] of the first design; value: the setting found (None
+    when none); target_reached; outcome: reached | budget | stopped; stop_note: why it stopped early;
+    verification: {piles, mean_deg, sd_deg, sem_deg, ci95_deg, half_width_deg, error_deg, covers_target}
+    at `value`; tolerance_deg: the half-width asked for; budget: the pile budget; bounds: {lower, upper}
+    the failed piles set (upper: lowest clogged value, None if none clogged); failed_piles: [{x, status,
+    reason, phase}]; left_first_box; surrogate: the final local line (intercept, slope, pile SD, root and
+    its SE); moves: [{to, why, ...}] in order; piles_for_1_deg: verification piles a 1-deg half-width
+    would need at the measured SD; calibrated: all seven values with units (only when reached)."""
+
+    STAGE: ClassVar[str] = "seek"
+    target_deg: float
+    parameter: str = "X0"
+    unit: str = "J_m3"
+    first_box: list = field(default_factory=list)
+    value: float | None = None
+    target_reached: bool = False
+    outcome: str = ""
+    stop_note: str = ""
+    verification: dict = field(default_factory=lambda: {"piles": 0})
+    tolerance_deg: float = 2.0
+    budget: int = 0
+    bounds: dict = field(default_factory=dict)
+    failed_piles: list = field(default_factory=list)
+    left_first_box: bool = False
+    surrogate: dict = field(default_factory=dict)
+    moves: list = field(default_factory=list)
+    piles_for_1_deg: int = 0
+    calibrated: dict = field(default_factory=dict)
+    study_file_written: str | None = None
+
+    def summary(self) -> Summary:
+        v = self.verification
+        name = f"{self.parameter} ({self.unit.replace('_', '/')})"
+        head = "TARGET REACHED" if self.target_reached else "TARGET NOT REACHED"
+        s = Summary(f"seek {self.target_deg:g} deg by {name}: {head}; {self.accounting_text()}")
+        if self.value is not None:
+            s.line(f"value found: {self.parameter} = {self.value:.4g} {self.unit.replace('_', '/')}")
+        if v.get("piles"):
+            ci = v.get("ci95_deg") or [math.nan, math.nan]
+            s.line(
+                f"verification: {v['piles']} fresh piles there, mean {fmt(v['mean_deg'])} deg, 95 % CI "
+                f"{fmt(ci[0])} … {fmt(ci[1])} (half-width {fmt(v.get('half_width_deg'))}, asked "
+                f"≤ {self.tolerance_deg:g}), SD {fmt(v['sd_deg'])} deg; the CI "
+                + ("covers" if v.get("covers_target") else "does NOT cover")
+                + " the target"
+            )
+        s.line(f"piles spent: {self.piles} of a budget of {self.budget}")
+        if self.stop_note:
+            s.line(f"stopped: {self.stop_note}")
+        elif not self.target_reached:
+            s.line("stopped: the pile budget was spent before the verification interval was narrow enough")
+        b = self.bounds or {}
+        if b.get("upper") is not None:
+            s.line(f"piles clog at {self.parameter} = {b['upper']:.4g}: the search stays below it")
+        if self.left_first_box:
+            lo, hi = self.first_box
+            s.line(f"the search left the first box {lo:.4g}..{hi:.4g} (physical bounds kept)")
+        s.line(
+            f"one target angle pins one parameter: {self.parameter} was calibrated, the other six stay at "
+            "their study values"
+        )
+        if v.get("piles") and self.piles_for_1_deg:
+            s.line(
+                f"more piles: the half-width falls as 1/√n, so a 1-deg interval needs about "
+                f"{self.piles_for_1_deg} verification piles at this SD; a larger apparatus (more grains "
+                "across) lowers the pile SD itself"
+            )
+        if self.study_file_written:
+            s.line(f"wrote [calibrated] to {self.study_file_written}")
+        return self._warnings(s)
+
+
 RESULTS: dict[str, type[StageResult]] = {
-    c.STAGE: c for c in (ScanResult, ScreeningResult, AscentResult, CCDResult, OptimumResult)
+    c.STAGE: c for c in (ScanResult, ScreeningResult, AscentResult, CCDResult, OptimumResult, SeekResult)
 }
 
 

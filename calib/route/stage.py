@@ -26,13 +26,15 @@ from calib.sim.spec import RunSpec, make_spec
 
 RESPONSE = "mean_deg"  # image-method mean of the left and right flank angles
 RunFn = Callable[[Sequence[RunSpec], str], list[RunResult]]
-STAGES = ("scan", "pb", "ascent", "ccd", "optimize")
+STAGES = ("scan", "pb", "ascent", "ccd", "optimize")  # the paper's route, in order
+ROUTES = {"seek": ("seek",), "paper": STAGES}  # `snowcal calibrate --route`: the stages each route runs
 COMMAND = {
     "scan": "scan-cohesion",
     "pb": "run-pb",
     "ascent": "ascent",
     "ccd": "run-ccd",
     "optimize": "optimize",
+    "seek": "seek",
 }
 
 

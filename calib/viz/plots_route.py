@@ -114,3 +114,49 @@ def verification_plot(vt, target, pi, sd, path):
     ax.legend(fontsize=7)
     ax.set_title("Verification at the optimum")
     return save(fig, path)
+
+
+def seek_plot(table, grid, target: float, value, ci: dict, parameter: str, unit: str, path):
+    """Every pile's angle vs the parameter (failed piles marked at the bottom), the surrogate and its 95 %
+    band, the target, and the verification mean with its 95 % CI at the value found."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.8, 4.4))
+    if len(grid):
+        ax.fill_between(
+            grid["x"], grid["lower_deg"], grid["upper_deg"], color="0.85", label="surrogate 95 % band"
+        )
+        ax.plot(grid["x"], grid["fit_deg"], "-", c="0.4", lw=1, label="surrogate (local line)")
+    ok = table[(table["status"] == "ok") & table["angle_deg"].notna()]
+    marks = {"design": "o", "step": "s", "verify": "^"}
+    for phase, g in ok.groupby("phase"):
+        ax.scatter(
+            g["x"], g["angle_deg"], s=22, marker=marks.get(phase, "o"), label=f"{phase} piles", zorder=3
+        )
+    bad = table[(table["status"] != "ok") | table["angle_deg"].isna()]
+    ymin = float(np.nanmin(ok["angle_deg"])) - 3 if len(ok) else target - 10
+    for st, g in bad.groupby("status"):
+        ax.scatter(
+            g["x"],
+            np.full(len(g), ymin),
+            marker="x",
+            s=50,
+            c=STATUS_COLOURS.get(st, "k"),
+            label=f"{st} (no angle)",
+        )
+    ax.axhline(target, ls="--", c="red", lw=1, label=f"target {target:g}°")
+    if ci and value is not None and np.isfinite(ci.get("half", np.inf)):
+        ax.errorbar(
+            [value],
+            [ci["mean"]],
+            yerr=[[ci["half"]], [ci["half"]]],
+            fmt="D",
+            c="k",
+            capsize=5,
+            zorder=4,
+            label=f"verification mean, 95 % CI (n={ci['n']})",
+        )
+    ax.set_xlabel(f"{parameter} ({unit.lstrip('_').replace('_', '/')})")
+    ax.set_ylabel("angle of repose (°)")
+    ax.set_title("Seek: every pile, the surrogate, the verification")
+    ax.legend(fontsize=7)
+    return save(fig, path)

@@ -53,6 +53,8 @@ def test_calibrate_tiny_with_liggghts(tmp_path):
         main,
         [
             "calibrate",
+            "--route",
+            "paper",
             "--study",
             str(path),
             "--centre",

@@ -310,7 +310,7 @@ def test_cli_calibrate_and_report_with_fake_runner(study_path, monkeypatch):
 
     fake = FakeRunner()
     monkeypatch.setattr(route, "make_runner", lambda st, **kw: fake)
-    r = CliRunner().invoke(main, ["calibrate", "--study", str(study_path), "--quick"])
+    r = CliRunner().invoke(main, ["calibrate", "--route", "paper", "--study", str(study_path), "--quick"])
     assert r.exit_code == 0, r.output
     assert "route finished" in r.output and "calibrated:" in r.output and "significant at" in r.output
     labels = [lab for lab, _ in fake.calls]
@@ -329,7 +329,9 @@ def test_cli_optimize_unreachable_target(study_path, monkeypatch):
 
     fake = FakeRunner()
     monkeypatch.setattr(route, "make_runner", lambda st, **kw: fake)
-    r = CliRunner().invoke(main, ["calibrate", "--study", str(study_path), "--quick", "--beyond", "2"])
+    r = CliRunner().invoke(
+        main, ["calibrate", "--route", "paper", "--study", str(study_path), "--quick", "--beyond", "2"]
+    )
     assert r.exit_code == 0, r.output
     study_path.write_text(re.sub(rf"angle_deg = {TARGET}\b", "angle_deg = 70.0", study_path.read_text()))
     r = CliRunner().invoke(main, ["optimize", "--study", str(study_path), "--require-target"])

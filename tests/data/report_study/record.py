@@ -54,7 +54,7 @@ def make(world: Path) -> None:
     run("init", "st", "--preset", "tiny")
     t = (world / "st" / "study.toml").read_text()
     (world / "st" / "study.toml").write_text(t.replace("angle_deg = 40.75", "angle_deg = 30.0", 1))
-    run("calibrate", "--study", "st", "--quick", "--steps", "3", "--jobs", "2")
+    run("calibrate", "--route", "paper", "--study", "st", "--quick", "--steps", "3", "--jobs", "2")
     (world / "cond.csv").write_text("experiment,temperature_c\nT-18,-18\nT-10,-10\nT-2,-2\n")
     run(
         "synth",
