@@ -47,7 +47,7 @@ $(STAMP): pyproject.toml
 
 demo: install
 	@[ -f $(DEMO_DIR)/study.toml ] || $(SNOWCAL) init $(DEMO_DIR) --preset small
-	$(SNOWCAL) calibrate --study $(DEMO_DIR)/study.toml
+	$(SNOWCAL) calibrate --route seek --study $(DEMO_DIR)/study.toml
 	$(SNOWCAL) report --study $(DEMO_DIR)/study.toml
 
 # make test runs lint first, then pytest. It installed LIGGGHTS, so a LIGGGHTS test must run, never skip

@@ -26,12 +26,14 @@ from calib.measure.measurements import RESERVED
 from calib.model.study import PARAM_KEYS, PARAMETERS, Study, load
 from calib.resources import data_dir
 from calib.route import results_dir
+from calib.route.results import SeekResult
 from calib.validate.signatures import study_effects
 from calib.viz import loop as L
 from calib.viz import loopdata as D
 from calib.viz import piles as P
 
 TITLES = {
+    "seek": "Recommended route: seek the target, verified by its confidence interval",
     "scan": "1. Cohesion scan (X0)",
     "pb": "2. Screening (Plackett–Burman)",
     "ascent": "3. Steepest ascent",
@@ -140,7 +142,22 @@ def _route_section(study: Study, stage: str) -> dict | None:
         "cached runs": s.get("cached_runs"),
         "wall time (s)": s.get("wall_s"),
     }
-    if stage == "scan":
+    if stage == "seek":
+        r, v = SeekResult.from_json(s), s.get("verification") or {}
+        facts = {
+            "target (°)": r.target_deg,
+            "target reached": "yes" if r.target_reached else "NO",
+            f"value found, {r.parameter} ({r.unit})": r.value,
+            "verification piles": v.get("piles"),
+            "verification mean (°)": v.get("mean_deg"),
+            "95 % CI (°)": " … ".join(f"{x:.2f}" for x in v.get("ci95_deg") or []) or None,
+            f"half-width (°), asked ≤ {r.tolerance_deg:g}": v.get("half_width_deg"),
+            "piles spent / budget": f"{r.piles} / {r.budget}",
+        }
+        notes += [ln.strip() for ln in r.summary().as_text().splitlines()[1:]]
+        cols = ["step", "phase", "x", "replicate"] + _RUN_COLS
+        tables.append(("Every pile (x: the value of the parameter sought)", _csv(folder, "runs.csv", cols)))
+    elif stage == "scan":
         facts = {
             "scan range X0 (J/m3)": f"{s['low_J_m3']:.4g} – {s['high_J_m3']:.4g}",
             "points": s["points"],
@@ -546,6 +563,10 @@ def _loop_groups(study: Study, render_3d: bool) -> list[dict]:
 def _summary(study: Study, route_sections: list, groups: list) -> dict:
     """What was calibrated against what, RMSE before/after, the effect added, what is still unexplained."""
     lines = []
+    sk = D.read_stage(study.root, "seek")
+    if sk:  # the recommended route's result first: its title and the verification line
+        lines += [ln.strip() for ln in SeekResult.from_json(sk).summary().as_text().splitlines()[:3]]
+    paper = [s for s in route_sections if s["id"] != "seek"]
     opt = D.read_stage(study.root, "optimize")
     if opt:
         cal = ", ".join(f"{k} = {L.fmt(L.num(v))}" for k, v in (opt.get("calibrated") or {}).items())
@@ -560,8 +581,8 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
             f"{head}(SD {study.target.get('sd_deg')}°); {cal}; "
             f"verification mean {L.fmt(L.num(v.get('mean_deg')))}° over {v.get('n_ok', '–')} piles."
         )
-    elif route_sections:
-        lines.append("Classic route: " + ", ".join(s["title"] for s in route_sections) + " (no optimum yet).")
+    elif paper:
+        lines.append("Classic route: " + ", ".join(s["title"] for s in paper) + " (no optimum yet).")
     m = re.search(r"#\s*written by (snowcal [^\n]*)", study.source or "")
     if study.calibrated:
         lines.append(
