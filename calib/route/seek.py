@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from calib.errors import UserError
-from calib.model.study import PARAM_KEYS, PARAMETERS, Study
+from calib.model.study import PARAMETERS, Study
 from calib.model.studyfile import write_calibrated
 from calib.route.ccd import PHYSICAL_BOUNDS
 from calib.route.results import SeekResult
@@ -30,6 +30,7 @@ from calib.viz.plots_route import seek_plot
 
 LOWER_BOUND_STATUS = "run-off"  # too little cohesion: the grains leave the platform
 UPPER_BOUND_STATUS = "clogged"  # too much: the funnel jams
+RISING = ("X0", "X2", "X3", "X5", "X6")  # cohesion and the frictions: the angle rises with each
 
 
 @dataclass
@@ -50,8 +51,11 @@ class Options:
 
 def check_options(study: Study, o: Options) -> tuple[float, float]:
     """The first box (low, high) of the parameter, or a UserError naming the option."""
-    if o.parameter not in PARAM_KEYS:
-        raise UserError(f"seek: --parameter {o.parameter}: use one of {', '.join(PARAM_KEYS)}")
+    if o.parameter not in RISING:
+        raise UserError(
+            f"seek: --parameter {o.parameter}: use one of {', '.join(RISING)}, whose rise the angle follows "
+            "(the restitutions X1 and X4 are not searched this way)"
+        )
     p = study.parameters[o.parameter]
     lo = p.low if o.low is None else float(o.low)
     hi = p.high if o.high is None else float(o.high)

@@ -18,6 +18,7 @@ import pytest
 from helpers import set_key
 
 from calib import route
+from calib.errors import UserError
 from calib.model.presets import init_study
 from calib.model.study import load
 from calib.sim.runner import RunResult
@@ -124,3 +125,31 @@ def test_stage_json_round_trips(tmp_path):
     assert back.summary().as_text() == res.summary().as_text()
     text = res.summary().as_text()
     assert "one target angle pins one parameter" in text and "1/√n" in text
+
+
+@pytest.mark.parametrize(
+    ("options", "words"),
+    [
+        (route.SeekOptions(parameter="X1"), "--parameter X1"),
+        (route.SeekOptions(tolerance_deg=0.0), "--tolerance-deg"),
+        (route.SeekOptions(budget=6), "--budget 6"),
+        (route.SeekOptions(low=2e5, high=1e5), "first box"),
+    ],
+)
+def test_bad_options_are_refused_before_any_pile(tmp_path, options, words):
+    path, st = make_study(tmp_path, 30.0)
+    run = Fake(power)
+    with pytest.raises(UserError, match=words):
+        route.seek(st, run, study_file=path, options=options)
+    assert run.n == 0
+
+
+def test_calibrate_refuses_paper_options_without_route_paper(tmp_path, monkeypatch):
+    from click.testing import CliRunner
+
+    from calib.cli import main
+
+    path, _ = make_study(tmp_path, 30.0)
+    monkeypatch.setattr(route, "make_runner", lambda *a, **k: pytest.fail("no pile may run"))
+    r = CliRunner().invoke(main, ["calibrate", "--study", str(path), "--quick", "--centre", "3"])
+    assert r.exit_code == 2 and "--quick, --centre shape the paper's route; add --route paper" in r.output
