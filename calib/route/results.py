@@ -479,8 +479,9 @@ class SeekResult(StageResult):
     at `value`; tolerance_deg: the half-width asked for; budget: the pile budget; bounds: {lower, upper}
     the failed piles set (upper: lowest clogged value, None if none clogged); failed_piles: [{x, status,
     reason, phase}]; left_first_box; surrogate: the final local line (intercept, slope, pile SD, root and
-    its SE); moves: [{to, why, ...}] in order; piles_for_1_deg: verification piles a 1-deg half-width
-    would need at the measured SD; calibrated: all seven values with units (only when reached)."""
+    its SE); moves: [{to, why, ...}] in order; piles_for_1_deg / piles_for_tolerance: verification piles a
+    1-deg / a tolerance_deg half-width would need at the measured SD; calibrated: all seven values with
+    units (only when reached)."""
 
     STAGE: ClassVar[str] = "seek"
     target_deg: float
@@ -500,6 +501,7 @@ class SeekResult(StageResult):
     surrogate: dict = field(default_factory=dict)
     moves: list = field(default_factory=list)
     piles_for_1_deg: int = 0
+    piles_for_tolerance: int = 0
     calibrated: dict = field(default_factory=dict)
     study_file_written: str | None = None
 
@@ -509,7 +511,8 @@ class SeekResult(StageResult):
         head = "TARGET REACHED" if self.target_reached else "TARGET NOT REACHED"
         s = Summary(f"seek {self.target_deg:g} deg by {name}: {head}; {self.accounting_text()}")
         if self.value is not None:
-            s.line(f"value found: {self.parameter} = {self.value:.4g} {self.unit.replace('_', '/')}")
+            what = "value found" if self.target_reached else "last setting verified (not calibrated)"
+            s.line(f"{what}: {self.parameter} = {self.value:.4g} {self.unit.replace('_', '/')}")
         if v.get("piles"):
             ci = v.get("ci95_deg") or [math.nan, math.nan]
             s.line(
@@ -536,9 +539,14 @@ class SeekResult(StageResult):
         )
         if v.get("piles") and self.piles_for_1_deg:
             s.line(
-                f"more piles: the half-width falls as 1/√n, so a 1-deg interval needs about "
-                f"{self.piles_for_1_deg} verification piles at this SD; a larger apparatus (more grains "
-                "across) lowers the pile SD itself"
+                f"more piles: the half-width falls as 1/√n, so at this SD a 1-deg interval needs about "
+                f"{self.piles_for_1_deg} verification piles"
+                + (
+                    f" (a {self.tolerance_deg:g}-deg one {self.piles_for_tolerance})"
+                    if self.piles_for_tolerance
+                    else ""
+                )
+                + "; a larger apparatus (more grains across) lowers the pile SD itself"
             )
         if self.study_file_written:
             s.line(f"wrote [calibrated] to {self.study_file_written}")

@@ -292,6 +292,7 @@ def seek(
         surrogate=_line_dict(line, target),
         moves=s.moves,
         piles_for_1_deg=piles_for_half_width(sd, 1.0, o.alpha),
+        piles_for_tolerance=piles_for_half_width(sd, o.tolerance_deg, o.alpha),
         calibrated=with_units(values) if reached else {},
         study_file_written=written,
         plots=["seek.png"],
