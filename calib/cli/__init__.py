@@ -15,10 +15,8 @@ SECTIONS = (
     ("Set up a study", ("init", "check", "export", "geometry", "runs")),
     ("Simulate", ("simulate",)),
     ("Measure photographs", ("measure",)),
-    (
-        "The paper route (one target angle)",
-        ("calibrate", "scan-cohesion", "run-pb", "ascent", "run-ccd", "optimize", "report"),
-    ),
+    ("Calibrate to one target angle", ("calibrate", "seek", "report")),
+    ("The paper's route, stage by stage", ("scan-cohesion", "run-pb", "ascent", "run-ccd", "optimize")),
     (
         "The measurement loop (many measured rows)",
         ("compare", "diagnose", "plan", "extend", "effects", "synth"),

@@ -180,7 +180,8 @@ def test_help_groups_every_command_once():
     assert (
         out.index("Set up a study")
         < out.index("Simulate")
-        < out.index("The paper route")
+        < out.index("Calibrate to one target angle")
+        < out.index("The paper's route, stage by stage")
         < out.index("Tools")
     )
 
