@@ -326,10 +326,29 @@ def optimize(study_path, verify, method, no_write, require_target, jobs, executo
 @click.option("--budget", type=click.IntRange(4, 10000), default=40, show_default=True, help="piles at most")
 @click.option("--low", type=float, default=None, help="first box low (default: the study's range)")
 @click.option("--high", type=float, default=None, help="first box high (default: the study's range)")
+@click.option(
+    "--response",
+    type=click.Choice(route.SEEK_RESPONSES),
+    default="sector_mean_deg",
+    show_default=True,
+    help="a pile's angle: sector_mean_deg (the image method on 8 exact side views, averaged: what the "
+    "measurement loop compares) or mean_deg (one camera view, as the paper's route)",
+)
 @click.option("--no-write", is_flag=True, help="do not write [calibrated] into the study file")
 @batch_options
 def seek(
-    study_path, parameter, points, replicates, batch, tolerance_deg, budget, low, high, no_write, **batch_kw
+    study_path,
+    parameter,
+    points,
+    replicates,
+    batch,
+    tolerance_deg,
+    budget,
+    low,
+    high,
+    response,
+    no_write,
+    **batch_kw,
 ):
     """The recommended route: seek the one parameter's value whose piles reach the target; verify by CI."""
     st = load(study_path)
@@ -342,6 +361,7 @@ def seek(
         budget=budget,
         low=low,
         high=high,
+        response=response,
     )
     with terminate_as_interrupt():
         s = route.seek(st, _runner(st, **batch_kw), study_file(study_path), opts, write_back=not no_write)

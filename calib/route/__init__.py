@@ -30,6 +30,7 @@ from calib.route.results import (
 )
 from calib.route.scan import scan_cohesion
 from calib.route.screening import run_pb
+from calib.route.seek import RESPONSES as SEEK_RESPONSES
 from calib.route.seek import Options as SeekOptions
 from calib.route.seek import seek
 from calib.route.stage import (
@@ -56,6 +57,7 @@ __all__ = [
     "run_seek_route",
     "seek",
     "SeekOptions",
+    "SEEK_RESPONSES",
     "SeekResult",
     "ROUTES",
     "load_ccd_model",

@@ -473,7 +473,8 @@ class OptimumResult(StageResult):
 @dataclass(kw_only=True)
 class SeekResult(StageResult):
     """The recommended route's one stage: seek one parameter's value whose piles reach the target.
-    target_deg; parameter, unit; first_box: [low, high] of the first design; value: the setting found (None
+    target_deg; parameter, unit; response: the pile's angle (sector_mean_deg: 8 exact views averaged;
+    mean_deg: one camera view); first_box: [low, high] of the first design; value: the setting found (None
     when none); target_reached; outcome: reached | budget | stopped; stop_note: why it stopped early;
     verification: {piles, mean_deg, sd_deg, sem_deg, ci95_deg, half_width_deg, error_deg, covers_target}
     at `value`; tolerance_deg: the half-width asked for; budget: the pile budget; bounds: {lower, upper}
@@ -486,6 +487,7 @@ class SeekResult(StageResult):
     STAGE: ClassVar[str] = "seek"
     target_deg: float
     parameter: str = "X0"
+    response: str = "mean_deg"
     unit: str = "J_m3"
     first_box: list = field(default_factory=list)
     value: float | None = None

@@ -30,6 +30,7 @@ from calib.viz.plots_route import seek_plot
 
 LOWER_BOUND_STATUS = "run-off"  # too little cohesion: the grains leave the platform
 UPPER_BOUND_STATUS = "clogged"  # too much: the funnel jams
+RESPONSES = ("sector_mean_deg", "mean_deg")  # 8 exact views averaged; one camera view (the paper's route)
 RISING = ("X0", "X2", "X3", "X5", "X6")  # cohesion and the frictions: the angle rises with each
 
 
@@ -47,6 +48,9 @@ class Options:
     alpha: float = 0.05
     low: float | None = None
     high: float | None = None
+    # the angle of a pile: the image method on 8 exact side views, averaged (what the measurement loop
+    # compares); one camera view's mean_deg estimates the same mean with more scatter
+    response: str = "sector_mean_deg"
 
 
 def check_options(study: Study, o: Options) -> tuple[float, float]:
@@ -69,6 +73,8 @@ def check_options(study: Study, o: Options) -> tuple[float, float]:
         raise UserError("seek: --points ≥ 2, --replicates ≥ 1, --batch ≥ 2 and --step-piles ≥ 1 are needed")
     if not o.tolerance_deg > 0:
         raise UserError(f"seek: --tolerance-deg {o.tolerance_deg:g} must be positive")
+    if o.response not in RESPONSES:
+        raise UserError(f"seek: --response {o.response}: use one of {', '.join(RESPONSES)}")
     first = o.points * o.replicates
     if o.budget < first + o.batch:
         raise UserError(
@@ -123,7 +129,7 @@ class Search:
             extra.append({"step": self.step, "phase": phase, "x": x, "replicate": r})
         res = self.run(specs, f"seek: {label} ({len(xs)} piles; {self.spent + len(xs)}/{self.o.budget})")
         self.results += res
-        rows = run_rows(res, extra)
+        rows = run_rows(res, extra, self.o.response)
         self.rows.append(rows)
         self.step += 1
         for _, r in rows.iterrows():
@@ -277,6 +283,7 @@ def seek(
     res = SeekResult(
         target_deg=target,
         parameter=o.parameter,
+        response=o.response,
         unit=PARAMETERS[o.parameter][1].lstrip("_"),
         first_box=list(box),
         value=x if math.isfinite(x) else None,

@@ -141,12 +141,13 @@ def observable(r: RunResult, key: str) -> float:
         return math.nan
 
 
-def angle(r: RunResult) -> float:
-    return observable(r, RESPONSE)
+def angle(r: RunResult, response: str = RESPONSE) -> float:
+    return observable(r, response)
 
 
-def run_rows(results: Sequence[RunResult], extra: Sequence[dict]) -> pd.DataFrame:
-    """One row per pile: the design columns in `extra`, status, angles, seed, cache key, time, parameters."""
+def run_rows(results: Sequence[RunResult], extra: Sequence[dict], response: str = RESPONSE) -> pd.DataFrame:
+    """One row per pile: the design columns in `extra`, status, angles (angle_deg: the `response`
+    observable), seed, cache key, time, parameters."""
     rows = []
     for r, e in zip(results, extra):
         row = dict(e)
@@ -154,7 +155,7 @@ def run_rows(results: Sequence[RunResult], extra: Sequence[dict]) -> pd.DataFram
             {
                 "status": r.status,
                 "reason": r.reason,
-                "angle_deg": angle(r),
+                "angle_deg": angle(r, response),
                 "left_deg": observable(r, "left_deg"),
                 "right_deg": observable(r, "right_deg"),
                 "seed": r.seed,

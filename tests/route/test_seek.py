@@ -14,6 +14,7 @@ import json
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 from helpers import set_key
 
@@ -57,7 +58,7 @@ class Fake:
         if v["X0"] > self.clog_above:
             return RunResult(status="clogged", reason="funnel jammed", liggghts_s=0.0, **base)
         y = self.f(v["X0"]) + np.random.default_rng(int(key[:12], 16)).normal(0, SD)
-        obs = {"mean_deg": y, "left_deg": y, "right_deg": y}
+        obs = {"mean_deg": y, "sector_mean_deg": y, "left_deg": y, "right_deg": y}
         return RunResult(status="ok", reason="", observables=obs, liggghts_s=0.0, **base)
 
     def __call__(self, specs, label):
@@ -153,3 +154,27 @@ def test_calibrate_refuses_paper_options_without_route_paper(tmp_path, monkeypat
     monkeypatch.setattr(route, "make_runner", lambda *a, **k: pytest.fail("no pile may run"))
     r = CliRunner().invoke(main, ["calibrate", "--study", str(path), "--quick", "--centre", "3"])
     assert r.exit_code == 2 and "--quick, --centre shape the paper's route; add --route paper" in r.output
+
+
+class CameraBiased(Fake):
+    """One camera view (mean_deg) reads 5° above the 8-view mean (sector_mean_deg): shows which seek uses."""
+
+    def result(self, spec) -> RunResult:
+        r = super().result(spec)
+        if r.status == "ok":
+            r.observables = {**r.observables, "mean_deg": r.observables["sector_mean_deg"] + 5.0}
+        return r
+
+
+@pytest.mark.parametrize(("response", "offset"), [("sector_mean_deg", 0.0), ("mean_deg", 5.0)])
+def test_seek_reads_the_response_it_is_given(tmp_path, response, offset):
+    p, st = make_study(tmp_path, 30.0)
+    res = route.seek(st, CameraBiased(power), p, route.SeekOptions(response=response), write_back=False)
+    assert res.response == response
+    runs = pd.read_csv(st.root / "results" / "seek" / "runs.csv")
+    ok = runs[runs["status"] == "ok"]
+    truth = np.array([power(x) for x in ok["x"]]) + offset
+    # the recorded angles are the chosen observable: pile noise SD 3 around the known response
+    assert abs(float((ok["angle_deg"] - truth).mean())) < 3 * SD / math.sqrt(len(ok))
+    with pytest.raises(UserError, match="--response"):
+        route.seek(st, Fake(power), p, route.SeekOptions(response="height_mm"), write_back=False)
