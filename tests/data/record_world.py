@@ -10,9 +10,12 @@ re-measures a cached run only when its dump is there).
 
 from __future__ import annotations
 
+import json
 import shutil
 import sys
 from pathlib import Path
+
+from calib.sim.cache import write_record
 
 
 def record(world: Path, dest: Path) -> int:
@@ -31,8 +34,10 @@ def record(world: Path, dest: Path) -> int:
             continue
         out = dest / "st" / "runs" / run.name
         out.mkdir()
-        for name in ("result.json", "spec.json"):
-            shutil.copy2(run / name, out / name)
+        shutil.copy2(run / "spec.json", out / "spec.json")
+        # the record's checksums name only the files kept (the dumps stay behind)
+        rec = json.loads((run / "result.json").read_text())
+        write_record(out, {k: v for k, v in rec.items() if k not in ("files", "digest")})
         n += 1
     return n
 
