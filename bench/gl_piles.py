@@ -1,7 +1,8 @@
 """Run a list of piles for bench/gl_driver.py (which lives in GrainLearning's own venv): one batch.
 
     python bench/gl_piles.py STUDY.toml IN.json OUT.json     # IN: [{"X0": v, "replicate": k}, ...]
-OUT: [{"status": ..., "mean_deg": ...}, ...] in the order of IN.
+OUT: [{"status": ..., "mean_deg": ...}, ...] in the order of IN; mean_deg holds the 8-view mean angle
+(sector_mean_deg), the observable every method is verified by.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ def main(study_file: str, inp: str, out: str, jobs: int = 2) -> None:
         calib.make_spec(study, {"X0": p["X0"]}, replicate=p["replicate"], seed_rule="replicate") for p in todo
     ]
     runs = calib.run_batch(specs, study.root / "runs", jobs=jobs)
-    rows = [{"status": r.status, "mean_deg": r.observables.get("mean_deg", math.nan)} for r in runs]
+    rows = [{"status": r.status, "mean_deg": r.observables.get("sector_mean_deg", math.nan)} for r in runs]
     with open(out, "w") as fh:
         json.dump(rows, fh)
 

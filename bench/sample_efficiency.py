@@ -40,6 +40,8 @@ WORK = ROOT / "bench" / "work" / "sample_efficiency"
 VERIFY_REPLICATE = 7000  # verification piles: replicate indices far above every design's
 REPEAT_SEED_STEP = 2_000_003  # base seeds of two repeats lie this far apart (no shared primes)
 TARGETS = {"tiny": 30.0, "small": 40.75}
+# every answer verified by one observable: the 8-view mean angle (what seek and compare use)
+ANGLE = "sector_mean_deg"
 
 
 def set_key(text: str, section: str, key: str, value) -> str:
@@ -137,7 +139,7 @@ def verify(study_file: Path, answer: dict, n: int, jobs: int) -> dict:
         for k in range(n)
     ]
     runs = calib.run_batch(specs, study.root / "runs", jobs=jobs)
-    y = np.array([r.observables.get("mean_deg", math.nan) for r in runs if r.status == "ok"], float)
+    y = np.array([r.observables.get(ANGLE, math.nan) for r in runs if r.status == "ok"], float)
     y = y[np.isfinite(y)]
     target = float(study.target["angle_deg"])
     if len(y) < 2:
