@@ -38,8 +38,10 @@ DROPS = (20.0, 30.0, 40.0, 50.0)
 APPARATUS = {"sigmoid": {}, "log": {"platform_diameter_mm": 9.0, "drop_height_mm": 50.0}}
 
 
-def one_set(root: Path, world: str, slope: float, seed: int, null: bool = False):
-    """A study, its measurements and the stand-in evaluator with the calibration's piles in its cache."""
+def one_set(root: Path, world: str, slope: float, seed: int, null: bool | str = False):
+    """A study, its measurements and the stand-in evaluator with the calibration's piles in its cache.
+    null: False (the temperatures, the hidden effect), "drops" or True (no effect, drop heights varied:
+    four base specs), "temps" (no effect, the temperatures only: one base spec shared by all four)."""
     shutil.rmtree(root, ignore_errors=True)
     init_study(root, "tiny")
     st = load(root)
@@ -49,7 +51,7 @@ def one_set(root: Path, world: str, slope: float, seed: int, null: bool = False)
     lines = [",".join(cols)]
     for i, T in enumerate(TEMPS):
         cond = dict(APPARATUS[world])
-        if null:
+        if null and null != "temps":
             cond["drop_height_mm"] = DROPS[i]
         k = 1.3e5 * math.exp(slope * (T + 10.0))
         mu = SP.mean_angle(w, spec_for(st, cond, {"X0": k}, {}))
@@ -68,7 +70,7 @@ def one_set(root: Path, world: str, slope: float, seed: int, null: bool = False)
     return st.with_values(calibrated={**st.calibrated, "X0": x_cal}), meas, run
 
 
-def cell(world: str, slope: float, repeats: int, seed0: int, null: bool, structural: bool, work: Path):
+def cell(world: str, slope: float, repeats: int, seed0: int, null, structural: bool, work: Path):
     hits = anyc = unexpl = decide = 0
     piles, cover, width = [], [], []
     t0 = time.perf_counter()
@@ -92,7 +94,9 @@ def cell(world: str, slope: float, repeats: int, seed0: int, null: bool, structu
     return {
         "world": world,
         "slope": 0.0 if null else slope,
-        "kind": "negative control" if null else "power",
+        "kind": ("negative control, temperatures (one shared spec)" if null == "temps" else "negative control")
+        if null
+        else "power",
         "signatures": "structural" if structural else "probe pairs",
         "n": n,
         "first_at_0.01": hits / n,
@@ -142,6 +146,7 @@ def main():
                 if a.probes:
                     rows.append(cell(world, slope, a.repeats, 1000 + int(slope * 1e3), False, False, work))
             rows.append(cell(world, 0.0, a.null_repeats, a.null_seed, True, True, work))
+            rows.append(cell(world, 0.0, a.null_repeats, a.null_seed + 500, "temps", True, work))
     text = [
         "# diagnose: power to name a hidden sintering effect (stand-in piles)",
         "",

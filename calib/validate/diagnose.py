@@ -488,6 +488,7 @@ def run_diagnosis(
         d["signature"] = {obs: c.values[:, j].tolist() for j, obs in enumerate(pred.observables)}
         d["failures"] = c.failures
         d.update(_signature_fields(c, e, pred.observables, first))
+        _widen_for_scale(d, c.base_value)
         d["rmse_after_by_observable"] = rmse_obs(e["fit_change"]) if "fit_change" in e else {}
         d["rmse_after"] = d["rmse_after_by_observable"].get(head, float("nan"))
         d["rmse_after_observable"] = head
@@ -585,6 +586,22 @@ def _signature_fields(c, e: dict, observables, first) -> dict:
             d["strength_se_with_scale"] = float(np.hypot(e["strength_se"], est * rel))
         d["signature_scale_rel_se"] = rel
     return d
+
+
+def _widen_for_scale(d: dict, null: float) -> None:
+    """A structural signature's shape is exact but its scale (the response's gradient) is an estimate:
+    the GLS interval, which takes the signature as exact, is widened to the SE with the scale's relative
+    SE (delta method, the same t); the exact-signature interval is kept beside it."""
+    sew, se, ci = d.get("strength_se_with_scale"), d.get("strength_se"), d.get("strength_ci90")
+    if sew is None or not (np.isfinite(sew) and np.isfinite(se) and se > 0 and np.all(np.isfinite(ci))):
+        return
+    if not str(d.get("strength_interval", "")).startswith("GLS"):
+        return
+    mid, t = 0.5 * (ci[0] + ci[1]), 0.5 * (ci[1] - ci[0]) / se
+    d["strength_ci90_signature_exact"] = list(ci)
+    d["strength_ci90"] = [mid - t * sew, mid + t * sew]
+    d["strength_ci"] = [x - null for x in d["strength_ci90"]]
+    d["strength_interval"] = "GLS, widened by the structural signature's scale SE (delta method)"
 
 
 def _scale_rel_se(c, first) -> float:
@@ -993,14 +1010,11 @@ def strength_se(cd, J_new, s_raw, add_measured: float = 0, add_model: float = 0)
     parts = dict(cd.parts)
     parts["n"] = parts["n"] + add_measured
     parts["K"] = parts["K"] + add_model
-    V = G.compose_V(parts)
     X = np.concatenate([np.nan_to_num(J_new), np.asarray(s_raw, float)[:, :, None]], axis=2)
-    info = np.zeros((X.shape[2], X.shape[2]))
-    for c in range(X.shape[0]):
-        o = np.isfinite(cd.d[c]) & np.all(np.isfinite(X[c]), axis=1)
-        if o.any():
-            Vi = np.linalg.inv(V[c][np.ix_(o, o)])
-            info += X[c][o].T @ Vi @ X[c][o]
+    o = np.isfinite(cd.d) & np.all(np.isfinite(X), axis=2)
+    c, j = np.nonzero(o)
+    Vf = G.block_cov(G.compose_V(parts), c, j) + G.cross_cov(parts, c, j)
+    info = X[o].T @ np.linalg.solve(Vf, X[o]) if o.any() else np.zeros((X.shape[2], X.shape[2]))
     try:
         return float(np.sqrt(np.linalg.inv(info)[-1, -1]))
     except np.linalg.LinAlgError:

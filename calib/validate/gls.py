@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import optimize, stats
+from scipy import linalg, optimize, stats
 
 from calib.stats.multiple import MAX_COS, cos_to_span, cosine, holm, tail_p
 
@@ -193,11 +193,51 @@ def from_rows(
     nu = float(np.min(nus)) if nus else float("inf")
     J = np.asarray(J_rows, float)[first] if k else np.zeros((C, m, 0))
     J2 = np.asarray(J2_rows, float)[first] if J2_rows is not None else None
+    if len(np.unique(share)) < C:
+        nu = _shared_dof(parts, d, V, J, [("measured", Sw, nu_w), ("model", SD, nu_D)])
     cd = CondData(d, V, J, nu, n[:, 0] if m else n, levels, J2, notes, source)
     if "stated SDs" in source:
         cd.nu_tests = 0.0
     cd.parts = parts
     return cd, gi
+
+
+def residual_dof(pieces, J: np.ndarray) -> float:
+    """Satterthwaite dof of the residual variance after a GLS fit of the columns J (N, k), when the
+    covariance is a sum of estimated pieces [(V_k (N, N), nu_k)]: each piece weighted by its share of the
+    residual's expected square, tr(R V_k) (R the GLS residual-forming matrix). A piece that the fitted
+    columns absorb (a prediction error common to conditions whose level the base refits) then costs
+    no dof."""
+    V = sum(Vk for Vk, _ in pieces)
+    Vi = np.linalg.inv(V)
+    R = Vi
+    if J.shape[1]:
+        ViJ = Vi @ J
+        R = Vi - ViJ @ np.linalg.pinv(J.T @ ViJ) @ ViJ.T
+    return satterthwaite([(float(np.trace(R @ Vk)), nu_k) for Vk, nu_k in pieces])
+
+
+def _shared_dof(parts, d, V, J, pieces) -> float:
+    """residual_dof for a set whose conditions share model piles, on the observed entries. pieces:
+    [(kind, S, nu)]: kind "measured" (S_w), "model" (S_D, with its cross-condition covariance) or
+    "block" (S a per-condition (C, m, m) covariance, such as a signature's noise)."""
+    M = np.isfinite(d) & np.isfinite(np.einsum("cii->ci", V))
+    if J.shape[2]:
+        M &= np.all(np.isfinite(J), axis=2)
+    c, j = np.nonzero(M)
+    if len(c) == 0:
+        return float("inf")
+    zero = np.zeros_like(parts["SD"])
+    out = []
+    for kind, S, nu_k in pieces:
+        if kind == "measured":
+            Vk = block_cov(compose_V(parts, Sw=S, SD=zero), c, j)
+        elif kind == "model":
+            Vk = block_cov(compose_V(parts, Sw=zero, SD=S), c, j) + cross_cov(parts, c, j, S)
+        else:
+            Vk = block_cov(np.where(np.isfinite(S), S, 0.0), c, j)
+        out.append((Vk, nu_k))
+    return residual_dof(out, J[M])
 
 
 def _dem_cov(dem_reps, sd_dem, first, scale, keep, need, notes):
@@ -340,38 +380,71 @@ def compose_V(parts, Sw=None, SD=None) -> np.ndarray:
     return Dm[None] * (Sw[:, None] * inv_n[None] + SD[:, None] * inv_k[None])  # (B, C, m, m)
 
 
+def block_cov(V: np.ndarray, c: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """The covariance (N, N) (or (B, N, N)) of the stacked entries (c, j) from per-condition blocks V
+    (C, m, m) (or (B, C, m, m)): zero between different conditions."""
+    same = c[:, None] == c[None, :]
+    return np.where(same, V[..., c[:, None], j[:, None], j[None, :]], 0.0)
+
+
+def cross_cov(parts: dict | None, c: np.ndarray, j: np.ndarray, SD: np.ndarray | None = None):
+    """The covariance between stacked entries of different conditions that share their model piles: the
+    same K piles are their prediction, so its error D S_D D / K is common to them (0 where none share)."""
+    share = None if parts is None else parts.get("share")
+    if share is None or len(np.unique(share)) == len(share) or len(c) == 0:
+        return 0.0
+    share = np.asarray(share)
+    same = (share[c][:, None] == share[c][None, :]) & (c[:, None] != c[None, :])
+    if not same.any():
+        return 0.0
+    D, K = parts["scale"][c, j], parts["K"][c, j]
+    fac = np.where(same, D[:, None] * D[None, :] / np.sqrt(K[:, None] * K[None, :]), 0.0)
+    SD = parts["SD"] if SD is None else SD
+    return fac * SD[..., j[:, None], j[None, :]]
+
+
+def stacked_cov(cd: CondData, M: np.ndarray, V: np.ndarray | None = None) -> np.ndarray:
+    """The covariance of the observed condition means d[M], stacked condition by condition: the blocks
+    V_c and, between conditions that share their model piles, the common prediction error."""
+    c, j = np.nonzero(M)
+    return block_cov(cd.V if V is None else V, c, j) + cross_cov(getattr(cd, "parts", None), c, j)
+
+
 class Whitened:
-    """The stacked whitened system of a CondData: z (N), X (N, k), a whitening map for other columns."""
+    """The stacked whitened system of a CondData: z (N), X (N, k), a whitening map for other columns.
+
+    Stacked condition by condition; whitened with the Cholesky factor of the whole covariance, which is
+    block diagonal unless conditions share their model piles (stacked_cov)."""
 
     def __init__(self, cd: CondData, d: np.ndarray | None = None, J: np.ndarray | None = None):
         self.cd = cd
         d = cd.d if d is None else d
         J = cd.J if J is None else J
-        self.blocks = []
-        zs, Xs, cond = [], [], []
-        for c in range(d.shape[0]):
-            o = np.isfinite(d[c]) & np.isfinite(np.diag(cd.V[c]))
-            if J.shape[2]:
-                o &= np.all(np.isfinite(J[c]), axis=1)
-            if not o.any():
-                self.blocks.append((o, None))
-                continue
-            L = np.linalg.cholesky(cd.V[c][np.ix_(o, o)])
-            self.blocks.append((o, L))
-            zs.append(np.linalg.solve(L, d[c][o]))
-            Xs.append(np.linalg.solve(L, J[c][o]))
-            cond.extend([c] * int(o.sum()))
-        self.z = np.concatenate(zs) if zs else np.zeros(0)
-        self.X = np.vstack(Xs) if Xs else np.zeros((0, J.shape[2]))
-        self.cond = np.array(cond, int)
+        M = np.isfinite(d) & np.isfinite(np.einsum("cii->ci", cd.V))
+        if J.shape[2]:
+            M &= np.all(np.isfinite(J), axis=2)
+        self.M = M
+        self.cond = np.nonzero(M)[0].astype(int)
+        N = len(self.cond)
+        self.L = np.linalg.cholesky(stacked_cov(cd, M)) if N else np.zeros((0, 0))
+        self._Linv_nz = None
+        self.z = self._solve(d[M]) if N else np.zeros(0)
+        self.X = self._solve(J[M]) if N else np.zeros((0, J.shape[2]))
+
+    def _solve(self, b: np.ndarray) -> np.ndarray:
+        return linalg.solve_triangular(self.L, b, lower=True)
 
     def col(self, s: np.ndarray) -> np.ndarray:
-        """Whiten a (C, m) column; NaN where the column is missing."""
-        out = []
-        for c, (o, L) in enumerate(self.blocks):
-            if L is not None:
-                out.append(np.linalg.solve(L, np.asarray(s[c], float)[o]))
-        return np.concatenate(out) if out else np.zeros(0)
+        """Whiten a (C, m) column; NaN where the column is missing, and on every whitened entry that
+        depends on a missing one."""
+        v = np.asarray(s, float)[self.M]
+        bad = ~np.isfinite(v)
+        out = self._solve(np.where(bad, 0.0, v)) if self.N else np.zeros(0)
+        if bad.any():
+            if self._Linv_nz is None:
+                self._Linv_nz = np.abs(self._solve(np.eye(self.N))) > 0
+            out[(self._Linv_nz.astype(int) @ bad.astype(int)) > 0] = np.nan
+        return out
 
     @property
     def N(self) -> int:
@@ -516,34 +589,33 @@ def strength_interval(
     nan = {"estimate": float("nan"), "ci": [float("nan")] * 2, "dof": dof}
     if dof < MIN_DOF:
         return nan
-    dz = np.where(M, d, 0.0)
-    sz = np.where(M, s, 0.0)
-    Jz = np.where(M[:, :, None], J, 0.0)
-    V = _masked(cd.V, M)
-    Ss = np.where(M[:, :, None] & M[:, None, :], S_s, 0.0)
+    ci_, cj_ = np.nonzero(M)
+    Vf = stacked_cov(cd, M)
+    Ssf = block_cov(np.where(np.isfinite(S_s), S_s, 0.0), ci_, cj_)
+    dm, sm = d[M], s[M]
+    Jm = J[M] if k else np.zeros((N, 0))
     nu = cd.nu_nested()
     dof2 = dof + nu
 
     def Q(a):
-        W = V + a * a * Ss
-        r = dz - a * sz
-        Wr = np.linalg.solve(W, r[..., None])[..., 0]
-        q = float(np.sum(r * Wr))
+        W = Vf + a * a * Ssf
+        r = dm - a * sm
+        Wr = np.linalg.solve(W, r)
+        q = float(r @ Wr)
         if k:
-            WJ = np.linalg.solve(W, Jz)
-            H = np.einsum("cmk,cml->kl", Jz, WJ)
-            g = np.einsum("cmk,cm->k", Jz, Wr)
+            H = Jm.T @ np.linalg.solve(W, Jm)
+            g = Jm.T @ Wr
             q -= float(g @ np.linalg.lstsq(H, g, rcond=None)[0])
         return q
 
     def F(a):
-        W = V + a * a * Ss
-        r = dz - a * sz
+        W = Vf + a * a * Ssf
+        r = dm - a * sm
         L = np.linalg.cholesky(W)
-        st = sz + a * np.einsum("cij,cj->ci", Ss, np.linalg.solve(W, r[..., None])[..., 0])
-        z = np.linalg.solve(L, r[..., None])[..., 0][M]
-        X = np.linalg.solve(L, Jz)[M] if k else np.zeros((N, 0))
-        x = np.linalg.solve(L, st[..., None])[..., 0][M]
+        st = sm + a * (Ssf @ np.linalg.solve(W, r))
+        z = linalg.solve_triangular(L, r, lower=True)
+        X = linalg.solve_triangular(L, Jm, lower=True) if k else np.zeros((N, 0))
+        x = linalg.solve_triangular(L, st, lower=True)
         _, Q0 = _lstsq(z, X)
         _, Q1 = _lstsq(z, np.column_stack([X, x]))
         phi = (Q1 + nu) / dof2 if np.isfinite(nu) else 1.0
@@ -657,6 +729,16 @@ def noisy_cd(cd: CondData, d: np.ndarray, sig: dict, a: float) -> CondData:
                     )
                 )
         nu = float(np.min(nus)) if nus else nu
+        share = parts.get("share")
+        if share is not None and len(np.unique(share)) < C:
+            nu = _shared_dof(
+                parts,
+                d,
+                W,
+                cd.J,
+                [("measured", parts["Sw"], parts["nu_w"]), ("model", parts["SD"], parts["nu_D"])]
+                + [("block", a2 * Ss, sig["dof"])],
+            )
     cdW = CondData(cd.d, W, cd.J, nu, cd.n, cd.labels, cd.J2, cd.notes, cd.cov_source, cd.nu_tests)
     if parts is not None:
         cdW.parts = {**parts, "Ss": sig["S"], "nu_s": sig["dof"], "full_s": sig["full"]}
@@ -802,44 +884,43 @@ def _null_errors(rng, cd, M, B):
     if len(np.unique(share)) == C:
         Lt = _factor(_masked(cd.V, M))
         return np.einsum("cij,bcj->bci", Lt, rng.standard_normal((B, C, m))) * M[None]
-    Vw = compose_V(parts, SD=np.zeros_like(parts["SD"]))
-    Lw = _factor(_masked(Vw, M))
-    e = np.einsum("cij,bcj->bci", Lw, rng.standard_normal((B, C, m)))
     K = parts["K"]
     SDk = parts["SD"][None] / np.sqrt(K[:, :, None] * K[:, None, :])  # (C, m, m) relative, per condition
+    Dm = parts["scale"][:, :, None] * parts["scale"][:, None, :]
+    Vw = cd.V - Dm * SDk  # every part of V but the model piles' (the measured, a signature's noise)
+    Lw = _factor(_masked(Vw, M))
+    e = np.einsum("cij,bcj->bci", Lw, rng.standard_normal((B, C, m)))
     LD = _factor(SDk)
     eps = np.einsum("cij,bcj->bci", LD, rng.standard_normal((B, C, m)))[:, share]  # one per shared set
     return (e + parts["scale"][None] * eps) * M[None]
 
 
 def _boot_draws(cd, M, B, seed):
-    """Null data and inverse Cholesky factors of re-estimated covariances (cached: common random numbers)."""
+    """Null data and inverse Cholesky factors of re-estimated covariances (cached: common random numbers).
+    Both on the observed entries, stacked as Whitened stacks them."""
     cache = cd.__dict__.setdefault("_boot", {})
     key = (M.tobytes(), B, seed)
     if key not in cache:
         parts = cd.parts
         rng = np.random.default_rng(seed)
         e = _null_errors(rng, cd, M, B)
-        Vs = compose_V(
-            parts,
-            _draw_cov(rng, parts["Sw"], parts["nu_w"], parts["full_w"], B),
-            _draw_cov(rng, parts["SD"], parts["nu_D"], parts["full_D"], B),
-        )
+        SDb = _draw_cov(rng, parts["SD"], parts["nu_D"], parts["full_D"], B)
+        Vs = compose_V(parts, _draw_cov(rng, parts["Sw"], parts["nu_w"], parts["full_w"], B), SDb)
         if "Ss" in parts:  # errors in variables (eiv_gof): the signature's covariance is an estimate too
             Ss = _draw_cov(rng, parts["Ss"], parts["nu_s"], parts["full_s"], B)
             Vs = Vs + parts["Ss_factor"][None] * Ss[:, None]
-        Li = np.linalg.inv(np.linalg.cholesky(_masked(Vs, np.broadcast_to(M, Vs.shape[:-1]))))
-        z = (Li @ e[..., None])[..., 0].reshape(B, -1)
+        c, j = np.nonzero(M)
+        Vf = block_cov(Vs, c, j) + cross_cov(parts, c, j, SDb)
+        Li = np.linalg.inv(np.linalg.cholesky(Vf))
+        z = (Li @ e[:, c, j][..., None])[..., 0]
         cache.clear()
         cache[key] = (Li, z)
     return cache[key]
 
 
 def _white(Li, M, R):
-    """Whiten raw regressors R (C, m, q) with every draw's factors: (B, C m, q)."""
-    R = np.where(M[:, :, None], R, 0.0)
-    out = Li @ R
-    return out.reshape(Li.shape[0], -1, R.shape[2])
+    """Whiten raw regressors R (C, m, q) on the observed entries with every draw's factors: (B, N, q)."""
+    return Li @ R[M]
 
 
 def bootstrap_p(

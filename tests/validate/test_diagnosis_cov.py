@@ -107,6 +107,14 @@ def test_the_mean_of_both_flanks_adds_no_evidence():
         pair = G.CondData(
             cd2.d[:, keep], cd2.V[:, keep][:, :, keep], cd2.J[:, keep], cd2.nu, cd2.n, cd2.labels
         )
+        pp = cd2.parts
+        ix = np.ix_(keep, keep)
+        pair.parts = {  # the shared model piles' cross-condition covariance, on the pair
+            **pp,
+            **{x: pp[x][ix] for x in ("Sw", "SD")},
+            **{x: pp[x][:, keep] for x in ("n", "K", "scale")},
+            "dropped": [],
+        }
         pats2 = {k: v[:, keep] for k, v in b[2].items() if k[1] != "o0"}
         c2 = {k: {**c, "s": c["s"][:, keep]} for k, c in b[1].items()}
         r2 = D.diagnose_conditions(pair, c2, patterns=pats2, bootstrap=0)
