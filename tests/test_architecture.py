@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import ast
 import functools
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1] / "calib"
@@ -212,3 +213,28 @@ def test_public_api_resolves():
         assert getattr(calib, name) is not None, name
     assert calib.run_pb is route.run_pb and calib.run_route is route.run_route
     assert callable(calib.load_study) and callable(calib.diagnose) and callable(calib.extend)
+
+
+HISTORY = re.compile(r"(?<![\w&])#\d{1,3}\b|\b20\d\d-\d\d-\d\d\b|\bissue \d+\b")
+# owned by others while they are rewritten; the lead clears this list
+HISTORY_ALLOWED = {"calib/validate/diagnose.py", "calib/validate/gls.py", "calib/validate/extend.py"}
+
+
+def history_lines(text: str) -> list[tuple[int, str]]:
+    """(line, text) of every line naming an issue number ("#13", "issue 11") or a date ("2026-12-18")."""
+    return [(i, line.strip()) for i, line in enumerate(text.splitlines(), 1) if HISTORY.search(line)]
+
+
+def test_no_history_in_the_code():
+    """Dated figures and issue numbers go in docs/*.md or bench/*.md (docs/history.md), not in calib/."""
+    bad = []
+    for _, path, _ in modules():
+        rel = str(path.relative_to(ROOT.parent))
+        if rel not in HISTORY_ALLOWED:
+            bad += [f"{rel}:{i}: {line}" for i, line in history_lines(path.read_text())]
+    assert not bad, "\n".join(bad)
+
+
+def test_the_history_check_sees_history():
+    assert [i for i, _ in history_lines("a\n# fix of #13\nb = 1  # 2026-12-18\nissue 11 here\n")] == [2, 3, 4]
+    assert not history_lines("colour = '#ffffff'\nx = a[#]\nn = 2026\nformat(f'{x:#10x}')\n")

@@ -208,14 +208,14 @@ def ccd_options(f):
         type=click.IntRange(0, 50),
         default=3,
         show_default=True,
-        help="outlier re-run rounds (the paper needed 3)",
+        help="most rounds of re-running flagged CCD points",
     )(f)
     f = click.option(
         "--outlier-rule",
         type=click.Choice(["paper", "studentized"]),
         default="paper",
         show_default=True,
-        help="paper: Q–Q/KDE (flags ~99 % of clean data); studentized: Bonferroni",
+        help="paper: the paper's Q–Q/KDE rule; studentized: studentised residuals, Bonferroni at 5 %",
     )(f)
     f = click.option(
         "--bounds",

@@ -27,9 +27,8 @@ PRESETS = {
         "fill_time_s": 0.3,
         "min_time_s": 0.6,
         "max_time_s": 3.0,
-        # high end 1.5e5 -> 1.8e5 (2026-12-18): on the fixed deck the box's model topped out at 39.4 deg;
-        # a scan at mid X3/X6 reached 47 deg at 2e5 and clogged at 2.4e5; 1.8e5 with every friction high
-        # and restitution low did not clog (2 of 2 piles)
+        # high end 1.8e5: the highest X0 at which the funnel did not clog with every friction high and
+        # restitution low (how it was chosen: docs/history.md)
         "x0": {"value": 1.2e5, "low": 9.0e4, "high": 1.8e5},
     },
     "tiny": {

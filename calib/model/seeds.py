@@ -6,7 +6,7 @@ Two rules give a run its base seed (both recorded in RunSpec.seed, both reproduc
   signatures of calib.validate use it so the scatter of a probe pair partly cancels).
 - design rule: the seed also depends on the parameter values, so every design point of the classic
   route (and every replicate of it) is its own pile; a shared seed offset would enter every pure
-  quadratic coefficient of a CCD and mask lack of fit (issue #11).
+  quadratic coefficient of a CCD and mask lack of fit.
 """
 
 from __future__ import annotations

@@ -373,7 +373,7 @@ def measure(
     )
     if not math.isfinite(release):
         obs.warnings.append(
-            "the run did not print its release time (a deck from before #11): no discharge time"
+            "the run did not print its release time (a deck from an older template): no discharge time"
         )
     if len(kept) >= 10:
         img, mm_per_px, row0 = observables.silhouette(kept, r_plat, a["platform_thickness"])

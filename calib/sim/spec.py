@@ -21,7 +21,7 @@ from calib.model.effects.changes import PAIRS, TYPES, apply_table, base_table
 from calib.model.seeds import design_seed, next_prime, replicate_seed, seed_triplet
 from calib.model.study import DT_FRACTION_LIMIT, PARAM_KEYS, Study, check_realised_restitution
 
-SPEC_VERSION = 2  # 2: settings derived after every effect; design-rule seeds (#11)
+SPEC_VERSION = 2  # 2: settings derived after every effect; design-rule seeds
 SEED_RULES = ("design", "replicate")
 GRAVITY = 9.81
 
@@ -59,7 +59,7 @@ class RunSpec:
         return hashlib.sha256(payload.encode()).hexdigest()[:20]
 
     def to_dict(self) -> dict:
-        """spec.json: every field plus the spec_version it was made under (1 when absent: before #11)."""
+        """spec.json: every field plus the spec_version it was made under (1 when absent)."""
         return {**asdict(self), "spec_version": SPEC_VERSION}
 
     @classmethod

@@ -159,7 +159,7 @@ def invert_wls(sur: QuadSurrogate, y: np.ndarray, sigma: np.ndarray, x0=None) ->
     }
 
 
-# ---- replicated design runs, outputs that share piles, honest prediction variance (#13 item 7, #16) ----
+# ---- replicated design runs, outputs that share piles, honest prediction variance ----
 
 
 @dataclass

@@ -178,7 +178,7 @@ def simulate(
 
     Each candidate carries its per-replicate signatures ("s_reps", (C, m, probe_reps)), as
     calib.validate.signatures gives them, unless probe_noise is False (the interval then takes the
-    signature as exact: the interval before #13's errors-in-variables fix)."""
+    signature as exact: the interval without the errors-in-variables fit)."""
     w = w or world(kind)
     noise = noise or Noise(w)
     C, n, K = len(w.temps), w.n, w.K

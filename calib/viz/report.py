@@ -41,7 +41,7 @@ TITLES = {
     "optimize": "5. Optimum, level set and verification",
 }
 
-IMAGE_BYTES = 200_000  # a stage plot larger than this is embedded as a 256-colour PNG (page budget, #15)
+IMAGE_BYTES = 200_000  # a stage plot larger than this is embedded as a 256-colour PNG (page budget)
 _RUN_COLS = ["status", "reason", "angle_deg", "left_deg", "right_deg", "cached"] + [
     f"{k}{PARAMETERS[k][1]}" for k in PARAM_KEYS
 ]
