@@ -257,11 +257,3 @@ def stamped(result: dict) -> dict:
 def json_line(obj) -> str:
     """One JSON object per line; NaN becomes null."""
     return json.dumps(plain(obj))
-
-
-def fmt(v, digits: int = 2) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.{digits}f}"
-    return str(v)

@@ -11,12 +11,12 @@ from calib.cli.common import (
     Finite,
     FreeNames,
     batch_options,
-    fmt,
     json_line,
     progress_bar,
     stamped,
     terminate_as_interrupt,
 )
+from calib.fmt import fmt
 from calib.measure import measurements as M
 from calib.measure.measurements import OBSERVABLES
 from calib.model import study as S

@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.table import Table
 
 from calib.errors import UserError
+from calib.fmt import fmt
 from calib.measure.repose import (
     DEFAULT_EPS,
     ORDER_RULES,
@@ -19,10 +20,6 @@ from calib.measure.repose import (
     measure_image,
     save_debug_overlay,
 )
-
-
-def _fmt(v, nd=2):
-    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
 
 
 def _table(results):
@@ -43,18 +40,18 @@ def _table(results):
     ):
         t.add_column(col, justify="left" if col == "file" else "right")
     for r in results:
-        height = f"{_fmt(r.height_mm, 1)} mm" if r.height_mm is not None else f"{_fmt(r.height_px, 0)} px"
+        height = f"{fmt(r.height_mm, 1)} mm" if r.height_mm is not None else f"{fmt(r.height_px, 0)} px"
         order = "/".join("-" if o is None else str(o) for o in r.poly_order)
         t.add_row(
             Path(r.file).name,
             r.shape,
-            _fmt(r.left_deg),
-            _fmt(r.right_deg),
-            _fmt(r.mean_deg),
-            _fmt(r.traditional_deg),
-            _fmt(r.line_left_deg),
-            _fmt(r.line_right_deg),
-            _fmt(r.r2, 4),
+            fmt(r.left_deg),
+            fmt(r.right_deg),
+            fmt(r.mean_deg),
+            fmt(r.traditional_deg),
+            fmt(r.line_left_deg),
+            fmt(r.line_right_deg),
+            fmt(r.r2, 4),
             order,
             height + (" ≥" if r.height_lower_bound else ""),
             r.doubtful or "-",

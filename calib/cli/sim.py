@@ -11,11 +11,11 @@ from calib.cli.common import (
     STUDY,
     PrimeSeed,
     batch_options,
-    fmt,
     json_line,
     progress_bar,
     terminate_as_interrupt,
 )
+from calib.fmt import fmt
 from calib.model import presets
 from calib.model.study import load, parse_overrides, runs_dir
 from calib.sim import simulate as sim

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import click
@@ -13,6 +12,7 @@ from rich.table import Table
 
 from calib.cli.common import axial_option
 from calib.errors import UserError
+from calib.fmt import fmt
 from calib.jsonsafe import plain
 from calib.stats import design as D
 from calib.stats.outliers import paper_rule, studentized_outliers
@@ -152,15 +152,14 @@ def _print_tables(model: QuadraticRSM, s: dict, response: str) -> None:
         t.add_row(k, f"{v:.5g}", f"{s['std_errors'][k]:.3g}")
     con.print(t)
     a = Table("source", "sum sq", "df", "mean sq", "F", "p")
-    fmt = lambda v, f: "" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, f)
     for src, row in s["anova"].items():
         a.add_row(
             src,
-            fmt(row["sum_sq"], ".5g"),
+            fmt(row["sum_sq"], 5, sig=True, missing=""),
             str(int(row["df"])),
-            fmt(row["mean_sq"], ".4g"),
-            fmt(row["F"], ".4g"),
-            fmt(row["p"], ".4g"),
+            fmt(row["mean_sq"], 4, sig=True, missing=""),
+            fmt(row["F"], 4, sig=True, missing=""),
+            fmt(row["p"], 4, sig=True, missing=""),
         )
     con.print(a)
     con.print(

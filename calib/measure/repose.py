@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from calib.errors import UserError
+from calib.fmt import fmt as number
 
 REF_WIDTH = 1000.0  # base width in the normalised units in which ε holds
 DEFAULT_EPS = 0.001
@@ -898,7 +899,7 @@ def save_debug_overlay(result: PileAngles, image, path) -> Path:
         )
 
     def fmt(v):
-        return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.2f}"
+        return number(v, missing="n/a")
 
     lines = [
         f"left {fmt(result.left_deg)}  right {fmt(result.right_deg)}  mean {fmt(result.mean_deg)} deg",

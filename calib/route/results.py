@@ -17,18 +17,10 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from calib.errors import UserError
+from calib.fmt import fmt
 from calib.jsonsafe import plain
 
 ACCOUNTING = ("piles", "dem_runs", "cached_runs", "liggghts_s", "wall_s")
-
-
-def fmt(v, nd: int = 2) -> str:
-    """A number for a summary line: '-' when missing or NaN."""
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "-"
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        return str(v)
-    return f"{v:.{nd}f}"
 
 
 # ---------------------------------------------------------------------------------------------- Summary

@@ -15,6 +15,7 @@ import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
 from calib.errors import UserError
+from calib.fmt import fmt
 from calib.model import physics
 from calib.sim.deck import render
 from calib.sim.runner import launch, liggghts_binary, mpirun_command
@@ -677,10 +678,6 @@ def passed(results: list[CaseResult]) -> bool:
     return all(r.status in ("ok", "info") for r in results)
 
 
-def _g(v: float | None) -> str:
-    return "-" if v is None else f"{v:.5g}"
-
-
 def _tol_text(r: CaseResult) -> str:
     if r.tolerance is None:
         return "-"
@@ -704,7 +701,16 @@ TABLE_COLUMNS = ("case", "quantity", "unit", "measured", "reference", "deviation
 def table_rows(results: list[CaseResult]) -> list[list[str]]:
     """Rows of text for the result table (TABLE_COLUMNS), notes left out."""
     return [
-        [r.case, r.quantity, r.unit, _g(r.measured), _g(r.reference), _dev_text(r), _tol_text(r), r.status]
+        [
+            r.case,
+            r.quantity,
+            r.unit,
+            fmt(r.measured, 5, sig=True),
+            fmt(r.reference, 5, sig=True),
+            _dev_text(r),
+            _tol_text(r),
+            r.status,
+        ]
         for r in results
     ]
 

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from calib.fmt import cell
 from calib.viz.loopdata import Step, num
 
 BAND_Z = 2.0
@@ -45,23 +46,6 @@ def fig_uri(fig, dpi: int = 80) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def fmt(v, digits: int = 3) -> str:
-    if v is None:
-        return "–"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        if not math.isfinite(v):
-            return "–"
-        a = abs(v)
-        if a >= 1e4 or a < 1e-3 or a < 1:
-            return f"{v:.{digits}g}" if a != 0 else "0"
-        return f"{v:.1f}" if a >= 100 else f"{v:.2f}"
-    return html.escape(str(v))
-
-
 def table(rows: list[dict], cols: list[str] | None = None, heads: dict | None = None, row_class=None) -> str:
     """A list of dicts as an HTML table (missing cells –); row_class(row) -> CSS class or ''."""
     if not rows:
@@ -75,7 +59,7 @@ def table(rows: list[dict], cols: list[str] | None = None, heads: dict | None = 
         cells = []
         for c in cols:
             v = r.get(c)
-            text = fmt(v) if not isinstance(v, (list, dict)) else html.escape(str(v))
+            text = cell(v) if not isinstance(v, (list, dict)) else html.escape(str(v))
             cells.append(
                 f"<td class='txt'>{text}</td>" if isinstance(v, str) and len(v) > 30 else f"<td>{text}</td>"
             )
@@ -85,7 +69,7 @@ def table(rows: list[dict], cols: list[str] | None = None, heads: dict | None = 
 
 def kv(d: dict) -> str:
     rows = "".join(
-        f"<tr><th>{html.escape(str(k))}</th><td>{v if isinstance(v, Raw) else fmt(v)}</td></tr>"
+        f"<tr><th>{html.escape(str(k))}</th><td>{v if isinstance(v, Raw) else cell(v)}</td></tr>"
         for k, v in d.items()
     )
     return f"<table class='kv'>{rows}</table>"
@@ -321,7 +305,7 @@ def compare_section(step: Step, covariates: dict, after: list[tuple[str, list[di
         "rows": len(rows) or NA,
         "observables": ", ".join(obs) or NA,
         "model runs (new)": f"{d.get('n_runs', '–')} ({d.get('n_new_runs', '–')})",
-        "values": ", ".join(f"{k}={fmt(v)}" for k, v in (d.get("values") or {}).items()) or NA,
+        "values": ", ".join(f"{k}={cell(v)}" for k, v in (d.get("values") or {}).items()) or NA,
         "effects in the model": ", ".join(f"{k} {v}" for k, v in (d.get("effects") or {}).items()) or "none",
     }
     facts.update(
@@ -407,7 +391,9 @@ def diagnose_section(step: Step) -> dict:
         "free parameters": ", ".join(d.get("free_parameters") or []) or NA,
         "replicates": d.get("replicates", NA),
         "base χ²": base.get("chi2", NA),
-        "base RMSE": ", ".join(f"{k} {fmt(v)}" for k, v in (base.get("rmse_now_by_observable") or {}).items())
+        "base RMSE": ", ".join(
+            f"{k} {cell(v)}" for k, v in (base.get("rmse_now_by_observable") or {}).items()
+        )
         or NA,
         "probe runs (new)": f"{d.get('n_runs', '–')} ({d.get('n_new_runs', '–')})",
     }
@@ -505,7 +491,7 @@ def unexplained_items(d: dict) -> list[str]:
             out += [
                 x
                 if isinstance(x, str)
-                else ", ".join(f"{a}: {fmt(b)}" for a, b in x.items())
+                else ", ".join(f"{a}: {cell(b)}" for a, b in x.items())
                 if isinstance(x, dict)
                 else str(x)
                 for x in v
@@ -513,7 +499,9 @@ def unexplained_items(d: dict) -> list[str]:
         elif isinstance(v, dict):
             out.append(
                 f"{k}: "
-                + ", ".join(f"{a} {fmt(b) if not isinstance(b, (list, dict)) else '…'}" for a, b in v.items())
+                + ", ".join(
+                    f"{a} {cell(b) if not isinstance(b, (list, dict)) else '…'}" for a, b in v.items()
+                )
             )
         elif isinstance(v, str) and v:
             out.append(v)
@@ -605,7 +593,7 @@ def round_rows(d: dict) -> list[dict]:
         lo, hi = r.get("box_low") or [], r.get("box_high") or []
         row = {"round": r.get("round"), "points": r.get("points"), "new piles": r.get("piles")}
         for i, (a, b) in enumerate(zip(lo, hi)):
-            row[f"box {names[i] if i < len(names) else i}"] = f"{fmt(num(a))} … {fmt(num(b))}"
+            row[f"box {names[i] if i < len(names) else i}"] = f"{cell(num(a))} … {cell(num(b))}"
         row["verification p"] = num(r.get("verification_p")) if r.get("verification_p") is not None else None
         row["action"] = r.get("action")
         out.append(row)
@@ -655,11 +643,11 @@ def extend_section(step: Step, base: dict | None = None) -> dict:
         if written
         else "not written (the calibration did not converge)",
         f"RMSE {ob} (all rows)": Raw(
-            f"{fmt(num((before.get(ob) or {}).get('rmse', d.get('rmse_before'))))} → "
-            f"{fmt(num(d.get('rmse_after')))}"
+            f"{cell(num((before.get(ob) or {}).get('rmse', d.get('rmse_before'))))} → "
+            f"{cell(num(d.get('rmse_after')))}"
         ),
         "leave-one-condition-out RMSE": Raw(
-            f"{fmt(num(d.get('loo_rmse_before')))} → {fmt(num(d.get('loo_rmse_after')))}"
+            f"{cell(num(d.get('loo_rmse_before')))} → {cell(num(d.get('loo_rmse_after')))}"
         ),
         "overdispersion": d.get("overdispersion", NA),
         "trust-region rounds": len(d["rounds"]) if isinstance(d.get("rounds"), list) else NA,

@@ -22,6 +22,7 @@ import pandas as pd
 from PIL import Image  # pillow: a dependency of matplotlib
 
 from calib.errors import UserError
+from calib.fmt import cell
 from calib.measure.measurements import RESERVED
 from calib.model.study import PARAM_KEYS, PARAMETERS, Study, load
 from calib.resources import data_dir
@@ -41,25 +42,11 @@ TITLES = {
     "optimize": "5. Optimum, level set and verification",
 }
 
+TABLE_DIGITS = 4  # a stage table's numbers: one digit more than the text around them
 IMAGE_BYTES = 200_000  # a stage plot larger than this is embedded as a 256-colour PNG (page budget)
 _RUN_COLS = ["status", "reason", "angle_deg", "left_deg", "right_deg", "cached"] + [
     f"{k}{PARAMETERS[k][1]}" for k in PARAM_KEYS
 ]
-
-
-def _fmt(v) -> str:
-    if v is None:
-        return "–"
-    if isinstance(v, bool):
-        return "yes" if v else ""
-    if isinstance(v, float):
-        if not math.isfinite(v):
-            return "–"
-        a = abs(v)
-        if a != 0 and (a >= 1e5 or a < 1e-3):
-            return f"{v:.4g}"
-        return f"{v:.4g}" if a >= 100 else f"{v:.4f}".rstrip("0").rstrip(".") if a < 1 else f"{v:.3f}"
-    return html.escape(str(v))
 
 
 def table_html(df: pd.DataFrame, index: bool = False) -> str:
@@ -74,7 +61,9 @@ def table_html(df: pd.DataFrame, index: bool = False) -> str:
             cls = ' class="failed"'
         rows.append(
             f"<tr{cls}>"
-            + "".join(f"<td>{_fmt(v.item() if hasattr(v, 'item') else v)}</td>" for v in r.values)
+            + "".join(
+                f"<td>{cell(v.item() if hasattr(v, 'item') else v, TABLE_DIGITS)}</td>" for v in r.values
+            )
             + "</tr>"
         )
     return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>"
@@ -114,11 +103,10 @@ def _img(folder: Path, name: str) -> dict | None:
 
 
 def _kv(d: dict) -> str:
-    rows = "".join(
-        f"<tr><th>{html.escape(str(k))}</th>"
-        f"<td>{_fmt(v) if not isinstance(v, (list, dict)) else html.escape(json.dumps(v))}</td></tr>"
-        for k, v in d.items()
-    )
+    def td(v) -> str:
+        return html.escape(json.dumps(v)) if isinstance(v, (list, dict)) else cell(v, TABLE_DIGITS)
+
+    rows = "".join(f"<tr><th>{html.escape(str(k))}</th><td>{td(v)}</td></tr>" for k, v in d.items())
     return f"<table class='kv'>{rows}</table>"
 
 
@@ -139,7 +127,254 @@ def _section(study: Study, stage: str) -> dict | None:
         }
 
 
+def _seek_part(s: dict, folder: Path, tables: list, notes: list, equations: list) -> dict:
+    """The recommended route's stage: target, value found, its verification, every pile."""
+    r, v = SeekResult.from_json(s), s.get("verification") or {}
+    facts = {
+        "target (°)": r.target_deg,
+        "target reached": "yes" if r.target_reached else "NO",
+        f"value found, {r.parameter} ({r.unit})": r.value,
+        "verification piles": v.get("piles"),
+        "verification mean (°)": v.get("mean_deg"),
+        "95 % CI (°)": " … ".join(f"{x:.2f}" for x in v.get("ci95_deg") or []) or None,
+        f"half-width (°), asked ≤ {r.tolerance_deg:g}": v.get("half_width_deg"),
+        "piles spent / budget": f"{r.piles} / {r.budget}",
+    }
+    notes += [ln.strip() for ln in r.summary().as_text().splitlines()[1:]]
+    cols = ["step", "phase", "x", "replicate"] + _RUN_COLS
+    tables.append(("Every pile (x: the value of the parameter sought)", _csv(folder, "runs.csv", cols)))
+    return facts
+
+
+def _scan_part(s: dict, folder: Path, tables: list, notes: list, equations: list) -> dict:
+    """The X0 scan: its range, the suggested range off the cliffs, the points and piles."""
+    facts = {
+        "scan range X0 (J/m3)": f"{s['low_J_m3']:.4g} – {s['high_J_m3']:.4g}",
+        "points": s["points"],
+        "suggested X0 low (J/m3)": s["suggested_low_J_m3"],
+        "suggested X0 high (J/m3)": s["suggested_high_J_m3"],
+        "failure below the range": s["cliffs"]["low_side"],
+        "failure above the range": s["cliffs"]["high_side"],
+    }
+    tables.append(("Scan points", _csv(folder, "points.csv")))
+    tables.append(
+        ("Every pile", _csv(folder, "runs.csv", ["point", "replicate", "X0_J_m3_scan"] + _RUN_COLS[:6]))
+    )
+    return facts
+
+
+def _pb_part(s: dict, folder: Path, tables: list, notes: list, equations: list) -> dict:
+    """Screening: the design, its error estimate, the significant factors, effects, piles and ranges."""
+    facts = {
+        "design": s["design"],
+        "design runs × replicates": f"{s['n_design_runs']} × {s['replicates']}",
+        "error estimate": f"{s['error_source']} ({s['error_df']} df)",
+        "significance level": s["alpha"],
+        "significant factors": ", ".join(s["significant"]) or "none",
+        "mean angle (°)": s["mean_angle_deg"],
+        "target (°)": s["target_deg"],
+    }
+    if s.get("resolution_note"):
+        notes.append(s["resolution_note"])
+    notes += s.get("notes", [])
+    tables.append(
+        (
+            "Effects (contribution % = SS / total SS; t and p from the error estimate above)",
+            _csv(folder, "effects.csv", index=True),
+        )
+    )
+    tables.append(("Design and piles", _csv(folder, "runs.csv", ["run", "replicate"] + _RUN_COLS)))
+    tables.append(
+        (
+            "Ranges (−1 / +1)",
+            table_html(
+                pd.DataFrame(
+                    [
+                        {"factor": k, "parameter": PARAMETERS[k][0], "low": v[0], "high": v[1]}
+                        for k, v in s["ranges"].items()
+                    ]
+                )
+            ),
+        )
+    )
+    return facts
+
+
+def _ascent_part(s: dict, folder: Path, tables: list, notes: list, equations: list) -> dict:
+    """Steepest ascent: direction, best step, the path and the CCD ranges chosen around it."""
+    facts = {
+        "factors": ", ".join(s["factors"]),
+        "start angle (PB mean, °)": s["current_angle_deg"],
+        "target (°)": s["target_deg"],
+        "best step": s["best_step"],
+        "best angle (°)": s["best_angle_deg"],
+        "direction (+1 up, −1 down)": ", ".join(f"{f} {d:+d}" for f, d in s["direction"].items()),
+    }
+    tables.append(("Path", _csv(folder, "path.csv")))
+    tables.append(
+        (
+            "CCD ranges chosen (neighbours of the best step)",
+            table_html(
+                pd.DataFrame(
+                    [
+                        {"factor": f, "low": lo, "high": hi, "centre": s["ccd"]["centre"][f]}
+                        for f, (lo, hi) in s["ccd"]["ranges"].items()
+                    ]
+                )
+            ),
+        )
+    )
+    if s["ccd"]["fixed"]:
+        tables.append(
+            (
+                "Held at the middle level",
+                table_html(pd.DataFrame([{"factor": f, "value": v} for f, v in s["ccd"]["fixed"].items()])),
+            )
+        )
+    return facts
+
+
+def _ccd_part(s: dict, folder: Path, tables: list, notes: list, equations: list) -> dict:
+    """The CCD: the quadratic model's statistics and equations, ANOVA, coefficients, outlier groups."""
+    m = s["model"]
+    facts = {
+        "factors (letters)": ", ".join(f"{L} = {f}" for L, f in s["letters"].items()),
+        "design": f"{s['n_design_runs']} runs, α = {s['alpha_value']:.4g} ({s['alpha']}), "
+        f"{s['centre']} centre",
+        "R²": m["r2"],
+        "adjusted R²": m["adj_r2"],
+        "predicted R²": m["pred_r2"],
+        "adequate precision": m["adeq_precision"],
+        "CV %": m["cv_pct"],
+        "std dev (°)": m["std_dev"],
+        "model p": m["model_p"],
+        "lack-of-fit p": m["lack_of_fit_p"],
+        "fit": s["weights"],
+        "outlier rule": s["outlier_rule"],
+        "outlier iteration": s["outlier_stop"],
+    }
+    equations += [("coded", m["coded_equation"]), ("actual", m.get("actual_equation", ""))]
+    notes += s.get("bounds_warnings", [])
+    notes.append(s["outlier_note"])
+    for d in s.get("dropped_failed_runs", []):
+        notes.append(f"dropped failed row {d['row']} ({d['point_type']}, {d['status']}: {d['reason']})")
+    tables.append(("ANOVA (type III partial sums of squares)", _csv(folder, "anova.csv", index=True)))
+    tables.append(("Coefficients", _csv(folder, "coefficients.csv")))
+    tables.append(
+        (
+            "Outlier groups (rows are 1-based design rows)",
+            table_html(
+                pd.DataFrame(
+                    [
+                        {
+                            "group": g["group"],
+                            "piles": g["n_piles"],
+                            "R²": g["stats"]["r2"],
+                            f"flagged ({s['outlier_rule']})": ", ".join(map(str, g["flagged_rows"]))
+                            or "none",
+                            "paper rule Δq": g["paper_threshold_deg"],
+                            "paper rule rows": ", ".join(map(str, g["paper_rule_rows"])) or "none",
+                            "Bonferroni bound": g["studentized_bound"],
+                            "max |t|": g["max_abs_studentized_t"],
+                            "studentised rows": ", ".join(map(str, g["studentized_rows"])) or "none",
+                            "equation": g["equation"],
+                        }
+                        for g in s["groups"]
+                    ]
+                )
+            ),
+        )
+    )
+    tables.append(("Response per group (θg = mean angle of the row in group g)", _csv(folder, "groups.csv")))
+    tables.append(
+        (
+            "Every pile (design and re-runs)",
+            _csv(folder, "runs.csv", ["row", "point_type", "replicate", "round"] + _RUN_COLS),
+        )
+    )
+    return facts
+
+
+def _optimize_part(s: dict, folder: Path, tables: list, notes: list, equations: list) -> dict:
+    """The optimum: prediction, verification piles, the calibrated (or nearest) set, the level set."""
+    v = s["verification"]
+    reached = s.get("target_reached", True)
+    facts = {
+        "target (°)": s["target_deg"],
+        "target reached inside the box": "yes"
+        if reached
+        else "NO: the nearest setting is shown and was not written",
+        "method": s["method"],
+        "predicted (°)": s["predicted_deg"],
+        "95 % prediction interval (°)": " – ".join(f"{x:.2f}" for x in s["prediction_interval_deg"]),
+    }
+    if v.get("piles"):
+        facts.update(
+            {
+                "verification piles (ok)": f"{v['n_ok']} of {v['piles']}",
+                "simulated mean (°)": v["mean_deg"],
+                "left / right (°)": " / ".join(
+                    cell(v[k], TABLE_DIGITS) for k in ("left_mean_deg", "right_mean_deg")
+                ),
+                "left − right (°)": v["left_minus_right_deg"],
+                "SEM (°)": v["sem_deg"],
+                "error to target (°)": v["error_deg"],
+                "error 95 % CI (°)": " … ".join(f"{x:.2f}" for x in v["error_ci95_deg"])
+                if v.get("error_ci95_deg")
+                else None,
+                "relative error %": v["relative_error_pct"],
+            }
+        )
+    if reached:
+        notes.append(s["non_uniqueness_note"])
+    tables.append(
+        (
+            "Calibrated parameter set" if reached else "Nearest setting to the target (not calibrated)",
+            table_html(
+                pd.DataFrame(
+                    [
+                        {
+                            "key": k,
+                            "parameter": PARAMETERS[k.removesuffix("_J_m3")][0],
+                            "value": val,
+                            "from": "optimum"
+                            if k.removesuffix("_J_m3") in s["factors"]
+                            else "middle level / study value",
+                        }
+                        for k, val in s["calibrated"].items()
+                    ]
+                )
+            ),
+        )
+    )
+    tables.append(
+        (
+            "Solutions (closest to centre = the paper's; desirability)"
+            if reached
+            else "Solution: the box point whose ŷ is nearest the target (not reached)",
+            _csv(folder, "solutions.csv"),
+        )
+    )
+    tables.append(
+        (
+            "Level set ŷ = target and prediction-interval band: extent per parameter",
+            _csv(folder, "level_set_extents.csv", index=True),
+        )
+    )
+    tables.append(
+        (
+            "Verification piles",
+            _csv(folder, "verification.csv", ["pile", "left_minus_right_deg"] + _RUN_COLS),
+        )
+    )
+    return facts
+
+
+_PARTS = {"seek": _seek_part, "scan": _scan_part, "pb": _pb_part, "ascent": _ascent_part, "ccd": _ccd_part}
+
+
 def _route_section(study: Study, stage: str) -> dict | None:
+    """A route stage's section (facts, accounting, tables, plots, notes), None when it has not run."""
     folder = results_dir(study, stage)
     s = D.read_stage(study.root, stage)
     if s is None:
@@ -151,227 +386,8 @@ def _route_section(study: Study, stage: str) -> dict | None:
         "cached runs": s.get("cached_runs"),
         "wall time (s)": s.get("wall_s"),
     }
-    if stage == "seek":
-        r, v = SeekResult.from_json(s), s.get("verification") or {}
-        facts = {
-            "target (°)": r.target_deg,
-            "target reached": "yes" if r.target_reached else "NO",
-            f"value found, {r.parameter} ({r.unit})": r.value,
-            "verification piles": v.get("piles"),
-            "verification mean (°)": v.get("mean_deg"),
-            "95 % CI (°)": " … ".join(f"{x:.2f}" for x in v.get("ci95_deg") or []) or None,
-            f"half-width (°), asked ≤ {r.tolerance_deg:g}": v.get("half_width_deg"),
-            "piles spent / budget": f"{r.piles} / {r.budget}",
-        }
-        notes += [ln.strip() for ln in r.summary().as_text().splitlines()[1:]]
-        cols = ["step", "phase", "x", "replicate"] + _RUN_COLS
-        tables.append(("Every pile (x: the value of the parameter sought)", _csv(folder, "runs.csv", cols)))
-    elif stage == "scan":
-        facts = {
-            "scan range X0 (J/m3)": f"{s['low_J_m3']:.4g} – {s['high_J_m3']:.4g}",
-            "points": s["points"],
-            "suggested X0 low (J/m3)": s["suggested_low_J_m3"],
-            "suggested X0 high (J/m3)": s["suggested_high_J_m3"],
-            "failure below the range": s["cliffs"]["low_side"],
-            "failure above the range": s["cliffs"]["high_side"],
-        }
-        tables.append(("Scan points", _csv(folder, "points.csv")))
-        tables.append(
-            ("Every pile", _csv(folder, "runs.csv", ["point", "replicate", "X0_J_m3_scan"] + _RUN_COLS[:6]))
-        )
-    elif stage == "pb":
-        facts = {
-            "design": s["design"],
-            "design runs × replicates": f"{s['n_design_runs']} × {s['replicates']}",
-            "error estimate": f"{s['error_source']} ({s['error_df']} df)",
-            "significance level": s["alpha"],
-            "significant factors": ", ".join(s["significant"]) or "none",
-            "mean angle (°)": s["mean_angle_deg"],
-            "target (°)": s["target_deg"],
-        }
-        if s.get("resolution_note"):
-            notes.append(s["resolution_note"])
-        notes += s.get("notes", [])
-        tables.append(
-            (
-                "Effects (contribution % = SS / total SS; t and p from the error estimate above)",
-                _csv(folder, "effects.csv", index=True),
-            )
-        )
-        tables.append(("Design and piles", _csv(folder, "runs.csv", ["run", "replicate"] + _RUN_COLS)))
-        tables.append(
-            (
-                "Ranges (−1 / +1)",
-                table_html(
-                    pd.DataFrame(
-                        [
-                            {"factor": k, "parameter": PARAMETERS[k][0], "low": v[0], "high": v[1]}
-                            for k, v in s["ranges"].items()
-                        ]
-                    )
-                ),
-            )
-        )
-    elif stage == "ascent":
-        facts = {
-            "factors": ", ".join(s["factors"]),
-            "start angle (PB mean, °)": s["current_angle_deg"],
-            "target (°)": s["target_deg"],
-            "best step": s["best_step"],
-            "best angle (°)": s["best_angle_deg"],
-            "direction (+1 up, −1 down)": ", ".join(f"{f} {d:+d}" for f, d in s["direction"].items()),
-        }
-        tables.append(("Path", _csv(folder, "path.csv")))
-        tables.append(
-            (
-                "CCD ranges chosen (neighbours of the best step)",
-                table_html(
-                    pd.DataFrame(
-                        [
-                            {"factor": f, "low": lo, "high": hi, "centre": s["ccd"]["centre"][f]}
-                            for f, (lo, hi) in s["ccd"]["ranges"].items()
-                        ]
-                    )
-                ),
-            )
-        )
-        if s["ccd"]["fixed"]:
-            tables.append(
-                (
-                    "Held at the middle level",
-                    table_html(
-                        pd.DataFrame([{"factor": f, "value": v} for f, v in s["ccd"]["fixed"].items()])
-                    ),
-                )
-            )
-    elif stage == "ccd":
-        m = s["model"]
-        facts = {
-            "factors (letters)": ", ".join(f"{L} = {f}" for L, f in s["letters"].items()),
-            "design": f"{s['n_design_runs']} runs, α = {s['alpha_value']:.4g} ({s['alpha']}), "
-            f"{s['centre']} centre",
-            "R²": m["r2"],
-            "adjusted R²": m["adj_r2"],
-            "predicted R²": m["pred_r2"],
-            "adequate precision": m["adeq_precision"],
-            "CV %": m["cv_pct"],
-            "std dev (°)": m["std_dev"],
-            "model p": m["model_p"],
-            "lack-of-fit p": m["lack_of_fit_p"],
-            "fit": s["weights"],
-            "outlier rule": s["outlier_rule"],
-            "outlier iteration": s["outlier_stop"],
-        }
-        equations = [("coded", m["coded_equation"]), ("actual", m.get("actual_equation", ""))]
-        notes += s.get("bounds_warnings", [])
-        notes.append(s["outlier_note"])
-        for d in s.get("dropped_failed_runs", []):
-            notes.append(f"dropped failed row {d['row']} ({d['point_type']}, {d['status']}: {d['reason']})")
-        tables.append(("ANOVA (type III partial sums of squares)", _csv(folder, "anova.csv", index=True)))
-        tables.append(("Coefficients", _csv(folder, "coefficients.csv")))
-        tables.append(
-            (
-                "Outlier groups (rows are 1-based design rows)",
-                table_html(
-                    pd.DataFrame(
-                        [
-                            {
-                                "group": g["group"],
-                                "piles": g["n_piles"],
-                                "R²": g["stats"]["r2"],
-                                f"flagged ({s['outlier_rule']})": ", ".join(map(str, g["flagged_rows"]))
-                                or "none",
-                                "paper rule Δq": g["paper_threshold_deg"],
-                                "paper rule rows": ", ".join(map(str, g["paper_rule_rows"])) or "none",
-                                "Bonferroni bound": g["studentized_bound"],
-                                "max |t|": g["max_abs_studentized_t"],
-                                "studentised rows": ", ".join(map(str, g["studentized_rows"])) or "none",
-                                "equation": g["equation"],
-                            }
-                            for g in s["groups"]
-                        ]
-                    )
-                ),
-            )
-        )
-        tables.append(
-            ("Response per group (θg = mean angle of the row in group g)", _csv(folder, "groups.csv"))
-        )
-        tables.append(
-            (
-                "Every pile (design and re-runs)",
-                _csv(folder, "runs.csv", ["row", "point_type", "replicate", "round"] + _RUN_COLS),
-            )
-        )
-    else:  # optimize
-        v = s["verification"]
-        reached = s.get("target_reached", True)
-        facts = {
-            "target (°)": s["target_deg"],
-            "target reached inside the box": "yes"
-            if reached
-            else "NO: the nearest setting is shown and was not written",
-            "method": s["method"],
-            "predicted (°)": s["predicted_deg"],
-            "95 % prediction interval (°)": " – ".join(f"{x:.2f}" for x in s["prediction_interval_deg"]),
-        }
-        if v.get("piles"):
-            facts.update(
-                {
-                    "verification piles (ok)": f"{v['n_ok']} of {v['piles']}",
-                    "simulated mean (°)": v["mean_deg"],
-                    "left / right (°)": f"{_fmt(v['left_mean_deg'])} / {_fmt(v['right_mean_deg'])}",
-                    "left − right (°)": v["left_minus_right_deg"],
-                    "SEM (°)": v["sem_deg"],
-                    "error to target (°)": v["error_deg"],
-                    "error 95 % CI (°)": " … ".join(f"{x:.2f}" for x in v["error_ci95_deg"])
-                    if v.get("error_ci95_deg")
-                    else None,
-                    "relative error %": v["relative_error_pct"],
-                }
-            )
-        if reached:
-            notes.append(s["non_uniqueness_note"])
-        tables.append(
-            (
-                "Calibrated parameter set" if reached else "Nearest setting to the target (not calibrated)",
-                table_html(
-                    pd.DataFrame(
-                        [
-                            {
-                                "key": k,
-                                "parameter": PARAMETERS[k.removesuffix("_J_m3")][0],
-                                "value": val,
-                                "from": "optimum"
-                                if k.removesuffix("_J_m3") in s["factors"]
-                                else "middle level / study value",
-                            }
-                            for k, val in s["calibrated"].items()
-                        ]
-                    )
-                ),
-            )
-        )
-        tables.append(
-            (
-                "Solutions (closest to centre = the paper's; desirability)"
-                if reached
-                else "Solution: the box point whose ŷ is nearest the target (not reached)",
-                _csv(folder, "solutions.csv"),
-            )
-        )
-        tables.append(
-            (
-                "Level set ŷ = target and prediction-interval band: extent per parameter",
-                _csv(folder, "level_set_extents.csv", index=True),
-            )
-        )
-        tables.append(
-            (
-                "Verification piles",
-                _csv(folder, "verification.csv", ["pile", "left_minus_right_deg"] + _RUN_COLS),
-            )
-        )
+    part = _PARTS.get(stage, _optimize_part)
+    facts = part(s, folder, tables, notes, equations)
     images = [i for i in (_img(folder, n) for n in s.get("plots", [])) if i]
     return {
         "id": stage,
@@ -423,8 +439,8 @@ def _pile_cell(index, st, cond, values, effects, label) -> dict:
         return {"label": label, "uri": None, "note": "no recorded run of this model at this condition"}
     f = P.run_facts(run)
     note = (
-        f"{f.get('status')}; this pile: sector angle {L.fmt(L.num(f.get('sector_mean_deg')))}°, height "
-        f"{L.fmt(L.num(f.get('height_mm')))} mm (simulated scale), run {run.name[:10]}"
+        f"{f.get('status')}; this pile: sector angle {cell(L.num(f.get('sector_mean_deg')))}°, height "
+        f"{cell(L.num(f.get('height_mm')))} mm (simulated scale), run {run.name[:10]}"
     )
     return {
         "label": label,
@@ -493,7 +509,7 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
                 "label": label,
                 "cells": cells,
                 "bad": bad,
-                "note": f"largest |z| {L.fmt(zmax)}" + (" (outside the band)" if bad else ""),
+                "note": f"largest |z| {cell(zmax)}" + (" (outside the band)" if bad else ""),
             }
         )
         if math.isfinite(zmax) and zmax > worst_z:
@@ -522,10 +538,10 @@ def _photo_note(row: dict, m: dict) -> str:
     used = L.num(row.get(L.obs_keys("angle_deg")["measured"]))
     again = L.num(m.get("mean_deg"))
     if not math.isfinite(used):
-        return m.get("error") or f"image method {L.fmt(again)}° (no angle in the measurement set)"
-    note = f"angle {L.fmt(used)}° (the measurement set's, as compared)"
+        return m.get("error") or f"image method {cell(again)}° (no angle in the measurement set)"
+    note = f"angle {cell(used)}° (the measurement set's, as compared)"
     if math.isfinite(again) and abs(again - used) > 0.5:
-        note += f"; the image method now reads {L.fmt(again)}° on this photo"
+        note += f"; the image method now reads {cell(again)}° on this photo"
     elif m.get("error"):
         note += f"; overlay: {m['error']}"
     return note
@@ -603,7 +619,7 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
     paper = [s for s in route_sections if s["id"] != "seek"]
     opt = D.read_stage(study.root, "optimize")
     if opt:
-        cal = ", ".join(f"{k} = {L.fmt(L.num(v))}" for k, v in (opt.get("calibrated") or {}).items())
+        cal = ", ".join(f"{k} = {cell(L.num(v))}" for k, v in (opt.get("calibrated") or {}).items())
         v = opt.get("verification") or {}
         head = (
             f"Classic route: calibrated to the target angle of repose {study.target.get('angle_deg')}° "
@@ -613,14 +629,14 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
         )
         lines.append(
             f"{head}(SD {study.target.get('sd_deg')}°); {cal}; "
-            f"verification mean {L.fmt(L.num(v.get('mean_deg')))}° over {v.get('n_ok', '–')} piles."
+            f"verification mean {cell(L.num(v.get('mean_deg')))}° over {v.get('n_ok', '–')} piles."
         )
     elif paper:
         lines.append("Classic route: " + ", ".join(s["title"] for s in paper) + " (no optimum yet).")
     m = re.search(r"#\s*written by (snowcal [^\n]*)", study.source or "")
     if study.calibrated:
         lines.append(
-            f"Study [calibrated]: {', '.join(f'{k} = {L.fmt(v)}' for k, v in study.calibrated.items())}"
+            f"Study [calibrated]: {', '.join(f'{k} = {cell(v)}' for k, v in study.calibrated.items())}"
             + (f" ({m.group(1)})" if m else "")
         )
     sets = []
@@ -634,7 +650,7 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
             summ = comp.data.get("summary") or {}
             item["facts"].append(
                 f"{len(comp.data.get('rows') or [])} measured rows; RMSE as calibrated: "
-                + (", ".join(f"{o} {L.fmt(L.num((s or {}).get('rmse')))}" for o, s in summ.items()) or L.NA)
+                + (", ".join(f"{o} {cell(L.num((s or {}).get('rmse')))}" for o, s in summ.items()) or L.NA)
             )
         if diag:
             d = diag[0].data
@@ -642,21 +658,21 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
             if eff:
                 b = eff[0]
                 item["facts"].append(
-                    f"diagnosis: best candidate {b.get('name')} (Holm p {L.fmt(L.num(b.get('p_holm')))}, "
-                    f"ΔBIC {L.fmt(L.num(b.get('delta_bic')))}; "
+                    f"diagnosis: best candidate {b.get('name')} (Holm p {cell(L.num(b.get('p_holm')))}, "
+                    f"ΔBIC {cell(L.num(b.get('delta_bic')))}; "
                     f"{'significant' if b.get('significant') else 'not significant'})"
                 )
         for s in exts:
             d = s.data
             rows, pct, _ = L.fit_rows(d)
             fits = "; ".join(
-                f"{r['parameter']} = {L.fmt(r['value'])} ± {L.fmt(r['sd'])} "
-                f"({pct} {L.fmt(r['low'])} … {L.fmt(r['high'])})"
+                f"{r['parameter']} = {cell(r['value'])} ± {cell(r['sd'])} "
+                f"({pct} {cell(r['low'])} … {cell(r['high'])})"
                 for r in rows
             )
             rm = (
                 ", ".join(
-                    f"{r['observable']} {L.fmt(L.num(r['RMSE before']))} → {L.fmt(L.num(r['RMSE after']))}"
+                    f"{r['observable']} {cell(L.num(r['RMSE before']))} → {cell(L.num(r['RMSE after']))}"
                     for r in L.rmse_rows(d, _base_compare(st, s.root))
                 )
                 or L.NA

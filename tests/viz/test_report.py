@@ -140,7 +140,7 @@ def test_recorded_times_order_the_loop(tmp_path):
 def test_one_number_per_quantity(report):
     """The base model's RMSE and target come from compare alone; the photo's angle is the one compare used;
     the summary's verdicts are the sections' own words."""
-    from calib.viz.loop import fmt
+    from calib.fmt import cell as fmt
 
     h = html.unescape(report["html"])
     comp = json.loads((report["study"] / "results/compare/m_sinter/compare.json").read_text())
@@ -187,7 +187,7 @@ def test_wide_figures_and_labelled_axes(tmp_path):
 
 def test_extension_shows_the_trust_region_verdict(report):
     """extend's verdict as recorded (converged, or did not and why), its rounds and its interval."""
-    from calib.viz.loop import fmt
+    from calib.fmt import cell as fmt
 
     d = json.loads((report["study"] / "extended-sintering" / "extend.json").read_text())
     h = html.unescape(report["html"])
