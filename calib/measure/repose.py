@@ -519,21 +519,7 @@ def measure_outline(
     tau = max(2.0 * resolution, APEX_TAU * hm)
     w = np.exp((h - hm) / tau)
     apex = float(np.sum(w * cols) / np.sum(w))
-    if classify == "flank":
-        high = np.flatnonzero(h >= slope_band[1] * hm)
-        shape, why = "frustum", ""
-        limits = {
-            "left": (float(cols[0]), float(cols[high[0]]), hm),
-            "right": (float(cols[high[-1]]), float(cols[-1]), hm),
-        }
-    elif classify:
-        shape, limits, why = classify_shape(cols, h, apex, base_width, resolution, slope_band)
-    else:  # the caller knows the outline is one pile's symmetric profile: split at the apex
-        shape, limits, why = (
-            "cone",
-            {"left": (float(cols[0]), apex, hm), "right": (apex, float(cols[-1]), hm)},
-            "",
-        )
+    shape, limits, why = _flank_limits(cols, h, apex, base_width, resolution, slope_band, classify)
     res.shape = shape
     if shape != "cone" and classify is True:
         warnings.append(
@@ -574,6 +560,28 @@ def measure_outline(
         else:
             f.intervals = [(end + a, end + b) for a, b in f.intervals]
         fits[side] = f
+    _set_flanks(res, fits, warnings)
+    return res
+
+
+def _flank_limits(cols, h, apex, base_width, resolution, slope_band, classify) -> tuple[str, dict, str]:
+    """(shape, {side: (from, to, top height)}, why) for measure_outline's `classify` choice."""
+    hm = h.max()
+    if classify == "flank":
+        high = np.flatnonzero(h >= slope_band[1] * hm)
+        limits = {
+            "left": (float(cols[0]), float(cols[high[0]]), hm),
+            "right": (float(cols[high[-1]]), float(cols[-1]), hm),
+        }
+        return "frustum", limits, ""
+    if classify:
+        return classify_shape(cols, h, apex, base_width, resolution, slope_band)
+    # the caller knows the outline is one pile's symmetric profile: split at the apex
+    return "cone", {"left": (float(cols[0]), apex, hm), "right": (apex, float(cols[-1]), hm)}, ""
+
+
+def _set_flanks(res: PileAngles, fits: dict, warnings: list) -> None:
+    """The flank fits into the result: each side's angles and R², the mean of the flanks measured."""
     res.left_fit, res.right_fit = fits.get("left"), fits.get("right")
     for side, f in fits.items():
         setattr(res, f"{side}_deg", f.angle_deg)
@@ -586,7 +594,6 @@ def measure_outline(
         res.ok = True
         if len(fits) == 1:
             warnings.append("only one flank measured; mean_deg is that flank alone")
-    return res
 
 
 def _border_cuts(cols, h, width, warnings) -> tuple[list, list]:
@@ -614,6 +621,62 @@ def _border_cuts(cols, h, width, warnings) -> tuple[list, list]:
                 "incomplete; no angle given for it"
             )
     return cut, toe_cut
+
+
+def _set_scale(
+    res: PileAngles, mm_per_px, platform_width_mm, plat_w: float, plat_seen: bool, warnings
+) -> None:
+    """The image scale: --mm-per-px, else the platform's width (the pile's base when no platform was seen);
+    both given and 5 % apart: a warning, --mm-per-px used. Sets the mm fields of `res`."""
+    if platform_width_mm is not None:
+        if not plat_seen:
+            warnings.append(
+                "scale from --platform-width-mm taken on the pile's base: no platform band was seen"
+            )
+        scale = platform_width_mm / plat_w
+        if mm_per_px is None:
+            mm_per_px = scale
+        elif abs(scale / mm_per_px - 1) > 0.05:
+            warnings.append(
+                f"wrong scale? --mm-per-px {mm_per_px:g} and --platform-width-mm give "
+                f"{scale:.4g} mm/px ({scale / mm_per_px - 1:+.0%}); used --mm-per-px"
+            )
+    if mm_per_px is not None:
+        res.mm_per_px = float(mm_per_px)
+        res.px_per_mm = 1.0 / float(mm_per_px)
+        res.height_mm, res.base_width_mm = res.height_px * mm_per_px, res.base_width_px * mm_per_px
+
+
+# the flank results measure_mask takes over from measure_outline
+_FLANK_FIELDS = (
+    "left_deg",
+    "right_deg",
+    "mean_deg",
+    "r2",
+    "line_left_deg",
+    "line_right_deg",
+    "r2_left",
+    "r2_right",
+    "poly_order",
+    "left_fit",
+    "right_fit",
+    "ok",
+    "shape",
+)
+
+
+def _drop_cut_flanks(res: PileAngles, cut: list, toe_cut: list) -> None:
+    """No made-up angle: a flank that leaves the frame is not given; the traditional angle needs the whole
+    base (no cut, not even of a toe)."""
+    if cut or toe_cut:
+        res.traditional_deg = math.nan
+    if cut:
+        for side in cut:
+            setattr(res, f"{side}_deg", math.nan)
+            setattr(res, f"line_{side}_deg", math.nan)
+        kept = [v for v in (res.left_deg, res.right_deg) if math.isfinite(v)]
+        res.mean_deg = float(np.mean(kept)) if kept else math.nan
+        res.ok = bool(kept)
 
 
 def measure_mask(
@@ -681,23 +744,7 @@ def measure_mask(
         plat_w = float(np.count_nonzero(blob[min(platform_row + 1, blob.shape[0] - 1)]))
     else:
         plat_w = base_w
-    if platform_width_mm is not None:
-        if not bar and platform_width_px is None:
-            warnings.append(
-                "scale from --platform-width-mm taken on the pile's base: no platform band was seen"
-            )
-        scale = platform_width_mm / plat_w
-        if mm_per_px is None:
-            mm_per_px = scale
-        elif abs(scale / mm_per_px - 1) > 0.05:
-            warnings.append(
-                f"wrong scale? --mm-per-px {mm_per_px:g} and --platform-width-mm give "
-                f"{scale:.4g} mm/px ({scale / mm_per_px - 1:+.0%}); used --mm-per-px"
-            )
-    if mm_per_px is not None:
-        res.mm_per_px = float(mm_per_px)
-        res.px_per_mm = 1.0 / float(mm_per_px)
-        res.height_mm, res.base_width_mm = res.height_px * mm_per_px, base_w * mm_per_px
+    _set_scale(res, mm_per_px, platform_width_mm, plat_w, bar or platform_width_px is not None, warnings)
     res.traditional_deg = math.degrees(math.atan(res.height_px / (base_w / 2)))
 
     flanks = measure_outline(
@@ -717,33 +764,9 @@ def measure_mask(
         if f is not None:  # heights above the platform -> rows of the level image
             f.y = platform_row - f.y
             f.fit = platform_row - f.fit
-    for k in (
-        "left_deg",
-        "right_deg",
-        "mean_deg",
-        "r2",
-        "line_left_deg",
-        "line_right_deg",
-        "r2_left",
-        "r2_right",
-        "poly_order",
-        "left_fit",
-        "right_fit",
-        "ok",
-        "shape",
-    ):
+    for k in _FLANK_FIELDS:
         setattr(res, k, getattr(flanks, k))
-    if cut_top:
-        cut = ["left", "right"]
-    if cut or toe_cut:  # the traditional angle needs the whole base
-        res.traditional_deg = math.nan
-    if cut:  # no made-up angle: a flank that leaves the frame is not given
-        for side in cut:
-            setattr(res, f"{side}_deg", math.nan)
-            setattr(res, f"line_{side}_deg", math.nan)
-        kept = [v for v in (res.left_deg, res.right_deg) if math.isfinite(v)]
-        res.mean_deg = float(np.mean(kept)) if kept else math.nan
-        res.ok = bool(kept)
+    _drop_cut_flanks(res, ["left", "right"] if cut_top else cut, toe_cut)
     res.doubtful = "; ".join(doubt_reasons(res)) if res.ok else ""
     return res
 

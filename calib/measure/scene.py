@@ -523,6 +523,82 @@ def analyse(gray: np.ndarray, *, platform_row: int | None = None) -> Scene:
     return sc if sc is not None else _analyse(gray, platform_row, full_warp=True)
 
 
+def _level(sc: Scene, d: np.ndarray, thr_low: float, hi: float, full_warp: bool):
+    """The tilt, found on a half-size mask (a slope does not depend on the scale), and the levelled frame:
+    (d levelled, the rotation matrix, rows skipped by warp_live). Sets sc.tilt_deg and its warnings."""
+    H, W = d.shape
+    M = _IDENT.copy()
+    skipped = False
+    small = cv2.morphologyEx(
+        _beyond(d[::2, ::2], thr_low, "half").view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)
+    )
+    tilt, length, a, b, x0 = _tilt(small > 0, _grey_edges(d[::2, ::2], small > 0, hi))
+    length *= 2
+    if length > 0:  # half-size px -> full-size px, then sub-pixel edge rows
+        fine = _refine_tilt(d, a, 2 * b + 0.5, 2 * x0, 2 * x0 + length)
+        tilt = fine if fine is not None and abs(fine - tilt) < 0.5 else tilt
+    if length < 0.1 * W:  # no horizontal edge (a pile-coloured band as wide as the pile, to the border)
+        vt, vlen = _tilt_vertical(small > 0)
+        if 2 * vlen >= 0.08 * H:
+            tilt, length = vt, 0.1 * W
+            sc.warnings.append("platform levelled by its vertical sides (no horizontal edge seen)")
+    if length < 0.1 * W:
+        tilt = 0.0
+        sc.warnings.append("no straight platform or base edge found; image not levelled")
+    sc.tilt_deg = float(tilt)
+    if abs(tilt) > 0.02:
+        M = cv2.getRotationMatrix2D((W / 2, H / 2), tilt, 1.0)
+        if full_warp:
+            d = cv2.warpAffine(d, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        else:  # rows left 0 are within +-thr_low in the full warp: below every threshold used here
+            d, skipped = warp_live(d, M, thr_low), True
+    return d, M, skipped
+
+
+def _other_objects(
+    sc: Scene, stats: np.ndarray, k: int, standing: np.ndarray, d: np.ndarray, platform_row: int
+):
+    """Every blob but the pile (label k), classified (funnel, ruler, second pile, stray grain …), and the
+    shadow: foreground of the other polarity, or of low contrast, touching the pile's surroundings; their
+    warnings (a second pile is fatal)."""
+    st = stats.tolist()
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    box = tuple(int(v) for v in stats[k, :4])
+    kept = []  # boxes of the objects found so far that are not stray grains
+    for j in (1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA], kind="stable")).tolist():  # large first
+        x, y, w, h, a = st[j]
+        if j == k or a < 12:
+            continue
+        if any(
+            ox - 3 <= x and x + w <= ox + ow + 3 and oy - 3 <= y and y + h <= oy + oh + 3
+            for ox, oy, ow, oh in kept
+        ):
+            continue  # a piece of an object already found (a ruler's marks)
+        kind = _classify(st[j], box, areas[k - 1], bool(standing[j - 1]))
+        sc.objects.append(SceneObject(kind, (x, y, w, h), a))
+        if kind != "stray grain":
+            kept.append((x, y, w, h))
+    # shadow: foreground of the other polarity, or of low contrast, touching the pile's surroundings
+    dp = d[:platform_row]
+    other = (np.less if sc.bright else np.greater)(
+        dp,
+        (-0.3 if sc.bright else 0.3) * sc.contrast,
+        out=_scratch("other", sc.pile.shape, bool)[: dp.shape[0]],
+    )
+    n_other = np.count_nonzero(other)
+    if n_other > 0.05 * areas[k - 1]:
+        ox, oy, ow, oh = cv2.boundingRect(other.view(np.uint8))
+        sc.objects.append(SceneObject("shadow", (ox, oy, ow, oh), int(n_other)))
+    kinds = [o.kind for o in sc.objects]
+    if "second pile" in kinds:
+        sc.fatal = "two piles: a second pile-sized blob stands on the platform; crop the image to one pile"
+    for kind in ("funnel", "ruler", "shadow", "object"):
+        if kind in kinds:
+            sc.warnings.append(f"{kind} found beside the pile and left out")
+    if "stray grain" in kinds:
+        sc.warnings.append(f"{kinds.count('stray grain')} stray grain(s) left out")
+
+
 def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Scene | None:
     """analyse(); full_warp=False levels only the rows that can hold foreground (above thr_low) and
     returns None when the pile's contrast turns out so low that a skipped row might matter."""
@@ -544,30 +620,8 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
     thr_low = max(5.0 * noise, 0.15 * hi, 6.0)
     M = _IDENT.copy()
     skipped = False  # rows of the level frame left 0 by warp_live
-    if platform_row is None:  # the tilt on a half-size mask: a slope does not depend on the scale
-        small = cv2.morphologyEx(
-            _beyond(d[::2, ::2], thr_low, "half").view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)
-        )
-        tilt, length, a, b, x0 = _tilt(small > 0, _grey_edges(d[::2, ::2], small > 0, hi))
-        length *= 2
-        if length > 0:  # half-size px -> full-size px, then sub-pixel edge rows
-            fine = _refine_tilt(d, a, 2 * b + 0.5, 2 * x0, 2 * x0 + length)
-            tilt = fine if fine is not None and abs(fine - tilt) < 0.5 else tilt
-        if length < 0.1 * W:  # no horizontal edge (a pile-coloured band as wide as the pile, to the border)
-            vt, vlen = _tilt_vertical(small > 0)
-            if 2 * vlen >= 0.08 * H:
-                tilt, length = vt, 0.1 * W
-                sc.warnings.append("platform levelled by its vertical sides (no horizontal edge seen)")
-        if length < 0.1 * W:
-            tilt = 0.0
-            sc.warnings.append("no straight platform or base edge found; image not levelled")
-        sc.tilt_deg = float(tilt)
-        if abs(tilt) > 0.02:
-            M = cv2.getRotationMatrix2D((W / 2, H / 2), tilt, 1.0)
-            if full_warp:
-                d = cv2.warpAffine(d, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            else:  # rows left 0 are within +-thr_low in the full warp: below every threshold used here
-                d, skipped = warp_live(d, M, thr_low), True
+    if platform_row is None:
+        d, M, skipped = _level(sc, d, thr_low, hi, full_warp)
     fg = _beyond(d, thr_low, "fg")
     sc.level_matrix = M
     # platform
@@ -615,41 +669,9 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
         return sc
     sc.pile = np.zeros((H, W), bool)
     sc.pile[by : by + lab.shape[0], bx : bx + lab.shape[1]] = lab == k
-    box = tuple(int(v) for v in stats[k, :4])
     row = sc.pile[int(platform_row) - 1]
     cols = np.flatnonzero(row)
     if cols.size:
         sc.base_ends_px = (float(cols[0]), float(cols[-1]))
-    st = stats.tolist()
-    kept = []  # boxes of the objects found so far that are not stray grains
-    for j in (1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA], kind="stable")).tolist():  # large first
-        x, y, w, h, a = st[j]
-        if j == k or a < 12:
-            continue
-        if any(
-            ox - 3 <= x and x + w <= ox + ow + 3 and oy - 3 <= y and y + h <= oy + oh + 3
-            for ox, oy, ow, oh in kept
-        ):
-            continue  # a piece of an object already found (a ruler's marks)
-        kind = _classify(st[j], box, areas[k - 1], bool(standing[j - 1]))
-        sc.objects.append(SceneObject(kind, (x, y, w, h), a))
-        if kind != "stray grain":
-            kept.append((x, y, w, h))
-    # shadow: foreground of the other polarity, or of low contrast, touching the pile's surroundings
-    dp = d[: int(platform_row)]
-    other = (np.less if sc.bright else np.greater)(
-        dp, (-0.3 if sc.bright else 0.3) * sc.contrast, out=_scratch("other", (H, W), bool)[: dp.shape[0]]
-    )
-    n_other = np.count_nonzero(other)
-    if n_other > 0.05 * areas[k - 1]:
-        ox, oy, ow, oh = cv2.boundingRect(other.view(np.uint8))
-        sc.objects.append(SceneObject("shadow", (ox, oy, ow, oh), int(n_other)))
-    kinds = [o.kind for o in sc.objects]
-    if "second pile" in kinds:
-        sc.fatal = "two piles: a second pile-sized blob stands on the platform; crop the image to one pile"
-    for kind in ("funnel", "ruler", "shadow", "object"):
-        if kind in kinds:
-            sc.warnings.append(f"{kind} found beside the pile and left out")
-    if "stray grain" in kinds:
-        sc.warnings.append(f"{kinds.count('stray grain')} stray grain(s) left out")
+    _other_objects(sc, stats, k, standing, d, int(platform_row))
     return sc

@@ -96,38 +96,18 @@ def solve(
     llo, lhi = np.asarray(pb.limit_lo, float), np.asarray(pb.limit_hi, float)
     lo, hi = _clip_box(lo, hi, llo, lhi)
     pts: list[np.ndarray] = []  # every evaluated surrogate point
-    n_design = 0  # design points so far: the next one's seeds follow theirs
     reps: list[np.ndarray] = []  # its piles (outputs, replicates)
+    n_design = 0  # design points so far: the next one's seeds follow theirs
     rounds = []
     fit = sur = ver = None
-    reasons: list[str] = []
     at_limit = [False] * d
     for rnd in range(max_rounds):
         piles0 = pb.piles()
-        tol = 1e-9 * (hi - lo)
-        inside = [i for i, t in enumerate(pts) if np.all(t >= lo - tol) and np.all(t <= hi + tol)]
-        n_new = max(p + 2, n_points - len(inside))
-        new = SU.space_filling(lo, hi, n_new, seed=rnd)
-        Y = pb.evaluate(new, design_replicates(n_design, len(new), replicates))
-        n_design += len(new)
-        for t, y in zip(new, Y):
-            pts.append(np.asarray(t, float))
-            reps.append(y)
-            inside.append(len(pts) - 1)
-        R = max(reps[i].shape[1] for i in inside)
-        Yrep = np.full((len(inside), len(pb.ybar), R), np.nan)
-        for k, i in enumerate(inside):
-            Yrep[k, :, : reps[i].shape[1]] = reps[i]
-        sur = SU.fit_replicated(np.array([pts[i] for i in inside]), Yrep, lo, hi, pb.obs, pb.group)
-        fit = SU.invert_gls(sur, pb.ybar, pb.S, lo, hi, level=level)
+        inside, n_design = _evaluate_round(pb, pts, reps, n_design, lo, hi, n_points, replicates, rnd)
+        sur, fit = _fit_round(pb, pts, reps, inside, lo, hi, level)
         theta = fit["theta"]
         w = hi - lo
-        edge_lo = np.array(fit["at_low"])
-        edge_hi = np.array(fit["at_high"])
-        lim_lo = edge_lo & (lo <= llo + 1e-9 * np.maximum(w, 1))
-        lim_hi = edge_hi & (hi >= lhi - 1e-9 * np.maximum(w, 1))
-        at_limit = (lim_lo | lim_hi).tolist()
-        movable = (edge_lo & ~lim_lo) | (edge_hi & ~lim_hi)
+        edge_hi, at_limit, movable = _edges(fit, lo, hi, llo, lhi)
         rec = {
             "round": rnd + 1,
             "box_low": lo.tolist(),
@@ -186,23 +166,8 @@ def solve(
         rec["action"] = "shrunk: " + ("lack of fit" if not lof_ok else "verification outside its band")
         rec["piles"] = pb.piles() - piles0
         rounds.append(rec)
-    interior = not any(b and not lim for b, lim in zip(fit["at_bound"], at_limit))
+    interior, reasons = _reasons(pb, fit, sur, ver, at_limit, verify, alpha)
     last = rounds[-1]["action"]
-    if not interior:
-        reasons.append(
-            "optimum on a bound of the search box after the last round: "
-            + ", ".join(n for n, b, lim in zip(pb.names, fit["at_bound"], at_limit) if b and not lim)
-        )
-    if sur is not None and np.any(np.nan_to_num(sur.lof_p, nan=1.0) < alpha / max(len(sur.lof_p), 1)):
-        bad = [
-            pb.observables[j] if j < len(pb.observables) else str(j)
-            for j in np.flatnonzero(np.nan_to_num(sur.lof_p, nan=1.0) < alpha / len(sur.lof_p))
-        ]
-        reasons.append("surrogate residuals exceed the pile noise (lack of fit) for " + ", ".join(bad))
-    if interior and ver is not None and not ver["p"] >= alpha:
-        reasons.append(f"verification piles at the optimum outside their band (p = {ver['p']:.2g})")
-    if verify <= 0:
-        reasons.append("no verification piles (--verify 0)")
     converged = interior and not reasons and last == "converged"
     if not converged and not reasons:
         reasons.append(f"stopped after {max_rounds} rounds")
@@ -231,6 +196,64 @@ def solve(
         "piles": int(sum(r["piles"] for r in rounds)),
         "design_points": len(pts),
     }
+
+
+def _evaluate_round(pb: Problem, pts, reps, n_design, lo, hi, n_points, replicates, rnd):
+    """The box's surrogate points: those evaluated inside it are reused, new space-filling points (at least
+    p + 2) fill it to n_points; their piles are appended to pts/reps. Returns (indices inside, n_design)."""
+    tol = 1e-9 * (hi - lo)
+    inside = [i for i, t in enumerate(pts) if np.all(t >= lo - tol) and np.all(t <= hi + tol)]
+    n_new = max(SU.n_terms(len(pb.names)) + 2, n_points - len(inside))
+    new = SU.space_filling(lo, hi, n_new, seed=rnd)
+    Y = pb.evaluate(new, design_replicates(n_design, len(new), replicates))
+    n_design += len(new)
+    for t, y in zip(new, Y):
+        pts.append(np.asarray(t, float))
+        reps.append(y)
+        inside.append(len(pts) - 1)
+    return inside, n_design
+
+
+def _fit_round(pb: Problem, pts, reps, inside, lo, hi, level):
+    """The replicated surrogate over the points inside the box and its GLS optimum: (surrogate, fit)."""
+    R = max(reps[i].shape[1] for i in inside)
+    Yrep = np.full((len(inside), len(pb.ybar), R), np.nan)
+    for k, i in enumerate(inside):
+        Yrep[k, :, : reps[i].shape[1]] = reps[i]
+    sur = SU.fit_replicated(np.array([pts[i] for i in inside]), Yrep, lo, hi, pb.obs, pb.group)
+    return sur, SU.invert_gls(sur, pb.ybar, pb.S, lo, hi, level=level)
+
+
+def _edges(fit, lo, hi, llo, lhi):
+    """(optimum on the high edge, on a physical limit (list), on an edge the box can move past)."""
+    w = hi - lo
+    edge_lo = np.array(fit["at_low"])
+    edge_hi = np.array(fit["at_high"])
+    lim_lo = edge_lo & (lo <= llo + 1e-9 * np.maximum(w, 1))
+    lim_hi = edge_hi & (hi >= lhi - 1e-9 * np.maximum(w, 1))
+    return edge_hi, (lim_lo | lim_hi).tolist(), (edge_lo & ~lim_lo) | (edge_hi & ~lim_hi)
+
+
+def _reasons(pb: Problem, fit, sur, ver, at_limit, verify, alpha) -> tuple[bool, list[str]]:
+    """(optimum interior, why the last round is not a calibration): bound, lack of fit, verification."""
+    reasons: list[str] = []
+    interior = not any(b and not lim for b, lim in zip(fit["at_bound"], at_limit))
+    if not interior:
+        reasons.append(
+            "optimum on a bound of the search box after the last round: "
+            + ", ".join(n for n, b, lim in zip(pb.names, fit["at_bound"], at_limit) if b and not lim)
+        )
+    if sur is not None and np.any(np.nan_to_num(sur.lof_p, nan=1.0) < alpha / max(len(sur.lof_p), 1)):
+        bad = [
+            pb.observables[j] if j < len(pb.observables) else str(j)
+            for j in np.flatnonzero(np.nan_to_num(sur.lof_p, nan=1.0) < alpha / len(sur.lof_p))
+        ]
+        reasons.append("surrogate residuals exceed the pile noise (lack of fit) for " + ", ".join(bad))
+    if interior and ver is not None and not ver["p"] >= alpha:
+        reasons.append(f"verification piles at the optimum outside their band (p = {ver['p']:.2g})")
+    if verify <= 0:
+        reasons.append("no verification piles (--verify 0)")
+    return interior, reasons
 
 
 def _verify(pb: Problem, sur, theta, K: int, rnd: int, alpha: float) -> dict:

@@ -97,10 +97,6 @@ def synth(
     `observables`: angle_deg (always, from the photograph) plus any of EXTRA_OBSERVABLES, each a
     truth pile's value with its relative reading noise.
     """
-    import cv2
-
-    from calib.measure import repose
-
     extra = [o for o in observables if o != "angle_deg"]
     for o in extra:
         if o not in EXTRA_OBSERVABLES:
@@ -136,25 +132,7 @@ def synth(
             "observables": res.observables,
         }
         if res.status == "ok" and (Path(res.run_dir) / "silhouette.png").is_file():
-            sil = cv2.imread(str(Path(res.run_dir) / "silhouette.png"), cv2.IMREAD_GRAYSCALE)
-            photo = photo_like(sil, rng)
-            name = f"{row['experiment']}.png"
-            cv2.imwrite(str(img_dir / name), photo)
-            m = repose.measure_image(photo)
-            if not (m.ok and math.isfinite(m.mean_deg)):
-                rec["note"] = "photo unmeasurable: " + "; ".join(m.warnings)
-                row["clogged"] = ""
-            else:
-                row["image"] = f"{img_dir.name}/{name}"
-                row["angle_deg"] = (
-                    float(m.mean_deg + rng.normal(0, noise_deg)) if noise_deg > 0 else float(m.mean_deg)
-                )
-                rec["image_angle_deg"] = float(m.mean_deg)
-                for o in extra:
-                    v = res.observables.get(M.OBSERVABLES[o][0])
-                    if v is not None and math.isfinite(v):
-                        row[o] = M.to_real(o, v, f) * (1 + rng.normal(0, EXTRA_OBSERVABLES[o]))
-            row["clogged"] = "no"
+            _photograph(res, row, rec, rng, img_dir, extra, noise_deg, f)
         elif res.status == "clogged":
             row["clogged"] = "yes"
         else:
@@ -163,21 +141,8 @@ def synth(
             continue
         rows.append(row)
         prov.append(rec)
-    # SD of one measured value about its condition's mean. Angle: one photograph = one view of one pile,
-    # so pile-to-pile + view-to-view (from the truth's 8 exact views) + camera route + reading noise.
-    # Others: pile-to-pile of the replicates (pooled over conditions) + their relative reading noise.
-    sds = photo_sd(prov, meta)
-    if not math.isfinite(sds):
-        sds = _pooled_sd(rows, "angle_deg")
-    pooled = {o: _pooled_sd(rows, o) for o in extra}
-    for row in rows:
-        if "angle_deg" in row:
-            row["sd_deg"] = math.sqrt(
-                noise_deg**2 + (sds if math.isfinite(sds) else study.target["sd_deg"]) ** 2
-            )
-        for o in extra:
-            if o in row and math.isfinite(pooled[o]):
-                row[f"sd_{o}"] = math.sqrt(pooled[o] ** 2 + (EXTRA_OBSERVABLES[o] * row[o]) ** 2)
+    # SD of one measured value about its condition's mean
+    sds = _add_sds(rows, prov, meta, extra, noise_deg, study.target["sd_deg"])
     cols = [
         "experiment",
         *CONDITION_COLUMNS,
@@ -209,6 +174,53 @@ def synth(
         "pile_sd_deg": sds,
         "failed": [p for p in prov if "note" in p],
     }
+
+
+def _photograph(res, row: dict, rec: dict, rng, img_dir: Path, extra: list, noise_deg: float, factor: float):
+    """One ok truth pile photographed and measured: its angle (with reading noise) and the extra
+    observables (real scale, relative noise) into `row`, the image angle or why none into `rec`."""
+    import cv2
+
+    from calib.measure import repose
+
+    sil = cv2.imread(str(Path(res.run_dir) / "silhouette.png"), cv2.IMREAD_GRAYSCALE)
+    photo = photo_like(sil, rng)
+    name = f"{row['experiment']}.png"
+    cv2.imwrite(str(img_dir / name), photo)
+    m = repose.measure_image(photo)
+    if not (m.ok and math.isfinite(m.mean_deg)):
+        rec["note"] = "photo unmeasurable: " + "; ".join(m.warnings)
+        row["clogged"] = ""
+    else:
+        row["image"] = f"{img_dir.name}/{name}"
+        row["angle_deg"] = (
+            float(m.mean_deg + rng.normal(0, noise_deg)) if noise_deg > 0 else float(m.mean_deg)
+        )
+        rec["image_angle_deg"] = float(m.mean_deg)
+        for o in extra:
+            v = res.observables.get(M.OBSERVABLES[o][0])
+            if v is not None and math.isfinite(v):
+                row[o] = M.to_real(o, v, factor) * (1 + rng.normal(0, EXTRA_OBSERVABLES[o]))
+    row["clogged"] = "no"
+
+
+def _add_sds(rows: list, prov: list, meta: list, extra: list, noise_deg: float, target_sd: float) -> float:
+    """Each row's SD about its condition's mean (sd_deg, sd_<observable>); returns the photo SD.
+
+    Angle: one photograph = one view of one pile, so pile-to-pile + view-to-view (from the truth's 8
+    exact views) + camera route + reading noise. Others: pile-to-pile of the replicates (pooled over
+    conditions) + their relative reading noise."""
+    sds = photo_sd(prov, meta)
+    if not math.isfinite(sds):
+        sds = _pooled_sd(rows, "angle_deg")
+    pooled = {o: _pooled_sd(rows, o) for o in extra}
+    for row in rows:
+        if "angle_deg" in row:
+            row["sd_deg"] = math.sqrt(noise_deg**2 + (sds if math.isfinite(sds) else target_sd) ** 2)
+        for o in extra:
+            if o in row and math.isfinite(pooled[o]):
+                row[f"sd_{o}"] = math.sqrt(pooled[o] ** 2 + (EXTRA_OBSERVABLES[o] * row[o]) ** 2)
+    return sds
 
 
 def photo_sd(prov: list[dict], meta: list[tuple[int, int]]) -> float:
