@@ -238,3 +238,28 @@ def test_no_history_in_the_code():
 def test_the_history_check_sees_history():
     assert [i for i, _ in history_lines("a\n# fix of #13\nb = 1  # 2026-12-18\nissue 11 here\n")] == [2, 3, 4]
     assert not history_lines("colour = '#ffffff'\nx = a[#]\nn = 2026\nformat(f'{x:#10x}')\n")
+
+
+MAX_FUNCTION_LINES = 100
+
+
+def long_functions(tree: ast.AST) -> list[tuple[int, str, int]]:
+    """(line, name, length in lines) of every function longer than MAX_FUNCTION_LINES."""
+    return [
+        (n.lineno, n.name, n.end_lineno - n.lineno + 1)
+        for n in ast.walk(tree)
+        if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))
+        and n.end_lineno - n.lineno >= MAX_FUNCTION_LINES
+    ]
+
+
+def test_no_function_over_100_lines():
+    """A function a reader can see whole; longer ones are split (ruff's C901 bounds their paths)."""
+    bad = []
+    for _, path, _ in modules():
+        rel = str(path.relative_to(ROOT.parent))
+        if rel not in HISTORY_ALLOWED:
+            bad += [f"{rel}:{line}: {name} has {n} lines" for line, name, n in long_functions(parsed(path))]
+    assert not bad, "\n".join(bad)
+    src = "def f():\n" + "    x = 1\n" * MAX_FUNCTION_LINES + "def g():\n    pass\n"
+    assert long_functions(ast.parse(src)) == [(1, "f", MAX_FUNCTION_LINES + 1)]

@@ -115,17 +115,9 @@ def _bool(text: str, where: str) -> bool:
     raise UserError(f"{where}: {text!r} is not yes/no (use 1/0, true/false or yes/no)")
 
 
-def load(path, study=None, measure_images: bool = True, doubtful: str = DEFAULT_DOUBTFUL) -> Measurements:
-    """Read and validate a measurements CSV; images are measured with calib.repose.measure_image.
-
-    With `study` given, each row's conditions are checked against what the apparatus can represent.
-    doubtful: keep | downweight | drop the rows whose photograph the image method doubts (`apply_doubt`).
-    """
-    if doubtful not in DOUBTFUL_CHOICES:
-        raise UserError(f"doubtful rows: {doubtful!r}; use one of {', '.join(DOUBTFUL_CHOICES)}")
-    p = Path(path)
-    if not p.is_file():
-        raise UserError(f"{p}: measurements file not found")
+def _read_csv(p: Path) -> tuple[list, list]:
+    """(columns, rows as dicts of stripped text) of a measurements CSV whose header names a label column and
+    an observation column, and an SD column only for a known observable."""
     with open(p, newline="") as fh:
         reader = csv.DictReader(fh)
         if reader.fieldnames is None:
@@ -144,56 +136,79 @@ def load(path, study=None, measure_images: bool = True, doubtful: str = DEFAULT_
             raise UserError(f"{p}: column {c}: no observable {c[3:]!r} to attach an SD to")
     if not raw_rows:
         raise UserError(f"{p}: no data rows")
-    rows = []
-    for i, rec in enumerate(raw_rows, start=2):
-        where = f"{p.name} line {i}"
-        exp = rec.get("experiment", "")
-        if not exp:
-            raise UserError(f"{where} experiment: blank; every row needs a label")
-        cond = {}
-        for c in CONDITION_COLUMNS:
+    return cols, raw_rows
+
+
+def _observations(rec: dict, where: str) -> tuple[dict, dict]:
+    """(observables, their SDs) of one CSV row: numbers, SDs positive, angles in (0, 90) degrees."""
+    obs, sd = {}, {}
+    for c in OBSERVABLES:
+        t = rec.get(c, "")
+        if t:
+            obs[c] = _num(t, f"{where} {c}")
+    for c in OBSERVABLES:
+        key = "sd_deg" if c.startswith("angle") else f"sd_{c}"
+        t = rec.get(key, "")
+        if t:
+            v = _num(t, f"{where} {key}")
+            if v <= 0:
+                raise UserError(f"{where} {key}: must be positive")
+            sd[c] = v
+    for c in ("angle_deg", "angle_left_deg", "angle_right_deg"):
+        if c in obs and not 0 < obs[c] < 90:
+            raise UserError(f"{where} {c}: {obs[c]:g} is not an angle in (0, 90) degrees")
+    return obs, sd
+
+
+def _row(rec: dict, i: int, p: Path, cols: list, study, measure_images: bool) -> Row:
+    """CSV line i (the header is line 1) as a checked Row: conditions, observables and their SDs,
+    clogged, covariates (every other column), the photo measured."""
+    where = f"{p.name} line {i}"
+    exp = rec.get("experiment", "")
+    if not exp:
+        raise UserError(f"{where} experiment: blank; every row needs a label")
+    cond = {}
+    for c in CONDITION_COLUMNS:
+        t = rec.get(c, "")
+        if c == "substrate":
+            cond[c] = t
+        else:
+            cond[c] = _num(t, f"{where} {c}") if t else math.nan
+    obs, sd = _observations(rec, where)
+    row = Row(
+        line=i, experiment=exp, conditions=cond, covariates={}, obs=obs, sd=sd, image=rec.get("image", "")
+    )
+    if rec.get("clogged", ""):
+        row.clogged = _bool(rec["clogged"], f"{where} clogged")
+    for c in cols:
+        if c not in RESERVED:
             t = rec.get(c, "")
-            if c == "substrate":
-                cond[c] = t
-            else:
-                cond[c] = _num(t, f"{where} {c}") if t else math.nan
-        obs, sd = {}, {}
-        for c in OBSERVABLES:
-            t = rec.get(c, "")
-            if t:
-                obs[c] = _num(t, f"{where} {c}")
-        for c in OBSERVABLES:
-            key = "sd_deg" if c.startswith("angle") else f"sd_{c}"
-            t = rec.get(key, "")
-            if t:
-                v = _num(t, f"{where} {key}")
-                if v <= 0:
-                    raise UserError(f"{where} {key}: must be positive")
-                sd[c] = v
-        for c in ("angle_deg", "angle_left_deg", "angle_right_deg"):
-            if c in obs and not 0 < obs[c] < 90:
-                raise UserError(f"{where} {c}: {obs[c]:g} is not an angle in (0, 90) degrees")
-        row = Row(
-            line=i, experiment=exp, conditions=cond, covariates={}, obs=obs, sd=sd, image=rec.get("image", "")
-        )
-        if rec.get("clogged", ""):
-            row.clogged = _bool(rec["clogged"], f"{where} clogged")
-        for c in cols:
-            if c not in RESERVED:
-                t = rec.get(c, "")
-                try:
-                    row.covariates[c] = float(t)
-                except ValueError:
-                    row.covariates[c] = t
-        if row.image and measure_images:
-            _measure_row_image(row, p.parent, where)
-        if not row.obs and not row.clogged:
-            raise UserError(
-                f"{where}: no observation (angle_deg, image or another observable column is blank)"
-            )
-        if study is not None:
-            check_conditions(study, {k: v for k, v in cond.items() if v == v and v != ""}, where)
-        rows.append(row)
+            try:
+                row.covariates[c] = float(t)
+            except ValueError:
+                row.covariates[c] = t
+    if row.image and measure_images:
+        _measure_row_image(row, p.parent, where)
+    if not row.obs and not row.clogged:
+        raise UserError(f"{where}: no observation (angle_deg, image or another observable column is blank)")
+    if study is not None:
+        check_conditions(study, {k: v for k, v in cond.items() if v == v and v != ""}, where)
+    return row
+
+
+def load(path, study=None, measure_images: bool = True, doubtful: str = DEFAULT_DOUBTFUL) -> Measurements:
+    """Read and validate a measurements CSV; images are measured with calib.repose.measure_image.
+
+    With `study` given, each row's conditions are checked against what the apparatus can represent.
+    doubtful: keep | downweight | drop the rows whose photograph the image method doubts (`apply_doubt`).
+    """
+    if doubtful not in DOUBTFUL_CHOICES:
+        raise UserError(f"doubtful rows: {doubtful!r}; use one of {', '.join(DOUBTFUL_CHOICES)}")
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"{p}: measurements file not found")
+    cols, raw_rows = _read_csv(p)
+    rows = [_row(rec, i, p, cols, study, measure_images) for i, rec in enumerate(raw_rows, start=2)]
     return apply_doubt(Measurements(path=p, rows=rows, columns=cols), doubtful, study)
 
 

@@ -69,30 +69,11 @@ def run_ascent(
         table = pd.concat([table, run_rows(results[-len(specs) :], extra)], ignore_index=True)
         path = full.iloc[: steps + len(more)]
     if short:
-        warnings.append(
-            f"the end of the path was still short of the target: {len(more)} step(s) ran past the "
-            "screening box"
-            + ("; the next one leaves the physical or deck limits" if len(more) < beyond else "")
-            if beyond
-            else "the end of the path is still short of the target: `--beyond N` runs up to N steps past "
-            "the screening box"
-        )
+        warnings.append(_short_warning(len(more), beyond))
     table.to_csv(out / "runs.csv", index=False)
     steps_df = path.merge(per_step(table), left_on="step", right_index=True)
     steps_df.to_csv(out / "path.csv", index=False)
-    y = steps_df["angle_deg"].to_numpy(float)
-    if not np.isfinite(y).any():
-        raise UserError(
-            f"ascent: no step gave a pile with an angle — {failure_text(table, 'step')}; "
-            f"narrow the ranges or run `snowcal scan-cohesion` (runs in {out / 'runs.csv'})"
-        )
-    failed_steps = [int(s) for s, v in zip(steps_df["step"], y) if not np.isfinite(v)]
-    if failed_steps:
-        warnings.append(
-            f"steps {failed_steps} gave no angle "
-            f"({failure_text(table[table['step'].isin(failed_steps)], 'step')}); "
-            "they are shown but not chosen"
-        )
+    y = _step_angles(steps_df, table, out, warnings)
     pick = D.pick_ccd_ranges(path, y, target)
     warnings += pick["warnings"]
     b = pick["best_step"] - 1
@@ -131,6 +112,37 @@ def run_ascent(
         **accounting(results, t0),
     )
     return finish(result, out)
+
+
+def _short_warning(n_more: int, beyond: int) -> str:
+    """The warning when the path ends short of the target: how many steps ran past the box, or the option."""
+    if beyond:
+        return (
+            f"the end of the path was still short of the target: {n_more} step(s) ran past the "
+            "screening box" + ("; the next one leaves the physical or deck limits" if n_more < beyond else "")
+        )
+    return (
+        "the end of the path is still short of the target: `--beyond N` runs up to N steps past "
+        "the screening box"
+    )
+
+
+def _step_angles(steps_df: pd.DataFrame, table: pd.DataFrame, out, warnings: list) -> np.ndarray:
+    """Each step's angle; steps without one are named in a warning, no step with one is refused."""
+    y = steps_df["angle_deg"].to_numpy(float)
+    if not np.isfinite(y).any():
+        raise UserError(
+            f"ascent: no step gave a pile with an angle — {failure_text(table, 'step')}; "
+            f"narrow the ranges or run `snowcal scan-cohesion` (runs in {out / 'runs.csv'})"
+        )
+    failed_steps = [int(s) for s, v in zip(steps_df["step"], y) if not np.isfinite(v)]
+    if failed_steps:
+        warnings.append(
+            f"steps {failed_steps} gave no angle "
+            f"({failure_text(table[table['step'].isin(failed_steps)], 'step')}); "
+            "they are shown but not chosen"
+        )
+    return y
 
 
 def short_at_the_end(y: np.ndarray, target: float, current: float) -> bool:

@@ -110,37 +110,9 @@ def optimize(
     solutions_table(optima, factors).to_csv(out / "solutions.csv", index=False)
     verification, results = {"piles": 0}, []
     if verify > 0:
-        if run is None:
-            raise UserError("optimize: verification needs a runner")
-        results = run(
-            [make_spec(study, values, replicate=r) for r in range(verify)],
-            f"optimize: verify ({verify} piles)",
+        verification, results = _verify(
+            study, run, values, verify, model, chosen, factors, target, pi, alpha, out, warnings, unreached
         )
-        vt = run_rows(results, [{"pile": i + 1, "replicate": i} for i in range(verify)])
-        vt["left_minus_right_deg"] = vt["left_deg"] - vt["right_deg"]
-        vt.to_csv(out / "verification.csv", index=False)
-        if vt["angle_deg"].isna().any():
-            warnings.append(
-                f"{int(vt['angle_deg'].isna().sum())} verification pile(s) gave no angle: "
-                f"{failure_text(vt, 'pile')}"
-            )
-        verification = verification_stats(vt, target, pi, alpha)
-        if verification["n_ok"] > 0:
-            # a mean of K piles is compared with σ²/K + se_fit², not with a single pile's interval
-            band = verification_band(
-                model, np.array([[chosen.coded[f] for f in factors]]), piles=verification["n_ok"], alpha=alpha
-            ).iloc[0]
-            verification["band_deg"] = [float(band["lower"]), float(band["upper"])]
-            verification["within_band"] = bool(band["lower"] <= verification["mean_deg"] <= band["upper"])
-        verification_plot(vt, target, pi, study.target.get("sd_deg"), out / "verification.png")
-        if verification["n_ok"] == 0:
-            write_json(out / "partial.json", {"verification": verification, "values": values})
-            raise UserError(
-                f"optimize: none of the {verify} verification piles gave an angle — "
-                f"{failure_text(vt, 'pile')}; the "
-                + ("optimum" if unreached is None else "nearest setting")
-                + " lies on a cliff, narrow the ranges"
-            )
     written = None
     if write_back and study_file is not None and unreached is None:
         written = str(write_calibrated(study_file, values))
@@ -168,6 +140,43 @@ def optimize(
         **accounting(results, t0),
     )
     return finish(result, out)
+
+
+def _verify(study, run, values, verify, model, chosen, factors, target, pi, alpha, out, warnings, unreached):
+    """`verify` piles at the chosen setting: verification.csv and .png, their statistics and the band a mean
+    of K piles must fall in; (verification, results). None of them gives an angle: partial.json, refused."""
+    if run is None:
+        raise UserError("optimize: verification needs a runner")
+    results = run(
+        [make_spec(study, values, replicate=r) for r in range(verify)],
+        f"optimize: verify ({verify} piles)",
+    )
+    vt = run_rows(results, [{"pile": i + 1, "replicate": i} for i in range(verify)])
+    vt["left_minus_right_deg"] = vt["left_deg"] - vt["right_deg"]
+    vt.to_csv(out / "verification.csv", index=False)
+    if vt["angle_deg"].isna().any():
+        warnings.append(
+            f"{int(vt['angle_deg'].isna().sum())} verification pile(s) gave no angle: "
+            f"{failure_text(vt, 'pile')}"
+        )
+    verification = verification_stats(vt, target, pi, alpha)
+    if verification["n_ok"] > 0:
+        # a mean of K piles is compared with σ²/K + se_fit², not with a single pile's interval
+        band = verification_band(
+            model, np.array([[chosen.coded[f] for f in factors]]), piles=verification["n_ok"], alpha=alpha
+        ).iloc[0]
+        verification["band_deg"] = [float(band["lower"]), float(band["upper"])]
+        verification["within_band"] = bool(band["lower"] <= verification["mean_deg"] <= band["upper"])
+    verification_plot(vt, target, pi, study.target.get("sd_deg"), out / "verification.png")
+    if verification["n_ok"] == 0:
+        write_json(out / "partial.json", {"verification": verification, "values": values})
+        raise UserError(
+            f"optimize: none of the {verify} verification piles gave an angle — "
+            f"{failure_text(vt, 'pile')}; the "
+            + ("optimum" if unreached is None else "nearest setting")
+            + " lies on a cliff, narrow the ranges"
+        )
+    return verification, results
 
 
 def solutions_table(optima, factors: list[str]) -> pd.DataFrame:

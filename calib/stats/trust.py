@@ -108,17 +108,7 @@ def solve(
         theta = fit["theta"]
         w = hi - lo
         edge_hi, at_limit, movable = _edges(fit, lo, hi, llo, lhi)
-        rec = {
-            "round": rnd + 1,
-            "box_low": lo.tolist(),
-            "box_high": hi.tolist(),
-            "points": len(inside),
-            "theta": theta.tolist(),
-            "sd": fit["sd"].tolist(),
-            "at_bound": fit["at_bound"],
-            "at_limit": at_limit,
-            "lack_of_fit_p": np.nan_to_num(sur.lof_p, nan=1.0).tolist(),
-        }
+        rec = _record(rnd, lo, hi, inside, fit, sur, at_limit)
         if movable.any():
             nlo, nhi = theta - w / 2, theta + w / 2
             nlo = np.where(movable, theta - widen * w / 2, nlo)
@@ -137,21 +127,8 @@ def solve(
             pts.append(theta.copy())
             reps.append(ver["piles"])
         ok = lof_ok and (ver is None or ver["p"] >= alpha)
-        half = np.clip(refine * fit["sd"], w / 4, w / 2)
-        misfit = fit["dof"] > 0 and stats.chi2.sf(fit["chi2"], fit["dof"]) < alpha
-        refined = any(r["action"].startswith("refined") for r in rounds)
-        wide = np.any(half < 0.75 * w / 2)
-        # once only, and never below half the width: in a box much narrower than the pile noise can
-        # resolve, the surrogate's slopes are noise, and the Gauss-Newton SD shrinks with them
-        if (
-            ok
-            and np.all(np.isfinite(fit["sd"]))
-            and (wide or misfit)
-            and not refined
-            and rnd + 1 < max_rounds
-        ):
-            # the box is much wider than the uncertainty: a quadratic over it can be biased on a
-            # cliff-shaped response, so the last round fits it over +-refine SD around the optimum
+        half = _refine_half(fit, w, refine, alpha, rounds) if ok and rnd + 1 < max_rounds else None
+        if half is not None:
             lo, hi = _clip_box(theta - half, theta + half, llo, lhi)
             rec["action"] = "refined around the optimum"
             rec["piles"] = pb.piles() - piles0
@@ -173,17 +150,7 @@ def solve(
         reasons.append(f"stopped after {max_rounds} rounds")
     return {
         "names": list(pb.names),
-        "theta": fit["theta"],
-        "sd": fit["sd"],
-        "cov": fit["cov"],
-        # cut to the physical limits: a truth inside them is never cut out, so coverage cannot fall
-        "interval": np.clip(fit["interval"], llo[:, None], lhi[:, None]),
-        "level": level,
-        "chi2": fit["chi2"],
-        "dof": fit["dof"],
-        "overdispersion": fit["overdispersion"],
-        "overdispersion_estimate": fit["overdispersion_estimate"],
-        "at_bound": fit["at_bound"],
+        **_fit_fields(fit, llo, lhi, level),
         "at_limit": at_limit,
         "converged": bool(converged),
         "reasons": reasons,
@@ -222,6 +189,54 @@ def _fit_round(pb: Problem, pts, reps, inside, lo, hi, level):
         Yrep[k, :, : reps[i].shape[1]] = reps[i]
     sur = SU.fit_replicated(np.array([pts[i] for i in inside]), Yrep, lo, hi, pb.obs, pb.group)
     return sur, SU.invert_gls(sur, pb.ybar, pb.S, lo, hi, level=level)
+
+
+def _record(rnd: int, lo, hi, inside: list, fit: dict, sur, at_limit: list) -> dict:
+    """The round's record (its action and piles are added when the round is decided)."""
+    return {
+        "round": rnd + 1,
+        "box_low": lo.tolist(),
+        "box_high": hi.tolist(),
+        "points": len(inside),
+        "theta": fit["theta"].tolist(),
+        "sd": fit["sd"].tolist(),
+        "at_bound": fit["at_bound"],
+        "at_limit": at_limit,
+        "lack_of_fit_p": np.nan_to_num(sur.lof_p, nan=1.0).tolist(),
+    }
+
+
+def _refine_half(fit: dict, w, refine: float, alpha: float, rounds: list):
+    """Half-widths of a refined box around a verified optimum, or None (no refinement).
+
+    The box is much wider than the uncertainty (or chi2 is significant): a quadratic over it can be biased
+    on a cliff-shaped response, so one more round fits it over +-refine SD around the optimum. Once only,
+    and never below half the width: in a box much narrower than the pile noise can resolve, the
+    surrogate's slopes are noise, and the Gauss-Newton SD shrinks with them."""
+    half = np.clip(refine * fit["sd"], w / 4, w / 2)
+    misfit = fit["dof"] > 0 and stats.chi2.sf(fit["chi2"], fit["dof"]) < alpha
+    refined = any(r["action"].startswith("refined") for r in rounds)
+    wide = np.any(half < 0.75 * w / 2)
+    if np.all(np.isfinite(fit["sd"])) and (wide or misfit) and not refined:
+        return half
+    return None
+
+
+def _fit_fields(fit: dict, llo, lhi, level: float) -> dict:
+    """The final fit's fields of solve's result."""
+    return {
+        "theta": fit["theta"],
+        "sd": fit["sd"],
+        "cov": fit["cov"],
+        # cut to the physical limits: a truth inside them is never cut out, so coverage cannot fall
+        "interval": np.clip(fit["interval"], llo[:, None], lhi[:, None]),
+        "level": level,
+        "chi2": fit["chi2"],
+        "dof": fit["dof"],
+        "overdispersion": fit["overdispersion"],
+        "overdispersion_estimate": fit["overdispersion_estimate"],
+        "at_bound": fit["at_bound"],
+    }
 
 
 def _edges(fit, lo, hi, llo, lhi):
