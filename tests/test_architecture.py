@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import ast
 import functools
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1] / "calib"
@@ -31,7 +32,7 @@ LAYER = {
     "cli": 5,
     "top": 6,
 }
-BOTTOM = {"errors", "jsonsafe", "resources", "templating"}
+BOTTOM = {"errors", "fmt", "jsonsafe", "resources", "templating"}
 HEAVY = {"dask", "distributed", "dask_jobqueue", "cv2", "matplotlib", "pyvista", "meshio"}
 
 
@@ -212,3 +213,53 @@ def test_public_api_resolves():
         assert getattr(calib, name) is not None, name
     assert calib.run_pb is route.run_pb and calib.run_route is route.run_route
     assert callable(calib.load_study) and callable(calib.diagnose) and callable(calib.extend)
+
+
+HISTORY = re.compile(r"(?<![\w&])#\d{1,3}\b|\b20\d\d-\d\d-\d\d\b|\bissue \d+\b")
+# owned by others while they are rewritten; the lead clears this list
+HISTORY_ALLOWED = {"calib/validate/diagnose.py", "calib/validate/gls.py", "calib/validate/extend.py"}
+
+
+def history_lines(text: str) -> list[tuple[int, str]]:
+    """(line, text) of every line naming an issue number ("#13", "issue 11") or a date ("2026-12-18")."""
+    return [(i, line.strip()) for i, line in enumerate(text.splitlines(), 1) if HISTORY.search(line)]
+
+
+def test_no_history_in_the_code():
+    """Dated figures and issue numbers go in docs/*.md or bench/*.md (docs/history.md), not in calib/."""
+    bad = []
+    for _, path, _ in modules():
+        rel = str(path.relative_to(ROOT.parent))
+        if rel not in HISTORY_ALLOWED:
+            bad += [f"{rel}:{i}: {line}" for i, line in history_lines(path.read_text())]
+    assert not bad, "\n".join(bad)
+
+
+def test_the_history_check_sees_history():
+    assert [i for i, _ in history_lines("a\n# fix of #13\nb = 1  # 2026-12-18\nissue 11 here\n")] == [2, 3, 4]
+    assert not history_lines("colour = '#ffffff'\nx = a[#]\nn = 2026\nformat(f'{x:#10x}')\n")
+
+
+MAX_FUNCTION_LINES = 100
+
+
+def long_functions(tree: ast.AST) -> list[tuple[int, str, int]]:
+    """(line, name, length in lines) of every function longer than MAX_FUNCTION_LINES."""
+    return [
+        (n.lineno, n.name, n.end_lineno - n.lineno + 1)
+        for n in ast.walk(tree)
+        if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))
+        and n.end_lineno - n.lineno >= MAX_FUNCTION_LINES
+    ]
+
+
+def test_no_function_over_100_lines():
+    """A function a reader can see whole; longer ones are split (ruff's C901 bounds their paths)."""
+    bad = []
+    for _, path, _ in modules():
+        rel = str(path.relative_to(ROOT.parent))
+        if rel not in HISTORY_ALLOWED:
+            bad += [f"{rel}:{line}: {name} has {n} lines" for line, name, n in long_functions(parsed(path))]
+    assert not bad, "\n".join(bad)
+    src = "def f():\n" + "    x = 1\n" * MAX_FUNCTION_LINES + "def g():\n    pass\n"
+    assert long_functions(ast.parse(src)) == [(1, "f", MAX_FUNCTION_LINES + 1)]

@@ -96,49 +96,19 @@ def solve(
     llo, lhi = np.asarray(pb.limit_lo, float), np.asarray(pb.limit_hi, float)
     lo, hi = _clip_box(lo, hi, llo, lhi)
     pts: list[np.ndarray] = []  # every evaluated surrogate point
-    n_design = 0  # design points so far: the next one's seeds follow theirs
     reps: list[np.ndarray] = []  # its piles (outputs, replicates)
+    n_design = 0  # design points so far: the next one's seeds follow theirs
     rounds = []
     fit = sur = ver = None
-    reasons: list[str] = []
     at_limit = [False] * d
     for rnd in range(max_rounds):
         piles0 = pb.piles()
-        tol = 1e-9 * (hi - lo)
-        inside = [i for i, t in enumerate(pts) if np.all(t >= lo - tol) and np.all(t <= hi + tol)]
-        n_new = max(p + 2, n_points - len(inside))
-        new = SU.space_filling(lo, hi, n_new, seed=rnd)
-        Y = pb.evaluate(new, design_replicates(n_design, len(new), replicates))
-        n_design += len(new)
-        for t, y in zip(new, Y):
-            pts.append(np.asarray(t, float))
-            reps.append(y)
-            inside.append(len(pts) - 1)
-        R = max(reps[i].shape[1] for i in inside)
-        Yrep = np.full((len(inside), len(pb.ybar), R), np.nan)
-        for k, i in enumerate(inside):
-            Yrep[k, :, : reps[i].shape[1]] = reps[i]
-        sur = SU.fit_replicated(np.array([pts[i] for i in inside]), Yrep, lo, hi, pb.obs, pb.group)
-        fit = SU.invert_gls(sur, pb.ybar, pb.S, lo, hi, level=level)
+        inside, n_design = _evaluate_round(pb, pts, reps, n_design, lo, hi, n_points, replicates, rnd)
+        sur, fit = _fit_round(pb, pts, reps, inside, lo, hi, level)
         theta = fit["theta"]
         w = hi - lo
-        edge_lo = np.array(fit["at_low"])
-        edge_hi = np.array(fit["at_high"])
-        lim_lo = edge_lo & (lo <= llo + 1e-9 * np.maximum(w, 1))
-        lim_hi = edge_hi & (hi >= lhi - 1e-9 * np.maximum(w, 1))
-        at_limit = (lim_lo | lim_hi).tolist()
-        movable = (edge_lo & ~lim_lo) | (edge_hi & ~lim_hi)
-        rec = {
-            "round": rnd + 1,
-            "box_low": lo.tolist(),
-            "box_high": hi.tolist(),
-            "points": len(inside),
-            "theta": theta.tolist(),
-            "sd": fit["sd"].tolist(),
-            "at_bound": fit["at_bound"],
-            "at_limit": at_limit,
-            "lack_of_fit_p": np.nan_to_num(sur.lof_p, nan=1.0).tolist(),
-        }
+        edge_hi, at_limit, movable = _edges(fit, lo, hi, llo, lhi)
+        rec = _record(rnd, lo, hi, inside, fit, sur, at_limit)
         if movable.any():
             nlo, nhi = theta - w / 2, theta + w / 2
             nlo = np.where(movable, theta - widen * w / 2, nlo)
@@ -157,21 +127,8 @@ def solve(
             pts.append(theta.copy())
             reps.append(ver["piles"])
         ok = lof_ok and (ver is None or ver["p"] >= alpha)
-        half = np.clip(refine * fit["sd"], w / 4, w / 2)
-        misfit = fit["dof"] > 0 and stats.chi2.sf(fit["chi2"], fit["dof"]) < alpha
-        refined = any(r["action"].startswith("refined") for r in rounds)
-        wide = np.any(half < 0.75 * w / 2)
-        # once only, and never below half the width: in a box much narrower than the pile noise can
-        # resolve, the surrogate's slopes are noise, and the Gauss-Newton SD shrinks with them
-        if (
-            ok
-            and np.all(np.isfinite(fit["sd"]))
-            and (wide or misfit)
-            and not refined
-            and rnd + 1 < max_rounds
-        ):
-            # the box is much wider than the uncertainty: a quadratic over it can be biased on a
-            # cliff-shaped response, so the last round fits it over +-refine SD around the optimum
+        half = _refine_half(fit, w, refine, alpha, rounds) if ok and rnd + 1 < max_rounds else None
+        if half is not None:
             lo, hi = _clip_box(theta - half, theta + half, llo, lhi)
             rec["action"] = "refined around the optimum"
             rec["piles"] = pb.piles() - piles0
@@ -186,8 +143,116 @@ def solve(
         rec["action"] = "shrunk: " + ("lack of fit" if not lof_ok else "verification outside its band")
         rec["piles"] = pb.piles() - piles0
         rounds.append(rec)
-    interior = not any(b and not lim for b, lim in zip(fit["at_bound"], at_limit))
+    interior, reasons = _reasons(pb, fit, sur, ver, at_limit, verify, alpha)
     last = rounds[-1]["action"]
+    converged = interior and not reasons and last == "converged"
+    if not converged and not reasons:
+        reasons.append(f"stopped after {max_rounds} rounds")
+    return {
+        "names": list(pb.names),
+        **_fit_fields(fit, llo, lhi, level),
+        "at_limit": at_limit,
+        "converged": bool(converged),
+        "reasons": reasons,
+        "rounds": rounds,
+        "verification": _public(ver),
+        "surrogate": sur,
+        "fit": fit,
+        "box_low": np.array(rounds[-1]["box_low"]),
+        "box_high": np.array(rounds[-1]["box_high"]),
+        "piles": int(sum(r["piles"] for r in rounds)),
+        "design_points": len(pts),
+    }
+
+
+def _evaluate_round(pb: Problem, pts, reps, n_design, lo, hi, n_points, replicates, rnd):
+    """The box's surrogate points: those evaluated inside it are reused, new space-filling points (at least
+    p + 2) fill it to n_points; their piles are appended to pts/reps. Returns (indices inside, n_design)."""
+    tol = 1e-9 * (hi - lo)
+    inside = [i for i, t in enumerate(pts) if np.all(t >= lo - tol) and np.all(t <= hi + tol)]
+    n_new = max(SU.n_terms(len(pb.names)) + 2, n_points - len(inside))
+    new = SU.space_filling(lo, hi, n_new, seed=rnd)
+    Y = pb.evaluate(new, design_replicates(n_design, len(new), replicates))
+    n_design += len(new)
+    for t, y in zip(new, Y):
+        pts.append(np.asarray(t, float))
+        reps.append(y)
+        inside.append(len(pts) - 1)
+    return inside, n_design
+
+
+def _fit_round(pb: Problem, pts, reps, inside, lo, hi, level):
+    """The replicated surrogate over the points inside the box and its GLS optimum: (surrogate, fit)."""
+    R = max(reps[i].shape[1] for i in inside)
+    Yrep = np.full((len(inside), len(pb.ybar), R), np.nan)
+    for k, i in enumerate(inside):
+        Yrep[k, :, : reps[i].shape[1]] = reps[i]
+    sur = SU.fit_replicated(np.array([pts[i] for i in inside]), Yrep, lo, hi, pb.obs, pb.group)
+    return sur, SU.invert_gls(sur, pb.ybar, pb.S, lo, hi, level=level)
+
+
+def _record(rnd: int, lo, hi, inside: list, fit: dict, sur, at_limit: list) -> dict:
+    """The round's record (its action and piles are added when the round is decided)."""
+    return {
+        "round": rnd + 1,
+        "box_low": lo.tolist(),
+        "box_high": hi.tolist(),
+        "points": len(inside),
+        "theta": fit["theta"].tolist(),
+        "sd": fit["sd"].tolist(),
+        "at_bound": fit["at_bound"],
+        "at_limit": at_limit,
+        "lack_of_fit_p": np.nan_to_num(sur.lof_p, nan=1.0).tolist(),
+    }
+
+
+def _refine_half(fit: dict, w, refine: float, alpha: float, rounds: list):
+    """Half-widths of a refined box around a verified optimum, or None (no refinement).
+
+    The box is much wider than the uncertainty (or chi2 is significant): a quadratic over it can be biased
+    on a cliff-shaped response, so one more round fits it over +-refine SD around the optimum. Once only,
+    and never below half the width: in a box much narrower than the pile noise can resolve, the
+    surrogate's slopes are noise, and the Gauss-Newton SD shrinks with them."""
+    half = np.clip(refine * fit["sd"], w / 4, w / 2)
+    misfit = fit["dof"] > 0 and stats.chi2.sf(fit["chi2"], fit["dof"]) < alpha
+    refined = any(r["action"].startswith("refined") for r in rounds)
+    wide = np.any(half < 0.75 * w / 2)
+    if np.all(np.isfinite(fit["sd"])) and (wide or misfit) and not refined:
+        return half
+    return None
+
+
+def _fit_fields(fit: dict, llo, lhi, level: float) -> dict:
+    """The final fit's fields of solve's result."""
+    return {
+        "theta": fit["theta"],
+        "sd": fit["sd"],
+        "cov": fit["cov"],
+        # cut to the physical limits: a truth inside them is never cut out, so coverage cannot fall
+        "interval": np.clip(fit["interval"], llo[:, None], lhi[:, None]),
+        "level": level,
+        "chi2": fit["chi2"],
+        "dof": fit["dof"],
+        "overdispersion": fit["overdispersion"],
+        "overdispersion_estimate": fit["overdispersion_estimate"],
+        "at_bound": fit["at_bound"],
+    }
+
+
+def _edges(fit, lo, hi, llo, lhi):
+    """(optimum on the high edge, on a physical limit (list), on an edge the box can move past)."""
+    w = hi - lo
+    edge_lo = np.array(fit["at_low"])
+    edge_hi = np.array(fit["at_high"])
+    lim_lo = edge_lo & (lo <= llo + 1e-9 * np.maximum(w, 1))
+    lim_hi = edge_hi & (hi >= lhi - 1e-9 * np.maximum(w, 1))
+    return edge_hi, (lim_lo | lim_hi).tolist(), (edge_lo & ~lim_lo) | (edge_hi & ~lim_hi)
+
+
+def _reasons(pb: Problem, fit, sur, ver, at_limit, verify, alpha) -> tuple[bool, list[str]]:
+    """(optimum interior, why the last round is not a calibration): bound, lack of fit, verification."""
+    reasons: list[str] = []
+    interior = not any(b and not lim for b, lim in zip(fit["at_bound"], at_limit))
     if not interior:
         reasons.append(
             "optimum on a bound of the search box after the last round: "
@@ -203,34 +268,7 @@ def solve(
         reasons.append(f"verification piles at the optimum outside their band (p = {ver['p']:.2g})")
     if verify <= 0:
         reasons.append("no verification piles (--verify 0)")
-    converged = interior and not reasons and last == "converged"
-    if not converged and not reasons:
-        reasons.append(f"stopped after {max_rounds} rounds")
-    return {
-        "names": list(pb.names),
-        "theta": fit["theta"],
-        "sd": fit["sd"],
-        "cov": fit["cov"],
-        # cut to the physical limits: a truth inside them is never cut out, so coverage cannot fall
-        "interval": np.clip(fit["interval"], llo[:, None], lhi[:, None]),
-        "level": level,
-        "chi2": fit["chi2"],
-        "dof": fit["dof"],
-        "overdispersion": fit["overdispersion"],
-        "overdispersion_estimate": fit["overdispersion_estimate"],
-        "at_bound": fit["at_bound"],
-        "at_limit": at_limit,
-        "converged": bool(converged),
-        "reasons": reasons,
-        "rounds": rounds,
-        "verification": _public(ver),
-        "surrogate": sur,
-        "fit": fit,
-        "box_low": np.array(rounds[-1]["box_low"]),
-        "box_high": np.array(rounds[-1]["box_high"]),
-        "piles": int(sum(r["piles"] for r in rounds)),
-        "design_points": len(pts),
-    }
+    return interior, reasons
 
 
 def _verify(pb: Problem, sur, theta, K: int, rnd: int, alpha: float) -> dict:
