@@ -35,6 +35,7 @@ from calib.validate import standin_piles as SP
 
 TEMPS = (-14.0, -20.0, -8.0, -3.0)
 DROPS = (20.0, 30.0, 40.0, 50.0)
+NULL_KIND = {"temps": "negative control, temperatures (one shared spec)"}
 APPARATUS = {"sigmoid": {}, "log": {"platform_diameter_mm": 9.0, "drop_height_mm": 50.0}}
 
 
@@ -94,9 +95,7 @@ def cell(world: str, slope: float, repeats: int, seed0: int, null, structural: b
     return {
         "world": world,
         "slope": 0.0 if null else slope,
-        "kind": ("negative control, temperatures (one shared spec)" if null == "temps" else "negative control")
-        if null
-        else "power",
+        "kind": (NULL_KIND.get(null, "negative control") if null else "power"),
         "signatures": "structural" if structural else "probe pairs",
         "n": n,
         "first_at_0.01": hits / n,

@@ -216,8 +216,8 @@ def test_public_api_resolves():
 
 
 HISTORY = re.compile(r"(?<![\w&])#\d{1,3}\b|\b20\d\d-\d\d-\d\d\b|\bissue \d+\b")
-# owned by others while they are rewritten; the lead clears this list
-HISTORY_ALLOWED = {"calib/validate/diagnose.py", "calib/validate/gls.py", "calib/validate/extend.py"}
+# modules whose long functions are still to be split (the measurement loop's statistics)
+LONG_ALLOWED = {"calib/validate/diagnose.py", "calib/validate/gls.py", "calib/validate/extend.py"}
 
 
 def history_lines(text: str) -> list[tuple[int, str]]:
@@ -230,8 +230,7 @@ def test_no_history_in_the_code():
     bad = []
     for _, path, _ in modules():
         rel = str(path.relative_to(ROOT.parent))
-        if rel not in HISTORY_ALLOWED:
-            bad += [f"{rel}:{i}: {line}" for i, line in history_lines(path.read_text())]
+        bad += [f"{rel}:{i}: {line}" for i, line in history_lines(path.read_text())]
     assert not bad, "\n".join(bad)
 
 
@@ -258,7 +257,7 @@ def test_no_function_over_100_lines():
     bad = []
     for _, path, _ in modules():
         rel = str(path.relative_to(ROOT.parent))
-        if rel not in HISTORY_ALLOWED:
+        if rel not in LONG_ALLOWED:
             bad += [f"{rel}:{line}: {name} has {n} lines" for line, name, n in long_functions(parsed(path))]
     assert not bad, "\n".join(bad)
     src = "def f():\n" + "    x = 1\n" * MAX_FUNCTION_LINES + "def g():\n    pass\n"

@@ -59,7 +59,7 @@ def lr_test(
     dof = len(r) - Jb.shape[1] - 1
     phi = max(1.0, chi1 / dof) if overdispersion and dof > 0 else 1.0
     lr = max(0.0, chi0 - chi1) / phi
-    # phi estimated from the residuals: the reference is F(1, dof), not chi2_1 (#13)
+    # phi estimated from the residuals: the reference is F(1, dof), not chi2_1
     sf = (
         (lambda x: float(stats.f.sf(x, 1, dof)))
         if overdispersion and dof > 0
@@ -810,7 +810,7 @@ def diagnose_conditions(
                 dispersion=t.get("phi", np.nan),
                 undecidable=t["undecidable"],
             )
-            e["strength_ci_gls"] = list(e["strength_ci"])  # the signature taken as exact (before #13)
+            e["strength_ci_gls"] = list(e["strength_ci"])  # the signature taken as exact
             sig = None if t["undecidable"] else _signature_noise(cd, c)
             if sig is not None:
                 sig_noise[name] = sig
@@ -880,7 +880,7 @@ def diagnose_conditions(
     X_after = np.column_stack([X, cols[best["name"]]]) if best else X
     A_after = np.concatenate([J_new, raw[best["name"]]], axis=2) if best else J_new
     gof1 = boot_gof(G.gof(w, X_after, alpha), A_after) if best else gof0
-    gof1_exact = gof1  # the signature taken as an exact column (before #13's errors-in-variables fit)
+    gof1_exact = gof1  # the signature taken as an exact column (beside the errors-in-variables fit)
     sig = sig_noise.get(best["name"]) if best else None
     if best and sig is not None and np.isfinite(best.get("strength_eiv", np.nan)):
         a_fit = best["strength_eiv"]
