@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.stats import gls as G
 from calib.validate import diagnose as D
-from calib.validate import gls as G
 from calib.validate import standin as SI
 from calib.validate import worlds as W
 

@@ -21,11 +21,11 @@ from scipy import stats
 
 from calib.measure import measurements as M
 from calib.model.effects import CATALOGUE, get_effect
+from calib.stats import gls as G
 from calib.stats.metrics import rmse
 from calib.stats.multiple import MAX_COS, cosine, holm
 from calib.stats.multiple import cos_to_span as cosine_to_span
 from calib.validate import compare as C
-from calib.validate import gls as G
 from calib.validate import signatures as S
 
 
@@ -103,35 +103,6 @@ def loo_rmse(
             pred = f[te] + X[te] @ b
         err.extend((y[te] - pred).tolist())
     return rmse(err, skipna=False)
-
-
-def residual_correlations(resid: np.ndarray, columns: dict) -> list[dict]:
-    """Association of residuals with every column: Pearson r (numeric) or one-way ANOVA (text)."""
-    out = []
-    ok = np.isfinite(resid)
-    for name, vals in columns.items():
-        v = list(vals)
-        num = np.array([x if isinstance(x, (int, float)) else np.nan for x in v], float)
-        if np.sum(np.isfinite(num) & ok) >= 3 and np.nanstd(num[ok]) > 0:
-            m = np.isfinite(num) & ok
-            r, p = stats.pearsonr(num[m], resid[m])
-            out.append({"column": name, "kind": "numeric", "r": float(r), "p_value": float(p)})
-        else:
-            labels = [str(x) for x in v]
-            levels = sorted(set(lab for lab, k in zip(labels, ok) if k))
-            if 1 < len(levels) < int(ok.sum()):
-                groups = [resid[ok & (np.array(labels) == lev)] for lev in levels]
-                if all(len(g) >= 1 for g in groups) and sum(len(g) for g in groups) > len(groups):
-                    f, p = stats.f_oneway(*groups) if all(len(g) >= 2 for g in groups) else (np.nan, np.nan)
-                    out.append(
-                        {
-                            "column": name,
-                            "kind": "categorical",
-                            "r": float("nan"),
-                            "p_value": float(p) if np.isfinite(p) else float("nan"),
-                        }
-                    )
-    return out
 
 
 def _rmse_by(e, labels) -> dict:
@@ -340,7 +311,7 @@ def run_diagnosis(
 ) -> dict:
     """Probe runs at the measured conditions, signatures, the tests; a JSON-ready report.
 
-    The statistics run on condition means (diagnose_conditions, calib.validate.gls). curvature: one more
+    The statistics run on condition means (diagnose_conditions, calib.stats.gls). curvature: one more
     probe per free base parameter (a step down), so the base is refitted by Gauss-Newton on a per-condition
     quadratic before the tests; without it the refit is linear in the secant signatures.
     A candidate with a parameter map gets its structural signature (calib.validate.structural: no probe
@@ -550,7 +521,7 @@ def _with_structural(study, pred, vals, base_eff, csig, structural, stops, K) ->
             a, b = st.values.reshape(-1), probe.values.reshape(-1)
             ok = np.isfinite(a) & np.isfinite(b)
             st.info["probe_check"] = {
-                "cosine": G.cosine(a[ok], b[ok]) if ok.any() else float("nan"),
+                "cosine": cosine(a[ok], b[ok]) if ok.any() else float("nan"),
                 "probe_over_structural": float(b[ok] @ a[ok] / (a[ok] @ a[ok]))
                 if ok.any() and a[ok].any()
                 else float("nan"),
@@ -703,7 +674,7 @@ def plan(study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=No
     return {"candidates": out, "pairs": pairs, "observables": list(pred.observables), "n_runs": pred.n_runs}
 
 
-# ---- the condition-level diagnosis (GLS; calib.validate.gls) ------------------------------------------
+# ---- the condition-level diagnosis (GLS; calib.stats.gls) ------------------------------------------
 
 
 def diagnose_conditions(

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from calib.validate import gls as G
+from calib.stats import gls as G
 
 OBS = ("angle_deg", "height_mm")
 RECORDED = Path(__file__).resolve().parents[2] / "tests" / "data" / "hidden_polydisperse" / "st" / "runs"

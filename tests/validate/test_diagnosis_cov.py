@@ -1,5 +1,5 @@
 """Well-posed covariances, redundant observables and unfloored p values of the condition-level diagnosis
-(calib.validate.gls, diagnose_conditions): sets of the shapes a photographed study gives."""
+(calib.stats.gls, diagnose_conditions): sets of the shapes a photographed study gives."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from calib.stats import gls as G
 from calib.stats.multiple import holm, tail_p
 from calib.validate import diagnose as D
-from calib.validate import gls as G
 
 
 def _set(rng, C=4, m=2, n=3, K=2, shared=True, sd=2.0, sd_dem=7.0, trend=0.0, redundant=False, T=None):

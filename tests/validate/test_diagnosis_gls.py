@@ -1,4 +1,4 @@
-"""Condition-level diagnosis statistics (calib.validate.gls, diagnose_conditions) on data with a known answer.
+"""Condition-level diagnosis statistics (calib.stats.gls, diagnose_conditions) on data with a known answer.
 
 Fast versions of bench/bench_diagnose_calibration.py: small Monte Carlo sizes with bounds that a wrong
 reference (chi2 for F, rows as independent, no goodness of fit) would still fail.
@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from calib.stats import gls as G
 from calib.validate import diagnose as D
-from calib.validate import gls as G
 from calib.validate import standin as SI
 
 

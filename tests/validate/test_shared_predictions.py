@@ -1,4 +1,4 @@
-"""Conditions that share their model piles share one prediction error (calib.validate.gls.stacked_cov):
+"""Conditions that share their model piles share one prediction error (calib.stats.gls.stacked_cov):
 the GLS against a direct dense implementation, its size, and the power it gains over counting that error
 once per condition."""
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from calib.validate import gls as G
+from calib.stats import gls as G
 
 T = np.array([-14.0, -20.0, -8.0, -3.0])
 

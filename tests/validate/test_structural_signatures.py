@@ -19,8 +19,8 @@ from calib.measure import measurements as M
 from calib.model.presets import init_study
 from calib.model.study import load, runs_dir
 from calib.sim.conditions import spec_for
+from calib.stats import gls as G
 from calib.validate import diagnose as D
-from calib.validate import gls as G
 from calib.validate import signatures as S
 from calib.validate import standin_piles as SP
 from calib.validate import structural as ST

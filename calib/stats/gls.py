@@ -23,9 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import linalg, optimize, stats
 
-from calib.stats.multiple import MAX_COS, cos_to_span, cosine, holm, tail_p
-
-__all__ = ["MAX_COS", "cos_to_span", "cosine", "holm"]  # re-exported: defined once in calib.stats.multiple
+from calib.stats.multiple import tail_p
 
 MIN_DOF = 2  # fewer residual dof than this and a test says "cannot decide"
 STATED_SD_DOF = 10  # stated SDs are estimates: a 1.5x understated SD then keeps the 1 % tests near 2 %
