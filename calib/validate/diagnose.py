@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats
@@ -130,17 +131,9 @@ def diagnose_arrays(
     if J_base is not None and J_base.size:
         ok0 &= np.all(np.isfinite(J_base), axis=1)
     J_all = J_base if J_base is not None and J_base.size else np.zeros((len(y), 0))
-    y_all, f_all, s_all, g_all = y, f, sigma, np.asarray(groups)
     lab_all = np.asarray(labels) if labels is not None else np.zeros(len(y), int)
-    lab = lab_all[ok0]
-
-    def subset(ok):
-        yy, ff, ss = y_all[ok], f_all[ok], s_all[ok]
-        JJ = J_all[ok]
-        w = 1.0 / ss
-        return yy, ff, ss, g_all[ok], JJ, w, (yy - ff) * w, JJ * w[:, None]
-
-    y, f, sigma, g, J, w, r, Jw = subset(ok0)
+    data = _Rows(y, f, sigma, np.asarray(groups), J_all, lab_all)
+    y, f, sigma, g, J, lab, r, Jw = data.subset(ok0)
     n = len(y)
     k0 = J.shape[1]
     b0, chi0 = lstsq(r, Jw)
@@ -165,57 +158,85 @@ def diagnose_arrays(
     rows_of = {name: usable(c) for name, c in candidates.items()}
     # nothing left to test a candidate on where its probes failed wherever there are data
     left_out = [name for name, ok in rows_of.items() if ok.sum() <= k0 + 1]
-    rows = []
     names = [name for name in candidates if name not in left_out]
-    for name in names:
-        c = candidates[name]
-        ok = rows_of[name]
-        y, f, sigma, g, J, w, r, Jw = subset(ok)
-        lab = lab_all[ok]
-        n = len(y)
-        b0, chi0 = lstsq(r, Jw)
-        bic0 = bic(chi0, k0, n)
-        loo0 = loo_rmse(y, f, J, sigma, g)
-        s = np.asarray(c["s"], float)[ok]
-        entry = {
-            "name": name,
-            "nested": bool(c["nested"]),
-            "cos_base_span": cosine_to_span(s * w, Jw),
-            "cos_other": {},
-        }
-        entry["n"] = n
-        entry["rmse_base_same_rows"] = rmse(y - f - J @ b0) if k0 else rmse(y - f)
-        entry["loo_rmse_base_same_rows"] = loo0
-        for other in names:
-            if other != name:
-                so = np.asarray(candidates[other]["s"], float)[ok]
-                m = np.isfinite(so)
-                entry["cos_other"][other] = cosine(s[m] * w[m], so[m] * w[m]) if m.any() else float("nan")
-        entry["distinguishable"] = bool(entry["cos_base_span"] < max_cos)
-        if c["nested"]:
-            t = lr_test(r, Jw, s * w, bounded=c.get("bounded", True), overdispersion=overdispersion)
-            entry["dispersion"] = t["dispersion"]
-            X = np.column_stack([J, s])
-            bb, chi1 = lstsq(r, X * w[:, None], nonneg_last=c.get("bounded", True))
-            entry.update(lr=t["lr"], p_value=t["p_value"], strength_change=t["strength"])
-            pred = f + X @ bb
-            entry["rmse_after"] = rmse(y - pred)
-            entry["rmse_after_by_observable"] = _rmse_by(y - pred, lab)
-            entry["bic"] = bic(chi1, k0 + 1, n)
-            entry["loo_rmse_after"] = loo_rmse(y, f, X, sigma, g, nonneg_last=c.get("bounded", True))
-        else:
-            sh = np.asarray(c["shift"], float)[ok]
-            fa = f + sh
-            X = np.column_stack([J, s])
-            bb, chi1 = lstsq((y - fa) * w, X * w[:, None])
-            pred = fa + X @ bb
-            entry.update(lr=float("nan"), p_value=float("nan"), strength_change=float(bb[-1]))
-            entry["rmse_after"] = rmse(y - pred)
-            entry["rmse_after_by_observable"] = _rmse_by(y - pred, lab)
-            entry["bic"] = bic(chi1, k0 + 1, n)
-            entry["loo_rmse_after"] = loo_rmse(y, fa, X, sigma, g)
-        entry["delta_bic"] = entry["bic"] - bic0
-        rows.append(entry)
+    rows = [
+        _row_entry(data, name, candidates, names, rows_of[name], max_cos, overdispersion) for name in names
+    ]
+    _rank_rows(rows, alpha)
+    _given_best(rows, candidates, ok0, data.y, data.f, data.sigma, J_all, alpha)
+    return {"base": base, "effects": rows, "left_out": left_out, "mask": ok0}
+
+
+@dataclass
+class _Rows:
+    """The flat arrays of a row-level diagnosis."""
+
+    y: np.ndarray
+    f: np.ndarray
+    sigma: np.ndarray
+    groups: np.ndarray
+    J: np.ndarray
+    labels: np.ndarray
+
+    def subset(self, ok):
+        """(y, f, sigma, groups, J, labels, weighted residual, weighted J) on the rows ok."""
+        yy, ff, ss = self.y[ok], self.f[ok], self.sigma[ok]
+        JJ = self.J[ok]
+        w = 1.0 / ss
+        return yy, ff, ss, self.groups[ok], JJ, self.labels[ok], (yy - ff) * w, JJ * w[:, None]
+
+
+def _row_entry(data: _Rows, name, candidates, names, ok, max_cos, overdispersion) -> dict:
+    """One candidate's row-level test on the rows where its probes succeeded (the base refitted on the
+    same rows): LR test and Holm input when nested, BIC and leave-one-condition-out RMSE otherwise."""
+    c = candidates[name]
+    y, f, sigma, g, J, lab, r, Jw = data.subset(ok)
+    w = 1.0 / sigma
+    n = len(y)
+    k0 = J.shape[1]
+    b0, chi0 = lstsq(r, Jw)
+    bic0 = bic(chi0, k0, n)
+    loo0 = loo_rmse(y, f, J, sigma, g)
+    s = np.asarray(c["s"], float)[ok]
+    entry = {
+        "name": name,
+        "nested": bool(c["nested"]),
+        "cos_base_span": cosine_to_span(s * w, Jw),
+        "cos_other": {},
+    }
+    entry["n"] = n
+    entry["rmse_base_same_rows"] = rmse(y - f - J @ b0) if k0 else rmse(y - f)
+    entry["loo_rmse_base_same_rows"] = loo0
+    for other in names:
+        if other != name:
+            so = np.asarray(candidates[other]["s"], float)[ok]
+            m = np.isfinite(so)
+            entry["cos_other"][other] = cosine(s[m] * w[m], so[m] * w[m]) if m.any() else float("nan")
+    entry["distinguishable"] = bool(entry["cos_base_span"] < max_cos)
+    X = np.column_stack([J, s])
+    if c["nested"]:
+        t = lr_test(r, Jw, s * w, bounded=c.get("bounded", True), overdispersion=overdispersion)
+        entry["dispersion"] = t["dispersion"]
+        bb, chi1 = lstsq(r, X * w[:, None], nonneg_last=c.get("bounded", True))
+        entry.update(lr=t["lr"], p_value=t["p_value"], strength_change=t["strength"])
+        pred = f + X @ bb
+        loo_after = loo_rmse(y, f, X, sigma, g, nonneg_last=c.get("bounded", True))
+    else:
+        fa = f + np.asarray(c["shift"], float)[ok]
+        bb, chi1 = lstsq((y - fa) * w, X * w[:, None])
+        pred = fa + X @ bb
+        entry.update(lr=float("nan"), p_value=float("nan"), strength_change=float(bb[-1]))
+        loo_after = loo_rmse(y, fa, X, sigma, g)
+    entry["rmse_after"] = rmse(y - pred)
+    entry["rmse_after_by_observable"] = _rmse_by(y - pred, lab)
+    entry["bic"] = bic(chi1, k0 + 1, n)
+    entry["loo_rmse_after"] = loo_after
+    entry["delta_bic"] = entry["bic"] - bic0
+    return entry
+
+
+def _rank_rows(rows: list, alpha: float) -> None:
+    """Holm over the nested candidates, BIC and leave-one-out for the others; best first (in place)."""
     nested = [e for e in rows if e["nested"]]
     if nested:
         adj = holm([e["p_value"] for e in nested])
@@ -231,8 +252,6 @@ def diagnose_arrays(
                 and e["distinguishable"]
             )
     rows.sort(key=lambda e: (not e["significant"], e["p_holm"] if e["nested"] else 2.0, e["delta_bic"]))
-    _given_best(rows, candidates, ok0, y_all, f_all, s_all, J_all, alpha)
-    return {"base": base, "effects": rows, "left_out": left_out, "mask": ok0}
 
 
 def _given_best(rows, candidates, ok0, y, f, sigma, J, alpha):
@@ -322,10 +341,73 @@ def run_diagnosis(
     """
     t0 = time.perf_counter()
     pred = S.Predictor(study, meas, jobs=jobs, progress=progress, **batch)
-    vals = study.values()
-    base_eff = S.study_effects(study)
     cands = list(candidates) if candidates is not None else candidate_effects(study)
     free = [k for k in free]
+    reqs, down, ev, psig, csig = _probe_runs(
+        study,
+        meas,
+        pred,
+        free,
+        cands,
+        replicates=replicates,
+        probe_replicates=probe_replicates,
+        probe_rel_se=probe_rel_se,
+        probe_budget=probe_budget,
+        curvature=curvature,
+        check_structural=check_structural,
+        structural=structural,
+    )
+    groups = C.condition_groups(meas)
+    J_rows, J2_rows = _base_signature_rows(pred, reqs, psig, down, curvature, ev["y"].shape)
+    cd, gi, first, varied = _condition_data(meas, pred, reqs, ev, groups, J_rows, J2_rows)
+    pats = G.pattern_columns(
+        {c: [meas.column_values(c)[i] for i in first] for c in varied},
+        len(first),
+        ev["y"].shape[1],
+        pred.observables,
+    )
+    spec_groups = C.spec_groups(pred, reqs["base"])
+    res = diagnose_conditions(
+        cd,
+        _condition_candidates(csig, first),
+        alpha=alpha,
+        patterns=pats,
+        bootstrap=bootstrap,
+        spec_groups=[spec_groups[i] for i in first],
+    )
+    hint = _row_hint(ev, psig, csig, groups, alpha)
+    by_name = {c.name: c for c in csig}
+    skipped = []
+    for name in res["left_out"]:
+        c = by_name[name]
+        why = ("probe runs failed: " + c.failures[0]) if c.failures else "no measured row left to test it on"
+        skipped.append({"name": name, "reason": why})
+    base, effects = _effects_report(res, by_name, hint, pred.observables, ev, gi, first)
+    return _report(
+        study, meas, pred, free, replicates, bootstrap, cd, ev, psig, res, base, effects, skipped, t0
+    )
+
+
+def _probe_runs(
+    study,
+    meas,
+    pred,
+    free,
+    cands,
+    *,
+    replicates,
+    probe_replicates,
+    probe_rel_se,
+    probe_budget,
+    curvature,
+    check_structural,
+    structural,
+):
+    """The diagnosis's piles: base, parameter probes, candidates' probe pairs (adaptive) or structural
+    signatures, a step down per parameter with curvature. Returns (requests, the steps down, the
+    evaluation at the base, parameter signatures, candidate signatures)."""
+    vals = study.values()
+    base_eff = S.study_effects(study)
     structural = S.structural_candidates(study, pred, vals, base_eff, cands) if structural else []
     reqs = S.compute(
         study,
@@ -349,8 +431,13 @@ def run_diagnosis(
     ev = C.evaluate(study, meas, pred, reqs["base"])
     psig, csig = S.signatures(study, pred, reqs)
     csig = _with_structural(study, pred, vals, base_eff, csig, structural, stops, replicates)
-    n_rows, n_obs = ev["y"].shape
-    groups = C.condition_groups(meas)
+    return reqs, down, ev, psig, csig
+
+
+def _base_signature_rows(pred, reqs, psig, down, curvature: bool, shape):
+    """The base parameters' signatures per row (rows, m, k): secants, or with curvature central
+    differences and second derivatives (J2)."""
+    n_rows, n_obs = shape
     J_rows = np.stack([p.values for p in psig], axis=2) if psig else np.zeros((n_rows, n_obs, 0))
     J2_rows = None
     if curvature and psig:
@@ -362,6 +449,12 @@ def run_diagnosis(
             Jc.append((up - dn) / (2 * p.step))
             J2.append((up + dn) / p.step**2)
         J_rows, J2_rows = np.stack(Jc, axis=2), np.stack(J2, axis=2)
+    return J_rows, J2_rows
+
+
+def _condition_data(meas, pred, reqs, ev, groups, J_rows, J2_rows):
+    """Condition means and their covariance (gls.from_rows), labelled by the varied columns. Returns
+    (CondData, each row's condition, each condition's first row, the varied columns)."""
     relative = [not o.endswith("_deg") for o in pred.observables]
     cd, gi = G.from_rows(
         ev["y"],
@@ -379,9 +472,13 @@ def run_diagnosis(
     cd.labels = [
         ", ".join(f"{c}={meas.column_values(c)[i]}" for c in varied) or meas.rows[i].experiment for i in first
     ]
-    cand_in, skipped = {}, []
-    for c in csig:
-        cand_in[c.name] = {
+    return cd, gi, first, varied
+
+
+def _condition_candidates(csig, first) -> dict:
+    """The candidates' signatures at the conditions, as diagnose_conditions takes them."""
+    return {
+        c.name: {
             "s": c.values[first],
             "nested": c.kind == "effect",
             "bounded": c.bounded,
@@ -390,21 +487,15 @@ def run_diagnosis(
             "reads": tuple(get_effect(c.name).CONDITIONS),
             "source": c.source,
         }
-    pats = G.pattern_columns(
-        {c: [meas.column_values(c)[i] for i in first] for c in varied}, len(first), n_obs, pred.observables
-    )
-    spec_groups = C.spec_groups(pred, reqs["base"])
-    res = diagnose_conditions(
-        cd,
-        cand_in,
-        alpha=alpha,
-        patterns=pats,
-        bootstrap=bootstrap,
-        spec_groups=[spec_groups[i] for i in first],
-    )
-    # the row-level linearised strength of the earlier diagnosis: extend centres its design on it, and the
-    # recorded worlds hold exactly those design runs (kept as `strength_estimate` until extend re-records)
-    flat = lambda a: np.asarray(a, float).reshape(-1)
+        for c in csig
+    }
+
+
+def _row_hint(ev, psig, csig, groups, alpha) -> dict:
+    """The row-level linearised strength of the earlier diagnosis: extend centres its design on it, and the
+    recorded worlds hold exactly those design runs (kept as `strength_estimate` until extend re-records)."""
+    n_rows, n_obs = ev["y"].shape
+    flat = lambda a: np.asarray(a, float).reshape(-1)  # noqa: E731
     old = diagnose_arrays(
         flat(ev["y"]),
         flat(ev["f"]),
@@ -422,25 +513,23 @@ def run_diagnosis(
         np.repeat(groups, n_obs),
         alpha,
     )
-    hint = {e["name"]: e["strength_change"] for e in old["effects"]}
-    head = pred.observables[0]
-    by_name = {c.name: c for c in csig}
-    for name in res["left_out"]:
-        c = by_name[name]
-        why = ("probe runs failed: " + c.failures[0]) if c.failures else "no measured row left to test it on"
-        skipped.append({"name": name, "reason": why})
+    return {e["name"]: e["strength_change"] for e in old["effects"]}
+
+
+def _effects_report(res, by_name, hint, observables, ev, gi, first):
+    """The base and the candidates as reported: strengths in the effect's own units (null added), RMSE per
+    observable before and after, the signatures and what they cost."""
     y_rows, f_rows = ev["y"], ev["f"]
 
     def rmse_obs(change):
         e = y_rows - f_rows - np.asarray(change, float)[gi]
-        return {o: rmse(e[:, j]) for j, o in enumerate(pred.observables)}
+        return {o: rmse(e[:, j]) for j, o in enumerate(observables)}
 
     base = dict(res["base"])
-    base["rmse_now_by_observable"] = {
-        o: rmse(y_rows[:, j] - f_rows[:, j]) for j, o in enumerate(pred.observables)
-    }
+    base["rmse_now_by_observable"] = {o: rmse(y_rows[:, j] - f_rows[:, j]) for j, o in enumerate(observables)}
     base["rmse_refit_by_observable"] = rmse_obs(base["fit_change"])
-    base["n_rows"] = n_rows
+    base["n_rows"] = y_rows.shape[0]
+    head = observables[0]
     effects = []
     for e in res["effects"]:
         c = by_name[e["name"]]
@@ -456,20 +545,26 @@ def run_diagnosis(
             d["strength_eiv"] = c.base_value + e["strength_eiv"]
         d["strength_estimate"] = c.base_value + hint.get(e["name"], e["strength_change"])
         d["probe_step"] = c.step
-        d["signature"] = {obs: c.values[:, j].tolist() for j, obs in enumerate(pred.observables)}
+        d["signature"] = {obs: c.values[:, j].tolist() for j, obs in enumerate(observables)}
         d["failures"] = c.failures
-        d.update(_signature_fields(c, e, pred.observables, first))
+        d.update(_signature_fields(c, e, observables, first))
         _widen_for_scale(d, c.base_value)
         d["rmse_after_by_observable"] = rmse_obs(e["fit_change"]) if "fit_change" in e else {}
         d["rmse_after"] = d["rmse_after_by_observable"].get(head, float("nan"))
         d["rmse_after_observable"] = head
         effects.append(d)
+    return base, effects
+
+
+def _report(study, meas, pred, free, replicates, bootstrap, cd, ev, psig, res, base, effects, skipped, t0):
+    """The diagnosis's JSON-ready report; t0: when it started (wall_s)."""
+    obs = pred.observables
     resid = (ev["y"] - ev["f"]) / ev["sigma"]
     return {
         "study": study.name,
         "measurements": str(meas.path),
-        "n_rows": n_rows,
-        "observables": pred.observables,
+        "n_rows": ev["y"].shape[0],
+        "observables": obs,
         "free_parameters": free,
         "replicates": replicates,
         "method": {
@@ -481,9 +576,9 @@ def run_diagnosis(
         },
         "base": base,
         "conditions": cd.labels,
-        "dem_sd": {o: float(ev["dem_sd"][j]) for j, o in enumerate(pred.observables)},
+        "dem_sd": {o: float(ev["dem_sd"][j]) for j, o in enumerate(obs)},
         "parameter_signatures": {
-            p.name: {o: p.values[:, j].tolist() for j, o in enumerate(pred.observables)} for p in psig
+            p.name: {o: p.values[:, j].tolist() for j, o in enumerate(obs)} for p in psig
         },
         "effects": effects,
         "skipped": skipped,
@@ -677,6 +772,47 @@ def plan(study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=No
 # ---- the condition-level diagnosis (GLS; calib.stats.gls) ------------------------------------------
 
 
+@dataclass
+class _Fit:
+    """The base refit of a condition-level diagnosis and what every test on it shares: the whitened
+    system, the raw signatures and the bootstrap's draws and seed."""
+
+    cd: object
+    d_new: np.ndarray
+    J_new: np.ndarray
+    w: object
+    raw: dict
+    alpha: float
+    level: float
+    bootstrap: int
+    seed: int
+
+    @property
+    def X(self) -> np.ndarray:
+        return self.w.X
+
+    @property
+    def k(self) -> int:
+        return self.w.X.shape[1]
+
+    @property
+    def N(self) -> int:
+        return self.w.N
+
+    def boot(self, A_raw, add_raw, observed, bounded=False):
+        """The bootstrap p value of a nested test (None without a bootstrap: the analytic one stays)."""
+        if not self.bootstrap:
+            return None
+        return G.bootstrap_p(self.cd, A_raw, add_raw, observed, bounded, B=self.bootstrap, seed=self.seed)
+
+    def boot_gof(self, g: dict, A_raw) -> dict:
+        """A goodness of fit with its bootstrap p value (the analytic one kept beside it)."""
+        if self.bootstrap and not g["undecidable"]:
+            g["p_analytic"] = g["p_value"]
+            g["p_value"] = self.boot(A_raw, None, g["F"])
+        return g
+
+
 def diagnose_conditions(
     cd,
     candidates: dict,
@@ -701,254 +837,19 @@ def diagnose_conditions(
     model piles).
     """
     b_base, d_new, J_new = G.gauss_newton(cd)
-    w = G.Whitened(cd, d_new, J_new)
-    X = w.X
-    k = X.shape[1]
-    N = w.N
-    cannot = []
     raw = {name: np.asarray(c["s"], float)[:, :, None] for name, c in candidates.items()}
-
-    def boot(A_raw, add_raw, observed, bounded=False):
-        return (
-            G.bootstrap_p(cd, A_raw, add_raw, observed, bounded, B=bootstrap, seed=seed)
-            if bootstrap
-            else None
-        )
-
-    def boot_gof(g, A_raw):
-        if bootstrap and not g["undecidable"]:
-            g["p_analytic"] = g["p_value"]
-            g["p_value"] = boot(A_raw, None, g["F"])
-        return g
-
-    gof0 = boot_gof(G.gof(w, X, alpha), J_new)
-    base_change = (
-        cd.d
-        - d_new
-        + (
-            np.einsum("cmk,k->cm", np.nan_to_num(J_new), gof0["coef"])
-            if k and gof0.get("coef") is not None
-            else 0.0
-        )
-    )
-    if gof0["undecidable"]:
-        cannot.append(gof0["undecidable"])
-    base = {
-        "n_conditions": len(cd.labels),
-        "n": N,
-        "k": k,
-        "nu": cd.nu,
-        "chi2": gof0["Q"],
-        "bic": bic(gof0["Q"], k, N),
-        "gof": _gof_public(gof0),
-        "base_shift": b_base.tolist(),
-        "refit": "Gauss-Newton on the per-condition quadratic"
-        if cd.J2 is not None
-        else "linear (one GLS step)",
-        "covariance": cd.cov_source,
-        "fit_change": np.asarray(base_change).tolist(),
-    }
-    cols = {name: w.col(np.asarray(c["s"], float)) for name, c in candidates.items()}
-    rows, left_out = [], []
-    sig_noise = {}  # name -> the signature's noise (gls.signature_parts), where its probe replicates give one
-    for name, c in candidates.items():
-        s = cols[name]
-        if s.size != N or not np.isfinite(s).any():
-            left_out.append(name)
-            continue
-        e = {
-            "name": name,
-            "nested": bool(c["nested"]),
-            "cos_base_span": cosine_to_span(s, X),
-            "cos_other": {o: cosine(s, cols[o]) for o in candidates if o != name and cols[o].size == N},
-        }
-        e["distinguishable"] = bool(np.isfinite(e["cos_base_span"]) and e["cos_base_span"] < max_cos)
-        if c["nested"]:
-            t = G.nested_test(w, X, s, bounded=c.get("bounded", True), level=level)
-            if bootstrap and not t["undecidable"]:
-                bd = c.get("bounded", True)
-                t["p_analytic"] = t["p_value"]
-                t["p_value"] = boot(J_new, raw[name], t["F"] if not bd or t["estimate"][0] > 0 else 0.0, bd)
-            e.update(
-                p_value=t["p_value"],
-                F=t.get("F"),
-                lr=t.get("F"),
-                dof=t["dof"],
-                nu=t["nu"],
-                strength_change=float(t["estimate"][0]),
-                strength_se=float(t["se"][0]),
-                strength_ci=[float(x) for x in t["ci"][0]] if t.get("ci") is not None else [np.nan, np.nan],
-                dispersion=t.get("phi", np.nan),
-                undecidable=t["undecidable"],
-            )
-            e["strength_ci_gls"] = list(e["strength_ci"])  # the signature taken as exact
-            sig = None if t["undecidable"] else _signature_noise(cd, c)
-            if sig is not None:
-                sig_noise[name] = sig
-            crit = (
-                G.bootstrap_quantile(cd, J_new, raw[name], level, B=bootstrap, seed=seed)
-                if bootstrap and sig is not None
-                else None
-            )
-            e.update(_eiv_interval(cd, d_new, J_new, c, t, level, sig, crit))
-            chi1 = t.get("Q1", np.nan)
-            if t.get("coef") is not None:
-                cf = t["coef"]
-                sraw = np.nan_to_num(np.asarray(c["s"], float))
-                e["fit_change"] = (
-                    cd.d - d_new + np.einsum("cmk,k->cm", np.nan_to_num(J_new), cf[:k]) + sraw * cf[k]
-                ).tolist()
-        else:
-            sh = w.col(np.asarray(c["shift"], float)) if c.get("shift") is not None else np.zeros(N)
-            ok = np.isfinite(sh) & np.isfinite(s)
-            A = np.column_stack([X, s])[ok]
-            bb, *_ = np.linalg.lstsq(A, (w.z - sh)[ok], rcond=None)
-            chi1 = float(np.sum(((w.z - sh)[ok] - A @ bb) ** 2))
-            e.update(
-                p_value=float("nan"),
-                F=float("nan"),
-                lr=float("nan"),
-                strength_change=float(bb[-1]),
-                strength_se=float("nan"),
-                strength_ci=[np.nan, np.nan],
-                undecidable=None,
-            )
-        if e["undecidable"] and np.nanmax(np.abs(s)) < 1e-9 * (1 + np.nanmax(np.abs(w.z))):
-            e["undecidable"] = (
-                "no signature at these conditions (nothing it reads varies, or it changes nothing)"
-            )
-        e["chi2_with"] = chi1
-        e["bic"] = bic(chi1, k + 1, N)
-        e["delta_bic"] = e["bic"] - base["bic"]
-        if e["undecidable"]:
-            cannot.append(f"{name}: {e['undecidable']}")
-        elif not e["distinguishable"]:
-            cannot.append(
-                f"{name}: its signature lies within the base parameters' span "
-                f"(cos {e['cos_base_span']:.2f}); the data cannot tell it from a refit of the base"
-            )
-        rows.append(e)
-    nested = [e for e in rows if e["nested"]]
-    adj = holm([e["p_value"] for e in nested]) if nested else []
-    for e, a in zip(nested, adj):
-        e["p_holm"] = float(a)
-        e["significant"] = bool(np.isfinite(a) and a < alpha and e["distinguishable"])
-    for e in rows:
-        if not e["nested"]:
-            e["p_holm"] = float("nan")
-            e["significant"] = bool(e["delta_bic"] < -6 and e["distinguishable"])
-    rows.sort(
-        key=lambda e: (not e["significant"], e["p_holm"] if np.isfinite(e["p_holm"]) else 2.0, e["delta_bic"])
-    )
-    for e in rows:
-        for o, cv in e["cos_other"].items():
-            if np.isfinite(cv) and cv >= max_cos and e["name"] < o:
-                cannot.append(
-                    f"{e['name']} and {o} have nearly the same signature (cos {cv:.2f}): "
-                    "these data cannot tell them apart"
-                )
-    best = rows[0] if rows and rows[0]["significant"] and rows[0]["nested"] else None
-    X_after = np.column_stack([X, cols[best["name"]]]) if best else X
-    A_after = np.concatenate([J_new, raw[best["name"]]], axis=2) if best else J_new
-    gof1 = boot_gof(G.gof(w, X_after, alpha), A_after) if best else gof0
-    gof1_exact = gof1  # the signature taken as an exact column (beside the errors-in-variables fit)
-    sig = sig_noise.get(best["name"]) if best else None
-    if best and sig is not None and np.isfinite(best.get("strength_eiv", np.nan)):
-        a_fit = best["strength_eiv"]
-        if candidates[best["name"]].get("bounded", True):
-            a_fit = max(a_fit, 0.0)
-        ge = G.eiv_gof(
-            cd,
-            d_new,
-            J_new,
-            np.asarray(candidates[best["name"]]["s"], float),
-            sig,
-            a_fit,
-            alpha,
-            bootstrap,
-            seed,
-        )
-        if not ge["undecidable"]:
-            gof1 = ge
-    if best:
-        a_fit = gof1.get("strength", np.nan) if sig is not None else np.nan
-        _given_best_conditions(
-            cd, w, d_new, J_new, rows, candidates, raw, best, sig, a_fit, alpha, bootstrap, seed
-        )
-        best["gof_after"] = _gof_public(gof1)
-        best["gof_after_exact_signature"] = _gof_public(gof1_exact)
-    pats = []
-    dropped = set((getattr(cd, "parts", None) or {}).get("dropped", []))
-    for (col, obs, kind), R in (patterns or {}).items():
-        if dropped and all(
-            int(j) in dropped for j in np.flatnonzero(np.any(np.asarray(R) != 0, axis=(0, 2)))
-        ):
-            continue  # a pattern on a redundant observable only: its parts carry it
-        A = G.whiten_cols(w, R)
-        t0 = G.nested_test(w, X, A)
-        t1 = G.nested_test(w, X_after, A) if best else t0
-        if bootstrap and not t0["undecidable"]:
-            t0 = {**t0, "p_value": boot(J_new, R, t0["F"])}
-            t1 = {**t1, "p_value": boot(A_after, R, t1["F"])} if best and not t1["undecidable"] else t0
-        pats.append(
-            {
-                "column": col,
-                "observable": obs,
-                "kind": kind,
-                "q": t0["q"],
-                "p_value": t0["p_value"],
-                "p_after_best": t1["p_value"],
-                "undecidable": t0["undecidable"],
-                "estimate": float(t0["estimate"][0]) if kind == "numeric" else float("nan"),
-            }
-        )
-    padj = holm([p["p_value"] for p in pats]) if pats else []
-    for p, a in zip(pats, padj):
-        p["p_holm"] = float(a)
-        p["significant"] = bool(np.isfinite(a) and a < alpha)
-        pa = p["p_after_best"]
-        p["covered"] = bool(
-            p["significant"] and best is not None and np.isfinite(pa) and pa * len(pats) >= alpha
-        )
+    fit = _Fit(cd, d_new, J_new, G.Whitened(cd, d_new, J_new), raw, alpha, level, bootstrap, seed)
+    gof0 = fit.boot_gof(G.gof(fit.w, fit.X, alpha), J_new)
+    cannot = [gof0["undecidable"]] if gof0["undecidable"] else []
+    base = _base_summary(fit, gof0, b_base)
+    cols = {name: fit.w.col(np.asarray(c["s"], float)) for name, c in candidates.items()}
+    rows, left_out, sig_noise = _candidate_rows(fit, candidates, cols, base["bic"], max_cos, cannot)
+    best = _rank(rows, alpha, max_cos, cannot)
+    X_after, A_after, gof1, gof1_exact = _fit_after_best(fit, rows, best, candidates, cols, sig_noise, gof0)
+    pats = _pattern_tests(fit, patterns, X_after, A_after, best)
     decide = would_decide(cd, J_new, candidates, rows, pats, alpha, spec_groups)
     cannot.extend(x["sentence"] for x in decide)
-    fails = bool(np.isfinite(gof1["p_value"]) and gof1["p_value"] < alpha)
-    where = [c["condition"] for c in gof1["conditions"] if c["fails"]]
-    if fails and not where:  # no single condition fails alone: name the largest shares of the misfit
-        share = sorted(gof1["conditions"], key=lambda c: -c["chi2"] / max(c["dof"], 1e-9))
-        where = [c["condition"] for c in share[:2]]
-    for e in rows:
-        e["verdict"] = (
-            "not significant"
-            if not e["significant"]
-            else "explains the misfit"
-            if e is best and not fails
-            else "significant, but misfit remains"
-            if e is best
-            else "significant alone"
-        )
-    unexplained = []
-    if fails:
-        readers = sorted({x["effect"] for x in decide})
-        unexplained.append(
-            {
-                "what": "the model still fails here and no catalogued effect explains it"
-                if not readers
-                else f"the model still fails here; {', '.join(readers)} read(s) the column of its pattern "
-                "but cannot be confirmed with these piles (would_decide says what would)",
-                "after": best["name"] if best else "base refit",
-                "p_value": gof1["p_value"],
-                "F": gof1["F"],
-                "dof": gof1["dof"],
-                "nu": gof1["nu"],
-                "conditions": where,
-                "patterns": [
-                    f"{p['observable']} vs {p['column']}"
-                    for p in pats
-                    if p["significant"] and not p["covered"]
-                ],
-            }
-        )
+    unexplained = _verdicts(rows, best, gof1, pats, decide, alpha)
     # a significant pattern no significant candidate covers, whether or not the overall fit test fails
     # (a pattern is a sharper test than the overall one): shown on its own, not only inside unexplained
     pat_unexp = [
@@ -970,6 +871,291 @@ def diagnose_conditions(
         "best": best["name"] if best else None,
         "would_decide": decide,
     }
+
+
+def _base_summary(fit: _Fit, gof0: dict, b_base) -> dict:
+    """The base refit and its goodness of fit, as reported."""
+    cd, k, N = fit.cd, fit.k, fit.N
+    base_change = (
+        cd.d
+        - fit.d_new
+        + (
+            np.einsum("cmk,k->cm", np.nan_to_num(fit.J_new), gof0["coef"])
+            if k and gof0.get("coef") is not None
+            else 0.0
+        )
+    )
+    return {
+        "n_conditions": len(cd.labels),
+        "n": N,
+        "k": k,
+        "nu": cd.nu,
+        "chi2": gof0["Q"],
+        "bic": bic(gof0["Q"], k, N),
+        "gof": _gof_public(gof0),
+        "base_shift": b_base.tolist(),
+        "refit": "Gauss-Newton on the per-condition quadratic"
+        if cd.J2 is not None
+        else "linear (one GLS step)",
+        "covariance": cd.cov_source,
+        "fit_change": np.asarray(base_change).tolist(),
+    }
+
+
+def _candidate_rows(fit: _Fit, candidates: dict, cols: dict, base_bic: float, max_cos: float, cannot: list):
+    """Each candidate's test on the refitted base (nested: the GLS F test and its strength interval;
+    not nested: BIC), and why it cannot be decided (appended to cannot). Returns (rows, left out,
+    name -> the signature's noise (gls.signature_parts) where its probe replicates give one)."""
+    rows, left_out, sig_noise = [], [], {}
+    N = fit.N
+    for name, c in candidates.items():
+        s = cols[name]
+        if s.size != N or not np.isfinite(s).any():
+            left_out.append(name)
+            continue
+        e = {
+            "name": name,
+            "nested": bool(c["nested"]),
+            "cos_base_span": cosine_to_span(s, fit.X),
+            "cos_other": {o: cosine(s, cols[o]) for o in candidates if o != name and cols[o].size == N},
+        }
+        e["distinguishable"] = bool(np.isfinite(e["cos_base_span"]) and e["cos_base_span"] < max_cos)
+        if c["nested"]:
+            chi1, sig = _nested_candidate(fit, name, c, s, e)
+            if sig is not None:
+                sig_noise[name] = sig
+        else:
+            chi1 = _shifted_candidate(fit, c, s, e)
+        if e["undecidable"] and np.nanmax(np.abs(s)) < 1e-9 * (1 + np.nanmax(np.abs(fit.w.z))):
+            e["undecidable"] = (
+                "no signature at these conditions (nothing it reads varies, or it changes nothing)"
+            )
+        e["chi2_with"] = chi1
+        e["bic"] = bic(chi1, fit.k + 1, N)
+        e["delta_bic"] = e["bic"] - base_bic
+        if e["undecidable"]:
+            cannot.append(f"{name}: {e['undecidable']}")
+        elif not e["distinguishable"]:
+            cannot.append(
+                f"{name}: its signature lies within the base parameters' span "
+                f"(cos {e['cos_base_span']:.2f}); the data cannot tell it from a refit of the base"
+            )
+        rows.append(e)
+    return rows, left_out, sig_noise
+
+
+def _nested_candidate(fit: _Fit, name: str, c: dict, s: np.ndarray, e: dict):
+    """A nested candidate's F test, strength and interval (into e). Returns (chi2 with it, its
+    signature noise or None)."""
+    cd, k = fit.cd, fit.k
+    t = G.nested_test(fit.w, fit.X, s, bounded=c.get("bounded", True), level=fit.level)
+    if fit.bootstrap and not t["undecidable"]:
+        bd = c.get("bounded", True)
+        t["p_analytic"] = t["p_value"]
+        t["p_value"] = fit.boot(
+            fit.J_new, fit.raw[name], t["F"] if not bd or t["estimate"][0] > 0 else 0.0, bd
+        )
+    e.update(
+        p_value=t["p_value"],
+        F=t.get("F"),
+        lr=t.get("F"),
+        dof=t["dof"],
+        nu=t["nu"],
+        strength_change=float(t["estimate"][0]),
+        strength_se=float(t["se"][0]),
+        strength_ci=[float(x) for x in t["ci"][0]] if t.get("ci") is not None else [np.nan, np.nan],
+        dispersion=t.get("phi", np.nan),
+        undecidable=t["undecidable"],
+    )
+    e["strength_ci_gls"] = list(e["strength_ci"])  # the signature taken as exact
+    sig = None if t["undecidable"] else _signature_noise(cd, c)
+    crit = (
+        G.bootstrap_quantile(cd, fit.J_new, fit.raw[name], fit.level, B=fit.bootstrap, seed=fit.seed)
+        if fit.bootstrap and sig is not None
+        else None
+    )
+    e.update(_eiv_interval(cd, fit.d_new, fit.J_new, c, t, fit.level, sig, crit))
+    chi1 = t.get("Q1", np.nan)
+    if t.get("coef") is not None:
+        cf = t["coef"]
+        sraw = np.nan_to_num(np.asarray(c["s"], float))
+        e["fit_change"] = (
+            cd.d - fit.d_new + np.einsum("cmk,k->cm", np.nan_to_num(fit.J_new), cf[:k]) + sraw * cf[k]
+        ).tolist()
+    return chi1, sig
+
+
+def _shifted_candidate(fit: _Fit, c: dict, s: np.ndarray, e: dict) -> float:
+    """A candidate that is not nested (another law: a shift and a signature): its least-squares strength
+    (into e; no p value, BIC decides). Returns chi2 with it."""
+    w, N = fit.w, fit.N
+    sh = w.col(np.asarray(c["shift"], float)) if c.get("shift") is not None else np.zeros(N)
+    ok = np.isfinite(sh) & np.isfinite(s)
+    A = np.column_stack([fit.X, s])[ok]
+    bb, *_ = np.linalg.lstsq(A, (w.z - sh)[ok], rcond=None)
+    chi1 = float(np.sum(((w.z - sh)[ok] - A @ bb) ** 2))
+    e.update(
+        p_value=float("nan"),
+        F=float("nan"),
+        lr=float("nan"),
+        strength_change=float(bb[-1]),
+        strength_se=float("nan"),
+        strength_ci=[np.nan, np.nan],
+        undecidable=None,
+    )
+    return chi1
+
+
+def _rank(rows: list, alpha: float, max_cos: float, cannot: list):
+    """Holm over the nested candidates, BIC for the others, best first; pairs that cannot be told apart
+    (appended to cannot). Returns the best significant nested candidate or None."""
+    nested = [e for e in rows if e["nested"]]
+    adj = holm([e["p_value"] for e in nested]) if nested else []
+    for e, a in zip(nested, adj):
+        e["p_holm"] = float(a)
+        e["significant"] = bool(np.isfinite(a) and a < alpha and e["distinguishable"])
+    for e in rows:
+        if not e["nested"]:
+            e["p_holm"] = float("nan")
+            e["significant"] = bool(e["delta_bic"] < -6 and e["distinguishable"])
+    rows.sort(
+        key=lambda e: (not e["significant"], e["p_holm"] if np.isfinite(e["p_holm"]) else 2.0, e["delta_bic"])
+    )
+    for e in rows:
+        for o, cv in e["cos_other"].items():
+            if np.isfinite(cv) and cv >= max_cos and e["name"] < o:
+                cannot.append(
+                    f"{e['name']} and {o} have nearly the same signature (cos {cv:.2f}): "
+                    "these data cannot tell them apart"
+                )
+    return rows[0] if rows and rows[0]["significant"] and rows[0]["nested"] else None
+
+
+def _fit_after_best(fit: _Fit, rows, best, candidates, cols, sig_noise, gof0):
+    """The fit with the best candidate in (errors in variables where its signature's noise is known) and
+    whether any other is still needed given it. Returns (X after, raw A after, gof after, gof after with
+    the signature taken as exact)."""
+    X_after = np.column_stack([fit.X, cols[best["name"]]]) if best else fit.X
+    A_after = np.concatenate([fit.J_new, fit.raw[best["name"]]], axis=2) if best else fit.J_new
+    gof1 = fit.boot_gof(G.gof(fit.w, X_after, fit.alpha), A_after) if best else gof0
+    gof1_exact = gof1  # the signature taken as an exact column (beside the errors-in-variables fit)
+    if not best:
+        return X_after, A_after, gof1, gof1_exact
+    sig = sig_noise.get(best["name"])
+    if sig is not None and np.isfinite(best.get("strength_eiv", np.nan)):
+        a_fit = best["strength_eiv"]
+        if candidates[best["name"]].get("bounded", True):
+            a_fit = max(a_fit, 0.0)
+        ge = G.eiv_gof(
+            fit.cd,
+            fit.d_new,
+            fit.J_new,
+            np.asarray(candidates[best["name"]]["s"], float),
+            sig,
+            a_fit,
+            fit.alpha,
+            fit.bootstrap,
+            fit.seed,
+        )
+        if not ge["undecidable"]:
+            gof1 = ge
+    a_fit = gof1.get("strength", np.nan) if sig is not None else np.nan
+    _given_best_conditions(
+        fit.cd,
+        fit.w,
+        fit.d_new,
+        fit.J_new,
+        rows,
+        candidates,
+        fit.raw,
+        best,
+        sig,
+        a_fit,
+        fit.alpha,
+        fit.bootstrap,
+        fit.seed,
+    )
+    best["gof_after"] = _gof_public(gof1)
+    best["gof_after_exact_signature"] = _gof_public(gof1_exact)
+    return X_after, A_after, gof1, gof1_exact
+
+
+def _pattern_tests(fit: _Fit, patterns, X_after, A_after, best) -> list:
+    """Residual patterns (a column's effect on an observable) before and after the best candidate, Holm;
+    a pattern is covered when the best candidate takes it below the level."""
+    pats = []
+    dropped = set((getattr(fit.cd, "parts", None) or {}).get("dropped", []))
+    for (col, obs, kind), R in (patterns or {}).items():
+        if dropped and all(
+            int(j) in dropped for j in np.flatnonzero(np.any(np.asarray(R) != 0, axis=(0, 2)))
+        ):
+            continue  # a pattern on a redundant observable only: its parts carry it
+        A = G.whiten_cols(fit.w, R)
+        t0 = G.nested_test(fit.w, fit.X, A)
+        t1 = G.nested_test(fit.w, X_after, A) if best else t0
+        if fit.bootstrap and not t0["undecidable"]:
+            t0 = {**t0, "p_value": fit.boot(fit.J_new, R, t0["F"])}
+            t1 = {**t1, "p_value": fit.boot(A_after, R, t1["F"])} if best and not t1["undecidable"] else t0
+        pats.append(
+            {
+                "column": col,
+                "observable": obs,
+                "kind": kind,
+                "q": t0["q"],
+                "p_value": t0["p_value"],
+                "p_after_best": t1["p_value"],
+                "undecidable": t0["undecidable"],
+                "estimate": float(t0["estimate"][0]) if kind == "numeric" else float("nan"),
+            }
+        )
+    padj = holm([p["p_value"] for p in pats]) if pats else []
+    for p, a in zip(pats, padj):
+        p["p_holm"] = float(a)
+        p["significant"] = bool(np.isfinite(a) and a < fit.alpha)
+        pa = p["p_after_best"]
+        p["covered"] = bool(
+            p["significant"] and best is not None and np.isfinite(pa) and pa * len(pats) >= fit.alpha
+        )
+    return pats
+
+
+def _verdicts(rows, best, gof1: dict, pats: list, decide: list, alpha: float) -> list:
+    """Each candidate's verdict (into rows); where the model still fails and nothing explains it."""
+    fails = bool(np.isfinite(gof1["p_value"]) and gof1["p_value"] < alpha)
+    where = [c["condition"] for c in gof1["conditions"] if c["fails"]]
+    if fails and not where:  # no single condition fails alone: name the largest shares of the misfit
+        share = sorted(gof1["conditions"], key=lambda c: -c["chi2"] / max(c["dof"], 1e-9))
+        where = [c["condition"] for c in share[:2]]
+    for e in rows:
+        e["verdict"] = (
+            "not significant"
+            if not e["significant"]
+            else "explains the misfit"
+            if e is best and not fails
+            else "significant, but misfit remains"
+            if e is best
+            else "significant alone"
+        )
+    if not fails:
+        return []
+    readers = sorted({x["effect"] for x in decide})
+    return [
+        {
+            "what": "the model still fails here and no catalogued effect explains it"
+            if not readers
+            else f"the model still fails here; {', '.join(readers)} read(s) the column of its pattern "
+            "but cannot be confirmed with these piles (would_decide says what would)",
+            "after": best["name"] if best else "base refit",
+            "p_value": gof1["p_value"],
+            "F": gof1["F"],
+            "dof": gof1["dof"],
+            "nu": gof1["nu"],
+            "conditions": where,
+            "patterns": [
+                f"{p['observable']} vs {p['column']}" for p in pats if p["significant"] and not p["covered"]
+            ],
+        }
+    ]
 
 
 POWER = 0.80
