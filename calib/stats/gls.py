@@ -109,61 +109,14 @@ def from_rows(
     Returns (CondData, index of each row's condition).
     """
     y, f = np.asarray(y, float), np.asarray(f, float)
-    groups = np.asarray(groups)
-    levels = list(dict.fromkeys(groups.tolist()))
-    gi = np.array([levels.index(g) for g in groups])
+    gi, levels, first, n, d, scale = _condition_means(y, f, groups, relative)
     C, m = len(levels), y.shape[1]
     k = J_rows.shape[2] if J_rows is not None and J_rows.ndim == 3 else 0
-    first = np.array([np.flatnonzero(gi == c)[0] for c in range(C)])
-    n = np.array([[np.sum(np.isfinite(y[gi == c, j])) for j in range(m)] for c in range(C)])
-    with np.errstate(invalid="ignore"):
-        ybar = np.array(
-            [[np.nanmean(y[gi == c, j]) if n[c, j] else np.nan for j in range(m)] for c in range(C)]
-        )
-    fc = f[first]
-    d = ybar - fc
-    rel = np.zeros(m, bool) if relative is None else np.asarray(relative, bool)
-    scale = np.where(rel[None, :], np.abs(np.where(np.isfinite(fc), fc, ybar)), 1.0)  # (C, m)
-    scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
     notes = []
-    dropped = redundant_observables(y)
+    dropped = _drop_redundant(y, d, names, notes)
     keep = np.array([j for j in range(m) if j not in dropped], int)
-    nm = list(names) if names is not None else [f"observable {j}" for j in range(m)]
-    for j, (others, coef) in dropped.items():
-        d[:, j] = np.nan  # its rows carry no evidence beyond the observables it is made of
-        notes.append(
-            f"{nm[j]} is {' + '.join(f'{c:.3g} {nm[o]}' for o, c in zip(others, coef))} on every measured "
-            "row: left out of the tests (its evidence is that of the others, counted once)"
-        )
-    mk = len(keep)
-    need = mk + 2 if min_rep_dof is None else min_rep_dof
-    Sw_k, nu_w = pooled_cov((y / scale[gi])[:, keep], gi)
-    Sw = _embed(Sw_k, keep, m)
-    source = "replicate piles"
-    full_w = True
-    if 2 <= nu_w < need and np.all(np.isfinite(np.diag(Sw))):
-        Sw = np.diag(np.diag(Sw))  # too few dof for a full covariance: variances only
-        full_w = False
-        source = "replicate piles (variances only)"
-        notes.append(
-            f"measured replicate piles give {nu_w} dof: fewer than {need}, so the cross-observable "
-            "correlation is not estimated (taken as 0)"
-        )
-    elif nu_w < 2 or not np.all(np.isfinite(np.diag(Sw))):
-        if sd_rows is None:
-            raise ValueError("no replicate piles and no stated SDs")
-        sd = np.asarray(sd_rows, float)
-        Sw = np.diag([np.nanmean((sd[:, j] / scale[gi, j]) ** 2) for j in range(m)])
-        Sw = _embed(Sw[np.ix_(keep, keep)], keep, m)
-        nu_w = STATED_SD_DOF
-        full_w = False
-        source = f"stated SDs (too few replicate piles to estimate them; taken to have {STATED_SD_DOF} dof)"
-        notes.append(
-            f"measurement covariance from the stated SDs: the replicate piles give {pooled_cov(y, gi)[1]} "
-            f"dof, so the SDs are taken as estimates with {STATED_SD_DOF} dof (an allowance for SDs stated "
-            "too small), not as exact; the goodness of fit then tests the scatter against them, and the "
-            "candidate and pattern tests take their scale from the residual (F references)"
-        )
+    need = len(keep) + 2 if min_rep_dof is None else min_rep_dof
+    Sw, nu_w, full_w, source = _measured_cov(y, gi, scale, keep, need, sd_rows, notes)
     if full_w:
         Sw = _well_posed(Sw, keep, "measured replicate piles", notes)
     SD, nu_D, full_D, Kc, share = _dem_cov(dem_reps, sd_dem, first, scale, keep, need, notes)
@@ -198,6 +151,75 @@ def from_rows(
         cd.nu_tests = 0.0
     cd.parts = parts
     return cd, gi
+
+
+def _condition_means(y, f, groups, relative):
+    """Each row's condition, the conditions' first rows, measured piles per observable, the condition
+    means minus the model (d) and the scale each observable's scatter is pooled on (relative: |f|)."""
+    groups = np.asarray(groups)
+    levels = list(dict.fromkeys(groups.tolist()))
+    gi = np.array([levels.index(g) for g in groups])
+    C, m = len(levels), y.shape[1]
+    first = np.array([np.flatnonzero(gi == c)[0] for c in range(C)])
+    n = np.array([[np.sum(np.isfinite(y[gi == c, j])) for j in range(m)] for c in range(C)])
+    with np.errstate(invalid="ignore"):
+        ybar = np.array(
+            [[np.nanmean(y[gi == c, j]) if n[c, j] else np.nan for j in range(m)] for c in range(C)]
+        )
+    fc = f[first]
+    d = ybar - fc
+    rel = np.zeros(m, bool) if relative is None else np.asarray(relative, bool)
+    scale = np.where(rel[None, :], np.abs(np.where(np.isfinite(fc), fc, ybar)), 1.0)  # (C, m)
+    scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
+    return gi, levels, first, n, d, scale
+
+
+def _drop_redundant(y, d, names, notes) -> dict:
+    """Leave out (NaN in d, said in notes) each observable that is a combination of others on every row."""
+    m = y.shape[1]
+    dropped = redundant_observables(y)
+    nm = list(names) if names is not None else [f"observable {j}" for j in range(m)]
+    for j, (others, coef) in dropped.items():
+        d[:, j] = np.nan  # its rows carry no evidence beyond the observables it is made of
+        notes.append(
+            f"{nm[j]} is {' + '.join(f'{c:.3g} {nm[o]}' for o, c in zip(others, coef))} on every measured "
+            "row: left out of the tests (its evidence is that of the others, counted once)"
+        )
+    return dropped
+
+
+def _measured_cov(y, gi, scale, keep, need, sd_rows, notes):
+    """The measured replicate piles' pooled covariance: full with `need` dof, variances only with fewer,
+    the stated SDs (as estimates with STATED_SD_DOF dof) without 2. Returns (S_w, nu_w, full, source)."""
+    m = y.shape[1]
+    Sw_k, nu_w = pooled_cov((y / scale[gi])[:, keep], gi)
+    Sw = _embed(Sw_k, keep, m)
+    source = "replicate piles"
+    full_w = True
+    if 2 <= nu_w < need and np.all(np.isfinite(np.diag(Sw))):
+        Sw = np.diag(np.diag(Sw))  # too few dof for a full covariance: variances only
+        full_w = False
+        source = "replicate piles (variances only)"
+        notes.append(
+            f"measured replicate piles give {nu_w} dof: fewer than {need}, so the cross-observable "
+            "correlation is not estimated (taken as 0)"
+        )
+    elif nu_w < 2 or not np.all(np.isfinite(np.diag(Sw))):
+        if sd_rows is None:
+            raise ValueError("no replicate piles and no stated SDs")
+        sd = np.asarray(sd_rows, float)
+        Sw = np.diag([np.nanmean((sd[:, j] / scale[gi, j]) ** 2) for j in range(m)])
+        Sw = _embed(Sw[np.ix_(keep, keep)], keep, m)
+        nu_w = STATED_SD_DOF
+        full_w = False
+        source = f"stated SDs (too few replicate piles to estimate them; taken to have {STATED_SD_DOF} dof)"
+        notes.append(
+            f"measurement covariance from the stated SDs: the replicate piles give {pooled_cov(y, gi)[1]} "
+            f"dof, so the SDs are taken as estimates with {STATED_SD_DOF} dof (an allowance for SDs stated "
+            "too small), not as exact; the goodness of fit then tests the scatter against them, and the "
+            "candidate and pattern tests take their scale from the residual (F references)"
+        )
+    return Sw, nu_w, full_w, source
 
 
 def residual_dof(pieces, J: np.ndarray) -> float:
