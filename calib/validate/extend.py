@@ -15,9 +15,13 @@ from calib.model.studyfile import write_calibrated
 from calib.stats import surrogate, trust
 from calib.stats.metrics import rmse
 from calib.validate import compare as C
+from calib.validate import mapped as MP
+from calib.validate import mapped_fit as MF
 from calib.validate import signatures as S
 from calib.validate.diagnose import run_diagnosis
 
+TARGET_FACTOR = 1.5  # compare's target RMSE is this x the noise floor
+MAPPED_MAX_PILES = 60  # new piles (design and verification) the mapped fit may spend
 PHYSICAL = {"X1": (1e-3, 1.0), "X4": (1e-3, 1.0)}  # restitution in (0, 1]; cohesion and friction >= 0
 
 
@@ -265,75 +269,161 @@ def extend(
     verify: int = 2,
     max_rounds: int = 8,
     write_anyway: bool = False,
+    method: str = "auto",
+    max_piles: int = MAPPED_MAX_PILES,
     jobs=None,
     progress=None,
     **batch,
 ) -> dict:
     """New study `<root>/extended-<effect>/` with the effect, base and strength recalibrated together.
 
-    The study file is written only when the calibration converged (or `write_anyway`); extend-fit.json
-    always. Leave-one-condition-out RMSE per observable, before (base alone, refitted on its own
-    surrogate the same way) and after."""
+    method "auto": an effect whose parameter map stands for it at every measured row is fitted through
+    that map on every cached pile (calib.validate.mapped: "mapped"), any other by the trust region
+    ("trust"). The study file is written only when the calibration converged (or `write_anyway`);
+    extend-fit.json always. Leave-one-condition-out RMSE per observable, before (the base model refitted
+    the same way) and after."""
     t0 = time.perf_counter()
     mod = get_effect(effect)
     free = list(free)
-    before = C.compare(study, meas, replicates=replicates, jobs=jobs, progress=progress, **batch)
+    if method not in ("auto", "mapped", "trust"):
+        raise UserError(f"method {method!r}: expected auto, mapped or trust")
+    kw = dict(jobs=jobs, progress=progress, **batch)
+    before = C.compare(study, meas, replicates=replicates, **kw)
+    pred = S.Predictor(study, meas, **kw)
+    mapped = method == "mapped" or (method == "auto" and MP.applicable(study, pred, mod.NAME))
+    if mapped:
+        cal, loo_b, loo_a, base_refit = _extend_mapped(
+            study, meas, pred, mod.NAME, free, effect_params, hint, replicates, verify, max_rounds, max_piles
+        )
+    else:
+        cal, loo_b, loo_a, base_refit = _extend_trust(
+            study, meas, before, mod.NAME, free, effect_params, hint, replicates, verify, max_rounds, kw
+        )
+    after = C.compare(study, meas, replicates=replicates, values=cal["values"], effects=cal["effects"], **kw)
+    written = _write_extended(study, meas, mod.NAME, cal, write_anyway)
+    key = after["observables"][0]
+    out = {
+        "study": str(study.root / f"extended-{mod.NAME}" / "study.toml"),
+        "written": written,
+        "effect": mod.NAME,
+        "method": cal["method"],
+        "observable": key,
+        **{k: cal[k] for k in ("converged", "reasons", "limit_notes", "rounds", "verification", "level")},
+        "rmse_before": before["summary"][key]["rmse"],
+        "rmse_after": after["summary"][key]["rmse"],
+        "noise_floor": after["summary"][key]["target_rmse"] / TARGET_FACTOR,
+        "loo_rmse_before": loo_b[key],
+        "loo_rmse_after": loo_a[key],
+        "loo_rmse_before_by_observable": loo_b,
+        "loo_rmse_after_by_observable": loo_a,
+        "fit": {
+            n: {"value": v, "sd": s, "interval": iv, "at_bound": b, "at_limit": lim}
+            for n, v, s, iv, b, lim in zip(
+                cal["names"], cal["theta"], cal["sd"], cal["interval"], cal["at_bound"], cal["at_limit"]
+            )
+        },
+        "base_refit": base_refit,
+        "target_rmse": after["summary"][key]["target_rmse"],
+        "overdispersion": cal["overdispersion"],
+        "summary_before": before["summary"],
+        "summary_after": after["summary"],
+        "rows_before": before["rows"],
+        "rows_after": after["rows"],
+        "n_runs": (before["n_runs"] or 0) + cal["n_runs"] + (after["n_runs"] or 0),
+        "n_new_runs": (before["n_new_runs"] or 0) + cal["n_new_runs"] + (after["n_new_runs"] or 0),
+        "piles_used": cal.get("piles_used"),
+        "notes": cal.get("notes", []),
+        "wall_s": time.perf_counter() - t0,
+    }
+    return out
+
+
+def _extend_trust(study, meas, before, effect, free, effect_params, hint, replicates, verify, max_rounds, kw):
+    """The trust-region path: (cal, loo before, loo after, base refit) with `extend`'s fields."""
+    mod = get_effect(effect)
     if hint is None:  # the linearised estimate of diagnose (its probe runs are cached when it ran)
         d = run_diagnosis(
-            study,
-            meas,
-            free=free or ("X0",),
-            replicates=replicates,
-            candidates=[mod.NAME],
-            jobs=jobs,
-            progress=progress,
-            **batch,
+            study, meas, free=free or ("X0",), replicates=replicates, candidates=[mod.NAME], **kw
         )
         est = [e["strength_estimate"] for e in d["effects"] if e["name"] == mod.NAME]
         hint = float(est[0]) if est and np.isfinite(est[0]) else None
     hint_d = {f"{effect}.{mod.STRENGTH}": hint} if hint is not None else None
     cal = fit_to_measurements(
-        study,
-        meas,
-        free=free,
-        effect=effect,
-        effect_params=effect_params,
-        hint=hint_d,
-        replicates=replicates,
-        verify=verify,
-        max_rounds=max_rounds,
-        jobs=jobs,
-        progress=progress,
-        **batch,
-    )
-    after = C.compare(
-        study,
-        meas,
-        replicates=replicates,
-        jobs=jobs,
-        progress=progress,
-        values=cal["values"],
-        effects=cal["effects"],
-        **batch,
-    )
+        study, meas, free=free, effect=effect, effect_params=effect_params, hint=hint_d,
+        replicates=replicates, verify=verify, max_rounds=max_rounds, **kw,
+    )  # fmt: skip
     pb = cal["problem"]
     _, _, _, _, groups, y = measured_means(study, meas, pb.observables)
     loo_a = loo_by_observable(pb, cal["surrogate"], groups, y, cal["theta"])
     base_cal, loo_b = None, {o: before["summary"][o]["rmse"] for o in pb.observables}
     if free:  # before: the base model alone, its free parameters refitted on a surrogate of their own
         base_cal = fit_to_measurements(
-            study,
-            meas,
-            free=free,
-            replicates=replicates,
-            verify=0,
-            max_rounds=max_rounds,
-            jobs=jobs,
-            progress=progress,
-            **batch,
+            study, meas, free=free, replicates=replicates, verify=0, max_rounds=max_rounds, **kw
         )
         loo_b = loo_by_observable(base_cal["problem"], base_cal["surrogate"], groups, y, base_cal["theta"])
-    new_root = study.root / f"extended-{mod.NAME}"
+        cal["n_runs"] += base_cal["n_runs"]
+        cal["n_new_runs"] += base_cal["n_new_runs"]
+    refit = (
+        {"fit": dict(zip(base_cal["names"], base_cal["theta"])), "converged": base_cal["converged"]}
+        if base_cal
+        else None
+    )
+    cal["method"] = "trust"
+    return cal, loo_b, loo_a, refit
+
+
+def _extend_mapped(
+    study, meas, pred, effect, free, effect_params, hint, replicates, verify, max_rounds, max_piles
+):
+    """The mapped path (calib.validate.mapped): (cal, loo before, loo after, base refit)."""
+    mod = get_effect(effect)
+    names, lo, hi, llo, lhi = _bounds(study, free, effect)
+    d = len(free)
+    box_lo, box_hi = lo.copy(), hi.copy()
+    box_lo[:d] = np.maximum(llo[:d], lo[:d] - (hi[:d] - lo[:d]))  # the study range widened by its width
+    box_lo[:d] = np.where(lo[:d] > 0, np.maximum(box_lo[:d], lo[:d] / 2), box_lo[:d])  # positive stays so
+    box_hi[:d] = np.minimum(lhi[:d], hi[:d] + (hi[:d] - lo[:d]))
+    ybar, Smat, obs, grp, groups, y = measured_means(study, meas, pred.observables)
+    Smat, notes = MF.inflate_to_scatter(Smat, y, groups, obs, pred.observables)
+    setup = MP.make_setup(
+        study, meas, pred, free, effect, effect_params, ybar, Smat, obs, grp, groups, (names, box_lo, box_hi)
+    )
+    first = [int(np.flatnonzero(groups == g)[0]) for g in range(int(groups.max()) + 1)]
+    base = study.values()
+    start = [base[k] for k in free] + [hint if hint is not None else float(mod.PROBE)]
+    res = MF.fit_mapped(study, meas, pred, setup, first, start, replicates, verify, max_rounds, max_piles)
+    theta = np.asarray(res["theta"], float)
+    vals, eff = setup.values_at(theta)
+    null = effect_null(study, effect)
+    at_limit = [b and (t <= llo[i] + 1e-9 * abs(llo[i]) or t >= lhi[i] - 1e-9 * abs(lhi[i]))
+                for i, (b, t) in enumerate(zip(res["at_bound"], theta))]  # fmt: skip
+    iv = np.clip(res["interval"], llo[:, None], lhi[:, None])
+    box_edge = [n for n, b, lim in zip(names, res["at_bound"], at_limit) if b and not lim]
+    if box_edge:
+        res["reasons"].append("optimum on a bound of the search box: " + ", ".join(box_edge))
+    cal = {
+        "method": "mapped", "names": names, "theta": theta.tolist(), "sd": np.asarray(res["sd"]).tolist(),
+        "interval": iv.tolist(), "level": 0.90, "chi2": res["chi2"], "dof": res["dof"],
+        "overdispersion": res["overdispersion"], "at_bound": res["at_bound"], "at_limit": at_limit,
+        "limit_notes": limit_notes(names, theta, at_limit, res["at_low"], effect, iv, null),
+        "converged": not res["reasons"], "reasons": res["reasons"], "rounds": res["rounds"],
+        "verification": {k: v for k, v in (res["verification"] or {}).items() if k != "new_piles"} or None,
+        "values": {k: vals[k] for k in free}, "effects": eff, "n_runs": pred.n_runs + res["piles_spent"],
+        "n_new_runs": res["piles_spent"], "piles_used": res["piles_used"], "notes": notes + res["notes"],
+    }  # fmt: skip
+    joint = res["joint"]
+    if joint is None:
+        nan = {o: float("nan") for o in pred.observables}
+        return cal, nan, nan, None
+    loo_a = MF.loo(joint, theta, groups, y)
+    loo_b = MF.loo(joint, theta, groups, y, fix_strength=null)
+    tb = MF.base_fit(joint, theta, null)
+    return cal, loo_b, loo_a, {"fit": dict(zip(names[:d], tb[:d].tolist())), "converged": True}
+
+
+def _write_extended(study: Study, meas, effect: str, cal: dict, write_anyway: bool):
+    """The extended study (when converged, or `write_anyway`) and extend-fit.json (always)."""
+    new_root = study.root / f"extended-{effect}"
     new_root.mkdir(parents=True, exist_ok=True)
     written = None
     if cal["converged"] or write_anyway:
@@ -351,6 +441,7 @@ def extend(
             {
                 "effects": cal["effects"],
                 "measurements": str(meas.path),
+                "method": cal["method"],
                 "converged": cal["converged"],
                 "reasons": cal["reasons"],
                 "fit": dict(zip(cal["names"], cal["theta"])),
@@ -361,47 +452,4 @@ def extend(
             default=float,
         )
     )
-    obs = after["observables"]
-    key = obs[0]
-    rb = before["summary"][key]["rmse"]
-    ra = after["summary"][key]["rmse"]
-    return {
-        "study": str(new_root / "study.toml"),
-        "written": written,
-        "effect": mod.NAME,
-        "observable": key,
-        "converged": cal["converged"],
-        "reasons": cal["reasons"],
-        "limit_notes": cal["limit_notes"],
-        "rounds": cal["rounds"],
-        "verification": cal["verification"],
-        "rmse_before": rb,
-        "rmse_after": ra,
-        "loo_rmse_before": loo_b[key],
-        "loo_rmse_after": loo_a[key],
-        "loo_rmse_before_by_observable": loo_b,
-        "loo_rmse_after_by_observable": loo_a,
-        "fit": {
-            n: {"value": v, "sd": s, "interval": iv, "at_bound": b, "at_limit": lim}
-            for n, v, s, iv, b, lim in zip(
-                cal["names"], cal["theta"], cal["sd"], cal["interval"], cal["at_bound"], cal["at_limit"]
-            )
-        },
-        "level": cal["level"],
-        "base_refit": (
-            {"fit": dict(zip(base_cal["names"], base_cal["theta"])), "converged": base_cal["converged"]}
-            if base_cal
-            else None
-        ),
-        "target_rmse": after["summary"][key]["target_rmse"],
-        "overdispersion": cal["overdispersion"],
-        "summary_before": before["summary"],
-        "summary_after": after["summary"],
-        "rows_before": before["rows"],
-        "rows_after": after["rows"],
-        "n_runs": (before["n_runs"] or 0)
-        + cal["n_runs"]
-        + (after["n_runs"] or 0)
-        + (base_cal["n_runs"] if base_cal else 0),
-        "wall_s": time.perf_counter() - t0,
-    }
+    return written
