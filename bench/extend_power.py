@@ -41,6 +41,7 @@ from calib.model.effects import params_with  # noqa: E402
 from calib.sim.conditions import spec_for  # noqa: E402
 from calib.validate import compare as C  # noqa: E402
 from calib.validate import extend as E  # noqa: E402
+from calib.validate import mapped as MP  # noqa: E402
 from calib.validate import standin_piles as SP  # noqa: E402
 
 KEY = "sintering.slope_per_C"
@@ -142,12 +143,18 @@ def main():
     ap.add_argument("--old-repeats", type=int, default=0, help="repeats per cell of the trust region")
     ap.add_argument("--seed", type=int, default=7000)
     ap.add_argument("--worlds", default="sigmoid,log")
+    ap.add_argument("--slopes", default="0.03,0.05")
+    ap.add_argument(
+        "--sd-ratio", type=float, default=None, help="the mapped fit's SD_RATIO (default its own)"
+    )
     ap.add_argument("--out", default=str(Path(__file__).with_name("extend_power.md")))
     a = ap.parse_args()
+    if a.sd_ratio:
+        MP.SD_RATIO = a.sd_ratio
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for world in a.worlds.split(","):
-            for slope in (0.03, 0.05):
+            for slope in map(float, a.slopes.split(",")):
                 s0 = a.seed + int(slope * 1e3) * 100
                 if a.repeats:
                     rows.append(cell(Path(tmp), world, slope, a.repeats, s0, "auto"))
@@ -161,7 +168,9 @@ def main():
         *table(rows),
         "",
         f"Command: `PYTHONPATH=. nice -n 10 python bench/extend_power.py --repeats {a.repeats} --old-repeats "
-        f"{a.old_repeats} --seed {a.seed} --worlds {a.worlds}`; wall {sum(r['wall_s'] for r in rows):.0f} s. "
+        f"{a.old_repeats} --seed {a.seed} --worlds {a.worlds} --slopes {a.slopes}"
+        f"{f' --sd-ratio {a.sd_ratio}' if a.sd_ratio else ''}`; SD_RATIO {MP.SD_RATIO}; "
+        f"wall {sum(r['wall_s'] for r in rows):.0f} s. "
         "SEs: binomial for shares, SD / sqrt(n) for the RMSE ratio (Monte Carlo). The same seeds give the "
         "same sets for both methods. Temperatures " + ", ".join(f"{t:g}" for t in TEMPS) + " degC.",
     ]

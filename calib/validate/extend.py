@@ -398,6 +398,11 @@ def _extend_mapped(
     at_limit = [b and (t <= llo[i] + 1e-9 * abs(llo[i]) or t >= lhi[i] - 1e-9 * abs(lhi[i]))
                 for i, (b, t) in enumerate(zip(res["at_bound"], theta))]  # fmt: skip
     iv = np.clip(res["interval"], llo[:, None], lhi[:, None])
+    if np.all(np.isfinite(iv[-1])) and iv[-1][0] <= lo[-1] and iv[-1][1] >= hi[-1]:
+        res["reasons"].append(
+            f"{names[-1]} is not identified: its interval is the catalogue's whole range (do the measured "
+            f"conditions vary what {effect} reads: {', '.join(mod.CONDITIONS)}?)"
+        )
     box_edge = [n for n, b, lim in zip(names, res["at_bound"], at_limit) if b and not lim]
     if box_edge:
         res["reasons"].append("optimum on a bound of the search box: " + ", ".join(box_edge))

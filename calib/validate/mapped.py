@@ -77,6 +77,13 @@ class Setup:
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(self.logs, np.log(np.abs(v)), v) / self.scale - self.centre
 
+    def shifted(self, key: str, value: float, u: float) -> float:
+        """`value` of parameter `key` moved by u in its scaled coordinate."""
+        if key not in self.keys:
+            return value
+        i = self.keys.index(key)
+        return value * math.exp(u * self.scale[i]) if self.logs[i] else value + u * self.scale[i]
+
     def values_at(self, t) -> tuple[dict, dict]:
         vals = dict(self.base_values)
         for k, v in zip(self.free, t):

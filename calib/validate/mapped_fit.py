@@ -25,19 +25,21 @@ def build(setup: MP.Setup, piles: MP.Piles, t) -> MP.Joint | None:
     lo, hi = Z.min(axis=0), Z.max(axis=0)
     h = np.maximum(0.5 * (hi - lo), MP.MIN_WINDOW)
     sub, cubic, sigma, dof = MP.pile_fit(piles, setup, (lo - h, hi + h))
-    if not np.all(np.isfinite(sigma)) or np.any(sigma <= 0):
+    usable = np.isfinite(sigma) & (sigma > 0)  # an observable no pile gives is left out of the fit
+    if not usable.any():
         return None
+    sigma = np.where(usable, sigma, 1.0)
     P = MP.features(sub.z[:1] if len(sub.z) else np.zeros((1, len(setup.keys))), setup.mapped, cubic).shape[1]
     m, G = len(setup.observables), len(setup.group_specs)
     F = MP.features(sub.z, setup.mapped, cubic)
     rows, b = [], []
-    for i, j in zip(*np.nonzero(np.isfinite(sub.Y))):
+    for i, j in zip(*np.nonzero(np.isfinite(sub.Y) & usable[None, :])):
         a = np.zeros(G * m * P)
         k = (sub.g[i] * m + j) * P
         a[k : k + P] = F[i] / sigma[j]
         rows.append(a)
         b.append(sub.Y[i, j] / sigma[j])
-    ok = np.isfinite(setup.ybar) & np.isfinite(np.diag(setup.S))
+    ok = np.isfinite(setup.ybar) & np.isfinite(np.diag(setup.S)) & usable[setup.obs]
     lo_g, hi_g = np.zeros((G, len(setup.keys))), np.zeros((G, len(setup.keys)))
     for g in range(G):
         zg = sub.z[sub.g == g]
@@ -81,7 +83,8 @@ def sd_ratio(joint: MP.Joint, t) -> float:
     J = np.hstack([np.vstack([np.zeros((n_p, len(t))), Jt]), A])
     full = np.linalg.pinv(J.T @ J)[len(t) - 1, len(t) - 1]
     exact = np.linalg.pinv(Jt.T @ Jt)[-1, -1]
-    return float(np.sqrt(full / exact)) if exact > 0 else float("inf")
+    # a strength the measured means cannot see at all (its map is the same at every condition): no pile helps
+    return float(np.sqrt(full / exact)) if exact > 1e-12 * max(full, 1e-300) and exact > 0 else 1.0
 
 
 def misfit(joint: MP.Joint, t) -> tuple[float, int]:
@@ -163,16 +166,22 @@ def run_specs(pred: S.Predictor, specs: list) -> int:
     return sum(1 for r in res if not r.cached)
 
 
-def design(study: Study, pred: S.Predictor, setup: MP.Setup, meas, first: list, t, first_rep: int, R: int):
-    """Base-model piles at every condition's mapped values at t (R each, seeds of their own)."""
+SPREAD = (-0.14, -0.05, 0.05, 0.14)  # offsets (scaled, inside MIN_WINDOW) of a first design: piles too few
+
+
+def design(study: Study, pred: S.Predictor, setup: MP.Setup, meas, first: list, t, first_rep: int, R: int,
+           spread: bool = False):  # fmt: skip
+    """Base-model piles at every condition's mapped values at t (R each, seeds of their own); with
+    `spread`, one pile at each SPREAD offset of the mapped parameters instead (a response to fit)."""
     vals, eff = setup.values_at(t)
     mod = get_effect(setup.effect)
     specs, k = [], first_rep
     for c, sp in enumerate(setup.cond_specs):
         mapped = mod.base_map(eff[setup.effect], dataclasses.replace(sp, values=vals))
         cond = MP.given_conditions(meas.rows[first[c]].conditions)
-        for _ in range(R):
-            specs.append(spec_for(study, cond, {**vals, **mapped}, setup.base_effects, replicate=k))
+        for u in SPREAD if spread else [0.0] * R:
+            at = {key: setup.shifted(key, v, u) for key, v in mapped.items()}
+            specs.append(spec_for(study, cond, {**vals, **at}, setup.base_effects, replicate=k))
             k += 1
     return run_specs(pred, specs), k
 
@@ -256,9 +265,9 @@ def fit_mapped(study, meas, pred, setup: MP.Setup, first, start, replicates=2, v
             need = ratio > MP.SD_RATIO or _outside(joint, t)
         else:
             need = True
-        budget = max_piles - spent >= len(setup.cond_specs) * replicates
+        budget = max_piles - spent >= len(setup.cond_specs) * (len(SPREAD) if joint is None else replicates)
         if need and budget and rnd + 1 < max_rounds:
-            n_new, k_design = design(study, pred, setup, meas, first, t, k_design, replicates)
+            n_new, k_design = design(study, pred, setup, meas, first, t, k_design, replicates, joint is None)
             spent += n_new
             rec.update(action="piles at the mapped values" + ("" if joint else " (too few piles to fit)"),
                        piles=n_new)  # fmt: skip

@@ -124,3 +124,23 @@ def test_unknown_method_is_a_user_error_before_any_pile(tmp_path):
     st, meas = _study_and_rows(tmp_path, lambda st, k: _analytic(k), 0.5, 3)
     with pytest.raises(UserError, match="method"):
         E.extend(st, meas, "sintering", runner=lambda specs: pytest.fail("a pile ran"), method="newton")
+
+
+def test_no_temperature_and_an_observable_no_pile_gives_say_so_without_a_traceback(tmp_path):
+    """Drop heights varied, no temperature: the slope is not identified (not converged, said); the
+    stand-in piles have no height, so height_mm is left out of the fit; an empty cache is designed."""
+    init_study(tmp_path, "tiny")
+    st = load(tmp_path)
+    rng = np.random.default_rng(4)
+    rows = ["experiment,drop_height_mm,angle_deg,height_mm"]
+    for d in (20, 30, 40):
+        rows += [
+            f"D{d}-{r},{d},{30 + rng.standard_normal():.3f},{3.5 + 0.1 * rng.standard_normal():.3f}"
+            for r in range(2)
+        ]
+    (tmp_path / "m.csv").write_text("\n".join(rows) + "\n")
+    meas = M.load(tmp_path / "m.csv", st, measure_images=False)
+    res = E.extend(st, meas, "sintering", runner=SP.evaluator(SP.WORLDS["sigmoid"], runs_dir(st)))
+    assert res["method"] == "mapped" and not res["converged"] and res["written"] is None
+    assert any("not identified" in r and "temperature_c" in r for r in res["reasons"]), res["reasons"]
+    assert res["n_new_runs"] <= 100
