@@ -147,10 +147,13 @@ def main():
     ap.add_argument(
         "--sd-ratio", type=float, default=None, help="the mapped fit's SD_RATIO (default its own)"
     )
+    ap.add_argument("--profile-margin", type=float, default=None, help="the mapped fit's PROFILE_MARGIN")
     ap.add_argument("--out", default=str(Path(__file__).with_name("extend_power.md")))
     a = ap.parse_args()
     if a.sd_ratio:
         MP.SD_RATIO = a.sd_ratio
+    if a.profile_margin is not None:
+        MP.PROFILE_MARGIN = a.profile_margin
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for world in a.worlds.split(","):
@@ -169,7 +172,9 @@ def main():
         "",
         f"Command: `PYTHONPATH=. nice -n 10 python bench/extend_power.py --repeats {a.repeats} --old-repeats "
         f"{a.old_repeats} --seed {a.seed} --worlds {a.worlds} --slopes {a.slopes}"
-        f"{f' --sd-ratio {a.sd_ratio}' if a.sd_ratio else ''}`; SD_RATIO {MP.SD_RATIO}; "
+        f"{f' --sd-ratio {a.sd_ratio}' if a.sd_ratio else ''}"
+        f"{f' --profile-margin {a.profile_margin}' if a.profile_margin is not None else ''}`; "
+        f"SD_RATIO {MP.SD_RATIO}, PROFILE_MARGIN {MP.PROFILE_MARGIN}; "
         f"wall {sum(r['wall_s'] for r in rows):.0f} s. "
         "SEs: binomial for shares, SD / sqrt(n) for the RMSE ratio (Monte Carlo). The same seeds give the "
         "same sets for both methods. Temperatures " + ", ".join(f"{t:g}" for t in TEMPS) + " degC.",

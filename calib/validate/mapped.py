@@ -32,6 +32,7 @@ from calib.validate import signatures as S
 from calib.validate import structural as ST
 
 SD_RATIO = 1.2  # new piles while the surrogate makes the strength's SD more than this x the exact-F SD
+PROFILE_MARGIN = 1.0  # an interval's end may take the mapped values this far beyond the piles (scaled)
 MIN_WINDOW = 0.15  # half-width of the pile window beyond the mapped values needed (scaled coordinates)
 CUBIC_P = 0.05  # a cubic term in the mapped coordinate where an F test on the piles wants it
 MISFIT_P = 0.05  # condition means further from the fit than this: the intervals widen by chi2 / dof
@@ -250,6 +251,7 @@ class Joint:
     P: int  # coefficients per (group, observable)
     exclude: np.ndarray | None = None  # outputs left out (leave-one-condition-out)
     support: tuple | None = None  # per group (lows, highs) of the piles' coordinates
+    margin: float = MIN_WINDOW  # how far beyond them a mapped value may go before the penalty rises
 
     def penalty(self, Z) -> float:
         """A steep rise where a mapped value leaves its group's piles by more than MIN_WINDOW: a
@@ -258,7 +260,7 @@ class Joint:
             return 0.0
         lo, hi = self.support
         g = self.setup.cond_group
-        ex = np.maximum(0.0, Z - hi[g] - MIN_WINDOW) + np.maximum(0.0, lo[g] - MIN_WINDOW - Z)
+        ex = np.maximum(0.0, Z - hi[g] - self.margin) + np.maximum(0.0, lo[g] - self.margin - Z)
         return float(1e4 * np.sum(ex**2))
 
     def _block(self, g, j):

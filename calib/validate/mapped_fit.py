@@ -101,6 +101,10 @@ def misfit(joint: MP.Joint, t) -> tuple[float, int]:
 def profile(joint: MP.Joint, t_hat, lows, highs, level: float) -> tuple[np.ndarray, float]:
     """Profile intervals of every fitted parameter: where min over the others of the weighted RSS rises
     by phi t(nu)^2 above its least (nu: the pile SD's dof; phi: the means' significant misfit)."""
+    # the penalty keeps the fit near its piles; an interval's end may need mapped values further out
+    # (with the fit's own margin the intervals were cut: 83 % instead of 97 % coverage on the same sets,
+    # bench/extend_power.md)
+    joint = dataclasses.replace(joint, margin=MP.PROFILE_MARGIN)
     rss0 = joint.rss(t_hat)
     c2, dof = misfit(joint, t_hat)
     phi = max(1.0, c2 / dof) if dof > 0 and stats.chi2.sf(c2, dof) < MP.MISFIT_P else 1.0
