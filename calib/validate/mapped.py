@@ -32,7 +32,7 @@ from calib.validate import signatures as S
 from calib.validate import structural as ST
 
 SD_RATIO = 1.2  # new piles while the surrogate makes the strength's SD more than this x the exact-F SD
-PROFILE_MARGIN = 1.0  # an interval's end may take the mapped values this far beyond the piles (scaled)
+PROFILE_MARGIN = 0.5  # an interval's end may take the mapped values this far beyond the piles (scaled)
 MIN_WINDOW = 0.15  # half-width of the pile window beyond the mapped values needed (scaled coordinates)
 CUBIC_P = 0.05  # a cubic term in the mapped coordinate where an F test on the piles wants it
 MISFIT_P = 0.05  # condition means further from the fit than this: the intervals widen by chi2 / dof

@@ -102,8 +102,8 @@ def profile(joint: MP.Joint, t_hat, lows, highs, level: float) -> tuple[np.ndarr
     """Profile intervals of every fitted parameter: where min over the others of the weighted RSS rises
     by phi t(nu)^2 above its least (nu: the pile SD's dof; phi: the means' significant misfit)."""
     # the penalty keeps the fit near its piles; an interval's end may need mapped values further out
-    # (with the fit's own margin the intervals were cut: 83 % instead of 97 % coverage on the same sets,
-    # bench/extend_power.md)
+    # (with the fit's own margin the intervals were cut: 83 % instead of 97 % coverage on the same sets;
+    # 0.5 covers as 1.0 did there, with narrower intervals: bench/extend_power.md)
     joint = dataclasses.replace(joint, margin=MP.PROFILE_MARGIN)
     rss0 = joint.rss(t_hat)
     c2, dof = misfit(joint, t_hat)
