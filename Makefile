@@ -53,7 +53,7 @@ demo: install
 # make test runs lint first, then pytest. It installed LIGGGHTS, so a LIGGGHTS test must run, never skip
 # (conftest turns a skip into an error).
 test: install lint
-	SNOWCAL_REQUIRE_LIGGGHTS=1 SNOWCAL_REQUIRE_CHROMIUM=1 $(VPY) -m pytest -q -ra
+	SNOWCAL_REQUIRE_LIGGGHTS=1 SNOWCAL_REQUIRE_CHROMIUM=1 OPENBLAS_NUM_THREADS=1 $(VPY) -m pytest -q -ra
 
 # ruff over the tree ([tool.ruff] in pyproject.toml): the linter, then the formatter's check (changes nothing)
 LINT_DIRS := calib tests bench tools
