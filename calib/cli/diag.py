@@ -381,6 +381,15 @@ def _cond_only(path, st):
     help="at most this many rounds of moving / refitting the search box",
 )
 @click.option(
+    "--method",
+    type=click.Choice(["auto", "mapped", "trust"]),
+    default="auto",
+    show_default=True,
+    help="mapped: fit through the effect's parameter map on every cached pile (effects that act by a "
+    "base parameter per condition, e.g. sintering); trust: the trust region over new piles; auto: mapped "
+    "where the map stands for the effect",
+)
+@click.option(
     "--write-anyway", is_flag=True, help="write the extended study even when the fit did not converge"
 )
 @JSON
@@ -395,6 +404,7 @@ def extend_cmd(
     hint,
     verify,
     trust_rounds,
+    method,
     write_anyway,
     as_json,
     **b,
@@ -413,6 +423,7 @@ def extend_cmd(
             verify=verify,
             max_rounds=trust_rounds,
             write_anyway=write_anyway,
+            method=method,
             progress=cb,
             **_batch(**b),
         )
@@ -424,6 +435,7 @@ def extend_cmd(
         click.echo(json_line({**res, "plot": str(pic)}))
         return
     o = res["observable"]
+    click.echo(f"method: {res['method']}; {res['n_new_runs']} new piles")
     for r in res["rounds"]:
         click.echo(f"  round {r['round']}: {r['points']} points, {r['piles']} new piles; {r['action']}")
     pct = round(100 * res["level"])
@@ -439,7 +451,7 @@ def extend_cmd(
             f"  {n} = {f['value']:.4g} +- {f['sd']:.2g} ({pct} % interval {f['interval'][0]:.4g} .. "
             f"{f['interval'][1]:.4g}){tag}"
         )
-    for note in res["limit_notes"]:
+    for note in res["limit_notes"] + list(res["notes"]):
         click.echo(f"  note: {note}")
     if res["converged"]:
         click.echo(

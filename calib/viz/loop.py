@@ -650,7 +650,8 @@ def extend_section(step: Step, base: dict | None = None) -> dict:
             f"{cell(num(d.get('loo_rmse_before')))} → {cell(num(d.get('loo_rmse_after')))}"
         ),
         "overdispersion": d.get("overdispersion", NA),
-        "trust-region rounds": len(d["rounds"]) if isinstance(d.get("rounds"), list) else NA,
+        "method": d.get("method", "trust"),
+        "rounds": len(d["rounds"]) if isinstance(d.get("rounds"), list) else NA,
         "runs": d.get("n_runs", NA),
     }
     facts.update(
@@ -678,6 +679,7 @@ def extend_section(step: Step, base: dict | None = None) -> dict:
                 "reasons",
                 "written",
                 "level",
+                "method",
             },
         )
     )
