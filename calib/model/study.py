@@ -91,8 +91,11 @@ _CONVENTIONS = ("paper", "bond")
 # optional sections: key -> (type, default); absent keys take the default
 _OPTIONAL: dict[str, dict[str, tuple[type, object]]] = {
     "contact": {"restitution": (str, physics.DEFAULT_RESTITUTION_MEANING)},
+    # neighbour skin in grain diameters: a cost knob that leaves the physics alone (bench/pile_cost.md)
+    "numerics": {"neighbor_skin_diameters": (float, 0.5)},
 }
 DT_FRACTION_LIMIT = 0.30
+SKIN_LIMITS = (0.05, 1.0)
 
 
 @dataclass(frozen=True)
@@ -132,6 +135,7 @@ class Study:
     source: str = ""
     # [contact] restitution: what X1, X4 and the funnel restitution mean (docs/parameters.md)
     contact: dict = field(default_factory=lambda: {"restitution": physics.DEFAULT_RESTITUTION_MEANING})
+    numerics: dict = field(default_factory=lambda: {"neighbor_skin_diameters": 0.5})
 
     # ---- derived quantities -------------------------------------------------------------
     @property
@@ -353,6 +357,9 @@ def _validate(st: Study, path: str):
         f"{path}: [simulation] timestep_fraction",
         f"{frac:g} of the Rayleigh step is unstable; use 0.1-0.2 (at most {DT_FRACTION_LIMIT})",
     )
+    skin = st.numerics["neighbor_skin_diameters"]
+    lo, hi = SKIN_LIMITS
+    _check(lo <= skin <= hi, f"{path}: [numerics] neighbor_skin_diameters", f"must lie in {lo:g}..{hi:g}")
     n = sim["n_grains"]
     _check(
         n == "auto" or (isinstance(n, int) and not isinstance(n, bool) and n >= 10),
@@ -432,6 +439,7 @@ def parse(text: str, path: str = "study.toml", root: Path | None = None) -> Stud
         effects=effects,
         source=text,
         contact=_optional(doc, "contact", path),
+        numerics=_optional(doc, "numerics", path),
     )
     _validate(st, path)
     _validate_restitution(st, path)

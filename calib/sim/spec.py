@@ -21,6 +21,7 @@ from calib.model.effects.changes import PAIRS, TYPES, apply_table, base_table
 from calib.model.seeds import design_seed, next_prime, replicate_seed, seed_triplet
 from calib.model.study import DT_FRACTION_LIMIT, PARAM_KEYS, Study, check_realised_restitution
 
+REFERENCE_SKIN = 0.5  # grain diameters: the deck's neighbour skin before [numerics]
 SPEC_VERSION = 2  # 2: settings derived after every effect; design-rule seeds (#11)
 SEED_RULES = ("design", "replicate")
 GRAVITY = 9.81
@@ -169,7 +170,10 @@ def derived_settings(study: Study, spec: RunSpec) -> dict:
         n = physics.grains_needed(spec.apparatus["platform_diameter"], d, sim["steepest_angle_deg"])
     else:
         n = study.n_grains
+    skin = study.numerics["neighbor_skin_diameters"]
     return {
+        # the neighbour skin enters only when it is not the reference 0.5: recorded runs keep their keys
+        **({"skin_diameters": skin} if skin != REFERENCE_SKIN else {}),
         "dt": dt,
         "min_radius": r_min,
         "dt_fraction_max": max(0.3, sim["timestep_fraction"] * 1.01),
@@ -343,7 +347,7 @@ def deck_context(spec: RunSpec, run_key: str) -> dict:
             "zlo": -(a["platform_thickness"] + 2 * d),
             "zhi": fill["zhi"] + 2 * d,
         },
-        "skin": 0.5 * d,
+        "skin": sim.get("skin_diameters", REFERENCE_SKIN) * d,
         "E": [m["E_snow"], m["E_membrane"], m["E_funnel"]],
         "nu": [m["nu_snow"], m["nu_membrane"], m["nu_funnel"]],
         "restitution": _pair_list(table, "restitution", 0.5),

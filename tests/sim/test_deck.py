@@ -9,6 +9,7 @@ import jinja2
 import pytest
 from helpers import DATA, set_key
 
+from calib.errors import UserError
 from calib.model.study import parse
 from calib.resources import data_dir
 from calib.sim.spec import deck_context, make_spec
@@ -287,3 +288,46 @@ def test_the_old_deck_renumbers_ids_at_checks(short_tiny, tmp_path):
     the test above can fail, and did on that deck."""
     changed = _ids_changed(short_tiny, DATA, OLD_DECK, tmp_path / "old")
     assert max(changed) > 10, changed
+
+
+# ---- [numerics] neighbor_skin_diameters: a cost knob whose absence renders today's deck --------------
+
+_FAST = "\n[numerics]\nneighbor_skin_diameters = 0.2\n"
+
+
+def _skin_line(deck: str) -> str:
+    return re.search(r"^neighbor\s+.*$", deck, flags=re.M).group(0)
+
+
+def test_absent_or_reference_skin_renders_the_reference_deck(tiny_text):
+    """No [numerics] (every recorded run) and an explicit 0.5 give the same spec, key and 0.5 d skin."""
+    spec = make_spec(parse(tiny_text))
+    assert "skin_diameters" not in spec.sim
+    same = make_spec(parse(tiny_text + "\n[numerics]\nneighbor_skin_diameters = 0.5\n"))
+    assert same.key_payload() == spec.key_payload()
+    d = 2 * spec.material["radius"]
+    assert (
+        _skin_line(render("funnel.in.j2", deck_context(spec, "K"))) == f"neighbor        {_num(0.5 * d)} bin"
+    )
+
+
+def test_skin_field_changes_the_neighbor_line_alone(tiny_text):
+    """A skin of 0.2 d changes the `neighbor` line and nothing else of the deck, and so the run key."""
+    base, fast = make_spec(parse(tiny_text)), make_spec(parse(tiny_text + _FAST))
+    a = render("funnel.in.j2", deck_context(base, "K")).splitlines()
+    b = render("funnel.in.j2", deck_context(fast, "K")).splitlines()
+    diff = [(x, y) for x, y in zip(a, b, strict=True) if x != y]
+    d = 2 * base.material["radius"]
+    assert diff == [(f"neighbor        {_num(0.5 * d)} bin", f"neighbor        {_num(0.2 * d)} bin")]
+    assert base.key("build", "digest") != fast.key("build", "digest")
+
+
+@pytest.mark.parametrize("bad", ["0.01", "1.5", '"fast"', "-0.2"])
+def test_skin_out_of_range_is_refused(tiny_text, bad):
+    with pytest.raises(UserError, match=r"\[numerics\] neighbor_skin_diameters"):
+        parse(tiny_text + f"\n[numerics]\nneighbor_skin_diameters = {bad}\n")
+
+
+def test_unknown_numerics_key_is_refused(tiny_text):
+    with pytest.raises(UserError, match=r"\[numerics\] skin: unknown key"):
+        parse(tiny_text + "\n[numerics]\nskin = 0.2\n")

@@ -1,0 +1,252 @@
+"""CPU-seconds per pile today against the fast numerics, and the angle distribution of both; writes
+bench/pile_cost.md (real LIGGGHTS piles, never a mock).
+
+Two settings of the same preset study, on the same fresh seeds (base BASE_SEED, replicate i):
+- today: timestep_fraction 0.2, neighbour skin 0.5 grain diameters (the deck every recorded run has);
+- fast:  timestep_fraction 0.3, [numerics] neighbor_skin_diameters = 0.2.
+Each pile runs in a fresh cache folder, one at a time; its CPU time is the user+sys of the mpirun process
+and its LIGGGHTS child (getrusage of the waited children around run_pile; mpirun's own start-up is
+measured once and reported). Piles are appended to bench/pile_cost.jsonl as they finish, so a stopped run
+resumes; the settings alternate pile by pile, so a cut-short run stays balanced.
+
+Run: nice -n 10 python bench/pile_cost.py [--tiny 30] [--small 8]   (about 10 + 15 CPU-minutes);
+30 small piles per setting: --small 30 (about 50 CPU-minutes more). --report-only rewrites the .md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from machine import cpu_model, loadavg  # bench/machine.py
+from scipy import stats
+
+HERE = Path(__file__).resolve().parent
+JSONL = HERE / "pile_cost.jsonl"
+REPORT = HERE / "pile_cost.md"
+BASE_SEED = 32452843  # a prime no recorded run uses: fresh piles
+SETTINGS = {
+    "today": {"timestep_fraction": 0.2, "skin": None},
+    "fast": {"timestep_fraction": 0.3, "skin": 0.2},
+}
+RESPONSES = ("sector_mean_deg", "mean_deg", "mass_kept_g", "height_mm")
+
+
+def study_text(preset: str, setting: str) -> str:
+    """The preset's study.toml with the setting's time-step fraction and neighbour skin."""
+    from calib.model.presets import study_text as preset_text
+
+    s = SETTINGS[setting]
+    text = preset_text(preset, name=f"pilecost-{preset}-{setting}")
+    text, n = re.subn(
+        r"^timestep_fraction = [0-9.]+", f"timestep_fraction = {s['timestep_fraction']}", text, flags=re.M
+    )
+    assert n == 1, "the preset's study text has no timestep_fraction line"
+    text = re.sub(r"^\[numerics\][^\[]*", "", text, flags=re.M)
+    if s["skin"] is not None:
+        text += f"\n[numerics]\nneighbor_skin_diameters = {s['skin']}\n"
+    return text
+
+
+def children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def mpirun_overhead_s() -> float:
+    """CPU of `mpirun -np 1 liggghts` on an empty deck: the fixed start-up inside every pile's figure."""
+    from calib.sim.runner import liggghts_binary, mpirun_command
+
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "in.deck").write_text("units si\n")
+        c0 = children_cpu()
+        subprocess.run(mpirun_command(1, liggghts_binary()), cwd=tmp, capture_output=True, check=False)
+        return children_cpu() - c0
+
+
+def run_one(preset: str, setting: str, i: int, work: Path) -> dict:
+    from calib.model.study import load
+    from calib.sim.runner import run_pile
+    from calib.sim.spec import make_spec
+
+    folder = work / f"{preset}-{setting}"
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "study.toml").write_text(study_text(preset, setting))
+    spec = make_spec(load(folder / "study.toml"), seed=BASE_SEED, replicate=i)
+    c0, t0 = children_cpu(), time.perf_counter()
+    res = run_pile(spec, folder / "runs")
+    cpu = children_cpu() - c0
+    obs = res.observables
+    return {
+        "preset": preset,
+        "setting": setting,
+        "replicate": i,
+        "seed": spec.seed,
+        "status": res.status,
+        "reason": res.reason,
+        "cached": res.cached,
+        "cpu_s": cpu,
+        "wall_s": time.perf_counter() - t0,
+        "steps": res.steps,
+        "dt": spec.sim["dt"],
+        "load": loadavg(),
+        **{k: obs.get(k, math.nan) for k in (*RESPONSES, "n_kept", "n_inserted")},
+    }
+
+
+def collect(counts: dict, work: Path) -> None:
+    done = {(r["preset"], r["setting"], r["replicate"]) for r in read_rows()}
+    # both presets interleaved by progress (a cut-short run has some of each)
+    plan = sorted(((i + 0.5) / n, preset, i) for preset, n in counts.items() for i in range(n))
+    for _, preset, i in plan:
+        if True:
+            order = ("today", "fast") if i % 2 == 0 else ("fast", "today")
+            for setting in order:
+                if (preset, setting, i) in done:
+                    continue
+                row = run_one(preset, setting, i, work)
+                with JSONL.open("a") as f:
+                    f.write(json.dumps(row) + "\n")
+                print(f"{preset} {setting} {i}: {row['status']} cpu {row['cpu_s']:.1f} s", file=sys.stderr)
+
+
+def read_rows() -> list[dict]:
+    if not JSONL.is_file():
+        return []
+    return [json.loads(ln) for ln in JSONL.read_text().splitlines() if ln.strip()]
+
+
+def compare(a: np.ndarray, b: np.ndarray) -> dict:
+    """fast minus today: difference of means with its Welch 95 % CI, Welch t and Kolmogorov-Smirnov p."""
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+    se = math.sqrt(va + vb)
+    dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
+    diff = b.mean() - a.mean()
+    q = stats.t.ppf(0.975, dof)
+    return {
+        "diff": diff,
+        "lo": diff - q * se,
+        "hi": diff + q * se,
+        "t_p": stats.ttest_ind(b, a, equal_var=False).pvalue,
+        "ks_p": stats.ks_2samp(b, a).pvalue,
+    }
+
+
+def preset_section(preset: str, rows: list[dict]) -> list[str]:
+    by = {
+        s: [r for r in rows if r["preset"] == preset and r["setting"] == s and not r["cached"]]
+        for s in SETTINGS
+    }
+    ok = {s: [r for r in v if r["status"] == "ok"] for s, v in by.items()}
+    if not all(ok.values()):
+        return [f"## {preset}: no measured piles yet", ""]
+    cpu = {s: np.array([r["cpu_s"] for r in v]) for s, v in by.items()}
+    steps = {s: np.array([r["steps"] for r in v]) for s, v in by.items()}
+    out = [f"## {preset} preset", ""]
+    for s, v in by.items():
+        bad = [f"{r['status']} ({r['reason'][:60]})" for r in v if r["status"] != "ok"]
+        out.append(f"- {s}: {len(v)} piles, {len(ok[s])} ok" + (f"; others: {', '.join(bad)}" if bad else ""))
+    out += [
+        "",
+        "| setting | piles | median CPU-s | IQR CPU-s | mean CPU-s (SE) | median steps |",
+        "|---|---|---|---|---|---|",
+    ]
+    for s in SETTINGS:
+        c = cpu[s]
+        se = c.std(ddof=1) / math.sqrt(len(c)) if len(c) > 1 else math.nan
+        q1, q3 = np.percentile(c, [25, 75])
+        out.append(
+            f"| {s} | {len(c)} | {np.median(c):.1f} | {q1:.1f}-{q3:.1f} | {c.mean():.1f} ({se:.1f}) "
+            f"| {np.median(steps[s]):.0f} |"
+        )
+    ratio = np.median(cpu["today"]) / np.median(cpu["fast"])
+    rng = np.random.default_rng(1)
+    boot = [
+        np.median(rng.choice(cpu["today"], len(cpu["today"])))
+        / np.median(rng.choice(cpu["fast"], len(cpu["fast"])))
+        for _ in range(4000)
+    ]
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    out += [
+        "",
+        f"**Median CPU-s today / fast: {ratio:.2f}x** (bootstrap 95 % CI {lo:.2f}-{hi:.2f}, "
+        "4,000 resamples).",
+        "",
+        "Angle distribution, fast minus today (ok piles): Welch 95 % CI of the difference of means, Welch t "
+        "and two-sample Kolmogorov-Smirnov p.",
+        "",
+        "| response | today mean (SD) | fast mean (SD) | difference | 95 % CI | Welch p | KS p |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for k in RESPONSES:
+        a = np.array([r[k] for r in ok["today"]], dtype=float)
+        b = np.array([r[k] for r in ok["fast"]], dtype=float)
+        a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+        if len(a) < 2 or len(b) < 2:
+            continue
+        c = compare(a, b)
+        out.append(
+            f"| {k} | {a.mean():.2f} ({a.std(ddof=1):.2f}) | {b.mean():.2f} ({b.std(ddof=1):.2f}) "
+            f"| {c['diff']:+.2f} | {c['lo']:+.2f} .. {c['hi']:+.2f} | {c['t_p']:.2f} | {c['ks_p']:.2f} |"
+        )
+    return [*out, ""]
+
+
+def report(overhead: float | None) -> None:
+    rows = read_rows()
+    head = (__doc__ or "").split("\n\n")[0]
+    lines = [
+        "# Cost per pile: today's numerics against the fast ones",
+        "",
+        f"Written by `bench/pile_cost.py` ({head.splitlines()[0]}). Machine: {cpu_model()}, "
+        "shared with other work (load average per pile in pile_cost.jsonl); CPU-s are user+sys, "
+        "so they depend little on the load.",
+        "",
+        "Settings: today = timestep_fraction 0.2 and neighbour skin 0.5 d; fast = timestep_fraction 0.3 and "
+        "`[numerics] neighbor_skin_diameters = 0.2`. Same seeds in both (base "
+        f"{BASE_SEED}, replicate i), fresh cache folders.",
+        "",
+    ]
+    if overhead is not None:
+        lines += [
+            f"mpirun + LIGGGHTS start-up on an empty deck: {overhead:.2f} CPU-s (inside every figure).",
+            "",
+        ]
+    for preset in ("tiny", "small"):
+        lines += preset_section(preset, rows)
+    REPORT.write_text("\n".join(lines).rstrip() + "\n" + NOTES)
+
+
+NOTES = ""  # the hand-written findings below the tables are kept in pile_cost_notes.md
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tiny", type=int, default=30, help="tiny piles per setting")
+    ap.add_argument("--small", type=int, default=8, help="small piles per setting (30 for the full count)")
+    ap.add_argument("--work", type=Path, default=None, help="cache folder (default: a new temporary one)")
+    ap.add_argument("--report-only", action="store_true", help="rewrite the .md from pile_cost.jsonl")
+    args = ap.parse_args()
+    global NOTES
+    notes = HERE / "pile_cost_notes.md"
+    NOTES = "\n" + notes.read_text() if notes.is_file() else ""
+    if args.report_only:
+        report(None)
+        return
+    work = args.work or Path(tempfile.mkdtemp(prefix="pilecost-"))
+    overhead = mpirun_overhead_s()
+    collect({"tiny": args.tiny, "small": args.small}, work)
+    report(overhead)
+
+
+if __name__ == "__main__":
+    main()
