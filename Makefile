@@ -75,6 +75,7 @@ bench: install
 	$(VPY) bench/bench_dem_outline.py
 	$(VPY) bench/bench_calibrate.py
 	$(VPY) bench/bench_diagnose_calibration.py
+	$(VPY) bench/pile_cost.py
 
 # Repeat README's two commands on a fresh debootstrapped Debian 12 root (needs root; takes minutes).
 # FRESH_ARGS=--demo also runs make demo there (most of an hour); see tools/fresh_debian_check.sh --help.

@@ -6,8 +6,9 @@ Two settings of the same preset study, on the same fresh seeds (base BASE_SEED, 
 - fast:  timestep_fraction 0.3, [numerics] neighbor_skin_diameters = 0.2.
 Each pile runs in a fresh cache folder, one at a time; its CPU time is the user+sys of the mpirun process
 and its LIGGGHTS child (getrusage of the waited children around run_pile; mpirun's own start-up is
-measured once and reported). Piles are appended to bench/pile_cost.jsonl as they finish, so a stopped run
-resumes; the settings alternate pile by pile, so a cut-short run stays balanced.
+measured once and reported). Piles are appended to bench/pile_cost.jsonl as they finish (--resume keeps
+the piles already there); the settings alternate pile by pile and the presets interleave, so a cut-short
+run stays balanced.
 
 Run: nice -n 10 python bench/pile_cost.py [--tiny 30] [--small 8]   (about 10 + 15 CPU-minutes);
 30 small piles per setting: --small 30 (about 50 CPU-minutes more). --report-only rewrites the .md.
@@ -226,7 +227,39 @@ def report(overhead: float | None) -> None:
     REPORT.write_text("\n".join(lines).rstrip() + "\n" + NOTES)
 
 
-NOTES = ""  # the hand-written findings below the tables are kept in pile_cost_notes.md
+NOTES = """
+## Where a pile's CPU goes (profile of today's deck)
+
+LIGGGHTS' timing breakdown (log.liggghts, summed over a pile's `run` commands; one small pile, seed
+15485863, X at the preset's values, 1,860 grains, 115,762 steps):
+
+| phase | steps | share of loop time | Pair | Neigh | Comm | Output | Other (fixes: mesh walls, integration) |
+|---|---|---|---|---|---|---|---|
+| fill (outlet closed) | 35,436 | 46 % | 64 % | 0.7 % | 0.1 % | 0.2 % | 35 % |
+| discharge + settle | 80,325 | 54 % | 61 % | 1.7 % | 0.1 % | 0.1 % | 37 % |
+
+Tiny pile (480 grains): Pair 46-48 %, Neigh < 1 %, Output 0.13-0.15 %, Other 52 % per chunk.
+What that says about each lever:
+- thermo / `fix print` / dumps: Output is at most 0.2 %; the runner needs series.txt (discharge time), the
+  SNOWCAL check lines and the final dumps, and nothing else is written: no lever.
+- `neigh_modify` every/delay/check and binning: Neigh is at most 1.7 %; 1-96 list builds per chunk: no lever
+  on its own.
+- the neighbour skin: 0.5 d makes every pair and wall neighbour list reach 1.5 d past contact, and Pair is
+  61-64 % of the time (the contact law is hertz + sjkr + epsd2, off LIGGGHTS' whitelist: the unoptimised
+  template). Same deck, skin only (one pile each, same seed): fill + one chunk of the small pile 24.8 -> 20.0
+  CPU-s at 0.2 d (1.24x); tiny pile 1.43e-4 -> 1.15e-4 CPU-s per step at 0.2 d (1.24x), 1.21e-4 at 0.1 d
+  (more list builds eat the gain). The skin changes no force: it decides which pairs are tested.
+- the time step: 0.2 -> 0.3 of the Rayleigh step (the study's own limit, DT_FRACTION_LIMIT) is 1.5x fewer
+  steps for the same simulated seconds; with the skin 0.2 d the larger step costs more list builds per step.
+- the settle/stop rule: the check every 0.04 s stops the small pile one chunk after the last grain left the
+  platform (on-platform count 1,198 -> 1,197 over the last two chunks, settled at 0.98 s; min_time_s 0.6 s
+  does not bind, on tiny neither): at most one chunk (about 2 % of a pile) to gain. Left as it is.
+- the fill: the bed in the closed funnel is at rest (kinetic energy < 1e-10 J) from 0.23 s of the 0.30 s
+  fill_time_s of the small preset: about 10 % of a small pile runs on a resting bed. fill_time_s is a study
+  value that sets the state at release (a physics choice); not changed here, a candidate (0.24 s) for a
+  study of its own.
+- `run` chunks: 12-19 per pile, each re-neighbours once: included in the Neigh share above.
+"""
 
 
 def main() -> None:
@@ -234,14 +267,14 @@ def main() -> None:
     ap.add_argument("--tiny", type=int, default=30, help="tiny piles per setting")
     ap.add_argument("--small", type=int, default=8, help="small piles per setting (30 for the full count)")
     ap.add_argument("--work", type=Path, default=None, help="cache folder (default: a new temporary one)")
+    ap.add_argument("--resume", action="store_true", help="keep the piles already in pile_cost.jsonl")
     ap.add_argument("--report-only", action="store_true", help="rewrite the .md from pile_cost.jsonl")
     args = ap.parse_args()
-    global NOTES
-    notes = HERE / "pile_cost_notes.md"
-    NOTES = "\n" + notes.read_text() if notes.is_file() else ""
     if args.report_only:
         report(None)
         return
+    if not args.resume:
+        JSONL.unlink(missing_ok=True)
     work = args.work or Path(tempfile.mkdtemp(prefix="pilecost-"))
     overhead = mpirun_overhead_s()
     collect({"tiny": args.tiny, "small": args.small}, work)
