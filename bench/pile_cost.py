@@ -3,15 +3,19 @@ bench/pile_cost.md (real LIGGGHTS piles, never a mock).
 
 Two settings of the same preset study, on the same fresh seeds (base BASE_SEED, replicate i):
 - today: timestep_fraction 0.2, neighbour skin 0.5 grain diameters (the deck every recorded run has);
-- fast:  timestep_fraction 0.3, [numerics] neighbor_skin_diameters = 0.2.
+- skin:  [numerics] neighbor_skin_diameters = 0.2 alone (no force changes: which pairs are tested);
+- fast:  timestep_fraction 0.3 and the skin 0.2.
 Each pile runs in a fresh cache folder, one at a time; its CPU time is the user+sys of the mpirun process
 and its LIGGGHTS child (getrusage of the waited children around run_pile; mpirun's own start-up is
 measured once and reported). Piles are appended to bench/pile_cost.jsonl as they finish (--resume keeps
 the piles already there); the settings alternate pile by pile and the presets interleave, so a cut-short
 run stays balanced.
 
-Run: nice -n 10 python bench/pile_cost.py [--tiny 30] [--small 8]   (about 10 + 15 CPU-minutes);
-30 small piles per setting: --small 30 (about 50 CPU-minutes more). --report-only rewrites the .md.
+Run: nice -n 10 python bench/pile_cost.py [--tiny 30] [--small 8] [--settings today,skin,fast]
+(about 15 + 25 CPU-minutes); 30 small piles per setting: --small 30 (about 60 CPU-minutes more);
+--resume adds to the piles in pile_cost.jsonl, --report-only rewrites the .md from them.
+The recorded run: --tiny 30 --small 8 (cut at 20 tiny and 5 small per setting by the deadline), then
+--resume --settings today,skin --tiny 30 --small 0.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ REPORT = HERE / "pile_cost.md"
 BASE_SEED = 32452843  # a prime no recorded run uses: fresh piles
 SETTINGS = {
     "today": {"timestep_fraction": 0.2, "skin": None},
+    "skin": {"timestep_fraction": 0.2, "skin": 0.2},
     "fast": {"timestep_fraction": 0.3, "skin": 0.2},
 }
 RESPONSES = ("sector_mean_deg", "mean_deg", "mass_kept_g", "height_mm")
@@ -104,13 +109,14 @@ def run_one(preset: str, setting: str, i: int, work: Path) -> dict:
     }
 
 
-def collect(counts: dict, work: Path) -> None:
+def collect(counts: dict, work: Path, settings: tuple[str, ...]) -> None:
     done = {(r["preset"], r["setting"], r["replicate"]) for r in read_rows()}
     # both presets interleaved by progress (a cut-short run has some of each)
     plan = sorted(((i + 0.5) / n, preset, i) for preset, n in counts.items() for i in range(n))
     for _, preset, i in plan:
         if True:
-            order = ("today", "fast") if i % 2 == 0 else ("fast", "today")
+            k = i % len(settings)
+            order = settings[k:] + settings[:k]
             for setting in order:
                 if (preset, setting, i) in done:
                     continue
@@ -147,73 +153,84 @@ def preset_section(preset: str, rows: list[dict]) -> list[str]:
         s: [r for r in rows if r["preset"] == preset and r["setting"] == s and not r["cached"]]
         for s in SETTINGS
     }
+    by = {s: v for s, v in by.items() if v}
     ok = {s: [r for r in v if r["status"] == "ok"] for s, v in by.items()}
-    if not all(ok.values()):
-        return [f"## {preset}: no measured piles yet", ""]
+    if "today" not in ok or len(ok) < 2:
+        return [f"## {preset}: no measured piles of two settings yet", ""]
     cpu = {s: np.array([r["cpu_s"] for r in v]) for s, v in by.items()}
-    steps = {s: np.array([r["steps"] for r in v]) for s, v in by.items()}
     out = [f"## {preset} preset", ""]
     for s, v in by.items():
         bad = [f"{r['status']} ({r['reason'][:60]})" for r in v if r["status"] != "ok"]
         out.append(f"- {s}: {len(v)} piles, {len(ok[s])} ok" + (f"; others: {', '.join(bad)}" if bad else ""))
     out += [
         "",
-        "| setting | piles | median CPU-s | IQR CPU-s | mean CPU-s (SE) | median steps |",
-        "|---|---|---|---|---|---|",
+        "| setting | piles | median CPU-s | IQR CPU-s | mean CPU-s (SE) | median steps | today / setting "
+        "(median CPU-s, bootstrap 95 % CI) |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for s in SETTINGS:
-        c = cpu[s]
+    for s, c in cpu.items():
         se = c.std(ddof=1) / math.sqrt(len(c)) if len(c) > 1 else math.nan
         q1, q3 = np.percentile(c, [25, 75])
+        steps = np.median([r["steps"] for r in by[s]])
         out.append(
             f"| {s} | {len(c)} | {np.median(c):.1f} | {q1:.1f}-{q3:.1f} | {c.mean():.1f} ({se:.1f}) "
-            f"| {np.median(steps[s]):.0f} |"
+            f"| {steps:.0f} | {_ratio(cpu['today'], c)} |"
         )
-    ratio = np.median(cpu["today"]) / np.median(cpu["fast"])
+    for s in ok:
+        if s != "today":
+            out += _shift_table(s, ok["today"], ok[s])
+    return [*out, ""]
+
+
+def _ratio(today: np.ndarray, other: np.ndarray) -> str:
+    """Median CPU-s today over the setting's, with a bootstrap 95 % CI (4,000 resamples)."""
     rng = np.random.default_rng(1)
     boot = [
-        np.median(rng.choice(cpu["today"], len(cpu["today"])))
-        / np.median(rng.choice(cpu["fast"], len(cpu["fast"])))
+        np.median(rng.choice(today, len(today))) / np.median(rng.choice(other, len(other)))
         for _ in range(4000)
     ]
     lo, hi = np.percentile(boot, [2.5, 97.5])
-    out += [
+    return f"**{np.median(today) / np.median(other):.2f}x** ({lo:.2f}-{hi:.2f})"
+
+
+def _shift_table(setting: str, today: list[dict], other: list[dict]) -> list[str]:
+    out = [
         "",
-        f"**Median CPU-s today / fast: {ratio:.2f}x** (bootstrap 95 % CI {lo:.2f}-{hi:.2f}, "
-        "4,000 resamples).",
+        f"{setting} minus today ({len(other)} and {len(today)} ok piles): Welch 95 % CI of the difference of "
+        "means, Welch t and two-sample Kolmogorov-Smirnov p.",
         "",
-        "Angle distribution, fast minus today (ok piles): Welch 95 % CI of the difference of means, Welch t "
-        "and two-sample Kolmogorov-Smirnov p.",
-        "",
-        "| response | today mean (SD) | fast mean (SD) | difference | 95 % CI | Welch p | KS p |",
+        f"| response | today mean (SD) | {setting} mean (SD) | difference | 95 % CI | Welch p | KS p |",
         "|---|---|---|---|---|---|---|",
     ]
     for k in RESPONSES:
-        a = np.array([r[k] for r in ok["today"]], dtype=float)
-        b = np.array([r[k] for r in ok["fast"]], dtype=float)
+        a = np.array([r[k] for r in today], dtype=float)
+        b = np.array([r[k] for r in other], dtype=float)
         a, b = a[np.isfinite(a)], b[np.isfinite(b)]
         if len(a) < 2 or len(b) < 2:
             continue
         c = compare(a, b)
         out.append(
             f"| {k} | {a.mean():.2f} ({a.std(ddof=1):.2f}) | {b.mean():.2f} ({b.std(ddof=1):.2f}) "
-            f"| {c['diff']:+.2f} | {c['lo']:+.2f} .. {c['hi']:+.2f} | {c['t_p']:.2f} | {c['ks_p']:.2f} |"
+            f"| {c['diff']:+.2f} | {c['lo']:+.2f} .. {c['hi']:+.2f} | {c['t_p']:.3f} | {c['ks_p']:.3f} |"
         )
-    return [*out, ""]
+    return out
 
 
 def report(overhead: float | None) -> None:
     rows = read_rows()
-    head = (__doc__ or "").split("\n\n")[0]
     lines = [
-        "# Cost per pile: today's numerics against the fast ones",
+        "# Cost per pile: today's numerics against cheaper ones",
         "",
-        f"Written by `bench/pile_cost.py` ({head.splitlines()[0]}). Machine: {cpu_model()}, "
-        "shared with other work (load average per pile in pile_cost.jsonl); CPU-s are user+sys, "
-        "so they depend little on the load.",
+        "Written by `nice -n 10 python bench/pile_cost.py` (real LIGGGHTS piles, one at a time). "
+        f"Machine: {cpu_model()}, "
+        "shared with other work (load average 4-13 on 2 cores, per pile in pile_cost.jsonl); scipy's KS "
+        "falls back to its asymptotic p where the exact one fails. CPU-s are "
+        "user+sys, yet a loaded machine inflates them (a small pile of today's deck: 5.2e-4 CPU-s per step "
+        "at load 4, 7.3e-4 at load 12); the settings alternate pile by pile, so all see the same load.",
         "",
-        "Settings: today = timestep_fraction 0.2 and neighbour skin 0.5 d; fast = timestep_fraction 0.3 and "
-        "`[numerics] neighbor_skin_diameters = 0.2`. Same seeds in both (base "
+        "Settings: today = timestep_fraction 0.2 and neighbour skin 0.5 d; skin = "
+        "`[numerics] neighbor_skin_diameters = 0.2` alone; fast = timestep_fraction 0.3 and that skin. "
+        "Same seeds in every setting (base "
         f"{BASE_SEED}, replicate i), fresh cache folders.",
         "",
     ]
@@ -228,6 +245,24 @@ def report(overhead: float | None) -> None:
 
 
 NOTES = """
+## What this run found (2026-12-20, counts as in the tables above)
+
+- **No setting reaches 1.5x at a distribution shown unchanged.** Nothing changes in the presets; the
+  `[numerics] neighbor_skin_diameters` field is there for a study that wants it.
+- fast (timestep_fraction 0.3 + skin 0.2 d): small piles 1.86x fewer median CPU-s (5 + 5 piles, CI 1.58-2.07),
+  tiny 1.50x (median of the 20 same-seed pairs run side by side; 1.48x ratio of medians). Angles show no
+  shift (tiny sector_mean_deg +0.90 deg, CI -0.42 .. +2.22; small +1.08, CI -2.95 .. +5.11), but the tiny
+  piles come out lower: height_mm -0.62 mm (CI -1.19 .. -0.05, Welch p 0.035; -0.95 mm, p 0.004 against
+  the 20 today piles run beside them) and mass_kept_g -0.05 g (p 0.05). The larger step changes the
+  physics (damping per step, the epsd2 rolling spring): not shipped.
+- skin alone (0.2 d, no force changes): tiny 1.17x (the 10 same-seed pairs run side by side; 1.09x against
+  today piles run an hour earlier at a higher load), no shift in any response (30 + 30 piles: sector_mean_deg
+  +0.21 deg, CI -1.33 .. +1.74; height -0.28 mm, CI -0.75 .. +0.19). Far from 1.5x on its own.
+- CPU figures of piles run at different times are not comparable here (the load went from 13 to 6 during the
+  run and tiny today piles fell from 11 to 9 CPU-s); the ratios above pair piles run side by side.
+- Not run for lack of CPU before the deadline: small piles of the skin setting, 30 small per setting
+  (`--small 30`), and a time-step fraction between (0.25 with the skin: about 1.5x if the step scales).
+
 ## Where a pile's CPU goes (profile of today's deck)
 
 LIGGGHTS' timing breakdown (log.liggghts, summed over a pile's `run` commands; one small pile, seed
@@ -267,17 +302,20 @@ def main() -> None:
     ap.add_argument("--tiny", type=int, default=30, help="tiny piles per setting")
     ap.add_argument("--small", type=int, default=8, help="small piles per setting (30 for the full count)")
     ap.add_argument("--work", type=Path, default=None, help="cache folder (default: a new temporary one)")
+    ap.add_argument(
+        "--settings", default="today,skin,fast", help="comma-separated, of " + ", ".join(SETTINGS)
+    )
     ap.add_argument("--resume", action="store_true", help="keep the piles already in pile_cost.jsonl")
     ap.add_argument("--report-only", action="store_true", help="rewrite the .md from pile_cost.jsonl")
     args = ap.parse_args()
     if args.report_only:
-        report(None)
+        report(mpirun_overhead_s())
         return
     if not args.resume:
         JSONL.unlink(missing_ok=True)
     work = args.work or Path(tempfile.mkdtemp(prefix="pilecost-"))
     overhead = mpirun_overhead_s()
-    collect({"tiny": args.tiny, "small": args.small}, work)
+    collect({"tiny": args.tiny, "small": args.small}, work, tuple(args.settings.split(",")))
     report(overhead)
 
 
