@@ -6,8 +6,9 @@ with the same number of fresh piles (replicate indices no design uses). Per meth
 median and IQR of piles spent, the verified error |mean - target|, the share of repeats whose 95 % CI
 covers the target, and wall time; and the paired difference of verified errors with its 95 % CI.
 
-    python bench/sample_efficiency.py --preset tiny --repeats 10           # writes bench/sample_efficiency.md
-    python bench/sample_efficiency.py --preset small --repeats 3 --methods seek,grainlearning
+    nice -n 10 python bench/sample_efficiency.py --preset tiny --repeats 10    # appends to the results JSONL
+    nice -n 10 python bench/sample_efficiency.py --preset small --repeats 3 --methods seek,grainlearning
+    python bench/sample_efficiency.py --table-only                          # the tables of what finished
 
 GrainLearning 2.0.5 (PyPI) is a benchmark peer, not a dependency: it runs in its own virtual environment
 (--gl-python, default /tmp/glvenv/bin/python; `python3 -m venv /tmp/glvenv && /tmp/glvenv/bin/pip install
@@ -128,7 +129,16 @@ def run_grainlearning(study_file: Path, args) -> dict:
     if proc.returncode != 0 or not out.is_file():
         return {"ok": False, "why": (proc.stderr.strip().splitlines() or ["failed"])[-1], "wall_s": wall}
     res = json.loads(out.read_text())
-    return {"ok": True, "answer": {"X0": res["X0"]}, "reached": None, "piles": res["piles"], "wall_s": wall}
+    # the answer: the final iteration's posterior mean (GrainLearning's estimated_params); on noisy piles it
+    # beats the single most probable sample (a synthetic check is in bench/sample_efficiency.md)
+    return {
+        "ok": True,
+        "answer": {"X0": res["X0_mean"]},
+        "reached": None,
+        "piles": res["piles"],
+        "wall_s": wall,
+        "gl": res,
+    }
 
 
 def verify(study_file: Path, answer: dict, n: int, jobs: int) -> dict:
@@ -158,6 +168,7 @@ def verify(study_file: Path, answer: dict, n: int, jobs: int) -> dict:
 
 
 def one(method: str, preset: str, repeat: int, args) -> dict:
+    """One whole procedure of one method, then its verification; a finished row is kept in its folder."""
     folder = WORK / preset / f"r{repeat:02d}" / method
     done = folder / "bench_row.json"
     if done.is_file():
@@ -169,7 +180,7 @@ def one(method: str, preset: str, repeat: int, args) -> dict:
         row = run_cli_route(study_file, method, args.jobs)
     if row["ok"]:
         row["verification"] = verify(study_file, row["answer"], args.verify, args.jobs)
-    row.update(method=method, preset=preset, repeat=repeat)
+    row.update(method=method, preset=preset, repeat=repeat, finished=time.strftime("%Y-%m-%dT%H:%M:%SZ"))
     done.write_text(json.dumps(row, indent=1, default=float))
     return row
 
@@ -177,82 +188,113 @@ def one(method: str, preset: str, repeat: int, args) -> dict:
 METHODS = ("seek", "paper", "grainlearning")
 
 
-def quartiles(x) -> str:
-    x = np.asarray([v for v in x if np.isfinite(v)], float)
+def load_rows(path: Path) -> list[dict]:
+    """The finished repeats in the results JSONL (the last line wins for one method, preset, repeat)."""
+    rows = {}
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            if line.strip():
+                r = json.loads(line)
+                rows[(r["method"], r["preset"], r["repeat"])] = r
+    return list(rows.values())
+
+
+def append_row(path: Path, row: dict) -> None:
+    with open(path, "a") as fh:  # one line per finished repeat: a partial run still yields a table
+        fh.write(json.dumps(row, default=float) + "\n")
+
+
+def quartiles(x, fmt: str = ".3g") -> str:
+    x = np.asarray([v for v in x if v is not None and np.isfinite(v)], float)
     if not len(x):
         return "–"
     q1, q2, q3 = np.percentile(x, [25, 50, 75])
-    return f"{q2:.3g} ({q1:.3g}–{q3:.3g})"
+    return f"{q2:{fmt}} ({q1:{fmt}}–{q3:{fmt}})"
+
+
+def paired_bootstrap(d: np.ndarray, n_boot: int = 20000, seed: int = 1) -> tuple[float, float]:
+    """95 % percentile bootstrap CI of the mean paired difference (resampling repeats)."""
+    rng = np.random.default_rng(seed)
+    means = d[rng.integers(0, len(d), size=(n_boot, len(d)))].mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
+def verified(r: dict) -> bool:
+    return bool(r.get("ok")) and r.get("verification", {}).get("n_ok", 0) >= 2
 
 
 def table(rows: list[dict], preset: str, methods) -> list[str]:
     out = [
         f"### {preset} preset, target {TARGETS[preset]:g} deg",
         "",
-        "| method | repeats (answered) | piles: median (IQR) | verified error deg: median (IQR) | "
-        "95 % CI covers target | verification SEM deg (median) | wall s: median |",
+        "| method | repeats run (answered, verified) | piles spent: median (IQR) | "
+        "verified error deg: median (IQR) | 95 % CI covers target | verification SEM deg: median | "
+        "wall s: median (IQR) |",
         "|---|---|---|---|---|---|---|",
     ]
     err = {}
     for m in methods:
         rs = [r for r in rows if r["method"] == m and r["preset"] == preset]
-        ok = [r for r in rs if r["ok"] and r["verification"]["n_ok"] >= 2]
+        ok = [r for r in rs if verified(r)]
         err[m] = {r["repeat"]: r["verification"]["error_deg"] for r in ok}
         cov = sum(r["verification"]["covers"] for r in ok)
+        answered = sum(bool(r.get("ok")) for r in rs)
         out.append(
-            f"| {m} | {len(rs)} ({len(ok)}) | {quartiles([r['piles'] for r in ok])} | "
-            f"{quartiles([r['verification']['error_deg'] for r in ok])} | {cov} of {len(ok)} | "
-            f"{quartiles([r['verification']['sem_deg'] for r in ok])} | "
-            f"{quartiles([r['wall_s'] for r in rs])} |"
+            f"| {m} | {len(rs)} ({answered}, {len(ok)}) | {quartiles([r['piles'] for r in ok])} | "
+            f"{quartiles([r['verification']['error_deg'] for r in ok], '.2f')} | {cov} of {len(ok)} | "
+            f"{quartiles([r['verification']['sem_deg'] for r in ok], '.2f').split(' ')[0]} | "
+            f"{quartiles([r['wall_s'] for r in rs], '.0f')} |"
         )
+        for r in rs:
+            if not r.get("ok"):
+                out.append(f"|  | repeat {r['repeat']} gave no answer: {r.get('why', '?')[:90]} | | | | | |")
     if "seek" in err:
-        out += ["", "Paired difference of verified errors (other − seek), same repeat index:", ""]
+        out += [
+            "",
+            "Paired difference of verified errors (seek − other), same repeat index, mean over pairs:",
+            "",
+        ]
         for m in methods:
-            if m == "seek":
+            common = sorted(set(err["seek"]) & set(err.get(m, {}))) if m != "seek" else []
+            if len(common) < 2:
                 continue
-            common = sorted(set(err["seek"]) & set(err[m]))
-            d = np.array([err[m][k] - err["seek"][k] for k in common])
-            if len(d) >= 2:
-                h = stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / math.sqrt(len(d))
-                out.append(
-                    f"- {m} − seek: {d.mean():+.2f} deg, 95 % CI {d.mean() - h:+.2f} .. {d.mean() + h:+.2f} "
-                    f"({len(d)} pairs)"
-                )
+            d = np.array([err["seek"][k] - err[m][k] for k in common])
+            lo, hi = paired_bootstrap(d)
+            verdict = "excludes zero" if lo > 0 or hi < 0 else "includes zero"
+            out.append(
+                f"- seek − {m}: {d.mean():+.2f} deg, 95 % bootstrap CI {lo:+.2f} .. {hi:+.2f} "
+                f"({len(d)} pairs; {verdict})"
+            )
     return out + [""]
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", choices=sorted(TARGETS), default="tiny")
-    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--repeats", type=int, default=10, help="repeats 0..N-1 (finished ones are skipped)")
+    ap.add_argument("--first-repeat", type=int, default=0)
     ap.add_argument("--methods", default=",".join(METHODS))
-    ap.add_argument("--verify", type=int, default=8, help="fresh verification piles per answer")
-    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--verify", type=int, default=10, help="fresh verification piles per answer")
+    ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--gl-python", default="/tmp/glvenv/bin/python")
     ap.add_argument("--gl-iterations", type=int, default=3)
     ap.add_argument("--gl-samples", type=int, default=8)
-    ap.add_argument("--out", default=str(ROOT / "bench" / "sample_efficiency.md"))
+    ap.add_argument("--results", default=str(ROOT / "bench" / "sample_efficiency.jsonl"))
+    ap.add_argument("--table-only", action="store_true", help="print the tables of the results JSONL")
     args = ap.parse_args()
+    results = Path(args.results)
     methods = [m for m in args.methods.split(",") if m]
-    rows = [one(m, args.preset, r, args) for r in range(args.repeats) for m in methods]
-    every = [json.loads(p.read_text()) for p in sorted(WORK.glob("*/r*/*/bench_row.json"))]
-    lines = [
-        "# Sample efficiency: seek, the paper's route and GrainLearning on one study",
-        "",
-        f"Made by `python bench/sample_efficiency.py` ({time.strftime('%Y-%m-%d')}); {cpu_model()}, "
-        f"load {loadavg()}.",
-        f"Verification: {args.verify} fresh piles per answer (replicates {VERIFY_REPLICATE}+); free "
-        "parameter X0 for seek and GrainLearning; the paper's route screens all seven and calibrates what "
-        "its PB finds.",
-        f"GrainLearning: {args.gl_iterations} iterations x {args.gl_samples} samples, X0 over the study's "
-        "box.",
-        "",
-    ]
+    if not args.table_only:
+        have = {(r["method"], r["preset"], r["repeat"]) for r in load_rows(results)}
+        for rep in range(args.first_repeat, args.repeats):
+            for m in methods:
+                if (m, args.preset, rep) not in have:
+                    append_row(results, one(m, args.preset, rep, args))
+    every = load_rows(results)
     for preset in sorted({r["preset"] for r in every}):
-        lines += table(every, preset, [m for m in METHODS if any(r["method"] == m for r in every)])
-    Path(args.out).write_text("\n".join(lines))
-    print("\n".join(lines))
-    return rows
+        print("\n".join(table(every, preset, [m for m in METHODS if any(r["method"] == m for r in every)])))
+    print(f"{cpu_model()}, load {loadavg()}")
 
 
 if __name__ == "__main__":
