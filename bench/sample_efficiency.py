@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -188,6 +189,19 @@ def one(method: str, preset: str, repeat: int, args) -> dict:
 METHODS = ("seek", "paper", "grainlearning")
 
 
+def claim(method: str, preset: str, repeat: int) -> bool:
+    """Whether this process may run the repeat: no other live stream is running it (a marker file)."""
+    folder = WORK / preset / f"r{repeat:02d}" / method
+    folder.mkdir(parents=True, exist_ok=True)
+    mark = folder / "claimed_by"
+    if mark.is_file():
+        pid = int(mark.read_text() or 0)
+        if pid != os.getpid() and Path(f"/proc/{pid}").exists():
+            return False
+    mark.write_text(str(os.getpid()))
+    return True
+
+
 def load_rows(path: Path) -> list[dict]:
     """The finished repeats in the results JSONL (the last line wins for one method, preset, repeat)."""
     rows = {}
@@ -212,12 +226,18 @@ def quartiles(x, fmt: str = ".3g") -> str:
     return f"{q2:{fmt}} ({q1:{fmt}}–{q3:{fmt}})"
 
 
-def paired_bootstrap(d: np.ndarray, n_boot: int = 20000, seed: int = 1) -> tuple[float, float]:
-    """95 % percentile bootstrap CI of the mean paired difference (resampling repeats)."""
+def bootstrap_difference(a, b, n_boot: int = 20000, seed: int = 1) -> tuple[float, float, float]:
+    """Mean(a) - mean(b) and its 95 % percentile bootstrap CI, resampling each method's repeats.
+
+    Unpaired: the methods share no pile and no seed, so repeat k of one method has nothing in common
+    with repeat k of another; pairing by index would be arbitrary.
+    """
+    a, b = np.asarray(a, float), np.asarray(b, float)
     rng = np.random.default_rng(seed)
-    means = d[rng.integers(0, len(d), size=(n_boot, len(d)))].mean(axis=1)
-    lo, hi = np.percentile(means, [2.5, 97.5])
-    return float(lo), float(hi)
+    da = a[rng.integers(0, len(a), size=(n_boot, len(a)))].mean(axis=1)
+    db = b[rng.integers(0, len(b), size=(n_boot, len(b)))].mean(axis=1)
+    lo, hi = np.percentile(da - db, [2.5, 97.5])
+    return float(a.mean() - b.mean()), float(lo), float(hi)
 
 
 def verified(r: dict) -> bool:
@@ -250,21 +270,15 @@ def table(rows: list[dict], preset: str, methods) -> list[str]:
             if not r.get("ok"):
                 out.append(f"|  | repeat {r['repeat']} gave no answer: {r.get('why', '?')[:90]} | | | | | |")
     if "seek" in err:
-        out += [
-            "",
-            "Paired difference of verified errors (seek − other), same repeat index, mean over pairs:",
-            "",
-        ]
+        out += ["", "Difference of mean verified errors, seek − other (unpaired bootstrap over repeats):", ""]
         for m in methods:
-            common = sorted(set(err["seek"]) & set(err.get(m, {}))) if m != "seek" else []
-            if len(common) < 2:
+            if m == "seek" or len(err.get(m, {})) < 2 or len(err["seek"]) < 2:
                 continue
-            d = np.array([err["seek"][k] - err[m][k] for k in common])
-            lo, hi = paired_bootstrap(d)
+            d, lo, hi = bootstrap_difference(list(err["seek"].values()), list(err[m].values()))
             verdict = "excludes zero" if lo > 0 or hi < 0 else "includes zero"
             out.append(
-                f"- seek − {m}: {d.mean():+.2f} deg, 95 % bootstrap CI {lo:+.2f} .. {hi:+.2f} "
-                f"({len(d)} pairs; {verdict})"
+                f"- seek − {m}: {d:+.2f} deg, 95 % CI {lo:+.2f} .. {hi:+.2f} "
+                f"({len(err['seek'])} and {len(err[m])} repeats; the CI {verdict})"
             )
     return out + [""]
 
@@ -274,6 +288,7 @@ def main():
     ap.add_argument("--preset", choices=sorted(TARGETS), default="tiny")
     ap.add_argument("--repeats", type=int, default=10, help="repeats 0..N-1 (finished ones are skipped)")
     ap.add_argument("--first-repeat", type=int, default=0)
+    ap.add_argument("--reverse", action="store_true", help="repeats from the last down (a second stream)")
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--verify", type=int, default=10, help="fresh verification piles per answer")
     ap.add_argument("--jobs", type=int, default=1)
@@ -286,10 +301,11 @@ def main():
     results = Path(args.results)
     methods = [m for m in args.methods.split(",") if m]
     if not args.table_only:
-        have = {(r["method"], r["preset"], r["repeat"]) for r in load_rows(results)}
-        for rep in range(args.first_repeat, args.repeats):
+        order = range(args.first_repeat, args.repeats)
+        for rep in reversed(order) if args.reverse else order:
             for m in methods:
-                if (m, args.preset, rep) not in have:
+                have = {(r["method"], r["preset"], r["repeat"]) for r in load_rows(results)}
+                if (m, args.preset, rep) not in have and claim(m, args.preset, rep):
                     append_row(results, one(m, args.preset, rep, args))
     every = load_rows(results)
     for preset in sorted({r["preset"] for r in every}):
