@@ -274,11 +274,17 @@ def table(rows: list[dict], preset: str, methods) -> list[str]:
         for m in methods:
             if m == "seek" or len(err.get(m, {})) < 2 or len(err["seek"]) < 2:
                 continue
-            d, lo, hi = bootstrap_difference(list(err["seek"].values()), list(err[m].values()))
+            a, b = list(err["seek"].values()), list(err[m].values())
+            d, lo, hi = bootstrap_difference(a, b)
             verdict = "excludes zero" if lo > 0 or hi < 0 else "includes zero"
+            w = stats.ttest_ind(a, b, equal_var=False).confidence_interval(0.95)
+            few = (
+                " — too few repeats: a bootstrap CI understates the spread" if min(len(a), len(b)) < 5 else ""
+            )
             out.append(
-                f"- seek − {m}: {d:+.2f} deg, 95 % CI {lo:+.2f} .. {hi:+.2f} "
-                f"({len(err['seek'])} and {len(err[m])} repeats; the CI {verdict})"
+                f"- seek − {m}: {d:+.2f} deg, 95 % bootstrap CI {lo:+.2f} .. {hi:+.2f} "
+                f"({len(a)} and {len(b)} repeats; the CI {verdict}{few}); Welch t 95 % CI "
+                f"{w.low:+.2f} .. {w.high:+.2f}"
             )
     return out + [""]
 
