@@ -41,12 +41,14 @@ REPLICATE0 = 3000  # GrainLearning's piles: replicate indices of their own
 # normalisation 0/0 (NaN into scikit-learn); 100 keeps every sample of weight >= 1/800
 EXPAND = 100
 _regenerate = GaussianMixtureModel.regenerate_params
+GUARD_CAUGHT: list[bool] = []  # per resampling: did GrainLearning store an invalid num_samples_max
 
 
 def guarded_regenerate(self, weight, system):
     """GrainLearning's resampling with its sample-count bookkeeping kept valid (see the module docstring)."""
     system.num_samples_max = max(int(system.num_samples_max), int(system.num_samples))
     new = _regenerate(self, weight, system)
+    GUARD_CAUGHT.append(int(system.num_samples_max) < int(system.num_samples))
     system.num_samples_max = max(int(system.num_samples_max), int(system.num_samples))
     for _ in range(100):
         if len(new) >= system.num_samples:
@@ -119,8 +121,9 @@ def calibrate(study: str, iterations: int, samples: int, jobs: int, piles_python
         calib.system.set_sim_data(np.array(y, float).reshape(len(y), 1, 1))
 
     def counted(self, weight, system):
-        piles["guard_used"] += int(system.num_samples_max) < int(system.num_samples)
-        return guarded_regenerate(self, weight, system)
+        new = guarded_regenerate(self, weight, system)
+        piles["guard_used"] += GUARD_CAUGHT[-1]
+        return new
 
     BayesianCalibration.compute_errors = diagnostic(target)
     GaussianMixtureModel.regenerate_params = counted
