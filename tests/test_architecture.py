@@ -216,8 +216,7 @@ def test_public_api_resolves():
 
 
 HISTORY = re.compile(r"(?<![\w&])#\d{1,3}\b|\b20\d\d-\d\d-\d\d\b|\bissue \d+\b")
-# modules whose long functions are still to be split (the measurement loop's statistics)
-LONG_ALLOWED = {"calib/validate/extend.py"}
+LONG_ALLOWED: set[str] = set()  # modules whose long functions are still to be split: none
 
 
 def history_lines(text: str) -> list[tuple[int, str]]:
