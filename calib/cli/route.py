@@ -414,6 +414,14 @@ def seek(
     "classic route",
 )
 @click.option(
+    "--doubtful",
+    type=click.Choice(M.DOUBTFUL_CHOICES),
+    default=M.DEFAULT_DOUBTFUL,
+    show_default=True,
+    help="with --measurements: rows whose photograph the image method doubts: keep them (named in a "
+    "warning), downweight (angle SD x 3) or drop them",
+)
+@click.option(
     "--free",
     type=FreeNames(),
     default="X0",
@@ -458,6 +466,7 @@ def calibrate(
     drop_failed,
     verify,
     meas_path,
+    doubtful,
     free,
     replicates,
     trust_rounds,
@@ -486,6 +495,7 @@ def calibrate(
             verify=2 if verify is None else verify,
             max_rounds=trust_rounds,
             write_anyway=write_anyway,
+            doubtful=doubtful,
         )
     src = ctx.get_parameter_source
     if route_name == "seek":
@@ -562,10 +572,13 @@ def _fit_to_measurements(
     verify=2,
     max_rounds=8,
     write_anyway=False,
+    doubtful=M.DEFAULT_DOUBTFUL,
 ):
     st = load(study_path)
     names = free
-    meas = M.load(meas_path, study=st)
+    meas = M.load(meas_path, study=st, doubtful=doubtful)
+    for line in meas.warnings:
+        click.echo(f"warning: {line}", err=True)
     with terminate_as_interrupt(), progress_bar("calibrate (measurements)") as prog:
         res = fit_to_measurements(
             st,
