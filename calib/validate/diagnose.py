@@ -20,8 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
+from calib.errors import UserError
 from calib.measure import measurements as M
 from calib.model.effects import CATALOGUE, get_effect
+from calib.model.study import PARAM_KEYS
 from calib.stats import gls as G
 from calib.stats.metrics import rmse
 from calib.stats.multiple import MAX_COS, cosine, holm
@@ -339,6 +341,9 @@ def run_diagnosis(
     size or it has probe_budget replicates (default probe_replicates: no piles beyond the first pairs).
     structural False: every candidate by its probe pairs (the method before structural signatures).
     """
+    unknown = [k for k in free if k not in PARAM_KEYS]
+    if unknown:
+        raise UserError(f"free {','.join(unknown)}: unknown parameter (known: {', '.join(PARAM_KEYS)})")
     t0 = time.perf_counter()
     pred = S.Predictor(study, meas, jobs=jobs, progress=progress, **batch)
     cands = list(candidates) if candidates is not None else candidate_effects(study)

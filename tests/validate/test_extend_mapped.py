@@ -144,3 +144,11 @@ def test_no_temperature_and_an_observable_no_pile_gives_say_so_without_a_traceba
     assert res["method"] == "mapped" and not res["converged"] and res["written"] is None
     assert any("not identified" in r and "temperature_c" in r for r in res["reasons"]), res["reasons"]
     assert res["n_new_runs"] <= 100
+
+
+def test_run_diagnosis_with_an_unknown_free_name_is_a_user_error_before_any_pile(tmp_path):
+    from calib.validate.diagnose import run_diagnosis
+
+    st, meas = _study_and_rows(tmp_path, lambda st, k: _analytic(k), 0.5, 3)
+    with pytest.raises(UserError, match="X9"):
+        run_diagnosis(st, meas, free=["X9"], runner=lambda specs: pytest.fail("a pile ran"))
