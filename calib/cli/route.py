@@ -621,10 +621,22 @@ def echo_trust(res):
             f"  round {r['round']}: {box}; {r['points']} points, {r['piles']} new piles; {r['action']}"
         )
     pct = round(100 * res["level"])
-    for n, t, sd, iv, edge, lim in zip(
-        res["names"], res["theta"], res["sd"], res["interval"], res["at_bound"], res["at_limit"]
+    for n, t, sd, iv, edge, lim, ok in zip(
+        res["names"],
+        res["theta"],
+        res["sd"],
+        res["interval"],
+        res["at_bound"],
+        res["at_limit"],
+        res["identified"],
     ):
         tag = "  (at its physical limit)" if lim else "  (at a bound of the search box)" if edge else ""
+        if not ok:
+            click.echo(
+                f"  {n} = {t:.5g}: not identified (a level set: {iv[0]:.4g} .. {iv[1]:.4g} along it; "
+                "the point is the chi2 minimum the search reached)"
+            )
+            continue
         click.echo(f"  {n} = {t:.5g} ± {sd:.2g}  ({pct} % interval {iv[0]:.4g} .. {iv[1]:.4g}){tag}")
     for note in res.get("limit_notes", []):
         click.echo(f"  note: {note}")

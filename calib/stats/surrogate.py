@@ -347,6 +347,28 @@ def jacobian(sur: RepSurrogate, theta) -> np.ndarray:
     return np.column_stack(cols)
 
 
+IDENT_WIDTHS = 10.0  # an SD beyond this many box widths: the data do not pin the parameter down
+LEVEL_SET_POINTS = 2048
+
+
+def level_set(chi2, lows, highs, t, c2, phi, q: int, level: float) -> dict:
+    """Where the fit is a level set (fewer informative observations than parameters, or a flat
+    direction): the box's points whose chi2 is within the `level` quantile of chi2(q) (times the
+    overdispersion) of the minimum; the range of each parameter along them, and the point picked (the
+    minimum the search reached from the box's centre and its space-filling starts)."""
+    pts = np.vstack([t[None], space_filling(lows, highs, LEVEL_SET_POINTS, seed=7)])
+    vals = np.array([chi2(x) for x in pts])
+    thr = c2 + phi * float(stats.chi2.ppf(level, max(q, 1)))
+    keep = pts[vals <= thr]
+    return {
+        "ranges": np.column_stack([keep.min(axis=0), keep.max(axis=0)]).tolist(),
+        "n_points": int(len(keep)),
+        "of_points": int(len(pts)),
+        "threshold_chi2": thr,
+        "picked": "the chi2 minimum the search reached from the box's centre and space-filling starts",
+    }
+
+
 def invert_gls(
     sur: RepSurrogate, ybar, S, lows=None, highs=None, level: float = 0.90, x0=None, exclude=None
 ) -> dict:
@@ -409,10 +431,18 @@ def invert_gls(
     tol = 1e-3 * (highs - lows)
     at_low = t <= lows + tol
     at_high = t >= highs - tol
+    identified = np.isfinite(sd) & (sd <= IDENT_WIDTHS * (highs - lows)) & (M >= d)
+    interval = np.column_stack([t - q * sd, t + q * sd])
+    lset = None
+    if not identified.all():
+        lset = level_set(partial(chi2, W=W), lows, highs, t, c2, phi, min(M, d), level)
+        interval[~identified] = np.asarray(lset["ranges"])[~identified]
     return {
         "theta": t,
         "sd": sd,
         "cov": cov,
+        "identified": identified.tolist(),
+        "level_set": lset,
         "chi2": c2,
         "n": M,
         "dof": dof,
@@ -420,7 +450,7 @@ def invert_gls(
         "overdispersion_estimate": phi_hat,
         "quantile": float(q),
         "level": level,
-        "interval": np.column_stack([t - q * sd, t + q * sd]),
+        "interval": interval,
         "at_low": at_low.tolist(),
         "at_high": at_high.tolist(),
         "at_bound": (at_low | at_high).tolist(),

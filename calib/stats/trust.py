@@ -236,6 +236,8 @@ def _fit_fields(fit: dict, llo, lhi, level: float) -> dict:
         "overdispersion": fit["overdispersion"],
         "overdispersion_estimate": fit["overdispersion_estimate"],
         "at_bound": fit["at_bound"],
+        "identified": fit["identified"],
+        "level_set": fit["level_set"],
     }
 
 
@@ -268,6 +270,12 @@ def _reasons(pb: Problem, fit, sur, ver, at_limit, verify, alpha) -> tuple[bool,
         reasons.append(f"verification piles at the optimum outside their band (p = {ver['p']:.2g})")
     if verify <= 0:
         reasons.append("no verification piles (--verify 0)")
+    if not all(fit["identified"]):
+        lost = [n for n, ok in zip(pb.names, fit["identified"]) if not ok]
+        reasons.append(
+            f"not identified: {fit['n']} measured mean(s) for {len(pb.names)} free parameters, so the fit "
+            f"is a level set; {', '.join(lost)} range over it (its interval is that range)"
+        )
     return interior, reasons
 
 

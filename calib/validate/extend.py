@@ -214,6 +214,8 @@ def fit_to_measurements(
         "theta": theta.tolist(),
         "sd": res["sd"].tolist(),
         "interval": res["interval"].tolist(),
+        "identified": res["identified"],
+        "level_set": res["level_set"],
         "level": res["level"],
         "chi2": res["chi2"],
         "dof": res["dof"],

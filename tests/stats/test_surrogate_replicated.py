@@ -89,3 +89,32 @@ def test_gls_fit_does_not_depend_on_the_units_of_a_parameter():
         found.append((fit["theta"] - lo) / (hi - lo))
         np.testing.assert_allclose(found[-1], truth_u, atol=0.01)
     np.testing.assert_allclose(found[0], found[1], atol=1e-3)
+
+
+def test_one_target_two_parameters_is_a_level_set_not_a_nan():
+    """One measured mean, two free parameters (the angle depends on a + b): neither is identified; each
+    interval is its range along the level set (finite, inside the box, containing the truth's line);
+    a second generator (a product response) the same. With two conditions that tell them apart, both are
+    identified and get their ordinary interval."""
+    rng = np.random.default_rng(3)
+    lo, hi = np.array([0.0, 0.0]), np.array([1.0, 1.0])
+    pts = SU.space_filling(lo, hi, 16, seed=1)
+    for f in (lambda p: 10 * (p[..., 0] + p[..., 1]), lambda p: 20 * p[..., 0] * (0.5 + p[..., 1])):
+        Y = np.stack([f(pts)[:, None] + rng.normal(0, 0.2, (16, 2))], axis=1)  # (16, 1 output, 2)
+        sur = SU.fit_replicated(pts, Y, lo, hi)
+        fit = SU.invert_gls(sur, np.array([f(np.array([0.3, 0.4]))]), np.array([[0.04]]))
+        assert fit["identified"] == [False, False]
+        iv = np.asarray(fit["interval"])
+        assert np.all(np.isfinite(iv)) and np.all(iv[:, 0] >= lo - 1e-9) and np.all(iv[:, 1] <= hi + 1e-9)
+        assert iv[0, 0] < 0.3 < iv[0, 1] and iv[1, 0] < 0.4 < iv[1, 1]
+        assert fit["level_set"]["n_points"] > 10
+    conds = np.array([0.0, 1.0])
+
+    def two(p):  # two conditions: a + b and a - b + 1
+        return np.stack([10 * (p[..., 0] + p[..., 1]), 10 * (p[..., 0] - p[..., 1] + 1)], axis=-1)
+
+    Y = np.stack([two(pts)[:, c][:, None] + rng.normal(0, 0.2, (16, 2)) for c in range(len(conds))], axis=1)
+    sur = SU.fit_replicated(pts, Y, lo, hi)
+    fit = SU.invert_gls(sur, two(np.array([0.3, 0.4])), np.diag([0.04, 0.04]))
+    assert fit["identified"] == [True, True] and fit["level_set"] is None
+    assert np.all(np.isfinite(fit["sd"]))
