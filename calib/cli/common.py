@@ -24,8 +24,31 @@ from rich.progress import (
 
 from calib.errors import UserError
 from calib.jsonsafe import plain
+from calib.measure import measurements as M
+from calib.model import study as S
 from calib.model.seeds import check_seed
 from calib.model.study import parse_free
+
+
+def doubtful_option(when: str = ""):
+    """--doubtful: what to do with rows whose photograph the image method doubts (`when`: a help prefix)."""
+    return click.option(
+        "--doubtful",
+        type=click.Choice(M.DOUBTFUL_CHOICES),
+        default=M.DEFAULT_DOUBTFUL,
+        show_default=True,
+        help=f"{when}rows whose photograph the image method doubts: keep them (named in a warning), "
+        "downweight (angle SD x 3) or drop them",
+    )
+
+
+def load_measurements(study_path, meas_path, doubtful=M.DEFAULT_DOUBTFUL):
+    """The study and its measurements; the loader's warnings (doubtful photos) go to stderr."""
+    st = S.load(study_path)
+    meas = M.load(meas_path, study=st, doubtful=doubtful)
+    for line in meas.warnings:
+        click.echo(f"warning: {line}", err=True)
+    return st, meas
 
 
 def _study_file(ctx, param, value) -> str:

@@ -11,7 +11,9 @@ from calib.cli.common import (
     Finite,
     FreeNames,
     batch_options,
+    doubtful_option,
     json_line,
+    load_measurements,
     progress_bar,
     stamped,
     terminate_as_interrupt,
@@ -41,14 +43,7 @@ _MEASUREMENTS_CSV = click.option(
     type=click.Path(),
     help="measurements CSV (one row per measured pile and its conditions)",
 )
-DOUBTFUL = click.option(
-    "--doubtful",
-    type=click.Choice(M.DOUBTFUL_CHOICES),
-    default=M.DEFAULT_DOUBTFUL,
-    show_default=True,
-    help="rows whose photograph the image method doubts: keep them (named in a warning), "
-    "downweight (angle SD x 3) or drop them",
-)
+DOUBTFUL = doubtful_option()
 
 
 def MEASUREMENTS(f):
@@ -150,15 +145,6 @@ def synth_cmd(
             click.echo(f"  {f['experiment']}: {f['note']}")
 
 
-def _load(study_path, meas_path, doubtful=M.DEFAULT_DOUBTFUL):
-    """The study and its measurements; the loader's warnings (doubtful photos) go to stderr."""
-    st = S.load(study_path)
-    meas = M.load(meas_path, study=st, doubtful=doubtful)
-    for line in meas.warnings:
-        click.echo(f"warning: {line}", err=True)
-    return st, meas
-
-
 @click.command("compare")
 @STUDY
 @MEASUREMENTS
@@ -168,7 +154,7 @@ def _load(study_path, meas_path, doubtful=M.DEFAULT_DOUBTFUL):
 @batch_options
 def compare_cmd(study_path, meas_path, doubtful, replicates, as_json, plots, **b):
     """Measured vs predicted at every measured condition: RMSE, bias, z, failures."""
-    st, meas = _load(study_path, meas_path, doubtful)
+    st, meas = load_measurements(study_path, meas_path, doubtful)
     with terminate_as_interrupt(), progress_bar("model piles", not as_json) as cb:
         res = compare(st, meas, replicates=replicates, progress=cb, **_batch(**b))
     folder = st.root / "results" / "compare" / Path(meas_path).stem
@@ -222,7 +208,7 @@ def compare_cmd(study_path, meas_path, doubtful, replicates, as_json, plots, **b
 @batch_options
 def diagnose_cmd(study_path, meas_path, doubtful, free, replicates, only, alpha, curvature, as_json, **b):
     """Which catalogued effect explains the misfit: signatures, LR tests (Holm), BIC, residual patterns."""
-    st, meas = _load(study_path, meas_path, doubtful)
+    st, meas = load_measurements(study_path, meas_path, doubtful)
     cands = only or None
     with terminate_as_interrupt(), progress_bar("probe piles", not as_json) as cb:
         res = run_diagnosis(
@@ -410,7 +396,7 @@ def extend_cmd(
     **b,
 ):
     """A new study with the effect, recalibrated against all measurements; RMSE before/after."""
-    st, meas = _load(study_path, meas_path, doubtful)
+    st, meas = load_measurements(study_path, meas_path, doubtful)
     name = effect
     with terminate_as_interrupt(), progress_bar("calibration piles", not as_json) as cb:
         res = extend(

@@ -14,6 +14,8 @@ from calib.cli.common import (
     FreeNames,
     axial_option,
     batch_options,
+    doubtful_option,
+    load_measurements,
     progress_bar,
     terminate_as_interrupt,
 )
@@ -413,14 +415,7 @@ def seek(
     help="calibrate against this measurement set (CSV) with the surrogate calibrator instead of the "
     "classic route",
 )
-@click.option(
-    "--doubtful",
-    type=click.Choice(M.DOUBTFUL_CHOICES),
-    default=M.DEFAULT_DOUBTFUL,
-    show_default=True,
-    help="with --measurements: rows whose photograph the image method doubts: keep them (named in a "
-    "warning), downweight (angle SD x 3) or drop them",
-)
+@doubtful_option("with --measurements: ")
 @click.option(
     "--free",
     type=FreeNames(),
@@ -574,11 +569,8 @@ def _fit_to_measurements(
     write_anyway=False,
     doubtful=M.DEFAULT_DOUBTFUL,
 ):
-    st = load(study_path)
+    st, meas = load_measurements(study_path, meas_path, doubtful)
     names = free
-    meas = M.load(meas_path, study=st, doubtful=doubtful)
-    for line in meas.warnings:
-        click.echo(f"warning: {line}", err=True)
     with terminate_as_interrupt(), progress_bar("calibrate (measurements)") as prog:
         res = fit_to_measurements(
             st,
