@@ -136,16 +136,18 @@ def from_rows(
         "dropped": sorted(dropped),
     }
     V = compose_V(parts)
-    nus = []
-    for c in range(C):
-        for j in keep:
-            if n[c, j]:
-                nus.append(satterthwaite([(Sw[j, j] / nn_all[c, j], nu_w), (SD[j, j] / kk_all[c, j], nu_D)]))
-    nu = float(np.min(nus)) if nus else float("inf")
     J = np.asarray(J_rows, float)[first] if k else np.zeros((C, m, 0))
     J2 = np.asarray(J2_rows, float)[first] if J2_rows is not None else None
     if len(np.unique(share)) < C:
         nu = _shared_dof(parts, d, V, J, [("measured", Sw, nu_w), ("model", SD, nu_D)])
+    else:
+        nus = [
+            satterthwaite([(Sw[j, j] / nn_all[c, j], nu_w), (SD[j, j] / kk_all[c, j], nu_D)])
+            for c in range(C)
+            for j in keep
+            if n[c, j]
+        ]
+        nu = float(np.min(nus)) if nus else float("inf")
     cd = CondData(d, V, J, nu, n[:, 0] if m else n, levels, J2, notes, source)
     if "stated SDs" in source:
         cd.nu_tests = 0.0
@@ -733,22 +735,6 @@ def noisy_cd(cd: CondData, d: np.ndarray, sig: dict, a: float) -> CondData:
     parts = getattr(cd, "parts", None)
     if parts is not None and a2 > 0:
         C, m = d.shape
-        nus = []
-        for c in range(C):
-            for j in range(m):
-                if j in parts.get("dropped", []):
-                    continue
-                dd = parts["scale"][c, j] ** 2
-                nus.append(
-                    satterthwaite(
-                        [
-                            (dd * parts["Sw"][j, j] / parts["n"][c, j], parts["nu_w"]),
-                            (dd * parts["SD"][j, j] / parts["K"][c, j], parts["nu_D"]),
-                            (a2 * Ss[c, j, j], sig["dof"]),
-                        ]
-                    )
-                )
-        nu = float(np.min(nus)) if nus else nu
         share = parts.get("share")
         if share is not None and len(np.unique(share)) < C:
             nu = _shared_dof(
@@ -759,6 +745,23 @@ def noisy_cd(cd: CondData, d: np.ndarray, sig: dict, a: float) -> CondData:
                 [("measured", parts["Sw"], parts["nu_w"]), ("model", parts["SD"], parts["nu_D"])]
                 + [("block", a2 * Ss, sig["dof"])],
             )
+        else:
+            nus = []
+            for c in range(C):
+                for j in range(m):
+                    if j in parts.get("dropped", []):
+                        continue
+                    dd = parts["scale"][c, j] ** 2
+                    nus.append(
+                        satterthwaite(
+                            [
+                                (dd * parts["Sw"][j, j] / parts["n"][c, j], parts["nu_w"]),
+                                (dd * parts["SD"][j, j] / parts["K"][c, j], parts["nu_D"]),
+                                (a2 * Ss[c, j, j], sig["dof"]),
+                            ]
+                        )
+                    )
+            nu = float(np.min(nus)) if nus else nu
     cdW = CondData(cd.d, W, cd.J, nu, cd.n, cd.labels, cd.J2, cd.notes, cd.cov_source, cd.nu_tests)
     if parts is not None:
         cdW.parts = {**parts, "Ss": sig["S"], "nu_s": sig["dof"], "full_s": sig["full"]}
