@@ -32,7 +32,7 @@ LAYER = {
     "cli": 5,
     "top": 6,
 }
-BOTTOM = {"errors", "fmt", "jsonsafe", "resources", "templating"}
+BOTTOM = {"errors", "fmt", "jsonsafe", "resources", "result", "templating"}
 HEAVY = {"dask", "distributed", "dask_jobqueue", "cv2", "matplotlib", "pyvista", "meshio"}
 
 
