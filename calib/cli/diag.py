@@ -15,7 +15,6 @@ from calib.cli.common import (
     json_line,
     load_measurements,
     progress_bar,
-    stamped,
     terminate_as_interrupt,
 )
 from calib.fmt import fmt
@@ -28,7 +27,6 @@ from calib.validate.compare import compare
 from calib.validate.diagnose import plan, run_diagnosis
 from calib.validate.extend import extend
 from calib.validate.synth import load_conditions, synth
-from calib.viz.plots_diag import compare_plots, diagnosis_plot, extend_plot
 
 
 def _batch(jobs, executor, scheduler, retry_failed):
@@ -156,32 +154,13 @@ def compare_cmd(study_path, meas_path, doubtful, replicates, as_json, plots, **b
     """Measured vs predicted at every measured condition: RMSE, bias, z, failures."""
     st, meas = load_measurements(study_path, meas_path, doubtful)
     with terminate_as_interrupt(), progress_bar("model piles", not as_json) as cb:
-        res = compare(st, meas, replicates=replicates, progress=cb, **_batch(**b))
-    folder = st.root / "results" / "compare" / Path(meas_path).stem
-    pics = []
-    if plots:
-        pics = compare_plots(res, meas, folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    out = {k: res[k] for k in ("rows", "summary", "experiments", "values", "effects", "n_runs", "n_new_runs")}
-    (folder / "compare.json").write_text(json_line(stamped(out)))
-    if as_json:
-        click.echo(json_line({**out, "plots": [str(p) for p in pics]}))
-        return
-    for o, s in res["summary"].items():
-        click.echo(
-            f"{o}: n={s['n']} RMSE {fmt(s['rmse'])} bias {fmt(s['bias'], 2)} mean|z| {fmt(s['mean_abs_z'])} "
-            f"(DEM SD {fmt(s['dem_sd'])}, K={s['replicates']})"
-        )
-    keys = [
-        k
-        for k in res["rows"][0]
-        if k.endswith("_z") or "_measured" in k or "_predicted_" not in k and "_predicted" in k
-    ]
-    click.echo("line experiment " + " ".join(keys) + " flags")
-    for r in res["rows"]:
-        click.echo(f"{r['line']} {r['experiment']} " + " ".join(fmt(r[k]) for k in keys) + f" {r['flags']}")
-    for p in pics:
-        click.echo(f"plot: {p}")
+        res = compare(st, meas, replicates=replicates, progress=cb, write=True, plots=plots, **_batch(**b))
+    _echo(res, as_json)
+
+
+def _echo(res, as_json: bool) -> None:
+    """The result as one JSON object (--json) or its text summary."""
+    click.echo(json_line(res.to_json()) if as_json else res.summary().as_text())
 
 
 @click.command("diagnose")
@@ -220,56 +199,10 @@ def diagnose_cmd(study_path, meas_path, doubtful, free, replicates, only, alpha,
             alpha=alpha,
             curvature=curvature,
             progress=cb,
+            write=True,
             **_batch(**b),
         )
-    folder = st.root / "results" / "diagnose" / Path(meas_path).stem
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "diagnosis.json").write_text(json_line(stamped(res)))
-
-    pic = diagnosis_plot(res, folder / "diagnosis.png")
-    if as_json:
-        click.echo(json_line({**res, "plot": str(pic)}))
-        return
-    bs = res["base"]
-    by = ", ".join(f"{k} {fmt(v)}" for k, v in bs["rmse_now_by_observable"].items())
-    click.echo(
-        f"base model: n={bs['n']} chi2 {bs['chi2']:.1f}; RMSE {by}; "
-        f"{res['n_runs']} runs ({res['n_new_runs']} new)"
-    )
-    head = res["observables"][0]
-    click.echo(
-        f"{'rank':<5}{'effect':<19}{'p_holm':>9}{'LR':>8}{'dBIC':>8}"
-        f"{'RMSE_' + head:>18}{'cos_base':>9}  explanation"
-    )
-    for i, e in enumerate(res["effects"], 1):
-        click.echo(
-            f"{i:<5}{e['name']:<19}{fmt(e['p_holm'], 4):>9}{fmt(e['lr'], 1):>8}{fmt(e['delta_bic'], 1):>8}"
-            f"{fmt(e['rmse_after']):>18}{fmt(e['cos_base_span']):>9}  "
-            f"{'*' if e['significant'] else ' '} {e['explanation']}"
-        )
-    for e in res["effects"]:
-        if "p_given_best" in e:
-            verdict = "still needed" if e["significant_given_best"] else "not needed"
-            click.echo(f"given {e['given_best']}: {e['name']} p_holm {fmt(e['p_given_best'], 4)} ({verdict})")
-    for s in res["skipped"]:
-        click.echo(f"not evaluated: {s['name']}: {s['reason']}")
-    g = res["base"]["gof"]
-    click.echo(
-        f"fit of the base (condition means vs replicate scatter; {res['method']['p_values']}): "
-        f"F {fmt(g['F'])} on {g['dof']} dof, p {fmt(g['p_value'], 4)}"
-        + (f"; with {res['best']}: p {fmt(res['gof_after']['p_value'], 4)}" if res["best"] else "")
-    )
-    for u in res["unexplained"]:
-        click.echo(
-            f"unexplained: {u['what']} (after {u['after']}: p {fmt(u['p_value'], 4)}); conditions: "
-            f"{'; '.join(u['conditions'])}"
-            + (f"; patterns: {', '.join(u['patterns'])}" if u["patterns"] else "")
-        )
-    for c in res["cannot_decide"]:
-        click.echo(f"cannot decide: {c}")
-    for c in res["notes"]:
-        click.echo(f"note: {c}")
-    click.echo(f"wrote {folder / 'diagnosis.json'}, plot {pic}")
+    _echo(res, as_json)
 
 
 @click.command("plan")
@@ -293,25 +226,8 @@ def plan_cmd(study_path, cond_path, free, as_json, **b):
         else _cond_only(cond_path, st)
     )
     with terminate_as_interrupt(), progress_bar("probe piles", not as_json) as cb:
-        res = plan(st, meas, free=free, progress=cb, **_batch(**b))
-    folder = st.root / "results" / "plan" / Path(cond_path).stem  # for `snowcal report`
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "plan.json").write_text(json_line(stamped(res)))
-    if as_json:
-        click.echo(json_line(res))
-        return
-    for c in res["candidates"]:
-        if "note" in c:
-            click.echo(f"{c['name']:<18} {c['note']}")
-            continue
-        by = ", ".join(f"{o} {fmt(v)}" for o, v in c["cos_base_span_by_observable"].items())
-        click.echo(
-            f"{c['name']:<18} cos to base span {fmt(c['cos_base_span'])} (alone: {by}); most telling: "
-            f"line {c['best_row']} ({c['best_experiment']}) {c['best_observable']} "
-            f"{c['best_change_sd']:+.2f} SD beyond a refit"
-        )
-    for p in res["pairs"]:
-        click.echo(f"  {p['a']} vs {p['b']}: cosine {fmt(p['cosine'])}")
+        res = plan(st, meas, free=free, progress=cb, write=True, **_batch(**b))
+    _echo(res, as_json)
 
 
 def _has_obs(path) -> bool:
@@ -413,53 +329,7 @@ def extend_cmd(
             progress=cb,
             **_batch(**b),
         )
-
-    folder = Path(res["study"]).parent
-    pic = extend_plot(res, folder / "rmse_fall.png")
-    (folder / "extend.json").write_text(json_line(stamped(res)))
-    if as_json:
-        click.echo(json_line({**res, "plot": str(pic)}))
-        return
-    o = res["observable"]
-    click.echo(f"method: {res['method']}; {res['n_new_runs']} new piles")
-    for r in res["rounds"]:
-        click.echo(f"  round {r['round']}: {r['points']} points, {r['piles']} new piles; {r['action']}")
-    pct = round(100 * res["level"])
-    for n, f in res["fit"].items():
-        tag = (
-            " (at its physical limit)"
-            if f["at_limit"]
-            else " (at a bound of the search box)"
-            if f["at_bound"]
-            else ""
-        )
-        click.echo(
-            f"  {n} = {f['value']:.4g} +- {f['sd']:.2g} ({pct} % interval {f['interval'][0]:.4g} .. "
-            f"{f['interval'][1]:.4g}){tag}"
-        )
-    for note in res["limit_notes"] + list(res["notes"]):
-        click.echo(f"  note: {note}")
-    if res["converged"]:
-        click.echo(
-            "converged: true (interior optimum, surrogate within the pile noise, verification piles in band)"
-        )
-    else:
-        click.echo("converged: false: " + "; ".join(res["reasons"]))
-    click.echo(
-        f"wrote {res['written']}"
-        if res["written"]
-        else "extended study NOT written (the calibration did not converge; --write-anyway writes it); "
-        f"fit in {folder / 'extend-fit.json'}"
-    )
-    click.echo(
-        f"{o} RMSE {res['rmse_before']:.2f} -> {res['rmse_after']:.2f}; target <= {fmt(res['target_rmse'])}"
-    )
-    for ob in res["loo_rmse_after_by_observable"]:
-        click.echo(
-            f"  leave-one-condition-out RMSE {ob}: {res['loo_rmse_before_by_observable'][ob]:.3g} -> "
-            f"{res['loo_rmse_after_by_observable'][ob]:.3g}"
-        )
-    click.echo(f"plot {pic}")
+    _echo(res, as_json)
 
 
 COMMANDS = [effects_cmd, synth_cmd, compare_cmd, diagnose_cmd, plan_cmd, extend_cmd]

@@ -10,6 +10,7 @@ from calib.measure import measurements as M
 from calib.model.study import Study
 from calib.stats.metrics import rmse
 from calib.validate import signatures as S
+from calib.validate.results import CompareResult
 
 
 def condition_groups(meas: M.Measurements) -> list:
@@ -63,18 +64,40 @@ def compare(
     progress=None,
     values: dict | None = None,
     effects: dict | None = None,
+    write: bool = False,
+    plots: bool = True,
     **batch,
-) -> dict:
-    """Simulate every measured condition with the study's (calibrated) values; table and summaries."""
+) -> CompareResult:
+    """Simulate every measured condition with the study's (calibrated) values; table and summaries.
+
+    write: the result goes to `results/compare/<measurements stem>/` (compare.json and, with plots, the
+    measured-vs-predicted plots)."""
     pred = S.Predictor(study, meas, jobs=jobs, progress=progress, **batch)
     vals = study.values(values)
     eff = S.study_effects(study) if effects is None else effects
     req = pred.request(vals, eff, range(replicates))
     ev = evaluate(study, meas, pred, req)
-    return summarise(study, meas, pred.observables, ev, vals, eff, pred)
+    res = summarise(study, meas, pred.observables, ev, vals, eff, pred)
+    if write:
+        write_compare(res, meas, folder_for(study, meas, "compare"), plots)
+    return res
 
 
-def summarise(study, meas, observables, ev, vals, eff, pred=None) -> dict:
+def folder_for(study: Study, meas, kind: str):
+    """Where a loop step's files go: `<study>/results/<kind>/<measurements file stem>/`."""
+    return study.root / "results" / kind / meas.path.stem
+
+
+def write_compare(res: CompareResult, meas, folder, plots: bool = True) -> CompareResult:
+    """compare.json and (plots) the measured-vs-predicted and residual plots in `folder`."""
+    from calib.viz.plots_diag import compare_plots
+
+    res.plots = [str(p) for p in compare_plots(res, meas, folder)] if plots else []
+    res.save_in(folder)
+    return res
+
+
+def summarise(study, meas, observables, ev, vals, eff, pred=None) -> CompareResult:
     y, f, sigma, sem = ev["y"], ev["f"], ev["sigma"], ev["sem"]
     rows = []
     for i, r in enumerate(meas.rows):
@@ -138,14 +161,14 @@ def summarise(study, meas, observables, ev, vals, eff, pred=None) -> dict:
     for d in per_exp.values():
         d["rms_z"] = math.sqrt(d["z2"] / d["n"]) if d["n"] else math.nan
         d.pop("z2")
-    return {
-        "rows": rows,
-        "summary": summary,
-        "experiments": per_exp,
-        "values": vals,
-        "effects": eff,
-        "observables": observables,
-        "arrays": ev,
-        "n_runs": pred.n_runs if pred else None,
-        "n_new_runs": pred.n_new_runs if pred else None,
-    }
+    return CompareResult(
+        rows=rows,
+        by_observable=summary,
+        experiments=per_exp,
+        values=vals,
+        effects=eff,
+        observables=list(observables),
+        arrays=ev,
+        n_runs=pred.n_runs if pred else None,
+        n_new_runs=pred.n_new_runs if pred else None,
+    )

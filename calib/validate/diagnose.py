@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy import stats
@@ -30,6 +31,7 @@ from calib.stats.multiple import MAX_COS, cosine, holm
 from calib.stats.multiple import cos_to_span as cosine_to_span
 from calib.validate import compare as C
 from calib.validate import signatures as S
+from calib.validate.results import DiagnosisResult, PlanResult
 
 
 def lstsq(r: np.ndarray, J: np.ndarray | None, nonneg_last: bool = False) -> tuple[np.ndarray, float]:
@@ -328,9 +330,10 @@ def run_diagnosis(
     probe_budget: int | None = None,
     check_structural: bool = False,
     structural: bool = True,
+    write: bool = False,
     **batch,
-) -> dict:
-    """Probe runs at the measured conditions, signatures, the tests; a JSON-ready report.
+) -> DiagnosisResult:
+    """Probe runs at the measured conditions, signatures, the tests; a DiagnosisResult.
 
     The statistics run on condition means (diagnose_conditions, calib.stats.gls). curvature: one more
     probe per free base parameter (a step down), so the base is refitted by Gauss-Newton on a per-condition
@@ -340,6 +343,7 @@ def run_diagnosis(
     pairs are added, `probe_replicates` at a time, until the signature's SE is at most probe_rel_se of its
     size or it has probe_budget replicates (default probe_replicates: no piles beyond the first pairs).
     structural False: every candidate by its probe pairs (the method before structural signatures).
+    write: the result goes to `results/diagnose/<measurements stem>/` (diagnosis.json, diagnosis.png).
     """
     unknown = [k for k in free if k not in PARAM_KEYS]
     if unknown:
@@ -388,9 +392,22 @@ def run_diagnosis(
         why = ("probe runs failed: " + c.failures[0]) if c.failures else "no measured row left to test it on"
         skipped.append({"name": name, "reason": why})
     base, effects = _effects_report(res, by_name, hint, pred.observables, ev, gi, first)
-    return _report(
+    out = _report(
         study, meas, pred, free, replicates, bootstrap, cd, ev, psig, res, base, effects, skipped, t0
     )
+    if write:
+        write_diagnosis(out, C.folder_for(study, meas, "diagnose"))
+    return out
+
+
+def write_diagnosis(res: DiagnosisResult, folder) -> DiagnosisResult:
+    """diagnosis.json and the ranking plot (diagnosis.png) in `folder`."""
+    from calib.viz.plots_diag import diagnosis_plot
+
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    res.plots = [str(diagnosis_plot(res, Path(folder) / "diagnosis.png"))]
+    res.save_in(folder)
+    return res
 
 
 def _probe_runs(
@@ -562,47 +579,49 @@ def _effects_report(res, by_name, hint, observables, ev, gi, first):
 
 
 def _report(study, meas, pred, free, replicates, bootstrap, cd, ev, psig, res, base, effects, skipped, t0):
-    """The diagnosis's JSON-ready report; t0: when it started (wall_s)."""
+    """The diagnosis as a DiagnosisResult; t0: when it started (wall_s)."""
     obs = pred.observables
     resid = (ev["y"] - ev["f"]) / ev["sigma"]
-    return {
-        "study": study.name,
-        "measurements": str(meas.path),
-        "n_rows": ev["y"].shape[0],
-        "observables": obs,
-        "free_parameters": free,
-        "replicates": replicates,
-        "method": {
-            "unit": "condition means (GLS, covariance from replicate piles)",
-            "refit": base["refit"],
-            "p_values": f"parametric bootstrap, {bootstrap} draws" if bootstrap else "analytic F",
-            "covariance": cd.cov_source,
-            "nu": cd.nu,
-        },
-        "base": base,
-        "conditions": cd.labels,
-        "dem_sd": {o: float(ev["dem_sd"][j]) for j, o in enumerate(obs)},
-        "parameter_signatures": {
-            p.name: {o: p.values[:, j].tolist() for j, o in enumerate(obs)} for p in psig
-        },
-        "effects": effects,
-        "skipped": skipped,
-        "residual_patterns": res["patterns"],
-        "patterns_unexplained": res["patterns_unexplained"],
-        "unexplained": res["unexplained"],
-        "gof_after": res["gof_after"],
-        "gof_after_exact_signature": res["gof_after_exact_signature"],
-        "best": res["best"],
-        "cannot_decide": res["cannot_decide"],
-        "notes": res["notes"] + [_piles_note(effects)],
-        "would_decide": res["would_decide"],
-        "piles_by_candidate": {e["name"]: e["piles"] for e in effects},
-        "n_runs": pred.n_runs,
-        "n_new_runs": pred.n_new_runs,
-        "wall_s": time.perf_counter() - t0,
-        "rows": [{"line": r.line, "experiment": r.experiment, **r.conditions} for r in meas.rows],
-        "residual_z": resid.tolist(),
-    }
+    return DiagnosisResult.from_json(
+        {
+            "study": study.name,
+            "measurements": str(meas.path),
+            "n_rows": ev["y"].shape[0],
+            "observables": obs,
+            "free_parameters": free,
+            "replicates": replicates,
+            "method": {
+                "unit": "condition means (GLS, covariance from replicate piles)",
+                "refit": base["refit"],
+                "p_values": f"parametric bootstrap, {bootstrap} draws" if bootstrap else "analytic F",
+                "covariance": cd.cov_source,
+                "nu": cd.nu,
+            },
+            "base": base,
+            "conditions": cd.labels,
+            "dem_sd": {o: float(ev["dem_sd"][j]) for j, o in enumerate(obs)},
+            "parameter_signatures": {
+                p.name: {o: p.values[:, j].tolist() for j, o in enumerate(obs)} for p in psig
+            },
+            "effects": effects,
+            "skipped": skipped,
+            "residual_patterns": res["patterns"],
+            "patterns_unexplained": res["patterns_unexplained"],
+            "unexplained": res["unexplained"],
+            "gof_after": res["gof_after"],
+            "gof_after_exact_signature": res["gof_after_exact_signature"],
+            "best": res["best"],
+            "cannot_decide": res["cannot_decide"],
+            "notes": res["notes"] + [_piles_note(effects)],
+            "would_decide": res["would_decide"],
+            "piles_by_candidate": {e["name"]: e["piles"] for e in effects},
+            "n_runs": pred.n_runs,
+            "n_new_runs": pred.n_new_runs,
+            "wall_s": time.perf_counter() - t0,
+            "rows": [{"line": r.line, "experiment": r.experiment, **r.conditions} for r in meas.rows],
+            "residual_z": resid.tolist(),
+        }
+    )
 
 
 def _with_structural(study, pred, vals, base_eff, csig, structural, stops, K) -> list:
@@ -699,12 +718,15 @@ def _piles_note(effects: list) -> str:
 PLAN_OBSERVABLES = ("angle_deg", "height_mm", "mass_g", "bulk_density_kg_m3", "discharge_s")
 
 
-def plan(study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=None, **batch) -> dict:
+def plan(
+    study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=None, write: bool = False, **batch
+) -> PlanResult:
     """Which conditions / observables separate the candidates: per row, signature contrast (no data needed).
 
     Without observation columns every observable the model gives is considered. Signatures are divided
     by each observable's default SD (the study's sd_deg for angles, 5 % of the value otherwise) so that
     degrees, millimetres and grams weigh alike; `cos_base_span_by_observable` says what each alone can tell.
+    write: the result goes to `results/plan/<conditions stem>/plan.json` (for `snowcal report`).
     """
     pred = S.Predictor(
         study,
@@ -771,7 +793,16 @@ def plan(study, meas, free=DEFAULT_FREE, candidates=None, jobs=None, progress=No
             pairs.append(
                 {"a": csig[a].name, "b": csig[b2].name, "cosine": cosine(sa[m], sb[m]) if m.any() else None}
             )
-    return {"candidates": out, "pairs": pairs, "observables": list(pred.observables), "n_runs": pred.n_runs}
+    res = PlanResult(
+        candidates=out,
+        pairs=pairs,
+        observables=list(pred.observables),
+        n_runs=pred.n_runs,
+        n_new_runs=pred.n_new_runs,
+    )
+    if write:
+        res.save_in(C.folder_for(study, meas, "plan"))
+    return res
 
 
 # ---- the condition-level diagnosis (GLS; calib.stats.gls) ------------------------------------------

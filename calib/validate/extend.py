@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -19,6 +20,7 @@ from calib.validate import mapped as MP
 from calib.validate import mapped_fit as MF
 from calib.validate import signatures as S
 from calib.validate.diagnose import run_diagnosis
+from calib.validate.results import ExtendResult
 
 TARGET_FACTOR = 1.5  # compare's target RMSE is this x the noise floor
 MAPPED_MAX_PILES = 60  # new piles (design and verification) the mapped fit may spend
@@ -273,17 +275,18 @@ def extend(
     write_anyway: bool = False,
     method: str = "auto",
     max_piles: int = MAPPED_MAX_PILES,
+    plots: bool = True,
     jobs=None,
     progress=None,
     **batch,
-) -> dict:
+) -> ExtendResult:
     """New study `<root>/extended-<effect>/` with the effect, base and strength recalibrated together.
 
     method "auto": an effect whose parameter map stands for it at every measured row is fitted through
     that map on every cached pile (calib.validate.mapped: "mapped"), any other by the trust region
     ("trust"). The study file is written only when the calibration converged (or `write_anyway`);
-    extend-fit.json always. Leave-one-condition-out RMSE per observable, before (the base model refitted
-    the same way) and after."""
+    extend-fit.json and extend.json (with plots, rmse_fall.png) always. Leave-one-condition-out RMSE per
+    observable, before (the base model refitted the same way) and after."""
     t0 = time.perf_counter()
     mod = get_effect(effect)
     free = list(free)
@@ -303,41 +306,54 @@ def extend(
         )
     after = C.compare(study, meas, replicates=replicates, values=cal["values"], effects=cal["effects"], **kw)
     written = _write_extended(study, meas, mod.NAME, cal, write_anyway)
-    key = after["observables"][0]
-    out = {
-        "study": str(study.root / f"extended-{mod.NAME}" / "study.toml"),
-        "written": written,
-        "effect": mod.NAME,
-        "method": cal["method"],
-        "observable": key,
-        **{k: cal[k] for k in ("converged", "reasons", "limit_notes", "rounds", "verification", "level")},
-        "rmse_before": before["summary"][key]["rmse"],
-        "rmse_after": after["summary"][key]["rmse"],
-        "noise_floor": after["summary"][key]["target_rmse"] / TARGET_FACTOR,
-        "loo_rmse_before": loo_b[key],
-        "loo_rmse_after": loo_a[key],
-        "loo_rmse_before_by_observable": loo_b,
-        "loo_rmse_after_by_observable": loo_a,
-        "fit": {
-            n: {"value": v, "sd": s, "interval": iv, "at_bound": b, "at_limit": lim}
-            for n, v, s, iv, b, lim in zip(
-                cal["names"], cal["theta"], cal["sd"], cal["interval"], cal["at_bound"], cal["at_limit"]
-            )
-        },
-        "base_refit": base_refit,
-        "target_rmse": after["summary"][key]["target_rmse"],
-        "overdispersion": cal["overdispersion"],
-        "summary_before": before["summary"],
-        "summary_after": after["summary"],
-        "rows_before": before["rows"],
-        "rows_after": after["rows"],
-        "n_runs": (before["n_runs"] or 0) + cal["n_runs"] + (after["n_runs"] or 0),
-        "n_new_runs": (before["n_new_runs"] or 0) + cal["n_new_runs"] + (after["n_new_runs"] or 0),
-        "piles_used": cal.get("piles_used"),
-        "notes": cal.get("notes", []),
-        "wall_s": time.perf_counter() - t0,
-    }
-    return out
+    key = after.observables[0]
+    out = ExtendResult.from_json(
+        {
+            "study": str(study.root / f"extended-{mod.NAME}" / "study.toml"),
+            "written": written,
+            "effect": mod.NAME,
+            "method": cal["method"],
+            "observable": key,
+            **{k: cal[k] for k in ("converged", "reasons", "limit_notes", "rounds", "verification", "level")},
+            "rmse_before": before.by_observable[key]["rmse"],
+            "rmse_after": after.by_observable[key]["rmse"],
+            "noise_floor": after.by_observable[key]["target_rmse"] / TARGET_FACTOR,
+            "loo_rmse_before": loo_b[key],
+            "loo_rmse_after": loo_a[key],
+            "loo_rmse_before_by_observable": loo_b,
+            "loo_rmse_after_by_observable": loo_a,
+            "fit": {
+                n: {"value": v, "sd": s, "interval": iv, "at_bound": b, "at_limit": lim}
+                for n, v, s, iv, b, lim in zip(
+                    cal["names"], cal["theta"], cal["sd"], cal["interval"], cal["at_bound"], cal["at_limit"]
+                )
+            },
+            "base_refit": base_refit,
+            "target_rmse": after.by_observable[key]["target_rmse"],
+            "overdispersion": cal["overdispersion"],
+            "summary_before": before.by_observable,
+            "summary_after": after.by_observable,
+            "rows_before": before.rows,
+            "rows_after": after.rows,
+            "n_runs": (before.n_runs or 0) + cal["n_runs"] + (after.n_runs or 0),
+            "n_new_runs": (before.n_new_runs or 0) + cal["n_new_runs"] + (after.n_new_runs or 0),
+            "piles_used": cal.get("piles_used"),
+            "notes": cal.get("notes", []),
+            "wall_s": time.perf_counter() - t0,
+        }
+    )
+    return write_extend(out, plots)
+
+
+def write_extend(res: ExtendResult, plots: bool = True) -> ExtendResult:
+    """extend.json and (plots) rmse_fall.png in the extended study's folder."""
+    from calib.viz.plots_diag import extend_plot
+
+    folder = Path(res.study).parent
+    if plots:
+        res.plots = [str(extend_plot(res, folder / "rmse_fall.png"))]
+    res.save_in(folder)
+    return res
 
 
 def _extend_trust(study, meas, before, effect, free, effect_params, hint, replicates, verify, max_rounds, kw):
@@ -347,7 +363,7 @@ def _extend_trust(study, meas, before, effect, free, effect_params, hint, replic
         d = run_diagnosis(
             study, meas, free=free or ("X0",), replicates=replicates, candidates=[mod.NAME], **kw
         )
-        est = [e["strength_estimate"] for e in d["effects"] if e["name"] == mod.NAME]
+        est = [e["strength_estimate"] for e in d.effects if e["name"] == mod.NAME]
         hint = float(est[0]) if est and np.isfinite(est[0]) else None
     hint_d = {f"{effect}.{mod.STRENGTH}": hint} if hint is not None else None
     cal = fit_to_measurements(
@@ -357,7 +373,7 @@ def _extend_trust(study, meas, before, effect, free, effect_params, hint, replic
     pb = cal["problem"]
     _, _, _, _, groups, y = measured_means(study, meas, pb.observables)
     loo_a = loo_by_observable(pb, cal["surrogate"], groups, y, cal["theta"])
-    base_cal, loo_b = None, {o: before["summary"][o]["rmse"] for o in pb.observables}
+    base_cal, loo_b = None, {o: before.by_observable[o]["rmse"] for o in pb.observables}
     if free:  # before: the base model alone, its free parameters refitted on a surrogate of their own
         base_cal = fit_to_measurements(
             study, meas, free=free, replicates=replicates, verify=0, max_rounds=max_rounds, **kw

@@ -1,4 +1,5 @@
-"""Plots of compare / diagnose / extend (matplotlib, Agg)."""
+"""Plots of compare / diagnose / extend (matplotlib, Agg), drawn from their result objects
+(calib.validate.results; read by attribute)."""
 
 from __future__ import annotations
 
@@ -9,15 +10,15 @@ import numpy as np
 from calib.viz.plots_stats import pyplot
 
 
-def compare_plots(result: dict, meas, folder) -> list[Path]:
+def compare_plots(result, meas, folder) -> list[Path]:
     """Predicted vs measured per observable, and residual vs every varied condition/covariate."""
     plt = pyplot()
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    ev = result["arrays"]
+    ev = result.arrays
     y, f, sig, sem = ev["y"], ev["f"], ev["sigma"], ev["sem"]
     out = []
-    obs = result["observables"]
+    obs = result.observables
     fig, axes = plt.subplots(1, len(obs), figsize=(4.5 * len(obs), 4), squeeze=False)
     for j, o in enumerate(obs):
         ax = axes[0, j]
@@ -28,7 +29,8 @@ def compare_plots(result: dict, meas, folder) -> list[Path]:
             ax.plot([lo, hi], [lo, hi], "k--", lw=1)
         ax.set_xlabel(f"measured {o}")
         ax.set_ylabel(f"predicted {o}")
-        ax.set_title(f"RMSE {result['summary'][o]['rmse']:.2f}, bias {result['summary'][o]['bias']:+.2f}")
+        s = result.by_observable[o]
+        ax.set_title(f"RMSE {s['rmse']:.2f}, bias {s['bias']:+.2f}")
     fig.tight_layout()
     p = folder / "predicted_vs_measured.png"
     fig.savefig(p, dpi=110)
@@ -60,10 +62,10 @@ def compare_plots(result: dict, meas, folder) -> list[Path]:
     return out
 
 
-def diagnosis_plot(result: dict, path) -> Path:
+def diagnosis_plot(result, path) -> Path:
     """Bar chart of -log10 p (nested) and -dBIC per candidate, with the 0.01 line."""
     plt = pyplot()
-    eff = result["effects"]
+    eff = result.effects
     names = [e["name"] for e in eff]
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     lp = [-np.log10(max(e["p_holm"], 1e-300)) if np.isfinite(e["p_holm"]) else 0 for e in eff]
@@ -74,9 +76,9 @@ def diagnosis_plot(result: dict, path) -> Path:
     axes[1].set_xlabel("-dBIC (larger = better than the base model)")
     axes[0].invert_yaxis()
     axes[1].invert_yaxis()
-    skipped = ", ".join(x["name"] for x in result.get("skipped", []))
+    skipped = ", ".join(x["name"] for x in result.skipped)
     fig.suptitle(
-        f"{Path(result.get('measurements', '')).name}: {result.get('n_rows', '?')} rows"
+        f"{Path(result.measurements or '').name}: {'?' if result.n_rows is None else result.n_rows} rows"
         + (f"; not evaluated (probe runs failed): {skipped}" if skipped else ""),
         fontsize=9,
     )
@@ -86,19 +88,19 @@ def diagnosis_plot(result: dict, path) -> Path:
     return Path(path)
 
 
-def extend_plot(result: dict, path) -> Path:
+def extend_plot(result, path) -> Path:
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5, 3.6))
     labels = ["all rows", "leave-one-condition-out"]
-    b = [result["rmse_before"], result["loo_rmse_before"]]
-    a = [result["rmse_after"], result["loo_rmse_after"]]
+    b = [result.rmse_before, result.loo_rmse_before]
+    a = [result.rmse_after, result.loo_rmse_after]
     x = np.arange(2)
     ax.bar(x - 0.2, b, 0.4, label="before")
-    ax.bar(x + 0.2, a, 0.4, label=f"with {result['effect']}")
-    if np.isfinite(result.get("target_rmse", np.nan)):
-        ax.axhline(result["target_rmse"], color="k", ls="--", lw=1, label="1.5 x noise floor")
+    ax.bar(x + 0.2, a, 0.4, label=f"with {result.effect}")
+    if result.target_rmse is not None and np.isfinite(result.target_rmse):
+        ax.axhline(result.target_rmse, color="k", ls="--", lw=1, label="1.5 x noise floor")
     ax.set_xticks(x, labels)
-    ax.set_ylabel(f"RMSE of {result['observable']}")
+    ax.set_ylabel(f"RMSE of {result.observable}")
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
