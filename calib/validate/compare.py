@@ -11,6 +11,7 @@ from calib.model.study import Study
 from calib.stats.metrics import rmse
 from calib.validate import signatures as S
 from calib.validate.results import CompareResult
+from calib.viz.plots_diag import compare_plots
 
 
 def condition_groups(meas: M.Measurements) -> list:
@@ -90,8 +91,6 @@ def folder_for(study: Study, meas, kind: str):
 
 def write_compare(res: CompareResult, meas, folder, plots: bool = True) -> CompareResult:
     """compare.json and (plots) the measured-vs-predicted and residual plots in `folder`."""
-    from calib.viz.plots_diag import compare_plots
-
     res.plots = [str(p) for p in compare_plots(res, meas, folder)] if plots else []
     res.save_in(folder)
     return res

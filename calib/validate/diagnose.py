@@ -32,6 +32,7 @@ from calib.stats.multiple import cos_to_span as cosine_to_span
 from calib.validate import compare as C
 from calib.validate import signatures as S
 from calib.validate.results import DiagnosisResult, PlanResult
+from calib.viz.plots_diag import diagnosis_plot
 
 
 def lstsq(r: np.ndarray, J: np.ndarray | None, nonneg_last: bool = False) -> tuple[np.ndarray, float]:
@@ -402,8 +403,6 @@ def run_diagnosis(
 
 def write_diagnosis(res: DiagnosisResult, folder) -> DiagnosisResult:
     """diagnosis.json and the ranking plot (diagnosis.png) in `folder`."""
-    from calib.viz.plots_diag import diagnosis_plot
-
     Path(folder).mkdir(parents=True, exist_ok=True)
     res.plots = [str(diagnosis_plot(res, Path(folder) / "diagnosis.png"))]
     res.save_in(folder)

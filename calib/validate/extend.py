@@ -21,6 +21,7 @@ from calib.validate import mapped_fit as MF
 from calib.validate import signatures as S
 from calib.validate.diagnose import run_diagnosis
 from calib.validate.results import ExtendResult
+from calib.viz.plots_diag import extend_plot
 
 TARGET_FACTOR = 1.5  # compare's target RMSE is this x the noise floor
 MAPPED_MAX_PILES = 60  # new piles (design and verification) the mapped fit may spend
@@ -347,8 +348,6 @@ def extend(
 
 def write_extend(res: ExtendResult, plots: bool = True) -> ExtendResult:
     """extend.json and (plots) rmse_fall.png in the extended study's folder."""
-    from calib.viz.plots_diag import extend_plot
-
     folder = Path(res.study).parent
     if plots:
         res.plots = [str(extend_plot(res, folder / "rmse_fall.png"))]

@@ -33,17 +33,6 @@ def read_stage(root, stage: str) -> dict | None:
     return read_json(Path(root) / "results" / stage / "stage.json")
 
 
-def num(v) -> float:
-    """A finite float or NaN (None, strings, bools and non-finite values give NaN)."""
-    if isinstance(v, bool) or v is None:
-        return math.nan
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        return math.nan
-    return f if math.isfinite(f) else math.nan
-
-
 def recorded_time(data: dict | None) -> float | None:
     """When a step was done, as the file records it (`created_utc`, ISO 8601 UTC, or epoch seconds); None
     when it records no time (older files). File mtimes are not used: a copy (`cp -r`) resets them."""
