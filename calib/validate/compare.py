@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -73,12 +74,14 @@ def compare(
 
     write: the result goes to `results/compare/<measurements stem>/` (compare.json and, with plots, the
     measured-vs-predicted plots)."""
+    t0 = time.perf_counter()
     pred = S.Predictor(study, meas, jobs=jobs, progress=progress, **batch)
     vals = study.values(values)
     eff = S.study_effects(study) if effects is None else effects
     req = pred.request(vals, eff, range(replicates))
     ev = evaluate(study, meas, pred, req)
     res = summarise(study, meas, pred.observables, ev, vals, eff, pred)
+    res.wall_s = time.perf_counter() - t0
     if write:
         write_compare(res, meas, folder_for(study, meas, "compare"), plots)
     return res

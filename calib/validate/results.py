@@ -8,6 +8,7 @@ and SD values are in the unit of their observable (the suffix of its name: `angl
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -52,7 +53,24 @@ class LoopResult(Result):
     @classmethod
     def from_json(cls, d: dict) -> LoopResult:
         back = {v: k for k, v in cls.KEYS.items()}
-        return super().from_json({back.get(k, k): v for k, v in d.items() if k not in cls.TRANSIENT})
+        res = super().from_json({back.get(k, k): v for k, v in d.items() if k not in cls.TRANSIENT})
+        own = {f.name for f in dataclasses.fields(cls)} - {"extra", *cls.TRANSIENT}
+        res._absent = frozenset(cls.KEYS.get(k, k) for k in own) - set(d)
+        return res
+
+    def recorded(self, key: str) -> bool:
+        """Whether the file this result was read from had `key` (a result made here has every key): an
+        older file lacks some, and the report says "not available" for them."""
+        return key not in getattr(self, "_absent", ())
+
+    def value(self, key: str, default=None):
+        """The field (or unknown key) `key` of the file, `default` when the file did not record it."""
+        if not self.recorded(key):
+            return default
+        try:
+            return self[key]
+        except KeyError:
+            return default
 
     def __getitem__(self, key: str):
         return super().__getitem__({v: k for k, v in self.KEYS.items()}.get(key, key))

@@ -13,6 +13,8 @@ import math
 import numpy as np
 
 from calib.fmt import cell
+from calib.result import ACCOUNTING
+from calib.validate.results import CompareResult, DiagnosisResult, ExtendResult, LoopResult, PlanResult
 from calib.viz.loopdata import Step
 from calib.viz.plots_loop import (  # noqa: F401  (the report reads these here too)
     BAND_Z,
@@ -69,20 +71,45 @@ class Raw(str):
     """Already-escaped HTML for kv()."""
 
 
-def more(data: dict, known: set) -> dict:
-    """Scalar keys a newer file has that this report does not know (shown, never interpreted)."""
+_BASE_KEYS = {"stage", "plots", "warnings", *(k for k in ACCOUNTING if k != "wall_s")}
+
+
+def more(res: LoopResult, known: set) -> dict:
+    """Scalar keys of the result's file that this report does not show elsewhere (a newer file's unknown
+    keys among them: shown, never interpreted); the fields every result has are left out."""
     return {
         k: v
-        for k, v in data.items()
-        if k not in known and not k.startswith("_") and (isinstance(v, (int, float, str, bool)) or v is None)
+        for k, v in res.to_json().items()
+        if k not in known
+        and k not in _BASE_KEYS
+        and res.recorded(k)
+        and not k.startswith("_")
+        and (isinstance(v, (int, float, str, bool)) or v is None)
     }
+
+
+def as_result(x, cls):
+    """A loop result from a result object or a file's dict (an extend dict may carry its extend-fit.json
+    under '_fit_file', as Step.data does)."""
+    if isinstance(x, cls):
+        return x
+    d = dict(x or {})
+    fit_file = d.pop("_fit_file", None)
+    res = cls.from_json(d)
+    if fit_file:
+        res.fit_file = fit_file
+    return res
 
 
 # ---- observables in compare rows ------------------------------------------------------------------
 
 
-def observables_of(data: dict) -> list[str]:
-    obs = data.get("observables") or list((data.get("summary") or data.get("summary_before") or {}).keys())
+def observables_of(res) -> list[str]:
+    """The observables of a compare (or of an extension's compares), in their order."""
+    if isinstance(res, dict):
+        res = as_result(res, ExtendResult if "summary_before" in res else CompareResult)
+    summ = res.by_observable if isinstance(res, CompareResult) else res.summary_before
+    obs = getattr(res, "observables", None) or list((summ or {}).keys())
     return [o for o in obs if isinstance(o, str)]
 
 
@@ -129,17 +156,17 @@ def _rows_class(observables):
 
 
 def compare_section(step: Step, covariates: dict, after: list[tuple[str, list[dict]]]) -> dict:
-    d = step.data
-    rows = [r for r in d.get("rows") or [] if isinstance(r, dict)]
+    d = as_result(step.result, CompareResult)
+    rows = [r for r in d.rows or [] if isinstance(r, dict)]
     obs = observables_of(d)
-    summ = d.get("summary") or {}
+    summ = d.by_observable or {}
     facts = {
         "study": step.study_label,
         "rows": len(rows) or NA,
         "observables": ", ".join(obs) or NA,
-        "model runs (new)": f"{d.get('n_runs', '–')} ({d.get('n_new_runs', '–')})",
-        "values": ", ".join(f"{k}={cell(v)}" for k, v in (d.get("values") or {}).items()) or NA,
-        "effects in the model": ", ".join(f"{k} {v}" for k, v in (d.get("effects") or {}).items()) or "none",
+        "model runs (new)": f"{d.value('n_runs', '–')} ({d.value('n_new_runs', '–')})",
+        "values": ", ".join(f"{k}={cell(v)}" for k, v in (d.values or {}).items()) or NA,
+        "effects in the model": ", ".join(f"{k} {v}" for k, v in (d.effects or {}).items()) or "none",
     }
     facts.update(
         more(
@@ -155,6 +182,7 @@ def compare_section(step: Step, covariates: dict, after: list[tuple[str, list[di
                 "n_new_runs",
                 "observables",
                 "measurements",
+                "wall_s",
             },
         )
     )
@@ -215,20 +243,20 @@ _EFFECT_COLS = [
 
 
 def diagnose_section(step: Step) -> dict:
-    d = step.data
-    eff = [e for e in d.get("effects") or [] if isinstance(e, dict)]
-    base = d.get("base") or {}
+    d = as_result(step.result, DiagnosisResult)
+    eff = [e for e in d.effects or [] if isinstance(e, dict)]
+    base = d.base or {}
     facts = {
         "study": step.study_label,
-        "rows": d.get("n_rows", NA),
-        "free parameters": ", ".join(d.get("free_parameters") or []) or NA,
-        "replicates": d.get("replicates", NA),
+        "rows": d.value("n_rows", NA),
+        "free parameters": ", ".join(d.free_parameters or []) or NA,
+        "replicates": d.value("replicates", NA),
         "base χ²": base.get("chi2", NA),
         "base RMSE": ", ".join(
             f"{k} {cell(v)}" for k, v in (base.get("rmse_now_by_observable") or {}).items()
         )
         or NA,
-        "probe runs (new)": f"{d.get('n_runs', '–')} ({d.get('n_new_runs', '–')})",
+        "probe runs (new)": f"{d.value('n_runs', '–')} ({d.value('n_new_runs', '–')})",
     }
     facts.update(
         more(
@@ -266,11 +294,11 @@ def diagnose_section(step: Step) -> dict:
             ),
         )
     ]
-    pats = [p for p in d.get("residual_patterns") or [] if isinstance(p, dict)]
+    pats = [p for p in d.residual_patterns or [] if isinstance(p, dict)]
     if pats:
         tables.append(("Residual patterns of the base model (Pearson r / one-way ANOVA)", table(pats)))
-    if d.get("skipped"):
-        tables.append(("Not evaluated", table([s for s in d["skipped"] if isinstance(s, dict)])))
+    if d.skipped:
+        tables.append(("Not evaluated", table([s for s in d.skipped if isinstance(s, dict)])))
     notes = diagnosis_verdict(d)
     images = [_img(plot_ranking(eff), "diagnosis ranking")]
     return {
@@ -283,23 +311,25 @@ def diagnose_section(step: Step) -> dict:
     }
 
 
-def diagnosis_verdict(d: dict) -> list[str]:
+def diagnosis_verdict(d) -> list[str]:
     """What the diagnosis leaves unexplained, in the words the summary repeats (one source, one text)."""
+    d = as_result(d, DiagnosisResult)
     items = unexplained_items(d)
     if items:
         return [f"diagnosis: still unexplained: {u}" for u in items]
-    if "unexplained" not in d:
+    if not d.recorded("unexplained"):
         return [f"diagnosis: unexplained: {NA}"]
-    best = d.get("best")
+    best = d.best
     return [
         "diagnosis of the base model: nothing left unexplained by the catalogue"
         + (f" once {best} is added (its likelihood-ratio tests)" if best else "")
     ]
 
 
-def extension_verdict(d: dict, effect: str) -> str | None:
+def extension_verdict(d, effect: str) -> str | None:
     """Rows outside the |z| band after an extension, with how many chance alone would put there."""
-    rows = [r for r in d.get("rows_after") or [] if isinstance(r, dict)]
+    d = as_result(d, ExtendResult)
+    rows = [r for r in d.rows_after or [] if isinstance(r, dict)]
     if not rows:
         return None
     obs = observables_of(d)
@@ -314,11 +344,12 @@ def extension_verdict(d: dict, effect: str) -> str | None:
     )
 
 
-def unexplained_items(d: dict) -> list[str]:
+def unexplained_items(d) -> list[str]:
     """The diagnosis's unexplained findings: the `unexplained` list and any newer `unexplained*` part."""
+    d = as_result(d, DiagnosisResult)
     out = []
-    for k, v in d.items():
-        if not k.startswith("unexplained"):
+    for k, v in d.to_json().items():
+        if not k.startswith("unexplained") or not d.recorded(k):
             continue
         if isinstance(v, list):
             out += [
@@ -342,12 +373,12 @@ def unexplained_items(d: dict) -> list[str]:
 
 
 def plan_section(step: Step) -> dict:
-    d = step.data
-    cands = [c for c in d.get("candidates") or [] if isinstance(c, dict)]
+    d = as_result(step.result, PlanResult)
+    cands = [c for c in d.candidates or [] if isinstance(c, dict)]
     facts = {
         "study": step.study_label,
-        "observables": ", ".join(d.get("observables") or []) or NA,
-        "probe runs": d.get("n_runs", NA),
+        "observables": ", ".join(d.observables or []) or NA,
+        "probe runs": d.value("n_runs", NA),
     }
     tables = [
         (
@@ -358,7 +389,7 @@ def plan_section(step: Step) -> dict:
                 {"best_change_sd": "largest change beyond a refit (SD)"},
             ),
         ),
-        ("Cosines between candidates", table([p for p in d.get("pairs") or [] if isinstance(p, dict)])),
+        ("Cosines between candidates", table([p for p in d.pairs or [] if isinstance(p, dict)])),
     ]
     return {
         "kind": "plan",
@@ -370,20 +401,21 @@ def plan_section(step: Step) -> dict:
     }
 
 
-def fit_rows(d: dict) -> tuple[list[dict], str, str]:
+def fit_rows(d) -> tuple[list[dict], str, str]:
     """Fitted values with SD and interval; the interval's level ("90 %") and how it was made.
 
     The interval extend recorded (t-based, at its `level`); for an older file without one, value ±
     1.96 SD at 95 % (Laplace approximation)."""
-    fit = d.get("fit")
+    d = as_result(d, ExtendResult)
+    fit = d.fit if d.recorded("fit") else None
     if not isinstance(fit, dict):
-        ff = d.get("_fit_file") or {}
+        ff = d.fit_file or {}
         fit = {k: {"value": v, "sd": (ff.get("sd") or {}).get(k)} for k, v in (ff.get("fit") or {}).items()}
     fits = {n: f if isinstance(f, dict) else {"value": f} for n, f in fit.items()}
     recorded = bool(fits) and all(
         isinstance(f.get("interval"), list) and len(f["interval"]) == 2 for f in fits.values()
     )
-    level = num(d.get("level")) if recorded else 0.95
+    level = num(d.level) if recorded else 0.95
     if not math.isfinite(level):
         level, recorded = 0.95, False
     out = []
@@ -405,22 +437,24 @@ def fit_rows(d: dict) -> tuple[list[dict], str, str]:
     return out, f"{100 * level:.0f} %", how
 
 
-def convergence(d: dict) -> str:
+def convergence(d) -> str:
     """extend's verdict in words: "converged", "did not converge: <reasons>", or not available."""
-    c = d.get("converged")
+    d = as_result(d, ExtendResult)
+    ff = d.fit_file or {}
+    c = d.converged
     if c is None:
-        c = (d.get("_fit_file") or {}).get("converged")
+        c = ff.get("converged")
     if c is None:
         return f"{NA} (older extend.json)"
-    reasons = [str(r) for r in d.get("reasons") or (d.get("_fit_file") or {}).get("reasons") or []]
+    reasons = [str(r) for r in d.reasons or ff.get("reasons") or []]
     return "converged" if c else "did not converge" + (": " + "; ".join(reasons) if reasons else "")
 
 
-def round_rows(d: dict) -> list[dict]:
+def round_rows(d: ExtendResult) -> list[dict]:
     """extend's trust-region rounds: search box per parameter, points, new piles, what it did."""
-    names = list((d.get("fit") or {}).keys())
+    names = list((d.fit or {}).keys())
     out = []
-    for r in d.get("rounds") or []:
+    for r in d.rounds or []:
         if not isinstance(r, dict):
             continue
         lo, hi = r.get("box_low") or [], r.get("box_high") or []
@@ -433,19 +467,23 @@ def round_rows(d: dict) -> list[dict]:
     return out
 
 
-def before_summary(d: dict, base: dict | None = None) -> tuple[dict, str]:
+def before_summary(d, base=None) -> tuple[dict, str]:
     """The base model's numbers per observable and their source: the standalone compare of the same study
     and set when there is one (so the page shows one RMSE and one target for it), else the extension's
     own compare before the fit."""
-    if base and isinstance(base.get("summary"), dict) and base["summary"]:
-        k = {(v or {}).get("replicates") for v in base["summary"].values()} - {None}
-        return base["summary"], f"`compare` ({'K = ' + str(min(k)) if k else 'its'} piles per condition)"
-    return d.get("summary_before") or {}, "the extension's own compare before the fit"
+    d = as_result(d, ExtendResult)
+    base = as_result(base, CompareResult) if base else None
+    if base and isinstance(base.by_observable, dict) and base.by_observable:
+        k = {(v or {}).get("replicates") for v in base.by_observable.values()} - {None}
+        return base.by_observable, f"`compare` ({'K = ' + str(min(k)) if k else 'its'} piles per condition)"
+    return d.summary_before or {}, "the extension's own compare before the fit"
 
 
-def rmse_rows(d: dict, base: dict | None = None) -> list[dict]:
+def rmse_rows(d, base=None) -> list[dict]:
+    """RMSE, target and mean |z| per observable, before (see before_summary) and after the extension."""
+    d = as_result(d, ExtendResult)
     b, _ = before_summary(d, base)
-    a = d.get("summary_after") or {}
+    a = d.summary_after or {}
     return [
         {
             "observable": o,
@@ -461,14 +499,14 @@ def rmse_rows(d: dict, base: dict | None = None) -> list[dict]:
     ]
 
 
-def extend_section(step: Step, base: dict | None = None) -> dict:
+def extend_section(step: Step, base: CompareResult | None = None) -> dict:
     """An extension; `base` is the compare of the same study and set, the one source of "before"."""
-    d = step.data
+    d = as_result(step.result, ExtendResult)
     before, source = before_summary(d, base)
-    ob = d.get("observable", "")
-    after_k = {(v or {}).get("replicates") for v in (d.get("summary_after") or {}).values()} - {None}
-    eff = d.get("effect") or next(iter((d.get("_fit_file") or {}).get("effects") or {}), NA)
-    written = d.get("written", True)  # an older extend.json always wrote it; a path of when it ran
+    ob = d.value("observable", "")
+    after_k = {(v or {}).get("replicates") for v in (d.summary_after or {}).values()} - {None}
+    eff = d.effect or next(iter((d.fit_file or {}).get("effects") or {}), NA)
+    written = d.value("written", True)  # an older extend.json always wrote it; a path of when it ran
     facts = {
         "effect added": eff,
         "calibration": convergence(d),
@@ -476,16 +514,15 @@ def extend_section(step: Step, base: dict | None = None) -> dict:
         if written
         else "not written (the calibration did not converge)",
         f"RMSE {ob} (all rows)": Raw(
-            f"{cell(num((before.get(ob) or {}).get('rmse', d.get('rmse_before'))))} → "
-            f"{cell(num(d.get('rmse_after')))}"
+            f"{cell(num((before.get(ob) or {}).get('rmse', d.rmse_before)))} → {cell(num(d.rmse_after))}"
         ),
         "leave-one-condition-out RMSE": Raw(
-            f"{cell(num(d.get('loo_rmse_before')))} → {cell(num(d.get('loo_rmse_after')))}"
+            f"{cell(num(d.loo_rmse_before))} → {cell(num(d.loo_rmse_after))}"
         ),
-        "overdispersion": d.get("overdispersion", NA),
-        "method": d.get("method", "trust"),
-        "rounds": len(d["rounds"]) if isinstance(d.get("rounds"), list) else NA,
-        "runs": d.get("n_runs", NA),
+        "overdispersion": d.value("overdispersion", NA),
+        "method": d.value("method", "trust"),
+        "rounds": len(d.rounds) if d.recorded("rounds") and isinstance(d.rounds, list) else NA,
+        "runs": d.value("n_runs", NA),
     }
     facts.update(
         more(
@@ -532,12 +569,12 @@ def extend_section(step: Step, base: dict | None = None) -> dict:
         f"before: the base model as measured by {source}; after: the extension's compare at the fitted "
         f"values ({'K = ' + str(min(after_k)) if after_k else 'its'} piles per condition)"
     )
-    notes += [str(n) for n in d.get("limit_notes") or []]
-    if not d.get("summary_before"):
+    notes += [str(n) for n in d.limit_notes or []]
+    if not d.summary_before:
         notes.append(f"RMSE per observable: {NA} (older extend.json)")
     images = [
         _img(
-            plot_rmse_fall(before, d.get("summary_after") or {}, str(eff)),
+            plot_rmse_fall(before, d.summary_after or {}, str(eff)),
             "RMSE fall per observable",
         )
     ]

@@ -1,8 +1,8 @@
 """Read what a study folder holds for the report: route stages and the loop's JSON files, defensively.
 
-Every reader returns a plain dict or None and never raises on a missing, older or newer file: the
-report says "not available" for what it cannot read. `read_stage` is the one place that turns a route
-stage into a dict (swap it for the stage result objects' `from_json(...).to_json()` later).
+Every reader returns a result object (the loop's steps: calib.validate.results, read by `from_json`), a
+plain dict or None and never raises on a missing, older or newer file: the report says "not available"
+for what it cannot read. `read_stage` is the one place that turns a route stage into a dict.
 """
 
 from __future__ import annotations
@@ -13,6 +13,9 @@ import math
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
+
+from calib.errors import UserError
+from calib.validate.results import RESULTS, DiagnosisResult, ExtendResult, LoopResult
 
 LOOP_KINDS = ("compare", "diagnose", "plan", "extend")
 _FILES = {"compare": "compare.json", "diagnose": "diagnosis.json", "plan": "plan.json"}
@@ -52,16 +55,17 @@ def recorded_time(data: dict | None) -> float | None:
 @dataclass
 class Step:
     """One thing the user did in the loop: kind, measurement set (file stem), the study it ran on, its
-    data."""
+    result (a calib.validate.results object) and the file's dict as read (`data`, for readers of keys)."""
 
     kind: str
     set: str
     root: Path  # folder of the study the command ran on (base or extended-*)
     folder: Path  # where its files are
-    data: dict
+    result: LoopResult
     when: float | None  # the time the result records, None for an older file
     images: list = field(default_factory=list)
     depth: int = 0  # 0: the study itself; 1: an extended-* study below it, ...
+    data: dict = field(default_factory=dict)
 
     @property
     def study_label(self) -> str:
@@ -95,33 +99,39 @@ def discover(root) -> list[Step]:
             for folder in sorted(p for p in base.iterdir() if p.is_dir()):
                 f = folder / name
                 data = read_json(f)
-                if data is None:
+                res = _result(RESULTS[kind], data)
+                if res is None:
                     continue
                 imgs = sorted(folder.glob("*.png"))
-                steps.append(Step(kind, folder.name, st, folder, data, recorded_time(data), imgs, depth))
+                steps.append(Step(kind, folder.name, st, folder, res, recorded_time(data), imgs, depth, data))
         if st is not root:
             f = st / "extend.json"
             data = read_json(f)
             fit = read_json(st / "extend-fit.json") or {}
             if data is None and not fit:
                 continue
-            data = dict(data or {})
-            data.setdefault("_fit_file", fit)
-            meas = data.get("measurements") or fit.get("measurements")
+            res = _result(ExtendResult, data or {})
+            if res is None:
+                continue
+            res.fit_file = fit
+            data = {**(data or {}), "_fit_file": fit}
+            meas = res.extra.get("measurements") or fit.get("measurements")
             imgs = [p for p in (st / "rmse_fall.png",) if p.is_file()]
+            when = recorded_time(data)
             steps.append(
-                Step(
-                    "extend",
-                    _stem_of(meas) or "?",
-                    st.parent,
-                    st,
-                    data,
-                    recorded_time(data),
-                    imgs,
-                    depth - 1,
-                )
+                Step("extend", _stem_of(meas) or "?", st.parent, st, res, when, imgs, depth - 1, data)
             )
     return order_steps(steps)
+
+
+def _result(cls, data: dict | None) -> LoopResult | None:
+    """The file's dict as a result object, or None when it is none or not of that kind."""
+    if data is None:
+        return None
+    try:
+        return cls.from_json(data)
+    except (UserError, TypeError):
+        return None
 
 
 def order_steps(steps: list[Step]) -> list[Step]:
@@ -138,7 +148,8 @@ def measurement_paths(root, steps: list[Step]) -> dict[str, Path]:
     out: dict[str, Path] = {}
     recorded = {}
     for s in steps:
-        for p in (s.data.get("measurements"), (s.data.get("_fit_file") or {}).get("measurements")):
+        fit_file = s.result.fit_file if isinstance(s.result, ExtendResult) else {}
+        for p in (_measurements_of(s.result), (fit_file or {}).get("measurements")):
             if p:
                 recorded.setdefault(_stem_of(p), []).append(Path(str(p)))
     for stem in {s.set for s in steps}:
@@ -150,6 +161,13 @@ def measurement_paths(root, steps: list[Step]) -> dict[str, Path]:
                 out[stem] = c
                 break
     return out
+
+
+def _measurements_of(res: LoopResult):
+    """The measurements CSV a result names (a diagnosis field; an unknown key of the others' files)."""
+    if isinstance(res, DiagnosisResult):
+        return res.measurements
+    return res.extra.get("measurements")
 
 
 def read_csv_rows(path) -> list[dict]:

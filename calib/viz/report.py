@@ -456,7 +456,8 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
     base = next((s for s in steps if s.kind == "compare" and s.root == study.root), None)
     if base is None:
         return None
-    rows = [r for r in base.data.get("rows") or [] if isinstance(r, dict)]
+    comp = base.result
+    rows = [r for r in comp.rows or [] if isinstance(r, dict)]
     exts = [s for s in steps if s.kind == "extend" and s.root == study.root]
     index = P.RunIndex([study.root / "runs", *[s.folder / "runs" for s in exts]])
     csv_rows = D.read_csv_rows(csv_path) if csv_path else []
@@ -466,13 +467,13 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
         est = _load_study(s.folder / "study.toml")
         ext_models.append(
             (
-                s.data.get("effect") or s.folder.name,
+                s.result.effect or s.folder.name,
                 est,
                 est.values() if est else None,
                 study_effects(est) if est else None,
             )
         )
-    obs = L.observables_of(base.data)
+    obs = L.observables_of(comp)
     groups: dict = {}
     for r in rows:
         groups.setdefault(_cond_key(r), []).append(r)
@@ -495,9 +496,7 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
                 break
         cells = [
             photo,
-            _pile_cell(
-                index, study, cond, base.data.get("values"), base.data.get("effects"), "model as compared"
-            ),
+            _pile_cell(index, study, cond, comp.values, comp.effects, "model as compared"),
         ]
         for name, est, vals, eff in ext_models:
             cells.append(_pile_cell(index, est, cond, vals, eff, f"model with {name}"))
@@ -525,11 +524,11 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
     return {"cards": cards, "views": views}
 
 
-def _base_compare(steps: list, root: Path) -> dict | None:
+def _base_compare(steps: list, root: Path) -> L.CompareResult | None:
     """The compare of the study at `root` against this set (the last one): the one source of the base
     model's RMSE and target on the page."""
     comps = [s for s in steps if s.kind == "compare" and s.root == root]
-    return comps[-1].data if comps else None
+    return comps[-1].result if comps else None
 
 
 def _photo_note(row: dict, m: dict) -> str:
@@ -564,8 +563,8 @@ def _loop_groups(study: Study, render_3d: bool) -> list[dict]:
         cov = _covariates(D.read_csv_rows(csv_path)) if csv_path else {}
         after = [
             (
-                s.data.get("effect") or s.folder.name,
-                [r for r in s.data.get("rows_after") or [] if isinstance(r, dict)],
+                s.result.effect or s.folder.name,
+                [r for r in s.result.rows_after or [] if isinstance(r, dict)],
             )
             for s in mine
             if s.kind == "extend" and s.root == study.root

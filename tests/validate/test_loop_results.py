@@ -1,0 +1,87 @@
+"""The measurement loop's result objects (calib.validate.results) round-trip through their files.
+
+On the real recorded files of tests/data/report_study (a tiny-preset study's compare, diagnose, plan and
+extend) and on results made live from the recorded polydisperse world (no LIGGGHTS run).
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from helpers import DATA
+
+from calib.errors import UserError
+from calib.validate.results import CompareResult, DiagnosisResult, ExtendResult, PlanResult
+
+ST = DATA / "report_study" / "st"
+FILES = [
+    (CompareResult, ST / "results" / "compare" / "m_sinter" / "compare.json"),
+    (DiagnosisResult, ST / "results" / "diagnose" / "m_sinter" / "diagnosis.json"),
+    (PlanResult, ST / "results" / "plan" / "cond" / "plan.json"),
+    (ExtendResult, ST / "extended-sintering" / "extend.json"),
+]
+
+
+def _round_trip(res):
+    once = res.to_json()
+    again = type(res).from_json(json.loads(json.dumps(once))).to_json()
+    assert json.dumps(again) == json.dumps(once)
+    return once
+
+
+@pytest.mark.parametrize("cls,path", FILES, ids=[c.STAGE for c, _ in FILES])
+def test_recorded_file_round_trips_and_keeps_every_key(cls, path):
+    d = json.loads(path.read_text())
+    res = cls.from_json(d)
+    once = _round_trip(res)
+    for k, v in d.items():  # nothing the file had is lost or changed
+        assert json.dumps(once[k]) == json.dumps(v), k
+    assert res.summary().as_html().startswith("<div class='summary'>")
+    assert res.created_utc == d.get("created_utc")
+
+
+def test_an_older_file_reads_with_its_gaps_named_and_unknown_keys_kept():
+    d = json.loads(FILES[3][1].read_text())
+    for k in ("summary_before", "fit", "written"):
+        d.pop(k)
+    d["trust_region_radius"] = 0.3
+    res = ExtendResult.from_json(d)
+    assert res.fit == {} and not res.recorded("fit") and res.recorded("rounds")
+    assert res.value("written", True) is True  # an older extend.json always wrote the study
+    assert res.extra["trust_region_radius"] == 0.3 and res["trust_region_radius"] == 0.3
+    assert "fit" not in json.dumps(list(res.extra))
+    _round_trip(res)
+
+
+def test_a_file_of_another_kind_is_refused():
+    with pytest.raises(UserError, match="compare"):
+        DiagnosisResult.from_json({"stage": "compare"})
+
+
+def test_old_callers_index_by_the_file_keys():
+    res = CompareResult.from_json(json.loads(FILES[0][1].read_text()))
+    assert res["summary"] is res.by_observable and res["rows"] is res.rows
+    assert list(res.to_json()).index("summary") > 0 and "by_observable" not in res.to_json()
+
+
+@pytest.mark.liggghts  # needs the recorded build (runs no pile)
+def test_live_results_on_the_recorded_world_round_trip(poly_world, recorded_only, tmp_path):
+    from calib.measure import measurements as M
+    from calib.model.study import load
+    from calib.validate.compare import compare, write_compare
+    from calib.validate.diagnose import plan, run_diagnosis
+
+    st = load(poly_world / "st")
+    meas = M.load(poly_world / "m_poly.csv", study=st)
+    c = compare(st, meas)
+    assert c.arrays is not None and "arrays" not in c.to_json()
+    assert c.piles == c.n_runs and c.dem_runs == c.n_new_runs == 0
+    _round_trip(c)
+    write_compare(c, meas, tmp_path / "c", plots=False)
+    assert CompareResult.load(tmp_path / "c" / "compare.json").to_json() == c.to_json()
+    d = run_diagnosis(st, meas, bootstrap=0, candidates=["polydisperse"])
+    _round_trip(d)
+    assert d.summary().as_text().startswith("base model: n=")
+    p = plan(st, meas, candidates=["polydisperse"])
+    _round_trip(p)
