@@ -9,13 +9,11 @@ and SD values are in the unit of their observable (the suffix of its name: `angl
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, ClassVar
 
-from calib.errors import UserError
 from calib.fmt import fmt
 from calib.result import Result, Summary
 
@@ -85,29 +83,20 @@ class LoopResult(Result):
         self._stamp()
         return self.save(folder / self.FILE)
 
-    @classmethod
-    def read(cls, path) -> LoopResult | None:
-        """The result in `path`, or None when it is missing, unreadable or of another kind."""
-        try:
-            d = json.loads(Path(path).read_text())
-            return cls.from_json(d) if isinstance(d, dict) else None
-        except (OSError, ValueError, UnicodeDecodeError, TypeError, UserError):  # never raise on a file
-            return None
-
 
 class LoopSummary(Summary):
-    """A loop step's summary: as text its lines exactly as written (the CLI's output), no title line."""
+    """A loop step's summary: as text its lines exactly as written (the CLI's output, no title line)."""
 
     def as_text(self) -> str:
-        return "\n".join(
-            str(p) if kind == "line" else Summary.as_text(_one(kind, p)) for kind, p in self.parts
-        )
-
-
-def _one(kind, p) -> Summary:
-    s = Summary("")
-    s.parts.append((kind, p))
-    return s
+        out = []
+        for kind, p in self.parts:
+            if kind == "line":
+                out.append(str(p))
+                continue
+            one = Summary("")
+            one.parts.append((kind, p))
+            out += one.as_text().splitlines()[1:]  # a table as the base renders it
+        return "\n".join(out)
 
 
 # ---------------------------------------------------------------------------------------------- compare
