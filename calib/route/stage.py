@@ -7,11 +7,10 @@ Library code: nothing here prints; progress is whatever callback factory the cal
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import pandas as pd
@@ -20,12 +19,11 @@ from calib.errors import UserError
 from calib.jsonsafe import plain
 from calib.model.study import PARAM_KEYS, PARAMETERS, Study, runs_dir
 from calib.route.results import RESULTS, StageResult
-from calib.sim.batch import run_batch
+from calib.sim.batch import RunFn, batch_runner
 from calib.sim.runner import RunResult
-from calib.sim.spec import RunSpec, make_spec
+from calib.sim.spec import make_spec
 
 RESPONSE = "mean_deg"  # image-method mean of the left and right flank angles
-RunFn = Callable[[Sequence[RunSpec], str], list[RunResult]]
 STAGES = ("scan", "pb", "ascent", "ccd", "optimize")  # the paper's route, in order
 ROUTES = {"seek": ("seek",), "paper": STAGES}  # `snowcal calibrate --route`: the stages each route runs
 COMMAND = {
@@ -46,24 +44,16 @@ def make_runner(
     scheduler: str | None = None,
     retry_failed: bool = False,
 ) -> RunFn:
-    """The default runner: run_batch on `<study>/runs`; `progress_factory(label)` is a context manager
-    yielding a progress callback (e.g. `calib.cli.common.progress_bar`), opened once per batch so each stage
-    shows its own bar."""
-
-    def run(specs, label):
-        cm = progress_factory(label) if progress_factory else contextlib.nullcontext(None)
-        with cm as cb:
-            return run_batch(
-                list(specs),
-                runs_dir(study),
-                jobs=jobs,
-                executor=executor,
-                scheduler=scheduler,
-                progress=cb,
-                retry_failed=retry_failed,
-            )
-
-    return run
+    """The default runner: `calib.sim.batch.batch_runner` on `<study>/runs` (the run function the
+    measurement loop's Predictor takes too); `progress_factory(label)` is opened once per batch."""
+    return batch_runner(
+        runs_dir(study),
+        progress_factory=progress_factory,
+        jobs=jobs,
+        executor=executor,
+        scheduler=scheduler,
+        retry_failed=retry_failed,
+    )
 
 
 # ---------------------------------------------------------------------------------------------- folders and

@@ -1,7 +1,12 @@
-"""Run many piles at once: a local pool of LIGGGHTS subprocesses, or Dask workers sharing the cache."""
+"""Run many piles at once: a local pool of LIGGGHTS subprocesses, or Dask workers sharing the cache.
+
+`run_batch` is the one entry point for piles; `batch_runner` wraps it as the run function
+`run(specs, label)` that the route's stages and the measurement loop's Predictor take.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -13,6 +18,8 @@ from calib.sim.runner import RunResult, allow_runs, kill_live_runs, liggghts_bin
 from calib.sim.spec import RunSpec
 
 Progress = Callable[[int, int, RunResult], None]
+RunFn = Callable[[Sequence[RunSpec], str], list[RunResult]]  # run(specs, label) -> results in spec order
+ON_FAILURE = ("raise", "record")
 
 
 def default_jobs(np_per_run: int = 1) -> int:
@@ -29,30 +36,64 @@ def run_batch(
     scheduler: str | None = None,
     progress: Progress | None = None,
     retry_failed: bool = False,
-    record_errors: bool = False,
+    on_failure: str = "raise",
 ) -> list[RunResult]:
     """Run every spec (finished runs are reused from the cache); results in the order of `specs`.
 
-    record_errors: a pile whose run or measurement raises becomes a 'crashed' result with the error as
-    its reason (not cached), instead of stopping the batch. Never for a failure of the machine: a pile
-    killed from outside or a missing program is not recorded, the other piles finish and the batch then
-    raises one MachineError; a full disk (DiskFull) stops the batch at once, finished runs kept."""
+    on_failure "record": a pile whose run or measurement raises becomes a 'crashed' result with the error
+    as its reason (not cached), instead of stopping the batch ("raise", the default). Never for a failure
+    of the machine: a pile killed from outside or a missing program is not recorded, the other piles
+    finish and the batch then raises one MachineError; a full disk (DiskFull) stops the batch at once,
+    finished runs kept."""
+    if on_failure not in ON_FAILURE:
+        raise ValueError(f"on_failure {on_failure!r}: expected one of {', '.join(ON_FAILURE)}")
     runs_dir = Path(runs_dir)
     if not specs:
         return []
+    record = on_failure == "record"
     if executor == "local":
         jobs = jobs or default_jobs(max(s.np for s in specs))
-        return _local(specs, runs_dir, jobs, progress, retry_failed, record_errors)
+        return _local(specs, runs_dir, jobs, progress, retry_failed, record)
     if executor == "dask":
-        return _dask(specs, runs_dir, scheduler, progress, retry_failed, record_errors)
+        return _dask(specs, runs_dir, scheduler, progress, retry_failed, record)
     raise UserError(f"--executor {executor}: unknown executor (use local or dask)")
+
+
+def batch_runner(
+    runs_dir,
+    progress_factory=None,
+    jobs: int | None = None,
+    executor: str = "local",
+    scheduler: str | None = None,
+    retry_failed: bool = False,
+    on_failure: str = "raise",
+) -> RunFn:
+    """The run function `run(specs, label)`: run_batch on `runs_dir` with these options.
+    `progress_factory(label)` is a context manager yielding a progress callback (e.g.
+    `calib.cli.common.progress_bar`), opened once per batch so that each batch shows its own bar."""
+
+    def run(specs: Sequence[RunSpec], label: str) -> list[RunResult]:
+        cm = progress_factory(label) if progress_factory else contextlib.nullcontext(None)
+        with cm as cb:
+            return run_batch(
+                list(specs),
+                runs_dir,
+                jobs=jobs,
+                executor=executor,
+                scheduler=scheduler,
+                progress=cb,
+                retry_failed=retry_failed,
+                on_failure=on_failure,
+            )
+
+    return run
 
 
 class _Outcomes:
     """Results in spec order, the machine failures beside them, and the progress callback."""
 
-    def __init__(self, specs, progress: Progress | None, record_errors: bool):
-        self.specs, self.progress, self.record_errors = specs, progress, record_errors
+    def __init__(self, specs, progress: Progress | None, record: bool):
+        self.specs, self.progress, self.record = specs, progress, record
         self.results: list[RunResult | None] = [None] * len(specs)
         self.lost: list[MachineError] = []
         self.done = 0
@@ -67,7 +108,7 @@ class _Outcomes:
             self.lost.append(err)
             return
         except Exception as err:
-            if not self.record_errors:
+            if not self.record:
                 raise
             self.results[i] = _error_result(self.specs[i], err)
         self.done += 1
@@ -86,7 +127,7 @@ class _Outcomes:
 
 
 def _error_result(spec: RunSpec, err: Exception) -> RunResult:
-    """A pile whose run or measurement raised, as a 'crashed' result (record_errors)."""
+    """A pile whose run or measurement raised, as a 'crashed' result (on_failure "record")."""
     return RunResult(
         key="measure-failed",
         status="crashed",
@@ -99,9 +140,9 @@ def _error_result(spec: RunSpec, err: Exception) -> RunResult:
     )
 
 
-def _local(specs, runs_dir, jobs, progress, retry_failed, record_errors):
+def _local(specs, runs_dir, jobs, progress, retry_failed, record):
     binary = liggghts_binary()
-    out = _Outcomes(specs, progress, record_errors)
+    out = _Outcomes(specs, progress, record)
     pool = ThreadPoolExecutor(max_workers=jobs)
     futures = {}
     try:
@@ -119,7 +160,7 @@ def _local(specs, runs_dir, jobs, progress, retry_failed, record_errors):
     return out.finish()
 
 
-def _dask(specs, runs_dir, scheduler, progress, retry_failed, record_errors):
+def _dask(specs, runs_dir, scheduler, progress, retry_failed, record):
     try:
         from dask.distributed import Client
         from dask.distributed import as_completed as dask_completed
@@ -128,7 +169,7 @@ def _dask(specs, runs_dir, scheduler, progress, retry_failed, record_errors):
     if not scheduler:
         raise UserError("--executor dask needs --scheduler ADDRESS (e.g. tcp://127.0.0.1:8786)")
     client = Client(scheduler, timeout="30s")
-    out = _Outcomes(specs, progress, record_errors)
+    out = _Outcomes(specs, progress, record)
     try:
         futures = [client.submit(run_pile, s, str(runs_dir), None, retry_failed, pure=False) for s in specs]
         index = {f.key: i for i, f in enumerate(futures)}

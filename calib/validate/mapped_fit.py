@@ -9,7 +9,7 @@ import numpy as np
 from scipy import optimize, stats
 
 from calib.model.effects import get_effect
-from calib.model.study import Study, runs_dir
+from calib.model.study import Study
 from calib.sim.conditions import spec_for
 from calib.stats.surrogate import minimise_in_box, space_filling
 from calib.validate import mapped as MP
@@ -160,14 +160,8 @@ def _root_towards(g, x0: float, end: float) -> float:
 
 
 def run_specs(pred: S.Predictor, specs: list) -> int:
-    """Run specs through the predictor's runner (or the batch); the new piles among them."""
-    if pred.runner is not None:
-        res = pred.runner(specs)
-    else:
-        res = S.resilient_batch(
-            specs, runs_dir(pred.study), jobs=pred.jobs, progress=pred.progress, **pred.batch
-        )
-    return sum(1 for r in res if not r.cached)
+    """Run specs through the predictor's run function; the new piles among them."""
+    return sum(1 for r in pred.run_specs(specs) if not r.cached)
 
 
 SPREAD = (-0.14, -0.05, 0.05, 0.14)  # offsets (scaled, inside MIN_WINDOW) of a first design: piles too few

@@ -4,12 +4,13 @@ Seeds. Replicate r of a spec uses study.replicate_seed(seed, r). Base prediction
 each condition) use replicates 0..K-1; probe pairs (with and without a change) use replicates K.. so a
 signature shares its seeds within the pair (scatter partly cancels) but not with the base prediction
 it is compared against (a signature is then independent of the base prediction's noise, which keeps
-the likelihood-ratio test honest). Runs are cached by calib.runner, so compare, diagnose and extend
+the likelihood-ratio test honest). Runs are cached by calib.sim.runner, so compare, diagnose and extend
 share every run they have in common.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import warnings
@@ -20,7 +21,7 @@ import numpy as np
 from calib.measure import measurements as M
 from calib.model.effects import get_effect, null_strength, params_with
 from calib.model.study import PARAMETERS, Study, runs_dir
-from calib.sim.batch import run_batch
+from calib.sim.batch import RunFn, batch_runner
 from calib.sim.conditions import spec_for
 from calib.validate import structural as ST
 
@@ -61,12 +62,21 @@ class Predictor:
         jobs: int | None = None,
         progress=None,
         runner=None,
+        run: RunFn | None = None,
         **batch,
     ):
-        """runner: specs -> RunResults in place of the batch (a stand-in evaluator; tests and benches)."""
+        """run: the run function `run(specs, label)` the route's stages take too (default:
+        `batch_runner` on the study's cache, jobs and the `batch` options, a pile whose run or measurement
+        raises recorded as 'crashed' with its reason; `progress` its callback). runner: a stand-in
+        `runner(specs)` in place of `run` (tests and benches)."""
         self.study, self.meas = study, meas
         self.observables = observables or meas.observables
-        self.jobs, self.progress, self.batch, self.runner = jobs, progress, batch, runner
+        if runner is not None:
+            run = _labelless(runner)
+        if run is None:
+            bar = (lambda label: contextlib.nullcontext(progress)) if progress else None
+            run = batch_runner(runs_dir(study), bar, jobs=jobs, on_failure="record", **batch)
+        self.run_fn: RunFn = run
         self._specs: list = []
         self._index: dict = {}
         self._results: list = []
@@ -95,17 +105,15 @@ class Predictor:
         return req
 
     def run(self) -> None:
+        """Run every requested pile not run yet (one batch)."""
         todo = self._specs[len(self._results) :]
         if todo:
             self.n_runs_requested += len(todo)
-            if self.runner is not None:
-                self._results.extend(self.runner(todo))
-                return
-            self._results.extend(
-                resilient_batch(
-                    todo, runs_dir(self.study), jobs=self.jobs, progress=self.progress, **self.batch
-                )
-            )
+            self._results.extend(self.run_fn(todo, "model piles"))
+
+    def run_specs(self, specs: list, label: str = "model piles") -> list:
+        """Run specs outside the requests (their results are not indexed) through the same run function."""
+        return self.run_fn(specs, label)
 
     def results(self, req: Request) -> list[list]:
         self.run()
@@ -138,14 +146,9 @@ class Predictor:
         return sum(1 for r in self._results if not r.cached)
 
 
-def resilient_batch(specs, folder, jobs=None, progress=None, executor: str = "local", **batch):
-    """run_batch, except that a run whose measurement raises becomes a 'crashed' result, not an abort.
-
-    (calib.runner.measure can raise on a degenerate silhouette; one bad probe must not lose a diagnosis.)
-    """
-    return run_batch(
-        specs, folder, jobs=jobs, progress=progress, executor=executor, record_errors=True, **batch
-    )
+def _labelless(runner):
+    """A stand-in `runner(specs)` as a run function `run(specs, label)`."""
+    return lambda specs, label: runner(specs)
 
 
 def _given(cond: dict) -> dict:

@@ -368,22 +368,24 @@ def _batch_of_three(monkeypatch, tmp_path, errors: dict):
     return lambda **kw: batch.run_batch(specs, tmp_path / "runs", jobs=1, **kw)
 
 
-def test_record_errors_records_a_failed_pile_but_never_a_machine_failure(monkeypatch, tmp_path):
-    """The one run path: record_errors turns a pile that raised into a 'crashed' result; without it the
-    error stops the batch; a machine failure is never recorded (the batch raises one line at its end)."""
+def test_on_failure_record_keeps_a_failed_pile_but_never_a_machine_failure(monkeypatch, tmp_path):
+    """The one run path: on_failure="record" turns a pile that raised into a 'crashed' result; by default
+    the error stops the batch; a machine failure is never recorded (the batch raises one line at its end)."""
     run = _batch_of_three(monkeypatch, tmp_path, {1: ValueError("degenerate silhouette")})
-    res = run(record_errors=True)
+    res = run(on_failure="record")
     assert [r.status for r in res] == ["ok", "crashed", "ok"]
     assert res[1].reason == "measuring the pile failed: ValueError: degenerate silhouette"
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="degenerate silhouette"):
         run()
+    with pytest.raises(ValueError, match="on_failure 'skip': expected one of raise, record"):
+        run(on_failure="skip")
     run = _batch_of_three(
         monkeypatch, tmp_path / "m", {1: faults.MachineError("pile k1: LIGGGHTS was killed")}
     )
     with pytest.raises(
         faults.MachineError, match=r"^1 of 3 piles did not finish: pile k1: .*2 finished piles"
     ):
-        run(record_errors=True)
+        run(on_failure="record")
     run = _batch_of_three(monkeypatch, tmp_path / "d", {0: faults.DiskFull("disk full: x")})
     with pytest.raises(faults.DiskFull, match="^disk full: x$"):
-        run(record_errors=True)
+        run(on_failure="record")
