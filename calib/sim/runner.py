@@ -221,7 +221,8 @@ _SIGNAL = re.compile(r"Signal: ([^\n(]+?) \((\d+)\)")
 _FRAME = re.compile(r"libliggghts\.so[^(]*\((_Z[^+)]+)")
 
 
-def _first_error(folder: Path) -> str:
+def first_error(folder: Path) -> str:
+    """LIGGGHTS' first ERROR line in screen.txt or log.liggghts, or the signal it died of ("": none)."""
     for name in ("screen.txt", "log.liggghts"):
         p = folder / name
         if p.is_file():
@@ -238,6 +239,9 @@ def _first_error(folder: Path) -> str:
     return ""
 
 
+_first_error = first_error  # the name classify calls: observables_version() digests classify's source
+
+
 def _snowcal_lines(folder: Path) -> list[str]:
     p = folder / "screen.txt"
     if not p.is_file():
@@ -252,16 +256,18 @@ def _snowcal_lines(folder: Path) -> list[str]:
 def execute(
     spec: RunSpec, folder: Path, binary: str, lock_fd: int | None = None
 ) -> tuple[int | None, float, bool]:
-    """Run LIGGGHTS in `folder`; returns (return code, wall seconds, timed out)."""
-    return launch(mpirun_command(spec.np, binary), folder, spec.timeout_s, lock_fd)
+    """Run a pile's LIGGGHTS in `folder`; returns (return code, wall seconds, timed out)."""
+    return launch(folder, spec.np, spec.timeout_s, binary, lock_fd)
 
 
 def launch(
-    cmd: list[str], folder: Path, timeout_s: float, lock_fd: int | None = None
+    folder: Path, ranks: int, timeout_s: float, binary: str | None = None, lock_fd: int | None = None
 ) -> tuple[int | None, float, bool]:
-    """The one place LIGGGHTS starts: `cmd` in `folder` (screen to screen.txt), in its own process group,
-    stopped by the kernel if this process dies, holding the run's lock descriptor `lock_fd` while it
-    lives; killed at `timeout_s`. Returns (return code, wall seconds, timed out)."""
+    """The one place LIGGGHTS starts, for piles and verification decks alike: `in.deck` in `folder` on
+    `ranks` MPI processes (mpirun_command; screen to screen.txt), in its own process group, stopped by
+    the kernel if this process dies, holding the run's lock descriptor `lock_fd` while it lives; killed
+    at `timeout_s`. Returns (return code, wall seconds, timed out)."""
+    cmd = mpirun_command(ranks, binary or liggghts_binary())
     t0 = time.perf_counter()
     with open(folder / "screen.txt", "wb") as out, _LIVE_LOCK:
         if _STOPPING.is_set():

@@ -18,7 +18,7 @@ from calib.errors import UserError
 from calib.fmt import fmt
 from calib.model import physics
 from calib.sim.deck import render
-from calib.sim.runner import launch, liggghts_binary, mpirun_command
+from calib.sim.runner import first_error, launch
 from calib.sim.spec import deck_context, make_spec
 
 G = 9.81
@@ -175,15 +175,16 @@ def sjkr_exact_peak(k: float, R: float, E_star: float, wall: bool) -> float:
 
 
 def run_deck(template: str, ctx: dict, folder: Path, timeout_s: float = 300.0) -> tuple[np.ndarray, float]:
-    """Render `template`, run it with one MPI rank in `folder`, return (series.txt as an array, wall s)."""
+    """Render `template`, run it with one MPI rank in `folder` through the piles' launcher
+    (calib.sim.runner.launch), return (series.txt as an array, wall s)."""
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "in.deck").write_text(render(template, {"template": template, **ctx}))
-    rc, wall_s, timed_out = launch(mpirun_command(1, liggghts_binary()), folder, timeout_s)
+    rc, wall_s, timed_out = launch(folder, 1, timeout_s)
     if timed_out:
         raise RunFailed(f"{folder.name}: wall-clock timeout after {timeout_s:g} s")
     screen = (folder / "screen.txt").read_text(errors="replace")
     if rc != 0 or "SNOWCAL done" not in screen:
-        err = next((ln.strip() for ln in screen.splitlines() if "ERROR" in ln), "")
+        err = first_error(folder)
         raise RunFailed(
             f"{folder.name}: {err or f'LIGGGHTS exited with code {rc}'} (see {folder}/screen.txt)"
         )

@@ -214,3 +214,14 @@ def test_cli_runs_one_case(tmp_path):
     row = json.loads(res.stdout.splitlines()[0])
     assert row["case"] == "roll_grain" and row["status"] == "ok"
     assert png.stat().st_size > 10_000
+
+
+@pytest.mark.liggghts
+def test_a_failed_deck_is_an_error_result_with_liggghts_first_error(monkeypatch, tmp_path, mat):
+    """A deck LIGGGHTS refuses, started by the piles' launcher: the case is an 'error' result whose note
+    is LIGGGHTS' own first ERROR line (read as a pile's), never dropped."""
+    monkeypatch.setattr(V, "render", lambda template, ctx: "no_such_command 1 2\n")
+    (res,) = V.run_suite(mat, tmp_path, ["energy"])
+    assert res.case == "energy" and res.status == "error"
+    assert res.note.startswith("energy: ERROR: Unknown command: no_such_command 1 2"), res.note
+    assert not V.passed([res])
