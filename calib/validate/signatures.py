@@ -80,7 +80,6 @@ class Predictor:
         self._specs: list = []
         self._index: dict = {}
         self._results: list = []
-        self.n_runs_requested = 0
 
     def request(self, overrides: dict | None = None, effects: dict | None = None, replicates=(0,)) -> Request:
         req = Request(dict(overrides or {}), dict(effects or {}), tuple(replicates))
@@ -108,7 +107,6 @@ class Predictor:
         """Run every requested pile not run yet (one batch)."""
         todo = self._specs[len(self._results) :]
         if todo:
-            self.n_runs_requested += len(todo)
             self._results.extend(self.run_fn(todo, "model piles"))
 
     def run_specs(self, specs: list, label: str = "model piles") -> list:
