@@ -32,7 +32,6 @@ TEMPLATE = "funnel.in.j2"
 # The measurement of a settled pile: when it changes, cached runs are re-measured from their dump.
 # Bump by hand for a change outside these sources; every edit of them is caught by observables_version().
 OBSERVABLES_VERSION = 3
-STATUSES = ("ok", "clogged", "run-off", "crashed", "timeout")
 
 # LIGGGHTS process groups still running in this process, so an interrupted batch can stop them;
 # while a batch stops (_STOPPING), no new one starts.
@@ -67,7 +66,8 @@ def allow_runs() -> None:
 
 @dataclass
 class RunResult:
-    """The record of one run: status and reason always; observables when a pile was measured."""
+    """The record of one run: status (ok, clogged, run-off, crashed, timeout) and reason always;
+    observables when a pile was measured."""
 
     key: str
     status: str
