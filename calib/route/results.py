@@ -7,19 +7,82 @@ any stage.json this route ever wrote; `summary()` renders it as text and HTML.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
 from calib.errors import UserError
 from calib.fmt import fmt
+from calib.jsonsafe import plain
 from calib.result import ACCOUNTING, Result, Summary
 
-__all__ = ["ACCOUNTING", "Summary", "StageResult", "result_from_json"]
+__all__ = ["ACCOUNTING", "Summary", "StageResult", "RouteResult", "result_from_json"]
 
 
 @dataclass(kw_only=True)
 class StageResult(Result):
     """A route stage's result; its file is the stage folder's stage.json."""
+
+
+def _view(cls, d: dict | None):
+    """A typed, read-only view of a nested stage.json dict: its known keys, the others at their defaults
+    (a stage.json of an older version, or a stage that verified nothing, lacks some)."""
+    names = {f.name for f in fields(cls)}
+    return cls(**{k: v for k, v in (d or {}).items() if k in names})
+
+
+@dataclass(frozen=True)
+class CCDSetup:
+    """The CCD the ascent chose: factors, their (low, high) in actual units, the others' fixed values, the
+    centre (best step) and its angle."""
+
+    factors: list = field(default_factory=list)
+    ranges: dict = field(default_factory=dict)
+    fixed: dict = field(default_factory=dict)
+    best_step: int | None = None
+    centre: dict = field(default_factory=dict)
+    best_angle_deg: float | None = None
+    target_deg: float | None = None
+
+
+@dataclass(frozen=True)
+class ModelFit:
+    """The headline statistics and equations of the CCD's final quadratic (None where a file lacks one)."""
+
+    r2: float | None = None
+    adj_r2: float | None = None
+    pred_r2: float | None = None
+    adeq_precision: float | None = None
+    cv_pct: float | None = None
+    std_dev: float | None = None
+    model_p: float | None = None
+    lack_of_fit_p: float | None = None
+    coded_equation: str = ""
+    actual_equation: str = ""
+
+
+@dataclass(frozen=True)
+class Verification:
+    """Verification piles of a setting (optimum or seek): piles (0: none run), the ones with an angle, their
+    mean, SD, SEM, flanks, error to the target with its 95 % interval, and the verdicts; None where the stage
+    does not compute one."""
+
+    piles: int = 0
+    n_ok: int | None = None
+    mean_deg: float | None = None
+    sd_deg: float | None = None
+    sem_deg: float | None = None
+    left_mean_deg: float | None = None
+    right_mean_deg: float | None = None
+    left_minus_right_deg: float | None = None
+    error_deg: float | None = None
+    error_ci95_deg: list | None = None
+    relative_error_pct: float | None = None
+    within_prediction_interval: bool | None = None
+    band_deg: list | None = None
+    within_band: bool | None = None
+    ci95_deg: list | None = None
+    half_width_deg: float | None = None
+    covers_target: bool | None = None
 
 
 # ---------------------------------------------------------------------------------------------- stages
@@ -175,6 +238,10 @@ class AscentResult(StageResult):
         s.line(f"CCD ranges: {rng}")
         return self._warnings(s)
 
+    def ccd_setup(self) -> CCDSetup:
+        """The CCD this ascent chose (what `run_ccd` reads)."""
+        return _view(CCDSetup, self.ccd)
+
 
 @dataclass(kw_only=True)
 class CCDResult(StageResult):
@@ -233,6 +300,10 @@ class CCDResult(StageResult):
         s.line(f"coded:  {m['coded_equation']}")
         s.line(f"actual: {m.get('actual_equation', '')}")
         return self._warnings(s)
+
+    def fit(self) -> ModelFit:
+        """The final quadratic's statistics and equations."""
+        return _view(ModelFit, self.model)
 
 
 @dataclass(kw_only=True)
@@ -310,6 +381,10 @@ class OptimumResult(StageResult):
         if self.study_file_written:
             s.line(f"wrote [calibrated] to {self.study_file_written}")
         return self._warnings(s)
+
+    def verified(self) -> Verification:
+        """The verification piles at the chosen setting (piles 0: none were run)."""
+        return _view(Verification, self.verification)
 
 
 @dataclass(kw_only=True)
@@ -396,9 +471,54 @@ class SeekResult(StageResult):
             s.line(f"wrote [calibrated] to {self.study_file_written}")
         return self._warnings(s)
 
+    def verified(self) -> Verification:
+        """The verification piles at the value found (piles 0: none were run)."""
+        return _view(Verification, self.verification)
+
+
+@dataclass(kw_only=True)
+class RouteResult(StageResult):
+    """A whole route's totals, `results/calibrate.json`. route: 'seek', or '' for the paper's chain (whose
+    file names no route); stages: the stages run, in order; target_reached: the seek route's verdict (its
+    file records it; the paper's chain leaves it to optimize/stage.json, so it is None there); piles,
+    dem_runs, wall_s: the whole route's. `stage_results` (not written) holds the stages' result objects of a
+    route just run. The file keeps only these keys, in the order the routes write them."""
+
+    STAGE: ClassVar[str] = "calibrate"
+    route: str = ""
+    stages: list[str] = field(default_factory=list)
+    target_reached: bool | None = None
+    stage_results: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def to_json(self) -> dict:
+        d: dict[str, Any] = {"stage": self.STAGE}
+        if self.route:
+            d["route"] = self.route
+        d.update(stages=self.stages, wall_s=self.wall_s, dem_runs=self.dem_runs, piles=self.piles)
+        if self.target_reached is not None:
+            d["target_reached"] = self.target_reached
+        return plain({**d, **self.extra})
+
+    def reached(self) -> bool:
+        """Whether the route reached its target: its own verdict, else its optimum's (True when unknown)."""
+        if self.target_reached is not None:
+            return self.target_reached
+        opt = self.stage_results.get("optimize")
+        return True if opt is None else bool(opt.target_reached)
+
+    def summary(self) -> Summary:
+        if self.route == "seek":
+            head = "route seek finished" + ("" if self.reached() else " WITHOUT reaching the target")
+        else:
+            head = "route finished" + (
+                "" if self.reached() else " WITHOUT reaching the target (see optimize above)"
+            )
+        return Summary(f"{head}: {self.piles} piles ({self.dem_runs} new DEM runs) in {self.wall_s:.0f} s")
+
 
 RESULTS: dict[str, type[StageResult]] = {
-    c.STAGE: c for c in (ScanResult, ScreeningResult, AscentResult, CCDResult, OptimumResult, SeekResult)
+    c.STAGE: c
+    for c in (ScanResult, ScreeningResult, AscentResult, CCDResult, OptimumResult, SeekResult, RouteResult)
 }
 
 

@@ -19,7 +19,7 @@ import pandas as pd
 from calib.errors import UserError
 from calib.jsonsafe import plain
 from calib.model.study import PARAM_KEYS, PARAMETERS, Study, runs_dir
-from calib.route.results import RESULTS, StageResult
+from calib.route.results import RESULTS, RouteResult, StageResult
 from calib.sim.batch import run_batch
 from calib.sim.runner import RunResult
 from calib.sim.spec import RunSpec, make_spec
@@ -106,6 +106,34 @@ def read_stage(study: Study, stage: str, needed_by: str) -> StageResult:
             f"{needed_by}: no finished {stage} stage in {p.parent}; run `snowcal {COMMAND[stage]}` first"
         )
     return RESULTS[stage].from_json(json.loads(p.read_text()))
+
+
+def _json_object(path: Path) -> dict | None:
+    """The JSON object in `path`, or None when it is missing, unreadable or not an object."""
+    try:
+        d = json.loads(Path(path).read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    return d if isinstance(d, dict) else None
+
+
+def load_stage(study: Study, stage: str) -> StageResult | None:
+    """A finished stage's result for a reader of the results (the report): None when its stage.json is
+    missing or no JSON object; a UserError when it is one this code cannot read as that stage's result."""
+    d = _json_object(results_dir(study, stage) / "stage.json")
+    return None if d is None else RESULTS[stage].from_json(d)
+
+
+def load_route(study: Study) -> RouteResult | None:
+    """The whole route's totals (`results/calibrate.json`), or None when there is none with a wall time."""
+    d = _json_object(results_dir(study) / "calibrate.json")
+    if (
+        d is None
+        or not isinstance(d.get("wall_s"), (int, float))
+        or d.get("stage", "calibrate") != "calibrate"
+    ):
+        return None
+    return RouteResult.from_json(d)
 
 
 # ---------------------------------------------------------------------------------------------- parameters
