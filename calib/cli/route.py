@@ -45,6 +45,11 @@ def echo_result(st, result):
     click.echo(f"  results: {route.results_dir(st, result.STAGE)}")
 
 
+def echo_route(total, study_path):
+    """A whole route's totals, and how to see it."""
+    click.echo(f"{total.summary().as_text()}; `snowcal report --study {study_path}` writes the HTML report")
+
+
 @click.command("scan-cohesion")
 @STUDY
 @click.option("--points", type=click.IntRange(3, 200), default=9, show_default=True, help="scan points in X0")
@@ -519,13 +524,7 @@ def calibrate(
             drop_failed=drop_failed,
             on_stage=lambda name, s: echo_result(st, s),
         )
-    t = out["summary"]
-    reached = out["optimize"].target_reached
-    click.echo(
-        f"route finished{'' if reached else ' WITHOUT reaching the target (see optimize above)'}: "
-        f"{t['piles']} piles ({t['dem_runs']} new DEM runs) in {t['wall_s']:.0f} s; "
-        f"`snowcal report --study {study_path}` writes the HTML report"
-    )
+    echo_route(out, study_path)
 
 
 PAPER_ONLY = ("quick", "scan", "design", "steps", "beyond", "centre", "axial", "bounds", "outlier_rule")
@@ -547,12 +546,7 @@ def _seek_route(ctx, study_path, jobs, executor, scheduler, retry_failed):
             study_path,
             on_stage=lambda name, s: echo_result(st, s),
         )
-    t = out["summary"]
-    click.echo(
-        f"route seek finished{'' if t['target_reached'] else ' WITHOUT reaching the target'}: "
-        f"{t['piles']} piles ({t['dem_runs']} new DEM runs) in {t['wall_s']:.0f} s; "
-        f"`snowcal report --study {study_path}` writes the HTML report"
-    )
+    echo_route(out, study_path)
 
 
 def _fit_to_measurements(

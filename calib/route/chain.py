@@ -11,11 +11,11 @@ from calib.model.studyfile import study_file
 from calib.route.ascent import run_ascent
 from calib.route.ccd import run_ccd
 from calib.route.optimum import optimize
-from calib.route.results import StageResult
+from calib.route.results import RouteResult, StageResult
 from calib.route.scan import scan_cohesion
 from calib.route.screening import run_pb
 from calib.route.seek import Options, seek
-from calib.route.stage import RunFn, results_dir, write_json
+from calib.route.stage import RunFn, results_dir
 
 
 def run_route(
@@ -37,10 +37,10 @@ def run_route(
     verify: int = 3,
     drop_failed: bool = False,
     on_stage: Callable[[str, StageResult], None] | None = None,
-) -> dict:
-    """Chain the stages; returns {'summary': totals, stage name: its result}, and calls `on_stage(name,
-    result)` as each stage finishes. Each stage writes its folder; a re-run reuses every cached pile, so an
-    interrupted route resumes cheaply."""
+) -> RouteResult:
+    """Chain the stages; returns the route's totals (its `stage_results`: each stage's result), written to
+    `results/calibrate.json`, and calls `on_stage(name, result)` as each stage finishes. Each stage writes
+    its folder; a re-run reuses every cached pile, so an interrupted route resumes cheaply."""
     t0 = time.perf_counter()
     stages: list[tuple[str, Callable[[], StageResult]]] = []
     if scan:
@@ -68,15 +68,15 @@ def run_route(
         done[name] = stage()
         if on_stage:
             on_stage(name, done[name])
-    total = {
-        "stage": "calibrate",
-        "stages": list(done),
-        "wall_s": time.perf_counter() - t0,
-        "dem_runs": sum(s.dem_runs for s in done.values()),
-        "piles": sum(s.piles for s in done.values()),
-    }
-    write_json(results_dir(study) / "calibrate.json", total)
-    return {"summary": total, **done}
+    total = RouteResult(
+        stages=list(done),
+        wall_s=time.perf_counter() - t0,
+        dem_runs=sum(s.dem_runs for s in done.values()),
+        piles=sum(s.piles for s in done.values()),
+        stage_results=done,
+    )
+    total.save(results_dir(study) / "calibrate.json")
+    return total
 
 
 def run_seek_route(
@@ -85,21 +85,21 @@ def run_seek_route(
     study_path,
     options: Options | None = None,
     on_stage: Callable[[str, StageResult], None] | None = None,
-) -> dict:
-    """The recommended route: the seek stage alone (calls `on_stage('seek', result)`); returns
-    {'summary': totals, 'seek': its result} and writes `results/calibrate.json` like `run_route`."""
+) -> RouteResult:
+    """The recommended route: the seek stage alone (calls `on_stage('seek', result)`); returns its totals
+    and writes them to `results/calibrate.json` like `run_route`."""
     t0 = time.perf_counter()
     res = seek(study, run, study_file=study_file(study_path), options=options)
     if on_stage:
         on_stage("seek", res)
-    total = {
-        "stage": "calibrate",
-        "route": "seek",
-        "stages": ["seek"],
-        "wall_s": time.perf_counter() - t0,
-        "dem_runs": res.dem_runs,
-        "piles": res.piles,
-        "target_reached": res.target_reached,
-    }
-    write_json(results_dir(study) / "calibrate.json", total)
-    return {"summary": total, "seek": res}
+    total = RouteResult(
+        route="seek",
+        stages=["seek"],
+        wall_s=time.perf_counter() - t0,
+        dem_runs=res.dem_runs,
+        piles=res.piles,
+        target_reached=res.target_reached,
+        stage_results={"seek": res},
+    )
+    total.save(results_dir(study) / "calibrate.json")
+    return total
