@@ -40,7 +40,8 @@ def run_ascent(
     beyond: int = 0,
 ) -> AscentResult:
     """Steepest ascent over the PB-significant factors toward the target; the best step's neighbours become
-    the CCD low/high (written to results/ascent/ccd_ranges.json).
+    the CCD low/high: the result's `ccd`, which `run_ccd` reads (a copy for people in
+    results/ascent/ccd_ranges.json).
 
     With `beyond` > 0, when the path's last step is the closest and still short of the target, up to that
     many more steps run past the screening box (same spacing, inside physical bounds) — the paper's ascent

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
 
@@ -136,11 +135,10 @@ def run_ccd(
     nothing is flagged or `max_rounds` re-run rounds. Every group's data, equation and Q–Q plot are kept.
     """
     t0 = time.perf_counter()
-    read_stage(study, "ascent", "run-ccd")
-    cr = json.loads((results_dir(study, "ascent") / "ccd_ranges.json").read_text())
-    factors = cr["factors"]
-    ranges = {f: tuple(cr["ranges"][f]) for f in factors}
-    fixed = cr["fixed"]
+    setup = read_stage(study, "ascent", "run-ccd").ccd_setup()
+    factors = list(setup.factors)
+    ranges = {f: tuple(setup.ranges[f]) for f in factors}
+    fixed = setup.fixed
     target = study.target["angle_deg"]
     _check(outlier_rule, max_rounds)
     a_val = D.ccd_alpha(len(factors), alpha, centre)

@@ -191,11 +191,13 @@ def test_stages_read_previous_stage_files(study_path):
     p.write_text(json.dumps(s))
     asc = route.run_ascent(st, run)
     assert asc["factors"] == ["X3", "X4"]
-    cr = json.loads((route.results_dir(st, "ascent") / "ccd_ranges.json").read_text())
+    p = route.results_dir(st, "ascent") / "stage.json"
+    a = json.loads(p.read_text())
+    cr = a["ccd"]  # the CCD setup run-ccd reads is the ascent's result
     cr["factors"] = ["X0", "X2"]
     cr["ranges"] = {"X0": [1.0e5, 1.2e5], "X2": [0.3, 0.5]}
     cr["fixed"] = {k: v for k, v in route.mid(route.study_ranges(st)).items() if k not in ("X0", "X2")}
-    (route.results_dir(st, "ascent") / "ccd_ranges.json").write_text(json.dumps(cr))
+    p.write_text(json.dumps(a))
     ccd = route.run_ccd(st, run, centre=5, max_rounds=0)
     assert ccd["factors"] == ["X0", "X2"] and ccd["ranges"]["X0"] == [1.0e5, 1.2e5]
     assert len(ccd["groups"]) == 1
