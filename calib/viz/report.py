@@ -27,7 +27,16 @@ from calib.measure.measurements import RESERVED
 from calib.model.study import PARAM_KEYS, PARAMETERS, Study, load
 from calib.resources import data_dir
 from calib.route import results_dir
-from calib.route.results import SeekResult
+from calib.route.results import (
+    AscentResult,
+    CCDResult,
+    OptimumResult,
+    ScanResult,
+    ScreeningResult,
+    SeekResult,
+    StageResult,
+)
+from calib.route.stage import load_route, load_stage
 from calib.validate.signatures import study_effects
 from calib.viz import loop as L
 from calib.viz import loopdata as D
@@ -114,7 +123,7 @@ def _section(study: Study, stage: str) -> dict | None:
     """A route stage's section; a stage.json this code cannot read is shown as not available, not a crash."""
     try:
         return _route_section(study, stage)
-    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
+    except (UserError, KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
         return {
             "id": stage,
             "title": TITLES[stage],
@@ -127,17 +136,17 @@ def _section(study: Study, stage: str) -> dict | None:
         }
 
 
-def _seek_part(s: dict, folder: Path, tables: list, notes: list, equations: list) -> dict:
+def _seek_part(r: SeekResult, folder: Path, tables: list, notes: list, equations: list) -> dict:
     """The recommended route's stage: target, value found, its verification, every pile."""
-    r, v = SeekResult.from_json(s), s.get("verification") or {}
+    v = r.verified()
     facts = {
         "target (°)": r.target_deg,
         "target reached": "yes" if r.target_reached else "NO",
         f"value found, {r.parameter} ({r.unit})": r.value,
-        "verification piles": v.get("piles"),
-        "verification mean (°)": v.get("mean_deg"),
-        "95 % CI (°)": " … ".join(f"{x:.2f}" for x in v.get("ci95_deg") or []) or None,
-        f"half-width (°), asked ≤ {r.tolerance_deg:g}": v.get("half_width_deg"),
+        "verification piles": v.piles,
+        "verification mean (°)": v.mean_deg,
+        "95 % CI (°)": " … ".join(f"{x:.2f}" for x in v.ci95_deg or []) or None,
+        f"half-width (°), asked ≤ {r.tolerance_deg:g}": v.half_width_deg,
         "piles spent / budget": f"{r.piles} / {r.budget}",
     }
     notes += [ln.strip() for ln in r.summary().as_text().splitlines()[1:]]
@@ -146,15 +155,15 @@ def _seek_part(s: dict, folder: Path, tables: list, notes: list, equations: list
     return facts
 
 
-def _scan_part(s: dict, folder: Path, tables: list, notes: list, equations: list) -> dict:
+def _scan_part(r: ScanResult, folder: Path, tables: list, notes: list, equations: list) -> dict:
     """The X0 scan: its range, the suggested range off the cliffs, the points and piles."""
     facts = {
-        "scan range X0 (J/m3)": f"{s['low_J_m3']:.4g} – {s['high_J_m3']:.4g}",
-        "points": s["points"],
-        "suggested X0 low (J/m3)": s["suggested_low_J_m3"],
-        "suggested X0 high (J/m3)": s["suggested_high_J_m3"],
-        "failure below the range": s["cliffs"]["low_side"],
-        "failure above the range": s["cliffs"]["high_side"],
+        "scan range X0 (J/m3)": f"{r.low_J_m3:.4g} – {r.high_J_m3:.4g}",
+        "points": r.points,
+        "suggested X0 low (J/m3)": r.suggested_low_J_m3,
+        "suggested X0 high (J/m3)": r.suggested_high_J_m3,
+        "failure below the range": r.cliffs["low_side"],
+        "failure above the range": r.cliffs["high_side"],
     }
     tables.append(("Scan points", _csv(folder, "points.csv")))
     tables.append(
@@ -163,20 +172,20 @@ def _scan_part(s: dict, folder: Path, tables: list, notes: list, equations: list
     return facts
 
 
-def _pb_part(s: dict, folder: Path, tables: list, notes: list, equations: list) -> dict:
+def _pb_part(r: ScreeningResult, folder: Path, tables: list, notes: list, equations: list) -> dict:
     """Screening: the design, its error estimate, the significant factors, effects, piles and ranges."""
     facts = {
-        "design": s["design"],
-        "design runs × replicates": f"{s['n_design_runs']} × {s['replicates']}",
-        "error estimate": f"{s['error_source']} ({s['error_df']} df)",
-        "significance level": s["alpha"],
-        "significant factors": ", ".join(s["significant"]) or "none",
-        "mean angle (°)": s["mean_angle_deg"],
-        "target (°)": s["target_deg"],
+        "design": r.design,
+        "design runs × replicates": f"{r.n_design_runs} × {r.replicates}",
+        "error estimate": f"{r.error_source} ({r.error_df} df)",
+        "significance level": r.alpha,
+        "significant factors": ", ".join(r.significant) or "none",
+        "mean angle (°)": r.mean_angle_deg,
+        "target (°)": r.target_deg,
     }
-    if s.get("resolution_note"):
-        notes.append(s["resolution_note"])
-    notes += s.get("notes", [])
+    if r.resolution_note:
+        notes.append(r.resolution_note)
+    notes += r.notes
     tables.append(
         (
             "Effects (contribution % = SS / total SS; t and p from the error estimate above)",
@@ -191,7 +200,7 @@ def _pb_part(s: dict, folder: Path, tables: list, notes: list, equations: list) 
                 pd.DataFrame(
                     [
                         {"factor": k, "parameter": PARAMETERS[k][0], "low": v[0], "high": v[1]}
-                        for k, v in s["ranges"].items()
+                        for k, v in r.ranges.items()
                     ]
                 )
             ),
@@ -200,15 +209,16 @@ def _pb_part(s: dict, folder: Path, tables: list, notes: list, equations: list) 
     return facts
 
 
-def _ascent_part(s: dict, folder: Path, tables: list, notes: list, equations: list) -> dict:
+def _ascent_part(r: AscentResult, folder: Path, tables: list, notes: list, equations: list) -> dict:
     """Steepest ascent: direction, best step, the path and the CCD ranges chosen around it."""
+    ccd = r.ccd_setup()
     facts = {
-        "factors": ", ".join(s["factors"]),
-        "start angle (PB mean, °)": s["current_angle_deg"],
-        "target (°)": s["target_deg"],
-        "best step": s["best_step"],
-        "best angle (°)": s["best_angle_deg"],
-        "direction (+1 up, −1 down)": ", ".join(f"{f} {d:+d}" for f, d in s["direction"].items()),
+        "factors": ", ".join(r.factors),
+        "start angle (PB mean, °)": r.current_angle_deg,
+        "target (°)": r.target_deg,
+        "best step": r.best_step,
+        "best angle (°)": r.best_angle_deg,
+        "direction (+1 up, −1 down)": ", ".join(f"{f} {d:+d}" for f, d in r.direction.items()),
     }
     tables.append(("Path", _csv(folder, "path.csv")))
     tables.append(
@@ -217,74 +227,72 @@ def _ascent_part(s: dict, folder: Path, tables: list, notes: list, equations: li
             table_html(
                 pd.DataFrame(
                     [
-                        {"factor": f, "low": lo, "high": hi, "centre": s["ccd"]["centre"][f]}
-                        for f, (lo, hi) in s["ccd"]["ranges"].items()
+                        {"factor": f, "low": lo, "high": hi, "centre": ccd.centre[f]}
+                        for f, (lo, hi) in ccd.ranges.items()
                     ]
                 )
             ),
         )
     )
-    if s["ccd"]["fixed"]:
+    if ccd.fixed:
         tables.append(
             (
                 "Held at the middle level",
-                table_html(pd.DataFrame([{"factor": f, "value": v} for f, v in s["ccd"]["fixed"].items()])),
+                table_html(pd.DataFrame([{"factor": f, "value": v} for f, v in ccd.fixed.items()])),
             )
         )
     return facts
 
 
-def _ccd_part(s: dict, folder: Path, tables: list, notes: list, equations: list) -> dict:
+def _outlier_groups(r: CCDResult) -> str:
+    """The CCD's outlier groups as a table: fit, flagged rows under both rules, the group's equation."""
+    return table_html(
+        pd.DataFrame(
+            [
+                {
+                    "group": g["group"],
+                    "piles": g["n_piles"],
+                    "R²": g["stats"]["r2"],
+                    f"flagged ({r.outlier_rule})": ", ".join(map(str, g["flagged_rows"])) or "none",
+                    "paper rule Δq": g["paper_threshold_deg"],
+                    "paper rule rows": ", ".join(map(str, g["paper_rule_rows"])) or "none",
+                    "Bonferroni bound": g["studentized_bound"],
+                    "max |t|": g["max_abs_studentized_t"],
+                    "studentised rows": ", ".join(map(str, g["studentized_rows"])) or "none",
+                    "equation": g["equation"],
+                }
+                for g in r.groups
+            ]
+        )
+    )
+
+
+def _ccd_part(r: CCDResult, folder: Path, tables: list, notes: list, equations: list) -> dict:
     """The CCD: the quadratic model's statistics and equations, ANOVA, coefficients, outlier groups."""
-    m = s["model"]
+    m = r.fit()
     facts = {
-        "factors (letters)": ", ".join(f"{L} = {f}" for L, f in s["letters"].items()),
-        "design": f"{s['n_design_runs']} runs, α = {s['alpha_value']:.4g} ({s['alpha']}), "
-        f"{s['centre']} centre",
-        "R²": m["r2"],
-        "adjusted R²": m["adj_r2"],
-        "predicted R²": m["pred_r2"],
-        "adequate precision": m["adeq_precision"],
-        "CV %": m["cv_pct"],
-        "std dev (°)": m["std_dev"],
-        "model p": m["model_p"],
-        "lack-of-fit p": m["lack_of_fit_p"],
-        "fit": s["weights"],
-        "outlier rule": s["outlier_rule"],
-        "outlier iteration": s["outlier_stop"],
+        "factors (letters)": ", ".join(f"{L} = {f}" for L, f in r.letters.items()),
+        "design": f"{r.n_design_runs} runs, α = {r.alpha_value:.4g} ({r.alpha}), {r.centre} centre",
+        "R²": m.r2,
+        "adjusted R²": m.adj_r2,
+        "predicted R²": m.pred_r2,
+        "adequate precision": m.adeq_precision,
+        "CV %": m.cv_pct,
+        "std dev (°)": m.std_dev,
+        "model p": m.model_p,
+        "lack-of-fit p": m.lack_of_fit_p,
+        "fit": r.weights,
+        "outlier rule": r.outlier_rule,
+        "outlier iteration": r.outlier_stop,
     }
-    equations += [("coded", m["coded_equation"]), ("actual", m.get("actual_equation", ""))]
-    notes += s.get("bounds_warnings", [])
-    notes.append(s["outlier_note"])
-    for d in s.get("dropped_failed_runs", []):
+    equations += [("coded", m.coded_equation), ("actual", m.actual_equation)]
+    notes += r.bounds_warnings
+    notes.append(r.outlier_note)
+    for d in r.dropped_failed_runs:
         notes.append(f"dropped failed row {d['row']} ({d['point_type']}, {d['status']}: {d['reason']})")
     tables.append(("ANOVA (type III partial sums of squares)", _csv(folder, "anova.csv", index=True)))
     tables.append(("Coefficients", _csv(folder, "coefficients.csv")))
-    tables.append(
-        (
-            "Outlier groups (rows are 1-based design rows)",
-            table_html(
-                pd.DataFrame(
-                    [
-                        {
-                            "group": g["group"],
-                            "piles": g["n_piles"],
-                            "R²": g["stats"]["r2"],
-                            f"flagged ({s['outlier_rule']})": ", ".join(map(str, g["flagged_rows"]))
-                            or "none",
-                            "paper rule Δq": g["paper_threshold_deg"],
-                            "paper rule rows": ", ".join(map(str, g["paper_rule_rows"])) or "none",
-                            "Bonferroni bound": g["studentized_bound"],
-                            "max |t|": g["max_abs_studentized_t"],
-                            "studentised rows": ", ".join(map(str, g["studentized_rows"])) or "none",
-                            "equation": g["equation"],
-                        }
-                        for g in s["groups"]
-                    ]
-                )
-            ),
-        )
-    )
+    tables.append(("Outlier groups (rows are 1-based design rows)", _outlier_groups(r)))
     tables.append(("Response per group (θg = mean angle of the row in group g)", _csv(folder, "groups.csv")))
     tables.append(
         (
@@ -295,38 +303,37 @@ def _ccd_part(s: dict, folder: Path, tables: list, notes: list, equations: list)
     return facts
 
 
-def _optimize_part(s: dict, folder: Path, tables: list, notes: list, equations: list) -> dict:
+def _verification_facts(v) -> dict:
+    """The optimum's verification piles as facts (none when no pile was run)."""
+    if not v.piles:
+        return {}
+    return {
+        "verification piles (ok)": f"{v.n_ok} of {v.piles}",
+        "simulated mean (°)": v.mean_deg,
+        "left / right (°)": " / ".join(cell(x, TABLE_DIGITS) for x in (v.left_mean_deg, v.right_mean_deg)),
+        "left − right (°)": v.left_minus_right_deg,
+        "SEM (°)": v.sem_deg,
+        "error to target (°)": v.error_deg,
+        "error 95 % CI (°)": " … ".join(f"{x:.2f}" for x in v.error_ci95_deg) if v.error_ci95_deg else None,
+        "relative error %": v.relative_error_pct,
+    }
+
+
+def _optimize_part(r: OptimumResult, folder: Path, tables: list, notes: list, equations: list) -> dict:
     """The optimum: prediction, verification piles, the calibrated (or nearest) set, the level set."""
-    v = s["verification"]
-    reached = s.get("target_reached", True)
+    reached = r.target_reached
     facts = {
-        "target (°)": s["target_deg"],
+        "target (°)": r.target_deg,
         "target reached inside the box": "yes"
         if reached
         else "NO: the nearest setting is shown and was not written",
-        "method": s["method"],
-        "predicted (°)": s["predicted_deg"],
-        "95 % prediction interval (°)": " – ".join(f"{x:.2f}" for x in s["prediction_interval_deg"]),
+        "method": r.method,
+        "predicted (°)": r.predicted_deg,
+        "95 % prediction interval (°)": " – ".join(f"{x:.2f}" for x in r.prediction_interval_deg),
+        **_verification_facts(r.verified()),
     }
-    if v.get("piles"):
-        facts.update(
-            {
-                "verification piles (ok)": f"{v['n_ok']} of {v['piles']}",
-                "simulated mean (°)": v["mean_deg"],
-                "left / right (°)": " / ".join(
-                    cell(v[k], TABLE_DIGITS) for k in ("left_mean_deg", "right_mean_deg")
-                ),
-                "left − right (°)": v["left_minus_right_deg"],
-                "SEM (°)": v["sem_deg"],
-                "error to target (°)": v["error_deg"],
-                "error 95 % CI (°)": " … ".join(f"{x:.2f}" for x in v["error_ci95_deg"])
-                if v.get("error_ci95_deg")
-                else None,
-                "relative error %": v["relative_error_pct"],
-            }
-        )
     if reached:
-        notes.append(s["non_uniqueness_note"])
+        notes.append(r.non_uniqueness_note)
     tables.append(
         (
             "Calibrated parameter set" if reached else "Nearest setting to the target (not calibrated)",
@@ -338,10 +345,10 @@ def _optimize_part(s: dict, folder: Path, tables: list, notes: list, equations: 
                             "parameter": PARAMETERS[k.removesuffix("_J_m3")][0],
                             "value": val,
                             "from": "optimum"
-                            if k.removesuffix("_J_m3") in s["factors"]
+                            if k.removesuffix("_J_m3") in r.factors
                             else "middle level / study value",
                         }
-                        for k, val in s["calibrated"].items()
+                        for k, val in r.calibrated.items()
                     ]
                 )
             ),
@@ -370,25 +377,31 @@ def _optimize_part(s: dict, folder: Path, tables: list, notes: list, equations: 
     return facts
 
 
-_PARTS = {"seek": _seek_part, "scan": _scan_part, "pb": _pb_part, "ascent": _ascent_part, "ccd": _ccd_part}
+_PARTS = {
+    "seek": _seek_part,
+    "scan": _scan_part,
+    "pb": _pb_part,
+    "ascent": _ascent_part,
+    "ccd": _ccd_part,
+    "optimize": _optimize_part,
+}
 
 
 def _route_section(study: Study, stage: str) -> dict | None:
     """A route stage's section (facts, accounting, tables, plots, notes), None when it has not run."""
     folder = results_dir(study, stage)
-    s = D.read_stage(study.root, stage)
-    if s is None:
+    r = load_stage(study, stage)
+    if r is None:
         return None
-    tables, notes, equations = [], list(s.get("warnings", []) or []), []
+    tables, notes, equations = [], list(r.warnings or []), []
     acct = {
-        "piles": s.get("piles"),
-        "new DEM runs": s.get("dem_runs"),
-        "cached runs": s.get("cached_runs"),
-        "wall time (s)": s.get("wall_s"),
+        "piles": r.piles,
+        "new DEM runs": r.dem_runs,
+        "cached runs": r.cached_runs,
+        "wall time (s)": r.wall_s,
     }
-    part = _PARTS.get(stage, _optimize_part)
-    facts = part(s, folder, tables, notes, equations)
-    images = [i for i in (_img(folder, n) for n in s.get("plots", [])) if i]
+    facts = _PARTS[stage](r, folder, tables, notes, equations)
+    images = [i for i in (_img(folder, n) for n in r.plots) if i]
     return {
         "id": stage,
         "title": TITLES[stage],
@@ -610,29 +623,54 @@ def _loop_groups(study: Study, render_3d: bool) -> list[dict]:
     return groups
 
 
-def _summary(study: Study, route_sections: list, groups: list) -> dict:
-    """What was calibrated against what, RMSE before/after, the effect added, what is still unexplained."""
+def _readable(study: Study, stage: str) -> StageResult | None:
+    """A finished stage's result, or None when it has not run or its stage.json cannot be read (its section
+    says so)."""
+    try:
+        return load_stage(study, stage)
+    except (UserError, TypeError, ValueError):
+        return None
+
+
+def _ran(study: Study, stage: str) -> bool:
+    """Whether the stage left a stage.json object (readable or not: an unreadable one is reported)."""
+    try:
+        return load_stage(study, stage) is not None
+    except (UserError, TypeError, ValueError):
+        return True
+
+
+def _route_lines(study: Study, route_sections: list) -> list[str]:
+    """The summary's lines on the routes: the recommended route's title and verification, the optimum of the
+    classic route (what it calibrated, or the nearest setting when the target was not reached)."""
     lines = []
-    sk = D.read_stage(study.root, "seek")
+    sk = _readable(study, "seek")
     if sk:  # the recommended route's result first: its title and the verification line
-        lines += [ln.strip() for ln in SeekResult.from_json(sk).summary().as_text().splitlines()[:3]]
-    paper = [s for s in route_sections if s["id"] != "seek"]
-    opt = D.read_stage(study.root, "optimize")
+        lines += [ln.strip() for ln in sk.summary().as_text().splitlines()[:3]]
+    opt = _readable(study, "optimize")
     if opt:
-        cal = ", ".join(f"{k} = {cell(L.num(v))}" for k, v in (opt.get("calibrated") or {}).items())
-        v = opt.get("verification") or {}
+        cal = ", ".join(f"{k} = {cell(L.num(v))}" for k, v in (opt.calibrated or {}).items())
+        v = opt.verified()
         head = (
             f"Classic route: calibrated to the target angle of repose {study.target.get('angle_deg')}° "
-            if opt.get("target_reached", True)
+            if opt.target_reached
             else f"Classic route: the target angle of repose {study.target.get('angle_deg')}° was NOT "
             "reached inside the box (nothing written); nearest setting "
         )
         lines.append(
             f"{head}(SD {study.target.get('sd_deg')}°); {cal}; "
-            f"verification mean {cell(L.num(v.get('mean_deg')))}° over {v.get('n_ok', '–')} piles."
+            f"verification mean {cell(L.num(v.mean_deg))}° over {'–' if v.n_ok is None else v.n_ok} piles."
         )
-    elif paper:
+    elif _ran(study, "optimize"):
+        lines.append("Classic route: the optimum's stage.json is not readable by this report.")
+    elif paper := [s for s in route_sections if s["id"] != "seek"]:
         lines.append("Classic route: " + ", ".join(s["title"] for s in paper) + " (no optimum yet).")
+    return lines
+
+
+def _summary(study: Study, route_sections: list, groups: list) -> dict:
+    """What was calibrated against what, RMSE before/after, the effect added, what is still unexplained."""
+    lines = _route_lines(study, route_sections)
     m = re.search(r"#\s*written by (snowcal [^\n]*)", study.source or "")
     if study.calibrated:
         lines.append(
@@ -713,7 +751,6 @@ def build_context(study: Study, render_3d: bool = True) -> dict:
             for k, p in study.parameters.items()
         ]
     )
-    route = D.read_json(results_dir(study) / "calibrate.json")
     groups = _loop_groups(study, render_3d)
     return {
         "study": study.name,
@@ -722,7 +759,7 @@ def build_context(study: Study, render_3d: bool = True) -> dict:
         "sections": sections,
         "parameters": table_html(params),
         "generated": time.strftime("%Y-%m-%d %H:%M"),
-        "route": route if route and isinstance(route.get("wall_s"), (int, float)) else None,
+        "route": load_route(study),
         "groups": groups,
         "summary": _summary(study, sections, groups),
         "band_z": L.BAND_Z,
@@ -740,7 +777,7 @@ def render_report(study: Study, render_3d: bool = True) -> str:
 
 def write_report(study: Study, out=None, render_3d: bool = True) -> Path:
     """Write the report (default `<study>/results/report.html`); returns its path."""
-    has_route = any(D.read_stage(study.root, st) is not None for st in TITLES)
+    has_route = any(_ran(study, st) for st in TITLES)
     if not has_route and not D.discover(study.root):
         raise UserError(
             f"report: nothing to report under {results_dir(study)}; run `snowcal calibrate` "
