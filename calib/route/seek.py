@@ -275,7 +275,8 @@ def seek(
     values = all_values(study, {o.parameter: x}) if math.isfinite(x) else all_values(study)
     grid = surrogate_table(line, s, table, o.alpha)
     grid.to_csv(out / "surrogate.csv", index=False)
-    seek_plot(table, grid, target, x, ci, o.parameter, PARAMETERS[o.parameter][1], out / "seek.png")
+    verified = (ci["mean"], ci["half"], ci["n"]) if ci else None
+    seek_plot(table, grid, target, x, verified, o.parameter, PARAMETERS[o.parameter][1], out / "seek.png")
     written = None
     if reached and write_back and study_file is not None:
         written = str(write_calibrated(study_file, values, by="snowcal seek"))

@@ -119,9 +119,9 @@ def verification_plot(vt, target, pi, sd, path):
     return save(fig, path)
 
 
-def seek_plot(table, grid, target: float, value, ci: dict, parameter: str, unit: str, path):
+def seek_plot(table, grid, target: float, value, verified: tuple | None, parameter: str, unit: str, path):
     """Every pile's angle vs the parameter (failed piles marked at the bottom), the surrogate and its 95 %
-    band, the target, and the verification mean with its 95 % CI at the value found."""
+    band, the target, and at the value found the verification (mean, CI half-width, piles) with its CI."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.8, 4.4))
     if len(grid):
@@ -147,16 +147,17 @@ def seek_plot(table, grid, target: float, value, ci: dict, parameter: str, unit:
             label=f"{st} (no angle)",
         )
     ax.axhline(target, ls="--", c="red", lw=1, label=f"target {target:g}°")
-    if ci and value is not None and np.isfinite(ci.get("half", np.inf)):
+    if verified is not None and value is not None and np.isfinite(verified[1]):
+        mean, half, n = verified
         ax.errorbar(
             [value],
-            [ci["mean"]],
-            yerr=[[ci["half"]], [ci["half"]]],
+            [mean],
+            yerr=[[half], [half]],
             fmt="D",
             c="k",
             capsize=5,
             zorder=4,
-            label=f"verification mean, 95 % CI (n={ci['n']})",
+            label=f"verification mean, 95 % CI (n={n})",
         )
     ax.set_xlabel(f"{parameter} ({unit.lstrip('_').replace('_', '/')})")
     ax.set_ylabel("angle of repose (°)")
