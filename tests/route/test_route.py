@@ -287,7 +287,22 @@ def test_foldover_and_dsd_designs(study_path):
 def test_report_contains_the_tables(study_path):
     st = load(study_path)
     run = FakeRunner()
-    route.run_route(st, run, study_path, centre=4, max_rounds=1, verify=2)
+    total = route.run_route(st, run, study_path, scan=True, centre=4, max_rounds=1, verify=2)
+    # every file the route writes now round-trips exactly, key order kept: to_json(from_json(d)) == d
+    files = [route.results_dir(st, name) / "stage.json" for name in total.stages]
+    files.append(route.results_dir(st) / "calibrate.json")
+    for p in files:
+        d = json.loads(p.read_text())
+        r = route.result_from_json(d)
+        assert r.extra == {} and r.to_json() == d and list(r.to_json()) == list(d), p
+    assert isinstance(total, route.RouteResult) and total.stages == [
+        "scan",
+        "pb",
+        "ascent",
+        "ccd",
+        "optimize",
+    ]
+    assert route.result_from_json(json.loads(files[-1].read_text())) == total  # the totals, read back
     from calib.viz.report import write_report
 
     html = write_report(load(study_path)).read_text()
@@ -299,6 +314,7 @@ def test_report_contains_the_tables(study_path):
         "Level set",
         "Verification piles",
         "Calibrated parameter set",
+        "1. Cohesion scan (X0)",
         "data:image/png;base64,",
         "dummy columns",
         "coded equation",

@@ -8,7 +8,7 @@ import pytest
 from helpers import DATA
 
 from calib.errors import UserError
-from calib.route import AscentResult, ScreeningResult, result_from_json
+from calib.route import AscentResult, OptimumResult, ScreeningResult, result_from_json
 
 # a pb stage.json as the route wrote it before the result objects (no ss / t / warnings keys)
 OLD_PB = {
@@ -98,3 +98,43 @@ def test_stage_json_written_before_the_result_objects_still_loads(stage):
     text = r.summary().as_text()
     assert text and "nan" not in text.lower().replace("nanmean", "")
     assert r.summary().as_html().startswith("<div class='summary'>")
+
+
+RECORDED = DATA / "report_study" / "st" / "results"  # a real tiny-preset route (tests/data/report_study)
+
+
+@pytest.mark.parametrize("name", ["pb/stage.json", "ccd/stage.json", "calibrate.json"])
+def test_recorded_files_of_this_version_round_trip_exactly(name):
+    d = json.loads((RECORDED / name).read_text())
+    r = result_from_json(d)
+    assert r.extra == {} and r.to_json() == d and list(r.to_json()) == list(d)
+
+
+@pytest.mark.parametrize(
+    ("name", "added"),
+    [
+        ("ascent/stage.json", {"beyond": 0, "steps_past_box": 0}),
+        ("optimize/stage.json", {"target_reached": True}),
+    ],
+)
+def test_recorded_files_of_an_older_version_keep_every_key_and_gain_the_defaults(name, added):
+    d = json.loads((RECORDED / name).read_text())
+    new = result_from_json(d).to_json()
+    assert {k: new[k] for k in d} == d and {k: new[k] for k in set(new) - set(d)} == added
+
+
+def test_typed_views_of_the_nested_dicts():
+    asc = result_from_json(json.loads((RECORDED / "ascent/stage.json").read_text()))
+    setup = asc.ccd_setup()
+    assert setup.factors == asc.factors and set(setup.ranges) == set(asc.factors)
+    assert setup.ranges == asc.ccd["ranges"] and setup.fixed == asc.ccd["fixed"]
+    ccd = result_from_json(json.loads((RECORDED / "ccd/stage.json").read_text()))
+    fit = ccd.fit()
+    assert fit.r2 == ccd.model["r2"] and fit.coded_equation == ccd.model["coded_equation"]
+    opt = result_from_json(json.loads((RECORDED / "optimize/stage.json").read_text()))
+    v = opt.verified()
+    assert v.piles == opt.verification["piles"] > 0 and v.mean_deg == opt.verification["mean_deg"]
+    assert v.ci95_deg is None  # a key this file lacks (the seek stage's) reads as its default
+    assert (
+        OptimumResult.from_json({**opt.to_json(), "verification": {"piles": 0}}).verified().mean_deg is None
+    )

@@ -123,6 +123,7 @@ def test_stage_json_round_trips(tmp_path):
     d = json.loads((route.results_dir(st, "seek") / "stage.json").read_text())
     back = route.result_from_json(d)
     assert isinstance(back, route.SeekResult) and back.to_json() == res.to_json()
+    assert back.to_json() == d and list(back.to_json()) == list(d) and back.extra == {}  # the file, exactly
     assert back.summary().as_text() == res.summary().as_text()
     text = res.summary().as_text()
     assert "one target angle pins one parameter" in text and "1/√n" in text
