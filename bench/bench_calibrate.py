@@ -76,7 +76,7 @@ def main(argv=None) -> int:
     run = route.make_runner(st, progress_factory=progress_bar, jobs=a.jobs)
     load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     t0 = time.perf_counter()
-    out = route.run_route(
+    total = route.run_route(
         st,
         run,
         path,
@@ -86,6 +86,7 @@ def main(argv=None) -> int:
         bounds=cfg["bounds"],
     )
     wall = time.perf_counter() - t0
+    out = total.stage_results  # each stage's result object, by stage name
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     rows = []
     for name in ("pb", "ascent", "ccd", "optimize"):
@@ -93,7 +94,7 @@ def main(argv=None) -> int:
         rows.append(
             f"| {name} | {s['piles']} | {s['dem_runs']} | {s['wall_s']:.0f} | {s['liggghts_s']:.0f} |"
         )
-    tot = out["summary"]
+    tot = total
     v = out["optimize"]["verification"]
     ccd = out["ccd"]
     ci = v.get("error_ci95_deg")
