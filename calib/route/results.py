@@ -276,7 +276,7 @@ class CCDResult(StageResult):
     outlier_note: str = ""
 
     def summary(self) -> Summary:
-        m = self.model
+        m = self.fit()
         s = Summary(
             f"CCD over {', '.join(self.factors)} ({self.n_design_runs} runs, α = {self.alpha_value:.4g}, "
             f"{self.centre} centre): {self.accounting_text()}"
@@ -293,12 +293,12 @@ class CCDResult(StageResult):
             )
         s.line(self.outlier_stop)
         s.line(
-            f"final: R² {m['r2']:.4f}  adj {m['adj_r2']:.4f}  pred {fmt(m['pred_r2'], 4)}  adeq precision "
-            f"{m['adeq_precision']:.3g}  CV {m['cv_pct']:.3g} %  model p {m['model_p']:.3g}  lack-of-fit p "
-            f"{fmt(m.get('lack_of_fit_p'), 3)}"
+            f"final: R² {m.r2:.4f}  adj {m.adj_r2:.4f}  pred {fmt(m.pred_r2, 4)}  adeq precision "
+            f"{m.adeq_precision:.3g}  CV {m.cv_pct:.3g} %  model p {m.model_p:.3g}  lack-of-fit p "
+            f"{fmt(m.lack_of_fit_p, 3)}"
         )
-        s.line(f"coded:  {m['coded_equation']}")
-        s.line(f"actual: {m.get('actual_equation', '')}")
+        s.line(f"coded:  {m.coded_equation}")
+        s.line(f"actual: {m.actual_equation}")
         return self._warnings(s)
 
     def fit(self) -> ModelFit:
@@ -360,21 +360,21 @@ class OptimumResult(StageResult):
                     for f, e in self.level_set_extents.items()
                 )
             )
-        v = self.verification
-        if v.get("piles"):
-            ci = v.get("error_ci95_deg")
+        v = self.verified()
+        if v.piles:
+            ci = v.error_ci95_deg
             s.line(
-                f"verification: {v['n_ok']}/{v['piles']} piles, mean {fmt(v['mean_deg'])} deg (left "
-                f"{fmt(v['left_mean_deg'])}, right {fmt(v['right_mean_deg'])}, "
-                f"L−R {fmt(v['left_minus_right_deg'])}), "
-                f"SEM {fmt(v['sem_deg'])}, error {fmt(v['error_deg'])} deg"
+                f"verification: {v.n_ok}/{v.piles} piles, mean {fmt(v.mean_deg)} deg (left "
+                f"{fmt(v.left_mean_deg)}, right {fmt(v.right_mean_deg)}, "
+                f"L−R {fmt(v.left_minus_right_deg)}), "
+                f"SEM {fmt(v.sem_deg)}, error {fmt(v.error_deg)} deg"
                 + (f" (95 % CI {ci[0]:.2f} … {ci[1]:.2f})" if ci else "")
             )
-            band = v.get("band_deg")
+            band = v.band_deg
             if band:
                 s.line(
-                    f"band for a mean of {v['n_ok']} piles: {band[0]:.2f} … {band[1]:.2f} deg — the mean is "
-                    + ("inside" if v.get("within_band") else "OUTSIDE")
+                    f"band for a mean of {v.n_ok} piles: {band[0]:.2f} … {band[1]:.2f} deg — the mean is "
+                    + ("inside" if v.within_band else "OUTSIDE")
                 )
         label = "calibrated" if self.target_reached else "nearest setting (not written)"
         s.line(f"{label}: " + ", ".join(f"{k}={val:.5g}" for k, val in self.calibrated.items()))
@@ -425,20 +425,20 @@ class SeekResult(StageResult):
     study_file_written: str | None = None
 
     def summary(self) -> Summary:
-        v = self.verification
+        v = self.verified()
         name = f"{self.parameter} ({self.unit.replace('_', '/')})"
         head = "TARGET REACHED" if self.target_reached else "TARGET NOT REACHED"
         s = Summary(f"seek {self.target_deg:g} deg by {name}: {head}; {self.accounting_text()}")
         if self.value is not None:
             what = "value found" if self.target_reached else "last setting verified (not calibrated)"
             s.line(f"{what}: {self.parameter} = {self.value:.4g} {self.unit.replace('_', '/')}")
-        if v.get("piles"):
-            ci = v.get("ci95_deg") or [math.nan, math.nan]
+        if v.piles:
+            ci = v.ci95_deg or [math.nan, math.nan]
             s.line(
-                f"verification: {v['piles']} fresh piles there, mean {fmt(v['mean_deg'])} deg, 95 % CI "
-                f"{fmt(ci[0])} … {fmt(ci[1])} (half-width {fmt(v.get('half_width_deg'))}, asked "
-                f"≤ {self.tolerance_deg:g}), SD {fmt(v['sd_deg'])} deg; the CI "
-                + ("covers" if v.get("covers_target") else "does NOT cover")
+                f"verification: {v.piles} fresh piles there, mean {fmt(v.mean_deg)} deg, 95 % CI "
+                f"{fmt(ci[0])} … {fmt(ci[1])} (half-width {fmt(v.half_width_deg)}, asked "
+                f"≤ {self.tolerance_deg:g}), SD {fmt(v.sd_deg)} deg; the CI "
+                + ("covers" if v.covers_target else "does NOT cover")
                 + " the target"
             )
         s.line(f"piles spent: {self.piles} of a budget of {self.budget}")
@@ -456,7 +456,7 @@ class SeekResult(StageResult):
             f"one target angle pins one parameter: {self.parameter} was calibrated, the other six stay at "
             "their study values"
         )
-        if v.get("piles") and self.piles_for_1_deg:
+        if v.piles and self.piles_for_1_deg:
             s.line(
                 f"more piles: the half-width falls as 1/√n, so at this SD a 1-deg interval needs about "
                 f"{self.piles_for_1_deg} verification piles"

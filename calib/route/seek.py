@@ -247,7 +247,7 @@ def search(s: Search, target: float) -> tuple[str, float, dict, LocalLine | None
             continue
         sigma = line.sigma if line is not None else math.nan
         outcome, ci = verify_at(s, x, target, sigma)
-        s.moves.append({"to": x, "why": f"verified: {outcome}", "mean_deg": ci.get("mean"), "n": ci.get("n")})
+        s.moves.append({"to": x, "why": f"verified: {outcome}", "mean_deg": ci["mean"], "n": ci["n"]})
         if outcome in ("reached", "budget"):
             return outcome, x, ci, s.fit(target), ""
     return "budget", x, ci, line, ""
@@ -280,7 +280,7 @@ def seek(
     written = None
     if reached and write_back and study_file is not None:
         written = str(write_calibrated(study_file, values, by="snowcal seek"))
-    sd = ci.get("sd", math.nan) if ci else math.nan
+    sd = ci["sd"] if ci else math.nan
     res = SeekResult(
         target_deg=target,
         parameter=o.parameter,
