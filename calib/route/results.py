@@ -7,19 +7,82 @@ any stage.json this route ever wrote; `summary()` renders it as text and HTML.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
 from calib.errors import UserError
 from calib.fmt import fmt
+from calib.jsonsafe import plain
 from calib.result import ACCOUNTING, Result, Summary
 
-__all__ = ["ACCOUNTING", "Summary", "StageResult", "result_from_json"]
+__all__ = ["ACCOUNTING", "Summary", "StageResult", "RouteResult", "result_from_json"]
 
 
 @dataclass(kw_only=True)
 class StageResult(Result):
     """A route stage's result; its file is the stage folder's stage.json."""
+
+
+def _view(cls, d: dict | None):
+    """A typed, read-only view of a nested stage.json dict: its known keys, the others at their defaults
+    (a stage.json of an older version, or a stage that verified nothing, lacks some)."""
+    names = {f.name for f in fields(cls)}
+    return cls(**{k: v for k, v in (d or {}).items() if k in names})
+
+
+@dataclass(frozen=True)
+class CCDSetup:
+    """The CCD the ascent chose: factors, their (low, high) in actual units, the others' fixed values, the
+    centre (best step) and its angle."""
+
+    factors: list = field(default_factory=list)
+    ranges: dict = field(default_factory=dict)
+    fixed: dict = field(default_factory=dict)
+    best_step: int | None = None
+    centre: dict = field(default_factory=dict)
+    best_angle_deg: float | None = None
+    target_deg: float | None = None
+
+
+@dataclass(frozen=True)
+class ModelFit:
+    """The headline statistics and equations of the CCD's final quadratic (None where a file lacks one)."""
+
+    r2: float | None = None
+    adj_r2: float | None = None
+    pred_r2: float | None = None
+    adeq_precision: float | None = None
+    cv_pct: float | None = None
+    std_dev: float | None = None
+    model_p: float | None = None
+    lack_of_fit_p: float | None = None
+    coded_equation: str = ""
+    actual_equation: str = ""
+
+
+@dataclass(frozen=True)
+class Verification:
+    """Verification piles of a setting (optimum or seek): piles (0: none run), the ones with an angle, their
+    mean, SD, SEM, flanks, error to the target with its 95 % interval, and the verdicts; None where the stage
+    does not compute one."""
+
+    piles: int = 0
+    n_ok: int | None = None
+    mean_deg: float | None = None
+    sd_deg: float | None = None
+    sem_deg: float | None = None
+    left_mean_deg: float | None = None
+    right_mean_deg: float | None = None
+    left_minus_right_deg: float | None = None
+    error_deg: float | None = None
+    error_ci95_deg: list | None = None
+    relative_error_pct: float | None = None
+    within_prediction_interval: bool | None = None
+    band_deg: list | None = None
+    within_band: bool | None = None
+    ci95_deg: list | None = None
+    half_width_deg: float | None = None
+    covers_target: bool | None = None
 
 
 # ---------------------------------------------------------------------------------------------- stages
@@ -175,6 +238,10 @@ class AscentResult(StageResult):
         s.line(f"CCD ranges: {rng}")
         return self._warnings(s)
 
+    def ccd_setup(self) -> CCDSetup:
+        """The CCD this ascent chose (what `run_ccd` reads)."""
+        return _view(CCDSetup, self.ccd)
+
 
 @dataclass(kw_only=True)
 class CCDResult(StageResult):
@@ -209,7 +276,7 @@ class CCDResult(StageResult):
     outlier_note: str = ""
 
     def summary(self) -> Summary:
-        m = self.model
+        m = self.fit()
         s = Summary(
             f"CCD over {', '.join(self.factors)} ({self.n_design_runs} runs, α = {self.alpha_value:.4g}, "
             f"{self.centre} centre): {self.accounting_text()}"
@@ -226,13 +293,17 @@ class CCDResult(StageResult):
             )
         s.line(self.outlier_stop)
         s.line(
-            f"final: R² {m['r2']:.4f}  adj {m['adj_r2']:.4f}  pred {fmt(m['pred_r2'], 4)}  adeq precision "
-            f"{m['adeq_precision']:.3g}  CV {m['cv_pct']:.3g} %  model p {m['model_p']:.3g}  lack-of-fit p "
-            f"{fmt(m.get('lack_of_fit_p'), 3)}"
+            f"final: R² {m.r2:.4f}  adj {m.adj_r2:.4f}  pred {fmt(m.pred_r2, 4)}  adeq precision "
+            f"{m.adeq_precision:.3g}  CV {m.cv_pct:.3g} %  model p {m.model_p:.3g}  lack-of-fit p "
+            f"{fmt(m.lack_of_fit_p, 3)}"
         )
-        s.line(f"coded:  {m['coded_equation']}")
-        s.line(f"actual: {m.get('actual_equation', '')}")
+        s.line(f"coded:  {m.coded_equation}")
+        s.line(f"actual: {m.actual_equation}")
         return self._warnings(s)
+
+    def fit(self) -> ModelFit:
+        """The final quadratic's statistics and equations."""
+        return _view(ModelFit, self.model)
 
 
 @dataclass(kw_only=True)
@@ -289,27 +360,31 @@ class OptimumResult(StageResult):
                     for f, e in self.level_set_extents.items()
                 )
             )
-        v = self.verification
-        if v.get("piles"):
-            ci = v.get("error_ci95_deg")
+        v = self.verified()
+        if v.piles:
+            ci = v.error_ci95_deg
             s.line(
-                f"verification: {v['n_ok']}/{v['piles']} piles, mean {fmt(v['mean_deg'])} deg (left "
-                f"{fmt(v['left_mean_deg'])}, right {fmt(v['right_mean_deg'])}, "
-                f"L−R {fmt(v['left_minus_right_deg'])}), "
-                f"SEM {fmt(v['sem_deg'])}, error {fmt(v['error_deg'])} deg"
+                f"verification: {v.n_ok}/{v.piles} piles, mean {fmt(v.mean_deg)} deg (left "
+                f"{fmt(v.left_mean_deg)}, right {fmt(v.right_mean_deg)}, "
+                f"L−R {fmt(v.left_minus_right_deg)}), "
+                f"SEM {fmt(v.sem_deg)}, error {fmt(v.error_deg)} deg"
                 + (f" (95 % CI {ci[0]:.2f} … {ci[1]:.2f})" if ci else "")
             )
-            band = v.get("band_deg")
+            band = v.band_deg
             if band:
                 s.line(
-                    f"band for a mean of {v['n_ok']} piles: {band[0]:.2f} … {band[1]:.2f} deg — the mean is "
-                    + ("inside" if v.get("within_band") else "OUTSIDE")
+                    f"band for a mean of {v.n_ok} piles: {band[0]:.2f} … {band[1]:.2f} deg — the mean is "
+                    + ("inside" if v.within_band else "OUTSIDE")
                 )
         label = "calibrated" if self.target_reached else "nearest setting (not written)"
         s.line(f"{label}: " + ", ".join(f"{k}={val:.5g}" for k, val in self.calibrated.items()))
         if self.study_file_written:
             s.line(f"wrote [calibrated] to {self.study_file_written}")
         return self._warnings(s)
+
+    def verified(self) -> Verification:
+        """The verification piles at the chosen setting (piles 0: none were run)."""
+        return _view(Verification, self.verification)
 
 
 @dataclass(kw_only=True)
@@ -350,20 +425,20 @@ class SeekResult(StageResult):
     study_file_written: str | None = None
 
     def summary(self) -> Summary:
-        v = self.verification
+        v = self.verified()
         name = f"{self.parameter} ({self.unit.replace('_', '/')})"
         head = "TARGET REACHED" if self.target_reached else "TARGET NOT REACHED"
         s = Summary(f"seek {self.target_deg:g} deg by {name}: {head}; {self.accounting_text()}")
         if self.value is not None:
             what = "value found" if self.target_reached else "last setting verified (not calibrated)"
             s.line(f"{what}: {self.parameter} = {self.value:.4g} {self.unit.replace('_', '/')}")
-        if v.get("piles"):
-            ci = v.get("ci95_deg") or [math.nan, math.nan]
+        if v.piles:
+            ci = v.ci95_deg or [math.nan, math.nan]
             s.line(
-                f"verification: {v['piles']} fresh piles there, mean {fmt(v['mean_deg'])} deg, 95 % CI "
-                f"{fmt(ci[0])} … {fmt(ci[1])} (half-width {fmt(v.get('half_width_deg'))}, asked "
-                f"≤ {self.tolerance_deg:g}), SD {fmt(v['sd_deg'])} deg; the CI "
-                + ("covers" if v.get("covers_target") else "does NOT cover")
+                f"verification: {v.piles} fresh piles there, mean {fmt(v.mean_deg)} deg, 95 % CI "
+                f"{fmt(ci[0])} … {fmt(ci[1])} (half-width {fmt(v.half_width_deg)}, asked "
+                f"≤ {self.tolerance_deg:g}), SD {fmt(v.sd_deg)} deg; the CI "
+                + ("covers" if v.covers_target else "does NOT cover")
                 + " the target"
             )
         s.line(f"piles spent: {self.piles} of a budget of {self.budget}")
@@ -381,7 +456,7 @@ class SeekResult(StageResult):
             f"one target angle pins one parameter: {self.parameter} was calibrated, the other six stay at "
             "their study values"
         )
-        if v.get("piles") and self.piles_for_1_deg:
+        if v.piles and self.piles_for_1_deg:
             s.line(
                 f"more piles: the half-width falls as 1/√n, so at this SD a 1-deg interval needs about "
                 f"{self.piles_for_1_deg} verification piles"
@@ -396,9 +471,54 @@ class SeekResult(StageResult):
             s.line(f"wrote [calibrated] to {self.study_file_written}")
         return self._warnings(s)
 
+    def verified(self) -> Verification:
+        """The verification piles at the value found (piles 0: none were run)."""
+        return _view(Verification, self.verification)
+
+
+@dataclass(kw_only=True)
+class RouteResult(StageResult):
+    """A whole route's totals, `results/calibrate.json`. route: 'seek', or '' for the paper's chain (whose
+    file names no route); stages: the stages run, in order; target_reached: the seek route's verdict (its
+    file records it; the paper's chain leaves it to optimize/stage.json, so it is None there); piles,
+    dem_runs, wall_s: the whole route's. `stage_results` (not written) holds the stages' result objects of a
+    route just run. The file keeps only these keys, in the order the routes write them."""
+
+    STAGE: ClassVar[str] = "calibrate"
+    route: str = ""
+    stages: list[str] = field(default_factory=list)
+    target_reached: bool | None = None
+    stage_results: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def to_json(self) -> dict:
+        d: dict[str, Any] = {"stage": self.STAGE}
+        if self.route:
+            d["route"] = self.route
+        d.update(stages=self.stages, wall_s=self.wall_s, dem_runs=self.dem_runs, piles=self.piles)
+        if self.target_reached is not None:
+            d["target_reached"] = self.target_reached
+        return plain({**d, **self.extra})
+
+    def reached(self) -> bool:
+        """Whether the route reached its target: its own verdict, else its optimum's (True when unknown)."""
+        if self.target_reached is not None:
+            return self.target_reached
+        opt = self.stage_results.get("optimize")
+        return True if opt is None else bool(opt.target_reached)
+
+    def summary(self) -> Summary:
+        if self.route == "seek":
+            head = "route seek finished" + ("" if self.reached() else " WITHOUT reaching the target")
+        else:
+            head = "route finished" + (
+                "" if self.reached() else " WITHOUT reaching the target (see optimize above)"
+            )
+        return Summary(f"{head}: {self.piles} piles ({self.dem_runs} new DEM runs) in {self.wall_s:.0f} s")
+
 
 RESULTS: dict[str, type[StageResult]] = {
-    c.STAGE: c for c in (ScanResult, ScreeningResult, AscentResult, CCDResult, OptimumResult, SeekResult)
+    c.STAGE: c
+    for c in (ScanResult, ScreeningResult, AscentResult, CCDResult, OptimumResult, SeekResult, RouteResult)
 }
 
 

@@ -247,7 +247,7 @@ def search(s: Search, target: float) -> tuple[str, float, dict, LocalLine | None
             continue
         sigma = line.sigma if line is not None else math.nan
         outcome, ci = verify_at(s, x, target, sigma)
-        s.moves.append({"to": x, "why": f"verified: {outcome}", "mean_deg": ci.get("mean"), "n": ci.get("n")})
+        s.moves.append({"to": x, "why": f"verified: {outcome}", "mean_deg": ci["mean"], "n": ci["n"]})
         if outcome in ("reached", "budget"):
             return outcome, x, ci, s.fit(target), ""
     return "budget", x, ci, line, ""
@@ -275,11 +275,12 @@ def seek(
     values = all_values(study, {o.parameter: x}) if math.isfinite(x) else all_values(study)
     grid = surrogate_table(line, s, table, o.alpha)
     grid.to_csv(out / "surrogate.csv", index=False)
-    seek_plot(table, grid, target, x, ci, o.parameter, PARAMETERS[o.parameter][1], out / "seek.png")
+    verified = (ci["mean"], ci["half"], ci["n"]) if ci else None
+    seek_plot(table, grid, target, x, verified, o.parameter, PARAMETERS[o.parameter][1], out / "seek.png")
     written = None
     if reached and write_back and study_file is not None:
         written = str(write_calibrated(study_file, values, by="snowcal seek"))
-    sd = ci.get("sd", math.nan) if ci else math.nan
+    sd = ci["sd"] if ci else math.nan
     res = SeekResult(
         target_deg=target,
         parameter=o.parameter,
