@@ -317,7 +317,11 @@ def optimize(study_path, verify, method, no_write, require_target, jobs, executo
 
 @click.command("seek")
 @STUDY
-@click.option("--parameter", default="X0", show_default=True, help="the one parameter the target pins")
+@click.option(
+    "--parameter",
+    default=None,
+    help="the one parameter the target pins (default: the study's [seek] parameter, else X0)",
+)
 @click.option(
     "--points", type=click.IntRange(2, 50), default=5, show_default=True, help="first design values"
 )

@@ -30,6 +30,11 @@ PRESETS = {
         # high end 1.8e5: the highest X0 at which the funnel did not clog with every friction high and
         # restitution low (how it was chosen: docs/history.md)
         "x0": {"value": 1.2e5, "low": 9.0e4, "high": 1.8e5},
+        # frictions at the high end: the 6x coarse-grained spheres stand in for irregular grains, and the
+        # target then lies below the cohesion cliff, where piles scatter by 1-3 deg, not 4-7 (docs/history.md)
+        "x2": {"value": 0.7, "low": 0.5, "high": 0.9},
+        "x3": {"value": 0.4, "low": 0.2, "high": 0.8},
+        "seek": "X3",
     },
     "tiny": {
         "factor": 6.0,
@@ -70,11 +75,24 @@ PRESETS = {
 }
 
 
+# what every preset shares unless it says otherwise
+DEFAULTS = {
+    "x2": {"value": 0.5, "low": 0.3, "high": 0.7},
+    "x3": {"value": 0.125, "low": 0.05, "high": 0.2},
+    "seek": "X0",
+}
+SEEK_NOTES = {
+    "X0": "# the one parameter `snowcal calibrate` (the recommended route) pins to the target",
+    "X3": "# the one parameter `snowcal calibrate` (the recommended route) pins to the target: rolling\n"
+    "# friction, whose response is smooth here (cohesion's is a cliff on this apparatus)",
+}
+
+
 def study_text(preset: str, name: str | None = None) -> str:
     """The commented study.toml of a preset."""
     if preset not in PRESETS:
         raise UserError(f"--preset {preset}: unknown preset (known: {', '.join(PRESETS)})")
-    p = PRESETS[preset]
+    p = {**DEFAULTS, **PRESETS[preset]}
     f = p["factor"]
     d = 0.55 * f
     app = p["app"]
@@ -102,6 +120,10 @@ def study_text(preset: str, name: str | None = None) -> str:
             min_time_s=p["min_time_s"],
             max_time_s=p["max_time_s"],
             x0=p["x0"],
+            x2=p["x2"],
+            x3=p["x3"],
+            seek_parameter=p["seek"],
+            seek_note=SEEK_NOTES[p["seek"]],
             rho_eq=rho,
             implied_porosity=physics.implied_porosity(145.0, 920.0),
             dt_rayleigh=physics.rayleigh_timestep(d / 2000.0, 10e6, 0.3, rho),

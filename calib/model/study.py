@@ -93,7 +93,11 @@ _OPTIONAL: dict[str, dict[str, tuple[type, object]]] = {
     "contact": {"restitution": (str, physics.DEFAULT_RESTITUTION_MEANING)},
     # neighbour skin in grain diameters: a cost knob that leaves the physics alone (bench/pile_cost.md)
     "numerics": {"neighbor_skin_diameters": (float, 0.5)},
+    # the one parameter the recommended route (seek) pins to the target
+    "seek": {"parameter": (str, "X0")},
 }
+# the parameters the angle rises with (cohesion and the frictions): the ones seek can pin
+SEEKABLE = ("X0", "X2", "X3", "X5", "X6")
 DT_FRACTION_LIMIT = 0.30
 SKIN_LIMITS = (0.05, 1.0)
 
@@ -136,6 +140,7 @@ class Study:
     # [contact] restitution: what X1, X4 and the funnel restitution mean (docs/parameters.md)
     contact: dict = field(default_factory=lambda: {"restitution": physics.DEFAULT_RESTITUTION_MEANING})
     numerics: dict = field(default_factory=lambda: {"neighbor_skin_diameters": 0.5})
+    seek: dict = field(default_factory=lambda: {"parameter": "X0"})
 
     # ---- derived quantities -------------------------------------------------------------
     @property
@@ -360,6 +365,11 @@ def _validate(st: Study, path: str):
     skin = st.numerics["neighbor_skin_diameters"]
     lo, hi = SKIN_LIMITS
     _check(lo <= skin <= hi, f"{path}: [numerics] neighbor_skin_diameters", f"must lie in {lo:g}..{hi:g}")
+    _check(
+        st.seek["parameter"] in SEEKABLE,
+        f"{path}: [seek] parameter",
+        f"must be one of {', '.join(SEEKABLE)}, a parameter the angle rises with",
+    )
     n = sim["n_grains"]
     _check(
         n == "auto" or (isinstance(n, int) and not isinstance(n, bool) and n >= 10),
@@ -440,6 +450,7 @@ def parse(text: str, path: str = "study.toml", root: Path | None = None) -> Stud
         source=text,
         contact=_optional(doc, "contact", path),
         numerics=_optional(doc, "numerics", path),
+        seek=_optional(doc, "seek", path),
     )
     _validate(st, path)
     _validate_restitution(st, path)

@@ -10,6 +10,7 @@ target, they join the surrogate and the root moves. A pile budget caps the whole
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -19,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from calib.errors import UserError
-from calib.model.study import PARAMETERS, Study
+from calib.model.study import PARAMETERS, SEEKABLE, Study
 from calib.model.studyfile import write_calibrated
 from calib.route.ccd import PHYSICAL_BOUNDS
 from calib.route.results import SeekResult
@@ -31,14 +32,14 @@ from calib.viz.plots_route import seek_plot
 LOWER_BOUND_STATUS = "run-off"  # too little cohesion: the grains leave the platform
 UPPER_BOUND_STATUS = "clogged"  # too much: the funnel jams
 RESPONSES = ("sector_mean_deg", "mean_deg")  # 8 exact views averaged; one camera view (the paper's route)
-RISING = ("X0", "X2", "X3", "X5", "X6")  # cohesion and the frictions: the angle rises with each
+RISING = SEEKABLE  # cohesion and the frictions: the angle rises with each
 
 
 @dataclass
 class Options:
     """The stage's settings (checked by `check_options`)."""
 
-    parameter: str = "X0"
+    parameter: str | None = None  # None: the study's [seek] parameter
     points: int = 5
     replicates: int = 1
     step_piles: int = 2
@@ -264,6 +265,8 @@ def seek(
     `[calibrated]` only when the target is reached."""
     t0 = time.perf_counter()
     o = options or Options()
+    if o.parameter is None:
+        o = dataclasses.replace(o, parameter=study.seek["parameter"])
     box = check_options(study, o)
     target = float(study.target["angle_deg"])
     out = fresh(study, "seek")

@@ -9,6 +9,7 @@ stage.json round-trips.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -179,3 +180,35 @@ def test_seek_reads_the_response_it_is_given(tmp_path, response, offset):
     assert abs(float((ok["angle_deg"] - truth).mean())) < 3 * SD / math.sqrt(len(ok))
     with pytest.raises(UserError, match="--response"):
         route.seek(st, Fake(power), p, route.SeekOptions(response="height_mm"), write_back=False)
+
+
+class FakeX3(Fake):
+    """The same world in rolling friction: angle f(X0 scaled by X3 / 0.125), so the root moves with X3."""
+
+    def result(self, spec) -> RunResult:
+        v = dict(spec.values)
+        spec = dataclasses.replace(spec, values={**v, "X0": v["X0"] * v["X3"] / 0.125})
+        return super().result(spec)
+
+
+def test_the_study_names_the_parameter_seek_pins(tmp_path):
+    path, st = make_study(tmp_path, 30.0)
+    text = set_key(path.read_text(), "parameter", '"X3"', section="seek")
+    path.write_text(text)
+    st = load(path)
+    assert st.seek["parameter"] == "X3"
+    res = route.seek(st, FakeX3(power), study_file=path)  # no --parameter: the study's
+    assert res.parameter == "X3" and res.target_reached
+    assert load(path).calibrated["X3"] == pytest.approx(res.value)
+    # the true root in X3: power(X0 * X3 / 0.125) = 30
+    truth = root_of(power, 30.0) / st.values()["X0"] * 0.125
+    assert abs(res.value - truth) < 0.5 * (st.parameters["X3"].high - st.parameters["X3"].low)
+    res0 = route.seek(st, Fake(power), study_file=path, options=route.SeekOptions(parameter="X0"))
+    assert res0.parameter == "X0"  # the option wins over the study
+
+
+def test_an_unseekable_study_parameter_is_refused_at_load(tmp_path):
+    path, _ = make_study(tmp_path, 30.0)
+    path.write_text(set_key(path.read_text(), "parameter", '"X1"', section="seek"))
+    with pytest.raises(UserError, match=r"\[seek\] parameter.*X0, X2, X3, X5, X6"):
+        load(path)
