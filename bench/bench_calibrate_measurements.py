@@ -1,6 +1,6 @@
 """Coverage of the trust-region calibration on worlds with a known truth -> bench/calibrate_measurements.md.
 
-Two independent analytic worlds (calib.validate.worlds: a sigmoid cliff with correlated Gaussian pile
+Two independent analytic worlds (calib.datasets.worlds: a sigmoid cliff with correlated Gaussian pile
 noise; a power law with Student-t / multiplicative noise and a model discrepancy), the truth outside
 the first box in both parameters. Per world: N repeats (new measurements and new piles each), the
 share that converged, ended interior, the 90 % interval coverage per parameter (with its binomial SE),
@@ -22,8 +22,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from calib.datasets import worlds as W  # noqa: E402
 from calib.stats import trust  # noqa: E402
-from calib.validate import worlds as W  # noqa: E402
 
 WORLDS = {"cliff": (W.cliff, [6e4, 0.06], [1.4e5, 0.16]), "powerlaw": (W.powerlaw, [0.2, 0.0], [0.5, 0.1])}
 
@@ -96,7 +96,7 @@ def main():
         "",
         f"`python bench/bench_calibrate_measurements.py {n}` "
         f"({n} repeats per world; analytic stand-ins, not DEM:",
-        "`calib.validate.worlds`). The first box excludes the truth in both parameters. 90 % intervals:",
+        "`calib.datasets.worlds`). The first box excludes the truth in both parameters. 90 % intervals:",
         "estimate +- q SD, q = t(M - d). SE of a coverage = sqrt(p (1 - p) / n).",
         "",
         "| world | seeds | parameter | truth | first box | converged | interior | coverage 90 % (SE) "

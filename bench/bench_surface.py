@@ -27,9 +27,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from machine import cpu_model, loadavg  # noqa: E402
 from recorded import deck_of, decks, kept_changes  # noqa: E402
 
+from calib.datasets.synthgrains import grain_cone, uneven_cone  # noqa: E402
 from calib.measure import observables as ob  # noqa: E402
 from calib.measure import repose  # noqa: E402
-from calib.measure.synthgrains import grain_cone, uneven_cone  # noqa: E402
 from calib.sim.spec import RunSpec  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data"

@@ -20,9 +20,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from calib.datasets import worlds as W  # noqa: E402
 from calib.stats import surrogate as SU  # noqa: E402
 from calib.stats import trust  # noqa: E402
-from calib.validate import worlds as W  # noqa: E402
 
 LO, HI = [6e4, 0.06], [1.4e5, 0.16]  # the bench's first box
 

@@ -1,7 +1,7 @@
 """Benchmark: the power of `diagnose` to name a hidden sintering effect from a dozen photographed piles.
 
 Worlds of the shape a researcher measures (4 temperatures x 3 measured piles, the tiny study, the angle
-alone): the stand-in pile evaluators of calib.validate.standin_piles (NOT piles: analytic mean angles of
+alone): the stand-in pile evaluators of calib.datasets.standin_piles (NOT piles: analytic mean angles of
 the contact table, pile scatter SD 2.5 / 3 deg with a seed-fixed share). Each repeat is fresh: a new
 study folder, measured rows drawn from the truth k(T) = 1.3e5 exp(slope (T + 10)) J/m3, the calibration's
 piles (8 X0 values around the base fit, 2 replicates, at every measured condition, as `calibrate
@@ -25,13 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.datasets import standin_piles as SP
 from calib.measure import measurements as M
 from calib.model.presets import init_study
 from calib.model.study import load, runs_dir
 from calib.sim.conditions import spec_for
 from calib.validate import diagnose as D
 from calib.validate import signatures as S
-from calib.validate import standin_piles as SP
 
 TEMPS = (-14.0, -20.0, -8.0, -3.0)
 DROPS = (20.0, 30.0, 40.0, 50.0)

@@ -1,7 +1,7 @@
 """Size and power of the condition-level diagnosis (diagnose_conditions) on three generators.
 
-Generators: the package's two stand-ins (calib.validate.standin "cliff" and "resampled";
-calib.validate.worlds "cliff" made into a diagnosis set here) and one written here, independently of
+Generators: the package's two stand-ins (calib.datasets.standin "cliff" and "resampled";
+calib.datasets.worlds "cliff" made into a diagnosis set here) and one written here, independently of
 them: 6 conditions with unequal measured piles (1-4), three correlated observables (two flank angles and
 a height, Student-t pile noise), conditions the base model ignores (so they share model piles: shared
 predictions), a base response read only through the platform.
@@ -22,10 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.datasets import standin as SI
+from calib.datasets import worlds as W
 from calib.stats import gls as G
 from calib.validate import diagnose as D
-from calib.validate import standin as SI
-from calib.validate import worlds as W
 
 OUT = Path(__file__).with_name("diagnose_size.md")
 
@@ -46,7 +46,7 @@ def standin_set(kind):
 
 
 def worlds_cliff_set():
-    """calib.validate.worlds.cliff as a diagnosis set: 4 temperatures, angle and height, X0 the free base
+    """calib.datasets.worlds.cliff as a diagnosis set: 4 temperatures, angle and height, X0 the free base
     parameter, sintering's slope the candidate (signature by finite difference of the mean)."""
     w = W.cliff()
     cond = w.conditions

@@ -1,7 +1,7 @@
 """Benchmark: `extend --add sintering` on a dozen photographed piles, the mapped fit against the trust region.
 
 Worlds of bench/diagnose_power.py (4 temperatures x 3 measured piles, the tiny study, the angle alone; the
-stand-in pile evaluators of calib.validate.standin_piles, NOT piles; the calibration's 8 X0 values x 2
+stand-in pile evaluators of calib.datasets.standin_piles, NOT piles; the calibration's 8 X0 values x 2
 piles in the run cache), truth k(T) = 1.3e5 exp(slope (T + 10)) J/m3. Each repeat is a fresh set; extend
 runs with its defaults (method auto = mapped for sintering; --old-repeats also the trust region).
   RMSE after / noise floor: the angle RMSE at the fit over compare's noise floor (target <= 1.15); the
@@ -37,12 +37,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from diagnose_power import TEMPS, one_set  # noqa: E402
 
+from calib.datasets import standin_piles as SP  # noqa: E402
 from calib.model.effects import params_with  # noqa: E402
 from calib.sim.conditions import spec_for  # noqa: E402
 from calib.validate import compare as C  # noqa: E402
 from calib.validate import extend as E  # noqa: E402
 from calib.validate import mapped as MP  # noqa: E402
-from calib.validate import standin_piles as SP  # noqa: E402
 
 KEY = "sintering.slope_per_C"
 

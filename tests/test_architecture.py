@@ -1,11 +1,12 @@
 """The import rule of the house, checked on the source with `ast` (no import is executed).
 
-cli → viz.report → {route, validate} → viz.plots_* → sim → measure → stats → model → bottom
-(errors, jsonsafe, resources, templating): a module imports its own package and packages below it, never
-one above. Within the middle layer the order follows the data (a run is measured, measurements are
-analysed): sim may import measure and stats, measure may import stats. The plotting modules of viz sit
-under the stages, since a stage's figures are part of its output; the report, which assembles finished
-stages, sits above them. Imports inside function bodies only for heavy optional dependencies (or a calib
+cli → report → {route, validate} → viz → datasets → sim → measure → stats → model → bottom
+(errors, fmt, jsonsafe, resources, result, templating): a module imports its own package and packages below
+it, never one above. Within the middle layer the order follows the data (a run is measured, measurements are
+analysed): sim may import measure and stats, measure may import stats. The figures (viz) sit under the
+stages, since a stage's figures are part of its output; the report, which assembles finished stages, sits
+above them. The synthetic worlds and generators (datasets) sit under everything that uses them.
+Imports inside function bodies only for heavy optional dependencies (or a calib
 module that imports one at its top, e.g. calib.measure.repose for cv2), and no module imports a private
 name (`_x`) from another module.
 """
@@ -25,10 +26,11 @@ LAYER = {
     "stats": 2.0,
     "measure": 2.1,
     "sim": 2.2,
-    "viz.plots": 2.5,
+    "datasets": 2.3,
+    "viz": 2.5,
     "route": 3,
     "validate": 3,
-    "viz": 4,
+    "report": 4,
     "cli": 5,
     "top": 6,
 }
@@ -37,14 +39,12 @@ HEAVY = {"dask", "distributed", "dask_jobqueue", "cv2", "matplotlib", "pyvista",
 
 
 def package_of(module: str) -> str:
-    """'calib.sim.deck' -> 'sim'; 'calib.viz.plots_stats' -> 'viz.plots'; 'calib.errors' -> 'bottom'."""
+    """'calib.sim.deck' -> 'sim'; 'calib.errors' -> 'bottom'."""
     parts = module.split(".")
     if len(parts) == 1 or parts[1] in ("__init__", "__main__"):
         return "top"
     if parts[1] in BOTTOM:
         return "bottom"
-    if parts[1] == "viz" and len(parts) > 2 and parts[2].startswith("plots"):
-        return "viz.plots"
     return parts[1]
 
 
@@ -193,7 +193,7 @@ def test_the_checker_sees_a_violation():
     assert ("calib.sim.runner", ["_load"], 2, False) in found
     assert ("numpy", [], 4, True) in found
     assert LAYER[package_of("calib.cli.common")] > LAYER[package_of("calib.model.study")]
-    assert LAYER[package_of("calib.viz.report")] > LAYER[package_of("calib.route.ccd")]
+    assert LAYER[package_of("calib.report.page")] > LAYER[package_of("calib.route.ccd")]
     assert LAYER[package_of("calib.viz.plots_stats")] < LAYER[package_of("calib.route.ccd")]
     node = ast.parse("from ..errors import UserError").body[0]
     assert resolve(node, "calib.model.study", False) == "calib.errors"

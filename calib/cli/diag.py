@@ -17,6 +17,7 @@ from calib.cli.common import (
     progress_bar,
     terminate_as_interrupt,
 )
+from calib.datasets.synth import load_conditions, synth
 from calib.fmt import fmt
 from calib.measure import measurements as M
 from calib.measure.measurements import OBSERVABLES
@@ -26,7 +27,6 @@ from calib.stats.trust import VERIFY_MAX
 from calib.validate.compare import compare
 from calib.validate.diagnose import plan, run_diagnosis
 from calib.validate.extend import extend
-from calib.validate.synth import load_conditions, synth
 
 
 def _batch(jobs, executor, scheduler, retry_failed):

@@ -23,9 +23,9 @@ from calib.errors import UserError
 from calib.measure import measurements as M
 from calib.model.study import load
 from calib.model.studyfile import study_file, write_calibrated
+from calib.report import page as rep
 from calib.stats.design import SCREENING_DESIGNS
 from calib.validate.extend import fit_to_measurements
-from calib.viz import report as rep
 
 
 def _runner(st, jobs, executor, scheduler, retry_failed):

@@ -11,7 +11,7 @@ from click.testing import CliRunner
 from helpers import DATA
 
 from calib.cli import main
-from calib.measure.synthpile import make_pile
+from calib.datasets.synthpile import make_pile
 
 
 @pytest.fixture(scope="module")
@@ -153,7 +153,7 @@ def test_disagreeing_scales_warn(images):
 
 
 def test_no_pile_and_two_piles_rows(tmp_path):
-    from calib.measure.synthscene import clutter_photo
+    from calib.datasets.synthscene import clutter_photo
 
     img, _ = clutter_photo(1, objects=())
     H, W = img.shape

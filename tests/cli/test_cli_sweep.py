@@ -204,7 +204,7 @@ def test_result_files_record_when_they_were_made():
     import time
 
     from calib.cli.common import stamped
-    from calib.viz.loopdata import recorded_time
+    from calib.report.loopdata import recorded_time
 
     data = stamped({"rows": []})
     assert data["created_utc"].endswith("Z") and abs(recorded_time(data) - time.time()) < 60

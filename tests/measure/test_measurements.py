@@ -69,7 +69,7 @@ def test_bad_input_names_row_and_column(tmp_path, study, text, match):
 def test_image_is_measured_and_blank_image_refused(tmp_path, study):
     import cv2
 
-    from calib.measure.synthpile import make_pile
+    from calib.datasets.synthpile import make_pile
 
     img, truth = make_pile(3, left_deg=38.0, right_deg=36.0)
     cv2.imwrite(str(tmp_path / "pile.png"), img)

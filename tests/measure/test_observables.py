@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 from helpers import DATA
 
+from calib.datasets.synthgrains import grain_cone
 from calib.measure import observables as ob
-from calib.measure.synthgrains import grain_cone
 from calib.sim import runner
 from calib.sim.spec import RunSpec
 

@@ -10,8 +10,8 @@ import numpy as np
 import photo_families as pf
 import pytest
 
+from calib.datasets.synthscene import analytic_photo
 from calib.measure.repose import measure_image
-from calib.measure.synthscene import analytic_photo
 
 # (generator, seed, tilt) chosen to hold the hard cases: toes to the frame, mid-grey bands, 7-9 deg tilts
 CASES = [

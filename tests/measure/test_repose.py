@@ -7,9 +7,9 @@ import cv2
 import numpy as np
 import pytest
 
+from calib.datasets.synthpile import make_pile, make_silhouette
 from calib.errors import UserError
 from calib.measure.repose import measure_image, measure_mask, save_debug_overlay
-from calib.measure.synthpile import make_pile, make_silhouette
 
 N_IMAGES = 48
 
@@ -231,8 +231,8 @@ def test_interval_slope_is_a_line_through_its_points_not_the_fits_chord():
     is the least-squares line through its outline points: the mean of a polynomial's y' over an interval
     is its chord between the interval's ends, where the fit is least certain (#14: 0.74 deg off on one
     analytic photo with an order-3 fit, a line 0.35). Mean y' gave an RMS error of 0.44 deg here."""
+    from calib.datasets.synthpile import pile_profile, roughness
     from calib.measure.repose import measure_outline
-    from calib.measure.synthpile import pile_profile, roughness
 
     errs, orders, paper = [], [], []
     x = np.arange(0, 800.0)

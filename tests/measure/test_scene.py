@@ -1,4 +1,4 @@
-"""Scene understanding and the flank-only method on photos from calib.measure.synthscene (not synthpile).
+"""Scene understanding and the flank-only method on photos from calib.datasets.synthscene (not synthpile).
 
 The generators here are independent of the one the method was developed on: a platform band of any
 brightness (edge-on plate, often to the bottom border), keystone perspective, vignetting, JPEG, a
@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from calib.measure import synthscene as ss
+from calib.datasets import synthscene as ss
 from calib.measure.repose import measure_image
 
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from helpers import DATA
 
+from calib.datasets.synthgrains import grain_cone, uneven_cone
 from calib.measure import observables as ob
-from calib.measure.synthgrains import grain_cone, uneven_cone
 from calib.sim.spec import RunSpec
 
 

@@ -256,7 +256,7 @@ def test_target_outside_every_response(study_path):
     assert s["predicted_deg"] < 70.0
     out = route.results_dir(st_far, "optimize")
     assert (out / "verification.csv").is_file() and not (out / "level_set_extents.csv").exists()
-    from calib.viz.report import write_report
+    from calib.report.page import write_report
 
     html = write_report(st_far).read_text()
     assert "NO: the nearest setting" in html and "Nearest setting to the target" in html
@@ -303,7 +303,7 @@ def test_report_contains_the_tables(study_path):
         "optimize",
     ]
     assert route.result_from_json(json.loads(files[-1].read_text())) == total  # the totals, read back
-    from calib.viz.report import write_report
+    from calib.report.page import write_report
 
     html = write_report(load(study_path)).read_text()
     for needle in [

@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from calib.datasets import worlds as W
 from calib.stats import trust
-from calib.validate import worlds as W
 
 WORLDS = {
     # truth (1.7e5 J/m3, 0.04 /degC); first box X0 [6e4, 1.4e5], slope [0.06, 0.16]: both outside

@@ -148,7 +148,7 @@ def test_surrogate_recovers_quadratic_optimum():
 
 def test_photo_sd_combines_views_piles_and_camera():
     """synth's stated SD of one photographed angle: view-to-view + pile-to-pile + camera route."""
-    from calib.validate.synth import photo_sd
+    from calib.datasets.synth import photo_sd
 
     rng = np.random.default_rng(0)
     sw, sb, sc = 3.0, 2.0, 1.0

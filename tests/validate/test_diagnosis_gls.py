@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from calib.datasets import standin as SI
 from calib.stats import gls as G
 from calib.validate import diagnose as D
-from calib.validate import standin as SI
 
 
 def _univariate(rng, C=5, n=3, K=2, sd=1.0, sd_dem=1.0, k=1, add=0.0, s=None):

@@ -1,7 +1,7 @@
 """`snowcal calibrate --measurements`: the rounds, the convergence verdict, and no [calibrated] written
 for a fit that did not converge (unless --write-anyway).
 
-The DEM evaluator is replaced by an analytic world (calib.validate.worlds) through
+The DEM evaluator is replaced by an analytic world (calib.datasets.worlds) through
 calib.validate.extend.dem_problem: these tests check the command's verdict and what it writes, not the
 simulation (the DEM path is exercised by tests/e2e/test_hidden_effect_e2e.py).
 """
@@ -13,8 +13,8 @@ import pytest
 from click.testing import CliRunner
 
 from calib.cli import main
+from calib.datasets import worlds as W
 from calib.validate import extend as E
-from calib.validate import worlds as W
 
 
 class _Pred:

@@ -1,6 +1,6 @@
 """extend's mapped fit (calib.validate.mapped): sintering fitted through its parameter map on every cached
 pile, on two independent ways of making piles with a known slope: the stand-in pile world of
-calib.validate.standin_piles and an analytic response of this file (its own sintering factor, noise and
+calib.datasets.standin_piles and an analytic response of this file (its own sintering factor, noise and
 run cache). Neither runs LIGGGHTS."""
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from calib.datasets import standin_piles as SP
 from calib.errors import UserError
 from calib.measure import measurements as M
 from calib.model.presets import init_study
@@ -20,7 +21,6 @@ from calib.sim.conditions import spec_for
 from calib.sim.runner import RunResult
 from calib.validate import extend as E
 from calib.validate import signatures as S
-from calib.validate import standin_piles as SP
 
 TEMPS = (-14.0, -20.0, -8.0, -3.0)
 SLOPE = 0.05

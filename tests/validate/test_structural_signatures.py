@@ -1,8 +1,8 @@
 """Structural signatures (calib.validate.structural), adaptive probes and "what would decide".
 
 The response derivative is checked on two independent constructions with a known derivative: an
-analytic quadratic written here, and the `cliff` world of calib.validate.worlds. The whole diagnosis runs
-on the stand-in pile evaluator of calib.validate.standin_piles (no LIGGGHTS).
+analytic quadratic written here, and the `cliff` world of calib.datasets.worlds. The whole diagnosis runs
+on the stand-in pile evaluator of calib.datasets.standin_piles (no LIGGGHTS).
 """
 
 from __future__ import annotations
@@ -15,6 +15,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from calib.datasets import standin_piles as SP
+from calib.datasets import worlds as WD
 from calib.measure import measurements as M
 from calib.model.presets import init_study
 from calib.model.study import load, runs_dir
@@ -22,9 +24,7 @@ from calib.sim.conditions import spec_for
 from calib.stats import gls as G
 from calib.validate import diagnose as D
 from calib.validate import signatures as S
-from calib.validate import standin_piles as SP
 from calib.validate import structural as ST
-from calib.validate import worlds as WD
 
 
 def _coverage(est, se, dof, truth, level=0.9):

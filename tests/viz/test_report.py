@@ -43,7 +43,7 @@ def copy_study(tmp_path: Path) -> Path:
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     from calib.model.study import load
-    from calib.viz.report import write_report
+    from calib.report.page import write_report
 
     st = copy_study(tmp_path_factory.mktemp("report"))
     path = write_report(load(st), st / "results" / "report.html")
@@ -95,7 +95,7 @@ def test_a_plain_copy_keeps_the_order_of_the_work(tmp_path):
     """`cp -r` resets the files' mtimes: the loop is still compare, diagnose, plan, extend (these older
     files record no times), and no section claims the copy's time as its own."""
     from calib.model.study import load
-    from calib.viz.report import render_report
+    from calib.report.page import render_report
 
     shutil.copytree(FIXTURE, tmp_path / "w")
     st = tmp_path / "w" / "st"
@@ -114,7 +114,7 @@ def test_a_plain_copy_keeps_the_order_of_the_work(tmp_path):
 def test_recorded_times_order_the_loop(tmp_path):
     """Results that record `created_utc` (the CLI writes it) are shown in that order, whatever the mtimes."""
     from calib.model.study import load
-    from calib.viz.report import render_report
+    from calib.report.page import render_report
 
     st = copy_study(tmp_path)
     files = {
@@ -170,8 +170,8 @@ def test_wide_figures_and_labelled_axes(tmp_path):
     """A multi-panel figure is shown at the page's width; contour colour bars and X0 axes carry units."""
     from PIL import Image
 
+    from calib.report.page import render_report
     from calib.viz.plots_stats import axis_label
-    from calib.viz.report import render_report
 
     assert (
         axis_label("X0", True) == "X0 cohesion snow-snow (J/m³)" and axis_label("X0", False) == "X0 (coded)"
@@ -206,7 +206,7 @@ def test_extension_shows_the_trust_region_verdict(report):
 def test_an_extension_that_did_not_converge_says_so(tmp_path):
     """extend --write-anyway, or a fit that was not written: the summary and the section say why."""
     from calib.model.study import load
-    from calib.viz.report import render_report
+    from calib.report.page import render_report
 
     st = copy_study(tmp_path)
     e = st / "extended-sintering" / "extend.json"
@@ -246,7 +246,7 @@ def test_self_contained_and_within_budget(report):
 def test_older_and_newer_files_never_crash(tmp_path):
     """Missing keys say "not available"; unknown keys of a newer file are listed; a broken file is skipped."""
     from calib.model.study import load
-    from calib.viz.report import render_report
+    from calib.report.page import render_report
 
     st = copy_study(tmp_path)
     d = st / "results" / "diagnose" / "m_sinter" / "diagnosis.json"
@@ -386,7 +386,7 @@ def test_screenshot_is_not_blank(report, tmp_path):
 
 def test_empty_study_is_a_user_error(tiny_study):
     from calib.errors import UserError
-    from calib.viz.report import write_report
+    from calib.report.page import write_report
 
     with pytest.raises(UserError, match="nothing to report"):
         write_report(tiny_study)

@@ -10,7 +10,7 @@ from helpers import DATA
 
 from calib.model.presets import init_study
 from calib.model.study import load
-from calib.viz.report import build_context, render_report
+from calib.report.page import build_context, render_report
 
 OLD = DATA / "stage_json_v0"  # stage.json files the route wrote before the result objects
 

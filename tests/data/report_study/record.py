@@ -119,7 +119,7 @@ def make(world: Path) -> None:
 
 def copy(world: Path, dest: Path) -> int:
     from calib.model.study import load
-    from calib.viz.report import TITLES, build_context
+    from calib.report.page import TITLES, build_context
 
     st = world / "st"
     ctx = build_context(load(st))

@@ -1,6 +1,6 @@
 """The loop's sections of the report: compare, diagnose, plan and extend per measurement set.
 
-Each reads its JSON through `calib.viz.loopdata` and only the keys it knows; a missing key shows as
+Each reads its JSON through `calib.report.loopdata` and only the keys it knows; a missing key shows as
 "not available", an unknown scalar key of a newer file is listed under "more", nothing raises.
 "Outside the band" means |z| > 2, z = (measured - predicted) / sigma, sigma^2 = sd^2 + sem^2.
 """
@@ -13,9 +13,9 @@ import math
 import numpy as np
 
 from calib.fmt import cell
+from calib.report.loopdata import Step
 from calib.result import ACCOUNTING
 from calib.validate.results import CompareResult, DiagnosisResult, ExtendResult, LoopResult, PlanResult
-from calib.viz.loopdata import Step
 from calib.viz.plots_loop import (  # noqa: F401  (the report reads these here too)
     BAND_Z,
     fig_uri,

@@ -25,6 +25,8 @@ from calib.errors import UserError
 from calib.fmt import cell
 from calib.measure.measurements import RESERVED
 from calib.model.study import PARAM_KEYS, PARAMETERS, Study, load
+from calib.report import loop as L
+from calib.report import loopdata as D
 from calib.resources import data_dir
 from calib.route import results_dir
 from calib.route.results import (
@@ -38,8 +40,6 @@ from calib.route.results import (
 )
 from calib.route.stage import load_route, load_stage
 from calib.validate.signatures import study_effects
-from calib.viz import loop as L
-from calib.viz import loopdata as D
 from calib.viz import piles as P
 
 TITLES = {

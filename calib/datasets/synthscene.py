@@ -1,6 +1,6 @@
 """Photo-like test images with known flank angles, made three independent ways (benchmark and tests).
 
-- `analytic_photo`: the straight-flank profile of calib.measure.synthpile (circular cap and toe) on a
+- `analytic_photo`: the straight-flank profile of calib.datasets.synthpile (circular cap and toe) on a
   platform band of any brightness (edge-on plate, possibly reaching the bottom border), with tilt up to
   3 deg, a keystone perspective, vignetting and JPEG; also frustums (cut flat) and twin-peaked piles.
 - `grain_photo`: a perspective render of sphere coordinates (a grain cone of known angle, or a recorded
@@ -19,7 +19,7 @@ import math
 import cv2
 import numpy as np
 
-from calib.measure.synthpile import pile_profile, roughness
+from calib.datasets.synthpile import pile_profile, roughness
 
 
 def _keystone(W, H, rng, strength):
