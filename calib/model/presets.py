@@ -30,11 +30,15 @@ PRESETS = {
         # high end 1.8e5: the highest X0 at which the funnel did not clog with every friction high and
         # restitution low (how it was chosen: docs/history.md)
         "x0": {"value": 1.2e5, "low": 9.0e4, "high": 1.8e5},
-        # frictions at the high end: the 6x coarse-grained spheres stand in for irregular grains, and the
-        # target then lies below the cohesion cliff, where piles scatter by 1-3 deg, not 4-7 (docs/history.md)
-        "x2": {"value": 0.7, "low": 0.5, "high": 0.9},
-        "x3": {"value": 0.4, "low": 0.2, "high": 0.8},
-        "seek": "X3",
+        # a target for this toy apparatus, inside the range its piles reach smoothly: the paper's 40.75 deg
+        # (a 50 mm platform, about 110 grains across) lies here on the cohesion cliff, at the edge of
+        # clogging, where piles scatter by 4-7 deg (docs/calibration.md); the paper preset keeps 40.75
+        "target": {
+            "angle_deg": 35.0,
+            "sd_deg": 2.5,
+            "note": "a target for this toy apparatus (the paper's 40.75 deg "
+            "lies on its cohesion cliff: docs/calibration.md)",
+        },
     },
     "tiny": {
         "factor": 6.0,
@@ -80,11 +84,14 @@ DEFAULTS = {
     "x2": {"value": 0.5, "low": 0.3, "high": 0.7},
     "x3": {"value": 0.125, "low": 0.05, "high": 0.2},
     "seek": "X0",
+    "target": {
+        "angle_deg": 40.75,
+        "sd_deg": 2.5,
+        "note": "Eidevaag et al. (2022), -10 C, 455 um grains: mean of 40, 40, 42, 41",
+    },
 }
 SEEK_NOTES = {
     "X0": "# the one parameter `snowcal calibrate` (the recommended route) pins to the target",
-    "X3": "# the one parameter `snowcal calibrate` (the recommended route) pins to the target: rolling\n"
-    "# friction, whose response is smooth here (cohesion's is a cliff on this apparatus)",
 }
 
 
@@ -124,6 +131,7 @@ def study_text(preset: str, name: str | None = None) -> str:
             x3=p["x3"],
             seek_parameter=p["seek"],
             seek_note=SEEK_NOTES[p["seek"]],
+            target=p["target"],
             rho_eq=rho,
             implied_porosity=physics.implied_porosity(145.0, 920.0),
             dt_rayleigh=physics.rayleigh_timestep(d / 2000.0, 10e6, 0.3, rho),

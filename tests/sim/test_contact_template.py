@@ -3,8 +3,7 @@
 tests/data/funnel_f3d2263/{tiny,small}.in are the funnel decks rendered at commit f3d2263 (before the
 contact block moved out of funnel.in.j2). The whole deck was byte-identical when the block moved; this
 test pins the lines the move touched (materials, pair style, wall model) so that other edits of the
-deck (run structure, delete_atoms) do not break it. The small preset's frictions X2/X3 were raised
-later; its deck is rendered at the values it had then (OLD_VALUES).
+deck (run structure, delete_atoms) do not break it.
 """
 
 from __future__ import annotations
@@ -28,16 +27,12 @@ def _contact_lines(deck: str) -> list[str]:
     return [line for line in deck.splitlines() if _CONTACT.match(line)]
 
 
-OLD_VALUES = {"small": {"X2": 0.5, "X3": 0.125}}
-
-
 def _deck(preset: str, effect: str | None = None) -> str:
     from calib.model.effects import params_with
 
     st = parse(presets.study_text(preset, name=preset))
     effects = {effect: params_with(effect)} if effect else None
-    spec = make_spec(st, OLD_VALUES.get(preset), effects=effects)
-    return render("funnel.in.j2", deck_context(spec, "0123456789abcdef0123"))
+    return render("funnel.in.j2", deck_context(make_spec(st, effects=effects), "0123456789abcdef0123"))
 
 
 @pytest.mark.parametrize(
