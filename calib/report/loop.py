@@ -1,7 +1,8 @@
 """The loop's sections of the report: compare, diagnose, plan and extend per measurement set.
 
-Each reads its JSON through `calib.report.loopdata` and only the keys it knows; a missing key shows as
-"not available", an unknown scalar key of a newer file is listed under "more", nothing raises.
+Each reads its result object (`calib.report.loopdata`) and the read-only views of the records nested in
+it (calib.validate.results: CompareRow, Candidate, Round, FitEntry, ...), never the file's keys; a missing
+key shows as "not available", an unknown scalar key of a newer file is listed under "more", nothing raises.
 "Outside the band" means |z| > 2, z = (measured - predicted) / sigma, sigma^2 = sd^2 + sem^2.
 """
 
@@ -15,7 +16,15 @@ import numpy as np
 from calib.fmt import cell
 from calib.report.loopdata import Step
 from calib.result import ACCOUNTING
-from calib.validate.results import CompareResult, DiagnosisResult, ExtendResult, LoopResult, PlanResult
+from calib.validate.results import (
+    CompareResult,
+    CompareRow,
+    DiagnosisResult,
+    ExtendResult,
+    LoopResult,
+    ObservableSummary,
+    PlanResult,
+)
 from calib.viz.plots_loop import (  # noqa: F401  (the report reads these here too)
     BAND_Z,
     fig_uri,
@@ -38,16 +47,17 @@ CONDITION_KEYS = (
 )
 
 
-def table(rows: list[dict], cols: list[str] | None = None, heads: dict | None = None, row_class=None) -> str:
-    """A list of dicts as an HTML table (missing cells –); row_class(row) -> CSS class or ''."""
+def table(rows: list[dict], cols: list[str] | None = None, heads: dict | None = None, classes=None) -> str:
+    """Table rows (plain dicts the report built, or a record's `as_row()`) as an HTML table (missing
+    cells –); classes: one CSS class (or '') per row."""
     if not rows:
         return f"<p class='na'>{NA}</p>"
     cols = cols or list(dict.fromkeys(k for r in rows for k in r))
     heads = heads or {}
     th = "".join(f"<th>{html.escape(heads.get(c, c))}</th>" for c in cols)
     body = []
-    for r in rows:
-        cls = row_class(r) if row_class else ""
+    for i, r in enumerate(rows):
+        cls = classes[i] if classes else ""
         cells = []
         for c in cols:
             v = r.get(c)
@@ -89,16 +99,8 @@ def more(res: LoopResult, known: set) -> dict:
 
 
 def as_result(x, cls):
-    """A loop result from a result object or a file's dict (an extend dict may carry its extend-fit.json
-    under '_fit_file', as Step.data does)."""
-    if isinstance(x, cls):
-        return x
-    d = dict(x or {})
-    fit_file = d.pop("_fit_file", None)
-    res = cls.from_json(d)
-    if fit_file:
-        res.fit_file = fit_file
-    return res
+    """A loop result from a result object or a file's dict (read by `from_json`)."""
+    return x if isinstance(x, cls) else cls.from_json(dict(x or {}))
 
 
 # ---- observables in compare rows ------------------------------------------------------------------
@@ -106,32 +108,31 @@ def as_result(x, cls):
 
 def observables_of(res) -> list[str]:
     """The observables of a compare (or of an extension's compares), in their order."""
-    if isinstance(res, dict):
-        res = as_result(res, ExtendResult if "summary_before" in res else CompareResult)
     summ = res.by_observable if isinstance(res, CompareResult) else res.summary_before
     obs = getattr(res, "observables", None) or list((summ or {}).keys())
     return [o for o in obs if isinstance(o, str)]
 
 
-def out_of_band(rows: list[dict], observables: list[str]) -> list[str]:
+def out_of_band(rows: list[CompareRow], observables: list[str]) -> list[str]:
     """'experiment: observable z' for every row and observable with |z| > BAND_Z."""
     out = []
     for col in observables:
         a = row_arrays(rows, col)
         for r, z in zip(rows, a["z"]):
             if np.isfinite(z) and abs(z) > BAND_Z:
-                out.append(f"{r.get('experiment', '?')}: {col} z = {z:+.1f}")
+                out.append(f"{r.experiment if r.has('experiment') else '?'}: {col} z = {z:+.1f}")
     return out
 
 
-def varied_columns(rows: list[dict], covariates: dict[int, dict]) -> dict[str, list]:
-    """Every condition and covariate that takes more than one value over the rows: name -> values."""
+def varied_columns(rows: list[CompareRow], covariates: dict[int, dict]) -> dict[str, list]:
+    """Every condition and covariate (the CSV's extra columns by line) that takes more than one value over
+    the rows: name -> values."""
     cols = {}
     for c in CONDITION_KEYS:
-        cols[c] = [r.get(c) for r in rows]
+        cols[c] = [r.condition(c) for r in rows]
     names = list(dict.fromkeys(k for cv in covariates.values() for k in cv))
     for c in names:
-        cols[c] = [covariates.get(r.get("line"), {}).get(c) for r in rows]
+        cols[c] = [covariates.get(r.line, {}).get(c) for r in rows]
     out = {}
     for c, v in cols.items():
         vals = {repr(x) for x in v if x not in (None, "") and not (isinstance(x, float) and math.isnan(x))}
@@ -144,22 +145,20 @@ def _img(uri, caption):
     return {"uri": uri, "caption": caption} if uri else None
 
 
-def _rows_class(observables):
-    def cls(r):
-        for o in observables:
-            z = num(r.get(obs_keys(o)["z"]))
-            if math.isfinite(z) and abs(z) > BAND_Z:
-                return "failed"
-        return ""
-
-    return cls
+def _row_class(r: CompareRow, observables) -> str:
+    """'failed' when some observable of the row is outside the band, else ''."""
+    for o in observables:
+        z = num(r.value(o, "z"))
+        if math.isfinite(z) and abs(z) > BAND_Z:
+            return "failed"
+    return ""
 
 
-def compare_section(step: Step, covariates: dict, after: list[tuple[str, list[dict]]]) -> dict:
+def compare_section(step: Step, covariates: dict, after: list[tuple[str, list[CompareRow]]]) -> dict:
     d = as_result(step.result, CompareResult)
-    rows = [r for r in d.rows or [] if isinstance(r, dict)]
+    rows = d.row_records()
     obs = observables_of(d)
-    summ = d.by_observable or {}
+    summ = d.summaries()
     facts = {
         "study": step.study_label,
         "rows": len(rows) or NA,
@@ -186,9 +185,9 @@ def compare_section(step: Step, covariates: dict, after: list[tuple[str, list[di
             },
         )
     )
-    tables = [("Summary per observable", table([{"observable": o, **(s or {})} for o, s in summ.items()]))]
+    tables = [("Summary per observable", table([{"observable": o, **s.as_row()} for o, s in summ.items()]))]
     cols = ["line", "experiment"] + [
-        c for c in CONDITION_KEYS if any(r.get(c) not in (None, "") for r in rows)
+        c for c in CONDITION_KEYS if any(r.condition(c) not in (None, "") for r in rows)
     ]
     for o in obs:
         k = obs_keys(o)
@@ -196,7 +195,11 @@ def compare_section(step: Step, covariates: dict, after: list[tuple[str, list[di
     tables.append(
         (
             f"Every row (red: |z| > {BAND_Z:g} in some observable)",
-            table(rows, cols + ["model_status", "flags"], row_class=_rows_class(obs)),
+            table(
+                [r.as_row() for r in rows],
+                cols + ["model_status", "flags"],
+                classes=[_row_class(r, obs) for r in rows],
+            ),
         )
     )
     images = []
@@ -244,17 +247,15 @@ _EFFECT_COLS = [
 
 def diagnose_section(step: Step) -> dict:
     d = as_result(step.result, DiagnosisResult)
-    eff = [e for e in d.effects or [] if isinstance(e, dict)]
-    base = d.base or {}
+    eff = d.candidates()
+    base = d.base_model()
     facts = {
         "study": step.study_label,
         "rows": d.value("n_rows", NA),
         "free parameters": ", ".join(d.free_parameters or []) or NA,
         "replicates": d.value("replicates", NA),
-        "base χ²": base.get("chi2", NA),
-        "base RMSE": ", ".join(
-            f"{k} {cell(v)}" for k, v in (base.get("rmse_now_by_observable") or {}).items()
-        )
+        "base χ²": base.chi2 if base.has("chi2") else NA,
+        "base RMSE": ", ".join(f"{k} {cell(v)}" for k, v in (base.rmse_now_by_observable or {}).items())
         or NA,
         "probe runs (new)": f"{d.value('n_runs', '–')} ({d.value('n_new_runs', '–')})",
     }
@@ -288,9 +289,9 @@ def diagnose_section(step: Step) -> dict:
         (
             "Ranking (best first; Holm-corrected p for nested candidates, ΔBIC = BIC_with − BIC_base)",
             table(
-                [{"rank": i + 1, **e} for i, e in enumerate(eff)],
+                [{"rank": i + 1, **e.as_row()} for i, e in enumerate(eff)],
                 ["rank"] + _EFFECT_COLS,
-                row_class=lambda r: "hit" if r.get("significant") else "",
+                classes=["hit" if e.significant else "" for e in eff],
             ),
         )
     ]
@@ -329,7 +330,7 @@ def diagnosis_verdict(d) -> list[str]:
 def extension_verdict(d, effect: str) -> str | None:
     """Rows outside the |z| band after an extension, with how many chance alone would put there."""
     d = as_result(d, ExtendResult)
-    rows = [r for r in d.rows_after or [] if isinstance(r, dict)]
+    rows = d.rows_after_records()
     if not rows:
         return None
     obs = observables_of(d)
@@ -407,21 +408,15 @@ def fit_rows(d) -> tuple[list[dict], str, str]:
     The interval extend recorded (t-based, at its `level`); for an older file without one, value ±
     1.96 SD at 95 % (Laplace approximation)."""
     d = as_result(d, ExtendResult)
-    fit = d.fit if d.recorded("fit") else None
-    if not isinstance(fit, dict):
-        ff = d.fit_file or {}
-        fit = {k: {"value": v, "sd": (ff.get("sd") or {}).get(k)} for k, v in (ff.get("fit") or {}).items()}
-    fits = {n: f if isinstance(f, dict) else {"value": f} for n, f in fit.items()}
-    recorded = bool(fits) and all(
-        isinstance(f.get("interval"), list) and len(f["interval"]) == 2 for f in fits.values()
-    )
+    fits = d.fit_entries()
+    recorded = bool(fits) and all(f.has_interval() for f in fits.values())
     level = num(d.level) if recorded else 0.95
     if not math.isfinite(level):
         level, recorded = 0.95, False
     out = []
     for n, f in fits.items():
-        v, s = num(f.get("value")), num(f.get("sd"))
-        lo, hi = (num(f["interval"][0]), num(f["interval"][1])) if recorded else (v - 1.96 * s, v + 1.96 * s)
+        v, s = num(f.value), num(f.sd)
+        lo, hi = (num(f.interval[0]), num(f.interval[1])) if recorded else (v - 1.96 * s, v + 1.96 * s)
         out.append(
             {
                 "parameter": n,
@@ -429,8 +424,8 @@ def fit_rows(d) -> tuple[list[dict], str, str]:
                 "sd": s,
                 "low": lo,
                 "high": hi,
-                "at bound": f.get("at_bound"),
-                "at physical limit": f.get("at_limit"),
+                "at bound": f.at_bound,
+                "at physical limit": f.at_limit,
             }
         )
     how = "t-based, from the trust region's last surrogate" if recorded else "value ± 1.96 SD"
@@ -440,13 +435,13 @@ def fit_rows(d) -> tuple[list[dict], str, str]:
 def convergence(d) -> str:
     """extend's verdict in words: "converged", "did not converge: <reasons>", or not available."""
     d = as_result(d, ExtendResult)
-    ff = d.fit_file or {}
+    ff = d.fit_file_record()
     c = d.converged
     if c is None:
-        c = ff.get("converged")
+        c = ff.converged
     if c is None:
         return f"{NA} (older extend.json)"
-    reasons = [str(r) for r in d.reasons or ff.get("reasons") or []]
+    reasons = [str(r) for r in d.reasons or ff.reasons or []]
     return "converged" if c else "did not converge" + (": " + "; ".join(reasons) if reasons else "")
 
 
@@ -454,45 +449,44 @@ def round_rows(d: ExtendResult) -> list[dict]:
     """extend's trust-region rounds: search box per parameter, points, new piles, what it did."""
     names = list((d.fit or {}).keys())
     out = []
-    for r in d.rounds or []:
-        if not isinstance(r, dict):
-            continue
-        lo, hi = r.get("box_low") or [], r.get("box_high") or []
-        row = {"round": r.get("round"), "points": r.get("points"), "new piles": r.get("piles")}
+    for r in d.round_records():
+        lo, hi = r.box_low or [], r.box_high or []
+        row = {"round": r.round, "points": r.points, "new piles": r.piles}
         for i, (a, b) in enumerate(zip(lo, hi)):
             row[f"box {names[i] if i < len(names) else i}"] = f"{cell(num(a))} … {cell(num(b))}"
-        row["verification p"] = num(r.get("verification_p")) if r.get("verification_p") is not None else None
-        row["action"] = r.get("action")
+        row["verification p"] = num(r.verification_p) if r.verification_p is not None else None
+        row["action"] = r.action
         out.append(row)
     return out
 
 
-def before_summary(d, base=None) -> tuple[dict, str]:
+def before_summary(d, base=None) -> tuple[dict[str, ObservableSummary], str]:
     """The base model's numbers per observable and their source: the standalone compare of the same study
     and set when there is one (so the page shows one RMSE and one target for it), else the extension's
     own compare before the fit."""
     d = as_result(d, ExtendResult)
     base = as_result(base, CompareResult) if base else None
     if base and isinstance(base.by_observable, dict) and base.by_observable:
-        k = {(v or {}).get("replicates") for v in base.by_observable.values()} - {None}
-        return base.by_observable, f"`compare` ({'K = ' + str(min(k)) if k else 'its'} piles per condition)"
-    return d.summary_before or {}, "the extension's own compare before the fit"
+        summ = base.summaries()
+        k = {v.replicates for v in summ.values()} - {None}
+        return summ, f"`compare` ({'K = ' + str(min(k)) if k else 'its'} piles per condition)"
+    return d.summaries("before"), "the extension's own compare before the fit"
 
 
 def rmse_rows(d, base=None) -> list[dict]:
     """RMSE, target and mean |z| per observable, before (see before_summary) and after the extension."""
     d = as_result(d, ExtendResult)
     b, _ = before_summary(d, base)
-    a = d.summary_after or {}
+    a = d.summaries("after")
     return [
         {
             "observable": o,
-            "n": (a.get(o) or {}).get("n"),
-            "RMSE before": (b.get(o) or {}).get("rmse"),
-            "RMSE after": (a.get(o) or {}).get("rmse"),
-            "target (1.5 × floor)": (b.get(o) or {}).get("target_rmse", (a.get(o) or {}).get("target_rmse")),
-            "mean |z| before": (b.get(o) or {}).get("mean_abs_z"),
-            "mean |z| after": (a.get(o) or {}).get("mean_abs_z"),
+            "n": a[o].n,
+            "RMSE before": b[o].rmse,
+            "RMSE after": a[o].rmse,
+            "target (1.5 × floor)": b[o].target_rmse if b[o].has("target_rmse") else a[o].target_rmse,
+            "mean |z| before": b[o].mean_abs_z,
+            "mean |z| after": a[o].mean_abs_z,
         }
         for o in b
         if o in a
@@ -504,8 +498,8 @@ def extend_section(step: Step, base: CompareResult | None = None) -> dict:
     d = as_result(step.result, ExtendResult)
     before, source = before_summary(d, base)
     ob = d.value("observable", "")
-    after_k = {(v or {}).get("replicates") for v in (d.summary_after or {}).values()} - {None}
-    eff = d.effect or next(iter((d.fit_file or {}).get("effects") or {}), NA)
+    after_k = {v.replicates for v in d.summaries("after").values()} - {None}
+    eff = d.effect or next(iter(d.fit_file_record().effects or {}), NA)
     written = d.value("written", True)  # an older extend.json always wrote it; a path of when it ran
     facts = {
         "effect added": eff,
@@ -514,7 +508,8 @@ def extend_section(step: Step, base: CompareResult | None = None) -> dict:
         if written
         else "not written (the calibration did not converge)",
         f"RMSE {ob} (all rows)": Raw(
-            f"{cell(num((before.get(ob) or {}).get('rmse', d.rmse_before)))} → {cell(num(d.rmse_after))}"
+            f"{cell(num(before[ob].rmse if ob in before and before[ob].has('rmse') else d.rmse_before))} → "
+            f"{cell(num(d.rmse_after))}"
         ),
         "leave-one-condition-out RMSE": Raw(
             f"{cell(num(d.loo_rmse_before))} → {cell(num(d.loo_rmse_after))}"
@@ -574,7 +569,7 @@ def extend_section(step: Step, base: CompareResult | None = None) -> dict:
         notes.append(f"RMSE per observable: {NA} (older extend.json)")
     images = [
         _img(
-            plot_rmse_fall(before, d.summary_after or {}, str(eff)),
+            plot_rmse_fall(before, d.summaries("after"), str(eff)),
             "RMSE fall per observable",
         )
     ]

@@ -36,11 +36,12 @@ def read_stage(root, stage: str) -> dict | None:
     return read_json(Path(root) / "results" / stage / "stage.json")
 
 
-def recorded_time(data: dict | None) -> float | None:
-    """When a step was done, as the file records it (`created_utc`, ISO 8601 UTC, or epoch seconds); None
-    when it records no time (older files). File mtimes are not used: a copy (`cp -r`) resets them."""
+def recorded_time(res: LoopResult) -> float | None:
+    """When a step was done, as its result's file records it (`created_utc`, or a time key of another
+    version; ISO 8601 UTC or epoch seconds); None when it records no time (older files). File mtimes are
+    not used: a copy (`cp -r`) resets them."""
     for k in _TIME_KEYS:
-        v = (data or {}).get(k)
+        v = res.value(k)
         if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
             return float(v)
         if isinstance(v, str) and v.strip():
@@ -54,8 +55,8 @@ def recorded_time(data: dict | None) -> float | None:
 
 @dataclass
 class Step:
-    """One thing the user did in the loop: kind, measurement set (file stem), the study it ran on, its
-    result (a calib.validate.results object) and the file's dict as read (`data`, for readers of keys)."""
+    """One thing the user did in the loop: kind, measurement set (file stem), the study it ran on and its
+    result (a calib.validate.results object, read from its file)."""
 
     kind: str
     set: str
@@ -65,7 +66,6 @@ class Step:
     when: float | None  # the time the result records, None for an older file
     images: list = field(default_factory=list)
     depth: int = 0  # 0: the study itself; 1: an extended-* study below it, ...
-    data: dict = field(default_factory=dict)
 
     @property
     def study_label(self) -> str:
@@ -97,13 +97,11 @@ def discover(root) -> list[Step]:
             if not base.is_dir():
                 continue
             for folder in sorted(p for p in base.iterdir() if p.is_dir()):
-                f = folder / name
-                data = read_json(f)
-                res = _result(RESULTS[kind], data)
+                res = _result(RESULTS[kind], read_json(folder / name))
                 if res is None:
                     continue
                 imgs = sorted(folder.glob("*.png"))
-                steps.append(Step(kind, folder.name, st, folder, res, recorded_time(data), imgs, depth, data))
+                steps.append(Step(kind, folder.name, st, folder, res, recorded_time(res), imgs, depth))
         if st is not root:
             f = st / "extend.json"
             data = read_json(f)
@@ -114,12 +112,10 @@ def discover(root) -> list[Step]:
             if res is None:
                 continue
             res.fit_file = fit
-            data = {**(data or {}), "_fit_file": fit}
-            meas = res.extra.get("measurements") or fit.get("measurements")
+            meas = _measurements_of(res) or res.fit_file_record().measurements
             imgs = [p for p in (st / "rmse_fall.png",) if p.is_file()]
-            when = recorded_time(data)
             steps.append(
-                Step("extend", _stem_of(meas) or "?", st.parent, st, res, when, imgs, depth - 1, data)
+                Step("extend", _stem_of(meas) or "?", st.parent, st, res, recorded_time(res), imgs, depth - 1)
             )
     return order_steps(steps)
 
@@ -148,8 +144,8 @@ def measurement_paths(root, steps: list[Step]) -> dict[str, Path]:
     out: dict[str, Path] = {}
     recorded = {}
     for s in steps:
-        fit_file = s.result.fit_file if isinstance(s.result, ExtendResult) else {}
-        for p in (_measurements_of(s.result), (fit_file or {}).get("measurements")):
+        fit_file = s.result.fit_file_record().measurements if isinstance(s.result, ExtendResult) else None
+        for p in (_measurements_of(s.result), fit_file):
             if p:
                 recorded.setdefault(_stem_of(p), []).append(Path(str(p)))
     for stem in {s.set for s in steps}:
@@ -167,7 +163,7 @@ def _measurements_of(res: LoopResult):
     """The measurements CSV a result names (a diagnosis field; an unknown key of the others' files)."""
     if isinstance(res, DiagnosisResult):
         return res.measurements
-    return res.extra.get("measurements")
+    return res.value("measurements")
 
 
 def read_csv_rows(path) -> list[dict]:

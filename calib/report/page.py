@@ -440,8 +440,13 @@ def _covariates(csv_rows: list[dict]) -> dict[int, dict]:
     return out
 
 
-def _cond_key(row: dict) -> tuple:
-    return tuple(sorted((k, repr(v)) for k, v in P.given({k: row.get(k) for k in L.CONDITION_KEYS}).items()))
+def _cond_key(row) -> tuple:
+    """The measured conditions of a compare row (CompareRow), as a sortable key."""
+    return tuple(sorted((k, repr(v)) for k, v in P.given(_conditions(row)).items()))
+
+
+def _conditions(row) -> dict:
+    return {k: row.condition(k) for k in L.CONDITION_KEYS}
 
 
 def _pile_cell(index, st, cond, values, effects, label) -> dict:
@@ -470,7 +475,7 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
     if base is None:
         return None
     comp = base.result
-    rows = [r for r in comp.rows or [] if isinstance(r, dict)]
+    rows = comp.row_records()
     exts = [s for s in steps if s.kind == "extend" and s.root == study.root]
     index = P.RunIndex([study.root / "runs", *[s.folder / "runs" for s in exts]])
     csv_rows = D.read_csv_rows(csv_path) if csv_path else []
@@ -493,15 +498,15 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
     cards = []
     worst, worst_z = None, -1.0
     for key, rs in groups.items():
-        cond = {k: rs[0].get(k) for k in L.CONDITION_KEYS}
+        cond = _conditions(rs[0])
         label = ", ".join(f"{k} {v.strip(chr(39))}" for k, v in key) or "the study's conditions"
         photo = {"label": "measured photograph", "uri": None, "note": "no photograph in the measurements"}
         for r in rs:
-            img = (by_line.get(r.get("line")) or {}).get("image")
+            img = (by_line.get(r.line) or {}).get("image")  # the CSV row of this line
             if img and csv_path and (csv_path.parent / img).is_file():
-                uri, m = P.photo_overlay(csv_path.parent / img, L.num(cond.get("platform_diameter_mm")))
+                uri, m = P.photo_overlay(csv_path.parent / img, L.num(cond["platform_diameter_mm"]))
                 photo = {
-                    "label": f"measured: {r.get('experiment')}",
+                    "label": f"measured: {r.experiment}",
                     "uri": uri,
                     "image": str(csv_path.parent / img),
                     "note": _photo_note(r, m),
@@ -513,7 +518,7 @@ def _piles(study: Study, set_name: str, steps: list, csv_path: Path | None, rend
         ]
         for name, est, vals, eff in ext_models:
             cells.append(_pile_cell(index, est, cond, vals, eff, f"model with {name}"))
-        zs = [abs(L.num(r.get(L.obs_keys(o)["z"]))) for r in rs for o in obs]
+        zs = [abs(L.num(r.value(o, "z"))) for r in rs for o in obs]
         zmax = max([z for z in zs if math.isfinite(z)], default=math.nan)
         bad = math.isfinite(zmax) and zmax > L.BAND_Z
         cards.append(
@@ -544,10 +549,10 @@ def _base_compare(steps: list, root: Path) -> L.CompareResult | None:
     return comps[-1].result if comps else None
 
 
-def _photo_note(row: dict, m: dict) -> str:
-    """The photo's angle as compare used it (the measurement set's value: one number on the page); the
-    overlay's own reading is named only when it differs from it by more than 0.5°."""
-    used = L.num(row.get(L.obs_keys("angle_deg")["measured"]))
+def _photo_note(row, m: dict) -> str:
+    """The photo's angle as compare used it (the row's, a CompareRow: one number on the page); the
+    overlay's own reading (m, the image measurement) is named only when it differs by more than 0.5°."""
+    used = L.num(row.value("angle_deg", "measured"))
     again = L.num(m.get("mean_deg"))
     if not math.isfinite(used):
         return m.get("error") or f"image method {cell(again)}° (no angle in the measurement set)"
@@ -577,7 +582,7 @@ def _loop_groups(study: Study, render_3d: bool) -> list[dict]:
         after = [
             (
                 s.result.effect or s.folder.name,
-                [r for r in s.result.rows_after or [] if isinstance(r, dict)],
+                s.result.rows_after_records(),
             )
             for s in mine
             if s.kind == "extend" and s.root == study.root
@@ -684,23 +689,22 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
         exts = [s for s in st if s.kind == "extend"]
         item = {"name": g["name"], "id": g["id"], "facts": []}
         if comp:
-            summ = comp.data.get("summary") or {}
+            c = comp.result
             item["facts"].append(
-                f"{len(comp.data.get('rows') or [])} measured rows; RMSE as calibrated: "
-                + (", ".join(f"{o} {cell(L.num((s or {}).get('rmse')))}" for o, s in summ.items()) or L.NA)
+                f"{len(c.rows or [])} measured rows; RMSE as calibrated: "
+                + (", ".join(f"{o} {cell(L.num(v.rmse))}" for o, v in c.summaries().items()) or L.NA)
             )
         if diag:
-            d = diag[0].data
-            eff = [e for e in d.get("effects") or [] if isinstance(e, dict)]
+            eff = diag[0].result.candidates()
             if eff:
                 b = eff[0]
                 item["facts"].append(
-                    f"diagnosis: best candidate {b.get('name')} (Holm p {cell(L.num(b.get('p_holm')))}, "
-                    f"ΔBIC {cell(L.num(b.get('delta_bic')))}; "
-                    f"{'significant' if b.get('significant') else 'not significant'})"
+                    f"diagnosis: best candidate {b.name} (Holm p {cell(L.num(b.p_holm))}, "
+                    f"ΔBIC {cell(L.num(b.delta_bic))}; "
+                    f"{'significant' if b.significant else 'not significant'})"
                 )
         for s in exts:
-            d = s.data
+            d = s.result
             rows, pct, _ = L.fit_rows(d)
             fits = "; ".join(
                 f"{r['parameter']} = {cell(r['value'])} ± {cell(r['sd'])} "
@@ -715,15 +719,15 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
                 or L.NA
             )
             item["facts"].append(
-                f"added {d.get('effect', s.folder.name)} on {s.root.name}: {fits or L.NA}; RMSE {rm}; "
+                f"added {d.value('effect', s.folder.name)} on {s.root.name}: {fits or L.NA}; RMSE {rm}; "
                 f"calibration {L.convergence(d)}"
             )
-        left = L.diagnosis_verdict(diag[-1].data) if diag else []
+        left = L.diagnosis_verdict(diag[-1].result) if diag else []
         if exts:
-            d = exts[-1].data
-            left.append(L.extension_verdict(d, str(d.get("effect", exts[-1].folder.name))) or "")
+            d = exts[-1].result
+            left.append(L.extension_verdict(d, str(d.value("effect", exts[-1].folder.name))) or "")
         elif comp:
-            bad = L.out_of_band(comp.data.get("rows") or [], L.observables_of(comp.data))
+            bad = L.out_of_band(comp.result.row_records(), L.observables_of(comp.result))
             left.append(
                 "as compared, outside |z| ≤ 2: " + ", ".join(bad)
                 if bad

@@ -9,6 +9,7 @@ and SD values are in the unit of their observable (the suffix of its name: `angl
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -16,6 +17,7 @@ from typing import Any, ClassVar
 
 from calib.fmt import fmt
 from calib.result import Result, Summary
+from calib.viz.plots_loop import obs_keys
 
 
 def utc_now() -> str:
@@ -84,6 +86,151 @@ class LoopResult(Result):
         return self.save(folder / self.FILE)
 
 
+# ---------------------------------------------------------------------------------------------- records
+
+
+@dataclass(frozen=True)
+class Record:
+    """A read-only view of one record nested in a result (a compare row, a candidate, a round, ...): each
+    field is the record's value, or the default an older file that lacks the key implies. `recorded` is
+    the record as its file has it (every key, in the file's order: what a table of it shows)."""
+
+    recorded: Mapping = field(default_factory=dict, repr=False, compare=False)
+
+    @classmethod
+    def of(cls, d) -> Record:
+        """The view of `d` (anything not a mapping reads as an empty record)."""
+        d = dict(d) if isinstance(d, Mapping) else {}
+        names = {f.name for f in dataclasses.fields(cls)} - {"recorded"}
+        return cls(recorded=d, **{k: v for k, v in d.items() if k in names})
+
+    def has(self, key: str) -> bool:
+        """Whether the file recorded `key` in this record (an older file lacks some)."""
+        return key in self.recorded
+
+    def as_row(self) -> dict:
+        """The record as a table row: every recorded key, in the file's order (a copy)."""
+        return dict(self.recorded)
+
+
+def records(cls, items) -> list:
+    """The views of the records in a result's list (entries that are not records are left out)."""
+    return [cls.of(x) for x in items or [] if isinstance(x, Mapping)]
+
+
+@dataclass(frozen=True)
+class ObservableSummary(Record):
+    """compare's summary of one observable: n rows, RMSE, bias, chi2, mean |z|, DEM SD, replicates K and
+    target RMSE (1.5 x the noise floor); None where an older file lacks it."""
+
+    n: int | None = None
+    rmse: float | None = None
+    bias: float | None = None
+    chi2: float | None = None
+    mean_abs_z: float | None = None
+    dem_sd: float | None = None
+    replicates: int | None = None
+    target_rmse: float | None = None
+
+
+def summary_views(d) -> dict[str, ObservableSummary]:
+    """observable -> its summary view, from a compare's `summary` mapping."""
+    return {o: ObservableSummary.of(v) for o, v in (d or {}).items()} if isinstance(d, Mapping) else {}
+
+
+@dataclass(frozen=True)
+class CompareRow(Record):
+    """One measured row of a compare: its CSV line, experiment, conditions (`condition(key)`), and per
+    observable measured / predicted / SEM / sigma / z (`value(observable, part)`); None where missing."""
+
+    line: int | None = None
+    experiment: str | None = None
+    model_status: str | None = None
+    flags: str | None = None
+
+    def condition(self, key: str):
+        """A measured condition (platform_diameter_mm, temperature_c, ...), None when the row lacks it."""
+        return self.recorded[key] if key in self.recorded else None
+
+    def value(self, observable: str, part: str):
+        """measured | predicted | sem | sigma | z of `observable` in this row, None when not recorded."""
+        return self.condition(obs_keys(observable)[part])
+
+    def label(self, i: int):
+        """The row's name on a plot axis: its experiment, else its line, else its index."""
+        return self.experiment if self.has("experiment") else self.line if self.has("line") else i
+
+
+@dataclass(frozen=True)
+class Candidate(Record):
+    """A ranked candidate effect of a diagnosis: name, p (raw, Holm), LR, ΔBIC, RMSE after, whether it is
+    significant; None (False for significant) where an older file lacks it."""
+
+    name: str | None = None
+    p_value: float | None = None
+    p_holm: float | None = None
+    lr: float | None = None
+    delta_bic: float | None = None
+    rmse_after: float | None = None
+    significant: bool = False
+
+    def ranking_p(self):
+        """The p the ranking plots: Holm's, else the raw p of an older file."""
+        return self.p_holm if self.has("p_holm") else self.p_value
+
+
+@dataclass(frozen=True)
+class BaseFit(Record):
+    """The diagnosis's base model: n rows, chi2, goodness of fit, RMSE per observable as calibrated."""
+
+    n: int | None = None
+    chi2: float | None = None
+    gof: dict = field(default_factory=dict)
+    rmse_now_by_observable: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Round(Record):
+    """One trust-region round of extend: its number, points, new piles, search box (low / high per fitted
+    parameter), verification p (None when it verified nothing) and what it did."""
+
+    round: int | None = None
+    points: int | None = None
+    piles: int | None = None
+    box_low: list = field(default_factory=list)
+    box_high: list = field(default_factory=list)
+    verification_p: float | None = None
+    action: str | None = None
+
+
+@dataclass(frozen=True)
+class FitEntry(Record):
+    """One fitted parameter of extend: value, SD, interval [low, high] (None in an older file), whether it
+    sits at a bound of the search box or at its physical limit."""
+
+    value: float | None = None
+    sd: float | None = None
+    interval: list | None = None
+    at_bound: bool | None = None
+    at_limit: bool | None = None
+
+    def has_interval(self) -> bool:
+        return isinstance(self.interval, list) and len(self.interval) == 2
+
+
+@dataclass(frozen=True)
+class FitFile(Record):
+    """extend-fit.json beside extend.json: fit {parameter: value}, sd {parameter: SD}, converged, reasons,
+    effects, measurements (what an older extend.json lacks is read here)."""
+
+    fit: dict = field(default_factory=dict)
+    sd: dict = field(default_factory=dict)
+    converged: bool | None = None
+    reasons: list = field(default_factory=list)
+    effects: dict = field(default_factory=dict)
+    measurements: str | None = None
+
+
 class LoopSummary(Summary):
     """A loop step's summary: as text its lines exactly as written (the CLI's output, no title line)."""
 
@@ -121,6 +268,14 @@ class CompareResult(LoopResult):
     effects: dict = field(default_factory=dict)
     observables: list[str] = field(default_factory=list)
     arrays: dict | None = field(default=None, repr=False, compare=False)
+
+    def row_records(self) -> list[CompareRow]:
+        """The rows as read-only views (entries that are not records left out)."""
+        return records(CompareRow, self.rows)
+
+    def summaries(self) -> dict[str, ObservableSummary]:
+        """The per-observable summary (file key 'summary') as read-only views."""
+        return summary_views(self.by_observable)
 
     def shown_columns(self) -> list[str]:
         """The row columns the text summary shows: measured values and z-scores."""
@@ -187,6 +342,14 @@ class DiagnosisResult(LoopResult):
     piles_by_candidate: dict = field(default_factory=dict)
     rows: list[dict] = field(default_factory=list)
     residual_z: list = field(default_factory=list)
+
+    def candidates(self) -> list[Candidate]:
+        """The ranked candidate effects (`effects`) as read-only views, best first."""
+        return records(Candidate, self.effects)
+
+    def base_model(self) -> BaseFit:
+        """The base model's fit (`base`) as a read-only view (empty when an older file lacks it)."""
+        return BaseFit.of(self.base)
 
     def summary(self) -> Summary:
         s = LoopSummary(f"diagnosis of {Path(str(self.measurements)).name}: {self.accounting_text()}")
@@ -312,6 +475,32 @@ class ExtendResult(LoopResult):
     piles_used: int | None = None
     notes: list[str] = field(default_factory=list)
     fit_file: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def fit_file_record(self) -> FitFile:
+        """extend-fit.json (read beside extend.json) as a read-only view."""
+        return FitFile.of(self.fit_file)
+
+    def fit_entries(self) -> dict[str, FitEntry]:
+        """parameter -> its fit: extend.json's `fit`, or for an older file without one extend-fit.json's
+        values and SDs (no interval)."""
+        fit = self.fit if self.recorded("fit") else None
+        if not isinstance(fit, dict):
+            ff = self.fit_file_record()
+            sd = ff.sd or {}
+            fit = {k: {"value": v, "sd": sd[k] if k in sd else None} for k, v in (ff.fit or {}).items()}
+        return {n: FitEntry.of(f if isinstance(f, Mapping) else {"value": f}) for n, f in fit.items()}
+
+    def round_records(self) -> list[Round]:
+        """The trust-region rounds as read-only views."""
+        return records(Round, self.rounds)
+
+    def summaries(self, when: str) -> dict[str, ObservableSummary]:
+        """The extension's own compare summary per observable, `when` "before" or "after" the fit."""
+        return summary_views(self.summary_before if when == "before" else self.summary_after)
+
+    def rows_after_records(self) -> list[CompareRow]:
+        """The extension's compare rows at the fitted values, as read-only views."""
+        return records(CompareRow, self.rows_after)
 
     def summary(self) -> Summary:
         s = LoopSummary(f"extension by {self.effect}: {self.accounting_text()}")

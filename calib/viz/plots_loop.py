@@ -1,7 +1,8 @@
 """Plots of the report's loop sections (compare, diagnose, extend per measurement set) as PNG data URIs.
 
-Drawn from the rows and summaries of the loop's result objects (calib.validate.results); "outside the
-band" means |z| > BAND_Z, z = (measured - predicted) / sigma, sigma^2 = sd^2 + sem^2.
+Drawn from the read-only views of the loop's results (calib.validate.results: CompareRow, Candidate,
+ObservableSummary; this package sits below it and only calls their attributes); "outside the band" means
+|z| > BAND_Z, z = (measured - predicted) / sigma, sigma^2 = sd^2 + sem^2.
 """
 
 from __future__ import annotations
@@ -57,26 +58,24 @@ def obs_keys(col: str) -> dict:
     }
 
 
-def row_arrays(rows: list[dict], col: str) -> dict:
-    """measured, predicted, sem, sd (measured's own SD), z of one observable over the rows."""
-    k = obs_keys(col)
-    y = np.array([num(r.get(k["measured"])) for r in rows])
-    f = np.array([num(r.get(k["predicted"])) for r in rows])
-    sem = np.array([num(r.get(k["sem"])) for r in rows])
-    sig = np.array([num(r.get(k["sigma"])) for r in rows])
-    z = np.array([num(r.get(k["z"])) for r in rows])
+def row_arrays(rows: list, col: str) -> dict:
+    """measured, predicted, sem, sd (measured's own SD), z of one observable over the rows (CompareRow)."""
+    y, f, sem, sig, z = (
+        np.array([num(r.value(col, part)) for r in rows])
+        for part in ("measured", "predicted", "sem", "sigma", "z")
+    )
     with np.errstate(invalid="ignore"):
         sd = np.sqrt(np.clip(sig**2 - np.nan_to_num(sem) ** 2, 0, None))
     return {"y": y, "f": f, "sem": sem, "sd": sd, "z": z}
 
 
-def plot_per_condition(rows: list[dict], observables: list[str], after: list[tuple[str, list[dict]]]) -> str:
+def plot_per_condition(rows: list, observables: list[str], after: list[tuple[str, list]]) -> str:
     """Measured (± its SD) and predicted (± SEM) per row and observable; after each extension too."""
     plt = _plt()
     n = len(observables)
     fig, axes = plt.subplots(n, 1, figsize=(7.5, 2.4 * n + 0.4), squeeze=False)
     x = np.arange(len(rows))
-    labels = [str(r.get("experiment", r.get("line", i))) for i, r in enumerate(rows)]
+    labels = [str(r.label(i)) for i, r in enumerate(rows)]
     for j, col in enumerate(observables):
         ax = axes[j, 0]
         a = row_arrays(rows, col)
@@ -111,7 +110,7 @@ def plot_per_condition(rows: list[dict], observables: list[str], after: list[tup
 
 
 def plot_residuals(
-    rows: list[dict], observables: list[str], varied: dict[str, list], after: list[tuple[str, list[dict]]]
+    rows: list, observables: list[str], varied: dict[str, list], after: list[tuple[str, list]]
 ) -> str | None:
     """z of every observable against every varied condition and covariate, band |z| <= 2 shaded."""
     if not varied:
@@ -152,7 +151,8 @@ def plot_residuals(
 
 
 def plot_rmse_fall(before: dict, after: dict, effect: str) -> str | None:
-    """RMSE per observable before and after the extension, each in its own unit, with its target."""
+    """RMSE per observable before and after the extension, each in its own unit, with its target (before
+    and after: observable -> ObservableSummary)."""
     obs = [o for o in before if o in after]
     if not obs:
         return None
@@ -160,9 +160,9 @@ def plot_rmse_fall(before: dict, after: dict, effect: str) -> str | None:
     fig, axes = plt.subplots(1, len(obs), figsize=(2.3 * len(obs) + 0.6, 2.6), squeeze=False)
     for k, o in enumerate(obs):
         ax = axes[0, k]
-        b, a = num((before[o] or {}).get("rmse")), num((after[o] or {}).get("rmse"))
+        b, a = num(before[o].rmse), num(after[o].rmse)
         ax.bar([0, 1], [b, a], color=["C0", "C1"])
-        t = num((before[o] or {}).get("target_rmse", (after[o] or {}).get("target_rmse")))
+        t = num(before[o].target_rmse if before[o].has("target_rmse") else after[o].target_rmse)
         if math.isfinite(t):
             ax.axhline(t, color="k", ls="--", lw=1)
         ax.set_xticks([0, 1], ["before", f"+{effect}"], fontsize=7)
@@ -173,17 +173,17 @@ def plot_rmse_fall(before: dict, after: dict, effect: str) -> str | None:
     return fig_uri(fig)
 
 
-def plot_ranking(effects: list[dict]) -> str | None:
-    """-log10 Holm p and -ΔBIC per candidate (red: significant)."""
+def plot_ranking(effects: list) -> str | None:
+    """-log10 Holm p and -ΔBIC per candidate (Candidate views; red: significant)."""
     if not effects:
         return None
     plt = _plt()
-    names = [str(e.get("name", "?")) for e in effects]
-    p = [num(e.get("p_holm", e.get("p_value"))) for e in effects]
+    names = [str(e.name if e.has("name") else "?") for e in effects]
+    p = [num(e.ranking_p()) for e in effects]
     lp = [-math.log10(max(v, 1e-300)) if math.isfinite(v) else 0.0 for v in p]
-    db = [-num(e.get("delta_bic")) if math.isfinite(num(e.get("delta_bic"))) else 0.0 for e in effects]
+    db = [-num(e.delta_bic) if math.isfinite(num(e.delta_bic)) else 0.0 for e in effects]
     fig, axes = plt.subplots(1, 2, figsize=(7.5, 0.35 * len(names) + 1.2))
-    axes[0].barh(names, lp, color=["C3" if e.get("significant") else "C0" for e in effects])
+    axes[0].barh(names, lp, color=["C3" if e.significant else "C0" for e in effects])
     axes[0].axvline(2, color="k", ls="--", lw=1)
     axes[0].set_xlabel("-log10 p (Holm); dashed p = 0.01", fontsize=8)
     axes[1].barh(names, db, color="C2")
