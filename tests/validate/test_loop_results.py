@@ -12,7 +12,7 @@ import pytest
 from helpers import DATA
 
 from calib.errors import UserError
-from calib.validate.results import CompareResult, DiagnosisResult, ExtendResult, PlanResult
+from calib.validate.results import CompareResult, CompareRow, DiagnosisResult, ExtendResult, PlanResult
 
 ST = DATA / "report_study" / "st"
 FILES = [
@@ -85,3 +85,57 @@ def test_live_results_on_the_recorded_world_round_trip(poly_world, recorded_only
     assert d.summary().as_text().startswith("base model: n=")
     p = plan(st, meas, candidates=["polydisperse"])
     _round_trip(p)
+
+
+def test_record_views_read_the_recorded_files_field_by_field():
+    """The views the report reads (rows, summaries, candidates, base, rounds, fits) carry the file's
+    values, and a table of one shows every key the file had, in its order."""
+    comp = CompareResult.load(FILES[0][1])
+    d = json.loads(FILES[0][1].read_text())
+    rows = comp.row_records()
+    assert len(rows) == len(d["rows"]) and rows[0].as_row() == d["rows"][0]
+    r = rows[0]
+    assert (r.line, r.experiment, r.model_status) == (d["rows"][0]["line"], "T-18-r1", "ok")
+    assert r.value("angle_deg", "z") == d["rows"][0]["angle_z"]
+    assert r.value("height_mm", "sem") == d["rows"][0]["height_predicted_sem_mm"]
+    assert r.condition("temperature_c") == -18.0 and r.condition("no_such_column") is None
+    s = comp.summaries()["angle_deg"]
+    assert (
+        s.rmse == d["summary"]["angle_deg"]["rmse"]
+        and s.replicates == d["summary"]["angle_deg"]["replicates"]
+    )
+    diag = DiagnosisResult.load(FILES[1][1])
+    best = diag.candidates()[0]
+    assert (best.name, best.significant, best.ranking_p()) == ("sintering", True, best.p_holm)
+    assert diag.base_model().chi2 == diag.base["chi2"]
+    ext = ExtendResult.load(FILES[3][1])
+    rd = ext.round_records()[0]
+    assert (rd.round, rd.points, rd.piles, rd.action) == (1, 12, 36, "moved X0 down") and len(rd.box_low) == 2
+    fit = ext.fit_entries()["sintering.slope_per_C"]
+    assert fit.has_interval() and fit.value == ext.fit["sintering.slope_per_C"]["value"]
+
+
+def test_record_views_of_an_older_file_take_the_defaults_it_implies():
+    """Keys an older file lacks: None (or False / empty), `has()` says so; a fit without extend.json's
+    `fit` comes from extend-fit.json's values and SDs, without an interval; non-records are left out."""
+    d = json.loads(FILES[1][1].read_text())
+    d["effects"] = [{"name": "sintering", "p_value": 0.02}, "not a record"]
+    d.pop("base")
+    diag = DiagnosisResult.from_json(d)
+    (c,) = diag.candidates()
+    assert c.p_holm is None and not c.has("p_holm") and c.ranking_p() == 0.02 and c.significant is False
+    assert diag.base_model().chi2 is None and diag.base_model().rmse_now_by_observable == {}
+    e = json.loads(FILES[3][1].read_text())
+    e["rounds"] = [{"round": 1, "action": "stop"}]
+    fit_file = {"fit": {"X0": 1.2e5}, "sd": {"X0": 4e3}, "converged": True}
+    e.pop("fit")
+    e.pop("summary_after")
+    ext = ExtendResult.from_json(e)
+    ext.fit_file = fit_file
+    (rd,) = ext.round_records()
+    assert rd.box_low == [] and rd.piles is None and rd.verification_p is None
+    (f,) = ext.fit_entries().values()
+    assert (f.value, f.sd, f.interval, f.has_interval()) == (1.2e5, 4e3, None, False)
+    assert ext.fit_file_record().converged is True and ext.summaries("after") == {}
+    row = CompareRow.of({"line": 7})
+    assert row.label(3) == 7 and CompareRow.of({}).label(3) == 3 and row.value("angle_deg", "z") is None

@@ -66,3 +66,38 @@ def test_the_whole_route_line_reads_calibrate_json(tmp_path):
     assert "Whole route: 36 piles, 34 new DEM runs, 408 s wall time." in render_report(st, render_3d=False)
     (st.root / "results" / "calibrate.json").write_text(json.dumps({"stage": "calibrate", "piles": 3}))
     assert build_context(st, render_3d=False)["route"] is None  # no wall time: not shown, as before
+
+
+# `.get` in the report and the loop's figures only on plain mappings that are no result nor a record of
+# one; results and their nested records are read through their attributes and views.
+PLAIN_GETS = {
+    ("calib/report/loop.py", "heads"),  # table(): column headings given by the caller
+    ("calib/report/loop.py", "r"),  # table(): a display row (a dict the report built or a record's as_row())
+    ("calib/report/loop.py", "covariates"),  # measurement CSV's extra columns by line
+    ("calib/report/loop.py", "covariates.get(r.line, {})"),
+    ("calib/report/loopdata.py", "recorded"),  # stem -> recorded CSV paths, built there
+    ("calib/report/page.py", "by_line"),  # measurement CSV rows by line
+    ("calib/report/page.py", "by_line.get(r.line) or {}"),
+    ("calib/report/page.py", "f"),  # viz.piles.run_facts: a run's facts ({} when unreadable)
+    ("calib/report/page.py", "m"),  # viz.piles.photo_overlay's image measurement
+    ("calib/report/page.py", "c"),  # a pile card cell the page built ('vtk' only when a run was found)
+    ("calib/report/page.py", "paths"),  # measurement-set stem -> CSV path
+    ("calib/report/page.py", "study.target"),  # the study's [target] table
+    ("calib/report/page.py", "study.calibrated"),  # the study's [calibrated] table
+}
+
+
+def test_the_report_reads_no_result_by_its_keys():
+    import ast
+    from pathlib import Path
+
+    import calib
+
+    top = Path(calib.__file__).parent.parent
+    files = sorted((top / "calib" / "report").glob("*.py")) + [top / "calib" / "viz" / "plots_loop.py"]
+    found = set()
+    for p in files:
+        for n in ast.walk(ast.parse(p.read_text())):
+            if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute) and n.func.attr == "get":
+                found.add((p.relative_to(top).as_posix(), ast.unparse(n.func.value)))
+    assert found <= PLAIN_GETS, sorted(found - PLAIN_GETS)
