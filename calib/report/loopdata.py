@@ -36,10 +36,12 @@ def read_stage(root, stage: str) -> dict | None:
     return read_json(Path(root) / "results" / stage / "stage.json")
 
 
-def recorded_time(res: LoopResult) -> float | None:
-    """When a step was done, as its result's file records it (`created_utc`, or a time key of another
-    version; ISO 8601 UTC or epoch seconds); None when it records no time (older files). File mtimes are
-    not used: a copy (`cp -r`) resets them."""
+def recorded_time(res: LoopResult | dict | None) -> float | None:
+    """When a step was done, as its result (or a step file's dict as written) records it (`created_utc`,
+    or a time key of another version; ISO 8601 UTC or epoch seconds); None when it records no time (older
+    files). File mtimes are not used: a copy (`cp -r`) resets them."""
+    if not isinstance(res, LoopResult):
+        res = LoopResult.from_json({k: v for k, v in (res or {}).items() if k != "stage"})
     for k in _TIME_KEYS:
         v = res.value(k)
         if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):

@@ -2,8 +2,11 @@
 
 Each is a `calib.result.Result`: `to_json()` is the step's file (compare.json, diagnosis.json, plan.json,
 extend.json), `from_json()` reads any such file this package wrote (unknown keys kept in `extra`, missing
-ones left at their defaults so an older file still reads), `summary()` is what the CLI prints. RMSE, bias
-and SD values are in the unit of their observable (the suffix of its name: `angle_deg`, `height_mm`).
+ones left at their defaults so an older file still reads), `summary()` is what the CLI prints. The records
+nested in them (compare rows and summaries, candidates, rounds, fits) are read through read-only views
+(`Record` and its kinds, built here once), each field at the default an older file implies, so the report
+never reads a key. RMSE, bias and SD values are in the unit of their observable (the suffix of its name:
+`angle_deg`, `height_mm`).
 """
 
 from __future__ import annotations
