@@ -25,7 +25,6 @@ import json
 import math
 import re
 import resource
-import subprocess
 import sys
 import tempfile
 import time
@@ -70,12 +69,12 @@ def children_cpu() -> float:
 
 def mpirun_overhead_s() -> float:
     """CPU of `mpirun -np 1 liggghts` on an empty deck: the fixed start-up inside every pile's figure."""
-    from calib.sim.runner import liggghts_binary, mpirun_command
+    from calib.sim.runner import launch
 
     with tempfile.TemporaryDirectory() as tmp:
         (Path(tmp) / "in.deck").write_text("units si\n")
         c0 = children_cpu()
-        subprocess.run(mpirun_command(1, liggghts_binary()), cwd=tmp, capture_output=True, check=False)
+        launch(Path(tmp), 1, 60.0)  # the one place LIGGGHTS starts
         return children_cpu() - c0
 
 

@@ -3,7 +3,6 @@
 import math
 import re
 import shutil
-import subprocess
 
 import numpy as np
 import pytest
@@ -96,27 +95,13 @@ run             100
 
 
 def _run_liggghts(workdir):
-    (workdir / "in.test").write_text(DECK)
-    cmd = [
-        "mpirun",
-        "--allow-run-as-root",
-        "-np",
-        "1",
-        "--bind-to",
-        "none",
-        "liggghts",
-        "-in",
-        "in.test",
-        "-log",
-        "log.test",
-        "-screen",
-        "screen.test",
-    ]
-    proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, errors="replace", timeout=300)
-    screen = (
-        (workdir / "screen.test").read_text(errors="replace") if (workdir / "screen.test").exists() else ""
-    )
-    return proc.returncode, screen + proc.stdout + proc.stderr
+    """The deck through the package's one launcher (runner.launch), as a pile's deck runs."""
+    from calib.sim.runner import launch
+
+    (workdir / "in.deck").write_text(DECK)
+    rc, _, timed_out = launch(workdir, 1, 300.0)
+    assert not timed_out
+    return rc, (workdir / "screen.txt").read_text(errors="replace")
 
 
 def _imported(screen):
