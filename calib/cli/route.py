@@ -3,8 +3,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import click
 
 from calib import route
@@ -22,10 +20,10 @@ from calib.cli.common import (
 from calib.errors import UserError
 from calib.measure import measurements as M
 from calib.model.study import load
-from calib.model.studyfile import study_file, write_calibrated
+from calib.model.studyfile import study_file
 from calib.report import page as rep
 from calib.stats.design import SCREENING_DESIGNS
-from calib.validate.extend import fit_to_measurements
+from calib.validate.extend import calibrate_to_measurements
 
 
 def _runner(st, jobs, executor, scheduler, retry_failed):
@@ -568,12 +566,13 @@ def _fit_to_measurements(
     doubtful=M.DEFAULT_DOUBTFUL,
 ):
     st, meas = load_measurements(study_path, meas_path, doubtful)
-    names = free
     with terminate_as_interrupt(), progress_bar("calibrate (measurements)") as prog:
-        res = fit_to_measurements(
+        res = calibrate_to_measurements(
             st,
             meas,
-            free=names,
+            study_path,
+            write_anyway=write_anyway,
+            free=free,
             replicates=replicates,
             jobs=jobs,
             verify=verify,
@@ -583,59 +582,7 @@ def _fit_to_measurements(
             scheduler=scheduler,
             retry_failed=retry_failed,
         )
-    echo_trust(res)
-    if res["converged"] or write_anyway:
-        path = write_calibrated(
-            study_path,
-            {**st.calibrated, **res["values"]},
-            by=f"snowcal calibrate --measurements {Path(meas_path).name}",
-        )
-        click.echo(
-            f"chi2 {res['chi2']:.2f}; {res['n_runs']} piles ({res['n_new_runs']} new); "
-            f"wrote [calibrated] to {path}"
-        )
-    else:
-        click.echo(
-            f"chi2 {res['chi2']:.2f}; {res['n_runs']} piles ({res['n_new_runs']} new); [calibrated] NOT "
-            "written (the calibration did not converge; --write-anyway writes it)"
-        )
-
-
-def echo_trust(res):
-    """Rounds of the trust region, the fit with its interval, and the convergence verdict."""
-    for r in res["rounds"]:
-        box = ", ".join(
-            f"{n} [{a:.4g}, {b:.4g}]" for n, a, b in zip(res["names"], r["box_low"], r["box_high"])
-        )
-        click.echo(
-            f"  round {r['round']}: {box}; {r['points']} points, {r['piles']} new piles; {r['action']}"
-        )
-    pct = round(100 * res["level"])
-    for n, t, sd, iv, edge, lim, ok in zip(
-        res["names"],
-        res["theta"],
-        res["sd"],
-        res["interval"],
-        res["at_bound"],
-        res["at_limit"],
-        res["identified"],
-    ):
-        tag = "  (at its physical limit)" if lim else "  (at a bound of the search box)" if edge else ""
-        if not ok:
-            click.echo(
-                f"  {n} = {t:.5g}: not identified (a level set: {iv[0]:.4g} .. {iv[1]:.4g} along it; "
-                "the point is the chi2 minimum the search reached)"
-            )
-            continue
-        click.echo(f"  {n} = {t:.5g} ± {sd:.2g}  ({pct} % interval {iv[0]:.4g} .. {iv[1]:.4g}){tag}")
-    for note in res.get("limit_notes", []):
-        click.echo(f"  note: {note}")
-    if res["converged"]:
-        click.echo(
-            "converged: true (interior optimum, surrogate within the pile noise, verification piles in band)"
-        )
-    else:
-        click.echo("converged: false: " + "; ".join(res["reasons"]))
+    click.echo(res.summary().as_text())
 
 
 @click.command("report")

@@ -314,15 +314,3 @@ def _equation(response: str, coefs: dict[str, float], digits: int, fmt) -> str:
         sign = "-" if v < 0 else "+"
         parts.append(f"{sign} {abs(v):.{digits}g}*{fmt(t)}")
     return f"{response} = " + " ".join(parts)
-
-
-def fit_quadratic(
-    data: pd.DataFrame, factors: list[str], response: str, weights: str | None = None
-) -> QuadraticRSM:
-    """Fit the quadratic to columns of a DataFrame (factors in coded units)."""
-    for c in [response, *([weights] if weights else [])]:
-        if c not in data.columns:
-            raise UserError(f"column {c!r} missing; columns are {', '.join(map(str, data.columns))}")
-    return QuadraticRSM(factors).fit(
-        data, data[response].to_numpy(float), None if weights is None else data[weights].to_numpy(float)
-    )

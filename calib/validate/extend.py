@@ -20,6 +20,7 @@ from calib.validate import mapped as MP
 from calib.validate import mapped_fit as MF
 from calib.validate import signatures as S
 from calib.validate.diagnose import run_diagnosis
+from calib.validate.fit_result import FitResult
 from calib.validate.results import ExtendResult
 from calib.viz.plots_diag import extend_plot
 
@@ -192,7 +193,7 @@ def fit_to_measurements(
     jobs=None,
     progress=None,
     **batch,
-) -> dict:
+) -> FitResult:
     """Fit the free base parameters (and an effect's strength) to every measured row: trust region.
 
     The first box is `first_box` (or `box` = (lows, highs)); it moves and widens while the surrogate's
@@ -212,31 +213,49 @@ def fit_to_measurements(
     vals, eff = _point(study.values(), S.study_effects(study), free, effect, effect_params, theta)
     null = effect_null(study, effect) if effect else None
     notes = limit_notes(names, theta, res["at_limit"], res["fit"]["at_low"], effect, res["interval"], null)
-    return {
-        "names": names,
-        "theta": theta.tolist(),
-        "sd": res["sd"].tolist(),
-        "interval": res["interval"].tolist(),
-        "identified": res["identified"],
-        "level_set": res["level_set"],
-        "level": res["level"],
-        "chi2": res["chi2"],
-        "dof": res["dof"],
-        "overdispersion": res["overdispersion"],
-        "at_bound": res["at_bound"],
-        "at_limit": res["at_limit"],
-        "limit_notes": notes,
-        "converged": res["converged"],
-        "reasons": res["reasons"],
-        "rounds": res["rounds"],
-        "verification": res["verification"],
-        "values": {k: vals[k] for k in free},
-        "effects": eff,
-        "n_runs": pred.n_runs,
-        "n_new_runs": pred.n_new_runs,
-        "surrogate": res["surrogate"],
-        "problem": pb,
-    }
+    return FitResult(
+        names=names,
+        theta=theta.tolist(),
+        sd=res["sd"].tolist(),
+        interval=res["interval"].tolist(),
+        identified=list(res["identified"]),
+        level_set=res["level_set"],
+        level=res["level"],
+        chi2=res["chi2"],
+        dof=res["dof"],
+        overdispersion=res["overdispersion"],
+        at_bound=list(res["at_bound"]),
+        at_limit=list(res["at_limit"]),
+        limit_notes=notes,
+        converged=res["converged"],
+        reasons=res["reasons"],
+        rounds=res["rounds"],
+        verification=res["verification"],
+        values={k: vals[k] for k in free},
+        effects=eff,
+        n_runs=pred.n_runs,
+        n_new_runs=pred.n_new_runs,
+        measurements=Path(getattr(meas, "path", "") or "").name,
+        surrogate=res["surrogate"],
+        problem=pb,
+    )
+
+
+def calibrate_to_measurements(study: Study, meas, study_path, write_anyway: bool = False, **fit) -> FitResult:
+    """`calibrate --measurements`: the fit (fit_to_measurements), its fit.json under
+    results/calibrate-measurements/<measurements>/, and [calibrated] written when it converged (or
+    `write_anyway`)."""
+    res = fit_to_measurements(study, meas, **fit)
+    if res.converged or write_anyway:
+        res.study_file_written = str(
+            write_calibrated(
+                study_path,
+                {**study.calibrated, **res.values},
+                by=f"snowcal calibrate --measurements {res.measurements}",
+            )
+        )
+    res.save_in(C.folder_for(study, meas, "calibrate-measurements"))
+    return res
 
 
 def _point(base_vals, base_eff, free, effect, effect_params, t):
