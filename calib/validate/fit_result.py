@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 from calib.result import Summary
-from calib.validate.results import LoopResult
+from calib.validate.results import LoopResult, verdict_line
 
 RUNTIME = ("surrogate", "problem")  # live objects a caller may use; never written to the JSON file
 
@@ -93,13 +93,7 @@ class FitResult(LoopResult):
                 continue
             out.append(f"{n} = {t:.5g} ± {sd:.2g}  ({pct} % interval {iv[0]:.4g} .. {iv[1]:.4g}){tag}")
         out += [f"note: {note}" for note in self.limit_notes]
-        if self.converged:
-            out.append(
-                "converged: true (interior optimum, surrogate within the pile noise, verification piles in "
-                "band)"
-            )
-        else:
-            out.append("converged: false: " + "; ".join(self.reasons))
+        out.append(verdict_line(self.converged, self.reasons))
         return out
 
     def written_line(self) -> str:

@@ -23,6 +23,15 @@ from calib.result import Result, Summary
 from calib.viz.plots_loop import obs_keys
 
 
+def verdict_line(converged: bool, reasons: list) -> str:
+    """A trust-region fit's verdict in one line (extend and calibrate --measurements print the same)."""
+    if converged:
+        return (
+            "converged: true (interior optimum, surrogate within the pile noise, verification piles in band)"
+        )
+    return "converged: false: " + "; ".join(reasons)
+
+
 def utc_now() -> str:
     """The time a result is written (`created_utc`: the report orders the loop's steps by it)."""
     return datetime.now(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
@@ -529,13 +538,7 @@ class ExtendResult(LoopResult):
         return s
 
     def _verdict(self, s: Summary) -> None:
-        if self.converged:
-            s.line(
-                "converged: true (interior optimum, surrogate within the pile noise, "
-                "verification piles in band)"
-            )
-        else:
-            s.line("converged: false: " + "; ".join(self.reasons))
+        s.line(verdict_line(self.converged, self.reasons))
         folder = Path(self.study).parent
         s.line(
             f"wrote {self.written}"
