@@ -47,7 +47,7 @@ class Fake:
                 RunResult(
                     status="ok",
                     reason="",
-                    observables={"mean_deg": y, "left_deg": y, "right_deg": y},
+                    observables={"mean_deg": y, "sector_mean_deg": y, "left_deg": y, "right_deg": y},
                     key=key,
                     run_dir="",
                     seed=spec.seed,
