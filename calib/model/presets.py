@@ -83,15 +83,11 @@ PRESETS = {
 DEFAULTS = {
     "x2": {"value": 0.5, "low": 0.3, "high": 0.7},
     "x3": {"value": 0.125, "low": 0.05, "high": 0.2},
-    "seek": "X0",
     "target": {
         "angle_deg": 40.75,
         "sd_deg": 2.5,
         "note": "Eidevaag et al. (2022), -10 C, 455 um grains: mean of 40, 40, 42, 41",
     },
-}
-SEEK_NOTES = {
-    "X0": "# the one parameter `snowcal calibrate` (the recommended route) pins to the target",
 }
 
 
@@ -129,8 +125,6 @@ def study_text(preset: str, name: str | None = None) -> str:
             x0=p["x0"],
             x2=p["x2"],
             x3=p["x3"],
-            seek_parameter=p["seek"],
-            seek_note=SEEK_NOTES[p["seek"]],
             target=p["target"],
             rho_eq=rho,
             implied_porosity=physics.implied_porosity(145.0, 920.0),

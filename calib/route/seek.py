@@ -32,7 +32,6 @@ from calib.viz.plots_route import seek_plot
 LOWER_BOUND_STATUS = "run-off"  # too little cohesion: the grains leave the platform
 UPPER_BOUND_STATUS = "clogged"  # too much: the funnel jams
 RESPONSES = ("sector_mean_deg", "mean_deg")  # 8 exact views averaged; one camera view (the paper's route)
-RISING = SEEKABLE  # cohesion and the frictions: the angle rises with each
 
 
 @dataclass
@@ -56,10 +55,10 @@ class Options:
 
 def check_options(study: Study, o: Options) -> tuple[float, float]:
     """The first box (low, high) of the parameter, or a UserError naming the option."""
-    if o.parameter not in RISING:
+    if o.parameter not in SEEKABLE:
         raise UserError(
-            f"seek: --parameter {o.parameter}: use one of {', '.join(RISING)}, whose rise the angle follows "
-            "(the restitutions X1 and X4 are not searched this way)"
+            f"seek: --parameter {o.parameter}: use one of {', '.join(SEEKABLE)}, whose rise the angle "
+            "follows (the restitutions X1 and X4 are not searched this way)"
         )
     p = study.parameters[o.parameter]
     lo = p.low if o.low is None else float(o.low)

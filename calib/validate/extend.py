@@ -235,7 +235,7 @@ def fit_to_measurements(
         effects=eff,
         n_runs=pred.n_runs,
         n_new_runs=pred.n_new_runs,
-        measurements=Path(getattr(meas, "path", "") or "").name,
+        measurements=meas.path.name,
         surrogate=res["surrogate"],
         problem=pb,
     )

@@ -63,7 +63,8 @@ class FitResult(LoopResult):
             self.extra[key] = value
 
     def summary(self) -> Summary:
-        s = Summary(f"calibrate --measurements {self.measurements}: trust region".replace("  ", " "))
+        name = f" {self.measurements}" if self.measurements else ""
+        s = Summary(f"calibrate --measurements{name}: trust region")
         for line in self.lines():
             s.line(line)
         s.line(self.written_line())
