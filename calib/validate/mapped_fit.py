@@ -4,6 +4,7 @@ verification of the extended model at the fit (calib.validate.mapped holds the m
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import numpy as np
 from scipy import optimize, stats
@@ -185,33 +186,105 @@ def design(study: Study, pred: S.Predictor, setup: MP.Setup, meas, first: list, 
 
 
 def verify(pred: S.Predictor, joint: MP.Joint, t, first: list, reps) -> dict:
-    """Piles of the extended model at t (these replicates) against the joint fit's prediction:
-    chi2 of (condition mean - prediction) / sqrt(sigma^2 / n + prediction variance)."""
+    """Piles of the extended model at t (these replicates) against the joint fit's prediction there
+    (verification_test); the piles' count, failures and how many were new."""
     st = joint.setup
     vals, eff = st.values_at(t)
     n0 = pred.n_new_runs
     req = pred.request(vals, eff, tuple(reps))
     pred.run()
     piles = pred.values(req)[first]  # (conditions, observables, K)
-    mean, n = S.nanmean(piles, 2), np.sum(np.isfinite(piles), axis=2)
-    _, beta, _, _ = joint.solve(t)
+    out = verification_test(joint, t, piles)
+    out.update(
+        piles=len(tuple(reps)), failed=int(np.sum(~np.isfinite(piles))), new_piles=pred.n_new_runs - n0
+    )
+    return out
+
+
+def verification_test(joint: MP.Joint, t, piles: np.ndarray) -> dict:
+    """Hotelling-type test of the verification piles' condition means (piles: conditions x observables x
+    replicates) against the joint fit's prediction at t: r' V^-1 r / k on an F reference.
+
+    V = the pile means' covariance + the prediction's (the fit's coefficient covariance, full).
+    Replicate r has one seed at every condition, so pile means of one replicate correlate by a seed
+    share the piles cannot tell: V takes the bound that holds for every share in [0, 1]. The pile SD
+    and the prediction's pile part are estimated (sigma_dof): the F's denominator dof is the
+    Satterthwaite share of that estimated part in V, nu / w^2 (w = tr(V^-1 V_est) / k)."""
+    st = joint.setup
+    mean = S.nanmean(piles, 2)
+    _, beta, A, _ = joint.solve(t)
     Am = joint.mean_design(t)
     q = Am @ beta
-    pv = np.einsum("oi,ij,oj->o", Am, coef_cov(joint, t), Am)
     mo = mean[st.grp, st.obs]
-    var = joint.sigma[st.obs] ** 2 / np.maximum(n[st.grp, st.obs], 1) + pv
     ok = np.isfinite(mo) & np.isfinite(q)
-    z = (mo[ok] - q[ok]) / np.sqrt(var[ok])
-    c2 = float(np.sum(z * z))
+    C = np.linalg.pinv(A.T @ A)
+    Cp = C @ joint.Ap.T @ joint.Ap @ C  # the coefficient covariance's part from the piles (sigma-scaled)
+    Vp = seed_bound_cov(piles, st.grp, st.obs, joint.sigma, pile_correlation(joint, beta))
+    Vest = (Vp + Am @ Cp @ Am.T)[np.ix_(ok, ok)]
+    V = (Vp + Am @ C @ Am.T)[np.ix_(ok, ok)]
+    r = (mo - q)[ok]
+    if not ok.any():
+        nan = float("nan")
+        return {"chi2": nan, "df": 0, "dof_var": nan, "p": nan, "max_abs_z": nan}
+    return band_test(r, Vest, V - Vest, joint.sigma_dof)
+
+
+def band_test(r, V_est, V_known, dof: int) -> dict:
+    """r' V^-1 r / k against F(k, nu) for V = V_est + V_known, V_est estimated on `dof` dof (scaled by
+    one variance estimate): nu = dof / w^2, w = tr(V^-1 V_est) / k its share of V (Satterthwaite)."""
+    V = V_est + V_known
+    w_, U = np.linalg.eigh(0.5 * (V + V.T))
+    keep = w_ > 1e-10 * max(w_.max(), 1e-300)
+    Vi = (U[:, keep] / w_[keep]) @ U[:, keep].T
+    k = int(keep.sum())
+    c2 = float(r @ Vi @ r)
+    share = float(np.clip(np.trace(Vi @ V_est) / max(k, 1), 1e-9, 1.0))
+    nu = max(dof, 1) / share**2
     return {
         "chi2": c2,
-        "df": int(ok.sum()),
-        "p": float(stats.chi2.sf(c2, ok.sum())) if ok.any() else float("nan"),
-        "piles": len(tuple(reps)),
-        "failed": int(np.sum(~np.isfinite(piles))),
-        "max_abs_z": float(np.max(np.abs(z))) if len(z) else float("nan"),
-        "new_piles": pred.n_new_runs - n0,
+        "df": k,
+        "dof_var": float(nu),
+        "p": float(stats.f.sf(c2 / k, k, nu)) if k else float("nan"),
+        "max_abs_z": float(np.max(np.abs(r) / np.sqrt(np.diag(V)))),
     }
+
+
+def seed_bound_cov(piles: np.ndarray, grp, obs, sigma, R) -> np.ndarray:
+    """Covariance of the outputs' pile means (output o: condition grp[o], observable obs[o]) that bounds
+    every seed share rho in [0, 1]: with V0 (independent piles) and V1 (one seed per replicate, rho 1),
+    V0 + (1 - 1/C) V1 dominates both (V1 <= C V0), hence every rho V1 + (1 - rho) V0."""
+    fin = np.isfinite(piles[grp, obs])  # (outputs, K)
+    n = np.maximum(fin.sum(axis=1), 1)
+    m = fin.astype(float) @ fin.T.astype(float)  # replicates both outputs have
+    same = grp[:, None] == grp[None, :]
+    V1 = m / np.outer(n, n)
+    V0 = np.where(same, V1, 0.0)
+    nc = len(np.unique(grp))
+    scale = np.outer(sigma[obs], sigma[obs]) * R[np.ix_(obs, obs)]
+    return scale * (V0 + (1.0 - 1.0 / nc) * V1)
+
+
+def pile_correlation(joint: MP.Joint, beta) -> np.ndarray:
+    """Correlation between the observables of one pile: the piles' residuals about the surrogate (the
+    identity where fewer than 4 piles give two observables)."""
+    st, P = joint.setup, joint.P
+    m = len(st.observables)
+    if m == 1:
+        return np.ones((1, 1))
+    F = MP.features(joint.piles.z, st.mapped, joint.cubic)
+    E = np.full(joint.piles.Y.shape, np.nan)
+    for j in range(m):
+        b = beta.reshape(-1, m, P)[joint.piles.g, j]  # (piles, P) the coefficients of each pile's group
+        E[:, j] = joint.piles.Y[:, j] - np.sum(F * b, axis=1)
+    R = np.eye(m)
+    for a, b in itertools.combinations(range(m), 2):
+        both = np.isfinite(E[:, a]) & np.isfinite(E[:, b])
+        if both.sum() >= 4:
+            R[a, b] = R[b, a] = float(np.corrcoef(E[both, a], E[both, b])[0, 1])
+    w, U = np.linalg.eigh(R)  # pairwise estimates: clip to a correlation matrix
+    R = (U * np.maximum(w, 1e-6)) @ U.T
+    d = np.sqrt(np.diag(R))
+    return R / np.outer(d, d)
 
 
 def inflate_to_scatter(Smat, y, groups, obs, names) -> tuple[np.ndarray, list]:
