@@ -12,7 +12,7 @@ runs with its defaults (method auto = mapped for sintering; --old-repeats also t
   (the measured means' noise alone): no estimator's interval can be much narrower.
 
 usage: PYTHONPATH=. nice -n 10 python bench/extend_power.py [--repeats 8] [--old-repeats 0] [--seed 7000]
-       [--out bench/extend_power.md]
+       [--old-verify] [--out bench/extend_power.md]
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ from scipy import optimize, stats  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from diagnose_power import TEMPS, one_set  # noqa: E402
+from verify_size import old_result  # noqa: E402
 
 from calib.datasets import standin_piles as SP  # noqa: E402
 from calib.model.effects import params_with  # noqa: E402
@@ -43,6 +44,7 @@ from calib.sim.conditions import spec_for  # noqa: E402
 from calib.validate import compare as C  # noqa: E402
 from calib.validate import extend as E  # noqa: E402
 from calib.validate import mapped as MP  # noqa: E402
+from calib.validate import mapped_fit as MF  # noqa: E402
 
 KEY = "sintering.slope_per_C"
 
@@ -148,12 +150,17 @@ def main():
         "--sd-ratio", type=float, default=None, help="the mapped fit's SD_RATIO (default its own)"
     )
     ap.add_argument("--profile-margin", type=float, default=None, help="the mapped fit's PROFILE_MARGIN")
+    ap.add_argument(
+        "--old-verify", action="store_true", help="the verification test as it was (bench/verify_size.py)"
+    )
     ap.add_argument("--out", default=str(Path(__file__).with_name("extend_power.md")))
     a = ap.parse_args()
     if a.sd_ratio:
         MP.SD_RATIO = a.sd_ratio
     if a.profile_margin is not None:
         MP.PROFILE_MARGIN = a.profile_margin
+    if a.old_verify:
+        MF.verification_test = old_result
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for world in a.worlds.split(","):
@@ -173,7 +180,8 @@ def main():
         f"Command: `PYTHONPATH=. nice -n 10 python bench/extend_power.py --repeats {a.repeats} --old-repeats "
         f"{a.old_repeats} --seed {a.seed} --worlds {a.worlds} --slopes {a.slopes}"
         f"{f' --sd-ratio {a.sd_ratio}' if a.sd_ratio else ''}"
-        f"{f' --profile-margin {a.profile_margin}' if a.profile_margin is not None else ''}`; "
+        f"{f' --profile-margin {a.profile_margin}' if a.profile_margin is not None else ''}"
+        f"{' --old-verify' if a.old_verify else ''}`; "
         f"SD_RATIO {MP.SD_RATIO}, PROFILE_MARGIN {MP.PROFILE_MARGIN}; "
         f"wall {sum(r['wall_s'] for r in rows):.0f} s. "
         "SEs: binomial for shares, SD / sqrt(n) for the RMSE ratio (Monte Carlo). The same seeds give the "

@@ -57,13 +57,14 @@ from calib.validate import mapped_fit as MF  # noqa: E402
 from calib.validate import signatures as S  # noqa: E402
 
 DELTAS = (1.0, 2.0, 3.0)
-CLIFF_SD = np.array([2.5, 0.25])
+CLIFF = WO.cliff()
+CLIFF_SD = np.array([2.5, 0.25])  # its pile noise SDs (calib.datasets.worlds)
 DRAW_BASE = 200  # replicates of the draws (design piles use 100 + k, verification 0, 1 and 400 + 10 r;
 #                 a replicate's seed costs a walk over primes that grows with its index: keep them small)
 
 
-def old_test(joint, t, piles) -> float:
-    """p of the verification test as it was: chi2 of (mean - prediction) / sqrt(sigma^2 / n + pv)."""
+def old_result(joint, t, piles) -> dict:
+    """The verification test as it was: chi2 of (mean - prediction) / sqrt(sigma^2 / n + pv) on k dof."""
     st = joint.setup
     mean, n = S.nanmean(piles, 2), np.sum(np.isfinite(piles), axis=2)
     _, beta, _, _ = joint.solve(t)
@@ -74,12 +75,18 @@ def old_test(joint, t, piles) -> float:
     var = joint.sigma[st.obs] ** 2 / np.maximum(n[st.grp, st.obs], 1) + pv
     ok = np.isfinite(mo) & np.isfinite(q)
     z = (mo[ok] - q[ok]) / np.sqrt(var[ok])
-    return float(stats.chi2.sf(float(z @ z), ok.sum()))
+    c2 = float(z @ z)
+    p = float(stats.chi2.sf(c2, ok.sum())) if ok.any() else float("nan")
+    return {"chi2": c2, "df": int(ok.sum()), "p": p, "max_abs_z": float(np.max(np.abs(z))) if len(z) else p}
+
+
+def old_test(joint, t, piles) -> float:
+    return old_result(joint, t, piles)["p"]
 
 
 def cliff_mean(k: float) -> np.ndarray:
     """worlds.cliff's (angle, height) at the base model's cohesion k (slope 0 at T_ref: X0 = k)."""
-    return WO._cliff_mean(np.array([k, 0.0]), np.array([[-10.0]]))[0]
+    return CLIFF.mean(np.array([k, 0.0]), np.array([[-10.0]]))[0]
 
 
 def _k_of(spec) -> float:
@@ -104,7 +111,7 @@ def cliff_evaluator(folder: Path, salt: int, factor: float):
                 out.append(RunResult.from_dict(json.loads((d / "result.json").read_text()), cached=True))
                 continue
             rng = np.random.default_rng(list(hashlib.sha256(f"{salt}{text}".encode()).digest()[:8]))
-            a, h = WO._cliff_noise(rng, cliff_mean(_k_of(spec))[None, :])[0]
+            a, h = CLIFF.pile_noise(rng, cliff_mean(_k_of(spec))[None, :])[0]
             d.mkdir(parents=True, exist_ok=True)
             (d / "spec.json").write_text(json.dumps(spec.to_dict(), default=float))
             obs = {"sector_mean_deg": a, "mean_deg": a, "height_mm": h * factor}
@@ -126,7 +133,7 @@ def cliff_set(root: Path, slope: float, seed: int):
     for T in TEMPS:
         m = cliff_mean(1.3e5 * math.exp(slope * (T + 10.0)))
         for r in range(3):
-            a, h = WO._cliff_noise(rng, m[None, :])[0]
+            a, h = CLIFF.pile_noise(rng, m[None, :])[0]
             lines.append(f"T{T:g}-r{r},{T},{a:.4f},{h:.4f}")
     (root / "m.csv").write_text("\n".join(lines) + "\n")
     meas = M.load(root / "m.csv", st, measure_images=False)
@@ -153,8 +160,7 @@ def first_verification(st, meas, run):
 
     orig, MF.verify = MF.verify, grab
     try:
-        pred = S.Predictor(st, meas, runner=run)
-        E._extend_mapped(st, meas, pred, "sintering", ["X0"], None, None, 2, 2, 8, 60)
+        E.extend(st, meas, "sintering", runner=run, method="mapped", plots=False)
     except _Stop:
         pass
     finally:

@@ -51,13 +51,13 @@ def _cliff_draw(rng, shift=None):
     z = rng.uniform(-1, 1, 20)
     F = np.column_stack([np.ones_like(z), z])
     mean = lambda z: np.column_stack([30.0 + slope[0] * z, 4.0 + slope[1] * z])  # noqa: E731
-    Y = WO._cliff_noise(rng, mean(z))
+    Y = WO.cliff().pile_noise(rng, mean(z))
     B, *_ = np.linalg.lstsq(F, Y, rcond=None)
     E = Y - F @ B
     dof = len(z) - 2
     s = np.sqrt(np.sum(E**2, axis=0) / dof)
     R = np.corrcoef(E.T)
-    piles = np.stack([WO._cliff_noise(rng, mean(ZC)) for _ in range(K)], axis=2)  # (4, 2, K)
+    piles = np.stack([WO.cliff().pile_noise(rng, mean(ZC)) for _ in range(K)], axis=2)  # (4, 2, K)
     if shift is not None:
         piles = piles + shift[:, None, None] * np.array([2.5, 0.25])[None, :, None]
     grp, obs = np.repeat(np.arange(4), 2), np.tile(np.arange(2), 4)
