@@ -1,4 +1,4 @@
-"""The loop's sections of the report: compare, diagnose, plan and extend per measurement set.
+"""The loop's sections of the report: calibrate --measurements, compare, diagnose, plan and extend per set.
 
 Each reads its result object (`calib.report.loopdata`) and the read-only views of the records nested in
 it (calib.validate.results: CompareRow, Candidate, Round, FitEntry, ...), never the file's keys; a missing
@@ -8,6 +8,7 @@ key shows as "not available", an unknown scalar key of a newer file is listed un
 
 from __future__ import annotations
 
+import base64
 import html
 import math
 
@@ -16,6 +17,7 @@ import numpy as np
 from calib.fmt import cell
 from calib.report.loopdata import Step
 from calib.result import ACCOUNTING
+from calib.validate.fit_result import FitResult
 from calib.validate.results import (
     CompareResult,
     CompareRow,
@@ -24,6 +26,8 @@ from calib.validate.results import (
     LoopResult,
     ObservableSummary,
     PlanResult,
+    Round,
+    records,
 )
 from calib.viz.plots_loop import (  # noqa: F401  (the report reads these here too)
     BAND_Z,
@@ -583,7 +587,90 @@ def extend_section(step: Step, base: CompareResult | None = None) -> dict:
     }
 
 
+def fit_param_rows(d: FitResult) -> list[dict]:
+    """One row per fitted parameter: value, SD and interval when identified; when not, no SD and its
+    range along the level set (never a '±' for a parameter the measurements do not pin)."""
+    ident = d.identified or [True] * len(d.names)
+    out = []
+    for i, (n, t) in enumerate(zip(d.names, d.theta)):
+        sd = d.sd[i] if i < len(d.sd) else None
+        iv = d.interval[i] if i < len(d.interval) else None
+        row = {"parameter": n, "value": num(t)}
+        if ident[i] and sd is not None and math.isfinite(num(sd)) and iv:
+            row |= {"sd": num(sd), "low": num(iv[0]), "high": num(iv[1]), "identified": "yes"}
+        else:
+            lo, hi = d.level_set_range(n) or (None, None)
+            row |= {"sd": None, "low": lo, "high": hi, "identified": "no: range along the level set"}
+        row["at bound"] = bool(d.at_bound[i]) if i < len(d.at_bound) else False
+        row["at physical limit"] = bool(d.at_limit[i]) if i < len(d.at_limit) else False
+        out.append(row)
+    return out
+
+
+def fit_round_rows(d: FitResult) -> list[dict]:
+    """The trust region's rounds: search box per parameter, points, new piles, what it did."""
+    out = []
+    for r in records(Round, d.rounds):
+        row = {"round": r.round, "points": r.points, "new piles": r.piles}
+        for n, a, b in zip(d.names, r.box_low or [], r.box_high or []):
+            row[f"box {n}"] = f"{cell(num(a))} … {cell(num(b))}"
+        row["action"] = r.action
+        out.append(row)
+    return out
+
+
+def fit_fact(d: FitResult) -> str:
+    """The fit in one line: each parameter (value ± SD, or 'not identified'), and the verdict."""
+    d = as_result(d, FitResult)
+    parts = [
+        f"{r['parameter']} = {cell(r['value'])}"
+        + (f" ± {cell(r['sd'])}" if r["sd"] is not None else " (not identified: a level set)")
+        for r in fit_param_rows(d)
+    ]
+    return "; ".join(parts) + ("; converged" if d.converged else "; did not converge")
+
+
+def _file_img(path, caption):
+    """A PNG file the step wrote, embedded."""
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    return _img("data:image/png;base64," + base64.b64encode(data).decode("ascii"), caption)
+
+
+def fit_section(step: Step) -> dict:
+    """`calibrate --measurements`: the fitted parameters (or the level set), the rounds, the verdict."""
+    d = as_result(step.result, FitResult)
+    pct = f"{100 * num(d.level):.0f} %"
+    verdict = "converged" if d.converged else "did not converge: " + "; ".join(map(str, d.reasons or []))
+    facts = {
+        "study": step.study_label,
+        "measurements": d.measurements or step.set,
+        "verdict": verdict,
+        "chi2 / dof": f"{cell(num(d.chi2))} / {d.dof}",
+        "overdispersion": num(d.overdispersion),
+        "piles (new)": f"{d.n_runs} ({d.n_new_runs})",
+        "[calibrated] written": d.study_file_written or "no",
+    }
+    tables = [
+        (f"Fitted parameters ({pct} interval)", table(fit_param_rows(d))),
+        ("Trust-region rounds", table(fit_round_rows(d))),
+    ]
+    notes = [f"note: {n}" for n in d.limit_notes or []]
+    images = [_file_img(p, p.stem.replace("_", " ")) for p in step.images]  # the plots the step wrote
+    return {
+        "kind": FitResult.STAGE,
+        "title": f"Calibration to {step.set} on {step.study_label}",
+        "facts": kv(facts),
+        "tables": tables,
+        "images": [i for i in images if i],
+        "notes": notes,
+    }
+
+
 SECTIONS = {
+    FitResult.STAGE: fit_section,
     "compare": compare_section,
     "diagnose": diagnose_section,
     "plan": plan_section,

@@ -15,10 +15,13 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from calib.errors import UserError
+from calib.validate.fit_result import FitResult
 from calib.validate.results import RESULTS, DiagnosisResult, ExtendResult, LoopResult
 
-LOOP_KINDS = ("compare", "diagnose", "plan", "extend")
-_FILES = {"compare": "compare.json", "diagnose": "diagnosis.json", "plan": "plan.json"}
+FIT = FitResult.STAGE  # `calibrate --measurements`: results/calibrate-measurements/<set>/fit.json
+LOOP_KINDS = (FIT, "compare", "diagnose", "plan", "extend")
+_FILES = {FIT: FitResult.FILE, "compare": "compare.json", "diagnose": "diagnosis.json", "plan": "plan.json"}
+_KINDS = {**RESULTS, FIT: FitResult}
 _TIME_KEYS = ("created_utc", "finished_utc", "written_utc", "timestamp_utc", "timestamp", "time_utc")
 
 
@@ -89,7 +92,8 @@ def _studies(root: Path, depth: int = 3) -> list[Path]:
 
 
 def discover(root) -> list[Step]:
-    """Every compare / diagnose / plan / extend result under the study folder, oldest first."""
+    """Every calibrate --measurements / compare / diagnose / plan / extend result under the study folder,
+    oldest first."""
     root = Path(root)
     steps = []
     for st in _studies(root):
@@ -99,7 +103,7 @@ def discover(root) -> list[Step]:
             if not base.is_dir():
                 continue
             for folder in sorted(p for p in base.iterdir() if p.is_dir()):
-                res = _result(RESULTS[kind], read_json(folder / name))
+                res = _result(_KINDS[kind], read_json(folder / name))
                 if res is None:
                     continue
                 imgs = sorted(folder.glob("*.png"))
@@ -163,6 +167,8 @@ def measurement_paths(root, steps: list[Step]) -> dict[str, Path]:
 
 def _measurements_of(res: LoopResult):
     """The measurements CSV a result names (a diagnosis field; an unknown key of the others' files)."""
+    if isinstance(res, FitResult):
+        return res.measurements or None
     if isinstance(res, DiagnosisResult):
         return res.measurements
     return res.value("measurements")

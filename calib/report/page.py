@@ -694,6 +694,8 @@ def _summary(study: Study, route_sections: list, groups: list) -> dict:
                 f"{len(c.rows or [])} measured rows; RMSE as calibrated: "
                 + (", ".join(f"{o} {cell(L.num(v.rmse))}" for o, v in c.summaries().items()) or L.NA)
             )
+        for s in (s for s in st if s.kind == D.FIT and s.root == study.root):
+            item["facts"].append("calibrate --measurements: " + L.fit_fact(s.result))
         if diag:
             eff = diag[0].result.candidates()
             if eff:

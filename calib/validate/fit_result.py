@@ -97,6 +97,13 @@ class FitResult(LoopResult):
         out.append(verdict_line(self.converged, self.reasons))
         return out
 
+    def level_set_range(self, name: str) -> tuple[float, float] | None:
+        """A parameter's (low, high) along the level set when it is not identified, else None."""
+        i = self.names.index(name)
+        ident = self.identified or [True] * len(self.names)
+        iv = self.interval[i] if i < len(self.interval) else None
+        return None if ident[i] or not iv else (float(iv[0]), float(iv[1]))
+
     def written_line(self) -> str:
         head = f"chi2 {self.chi2:.2f}; {self.n_runs} piles ({self.n_new_runs} new); "
         if self.study_file_written:
