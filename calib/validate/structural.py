@@ -3,8 +3,10 @@ signature by the chain rule, d y_c / d strength = (d y / d parameter at c's base
 d strength at c), so it needs no probe piles.
 
 The response to the base parameter comes from the piles the study has already run (its run cache: the
-calibration's piles at varied parameter values), by a local regression with its standard error, plus a
-small replicated design (the parameter +- a step) only where too few such piles exist. The base
+calibration's piles at varied parameter values), by a local quadratic regression over the window that
+gives its slope the smallest standard error (the residual variance counts a window's lack of fit, so a
+window too wide for a quadratic loses), plus a small replicated design (the parameter +- a step) only
+where too few such piles exist. The base
 prediction's own piles (at exactly the calibrated values) are left out, so the signature is independent
 of the residual it is tested against. Conditions that share one base spec (they differ only in a column
 the base model ignores) share one derivative: the signature's shape over them is then exact and only
@@ -25,7 +27,6 @@ from calib.model.effects import get_effect, map_reproduces
 from calib.sim.spec import SPEC_VERSION, RunSpec, effect_changes
 
 MIN_PILES = 6  # fewer usable piles than this at a base spec and a small replicated design is run
-ENOUGH_PILES = 20  # the smallest window holding this many piles is used (else the widest that fits)
 WINDOWS = (0.15, 0.25, 0.4, 0.6, 1.0, math.inf)  # half-widths tried, as fractions of a parameter's range
 
 
@@ -117,10 +118,13 @@ def cached_piles(folder: Path, like: RunSpec, observables, factor: float, exclud
 
 
 def local_gradient(X, Y, at, spans, target: int, min_piles: int = MIN_PILES) -> dict:
-    """d Y / d X[:, target] at `at` by least squares within the smallest window (a fraction of `spans`,
-    every parameter that varies) holding enough piles; quadratic in the target where it has 3 or more
-    distinct values. The window is the smallest holding ENOUGH_PILES piles, else the widest that can be
-    fitted. Returns grad (m,), cov (m, m), n, dof, window, distinct; grad NaN if too few piles."""
+    """d Y / d X[:, target] at `at` by least squares within a window (a fraction of `spans`, every
+    parameter that varies); quadratic in the target where it has 3 or more distinct values. Of the
+    windows that can be fitted, the one whose slope of the first observable has the smallest standard
+    error: the smallest window holding enough piles (the rule before) spent the piles of a calibration
+    that clustered them near its optimum on a slope that was mostly noise (SE 4.5x its value on a live
+    4 x 3 set, the sign wrong). Returns grad (m,), cov (m, m), n, dof, window, distinct; grad NaN if too
+    few piles."""
     X, Y = np.atleast_2d(np.asarray(X, float)), np.atleast_2d(np.asarray(Y, float))
     m = Y.shape[1]
     out = {"grad": np.full(m, np.nan), "cov": np.full((m, m), np.nan), "n": 0, "dof": 0, "window": None}
@@ -128,39 +132,60 @@ def local_gradient(X, Y, at, spans, target: int, min_piles: int = MIN_PILES) -> 
     U = (X[ok] - np.asarray(at, float)) / np.asarray(spans, float)
     Yo = Y[ok]
     out["distinct"] = int(len(np.unique(np.round(U[:, target], 9)))) if len(U) else 0
+    best, seen = None, -1
     for win in WINDOWS:
         inside = np.all(np.abs(U) <= win, axis=1)
-        u, yy = U[inside], Yo[inside]
-        vary = [j for j in range(U.shape[1]) if np.ptp(u[:, j]) > 1e-12] if len(u) else []
-        if target not in vary:
-            continue
-        distinct = len(np.unique(np.round(u[:, target], 9)))
-        cols = [np.ones(len(u))] + [u[:, j] for j in vary]
-        if distinct >= 3:
-            cols.append(u[:, target] ** 2)
-        A = np.column_stack(cols)
-        dof = len(u) - A.shape[1]
-        if len(u) < min_piles or dof < 2 or np.linalg.matrix_rank(A) < A.shape[1]:
-            continue
-        coef, *_ = np.linalg.lstsq(A, yy, rcond=None)
-        e = yy - A @ coef
-        S = e.T @ e / dof
-        inv = np.linalg.inv(A.T @ A)
-        j = 1 + vary.index(target)
-        span = float(np.asarray(spans, float)[target])
-        out.update(
-            grad=coef[j] / span,
-            cov=inv[j, j] * S / span**2,
-            n=int(len(u)),
-            dof=int(dof),
-            window=win,
-            distinct=int(distinct),
-            quadratic=bool(distinct >= 3),
-            residual_sd=np.sqrt(np.diag(S)),
-        )
-        if len(u) >= ENOUGH_PILES:
-            return out
+        if int(inside.sum()) == seen:
+            continue  # the same piles as the narrower window: the same fit
+        seen = int(inside.sum())
+        fit = _window_fit(U[inside], Yo[inside], target, min_piles)
+        if fit is not None and (best is None or fit["se0"] < best["se0"]):
+            best = {**fit, "window": win}
+    if best is None:
+        return out
+    span = float(np.asarray(spans, float)[target])
+    out.update(
+        grad=best["coef"] / span,
+        cov=best["cov"] / span**2,
+        n=best["n"],
+        dof=best["dof"],
+        window=best["window"],
+        distinct=best["distinct"],
+        quadratic=best["quadratic"],
+        residual_sd=best["residual_sd"],
+    )
     return out
+
+
+def _window_fit(u, yy, target: int, min_piles: int) -> dict | None:
+    """The local fit of one window in coded units: slope of the target (m,), its covariance, the first
+    observable's slope SE (`se0`), n, dof; None when the window cannot be fitted."""
+    vary = [j for j in range(u.shape[1]) if np.ptp(u[:, j]) > 1e-12] if len(u) else []
+    if target not in vary:
+        return None
+    distinct = len(np.unique(np.round(u[:, target], 9)))
+    cols = [np.ones(len(u))] + [u[:, j] for j in vary]
+    if distinct >= 3:
+        cols.append(u[:, target] ** 2)
+    A = np.column_stack(cols)
+    dof = len(u) - A.shape[1]
+    if len(u) < min_piles or dof < 2 or np.linalg.matrix_rank(A) < A.shape[1]:
+        return None
+    coef, *_ = np.linalg.lstsq(A, yy, rcond=None)
+    e = yy - A @ coef
+    S = e.T @ e / dof
+    j = 1 + vary.index(target)
+    cov = np.linalg.inv(A.T @ A)[j, j] * S
+    return {
+        "coef": coef[j],
+        "cov": cov,
+        "se0": float(np.sqrt(cov[0, 0])),
+        "n": int(len(u)),
+        "dof": int(dof),
+        "distinct": int(distinct),
+        "quadratic": bool(distinct >= 3),
+        "residual_sd": np.sqrt(np.diag(S)),
+    }
 
 
 def chain_signature(grads: dict, groups, dmap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
