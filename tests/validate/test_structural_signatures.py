@@ -218,3 +218,26 @@ def test_the_stand_in_piles_scatter_as_stated(kind, tmp_path):
     b = [SP.pile_angle(w, dataclasses.replace(sb, seed=r)) for r in range(300)]
     assert abs(np.std(a) / w.sd_deg - 1) < 0.15
     assert abs(np.corrcoef(a, b)[0, 1] - w.rho) < 0.15
+
+
+def test_the_slope_uses_the_spread_piles_not_only_the_clustered_ones():
+    """A calibration's piles cluster near its optimum (refined rounds) with a few spread wider: the
+    slope comes from the window with the smallest SE (all the piles here), its 90 % intervals cover
+    (200 sets; MC SE 0.02), and its SE is well below that of the clustered piles alone."""
+    rng = np.random.default_rng(5)
+    span, x0 = 2.0e5, 1.0e5
+    truth = 20.0 / span
+    est, se, dof, narrow = [], [], [], []
+    for _ in range(200):
+        u = np.concatenate([rng.uniform(-0.05, 0.05, 40), rng.uniform(-0.33, 0.33, 60)])
+        y = 30 + 20 * u - 8 * u**2 + rng.normal(0, 3.0, len(u))
+        g = ST.local_gradient((x0 + span * u)[:, None], y[:, None], [x0], [span], 0)
+        est.append(g["grad"][0])
+        se.append(np.sqrt(g["cov"][0, 0]))
+        dof.append(g["dof"])
+        assert g["n"] == 100
+        c = np.abs(u) <= 0.05
+        gc = ST.local_gradient((x0 + span * u[c])[:, None], y[c][:, None], [x0], [span], 0)
+        narrow.append(np.sqrt(gc["cov"][0, 0]))
+    assert 0.85 <= _coverage(est, se, np.array(dof), truth) <= 0.95
+    assert np.median(se) < 0.4 * np.median(narrow)
