@@ -36,6 +36,7 @@ from calib.validate import signatures as S
 TEMPS = (-14.0, -20.0, -8.0, -3.0)
 DROPS = (20.0, 30.0, 40.0, 50.0)
 NULL_KIND = {"temps": "negative control, temperatures (one shared spec)"}
+CLUSTERED = [0]  # --clustered: extra calibration piles within +-5 % of the fit (set by main)
 APPARATUS = {"sigmoid": {}, "log": {"platform_diameter_mm": 9.0, "drop_height_mm": 50.0}}
 
 
@@ -67,6 +68,8 @@ def one_set(root: Path, world: str, slope: float, seed: int, null: bool | str = 
     pred = S.Predictor(st, meas, runner=run)
     for u in np.linspace(-0.3, 0.3, 8):
         pred.request({"X0": x_cal * math.exp(u)}, {}, (10, 11))
+    for u in rng.uniform(-0.05, 0.05, CLUSTERED[0]):  # a trust region's refined rounds, near its optimum
+        pred.request({"X0": x_cal * math.exp(u)}, {}, (10,))
     pred.run()
     return st.with_values(calibrated={**st.calibrated, "X0": x_cal}), meas, run
 
@@ -135,7 +138,14 @@ def main():
     ap.add_argument("--null-only", action="store_true", help="only the negative controls")
     ap.add_argument("--null-seed", type=int, default=5000)
     ap.add_argument("--out", default=str(Path(__file__).with_name("diagnose_power.md")))
+    ap.add_argument(
+        "--clustered",
+        type=int,
+        default=0,
+        help="also this many calibration piles within +-5 %% of the fit (a trust region's refined rounds)",
+    )
     a = ap.parse_args()
+    CLUSTERED[0] = a.clustered
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -154,7 +164,8 @@ def main():
         *table(rows),
         "",
         f"Command: `PYTHONPATH=. nice -n 10 python bench/diagnose_power.py --repeats {a.repeats} "
-        f"--null-repeats {a.null_repeats}{' --probes' if a.probes else ''}`; wall "
+        f"--null-repeats {a.null_repeats}{' --probes' if a.probes else ''}"
+        f"{f' --clustered {a.clustered}' if a.clustered else ''}`; wall "
         f"{sum(r['wall_s'] for r in rows):.0f} s. SEs are binomial (Monte Carlo). Diagnose piles: the "
         "distinct piles diagnose asks for (base, parameter probes, candidates' probe pairs; the "
         "calibration's piles in the cache not counted); conditions that share a spec share piles.",
