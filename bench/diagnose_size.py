@@ -144,7 +144,10 @@ def decisions(res, alpha):
     return {
         "fit test": bool(np.isfinite(gof) and gof < alpha),
         "pattern tests": any(np.isfinite(p["p_holm"]) and p["p_holm"] < alpha for p in res["patterns"]),
-        "any candidate": any(e["significant"] for e in res["effects"]),
+        "any candidate": any(
+            e["nested"] and e["distinguishable"] and np.isfinite(e["p_holm"]) and e["p_holm"] < alpha
+            for e in res["effects"]
+        ),
         "unexplained": bool(np.isfinite(res["gof_after"]["p_value"]) and res["gof_after"]["p_value"] < alpha),
     }
 
@@ -196,6 +199,8 @@ def main():
     ap.add_argument("--reps", type=int, default=300)
     ap.add_argument("--boot", type=int, default=500)
     ap.add_argument("--seed", type=int, default=20261220)
+    ap.add_argument("--rows", default="", help="only these rows of the table (comma-separated indices)")
+    ap.add_argument("--out", default=str(OUT), help="the table's file (with --rows: printed only)")
     a = ap.parse_args()
     if a.given_best:
         lines = [
@@ -248,7 +253,10 @@ def main():
         "| generator | scenario | alpha | fit test | pattern tests | any candidate | unexplained |",
         "|---|---|---|---|---|---|---|",
     ]
+    only = {int(x) for x in a.rows.split(",") if x.strip()}
     for i, (name, scen, make) in enumerate(gens):
+        if only and i not in only:
+            continue
         hits = run(lambda r, mk=make, sc=scen: mk(r, sc), a.reps, a.boot, a.seed + i)
         for al, h in hits.items():
             cells = []
@@ -257,9 +265,10 @@ def main():
                 p = c / a.reps
                 cells.append(f"{c} = {100 * p:.1f} % ({100 * np.sqrt(max(p * (1 - p), 1e-12) / a.reps):.1f})")
             lines.append(f"| {name} | {scen} | {al:g} | " + " | ".join(cells) + " |")
-        print(lines[-1], flush=True)
+        print(lines[-2] + "\n" + lines[-1], flush=True)
     lines += ["", f"wall {time.time() - t0:.0f} s"]
-    OUT.write_text("\n".join(lines) + "\n")
+    if not only:
+        Path(a.out).write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

@@ -74,6 +74,48 @@ def pooled_cov(x: np.ndarray, groups) -> tuple[np.ndarray, int]:
     return S, int(np.min(np.diag(dof))) if m else 0
 
 
+def pooled_kurtosis(x: np.ndarray, groups) -> float:
+    """Excess kurtosis of the pile noise behind rows x (n, m), pooled over groups and observables.
+
+    From the deviations from each group's mean, each observable standardised by its pooled variance:
+    a deviation from the mean of n piles has E e^4 = sigma^4 [3 ((n-1)/n)^2 + kappa ((n-1)^4 + n-1)/n^4]
+    (kappa the piles' excess kurtosis), solved for kappa. Clipped at 0 (a light tail is not credited);
+    NaN with fewer than 10 deviations."""
+    groups = np.asarray(groups)
+    S, _ = pooled_cov(x, groups)
+    num = den = 0.0
+    cnt = 0
+    for g in np.unique(groups):
+        xg = x[groups == g]
+        for j in range(x.shape[1]):
+            v = xg[np.isfinite(xg[:, j]), j]
+            n = len(v)
+            if n < 2 or not (np.isfinite(S[j, j]) and S[j, j] > 0):
+                continue
+            r4 = ((v - v.mean()) ** 4) / S[j, j] ** 2
+            num += float(np.sum(r4 - 3.0 * ((n - 1) / n) ** 2))
+            den += n * ((n - 1) ** 4 + n - 1) / n**4
+            cnt += n
+    if cnt < 10 or den <= 0:
+        return float("nan")
+    return max(num / den, 0.0)
+
+
+def kurtosis_dof(x: np.ndarray, groups, nu: float) -> tuple[float, float]:
+    """The dof a pooled variance of rows x (n, m) is worth when the piles are heavy-tailed: with excess
+    kurtosis kappa, Var(s^2) of a group of n is sigma^4 (2 / (n - 1) + kappa / n), so the pooled estimate
+    has 2 nu^2 / sum_g (2 (n_g - 1) + kappa (n_g - 1)^2 / n_g) dof (nu for Gaussian piles).
+    Returns (that dof, kappa) ((nu, NaN) where kappa cannot be estimated)."""
+    kap = pooled_kurtosis(x, groups)
+    if not np.isfinite(kap) or kap <= 0:
+        return float(nu), kap
+    groups = np.asarray(groups)
+    ng = np.array([np.sum(groups == g) for g in np.unique(groups)], float)
+    ng = ng[ng >= 2]
+    den = float(np.sum(2 * (ng - 1) + kap * (ng - 1) ** 2 / ng))
+    return (min(float(nu), 2.0 * float(np.sum(ng - 1)) ** 2 / den) if den > 0 else float(nu)), kap
+
+
 def satterthwaite(parts) -> float:
     """Effective dof of a sum of independent variance estimates [(value, dof), ...]."""
     tot = sum(v for v, _ in parts)
@@ -151,6 +193,7 @@ def from_rows(
     cd = CondData(d, V, J, nu, n[:, 0] if m else n, levels, J2, notes, source)
     if "stated SDs" in source:
         cd.nu_tests = 0.0
+        parts["stated"] = True
     cd.parts = parts
     return cd, gi
 
@@ -206,6 +249,8 @@ def _measured_cov(y, gi, scale, keep, need, sd_rows, notes):
             f"measured replicate piles give {nu_w} dof: fewer than {need}, so the cross-observable "
             "correlation is not estimated (taken as 0)"
         )
+    if nu_w >= 2 and np.all(np.isfinite(np.diag(Sw))):
+        nu_w = _heavy_tail_dof((y / scale[gi])[:, keep], gi, nu_w, "measured replicate piles", notes)
     elif nu_w < 2 or not np.all(np.isfinite(np.diag(Sw))):
         if sd_rows is None:
             raise ValueError("no replicate piles and no stated SDs")
@@ -222,6 +267,17 @@ def _measured_cov(y, gi, scale, keep, need, sd_rows, notes):
             "candidate and pattern tests take their scale from the residual (F references)"
         )
     return Sw, nu_w, full_w, source
+
+
+def _heavy_tail_dof(x, groups, nu, what, notes) -> float:
+    """kurtosis_dof of a pooled covariance, said in the notes where the piles' tails cost dof."""
+    nu_k, kap = kurtosis_dof(x, groups, nu)
+    if nu_k < nu:
+        notes.append(
+            f"the {what} are heavy-tailed (excess kurtosis {kap:.2g}): their covariance is counted as "
+            f"{nu_k:.3g} dof, not {nu} (its own scatter is larger than for Gaussian piles)"
+        )
+    return nu_k
 
 
 def residual_dof(pieces, J: np.ndarray) -> float:
@@ -285,6 +341,9 @@ def _dem_cov(dem_reps, sd_dem, first, scale, keep, need, notes):
         if not np.all(np.isfinite(np.diag(SD))) or nu_D < 1:
             raise ValueError("model replicate piles give no DEM covariance (K = 1?)")
         full_D = nu_D >= need
+        nu_D = _heavy_tail_dof(
+            flat[:, keep], np.repeat(np.arange(len(own)), reps.shape[2]), nu_D, "model replicate piles", notes
+        )
         if not full_D:
             SD = np.diag(np.diag(SD))
             if len(keep) > 1:
@@ -860,12 +919,16 @@ def whiten_cols(w: Whitened, cols: np.ndarray) -> np.ndarray:
 # ---- parametric bootstrap of the covariance estimation ---------------------------------------------
 
 
-def _draw_cov(rng, S, nu, full, B):
-    """B draws of a covariance estimate with nu dof around S (Wishart; variances only: scaled chi2)."""
+def _draw_cov(rng, S, nu, full, B, common=False):
+    """B draws of a covariance estimate with nu dof around S (Wishart; variances only: scaled chi2).
+    common: one chi2 scale per draw for every observable (stated SDs: their error is one allowance for
+    SDs stated too small together, as the analytic F(dof, nu) reference has it)."""
     m = S.shape[0]
     if not np.isfinite(nu):
         return np.repeat(S[None], B, axis=0)
     nu_i = max(int(round(nu)), 1)
+    if common:
+        return S[None] * (rng.chisquare(nu_i, B) / nu_i)[:, None, None]
     if full:
         Lc = _factor(S)
         Xd = rng.standard_normal((B, nu_i, m)) @ Lc.T
@@ -928,7 +991,8 @@ def _boot_draws(cd, M, B, seed):
         rng = np.random.default_rng(seed)
         e = _null_errors(rng, cd, M, B)
         SDb = _draw_cov(rng, parts["SD"], parts["nu_D"], parts["full_D"], B)
-        Vs = compose_V(parts, _draw_cov(rng, parts["Sw"], parts["nu_w"], parts["full_w"], B), SDb)
+        Swb = _draw_cov(rng, parts["Sw"], parts["nu_w"], parts["full_w"], B, parts.get("stated", False))
+        Vs = compose_V(parts, Swb, SDb)
         if "Ss" in parts:  # errors in variables (eiv_gof): the signature's covariance is an estimate too
             Ss = _draw_cov(rng, parts["Ss"], parts["nu_s"], parts["full_s"], B)
             Vs = Vs + parts["Ss_factor"][None] * Ss[:, None]

@@ -81,10 +81,15 @@ def test_random_small_sets_never_raise_and_state_their_dof(seed):
         redundant = bool(m >= 3 and rng.integers(2))
         cd, cands, pats = _set(rng, C=C, m=m, n=n, K=K, shared=shared, redundant=redundant)
         distinct = 1 if shared else C
-        assert cd.parts["nu_D"] == distinct * (K - 1)
-        assert cd.parts["nu_w"] == (C * (n - 1) if n > 1 else G.STATED_SD_DOF)
+        # pooled dof, less what heavy tails cost (gls.kurtosis_dof; said in the notes)
+        heavy = any("heavy-tailed" in x for x in cd.notes)
+        for key, nominal in (("nu_D", distinct * (K - 1)), ("nu_w", C * (n - 1) if n > 1 else None)):
+            if nominal is None:
+                assert cd.parts[key] == G.STATED_SD_DOF
+            else:
+                assert cd.parts[key] <= nominal and (heavy or cd.parts[key] == nominal)
         kept = m - len(cd.parts["dropped"])
-        assert cd.parts["full_D"] == (cd.parts["nu_D"] >= kept + 2)
+        assert cd.parts["full_D"] == (distinct * (K - 1) >= kept + 2)
         if redundant and n > 1:
             assert cd.parts["dropped"] == [0]
         res = D.diagnose_conditions(cd, cands, patterns=pats, bootstrap=100, seed=seed)
