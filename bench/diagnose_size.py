@@ -208,8 +208,8 @@ def main():
             "## Still needed given the best, with a true single effect (sintering 0.1)",
             "",
             f"{dt.date.today().isoformat()}; `nice -n 10 python bench/diagnose_size.py "
-            f"--given-best {a.given_best} --boot {a.boot}`; sets where sintering is the best; rate of any "
-            "other candidate at Holm p < alpha given it (count/sets, Monte Carlo SE).",
+            f"--given-best {a.given_best} --boot {a.boot} --seed {a.seed}`; sets where sintering is the "
+            "best; rate of any other candidate at Holm p < alpha given it (count/sets, Monte Carlo SE).",
             "",
             "| stand-in | sets (best = sintering) | signature | alpha 0.01 | alpha 0.05 |",
             "|---|---|---|---|---|",

@@ -9,7 +9,8 @@ nu_w = sum(n_c - 1) dof) and S_D the pooled covariance of the model's replicate 
 d_c is whitened with the Cholesky factor of V_c; the base signatures and candidate signatures with it.
 Because V is estimated, every test is an F test whose denominator pools the residual misfit with the
 replicate scatter: F = (dQ / q) / ((Q1 + nu) / (dof + nu)) ~ F(q, dof + nu), exact for one observable
-with equal n_c (nu: Satterthwaite effective dof of V, less m - 1 for the cross-observable estimate).
+with equal n_c (nu: Satterthwaite effective dof of V; each pooled covariance counted at the dof its
+scatter is worth, less for heavy-tailed piles: kurtosis_dof).
 Goodness of fit (lack of fit): Q / dof ~ F(dof, nu) -- between-condition misfit against replicate scatter.
 Bounded strengths: p = 0.5 P(F > f) when the unconstrained estimate is positive, else 1.
 Linearisation: with second derivatives of the base response the base is refitted by Gauss-Newton on the
