@@ -31,6 +31,7 @@ from calib.stats.multiple import MAX_COS, cosine, holm
 from calib.stats.multiple import cos_to_span as cosine_to_span
 from calib.validate import compare as C
 from calib.validate import signatures as S
+from calib.validate import structural as ST
 from calib.validate.results import DiagnosisResult, PlanResult
 from calib.viz.plots_diag import diagnosis_plot
 
@@ -507,6 +508,7 @@ def _condition_candidates(csig, first) -> dict:
             "s_reps": c.per_replicate[first] if c.per_replicate is not None else None,
             "reads": tuple(get_effect(c.name).CONDITIONS),
             "source": c.source,
+            "unresolved_slope": [k for k, v in c.info.get("design_stop", {}).items() if v != "resolved"],
         }
         for c in csig
     }
@@ -1268,6 +1270,15 @@ def would_decide(cd, J_new, candidates: dict, rows: list, pats: list, alpha: flo
                 f"reads {p['column']}, but its test cannot confirm it (p_holm {e['p_holm']:.2g}, strength "
                 f"change {est:.3g} +- {se:.2g})"
             )
+            if c.get("unresolved_slope"):
+                names = ", ".join(c["unresolved_slope"])
+                x["sentence"] = head + (
+                    f": its signature's scale, the piles' response to {names}, is not resolved (SE over "
+                    f"{ST.RESOLVED_REL_SE:g} of its size after the design piles), so even its sign is "
+                    f"uncertain; calibration piles spread wider over {names} would decide"
+                )
+                out.append(x)
+                continue
             if bounded and est <= 0:
                 x["sentence"] = (
                     head + ": its estimate lies at or below its null, so more piles would not confirm it"

@@ -438,7 +438,9 @@ def structural_signature(
 ) -> Signature:
     """The chain-rule signature of a candidate with a parameter map (structural module): the response to
     each mapped base parameter per base-spec group from the run cache (a small replicated design, on the
-    parameter probes' seeds, where too few piles exist), times d parameter / d strength per row."""
+    parameter probes' seeds, where too few piles exist or the slope is not resolved: its SE above
+    ST.RESOLVED_REL_SE of its size, up to ST.DESIGN_ROUNDS rounds), times d parameter / d strength per
+    row."""
     mod = get_effect(name)
     rows = pred.meas.rows
     specs_b = [
@@ -454,7 +456,7 @@ def structural_signature(
     m = len(pred.observables)
     values, var = np.zeros((len(rows), m)), np.zeros((len(rows), m))
     n_before = pred.n_runs
-    grads = {}
+    grads, stops, design_rounds = {}, {}, {}
     for key in keys:
         dm = np.array([d.get(key, 0.0) for d in dmaps])
         if not np.any(dm != 0):  # nothing it reads varies here: the signature is exactly 0, no piles
@@ -462,12 +464,17 @@ def structural_signature(
             continue
         live = {g: i for g, i in first.items() if np.any(dm[[j for j, g2 in enumerate(groups) if g2 == g]])}
         grads[key] = _gradients(study, pred, specs_b, live, key)
-        if any(not np.all(np.isfinite(g["grad"])) for g in grads[key].values()):
+        rounds = 0
+        while rounds < ST.DESIGN_ROUNDS and not all(ST.resolved(g) for g in grads[key].values()):
             p = study.parameters[key]
-            for v, r in ST.design_points(base_values[key], p.low, p.high):
-                pred.request({**base_values, key: v}, base_effects, (K + r,))
+            reps = ST.DESIGN_REPS
+            for v, r in ST.design_points(base_values[key], p.low, p.high, reps):
+                pred.request({**base_values, key: v}, base_effects, (K + reps * rounds + r,))
             pred.run()
             grads[key] = _gradients(study, pred, specs_b, live, key)
+            rounds += 1
+        stops[key] = "resolved" if all(ST.resolved(g) for g in grads[key].values()) else "budget"
+        design_rounds[key] = rounds
         s, se = ST.chain_signature(grads[key], groups, dm)
         values += s
         var += se**2
@@ -475,6 +482,8 @@ def structural_signature(
         "probe_replicates": 0,
         "probe_piles": 0,
         "design_piles": pred.n_runs - n_before,
+        "design_rounds": design_rounds,
+        "design_stop": stops,
         "base_spec_groups": len(first),
         "parameters": keys,
         "response": {

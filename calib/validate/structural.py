@@ -27,6 +27,9 @@ from calib.model.effects import get_effect, map_reproduces
 from calib.sim.spec import SPEC_VERSION, RunSpec, effect_changes
 
 MIN_PILES = 6  # fewer usable piles than this at a base spec and a small replicated design is run
+RESOLVED_REL_SE = 0.25  # a slope is resolved when its SE is at most this share of its size (any observable)
+DESIGN_ROUNDS = 4  # rounds of the small design (DESIGN_REPS piles at each of its two values) at most
+DESIGN_REPS = 3
 WINDOWS = (0.15, 0.25, 0.4, 0.6, 1.0, math.inf)  # half-widths tried, as fractions of a parameter's range
 
 
@@ -186,6 +189,17 @@ def _window_fit(u, yy, target: int, min_piles: int) -> dict | None:
         "quadratic": bool(distinct >= 3),
         "residual_sd": np.sqrt(np.diag(S)),
     }
+
+
+def resolved(g: dict) -> bool:
+    """Whether a local_gradient result pins the slope: finite, and for some observable its SE is at
+    most RESOLVED_REL_SE of its size. An unresolved slope's sign is a coin toss, and a signature built
+    on it can call a real effect "at or below its null"."""
+    grad = np.asarray(g["grad"], float)
+    se = np.sqrt(np.abs(np.diag(np.asarray(g["cov"], float))))
+    if not np.all(np.isfinite(grad)):
+        return False
+    return bool(np.any(se <= RESOLVED_REL_SE * np.abs(grad)))
 
 
 def chain_signature(grads: dict, groups, dmap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -241,3 +241,21 @@ def test_the_slope_uses_the_spread_piles_not_only_the_clustered_ones():
         narrow.append(np.sqrt(gc["cov"][0, 0]))
     assert 0.85 <= _coverage(est, se, np.array(dof), truth) <= 0.95
     assert np.median(se) < 0.4 * np.median(narrow)
+
+
+def test_a_slope_is_resolved_only_when_its_se_is_small_against_it():
+    """resolved(): finite and SE <= RESOLVED_REL_SE of the size for some observable; a noisy slope of
+    the wrong sign (the live case: -1.6e-5 +- 7.3e-5) is not, and then diagnose adds design piles."""
+    g = {"grad": np.array([-1.6e-5]), "cov": np.array([[7.3e-5**2]])}
+    assert not ST.resolved(g)
+    assert ST.resolved({"grad": np.array([9.2e-5]), "cov": np.array([[8.2e-6**2]])})
+    two = {"grad": np.array([1e-4, 1.0]), "cov": np.diag([1e-8, 0.01])}  # the second observable pins it
+    assert ST.resolved(two)
+    assert not ST.resolved({"grad": np.array([np.nan]), "cov": np.array([[np.nan]])})
+    # on piles: 14 piles in a narrow box at SD 3 deg do not resolve a 20 deg-per-span slope; 100 wide do
+    rng = np.random.default_rng(3)
+    span, x0 = 2.0e5, 1.0e5
+    for n, half, want in ((14, 0.08, False), (100, 0.33, True)):
+        u = rng.uniform(-half, half, n)
+        y = 30 + 20 * u + rng.normal(0, 3.0, n)
+        assert ST.resolved(ST.local_gradient((x0 + span * u)[:, None], y[:, None], [x0], [span], 0)) is want
