@@ -88,11 +88,13 @@ _SECTIONS: dict[str, dict[str, type]] = {
     "target": {"angle_deg": float, "sd_deg": float},
 }
 _CONVENTIONS = ("paper", "bond")
+REFERENCE_WALL_SEGMENTS = 64  # sides of the platform and funnel polygons of every recorded run
 # optional sections: key -> (type, default); absent keys take the default
 _OPTIONAL: dict[str, dict[str, tuple[type, object]]] = {
     "contact": {"restitution": (str, physics.DEFAULT_RESTITUTION_MEANING)},
-    # neighbour skin in grain diameters: a cost knob that leaves the physics alone (bench/pile_cost.md)
-    "numerics": {"neighbor_skin_diameters": (float, 0.5)},
+    # cost knobs (bench/pile_cost.md): the neighbour skin in grain diameters, which leaves the forces
+    # alone, and the sides of the platform and funnel polygons (area kept, see calib.sim.geometry)
+    "numerics": {"neighbor_skin_diameters": (float, 0.5), "wall_segments": (int, REFERENCE_WALL_SEGMENTS)},
     # the one parameter the recommended route (seek) pins to the target
     "seek": {"parameter": (str, "X0")},
 }
@@ -100,6 +102,7 @@ _OPTIONAL: dict[str, dict[str, tuple[type, object]]] = {
 SEEKABLE = ("X0", "X2", "X3", "X5", "X6")
 DT_FRACTION_LIMIT = 0.30
 SKIN_LIMITS = (0.05, 1.0)
+WALL_SEGMENT_LIMITS = (16, 256)  # fewer sides than 16 bend the walls by more than 2 % of their radius
 
 
 @dataclass(frozen=True)
@@ -139,7 +142,9 @@ class Study:
     source: str = ""
     # [contact] restitution: what X1, X4 and the funnel restitution mean (docs/parameters.md)
     contact: dict = field(default_factory=lambda: {"restitution": physics.DEFAULT_RESTITUTION_MEANING})
-    numerics: dict = field(default_factory=lambda: {"neighbor_skin_diameters": 0.5})
+    numerics: dict = field(
+        default_factory=lambda: {"neighbor_skin_diameters": 0.5, "wall_segments": REFERENCE_WALL_SEGMENTS}
+    )
     seek: dict = field(default_factory=lambda: {"parameter": "X0"})
 
     # ---- derived quantities -------------------------------------------------------------
@@ -362,9 +367,7 @@ def _validate(st: Study, path: str):
         f"{path}: [simulation] timestep_fraction",
         f"{frac:g} of the Rayleigh step is unstable; use 0.1-0.2 (at most {DT_FRACTION_LIMIT})",
     )
-    skin = st.numerics["neighbor_skin_diameters"]
-    lo, hi = SKIN_LIMITS
-    _check(lo <= skin <= hi, f"{path}: [numerics] neighbor_skin_diameters", f"must lie in {lo:g}..{hi:g}")
+    _validate_numerics(st, path)
     _check(
         st.seek["parameter"] in SEEKABLE,
         f"{path}: [seek] parameter",
@@ -464,6 +467,20 @@ def _optional(doc: dict, name: str, path: str) -> dict:
     for key in raw:
         _check(key in schema, f"{path}: [{name}] {key}", f"unknown key (known: {', '.join(schema)})")
     return {k: _typed(f"{path}: [{name}] {k}", raw.get(k, d), t) for k, (t, d) in schema.items()}
+
+
+def _validate_numerics(st: Study, path: str) -> None:
+    """[numerics]: the cost knobs within their limits."""
+    skin = st.numerics["neighbor_skin_diameters"]
+    lo, hi = SKIN_LIMITS
+    _check(lo <= skin <= hi, f"{path}: [numerics] neighbor_skin_diameters", f"must lie in {lo:g}..{hi:g}")
+    sides = st.numerics["wall_segments"]
+    lo, hi = WALL_SEGMENT_LIMITS
+    _check(
+        lo <= sides <= hi,
+        f"{path}: [numerics] wall_segments",
+        f"must lie in {lo}..{hi} (today's: {REFERENCE_WALL_SEGMENTS})",
+    )
 
 
 def _validate_restitution(st: Study, path: str):

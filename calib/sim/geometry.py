@@ -14,7 +14,18 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.model.study import REFERENCE_WALL_SEGMENTS as REFERENCE_SEGMENTS
+
 # --- builders ----------------------------------------------------------------------------------
+
+
+def polygon_diameter(diameter: float, segments: int) -> float:
+    """Vertex-circle diameter of a `segments`-gon with the area of the reference 64-gon inscribed in a
+    circle of `diameter` (0.16 % below the circle's): a coarser wall keeps the recorded runs' area."""
+    if segments == REFERENCE_SEGMENTS:
+        return diameter
+    ref = REFERENCE_SEGMENTS * np.sin(2 * np.pi / REFERENCE_SEGMENTS)
+    return float(diameter * np.sqrt(ref / (segments * np.sin(2 * np.pi / segments))))
 
 
 def _ring(radius: float, z: float, segments: int) -> np.ndarray:

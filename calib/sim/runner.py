@@ -175,14 +175,19 @@ def write_geometry(spec: RunSpec, folder) -> tuple[Path, Path]:
     """The solid platform and the funnel of the simulated apparatus as STL (metres)."""
     a = spec.apparatus
     folder = Path(folder)
+    n = spec.sim.get("wall_segments", geometry.REFERENCE_SEGMENTS)
+    d = {k: geometry.polygon_diameter(a[k], n) for k in ("platform_diameter", "funnel_top_diameter")}
     return (
-        geometry.platform_stl(folder / "platform.stl", a["platform_diameter"], a["platform_thickness"]),
+        geometry.platform_stl(
+            folder / "platform.stl", d["platform_diameter"], a["platform_thickness"], segments=n
+        ),
         geometry.funnel_stl(
             folder / "funnel.stl",
-            a["funnel_top_diameter"],
-            a["funnel_outlet_diameter"],
+            d["funnel_top_diameter"],
+            geometry.polygon_diameter(a["funnel_outlet_diameter"], n),
             a["funnel_height"],
             a["outlet_height"],
+            segments=n,
         ),
     )
 

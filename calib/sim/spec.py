@@ -20,6 +20,7 @@ from calib.model.effects import Changes, Clump, Sphere, get_effect
 from calib.model.effects.changes import PAIRS, TYPES, apply_table, base_table
 from calib.model.seeds import design_seed, next_prime, replicate_seed, seed_triplet
 from calib.model.study import DT_FRACTION_LIMIT, PARAM_KEYS, Study, check_realised_restitution
+from calib.sim.geometry import REFERENCE_SEGMENTS
 
 REFERENCE_SKIN = 0.5  # grain diameters: the deck's neighbour skin before [numerics]
 SPEC_VERSION = 2  # 2: settings derived after every effect; design-rule seeds
@@ -171,9 +172,11 @@ def derived_settings(study: Study, spec: RunSpec) -> dict:
     else:
         n = study.n_grains
     skin = study.numerics["neighbor_skin_diameters"]
+    sides = study.numerics["wall_segments"]
     return {
-        # the neighbour skin enters only when it is not the reference 0.5: recorded runs keep their keys
+        # the neighbour skin and the wall polygons enter only when not the reference: recorded runs keep keys
         **({"skin_diameters": skin} if skin != REFERENCE_SKIN else {}),
+        **({"wall_segments": sides} if sides != REFERENCE_SEGMENTS else {}),
         "dt": dt,
         "min_radius": r_min,
         "dt_fraction_max": max(0.3, sim["timestep_fraction"] * 1.01),
@@ -348,6 +351,7 @@ def deck_context(spec: RunSpec, run_key: str) -> dict:
             "zhi": fill["zhi"] + 2 * d,
         },
         "skin": sim.get("skin_diameters", REFERENCE_SKIN) * d,
+        "wall_segments": sim.get("wall_segments", REFERENCE_SEGMENTS),
         "E": [m["E_snow"], m["E_membrane"], m["E_funnel"]],
         "nu": [m["nu_snow"], m["nu_membrane"], m["nu_funnel"]],
         "restitution": _pair_list(table, "restitution", 0.5),

@@ -331,3 +331,36 @@ def test_skin_out_of_range_is_refused(tiny_text, bad):
 def test_unknown_numerics_key_is_refused(tiny_text):
     with pytest.raises(UserError, match=r"\[numerics\] skin: unknown key"):
         parse(tiny_text + "\n[numerics]\nskin = 0.2\n")
+
+
+# ---- [numerics] wall_segments: coarser wall polygons, opt-in, absent = the recorded runs' 64-gons -------
+
+_WALLS = "\n[numerics]\nwall_segments = 24\n"
+
+
+def test_absent_or_reference_wall_segments_keep_the_recorded_key(tiny_text):
+    """No [numerics] and an explicit 64 give the same spec and key, and the deck has no wall note."""
+    spec = make_spec(parse(tiny_text))
+    assert "wall_segments" not in spec.sim
+    same = make_spec(parse(tiny_text + "\n[numerics]\nwall_segments = 64\n"))
+    assert same.key_payload() == spec.key_payload()
+    assert "wall_segments" not in render("funnel.in.j2", deck_context(spec, "K"))
+
+
+def test_wall_segments_field_changes_the_key_and_says_so_in_the_deck(tiny_text):
+    """24 sides: a new run key; the deck's commands are unchanged (the STLs carry the polygons) and a
+    comment says what the field means."""
+    base, walls = make_spec(parse(tiny_text)), make_spec(parse(tiny_text + _WALLS))
+    assert walls.sim["wall_segments"] == 24
+    assert base.key("build", "digest") != walls.key("build", "digest")
+    a = render("funnel.in.j2", deck_context(base, "K")).splitlines()
+    b = render("funnel.in.j2", deck_context(walls, "K")).splitlines()
+    added = [ln for ln in b if ln not in a]
+    assert all(ln.startswith("#") for ln in added) and [ln for ln in b if ln in a] == a
+    assert re.search(r"wall_segments: platform and funnel are 24-sided polygons", "\n".join(added))
+
+
+@pytest.mark.parametrize("bad", ["8", "300", "24.0", '"24"', "true"])
+def test_wall_segments_out_of_range_or_not_whole_is_refused(tiny_text, bad):
+    with pytest.raises(UserError, match=r"\[numerics\] wall_segments"):
+        parse(tiny_text + f"\n[numerics]\nwall_segments = {bad}\n")

@@ -137,3 +137,36 @@ def test_liggghts_rejects_mesh_outside_domain(tmp_path):
     geo.funnel_stl(tmp_path / "funnel.stl", 0.06, 0.01, 0.04, 0.1)
     rc, out = _run_liggghts(tmp_path)
     assert rc != 0 and "ERROR" in out
+
+
+def _top_area(tris: np.ndarray) -> float:
+    """Area of the triangles facing +z (the platform's top disc), from their cross products."""
+    top = tris[np.all(np.isclose(tris[..., 2], 0.0), axis=1)]
+    return float(0.5 * np.abs(np.cross(top[:, 1] - top[:, 0], top[:, 2] - top[:, 0])[:, 2]).sum())
+
+
+@pytest.mark.parametrize("n", [16, 24, 32, 100])
+def test_polygon_diameter_keeps_the_reference_area(n):
+    """A coarser polygon has the area of the 64-gon of the recorded runs: by the closed formula and by
+    summing the built disc's triangles; 64 sides return the diameter untouched (byte-identical STLs)."""
+    d = 0.011
+    assert geo.polygon_diameter(d, 64) == d
+    ref = _top_area(geo.platform_triangles(d, 0.001, 64))
+    assert ref == pytest.approx(64 / 2 * (d / 2) ** 2 * math.sin(2 * math.pi / 64), rel=1e-12)
+    assert _top_area(geo.platform_triangles(geo.polygon_diameter(d, n), 0.001, n)) == pytest.approx(ref)
+    assert (geo.polygon_diameter(d, n) > d) == (n < 64)
+
+
+def test_write_geometry_follows_wall_segments(tmp_path, tiny_text):
+    """The runner's STLs: 64-gons without the field, 24-gons (closed, outward platform) with it."""
+    from calib.model.study import parse
+    from calib.sim.runner import write_geometry
+    from calib.sim.spec import make_spec
+
+    counts = {}
+    for name, text in (("ref", tiny_text), ("walls", tiny_text + "\n[numerics]\nwall_segments = 24\n")):
+        (tmp_path / name).mkdir()
+        plat, fun = write_geometry(make_spec(parse(text)), tmp_path / name)
+        assert geo.outward_normals_ok(plat)
+        counts[name] = (len(geo.read_stl(plat)[0]), len(geo.read_stl(fun)[0]))
+    assert counts == {"ref": (256, 128), "walls": (96, 48)}
