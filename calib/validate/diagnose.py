@@ -668,7 +668,8 @@ def _signature_fields(c, e: dict, observables, first) -> dict:
     }
     if c.se is not None:
         d["signature_se"] = {o: c.se[:, j].tolist() for j, o in enumerate(observables)}
-        d["structural"] = {k: v for k, v in info.items() if k in ("response", "parameters", "probe_check")}
+        keep = ("response", "parameters", "probe_check", "design_rounds", "design_stop")
+        d["structural"] = {k: v for k, v in info.items() if k in keep}
         d["structural"]["base_spec_groups"] = info.get("base_spec_groups")
         # the shape is exact within a base-spec group; the scale's SE widens the strength's SE
         rel = _scale_rel_se(c, first)
