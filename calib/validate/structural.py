@@ -27,7 +27,8 @@ from calib.model.effects import get_effect, map_reproduces
 from calib.sim.spec import SPEC_VERSION, RunSpec, effect_changes
 
 MIN_PILES = 6  # fewer usable piles than this at a base spec and a small replicated design is run
-RESOLVED_REL_SE = 0.25  # a slope is resolved when its SE is at most this share of its size (any observable)
+RESOLVED_REL_SE = 0.5  # a slope is resolved when its SE is at most this share of its size (any observable):
+# its sign is then known (|slope| >= 2 SE); a quarter cost the stand-in worlds 2-2.5x the piles for no power
 DESIGN_ROUNDS = 4  # rounds of the small design (DESIGN_REPS piles at each of its two values) at most
 DESIGN_REPS = 3
 WINDOWS = (0.15, 0.25, 0.4, 0.6, 1.0, math.inf)  # half-widths tried, as fractions of a parameter's range
