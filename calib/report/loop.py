@@ -8,14 +8,13 @@ key shows as "not available", an unknown scalar key of a newer file is listed un
 
 from __future__ import annotations
 
-import base64
 import html
 import math
 
 import numpy as np
 
 from calib.fmt import cell
-from calib.report.loopdata import Step
+from calib.report.loopdata import Step, embed_png
 from calib.result import ACCOUNTING
 from calib.validate.fit_result import FitResult
 from calib.validate.results import (
@@ -630,15 +629,6 @@ def fit_fact(d: FitResult) -> str:
     return "; ".join(parts) + ("; converged" if d.converged else "; did not converge")
 
 
-def _file_img(path, caption):
-    """A PNG file the step wrote, embedded."""
-    try:
-        data = path.read_bytes()
-    except OSError:
-        return None
-    return _img("data:image/png;base64," + base64.b64encode(data).decode("ascii"), caption)
-
-
 def fit_section(step: Step) -> dict:
     """`calibrate --measurements`: the fitted parameters (or the level set), the rounds, the verdict."""
     d = as_result(step.result, FitResult)
@@ -658,7 +648,7 @@ def fit_section(step: Step) -> dict:
         ("Trust-region rounds", table(fit_round_rows(d))),
     ]
     notes = [f"note: {n}" for n in d.limit_notes or []]
-    images = [_file_img(p, p.stem.replace("_", " ")) for p in step.images]  # the plots the step wrote
+    images = [embed_png(p, p.stem.replace("_", " ")) for p in step.images]  # the plots the step wrote
     return {
         "kind": FitResult.STAGE,
         "title": f"Calibration to {step.set} on {step.study_label}",

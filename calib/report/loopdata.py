@@ -7,12 +7,16 @@ for what it cannot read. `read_stage` is the one place that turns a route stage 
 
 from __future__ import annotations
 
+import base64
 import csv
+import io
 import json
 import math
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
+
+from PIL import Image  # pillow: a dependency of matplotlib
 
 from calib.errors import UserError
 from calib.validate.fit_result import FitResult
@@ -22,6 +26,7 @@ FIT = FitResult.STAGE  # `calibrate --measurements`: results/calibrate-measureme
 LOOP_KINDS = (FIT, "compare", "diagnose", "plan", "extend")
 _FILES = {FIT: FitResult.FILE, "compare": "compare.json", "diagnose": "diagnosis.json", "plan": "plan.json"}
 _KINDS = {**RESULTS, FIT: FitResult}
+IMAGE_BYTES = 200_000  # a plot larger than this is embedded as a 256-colour PNG (the page's budget)
 _TIME_KEYS = ("created_utc", "finished_utc", "written_utc", "timestamp_utc", "timestamp", "time_utc")
 
 
@@ -32,6 +37,30 @@ def read_json(path) -> dict | None:
     except (OSError, ValueError, UnicodeDecodeError):
         return None
     return d if isinstance(d, dict) else None
+
+
+def embed_png(path, caption: str) -> dict | None:
+    """A PNG a step wrote as an embedded image (caption, data URI, wide); one over IMAGE_BYTES as a
+    256-colour copy (same pixel size); None when the file is missing."""
+    p = Path(path)
+    if not p.is_file():
+        return None
+    data = p.read_bytes()
+    try:
+        with Image.open(p) as im:
+            wide = im.width > 800  # a multi-panel figure: shown at the page's width, not 560 px
+    except OSError:
+        wide = False
+    if len(data) > IMAGE_BYTES:
+        buf = io.BytesIO()
+        with Image.open(p) as im:
+            im.convert("RGB").quantize(256).save(buf, "PNG", optimize=True)
+        data = min(data, buf.getvalue(), key=len)
+    return {
+        "caption": caption,
+        "uri": "data:image/png;base64," + base64.b64encode(data).decode("ascii"),
+        "wide": wide,
+    }
 
 
 def read_stage(root, stage: str) -> dict | None:

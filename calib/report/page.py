@@ -8,9 +8,7 @@ anywhere without snowcal or the results folder.
 
 from __future__ import annotations
 
-import base64
 import html
-import io
 import json
 import math
 import re
@@ -19,7 +17,6 @@ from pathlib import Path
 
 import jinja2
 import pandas as pd
-from PIL import Image  # pillow: a dependency of matplotlib
 
 from calib.errors import UserError
 from calib.fmt import cell
@@ -52,7 +49,6 @@ TITLES = {
 }
 
 TABLE_DIGITS = 4  # a stage table's numbers: one digit more than the text around them
-IMAGE_BYTES = 200_000  # a stage plot larger than this is embedded as a 256-colour PNG (page budget)
 _RUN_COLS = ["status", "reason", "angle_deg", "left_deg", "right_deg", "cached"] + [
     f"{k}{PARAMETERS[k][1]}" for k in PARAM_KEYS
 ]
@@ -89,26 +85,8 @@ def _csv(folder: Path, name: str, cols=None, index=False) -> str | None:
 
 
 def _img(folder: Path, name: str) -> dict | None:
-    """A stage's plot as an embedded image; one over IMAGE_BYTES as a 256-colour copy (same pixel size)."""
-    p = folder / name
-    if not p.is_file():
-        return None
-    data = p.read_bytes()
-    try:
-        with Image.open(p) as im:
-            wide = im.width > 800  # a multi-panel figure: shown at the page's width, not 560 px
-    except OSError:
-        wide = False
-    if len(data) > IMAGE_BYTES:
-        buf = io.BytesIO()
-        with Image.open(p) as im:
-            im.convert("RGB").quantize(256).save(buf, "PNG", optimize=True)
-        data = min(data, buf.getvalue(), key=len)
-    return {
-        "caption": name,
-        "uri": "data:image/png;base64," + base64.b64encode(data).decode("ascii"),
-        "wide": wide,
-    }
+    """A stage's plot as an embedded image (loopdata.embed_png)."""
+    return D.embed_png(folder / name, name)
 
 
 def _kv(d: dict) -> str:

@@ -217,16 +217,15 @@ def verification_test(joint: MP.Joint, t, piles: np.ndarray) -> dict:
     q = Am @ beta
     mo = mean[st.grp, st.obs]
     ok = np.isfinite(mo) & np.isfinite(q)
+    if not ok.any():
+        nan = float("nan")
+        return {"chi2": nan, "df": 0, "dof_var": nan, "p": nan, "max_abs_z": nan}
     C = np.linalg.pinv(A.T @ A)
     Cp = C @ joint.Ap.T @ joint.Ap @ C  # the coefficient covariance's part from the piles (sigma-scaled)
     Vp = seed_bound_cov(piles, st.grp, st.obs, joint.sigma, pile_correlation(joint, beta))
     Vest = (Vp + Am @ Cp @ Am.T)[np.ix_(ok, ok)]
     V = (Vp + Am @ C @ Am.T)[np.ix_(ok, ok)]
-    r = (mo - q)[ok]
-    if not ok.any():
-        nan = float("nan")
-        return {"chi2": nan, "df": 0, "dof_var": nan, "p": nan, "max_abs_z": nan}
-    return band_test(r, Vest, V - Vest, joint.sigma_dof)
+    return band_test((mo - q)[ok], Vest, V - Vest, joint.sigma_dof)
 
 
 def band_test(r, V_est, V_known, dof: int) -> dict:

@@ -464,16 +464,14 @@ def structural_signature(
             continue
         live = {g: i for g, i in first.items() if np.any(dm[[j for j, g2 in enumerate(groups) if g2 == g]])}
         grads[key] = _gradients(study, pred, specs_b, live, key)
-        rounds = 0
-        while rounds < ST.DESIGN_ROUNDS and not all(ST.resolved(g) for g in grads[key].values()):
-            p = study.parameters[key]
-            reps = ST.DESIGN_REPS
+        p, reps, rounds = study.parameters[key], ST.DESIGN_REPS, 0
+        while not (ok := all(ST.resolved(g) for g in grads[key].values())) and rounds < ST.DESIGN_ROUNDS:
             for v, r in ST.design_points(base_values[key], p.low, p.high, reps):
                 pred.request({**base_values, key: v}, base_effects, (K + reps * rounds + r,))
             pred.run()
             grads[key] = _gradients(study, pred, specs_b, live, key)
             rounds += 1
-        stops[key] = "resolved" if all(ST.resolved(g) for g in grads[key].values()) else "budget"
+        stops[key] = "resolved" if ok else "budget"
         design_rounds[key] = rounds
         s, se = ST.chain_signature(grads[key], groups, dm)
         values += s

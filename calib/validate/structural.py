@@ -5,8 +5,8 @@ d strength at c), so it needs no probe piles.
 The response to the base parameter comes from the piles the study has already run (its run cache: the
 calibration's piles at varied parameter values), by a local quadratic regression over the window that
 gives its slope the smallest standard error (the residual variance counts a window's lack of fit, so a
-window too wide for a quadratic loses), plus a small replicated design (the parameter +- a step) only
-where too few such piles exist. The base
+window too wide for a quadratic loses), plus a small replicated design (the parameter +- a step), in
+rounds, where too few such piles exist or they leave the slope's sign unknown (`resolved`). The base
 prediction's own piles (at exactly the calibrated values) are left out, so the signature is independent
 of the residual it is tested against. Conditions that share one base spec (they differ only in a column
 the base model ignores) share one derivative: the signature's shape over them is then exact and only
@@ -28,7 +28,7 @@ from calib.sim.spec import SPEC_VERSION, RunSpec, effect_changes
 
 MIN_PILES = 6  # fewer usable piles than this at a base spec and a small replicated design is run
 RESOLVED_REL_SE = 0.5  # a slope is resolved when its SE is at most this share of its size (any observable):
-# its sign is then known (|slope| >= 2 SE); a quarter cost the stand-in worlds 2-2.5x the piles for no power
+# its sign is then known (|slope| >= 2 SE)
 DESIGN_ROUNDS = 4  # rounds of the small design (DESIGN_REPS piles at each of its two values) at most
 DESIGN_REPS = 3
 WINDOWS = (0.15, 0.25, 0.4, 0.6, 1.0, math.inf)  # half-widths tried, as fractions of a parameter's range
@@ -125,10 +125,8 @@ def local_gradient(X, Y, at, spans, target: int, min_piles: int = MIN_PILES) -> 
     """d Y / d X[:, target] at `at` by least squares within a window (a fraction of `spans`, every
     parameter that varies); quadratic in the target where it has 3 or more distinct values. Of the
     windows that can be fitted, the one whose slope of the first observable has the smallest standard
-    error: the smallest window holding enough piles (the rule before) spent the piles of a calibration
-    that clustered them near its optimum on a slope that was mostly noise (SE 4.5x its value on a live
-    4 x 3 set, the sign wrong). Returns grad (m,), cov (m, m), n, dof, window, distinct; grad NaN if too
-    few piles."""
+    error (a calibration clusters its piles near its optimum; the smallest window would fit the slope to
+    them alone). Returns grad (m,), cov (m, m), n, dof, window, distinct; grad NaN if too few piles."""
     X, Y = np.atleast_2d(np.asarray(X, float)), np.atleast_2d(np.asarray(Y, float))
     m = Y.shape[1]
     out = {"grad": np.full(m, np.nan), "cov": np.full((m, m), np.nan), "n": 0, "dof": 0, "window": None}
