@@ -29,6 +29,8 @@ from calib.stats.multiple import tail_p
 MIN_DOF = 2  # fewer residual dof than this and a test says "cannot decide"
 STATED_SD_DOF = 10  # stated SDs are estimates: a 1.5x understated SD then keeps the 1 % tests near 2 %
 MIN_EIG = 1e-6  # smallest eigenvalue of an estimated correlation matrix before it is shrunk
+TAIL_DRAWS = 10  # a bootstrap p beyond the draws' reach is redrawn with this many times the draws
+TAIL_CELLS = 4e7  # ... as far as the draws' whitening factors (B N^2 numbers) stay below this
 
 
 @dataclass
@@ -1001,7 +1003,8 @@ def _boot_draws(cd, M, B, seed):
         Vf = block_cov(Vs, c, j) + cross_cov(parts, c, j, SDb)
         Li = np.linalg.inv(np.linalg.cholesky(Vf))
         z = (Li @ e[:, c, j][..., None])[..., 0]
-        cache.clear()
+        for old in [k for k in cache if k[1] == B]:
+            del cache[old]  # one set of draws per size: the tests of one diagnosis share them
         cache[key] = (Li, z)
     return cache[key]
 
@@ -1025,9 +1028,11 @@ def bootstrap_p(
     The data are redrawn from N(0, V) and the covariances S_w, S_D re-estimated (Wishart at their dof),
     then whitened and tested exactly as the data were. add_raw None: the goodness-of-fit statistic
     Q / dof; else the nested F of the added columns (C, m, q) beyond A_raw (C, m, k).
-    Not floored at 1 / (B + 1): where fewer than 10 draws reach the observed value, the analytic F tail
-    is used, scaled to equal the draws' own tail at their 10th-largest value
-    (calib.stats.multiple.tail_p), so that Holm over many tests can still reach a small level.
+    Not floored at 1 / (B + 1): where fewer than 10 draws reach the observed value, the draws are redrawn
+    TAIL_DRAWS times as many (memory allowing), and where still fewer reach it the analytic F tail is
+    used, scaled to equal the draws' own tail at their 10th-largest value (calib.stats.multiple.tail_p),
+    so that Holm over many tests can still reach a small level. (The F tail is lighter than the
+    bootstrap's: extrapolated from the 10th of 300 draws to a Holm level it made p values too small.)
     With stated SDs a nested test's p is the larger of this and the residual-scaled F reference's.
     """
     if not np.isfinite(observed):
@@ -1038,7 +1043,12 @@ def bootstrap_p(
     if out is None:
         return float("nan")
     stat, q, dof2 = out
-    p = tail_p(stat, observed, lambda x: f_sf(x, q, dof2))[0]
+    p, how = tail_p(stat, observed, lambda x: f_sf(x, q, dof2))
+    N = int(np.sum(np.isfinite(cd.d)))
+    B_hi = int(min(TAIL_DRAWS * B, max(B, TAIL_CELLS / max(N, 1) ** 2)))
+    if how == "tail" and B_hi > B:
+        stat = _boot_stats(cd, A_raw, add_raw, bounded, B_hi, seed)[0]
+        p = tail_p(stat, observed, lambda x: f_sf(x, q, dof2))[0]
     if add_raw is not None and cd.nu_tests == 0.0:
         # stated SDs: the bootstrap trusts their size relative to the DEM part, the quasi-likelihood F
         # does not; the larger of the two p values holds when the stated SDs are too small
