@@ -244,8 +244,9 @@ def main():
         "# Size and power of the condition-level diagnosis (bench/diagnose_size.py)",
         "",
         f"{dt.date.today().isoformat()}; `nice -n 10 python bench/diagnose_size.py --reps {a.reps} "
-        f"--boot {a.boot} --seed {a.seed}`; {a.reps} sets per row, bootstrap B = {a.boot} (the calibrated "
-        "analytic tail where fewer than 10 draws reach the observed value). Rate: count/reps "
+        f"--boot {a.boot} --seed {a.seed}`; {a.reps} sets per row, bootstrap B = {a.boot} (redrawn with "
+        "10 B where fewer than 10 draws reach the observed value, then the calibrated analytic tail). "
+        "Rate: count/reps "
         "(Monte Carlo SE). null rows are sizes (targets at 1 %: <= 1.5 %, at 5 %: <= 6.5 %; "
         "understated SD <= 2 %); pattern rows are power (a pattern no candidate reads: humidity, "
         "or a U in T).",
