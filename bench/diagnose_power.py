@@ -37,6 +37,7 @@ TEMPS = (-14.0, -20.0, -8.0, -3.0)
 DROPS = (20.0, 30.0, 40.0, 50.0)
 NULL_KIND = {"temps": "negative control, temperatures (one shared spec)"}
 CLUSTERED = [0]  # --clustered: extra calibration piles within +-5 % of the fit (set by main)
+CAL_SPAN = [0.3]  # the calibration's 8 X0 values span x_cal * exp(+-CAL_SPAN) (extend_power --cal-span)
 APPARATUS = {"sigmoid": {}, "log": {"platform_diameter_mm": 9.0, "drop_height_mm": 50.0}}
 
 
@@ -66,7 +67,7 @@ def one_set(root: Path, world: str, slope: float, seed: int, null: bool | str = 
     run = SP.evaluator(w, runs_dir(st), salt=seed)
     x_cal = 1.3e5 * math.exp(slope * (np.mean(TEMPS) + 10.0) + 0.03 * rng.standard_normal())
     pred = S.Predictor(st, meas, runner=run)
-    for u in np.linspace(-0.3, 0.3, 8):
+    for u in np.linspace(-CAL_SPAN[0], CAL_SPAN[0], 8):
         pred.request({"X0": x_cal * math.exp(u)}, {}, (10, 11))
     for u in rng.uniform(-0.05, 0.05, CLUSTERED[0]):  # a trust region's refined rounds, near its optimum
         pred.request({"X0": x_cal * math.exp(u)}, {}, (10,))

@@ -35,6 +35,7 @@ from scipy import optimize, stats  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import diagnose_power  # noqa: E402
 from diagnose_power import TEMPS, one_set  # noqa: E402
 from verify_size import old_result  # noqa: E402
 
@@ -153,8 +154,12 @@ def main():
     ap.add_argument(
         "--old-verify", action="store_true", help="the verification test as it was (bench/verify_size.py)"
     )
+    ap.add_argument(
+        "--cal-span", type=float, default=0.3, help="the calibration piles' X0 span, +- log units (0.3)"
+    )
     ap.add_argument("--out", default=str(Path(__file__).with_name("extend_power.md")))
     a = ap.parse_args()
+    diagnose_power.CAL_SPAN[0] = a.cal_span
     if a.sd_ratio:
         MP.SD_RATIO = a.sd_ratio
     if a.profile_margin is not None:
@@ -181,7 +186,8 @@ def main():
         f"{a.old_repeats} --seed {a.seed} --worlds {a.worlds} --slopes {a.slopes}"
         f"{f' --sd-ratio {a.sd_ratio}' if a.sd_ratio else ''}"
         f"{f' --profile-margin {a.profile_margin}' if a.profile_margin is not None else ''}"
-        f"{' --old-verify' if a.old_verify else ''}`; "
+        f"{' --old-verify' if a.old_verify else ''}"
+        f"{f' --cal-span {a.cal_span:g}' if a.cal_span != 0.3 else ''}`; "
         f"SD_RATIO {MP.SD_RATIO}, PROFILE_MARGIN {MP.PROFILE_MARGIN}; "
         f"wall {sum(r['wall_s'] for r in rows):.0f} s. "
         "SEs: binomial for shares, SD / sqrt(n) for the RMSE ratio (Monte Carlo). The same seeds give the "

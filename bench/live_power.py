@@ -1,0 +1,105 @@
+"""Tabulate bench/live_power.sh: per live repeat, what diagnose named (and its Holm p), what extend fitted
+(the slope's 90 % interval against the truth, RMSE over its noise floor, piles), and per world the rates
+the issue's done-when asks for, with binomial SEs.
+
+usage: python bench/live_power.py WORKDIR [--out bench/live_power.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+from pathlib import Path
+
+KEY = "sintering.slope_per_C"
+
+
+def one(d: Path) -> dict | None:
+    """One repeat's row, or None when it has not finished (no steps.txt total line)."""
+    steps = (d / "steps.txt").read_text() if (d / "steps.txt").is_file() else ""
+    m = re.search(r"slope (\S+) world (\S+) seed (\S+) total (\d+) s", steps)
+    if not m:
+        return None
+    slope = float(m.group(1))
+    rc = dict(re.findall(r"(\w+) rc (\d+)", steps))
+    row = {"world": m.group(2), "seed": int(m.group(3)), "wall_s": int(m.group(4)), "slope": slope,
+           "rc": ",".join(f"{k} {v}" for k, v in rc.items() if v != "0") or "all 0"}  # fmt: skip
+    res = d / "model" / "results"
+    cal = _json(res / "calibrate-measurements" / "m" / "fit.json")
+    dia = _json(res / "diagnose" / "m" / "diagnosis.json")
+    ext = _json(d / "model" / "extended-sintering" / "extend.json")
+    row["cal_piles"] = cal.get("n_new_runs") if cal else None
+    if dia:
+        top = dia["effects"][0] if dia["effects"] else {}
+        row.update(
+            top=top.get("name"), p_holm=top.get("p_holm"),
+            first=bool(top.get("name") == "sintering" and top.get("significant") and top["p_holm"] < 0.01),
+            fit_p=dia["base"]["gof"]["p_value"], diag_piles=dia.get("n_new_runs"),
+        )  # fmt: skip
+    if ext:
+        f = ext["fit"][KEY]
+        lo, hi = f["interval"]
+        row.update(
+            est=f["value"], lo=lo, hi=hi, covers=bool(lo <= slope <= hi),
+            width=hi / lo if lo > 0 else math.inf, ratio=ext["rmse_after"] / ext["noise_floor"],
+            ext_piles=ext["n_new_runs"], converged=ext["converged"],
+            loo=(ext["loo_rmse_before"], ext["loo_rmse_after"]),
+        )  # fmt: skip
+    return row
+
+
+def _json(p: Path):
+    return json.loads(p.read_text()) if p.is_file() else None
+
+
+def _rate(rows, key) -> str:
+    v = [bool(r[key]) for r in rows if key in r]
+    if not v:
+        return "-"
+    p, n = sum(v) / len(v), len(v)
+    return f"{sum(v)}/{n} = {p:.2f} ± {math.sqrt(max(p * (1 - p), 1 / n) / n):.2f}"
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("work")
+    ap.add_argument("--out", default=str(Path(__file__).with_name("live_power.md")))
+    a = ap.parse_args()
+    rows = [r for d in sorted(Path(a.work).iterdir()) if d.is_dir() and (r := one(d))]
+    f = lambda v, s="{:.3g}": "-" if v is None else s.format(v)  # noqa: E731
+    out = [
+        "| world | seed | calibrate piles | diagnose: first (Holm p) | base fit p | diagnose piles | "
+        "extend slope (90 % interval) | covers | hi/lo | RMSE / floor | extend piles | LOO before → after | "
+        "wall s | exit codes |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        loo = r.get("loo")
+        out.append(
+            f"| {r['world']} | {r['seed']} | {f(r.get('cal_piles'), '{}')} | {r.get('top', '-')} "
+            f"({f(r.get('p_holm'), '{:.2g}')}) | {f(r.get('fit_p'), '{:.2g}')} | "
+            f"{f(r.get('diag_piles'), '{}')} | "
+            f"{f(r.get('est'), '{:.3f}')} ({f(r.get('lo'), '{:.3f}')}–{f(r.get('hi'), '{:.3f}')}) | "
+            f"{r.get('covers', '-')} | {f(r.get('width'), '{:.1f}')} | {f(r.get('ratio'), '{:.2f}')} | "
+            f"{f(r.get('ext_piles'), '{}')} | {'-' if not loo else f'{loo[0]:.2f} → {loo[1]:.2f}'} | "
+            f"{r['wall_s']} | {r['rc']} |"
+        )
+    out += ["", "| world | repeats | sintering first at Holm p < 0.01 | extend covers | hi/lo <= 3 | "
+            "RMSE <= 1.15 x floor | extend piles <= 100 |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for w in sorted({r["world"] for r in rows}):
+        rs = [r for r in rows if r["world"] == w]
+        for r in rs:
+            if "width" in r:
+                r.update(narrow=r["width"] <= 3, near_floor=r["ratio"] <= 1.15, cheap=r["ext_piles"] <= 100)
+        out.append(
+            f"| {w} | {len(rs)} | {_rate(rs, 'first')} | {_rate(rs, 'covers')} | {_rate(rs, 'narrow')} | "
+            f"{_rate(rs, 'near_floor')} | {_rate(rs, 'cheap')} |"
+        )
+    Path(a.out).write_text("\n".join(out) + "\n")
+    print("\n".join(out))
+
+
+if __name__ == "__main__":
+    main()
