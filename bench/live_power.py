@@ -70,15 +70,15 @@ def main():
     rows = [r for d in sorted(Path(a.work).iterdir()) if d.is_dir() and (r := one(d))]
     f = lambda v, s="{:.3g}": "-" if v is None else s.format(v)  # noqa: E731
     out = [
-        "| world | seed | calibrate piles | diagnose: first (Holm p) | base fit p | diagnose piles | "
+        "| world | slope /degC | seed | calibrate piles | diagnose: first (Holm p) | base fit p | diagnose piles | "
         "extend slope (90 % interval) | covers | hi/lo | RMSE / floor | extend piles | LOO before → after | "
         "wall s | exit codes |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         loo = r.get("loo")
         out.append(
-            f"| {r['world']} | {r['seed']} | {f(r.get('cal_piles'), '{}')} | {r.get('top', '-')} "
+            f"| {r['world']} | {r['slope']:g} | {r['seed']} | {f(r.get('cal_piles'), '{}')} | {r.get('top', '-')} "
             f"({f(r.get('p_holm'), '{:.2g}')}) | {f(r.get('fit_p'), '{:.2g}')} | "
             f"{f(r.get('diag_piles'), '{}')} | "
             f"{f(r.get('est'), '{:.3f}')} ({f(r.get('lo'), '{:.3f}')}–{f(r.get('hi'), '{:.3f}')}) | "
@@ -86,15 +86,16 @@ def main():
             f"{f(r.get('ext_piles'), '{}')} | {'-' if not loo else f'{loo[0]:.2f} → {loo[1]:.2f}'} | "
             f"{r['wall_s']} | {r['rc']} |"
         )
-    out += ["", "| world | repeats | sintering first at Holm p < 0.01 | extend covers | hi/lo <= 3 | "
-            "RMSE <= 1.15 x floor | extend piles <= 100 |", "|---|---|---|---|---|---|---|"]  # fmt: skip
-    for w in sorted({r["world"] for r in rows}):
-        rs = [r for r in rows if r["world"] == w]
+    out += ["", "| world | slope /degC | repeats | sintering first at Holm p < 0.01 (slope 0: a size) | "
+            "extend covers | hi/lo <= 3 | RMSE <= 1.15 x floor | extend piles <= 100 |",
+            "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for w, sl in sorted({(r["world"], r["slope"]) for r in rows}):
+        rs = [r for r in rows if r["world"] == w and r["slope"] == sl]
         for r in rs:
             if "width" in r:
                 r.update(narrow=r["width"] <= 3, near_floor=r["ratio"] <= 1.15, cheap=r["ext_piles"] <= 100)
         out.append(
-            f"| {w} | {len(rs)} | {_rate(rs, 'first')} | {_rate(rs, 'covers')} | {_rate(rs, 'narrow')} | "
+            f"| {w} | {sl:g} | {len(rs)} | {_rate(rs, 'first')} | {_rate(rs, 'covers')} | {_rate(rs, 'narrow')} | "
             f"{_rate(rs, 'near_floor')} | {_rate(rs, 'cheap')} |"
         )
     Path(a.out).write_text("\n".join(out) + "\n")

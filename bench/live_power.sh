@@ -4,7 +4,8 @@
 # calibrate --measurements --free X0, diagnose, extend --add sintering, as a new user would.
 # Usage: bench/live_power.sh WORKDIR WORLD SEED [SEED ...]
 #   WORLD: "default" (the tiny apparatus) or "wide" (platform 8 mm, drop 6 mm: a different apparatus);
-#   env SNOWCAL (default snowcal), JOBS (default 1), SLOPE (default 0.04).
+#   env SNOWCAL (default snowcal), JOBS (default 1), SLOPE (default 0.04; 0: a negative control),
+#   STEPS (default "synth calibrate diagnose extend").
 # Tabulate with: python bench/live_power.py WORKDIR (writes bench/live_power.md).
 set -u
 S="${SNOWCAL:-snowcal}"
@@ -23,7 +24,7 @@ for SEED in "$@"; do
           for T in -20 -14 -8 -3; do echo "T$T,$T,8,6" >> cond.csv; done ;;
     *) echo "unknown world $WORLD"; exit 2 ;;
   esac
-  for step in synth calibrate diagnose extend; do
+  for step in ${STEPS:-synth calibrate diagnose extend}; do
     s0=$(date +%s)
     case $step in
       synth) $S synth --study truth --effect "sintering:slope_per_C=$SL,T_ref_C=-10" --conditions cond.csv \
