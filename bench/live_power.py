@@ -70,7 +70,8 @@ def main():
     rows = [r for d in sorted(Path(a.work).iterdir()) if d.is_dir() and (r := one(d))]
     f = lambda v, s="{:.3g}": "-" if v is None else s.format(v)  # noqa: E731
     out = [
-        "| world | slope /degC | seed | calibrate piles | diagnose: first (Holm p) | base fit p | diagnose piles | "
+        "| world | slope /degC | seed | calibrate piles | diagnose: first (Holm p) | base fit p | "
+        "diagnose piles | "
         "extend slope (90 % interval) | covers | hi/lo | RMSE / floor | extend piles | LOO before → after | "
         "wall s | exit codes |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
@@ -78,7 +79,8 @@ def main():
     for r in rows:
         loo = r.get("loo")
         out.append(
-            f"| {r['world']} | {r['slope']:g} | {r['seed']} | {f(r.get('cal_piles'), '{}')} | {r.get('top', '-')} "
+            f"| {r['world']} | {r['slope']:g} | {r['seed']} | {f(r.get('cal_piles'), '{}')} | "
+            f"{r.get('top', '-')} "
             f"({f(r.get('p_holm'), '{:.2g}')}) | {f(r.get('fit_p'), '{:.2g}')} | "
             f"{f(r.get('diag_piles'), '{}')} | "
             f"{f(r.get('est'), '{:.3f}')} ({f(r.get('lo'), '{:.3f}')}–{f(r.get('hi'), '{:.3f}')}) | "
@@ -95,7 +97,8 @@ def main():
             if "width" in r:
                 r.update(narrow=r["width"] <= 3, near_floor=r["ratio"] <= 1.15, cheap=r["ext_piles"] <= 100)
         out.append(
-            f"| {w} | {sl:g} | {len(rs)} | {_rate(rs, 'first')} | {_rate(rs, 'covers')} | {_rate(rs, 'narrow')} | "
+            f"| {w} | {sl:g} | {len(rs)} | {_rate(rs, 'first')} | {_rate(rs, 'covers')} | "
+            f"{_rate(rs, 'narrow')} | "
             f"{_rate(rs, 'near_floor')} | {_rate(rs, 'cheap')} |"
         )
     Path(a.out).write_text("\n".join(out) + "\n")
