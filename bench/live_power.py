@@ -30,12 +30,17 @@ def one(d: Path) -> dict | None:
     cal = _json(res / "calibrate-measurements" / "m" / "fit.json")
     dia = _json(res / "diagnose" / "m" / "diagnosis.json")
     ext = _json(d / "model" / "extended-sintering" / "extend.json")
+    drop = _json(d / "model_drop" / "results" / "diagnose" / "m" / "diagnosis.json")
+    if drop and drop["effects"]:
+        top = drop["effects"][0]
+        row.update(drop_top=top["name"], drop_p=top.get("p_holm"), drop_first=_first(top),
+                   n_dropped=dia["n_rows"] - drop["n_rows"] if dia else None)  # fmt: skip
     row["cal_piles"] = cal.get("n_new_runs") if cal else None
     if dia:
         top = dia["effects"][0] if dia["effects"] else {}
         row.update(
             top=top.get("name"), p_holm=top.get("p_holm"),
-            first=bool(top.get("name") == "sintering" and top.get("significant") and top["p_holm"] < 0.01),
+            first=_first(top),
             fit_p=dia["base"]["gof"]["p_value"], diag_piles=dia.get("n_new_runs"),
         )  # fmt: skip
     if ext:
@@ -48,6 +53,10 @@ def one(d: Path) -> dict | None:
             loo=(ext["loo_rmse_before"], ext["loo_rmse_after"]),
         )  # fmt: skip
     return row
+
+
+def _first(top: dict) -> bool:
+    return bool(top.get("name") == "sintering" and top.get("significant") and top["p_holm"] < 0.01)
 
 
 def _json(p: Path):
@@ -71,10 +80,10 @@ def main():
     f = lambda v, s="{:.3g}": "-" if v is None else s.format(v)  # noqa: E731
     out = [
         "| world | slope /degC | seed | calibrate piles | diagnose: first (Holm p) | base fit p | "
-        "diagnose piles | "
+        "diagnose piles | doubtful photos dropped: first (Holm p), rows out | "
         "extend slope (90 % interval) | covers | hi/lo | RMSE / floor | extend piles | LOO before → after | "
         "wall s | exit codes |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         loo = r.get("loo")
@@ -82,22 +91,25 @@ def main():
             f"| {r['world']} | {r['slope']:g} | {r['seed']} | {f(r.get('cal_piles'), '{}')} | "
             f"{r.get('top', '-')} "
             f"({f(r.get('p_holm'), '{:.2g}')}) | {f(r.get('fit_p'), '{:.2g}')} | "
-            f"{f(r.get('diag_piles'), '{}')} | "
+            f"{f(r.get('diag_piles'), '{}')} | {r.get('drop_top', '-')} ({f(r.get('drop_p'), '{:.2g}')}), "
+            f"{f(r.get('n_dropped'), '{}')} | "
             f"{f(r.get('est'), '{:.3f}')} ({f(r.get('lo'), '{:.3f}')}–{f(r.get('hi'), '{:.3f}')}) | "
             f"{r.get('covers', '-')} | {f(r.get('width'), '{:.1f}')} | {f(r.get('ratio'), '{:.2f}')} | "
             f"{f(r.get('ext_piles'), '{}')} | {'-' if not loo else f'{loo[0]:.2f} → {loo[1]:.2f}'} | "
             f"{r['wall_s']} | {r['rc']} |"
         )
     out += ["", "| world | slope /degC | repeats | sintering first at Holm p < 0.01 (slope 0: a size) | "
+            "the same, doubtful photos dropped | "
             "extend covers | hi/lo <= 3 | RMSE <= 1.15 x floor | extend piles <= 100 |",
-            "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+            "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for w, sl in sorted({(r["world"], r["slope"]) for r in rows}):
         rs = [r for r in rows if r["world"] == w and r["slope"] == sl]
         for r in rs:
             if "width" in r:
                 r.update(narrow=r["width"] <= 3, near_floor=r["ratio"] <= 1.15, cheap=r["ext_piles"] <= 100)
         out.append(
-            f"| {w} | {sl:g} | {len(rs)} | {_rate(rs, 'first')} | {_rate(rs, 'covers')} | "
+            f"| {w} | {sl:g} | {len(rs)} | {_rate(rs, 'first')} | {_rate(rs, 'drop_first')} | "
+            f"{_rate(rs, 'covers')} | "
             f"{_rate(rs, 'narrow')} | "
             f"{_rate(rs, 'near_floor')} | {_rate(rs, 'cheap')} |"
         )

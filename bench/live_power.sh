@@ -5,7 +5,8 @@
 # Usage: bench/live_power.sh WORKDIR WORLD SEED [SEED ...]
 #   WORLD: "default" (the tiny apparatus) or "wide" (platform 8 mm, drop 6 mm: a different apparatus);
 #   env SNOWCAL (default snowcal), JOBS (default 1), SLOPE (default 0.04; 0: a negative control),
-#   STEPS (default "synth calibrate diagnose extend").
+#   STEPS (default "synth calibrate diagnose extend"; "diagnose_drop" re-runs diagnose on a copy of the
+#   model with --doubtful drop, the photos the image method doubts left out, on the cached piles).
 # Tabulate with: python bench/live_power.py WORKDIR (writes bench/live_power.md).
 set -u
 S="${SNOWCAL:-snowcal}"
@@ -15,9 +16,13 @@ W="$1"; WORLD="$2"; shift 2
 mkdir -p "$W"
 for SEED in "$@"; do
   D="$W/$WORLD-$SEED"
-  rm -rf "$D"; mkdir -p "$D"; cd "$D" || exit 2
   t0=$(date +%s)
-  $S init truth --preset tiny >/dev/null && $S init model --preset tiny >/dev/null
+  if [[ " ${STEPS:-synth} " == *" synth "* ]]; then
+    rm -rf "$D"; mkdir -p "$D"; cd "$D" || exit 2
+    $S init truth --preset tiny >/dev/null && $S init model --preset tiny >/dev/null
+  else
+    cd "$D" || exit 2  # later steps on a repeat made before
+  fi
   case $WORLD in
     default) printf "experiment,temperature_c\nT-20,-20\nT-14,-14\nT-8,-8\nT-3,-3\n" > cond.csv ;;
     wide) printf "experiment,temperature_c,platform_diameter_mm,drop_height_mm\n" > cond.csv
@@ -32,6 +37,8 @@ for SEED in "$@"; do
       calibrate) $S calibrate --study model --measurements m.csv --free X0 --jobs "$J" ;;
       diagnose) $S diagnose --study model --measurements m.csv --jobs "$J" ;;
       extend) $S extend --study model --add sintering --measurements m.csv --jobs "$J" ;;
+      diagnose_drop) rm -rf model_drop && cp -a model model_drop && rm -rf model_drop/extended-sintering &&
+               $S diagnose --study model_drop --measurements m.csv --doubtful drop --jobs "$J" ;;
     esac > "$step.txt" 2>&1
     echo "$step rc $? $(( $(date +%s) - s0 )) s" >> steps.txt
   done
