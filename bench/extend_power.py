@@ -157,8 +157,11 @@ def main():
     ap.add_argument(
         "--cal-span", type=float, default=0.3, help="the calibration piles' X0 span, +- log units (0.3)"
     )
+    ap.add_argument("--cubic-p", type=float, default=None, help="the mapped fit's CUBIC_P (0: never cubic)")
     ap.add_argument("--out", default=str(Path(__file__).with_name("extend_power.md")))
     a = ap.parse_args()
+    if a.cubic_p is not None:
+        MP.CUBIC_P = a.cubic_p
     diagnose_power.CAL_SPAN[0] = a.cal_span
     if a.sd_ratio:
         MP.SD_RATIO = a.sd_ratio
@@ -187,8 +190,9 @@ def main():
         f"{f' --sd-ratio {a.sd_ratio}' if a.sd_ratio else ''}"
         f"{f' --profile-margin {a.profile_margin}' if a.profile_margin is not None else ''}"
         f"{' --old-verify' if a.old_verify else ''}"
-        f"{f' --cal-span {a.cal_span:g}' if a.cal_span != 0.3 else ''}`; "
-        f"SD_RATIO {MP.SD_RATIO}, PROFILE_MARGIN {MP.PROFILE_MARGIN}; "
+        f"{f' --cal-span {a.cal_span:g}' if a.cal_span != 0.3 else ''}"
+        f"{f' --cubic-p {a.cubic_p:g}' if a.cubic_p is not None else ''}`; "
+        f"SD_RATIO {MP.SD_RATIO}, PROFILE_MARGIN {MP.PROFILE_MARGIN}, CUBIC_P {MP.CUBIC_P}; "
         f"wall {sum(r['wall_s'] for r in rows):.0f} s. "
         "SEs: binomial for shares, SD / sqrt(n) for the RMSE ratio (Monte Carlo). The same seeds give the "
         "same sets for both methods. Temperatures " + ", ".join(f"{t:g}" for t in TEMPS) + " degC.",
