@@ -1,6 +1,7 @@
 #!/bin/bash
 # Fresh live repeats of the shape (real LIGGGHTS, tiny preset): 4 temperatures x 3 photographed
-# piles, sintering SLOPE /degC hidden in the truth (T_ref -10 degC), each repeat a fresh synth seed; then
+# piles, sintering SLOPE /degC hidden in the truth (T_ref -10 degC), each repeat fresh truth piles and
+# photographs (synth --pile-seed SEED --seed SEED); then
 # calibrate --measurements --free X0, diagnose, extend --add sintering, as a new user would.
 # Usage: bench/live_power.sh WORKDIR WORLD SEED [SEED ...]
 #   WORLD: "default" (the tiny apparatus) or "wide" (platform 8 mm, drop 6 mm: a different apparatus);
@@ -33,7 +34,8 @@ for SEED in "$@"; do
     s0=$(date +%s)
     case $step in
       synth) $S synth --study truth --effect "sintering:slope_per_C=$SL,T_ref_C=-10" --conditions cond.csv \
-               --out m.csv --replicates 3 --observables angle_deg --seed "$SEED" --jobs "$J" ;;
+               --out m.csv --replicates 3 --observables angle_deg --seed "$SEED" --pile-seed "$SEED" \
+               --jobs "$J" ;;
       calibrate) $S calibrate --study model --measurements m.csv --free X0 --jobs "$J" ;;
       diagnose) $S diagnose --study model --measurements m.csv --jobs "$J" ;;
       extend) $S extend --study model --add sintering --measurements m.csv --jobs "$J" ;;

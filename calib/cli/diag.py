@@ -105,6 +105,13 @@ def effects_cmd(as_json):
 )
 @click.option("--seed", type=click.IntRange(0), default=0, help="seed of the image degradation and noise")
 @click.option(
+    "--pile-seed",
+    type=click.IntRange(0, 10000),
+    default=0,
+    show_default=True,
+    help="which truth piles: 0 the first replicates, another value an independent set (fresh repeats)",
+)
+@click.option(
     "--observables",
     default="angle_deg,height_mm",
     show_default=True,
@@ -113,7 +120,7 @@ def effects_cmd(as_json):
 @JSON
 @batch_options
 def synth_cmd(
-    study_path, effect_opts, cond_path, out, noise_deg, replicates, seed, observables, as_json, **b
+    study_path, effect_opts, cond_path, out, noise_deg, replicates, seed, pile_seed, observables, as_json, **b
 ):
     """Measurements from a truth model with an effect the model under test lacks."""
     st = S.load(study_path)
@@ -128,6 +135,7 @@ def synth_cmd(
             noise_deg=noise_deg,
             replicates=replicates,
             seed=seed,
+            pile_seed=pile_seed,
             observables=[o.strip() for o in observables.split(",") if o.strip()],
             progress=cb,
             **_batch(**b),

@@ -88,6 +88,7 @@ def synth(
     values: dict | None = None,
     seed: int = 0,
     observables=DEFAULT_OBSERVABLES,
+    pile_seed: int = 0,
     jobs=None,
     progress=None,
     **batch,
@@ -95,7 +96,9 @@ def synth(
     """Write the measurements CSV `out` (+ images/, provenance); returns a summary.
 
     `observables`: angle_deg (always, from the photograph) plus any of EXTRA_OBSERVABLES, each a
-    truth pile's value with its relative reading noise.
+    truth pile's value with its relative reading noise. `seed` draws the photographs' degradation and
+    the reading noise; `pile_seed` picks the truth piles' replicates (0: the first block; another value
+    gives an independent set of piles, for repeats of a whole measurement set).
     """
     extra = [o for o in observables if o != "angle_deg"]
     for o in extra:
@@ -107,10 +110,11 @@ def synth(
     img_dir.mkdir(parents=True, exist_ok=True)
     vals = study.values(values)
     specs, meta = [], []
+    first = SEED_OFFSET + pile_seed * len(conditions) * replicates  # every pile_seed its own block
     for ci, c in enumerate(conditions):
         cond = {k: c[k] for k in CONDITION_COLUMNS if k in c}
         for r in range(replicates):
-            specs.append(spec_for(study, cond, vals, effects, replicate=SEED_OFFSET + ci * replicates + r))
+            specs.append(spec_for(study, cond, vals, effects, replicate=first + ci * replicates + r))
             meta.append((ci, r))
     results = run_batch(specs, runs_dir(study), jobs=jobs, progress=progress, **batch)
     rng = np.random.default_rng(seed)

@@ -90,6 +90,7 @@ CASES += [
     ("synth", ["--noise-deg", "-1"], "--noise-deg"),
     ("synth", ["--noise-deg", "nan"], "--noise-deg"),
     ("synth", ["--seed", "-3"], "--seed"),
+    ("synth", ["--pile-seed", "-1"], "--pile-seed"),
     ("scan-cohesion", ["--low-J-m3", "nan"], "--low-J-m3"),
     ("scan-cohesion", ["--high-J-m3", "-5"], "--high-J-m3"),
     ("extend", ["--hint", "inf"], "--hint"),
