@@ -34,10 +34,9 @@ from calib.validate import structural as ST
 SD_RATIO = 1.2  # new piles while the surrogate makes the strength's SD more than this x the exact-F SD
 PROFILE_MARGIN = 0.5  # an interval's end may take the mapped values this far beyond the piles (scaled)
 MIN_WINDOW = 0.15  # half-width of the pile window beyond the mapped values needed (scaled coordinates)
-# a cubic term in the mapped coordinate where an F test on the piles asks at this level; 0: never, the
-# default (on live piles a cubic term taken at 0.05 halved the slope and doubled the leave-one-condition-out
-# error; on the stand-ins it changed nothing: bench/extend_power.md)
-CUBIC_P = 0.0
+# a cubic term in the mapped coordinate where an F test on the piles asks at this level (0: never), kept
+# only where it predicts left-out conditions at least as well (mapped_fit._degree)
+CUBIC_P = 0.05
 MISFIT_P = 0.05  # condition means further from the fit than this: the intervals widen by chi2 / dof
 DESIGN_REPLICATE = 100  # design pile k of a fit uses replicate DESIGN_REPLICATE + k (a seed of its own;
 #                        the replicate rule walks 3 primes per index, so indices stay small)

@@ -19,13 +19,15 @@ from calib.validate import signatures as S
 ALPHA = 0.01  # verification p below this: the surrogate does not stand for the piles at the fit
 
 
-def build(setup: MP.Setup, piles: MP.Piles, t) -> MP.Joint | None:
-    """The joint system over the piles inside the window around the mapped values at t; None where some
-    (group, observable) has too few piles for its polynomial."""
+def build(setup: MP.Setup, piles: MP.Piles, t, cubic: bool | None = None) -> MP.Joint | None:
+    """The joint system over the piles inside the window around the mapped values at t (a cubic term
+    where the piles' F test asks for one, or as `cubic` says); None where some (group, observable) has
+    too few piles for its polynomial."""
     Z = setup.z_conditions(t)
     lo, hi = Z.min(axis=0), Z.max(axis=0)
     h = np.maximum(0.5 * (hi - lo), MP.MIN_WINDOW)
-    sub, cubic, sigma, dof = MP.pile_fit(piles, setup, (lo - h, hi + h))
+    sub, wants, sigma, dof = MP.pile_fit(piles, setup, (lo - h, hi + h))
+    cubic = wants if cubic is None else cubic
     usable = np.isfinite(sigma) & (sigma > 0)  # an observable no pile gives is left out of the fit
     if not usable.any():
         return None
@@ -328,6 +330,7 @@ def fit_mapped(study, meas, pred, setup: MP.Setup, first, start, replicates=2, v
             t = fit(joint, t, setup.lows, setup.highs)
             joint = build(setup, piles, t) or joint  # the window around the fitted mapped values
             t = fit(joint, t, setup.lows, setup.highs)
+            joint, t = _degree(setup, piles, joint, t)
             ratio = sd_ratio(joint, t)
             rec.update(
                 theta=t.tolist(), sd_ratio=ratio, piles_in_window=len(joint.piles.z), cubic=joint.cubic
@@ -365,6 +368,37 @@ def fit_mapped(study, meas, pred, setup: MP.Setup, first, start, replicates=2, v
 
 
 VERIFY_BASE = MP.VERIFY_REPLICATE
+
+
+def _degree(setup: MP.Setup, piles: MP.Piles, joint: MP.Joint, t):
+    """(joint, t) with the cubic term kept only where it predicts each measured condition, left out of
+    the fit, at least as well as the quadratic: the piles' F test sees curvature over the whole window,
+    and a cubic fitted there can bend where one condition's mapped values lie (live piles: the slope
+    halved, the leave-one-condition-out error doubled)."""
+    if not joint.cubic:
+        return joint, t
+    quad = build(setup, piles, t, cubic=False)
+    if quad is None:
+        return joint, t
+    tq = fit(quad, t, setup.lows, setup.highs)
+    return (quad, tq) if loo_score(quad, tq) <= loo_score(joint, t) else (joint, t)
+
+
+def loo_score(joint: MP.Joint, t) -> float:
+    """Sum over the measured condition means of their squared leave-one-condition-out error in units of
+    their SD (each condition's means predicted by the joint fit without them)."""
+    st = joint.setup
+    sd = np.sqrt(np.maximum(np.diag(st.S), 1e-300))
+    total = 0.0
+    for c in range(len(st.cond_specs)):
+        out = st.grp == c
+        j2 = dataclasses.replace(joint, exclude=out)
+        tc = least(j2.rss, st.lows, st.highs, np.clip(t, st.lows, st.highs))[0]
+        _, beta, _, _ = j2.solve(tc)
+        q = joint.mean_design(tc) @ beta
+        sel = out & joint.ok
+        total += float(np.sum(((st.ybar[sel] - q[sel]) / sd[sel]) ** 2))
+    return total
 
 
 def _outside(joint: MP.Joint, t) -> bool:
