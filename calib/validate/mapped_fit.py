@@ -143,10 +143,15 @@ def least(f, lows, highs, x0) -> tuple[np.ndarray, float]:
         x[i] = v
         return f(x)
 
+    start = float(np.clip(x0[i], lows[i], highs[i]))
+    f0 = g(start)
     r = optimize.minimize_scalar(g, bounds=(lows[i], highs[i]), method="bounded",
                                  options={"xatol": 1e-7 * (highs[i] - lows[i])})  # fmt: skip
-    x[i] = r.x
-    return x.copy(), float(r.fun)
+    # bounded Brent is local and never evaluates a bound: a least at the start (a strength at its null
+    # bound) it can miss for an interior dip, which made a profile interval a single point
+    best, fbest = (r.x, float(r.fun)) if r.fun <= f0 else (start, f0)
+    x[i] = best
+    return x.copy(), fbest
 
 
 def _root_towards(g, x0: float, end: float) -> float:
