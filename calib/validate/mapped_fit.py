@@ -395,15 +395,22 @@ def loo_score(joint: MP.Joint, t) -> float:
     st = joint.setup
     sd = np.sqrt(np.maximum(np.diag(st.S), 1e-300))
     total = 0.0
-    for c in range(len(st.cond_specs)):
-        out = st.grp == c
-        j2 = dataclasses.replace(joint, exclude=out)
-        tc = least(j2.rss, st.lows, st.highs, np.clip(t, st.lows, st.highs))[0]
-        _, beta, _, _ = j2.solve(tc)
-        q = joint.mean_design(tc) @ beta
-        sel = out & joint.ok
+    for c, q in held_out(joint, t, st.lows, st.highs):
+        sel = (st.grp == c) & joint.ok
         total += float(np.sum(((st.ybar[sel] - q[sel]) / sd[sel]) ** 2))
     return total
+
+
+def held_out(joint: MP.Joint, t, lows, highs):
+    """Per measured condition c: (c, the predicted means of every output) by the joint fit over the box
+    with c's outputs left out, from t."""
+    st = joint.setup
+    t0 = np.clip(t, lows, highs)
+    for c in range(len(st.cond_specs)):
+        j2 = dataclasses.replace(joint, exclude=st.grp == c)
+        tc = least(j2.rss, lows, highs, t0)[0]
+        _, beta, _, _ = j2.solve(tc)
+        yield c, joint.mean_design(tc) @ beta
 
 
 def _outside(joint: MP.Joint, t) -> bool:
@@ -458,12 +465,7 @@ def loo(joint: MP.Joint, t, groups, y, fix_strength=None) -> dict:
     if fix_strength is not None:
         lows[-1] = highs[-1] = fix_strength
     errs = {o: [] for o in st.observables}
-    t0 = np.clip(t, lows, highs)
-    for c in range(len(st.cond_specs)):
-        j2 = dataclasses.replace(joint, exclude=st.grp == c)
-        tc = least(j2.rss, lows, highs, t0)[0]
-        _, beta, _, _ = j2.solve(tc)
-        q = joint.mean_design(tc) @ beta
+    for c, q in held_out(joint, t, lows, highs):
         for jj, o in enumerate(st.observables):
             sel = (st.grp == c) & (st.obs == jj)
             e = y[groups == c, jj] - q[sel][0]
