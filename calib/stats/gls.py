@@ -636,6 +636,16 @@ def mean_signature_cov(parts: dict) -> np.ndarray:
     return parts["factor"] * parts["S"][None]
 
 
+def restore_pd(W: np.ndarray) -> np.ndarray:
+    """W = V + a^2 S_s (V positive definite, S_s semi-definite) as it is in exact arithmetic: where a^2 S_s
+    is so large that a rank-deficient S_s swamps V in rounding, V's share is restored on the diagonal."""
+    try:
+        np.linalg.cholesky(W)
+        return W
+    except np.linalg.LinAlgError:
+        return W + 1e-12 * float(np.max(np.abs(np.diag(W)))) * np.eye(len(W))
+
+
 def strength_interval(
     cd: CondData,
     d: np.ndarray,
@@ -682,7 +692,7 @@ def strength_interval(
     dof2 = dof + nu
 
     def Q(a):
-        W = Vf + a * a * Ssf
+        W = restore_pd(Vf + a * a * Ssf)
         r = dm - a * sm
         Wr = np.linalg.solve(W, r)
         q = float(r @ Wr)
@@ -693,7 +703,7 @@ def strength_interval(
         return q
 
     def F(a):
-        W = Vf + a * a * Ssf
+        W = restore_pd(Vf + a * a * Ssf)
         r = dm - a * sm
         L = np.linalg.cholesky(W)
         st = sm + a * (Ssf @ np.linalg.solve(W, r))

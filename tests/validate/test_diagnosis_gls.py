@@ -300,3 +300,18 @@ def test_categorical_pattern_at_condition_level():
             else:
                 hits_alt += p < 0.05
     assert hits_null <= 6 and hits_alt >= 24, (hits_null, hits_alt)
+
+
+def test_w_with_a_swamping_rank_deficient_signature_noise_still_factors():
+    """W = V + a^2 S_s with S_s of rank 1 (a structural signature's noise with two observables) and a the
+    far end of the interval search: in rounding V vanishes and Cholesky failed (a live diagnosis
+    traceback). restore_pd restores it; a W that factors is returned as it is."""
+    V = np.array([[49.0, 0.61], [0.61, 3.46]])
+    u = np.array([45.5, -119.1])
+    S = np.outer(u, u) / 100.0
+    assert G.restore_pd(V + S) is not None and np.array_equal(G.restore_pd(V + S), V + S)
+    W = V + 1e18 * S
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.cholesky(W)
+    L = np.linalg.cholesky(G.restore_pd(W))
+    assert np.allclose(L @ L.T, W, rtol=1e-9, atol=1e-6 * np.abs(W).max())
