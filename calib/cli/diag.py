@@ -115,7 +115,8 @@ def effects_cmd(as_json):
     "--observables",
     default="angle_deg,height_mm",
     show_default=True,
-    help="measured columns: angle_deg plus any of height_mm, mass_g, bulk_density_kg_m3, discharge_s",
+    help="measured columns: angle_deg plus any of height_mm, mass_g, bulk_density_kg_m3, discharge_s "
+    "(a truth pile's value) and angle_traditional_deg (read from the photo: atan(2 height / base width))",
 )
 @JSON
 @batch_options

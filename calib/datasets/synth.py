@@ -75,6 +75,9 @@ def photo_like(
 
 # observables synth can add beside the photographed angle, with their relative reading noise
 EXTRA_OBSERVABLES = {"height_mm": 0.01, "mass_g": 0.005, "bulk_density_kg_m3": 0.02, "discharge_s": 0.02}
+# ... and those read from the same photograph (as the measurements loader reads them), with the angle's
+# reading noise
+PHOTO_OBSERVABLES = ("angle_traditional_deg",)
 DEFAULT_OBSERVABLES = ("angle_deg", "height_mm")
 
 
@@ -96,14 +99,16 @@ def synth(
     """Write the measurements CSV `out` (+ images/, provenance); returns a summary.
 
     `observables`: angle_deg (always, from the photograph) plus any of EXTRA_OBSERVABLES, each a
-    truth pile's value with its relative reading noise. `seed` draws the photographs' degradation and
-    the reading noise; `pile_seed` picks the truth piles' replicates (0: the first block; another value
-    gives an independent set of piles, for repeats of a whole measurement set).
+    truth pile's value with its relative reading noise, and of PHOTO_OBSERVABLES, read from the photo.
+    `seed` draws the photographs' degradation and the reading noise; `pile_seed` picks the truth piles'
+    replicates (0: the first block; another value gives an independent set of piles, for repeats of a
+    whole measurement set).
     """
     extra = [o for o in observables if o != "angle_deg"]
     for o in extra:
-        if o not in EXTRA_OBSERVABLES:
-            raise UserError(f"--observables {o}: unknown (known: angle_deg, {', '.join(EXTRA_OBSERVABLES)})")
+        if o not in EXTRA_OBSERVABLES and o not in PHOTO_OBSERVABLES:
+            known = ", ".join(["angle_deg", *EXTRA_OBSERVABLES, *PHOTO_OBSERVABLES])
+            raise UserError(f"--observables {o}: unknown (known: {known})")
 
     out = Path(out)
     img_dir = out.parent / (out.stem + "_images")
@@ -202,6 +207,12 @@ def _photograph(res, row: dict, rec: dict, rng, img_dir: Path, extra: list, nois
         )
         rec["image_angle_deg"] = float(m.mean_deg)
         for o in extra:
+            if o in PHOTO_OBSERVABLES:
+                v = getattr(m, o.removeprefix("angle_"))
+                if math.isfinite(v):
+                    row[o] = float(v + rng.normal(0, noise_deg)) if noise_deg > 0 else float(v)
+                    rec[f"image_{o}"] = float(v)
+                continue
             v = res.observables.get(M.OBSERVABLES[o][0])
             if v is not None and math.isfinite(v):
                 row[o] = M.to_real(o, v, factor) * (1 + rng.normal(0, EXTRA_OBSERVABLES[o]))
@@ -223,7 +234,9 @@ def _add_sds(rows: list, prov: list, meta: list, extra: list, noise_deg: float, 
             row["sd_deg"] = math.sqrt(noise_deg**2 + (sds if math.isfinite(sds) else target_sd) ** 2)
         for o in extra:
             if o in row and math.isfinite(pooled[o]):
-                row[f"sd_{o}"] = math.sqrt(pooled[o] ** 2 + (EXTRA_OBSERVABLES[o] * row[o]) ** 2)
+                # a photo-read value's scatter already holds its reading noise
+                reading = 0.0 if o in PHOTO_OBSERVABLES else EXTRA_OBSERVABLES[o] * row[o]
+                row[f"sd_{o}"] = math.sqrt(pooled[o] ** 2 + reading**2)
     return sds
 
 

@@ -3,10 +3,11 @@
 Schema (docs/diagnosis.md): `experiment` (required, a label); conditions `platform_diameter_mm`,
 `drop_height_mm`, `particle_diameter_mm`, `temperature_c`, `substrate` (each optional; blank = the
 study's value); observations `angle_deg` and/or `image` (path relative to the CSV's folder, measured
-with calib.repose.measure_image), optional `angle_left_deg`, `angle_right_deg`, `height_mm`, `mass_g`,
-`bulk_density_kg_m3`, `discharge_s`, `clogged`; uncertainties `sd_deg` (SD of one measured angle about
-its condition's true mean: pile-to-pile plus reading) and `sd_<observable>` for the others. Any other
-column is kept as a covariate (numeric if it parses).
+with calib.repose.measure_image), optional `angle_left_deg`, `angle_right_deg`, `angle_traditional_deg`
+(a blank cell of a row with an image is measured from the photo), `height_mm`, `mass_g`,
+`bulk_density_kg_m3`, `discharge_s`, `clogged`; uncertainties `sd_deg` (SD of one measured flank angle
+about its condition's true mean: pile-to-pile plus reading) and `sd_<observable>` for the others. Any
+other column is kept as a covariate (numeric if it parses).
 """
 
 from __future__ import annotations
@@ -30,6 +31,9 @@ OBSERVABLES: dict[str, tuple[str, str]] = {
     "angle_deg": ("sector_mean_deg", "angle"),
     "angle_left_deg": ("left_deg", "angle"),
     "angle_right_deg": ("right_deg", "angle"),
+    # atan(2 H / base width) of the same side view: the photo's height against its width, scale-free.
+    # On a 13-grain pile it scatters 1.5-2.3 deg where the flank angle scatters 3-4 (docs/diagnosis.md).
+    "angle_traditional_deg": ("traditional_deg", "angle"),
     "height_mm": ("height_mm", "length"),
     "mass_g": ("mass_kept_g", "mass"),
     "bulk_density_kg_m3": ("bulk_density_kg_m3", "none"),
@@ -41,6 +45,8 @@ RESERVED = (
     | set(OBSERVABLES)
     | {f"sd_{k}" for k in OBSERVABLES}
 )
+FLANK_ANGLES = ("angle_deg", "angle_left_deg", "angle_right_deg")  # their SD is `sd_deg`
+FROM_PHOTO = ("angle_traditional_deg",)  # measured from a row's image where its column is present, blank
 DEFAULT_REL_SD = 0.05  # relative SD assumed for non-angle observables without an sd_ column
 # What to do with a row whose photograph the image method doubts (repose.doubt_reasons): keep it as it
 # is (default, with a warning naming it), down-weight it (its angle SDs times DOUBT_SD_FACTOR, a weight
@@ -147,14 +153,14 @@ def _observations(rec: dict, where: str) -> tuple[dict, dict]:
         if t:
             obs[c] = _num(t, f"{where} {c}")
     for c in OBSERVABLES:
-        key = "sd_deg" if c.startswith("angle") else f"sd_{c}"
+        key = "sd_deg" if c in FLANK_ANGLES else f"sd_{c}"
         t = rec.get(key, "")
         if t:
             v = _num(t, f"{where} {key}")
             if v <= 0:
                 raise UserError(f"{where} {key}: must be positive")
             sd[c] = v
-    for c in ("angle_deg", "angle_left_deg", "angle_right_deg"):
+    for c in (*FLANK_ANGLES, "angle_traditional_deg"):
         if c in obs and not 0 < obs[c] < 90:
             raise UserError(f"{where} {c}: {obs[c]:g} is not an angle in (0, 90) degrees")
     return obs, sd
@@ -188,7 +194,7 @@ def _row(rec: dict, i: int, p: Path, cols: list, study, measure_images: bool) ->
             except ValueError:
                 row.covariates[c] = t
     if row.image and measure_images:
-        _measure_row_image(row, p.parent, where)
+        _measure_row_image(row, p.parent, where, [c for c in FROM_PHOTO if c in cols])
     if not row.obs and not row.clogged:
         raise UserError(f"{where}: no observation (angle_deg, image or another observable column is blank)")
     if study is not None:
@@ -228,7 +234,7 @@ def apply_doubt(meas: Measurements, choice: str, study=None) -> Measurements:
         meas.rows = [r for r in meas.rows if not r.doubtful]
     elif choice == "downweight":
         for r in bad:
-            for c in ("angle_deg", "angle_left_deg", "angle_right_deg"):
+            for c in FLANK_ANGLES:  # the doubt is about a flank's fit, not the pile's height and width
                 if c in r.obs:
                     base = r.sd.get(c, math.nan)
                     if not math.isfinite(base):
@@ -242,7 +248,9 @@ def apply_doubt(meas: Measurements, choice: str, study=None) -> Measurements:
     return meas
 
 
-def _measure_row_image(row: Row, folder: Path, where: str) -> None:
+def _measure_row_image(row: Row, folder: Path, where: str, from_photo: list | tuple = ()) -> None:
+    """The row's photo measured: its angles unless `angle_deg` is given, and each `from_photo` column
+    left blank (a given value wins)."""
     from calib.measure import repose
 
     img = folder / row.image
@@ -262,6 +270,15 @@ def _measure_row_image(row: Row, folder: Path, where: str) -> None:
         raise UserError(f"{where} image: {row.image} is unmeasurable ({why})")
     row.image_warnings = list(res.warnings)
     row.doubtful = res.doubtful
+    for c in from_photo:
+        v = getattr(res, c.removeprefix("angle_"), None)
+        if c not in row.obs:
+            if v is None or not math.isfinite(v):
+                raise UserError(
+                    f"{where} {c}: blank, and the image {row.image} does not give it; "
+                    "fill it in or drop the column"
+                )
+            row.obs[c] = float(v)
     if "angle_deg" in row.obs:  # a given angle wins; the image is then only checked to be measurable
         return
     row.obs["angle_deg"] = float(res.mean_deg)
@@ -273,7 +290,7 @@ def _measure_row_image(row: Row, folder: Path, where: str) -> None:
 
 def default_sd(column: str, value: float, study=None) -> float:
     """The SD used for an observation without an sd column."""
-    if column.startswith("angle"):
+    if column.startswith("angle"):  # the flank angle's SD: an upper bound for the traditional angle's
         return float(study.target["sd_deg"]) if study is not None else 2.5
     return max(abs(value) * DEFAULT_REL_SD, 1e-9)
 

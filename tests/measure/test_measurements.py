@@ -160,3 +160,35 @@ def test_doubtful_photo_rows_keep_downweight_drop(tmp_path):
     assert [r.experiment for r in drop.rows] == ["T-18-r1"] and "dropped" in drop.warnings[0]
     with pytest.raises(UserError, match="doubtful"):
         M.load(p, doubtful="maybe")
+
+
+def test_traditional_angle_is_read_from_the_photo_where_its_column_is_blank(tmp_path, study):
+    """A blank `angle_traditional_deg` cell of a row with an image is the photo's atan(2 H / base): it
+    follows the pile's height and width, has its own SD column, and a given value wins."""
+    import cv2
+
+    from calib.datasets.synthpile import make_pile
+
+    truths = {}
+    for s in (0, 3, 4):
+        img, t = make_pile(s)
+        cv2.imwrite(str(tmp_path / f"p{s}.png"), img)
+        truths[f"p{s}"] = math.degrees(math.atan(2 * t.height_px / t.base_width_px))
+    text = "experiment,image,sd_deg,angle_traditional_deg\n" + "".join(
+        f"{e},{e}.png,3.0,{'31.5' if e == 'p4' else ''}\n" for e in truths
+    )
+    m = M.load(write(tmp_path, text), study=study)
+    got = {r.experiment: r.obs["angle_traditional_deg"] for r in m.rows}
+    assert got["p4"] == 31.5  # given
+    for e in ("p0", "p3"):
+        assert abs(got[e] - truths[e]) < 2.0, (e, got[e], truths[e])
+    assert abs(got["p0"] - got["p3"]) > 8  # it reads the piles, not a constant
+    assert "angle_traditional_deg" in m.observables
+    assert all("angle_traditional_deg" not in r.sd for r in m.rows)  # sd_deg is the flank angles' SD
+    # without the column nothing new appears
+    plain = M.load(write(tmp_path, "experiment,image\np0,p0.png\n", "plain.csv"), study=study)
+    assert plain.observables == ["angle_deg", "angle_left_deg", "angle_right_deg"]
+    own_sd = M.load(
+        write(tmp_path, "experiment,image,sd_angle_traditional_deg\np0,p0.png,1.5\n", "sd.csv"), study=study
+    )
+    assert own_sd.rows[0].sd == {"angle_traditional_deg": 1.5}
