@@ -2,7 +2,7 @@
 (the slope's 90 % interval against the truth, RMSE over its noise floor, piles), and per world the rates
 the issue's done-when asks for, with binomial SEs.
 
-usage: python bench/live_power.py WORKDIR [--out bench/live_power.md]
+usage: python bench/live_power.py WORKDIR [WORKDIR ...] [--out bench/live_power.md]
 """
 
 from __future__ import annotations
@@ -36,12 +36,31 @@ def one(d: Path) -> dict | None:
         row.update(drop_top=top["name"], drop_p=top.get("p_holm"), drop_first=_first(top),
                    n_dropped=dia["n_rows"] - drop["n_rows"] if dia else None)  # fmt: skip
     row["cal_piles"] = cal.get("n_new_runs") if cal else None
+    # the same photos with the photo's traditional angle as a second observable (model_t, m_t.csv)
+    tres = d / "model_t" / "results"
+    tcal = _json(tres / "calibrate-measurements" / "m_t" / "fit.json")
+    tdia = _json(tres / "diagnose" / "m_t" / "diagnosis.json")
+    if tcal:
+        row["t_cal"] = "converged" if tcal["converged"] else "not written: " + "; ".join(tcal["reasons"])[:27]
+    if tdia:
+        top = tdia["effects"][0] if tdia["effects"] else {}
+        row.update(t_top=top.get("name"), t_p=top.get("p_holm"), t_first=_first(top),
+                   t_fit_p=tdia["base"]["gof"]["p_value"])  # fmt: skip
     if dia:
         top = dia["effects"][0] if dia["effects"] else {}
         row.update(
             top=top.get("name"), p_holm=top.get("p_holm"),
             first=_first(top),
             fit_p=dia["base"]["gof"]["p_value"], diag_piles=dia.get("n_new_runs"),
+        )  # fmt: skip
+    text = _json(d / "model_t" / "extended-sintering" / "extend.json")
+    if text:
+        f = text["fit"][KEY]
+        lo, hi = f["interval"]
+        row.update(
+            t_est=f["value"], t_lo=lo, t_hi=hi, t_covers=bool(lo <= slope <= hi),
+            t_width=hi / lo if lo > 0 else math.inf, t_ratio=text["rmse_after"] / text["noise_floor"],
+            t_ext_piles=text["n_new_runs"],
         )  # fmt: skip
     if ext:
         f = ext["fit"][KEY]
@@ -73,17 +92,19 @@ def _rate(rows, key) -> str:
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("work")
+    ap.add_argument("work", nargs="+")
     ap.add_argument("--out", default=str(Path(__file__).with_name("live_power.md")))
     a = ap.parse_args()
-    rows = [r for d in sorted(Path(a.work).iterdir()) if d.is_dir() and (r := one(d))]
+    dirs = [d for w in a.work for d in sorted(Path(w).iterdir()) if d.is_dir()]
+    rows = [r for d in dirs if (r := one(d))]
     f = lambda v, s="{:.3g}": "-" if v is None else s.format(v)  # noqa: E731
     out = [
         "| world | slope /degC | seed | calibrate piles | diagnose: first (Holm p) | base fit p | "
         "diagnose piles | doubtful photos dropped: first (Holm p), rows out | "
+        "+ traditional angle: first (Holm p) | its base fit p | its calibrate | "
         "extend slope (90 % interval) | covers | hi/lo | RMSE / floor | extend piles | LOO before → after | "
         "wall s | exit codes |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         loo = r.get("loo")
@@ -93,15 +114,28 @@ def main():
             f"({f(r.get('p_holm'), '{:.2g}')}) | {f(r.get('fit_p'), '{:.2g}')} | "
             f"{f(r.get('diag_piles'), '{}')} | {r.get('drop_top', '-')} ({f(r.get('drop_p'), '{:.2g}')}), "
             f"{f(r.get('n_dropped'), '{}')} | "
+            f"{r.get('t_top', '-')} ({f(r.get('t_p'), '{:.2g}')}) | {f(r.get('t_fit_p'), '{:.2g}')} | "
+            f"{r.get('t_cal', '-')} | "
             f"{f(r.get('est'), '{:.3f}')} ({f(r.get('lo'), '{:.3f}')}–{f(r.get('hi'), '{:.3f}')}) | "
             f"{r.get('covers', '-')} | {f(r.get('width'), '{:.1f}')} | {f(r.get('ratio'), '{:.2f}')} | "
             f"{f(r.get('ext_piles'), '{}')} | {'-' if not loo else f'{loo[0]:.2f} → {loo[1]:.2f}'} | "
             f"{r['wall_s']} | {r['rc']} |"
         )
+    out += ["", "With the traditional angle, extend --add sintering (model_t):", "",
+            "| world | slope /degC | seed | slope (90 % interval) | covers | hi/lo | RMSE / floor | "
+            "new piles |",
+            "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        if "t_est" in r:
+            out.append(
+                f"| {r['world']} | {r['slope']:g} | {r['seed']} | "
+                f"{r['t_est']:.3f} ({r['t_lo']:.3f}–{r['t_hi']:.3f}) | "
+                f"{r['t_covers']} | {r['t_width']:.1f} | {r['t_ratio']:.2f} | {r['t_ext_piles']} |"
+            )
     out += ["", "| world | slope /degC | repeats | sintering first at Holm p < 0.01 (slope 0: a size) | "
-            "the same, doubtful photos dropped | "
+            "the same, doubtful photos dropped | the same, + the traditional angle | "
             "extend covers | hi/lo <= 3 | RMSE <= 1.15 x floor | extend piles <= 100 |",
-            "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+            "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for w, sl in sorted({(r["world"], r["slope"]) for r in rows}):
         rs = [r for r in rows if r["world"] == w and r["slope"] == sl]
         for r in rs:
@@ -109,6 +143,7 @@ def main():
                 r.update(narrow=r["width"] <= 3, near_floor=r["ratio"] <= 1.15, cheap=r["ext_piles"] <= 100)
         out.append(
             f"| {w} | {sl:g} | {len(rs)} | {_rate(rs, 'first')} | {_rate(rs, 'drop_first')} | "
+            f"{_rate(rs, 't_first')} | "
             f"{_rate(rs, 'covers')} | "
             f"{_rate(rs, 'narrow')} | "
             f"{_rate(rs, 'near_floor')} | {_rate(rs, 'cheap')} |"

@@ -7,7 +7,10 @@
 #   WORLD: "default" (the tiny apparatus) or "wide" (platform 8 mm, drop 6 mm: a different apparatus);
 #   env SNOWCAL (default snowcal), JOBS (default 1), SLOPE (default 0.04; 0: a negative control),
 #   STEPS (default "synth calibrate diagnose extend"; "diagnose_drop" re-runs diagnose on a copy of the
-#   model with --doubtful drop, the photos the image method doubts left out, on the cached piles).
+#   model with --doubtful drop, the photos the image method doubts left out, on the cached piles;
+#   "t_calibrate t_diagnose t_extend" do the same three on m_t.csv, the same photos with the photo's
+#   traditional angle read as a second observable (a blank angle_traditional_deg column), in a fresh
+#   model study model_t that starts with model's piles in its cache).
 # Tabulate with: python bench/live_power.py WORKDIR (writes bench/live_power.md).
 set -u
 S="${SNOWCAL:-snowcal}"
@@ -39,6 +42,12 @@ for SEED in "$@"; do
       calibrate) $S calibrate --study model --measurements m.csv --free X0 --jobs "$J" ;;
       diagnose) $S diagnose --study model --measurements m.csv --jobs "$J" ;;
       extend) $S extend --study model --add sintering --measurements m.csv --jobs "$J" ;;
+      t_calibrate) sed '1s/$/,angle_traditional_deg/; 2,$s/$/,/' m.csv > m_t.csv &&
+               rm -rf model_t && $S init model_t --preset tiny >/dev/null && mkdir -p model_t/runs &&
+               { [ ! -d model/runs ] || cp -a model/runs/. model_t/runs/; } &&
+               $S calibrate --study model_t --measurements m_t.csv --free X0 --jobs "$J" ;;
+      t_diagnose) $S diagnose --study model_t --measurements m_t.csv --jobs "$J" ;;
+      t_extend) $S extend --study model_t --add sintering --measurements m_t.csv --jobs "$J" ;;
       diagnose_drop) rm -rf model_drop && cp -a model model_drop && rm -rf model_drop/extended-sintering &&
                $S diagnose --study model_drop --measurements m.csv --doubtful drop --jobs "$J" ;;
     esac > "$step.txt" 2>&1
