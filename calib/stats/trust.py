@@ -120,6 +120,16 @@ def solve(
             rec["piles"] = pb.piles() - piles0
             rounds.append(rec)
             continue
+        if _unresolved(fit, d, rounds) and rnd + 1 < max_rounds:
+            # enough measured means, but the optimum sits where the surrogate's slopes vanish (a turn of
+            # a quadratic fitted to pile noise, the measured means beyond what it reaches): over a wider
+            # box the response is seen; once only, so a truly flat parameter costs one round
+            lo, hi = _clip_box(theta - widen * w / 2, theta + widen * w / 2, llo, lhi)
+            lost = [n for n, ok in zip(pb.names, fit["identified"]) if not ok]
+            rec["action"] = "widened: " + ", ".join(lost) + " not resolved in this box"
+            rec["piles"] = pb.piles() - piles0
+            rounds.append(rec)
+            continue
         lof_ok = bool(np.all(np.nan_to_num(sur.lof_p, nan=1.0) >= alpha / max(len(sur.lof_p), 1)))
         ver = _verify(pb, sur, theta, verify, rnd, alpha) if verify > 0 else None
         rec["verification_p"] = ver["p"] if ver else None
@@ -206,6 +216,14 @@ def _record(rnd: int, lo, hi, inside: list, fit: dict, sur, at_limit: list) -> d
     }
 
 
+def _unresolved(fit: dict, d: int, rounds: list) -> bool:
+    """A parameter not identified although the measured means outnumber the free parameters, and the box
+    not yet widened for it: the Gauss-Newton SD beyond IDENT_WIDTHS box widths comes from the surrogate,
+    not from the data's count (a level set, M < d, is left as it is)."""
+    widened = any(r["action"].startswith("widened") for r in rounds)
+    return not widened and fit["n"] >= d and not all(fit["identified"])
+
+
 def _refine_half(fit: dict, w, refine: float, alpha: float, rounds: list):
     """Half-widths of a refined box around a verified optimum, or None (no refinement).
 
@@ -272,10 +290,13 @@ def _reasons(pb: Problem, fit, sur, ver, at_limit, verify, alpha) -> tuple[bool,
         reasons.append("no verification piles (--verify 0)")
     if not all(fit["identified"]):
         lost = [n for n, ok in zip(pb.names, fit["identified"]) if not ok]
-        reasons.append(
-            f"not identified: {fit['n']} measured mean(s) for {len(pb.names)} free parameters, so the fit "
-            f"is a level set; {', '.join(lost)} range over it (its interval is that range)"
+        why = (
+            f"{fit['n']} measured mean(s) for {len(pb.names)} free parameters, so the fit is a level set"
+            if fit["n"] < len(pb.names)
+            else "the surrogate's slopes vanish at the optimum, even over a widened box (the measured means "
+            "lie beyond what the model reaches there)"
         )
+        reasons.append(f"not identified: {why}; {', '.join(lost)} range over it (its interval is that range)")
     return interior, reasons
 
 

@@ -131,3 +131,38 @@ def test_verification_keeps_its_size_when_seeds_fix_most_of_the_pile_noise():
         ps += [rr["verification_p"] for rr in r["rounds"] if rr.get("verification_p") is not None]
     assert len(ps) >= 24
     assert sum(p < 0.01 for p in ps) <= 1, sorted(ps)[:5]
+
+
+def _u_problem(rng, vertex: float):
+    """One parameter, two observables at four conditions that share their piles; the mean turns at
+    `vertex` (a U), the measured means lie below its minimum: the chi2 optimum is the turn, where the
+    slopes vanish and the Gauss-Newton SD is unbounded although 8 means face 1 parameter."""
+    T = np.array([[-20.0], [-14.0], [-8.0], [-3.0]])
+
+    def mean(theta, cond):
+        x = np.log(theta[0] / vertex)
+        return np.column_stack(
+            [np.full(len(cond), 28.0 + 60.0 * x * x), np.full(len(cond), 34.0 + 80.0 * x * x)]
+        )
+
+    def noise(r, m):
+        return m + r.standard_normal((1, m.shape[1])) * np.array([0.3, 0.2])  # one pile for every condition
+
+    below = np.full((4, 2), -4.0)  # the measured means: 4 degrees under the turn
+    obs = ["angle_deg", "angle_traditional_deg"]
+    w = W.World("u", ["X0"], obs, T, mean, noise, np.array([vertex]), np.array([1e3]), np.array([1e7]), below)
+    return W.problem(w, rng, [8.4e4], [1.16e5], rows_per_condition=3)
+
+
+def test_an_optimum_where_the_surrogate_turns_widens_the_box_once():
+    """Enough means but an unresolved parameter: the box is widened once (not declared a level set at
+    once, as a noise-shaped quadratic in a narrow box made a live calibration do); a response that still
+    turns there is then said to be not identified, after one round more, not many."""
+    r = trust.solve(_u_problem(np.random.default_rng(8), 1.0e5))
+    actions = [rr["action"] for rr in r["rounds"]]
+    assert sum(a.startswith("widened") for a in actions) == 1, actions
+    i = next(k for k, a in enumerate(actions) if a.startswith("widened"))
+    w0 = r["rounds"][i]["box_high"][0] - r["rounds"][i]["box_low"][0]
+    w1 = r["rounds"][i + 1]["box_high"][0] - r["rounds"][i + 1]["box_low"][0]
+    assert w1 > 1.5 * w0  # the next round's box is wider
+    assert r["converged"] is False and any("not identified" in s for s in r["reasons"])
