@@ -383,7 +383,12 @@ class DiagnosisResult(LoopResult):
             )
         for e in self.effects:
             if "p_given_best" in e:
-                verdict = "still needed" if e["significant_given_best"] else "not needed"
+                if e["significant_given_best"]:
+                    verdict = "still needed"
+                elif e.get("distinguishable", True):
+                    verdict = "not needed"
+                else:  # its column lies in the base refit's span: its p, small or not, decides nothing
+                    verdict = "cannot tell it from the base"
                 s.line(f"given {e['given_best']}: {e['name']} p_holm {fmt(e['p_given_best'], 4)} ({verdict})")
         for x in self.skipped:
             s.line(f"not evaluated: {x['name']}: {x['reason']}")

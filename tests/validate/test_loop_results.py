@@ -139,3 +139,24 @@ def test_record_views_of_an_older_file_take_the_defaults_it_implies():
     assert ext.fit_file_record().converged is True and ext.summaries("after") == {}
     row = CompareRow.of({"line": 7})
     assert row.label(3) == 7 and CompareRow.of({}).label(3) == 3 and row.value("angle_deg", "z") is None
+
+
+def test_given_best_of_a_candidate_the_base_can_take_over_is_not_called_unneeded():
+    """A candidate whose column lies in the base span gets no verdict from its p given the best: the text
+    says it cannot be told from the base (a live run printed "p_holm 0.0003 (not needed)")."""
+    d = json.loads(FILES[1][1].read_text())
+    best = d["effects"][0]["name"]
+    extra = [
+        {"name": "membrane_adhesion", "given_best": best, "p_given_best": 0.0003, "distinguishable": False,
+         "significant_given_best": False},
+        {"name": "clumps", "given_best": best, "p_given_best": 0.6, "distinguishable": True,
+         "significant_given_best": False},
+        {"name": "polydisperse", "given_best": best, "p_given_best": 0.001, "distinguishable": True,
+         "significant_given_best": True},
+    ]  # fmt: skip
+    for e in extra:
+        d["effects"].append({**d["effects"][0], **e})
+    text = str(DiagnosisResult.from_json(d).summary())
+    assert f"given {best}: membrane_adhesion p_holm 0.0003 (cannot tell it from the base)" in text
+    assert f"given {best}: clumps p_holm 0.6000 (not needed)" in text
+    assert f"given {best}: polydisperse p_holm 0.0010 (still needed)" in text
