@@ -29,7 +29,6 @@ def one(d: Path) -> dict | None:
     res = d / "model" / "results"
     cal = _json(res / "calibrate-measurements" / "m" / "fit.json")
     dia = _json(res / "diagnose" / "m" / "diagnosis.json")
-    ext = _json(d / "model" / "extended-sintering" / "extend.json")
     drop = _json(d / "model_drop" / "results" / "diagnose" / "m" / "diagnosis.json")
     if drop and drop["effects"]:
         top = drop["effects"][0]
@@ -53,25 +52,24 @@ def one(d: Path) -> dict | None:
             first=_first(top),
             fit_p=dia["base"]["gof"]["p_value"], diag_piles=dia.get("n_new_runs"),
         )  # fmt: skip
-    text = _json(d / "model_t" / "extended-sintering" / "extend.json")
-    if text:
-        f = text["fit"][KEY]
-        lo, hi = f["interval"]
-        row.update(
-            t_est=f["value"], t_lo=lo, t_hi=hi, t_covers=bool(lo <= slope <= hi),
-            t_width=hi / lo if lo > 0 else math.inf, t_ratio=text["rmse_after"] / text["noise_floor"],
-            t_ext_piles=text["n_new_runs"],
-        )  # fmt: skip
-    if ext:
-        f = ext["fit"][KEY]
-        lo, hi = f["interval"]
-        row.update(
-            est=f["value"], lo=lo, hi=hi, covers=bool(lo <= slope <= hi),
-            width=hi / lo if lo > 0 else math.inf, ratio=ext["rmse_after"] / ext["noise_floor"],
-            ext_piles=ext["n_new_runs"], converged=ext["converged"],
-            loo=(ext["loo_rmse_before"], ext["loo_rmse_after"]),
-        )  # fmt: skip
+    row.update(_extend(_json(d / "model" / "extended-sintering" / "extend.json"), slope, ""))
+    row.update(_extend(_json(d / "model_t" / "extended-sintering" / "extend.json"), slope, "t_"))
     return row
+
+
+def _extend(ext, slope: float, pre: str) -> dict:
+    """extend's slope (90 % interval against the truth), RMSE over the noise floor, piles; keys pre-fixed."""
+    if not ext:
+        return {}
+    f = ext["fit"][KEY]
+    lo, hi = f["interval"]
+    out = dict(
+        est=f["value"], lo=lo, hi=hi, covers=bool(lo <= slope <= hi),
+        width=hi / lo if lo > 0 else math.inf, ratio=ext["rmse_after"] / ext["noise_floor"],
+        ext_piles=ext["n_new_runs"], converged=ext["converged"],
+        loo=(ext["loo_rmse_before"], ext["loo_rmse_after"]),
+    )  # fmt: skip
+    return {pre + k: v for k, v in out.items()}
 
 
 def _first(top: dict) -> bool:
