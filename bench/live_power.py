@@ -132,19 +132,25 @@ def main():
             )
     out += ["", "| world | slope /degC | repeats | sintering first at Holm p < 0.01 (slope 0: a size) | "
             "the same, doubtful photos dropped | the same, + the traditional angle | "
-            "extend covers | hi/lo <= 3 | RMSE <= 1.15 x floor | extend piles <= 100 |",
-            "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+            "extend covers | hi/lo <= 3 | RMSE <= 1.15 x floor | extend piles <= 100 | "
+            "+ traditional angle: extend covers | hi/lo <= 3 | RMSE <= 1.15 x floor | piles <= 100 |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for w, sl in sorted({(r["world"], r["slope"]) for r in rows}):
         rs = [r for r in rows if r["world"] == w and r["slope"] == sl]
         for r in rs:
-            if "width" in r:
-                r.update(narrow=r["width"] <= 3, near_floor=r["ratio"] <= 1.15, cheap=r["ext_piles"] <= 100)
+            for pre in ("", "t_"):
+                if pre + "width" in r:
+                    r[pre + "narrow"] = r[pre + "width"] <= 3
+                    r[pre + "near_floor"] = r[pre + "ratio"] <= 1.15
+                    r[pre + "cheap"] = r[pre + "ext_piles"] <= 100
         out.append(
             f"| {w} | {sl:g} | {len(rs)} | {_rate(rs, 'first')} | {_rate(rs, 'drop_first')} | "
             f"{_rate(rs, 't_first')} | "
             f"{_rate(rs, 'covers')} | "
             f"{_rate(rs, 'narrow')} | "
-            f"{_rate(rs, 'near_floor')} | {_rate(rs, 'cheap')} |"
+            f"{_rate(rs, 'near_floor')} | {_rate(rs, 'cheap')} | "
+            f"{_rate(rs, 't_covers')} | {_rate(rs, 't_narrow')} | {_rate(rs, 't_near_floor')} | "
+            f"{_rate(rs, 't_cheap')} |"
         )
     Path(a.out).write_text("\n".join(out) + "\n")
     print("\n".join(out))

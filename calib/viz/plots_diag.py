@@ -89,19 +89,31 @@ def diagnosis_plot(result, path) -> Path:
 
 
 def extend_plot(result, path) -> Path:
+    """RMSE before and after the effect, all rows and leave-one-condition-out, one panel per observable
+    (each in its own unit, with its 1.5 x noise floor line)."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(5, 3.6))
+    sb, sa = result.summary_before or {}, result.summary_after or {}
+    lb, la = result.loo_rmse_before_by_observable or {}, result.loo_rmse_after_by_observable or {}
+    obs = [o for o in sb if o in sa] or [result.observable]
+    fig, axes = plt.subplots(1, len(obs), figsize=(5 * len(obs), 3.6), squeeze=False)
     labels = ["all rows", "leave-one-condition-out"]
-    b = [result.rmse_before, result.loo_rmse_before]
-    a = [result.rmse_after, result.loo_rmse_after]
     x = np.arange(2)
-    ax.bar(x - 0.2, b, 0.4, label="before")
-    ax.bar(x + 0.2, a, 0.4, label=f"with {result.effect}")
-    if result.target_rmse is not None and np.isfinite(result.target_rmse):
-        ax.axhline(result.target_rmse, color="k", ls="--", lw=1, label="1.5 x noise floor")
-    ax.set_xticks(x, labels)
-    ax.set_ylabel(f"RMSE of {result.observable}")
-    ax.legend()
+    for ax, o in zip(axes[0], obs):
+        if o in sb:
+            b = [sb[o].get("rmse", np.nan), lb.get(o, np.nan)]
+            a = [sa[o].get("rmse", np.nan), la.get(o, np.nan)]
+            target = sb[o].get("target_rmse")
+        else:  # an older result: the first observable only
+            b, a = [result.rmse_before, result.loo_rmse_before], [result.rmse_after, result.loo_rmse_after]
+            target = result.target_rmse
+        b, a = [np.nan if v is None else v for v in b], [np.nan if v is None else v for v in a]
+        ax.bar(x - 0.2, b, 0.4, label="before")
+        ax.bar(x + 0.2, a, 0.4, label=f"with {result.effect}")
+        if target is not None and np.isfinite(target):
+            ax.axhline(target, color="k", ls="--", lw=1, label="1.5 x noise floor")
+        ax.set_xticks(x, labels)
+        ax.set_ylabel(f"RMSE of {o}")
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

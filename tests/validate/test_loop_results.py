@@ -160,3 +160,18 @@ def test_given_best_of_a_candidate_the_base_can_take_over_is_not_called_unneeded
     assert f"given {best}: membrane_adhesion p_holm 0.0003 (cannot tell it from the base)" in text
     assert f"given {best}: clumps p_holm 0.6000 (not needed)" in text
     assert f"given {best}: polydisperse p_holm 0.0010 (still needed)" in text
+
+
+def test_extend_plot_has_a_panel_per_observable(tmp_path):
+    """rmse_fall.png shows every measured observable's fall, each in its own unit (it showed the first
+    only: with the traditional angle beside the flank angle, the fall was in the panel not drawn)."""
+    import cv2
+
+    from calib.viz.plots_diag import extend_plot
+
+    ext = ExtendResult.load(FILES[3][1])
+    assert list(ext.summary_before) == ["angle_deg", "height_mm"]
+    two = cv2.imread(str(extend_plot(ext, tmp_path / "two.png")))
+    ext.summary_before = {"angle_deg": ext.summary_before["angle_deg"]}
+    one = cv2.imread(str(extend_plot(ext, tmp_path / "one.png")))
+    assert two.shape[0] == one.shape[0] and two.shape[1] > 1.8 * one.shape[1]
