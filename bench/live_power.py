@@ -24,7 +24,8 @@ def one(d: Path) -> dict | None:
         return None
     slope = float(m.group(1))
     rc = dict(re.findall(r"(\w+) rc (\d+)", steps))
-    row = {"world": m.group(2), "seed": int(m.group(3)), "wall_s": int(m.group(4)), "slope": slope,
+    wall = sum(int(t) for t in re.findall(r" total (\d+) s", steps))  # every invocation's steps
+    row = {"world": m.group(2), "seed": int(m.group(3)), "wall_s": wall, "slope": slope,
            "rc": ",".join(f"{k} {v}" for k, v in rc.items() if v != "0") or "all 0"}  # fmt: skip
     res = d / "model" / "results"
     cal = _json(res / "calibrate-measurements" / "m" / "fit.json")

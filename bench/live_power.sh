@@ -42,7 +42,7 @@ for SEED in "$@"; do
       calibrate) $S calibrate --study model --measurements m.csv --free X0 --jobs "$J" ;;
       diagnose) $S diagnose --study model --measurements m.csv --jobs "$J" ;;
       extend) $S extend --study model --add sintering --measurements m.csv --jobs "$J" ;;
-      t_calibrate) sed '1s/$/,angle_traditional_deg/; 2,$s/$/,/' m.csv > m_t.csv &&
+      t_calibrate) sed 's/\r$//; 1s/$/,angle_traditional_deg/; 2,$s/$/,/' m.csv > m_t.csv &&
                rm -rf model_t && $S init model_t --preset tiny >/dev/null && mkdir -p model_t/runs &&
                { [ ! -d model/runs ] || cp -a model/runs/. model_t/runs/; } &&
                $S calibrate --study model_t --measurements m_t.csv --free X0 --jobs "$J" ;;
