@@ -104,11 +104,7 @@ def synth(
     replicates (0: the first block; another value gives an independent set of piles, for repeats of a
     whole measurement set).
     """
-    extra = [o for o in observables if o != "angle_deg"]
-    for o in extra:
-        if o not in EXTRA_OBSERVABLES and o not in PHOTO_OBSERVABLES:
-            known = ", ".join(["angle_deg", *EXTRA_OBSERVABLES, *PHOTO_OBSERVABLES])
-            raise UserError(f"--observables {o}: unknown (known: {known})")
+    extra = _extra_observables(observables)
 
     out = Path(out)
     img_dir = out.parent / (out.stem + "_images")
@@ -183,6 +179,16 @@ def synth(
         "pile_sd_deg": sds,
         "failed": [p for p in prov if "note" in p],
     }
+
+
+def _extra_observables(observables) -> list[str]:
+    """The observables beside angle_deg, each checked to be one synth can write."""
+    extra = [o for o in observables if o != "angle_deg"]
+    for o in extra:
+        if o not in EXTRA_OBSERVABLES and o not in PHOTO_OBSERVABLES:
+            known = ", ".join(["angle_deg", *EXTRA_OBSERVABLES, *PHOTO_OBSERVABLES])
+            raise UserError(f"--observables {o}: unknown (known: {known})")
+    return extra
 
 
 def _photograph(res, row: dict, rec: dict, rng, img_dir: Path, extra: list, noise_deg: float, factor: float):
