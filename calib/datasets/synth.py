@@ -75,9 +75,9 @@ def photo_like(
 
 # observables synth can add beside the photographed angle, with their relative reading noise
 EXTRA_OBSERVABLES = {"height_mm": 0.01, "mass_g": 0.005, "bulk_density_kg_m3": 0.02, "discharge_s": 0.02}
-# ... and those read from the same photograph (as the measurements loader reads them), with the angle's
-# reading noise
-PHOTO_OBSERVABLES = ("angle_traditional_deg",)
+# ... and those read from the same photograph, as the measurements loader reads them (M.FROM_PHOTO), with
+# the angle's reading noise
+PHOTO_OBSERVABLES = tuple(M.FROM_PHOTO)
 DEFAULT_OBSERVABLES = ("angle_deg", "height_mm")
 
 
@@ -214,7 +214,7 @@ def _photograph(res, row: dict, rec: dict, rng, img_dir: Path, extra: list, nois
         rec["image_angle_deg"] = float(m.mean_deg)
         for o in extra:
             if o in PHOTO_OBSERVABLES:
-                v = getattr(m, o.removeprefix("angle_"))
+                v = M.from_photo_value(m, o)
                 if math.isfinite(v):
                     row[o] = float(v + rng.normal(0, noise_deg)) if noise_deg > 0 else float(v)
                     rec[f"image_{o}"] = float(v)

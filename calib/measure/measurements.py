@@ -46,7 +46,9 @@ RESERVED = (
     | {f"sd_{k}" for k in OBSERVABLES}
 )
 FLANK_ANGLES = ("angle_deg", "angle_left_deg", "angle_right_deg")  # their SD is `sd_deg`
-FROM_PHOTO = ("angle_traditional_deg",)  # measured from a row's image where its column is present, blank
+# measured from a row's image where its column is present and blank: column -> repose.PileAngles field
+FROM_PHOTO = {"angle_traditional_deg": "traditional_deg"}
+ANGLES = tuple(c for c, (_, kind) in OBSERVABLES.items() if kind == "angle")  # each must lie in (0, 90)
 DEFAULT_REL_SD = 0.05  # relative SD assumed for non-angle observables without an sd_ column
 # What to do with a row whose photograph the image method doubts (repose.doubt_reasons): keep it as it
 # is (default, with a warning naming it), down-weight it (its angle SDs times DOUBT_SD_FACTOR, a weight
@@ -160,7 +162,7 @@ def _observations(rec: dict, where: str) -> tuple[dict, dict]:
             if v <= 0:
                 raise UserError(f"{where} {key}: must be positive")
             sd[c] = v
-    for c in (*FLANK_ANGLES, "angle_traditional_deg"):
+    for c in ANGLES:
         if c in obs and not 0 < obs[c] < 90:
             raise UserError(f"{where} {c}: {obs[c]:g} is not an angle in (0, 90) degrees")
     return obs, sd
@@ -271,14 +273,15 @@ def _measure_row_image(row: Row, folder: Path, where: str, from_photo: list | tu
     row.image_warnings = list(res.warnings)
     row.doubtful = res.doubtful
     for c in from_photo:
-        v = getattr(res, c.removeprefix("angle_"), None)
-        if c not in row.obs:
-            if v is None or not math.isfinite(v):
-                raise UserError(
-                    f"{where} {c}: blank, and the image {row.image} does not give it; "
-                    "fill it in or drop the column"
-                )
-            row.obs[c] = float(v)
+        if c in row.obs:
+            continue
+        v = from_photo_value(res, c)
+        if not math.isfinite(v):
+            raise UserError(
+                f"{where} {c}: blank, and the image {row.image} does not give it; "
+                "fill it in or drop the column"
+            )
+        row.obs[c] = v
     if "angle_deg" in row.obs:  # a given angle wins; the image is then only checked to be measurable
         return
     row.obs["angle_deg"] = float(res.mean_deg)
@@ -286,6 +289,12 @@ def _measure_row_image(row: Row, folder: Path, where: str, from_photo: list | tu
         row.obs.setdefault("angle_left_deg", float(res.left_deg))
     if res.right_deg is not None and math.isfinite(res.right_deg):
         row.obs.setdefault("angle_right_deg", float(res.right_deg))
+
+
+def from_photo_value(res, column: str) -> float:
+    """The FROM_PHOTO `column`'s value in one measured photo (repose.PileAngles), NaN where it gives none."""
+    v = getattr(res, FROM_PHOTO[column], None)
+    return float(v) if v is not None and math.isfinite(v) else math.nan
 
 
 def default_sd(column: str, value: float, study=None) -> float:
