@@ -639,11 +639,16 @@ def mean_signature_cov(parts: dict) -> np.ndarray:
 def restore_pd(W: np.ndarray) -> np.ndarray:
     """W = V + a^2 S_s (V positive definite, S_s semi-definite) as it is in exact arithmetic: where a^2 S_s
     is so large that a rank-deficient S_s swamps V in rounding, V's share is restored on the diagonal."""
+    return _pd_factor(W)[0]
+
+
+def _pd_factor(W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(restore_pd(W), its lower Cholesky factor): the factorisation that tests W is the one used."""
     try:
-        np.linalg.cholesky(W)
-        return W
+        return W, np.linalg.cholesky(W)
     except np.linalg.LinAlgError:
-        return W + 1e-12 * float(np.max(np.abs(np.diag(W)))) * np.eye(len(W))
+        W = W + 1e-12 * float(np.max(np.abs(np.diag(W)))) * np.eye(len(W))
+        return W, np.linalg.cholesky(W)
 
 
 def strength_interval(
@@ -692,21 +697,20 @@ def strength_interval(
     dof2 = dof + nu
 
     def Q(a):
-        W = restore_pd(Vf + a * a * Ssf)
+        _, L = _pd_factor(Vf + a * a * Ssf)
         r = dm - a * sm
-        Wr = np.linalg.solve(W, r)
+        Wr = linalg.cho_solve((L, True), r)
         q = float(r @ Wr)
         if k:
-            H = Jm.T @ np.linalg.solve(W, Jm)
+            H = Jm.T @ linalg.cho_solve((L, True), Jm)
             g = Jm.T @ Wr
             q -= float(g @ np.linalg.lstsq(H, g, rcond=None)[0])
         return q
 
     def F(a):
-        W = restore_pd(Vf + a * a * Ssf)
+        _, L = _pd_factor(Vf + a * a * Ssf)
         r = dm - a * sm
-        L = np.linalg.cholesky(W)
-        st = sm + a * (Ssf @ np.linalg.solve(W, r))
+        st = sm + a * (Ssf @ linalg.cho_solve((L, True), r))
         z = linalg.solve_triangular(L, r, lower=True)
         X = linalg.solve_triangular(L, Jm, lower=True) if k else np.zeros((N, 0))
         x = linalg.solve_triangular(L, st, lower=True)
