@@ -340,8 +340,9 @@ def _band_edge(fg: np.ndarray) -> tuple[int | None, tuple | None]:
     return None, None
 
 
-def _band(fg: np.ndarray) -> tuple[int | None, tuple | None]:
-    """Top row and (left, right) ends of a band of constant width at the bottom of the foreground."""
+def _band(fg: np.ndarray) -> tuple[int | None, tuple | None, int | None]:
+    """Top row and (left, right) ends of a band of constant width at the bottom of the foreground, and the
+    top of its run of constant extents before the walk up its blurred corners."""
     any_r = fg.any(axis=1)
     rows = np.flatnonzero(any_r)
     if rows.size < 5:
@@ -371,13 +372,80 @@ def _band(fg: np.ndarray) -> tuple[int | None, tuple | None]:
     if r_bot - r + 1 >= min_rows and ref_r - ref_l > 20:
         # blur rounds the band's top corners, which ends the run of constant extents a row or two early:
         # go on up while both corners (4 px in) are still foreground, at most 4 rows
+        run_top = int(r)
         cl, cr = int(ref_l) + 4, int(ref_r) - 4
         k = 0
         while k < 4 and r > 0 and fg[r - 1, cl] and fg[r - 1, cr]:
             r -= 1
             k += 1
-        return int(r), (float(ref_l), float(ref_r))
-    return None, None
+        return int(r), (float(ref_l), float(ref_r)), run_top
+    return None, None, None
+
+
+def _half_level_top(d: np.ndarray, top: int, ends: tuple, run_top: int) -> int:
+    """The band's top where its exposed part crosses half-way from the background to its own level,
+    as the pile's outline is cut at half its contrast: the foreground threshold (0.15 x the image's
+    contrast) reaches a row or two above a blurred edge, and the pile's height lost them. Where fewer
+    than 4 columns of the band's top show beside the pile, the walk up the corners (top) went into the
+    pile, so the run's top (run_top) is refined instead: see _overhang_row."""
+    H = d.shape[0]
+    if top - 4 < 0 or top + 8 > H:
+        return top
+    span = slice(int(round(ends[0])) + 3, int(round(ends[1])) - 2)
+    level = float(np.median(d[top + 4 : top + 8, span]))  # the band's own level, under its top
+    if abs(level) < 1e-6:
+        return top
+    s = d[:, span] * math.copysign(1.0, level)
+    half = 0.5 * abs(level)
+    # exposed: background over the band (neither pile polarity), the band itself 3 rows down
+    exposed = (np.abs(s[top - 3]) < 0.35 * half) & (np.abs(s[top - 4]) < 0.35 * half) & (s[top + 3] >= half)
+    if np.count_nonzero(exposed) < 4:
+        return _overhang_row(d, run_top, ends)
+    prof = np.median(s[top - 1 : top + 4][:, exposed], axis=1)
+    mid = 0.5 * (abs(level) + float(np.median(s[top - 4, exposed])))
+    above = np.flatnonzero(prof >= mid)
+    return top - 1 + int(above[0]) if above.size else top
+
+
+def _overhang_row(d: np.ndarray, top: int, ends: tuple) -> int:
+    """Where grains overhang the platform's rim and hide its top corners: the lowest row whose half-level
+    outline is wider than the band's straight sides (by over 0.5 px, sub-pixel). Overhanging grains rest
+    on the rim, so that row is the platform's top. `top` where nothing overhangs or the sides cannot be
+    read. Rows are read over the band's span and a tenth of it each side."""
+    H, W = d.shape
+    m = int(0.1 * (ends[1] - ends[0]))
+    a, b = max(int(ends[0]) - m, 0), min(int(ends[1]) + m + 1, W)
+    sides = {r: _half_sides(d[r, a:b]) for r in range(max(top - 5, 0), min(top + 11, H))}
+    deep = [v for r, v in sides.items() if r >= top + 4 and v is not None]
+    if len(deep) < 3:
+        return top
+    ref_l, ref_r = np.median(np.array(deep), axis=0)
+    k = min(top + 3, H - 1)
+    while (
+        sides.get(k - 1) is not None
+        and abs(sides[k - 1][0] - ref_l) <= 0.5
+        and abs(sides[k - 1][1] - ref_r) <= 0.5
+    ):
+        k -= 1
+    above = sides.get(k - 1)
+    if above is None or not (above[0] < ref_l - 0.5 or above[1] > ref_r + 0.5):
+        return top
+    return k - 1 if k - 1 >= top - 4 else top
+
+
+def _half_sides(row: np.ndarray) -> tuple[float, float] | None:
+    """Sub-pixel columns where a row first and last crosses half its level (the median of its middle
+    half); None for a row without one clear run of foreground."""
+    n = row.size
+    level = float(np.median(row[n // 4 : 3 * n // 4]))
+    if abs(level) < 1e-6:
+        return None
+    s = row * math.copysign(1.0, level) - 0.5 * abs(level)
+    inside = np.flatnonzero(s >= 0)
+    if inside.size < 30 or inside[0] == 0 or inside[-1] == n - 1:
+        return None
+    a, b = int(inside[0]), int(inside[-1])
+    return float(a - s[a] / (s[a] - s[a - 1])), float(b + s[b] / (s[b] - s[b + 1]))
 
 
 def _edge_row(d: np.ndarray, hi: float, top: int, bottom: int) -> tuple[int | None, tuple | None]:
@@ -628,10 +696,11 @@ def _analyse(gray: np.ndarray, platform_row: int | None, full_warp: bool) -> Sce
     ends = None
     if platform_row is None:
         top, ends = _band_edge(fg)
+        run_top = top
         if top is None:
-            top, ends = _band(fg)
+            top, ends, run_top = _band(fg)
         if top is not None:
-            sc.platform_found, platform_row = True, top
+            sc.platform_found, platform_row = True, _half_level_top(d, top, ends, run_top)
             sc.platform_ends_px = ends
     # pile polarity and contrast: the foreground above the platform (or all of it)
     lim = platform_row if platform_row is not None else H

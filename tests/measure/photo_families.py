@@ -9,7 +9,8 @@ Two families drawn from scratch, used by tests/measure/test_photo_families.py an
   outline made of discs of one grain radius placed along it (a grain-scale rough outline), rendered by
   exact disc coverage in numpy; sometimes a band, sometimes the pile on a dark shelf reaching the bottom
   border; light gradients, tilts 0 to 10 deg.
-Each returns (uint8 grey image, truth dict with left_deg, right_deg, tilt_deg, level, toe_to_frame).
+Each returns (uint8 grey image, truth dict with left_deg, right_deg, tilt_deg, level, toe_to_frame,
+platform_row).
 The truth angles are the drawn flank slopes against the platform: a rotation of the camera keeps them.
 """
 
@@ -136,6 +137,7 @@ def polygon_photo(seed: int = 0, *, tilt_deg: float | None = None, size=(1200, 8
         straight_in_frame=straight,
         dark=bool(dark),
         height_px=float(apex_h),
+        platform_row=base - pad,  # the first band row of a level (tilt 0) photo
     )
 
 
@@ -201,4 +203,5 @@ def grain_photo(seed: int = 0, *, tilt_deg: float | None = None, size=(1200, 800
         platform=str(kind),
         grain_r_px=float(r),
         height_px=float(apex_h),
+        platform_row=base - pad,  # the first platform row of a level (tilt 0) photo
     )

@@ -8,25 +8,16 @@ import math
 import cv2
 import numpy as np
 import pytest
+from grain_cones import grain_cone
 
 from calib.datasets import synth as SY
 from calib.errors import UserError
 from calib.measure import measurements as M
 from calib.measure import repose
-from calib.measure.observables import Grains, silhouette
+from calib.measure.observables import silhouette
 from calib.model.presets import init_study
 from calib.model.study import load
 from calib.sim.runner import RunResult
-
-
-def _cone(rng, height: float, radius: float = 0.021, r_grain: float = 0.00165) -> Grains:
-    """Grains packed under a cone of the given height on a platform of `radius` (m)."""
-    n = 4000
-    x, y = rng.uniform(-radius, radius, (2, n))
-    z = rng.uniform(0, height, n)
-    keep = z + r_grain <= height * (1 - np.hypot(x, y) / radius)
-    xyz = np.stack([x[keep], y[keep], z[keep] + r_grain], axis=1)
-    return Grains(xyz, np.full(len(xyz), r_grain), np.ones(len(xyz), int))
 
 
 def _fake_batch(tmp_path, heights):
@@ -38,7 +29,7 @@ def _fake_batch(tmp_path, heights):
     def batch(specs, runs_dir, **kw):
         out = []
         for i, sp in enumerate(specs):
-            img, mm_per_px, row0 = silhouette(_cone(rng, heights[i]), 0.021, 0.003)
+            img, mm_per_px, row0 = silhouette(grain_cone(rng, heights[i]), 0.021, 0.003)
             d = tmp_path / "runs" / f"r{i}"
             d.mkdir(parents=True)
             cv2.imwrite(str(d / "silhouette.png"), img)
