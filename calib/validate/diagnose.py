@@ -887,7 +887,9 @@ def diagnose_conditions(
     pats = _pattern_tests(fit, patterns, X_after, A_after, best)
     decide = would_decide(cd, J_new, candidates, rows, pats, alpha, spec_groups)
     cannot.extend(x["sentence"] for x in decide)
-    unexplained = _verdicts(rows, best, gof1, pats, decide, alpha)
+    unexplained = _verdicts(
+        rows, best, gof1, pats, decide, alpha, stated=cd.cov_source.startswith("stated SDs")
+    )
     # a significant pattern no significant candidate covers, whether or not the overall fit test fails
     # (a pattern is a sharper test than the overall one): shown on its own, not only inside unexplained
     pat_unexp = [
@@ -1157,8 +1159,11 @@ def _pattern_tests(fit: _Fit, patterns, X_after, A_after, best) -> list:
     return pats
 
 
-def _verdicts(rows, best, gof1: dict, pats: list, decide: list, alpha: float) -> list:
-    """Each candidate's verdict (into rows); where the model still fails and nothing explains it."""
+def _verdicts(rows, best, gof1: dict, pats: list, decide: list, alpha: float, stated: bool = False) -> list:
+    """Each candidate's verdict (into rows); where the model still fails and nothing explains it.
+
+    stated: the measurement scatter is the stated SDs (no replicate piles to check them): a failing fit
+    is then a misfit or SDs stated too small, and one pile per condition cannot tell which."""
     fails = bool(np.isfinite(gof1["p_value"]) and gof1["p_value"] < alpha)
     where = [c["condition"] for c in gof1["conditions"] if c["fails"]]
     if fails and not where:  # no single condition fails alone: name the largest shares of the misfit
@@ -1177,12 +1182,20 @@ def _verdicts(rows, best, gof1: dict, pats: list, decide: list, alpha: float) ->
     if not fails:
         return []
     readers = sorted({x["effect"] for x in decide})
+    what = (
+        "the model still fails here and no catalogued effect explains it"
+        if not readers
+        else f"the model still fails here; {', '.join(readers)} read(s) the column of its pattern "
+        "but cannot be confirmed with these piles (would_decide says what would)"
+    )
+    if stated:
+        what += (
+            f" - or the stated SDs are too small: the misfit is F = {gof1['F']:.3g} times the scatter they "
+            "and the model's piles allow, and without replicate measured piles the two cannot be told apart"
+        )
     return [
         {
-            "what": "the model still fails here and no catalogued effect explains it"
-            if not readers
-            else f"the model still fails here; {', '.join(readers)} read(s) the column of its pattern "
-            "but cannot be confirmed with these piles (would_decide says what would)",
+            "what": what,
             "after": best["name"] if best else "base refit",
             "p_value": gof1["p_value"],
             "F": gof1["F"],

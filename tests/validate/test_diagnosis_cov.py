@@ -190,3 +190,14 @@ def test_a_significant_pattern_is_reported_when_the_overall_fit_passes():
     assert res["base"]["gof"]["p_value"] > 0.01 and res["unexplained"] == []
     assert [p["column"] for p in res["patterns_unexplained"]] == ["humidity_pct"]
     assert res["patterns_unexplained"][0]["p_holm"] < 0.01
+
+
+def test_a_failing_fit_on_stated_sds_says_it_may_be_the_sds():
+    """One pile per condition: the scatter is the stated SDs, which nothing checks. A failing fit is then a
+    misfit or SDs stated too small, and the result says both; with replicate piles it says misfit only."""
+    for n, stated in ((1, True), (3, False)):
+        cd, _, pats = _set(np.random.default_rng(3), C=6, n=n, sd=1.0, sd_dem=1.0, K=4, trend=0.6)
+        res = D.diagnose_conditions(cd, {}, patterns=pats, bootstrap=200)
+        assert cd.cov_source.startswith("stated SDs") == stated
+        assert res["base"]["gof"]["p_value"] < 0.01 and len(res["unexplained"]) == 1
+        assert ("the stated SDs are too small" in res["unexplained"][0]["what"]) == stated
