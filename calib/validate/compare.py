@@ -146,12 +146,11 @@ def summarise(study, meas, observables, ev, vals, eff, pred=None) -> CompareResu
             "mean_abs_z": float(np.mean(np.abs(z))) if m.any() else math.nan,
             "dem_sd": float(ev["dem_sd"][j]),
             "replicates": int(ev["K"]),
-            "target_rmse": float(
-                1.5 * np.sqrt(np.nanmean(ev["sd"][m, j] ** 2) + ev["dem_sd"][j] ** 2 / ev["K"])
-            )
+            "noise_floor": float(np.sqrt(np.nanmean(ev["sd"][m, j] ** 2) + ev["dem_sd"][j] ** 2 / ev["K"]))
             if m.any()
             else math.nan,
         }
+        summary[col]["target_rmse"] = 1.5 * summary[col]["noise_floor"]
     per_exp = {}
     for i, r in enumerate(meas.rows):
         d = per_exp.setdefault(r.experiment, {"rows": 0, "z2": 0.0, "n": 0})

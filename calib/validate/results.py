@@ -555,6 +555,14 @@ class ExtendResult(LoopResult):
             f"{self.observable} RMSE {self.rmse_before:.2f} -> {self.rmse_after:.2f}; "
             f"target <= {fmt(self.target_rmse)}"
         )
+        for ob, a in self.summary_after.items():
+            floor = a.get("noise_floor")
+            if ob != self.observable and ob in self.summary_before and floor:
+                before = self.summary_before[ob]["rmse"]
+                s.line(
+                    f"{ob} RMSE {before:.2f} -> {a['rmse']:.2f} ({a['rmse'] / floor:.2f}x its noise floor "
+                    f"{floor:.2f}); target <= {fmt(a['target_rmse'])}"
+                )
         for ob in self.loo_rmse_after_by_observable:
             s.line(
                 f"  leave-one-condition-out RMSE {ob}: {self.loo_rmse_before_by_observable[ob]:.3g} -> "

@@ -175,3 +175,18 @@ def test_extend_plot_has_a_panel_per_observable(tmp_path):
     ext.summary_before = {"angle_deg": ext.summary_before["angle_deg"]}
     one = cv2.imread(str(extend_plot(ext, tmp_path / "one.png")))
     assert two.shape[0] == one.shape[0] and two.shape[1] > 1.8 * one.shape[1]
+
+
+def test_extend_text_gives_every_observables_rmse_against_its_noise_floor():
+    """The headline observable's RMSE line, then each other observable's, with its noise floor (compare's
+    sqrt(sd^2 + dem_sd^2 / K)); a file written before the floor was recorded shows the headline only."""
+    d = json.loads(FILES[3][1].read_text())
+    old = ExtendResult.from_json(d).summary().as_text()
+    assert "angle_deg RMSE" in old and "height_mm RMSE" not in old
+    for when in ("summary_before", "summary_after"):
+        for v in d[when].values():
+            v["noise_floor"] = v["target_rmse"] / 1.5
+    text = ExtendResult.from_json(d).summary().as_text()
+    after = d["summary_after"]["height_mm"]
+    line = [ln for ln in text.splitlines() if ln.startswith("height_mm RMSE")]
+    assert line and f"({after['rmse'] / after['noise_floor']:.2f}x its noise floor" in line[0], text
