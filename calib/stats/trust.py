@@ -153,7 +153,8 @@ def solve(
         rec["action"] = "shrunk: " + ("lack of fit" if not lof_ok else "verification outside its band")
         rec["piles"] = pb.piles() - piles0
         rounds.append(rec)
-    interior, reasons = _reasons(pb, fit, sur, ver, at_limit, verify, alpha)
+    widened = any(r["action"].startswith("widened") for r in rounds)
+    interior, reasons = _reasons(pb, fit, sur, ver, at_limit, verify, alpha, widened)
     last = rounds[-1]["action"]
     converged = interior and not reasons and last == "converged"
     if not converged and not reasons:
@@ -269,8 +270,9 @@ def _edges(fit, lo, hi, llo, lhi):
     return edge_hi, (lim_lo | lim_hi).tolist(), (edge_lo & ~lim_lo) | (edge_hi & ~lim_hi)
 
 
-def _reasons(pb: Problem, fit, sur, ver, at_limit, verify, alpha) -> tuple[bool, list[str]]:
-    """(optimum interior, why the last round is not a calibration): bound, lack of fit, verification."""
+def _reasons(pb: Problem, fit, sur, ver, at_limit, verify, alpha, widened: bool) -> tuple[bool, list[str]]:
+    """(optimum interior, why the last round is not a calibration): bound, lack of fit, verification.
+    widened: whether a round widened the box for an unresolved parameter (the reason says so)."""
     reasons: list[str] = []
     interior = not any(b and not lim for b, lim in zip(fit["at_bound"], at_limit))
     if not interior:
@@ -293,8 +295,13 @@ def _reasons(pb: Problem, fit, sur, ver, at_limit, verify, alpha) -> tuple[bool,
         why = (
             f"{fit['n']} measured mean(s) for {len(pb.names)} free parameters, so the fit is a level set"
             if fit["n"] < len(pb.names)
-            else "the surrogate's slopes vanish at the optimum, even over a widened box (the measured means "
-            "lie beyond what the model reaches there)"
+            else "the surrogate's slopes vanish at the optimum (the measured means lie beyond what the model "
+            "reaches there)"
+            + (
+                ", even over a widened box"
+                if widened
+                else "; no round was left to widen the box (--max-rounds)"
+            )
         )
         reasons.append(f"not identified: {why}; {', '.join(lost)} range over it (its interval is that range)")
     return interior, reasons

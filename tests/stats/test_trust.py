@@ -166,3 +166,7 @@ def test_an_optimum_where_the_surrogate_turns_widens_the_box_once():
     w1 = r["rounds"][i + 1]["box_high"][0] - r["rounds"][i + 1]["box_low"][0]
     assert w1 > 1.5 * w0  # the next round's box is wider
     assert r["converged"] is False and any("not identified" in s for s in r["reasons"])
+    assert any("even over a widened box" in s for s in r["reasons"]), r["reasons"]
+    one = trust.solve(_u_problem(np.random.default_rng(8), 1.0e5), max_rounds=2)  # no round to widen in
+    assert not any(rr["action"].startswith("widened") for rr in one["rounds"])
+    assert any("no round was left to widen the box" in s for s in one["reasons"]), one["reasons"]
