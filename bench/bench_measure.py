@@ -151,6 +151,23 @@ def main():
         "",
         "## Changes",
         "",
+        "- 2026-12-21 (platform row): the platform's top where the band's exposed top crosses half-way to"
+        " its own level, or, where grains overhang the rim, the lowest row wider than the band's straight"
+        ' sides (docs/diagnosis.md, "The camera route\'s bias, and its fix"): DEM pile render MAE 2.568 ->'
+        " 2.625 deg (worst 4.65 unchanged; its truth is a line fit, shown, not a goal), analytic frustum "
+        "0.108 -> 0.102, clutter frustum 0.324 -> 0.291 (worst 0.89 -> 0.87), every other family within "
+        "0.003; cones together 0.059 unchanged, worst 0.33 -> 0.31. Time per image 32.9 ms median on a "
+        "lightly loaded machine (the 111.8 ms before was taken at load 15).",
+        "- 2026-12-20 (issue 29, photos): levelling reads the grey-level edges as well as the mask's "
+        "(within +-10 deg, was +-5), the platform may be the top edge of a band merged with the pile, a "
+        "foot that only runs out of the frame is measured. Analytic cone MAE 0.079 -> 0.056 deg (worst "
+        "0.34 -> 0.27), frustum 0.141 -> 0.108 (0.51 -> 0.25), irregular 0.131 -> 0.128 (worst 0.45 -> "
+        "0.53), clutter cone 0.058 -> 0.059, clutter frustum 0.308 -> 0.324 (worst 0.89 unchanged), grain"
+        " render 0.072 -> 0.076 (0.29 -> 0.28), DEM pile render 2.569 -> 2.568; cones together 0.072 -> "
+        "0.059 (worst 0.34 -> 0.33). The time per image above (111.8 ms median) was taken at load 15 on 2"
+        " cores and is not comparable; measured beside it, interleaved with main on 8 analytic photos "
+        "(CPU time, min of 5): 19.2 / 14.0 ms main, 20.4 / 20.3 ms this change (the extra Canny on the "
+        "grey levels). New photo families with tilts to 10 deg: bench/photos.md.",
         "- 2026-12-18 (session 7): re-run after d60_s15485863 was re-recorded on the fixed deck (#11; all 9 "
         "large piles now): DEM pile render MAE 2.485 -> 2.569 deg, worst 4.65 unchanged, within 1 deg "
         "11 -> 6 %, line fit MAE 0.345 -> 0.186, line worst 2.14 -> 0.81, max tilt 2.7 -> 2.9 deg; every "

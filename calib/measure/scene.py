@@ -386,8 +386,7 @@ def _half_level_top(d: np.ndarray, top: int, ends: tuple, run_top: int) -> int:
     """The band's top where its exposed part crosses half-way from the background to its own level,
     as the pile's outline is cut at half its contrast: the foreground threshold (0.15 x the image's
     contrast) reaches a row or two above a blurred edge, and the pile's height lost them. Where fewer
-    than 4 columns of the band's top show beside the pile, the walk up the corners (top) went into the
-    pile, so the run's top (run_top) is refined instead: see _overhang_row."""
+    than 4 columns of the band's top show beside the pile, see _overhang_row."""
     H = d.shape[0]
     if top - 4 < 0 or top + 8 > H:
         return top
@@ -400,27 +399,35 @@ def _half_level_top(d: np.ndarray, top: int, ends: tuple, run_top: int) -> int:
     # exposed: background over the band (neither pile polarity), the band itself 3 rows down
     exposed = (np.abs(s[top - 3]) < 0.35 * half) & (np.abs(s[top - 4]) < 0.35 * half) & (s[top + 3] >= half)
     if np.count_nonzero(exposed) < 4:
-        return _overhang_row(d, run_top, ends)
+        return _overhang_row(d, top, run_top, ends)
     prof = np.median(s[top - 1 : top + 4][:, exposed], axis=1)
     mid = 0.5 * (abs(level) + float(np.median(s[top - 4, exposed])))
     above = np.flatnonzero(prof >= mid)
     return top - 1 + int(above[0]) if above.size else top
 
 
-def _overhang_row(d: np.ndarray, top: int, ends: tuple) -> int:
+def _overhang_row(d: np.ndarray, top: int, run_top: int, ends: tuple) -> int:
     """Where grains overhang the platform's rim and hide its top corners: the lowest row whose half-level
     outline is wider than the band's straight sides (by over 0.5 px, sub-pixel). Overhanging grains rest
-    on the rim, so that row is the platform's top. `top` where nothing overhangs or the sides cannot be
-    read. Rows are read over the band's span and a tenth of it each side."""
+    on the rim, so that row is the platform's top. Read from the band's run of straight sides (run_top
+    down). Where nothing overhangs, the run's top: a pile of the band's polarity covers the corners, so
+    the walk up them (top) climbed into the pile. `top` where the pile is of the other polarity (its
+    grains cannot be told from the band's sides that way) or the sides cannot be read. Rows are read
+    over the band's span and a tenth of it each side."""
     H, W = d.shape
     m = int(0.1 * (ends[1] - ends[0]))
     a, b = max(int(ends[0]) - m, 0), min(int(ends[1]) + m + 1, W)
-    sides = {r: _half_sides(d[r, a:b]) for r in range(max(top - 5, 0), min(top + 11, H))}
-    deep = [v for r, v in sides.items() if r >= top + 4 and v is not None]
+    mid = slice(a + (b - a) // 3, b - (b - a) // 3)
+    pile = float(np.median(d[max(run_top - 8, 0) : max(run_top - 3, 1), mid]))
+    band = float(np.median(d[run_top + 4 : run_top + 8, mid]))
+    if pile * band <= 0:  # a pile of the other polarity than the band: what widens is not its grains
+        return top
+    sides = {r: _half_sides(d[r, a:b]) for r in range(max(run_top - 5, 0), min(run_top + 11, H))}
+    deep = [v for r, v in sides.items() if r >= run_top + 4 and v is not None]
     if len(deep) < 3:
         return top
     ref_l, ref_r = np.median(np.array(deep), axis=0)
-    k = min(top + 3, H - 1)
+    k = min(run_top + 3, H - 1)
     while (
         sides.get(k - 1) is not None
         and abs(sides[k - 1][0] - ref_l) <= 0.5
@@ -429,8 +436,8 @@ def _overhang_row(d: np.ndarray, top: int, ends: tuple) -> int:
         k -= 1
     above = sides.get(k - 1)
     if above is None or not (above[0] < ref_l - 0.5 or above[1] > ref_r + 0.5):
-        return top
-    return k - 1 if k - 1 >= top - 4 else top
+        return run_top
+    return k - 1 if k - 1 >= run_top - 4 else run_top
 
 
 def _half_sides(row: np.ndarray) -> tuple[float, float] | None:
