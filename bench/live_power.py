@@ -45,13 +45,13 @@ def one(d: Path) -> dict | None:
     if tdia:
         top = tdia["effects"][0] if tdia["effects"] else {}
         row.update(t_top=top.get("name"), t_p=top.get("p_holm"), t_first=_first(top),
-                   t_fit_p=tdia["base"]["gof"]["p_value"])  # fmt: skip
+                   t_fit_p=tdia["base"]["gof"]["p_value"], t_sint_p=_sintering_p(tdia))  # fmt: skip
     if dia:
         top = dia["effects"][0] if dia["effects"] else {}
         row.update(
             top=top.get("name"), p_holm=top.get("p_holm"),
             first=_first(top),
-            fit_p=dia["base"]["gof"]["p_value"], diag_piles=dia.get("n_new_runs"),
+            fit_p=dia["base"]["gof"]["p_value"], diag_piles=dia.get("n_new_runs"), sint_p=_sintering_p(dia),
         )  # fmt: skip
     row.update(_extend(_json(d / "model" / "extended-sintering" / "extend.json"), slope, ""))
     row.update(_extend(_json(d / "model_t" / "extended-sintering" / "extend.json"), slope, "t_"))
@@ -69,8 +69,14 @@ def _extend(ext, slope: float, pre: str) -> dict:
         width=hi / lo if lo > 0 else math.inf, ratio=ext["rmse_after"] / ext["noise_floor"],
         ext_piles=ext["n_new_runs"], converged=ext["converged"],
         loo=(ext["loo_rmse_before"], ext["loo_rmse_after"]),
+        ratio_by={ob: v["rmse"] / (v["target_rmse"] / 1.5) for ob, v in ext.get("summary_after", {}).items()},
     )  # fmt: skip
     return {pre + k: v for k, v in out.items()}
+
+
+def _sintering_p(dia: dict) -> float | None:
+    """sintering's Holm p in a diagnosis, first or not."""
+    return next((e.get("p_holm") for e in dia["effects"] if e["name"] == "sintering"), None)
 
 
 def _first(top: dict) -> bool:
@@ -93,9 +99,14 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("work", nargs="+")
     ap.add_argument("--out", default=str(Path(__file__).with_name("live_power.md")))
+    ap.add_argument("--plot", help="also draw the p values and the slope intervals into this PNG")
     a = ap.parse_args()
     dirs = [d for w in a.work for d in sorted(Path(w).iterdir()) if d.is_dir()]
-    rows = [r for d in dirs if (r := one(d))]
+    rows, d_of = [], {}
+    for d in dirs:
+        if r := one(d):
+            rows.append(r)
+            d_of[id(r)] = d
     f = lambda v, s="{:.3g}": "-" if v is None else s.format(v)  # noqa: E731
     out = [
         "| world | slope /degC | seed | calibrate piles | diagnose: first (Holm p) | base fit p | "
@@ -121,15 +132,17 @@ def main():
             f"{r['wall_s']} | {r['rc']} |"
         )
     out += ["", "With the traditional angle, extend --add sintering (model_t):", "",
-            "| world | slope /degC | seed | slope (90 % interval) | covers | hi/lo | RMSE / floor | "
-            "new piles |",
-            "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+            "| world | slope /degC | seed | slope (90 % interval) | covers | hi/lo | RMSE / floor: angle | "
+            "traditional angle | new piles | LOO traditional angle before → after |",
+            "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         if "t_est" in r:
+            trad = r["t_ratio_by"].get("angle_traditional_deg")
             out.append(
                 f"| {r['world']} | {r['slope']:g} | {r['seed']} | "
                 f"{r['t_est']:.3f} ({r['t_lo']:.3f}–{r['t_hi']:.3f}) | "
-                f"{r['t_covers']} | {r['t_width']:.1f} | {r['t_ratio']:.2f} | {r['t_ext_piles']} |"
+                f"{r['t_covers']} | {r['t_width']:.1f} | {r['t_ratio']:.2f} | {f(trad, '{:.2f}')} | "
+                f"{r['t_ext_piles']} | {_loo(d_of[id(r)], 'angle_traditional_deg')} |"
             )
     out += ["", "| world | slope /degC | repeats | sintering first at Holm p < 0.01 (slope 0: a size) | "
             "the same, doubtful photos dropped | the same, + the traditional angle | "
@@ -143,6 +156,8 @@ def main():
                 if pre + "width" in r:
                     r[pre + "narrow"] = r[pre + "width"] <= 3
                     r[pre + "near_floor"] = r[pre + "ratio"] <= 1.15
+                    if pre == "t_":  # both observables of the photo within 1.15 x their floor
+                        r["t_near_floor"] = max(r["t_ratio_by"].values(), default=r["t_ratio"]) <= 1.15
                     r[pre + "cheap"] = r[pre + "ext_piles"] <= 100
         out.append(
             f"| {w} | {sl:g} | {len(rs)} | {_rate(rs, 'first')} | {_rate(rs, 'drop_first')} | "
@@ -155,6 +170,52 @@ def main():
         )
     Path(a.out).write_text("\n".join(out) + "\n")
     print("\n".join(out))
+    if a.plot:
+        _plot(rows, a.plot)
+
+
+def _loo(d: Path, ob: str) -> str:
+    ext = _json(d / "model_t" / "extended-sintering" / "extend.json")
+    if not ext or ob not in ext.get("loo_rmse_after_by_observable", {}):
+        return "-"
+    return f"{ext['loo_rmse_before_by_observable'][ob]:.2f} → {ext['loo_rmse_after_by_observable'][ob]:.2f}"
+
+
+def _plot(rows, png: str) -> None:
+    """Left: sintering's Holm p per set, the flank angle alone and with the traditional angle; right:
+    extend's slope and its 90 % interval per set against the truth."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    rs = sorted(rows, key=lambda r: (r["slope"], r["world"], r["seed"]))
+    for i, r in enumerate(rs):
+        c = "tab:blue" if r["slope"] > 0 else "tab:gray"
+        for key, mk in (("sint_p", "o"), ("t_sint_p", "s")):
+            if r.get(key) is not None:
+                a1.scatter(i, max(r[key], 1e-9), marker=mk, color=c, facecolors="none" if mk == "o" else c)
+    a1.axhline(0.01, color="k", lw=0.8, ls="--")
+    a1.set_yscale("log")
+    a1.set_xticks(range(len(rs)), [f"{r['world'][0]}{r['seed']}" for r in rs], rotation=90, fontsize=7)
+    a1.set_ylabel("sintering's Holm p")
+    a1.set_title("diagnose: open o flank angle alone, filled s + traditional angle;\nblue slope 0.04, grey 0",
+                 fontsize=8)  # fmt: skip
+    ext = [r for r in rs if "t_est" in r or "est" in r]
+    for i, r in enumerate(ext):
+        pre = "t_" if "t_est" in r else ""
+        est, lo, hi = r[pre + "est"], r[pre + "lo"], r[pre + "hi"]
+        a2.errorbar(i, est, yerr=[[est - lo], [hi - est]], fmt="s" if pre else "o",
+                    color="tab:blue" if pre else "tab:orange", capsize=3)  # fmt: skip
+    if ext:
+        a2.axhline(ext[0]["slope"], color="k", lw=0.8, ls="--")
+    a2.set_xticks(range(len(ext)), [f"{r['world'][0]}{r['seed']}" for r in ext], rotation=90, fontsize=7)
+    a2.set_ylabel("sintering slope /degC (90 % interval)")
+    a2.set_title("extend --add sintering: blue s with the traditional angle,\norange o flank angle alone; "
+                 "dashed: the truth", fontsize=8)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
 
 
 if __name__ == "__main__":
