@@ -415,10 +415,12 @@ def _overhang_row(d: np.ndarray, top: int, run_top: int, ends: tuple) -> int:
     grains cannot be told from the band's sides that way) or the sides cannot be read. Rows are read
     over the band's span and a tenth of it each side."""
     H, W = d.shape
+    if run_top - 8 < 0 or run_top + 8 > H:
+        return top
     m = int(0.1 * (ends[1] - ends[0]))
     a, b = max(int(ends[0]) - m, 0), min(int(ends[1]) + m + 1, W)
     mid = slice(a + (b - a) // 3, b - (b - a) // 3)
-    pile = float(np.median(d[max(run_top - 8, 0) : max(run_top - 3, 1), mid]))
+    pile = float(np.median(d[run_top - 8 : run_top - 3, mid]))
     band = float(np.median(d[run_top + 4 : run_top + 8, mid]))
     if pile * band <= 0:  # a pile of the other polarity than the band: what widens is not its grains
         return top
