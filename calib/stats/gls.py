@@ -140,6 +140,7 @@ def from_rows(
     sd_dem=None,
     relative=None,
     names=None,
+    dem_extra=None,
 ) -> tuple[CondData, np.ndarray]:
     """Condition means and their covariance from row arrays.
 
@@ -150,7 +151,9 @@ def from_rows(
     observable, whether its scatter scales with its value (heights, masses, times: pooled as relative).
     Full cross-observable covariances need m + 2 dof, else variances only; an observable that is a
     combination of others on every row (redundant_observables) is left out of the tests; names: the
-    observables' names for the notes.
+    observables' names for the notes. dem_extra: (rows, m, P) more model piles at each row's base spec
+    that f does not average (a diagnosis's reference piles for its probe pairs): pooled into S_D only,
+    for its dof.
     Returns (CondData, index of each row's condition).
     """
     y, f = np.asarray(y, float), np.asarray(f, float)
@@ -164,7 +167,7 @@ def from_rows(
     Sw, nu_w, full_w, source = _measured_cov(y, gi, scale, keep, need, sd_rows, notes)
     if full_w:
         Sw = _well_posed(Sw, keep, "measured replicate piles", notes)
-    SD, nu_D, full_D, Kc, share = _dem_cov(dem_reps, sd_dem, first, scale, keep, need, notes)
+    SD, nu_D, full_D, Kc, share = _dem_cov(dem_reps, sd_dem, first, scale, keep, need, notes, dem_extra)
     nn_all = np.maximum(n, 1).astype(float)
     kk_all = np.maximum(Kc, 1).astype(float)
     parts = {
@@ -321,9 +324,10 @@ def _shared_dof(parts, d, V, J, pieces) -> float:
     return residual_dof(out, J[M])
 
 
-def _dem_cov(dem_reps, sd_dem, first, scale, keep, need, notes):
+def _dem_cov(dem_reps, sd_dem, first, scale, keep, need, notes, dem_extra=None):
     """The model piles' pooled covariance S_D over the distinct sets of piles (conditions whose base spec
-    is the same share them), its dof, whether full, the piles per condition (C, m), the sharing index."""
+    is the same share them), its dof, whether full, the piles per condition (C, m), the sharing index.
+    dem_extra: more piles at the same specs, in S_D's pooling only (Kc counts dem_reps, the mean's)."""
     C, m = scale.shape
     full_D = False
     share = np.arange(C)
@@ -331,8 +335,17 @@ def _dem_cov(dem_reps, sd_dem, first, scale, keep, need, notes):
         reps = np.asarray(dem_reps, float)[first]  # (C, m, K)
         Kc = np.sum(np.isfinite(reps), axis=2)  # (C, m)
         share = shared_piles(reps)
-        own = np.flatnonzero(share == np.arange(C))  # one condition per distinct set of model piles
-        if len(own) < C:
+        own = np.flatnonzero(share == np.arange(C))
+        if dem_extra is not None:
+            extra = np.asarray(dem_extra, float)[first]
+            n_extra = int(np.sum(np.isfinite(extra[own]).any(axis=1)))
+            reps = np.concatenate([reps, extra], axis=2)
+            if n_extra:
+                notes.append(
+                    f"the DEM covariance pools {n_extra} more piles at the base specs (the probe pairs' "
+                    "reference piles) beside the piles the prediction averages, for its dof"
+                )
+        if len(own) < C:  # own: one condition per distinct set of model piles
             notes.append(
                 f"{C} conditions share {len(own)} distinct sets of model piles (the base model reads "
                 "nothing that tells them apart): the DEM covariance is pooled over the distinct piles "

@@ -484,6 +484,7 @@ def _condition_data(meas, pred, reqs, ev, groups, J_rows, J2_rows):
         groups,
         J_rows,
         dem_reps=pred.values(reqs["base"]),
+        dem_extra=pred.values(reqs["ref"]),
         sd_rows=ev["sd"],
         J2_rows=J2_rows,
         relative=relative,

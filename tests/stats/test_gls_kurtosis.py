@@ -87,3 +87,24 @@ def test_stated_sds_bootstrap_matches_the_analytic_f_reference():
         p_boot = G.bootstrap_p(cd, J, None, F, B=4000, seed=1)
         p_f = stats.f.sf(F, g["dof"], G.STATED_SD_DOF)
         assert p_boot == pytest.approx(p_f, rel=0.25)
+
+
+def test_reference_piles_at_the_base_spec_add_dof_to_the_dem_covariance_not_to_the_mean():
+    """dem_extra (a diagnosis's reference piles, at the base specs) is pooled into S_D only: four
+    conditions sharing two base piles have 1 dof, with two reference piles 3; the prediction's pile count
+    (the mean's K) stays 2, and the note says what was pooled."""
+    rng = np.random.default_rng(4)
+    C, n, m = 4, 3, 2
+    base = np.repeat(rng.normal(30, 3, (1, m, 2)), C, 0)
+    ref = np.repeat(rng.normal(30, 3, (1, m, 2)), C, 0)
+    y = rng.normal(30, 1.5, (C * n, m))
+    rows = lambda a: np.repeat(a, n, 0)  # noqa: E731
+    g = np.repeat(np.arange(C), n)
+    J = rows(np.ones((C, m, 1)))
+    alone, _ = G.from_rows(y, rows(base.mean(2)), g, J, dem_reps=rows(base))
+    pooled, _ = G.from_rows(y, rows(base.mean(2)), g, J, dem_reps=rows(base), dem_extra=rows(ref))
+    assert alone.parts["nu_D"] == 1 and pooled.parts["nu_D"] == 3
+    assert np.all(pooled.parts["K"] == 2) and np.all(alone.parts["K"] == 2)
+    flat = np.concatenate([base[0], ref[0]], axis=1)  # (m, 4): the one distinct set's piles
+    assert np.allclose(np.diag(pooled.parts["SD"]), flat.var(axis=1, ddof=1))
+    assert any("pools 2 more piles" in s for s in pooled.notes)
