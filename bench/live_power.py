@@ -70,6 +70,8 @@ def _extend(ext, slope: float, pre: str) -> dict:
         ext_piles=ext["n_new_runs"], converged=ext["converged"],
         loo=(ext["loo_rmse_before"], ext["loo_rmse_after"]),
         ratio_by={ob: v["rmse"] / (v["target_rmse"] / 1.5) for ob, v in ext.get("summary_after", {}).items()},
+        loo_by={ob: (b, ext["loo_rmse_after_by_observable"][ob])
+                for ob, b in ext.get("loo_rmse_before_by_observable", {}).items()},
     )  # fmt: skip
     return {pre + k: v for k, v in out.items()}
 
@@ -102,11 +104,7 @@ def main():
     ap.add_argument("--plot", help="also draw the p values and the slope intervals into this PNG")
     a = ap.parse_args()
     dirs = [d for w in a.work for d in sorted(Path(w).iterdir()) if d.is_dir()]
-    rows, d_of = [], {}
-    for d in dirs:
-        if r := one(d):
-            rows.append(r)
-            d_of[id(r)] = d
+    rows = [r for d in dirs if (r := one(d))]
     f = lambda v, s="{:.3g}": "-" if v is None else s.format(v)  # noqa: E731
     out = [
         "| world | slope /degC | seed | calibrate piles | diagnose: first (Holm p) | base fit p | "
@@ -142,7 +140,7 @@ def main():
                 f"| {r['world']} | {r['slope']:g} | {r['seed']} | "
                 f"{r['t_est']:.3f} ({r['t_lo']:.3f}–{r['t_hi']:.3f}) | "
                 f"{r['t_covers']} | {r['t_width']:.1f} | {r['t_ratio']:.2f} | {f(trad, '{:.2f}')} | "
-                f"{r['t_ext_piles']} | {_loo(d_of[id(r)], 'angle_traditional_deg')} |"
+                f"{r['t_ext_piles']} | {_loo(r, 'angle_traditional_deg')} |"
             )
     out += ["", "| world | slope /degC | repeats | sintering first at Holm p < 0.01 (slope 0: a size) | "
             "the same, doubtful photos dropped | the same, + the traditional angle | "
@@ -174,11 +172,10 @@ def main():
         _plot(rows, a.plot)
 
 
-def _loo(d: Path, ob: str) -> str:
-    ext = _json(d / "model_t" / "extended-sintering" / "extend.json")
-    if not ext or ob not in ext.get("loo_rmse_after_by_observable", {}):
-        return "-"
-    return f"{ext['loo_rmse_before_by_observable'][ob]:.2f} → {ext['loo_rmse_after_by_observable'][ob]:.2f}"
+def _loo(r: dict, ob: str) -> str:
+    """The traditional-angle extend's leave-one-condition-out RMSE of `ob`, before -> after."""
+    loo = r.get("t_loo_by", {}).get(ob)
+    return "-" if loo is None else f"{loo[0]:.2f} → {loo[1]:.2f}"
 
 
 def _plot(rows, png: str) -> None:

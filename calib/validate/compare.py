@@ -14,6 +14,8 @@ from calib.validate import signatures as S
 from calib.validate.results import CompareResult
 from calib.viz.plots_diag import compare_plots
 
+TARGET_FACTOR = 1.5  # the target RMSE is this x the noise floor, sqrt(mean sd^2 + dem_sd^2 / K)
+
 
 def condition_groups(meas: M.Measurements) -> list:
     """Rows measured under the same conditions share a group (leave-one-condition-out folds)."""
@@ -150,7 +152,7 @@ def summarise(study, meas, observables, ev, vals, eff, pred=None) -> CompareResu
             if m.any()
             else math.nan,
         }
-        summary[col]["target_rmse"] = 1.5 * summary[col]["noise_floor"]
+        summary[col]["target_rmse"] = TARGET_FACTOR * summary[col]["noise_floor"]
     per_exp = {}
     for i, r in enumerate(meas.rows):
         d = per_exp.setdefault(r.experiment, {"rows": 0, "z2": 0.0, "n": 0})

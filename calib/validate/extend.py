@@ -24,7 +24,6 @@ from calib.validate.fit_result import FitResult
 from calib.validate.results import ExtendResult
 from calib.viz.plots_diag import extend_plot
 
-TARGET_FACTOR = 1.5  # compare's target RMSE is this x the noise floor
 MAPPED_MAX_PILES = 60  # new piles (design and verification) the mapped fit may spend
 PHYSICAL = {"X1": (1e-3, 1.0), "X4": (1e-3, 1.0)}  # restitution in (0, 1]; cohesion and friction >= 0
 
@@ -337,7 +336,7 @@ def extend(
             **{k: cal[k] for k in ("converged", "reasons", "limit_notes", "rounds", "verification", "level")},
             "rmse_before": before.by_observable[key]["rmse"],
             "rmse_after": after.by_observable[key]["rmse"],
-            "noise_floor": after.by_observable[key]["target_rmse"] / TARGET_FACTOR,
+            "noise_floor": after.by_observable[key]["noise_floor"],
             "loo_rmse_before": loo_b[key],
             "loo_rmse_after": loo_a[key],
             "loo_rmse_before_by_observable": loo_b,
