@@ -36,10 +36,12 @@ from scipy import stats
 import calib
 from calib.model.seeds import next_prime
 from calib.model.study import PARAMETERS
+from calib.stats.refcurve import error_difference, fit_ref_curve
 
 ROOT = Path(__file__).resolve().parents[1]
 WORK = ROOT / "bench" / "work" / "sample_efficiency"
 VERIFY_REPLICATE = 7000  # verification piles: replicate indices far above every design's
+REFERENCE_REPEAT = 100  # the reference piles' study takes the seed base of a repeat no stream runs
 REPEAT_SEED_STEP = 2_000_003  # base seeds of two repeats lie this far apart (no shared primes)
 TARGETS = {"tiny": 30.0, "small": 40.75}
 # every answer verified by one observable: the 8-view mean angle (what seek and compare use)
@@ -65,7 +67,9 @@ def make_study(folder: Path, preset: str, repeat: int, method_index: int) -> Pat
             [sys.executable, "-m", "calib.cli", "init", str(folder), "--preset", preset], check=True
         )
         text = (folder / "study.toml").read_text()
-        seed = next_prime(15485863 + REPEAT_SEED_STEP * (3 * repeat + method_index))
+        # the first three methods as always; a later one on seed bases no repeat of those uses (below 2^31)
+        slot = 3 * repeat + method_index if method_index < 3 else 200 * method_index + repeat
+        seed = next_prime(15485863 + REPEAT_SEED_STEP * slot)
         text = set_key(text, "simulation", "seed", seed)
         text = set_key(text, "target", "angle_deg", TARGETS[preset])
         (folder / "study.toml").write_text(text)
@@ -111,14 +115,14 @@ def run_cli_route(study_file: Path, route: str, jobs: int) -> dict:
     }
 
 
-def run_grainlearning(study_file: Path, args) -> dict:
+def run_grainlearning(study_file: Path, args, iterations: int) -> dict:
     """GrainLearning's iterative Bayesian filter over X0, in its own venv, piles through calib."""
     t0 = time.perf_counter()
     out = study_file.parent / "gl_result.json"
     cmd = [args.gl_python, str(ROOT / "bench" / "gl_driver.py"), str(study_file), str(out)]
     cmd += [
         "--iterations",
-        str(args.gl_iterations),
+        str(iterations),
         "--samples",
         str(args.gl_samples),
         "--jobs",
@@ -176,7 +180,9 @@ def one(method: str, preset: str, repeat: int, args) -> dict:
         return json.loads(done.read_text())
     study_file = make_study(folder, preset, repeat, METHODS.index(method))
     if method == "grainlearning":
-        row = run_grainlearning(study_file, args)
+        row = run_grainlearning(study_file, args, args.gl_iterations)
+    elif method == "grainlearning_2x8":
+        row = run_grainlearning(study_file, args, 2)
     else:
         row = run_cli_route(study_file, method, args.jobs)
     if row["ok"]:
@@ -186,7 +192,30 @@ def one(method: str, preset: str, repeat: int, args) -> dict:
     return row
 
 
-METHODS = ("seek", "paper", "grainlearning")
+# grainlearning_2x8: GrainLearning at 2 iterations of its samples (16 piles at the default 8), near seek's
+# median spend: the comparison at the same pile budget
+METHODS = ("seek", "paper", "grainlearning", "grainlearning_2x8")
+
+
+def reference_piles(preset: str, grid: list[float], per: int, jobs: int) -> list[tuple[float, float]]:
+    """Fresh piles along X0 (the other parameters at the preset's values) in a study of their own:
+    (X0, angle) of each finished pile; a failed pile is left out and counted in reference.json."""
+    folder = WORK / preset / "reference"
+    study_file = make_study(folder, preset, REFERENCE_REPEAT, 0)
+    study = calib.load_study(study_file)
+    specs = [calib.make_spec(study, {"X0": x}, replicate=k) for x in grid for k in range(per)]
+    runs = calib.run_batch(specs, study.root / "runs", jobs=jobs, on_failure="record")
+    rows = [
+        (s.values["X0"], r.observables.get(ANGLE, math.nan)) for s, r in zip(specs, runs) if r.status == "ok"
+    ]
+    rows = [(x, y) for x, y in rows if np.isfinite(y)]
+    failed = [
+        {"X0": s.values["X0"], "status": r.status, "reason": r.reason}
+        for s, r in zip(specs, runs)
+        if r.status != "ok"
+    ]
+    (folder / "reference.json").write_text(json.dumps({"piles": rows, "failed": failed}, indent=1))
+    return rows
 
 
 def claim(method: str, preset: str, repeat: int) -> bool:
@@ -253,11 +282,12 @@ def table(rows: list[dict], preset: str, methods) -> list[str]:
         "wall s: median (IQR) |",
         "|---|---|---|---|---|---|---|",
     ]
-    err = {}
+    err, spent = {}, {}
     for m in methods:
         rs = [r for r in rows if r["method"] == m and r["preset"] == preset]
         ok = [r for r in rs if verified(r)]
         err[m] = {r["repeat"]: r["verification"]["error_deg"] for r in ok}
+        spent[m] = [float(r["piles"]) for r in ok]
         cov = sum(r["verification"]["covers"] for r in ok)
         answered = sum(bool(r.get("ok")) for r in rs)
         out.append(
@@ -286,6 +316,167 @@ def table(rows: list[dict], preset: str, methods) -> list[str]:
                 f"({len(a)} and {len(b)} repeats; the CI {verdict}{few}); Welch t 95 % CI "
                 f"{w.low:+.2f} .. {w.high:+.2f}"
             )
+        out += ["", "Difference of mean piles spent, seek − other (unpaired bootstrap over repeats):", ""]
+        for m in methods:
+            if m == "seek" or len(spent.get(m, [])) < 2 or len(spent["seek"]) < 2:
+                continue
+            d, lo, hi = bootstrap_difference(spent["seek"], spent[m])
+            verdict = "excludes zero" if lo > 0 or hi < 0 else "includes zero"
+            out.append(
+                f"- seek − {m}: {d:+.1f} piles, 95 % bootstrap CI {lo:+.1f} .. {hi:+.1f} (the CI {verdict})"
+            )
+    return out + [""]
+
+
+def line_piles(preset: str) -> list[tuple[str, float, float]]:
+    """Every finished pile of this preset on the X0 line (the other six parameters at the preset's values):
+    (folder it belongs to: 'rNN/method' or 'reference', X0, angle)."""
+    base = calib.load_study(make_study(WORK / preset / "reference", preset, REFERENCE_REPEAT, 0)).values({})
+    out = []
+    for f in sorted((WORK / preset).glob("*/*/runs/*/result.json")) + sorted(
+        (WORK / preset).glob("reference/runs/*/result.json")
+    ):
+        r = json.loads(f.read_text())
+        v, y = r["values"], (r.get("observables") or {}).get(ANGLE)
+        off_line = any(not math.isclose(v[k], float(base[k])) for k in PARAMETERS if k != "X0")
+        if r["status"] != "ok" or y is None or not np.isfinite(y) or off_line:
+            continue
+        rel = f.relative_to(WORK / preset).parts
+        out.append(("reference" if rel[0] == "reference" else f"{rel[0]}/{rel[1]}", float(v["X0"]), float(y)))
+    return out
+
+
+def reference_fits(rows: list[dict], preset: str):
+    """(piles, full curve, {method: [(answer X0, curve without its own repeat's piles, row)]}), or None
+    with fewer than 20 piles on the line."""
+    piles = line_piles(preset)
+    if len(piles) < 20:
+        return None
+    owner = np.array([p[0] for p in piles])
+    x, y = np.array([p[1] for p in piles]), np.array([p[2] for p in piles])
+    full = fit_ref_curve(x, y)
+    pairs: dict[str, list] = {}
+    for r in rows:
+        ans = r.get("answer") or {}
+        if r["preset"] != preset or not r.get("ok") or set(ans) != {"X0"}:
+            continue
+        own = owner != f"r{r['repeat']:02d}/{r['method']}"
+        curve = fit_ref_curve(x[own], y[own]) if (~own).any() else full
+        pairs.setdefault(r["method"], []).append((float(ans["X0"]), curve, r))
+    return piles, full, pairs
+
+
+def plot_reference(rows: list[dict], preset: str, out: Path) -> None:
+    """Left: the reference curve with every pile on the line and each method's answers on it; right: each
+    repeat's error read off the curve against the piles it spent."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    got = reference_fits(rows, preset)
+    if got is None:
+        return
+    piles, full, pairs = got
+    target = TARGETS[preset]
+    colours = {"seek": "tab:blue", "grainlearning": "tab:orange", "grainlearning_2x8": "tab:purple"}
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
+    x = np.array([p[1] for p in piles])
+    a.scatter(x / 1e3, [p[2] for p in piles], s=5, c="0.75", label=f"piles on the line ({len(piles)})")
+    g = np.linspace(x.min(), x.max(), 300)
+    m, se = full.predict(g), full.se(g)
+    a.plot(g / 1e3, m, c="k", lw=1.2, label=f"reference curve (degree {full.degree}) ± 95 %")
+    a.fill_between(g / 1e3, m - 1.96 * se, m + 1.96 * se, color="k", alpha=0.15, lw=0)
+    a.axhline(target, c="crimson", ls="--", lw=1, label=f"target {target:g}°")
+    for meth, pr in pairs.items():
+        xs = np.array([p[0] for p in pr])
+        a.scatter(
+            xs / 1e3,
+            [c.predict(v)[0] for v, c, _ in pr],
+            s=28,
+            c=colours.get(meth, "k"),
+            edgecolor="k",
+            lw=0.4,
+            zorder=3,
+            label=f"{meth} answers",
+        )
+        err = [abs(c.predict(v)[0] - target) for v, c, _ in pr]
+        b.scatter(
+            [r["piles"] for _, _, r in pr],
+            err,
+            s=30,
+            c=colours.get(meth, "k"),
+            edgecolor="k",
+            lw=0.4,
+            label=f"{meth}: mean error {np.mean(err):.2f}°",
+        )
+    a.set_xlabel("X0, cohesion energy density (kJ/m³)")
+    a.set_ylabel("8-view mean angle (deg)")
+    a.set_ylim(target - 9, target + 9)
+    a.legend(fontsize=7, loc="lower right")
+    b.set_xlabel("piles spent by the repeat (seek's own verification piles included)")
+    b.set_ylabel("|curve at the answer − target| (deg)")
+    b.legend(fontsize=8)
+    a.set_title(f"{preset} preset: where the answers on the X0 line land", fontsize=10)
+    b.set_title("error against cost, one dot per repeat", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+
+
+def reference_table(rows: list[dict], preset: str) -> list[str]:
+    """Each X0 answer's error read off the reference curve of every pile on the line except that repeat's own;
+    per method and seek − other, with the curve's uncertainty shared by all answers."""
+    got = reference_fits(rows, preset)
+    if got is None:
+        return []
+    piles, full, fits = got
+    target = TARGETS[preset]
+    pairs = {m: [(a, c) for a, c, _ in pr] for m, pr in fits.items()}
+    owner = np.array([p[0] for p in piles])
+    n_ref = int((owner == "reference").sum())
+    out = [
+        f"### {preset} preset: errors read off the reference curve",
+        "",
+        f"Curve: {len(piles)} piles on the X0 line ({n_ref} fresh reference piles, the rest every method's "
+        f"design and verification piles), degree {full.degree}, lack-of-fit p {full.lack_of_fit_p:.2f}, "
+        f"pile SD {full.sigma:.2f} deg. Each answer is read off the curve refitted without its own "
+        "repeat's piles.",
+        "",
+        "| method | answers | error deg: median (IQR) | mean error deg | "
+        "curve SE at the answer deg: median |",
+        "|---|---|---|---|---|",
+    ]
+    for m, pr in pairs.items():
+        err = np.array([abs(c.predict(a)[0] - target) for a, c in pr])
+        se = [c.se(a)[0] for a, c in pr]
+        out.append(f"| {m} | {len(pr)} | {quartiles(err, '.2f')} | {err.mean():.2f} | {np.median(se):.2f} |")
+    z = [
+        (r["verification"]["mean_deg"] - c.predict(a)[0])
+        / math.hypot(r["verification"]["sem_deg"], c.se(a)[0])
+        for pr in fits.values()
+        for a, c, r in pr
+        if verified(r)
+    ]
+    if len(z) > 2:
+        out += [
+            "",
+            "Check on the DEM piles: each answer's own verification piles (left out of its curve) against "
+            "the curve there, z = (verification mean − curve) / √(SEM² + curve SE²): "
+            f"mean {np.mean(z):+.2f}, SD {np.std(z, ddof=1):.2f} over {len(z)} answers (a right curve gives "
+            "mean 0 and SD 1.13, a t with 9 dof for 10 piles' estimated SEM).",
+        ]
+    if "seek" in pairs:
+        out += ["", "Difference of mean errors, seek − other (bootstrap over repeats and the curve):", ""]
+        for m, pr in pairs.items():
+            if m == "seek" or len(pr) < 2 or len(pairs["seek"]) < 2:
+                continue
+            d = error_difference(pairs["seek"], pr, target)
+            lo, hi = d["ci"]
+            verdict = "excludes zero" if lo > 0 or hi < 0 else "includes zero"
+            out.append(
+                f"- seek − {m}: {d['difference']:+.2f} deg, 95 % CI {lo:+.2f} .. {hi:+.2f} "
+                f"({len(pairs['seek'])} and {len(pr)} repeats; the CI {verdict})"
+            )
     return out + [""]
 
 
@@ -295,7 +486,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=10, help="repeats 0..N-1 (finished ones are skipped)")
     ap.add_argument("--first-repeat", type=int, default=0)
     ap.add_argument("--reverse", action="store_true", help="repeats from the last down (a second stream)")
-    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--methods", default=",".join(METHODS[:3]))
     ap.add_argument("--verify", type=int, default=10, help="fresh verification piles per answer")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--gl-python", default="/tmp/glvenv/bin/python")
@@ -303,9 +494,20 @@ def main():
     ap.add_argument("--gl-samples", type=int, default=8)
     ap.add_argument("--results", default=str(ROOT / "bench" / "sample_efficiency.jsonl"))
     ap.add_argument("--table-only", action="store_true", help="print the tables of the results JSONL")
+    ap.add_argument("--plot", default="", help="also draw the reference curve and the errors to this PNG")
+    ap.add_argument(
+        "--reference",
+        default="",
+        help="run fresh reference piles along X0 first: LO:HI:STEP:PER (e.g. 95000:150000:5000:6)",
+    )
     args = ap.parse_args()
     results = Path(args.results)
     methods = [m for m in args.methods.split(",") if m]
+    if args.reference and not args.table_only:
+        lo, hi, step, per = (float(v) for v in args.reference.split(":"))
+        grid = list(np.arange(lo, hi + step / 2, step))
+        reference_piles(args.preset, grid, int(per), args.jobs)
+        return
     if not args.table_only:
         order = range(args.first_repeat, args.repeats)
         for rep in reversed(order) if args.reverse else order:
@@ -316,6 +518,9 @@ def main():
     every = load_rows(results)
     for preset in sorted({r["preset"] for r in every}):
         print("\n".join(table(every, preset, [m for m in METHODS if any(r["method"] == m for r in every)])))
+        print("\n".join(reference_table(every, preset)))
+        if args.plot:
+            plot_reference(every, preset, Path(args.plot))
     print(f"{cpu_model()}, load {loadavg()}")
 
 
