@@ -34,8 +34,9 @@ from machine import cpu_model, loadavg
 from scipy import stats
 
 import calib
+from calib.model.presets import study_text
 from calib.model.seeds import next_prime
-from calib.model.study import PARAMETERS
+from calib.model.study import PARAMETERS, parse
 from calib.stats.refcurve import error_difference, fit_ref_curve
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -331,7 +332,7 @@ def table(rows: list[dict], preset: str, methods) -> list[str]:
 def line_piles(preset: str) -> list[tuple[str, float, float]]:
     """Every finished pile of this preset on the X0 line (the other six parameters at the preset's values):
     (folder it belongs to: 'rNN/method' or 'reference', X0, angle)."""
-    base = calib.load_study(make_study(WORK / preset / "reference", preset, REFERENCE_REPEAT, 0)).values({})
+    base = parse(study_text(preset), root=WORK).values({})
     out = []
     for f in sorted((WORK / preset).glob("*/*/runs/*/result.json")) + sorted(
         (WORK / preset).glob("reference/runs/*/result.json")
@@ -366,15 +367,14 @@ def reference_fits(rows: list[dict], preset: str):
     return piles, full, pairs
 
 
-def plot_reference(rows: list[dict], preset: str, out: Path) -> None:
+def plot_reference(got, preset: str, out: Path) -> None:
     """Left: the reference curve with every pile on the line and each method's answers on it; right: each
-    repeat's error read off the curve against the piles it spent."""
+    repeat's error read off the curve against the piles it spent. got: reference_fits' answer."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    got = reference_fits(rows, preset)
     if got is None:
         return
     piles, full, pairs = got
@@ -423,10 +423,9 @@ def plot_reference(rows: list[dict], preset: str, out: Path) -> None:
     fig.savefig(out, dpi=120)
 
 
-def reference_table(rows: list[dict], preset: str) -> list[str]:
+def reference_table(got, preset: str) -> list[str]:
     """Each X0 answer's error read off the reference curve of every pile on the line except that repeat's own;
-    per method and seek − other, with the curve's uncertainty shared by all answers."""
-    got = reference_fits(rows, preset)
+    per method and seek − other, with the curve's uncertainty shared by all answers. got: reference_fits'."""
     if got is None:
         return []
     piles, full, fits = got
@@ -518,9 +517,10 @@ def main():
     every = load_rows(results)
     for preset in sorted({r["preset"] for r in every}):
         print("\n".join(table(every, preset, [m for m in METHODS if any(r["method"] == m for r in every)])))
-        print("\n".join(reference_table(every, preset)))
+        fits = reference_fits(every, preset)  # reads every pile and fits one curve per answer: once
+        print("\n".join(reference_table(fits, preset)))
         if args.plot:
-            plot_reference(every, preset, Path(args.plot))
+            plot_reference(fits, preset, Path(args.plot))
     print(f"{cpu_model()}, load {loadavg()}")
 
 
