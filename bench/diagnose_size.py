@@ -143,7 +143,7 @@ def decisions(res, alpha):
     gof = res["base"]["gof"]["p_value"]
     return {
         "fit test": bool(np.isfinite(gof) and gof < alpha),
-        "pattern tests": any(np.isfinite(p["p_holm"]) and p["p_holm"] < alpha for p in res["patterns"]),
+        "pattern tests": any(p["p_adjusted"] < alpha for p in res["patterns"]),
         "any candidate": any(
             e["nested"] and e["distinguishable"] and np.isfinite(e["p_holm"]) and e["p_holm"] < alpha
             for e in res["effects"]

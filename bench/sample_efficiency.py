@@ -30,6 +30,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from machine import cpu_model, loadavg
 from scipy import stats
 
@@ -41,12 +42,14 @@ from calib.stats.refcurve import error_difference, fit_ref_curve
 
 ROOT = Path(__file__).resolve().parents[1]
 WORK = ROOT / "bench" / "work" / "sample_efficiency"
+PILES = ROOT / "bench" / "sample_efficiency_piles.csv"  # every pile on the X0 line (the folders are ignored)
 VERIFY_REPLICATE = 7000  # verification piles: replicate indices far above every design's
 REFERENCE_REPEAT = 100  # the reference piles' study takes the seed base of a repeat no stream runs
 REPEAT_SEED_STEP = 2_000_003  # base seeds of two repeats lie this far apart (no shared primes)
 TARGETS = {"tiny": 30.0, "small": 40.75}
 # every answer verified by one observable: the 8-view mean angle (what seek and compare use)
 ANGLE = "sector_mean_deg"
+PILE_COLUMNS = ["preset", "run", "owner", "X0", ANGLE]
 
 
 def set_key(text: str, section: str, key: str, value) -> str:
@@ -329,22 +332,34 @@ def table(rows: list[dict], preset: str, methods) -> list[str]:
     return out + [""]
 
 
-def line_piles(preset: str) -> list[tuple[str, float, float]]:
+def line_piles(preset: str, record: Path = PILES) -> list[tuple[str, float, float]]:
     """Every finished pile of this preset on the X0 line (the other six parameters at the preset's values):
-    (folder it belongs to: 'rNN/method' or 'reference', X0, angle)."""
+    (folder it belongs to: 'rNN/method' or 'reference', X0, angle). The pile folders are git-ignored, so
+    each pile is also kept in `record` (committed, one CSV row per pile, keyed by its run folder): a clean
+    clone's --table-only reads the record, a run adds its new piles to it."""
     base = parse(study_text(preset), root=WORK).values({})
-    out = []
+    kept = pd.read_csv(record) if record.exists() else pd.DataFrame(columns=PILE_COLUMNS)
+    seen = {(r.preset, r.run) for r in kept.itertuples()}
+    new = []
     for f in sorted((WORK / preset).glob("*/*/runs/*/result.json")) + sorted(
         (WORK / preset).glob("reference/runs/*/result.json")
     ):
+        rel = f.relative_to(WORK / preset).parts
+        run = "/".join(rel[:-1])
+        if (preset, run) in seen:
+            continue
         r = json.loads(f.read_text())
         v, y = r["values"], (r.get("observables") or {}).get(ANGLE)
         off_line = any(not math.isclose(v[k], float(base[k])) for k in PARAMETERS if k != "X0")
         if r["status"] != "ok" or y is None or not np.isfinite(y) or off_line:
             continue
-        rel = f.relative_to(WORK / preset).parts
-        out.append(("reference" if rel[0] == "reference" else f"{rel[0]}/{rel[1]}", float(v["X0"]), float(y)))
-    return out
+        owner = "reference" if rel[0] == "reference" else f"{rel[0]}/{rel[1]}"
+        new.append({"preset": preset, "run": run, "owner": owner, "X0": float(v["X0"]), ANGLE: float(y)})
+    if new:
+        kept = pd.concat([kept, pd.DataFrame(new)], ignore_index=True).sort_values(["preset", "run"])
+        kept.to_csv(record, index=False, float_format="%.10g")
+    mine = kept[kept["preset"] == preset].sort_values("run")
+    return [(str(o), float(x), float(y)) for o, x, y in zip(mine["owner"], mine["X0"], mine[ANGLE])]
 
 
 def reference_fits(rows: list[dict], preset: str):
@@ -427,7 +442,13 @@ def reference_table(got, preset: str) -> list[str]:
     """Each X0 answer's error read off the reference curve of every pile on the line except that repeat's own;
     per method and seek − other, with the curve's uncertainty shared by all answers. got: reference_fits'."""
     if got is None:
-        return []
+        n = len(line_piles(preset))
+        return [
+            f"### {preset} preset: errors read off the reference curve",
+            "",
+            f"Not fitted: {n} piles on the X0 line in {PILES.name} and the pile folders (20 needed).",
+            "",
+        ]
     piles, full, fits = got
     target = TARGETS[preset]
     pairs = {m: [(a, c) for a, c, _ in pr] for m, pr in fits.items()}

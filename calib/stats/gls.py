@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import linalg, optimize, stats
 
-from calib.stats.multiple import tail_p
+from calib.stats.multiple import holm, tail_p, westfall_young
 
 MIN_DOF = 2  # fewer residual dof than this and a test says "cannot decide"
 STATED_SD_DOF = 10  # stated SDs are estimates: a 1.5x understated SD then keeps the 1 % tests near 2 %
@@ -1092,16 +1092,76 @@ def bootstrap_quantile(
     return float("nan") if out is None else float(np.quantile(out[0], level))
 
 
-def _boot_stats(cd, A_raw, add_raw, bounded, B, seed):
-    """Bootstrap draws of the goodness-of-fit (add_raw None) or nested F statistic under the null, with
-    the dofs (q, dof2) of its analytic F reference."""
-    if getattr(cd, "parts", None) is None:
-        return None
+def bootstrap_family_p(
+    cd: CondData,
+    A_raw: np.ndarray,
+    adds: list,
+    observed: list,
+    p_marginal: list,
+    B: int = 1000,
+    seed: int = 0,
+) -> tuple[np.ndarray, str]:
+    """Family-wise adjusted p values of the nested F tests of each adds[j] (C, m, q) beyond A_raw.
+
+    Westfall-Young step-down minP over the parametric bootstrap's draws, which every test shares (the same
+    null data and re-estimated covariances), with each test's analytic F p as its pivot: tests as
+    correlated as a column's effect on the two flank angles then cost less than Holm's m-fold. Where the
+    first step's p rests on fewer than 10 draws they are redrawn TAIL_DRAWS times as many (memory allowing).
+    Never above Holm's over p_marginal (each test's own bootstrap_p, not floored at 1 / (B + 1)), never
+    below a test's own p. Holm alone with stated SDs (their quasi-likelihood F guard is per test), with
+    fewer than two finite tests, or where the tests do not share their observed entries.
+    Returns (adjusted p, "westfall-young" or "holm").
+    """
+    p_marg = np.asarray(p_marginal, float)
+    h = holm(p_marg)
+    ok = [j for j in range(len(adds)) if np.isfinite(observed[j]) and np.isfinite(p_marg[j])]
+    if getattr(cd, "parts", None) is None or cd.nu_tests == 0.0 or len(ok) < 2:
+        return h, "holm"
+    masks = [_boot_mask(cd, A_raw, adds[j]) for j in ok]
+    if any(not np.array_equal(masks[0], Mj) for Mj in masks[1:]):
+        return h, "holm"
+
+    def step(Bn):
+        u_obs, u_draws = [], []
+        for j in ok:
+            stat, q, dof2 = _boot_stats(cd, A_raw, adds[j], False, Bn, seed)
+            u_draws.append(_f_sf_array(stat, q, dof2))
+            u_obs.append(f_sf(float(observed[j]), q, dof2))
+        return westfall_young(np.array(u_obs), np.column_stack(u_draws))
+
+    adj, first = step(B)
+    N = int(masks[0].sum())
+    B_hi = int(min(TAIL_DRAWS * B, max(B, TAIL_CELLS / max(N, 1) ** 2)))
+    if first < 10 and B_hi > B:
+        adj, _ = step(B_hi)
+    out = np.full(len(adds), np.nan)
+    out[ok] = np.maximum(np.minimum(adj, h[ok]), p_marg[ok])
+    return out, "westfall-young"
+
+
+def _f_sf_array(F: np.ndarray, q: float, dof2: float) -> np.ndarray:
+    """f_sf over an array of statistics."""
+    if not np.isfinite(dof2):
+        return stats.chi2.sf(F * q, q)
+    return stats.f.sf(F, q, dof2)
+
+
+def _boot_mask(cd, A_raw, add_raw):
+    """The entries a bootstrap test uses: observed, with a finite variance and finite regressors."""
     M = np.isfinite(cd.d) & np.isfinite(np.einsum("cii->ci", cd.V))
     if A_raw.shape[2]:
         M &= np.all(np.isfinite(A_raw), axis=2)
     if add_raw is not None:
         M &= np.all(np.isfinite(add_raw), axis=2)
+    return M
+
+
+def _boot_stats(cd, A_raw, add_raw, bounded, B, seed):
+    """Bootstrap draws of the goodness-of-fit (add_raw None) or nested F statistic under the null, with
+    the dofs (q, dof2) of its analytic F reference."""
+    if getattr(cd, "parts", None) is None:
+        return None
+    M = _boot_mask(cd, A_raw, add_raw)
     Li, z = _boot_draws(cd, M, B, seed)
     A = _white(Li, M, A_raw) if A_raw.shape[2] else np.zeros((B, z.shape[1], 0))
     N = int(M.sum())

@@ -1,5 +1,6 @@
-"""Pure statistics shared by the diagnosis: Holm's correction, cosines between signatures, a p value's
-tail beyond what a bootstrap can resolve. Defined once here; the diagnosis modules import them."""
+"""Pure statistics shared by the diagnosis: Holm's correction and Westfall-Young's step-down minP over
+shared draws, cosines between signatures, a p value's tail beyond what a bootstrap can resolve. Defined
+once here; the diagnosis modules import them."""
 
 from __future__ import annotations
 
@@ -19,6 +20,36 @@ def holm(p_values) -> np.ndarray:
         running = max(running, min(1.0, (m - rank) * p[i]))
         adj[i] = running
     return adj
+
+
+def westfall_young(u_obs, u_draws) -> tuple[np.ndarray, int]:
+    """Westfall-Young step-down minP adjusted p values, and the draws behind the first step.
+
+    u_obs (m,): each test's pivot at the data, smaller more extreme (its analytic p, say); u_draws (B, m):
+    the same pivots under the joint null, one row per draw shared by every test, so the draws carry the
+    tests' dependence and the adjustment is no stricter than it needs (Holm assumes the worst). Step i over
+    the tests ordered by u_obs: (1 + #draws whose smallest pivot over the tests not yet passed is at or below
+    u_obs_(i)) / (B + 1), made non-decreasing. NaN pivots stay NaN and are not counted. Returns
+    (adjusted p, # behind the first step: fewer than about 10 and the first p is not resolved).
+    """
+    u = np.asarray(u_obs, float)
+    D = np.asarray(u_draws, float)
+    adj = np.full(len(u), np.nan)
+    idx = np.flatnonzero(np.isfinite(u))
+    if len(idx) == 0 or D.shape[0] == 0:
+        return adj, 0
+    order = idx[np.argsort(u[idx], kind="stable")]
+    D = np.where(np.isfinite(D), D, 1.0)[:, order]
+    # the smallest pivot over the tests from step i to the last, for every draw: (B, m_ok)
+    tail_min = np.minimum.accumulate(D[:, ::-1], axis=1)[:, ::-1]
+    B = D.shape[0]
+    running, first = 0.0, 0
+    for i, j in enumerate(order):
+        k = int(np.sum(tail_min[:, i] <= u[j]))
+        first = k if i == 0 else first
+        running = max(running, (1 + k) / (B + 1))
+        adj[j] = min(running, 1.0)
+    return adj, first
 
 
 def cosine(a, b) -> float:

@@ -893,11 +893,7 @@ def diagnose_conditions(
     )
     # a significant pattern no significant candidate covers, whether or not the overall fit test fails
     # (a pattern is a sharper test than the overall one): shown on its own, not only inside unexplained
-    pat_unexp = [
-        {k: p[k] for k in ("column", "observable", "kind", "p_holm", "p_after_best", "estimate")}
-        for p in pats
-        if p["significant"] and not p["covered"]
-    ]
+    pat_unexp = [{k: p[k] for k in PATTERN_KEYS} for p in pats if p["significant"] and not p["covered"]]
     return {
         "base": base,
         "effects": rows,
@@ -1121,10 +1117,15 @@ def _fit_after_best(fit: _Fit, rows, best, candidates, cols, sig_noise, gof0):
     return X_after, A_after, gof1, gof1_exact
 
 
+PATTERN_KEYS = ("column", "observable", "kind", "p_adjusted", "p_holm", "p_after_best", "estimate")
+
+
 def _pattern_tests(fit: _Fit, patterns, X_after, A_after, best) -> list:
-    """Residual patterns (a column's effect on an observable) before and after the best candidate, Holm;
-    a pattern is covered when the best candidate takes it below the level."""
-    pats = []
+    """Residual patterns (a column's effect on an observable) before and after the best candidate; the
+    family adjusted by Westfall-Young over the bootstrap's shared draws (Holm without a bootstrap, or with
+    stated SDs), Holm's p kept beside it. A pattern is covered when the best candidate takes it below the
+    level."""
+    pats, raws = [], []
     dropped = set((getattr(fit.cd, "parts", None) or {}).get("dropped", []))
     for (col, obs, kind), R in (patterns or {}).items():
         if dropped and all(
@@ -1147,11 +1148,19 @@ def _pattern_tests(fit: _Fit, patterns, X_after, A_after, best) -> list:
                 "p_after_best": t1["p_value"],
                 "undecidable": t0["undecidable"],
                 "estimate": float(t0["estimate"][0]) if kind == "numeric" else float("nan"),
+                "F": float(t0["F"]),
             }
         )
-    padj = holm([p["p_value"] for p in pats]) if pats else []
-    for p, a in zip(pats, padj):
-        p["p_holm"] = float(a)
+        raws.append(R)
+    ps = [p["p_value"] for p in pats]
+    padj, how = (holm(ps), "holm") if pats else ([], "holm")
+    if pats and fit.bootstrap:
+        obs = [p["F"] if not p["undecidable"] else np.nan for p in pats]
+        padj, how = G.bootstrap_family_p(fit.cd, fit.J_new, raws, obs, ps, B=fit.bootstrap, seed=fit.seed)
+    for p, a, hp in zip(pats, padj, holm(ps) if pats else []):
+        p["p_holm"] = float(hp)
+        p["p_adjusted"] = float(a)
+        p["adjustment"] = how
         p["significant"] = bool(np.isfinite(a) and a < fit.alpha)
         pa = p["p_after_best"]
         p["covered"] = bool(
@@ -1271,7 +1280,7 @@ def would_decide(cd, J_new, candidates: dict, rows: list, pats: list, alpha: flo
                 "effect": e["name"],
                 "column": p["column"],
                 "observable": p["observable"],
-                "pattern_p_holm": p["p_holm"],
+                "pattern_p_adjusted": p["p_adjusted"],
                 "effect_p_holm": e["p_holm"],
                 "estimate": est,
                 "se": se,
@@ -1281,9 +1290,9 @@ def would_decide(cd, J_new, candidates: dict, rows: list, pats: list, alpha: flo
                 "model_piles_per_prediction": None,
             }
             head = (
-                f"{p['observable']} varies with {p['column']} (p_holm {p['p_holm']:.2g}) and {e['name']} "
-                f"reads {p['column']}, but its test cannot confirm it (p_holm {e['p_holm']:.2g}, strength "
-                f"change {est:.3g} +- {se:.2g})"
+                f"{p['observable']} varies with {p['column']} (adjusted p {p['p_adjusted']:.2g}) and "
+                f"{e['name']} reads {p['column']}, but its test cannot confirm it (p_holm {e['p_holm']:.2g}, "
+                f"strength change {est:.3g} +- {se:.2g})"
             )
             if c.get("unresolved_slope"):
                 names = ", ".join(c["unresolved_slope"])

@@ -171,6 +171,7 @@ def test_a_strong_pattern_among_twelve_tests_reaches_holm_below_0_01():
     best = min(res["patterns"], key=lambda p: p["p_holm"])
     assert (best["column"], best["observable"]) == ("c0", "a")
     assert best["p_value"] < 1 / 1001 and best["p_holm"] < 0.01
+    assert best["adjustment"] == "westfall-young" and best["p_value"] <= best["p_adjusted"] <= best["p_holm"]
     assert holm([best["p_value"]] * 12)[0] == pytest.approx(12 * best["p_value"])
 
 
@@ -189,7 +190,7 @@ def test_a_significant_pattern_is_reported_when_the_overall_fit_passes():
     res = D.diagnose_conditions(cd, {}, patterns=pats, bootstrap=1000)
     assert res["base"]["gof"]["p_value"] > 0.01 and res["unexplained"] == []
     assert [p["column"] for p in res["patterns_unexplained"]] == ["humidity_pct"]
-    assert res["patterns_unexplained"][0]["p_holm"] < 0.01
+    assert res["patterns_unexplained"][0]["p_adjusted"] < 0.01
 
 
 def test_a_failing_fit_on_stated_sds_says_it_may_be_the_sds():
