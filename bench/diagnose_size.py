@@ -238,6 +238,9 @@ def main():
         ("standin resampled", "pattern", standin_set("resampled")),
         ("worlds cliff", "pattern", wc),
         ("own (6 cond., 1-4 piles, 3 obs, shared piles)", "pattern", own_set),
+        ("worlds cliff, 1 pile, SD stated right", "null", lambda r, s: wc(r, s, n=1, understate=1.0)),
+        ("own, 1 pile, SD stated right", "null", lambda r, s: own_set(r, s, 1.0, True)),
+        ("own, 1 pile, SD stated right", "pattern", lambda r, s: own_set(r, s, 1.0, True)),
     ]
     t0 = time.time()
     lines = [

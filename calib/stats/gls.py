@@ -29,6 +29,7 @@ from calib.stats.multiple import holm, tail_p, westfall_young
 MIN_DOF = 2  # fewer residual dof than this and a test says "cannot decide"
 STATED_SD_DOF = 10  # stated SDs are estimates: a 1.5x understated SD then keeps the 1 % tests near 2 %
 MIN_EIG = 1e-6  # smallest eigenvalue of an estimated correlation matrix before it is shrunk
+NULL_MIN_EIG = 0.05  # ... of the bootstrap null's pooled correlation (from a few piles) before it is shrunk
 TAIL_DRAWS = 10  # a bootstrap p beyond the draws' reach is redrawn with this many times the draws
 TAIL_CELLS = 4e7  # ... as far as the draws' whitening factors (B N^2 numbers) stay below this
 
@@ -183,6 +184,8 @@ def from_rows(
         "share": share,
         "dropped": sorted(dropped),
     }
+    if not (full_w and full_D) and len(keep) > 1:
+        parts.update(_null_correlation(y, gi, scale, first, dem_reps, keep, Sw, SD, full_w, full_D, notes))
     V = compose_V(parts)
     J = np.asarray(J_rows, float)[first] if k else np.zeros((C, m, 0))
     J2 = np.asarray(J2_rows, float)[first] if J2_rows is not None else None
@@ -273,6 +276,62 @@ def _measured_cov(y, gi, scale, keep, need, sd_rows, notes):
             "candidate and pattern tests take their scale from the residual (F references)"
         )
     return Sw, nu_w, full_w, source
+
+
+def _null_correlation(y, gi, scale, first, dem_reps, keep, Sw, SD, full_w, full_D, notes) -> dict:
+    """The bootstrap's null for a part too few piles' own to estimate its correlations (stated SDs,
+    variances only): its variances with the cross-observable correlation pooled over every replicate pile,
+    measured and model (a pile's flanks co-vary whichever apparatus made it). The tests still whiten with
+    the variances only (working independence: a correlation from a few dof would make the whitening
+    erratic); the null they are calibrated against has the correlation, which the variances-only GLS
+    ignores and which makes it too liberal for a column on two correlated observables (or too strict for
+    their difference). Returns {"Sw_null", "SD_null"} for the parts it changes, or {}."""
+    k = len(keep)
+    rs, dofs = [], []
+    Sm, nu_m = pooled_cov((y / scale[gi])[:, keep], gi)
+    if nu_m >= 1 and np.all(np.isfinite(Sm)):
+        rs.append(_corr(Sm) * nu_m)
+        dofs.append(nu_m)
+    if dem_reps is not None:
+        reps = np.asarray(dem_reps, float)[first]
+        own = np.flatnonzero(shared_piles(reps) == np.arange(len(first)))
+        flat = (reps[own] / scale[own, :, None]).transpose(0, 2, 1).reshape(-1, scale.shape[1])
+        Sd, nu_d = pooled_cov(flat[:, keep], np.repeat(np.arange(len(own)), reps.shape[2]))
+        if nu_d >= 1 and np.all(np.isfinite(Sd)):
+            rs.append(_corr(Sd) * nu_d)
+            dofs.append(nu_d)
+    dof = int(sum(dofs))
+    if dof < 2:
+        return {}
+    R = sum(rs) / dof
+    lo = float(np.linalg.eigvalsh(R).min()) if np.all(np.isfinite(R)) else -1.0
+    if lo < NULL_MIN_EIG:  # too few piles for a positive definite correlation: shrunk toward 0 until it is
+        lam = (1 - NULL_MIN_EIG) / (1 - lo)
+        R = lam * R + (1 - lam) * np.eye(k)
+    out = {}
+    for S, full, key, what in ((Sw, full_w, "Sw_null", "measured"), (SD, full_D, "SD_null", "model")):
+        var = np.diag(S)[keep]
+        if full or not np.all(np.isfinite(var)) or not np.any(var > 0):
+            continue
+        sd = np.sqrt(var)
+        out[key] = _embed(R * np.outer(sd, sd), keep, S.shape[0])
+        notes.append(
+            f"the {what} piles' cross-observable correlation is not their own (too few piles): the tests "
+            "whiten with their variances only, and the bootstrap calibrates them against a null with the "
+            f"correlation of every replicate pile, measured and model, pooled ({dof} dof; largest |r| "
+            f"{np.abs(R - np.eye(k)).max():.2f})"
+        )
+    return out
+
+
+def _corr(S: np.ndarray) -> np.ndarray:
+    """The correlation matrix of a covariance (a zero variance gives zero correlations)."""
+    d = np.sqrt(np.clip(np.diag(S), 0, None))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        R = S / np.outer(d, d)
+    R = np.where(np.isfinite(R), R, 0.0)
+    np.fill_diagonal(R, 1.0)
+    return R
 
 
 def _heavy_tail_dof(x, groups, nu, what, notes) -> float:
@@ -997,13 +1056,16 @@ def _null_errors(rng, cd, M, B):
     parts = cd.parts
     C, m = cd.d.shape
     share = parts.get("share", np.arange(C))
+    SDn = parts.get("SD_null", parts["SD"])
+    # the null's V: the tests' own, with the correlations its parts' piles could not give
+    V = cd.V + compose_V(parts, parts.get("Sw_null"), SDn) - compose_V(parts)
     if len(np.unique(share)) == C:
-        Lt = _factor(_masked(cd.V, M))
+        Lt = _factor(_masked(V, M))
         return np.einsum("cij,bcj->bci", Lt, rng.standard_normal((B, C, m))) * M[None]
     K = parts["K"]
-    SDk = parts["SD"][None] / np.sqrt(K[:, :, None] * K[:, None, :])  # (C, m, m) relative, per condition
+    SDk = SDn[None] / np.sqrt(K[:, :, None] * K[:, None, :])  # (C, m, m) relative, per condition
     Dm = parts["scale"][:, :, None] * parts["scale"][:, None, :]
-    Vw = cd.V - Dm * SDk  # every part of V but the model piles' (the measured, a signature's noise)
+    Vw = V - Dm * SDk  # every part of V but the model piles' (the measured, a signature's noise)
     Lw = _factor(_masked(Vw, M))
     e = np.einsum("cij,bcj->bci", Lw, rng.standard_normal((B, C, m)))
     LD = _factor(SDk)
