@@ -300,7 +300,12 @@ def diagnose_section(step: Step) -> dict:
     ]
     pats = [p for p in d.residual_patterns or [] if isinstance(p, dict)]
     if pats:
-        tables.append(("Residual patterns of the base model (Pearson r / one-way ANOVA)", table(pats)))
+        tables.append(
+            (
+                "Residual patterns of the base model (GLS F tests; p_adjusted: Westfall-Young, family-wise)",
+                table(pats),
+            )
+        )
     if d.skipped:
         tables.append(("Not evaluated", table([s for s in d.skipped if isinstance(s, dict)])))
     notes = diagnosis_verdict(d)
