@@ -39,16 +39,22 @@ def test_a_column_on_two_correlated_observables_keeps_its_size():
     assert any("pooled (3 dof" in n for n in cd.notes) and "Sw_null" in cd.parts and "SD_null" in cd.parts
 
 
-def test_the_null_draws_carry_the_pooled_correlation_and_the_tests_do_not():
+def test_the_null_carries_the_pooled_correlation_and_the_whitening_does_not():
     rng = np.random.default_rng(2)
     cd, _ = _set(rng, C=8, K=40)  # 39 dof: the pooled correlation is near 0.8
     assert "SD_null" not in cd.parts  # 39 dof: the model part has its own full covariance
     r = cd.parts["Sw_null"][0, 1] / np.sqrt(cd.parts["Sw_null"][0, 0] * cd.parts["Sw_null"][1, 1])
     assert r == pytest.approx(0.8, abs=0.1)
     assert cd.parts["Sw"][0, 1] == 0.0  # the tests' whitening: variances only
-    M = np.isfinite(cd.d)
-    e = G._null_errors(np.random.default_rng(3), cd, M, 20000)
-    assert np.corrcoef(e[:, 0, 0], e[:, 0, 1])[0, 1] > 0.6
+    # the null knows the observables move together: a column on their difference is now the hard one to
+    # reach by chance, a column on their sum the easy one
+    C = len(cd.labels)
+    t = np.linspace(-1, 1, C)
+    both = np.repeat(t[:, None, None], 2, axis=1)
+    diff = both * np.array([1.0, -1.0])[None, :, None]
+    q_both = G.bootstrap_quantile(cd, cd.J, both, level=0.95, B=2000, seed=3)
+    q_diff = G.bootstrap_quantile(cd, cd.J, diff, level=0.95, B=2000, seed=3)
+    assert q_both > 2 * q_diff
 
 
 def test_a_trend_is_still_found():
