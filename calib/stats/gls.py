@@ -293,10 +293,9 @@ def _null_correlation(y, gi, scale, first, dem_reps, keep, Sw, SD, full_w, full_
         rs.append(_corr(Sm) * nu_m)
         dofs.append(nu_m)
     if dem_reps is not None:
-        reps = np.asarray(dem_reps, float)[first]
-        own = np.flatnonzero(shared_piles(reps) == np.arange(len(first)))
-        flat = (reps[own] / scale[own, :, None]).transpose(0, 2, 1).reshape(-1, scale.shape[1])
-        Sd, nu_d = pooled_cov(flat[:, keep], np.repeat(np.arange(len(own)), reps.shape[2]))
+        reps, _, own = _model_piles(dem_reps, first)
+        flat, groups = _pile_rows(reps, own, scale)
+        Sd, nu_d = pooled_cov(flat[:, keep], groups)
         if nu_d >= 1 and np.all(np.isfinite(Sd)):
             rs.append(_corr(Sd) * nu_d)
             dofs.append(nu_d)
@@ -391,10 +390,8 @@ def _dem_cov(dem_reps, sd_dem, first, scale, keep, need, notes, dem_extra=None):
     full_D = False
     share = np.arange(C)
     if dem_reps is not None:
-        reps = np.asarray(dem_reps, float)[first]  # (C, m, K)
+        reps, share, own = _model_piles(dem_reps, first)
         Kc = np.sum(np.isfinite(reps), axis=2)  # (C, m)
-        share = shared_piles(reps)
-        own = np.flatnonzero(share == np.arange(C))
         if dem_extra is not None:
             extra = np.asarray(dem_extra, float)[first]
             n_extra = int(np.sum(np.isfinite(extra[own]).any(axis=1)))
@@ -410,15 +407,13 @@ def _dem_cov(dem_reps, sd_dem, first, scale, keep, need, notes, dem_extra=None):
                 "nothing that tells them apart): the DEM covariance is pooled over the distinct piles "
                 "only, and the bootstrap draws one DEM error per shared set"
             )
-        flat = (reps[own] / scale[own, :, None]).transpose(0, 2, 1).reshape(-1, m)
-        SD_k, nu_D = pooled_cov(flat[:, keep], np.repeat(np.arange(len(own)), reps.shape[2]))
+        flat, groups = _pile_rows(reps, own, scale)
+        SD_k, nu_D = pooled_cov(flat[:, keep], groups)
         SD = _embed(SD_k, keep, m)
         if not np.all(np.isfinite(np.diag(SD))) or nu_D < 1:
             raise ValueError("model replicate piles give no DEM covariance (K = 1?)")
         full_D = nu_D >= need
-        nu_D = _heavy_tail_dof(
-            flat[:, keep], np.repeat(np.arange(len(own)), reps.shape[2]), nu_D, "model replicate piles", notes
-        )
+        nu_D = _heavy_tail_dof(flat[:, keep], groups, nu_D, "model replicate piles", notes)
         if not full_D:
             SD = np.diag(np.diag(SD))
             if len(keep) > 1:
@@ -478,6 +473,21 @@ def shared_piles(reps: np.ndarray) -> np.ndarray:
     keys = [np.nan_to_num(r, nan=np.inf).tobytes() for r in np.asarray(reps, float)]
     first: dict = {}
     return np.array([first.setdefault(k, c) for c, k in enumerate(keys)], int)
+
+
+def _model_piles(dem_reps, first):
+    """Each condition's model piles (C, m, K), the index of the first condition with the very same piles,
+    and the conditions that are their own first (one per distinct set of piles)."""
+    reps = np.asarray(dem_reps, float)[first]
+    share = shared_piles(reps)
+    return reps, share, np.flatnonzero(share == np.arange(len(first)))
+
+
+def _pile_rows(reps, own, scale):
+    """The distinct sets' piles as rows (piles, m) on their pooling scale, and each row's set: what a pooled
+    covariance of the model piles reads."""
+    flat = (reps[own] / scale[own, :, None]).transpose(0, 2, 1).reshape(-1, reps.shape[1])
+    return flat, np.repeat(np.arange(len(own)), reps.shape[2])
 
 
 def _embed(S_k: np.ndarray, keep: np.ndarray, m: int) -> np.ndarray:
@@ -618,9 +628,7 @@ def _lstsq(z, X):
 def f_sf(F: float, q: float, dof2: float) -> float:
     if not np.isfinite(F):
         return float("nan")
-    if not np.isfinite(dof2):
-        return float(stats.chi2.sf(F * q, q))
-    return float(stats.f.sf(F, q, dof2))
+    return float(_f_sf_array(F, q, dof2))
 
 
 def nested_test(
@@ -1057,8 +1065,10 @@ def _null_errors(rng, cd, M, B):
     C, m = cd.d.shape
     share = parts.get("share", np.arange(C))
     SDn = parts.get("SD_null", parts["SD"])
-    # the null's V: the tests' own, with the correlations its parts' piles could not give
-    V = cd.V + compose_V(parts, parts.get("Sw_null"), SDn) - compose_V(parts)
+    V = cd.V
+    if "Sw_null" in parts or "SD_null" in parts:
+        # the null's V: the tests' own, with the correlations its parts' piles could not give
+        V = V + compose_V(parts, parts.get("Sw_null"), SDn) - compose_V(parts)
     if len(np.unique(share)) == C:
         Lt = _factor(_masked(V, M))
         return np.einsum("cij,bcj->bci", Lt, rng.standard_normal((B, C, m))) * M[None]
@@ -1202,7 +1212,7 @@ def bootstrap_family_p(
 
 
 def _f_sf_array(F: np.ndarray, q: float, dof2: float) -> np.ndarray:
-    """f_sf over an array of statistics."""
+    """The F(q, dof2) upper tail of statistics F (chi2 / q with infinite dof2); f_sf for one value."""
     if not np.isfinite(dof2):
         return stats.chi2.sf(F * q, q)
     return stats.f.sf(F, q, dof2)

@@ -1153,11 +1153,12 @@ def _pattern_tests(fit: _Fit, patterns, X_after, A_after, best) -> list:
         )
         raws.append(R)
     ps = [p["p_value"] for p in pats]
-    padj, how = (holm(ps), "holm") if pats else ([], "holm")
+    hp_all = holm(ps)
+    padj, how = hp_all, "holm"
     if pats and fit.bootstrap:
         obs = [p["F"] if not p["undecidable"] else np.nan for p in pats]
         padj, how = G.bootstrap_family_p(fit.cd, fit.J_new, raws, obs, ps, B=fit.bootstrap, seed=fit.seed)
-    for p, a, hp in zip(pats, padj, holm(ps) if pats else []):
+    for p, a, hp in zip(pats, padj, hp_all):
         p["p_holm"] = float(hp)
         p["p_adjusted"] = float(a)
         p["adjustment"] = how
