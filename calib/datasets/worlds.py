@@ -9,6 +9,9 @@ independent constructions, so an estimator is never tuned to one generator:
   at six apparatus conditions; angle, discharge time and mass; heavy-tailed (Student t, 4 dof) and
   multiplicative noise; the truth carries a condition-level discrepancy that the model lacks
   (so the fit is overdispersed and the uncertainty must include it).
+- `smooth`: a mean that a quadratic fits exactly (per condition a quadratic in both parameters), five
+  drop heights, angle and height, skewed (centred gamma) pile noise: where the surrogate has no shape
+  error, what is left of an interval's shortfall is its own.
 """
 
 from __future__ import annotations
@@ -98,6 +101,33 @@ def powerlaw(truth=(0.9, 0.25), discrepancy: float = 1.0) -> World:
         np.array([0.0, 0.0]),
         np.array([np.inf, 0.35]),
         disc,
+    )
+
+
+def _smooth_mean(theta, cond):
+    a, b = theta
+    H = cond[:, 0]
+    angle = 24.0 + 12.0 * a + 5.0 * b - 5.0 * a * a + 3.0 * a * b + 0.08 * H * (a - 2.0 * b)
+    height = 3.0 + 0.8 * a - 0.6 * b * b + 0.01 * H * (1.0 + a * b)
+    return np.column_stack([angle, height])
+
+
+def _smooth_noise(rng, m):
+    g = (rng.gamma(4.0, 1.0, m.shape) - 4.0) / 2.0  # unit variance, skewed
+    return m + g * np.array([2.0, 0.15])
+
+
+def smooth(truth=(0.6, 0.35)) -> World:
+    return World(
+        "smooth",
+        ["X3", "X1"],
+        ["angle_deg", "height_mm"],
+        np.array([[20.0], [40.0], [60.0], [80.0], [100.0]]),
+        _smooth_mean,
+        _smooth_noise,
+        np.asarray(truth, float),
+        np.array([0.0, 0.0]),
+        np.array([1.0, 1.0]),
     )
 
 

@@ -455,3 +455,74 @@ def invert_gls(
         "at_high": at_high.tolist(),
         "at_bound": (at_low | at_high).tolist(),
     }
+
+
+PROFILE_REACH = 0.5  # box widths searched beyond the fitted box on each side
+PROFILE_STEPS = 20  # grid steps from the optimum to each end of the profile's range
+
+
+def _profile_end(prof, start: float, end: float, thr: float, xtol: float):
+    """Where prof first crosses thr on the way from start to end (grid, then Brent), or None."""
+    prev = start
+    for v in np.linspace(start, end, PROFILE_STEPS + 1)[1:]:
+        if prof(v) > thr:
+            try:
+                return optimize.brentq(lambda x: prof(x) - thr, prev, v, xtol=xtol)
+            except ValueError:  # not monotone within the step: keep its far end
+                return v
+        prev = v
+    return None
+
+
+def profile_interval(sur: RepSurrogate, ybar, S, fit: dict, limit_lo, limit_hi) -> dict:
+    """Profile intervals with the surrogate's error taken where each value is tried, not at the optimum.
+
+    theta_i = v is kept while the best fit with theta_i fixed there, chi2(t) = r' (S + PC(t))^-1 r with
+    PC the surrogate's prediction covariance at t itself, stays within phi F(1, M - d) of the fitted chi2.
+    At the truth, ybar - q(theta0) has covariance S + PC(theta0): the surrogate's error there. Gauss-Newton
+    takes PC and the surrogate's slopes at the optimum, which a loop stopping at its first interior
+    optimum puts inside the box while the truth may lie outside it (measured on an exactly quadratic
+    world: 90 % coverage 0.56, mean z +1.6). Searched over the fitted box widened by PROFILE_REACH of its
+    width on each side, within the physical limits (a quadratic's error grows fast beyond its points:
+    at 1.0 the intervals were 1.7x wider again for 0.00-0.10 more coverage, at 0.0 they met the box
+    edge in 40-80 % of repeats); an end that reaches that range is left there and flagged `open`.
+    Returns {"interval": (d, 2), "open": (d, 2) bool}."""
+    lows, highs = sur.lows, sur.highs
+    w = highs - lows
+    elo = np.maximum(lows - PROFILE_REACH * w, limit_lo)
+    ehi = np.minimum(highs + PROFILE_REACH * w, limit_hi)
+    ybar = np.asarray(ybar, float)
+    S = np.asarray(S, float)
+    S = np.diag(S) if S.ndim == 1 else S
+    ok = np.isfinite(ybar) & np.isfinite(np.diag(S)) & np.all(np.isfinite(sur.coef), axis=0)
+    S = np.nan_to_num(S)[np.ix_(ok, ok)]
+    t0 = np.clip(np.asarray(fit["theta"], float), elo, ehi)
+    d = len(t0)
+
+    def chi2(t):
+        r = ybar[ok] - sur.predict(t)[ok]
+        return float(r @ np.linalg.lstsq(S + sur.pred_cov(t)[np.ix_(ok, ok)], r, rcond=None)[0])
+
+    def prof(i, v):
+        others = [j for j in range(d) if j != i]
+        if not others:
+            return chi2(np.array([v]))
+
+        def g(u):
+            t = t0.copy()
+            t[i], t[others] = v, u
+            return chi2(t)
+
+        return float(minimise_in_box(g, elo[others], ehi[others], [t0[others]]).fun)
+
+    dof = int(ok.sum()) - d
+    q = stats.f.ppf(fit["level"], 1, dof) if dof > 0 else stats.chi2.ppf(fit["level"], 1)
+    thr = chi2(t0) + fit["overdispersion"] * q
+    out = np.column_stack([elo, ehi])
+    open_ = np.ones((d, 2), bool)
+    for i in range(d):
+        for side, end in ((0, elo[i]), (1, ehi[i])):
+            v = _profile_end(partial(prof, i), t0[i], end, thr, 1e-4 * w[i])
+            if v is not None:
+                out[i, side], open_[i, side] = v, False
+    return {"interval": out, "open": open_}

@@ -12,7 +12,13 @@ box (earlier points are reused), minimises chi2, and then
 - interior and verified, but the box much wider than the uncertainty (or chi2 significant): once, one
   more round in a box of +-`refine` SD around the optimum, at least half as wide (a quadratic over a
   wide box is biased on a cliff; one much narrower than the noise resolves has noise for slopes).
+- verified: the profile interval (surrogate.profile_interval: the surrogate's error taken where each
+  value is tried) is computed; an end that runs past the range it searches (half a box width beyond the
+  box), short of a physical limit, widens the box by its width on that side and the round repeats, at
+  most MAX_EXTEND times (a box whose points do not bound the interval reports the surrogate's ignorance
+  beyond them, not the data's).
 Converged = optimum interior (or on a physical limit, stated), no lack of fit, verification in band.
+The reported interval is that profile interval; Gauss-Newton's (estimate +- t SD) is kept beside it.
 The evaluator is any function of surrogate points, so the loop runs on DEM piles or on analytic worlds.
 """
 
@@ -99,10 +105,10 @@ def solve(
     reps: list[np.ndarray] = []  # its piles (outputs, replicates)
     n_design = 0  # design points so far: the next one's seeds follow theirs
     rounds = []
-    fit = sur = ver = None
+    fit = sur = ver = prof = None
     at_limit = [False] * d
     for rnd in range(max_rounds):
-        piles0 = pb.piles()
+        piles0, prof = pb.piles(), None
         inside, n_design = _evaluate_round(pb, pts, reps, n_design, lo, hi, n_points, replicates, rnd)
         sur, fit = _fit_round(pb, pts, reps, inside, lo, hi, level)
         theta = fit["theta"]
@@ -114,11 +120,9 @@ def solve(
             nlo = np.where(movable, theta - widen * w / 2, nlo)
             nhi = np.where(movable, theta + widen * w / 2, nhi)
             lo, hi = _clip_box(nlo, nhi, llo, lhi)
-            rec["action"] = "moved " + ", ".join(
-                f"{pb.names[i]} {'up' if edge_hi[i] else 'down'}" for i in np.flatnonzero(movable)
-            )
-            rec["piles"] = pb.piles() - piles0
-            rounds.append(rec)
+            way = np.where(edge_hi, "up", "down")
+            why = ", ".join(f"{pb.names[i]} {way[i]}" for i in np.flatnonzero(movable))
+            _close(rec, "moved " + why, pb.piles() - piles0, rounds)
             continue
         if _unresolved(fit, d, rounds) and rnd + 1 < max_rounds:
             # enough measured means, but the optimum sits where the surrogate's slopes vanish (a turn of
@@ -126,9 +130,7 @@ def solve(
             # box the response is seen; once only, so a truly flat parameter costs one round
             lo, hi = _clip_box(theta - widen * w / 2, theta + widen * w / 2, llo, lhi)
             lost = [n for n, ok in zip(pb.names, fit["identified"]) if not ok]
-            rec["action"] = "widened: " + ", ".join(lost) + " not resolved in this box"
-            rec["piles"] = pb.piles() - piles0
-            rounds.append(rec)
+            _close(rec, f"widened: {', '.join(lost)} not resolved in this box", pb.piles() - piles0, rounds)
             continue
         lof_ok = bool(np.all(np.nan_to_num(sur.lof_p, nan=1.0) >= alpha / max(len(sur.lof_p), 1)))
         ver = _verify(pb, sur, theta, verify, rnd, alpha) if verify > 0 else None
@@ -140,19 +142,23 @@ def solve(
         half = _refine_half(fit, w, refine, alpha, rounds) if ok and rnd + 1 < max_rounds else None
         if half is not None:
             lo, hi = _clip_box(theta - half, theta + half, llo, lhi)
-            rec["action"] = "refined around the optimum"
-            rec["piles"] = pb.piles() - piles0
-            rounds.append(rec)
+            _close(rec, "refined around the optimum", pb.piles() - piles0, rounds)
+            continue
+        prof = _profile(pb, sur, fit, llo, lhi) if ok else None
+        grow = _open_sides(prof, llo, lhi) if prof is not None else None
+        n_grown = sum(r["action"].startswith("extended") for r in rounds)
+        if grow is not None and grow.any() and n_grown < MAX_EXTEND and rnd + 1 < max_rounds:
+            # the interval runs past what this box's points say: fit over where it runs
+            lo, hi = _clip_box(np.where(grow[:, 0], lo - w, lo), np.where(grow[:, 1], hi + w, hi), llo, lhi)
+            why = ", ".join(pb.names[i] for i in np.flatnonzero(grow.any(axis=1)))
+            _close(rec, "extended: interval open for " + why, pb.piles() - piles0, rounds)
             continue
         if ok:
-            rec["action"] = "converged"
-            rec["piles"] = pb.piles() - piles0
-            rounds.append(rec)
+            _close(rec, "converged", pb.piles() - piles0, rounds)
             break
         lo, hi = _clip_box(theta - w / 2.5, theta + w / 2.5, llo, lhi)
-        rec["action"] = "shrunk: " + ("lack of fit" if not lof_ok else "verification outside its band")
-        rec["piles"] = pb.piles() - piles0
-        rounds.append(rec)
+        why = "lack of fit" if not lof_ok else "verification outside its band"
+        _close(rec, "shrunk: " + why, pb.piles() - piles0, rounds)
     widened = any(r["action"].startswith("widened") for r in rounds)
     interior, reasons = _reasons(pb, fit, sur, ver, at_limit, verify, alpha, widened)
     last = rounds[-1]["action"]
@@ -161,7 +167,7 @@ def solve(
         reasons.append(f"stopped after {max_rounds} rounds")
     return {
         "names": list(pb.names),
-        **_fit_fields(fit, llo, lhi, level),
+        **_fit_fields(fit, llo, lhi, level, prof if prof is not None else _profile(pb, sur, fit, llo, lhi)),
         "at_limit": at_limit,
         "converged": bool(converged),
         "reasons": reasons,
@@ -217,6 +223,30 @@ def _record(rnd: int, lo, hi, inside: list, fit: dict, sur, at_limit: list) -> d
     }
 
 
+def _close(rec: dict, action: str, piles: int, rounds: list) -> None:
+    """Decide a round: its action and new piles, appended to the rounds."""
+    rec["action"], rec["piles"] = action, piles
+    rounds.append(rec)
+
+
+MAX_EXTEND = 2  # rounds that widen a box whose profile interval runs past it
+
+
+def _profile(pb: Problem, sur, fit: dict, llo, lhi):
+    """The profile interval (surrogate.profile_interval) of an identified fit, else None."""
+    if not all(fit["identified"]) or not np.all(np.isfinite(fit["sd"])):
+        return None
+    return SU.profile_interval(sur, pb.ybar, pb.S, fit, llo, lhi)
+
+
+def _open_sides(prof: dict, llo, lhi) -> np.ndarray:
+    """(d, 2) ends of the profile interval left at its searched range short of a physical limit."""
+    iv = np.asarray(prof["interval"])
+    span = np.maximum(iv[:, 1] - iv[:, 0], 1e-300)
+    free = np.column_stack([iv[:, 0] > llo + 1e-9 * span, iv[:, 1] < lhi - 1e-9 * span])
+    return np.asarray(prof["open"]) & free
+
+
 def _unresolved(fit: dict, d: int, rounds: list) -> bool:
     """A parameter not identified although the measured means outnumber the free parameters, and the box
     not yet widened for it: the Gauss-Newton SD beyond IDENT_WIDTHS box widths comes from the surrogate,
@@ -241,14 +271,17 @@ def _refine_half(fit: dict, w, refine: float, alpha: float, rounds: list):
     return None
 
 
-def _fit_fields(fit: dict, llo, lhi, level: float) -> dict:
-    """The final fit's fields of solve's result."""
-    return {
+def _fit_fields(fit: dict, llo, lhi, level: float, prof: dict | None) -> dict:
+    """The final fit's fields of solve's result; the interval is the profile's where there is one."""
+    out = {
         "theta": fit["theta"],
         "sd": fit["sd"],
         "cov": fit["cov"],
         # cut to the physical limits: a truth inside them is never cut out, so coverage cannot fall
         "interval": np.clip(fit["interval"], llo[:, None], lhi[:, None]),
+        "interval_gauss_newton": np.clip(fit["interval"], llo[:, None], lhi[:, None]),
+        "interval_method": "level set" if not all(fit["identified"]) else "gauss-newton",
+        "interval_open": [[False, False] for _ in fit["theta"]],
         "level": level,
         "chi2": fit["chi2"],
         "dof": fit["dof"],
@@ -258,6 +291,11 @@ def _fit_fields(fit: dict, llo, lhi, level: float) -> dict:
         "identified": fit["identified"],
         "level_set": fit["level_set"],
     }
+    if prof is not None:
+        out["interval"] = np.clip(prof["interval"], llo[:, None], lhi[:, None])
+        out["interval_open"] = _open_sides(prof, llo, lhi).tolist()
+        out["interval_method"] = "profile"
+    return out
 
 
 def _edges(fit, lo, hi, llo, lhi):

@@ -217,6 +217,8 @@ def fit_to_measurements(
         theta=theta.tolist(),
         sd=res["sd"].tolist(),
         interval=res["interval"].tolist(),
+        interval_method=res["interval_method"],
+        interval_open=res["interval_open"],
         identified=list(res["identified"]),
         level_set=res["level_set"],
         level=res["level"],

@@ -22,11 +22,13 @@ class FitResult(LoopResult):
     """Trust-region fit of free base parameters (and an effect's strength) to the measured rows.
 
     names; theta: the point; sd / interval: per parameter (for one not identified, the interval is its
-    range along the level set); identified: per parameter; level_set: the set's ranges or None; level:
-    interval level; chi2, dof, overdispersion; at_bound / at_limit: per parameter; limit_notes;
-    converged and its reasons; rounds; verification; values / effects: what the study takes at theta;
-    n_runs / n_new_runs: piles used / new; measurements: the file fitted; study_file_written: the study
-    file [calibrated] went into, or None."""
+    range along the level set); interval_method: "profile" (surrogate.profile_interval), "gauss-newton"
+    or "level set"; interval_open: per parameter, (low, high) ends left at the searched range;
+    identified: per parameter; level_set: the set's ranges or None; level: interval level; chi2, dof,
+    overdispersion; at_bound / at_limit: per parameter; limit_notes; converged and its reasons; rounds;
+    verification; values / effects: what the study takes at theta; n_runs / n_new_runs: piles used /
+    new; measurements: the file fitted; study_file_written: the study file [calibrated] went into, or
+    None."""
 
     STAGE: ClassVar[str] = "calibrate-measurements"
     FILE: ClassVar[str] = "fit.json"
@@ -35,6 +37,8 @@ class FitResult(LoopResult):
     theta: list
     sd: list
     interval: list
+    interval_method: str = "gauss-newton"
+    interval_open: list = field(default_factory=list)
     identified: list = field(default_factory=list)
     level_set: dict | None = None
     level: float = 0.90
@@ -92,7 +96,11 @@ class FitResult(LoopResult):
                     "the point is the chi2 minimum the search reached)"
                 )
                 continue
-            out.append(f"{n} = {t:.5g} ± {sd:.2g}  ({pct} % interval {iv[0]:.4g} .. {iv[1]:.4g}){tag}")
+            kind = "profile interval" if self.interval_method == "profile" else "interval"
+            ends = [side for side, o in zip(("below", "above"), _ends(self.interval_open, i)) if o]
+            if ends:
+                tag += f"  (open {' and '.join(ends)}: the surrogate's points do not bound it there)"
+            out.append(f"{n} = {t:.5g} ± {sd:.2g}  ({pct} % {kind} {iv[0]:.4g} .. {iv[1]:.4g}){tag}")
         out += [f"note: {note}" for note in self.limit_notes]
         out.append(verdict_line(self.converged, self.reasons))
         return out
@@ -109,6 +117,10 @@ class FitResult(LoopResult):
         if self.study_file_written:
             return head + f"wrote [calibrated] to {self.study_file_written}"
         return head + "[calibrated] NOT written (the calibration did not converge; --write-anyway writes it)"
+
+
+def _ends(values: list, i: int) -> tuple[bool, bool]:
+    return (bool(values[i][0]), bool(values[i][1])) if i < len(values) else (False, False)
 
 
 def _flag(values: list, i: int) -> bool:
