@@ -56,6 +56,8 @@ CHANGES = [
     "  Not met: smooth X1 covers 0.81 (0.028) with SD of z 1.9 (the slope noise is not all in the profile);",
     "  mean z +0.5 on the cliff (the fit with the true model: +0.03, so it is the quadratic's shape on the",
     "  sigmoid) and +0.29 for X2 on the power law (true model: +0.31, the discrepancy's pseudo-truth).",
+    "  On DEM (`calib.validate.extend`) the extension rounds are off for now (`max_extend=0`): the recorded",
+    "  worlds hold the runs of the loop without them.",
     "",
     "- 2026-12-17: the loop gives every surrogate point seeds of its own (`trust.design_replicates`);",
     "  before, every point used replicates 0 .. R-1. The `share 0` rows are the same numbers as before",

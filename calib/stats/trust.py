@@ -15,8 +15,8 @@ box (earlier points are reused), minimises chi2, and then
 - verified: the profile interval (surrogate.profile_interval: the surrogate's error taken where each
   value is tried) is computed; an end that runs past the range it searches (half a box width beyond the
   box), short of a physical limit, widens the box by its width on that side and the round repeats, at
-  most MAX_EXTEND times (a box whose points do not bound the interval reports the surrogate's ignorance
-  beyond them, not the data's).
+  most `max_extend` times (a box whose points do not bound the interval reports the surrogate's
+  ignorance beyond them, not the data's). The DEM callers (calib.validate.extend) pass 0 for now.
 Converged = optimum interior (or on a physical limit, stated), no lack of fit, verification in band.
 The reported interval is that profile interval; Gauss-Newton's (estimate +- t SD) is kept beside it.
 The evaluator is any function of surrogate points, so the loop runs on DEM piles or on analytic worlds.
@@ -60,6 +60,7 @@ class Problem:
 VERIFY_REPLICATE = 500  # verification piles use replicate indices from here (seeds no design run has)
 VERIFY_MAX = 10  # verification piles per round: round r uses VERIFY_REPLICATE + VERIFY_MAX r + k
 DESIGN_REPLICATE = 1000  # surrogate point k uses replicates DESIGN_REPLICATE + R k ... (seeds of its own)
+MAX_EXTEND = 2  # rounds that widen a box whose profile interval runs past it
 MAX_ROUNDS = (DESIGN_REPLICATE - VERIFY_REPLICATE) // VERIFY_MAX  # rounds whose verification seeds fit below
 
 
@@ -90,6 +91,7 @@ def solve(
     alpha: float = 0.01,
     level: float = 0.90,
     refine: float = 6.0,
+    max_extend: int = MAX_EXTEND,
 ) -> dict:
     """Run the trust-region loop; returns the fit, a `converged` verdict with its reasons, every round."""
     if not 0 <= verify <= VERIFY_MAX or not 1 <= max_rounds <= MAX_ROUNDS:
@@ -116,10 +118,8 @@ def solve(
         edge_hi, at_limit, movable = _edges(fit, lo, hi, llo, lhi)
         rec = _record(rnd, lo, hi, inside, fit, sur, at_limit)
         if movable.any():
-            nlo, nhi = theta - w / 2, theta + w / 2
-            nlo = np.where(movable, theta - widen * w / 2, nlo)
-            nhi = np.where(movable, theta + widen * w / 2, nhi)
-            lo, hi = _clip_box(nlo, nhi, llo, lhi)
+            half = np.where(movable, widen, 1.0) * w / 2
+            lo, hi = _clip_box(theta - half, theta + half, llo, lhi)
             way = np.where(edge_hi, "up", "down")
             why = ", ".join(f"{pb.names[i]} {way[i]}" for i in np.flatnonzero(movable))
             _close(rec, "moved " + why, pb.piles() - piles0, rounds)
@@ -147,7 +147,7 @@ def solve(
         prof = _profile(pb, sur, fit, llo, lhi) if ok else None
         grow = _open_sides(prof, llo, lhi) if prof is not None else None
         n_grown = sum(r["action"].startswith("extended") for r in rounds)
-        if grow is not None and grow.any() and n_grown < MAX_EXTEND and rnd + 1 < max_rounds:
+        if grow is not None and grow.any() and n_grown < max_extend and rnd + 1 < max_rounds:
             # the interval runs past what this box's points say: fit over where it runs
             lo, hi = _clip_box(np.where(grow[:, 0], lo - w, lo), np.where(grow[:, 1], hi + w, hi), llo, lhi)
             why = ", ".join(pb.names[i] for i in np.flatnonzero(grow.any(axis=1)))
@@ -227,9 +227,6 @@ def _close(rec: dict, action: str, piles: int, rounds: list) -> None:
     """Decide a round: its action and new piles, appended to the rounds."""
     rec["action"], rec["piles"] = action, piles
     rounds.append(rec)
-
-
-MAX_EXTEND = 2  # rounds that widen a box whose profile interval runs past it
 
 
 def _profile(pb: Problem, sur, fit: dict, llo, lhi):

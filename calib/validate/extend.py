@@ -207,7 +207,10 @@ def fit_to_measurements(
     pb, pred = dem_problem(
         study, meas, free, effect, effect_params, lo2, hi2, jobs=jobs, progress=progress, **batch
     )
-    res = trust.solve(pb, n_points=n_points, replicates=replicates, verify=verify, max_rounds=max_rounds)
+    # no extension rounds on DEM yet: the recorded worlds' runs are those of the loop without them
+    res = trust.solve(
+        pb, n_points=n_points, replicates=replicates, verify=verify, max_rounds=max_rounds, max_extend=0
+    )
     theta = res["theta"]
     vals, eff = _point(study.values(), S.study_effects(study), free, effect, effect_params, theta)
     null = effect_null(study, effect) if effect else None
