@@ -369,6 +369,16 @@ def level_set(chi2, lows, highs, t, c2, phi, q: int, level: float) -> dict:
     }
 
 
+def _measured(sur: RepSurrogate, ybar, S) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ybar, S as a full matrix with NaN set to 0, the outputs usable: a finite mean, a finite variance
+    and a fitted surrogate)."""
+    ybar = np.asarray(ybar, float)
+    S = np.asarray(S, float)
+    S = np.diag(S) if S.ndim == 1 else S
+    ok = np.isfinite(ybar) & np.isfinite(np.diag(S)) & np.all(np.isfinite(sur.coef), axis=0)
+    return ybar, np.nan_to_num(S), ok
+
+
 def invert_gls(
     sur: RepSurrogate, ybar, S, lows=None, highs=None, level: float = 0.90, x0=None, exclude=None
 ) -> dict:
@@ -383,13 +393,9 @@ def invert_gls(
     """
     lows = sur.lows if lows is None else np.asarray(lows, float)
     highs = sur.highs if highs is None else np.asarray(highs, float)
-    ybar = np.asarray(ybar, float)
-    S = np.asarray(S, float)
-    S = np.diag(S) if S.ndim == 1 else S
-    ok = np.isfinite(ybar) & np.isfinite(np.diag(S)) & np.all(np.isfinite(sur.coef), axis=0)
+    ybar, S, ok = _measured(sur, ybar, S)
     if exclude is not None:
         ok &= ~np.asarray(exclude, bool)
-    S = np.nan_to_num(S)
     d = len(lows)
 
     def weight(t):
@@ -491,11 +497,8 @@ def profile_interval(sur: RepSurrogate, ybar, S, fit: dict, limit_lo, limit_hi) 
     w = highs - lows
     elo = np.maximum(lows - PROFILE_REACH * w, limit_lo)
     ehi = np.minimum(highs + PROFILE_REACH * w, limit_hi)
-    ybar = np.asarray(ybar, float)
-    S = np.asarray(S, float)
-    S = np.diag(S) if S.ndim == 1 else S
-    ok = np.isfinite(ybar) & np.isfinite(np.diag(S)) & np.all(np.isfinite(sur.coef), axis=0)
-    S = np.nan_to_num(S)[np.ix_(ok, ok)]
+    ybar, S, ok = _measured(sur, ybar, S)
+    S = S[np.ix_(ok, ok)]
     t0 = np.clip(np.asarray(fit["theta"], float), elo, ehi)
     d = len(t0)
 

@@ -270,13 +270,14 @@ def _refine_half(fit: dict, w, refine: float, alpha: float, rounds: list):
 
 def _fit_fields(fit: dict, llo, lhi, level: float, prof: dict | None) -> dict:
     """The final fit's fields of solve's result; the interval is the profile's where there is one."""
+    # cut to the physical limits: a truth inside them is never cut out, so coverage cannot fall
+    gauss_newton = np.clip(fit["interval"], llo[:, None], lhi[:, None])
     out = {
         "theta": fit["theta"],
         "sd": fit["sd"],
         "cov": fit["cov"],
-        # cut to the physical limits: a truth inside them is never cut out, so coverage cannot fall
-        "interval": np.clip(fit["interval"], llo[:, None], lhi[:, None]),
-        "interval_gauss_newton": np.clip(fit["interval"], llo[:, None], lhi[:, None]),
+        "interval": gauss_newton,
+        "interval_gauss_newton": gauss_newton.copy(),
         "interval_method": "level set" if not all(fit["identified"]) else "gauss-newton",
         "interval_open": [[False, False] for _ in fit["theta"]],
         "level": level,
